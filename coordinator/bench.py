@@ -1,0 +1,100 @@
+"""``co3mandr bench qp``: solve time of each QP backend over a smooth sequence of poses."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from coordinator.geometry import structure_matrix
+from coordinator.qp import BACKENDS, TensionSolver
+from schemas.frames import rpy_to_matrix
+
+
+@dataclass(frozen=True, slots=True)
+class QPBenchRow:
+    """Figures of one backend on one problem family."""
+
+    dof: int
+    modules: int
+    backend: str
+    calls: int
+    p50_us: float
+    p99_us: float
+    max_us: float
+    max_tension_diff: float  # N, against the first backend measured
+    feasible_share: float
+
+
+def bench_geometry(n: int, dof: int, seed: int = 7) -> tuple[np.ndarray, np.ndarray]:
+    """Anchors around a 6 x 6 x 4 m frame (alternating heights) and attachments: at the COM for
+    a point mass (3-DoF), on the corners of a 0.8 x 0.6 x 0.4 m box for a rigid body (6-DoF)."""
+    rng = np.random.default_rng(seed)
+    angles = np.linspace(0.0, 2.0 * math.pi, n, endpoint=False) + rng.uniform(-0.1, 0.1, n)
+    heights = np.where(np.arange(n) % 2 == 0, 4.0, 3.4)
+    anchors = np.column_stack([3.0 * np.cos(angles), 3.0 * np.sin(angles), heights])
+    if dof == 3:
+        return anchors, np.zeros((n, 3))
+    corners = np.array([[sx * 0.4, sy * 0.3, sz * 0.2]
+                        for sz in (1, -1) for sx in (1, -1) for sy in (1, -1)])
+    order = [0, 7, 2, 5, 1, 6, 3, 4]  # alternate top and bottom corners around the box
+    attachments = np.array([corners[order[i % 8]] for i in range(n)])
+    return anchors, attachments
+
+
+def pose_sequence(steps: int) -> Iterable[tuple[np.ndarray, np.ndarray]]:
+    """A slow circle of 0.3 m radius with a gentle rocking, as a control loop sees it."""
+    for i in range(steps):
+        phase = 2.0 * math.pi * i / steps
+        position = np.array([0.3 * math.cos(phase), 0.3 * math.sin(phase), 1.5])
+        rpy = (0.05 * math.sin(phase), 0.05 * math.cos(phase), 0.1 * math.sin(2 * phase))
+        yield position, rpy_to_matrix(rpy)
+
+
+def bench_qp(sizes: Sequence[int] = (2, 4, 8, 16, 32), dofs: Sequence[int] = (3, 6),
+             backends: Sequence[str] = BACKENDS, steps: int = 2000,
+             reference_steps: int = 300, mass: float = 120.0) -> list[QPBenchRow]:
+    """Time every backend at every size and DoF count over ``steps`` consecutive poses (the
+    scipy reference over ``reference_steps``, being slow); the first ``backend`` is the one the
+    others' tensions are compared with."""
+    rows: list[QPBenchRow] = []
+    for dof in dofs:
+        selected = [0, 1, 2] if dof == 3 else [0, 1, 2, 3, 4, 5]
+        for n in sizes:
+            anchors, attachments = bench_geometry(n, dof)
+            reference: list[np.ndarray] = []
+            for backend in backends:
+                count = reference_steps if backend == "scipy" else steps
+                solver = TensionSolver(backend, tension_weight=1e-3)
+                times, diffs, feasible = [], [0.0], 0
+                for i, (position, rotation) in enumerate(pose_sequence(count)):
+                    J = structure_matrix(anchors, attachments, position, rotation)[selected]
+                    w = np.zeros(6)
+                    w[2] = mass * 9.81
+                    w[0] = 20.0 * math.sin(i / 50.0)
+                    result = solver.solve(J, w[selected], 30.0, 2000.0)
+                    if i > 0:  # the first call sets the workspace up
+                        times.append(result.solve_us)
+                    feasible += result.feasible
+                    if backend == backends[0]:
+                        reference.append(result.tensions)
+                    elif i < len(reference):
+                        diffs.append(float(np.max(np.abs(result.tensions - reference[i]))))
+                t = np.array(times)
+                rows.append(QPBenchRow(dof, n, backend, len(t), float(np.percentile(t, 50)),
+                                       float(np.percentile(t, 99)), float(t.max()), max(diffs),
+                                       feasible / count))
+    return rows
+
+
+def format_rows(rows: Sequence[QPBenchRow]) -> str:
+    """A Markdown table of benchmark rows."""
+    lines = ["| DoF | modules | backend | calls | p50 us | p99 us | max us | max dT N | feasible |",
+             "|---:|---:|---|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        lines.append(f"| {r.dof} | {r.modules} | {r.backend} | {r.calls} | {r.p50_us:.1f} | "
+                     f"{r.p99_us:.1f} | {r.max_us:.1f} | {r.max_tension_diff:.2g} | "
+                     f"{r.feasible_share:.0%} |")
+    return "\n".join(lines)

@@ -1,0 +1,81 @@
+"""Rotation conventions shared by every process.
+
+Quaternions are ``(w, x, y, z)``, unit norm. Roll-pitch-yaw ``(r, p, y)`` means
+``R = Rz(y) @ Ry(p) @ Rx(r)`` (rotations about the fixed world axes x, then y, then z).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+
+def rpy_to_matrix(rpy: Sequence[float]) -> np.ndarray:
+    """Rotation matrix of roll, pitch, yaw (rad)."""
+    r, p, y = (float(a) for a in rpy)
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    return np.array([
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ])
+
+
+def quat_to_matrix(q: Sequence[float]) -> np.ndarray:
+    """Rotation matrix of a quaternion (w, x, y, z); normalises it first."""
+    w, x, y, z = np.asarray(q, dtype=float) / np.linalg.norm(q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def matrix_to_quat(m: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z) of a rotation matrix, with w >= 0."""
+    t = np.trace(m)
+    if t > 0.0:
+        s = 2.0 * np.sqrt(t + 1.0)
+        q = np.array([0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s,
+                      (m[1, 0] - m[0, 1]) / s])
+    else:
+        i = int(np.argmax(np.diag(m)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = 2.0 * np.sqrt(1.0 + m[i, i] - m[j, j] - m[k, k])
+        q = np.empty(4)
+        q[0] = (m[k, j] - m[j, k]) / s
+        q[1 + i] = 0.25 * s
+        q[1 + j] = (m[j, i] + m[i, j]) / s
+        q[1 + k] = (m[k, i] + m[i, k]) / s
+    q /= np.linalg.norm(q)
+    return q if q[0] >= 0.0 else -q
+
+
+def rotation_vector_to_matrix(v: Sequence[float]) -> np.ndarray:
+    """Rotation matrix of a rotation vector (axis times angle, rad), by Rodrigues' formula."""
+    v = np.asarray(v, dtype=float)
+    angle = float(np.linalg.norm(v))
+    if angle < 1e-12:
+        return np.eye(3) + skew(v)
+    k = skew(v / angle)
+    return np.eye(3) + np.sin(angle) * k + (1.0 - np.cos(angle)) * (k @ k)
+
+
+def matrix_to_rotation_vector(m: np.ndarray) -> np.ndarray:
+    """Rotation vector (axis times angle) of a rotation matrix."""
+    cos = np.clip((np.trace(m) - 1.0) / 2.0, -1.0, 1.0)
+    angle = float(np.arccos(cos))
+    axis = np.array([m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1]])
+    if angle < 1e-9:
+        return axis / 2.0
+    if np.pi - angle < 1e-6:
+        w, x, y, z = matrix_to_quat(m)
+        return np.array([x, y, z]) / np.linalg.norm([x, y, z]) * angle
+    return axis * (angle / (2.0 * np.sin(angle)))
+
+
+def skew(v: Sequence[float]) -> np.ndarray:
+    """The cross-product matrix of v: skew(v) @ w == cross(v, w)."""
+    x, y, z = (float(a) for a in v)
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])

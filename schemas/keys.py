@@ -1,0 +1,147 @@
+"""Key expressions of the wire contract: builders for every key, and a parser.
+
+Rig name ``R`` and module id ``ID`` match ``[a-z0-9_-]+``. All keys live under ``co3mandr/R/``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from schemas.messages import ID_PATTERN
+
+PREFIX = "co3mandr"
+
+
+def _checked(kind: str, value: str) -> str:
+    if not ID_PATTERN.fullmatch(value):
+        raise ValueError(f"{kind} {value!r} must match {ID_PATTERN.pattern}")
+    return value
+
+
+def _rig(rig: str) -> str:
+    return f"{PREFIX}/{_checked('rig name', rig)}"
+
+
+def module_info(rig: str, module: str) -> str:
+    """ModuleInfo, published on join and answered as a queryable."""
+    return f"{_rig(rig)}/module/{_checked('module id', module)}/info"
+
+
+def module_state(rig: str, module: str = "*") -> str:
+    """ModuleState of one module, or of all with the default ``*``."""
+    return f"{_rig(rig)}/module/{_wild(module)}/state"
+
+
+def module_setpoint(rig: str, module: str) -> str:
+    """TensionSetpoint for one module."""
+    return f"{_rig(rig)}/module/{_checked('module id', module)}/setpoint"
+
+
+def alive_module(rig: str, module: str = "*") -> str:
+    """A module's liveliness token (``*``: all of them)."""
+    return f"{_rig(rig)}/alive/module/{_wild(module)}"
+
+
+def alive_coordinator(rig: str) -> str:
+    """The rig's coordinator token: only its holder commands the rig."""
+    return f"{_rig(rig)}/alive/coordinator"
+
+
+def payload_state(rig: str) -> str:
+    """PayloadState, the estimate the coordinator controls on."""
+    return f"{_rig(rig)}/payload/state"
+
+
+def coordinator_status(rig: str) -> str:
+    """CoordinatorStatus."""
+    return f"{_rig(rig)}/coordinator/status"
+
+
+def coordinator_cmd(rig: str, command: str = "**") -> str:
+    """Operator command ``command`` (``**``: the queryable's whole space)."""
+    if command != "**":
+        _checked("command", command)
+    return f"{_rig(rig)}/coordinator/cmd/{command}"
+
+
+def estop(rig: str) -> str:
+    """EStop from any operator tool."""
+    return f"{_rig(rig)}/estop"
+
+
+def sim_sensors(rig: str, module: str = "*") -> str:
+    """The simulated world's SensorFrame for one module."""
+    return f"{_rig(rig)}/sim/module/{_wild(module)}/sensors"
+
+
+def sim_command(rig: str, module: str = "*") -> str:
+    """A module's ActuatorCommand to the simulated world."""
+    return f"{_rig(rig)}/sim/module/{_wild(module)}/command"
+
+
+def sim_pose(rig: str) -> str:
+    """The simulated payload's true pose (SimPose)."""
+    return f"{_rig(rig)}/sim/payload/pose"
+
+
+def sim_disturbance(rig: str) -> str:
+    """SimDisturbance: an external wrench on the simulated payload."""
+    return f"{_rig(rig)}/sim/disturbance"
+
+
+def rig_all(rig: str) -> str:
+    """Every key of one rig."""
+    return f"{_rig(rig)}/**"
+
+
+def _wild(module: str) -> str:
+    return module if module == "*" else _checked("module id", module)
+
+
+@dataclass(frozen=True, slots=True)
+class Key:
+    """A parsed key: its rig, its topic (``module/state``, ``alive/coordinator``...), and the
+    module id or command name it carries, if any."""
+
+    rig: str
+    topic: str
+    module: str | None = None
+    command: str | None = None
+
+
+_MODULE_TOPICS = {"info", "state", "setpoint"}
+_SIM_MODULE_TOPICS = {"sensors", "command"}
+_FIXED = {
+    ("alive", "coordinator"): "alive/coordinator",
+    ("payload", "state"): "payload/state",
+    ("coordinator", "status"): "coordinator/status",
+    ("estop",): "estop",
+    ("sim", "payload", "pose"): "sim/payload/pose",
+    ("sim", "disturbance"): "sim/disturbance",
+}
+
+
+def parse(key: str) -> Key:
+    """Parse a concrete key of the contract; ValueError naming the key if it is not one."""
+    parts = str(key).split("/")
+    if len(parts) < 3 or parts[0] != PREFIX or not ID_PATTERN.fullmatch(parts[1]):
+        raise ValueError(f"key {key!r} is not under {PREFIX}/<rig>/")
+    rig, rest = parts[1], parts[2:]
+    if len(rest) == 3 and rest[0] == "module" and rest[2] in _MODULE_TOPICS:
+        return Key(rig, f"module/{rest[2]}", module=_parsed_id(key, rest[1]))
+    if len(rest) == 3 and rest[:2] == ["alive", "module"]:
+        return Key(rig, "alive/module", module=_parsed_id(key, rest[2]))
+    if len(rest) == 4 and rest[:2] == ["sim", "module"] and rest[3] in _SIM_MODULE_TOPICS:
+        return Key(rig, f"sim/module/{rest[3]}", module=_parsed_id(key, rest[2]))
+    if len(rest) == 3 and rest[:2] == ["coordinator", "cmd"]:
+        return Key(rig, "coordinator/cmd", command=_parsed_id(key, rest[2]))
+    topic = _FIXED.get(tuple(rest))
+    if topic is None:
+        raise ValueError(f"key {key!r} is not a key of the co3mandr contract")
+    return Key(rig, topic)
+
+
+def _parsed_id(key: str, value: str) -> str:
+    if not ID_PATTERN.fullmatch(value):
+        raise ValueError(f"key {key!r}: {value!r} must match {ID_PATTERN.pattern}")
+    return value

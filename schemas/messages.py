@@ -1,0 +1,519 @@
+"""Message types of the wire contract and their msgpack encoding.
+
+Each message is one msgpack map with string keys, a schema version ``v`` (the major version,
+an integer), floats in SI units and lists for vectors, so that a generic msgpack decoder in any
+language reads it. ``decode`` checks every field (type, length, finiteness, range, id pattern)
+and the version, and raises :class:`~schemas.errors.SchemaError` naming the message and field;
+unknown extra fields are ignored so that newer minor revisions stay readable, and a newer major
+version is refused.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any, ClassVar, Self
+
+import msgpack
+
+from schemas.errors import SchemaError
+
+SCHEMA_VERSION = 1
+"""Major version of the wire contract. Backward-compatible additions keep it."""
+
+MAX_MESSAGE_BYTES = 65536
+ID_PATTERN = re.compile(r"[a-z0-9_-]{1,64}")
+MAX_MEMBERS = 256
+
+
+class ModuleMode(StrEnum):
+    """Agent modes of DESIGN.md, in their order of escalation."""
+
+    STANDBY = "STANDBY"
+    ACTIVE = "ACTIVE"
+    HOLD = "HOLD"
+    SAFE = "SAFE"
+    FAULT = "FAULT"
+
+
+class SetpointMode(StrEnum):
+    """What a setpoint asks of a module: track its tension, or lock its cable length."""
+
+    ACTIVE = "ACTIVE"
+    SAFE = "SAFE"
+
+
+class CoordinatorMode(StrEnum):
+    """The coordinator's own mode."""
+
+    IDLE = "IDLE"  # no module commanded yet
+    ACTIVE = "ACTIVE"  # solving and commanding tensions
+    SAFE = "SAFE"  # the modules cannot make the wrench: every module commanded SAFE
+    STANDBY = "STANDBY"  # another coordinator holds the rig: this one does not command
+
+
+class PoseSource(StrEnum):
+    """Where a payload pose estimate came from."""
+
+    FK = "fk"  # forward kinematics from the modules' cable lengths and directions
+    MOCAP = "mocap"  # motion capture (in simulation, the sim's true pose)
+    NONE = "none"  # no estimate yet
+
+
+# --------------------------------------------------------------------------- field checks
+
+_Check = Callable[[str, str, Any], Any]
+"""A field check: (message name, field name, raw value) -> decoded value, or SchemaError."""
+
+
+def _finite(msg: str, name: str, raw: Any) -> float:
+    if isinstance(raw, bool) or not isinstance(raw, int | float):
+        raise SchemaError(msg, name, f"must be a number, got {type(raw).__name__}")
+    value = float(raw)
+    if not math.isfinite(value):
+        raise SchemaError(msg, name, f"must be finite, got {value}")
+    return value
+
+
+def f64(lo: float = -math.inf, hi: float = math.inf) -> _Check:
+    """A finite float in ``[lo, hi]``."""
+
+    def check(msg: str, name: str, raw: Any) -> float:
+        value = _finite(msg, name, raw)
+        if not lo <= value <= hi:
+            raise SchemaError(msg, name, f"must be in [{lo}, {hi}], got {value}")
+        return value
+
+    return check
+
+
+def i64(lo: int = 0, hi: int = 2**63 - 1) -> _Check:
+    """An integer in ``[lo, hi]``."""
+
+    def check(msg: str, name: str, raw: Any) -> int:
+        if isinstance(raw, bool) or not isinstance(raw, int):
+            raise SchemaError(msg, name, f"must be an integer, got {type(raw).__name__}")
+        if not lo <= raw <= hi:
+            raise SchemaError(msg, name, f"must be in [{lo}, {hi}], got {raw}")
+        return raw
+
+    return check
+
+
+def boolean(msg: str, name: str, raw: Any) -> bool:
+    """A msgpack boolean."""
+    if not isinstance(raw, bool):
+        raise SchemaError(msg, name, f"must be a boolean, got {type(raw).__name__}")
+    return raw
+
+
+def text(max_len: int = 256, pattern: re.Pattern[str] | None = None) -> _Check:
+    """A string of at most ``max_len`` characters, matching ``pattern`` if given."""
+
+    def check(msg: str, name: str, raw: Any) -> str:
+        if not isinstance(raw, str):
+            raise SchemaError(msg, name, f"must be a string, got {type(raw).__name__}")
+        if len(raw) > max_len:
+            raise SchemaError(msg, name, f"must be at most {max_len} characters long")
+        if pattern is not None and not pattern.fullmatch(raw):
+            raise SchemaError(msg, name, f"must match {pattern.pattern}, got {raw!r}")
+        return raw
+
+    return check
+
+
+ident = text(64, ID_PATTERN)
+
+
+def choice(enum: type[StrEnum]) -> _Check:
+    """One of the values of ``enum``."""
+
+    def check(msg: str, name: str, raw: Any) -> StrEnum:
+        if not isinstance(raw, str):
+            raise SchemaError(msg, name, f"must be a string, got {type(raw).__name__}")
+        try:
+            return enum(raw)
+        except ValueError:
+            allowed = ", ".join(e.value for e in enum)
+            raise SchemaError(msg, name, f"must be one of {allowed}, got {raw!r}") from None
+
+    return check
+
+
+def vector(
+    n: int | None = None, max_len: int = 64, unit: bool = False, lo: float = -math.inf,
+    hi: float = math.inf,
+) -> _Check:
+    """A list of finite floats: exactly ``n`` long if given; of unit norm if ``unit``."""
+    element = f64(lo, hi)
+
+    def check(msg: str, name: str, raw: Any) -> tuple[float, ...]:
+        if not isinstance(raw, list | tuple):
+            raise SchemaError(msg, name, f"must be a list, got {type(raw).__name__}")
+        if n is not None and len(raw) != n:
+            raise SchemaError(msg, name, f"must have {n} elements, got {len(raw)}")
+        if len(raw) > max_len:
+            raise SchemaError(msg, name, f"must have at most {max_len} elements")
+        values = tuple(element(msg, f"{name}[{i}]", x) for i, x in enumerate(raw))
+        if unit and abs(math.sqrt(sum(x * x for x in values)) - 1.0) > 1e-3:
+            raise SchemaError(msg, name, "must be a unit vector")
+        return values
+
+    return check
+
+
+def id_list(msg: str, name: str, raw: Any) -> tuple[str, ...]:
+    """A list of module ids, without repeats."""
+    if not isinstance(raw, list | tuple):
+        raise SchemaError(msg, name, f"must be a list, got {type(raw).__name__}")
+    if len(raw) > MAX_MEMBERS:
+        raise SchemaError(msg, name, f"must have at most {MAX_MEMBERS} elements")
+    values = tuple(ident(msg, f"{name}[{i}]", x) for i, x in enumerate(raw))
+    if len(set(values)) != len(values):
+        raise SchemaError(msg, name, "must not repeat an id")
+    return values
+
+
+def text_list(msg: str, name: str, raw: Any) -> tuple[str, ...]:
+    """A short list of short strings (fault names)."""
+    if not isinstance(raw, list | tuple):
+        raise SchemaError(msg, name, f"must be a list, got {type(raw).__name__}")
+    if len(raw) > 32:
+        raise SchemaError(msg, name, "must have at most 32 elements")
+    check = text(64)
+    return tuple(check(msg, f"{name}[{i}]", x) for i, x in enumerate(raw))
+
+
+_ARG_NAME = re.compile(r"[a-z][a-z0-9_]{0,31}")
+
+
+def arguments(msg: str, name: str, raw: Any) -> dict[str, Any]:
+    """A map of named operator arguments: numbers, strings, booleans or lists of numbers."""
+    if not isinstance(raw, dict):
+        raise SchemaError(msg, name, f"must be a map, got {type(raw).__name__}")
+    if len(raw) > 32:
+        raise SchemaError(msg, name, "must have at most 32 entries")
+    out: dict[str, Any] = {}
+    for key, value in raw.items():
+        if not isinstance(key, str) or not _ARG_NAME.fullmatch(key):
+            raise SchemaError(msg, name, f"has a bad argument name {key!r}")
+        where = f"{name}.{key}"
+        if isinstance(value, bool):
+            out[key] = value
+        elif isinstance(value, int | float):
+            out[key] = _finite(msg, where, value)
+        elif isinstance(value, str):
+            out[key] = text(1024)(msg, where, value)
+        elif isinstance(value, list | tuple):
+            out[key] = list(vector(max_len=256)(msg, where, value))
+        else:
+            raise SchemaError(msg, where, f"has an unsupported type {type(value).__name__}")
+    return out
+
+
+def spec(check: _Check, **kwargs: Any) -> Any:
+    """A dataclass field carrying its wire check."""
+    return field(metadata={"check": check}, **kwargs)
+
+
+# --------------------------------------------------------------------------- messages
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, StrEnum):
+        return value.value
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    return value
+
+
+@dataclass(frozen=True, slots=True)
+class Message:
+    """Base of every wire message: msgpack encoding and validated decoding."""
+
+    NAME: ClassVar[str] = "Message"
+
+    def to_dict(self) -> dict[str, Any]:
+        """The message as a plain map, ``v`` included, exactly as it goes on the wire."""
+        out: dict[str, Any] = {"v": SCHEMA_VERSION}
+        for f in dataclasses.fields(self):
+            out[f.name] = _plain(getattr(self, f.name))
+        return out
+
+    def encode(self) -> bytes:
+        """The msgpack bytes of this message."""
+        return msgpack.packb(self.to_dict(), use_bin_type=True)  # type: ignore[no-any-return]
+
+    @classmethod
+    def from_dict(cls, data: Any) -> Self:
+        """Validate a decoded map and build the message; SchemaError if it is not valid."""
+        if not isinstance(data, dict):
+            raise SchemaError(cls.NAME, "", f"must be a map, got {type(data).__name__}")
+        version = data.get("v")
+        if version is None:
+            raise SchemaError(cls.NAME, "v", "is missing")
+        if isinstance(version, bool) or not isinstance(version, int):
+            raise SchemaError(cls.NAME, "v", f"must be an integer, got {type(version).__name__}")
+        if version > SCHEMA_VERSION:
+            raise SchemaError(
+                cls.NAME, "v", f"major version {version} is newer than {SCHEMA_VERSION}: upgrade"
+            )
+        if version < 1:
+            raise SchemaError(cls.NAME, "v", f"must be at least 1, got {version}")
+        values: dict[str, Any] = {}
+        for name, (check, required) in _checks_of(cls).items():
+            if name not in data:
+                if required:
+                    raise SchemaError(cls.NAME, name, "is missing")
+                continue
+            values[name] = check(cls.NAME, name, data[name])
+        message = cls(**values)
+        message._validate()
+        return message
+
+    @classmethod
+    def decode(cls, payload: bytes | bytearray | memoryview) -> Self:
+        """Decode and validate msgpack bytes; SchemaError for anything that is not valid."""
+        raw = bytes(payload)
+        if len(raw) > MAX_MESSAGE_BYTES:
+            raise SchemaError(cls.NAME, "", f"is {len(raw)} bytes, over {MAX_MESSAGE_BYTES}")
+        try:
+            data = msgpack.unpackb(raw, raw=False, strict_map_key=False)
+        except Exception as exc:  # msgpack raises many types for bad bytes
+            raise SchemaError(cls.NAME, "", f"is not valid msgpack ({exc})") from None
+        return cls.from_dict(data)
+
+    def _validate(self) -> None:
+        """Checks across fields; subclasses override."""
+
+
+_CHECK_CACHE: dict[type, dict[str, tuple[_Check, bool]]] = {}
+
+
+def _checks_of(cls: type) -> dict[str, tuple[_Check, bool]]:
+    checks = _CHECK_CACHE.get(cls)
+    if checks is None:
+        checks = {}
+        for f in dataclasses.fields(cls):
+            required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+            checks[f.name] = (f.metadata["check"], required)
+        _CHECK_CACHE[cls] = checks
+    return checks
+
+
+_stamp = f64(0.0)
+_seq = i64(0)
+_vec3 = vector(3)
+_vec6 = vector(6)
+_force = f64(0.0, 1e7)
+
+
+@dataclass(frozen=True, slots=True)
+class ModuleInfo(Message):
+    """What a module is: its geometry, limits and hardware. Published on join and queryable."""
+
+    NAME: ClassVar[str] = "ModuleInfo"
+    id: str = spec(ident)
+    anchor: tuple[float, float, float] = spec(_vec3)
+    attachment: tuple[float, float, float] = spec(_vec3)
+    t_min: float = spec(_force)
+    t_max: float = spec(_force)
+    tension_rate_max: float = spec(f64(0.0, 1e9))
+    backend: str = spec(text(64, re.compile(r"[A-Za-z0-9_.:-]+")))
+    stamp: float = spec(_stamp, default=0.0)
+
+    def _validate(self) -> None:
+        if self.t_min > self.t_max:
+            raise SchemaError(self.NAME, "t_min", f"{self.t_min} exceeds t_max {self.t_max}")
+
+
+@dataclass(frozen=True, slots=True)
+class ModuleState(Message):
+    """A module's measured state, published by its agent at >= 500 Hz."""
+
+    NAME: ClassVar[str] = "ModuleState"
+    id: str = spec(ident)
+    seq: int = spec(_seq)
+    mode: ModuleMode = spec(choice(ModuleMode))
+    tension: float = spec(f64(-1e7, 1e7))  # measured, N; a load cell can read below zero
+    tension_cmd: float = spec(_force)
+    u: tuple[float, float, float] = spec(vector(3, unit=True))
+    length: float = spec(f64(0.0, 1e4))
+    speed: float = spec(f64(-1e3, 1e3))
+    current: float = spec(f64(-1e4, 1e4))
+    faults: tuple[str, ...] = spec(text_list, default=())
+    setpoint_seq: int = spec(_seq, default=0)
+    stamp: float = spec(_stamp, default=0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class TensionSetpoint(Message):
+    """The coordinator's tension for one module, valid for ``ttl_ms``.
+
+    ``mode`` SAFE tells the module to lock its cable length. ``state_seq`` is the ``seq`` of
+    the newest ModuleState of that module the QP saw (for round-trip measurement).
+    """
+
+    NAME: ClassVar[str] = "TensionSetpoint"
+    id: str = spec(ident)
+    seq: int = spec(_seq)
+    epoch: int = spec(_seq)
+    tension: float = spec(_force)
+    ttl_ms: float = spec(f64(0.0, 60000.0))
+    mode: SetpointMode = spec(choice(SetpointMode), default=SetpointMode.ACTIVE)
+    state_seq: int = spec(_seq, default=0)
+    stamp: float = spec(_stamp, default=0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class PayloadState(Message):
+    """The payload pose estimate the coordinator controls on (reference point: the COM)."""
+
+    NAME: ClassVar[str] = "PayloadState"
+    seq: int = spec(_seq)
+    position: tuple[float, float, float] = spec(_vec3)
+    quaternion: tuple[float, float, float, float] = spec(vector(4, unit=True))  # w, x, y, z
+    velocity: tuple[float, float, float] = spec(_vec3)
+    angular_velocity: tuple[float, float, float] = spec(_vec3)
+    source: PoseSource = spec(choice(PoseSource))
+    stamp: float = spec(_stamp, default=0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class CoordinatorStatus(Message):
+    """The coordinator's summary, 10-50 Hz: members, their tensions and the QP's outcome.
+
+    Wrenches are full 6-vectors ``[Fx, Fy, Fz, Mx, My, Mz]``; rows the rig does not control
+    are zero.
+    """
+
+    NAME: ClassVar[str] = "CoordinatorStatus"
+    epoch: int = spec(_seq)
+    mode: CoordinatorMode = spec(choice(CoordinatorMode))
+    members: tuple[str, ...] = spec(id_list)
+    tensions: tuple[float, ...] = spec(vector(max_len=MAX_MEMBERS))
+    wrench_des: tuple[float, ...] = spec(_vec6)
+    wrench: tuple[float, ...] = spec(_vec6)
+    residual: tuple[float, ...] = spec(_vec6)
+    feasible: bool = spec(boolean)
+    solve_us: float = spec(f64(0.0))
+    seq: int = spec(_seq, default=0)
+    qp_hz: float = spec(f64(0.0), default=0.0)
+    cycle_us: float = spec(f64(0.0), default=0.0)
+    pose_error: float = spec(f64(0.0), default=0.0)
+    position: tuple[float, ...] = spec(_vec3, default=(0.0, 0.0, 0.0))
+    target: tuple[float, ...] = spec(_vec3, default=(0.0, 0.0, 0.0))
+    modes: tuple[str, ...] = spec(text_list, default=())
+    stamp: float = spec(_stamp, default=0.0)
+
+    def _validate(self) -> None:
+        if len(self.tensions) != len(self.members):
+            raise SchemaError(self.NAME, "tensions", "must have one entry per member")
+        if self.modes and len(self.modes) != len(self.members):
+            raise SchemaError(self.NAME, "modes", "must have one entry per member")
+
+
+@dataclass(frozen=True, slots=True)
+class EStop(Message):
+    """An emergency stop (``engage``) or its explicit release, from any operator tool."""
+
+    NAME: ClassVar[str] = "EStop"
+    engage: bool = spec(boolean)
+    source: str = spec(text(128))
+    reason: str = spec(text(1024), default="")
+    stamp: float = spec(_stamp, default=0.0)
+
+
+_COMMAND = re.compile(r"[a-z][a-z0-9_-]{0,31}")
+
+
+@dataclass(frozen=True, slots=True)
+class OperatorCommand(Message):
+    """A request to the coordinator's command queryable (``co3mandr/R/coordinator/cmd/NAME``)."""
+
+    NAME: ClassVar[str] = "OperatorCommand"
+    command: str = spec(text(32, _COMMAND))
+    args: dict[str, Any] = spec(arguments, default_factory=dict)
+    stamp: float = spec(_stamp, default=0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class OperatorReply(Message):
+    """The coordinator's answer to an OperatorCommand."""
+
+    NAME: ClassVar[str] = "OperatorReply"
+    ok: bool = spec(boolean)
+    message: str = spec(text(4096), default="")
+    data: dict[str, Any] = spec(arguments, default_factory=dict)
+
+
+# ----------------------------------------------------------------- the simulated world
+
+@dataclass(frozen=True, slots=True)
+class SensorFrame(Message):
+    """One module's raw sensor readings from the simulated world (its hardware's frame)."""
+
+    NAME: ClassVar[str] = "SensorFrame"
+    id: str = spec(ident)
+    seq: int = spec(_seq)
+    t: float = spec(f64(0.0))  # world time, s
+    load_cell: float = spec(f64(-1e7, 1e7))  # N
+    yaw: float = spec(f64(-10.0, 10.0))  # rad, quantised by the encoder
+    pitch: float = spec(f64(-10.0, 10.0))  # rad
+    drum_angle: float = spec(f64(-1e9, 1e9))  # rad, the drum encoder
+    drum_speed: float = spec(f64(-1e6, 1e6))  # rad/s
+    current: float = spec(f64(-1e4, 1e4))  # A, measured motor current
+    imu_accel: tuple[float, float, float] = spec(_vec3, default=(0.0, 0.0, 9.81))
+    command_seq: int = spec(_seq, default=0)  # seq of the last actuator command applied
+
+
+@dataclass(frozen=True, slots=True)
+class ActuatorCommand(Message):
+    """A module's command to its simulated drive: motor current, or a locked drum."""
+
+    NAME: ClassVar[str] = "ActuatorCommand"
+    id: str = spec(ident)
+    seq: int = spec(_seq)
+    current: float = spec(f64(-1e4, 1e4))  # A
+    brake: bool = spec(boolean, default=False)
+
+
+@dataclass(frozen=True, slots=True)
+class SimPose(Message):
+    """The simulated payload's true pose (the motion-capture source in simulation)."""
+
+    NAME: ClassVar[str] = "SimPose"
+    seq: int = spec(_seq)
+    t: float = spec(f64(0.0))
+    position: tuple[float, float, float] = spec(_vec3)
+    quaternion: tuple[float, float, float, float] = spec(vector(4, unit=True))
+    velocity: tuple[float, float, float] = spec(_vec3)
+    angular_velocity: tuple[float, float, float] = spec(_vec3)
+
+
+@dataclass(frozen=True, slots=True)
+class SimDisturbance(Message):
+    """An external wrench on the simulated payload (an operator's push), held until replaced."""
+
+    NAME: ClassVar[str] = "SimDisturbance"
+    wrench: tuple[float, ...] = spec(_vec6)
+
+
+ALL_MESSAGES: tuple[type[Message], ...] = (
+    ModuleInfo, ModuleState, TensionSetpoint, PayloadState, CoordinatorStatus, EStop,
+    OperatorCommand, OperatorReply, SensorFrame, ActuatorCommand, SimPose, SimDisturbance,
+)
+
+
+def decode_map(payload: bytes) -> Mapping[str, Any]:
+    """Decode any message as a plain map, as a generic msgpack reader would (for tools)."""
+    data = msgpack.unpackb(bytes(payload), raw=False)
+    if not isinstance(data, dict):
+        raise SchemaError("Message", "", "must be a map")
+    return data

@@ -1,0 +1,511 @@
+"""The rig description: a TOML file naming the payload, the modules and the control settings.
+
+``load_rig(path)`` reads and validates a file; every problem is a :class:`RigError` that names
+the file, the field (``modules[2] (left-up).t_max``) and what is wrong. Quantities are SI numbers
+or strings with a unit (``"250 mm"``); see :mod:`schemas.units`.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from schemas.errors import RigError
+from schemas.frames import rpy_to_matrix
+from schemas.messages import ID_PATTERN
+from schemas.units import parse_quantity
+
+DOF_NAMES = ("x", "y", "z", "rx", "ry", "rz")
+"""Rows of the structure matrix: forces along x, y, z, then moments about x, y, z."""
+
+DOF_PRESETS: dict[str, tuple[int, ...]] = {
+    "planar-xz": (0, 2),  # the paper's rig: planar x and z
+    "point-xyz": (0, 1, 2),  # a point mass
+    "6dof": (0, 1, 2, 3, 4, 5),  # a full rigid body
+}
+
+GRAVITY = 9.81
+_MISSING: Any = object()
+
+
+@dataclass(frozen=True, slots=True)
+class Payload:
+    """The payload: mass (kg), inertia about its COM (kg m^2, payload frame), COM (payload frame)."""
+
+    mass: float
+    inertia: tuple[tuple[float, float, float], ...]
+    com: tuple[float, float, float]
+
+    def gravity_wrench(self) -> np.ndarray:
+        """The wrench that holds the payload against gravity: +m g along +z, about the COM."""
+        return np.array([0.0, 0.0, self.mass * GRAVITY, 0.0, 0.0, 0.0])
+
+
+@dataclass(frozen=True, slots=True)
+class Drive:
+    """A module's winch: drum, belt and motor (torque constant, rotor inertia, limits, friction).
+
+    Friction is given at the cable: Coulomb (N) outside a stiction band (m/s), viscous (N s/m).
+    """
+
+    drum_radius: float
+    belt_ratio: float
+    torque_constant: float
+    rotor_inertia: float
+    drum_inertia: float
+    current_limit: float
+    current_lag: float
+    friction_coulomb: float
+    friction_viscous: float
+    stiction_band: float
+
+    def newtons_per_amp(self) -> float:
+        """Cable tension produced per amp of motor current."""
+        return self.torque_constant * self.belt_ratio / self.drum_radius
+
+    def reflected_mass(self) -> float:
+        """Rotor and drum inertia seen at the cable, kg."""
+        return (self.rotor_inertia * (self.belt_ratio / self.drum_radius) ** 2
+                + self.drum_inertia / self.drum_radius**2)
+
+
+@dataclass(frozen=True, slots=True)
+class ModuleSpec:
+    """One winch module: its cable exit point (``anchor``, world frame), its ``attachment``
+    (payload frame), tension limits (N), tension rate limit (N/s), drive and hardware backend."""
+
+    id: str
+    anchor: tuple[float, float, float]
+    attachment: tuple[float, float, float]
+    t_min: float
+    t_max: float
+    tension_rate_max: float
+    drive: Drive
+    hardware: str
+    hardware_options: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class QPSettings:
+    """The tension QP: backend name, weights and the feasibility tolerance of the residual."""
+
+    backend: str
+    wrench_weights: tuple[float, ...]  # six, one per DOF_NAMES entry
+    tension_weight: float
+    residual_abs: float
+    residual_rel: float
+
+
+@dataclass(frozen=True, slots=True)
+class Rates:
+    """Loop rates, Hz."""
+
+    qp: float
+    tension: float
+    state: float
+    status: float
+    sim: float
+    pose: float
+
+
+@dataclass(frozen=True, slots=True)
+class Safety:
+    """Staleness rules of DESIGN.md: HOLD after ``hold_after`` s without a fresh setpoint, SAFE
+    after ``safe_after``; a module whose state is older than ``lost_after`` leaves."""
+
+    hold_after: float
+    safe_after: float
+    lost_after: float
+    ramp_in: float
+
+
+@dataclass(frozen=True, slots=True)
+class Control:
+    """Gains of the nested loops and the task.
+
+    Tension loop (at the cable, in newtons per newton of error): the motor is asked for
+    ``T_cmd + kp e + ki int(e) - kd dT/dt``, converted to current by the drive constants.
+    Cartesian PID: ``W = gravity + kp e + ki int(e) - kd v`` with per-axis gains.
+    """
+
+    tension_kp: float
+    tension_ki: float
+    tension_kd: float
+    tension_filter: float
+    pose_kp: tuple[float, ...]
+    pose_ki: tuple[float, ...]
+    pose_kd: tuple[float, ...]
+    pose_integral_limit: float
+    hold_position: tuple[float, float, float]
+    hold_rpy: tuple[float, float, float]
+    lift_speed: float
+    pose_source: str
+
+
+@dataclass(frozen=True, slots=True)
+class SimSettings:
+    """The simulated world: cable elasticity, sensors, ground and the payload's start pose."""
+
+    cable_ea: float  # axial stiffness E*A of the cable, N; stiffness is EA / length
+    cable_damping_ratio: float
+    load_cell_noise: float
+    load_cell_bias: float
+    encoder_bits: int
+    drum_encoder_counts: int
+    substeps: int
+    start_position: tuple[float, float, float]
+    ground_z: float
+    planar: bool
+
+
+@dataclass(frozen=True, slots=True)
+class Rig:
+    """A whole rig. ``dof`` are the controlled rows of the structure matrix (indices into
+    ``DOF_NAMES``)."""
+
+    name: str
+    dof: tuple[int, ...]
+    payload: Payload
+    modules: tuple[ModuleSpec, ...]
+    qp: QPSettings
+    rates: Rates
+    safety: Safety
+    control: Control
+    sim: SimSettings
+    source: str = "<rig>"
+
+    def module(self, module_id: str) -> ModuleSpec:
+        """The module named ``module_id``; KeyError naming the rig if there is none."""
+        for spec in self.modules:
+            if spec.id == module_id:
+                return spec
+        known = ", ".join(m.id for m in self.modules)
+        raise KeyError(f"rig {self.name!r} has no module {module_id!r} (it has {known})")
+
+    @property
+    def module_ids(self) -> tuple[str, ...]:
+        """Ids of every module, in file order."""
+        return tuple(m.id for m in self.modules)
+
+    def attachments_from_com(self) -> np.ndarray:
+        """n x 3 attachment points relative to the payload's COM, in the payload frame."""
+        com = np.asarray(self.payload.com)
+        return np.array([m.attachment for m in self.modules], dtype=float) - com
+
+    def anchors(self) -> np.ndarray:
+        """n x 3 cable exit points, world frame."""
+        return np.array([m.anchor for m in self.modules], dtype=float)
+
+
+# --------------------------------------------------------------------------- reading
+
+
+class _Table:
+    """One TOML table being read: typed getters that name the field on error, and a check
+    that every key was used (typos are errors, not silently ignored)."""
+
+    def __init__(self, source: str, path: str, data: Any) -> None:
+        if not isinstance(data, dict):
+            raise RigError(source, path or "<top>", f"must be a table, got {type(data).__name__}")
+        self.source, self.path, self.data = source, path, data
+        self.used: set[str] = set()
+
+    def where(self, key: str) -> str:
+        return f"{self.path}.{key}" if self.path else key
+
+    def error(self, key: str, problem: str) -> RigError:
+        return RigError(self.source, self.where(key), problem)
+
+    def raw(self, key: str, default: Any = _MISSING) -> Any:
+        self.used.add(key)
+        if key in self.data:
+            return self.data[key]
+        if default is _MISSING:
+            raise self.error(key, "is missing")
+        return default
+
+    def quantity(self, key: str, dimension: str, default: Any = _MISSING, *,
+                 lo: float = -math.inf, hi: float = math.inf, positive: bool = False) -> float:
+        value = self.raw(key, default)
+        try:
+            number = parse_quantity(value, dimension)
+        except ValueError as exc:
+            raise self.error(key, str(exc)) from None
+        if positive and number <= 0.0:
+            raise self.error(key, f"must be greater than zero, got {number}")
+        if not lo <= number <= hi:
+            raise self.error(key, f"must be in [{lo}, {hi}], got {number}")
+        return number
+
+    def vector(self, key: str, n: int, dimension: str, default: Any = _MISSING) -> tuple[float, ...]:
+        value = self.raw(key, default)
+        if not isinstance(value, list) or len(value) != n:
+            raise self.error(key, f"must be a list of {n} {dimension} values, got {value!r}")
+        out = []
+        for i, item in enumerate(value):
+            try:
+                out.append(parse_quantity(item, dimension))
+            except ValueError as exc:
+                raise RigError(self.source, f"{self.where(key)}[{i}]", str(exc)) from None
+        return tuple(out)
+
+    def integer(self, key: str, default: Any = _MISSING, *, lo: int = 0, hi: int = 2**31) -> int:
+        value = self.raw(key, default)
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self.error(key, f"must be an integer, got {value!r}")
+        if not lo <= value <= hi:
+            raise self.error(key, f"must be in [{lo}, {hi}], got {value}")
+        return value
+
+    def boolean(self, key: str, default: Any = _MISSING) -> bool:
+        value = self.raw(key, default)
+        if not isinstance(value, bool):
+            raise self.error(key, f"must be true or false, got {value!r}")
+        return value
+
+    def text(self, key: str, default: Any = _MISSING, *, choices: tuple[str, ...] = ()) -> str:
+        value = self.raw(key, default)
+        if not isinstance(value, str) or not value:
+            raise self.error(key, f"must be a non-empty string, got {value!r}")
+        if choices and value not in choices:
+            raise self.error(key, f"must be one of {', '.join(choices)}, got {value!r}")
+        return value
+
+    def table(self, key: str, default: Any = _MISSING) -> _Table:
+        return _Table(self.source, self.where(key), self.raw(key, default))
+
+    def finish(self) -> None:
+        unknown = sorted(set(self.data) - self.used)
+        if unknown:
+            raise self.error(unknown[0], "is not a known setting (misspelt?)")
+
+
+def load_rig(path: str | Path) -> Rig:
+    """Read and validate a rig file; RigError naming the file, the field and the problem."""
+    source = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise RigError(source, "", f"cannot be read ({exc.strerror or exc})") from None
+    return parse_rig(text, source)
+
+
+def parse_rig(text: str, source: str = "<rig>") -> Rig:
+    """Validate the TOML text of a rig file (``source`` names it in errors)."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise RigError(source, "", f"is not valid TOML ({exc})") from None
+    return rig_from_dict(data, source)
+
+
+def rig_from_dict(data: Mapping[str, Any], source: str = "<rig>") -> Rig:
+    """Validate an already-parsed rig description."""
+    top = _Table(source, "", dict(data))
+    name = top.text("name")
+    if not ID_PATTERN.fullmatch(name):
+        raise top.error("name", f"must match {ID_PATTERN.pattern}, got {name!r}")
+    dof = _read_dof(top)
+    payload = _read_payload(top.table("payload"))
+    defaults = top.raw("module_defaults", {})
+    if not isinstance(defaults, dict):
+        raise top.error("module_defaults", "must be a table")
+    modules = _read_modules(top, defaults)
+    qp = _read_qp(top.table("qp", {}))
+    rates = _read_rates(top.table("rates", {}))
+    safety = _read_safety(top.table("safety", {}), rates)
+    control = _read_control(top.table("control", {}))
+    sim = _read_sim(top.table("sim", {}), control)
+    top.finish()
+    rig = Rig(name, dof, payload, modules, qp, rates, safety, control, sim, source)
+    _check_geometry(rig)
+    return rig
+
+
+def _check_geometry(rig: Rig) -> None:
+    """No cable may start where it ends, at the hold pose or the sim's start pose."""
+    rotation = rpy_to_matrix(rig.control.hold_rpy)
+    for label, position in (("control.hold_position", rig.control.hold_position),
+                            ("sim.start_position", rig.sim.start_position)):
+        points = np.asarray(position) + rig.attachments_from_com() @ rotation.T
+        for i, (m, point) in enumerate(zip(rig.modules, points, strict=True)):
+            if np.linalg.norm(np.asarray(m.anchor) - point) < 1e-3:
+                raise RigError(rig.source, f"modules[{i}] ({m.id}).anchor",
+                               f"coincides with its attachment at {label}: the cable has no "
+                               "direction")
+
+
+def _read_dof(top: _Table) -> tuple[int, ...]:
+    value = top.raw("dof")
+    if isinstance(value, str):
+        if value not in DOF_PRESETS:
+            raise top.error("dof", f"must be one of {', '.join(DOF_PRESETS)} or a list of "
+                                   f"{', '.join(DOF_NAMES)}, got {value!r}")
+        return DOF_PRESETS[value]
+    if isinstance(value, list) and value and all(v in DOF_NAMES for v in value):
+        if len(set(value)) != len(value):
+            raise top.error("dof", "must not repeat a degree of freedom")
+        return tuple(sorted(DOF_NAMES.index(v) for v in value))
+    raise top.error("dof", f"must be a preset or a list of {', '.join(DOF_NAMES)}, got {value!r}")
+
+
+def _read_payload(t: _Table) -> Payload:
+    mass = t.quantity("mass", "mass", positive=True)
+    raw = t.raw("inertia")
+    if isinstance(raw, list) and len(raw) == 3 and not any(isinstance(r, list) for r in raw):
+        diag = t.vector("inertia", 3, "inertia")
+        inertia = np.diag(diag)
+    elif isinstance(raw, list) and len(raw) == 3 and all(isinstance(r, list) for r in raw):
+        rows = [_Table(t.source, t.where("inertia"), {"row": r}).vector("row", 3, "inertia")
+                for r in raw]
+        inertia = np.array(rows)
+    else:
+        raise t.error("inertia", "must be 3 principal moments or a 3 x 3 matrix (kg m^2)")
+    if not np.allclose(inertia, inertia.T) or np.linalg.eigvalsh(inertia).min() <= 0.0:
+        raise t.error("inertia", "must be symmetric positive definite")
+    com = t.vector("com", 3, "length", [0.0, 0.0, 0.0])
+    t.finish()
+    return Payload(mass, tuple(tuple(float(x) for x in row) for row in inertia), com)  # type: ignore[arg-type]
+
+
+_DRIVE_DEFAULTS: dict[str, Any] = {
+    "drum_radius": 0.05, "belt_ratio": 3.0, "torque_constant": 0.35, "rotor_inertia": 1e-4,
+    "drum_inertia": 5e-4, "current_limit": 20.0, "current_lag": 0.5e-3,
+    "friction_coulomb": 10.0, "friction_viscous": 2.0, "stiction_band": 0.005,
+}
+
+
+def _read_modules(top: _Table, defaults: Mapping[str, Any]) -> tuple[ModuleSpec, ...]:
+    raw = top.raw("modules")
+    if not isinstance(raw, list) or not raw:
+        raise top.error("modules", "must be a non-empty list of [[modules]] tables")
+    specs: list[ModuleSpec] = []
+    seen: dict[str, int] = {}
+    for i, entry in enumerate(raw):
+        if not isinstance(entry, dict):
+            raise RigError(top.source, f"modules[{i}]", "must be a table")
+        label = f"modules[{i}]" + (f" ({entry['id']})" if isinstance(entry.get("id"), str) else "")
+        t = _Table(top.source, label, {**defaults, **entry})
+        module_id = t.text("id")
+        if not ID_PATTERN.fullmatch(module_id):
+            raise t.error("id", f"must match {ID_PATTERN.pattern}, got {module_id!r}")
+        if module_id in seen:
+            raise t.error("id", f"duplicate id {module_id!r} (also modules[{seen[module_id]}])")
+        seen[module_id] = i
+        anchor = t.vector("anchor", 3, "length")
+        attachment = t.vector("attachment", 3, "length")
+        t_min = t.quantity("t_min", "force", lo=0.0)
+        t_max = t.quantity("t_max", "force", positive=True)
+        if t_min > t_max:
+            raise t.error("t_min", f"Tmin {t_min} N is greater than Tmax {t_max} N")
+        rate = t.quantity("tension_rate_max", "force_rate", 5000.0, positive=True)
+        q = {k: t.quantity(k, _DRIVE_DIMENSIONS[k], v, lo=0.0) for k, v in _DRIVE_DEFAULTS.items()}
+        for k in ("drum_radius", "belt_ratio", "torque_constant", "current_limit"):
+            if q[k] <= 0.0:
+                raise t.error(k, f"must be greater than zero, got {q[k]}")
+        drive = Drive(**q)
+        hardware = t.text("hardware", "sim")
+        options = t.raw("hardware_options", {})
+        if not isinstance(options, dict):
+            raise t.error("hardware_options", "must be a table")
+        t.finish()
+        specs.append(ModuleSpec(module_id, anchor, attachment, t_min, t_max, rate, drive,  # type: ignore[arg-type]
+                                hardware, dict(options)))
+    return tuple(specs)
+
+
+_DRIVE_DIMENSIONS = {
+    "drum_radius": "length", "belt_ratio": "ratio", "torque_constant": "torque_constant",
+    "rotor_inertia": "inertia", "drum_inertia": "inertia", "current_limit": "current",
+    "current_lag": "time", "friction_coulomb": "force", "friction_viscous": "damping",
+    "stiction_band": "speed",
+}
+
+
+def _read_qp(t: _Table) -> QPSettings:
+    backend = t.text("backend", "daqp")
+    weights = t.raw("wrench_weights", {})
+    if not isinstance(weights, dict):
+        raise t.error("wrench_weights", f"must be a table of {', '.join(DOF_NAMES)} -> weight")
+    w = _Table(t.source, t.where("wrench_weights"), weights)
+    wrench_weights = tuple(w.quantity(n, "ratio", 1.0, positive=True) for n in DOF_NAMES)
+    w.finish()
+    tension_weight = t.quantity("tension_weight", "ratio", 1e-3, positive=True)
+    if tension_weight * 10.0 > min(wrench_weights):
+        raise t.error("tension_weight", "must be at least ten times smaller than every wrench "
+                                        f"weight (paper), got {tension_weight}")
+    residual_abs = t.quantity("residual_abs", "force", 2.0, positive=True)
+    residual_rel = t.quantity("residual_rel", "ratio", 0.02, lo=0.0, hi=1.0)
+    t.finish()
+    return QPSettings(backend, wrench_weights, tension_weight, residual_abs, residual_rel)
+
+
+def _read_rates(t: _Table) -> Rates:
+    r = Rates(
+        qp=t.quantity("qp", "frequency", 500.0, lo=1.0, hi=5000.0),
+        tension=t.quantity("tension", "frequency", 1000.0, lo=1.0, hi=10000.0),
+        state=t.quantity("state", "frequency", 1000.0, lo=1.0, hi=10000.0),
+        status=t.quantity("status", "frequency", 20.0, lo=0.1, hi=1000.0),
+        sim=t.quantity("sim", "frequency", 1000.0, lo=100.0, hi=10000.0),
+        pose=t.quantity("pose", "frequency", 200.0, lo=1.0, hi=10000.0),
+    )
+    if r.state < 500.0:
+        raise t.error("state", f"must be at least 500 Hz (DESIGN.md), got {r.state}")
+    t.finish()
+    return r
+
+
+def _read_safety(t: _Table, rates: Rates) -> Safety:
+    periods = t.quantity("hold_after_periods", "ratio", 3.0, positive=True)
+    s = Safety(
+        hold_after=periods / rates.qp,
+        safe_after=t.quantity("safe_after", "time", 0.1, positive=True),
+        lost_after=t.quantity("lost_after", "time", 0.1, positive=True),
+        ramp_in=t.quantity("ramp_in", "time", 0.5, lo=0.5),
+    )
+    if s.safe_after <= s.hold_after:
+        raise t.error("safe_after", f"must be longer than hold_after ({s.hold_after} s)")
+    t.finish()
+    return s
+
+
+def _read_control(t: _Table) -> Control:
+    c = Control(
+        tension_kp=t.quantity("tension_kp", "ratio", 1.0, lo=0.0),
+        tension_ki=t.quantity("tension_ki", "frequency", 40.0, lo=0.0),
+        tension_kd=t.quantity("tension_kd", "time", 0.004, lo=0.0),
+        tension_filter=t.quantity("tension_filter", "frequency", 150.0, positive=True),
+        pose_kp=t.vector("pose_kp", 6, "ratio", [1500.0, 1500.0, 1500.0, 200.0, 200.0, 200.0]),
+        pose_ki=t.vector("pose_ki", 6, "ratio", [600.0, 600.0, 600.0, 50.0, 50.0, 50.0]),
+        pose_kd=t.vector("pose_kd", 6, "ratio", [500.0, 500.0, 500.0, 50.0, 50.0, 50.0]),
+        pose_integral_limit=t.quantity("pose_integral_limit", "force", 100.0, lo=0.0),
+        hold_position=t.vector("hold_position", 3, "length"),  # type: ignore[arg-type]
+        hold_rpy=t.vector("hold_rpy", 3, "angle", [0.0, 0.0, 0.0]),  # type: ignore[arg-type]
+        lift_speed=t.quantity("lift_speed", "speed", 0.2, positive=True),
+        pose_source=t.text("pose_source", "fk", choices=("fk", "mocap")),
+    )
+    t.finish()
+    return c
+
+
+def _read_sim(t: _Table, control: Control) -> SimSettings:
+    s = SimSettings(
+        cable_ea=t.quantity("cable_ea", "force", 5e4, positive=True),
+        cable_damping_ratio=t.quantity("cable_damping_ratio", "ratio", 0.05, lo=0.0, hi=2.0),
+        load_cell_noise=t.quantity("load_cell_noise", "force", 0.3, lo=0.0),
+        load_cell_bias=t.quantity("load_cell_bias", "force", 0.0),
+        encoder_bits=t.integer("encoder_bits", 12, lo=4, hi=24),
+        drum_encoder_counts=t.integer("drum_encoder_counts", 16384, lo=16, hi=2**24),
+        substeps=t.integer("substeps", 4, lo=1, hi=100),
+        start_position=t.vector("start_position", 3, "length", list(control.hold_position)),  # type: ignore[arg-type]
+        ground_z=t.quantity("ground_z", "length", -math.inf),
+        planar=t.boolean("planar", False),
+    )
+    t.finish()
+    return s
