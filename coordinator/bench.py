@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -69,8 +70,9 @@ def bench_qp(sizes: Sequence[int] = (2, 4, 8, 16, 32), dofs: Sequence[int] = (3,
                 count = reference_steps if backend == "scipy" else steps
                 solver = TensionSolver(backend, tension_weight=1e-3)
                 times, diffs, feasible = [], [0.0], 0
-                for i, (position, rotation) in enumerate(pose_sequence(count)):
-                    J = structure_matrix(anchors, attachments, position, rotation)[selected]
+                poses = itertools.islice(pose_sequence(steps), count)  # same poses for all
+                for i, (position, rotation) in enumerate(poses):
+                    J = structure_matrix(anchors, attachments, list(position), rotation)[selected]
                     w = np.zeros(6)
                     w[2] = mass * 9.81
                     w[0] = 20.0 * math.sin(i / 50.0)

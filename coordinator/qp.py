@@ -106,8 +106,8 @@ class _Osqp:
         rows, cols = np.triu_indices(n)
         order = np.lexsort((rows, cols))  # CSC order: by column, then by row
         self._triu = (rows[order], cols[order])
-        self._solved = osqp.constant("OSQP_SOLVED")
-        self._inaccurate = osqp.constant("OSQP_SOLVED_INACCURATE")
+        self._solved = int(osqp.SolverStatus.OSQP_SOLVED)
+        self._inaccurate = int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
 
     def solve(self, P: np.ndarray, q: np.ndarray, lo: np.ndarray, hi: np.ndarray,
               J: np.ndarray, w_des: np.ndarray, w: np.ndarray, wt: float
@@ -118,13 +118,13 @@ class _Osqp:
             solver.setup(
                 sp.csc_matrix((P[self._triu], self._triu), shape=(self._n, self._n)),
                 q, sp.identity(self._n, format="csc"), lo, hi,
-                verbose=False, eps_abs=1e-7, eps_rel=1e-7, polish=False, max_iter=4000,
+                verbose=False, eps_abs=1e-7, eps_rel=1e-7, polishing=False, max_iter=4000,
                 warm_starting=True, time_limit=0.01,
             )
             self._solver = solver
         else:
             self._solver.update(Px=P[self._triu], q=q, l=lo, u=hi)
-        result = self._solver.solve()
+        result = self._solver.solve(raise_error=False)
         status = result.info.status_val
         if status == self._solved:
             return np.asarray(result.x, dtype=float), "solved"
@@ -223,7 +223,7 @@ class TensionSolver:
               members: Hashable = None) -> TensionResult:
         """Solve for the tensions of the k x n structure matrix ``J`` (controlled rows only)."""
         J, w_des, lo, hi, weights = self._validated(J, w_des, t_min, t_max)
-        k, n = J.shape
+        n = J.shape[1]
         key = (n, members)
         if self._impl is None or key != self._key:
             self._impl = _BACKEND_CLASSES[self.backend](n)

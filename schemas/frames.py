@@ -54,11 +54,11 @@ def matrix_to_quat(m: np.ndarray) -> np.ndarray:
 
 def rotation_vector_to_matrix(v: Sequence[float]) -> np.ndarray:
     """Rotation matrix of a rotation vector (axis times angle, rad), by Rodrigues' formula."""
-    v = np.asarray(v, dtype=float)
-    angle = float(np.linalg.norm(v))
+    vec = np.asarray(v, dtype=float)
+    angle = float(np.linalg.norm(vec))
     if angle < 1e-12:
-        return np.eye(3) + skew(v)
-    k = skew(v / angle)
+        return np.eye(3) + skew(vec)
+    k = skew(vec / angle)
     return np.eye(3) + np.sin(angle) * k + (1.0 - np.cos(angle)) * (k @ k)
 
 
@@ -70,12 +70,12 @@ def matrix_to_rotation_vector(m: np.ndarray) -> np.ndarray:
     if angle < 1e-9:
         return axis / 2.0
     if np.pi - angle < 1e-6:
-        w, x, y, z = matrix_to_quat(m)
+        _, x, y, z = matrix_to_quat(m)
         return np.array([x, y, z]) / np.linalg.norm([x, y, z]) * angle
     return axis * (angle / (2.0 * np.sin(angle)))
 
 
-def skew(v: Sequence[float]) -> np.ndarray:
+def skew(v: Sequence[float] | np.ndarray) -> np.ndarray:
     """The cross-product matrix of v: skew(v) @ w == cross(v, w)."""
     x, y, z = (float(a) for a in v)
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])

@@ -248,7 +248,7 @@ class Message:
 
     def encode(self) -> bytes:
         """The msgpack bytes of this message."""
-        return msgpack.packb(self.to_dict(), use_bin_type=True)  # type: ignore[no-any-return]
+        return msgpack.packb(self.to_dict(), use_bin_type=True)
 
     @classmethod
     def from_dict(cls, data: Any) -> Self:

@@ -36,7 +36,7 @@ _MISSING: Any = object()
 
 @dataclass(frozen=True, slots=True)
 class Payload:
-    """The payload: mass (kg), inertia about its COM (kg m^2, payload frame), COM (payload frame)."""
+    """The payload: mass (kg), inertia about its COM (kg m^2) and COM, in the payload frame."""
 
     mass: float
     inertia: tuple[tuple[float, float, float], ...]
@@ -243,7 +243,8 @@ class _Table:
             raise self.error(key, f"must be in [{lo}, {hi}], got {number}")
         return number
 
-    def vector(self, key: str, n: int, dimension: str, default: Any = _MISSING) -> tuple[float, ...]:
+    def vector(self, key: str, n: int, dimension: str,
+               default: Any = _MISSING) -> tuple[float, ...]:
         value = self.raw(key, default)
         if not isinstance(value, list) or len(value) != n:
             raise self.error(key, f"must be a list of {n} {dimension} values, got {value!r}")
@@ -371,7 +372,8 @@ def _read_payload(t: _Table) -> Payload:
         raise t.error("inertia", "must be symmetric positive definite")
     com = t.vector("com", 3, "length", [0.0, 0.0, 0.0])
     t.finish()
-    return Payload(mass, tuple(tuple(float(x) for x in row) for row in inertia), com)  # type: ignore[arg-type]
+    moments = tuple((float(r[0]), float(r[1]), float(r[2])) for r in inertia)
+    return Payload(mass, moments, (com[0], com[1], com[2]))
 
 
 _DRIVE_DEFAULTS: dict[str, Any] = {

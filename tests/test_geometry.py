@@ -1,0 +1,77 @@
+"""The structure matrix: DESIGN.md's sign convention, rigid-body statics, row selection."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from coordinator.geometry import (
+    GeometryError,
+    cable_vectors,
+    controlled_rows,
+    structure_matrix,
+)
+from schemas.frames import matrix_to_quat, quat_to_matrix, rpy_to_matrix
+
+
+def test_a_positive_tension_pulls_toward_the_module() -> None:
+    anchors = np.array([[0.0, 0.0, 3.0], [2.0, 0.0, 1.0]])
+    attachments = np.array([[0.0, 0.0, 0.1], [0.1, 0.0, 0.0]])
+    J = structure_matrix(anchors, attachments, [0.0, 0.0, 1.0], np.eye(3))
+    assert J.shape == (6, 2)
+    np.testing.assert_allclose(J[:3, 0], [0.0, 0.0, 1.0])
+    np.testing.assert_allclose(J[:3, 1], [1.0, 0.0, 0.0])
+    # r x u: the second cable pulls along +x at height 0 of the COM: no moment about y
+    np.testing.assert_allclose(J[3:, 1], [0.0, 0.0, 0.0], atol=1e-12)
+
+
+@given(st.lists(st.floats(-1, 1), min_size=3, max_size=3),
+       st.lists(st.floats(-0.5, 0.5), min_size=3, max_size=3),
+       st.lists(st.floats(0, 100), min_size=4, max_size=4))
+@settings(max_examples=100, deadline=None)
+def test_wrench_is_the_sum_of_cable_forces_and_their_moments(
+        position: list[float], rpy: list[float], tensions: list[float]) -> None:
+    rng = np.random.default_rng(1)
+    anchors = rng.uniform(-3, 3, (4, 3)) + np.array([0, 0, 5.0])
+    attachments = rng.uniform(-0.3, 0.3, (4, 3))
+    rotation = rpy_to_matrix(rpy)
+    J = structure_matrix(anchors, attachments, position, rotation)
+    force = np.zeros(3)
+    moment = np.zeros(3)
+    for a, b, t in zip(anchors, attachments, tensions, strict=True):
+        point = np.asarray(position) + rotation @ b
+        f = t * (a - point) / np.linalg.norm(a - point)
+        force += f
+        moment += np.cross(point - np.asarray(position), f)
+    np.testing.assert_allclose(J @ np.asarray(tensions), np.concatenate([force, moment]),
+                               atol=1e-9)
+
+
+def test_coincident_points_and_bad_shapes() -> None:
+    with pytest.raises(GeometryError, match="cable 1: exit point coincides"):
+        cable_vectors(np.array([[0, 0, 2.0], [0.1, 0, 1.0]]), np.array([[0, 0, 0], [0.1, 0, 0]]),
+                      [0, 0, 1.0], np.eye(3))
+    with pytest.raises(GeometryError, match="n x 3"):
+        structure_matrix(np.zeros((2, 3)), np.zeros((3, 3)), [0, 0, 0], np.eye(3))
+    with pytest.raises(GeometryError, match="3 x 3"):
+        structure_matrix(np.ones((1, 3)), np.zeros((1, 3)), [0, 0, 0], np.eye(2))
+
+
+def test_controlled_rows() -> None:
+    assert controlled_rows("planar-xz") == (0, 2)
+    assert controlled_rows("point-xyz") == (0, 1, 2)
+    assert controlled_rows("6dof") == (0, 1, 2, 3, 4, 5)
+    assert controlled_rows(["z", "x", "ry"]) == (0, 2, 4)
+    with pytest.raises(ValueError, match="unknown dof preset"):
+        controlled_rows("5dof")
+    with pytest.raises(ValueError, match="repeated"):
+        controlled_rows(["x", "x"])
+
+
+@given(st.lists(st.floats(-3, 3), min_size=3, max_size=3))
+@settings(max_examples=100, deadline=None)
+def test_quaternion_round_trip(rpy: list[float]) -> None:
+    m = rpy_to_matrix(rpy)
+    np.testing.assert_allclose(quat_to_matrix(matrix_to_quat(m)), m, atol=1e-9)

@@ -1,0 +1,142 @@
+"""Rig files: units, the shipped rigs, and validation messages that name file and field."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from schemas.errors import RigError
+from schemas.rig import Rig, load_rig, parse_rig, rig_from_dict
+from schemas.units import parse_quantity
+from tests.conftest import PAPER_RIG
+
+
+@pytest.mark.parametrize(("value", "dimension", "si"), [
+    (1.5, "length", 1.5), ("250 mm", "length", 0.25), ("27.2 kg", "mass", 27.2),
+    ("1 kHz", "frequency", 1000.0), ("0.35 N*m/A", "torque_constant", 0.35),
+    ("0.35 N m/A", "torque_constant", 0.35), ("1e-4 kg*m²", "inertia", 1e-4),
+    ("3 kN", "force", 3000.0), ("90 deg", "angle", math.pi / 2), ("-2 mm/s", "speed", -0.002),
+])
+def test_quantities(value: object, dimension: str, si: float) -> None:
+    assert parse_quantity(value, dimension) == pytest.approx(si)
+
+
+@pytest.mark.parametrize(("value", "dimension", "problem"), [
+    ("30 kg", "force", "wrong unit: 'kg' is a mass"),
+    ("30 furlongs", "length", "unknown unit"),
+    ("fast", "speed", "expected a speed"),
+    (True, "force", "boolean"),
+    ([1], "force", "got list"),
+    ("inf N", "force", "expected a force"),
+])
+def test_bad_quantities(value: object, dimension: str, problem: str) -> None:
+    with pytest.raises(ValueError, match=problem):
+        parse_quantity(value, dimension)
+
+
+def test_paper_rig(paper_rig: Rig) -> None:
+    assert paper_rig.name == "paper-planar4"
+    assert paper_rig.dof == (0, 2)
+    assert paper_rig.payload.mass == pytest.approx(27.2)
+    assert paper_rig.module_ids == ("left-up", "left-low", "right-up", "right-low")
+    assert all(m.t_min == 30.0 for m in paper_rig.modules)
+    anchors = paper_rig.anchors()
+    assert np.ptp(anchors[:, 0]) == pytest.approx(4.0)  # 4 m across the gap
+    assert paper_rig.payload.gravity_wrench()[2] == pytest.approx(27.2 * 9.81)
+    assert paper_rig.safety.hold_after == pytest.approx(3 / paper_rig.rates.qp)
+    assert paper_rig.safety.ramp_in >= 0.5
+
+
+def test_spatial_rig(spatial_rig: Rig) -> None:
+    assert spatial_rig.dof == (0, 1, 2, 3, 4, 5)
+    assert len(spatial_rig.modules) == 8
+
+
+def _paper_data() -> dict[str, Any]:
+    return tomllib.loads(PAPER_RIG.read_text())
+
+
+def _module(data: dict[str, Any], index: int) -> dict[str, Any]:
+    module: dict[str, Any] = data["modules"][index]
+    return module
+
+
+def _error(data: dict[str, Any]) -> str:
+    with pytest.raises(RigError) as info:
+        rig_from_dict(data, "test.toml")
+    assert str(info.value).startswith("test.toml: ")
+    return str(info.value)
+
+
+def test_missing_field_is_named() -> None:
+    data = _paper_data()
+    del data["payload"]["mass"]
+    assert "payload.mass: is missing" in _error(data)
+
+
+def test_wrong_unit_is_named() -> None:
+    data = _paper_data()
+    _module(data, 2)["t_max"] = "400 kg"
+    message = _error(data)
+    assert "modules[2] (right-up).t_max" in message and "wrong unit" in message
+
+
+def test_wrong_type_is_named() -> None:
+    data = _paper_data()
+    data["sim"]["planar"] = "yes"
+    assert "sim.planar" in _error(data)
+
+
+def test_tmin_above_tmax() -> None:
+    data = _paper_data()
+    _module(data, 1)["t_min"] = "500 N"
+    message = _error(data)
+    assert "modules[1] (left-low)" in message and "t_min" in message
+
+
+def test_duplicate_id() -> None:
+    data = _paper_data()
+    _module(data, 3)["id"] = "left-up"
+    message = _error(data)
+    assert "modules[3]" in message and "duplicate" in message
+
+
+def test_anchor_coincident_with_attachment() -> None:
+    data = _paper_data()
+    _module(data, 0)["anchor"] = [-0.15, 0.0, 1.15]  # the attachment at the hold pose
+    message = _error(data)
+    assert "modules[0] (left-up).anchor" in message and "coincides" in message
+
+
+def test_unknown_key_is_refused() -> None:
+    data = _paper_data()
+    data["payload"]["colour"] = "red"
+    assert "payload.colour" in _error(data)
+
+
+def test_tension_weight_must_be_small() -> None:
+    data = _paper_data()
+    data["qp"]["tension_weight"] = 0.5
+    assert "qp.tension_weight" in _error(data)
+
+
+def test_bad_toml_and_missing_file(tmp_path: Path) -> None:
+    with pytest.raises(RigError, match=r"bad\.toml: is not valid TOML"):
+        parse_rig("name = [", "bad.toml")
+    with pytest.raises(RigError, match="cannot be read"):
+        load_rig(tmp_path / "nope.toml")
+
+
+def test_module_defaults_are_merged() -> None:
+    data = _paper_data()
+    _module(data, 0)["t_max"] = "350 N"
+    rig = rig_from_dict(data)
+    assert rig.module("left-up").t_max == 350.0
+    assert rig.module("left-low").t_max == 400.0
+    with pytest.raises(KeyError, match="nobody"):
+        rig.module("nobody")
