@@ -1,0 +1,288 @@
+"""The simulated world of DESIGN.md as a pure stepping model (no zenoh, no asyncio).
+
+Payload: a rigid body (mass, inertia about its COM) under gravity, cable forces, an external
+wrench and ground contact, optionally held to the x-z plane. Cable ``i`` runs from its exit point
+``a_i`` to the attachment ``p + R b_i``; it is elastic with damping (``EA / L0`` per metre of
+stretch) and goes slack when shorter than its unstretched length ``L0``: it never pushes.
+
+Winch, in cable coordinates (``s`` = cable paid out, m; tension pulls it out, the motor reels it
+in): ``m_eff s'' = T - F_motor - friction``, ``F_motor = kt i ratio / r``, ``m_eff`` the rotor and
+drum inertia reflected to the cable; viscous plus Coulomb friction, with a stiction band inside
+which friction holds the drum up to the Coulomb force; the motor current follows its command
+through a first-order lag and is clamped to the current limit. A braked drum does not turn.
+A drive whose command is older than ``command_timeout`` brakes, as a drive watchdog does.
+
+Sensors: load cell (noise, bias), yaw/pitch encoders of the cable's direction at the exit point
+(quantised to ``encoder_bits``), drum encoder (``drum_encoder_counts`` per turn; angle 0 = no
+cable paid out), measured current, IMU acceleration of the payload.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from schemas.frames import matrix_to_quat, rotation_vector_to_matrix
+from schemas.rig import GRAVITY, Rig
+
+GROUND_STIFFNESS = 2e5  # N/m, the floor the payload starts on
+GROUND_FRICTION = 0.6  # Coulomb coefficient against sliding on the floor
+GROUND_SLIP = 0.01  # m/s, the speed over which floor friction builds up
+DRAG = 1.0  # N s/m: air and cable-bending losses of the swinging payload
+ANGULAR_DRAG = 0.1  # N m s/rad
+
+
+@dataclass(slots=True)
+class Winch:
+    """One module's drum, motor and drive state."""
+
+    paid_out: float  # s: unstretched cable length paid out, m
+    speed: float = 0.0  # ds/dt, m/s (positive: paying out)
+    current: float = 0.0  # A, the motor current after the current loop
+    current_cmd: float = 0.0  # A
+    brake: bool = True  # the drive starts braked, until its agent commands it
+    command_t: float = -math.inf  # world time of the last command
+    command_seq: int = 0
+    cut: bool = False  # an injected fault: the cable is cut
+    frozen: bool = False  # an injected fault: the module's sensors stop updating
+
+
+@dataclass(frozen=True, slots=True)
+class Reading:
+    """One module's raw sensor readings (the payload of its SensorFrame)."""
+
+    load_cell: float
+    yaw: float
+    pitch: float
+    drum_angle: float
+    drum_speed: float
+    current: float
+    imu_accel: tuple[float, float, float]
+    command_seq: int
+
+
+class World:
+    """The physical world behind every agent's ``sim`` hardware backend.
+
+    ``step(dt)`` advances by ``dt`` in ``rig.sim.substeps`` substeps; ``command`` sets one
+    module's current (or brake); ``read`` gives one module's sensor readings.
+    """
+
+    def __init__(self, rig: Rig, seed: int = 0, command_timeout: float | None = None) -> None:
+        self.rig = rig
+        self.t = 0.0
+        self.command_timeout = rig.safety.safe_after if command_timeout is None else command_timeout
+        self._rng = np.random.default_rng(seed)
+        self.mass = rig.payload.mass
+        self.inertia = np.asarray(rig.payload.inertia, dtype=float)
+        self.planar = rig.sim.planar
+        self.ground_z = rig.sim.ground_z
+        self.ids = rig.module_ids
+        self.anchors = rig.anchors()
+        self.attachments = rig.attachments_from_com()
+        self.position = np.asarray(rig.sim.start_position, dtype=float)
+        if self.position[2] <= self.ground_z:  # resting on the floor: start at equilibrium
+            self.position[2] = self.ground_z - self.mass * GRAVITY / GROUND_STIFFNESS
+        self.velocity = np.zeros(3)
+        self.rotation = np.eye(3)
+        self.omega = np.zeros(3)
+        self.external = np.zeros(6)
+        self.accel = np.zeros(3)
+        self.drag, self.angular_drag = DRAG, ANGULAR_DRAG
+        drives = [m.drive for m in rig.modules]
+        self.radius = np.array([d.drum_radius for d in drives])
+        self.newtons_per_amp = np.array([d.newtons_per_amp() for d in drives])
+        self.m_eff = np.array([d.reflected_mass() for d in drives])
+        self.current_limit = np.array([d.current_limit for d in drives])
+        self.current_lag = np.array([d.current_lag for d in drives])
+        self.coulomb = np.array([d.friction_coulomb for d in drives])
+        self.viscous = np.array([d.friction_viscous for d in drives])
+        self.stiction_band = np.array([d.stiction_band for d in drives])
+        self.ea = rig.sim.cable_ea
+        lengths = self._geometry()[2]
+        self.winches = [Winch(paid_out=float(length)) for length in lengths]
+        self.tensions = np.zeros(len(self.ids))
+        self._bias = rig.sim.load_cell_bias
+        self._noise = rig.sim.load_cell_noise
+        self._angle_step = 2.0 * math.pi / 2**rig.sim.encoder_bits
+        self._drum_step = 2.0 * math.pi / rig.sim.drum_encoder_counts
+        self._frozen: dict[int, Reading] = {}
+
+    # ------------------------------------------------------------------ inputs
+
+    def index(self, module_id: str) -> int:
+        """Position of a module in the rig; KeyError naming it if unknown."""
+        try:
+            return self.ids.index(module_id)
+        except ValueError:
+            raise KeyError(f"no module {module_id!r} in rig {self.rig.name}") from None
+
+    def command(self, module_id: str, current: float, brake: bool = False, seq: int = 0) -> None:
+        """A module's actuator command: motor current (A), or a locked drum."""
+        w = self.winches[self.index(module_id)]
+        w.current_cmd = float(current) if math.isfinite(current) else 0.0
+        w.brake = bool(brake)
+        w.command_t = self.t
+        w.command_seq = seq
+
+    def set_external_wrench(self, wrench: np.ndarray) -> None:
+        """An external wrench on the payload (world frame, about the COM), held until replaced."""
+        self.external = np.asarray(wrench, dtype=float).copy()
+
+    def cut_cable(self, module_id: str) -> None:
+        """Injected fault: the cable breaks."""
+        self.winches[self.index(module_id)].cut = True
+
+    def freeze_sensors(self, module_id: str, frozen: bool = True) -> None:
+        """Injected fault: the module's readings stop changing."""
+        i = self.index(module_id)
+        if frozen:
+            self._frozen[i] = self.read(module_id)
+        else:
+            self._frozen.pop(i, None)
+
+    # ------------------------------------------------------------------ physics
+
+    def _geometry(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        levers = self.attachments @ self.rotation.T
+        spans = self.anchors - (self.position + levers)
+        lengths = np.linalg.norm(spans, axis=1)
+        return spans / lengths[:, None], levers, lengths
+
+    def cable_tensions(self) -> np.ndarray:
+        """Each cable's tension now: elastic plus damping when stretched, zero when slack."""
+        units, levers, lengths = self._geometry()
+        # speed of the attachment point along the cable, away from the exit point
+        point_velocity = self.velocity + np.cross(self.omega, levers)
+        lengthening = -np.einsum("ij,ij->i", units, point_velocity)
+        tensions = np.zeros(len(self.ids))
+        per_cable_mass = self.mass / max(len(self.ids), 1)
+        for i, w in enumerate(self.winches):
+            stretch = lengths[i] - w.paid_out
+            if w.cut or stretch <= 0.0:
+                continue
+            k = self.ea / max(w.paid_out, 1e-3)
+            c = 2.0 * self.rig.sim.cable_damping_ratio * math.sqrt(k * per_cable_mass)
+            tensions[i] = max(0.0, k * stretch + c * (lengthening[i] - w.speed))
+        return tensions
+
+    def step(self, dt: float) -> None:
+        """Advance the world by ``dt`` seconds."""
+        n = self.rig.sim.substeps
+        h = dt / n
+        for _ in range(n):
+            self._substep(h)
+
+    def _substep(self, h: float) -> None:
+        units, levers, _ = self._geometry()
+        tensions = self.cable_tensions()
+        self.tensions = tensions
+        self._step_winches(h, tensions)
+        force = units.T @ tensions + np.array([0.0, 0.0, -self.mass * GRAVITY])
+        moment = np.cross(levers, units * tensions[:, None]).sum(axis=0)
+        force = force + self.external[:3]
+        moment = moment + self.external[3:]
+        force = force + self._ground_force() - self.drag * self.velocity
+        moment = moment - self.angular_drag * self.omega
+        if self.planar:
+            force[1] = 0.0
+            moment[0] = moment[2] = 0.0
+        inertia_world = self.rotation @ self.inertia @ self.rotation.T
+        gyro = np.cross(self.omega, inertia_world @ self.omega)
+        alpha = np.linalg.solve(inertia_world, moment - gyro)
+        self.accel = force / self.mass
+        # semi-implicit Euler: velocities first, then positions with the new velocities
+        self.velocity = self.velocity + h * self.accel
+        self.omega = self.omega + h * alpha
+        if self.planar:
+            self.velocity[1] = 0.0
+            self.omega[0] = self.omega[2] = 0.0
+        self.position = self.position + h * self.velocity
+        self.rotation = rotation_vector_to_matrix(h * self.omega) @ self.rotation
+        self.t += h
+
+    def _ground_force(self) -> np.ndarray:
+        depth = self.ground_z - self.position[2]
+        if not depth > 0.0:
+            return np.zeros(3)
+        c = 2.0 * math.sqrt(GROUND_STIFFNESS * self.mass)
+        normal = max(0.0, GROUND_STIFFNESS * depth - c * self.velocity[2])
+        slide = self.velocity[:2]
+        friction = -GROUND_FRICTION * normal * np.tanh(slide / GROUND_SLIP)
+        return np.array([friction[0], friction[1], normal])
+
+    def _step_winches(self, h: float, tensions: np.ndarray) -> None:
+        for i, w in enumerate(self.winches):
+            if self.t - w.command_t > self.command_timeout:
+                w.brake = True  # the drive's watchdog
+            limit = self.current_limit[i]
+            target = min(max(w.current_cmd, -limit), limit)
+            w.current += (1.0 - math.exp(-h / self.current_lag[i])) * (target - w.current)
+            if w.brake:
+                w.speed = 0.0
+                continue
+            drive = tensions[i] - self.newtons_per_amp[i] * w.current
+            m = self.m_eff[i]
+            if abs(w.speed) < self.stiction_band[i]:
+                # stuck: friction holds up to its Coulomb force whatever brings the drum to rest
+                needed = drive + m * w.speed / h
+                friction = -min(max(needed, -self.coulomb[i]), self.coulomb[i])
+            else:
+                friction = -self.coulomb[i] * math.copysign(1.0, w.speed)
+            friction -= self.viscous[i] * w.speed
+            w.speed += h * (drive + friction) / m
+            w.paid_out = max(w.paid_out + h * w.speed, 1e-3)
+
+    # ------------------------------------------------------------------ outputs
+
+    def read(self, module_id: str) -> Reading:
+        """One module's sensor readings now, with noise and quantisation."""
+        i = self.index(module_id)
+        if i in self._frozen:
+            return self._frozen[i]
+        w = self.winches[i]
+        units = self._geometry()[0]
+        d = -units[i]  # from the exit point toward the attachment, as the encoders see it
+        yaw = math.atan2(d[1], d[0])
+        pitch = math.atan2(d[2], math.hypot(d[0], d[1]))
+        load = self.tensions[i] + self._bias + self._rng.normal(0.0, self._noise)
+        drum = w.paid_out / self.radius[i]
+        accel = self.accel + np.array([0.0, 0.0, GRAVITY])
+        return Reading(
+            load_cell=float(load),
+            yaw=self._quantise(yaw, self._angle_step),
+            pitch=self._quantise(pitch, self._angle_step),
+            drum_angle=self._quantise(drum, self._drum_step),
+            drum_speed=float(w.speed / self.radius[i]),
+            current=float(w.current),
+            imu_accel=(float(accel[0]), float(accel[1]), float(accel[2])),
+            command_seq=w.command_seq,
+        )
+
+    @staticmethod
+    def _quantise(value: float, step: float) -> float:
+        return float(round(value / step) * step)
+
+    def quaternion(self) -> np.ndarray:
+        """The payload's orientation as a unit quaternion (w, x, y, z)."""
+        return matrix_to_quat(self.rotation)
+
+    def energy(self) -> float:
+        """Kinetic + gravitational + elastic energy of payload, cables and drums (J)."""
+        inertia_world = self.rotation @ self.inertia @ self.rotation.T
+        kinetic = 0.5 * self.mass * float(self.velocity @ self.velocity)
+        kinetic += 0.5 * float(self.omega @ inertia_world @ self.omega)
+        kinetic += 0.5 * float(sum(m * w.speed**2 for m, w in zip(self.m_eff, self.winches,
+                                                                   strict=True)))
+        potential = self.mass * GRAVITY * float(self.position[2])
+        lengths = self._geometry()[2]
+        for w, length in zip(self.winches, lengths, strict=True):
+            stretch = length - w.paid_out
+            if stretch > 0.0 and not w.cut:
+                potential += 0.5 * self.ea / max(w.paid_out, 1e-3) * stretch**2
+        depth = self.ground_z - float(self.position[2])
+        if depth > 0.0:
+            potential += 0.5 * GROUND_STIFFNESS * depth**2
+        return kinetic + potential

@@ -1,0 +1,127 @@
+"""The simulated world: statics, slack cables, energy, winch friction and sensors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from schemas.frames import rpy_to_matrix
+from schemas.rig import GRAVITY, Rig, rig_from_dict
+from sim.world import World
+from tests.conftest import PAPER_RIG
+
+
+def hung_world(rig: Rig, modules: tuple[str, ...], position: tuple[float, float, float],
+               damping: float = 0.5) -> World:
+    """The payload hung at ``position`` on the braked cables of ``modules`` (the others
+    slack), cables stiff and damped."""
+    import tomllib
+
+    data = tomllib.loads(PAPER_RIG.read_text())
+    data["sim"].update(start_position=list(position), cable_ea=2e6, cable_damping_ratio=damping,
+                       ground_z=-10.0, load_cell_noise=0.0, substeps=10)
+    world = World(rig_from_dict(data), command_timeout=1e9)
+    world.drag, world.angular_drag = 30.0, 3.0  # settle quickly
+    for w, module_id in zip(world.winches, world.ids, strict=True):
+        w.brake = True
+        if module_id not in modules:
+            w.paid_out += 1.0  # slack
+    return world
+
+
+def test_hung_payload_settles_where_statics_says(paper_rig: Rig) -> None:
+    world = hung_world(paper_rig, ("left-up", "right-up"), (0.3, 0.0, 1.0))
+    for _ in range(3000):  # 3 s
+        world.step(1e-3)
+    assert np.linalg.norm(world.velocity) < 1e-3
+    units = world._geometry()[0]
+    tensions = world.cable_tensions()
+    assert tensions[1] == 0.0 and tensions[3] == 0.0  # slack cables exert nothing
+    # statics at the settled pose: the two cable tensions that hold m g, from a 2 x 2 solve
+    J = units[[0, 2]][:, [0, 2]].T
+    statics = np.linalg.solve(J, [0.0, 27.2 * GRAVITY])
+    np.testing.assert_allclose(tensions[[0, 2]], statics, rtol=0.01)
+    assert world.position[1] == 0.0  # the planar constraint
+
+
+def test_slack_cables_exert_nothing(paper_rig: Rig) -> None:
+    world = hung_world(paper_rig, (), (0.0, 0.0, 1.0))
+    world.drag = 0.0
+    world.step(0.01)
+    assert np.all(world.cable_tensions() == 0.0)
+    assert world.accel[2] == pytest.approx(-GRAVITY, rel=1e-6)  # free fall
+
+
+def test_energy_does_not_grow_without_input(paper_rig: Rig) -> None:
+    world = hung_world(paper_rig, ("left-up", "right-up", "left-low", "right-low"),
+                       (0.0, 0.0, 1.0), damping=0.0)
+    world.drag = world.angular_drag = 0.0
+    world.velocity = np.array([0.3, 0.0, 0.2])  # a push, then nothing
+    world.omega = np.array([0.0, 0.5, 0.0])
+    energies = []
+    for _ in range(2000):
+        world.step(1e-3)
+        energies.append(world.energy())
+    start = energies[0]
+    assert max(energies) <= start * (1 + 1e-3) + 0.05
+
+
+def test_braked_drum_holds_and_unbraked_one_pays_out(paper_rig: Rig) -> None:
+    world = World(paper_rig)
+    i = world.index("left-up")
+    # a loaded cable on an unpowered, unbraked drum pays out against friction
+    world.winches[i].paid_out -= 0.01  # 10 mm of stretch: a taut cable
+    world.command("left-up", 0.0, brake=False)
+    before = world.winches[i].paid_out
+    world.step(0.02)
+    assert world.winches[i].paid_out > before
+    world.command("left-up", 0.0, brake=True)
+    held = world.winches[i].paid_out
+    world.step(0.02)
+    assert world.winches[i].paid_out == held
+
+
+def test_stiction_holds_below_the_coulomb_force(paper_rig: Rig) -> None:
+    world = World(paper_rig)
+    i = world.index("right-up")
+    w = world.winches[i]
+    w.brake = False
+    w.command_t = 0.0
+    world.command_timeout = 1e9
+    # tension of ~5 N against a 10 N Coulomb friction: the drum does not move
+    w.paid_out = world._geometry()[2][i] - 5.0 / (world.ea / w.paid_out)
+    start = w.paid_out
+    for _ in range(50):
+        world.step(1e-3)
+    assert abs(w.paid_out - start) < 1e-4
+
+
+def test_sensors_are_quantised_and_point_along_the_cable(paper_rig: Rig) -> None:
+    world = World(paper_rig)
+    reading = world.read("left-up")
+    step = 2 * np.pi / 2**paper_rig.sim.encoder_bits
+    assert reading.yaw / step == pytest.approx(round(reading.yaw / step), abs=1e-9)
+    d = np.array([np.cos(reading.pitch) * np.cos(reading.yaw),
+                  np.cos(reading.pitch) * np.sin(reading.yaw), np.sin(reading.pitch)])
+    u = world._geometry()[0][0]
+    np.testing.assert_allclose(-d, u, atol=2 * step)
+    radius = paper_rig.module("left-up").drive.drum_radius
+    assert reading.drum_angle * radius == pytest.approx(world.winches[0].paid_out, abs=1e-4)
+
+
+def test_drive_watchdog_brakes_a_silent_module(paper_rig: Rig) -> None:
+    world = World(paper_rig)
+    world.command("left-up", 2.0)
+    assert not world.winches[0].brake
+    for _ in range(int(paper_rig.safety.safe_after / 1e-3) + 10):
+        world.step(1e-3)
+    assert world.winches[0].brake
+
+
+def test_rotation_stays_orthonormal(paper_rig: Rig) -> None:
+    world = hung_world(paper_rig, ("left-up", "right-up", "left-low", "right-low"),
+                       (0.0, 0.0, 1.0))
+    world.rotation = rpy_to_matrix([0.0, 0.2, 0.0])
+    for _ in range(500):
+        world.step(1e-3)
+    np.testing.assert_allclose(world.rotation @ world.rotation.T, np.eye(3), atol=1e-9)
