@@ -1,0 +1,175 @@
+"""One module's logic, pure: modes and staleness rules, setpoint checks, the tension loop step.
+
+Modes (DESIGN.md): STANDBY holds the pretension ``Tmin`` (or, if its cable is already loaded
+when the agent starts, keeps it locked so that a restarted module drops nothing) and waits;
+ACTIVE tracks setpoints; HOLD keeps the last valid tension once the newest setpoint is older than
+``hold_after``; SAFE locks the cable length once it is older than ``safe_after``, when the
+coordinator's token goes, when the coordinator asks for it, or on an e-stop; FAULT on a sensor
+or actuator fault. SAFE after a timeout is left when the live coordinator's setpoints flow again,
+bumplessly from the tension the module holds; SAFE after an e-stop and FAULT need ``release``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from agents.controller import SetpointGuard, TensionController, TensionGains
+from schemas.messages import ModuleMode, ModuleState, SetpointMode, TensionSetpoint
+from schemas.rig import ModuleSpec, Rig
+
+LOADED_MARGIN = 20.0  # N above Tmin: a cable this loaded at start stays locked in STANDBY
+
+
+@dataclass(frozen=True, slots=True)
+class Frame:
+    """One reading of the module's hardware (the sim's SensorFrame or a drive's reply)."""
+
+    load_cell: float  # N
+    yaw: float  # rad, direction of the cable from its exit point
+    pitch: float  # rad
+    drum_angle: float  # rad; 0 = no cable paid out
+    drum_speed: float  # rad/s
+    current: float  # A
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """What the module tells its drive for one period."""
+
+    current: float
+    brake: bool
+
+
+def unit_vector(yaw: float, pitch: float) -> tuple[float, float, float]:
+    """The unit vector ``u`` toward the exit point, from the direction the encoders measure
+    (from the exit point toward the payload)."""
+    cp = math.cos(pitch)
+    return (-cp * math.cos(yaw), -cp * math.sin(yaw), -math.sin(pitch))
+
+
+class AgentCore:
+    """The modes, the setpoint guard and the tension loop of one module."""
+
+    def __init__(self, rig: Rig, spec: ModuleSpec) -> None:
+        self.rig = rig
+        self.spec = spec
+        c = rig.control
+        gains = TensionGains(c.tension_kp, c.tension_ki, c.tension_kd, c.tension_filter)
+        self.controller = TensionController(gains, spec.drive.newtons_per_amp(),
+                                            spec.drive.current_limit)
+        self.guard = SetpointGuard(spec.t_min, spec.t_max, spec.tension_rate_max)
+        self.mode = ModuleMode.STANDBY
+        self.faults: list[str] = []
+        self.seq = 0
+        self.coordinator_alive = False
+        self.estopped = False
+        self.rejected = 0
+        self._wanted = spec.t_min
+        self._setpoint_t = -math.inf
+        self._setpoint_seq = 0
+        self._setpoint_mode = SetpointMode.ACTIVE
+        self._commanded = False  # has a setpoint ever been followed
+        self._locked_standby: bool | None = None
+        self._last_t: float | None = None
+        self._tension = 0.0
+
+    # ------------------------------------------------------------------ inputs
+
+    def on_setpoint(self, sp: TensionSetpoint, now: float) -> bool:
+        """A setpoint for this module; False (and counted) if it is refused."""
+        if sp.id != self.spec.id or not self.coordinator_alive or \
+                not self.guard.accept_epoch(sp.epoch):
+            self.rejected += 1
+            return False
+        self._wanted = sp.tension
+        self._setpoint_t = now
+        self._setpoint_seq = sp.seq
+        self._setpoint_mode = sp.mode
+        return True
+
+    def on_coordinator(self, alive: bool) -> None:
+        """The rig's coordinator token appeared or went."""
+        self.coordinator_alive = alive
+
+    def on_estop(self, engage: bool) -> None:
+        """E-stop: lock the cable; a release does not resume by itself (see ``release``)."""
+        if engage:
+            self.estopped = True
+
+    def release(self) -> None:
+        """Explicit release of an e-stop or a fault."""
+        self.estopped = False
+        self.faults.clear()
+        if self.mode in (ModuleMode.SAFE, ModuleMode.FAULT):
+            self.mode = ModuleMode.SAFE  # resumes like a timeout: when setpoints flow
+
+    def fault(self, reason: str) -> None:
+        """A sensor or actuator fault."""
+        if reason not in self.faults:
+            self.faults.append(reason)
+
+    # ------------------------------------------------------------------ the loop
+
+    def _next_mode(self, now: float) -> ModuleMode:
+        if self.faults:
+            return ModuleMode.FAULT
+        if self.estopped:
+            return ModuleMode.SAFE
+        if not self._commanded:
+            fresh = now - self._setpoint_t <= self.rig.safety.hold_after
+            if fresh and self._setpoint_mode is SetpointMode.ACTIVE:
+                return ModuleMode.ACTIVE
+            return ModuleMode.STANDBY
+        age = now - self._setpoint_t
+        if not self.coordinator_alive or age > self.rig.safety.safe_after or \
+                self._setpoint_mode is SetpointMode.SAFE:
+            return ModuleMode.SAFE
+        if self.mode in (ModuleMode.SAFE, ModuleMode.FAULT):
+            # leave SAFE only on a fresh ACTIVE setpoint from the live coordinator
+            return ModuleMode.ACTIVE if age <= self.rig.safety.hold_after else self.mode
+        return ModuleMode.HOLD if age > self.rig.safety.hold_after else ModuleMode.ACTIVE
+
+    def step(self, frame: Frame, now: float) -> tuple[Command, ModuleState]:
+        """One tension-loop period, on the arrival of a hardware frame."""
+        dt = 1e-3 if self._last_t is None else now - self._last_t
+        self._last_t = now
+        if not all(math.isfinite(x) for x in (frame.load_cell, frame.yaw, frame.pitch,
+                                              frame.drum_angle, frame.current)):
+            self.fault("sensor: non-finite reading")
+        tension = frame.load_cell if math.isfinite(frame.load_cell) else self._tension
+        self._tension = tension
+        previous = self.mode
+        mode = self._next_mode(now)
+        if mode is ModuleMode.ACTIVE and previous in (ModuleMode.SAFE, ModuleMode.FAULT,
+                                                      ModuleMode.STANDBY):
+            self.guard.start_from(tension)  # bumpless from what the module holds
+            self.controller.reset()
+            self._commanded = True
+        self.mode = mode
+        if mode is ModuleMode.STANDBY and self._locked_standby is None:
+            self._locked_standby = tension > self.spec.t_min + LOADED_MARGIN
+            self.guard.start_from(tension)
+        if mode in (ModuleMode.SAFE, ModuleMode.FAULT) or \
+                (mode is ModuleMode.STANDBY and self._locked_standby):
+            self.guard.start_from(tension)
+            self.controller.reset()
+            command = Command(current=tension / self.spec.drive.newtons_per_amp(), brake=True)
+        else:
+            wanted = self.spec.t_min if mode is ModuleMode.STANDBY else self._wanted
+            tracked = self.guard.track(wanted, dt)  # HOLD keeps the last valid setpoint
+            command = Command(self.controller.step(tracked, tension, dt), brake=False)
+        self.seq += 1
+        state = ModuleState(
+            id=self.spec.id, seq=self.seq, mode=mode, tension=tension,
+            tension_cmd=max(self.guard.tracked, 0.0),
+            u=unit_vector(frame.yaw, frame.pitch), length=self.length(frame, tension),
+            speed=frame.drum_speed * self.spec.drive.drum_radius, current=frame.current,
+            faults=tuple(self.faults), setpoint_seq=self._setpoint_seq)
+        return command, state
+
+    def length(self, frame: Frame, tension: float) -> float:
+        """Exit point to attachment: the cable paid out, stretched by its tension."""
+        paid_out = max(frame.drum_angle * self.spec.drive.drum_radius, 0.0)
+        stretch = max(tension, 0.0) / self.rig.sim.cable_ea
+        return paid_out * (1.0 + stretch)

@@ -1,0 +1,304 @@
+"""The coordinator's cycle, pure: membership, pose estimate, wrench source, QP, setpoints.
+
+The process (:mod:`coordinator.service`) feeds it what arrives over zenoh and publishes what
+``cycle`` returns; everything here is plain data and arithmetic, tested directly.
+
+Membership (DESIGN.md): a module is a member while its liveliness token is alive, its info is
+known and valid, and its newest state is younger than ``lost_after``; a FAULT module is not.
+A joining module is ramped in over ``ramp_in``: its tension bounds start pinned at the tension it
+holds when it joins and widen linearly to ``[Tmin, Tmax]``, so that neither a fresh module
+(holding its pretension) nor a rig taken over from another coordinator (holding the payload)
+sees a tension jump. When the members cannot carry the payload's weight even with their full
+bounds, every member is commanded SAFE (lock the cable length).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from coordinator.control import PosePID, Trajectory
+from coordinator.estimator import PoseEstimator
+from coordinator.geometry import GeometryError, structure_matrix_from_units
+from coordinator.qp import TensionResult
+from coordinator.statics import rig_solver
+from schemas.frames import matrix_to_quat, quat_to_matrix, rpy_to_matrix
+from schemas.messages import (
+    CoordinatorMode,
+    CoordinatorStatus,
+    ModuleInfo,
+    ModuleMode,
+    ModuleState,
+    PayloadState,
+    PoseSource,
+    SetpointMode,
+    TensionSetpoint,
+)
+from schemas.rig import Rig
+
+
+@dataclass(slots=True)
+class Member:
+    """What the coordinator knows of one module."""
+
+    alive: bool = False
+    info: ModuleInfo | None = None
+    state: ModuleState | None = None
+    state_t: float = -math.inf
+    joined_t: float | None = None  # when it last became a member
+    join_tension: float = 0.0
+    info_problem: str = ""
+
+
+@dataclass(slots=True)
+class CycleOutput:
+    """What one cycle publishes."""
+
+    setpoints: list[TensionSetpoint] = field(default_factory=list)
+    payload: PayloadState | None = None
+    result: TensionResult | None = None
+    joined: list[str] = field(default_factory=list)
+    left: list[str] = field(default_factory=list)
+
+
+def _six(rows: tuple[int, ...], values: np.ndarray) -> tuple[float, ...]:
+    out = np.zeros(6)
+    out[list(rows)] = values
+    return tuple(float(x) for x in out)
+
+
+class CoordinatorCore:
+    """One rig's coordinator logic. Call the ``on_*`` methods as messages arrive and
+    ``cycle(now)`` at the QP rate; ``now`` is any monotonic clock in seconds."""
+
+    def __init__(self, rig: Rig, epoch: int, backend: str | None = None,
+                 pose_source: str | None = None) -> None:
+        self.rig = rig
+        self.epoch = epoch
+        self.solver = rig_solver(rig, backend)
+        self.pid = PosePID(rig)
+        self.members: dict[str, Member] = {m: Member() for m in rig.module_ids}
+        self.active: tuple[str, ...] = ()
+        self.mode = CoordinatorMode.IDLE
+        self.pose_source = PoseSource(pose_source or rig.control.pose_source)
+        self.estimator = PoseEstimator(rig.dof, rig.sim.start_position,
+                                       rpy_to_matrix(rig.control.hold_rpy))
+        self.hold_rotation = rpy_to_matrix(rig.control.hold_rpy)
+        self.trajectory: Trajectory | None = None
+        self.goal = np.asarray(rig.control.hold_position, dtype=float)
+        self.seq = 0
+        self.last_result: TensionResult | None = None
+        self.wrench_des = np.zeros(6)
+        self.commanded: dict[str, float] = {}
+        self.safe_reason = ""
+        self.estopped = False
+        self._last_cycle: float | None = None
+        self._mocap_t = -math.inf
+        self._pose_known = False
+        self._index = {m: i for i, m in enumerate(rig.module_ids)}
+        self._anchors = rig.anchors()
+        self._attachments = rig.attachments_from_com()
+        self._t_min = np.array([m.t_min for m in rig.modules])
+        self._t_max = np.array([m.t_max for m in rig.modules])
+
+    # ------------------------------------------------------------------ inputs
+
+    def on_alive(self, module_id: str, alive: bool) -> None:
+        """A module's liveliness token appeared (True) or went (False)."""
+        member = self.members.get(module_id)
+        if member is not None:
+            member.alive = alive
+            if not alive:
+                member.state_t = -math.inf  # a new process starts afresh
+
+    def on_info(self, info: ModuleInfo) -> str:
+        """A module's info; returns a problem ("" if it matches the rig file)."""
+        member = self.members.get(info.id)
+        if member is None:
+            return f"module {info.id!r} is not in rig {self.rig.name}"
+        spec = self.rig.module(info.id)
+        problem = ""
+        if np.linalg.norm(np.subtract(info.anchor, spec.anchor)) > 1e-6 or \
+                np.linalg.norm(np.subtract(info.attachment, spec.attachment)) > 1e-6:
+            problem = f"module {info.id}: its anchor or attachment differs from the rig file"
+        member.info = None if problem else info
+        member.info_problem = problem
+        return problem
+
+    def on_state(self, state: ModuleState, now: float) -> None:
+        """A module's state."""
+        member = self.members.get(state.id)
+        if member is not None:
+            member.state, member.state_t = state, now
+
+    def on_mocap(self, position: tuple[float, ...], quaternion: tuple[float, ...],
+                 velocity: tuple[float, ...], angular_velocity: tuple[float, ...],
+                 now: float) -> None:
+        """A motion-capture pose (in simulation, the sim's true pose)."""
+        if self.pose_source is PoseSource.MOCAP:
+            self.estimator.set_measured(position, quat_to_matrix(quaternion), velocity,
+                                        angular_velocity, now)
+            self._mocap_t = now
+            self._pose_known = True
+
+    def on_estop(self, engage: bool) -> None:
+        """An e-stop locks every cable until it is released."""
+        self.estopped = engage
+
+    def move_to(self, goal: tuple[float, float, float], now: float,
+                speed: float | None = None) -> None:
+        """Move the payload's target to ``goal`` at ``speed`` (default: the lift speed)."""
+        self.goal = np.asarray(goal, dtype=float)
+        start = self._target(now) if self.trajectory is not None else self.estimator.position
+        self.trajectory = Trajectory(start, self.goal, speed or self.rig.control.lift_speed, now)
+
+    # ------------------------------------------------------------------ the cycle
+
+    def current_members(self, now: float) -> tuple[str, ...]:
+        """Members now, in rig order."""
+        lost = self.rig.safety.lost_after
+        out = []
+        for module_id, m in self.members.items():
+            if (m.alive and m.info is not None and m.state is not None
+                    and now - m.state_t <= lost and m.state.mode is not ModuleMode.FAULT):
+                out.append(module_id)
+        return tuple(out)
+
+    def _target(self, now: float) -> np.ndarray:
+        assert self.trajectory is not None
+        return self.trajectory.at(now)
+
+    def _bounds(self, ids: tuple[str, ...], now: float) -> tuple[np.ndarray, np.ndarray]:
+        idx = [self._index[i] for i in ids]
+        lo, hi = self._t_min[idx].copy(), self._t_max[idx].copy()
+        ramp = self.rig.safety.ramp_in
+        for k, module_id in enumerate(ids):
+            m = self.members[module_id]
+            assert m.joined_t is not None
+            f = min(max((now - m.joined_t) / ramp, 0.0), 1.0)
+            pinned = min(max(m.join_tension, lo[k]), hi[k])
+            lo[k] = pinned + f * (lo[k] - pinned)
+            hi[k] = pinned + f * (hi[k] - pinned)
+        return lo, hi
+
+    def cycle(self, now: float) -> CycleOutput:
+        """One QP cycle: returns the setpoints (one per member) and the payload state."""
+        out = CycleOutput()
+        ids = self.current_members(now)
+        previous = set(self.active)
+        out.joined = [i for i in ids if i not in previous]
+        out.left = [i for i in self.active if i not in ids]
+        for module_id in out.joined:
+            self._join(module_id, now)
+        self.active = ids
+        dt = 0.0 if self._last_cycle is None else now - self._last_cycle
+        self._last_cycle = now
+        if not ids:
+            self.mode = CoordinatorMode.IDLE
+            self.trajectory = None
+            self.pid.reset()
+            return out
+        states = [self.members[i].state for i in ids]
+        units = np.array([s.u for s in states if s is not None])
+        idx = [self._index[i] for i in ids]
+        if self.pose_source is PoseSource.FK or now - self._mocap_t > 0.1:
+            lengths = np.array([s.length for s in states if s is not None])
+            self.estimator.update(self._anchors[idx], self._attachments[idx], lengths, units,
+                                  now)
+            source = PoseSource.FK
+        else:
+            source = PoseSource.MOCAP
+        position, rotation = self.estimator.position, self.estimator.rotation
+        if self.trajectory is None:  # first cycle with members: lift from where it is
+            self.pid.reset()
+            self.trajectory = Trajectory(position, self.goal, self.rig.control.lift_speed, now)
+        levers = self._attachments[idx] @ rotation.T
+        J = structure_matrix_from_units(units, levers)
+        self.wrench_des = self.pid.wrench(self._target(now), self.hold_rotation, position,
+                                          rotation, self.estimator.velocity,
+                                          self.estimator.angular_velocity, dt,
+                                          integrate=self.trajectory.done(now))
+        rows = list(self.rig.dof)
+        lo, hi = self._bounds(ids, now)
+        result = self.solver.solve(J[rows], self.wrench_des[rows], lo, hi, members=ids)
+        self.last_result = result
+        out.result = result
+        safe = self.estopped or not self._can_carry(J, ids, result)
+        if safe:
+            if self.mode is not CoordinatorMode.SAFE:
+                self.safe_reason = "e-stop" if self.estopped else \
+                    f"{len(ids)} module(s) cannot carry the payload"
+            self.mode = CoordinatorMode.SAFE
+        elif self.mode is CoordinatorMode.SAFE:  # resume: ramp everyone in from what it holds
+            self.mode = CoordinatorMode.ACTIVE
+            self.safe_reason = ""
+            for module_id in ids:
+                self._join(module_id, now)
+            self.pid.reset()
+            self.trajectory = Trajectory(position, self.goal, self.rig.control.lift_speed, now)
+            lo, hi = self._bounds(ids, now)
+            result = self.solver.solve(J[rows], self.wrench_des[rows], lo, hi, members=ids)
+            self.last_result = out.result = result
+        else:
+            self.mode = CoordinatorMode.ACTIVE
+        self.seq += 1
+        ttl_ms = self.rig.safety.hold_after * 1000.0
+        mode = SetpointMode.SAFE if safe else SetpointMode.ACTIVE
+        for k, (module_id, state) in enumerate(zip(ids, states, strict=True)):
+            assert state is not None
+            tension = float(state.tension_cmd if safe else result.tensions[k])
+            self.commanded[module_id] = tension
+            out.setpoints.append(TensionSetpoint(
+                id=module_id, seq=self.seq, epoch=self.epoch, tension=max(tension, 0.0),
+                ttl_ms=ttl_ms, mode=mode, state_seq=state.seq))
+        quat = matrix_to_quat(rotation)
+        out.payload = PayloadState(
+            seq=self.seq, position=tuple(float(x) for x in position),  # type: ignore[arg-type]
+            quaternion=tuple(float(x) for x in quat),  # type: ignore[arg-type]
+            velocity=tuple(float(x) for x in self.estimator.velocity),  # type: ignore[arg-type]
+            angular_velocity=tuple(  # type: ignore[arg-type]
+                float(x) for x in self.estimator.angular_velocity),
+            source=source)
+        return out
+
+    def _join(self, module_id: str, now: float) -> None:
+        m = self.members[module_id]
+        m.joined_t = now
+        m.join_tension = m.state.tension if m.state is not None else 0.0
+
+    def _can_carry(self, J: np.ndarray, ids: tuple[str, ...], result: TensionResult) -> bool:
+        """Whether the members could hold the payload's weight with their full bounds."""
+        if result.feasible:
+            return True
+        rows = list(self.rig.dof)
+        idx = [self._index[i] for i in ids]
+        try:
+            check = self.solver.solve(J[rows], self.pid.gravity[rows], self._t_min[idx],
+                                      self._t_max[idx], members=ids)
+        except GeometryError:
+            return False
+        return check.feasible
+
+    def status(self, now: float, qp_hz: float = 0.0, cycle_us: float = 0.0) -> CoordinatorStatus:
+        """The coordinator's summary for its status topic."""
+        ids = self.active
+        r = self.last_result
+        rows = self.rig.dof
+        zeros = (0.0,) * 6
+        target = self._target(now) if self.trajectory is not None else self.goal
+        position = self.estimator.position
+        modes = tuple(str(self.members[i].state.mode) if self.members[i].state else "?"
+                      for i in ids)
+        return CoordinatorStatus(
+            epoch=self.epoch, mode=self.mode, members=ids,
+            tensions=tuple(self.commanded.get(i, 0.0) for i in ids),
+            wrench_des=tuple(float(x) for x in self.wrench_des),
+            wrench=_six(rows, r.wrench) if r is not None and ids else zeros,
+            residual=_six(rows, r.residual) if r is not None and ids else zeros,
+            feasible=bool(r.feasible) if r is not None and ids else False,
+            solve_us=float(r.solve_us) if r is not None else 0.0, seq=self.seq, qp_hz=qp_hz,
+            cycle_us=cycle_us, pose_error=float(np.linalg.norm(self.goal - position)),
+            position=tuple(float(x) for x in position),
+            target=tuple(float(x) for x in target), modes=modes)

@@ -1,0 +1,77 @@
+"""A whole rig in one process without zenoh: world, agents and coordinator stepped in lock
+step (agents at the sim rate, the coordinator at the QP rate). For tests, tuning and
+experiments; the processes run the same cores."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from agents.core import AgentCore, Frame
+from coordinator.core import CoordinatorCore, CycleOutput
+from schemas.messages import ModuleInfo
+from schemas.rig import Rig
+from sim.world import World
+
+
+def module_info(rig: Rig, module_id: str) -> ModuleInfo:
+    """The ModuleInfo an agent publishes for a module of the rig."""
+    spec = rig.module(module_id)
+    return ModuleInfo(id=spec.id, anchor=spec.anchor, attachment=spec.attachment,
+                      t_min=spec.t_min, t_max=spec.t_max,
+                      tension_rate_max=spec.tension_rate_max, backend=spec.hardware)
+
+
+class Harness:
+    """World + agents + coordinator, with ideal transport."""
+
+    def __init__(self, rig: Rig, modules: Sequence[str] | None = None, seed: int = 0) -> None:
+        self.rig = rig
+        self.world = World(rig, seed=seed)
+        self.dt = 1.0 / rig.rates.sim
+        self.agents: dict[str, AgentCore] = {}
+        self.coordinator = CoordinatorCore(rig, epoch=1)
+        self.coordinator_alive = True
+        self.t = 0.0
+        self._steps = 0
+        self._qp_every = max(1, round(rig.rates.sim / rig.rates.qp))
+        self.last: CycleOutput | None = None
+        for module_id in modules or rig.module_ids:
+            self.add(module_id)
+
+    def add(self, module_id: str) -> None:
+        """Start a module's agent."""
+        agent = AgentCore(self.rig, self.rig.module(module_id))
+        agent.on_coordinator(self.coordinator_alive)
+        self.agents[module_id] = agent
+        self.coordinator.on_info(module_info(self.rig, module_id))
+        self.coordinator.on_alive(module_id, True)
+
+    def remove(self, module_id: str) -> None:
+        """Kill a module's agent (its drive's watchdog then brakes the drum)."""
+        del self.agents[module_id]
+        self.coordinator.on_alive(module_id, False)
+
+    def step(self) -> None:
+        """One sim period: every agent steps on its frame, then (at the QP rate) the
+        coordinator cycles and its setpoints reach the agents."""
+        self.world.step(self.dt)
+        self.t += self.dt
+        self._steps += 1
+        for module_id, agent in self.agents.items():
+            r = self.world.read(module_id)
+            command, state = agent.step(
+                Frame(r.load_cell, r.yaw, r.pitch, r.drum_angle, r.drum_speed, r.current),
+                self.t)
+            self.world.command(module_id, command.current, command.brake)
+            self.coordinator.on_state(state, self.t)
+        if self.coordinator_alive and self._steps % self._qp_every == 0:
+            self.last = self.coordinator.cycle(self.t)
+            for sp in self.last.setpoints:
+                agent = self.agents.get(sp.id)
+                if agent is not None:
+                    agent.on_setpoint(sp, self.t)
+
+    def run(self, seconds: float) -> None:
+        """Step for ``seconds`` of world time."""
+        for _ in range(round(seconds / self.dt)):
+            self.step()
