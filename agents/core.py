@@ -15,7 +15,7 @@ import math
 from dataclasses import dataclass
 
 from agents.controller import SetpointGuard, TensionController, TensionGains
-from schemas.messages import ModuleMode, ModuleState, SetpointMode, TensionSetpoint
+from schemas.messages import ModuleInfo, ModuleMode, ModuleState, SetpointMode, TensionSetpoint
 from schemas.rig import ModuleSpec, Rig
 
 LOADED_MARGIN = 20.0  # N above Tmin: a cable this loaded at start stays locked in STANDBY
@@ -39,6 +39,16 @@ class Command:
 
     current: float
     brake: bool
+
+
+def module_info(rig: Rig, module_id: str, backend: str | None = None,
+                stamp: float = 0.0) -> ModuleInfo:
+    """The ModuleInfo an agent publishes for a module of the rig."""
+    spec = rig.module(module_id)
+    return ModuleInfo(id=spec.id, anchor=spec.anchor, attachment=spec.attachment,
+                      t_min=spec.t_min, t_max=spec.t_max,
+                      tension_rate_max=spec.tension_rate_max, backend=backend or spec.hardware,
+                      stamp=stamp)
 
 
 def unit_vector(yaw: float, pitch: float) -> tuple[float, float, float]:
@@ -130,8 +140,9 @@ class AgentCore:
             return ModuleMode.ACTIVE if age <= self.rig.safety.hold_after else self.mode
         return ModuleMode.HOLD if age > self.rig.safety.hold_after else ModuleMode.ACTIVE
 
-    def step(self, frame: Frame, now: float) -> tuple[Command, ModuleState]:
-        """One tension-loop period, on the arrival of a hardware frame."""
+    def step(self, frame: Frame, now: float, stamp: float = 0.0) -> tuple[Command, ModuleState]:
+        """One tension-loop period, on the arrival of a hardware frame (``now`` a monotonic
+        clock; ``stamp`` the wall-clock time the state carries)."""
         dt = 1e-3 if self._last_t is None else now - self._last_t
         self._last_t = now
         if not all(math.isfinite(x) for x in (frame.load_cell, frame.yaw, frame.pitch,
@@ -165,7 +176,7 @@ class AgentCore:
             tension_cmd=max(self.guard.tracked, 0.0),
             u=unit_vector(frame.yaw, frame.pitch), length=self.length(frame, tension),
             speed=frame.drum_speed * self.spec.drive.drum_radius, current=frame.current,
-            faults=tuple(self.faults), setpoint_seq=self._setpoint_seq)
+            faults=tuple(self.faults), setpoint_seq=self._setpoint_seq, stamp=stamp)
         return command, state
 
     def length(self, frame: Frame, tension: float) -> float:

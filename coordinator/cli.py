@@ -94,6 +94,127 @@ def _cmd_bench_qp(args: argparse.Namespace) -> int:
     return 0
 
 
+# --------------------------------------------------------------------------- processes
+
+
+def _setup_process(args: argparse.Namespace, what: str) -> None:
+    import logging
+
+    logging.basicConfig(level=getattr(logging, args.log_level.upper()),
+                        format=f"%(asctime)s {what} %(levelname)s %(message)s")
+    if args.realtime:
+        from schemas.session import enable_realtime
+
+        for warning in enable_realtime():
+            logging.getLogger("co3mandr").warning("--realtime: %s", warning)
+
+
+def _cmd_sim(args: argparse.Namespace) -> int:
+    from schemas.rig import load_rig
+    from sim.service import run_sim
+
+    rig = load_rig(args.rig)
+    _setup_process(args, "sim")
+    return run_sim(rig, args.listen, args.connect, args.config, args.duration, args.seed)
+
+
+def _cmd_agent(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from agents.hardware import REGISTRY
+    from agents.service import run_agent
+    from schemas.rig import load_rig
+
+    rig = load_rig(args.rig)
+    try:
+        spec = rig.module(args.module)
+    except KeyError as exc:
+        raise SystemExit(f"co3mandr agent: {exc.args[0]}") from None
+    backend = args.hardware or spec.hardware
+    if backend not in REGISTRY:
+        raise SystemExit(f"co3mandr agent: unknown hardware backend {backend!r}; known: "
+                         f"{', '.join(sorted(REGISTRY))}")
+    _setup_process(args, f"agent-{spec.id}")
+    return asyncio.run(run_agent(rig, spec.id, backend, args.listen, args.connect, args.config,
+                                 args.duration))
+
+
+def _cmd_coordinator_run(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from coordinator.service import run_coordinator
+    from schemas.rig import load_rig
+
+    rig = load_rig(args.rig)
+    _setup_process(args, "coordinator")
+    return asyncio.run(run_coordinator(rig, args.listen, args.connect, args.config,
+                                       args.duration, args.backend, args.pose_source,
+                                       args.qp_rate))
+
+
+def _cmd_coordinator_status(args: argparse.Namespace) -> int:
+    from coordinator.status import watch
+    from schemas.rig import load_rig
+
+    rig = load_rig(args.rig)
+    return watch(rig.name, args.connect, args.live, args.json, args.timeout)
+
+
+def _cmd_launch(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from coordinator.launch import run_launch
+
+    try:
+        return run_launch(args.rig, args.modules, args.duration, args.port, args.realtime,
+                          Path(args.log_dir) if args.log_dir else None)
+    except KeyError as exc:
+        raise SystemExit(f"co3mandr launch: {exc.args[0]}") from None
+
+
+def _cmd_router(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from schemas.session import open_session
+
+    _setup_process(args, "router")
+    session = open_session(args.listen, args.connect, mode="router", config_file=args.config)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    print(f"zenoh router listening on {', '.join(args.listen)}", flush=True)
+    stop.wait(args.duration)
+    session.close()
+    return 0
+
+
+def _endpoints(text: str) -> list[str]:
+    items = [part.strip() for part in text.split(",") if part.strip()]
+    for item in items:
+        if "/" not in item:
+            raise argparse.ArgumentTypeError(f"{item!r} is not a zenoh endpoint like "
+                                             "tcp/127.0.0.1:7447")
+    return items
+
+
+def _process_options(p: argparse.ArgumentParser, rig: bool = True) -> None:
+    if rig:
+        p.add_argument("--rig", required=True, help="rig file (TOML)")
+    p.add_argument("--listen", type=_endpoints, default=[], metavar="ENDPOINT,...",
+                   help="zenoh endpoints to listen on, e.g. tcp/127.0.0.1:7448")
+    p.add_argument("--connect", type=_endpoints, default=[], metavar="ENDPOINT,...",
+                   help="zenoh endpoints to connect to, e.g. tcp/127.0.0.1:7447")
+    p.add_argument("--config", default=None, metavar="FILE",
+                   help="zenoh JSON5 configuration (deploy/zenoh/); --listen/--connect "
+                        "override its endpoints")
+    p.add_argument("--realtime", action="store_true",
+                   help="SCHED_FIFO priority and locked memory where permitted")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="stop after S seconds (default: run until Ctrl-C)")
+    p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every subcommand."""
     parser = argparse.ArgumentParser(
@@ -121,7 +242,7 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--json", action="store_true", help="print JSON instead of a table")
     solve.set_defaults(handler=_cmd_solve)
 
-    bench = sub.add_parser("bench", help="benchmarks (qp)",
+    bench = sub.add_parser("bench", help="benchmarks (qp, loop)",
                            description="Measure the control software's hot paths.")
     bench_sub = bench.add_subparsers(dest="bench", required=True, metavar="WHAT")
     qp = bench_sub.add_parser(
@@ -136,7 +257,94 @@ def build_parser() -> argparse.ArgumentParser:
     qp.add_argument("--backends", type=_module_list, default=["daqp", "osqp", "scipy"],
                     metavar="NAME,...")
     qp.set_defaults(handler=_cmd_bench_qp)
+
+    loop = bench_sub.add_parser(
+        "loop", help="loop rates, cycle times, round trips and CPU of a running local rig",
+        description="Launch a local simulated rig, let it lift and hold, then measure each "
+                    "agent's tension-loop rate and intervals, the coordinator's cycle time, "
+                    "the state-to-setpoint round trip and the CPU of every process.")
+    loop.add_argument("--rig", default="deploy/rigs/paper-planar4.toml", help="rig file")
+    loop.add_argument("--seconds", type=float, default=10.0, help="measurement window")
+    loop.add_argument("--settle", type=float, default=6.0, help="lift time before measuring")
+    loop.add_argument("--realtime", action="store_true", help="run the rig with --realtime")
+    loop.add_argument("--port", type=int, default=None)
+    loop.set_defaults(handler=_cmd_bench_loop)
+
+    sim = sub.add_parser("sim", help="the simulated world, as a process",
+                         description="Step the rig's world model in real time at the sim rate, "
+                                     "publish each module's sensor frames and the true payload "
+                                     "pose, and take each module's actuator commands.")
+    _process_options(sim)
+    sim.add_argument("--seed", type=int, default=0, help="seed of the sensor noise")
+    sim.set_defaults(handler=_cmd_sim)
+
+    agent = sub.add_parser("agent", help="one module's agent (its tension loop)",
+                           description="Run one module: its 1 kHz tension loop on its hardware's "
+                                       "frames, its state, liveliness token and info, and the "
+                                       "modes and safety rules of the design.")
+    _process_options(agent)
+    agent.add_argument("--module", required=True, metavar="ID", help="module id in the rig")
+    agent.add_argument("--hardware", default=None, metavar="NAME",
+                       help="hardware backend (default: the rig file's; known: sim)")
+    agent.set_defaults(handler=_cmd_agent)
+
+    coordinator = sub.add_parser("coordinator", help="the rig's coordinator (run, status)",
+                                 description="Run or watch the rig's coordinator.")
+    coord_sub = coordinator.add_subparsers(dest="action", required=True, metavar="ACTION")
+    run = coord_sub.add_parser(
+        "run", help="membership, pose estimate, pose PID and the tension QP",
+        description="Track the modules, estimate the payload pose, solve the tension QP at the "
+                    "QP rate and publish one setpoint per module.")
+    _process_options(run)
+    run.add_argument("--backend", default=None, help="QP backend (default: the rig's)")
+    run.add_argument("--pose-source", default=None, choices=["fk", "mocap"],
+                     help="pose feedback (default: the rig's control.pose_source)")
+    run.add_argument("--qp-rate", type=float, default=None, metavar="HZ",
+                     help="QP rate (default: the rig's, 500 Hz; up to 1000)")
+    run.set_defaults(handler=_cmd_coordinator_run)
+    status = coord_sub.add_parser(
+        "status", help="members, modes, tensions, pose and loop rates of a running rig",
+        description="Print the coordinator's status once, or live.")
+    status.add_argument("--rig", required=True, help="rig file (TOML)")
+    status.add_argument("--connect", type=_endpoints, default=["tcp/127.0.0.1:7447"],
+                        metavar="ENDPOINT,...", help="the rig's endpoint")
+    status.add_argument("--live", action="store_true", help="keep printing until Ctrl-C")
+    status.add_argument("--json", action="store_true", help="print JSON")
+    status.add_argument("--timeout", type=float, default=3.0, metavar="S")
+    status.set_defaults(handler=_cmd_coordinator_status)
+
+    launch = sub.add_parser(
+        "launch", help="a whole simulated rig on this machine (the main job)",
+        description="Start the sim, one agent process per module and the coordinator on "
+                    "127.0.0.1, lift the payload to its hold pose and show a live status line; "
+                    "Ctrl-C or --duration stops every process and prints a summary.")
+    launch.add_argument("--rig", required=True, help="rig file (TOML)")
+    launch.add_argument("--modules", type=_module_list, default=None, metavar="ID,...",
+                        help="modules to start (default: all)")
+    launch.add_argument("--duration", type=float, default=None, metavar="S")
+    launch.add_argument("--port", type=int, default=7447,
+                        help="127.0.0.1 port where outside zenoh clients see the rig "
+                             "(default 7447)")
+    launch.add_argument("--realtime", action="store_true",
+                        help="run every process with --realtime")
+    launch.add_argument("--log-dir", default=None, help="write each process's log here")
+    launch.set_defaults(handler=_cmd_launch)
+
+    router = sub.add_parser(
+        "router", help="a zenoh router for a rig across machines",
+        description="Run a zenoh router (no zenohd binary is packaged) that module computers "
+                    "and the coordinator connect to.")
+    _process_options(router, rig=False)
+    router.set_defaults(handler=_cmd_router)
     return parser
+
+
+def _cmd_bench_loop(args: argparse.Namespace) -> int:
+    from coordinator.bench_loop import bench_loop, format_loop
+
+    print(format_loop(bench_loop(args.rig, args.seconds, args.settle, args.realtime,
+                                 args.port)))
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:

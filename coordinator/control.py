@@ -7,11 +7,10 @@ of the paper's three nested loops.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 
 import numpy as np
 
-from schemas.frames import matrix_to_rotation_vector
+from schemas.frames import Vector, matrix_to_rotation_vector
 from schemas.rig import Rig
 
 
@@ -19,7 +18,7 @@ class Trajectory:
     """A target that moves in a straight line toward its goal at ``speed`` (m/s) and stays
     there: lifting the payload to its hold pose, or moving it on an operator's command."""
 
-    def __init__(self, start: Sequence[float], goal: Sequence[float], speed: float,
+    def __init__(self, start: Vector, goal: Vector, speed: float,
                  t0: float) -> None:
         self.start = np.asarray(start, dtype=float).copy()
         self.goal = np.asarray(goal, dtype=float).copy()

@@ -63,6 +63,12 @@ class CycleOutput:
     left: list[str] = field(default_factory=list)
 
 
+def estimated_dof(dof: tuple[int, ...]) -> tuple[int, ...]:
+    """The pose coordinates the estimator solves for: the controlled ones, plus the rotation
+    in the plane of a planar x-z rig (uncontrolled, but the payload still turns in it)."""
+    return tuple(sorted(set(dof) | {4})) if set(dof) == {0, 2} else dof
+
+
 def _six(rows: tuple[int, ...], values: np.ndarray) -> tuple[float, ...]:
     out = np.zeros(6)
     out[list(rows)] = values
@@ -83,7 +89,7 @@ class CoordinatorCore:
         self.active: tuple[str, ...] = ()
         self.mode = CoordinatorMode.IDLE
         self.pose_source = PoseSource(pose_source or rig.control.pose_source)
-        self.estimator = PoseEstimator(rig.dof, rig.sim.start_position,
+        self.estimator = PoseEstimator(estimated_dof(rig.dof), rig.sim.start_position,
                                        rpy_to_matrix(rig.control.hold_rpy))
         self.hold_rotation = rpy_to_matrix(rig.control.hold_rpy)
         self.trajectory: Trajectory | None = None
@@ -289,7 +295,7 @@ class CoordinatorCore:
         zeros = (0.0,) * 6
         target = self._target(now) if self.trajectory is not None else self.goal
         position = self.estimator.position
-        modes = tuple(str(self.members[i].state.mode) if self.members[i].state else "?"
+        modes = tuple(str(s.mode) if (s := self.members[i].state) is not None else "?"
                       for i in ids)
         return CoordinatorStatus(
             epoch=self.epoch, mode=self.mode, members=ids,

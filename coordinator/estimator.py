@@ -16,10 +16,11 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from schemas.frames import rotation_vector_to_matrix, skew
+from schemas.frames import rotation_vector_to_matrix
 
 LENGTH_SIGMA = 0.002  # m, drum encoder plus cable stretch
 POINT_SIGMA = 0.01  # m, a 12-bit direction over a few metres
+DAMPING = 1e-3  # Levenberg damping of the normal equations (their scale is 1 / sigma^2 ~ 1e4)
 
 
 class PoseEstimator:
@@ -30,7 +31,7 @@ class PoseEstimator:
     """
 
     def __init__(self, dof: Sequence[int], position: Sequence[float],
-                 rotation: np.ndarray | None = None, iterations: int = 4) -> None:
+                 rotation: np.ndarray | None = None, iterations: int = 3) -> None:
         self.free = np.array(sorted(set(dof)), dtype=int)
         self.position = np.asarray(position, dtype=float).copy()
         self.rotation = np.eye(3) if rotation is None else np.asarray(rotation, float).copy()
@@ -49,27 +50,38 @@ class PoseEstimator:
         previous_p, previous_r = self.position.copy(), self.rotation.copy()
         targets = anchors - lengths[:, None] * units
         p, rot = self.position.copy(), self.rotation.copy()
+        blocks = np.zeros((n, 3, 6))
+        blocks[:, :, :3] = np.eye(3)
         for _ in range(self.iterations):
             levers = attachments @ rot.T
             points = p + levers
             spans = anchors - points
-            dist = np.linalg.norm(spans, axis=1)
+            dist = np.sqrt(np.einsum("ij,ij->i", spans, spans))
             dirs = spans / np.maximum(dist, 1e-9)[:, None]
-            rows, resid = [], []
-            for i in range(n):
-                # d(point)/d[dp, dphi] = [I, -skew(lever)]
-                dpoint = np.hstack([np.eye(3), -skew(levers[i])])
-                rows.append(-(dirs[i] @ dpoint) / LENGTH_SIGMA)
-                resid.append((dist[i] - lengths[i]) / LENGTH_SIGMA)
-                rows.extend(dpoint / POINT_SIGMA)
-                resid.extend((points[i] - targets[i]) / POINT_SIGMA)
-            jac = np.asarray(rows)[:, self.free]
-            step, *_ = np.linalg.lstsq(jac, -np.asarray(resid), rcond=1e-9)
+            # d(point)/d[dp, dphi] = [I, -skew(lever)];  d(dist)/d[dp, dphi] = [-u, -(lever x u)]
+            x, y, z = levers[:, 0], levers[:, 1], levers[:, 2]
+            blocks[:, 0, 4], blocks[:, 0, 5] = z, -y
+            blocks[:, 1, 3], blocks[:, 1, 5] = -z, x
+            blocks[:, 2, 3], blocks[:, 2, 4] = y, -x
+            turn = np.empty_like(dirs)  # lever x u
+            turn[:, 0] = y * dirs[:, 2] - z * dirs[:, 1]
+            turn[:, 1] = z * dirs[:, 0] - x * dirs[:, 2]
+            turn[:, 2] = x * dirs[:, 1] - y * dirs[:, 0]
+            rows = np.vstack([np.hstack([-dirs, -turn]) / LENGTH_SIGMA,
+                              blocks.reshape(3 * n, 6) / POINT_SIGMA])[:, self.free]
+            resid = np.concatenate([(dist - lengths) / LENGTH_SIGMA,
+                                    (points - targets).reshape(-1) / POINT_SIGMA])
+            # normal equations, with a little damping for what the cables cannot see (the turn
+            # of a payload hung on one cable)
+            normal = rows.T @ rows
+            normal[np.diag_indices_from(normal)] += DAMPING
+            step = np.linalg.solve(normal, -(rows.T @ resid))
             delta = np.zeros(6)
             delta[self.free] = step
             p = p + delta[:3]
-            rot = rotation_vector_to_matrix(delta[3:]) @ rot
-            if np.linalg.norm(step) < 1e-7:
+            if self.free.max() > 2:
+                rot = rotation_vector_to_matrix(delta[3:]) @ rot
+            if np.linalg.norm(step) < 1e-6:
                 break
         self.position, self.rotation = p, rot
         if self._t is not None and t > self._t:

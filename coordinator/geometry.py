@@ -11,6 +11,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from schemas.frames import cross
 from schemas.rig import DOF_NAMES, DOF_PRESETS
 
 MIN_CABLE_LENGTH = 1e-6
@@ -57,7 +58,7 @@ def structure_matrix(
 
 def structure_matrix_from_units(units: np.ndarray, levers: np.ndarray) -> np.ndarray:
     """The 6 x n structure matrix from measured unit vectors and world-frame lever arms."""
-    return np.vstack([units.T, np.cross(levers, units).T])
+    return np.vstack([units.T, cross(levers, units).T])
 
 
 def controlled_rows(dof: str | Sequence[str] | Sequence[int]) -> tuple[int, ...]:

@@ -10,8 +10,11 @@ from collections.abc import Sequence
 
 import numpy as np
 
+Vector = Sequence[float] | np.ndarray
+"""A vector argument: a sequence of floats or a numpy array."""
 
-def rpy_to_matrix(rpy: Sequence[float]) -> np.ndarray:
+
+def rpy_to_matrix(rpy: Vector) -> np.ndarray:
     """Rotation matrix of roll, pitch, yaw (rad)."""
     r, p, y = (float(a) for a in rpy)
     cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
@@ -22,7 +25,7 @@ def rpy_to_matrix(rpy: Sequence[float]) -> np.ndarray:
     ])
 
 
-def quat_to_matrix(q: Sequence[float]) -> np.ndarray:
+def quat_to_matrix(q: Vector) -> np.ndarray:
     """Rotation matrix of a quaternion (w, x, y, z); normalises it first."""
     w, x, y, z = np.asarray(q, dtype=float) / np.linalg.norm(q)
     return np.array([
@@ -52,7 +55,7 @@ def matrix_to_quat(m: np.ndarray) -> np.ndarray:
     return q if q[0] >= 0.0 else -q
 
 
-def rotation_vector_to_matrix(v: Sequence[float]) -> np.ndarray:
+def rotation_vector_to_matrix(v: Vector) -> np.ndarray:
     """Rotation matrix of a rotation vector (axis times angle, rad), by Rodrigues' formula."""
     vec = np.asarray(v, dtype=float)
     angle = float(np.linalg.norm(vec))
@@ -75,7 +78,18 @@ def matrix_to_rotation_vector(m: np.ndarray) -> np.ndarray:
     return axis * (angle / (2.0 * np.sin(angle)))
 
 
-def skew(v: Sequence[float] | np.ndarray) -> np.ndarray:
+def skew(v: Vector) -> np.ndarray:
     """The cross-product matrix of v: skew(v) @ w == cross(v, w)."""
     x, y, z = (float(a) for a in v)
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product (numpy's is slow for small arrays)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a1 * b2 - a2 * b1
+    out[..., 1] = a2 * b0 - a0 * b2
+    out[..., 2] = a0 * b1 - a1 * b0
+    return out

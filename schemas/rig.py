@@ -452,7 +452,7 @@ def _read_rates(t: _Table) -> Rates:
     r = Rates(
         qp=t.quantity("qp", "frequency", 500.0, lo=1.0, hi=5000.0),
         tension=t.quantity("tension", "frequency", 1000.0, lo=1.0, hi=10000.0),
-        state=t.quantity("state", "frequency", 1000.0, lo=1.0, hi=10000.0),
+        state=t.quantity("state", "frequency", 500.0, lo=1.0, hi=10000.0),
         status=t.quantity("status", "frequency", 20.0, lo=0.1, hi=1000.0),
         sim=t.quantity("sim", "frequency", 1000.0, lo=100.0, hi=10000.0),
         pose=t.quantity("pose", "frequency", 200.0, lo=1.0, hi=10000.0),
@@ -504,7 +504,7 @@ def _read_sim(t: _Table, control: Control) -> SimSettings:
         load_cell_bias=t.quantity("load_cell_bias", "force", 0.0),
         encoder_bits=t.integer("encoder_bits", 12, lo=4, hi=24),
         drum_encoder_counts=t.integer("drum_encoder_counts", 16384, lo=16, hi=2**24),
-        substeps=t.integer("substeps", 4, lo=1, hi=100),
+        substeps=t.integer("substeps", 1, lo=1, hi=100),
         start_position=t.vector("start_position", 3, "length", list(control.hold_position)),  # type: ignore[arg-type]
         ground_z=t.quantity("ground_z", "length", -math.inf),
         planar=t.boolean("planar", False),

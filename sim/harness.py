@@ -6,19 +6,10 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from agents.core import AgentCore, Frame
+from agents.core import AgentCore, Frame, module_info
 from coordinator.core import CoordinatorCore, CycleOutput
-from schemas.messages import ModuleInfo
 from schemas.rig import Rig
 from sim.world import World
-
-
-def module_info(rig: Rig, module_id: str) -> ModuleInfo:
-    """The ModuleInfo an agent publishes for a module of the rig."""
-    spec = rig.module(module_id)
-    return ModuleInfo(id=spec.id, anchor=spec.anchor, attachment=spec.attachment,
-                      t_min=spec.t_min, t_max=spec.t_max,
-                      tension_rate_max=spec.tension_rate_max, backend=spec.hardware)
 
 
 class Harness:
@@ -67,9 +58,8 @@ class Harness:
         if self.coordinator_alive and self._steps % self._qp_every == 0:
             self.last = self.coordinator.cycle(self.t)
             for sp in self.last.setpoints:
-                agent = self.agents.get(sp.id)
-                if agent is not None:
-                    agent.on_setpoint(sp, self.t)
+                if sp.id in self.agents:
+                    self.agents[sp.id].on_setpoint(sp, self.t)
 
     def run(self, seconds: float) -> None:
         """Step for ``seconds`` of world time."""

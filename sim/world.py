@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from schemas.frames import matrix_to_quat, rotation_vector_to_matrix
+from schemas.frames import cross, matrix_to_quat, rotation_vector_to_matrix
 from schemas.rig import GRAVITY, Rig
 
 GROUND_STIFFNESS = 2e5  # N/m, the floor the payload starts on
@@ -32,21 +32,6 @@ GROUND_FRICTION = 0.6  # Coulomb coefficient against sliding on the floor
 GROUND_SLIP = 0.01  # m/s, the speed over which floor friction builds up
 DRAG = 1.0  # N s/m: air and cable-bending losses of the swinging payload
 ANGULAR_DRAG = 0.1  # N m s/rad
-
-
-@dataclass(slots=True)
-class Winch:
-    """One module's drum, motor and drive state."""
-
-    paid_out: float  # s: unstretched cable length paid out, m
-    speed: float = 0.0  # ds/dt, m/s (positive: paying out)
-    current: float = 0.0  # A, the motor current after the current loop
-    current_cmd: float = 0.0  # A
-    brake: bool = True  # the drive starts braked, until its agent commands it
-    command_t: float = -math.inf  # world time of the last command
-    command_seq: int = 0
-    cut: bool = False  # an injected fault: the cable is cut
-    frozen: bool = False  # an injected fault: the module's sensors stop updating
 
 
 @dataclass(frozen=True, slots=True)
@@ -101,9 +86,19 @@ class World:
         self.viscous = np.array([d.friction_viscous for d in drives])
         self.stiction_band = np.array([d.stiction_band for d in drives])
         self.ea = rig.sim.cable_ea
-        lengths = self._geometry()[2]
-        self.winches = [Winch(paid_out=float(length)) for length in lengths]
-        self.tensions = np.zeros(len(self.ids))
+        n = len(self.ids)
+        self.paid_out = self._geometry()[2].copy()  # s: unstretched cable paid out, m
+        self.speed = np.zeros(n)  # ds/dt, m/s (positive: paying out)
+        self.current = np.zeros(n)  # A, after the current loop
+        self.current_cmd = np.zeros(n)  # A
+        self.brake = np.ones(n, dtype=bool)  # drives start braked, until commanded
+        self.command_t = np.full(n, -math.inf)  # world time of each module's last command
+        self.command_seq = np.zeros(n, dtype=np.int64)
+        self.cut = np.zeros(n, dtype=bool)  # injected fault: the cable is cut
+        self.tensions = np.zeros(n)
+        self._cable_mass = self.mass / max(n, 1)  # the mass each cable's damping acts on
+        self._inertia_inv = np.linalg.inv(self.inertia)
+        self._units = self._geometry()[0]  # cable directions after the last step
         self._bias = rig.sim.load_cell_bias
         self._noise = rig.sim.load_cell_noise
         self._angle_step = 2.0 * math.pi / 2**rig.sim.encoder_bits
@@ -121,11 +116,11 @@ class World:
 
     def command(self, module_id: str, current: float, brake: bool = False, seq: int = 0) -> None:
         """A module's actuator command: motor current (A), or a locked drum."""
-        w = self.winches[self.index(module_id)]
-        w.current_cmd = float(current) if math.isfinite(current) else 0.0
-        w.brake = bool(brake)
-        w.command_t = self.t
-        w.command_seq = seq
+        i = self.index(module_id)
+        self.current_cmd[i] = float(current) if math.isfinite(current) else 0.0
+        self.brake[i] = bool(brake)
+        self.command_t[i] = self.t
+        self.command_seq[i] = seq
 
     def set_external_wrench(self, wrench: np.ndarray) -> None:
         """An external wrench on the payload (world frame, about the COM), held until replaced."""
@@ -133,7 +128,7 @@ class World:
 
     def cut_cable(self, module_id: str) -> None:
         """Injected fault: the cable breaks."""
-        self.winches[self.index(module_id)].cut = True
+        self.cut[self.index(module_id)] = True
 
     def freeze_sensors(self, module_id: str, frozen: bool = True) -> None:
         """Injected fault: the module's readings stop changing."""
@@ -146,27 +141,25 @@ class World:
     # ------------------------------------------------------------------ physics
 
     def _geometry(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per cable: unit vector toward the exit point, lever arm ``R b``, length."""
         levers = self.attachments @ self.rotation.T
         spans = self.anchors - (self.position + levers)
-        lengths = np.linalg.norm(spans, axis=1)
+        lengths = np.sqrt(np.einsum("ij,ij->i", spans, spans))
         return spans / lengths[:, None], levers, lengths
+
+    def _tensions(self, units: np.ndarray, levers: np.ndarray,
+                  lengths: np.ndarray) -> np.ndarray:
+        point_velocity = self.velocity + cross(self.omega, levers)
+        lengthening = -np.einsum("ij,ij->i", units, point_velocity)
+        stretch = lengths - self.paid_out
+        k = self.ea / np.maximum(self.paid_out, 1e-3)
+        c = 2.0 * self.rig.sim.cable_damping_ratio * np.sqrt(k * self._cable_mass)
+        tensions = np.maximum(k * stretch + c * (lengthening - self.speed), 0.0)
+        return np.where((stretch > 0.0) & ~self.cut, tensions, 0.0)
 
     def cable_tensions(self) -> np.ndarray:
         """Each cable's tension now: elastic plus damping when stretched, zero when slack."""
-        units, levers, lengths = self._geometry()
-        # speed of the attachment point along the cable, away from the exit point
-        point_velocity = self.velocity + np.cross(self.omega, levers)
-        lengthening = -np.einsum("ij,ij->i", units, point_velocity)
-        tensions = np.zeros(len(self.ids))
-        per_cable_mass = self.mass / max(len(self.ids), 1)
-        for i, w in enumerate(self.winches):
-            stretch = lengths[i] - w.paid_out
-            if w.cut or stretch <= 0.0:
-                continue
-            k = self.ea / max(w.paid_out, 1e-3)
-            c = 2.0 * self.rig.sim.cable_damping_ratio * math.sqrt(k * per_cable_mass)
-            tensions[i] = max(0.0, k * stretch + c * (lengthening[i] - w.speed))
-        return tensions
+        return self._tensions(*self._geometry())
 
     def step(self, dt: float) -> None:
         """Advance the world by ``dt`` seconds."""
@@ -174,24 +167,26 @@ class World:
         h = dt / n
         for _ in range(n):
             self._substep(h)
+        self._units = self._geometry()[0]
 
     def _substep(self, h: float) -> None:
-        units, levers, _ = self._geometry()
-        tensions = self.cable_tensions()
+        units, levers, lengths = self._geometry()
+        tensions = self._tensions(units, levers, lengths)
         self.tensions = tensions
         self._step_winches(h, tensions)
-        force = units.T @ tensions + np.array([0.0, 0.0, -self.mass * GRAVITY])
-        moment = np.cross(levers, units * tensions[:, None]).sum(axis=0)
-        force = force + self.external[:3]
-        moment = moment + self.external[3:]
-        force = force + self._ground_force() - self.drag * self.velocity
-        moment = moment - self.angular_drag * self.omega
+        forces = units * tensions[:, None]
+        force = forces.sum(axis=0) + self.external[:3] + self._ground_force()
+        force[2] -= self.mass * GRAVITY
+        force -= self.drag * self.velocity
+        moment = cross(levers, forces).sum(axis=0) + self.external[3:]
+        moment -= self.angular_drag * self.omega
         if self.planar:
             force[1] = 0.0
             moment[0] = moment[2] = 0.0
-        inertia_world = self.rotation @ self.inertia @ self.rotation.T
-        gyro = np.cross(self.omega, inertia_world @ self.omega)
-        alpha = np.linalg.solve(inertia_world, moment - gyro)
+        r = self.rotation
+        inertia_world = r @ self.inertia @ r.T
+        gyro = cross(self.omega, inertia_world @ self.omega)
+        alpha = r @ (self._inertia_inv @ (r.T @ (moment - gyro)))
         self.accel = force / self.mass
         # semi-implicit Euler: velocities first, then positions with the new velocities
         self.velocity = self.velocity + h * self.accel
@@ -200,7 +195,8 @@ class World:
             self.velocity[1] = 0.0
             self.omega[0] = self.omega[2] = 0.0
         self.position = self.position + h * self.velocity
-        self.rotation = rotation_vector_to_matrix(h * self.omega) @ self.rotation
+        if self.omega.any():
+            self.rotation = rotation_vector_to_matrix(h * self.omega) @ self.rotation
         self.t += h
 
     def _ground_force(self) -> np.ndarray:
@@ -214,26 +210,19 @@ class World:
         return np.array([friction[0], friction[1], normal])
 
     def _step_winches(self, h: float, tensions: np.ndarray) -> None:
-        for i, w in enumerate(self.winches):
-            if self.t - w.command_t > self.command_timeout:
-                w.brake = True  # the drive's watchdog
-            limit = self.current_limit[i]
-            target = min(max(w.current_cmd, -limit), limit)
-            w.current += (1.0 - math.exp(-h / self.current_lag[i])) * (target - w.current)
-            if w.brake:
-                w.speed = 0.0
-                continue
-            drive = tensions[i] - self.newtons_per_amp[i] * w.current
-            m = self.m_eff[i]
-            if abs(w.speed) < self.stiction_band[i]:
-                # stuck: friction holds up to its Coulomb force whatever brings the drum to rest
-                needed = drive + m * w.speed / h
-                friction = -min(max(needed, -self.coulomb[i]), self.coulomb[i])
-            else:
-                friction = -self.coulomb[i] * math.copysign(1.0, w.speed)
-            friction -= self.viscous[i] * w.speed
-            w.speed += h * (drive + friction) / m
-            w.paid_out = max(w.paid_out + h * w.speed, 1e-3)
+        self.brake |= self.t - self.command_t > self.command_timeout  # the drive's watchdog
+        target = np.clip(self.current_cmd, -self.current_limit, self.current_limit)
+        self.current += (1.0 - np.exp(-h / self.current_lag)) * (target - self.current)
+        drive = tensions - self.newtons_per_amp * self.current
+        m = self.m_eff
+        stuck = np.abs(self.speed) < self.stiction_band
+        # stuck: friction holds up to its Coulomb force whatever brings the drum to rest
+        held = -np.clip(drive + m * self.speed / h, -self.coulomb, self.coulomb)
+        friction = np.where(stuck, held, -self.coulomb * np.sign(self.speed))
+        friction -= self.viscous * self.speed
+        speed = self.speed + h * (drive + friction) / m
+        self.speed = np.where(self.brake, 0.0, speed)
+        self.paid_out = np.maximum(self.paid_out + h * self.speed, 1e-3)
 
     # ------------------------------------------------------------------ outputs
 
@@ -242,23 +231,21 @@ class World:
         i = self.index(module_id)
         if i in self._frozen:
             return self._frozen[i]
-        w = self.winches[i]
-        units = self._geometry()[0]
-        d = -units[i]  # from the exit point toward the attachment, as the encoders see it
+        d = -self._units[i]  # from the exit point toward the attachment, as the encoders see it
         yaw = math.atan2(d[1], d[0])
         pitch = math.atan2(d[2], math.hypot(d[0], d[1]))
         load = self.tensions[i] + self._bias + self._rng.normal(0.0, self._noise)
-        drum = w.paid_out / self.radius[i]
+        drum = self.paid_out[i] / self.radius[i]
         accel = self.accel + np.array([0.0, 0.0, GRAVITY])
         return Reading(
             load_cell=float(load),
             yaw=self._quantise(yaw, self._angle_step),
             pitch=self._quantise(pitch, self._angle_step),
             drum_angle=self._quantise(drum, self._drum_step),
-            drum_speed=float(w.speed / self.radius[i]),
-            current=float(w.current),
+            drum_speed=float(self.speed[i] / self.radius[i]),
+            current=float(self.current[i]),
             imu_accel=(float(accel[0]), float(accel[1]), float(accel[2])),
-            command_seq=w.command_seq,
+            command_seq=int(self.command_seq[i]),
         )
 
     @staticmethod
@@ -274,15 +261,12 @@ class World:
         inertia_world = self.rotation @ self.inertia @ self.rotation.T
         kinetic = 0.5 * self.mass * float(self.velocity @ self.velocity)
         kinetic += 0.5 * float(self.omega @ inertia_world @ self.omega)
-        kinetic += 0.5 * float(sum(m * w.speed**2 for m, w in zip(self.m_eff, self.winches,
-                                                                   strict=True)))
+        kinetic += 0.5 * float(np.sum(self.m_eff * self.speed**2))
         potential = self.mass * GRAVITY * float(self.position[2])
-        lengths = self._geometry()[2]
-        for w, length in zip(self.winches, lengths, strict=True):
-            stretch = length - w.paid_out
-            if stretch > 0.0 and not w.cut:
-                potential += 0.5 * self.ea / max(w.paid_out, 1e-3) * stretch**2
+        stretch = np.where(self.cut, 0.0, np.maximum(self._geometry()[2] - self.paid_out, 0.0))
+        potential += float(np.sum(0.5 * self.ea / np.maximum(self.paid_out, 1e-3) * stretch**2))
         depth = self.ground_z - float(self.position[2])
         if depth > 0.0:
             potential += 0.5 * GROUND_STIFFNESS * depth**2
         return kinetic + potential
+

@@ -22,10 +22,9 @@ def hung_world(rig: Rig, modules: tuple[str, ...], position: tuple[float, float,
                        ground_z=-10.0, load_cell_noise=0.0, substeps=10)
     world = World(rig_from_dict(data), command_timeout=1e9)
     world.drag, world.angular_drag = 30.0, 3.0  # settle quickly
-    for w, module_id in zip(world.winches, world.ids, strict=True):
-        w.brake = True
+    for i, module_id in enumerate(world.ids):
         if module_id not in modules:
-            w.paid_out += 1.0  # slack
+            world.paid_out[i] += 1.0  # slack
     return world
 
 
@@ -70,30 +69,31 @@ def test_braked_drum_holds_and_unbraked_one_pays_out(paper_rig: Rig) -> None:
     world = World(paper_rig)
     i = world.index("left-up")
     # a loaded cable on an unpowered, unbraked drum pays out against friction
-    world.winches[i].paid_out -= 0.01  # 10 mm of stretch: a taut cable
+    world.paid_out[i] -= 0.01  # 10 mm of stretch: a taut cable
     world.command("left-up", 0.0, brake=False)
-    before = world.winches[i].paid_out
-    world.step(0.02)
-    assert world.winches[i].paid_out > before
+    before = world.paid_out[i]
+    for _ in range(20):
+        world.step(1e-3)
+    assert world.paid_out[i] > before
     world.command("left-up", 0.0, brake=True)
-    held = world.winches[i].paid_out
-    world.step(0.02)
-    assert world.winches[i].paid_out == held
+    held = world.paid_out[i]
+    for _ in range(20):
+        world.step(1e-3)
+    assert world.paid_out[i] == held
 
 
 def test_stiction_holds_below_the_coulomb_force(paper_rig: Rig) -> None:
     world = World(paper_rig)
     i = world.index("right-up")
-    w = world.winches[i]
-    w.brake = False
-    w.command_t = 0.0
     world.command_timeout = 1e9
+    world.command("right-up", 0.0)
     # tension of ~5 N against a 10 N Coulomb friction: the drum does not move
-    w.paid_out = world._geometry()[2][i] - 5.0 / (world.ea / w.paid_out)
-    start = w.paid_out
+    world.paid_out[i] = world._geometry()[2][i] - 5.0 / (world.ea / world.paid_out[i])
+    start = world.paid_out[i]
     for _ in range(50):
         world.step(1e-3)
-    assert abs(w.paid_out - start) < 1e-4
+    assert 4.0 < world.tensions[i] < 6.0
+    assert abs(world.paid_out[i] - start) < 1e-4
 
 
 def test_sensors_are_quantised_and_point_along_the_cable(paper_rig: Rig) -> None:
@@ -106,16 +106,16 @@ def test_sensors_are_quantised_and_point_along_the_cable(paper_rig: Rig) -> None
     u = world._geometry()[0][0]
     np.testing.assert_allclose(-d, u, atol=2 * step)
     radius = paper_rig.module("left-up").drive.drum_radius
-    assert reading.drum_angle * radius == pytest.approx(world.winches[0].paid_out, abs=1e-4)
+    assert reading.drum_angle * radius == pytest.approx(world.paid_out[0], abs=1e-4)
 
 
 def test_drive_watchdog_brakes_a_silent_module(paper_rig: Rig) -> None:
     world = World(paper_rig)
     world.command("left-up", 2.0)
-    assert not world.winches[0].brake
+    assert not world.brake[0]
     for _ in range(int(paper_rig.safety.safe_after / 1e-3) + 10):
         world.step(1e-3)
-    assert world.winches[0].brake
+    assert world.brake[0]
 
 
 def test_rotation_stays_orthonormal(paper_rig: Rig) -> None:

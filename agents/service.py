@@ -1,0 +1,104 @@
+"""``co3mandr agent``: one module's process.
+
+Its asyncio loop runs one tension-loop step per hardware frame (the hardware is the clock),
+publishes the module's state after each step, holds the module's liveliness token, answers its
+ModuleInfo as a queryable, and takes setpoints, the coordinator's token and e-stops.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import signal
+import time
+
+from agents import hardware as hw
+from agents.core import AgentCore, Frame, module_info
+from schemas import keys
+from schemas.bus import Bus
+from schemas.messages import EStop, ModuleMode, TensionSetpoint
+from schemas.rig import Rig
+
+log = logging.getLogger("co3mandr.agent")
+FRAME_TIMEOUT = 0.1  # s without a hardware frame: a sensor fault
+
+
+class Agent:
+    """The process around an :class:`AgentCore`."""
+
+    def __init__(self, rig: Rig, module_id: str, bus: Bus, backend: str) -> None:
+        self.rig = rig
+        self.spec = rig.module(module_id)
+        self.core = AgentCore(rig, self.spec)
+        self.bus = bus
+        self.hardware = hw.create(backend, rig, self.spec, bus)
+        self.info = module_info(rig, module_id, backend, stamp=time.time())
+        self._state_pub = bus.publisher(keys.module_state(rig.name, module_id))
+        self._last_mode = ModuleMode.STANDBY
+        self._last_frame: float | None = None  # no frame yet: waiting for the hardware
+        self.steps = 0
+        self._state_every = max(1, round(rig.rates.tension / rig.rates.state))
+
+    def start(self) -> None:
+        rig, mid = self.rig.name, self.spec.id
+        info_wire = self.info.encode()
+        self.bus.queryable(keys.module_info(rig, mid), lambda _k, _p: info_wire)
+        self.bus.liveliness(keys.alive_coordinator(rig),
+                            lambda _k, alive: self.core.on_coordinator(alive))
+        self.bus.subscribe(keys.module_setpoint(rig, mid), TensionSetpoint,
+                           lambda sp, _k: self.core.on_setpoint(sp, time.monotonic()))
+        self.bus.subscribe(keys.estop(rig), EStop, lambda e, _k: self.core.on_estop(e.engage))
+        self.hardware.start(self.on_frame)
+        self.bus.publisher(keys.module_info(rig, mid)).put(self.info)
+        self.bus.token(keys.alive_module(rig, mid))
+
+    def on_frame(self, frame: Frame) -> None:
+        """One tension-loop step (in the asyncio loop, on a frame's arrival)."""
+        now = time.monotonic()
+        self._last_frame = now
+        command, state = self.core.step(frame, now, stamp=time.time())
+        self.hardware.send(command)
+        self.steps += 1
+        if self.steps % self._state_every == 0 or state.mode is not self._last_mode:
+            self._state_pub.put(state)
+        self._last_mode = state.mode
+
+    async def watchdog(self) -> None:
+        """A module without frames is in FAULT: say so, since its states stop with them."""
+        while True:
+            await asyncio.sleep(0.02)
+            last = self._last_frame
+            if last is not None and time.monotonic() - last > FRAME_TIMEOUT:
+                if "sensor: no frame" not in self.core.faults:
+                    log.error("module %s: no hardware frame for %.0f ms: FAULT", self.spec.id,
+                              FRAME_TIMEOUT * 1e3)
+                self.core.fault("sensor: no frame")
+                self.core.mode = ModuleMode.FAULT
+
+
+async def run_agent(rig: Rig, module_id: str, backend: str, listen: list[str],
+                    connect: list[str], config_file: str | None = None,
+                    duration: float | None = None) -> int:
+    """Run one module's agent until SIGINT/SIGTERM or ``duration`` seconds."""
+    from schemas.session import open_session
+
+    loop = asyncio.get_running_loop()
+    session = open_session(listen, connect, config_file=config_file)
+    bus = Bus(session, loop)
+    agent = Agent(rig, module_id, bus, backend)
+    agent.start()
+    log.info("agent %s of rig %s up (%s hardware)", module_id, rig.name, backend)
+    stop = asyncio.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    watchdog = asyncio.create_task(agent.watchdog())
+    try:
+        await asyncio.wait_for(stop.wait(), timeout=duration)
+    except TimeoutError:
+        pass
+    finally:
+        watchdog.cancel()
+        agent.hardware.stop()
+        bus.close()
+    log.info("agent %s stopped after %d steps", module_id, agent.steps)
+    return 0

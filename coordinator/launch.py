@@ -1,0 +1,221 @@
+"""``co3mandr launch``: a whole simulated rig on this machine, one OS process each.
+
+The rig is a zenoh peer mesh on 127.0.0.1: the launcher listens on ``--port`` (where any outside
+zenoh client sees and commands the whole rig), every child listens on a port of its own and
+connects to the launcher's, and gossip scouting (multicast off) links every peer to every
+other. Children die with the launcher (``PR_SET_PDEATHSIG``), so none outlives it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import ctypes.util
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from schemas.session import ZENOH_RUNTIME, endpoint
+
+STOP_TIMEOUT = 5.0  # s a child gets to stop cleanly before it is killed
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _die_with_parent() -> None:
+    libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+    libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
+def child_env() -> dict[str, str]:
+    """The environment of a rig process: one zenoh worker thread, unbuffered output."""
+    env = dict(os.environ)
+    env.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+@dataclass
+class Child:
+    """One process of the rig."""
+
+    name: str
+    args: list[str]
+    process: subprocess.Popen[bytes]
+    port: int
+    log_path: Path | None = None
+    started: float = field(default_factory=time.monotonic)
+
+
+class RigProcesses:
+    """Start, kill and stop the processes of a local simulated rig (for launch, the
+    integration tests and the loop benchmark)."""
+
+    def __init__(self, rig_file: str | Path, port: int, log_dir: Path | None = None,
+                 realtime: bool = False, extra: Sequence[str] = ()) -> None:
+        self.rig_file = str(rig_file)
+        self.port = port
+        self.hub = endpoint(port)
+        self.log_dir = log_dir
+        self.realtime = realtime
+        self.extra = list(extra)
+        self.children: dict[str, Child] = {}
+        self.exited: list[tuple[str, int]] = []
+
+    def _spawn(self, name: str, args: list[str]) -> Child:
+        if name in self.children and self.children[name].process.poll() is None:
+            raise RuntimeError(f"{name} is already running")
+        port = free_port()
+        command = [sys.executable, "-m", "coordinator.cli", *args, "--rig", self.rig_file,
+                   "--listen", endpoint(port), "--connect", self.hub, *self.extra]
+        if self.realtime:
+            command.append("--realtime")
+        log_path = None if self.log_dir is None else self.log_dir / f"{name}.log"
+        with contextlib.ExitStack() as stack:
+            out = subprocess.DEVNULL if log_path is None else \
+                stack.enter_context(log_path.open("ab")).fileno()
+            process = subprocess.Popen(command, env=child_env(), stdout=out,
+                                       stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                       preexec_fn=_die_with_parent,
+                                       cwd=str(Path(__file__).resolve().parent.parent))
+        child = Child(name, command, process, port, log_path)
+        self.children[name] = child
+        return child
+
+    def start_sim(self) -> Child:
+        """The simulated world."""
+        return self._spawn("sim", ["sim"])
+
+    def start_agent(self, module_id: str) -> Child:
+        """One module's agent."""
+        return self._spawn(f"agent-{module_id}", ["agent", "--module", module_id])
+
+    def start_coordinator(self, name: str = "coordinator") -> Child:
+        """The coordinator."""
+        return self._spawn(name, ["coordinator", "run"])
+
+    def signal(self, name: str, sig: int) -> None:
+        """Send ``sig`` to one child (SIGKILL to simulate a crash)."""
+        self.children[name].process.send_signal(sig)
+        if sig == signal.SIGKILL:
+            self.children[name].process.wait(timeout=STOP_TIMEOUT)
+
+    def poll(self) -> list[tuple[str, int]]:
+        """Children that exited since the last poll, with their exit codes."""
+        gone = []
+        for name, child in list(self.children.items()):
+            code = child.process.poll()
+            if code is not None:
+                gone.append((name, code))
+                self.exited.append((name, code))
+                del self.children[name]
+        return gone
+
+    def stop(self, name: str, interrupt: bool = True) -> int:
+        """Stop one child: SIGINT, then SIGKILL after STOP_TIMEOUT; its exit code."""
+        child = self.children.pop(name)
+        if interrupt and child.process.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                child.process.send_signal(signal.SIGINT)
+        try:
+            code = child.process.wait(timeout=STOP_TIMEOUT)
+        except subprocess.TimeoutExpired:
+            child.process.kill()
+            code = child.process.wait(timeout=STOP_TIMEOUT)
+        self.exited.append((name, code))
+        return code
+
+    def stop_all(self) -> list[tuple[str, int]]:
+        """Stop the coordinator first (the modules lock their cables), then the agents,
+        then the world; returns (name, exit code) of each."""
+        names = list(self.children)
+        ranks = [[n for n in names if n.startswith("coordinator")],
+                 [n for n in names if n.startswith("agent-")]]
+        ranks.append([n for n in names if n not in ranks[0] + ranks[1]])
+        results: list[tuple[str, int]] = []
+        for rank in ranks:
+            for name in rank:  # interrupt a whole rank at once, then wait for each
+                process = self.children[name].process
+                if process.poll() is None:
+                    with contextlib.suppress(ProcessLookupError):
+                        process.send_signal(signal.SIGINT)
+            results.extend((name, self.stop(name, interrupt=False)) for name in rank)
+        return results
+
+
+def run_launch(rig_file: str, modules: Sequence[str] | None, duration: float | None,
+               port: int | None, realtime: bool = False, log_dir: Path | None = None) -> int:
+    """Start the sim, one agent per module and the coordinator; show a live status line;
+    stop every process on Ctrl-C or after ``duration`` s and print a summary."""
+    from coordinator.status import StatusWatcher, format_status
+    from schemas.bus import Bus
+    from schemas.rig import load_rig
+    from schemas.session import open_session
+
+    rig = load_rig(rig_file)
+    ids = list(modules) if modules else list(rig.module_ids)
+    for module_id in ids:
+        rig.module(module_id)  # KeyError naming an unknown module, before anything starts
+    port = port or free_port()
+    bus = Bus(open_session([endpoint(port)], []))
+    watcher = StatusWatcher(bus, rig.name)
+    procs = RigProcesses(rig_file, port, log_dir, realtime)
+    tty = sys.stdout.isatty()
+    print(f"co3mandr launch: rig {rig.name}, modules {', '.join(ids)}; zenoh endpoint "
+          f"{endpoint(port)}" + (f"; logs in {log_dir}" if log_dir else ""), flush=True)
+    start = time.monotonic()
+    interrupted = False
+    final = None
+    results: list[tuple[str, int]] = []
+    try:
+        procs.start_sim()
+        for module_id in ids:
+            procs.start_agent(module_id)
+        procs.start_coordinator()
+        last_line = 0.0
+        while duration is None or time.monotonic() - start < duration:
+            time.sleep(0.1)
+            for name, code in procs.poll():
+                print(f"\n{name} exited with status {code}", flush=True)
+            now = time.monotonic()
+            status = watcher.latest
+            if status is not None and now - last_line >= (0.25 if tty else 2.0):
+                last_line = now
+                line = f"{now - start:6.1f} s | " + format_status(status)
+                if tty:
+                    print("\r" + line[:200].ljust(200), end="", flush=True)
+                else:
+                    print(line, flush=True)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        with contextlib.suppress(KeyboardInterrupt):
+            final = watcher.latest
+            results = procs.stop_all()
+            bus.close()
+    print()
+    print(f"stopped after {time.monotonic() - start:.1f} s" +
+          (" (Ctrl-C)" if interrupted else ""))
+    for name, code in procs.exited:
+        print(f"  {name}: exit status {code}")
+    if final is not None:
+        print("last status: " + format_status(final))
+        target = final.target
+        print(f"payload at ({final.position[0]:.3f}, {final.position[1]:.3f}, "
+              f"{final.position[2]:.3f}) m, target ({target[0]:.3f}, {target[1]:.3f}, "
+              f"{target[2]:.3f}) m, error {final.pose_error * 1000:.1f} mm")
+    else:
+        print("no coordinator status was received")
+    bad = [name for name, code in results if code not in (0, -signal.SIGINT)]
+    return 1 if bad or final is None else 0

@@ -1,0 +1,147 @@
+"""The wire contract over zenoh: typed publishers, validating subscribers, liveliness.
+
+zenoh-python runs callbacks on its own threads. A :class:`Bus` decodes and validates each
+sample on that thread (cheap), then hands the message to the process's asyncio loop through
+``loop.call_soon_threadsafe``, or calls the handler in place when it has no loop (the sim's
+stepping thread only stores the newest command). An invalid message is counted, logged at most
+once every few seconds per key, and dropped: it never stops a loop.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+from schemas.errors import SchemaError
+from schemas.messages import Message
+
+M = TypeVar("M", bound=Message)
+log = logging.getLogger("co3mandr.bus")
+LOG_EVERY = 5.0  # s between two log lines about the invalid messages of one key
+
+
+class Publisher:
+    """A declared zenoh publisher for one message type's key."""
+
+    def __init__(self, bus: Bus, key: str) -> None:
+        self.key = key
+        self._bus = bus
+        self._pub = bus.session.declare_publisher(key)
+
+    def put(self, message: Message) -> None:
+        """Encode and publish (nothing once the bus is closed: the process is stopping)."""
+        if not self._bus.closed:
+            self._pub.put(message.encode())
+
+    def undeclare(self) -> None:
+        """Stop publishing on this key."""
+        self._pub.undeclare()
+
+
+class Bus:
+    """One process's view of the rig's traffic."""
+
+    def __init__(self, session: Any, loop: asyncio.AbstractEventLoop | None = None) -> None:
+        self.session = session
+        self.loop = loop
+        self.invalid = 0
+        self._last_log: dict[str, float] = {}
+        self._keep: list[Any] = []  # declared entities live as long as the bus
+        self.closed = False
+
+    def _deliver(self, handler: Callable[..., object], *args: Any) -> None:
+        if self.closed:
+            return
+        if self.loop is None:
+            handler(*args)
+        else:
+            # RuntimeError: the loop is closing, the process is stopping
+            with contextlib.suppress(RuntimeError):
+                self.loop.call_soon_threadsafe(handler, *args)
+
+    def _invalid(self, key: str, problem: str) -> None:
+        self.invalid += 1
+        now = time.monotonic()
+        if now - self._last_log.get(key, -LOG_EVERY) >= LOG_EVERY:
+            self._last_log[key] = now
+            log.warning("dropped an invalid message on %s (%d so far): %s", key, self.invalid,
+                        problem)
+
+    def publisher(self, key: str) -> Publisher:
+        """A publisher for ``key``."""
+        return Publisher(self, key)
+
+    def subscribe(self, key: str, cls: type[M], handler: Callable[[M, str], object],
+                  inline: bool = False) -> None:
+        """Call ``handler(message, key)`` for every valid ``cls`` message on ``key``: in the
+        loop, or with ``inline`` on zenoh's thread (for handlers that only store data)."""
+
+        def callback(sample: Any) -> None:
+            sample_key = str(sample.key_expr)
+            try:
+                message = cls.decode(sample.payload.to_bytes())
+            except SchemaError as exc:
+                self._invalid(sample_key, str(exc))
+                return
+            if inline:
+                if not self.closed:
+                    handler(message, sample_key)
+            else:
+                self._deliver(handler, message, sample_key)
+
+        self._keep.append(self.session.declare_subscriber(key, callback))
+
+    def liveliness(self, key: str, handler: Callable[[str, bool], None]) -> None:
+        """Call ``handler(token_key, alive)`` as tokens under ``key`` appear and go, starting
+        with those alive now."""
+        import zenoh
+
+        def callback(sample: Any) -> None:
+            self._deliver(handler, str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+
+        self._keep.append(self.session.liveliness().declare_subscriber(key, callback,
+                                                                       history=True))
+
+    def token(self, key: str) -> Any:
+        """Declare a liveliness token (it goes when the process does)."""
+        token = self.session.liveliness().declare_token(key)
+        self._keep.append(token)
+        return token
+
+    def tokens_alive(self, key: str, timeout: float = 1.0) -> list[str]:
+        """The keys of the tokens alive under ``key`` now."""
+        replies = self.session.liveliness().get(key, timeout=timeout)
+        return [str(r.ok.key_expr) for r in replies if r.ok is not None]
+
+    def queryable(self, key: str, answer: Callable[[str, bytes], bytes]) -> None:
+        """Answer queries on ``key`` with ``answer(query_key, request_payload)`` (on zenoh's
+        thread: keep it short and thread-safe)."""
+
+        def callback(query: Any) -> None:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            try:
+                reply = answer(str(query.key_expr), payload)
+            except Exception as exc:  # a bad request must not kill the queryable
+                log.warning("query on %s failed: %s", query.key_expr, exc)
+                return
+            query.reply(query.key_expr, reply)
+
+        self._keep.append(self.session.declare_queryable(key, callback))
+
+    def query(self, key: str, payload: bytes = b"", timeout: float = 2.0) -> list[bytes]:
+        """Ask ``key``'s queryables; the payloads of their valid replies."""
+        replies = self.session.get(key, payload=payload, timeout=timeout)
+        return [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
+
+    def close(self) -> None:
+        """Undeclare everything and close the session."""
+        self.closed = True
+        for entity in reversed(self._keep):
+            with contextlib.suppress(Exception):  # already gone with the session
+                entity.undeclare()
+        self._keep.clear()
+        self.session.close()
