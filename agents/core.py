@@ -31,6 +31,7 @@ class Frame:
     drum_angle: float  # rad; 0 = no cable paid out
     drum_speed: float  # rad/s
     current: float  # A
+    t: float  # s, the hardware's own clock: the loop's time step comes from it
 
 
 @dataclass(frozen=True, slots=True)
@@ -143,8 +144,10 @@ class AgentCore:
     def step(self, frame: Frame, now: float, stamp: float = 0.0) -> tuple[Command, ModuleState]:
         """One tension-loop period, on the arrival of a hardware frame (``now`` a monotonic
         clock; ``stamp`` the wall-clock time the state carries)."""
-        dt = 1e-3 if self._last_t is None else now - self._last_t
-        self._last_t = now
+        # the hardware's clock, not the arrival time: frames that queue up behind a stall
+        # arrive together but still lie 1 ms apart
+        dt = 1.0 / self.rig.rates.tension if self._last_t is None else frame.t - self._last_t
+        self._last_t = frame.t
         if not all(math.isfinite(x) for x in (frame.load_cell, frame.yaw, frame.pitch,
                                               frame.drum_angle, frame.current)):
             self.fault("sensor: non-finite reading")

@@ -46,7 +46,8 @@ class SimHardware:
 
     def start(self, on_frame: FrameHandler) -> None:
         def handle(f: SensorFrame, _key: str) -> None:
-            on_frame(Frame(f.load_cell, f.yaw, f.pitch, f.drum_angle, f.drum_speed, f.current))
+            on_frame(Frame(f.load_cell, f.yaw, f.pitch, f.drum_angle, f.drum_speed, f.current,
+                           f.t))
 
         self._bus.subscribe(keys.sim_sensors(self._rig.name, self._spec.id), SensorFrame, handle)
 

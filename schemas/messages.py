@@ -242,8 +242,15 @@ class Message:
     def to_dict(self) -> dict[str, Any]:
         """The message as a plain map, ``v`` included, exactly as it goes on the wire."""
         out: dict[str, Any] = {"v": SCHEMA_VERSION}
-        for f in dataclasses.fields(self):
-            out[f.name] = _plain(getattr(self, f.name))
+        for name in _checks_of(type(self)):
+            value = getattr(self, name)
+            # the hot path of every loop: plain scalars and flat float tuples go as they are
+            if type(value) is tuple and all(type(x) is float for x in value):
+                out[name] = list(value)
+            elif type(value) in (float, int, str, bool):
+                out[name] = value
+            else:
+                out[name] = _plain(value)
         return out
 
     def encode(self) -> bytes:

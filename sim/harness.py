@@ -51,7 +51,8 @@ class Harness:
         for module_id, agent in self.agents.items():
             r = self.world.read(module_id)
             command, state = agent.step(
-                Frame(r.load_cell, r.yaw, r.pitch, r.drum_angle, r.drum_speed, r.current),
+                Frame(r.load_cell, r.yaw, r.pitch, r.drum_angle, r.drum_speed, r.current,
+                      self.world.t),
                 self.t)
             self.world.command(module_id, command.current, command.brake)
             self.coordinator.on_state(state, self.t)

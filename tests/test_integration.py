@@ -1,0 +1,290 @@
+"""Multi-process integration tests: the sim, one agent per module and the coordinator as
+separate OS processes over zenoh, on 127.0.0.1 only, a free port per rig, multicast scouting
+off, every child cleaned up.
+
+One rig runs through the holding tests in order (lift and hold, lose an agent, restart it, lose
+the coordinator, a new coordinator); another starts with the upper modules only; the last
+checks the launcher's Ctrl-C. Every wait is bounded in time and count.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from coordinator.launch import RigProcesses, child_env, free_port
+from coordinator.observe import RigObserver
+from schemas.bus import Bus
+from schemas.messages import ModuleMode, ModuleState, SetpointMode, TensionSetpoint
+from schemas.session import endpoint, open_session
+from tests.conftest import PAPER_RIG, ROOT
+
+pytestmark = pytest.mark.integration
+
+RIG = "paper-planar4"
+ALL = ("left-up", "left-low", "right-up", "right-low")
+TARGET = np.array([0.0, 0.0, 1.0])
+
+
+@dataclass
+class RunningRig:
+    procs: RigProcesses
+    observer: RigObserver
+    bus: Bus
+    logs: Path
+
+    def where(self) -> str:
+        tails = []
+        for log in sorted(self.logs.glob("*.log")):
+            lines = log.read_text(errors="replace").splitlines()[-5:]
+            tails.append(f"--- {log.name}\n" + "\n".join(lines))
+        return "\n".join(tails)
+
+
+def _start(logs: Path, modules: tuple[str, ...]) -> RunningRig:
+    port = free_port()
+    bus = Bus(open_session([endpoint(port)], []))
+    observer = RigObserver(bus, RIG)
+    procs = RigProcesses(PAPER_RIG, port, logs)
+    procs.start_sim()
+    for module_id in modules:
+        procs.start_agent(module_id)
+    procs.start_coordinator()
+    return RunningRig(procs, observer, bus, logs)
+
+
+def _stop(rig: RunningRig) -> None:
+    rig.procs.stop_all()
+    rig.bus.close()
+
+
+@pytest.fixture(scope="module")
+def holding_rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RunningRig]:
+    rig = _start(tmp_path_factory.mktemp("holding"), ALL)
+    yield rig
+    _stop(rig)
+
+
+async def until(predicate: Callable[[], bool], timeout: float, poll: float = 0.05) -> bool:
+    """Poll ``predicate`` (bounded in time and count)."""
+    end = time.monotonic() + timeout
+    for _ in range(int(timeout / poll) + 2):
+        if predicate():
+            return True
+        if time.monotonic() > end:
+            break
+        await asyncio.sleep(poll)
+    return predicate()
+
+
+def position(rig: RunningRig) -> np.ndarray:
+    pose = rig.observer.pose()
+    assert pose is not None, "no true pose from the sim\n" + rig.where()
+    return np.asarray(pose.position)
+
+
+def members(rig: RunningRig) -> tuple[str, ...]:
+    status = rig.observer.latest_status()
+    return status.members if status is not None else ()
+
+
+def settled(rig: RunningRig, count: tuple[str, ...], tolerance: float = 0.01) -> bool:
+    status = rig.observer.latest_status()
+    pose = rig.observer.pose()
+    return (status is not None and pose is not None and status.mode == "ACTIVE"
+            and set(status.members) == set(count)
+            and float(np.linalg.norm(np.asarray(pose.position) - TARGET)) < tolerance)
+
+
+def worst_excursion(rig: RunningRig, since: float, origin: np.ndarray) -> float:
+    poses = rig.observer.since(rig.observer.poses, since)
+    assert poses, "no true pose since " + str(since)
+    return max(float(np.linalg.norm(np.asarray(p.message.position) - origin))  # type: ignore[attr-defined]
+               for p in poses)
+
+
+def setpoints(rig: RunningRig, module_id: str, since: float) -> list[TensionSetpoint]:
+    return [s.message for s in rig.observer.since(rig.observer.setpoints, since, module_id)]  # type: ignore[misc]
+
+
+# --------------------------------------------------------------------------- holding rig
+
+
+async def test_lifts_and_holds_the_paper_payload(holding_rig: RunningRig) -> None:
+    ok = await until(lambda: settled(holding_rig, ALL), timeout=40.0)
+    assert ok, f"not settled: {position(holding_rig)}, members {members(holding_rig)}\n" + \
+        holding_rig.where()
+    # it stays there
+    start = time.monotonic()
+    await asyncio.sleep(2.0)
+    assert worst_excursion(holding_rig, start, TARGET) < 0.01
+
+
+async def test_killed_agent_is_dropped_and_three_hold(holding_rig: RunningRig) -> None:
+    assert await until(lambda: settled(holding_rig, ALL), timeout=30.0), holding_rig.where()
+    origin = position(holding_rig)
+    t_kill = time.monotonic()
+    holding_rig.procs.signal("agent-left-low", signal.SIGKILL)
+    await asyncio.sleep(3.0)
+    sent = setpoints(holding_rig, "left-low", t_kill)
+    arrivals = [s.mono for s in holding_rig.observer.since(holding_rig.observer.setpoints,
+                                                           t_kill, "left-low")]
+    dropped_after = (max(arrivals) - t_kill) if arrivals else 0.0
+    assert dropped_after <= 0.025, f"setpoints to the killed module for {dropped_after:.3f} s"
+    assert len(sent) <= 15
+    assert worst_excursion(holding_rig, t_kill, origin) < 0.03
+    status = holding_rig.observer.latest_status()
+    assert status is not None and status.mode == "ACTIVE"
+    assert set(status.members) == {"left-up", "right-up", "right-low"}
+    assert np.linalg.norm(position(holding_rig) - TARGET) < 0.03
+
+
+async def test_restarted_agent_is_ramped_in(holding_rig: RunningRig) -> None:
+    if "agent-left-low" in holding_rig.procs.children:  # an earlier test failed midway
+        holding_rig.procs.stop("agent-left-low")
+    t_start = time.monotonic()
+    holding_rig.procs.start_agent("left-low")
+    assert await until(lambda: "left-low" in members(holding_rig), timeout=20.0), \
+        holding_rig.where()
+    await asyncio.sleep(2.0)
+    sent = setpoints(holding_rig, "left-low", t_start)
+    assert len(sent) > 100
+    steps = np.abs(np.diff([s.tension for s in sent]))
+    assert steps.max() <= 20.0, f"a setpoint step of {steps.max():.1f} N"
+    arrivals = [s.mono for s in holding_rig.observer.since(holding_rig.observer.setpoints,
+                                                           t_start, "left-low")]
+    tensions = np.array([s.tension for s in sent])
+    final = tensions[-1]
+    first = tensions[0]
+    assert abs(final - first) > 20.0, "nothing to ramp: the module's share did not change"
+    reached = next(i for i, t in enumerate(tensions) if abs(t - final) <= 0.1 * abs(final - first))
+    assert arrivals[reached] - arrivals[0] >= 0.45, "ramped in faster than 0.5 s"
+    assert await until(lambda: settled(holding_rig, ALL, 0.02), timeout=20.0), \
+        holding_rig.where()
+
+
+async def test_killed_coordinator_locks_every_cable(holding_rig: RunningRig) -> None:
+    assert await until(lambda: settled(holding_rig, ALL, 0.02), timeout=30.0), \
+        holding_rig.where()
+    origin = position(holding_rig)
+    wall_kill = time.time()
+    t_kill = time.monotonic()
+    holding_rig.procs.signal("coordinator", signal.SIGKILL)
+    await asyncio.sleep(1.5)
+    for module_id in ALL:
+        seen = holding_rig.observer.since(holding_rig.observer.states, t_kill, module_id)
+        safe = [s.message for s in seen if s.message.mode is ModuleMode.SAFE]  # type: ignore[attr-defined]
+        assert safe, f"{module_id} never went SAFE\n" + holding_rig.where()
+        first: ModuleState = safe[0]  # type: ignore[assignment]
+        assert first.stamp - wall_kill <= 0.025, \
+            f"{module_id} went SAFE {first.stamp - wall_kill:.3f} s after the kill"
+    assert worst_excursion(holding_rig, t_kill, origin) < 0.02
+    held = {m: holding_rig.observer.latest_state(m).tension for m in ALL}  # type: ignore[union-attr]
+
+    t_new = time.monotonic()
+    holding_rig.procs.start_coordinator()
+    assert await until(lambda: holding_rig.observer.since(holding_rig.observer.status, t_new)
+                       != [] and set(members(holding_rig)) == set(ALL), timeout=20.0), \
+        holding_rig.where()
+    await asyncio.sleep(2.0)
+    for module_id in ALL:
+        sent = [s for s in setpoints(holding_rig, module_id, t_new)
+                if s.mode is SetpointMode.ACTIVE]
+        assert sent, f"no setpoint from the new coordinator to {module_id}"
+        assert abs(sent[0].tension - held[module_id]) <= 20.0, \
+            f"{module_id}: first setpoint {sent[0].tension:.1f} N, it held {held[module_id]:.1f}"
+        assert np.abs(np.diff([s.tension for s in sent])).max(initial=0.0) <= 20.0
+    assert worst_excursion(holding_rig, t_kill, origin) < 0.02
+    assert await until(lambda: settled(holding_rig, ALL, 0.02), timeout=20.0)
+
+
+# --------------------------------------------------------------------------- growing rig
+
+
+async def test_upper_modules_then_the_lower_ones_join_and_leave(
+        tmp_path: Path) -> None:
+    rig = _start(tmp_path, ("left-up", "right-up"))
+    try:
+        upper = ("left-up", "right-up")
+        assert await until(lambda: settled(rig, upper), timeout=40.0), rig.where()
+        two = np.mean([rig.observer.latest_state(m).tension for m in upper])  # type: ignore[union-attr]
+        for module_id in ("left-low", "right-low"):
+            rig.procs.start_agent(module_id)
+        assert await until(lambda: settled(rig, ALL, 0.02), timeout=30.0), rig.where()
+        await asyncio.sleep(1.0)
+        four = np.mean([rig.observer.latest_state(m).tension for m in ALL])  # type: ignore[union-attr]
+        assert four < 0.8 * two  # more modules share the weight
+        t_stop = time.monotonic()
+        origin = position(rig)
+        for module_id in ("left-low", "right-low"):
+            rig.procs.stop(f"agent-{module_id}")
+        assert await until(lambda: settled(rig, upper, 0.02), timeout=20.0), rig.where()
+        assert worst_excursion(rig, t_stop, origin) < 0.03
+    finally:
+        _stop(rig)
+
+
+# --------------------------------------------------------------------------- the launcher
+
+
+def _children_of(pid: int) -> list[int]:
+    out = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(entry.name))
+    return out
+
+
+async def test_sigint_to_the_launcher_stops_every_process(tmp_path: Path) -> None:
+    port = free_port()
+    launcher = subprocess.Popen(
+        [sys.executable, "-m", "coordinator.cli", "launch", "--rig", str(PAPER_RIG),
+         "--port", str(port), "--duration", "120", "--log-dir", str(tmp_path)],
+        cwd=ROOT, env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        bus = Bus(open_session([], [endpoint(port)]))
+        observer = RigObserver(bus, RIG, states=False, setpoints=False)
+        try:
+            seen = await until(lambda: observer.latest_status() is not None, timeout=30.0)
+        finally:
+            bus.close()
+        assert seen, "the launched rig published no status at its endpoint"
+        children = _children_of(launcher.pid)
+        assert len(children) == 6  # sim, 4 agents, coordinator
+        launcher.send_signal(signal.SIGINT)
+        out, _ = launcher.communicate(timeout=30)
+        text = out.decode(errors="replace")
+        assert launcher.returncode == 0, text
+        assert "stopped after" in text and "last status" in text
+        assert all(not Path(f"/proc/{pid}").exists() or
+                   "Z" in Path(f"/proc/{pid}/stat").read_text().split()[2:3]
+                   for pid in children), "a child outlived the launcher"
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+            launcher.wait(timeout=10)
+
+
+def test_no_rig_process_is_left() -> None:
+    """Nothing this module started is still running."""
+    mine = _children_of(os.getpid())
+    assert [pid for pid in mine if "coordinator.cli" in
+            Path(f"/proc/{pid}/cmdline").read_text(errors="replace")] == []
+
+
