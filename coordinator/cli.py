@@ -98,7 +98,11 @@ def _cmd_bench_qp(args: argparse.Namespace) -> int:
 
 
 def _setup_process(args: argparse.Namespace, what: str) -> None:
+    import faulthandler
     import logging
+    import signal
+
+    faulthandler.register(signal.SIGUSR1, all_threads=True)  # kill -USR1 PID: dump stacks
 
     logging.basicConfig(level=getattr(logging, args.log_level.upper()),
                         format=f"%(asctime)s {what} %(levelname)s %(message)s")

@@ -5,6 +5,11 @@ not asked to use); gossip scouting on, so that peers that know one endpoint find
 peer listening on the same network and form a full mesh (a peer does not forward other peers'
 messages). ``transport/link/tx/lease`` is at most 1000 ms, so a frozen peer is declared gone
 within about a second; a killed one goes at once (its links close).
+
+Departure from DESIGN.md: ``transport/unicast/lowlatency`` stays off. With it on, a publisher
+writes to each link from its own thread, and that write blocked for seconds while the link to a
+SIGKILLed peer was torn down (seen here: the sim's stepping thread stalled, so every module lost
+its frames and faulted); the batching transport hands writes to zenoh's tx thread instead.
 """
 
 from __future__ import annotations
@@ -44,7 +49,7 @@ def session_settings(listen: Sequence[str] = (), connect: Sequence[str] = (),
                      "gossip": {"enabled": True, "multihop": True}},
         "transport": {
             "link": {"tx": {"lease": lease_ms, "keep_alive": 4}},
-            "unicast": {"lowlatency": True, "qos": {"enabled": False}},
+            "unicast": {"lowlatency": False, "qos": {"enabled": False}},
         },
     }
 

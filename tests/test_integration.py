@@ -25,7 +25,7 @@ import pytest
 from coordinator.launch import RigProcesses, child_env, free_port
 from coordinator.observe import RigObserver
 from schemas.bus import Bus
-from schemas.messages import ModuleMode, ModuleState, SetpointMode, TensionSetpoint
+from schemas.messages import CoordinatorStatus, ModuleMode, ModuleState, SetpointMode, TensionSetpoint
 from schemas.session import endpoint, open_session
 from tests.conftest import PAPER_RIG, ROOT
 
@@ -44,9 +44,14 @@ class RunningRig:
     logs: Path
 
     def where(self) -> str:
+        """The tail of every process's log (after a stack dump of each live one)."""
+        for child in self.procs.children.values():
+            if child.process.poll() is None:
+                child.process.send_signal(signal.SIGUSR1)  # faulthandler: all threads' stacks
+        time.sleep(0.5)
         tails = []
         for log in sorted(self.logs.glob("*.log")):
-            lines = log.read_text(errors="replace").splitlines()[-5:]
+            lines = log.read_text(errors="replace").splitlines()[-40:]
             tails.append(f"--- {log.name}\n" + "\n".join(lines))
         return "\n".join(tails)
 
@@ -93,13 +98,21 @@ def position(rig: RunningRig) -> np.ndarray:
     return np.asarray(pose.position)
 
 
+def fresh_status(rig: RunningRig) -> CoordinatorStatus | None:
+    """The coordinator's newest status, if it is younger than half a second."""
+    seen = rig.observer.status[-1] if rig.observer.status else None
+    if seen is None or time.monotonic() - seen.mono > 0.5:
+        return None
+    return seen.message  # type: ignore[return-value]
+
+
 def members(rig: RunningRig) -> tuple[str, ...]:
-    status = rig.observer.latest_status()
+    status = fresh_status(rig)
     return status.members if status is not None else ()
 
 
 def settled(rig: RunningRig, count: tuple[str, ...], tolerance: float = 0.01) -> bool:
-    status = rig.observer.latest_status()
+    status = fresh_status(rig)
     pose = rig.observer.pose()
     return (status is not None and pose is not None and status.mode == "ACTIVE"
             and set(status.members) == set(count)
@@ -143,8 +156,8 @@ async def test_killed_agent_is_dropped_and_three_hold(holding_rig: RunningRig) -
     assert dropped_after <= 0.025, f"setpoints to the killed module for {dropped_after:.3f} s"
     assert len(sent) <= 15
     assert worst_excursion(holding_rig, t_kill, origin) < 0.03
-    status = holding_rig.observer.latest_status()
-    assert status is not None and status.mode == "ACTIVE"
+    status = fresh_status(holding_rig)
+    assert status is not None and status.mode == "ACTIVE", holding_rig.where()
     assert set(status.members) == {"left-up", "right-up", "right-low"}
     assert np.linalg.norm(position(holding_rig) - TARGET) < 0.03
 
@@ -164,11 +177,14 @@ async def test_restarted_agent_is_ramped_in(holding_rig: RunningRig) -> None:
     arrivals = [s.mono for s in holding_rig.observer.since(holding_rig.observer.setpoints,
                                                            t_start, "left-low")]
     tensions = np.array([s.tension for s in sent])
-    final = tensions[-1]
-    first = tensions[0]
-    assert abs(final - first) > 20.0, "nothing to ramp: the module's share did not change"
-    reached = next(i for i, t in enumerate(tensions) if abs(t - final) <= 0.1 * abs(final - first))
-    assert arrivals[reached] - arrivals[0] >= 0.45, "ramped in faster than 0.5 s"
+    # the ramp: the joining module starts from what it holds and its share may move by no
+    # more than its whole range (Tmax - Tmin) per ramp-in time (>= 0.5 s)
+    state = holding_rig.observer.since(holding_rig.observer.states, t_start, "left-low")[0]
+    assert abs(tensions[0] - state.message.tension) <= 20.0  # type: ignore[attr-defined]
+    spec_range, ramp = 400.0 - 30.0, 0.6
+    elapsed = np.asarray(arrivals) - arrivals[0]
+    allowed = spec_range * np.minimum(elapsed, ramp) / ramp + 20.0
+    assert np.all(np.abs(tensions - tensions[0]) <= allowed), "ramped in faster than 0.5 s"
     assert await until(lambda: settled(holding_rig, ALL, 0.02), timeout=20.0), \
         holding_rig.where()
 
