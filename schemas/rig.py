@@ -479,9 +479,11 @@ def _read_safety(t: _Table, rates: Rates) -> Safety:
 
 def _read_control(t: _Table) -> Control:
     c = Control(
-        tension_kp=t.quantity("tension_kp", "ratio", 1.0, lo=0.0),
-        tension_ki=t.quantity("tension_ki", "frequency", 40.0, lo=0.0),
-        tension_kd=t.quantity("tension_kd", "time", 0.004, lo=0.0),
+        # modest gains around the feed-forward: the loop stays stable with 20 ms of latency
+        # between a frame and the command that answers it (a loaded machine, a busy bus)
+        tension_kp=t.quantity("tension_kp", "ratio", 0.3, lo=0.0),
+        tension_ki=t.quantity("tension_ki", "frequency", 20.0, lo=0.0),
+        tension_kd=t.quantity("tension_kd", "time", 0.0, lo=0.0),
         tension_filter=t.quantity("tension_filter", "frequency", 150.0, positive=True),
         pose_kp=t.vector("pose_kp", 6, "ratio", [1500.0, 1500.0, 1500.0, 200.0, 200.0, 200.0]),
         pose_ki=t.vector("pose_ki", 6, "ratio", [600.0, 600.0, 600.0, 50.0, 50.0, 50.0]),

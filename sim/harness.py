@@ -4,6 +4,7 @@ experiments; the processes run the same cores."""
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Sequence
 
 from agents.core import AgentCore, Frame, module_info
@@ -15,7 +16,8 @@ from sim.world import World
 class Harness:
     """World + agents + coordinator, with ideal transport."""
 
-    def __init__(self, rig: Rig, modules: Sequence[str] | None = None, seed: int = 0) -> None:
+    def __init__(self, rig: Rig, modules: Sequence[str] | None = None, seed: int = 0,
+                 latency_steps: int = 0) -> None:
         self.rig = rig
         self.world = World(rig, seed=seed)
         self.dt = 1.0 / rig.rates.sim
@@ -26,6 +28,9 @@ class Harness:
         self._steps = 0
         self._qp_every = max(1, round(rig.rates.sim / rig.rates.qp))
         self.last: CycleOutput | None = None
+        # frames and commands in flight: each reaches the other side ``latency_steps`` later
+        self.latency_steps = latency_steps
+        self._in_flight: deque[list[tuple[str, float, bool]]] = deque()
         for module_id in modules or rig.module_ids:
             self.add(module_id)
 
@@ -48,14 +53,19 @@ class Harness:
         self.world.step(self.dt)
         self.t += self.dt
         self._steps += 1
+        commands = []
         for module_id, agent in self.agents.items():
             r = self.world.read(module_id)
             command, state = agent.step(
                 Frame(r.load_cell, r.yaw, r.pitch, r.drum_angle, r.drum_speed, r.current,
                       self.world.t),
                 self.t)
-            self.world.command(module_id, command.current, command.brake)
+            commands.append((module_id, command.current, command.brake))
             self.coordinator.on_state(state, self.t)
+        self._in_flight.append(commands)
+        while len(self._in_flight) > self.latency_steps:
+            for module_id, current, brake in self._in_flight.popleft():
+                self.world.command(module_id, current, brake)
         if self.coordinator_alive and self._steps % self._qp_every == 0:
             self.last = self.coordinator.cycle(self.t)
             for sp in self.last.setpoints:

@@ -11,11 +11,12 @@ from schemas.rig import Rig
 from sim.harness import Harness
 
 TARGET = np.array([0.0, 0.0, 1.0])
+LATENCY = 5  # ms from a frame to the command that answers it, as over a loaded bus
 
 
 @pytest.fixture(scope="module")
 def lifted(paper_rig: Rig) -> Harness:
-    h = Harness(paper_rig)
+    h = Harness(paper_rig, latency_steps=LATENCY)
     h.run(6.0)
     return h
 
@@ -31,7 +32,7 @@ def test_lifts_and_holds_the_paper_payload(lifted: Harness) -> None:
 
 
 def test_losing_a_module_and_rejoining(paper_rig: Rig) -> None:
-    h = Harness(paper_rig)
+    h = Harness(paper_rig, latency_steps=LATENCY)
     h.run(6.0)
     before = h.world.position.copy()
     h.remove("left-low")
@@ -58,7 +59,7 @@ def test_losing_a_module_and_rejoining(paper_rig: Rig) -> None:
 
 
 def test_coordinator_loss_locks_every_cable(paper_rig: Rig) -> None:
-    h = Harness(paper_rig)
+    h = Harness(paper_rig, latency_steps=LATENCY)
     h.run(6.0)
     before = h.world.position.copy()
     h.coordinator_alive = False
@@ -71,7 +72,7 @@ def test_coordinator_loss_locks_every_cable(paper_rig: Rig) -> None:
 
 
 def test_too_few_modules_command_safe(paper_rig: Rig) -> None:
-    h = Harness(paper_rig)
+    h = Harness(paper_rig, latency_steps=LATENCY)
     h.run(6.0)
     for module_id in ("left-up", "left-low", "right-low"):
         h.remove(module_id)
