@@ -19,6 +19,7 @@ from schemas.messages import ModuleInfo, ModuleMode, ModuleState, SetpointMode, 
 from schemas.rig import ModuleSpec, Rig
 
 LOADED_MARGIN = 20.0  # N above Tmin: a cable this loaded at start stays locked in STANDBY
+LEAVE_TIME = 0.6  # s over which a module that is stopped lets its tension down
 
 
 @dataclass(frozen=True, slots=True)
@@ -84,6 +85,8 @@ class AgentCore:
         self._locked_standby: bool | None = None
         self._last_t: float | None = None
         self._tension = 0.0
+        self.leaving = False  # a clean stop: hand the load over and go slack
+        self._leave_rate = 0.0
 
     # ------------------------------------------------------------------ inputs
 
@@ -114,6 +117,18 @@ class AgentCore:
         self.faults.clear()
         if self.mode in (ModuleMode.SAFE, ModuleMode.FAULT):
             self.mode = ModuleMode.SAFE  # resumes like a timeout: when setpoints flow
+
+    def leave(self) -> None:
+        """A clean stop: from now on ignore setpoints, let the tension down to zero over
+        LEAVE_TIME and then free the drum (the coordinator has dropped the module)."""
+        if not self.leaving:
+            self.leaving = True
+            self._leave_rate = max(self.guard.tracked, self._tension, 1.0) / LEAVE_TIME
+
+    @property
+    def left(self) -> bool:
+        """True once a leaving module has let its tension down."""
+        return self.leaving and self.guard.tracked <= 0.0
 
     def fault(self, reason: str) -> None:
         """A sensor or actuator fault."""
@@ -164,7 +179,14 @@ class AgentCore:
         if mode is ModuleMode.STANDBY and self._locked_standby is None:
             self._locked_standby = tension > self.spec.t_min + LOADED_MARGIN
             self.guard.start_from(tension)
-        if mode in (ModuleMode.SAFE, ModuleMode.FAULT) or \
+        if self.leaving and mode is not ModuleMode.FAULT:
+            mode = self.mode = ModuleMode.STANDBY
+            self.guard.tracked = max(self.guard.tracked - self._leave_rate * dt, 0.0)
+            if self.guard.tracked > 0.0:
+                command = Command(self.controller.step(self.guard.tracked, tension, dt), False)
+            else:
+                command = Command(current=0.0, brake=False)  # slack: the drum turns freely
+        elif mode in (ModuleMode.SAFE, ModuleMode.FAULT) or \
                 (mode is ModuleMode.STANDBY and self._locked_standby):
             self.guard.start_from(tension)
             self.controller.reset()

@@ -30,9 +30,6 @@ class Hardware(Protocol):
     def send(self, command: Command) -> None:
         """Apply one period's command."""
 
-    def stop(self) -> None:
-        """Leave the hardware safe (drum locked) and release it."""
-
 
 class SimHardware:
     """The module's drive and sensors in the simulated world (``co3mandr sim``)."""
@@ -55,9 +52,6 @@ class SimHardware:
         self._seq += 1
         self._pub.put(ActuatorCommand(id=self._spec.id, seq=self._seq, current=command.current,
                                       brake=command.brake))
-
-    def stop(self) -> None:
-        self.send(Command(current=0.0, brake=True))
 
 
 HardwareFactory = Callable[[Rig, ModuleSpec, Bus], Hardware]

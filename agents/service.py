@@ -50,7 +50,17 @@ class Agent:
         self.bus.subscribe(keys.estop(rig), EStop, lambda e, _k: self.core.on_estop(e.engage))
         self.hardware.start(self.on_frame)
         self.bus.publisher(keys.module_info(rig, mid)).put(self.info)
-        self.bus.token(keys.alive_module(rig, mid))
+        self.token = self.bus.token(keys.alive_module(rig, mid))
+
+    async def leave(self, timeout: float = 2.0) -> None:
+        """A clean stop: drop out of the rig (token), then let the tension down and go slack
+        before the process ends; a killed agent's drive brakes instead."""
+        self.token.undeclare()
+        self.core.leave()
+        for _ in range(int(timeout / 0.01)):
+            if self.core.left or self._last_frame is None:
+                break
+            await asyncio.sleep(0.01)
 
     def on_frame(self, frame: Frame) -> None:
         """One tension-loop step (in the asyncio loop, on a frame's arrival)."""
@@ -96,9 +106,9 @@ async def run_agent(rig: Rig, module_id: str, backend: str, listen: list[str],
         await asyncio.wait_for(stop.wait(), timeout=duration)
     except TimeoutError:
         pass
+        await agent.leave()
     finally:
         watchdog.cancel()
-        agent.hardware.stop()
         bus.close()
     log.info("agent %s stopped after %d steps", module_id, agent.steps)
     return 0

@@ -170,15 +170,6 @@ class Coordinator:
             return
         self._last_cycle = now
         out = self.core.cycle(now)
-        if self.core.seq < 6 or self.core.seq % 500 == 0:
-            log.debug("cycle %d members %s position %s wrench %s tensions %s", self.core.seq,
-                      self.core.active, self.core.estimator.position.round(4),
-                      self.core.wrench_des.round(1),
-                      None if out.result is None else out.result.tensions.round(1))
-            for m in self.core.active:
-                st = self.core.members[m].state
-                log.debug("  %s: length %.4f u %s T %.1f mode %s", m, st.length,
-                          np.round(st.u, 4), st.tension, st.mode)
         for module_id in out.joined:
             log.info("module %s joined: ramping in over %.1f s", module_id,
                      self.rig.safety.ramp_in)

@@ -488,7 +488,7 @@ def _read_control(t: _Table) -> Control:
         pose_kp=t.vector("pose_kp", 6, "ratio", [1500.0, 1500.0, 1500.0, 200.0, 200.0, 200.0]),
         pose_ki=t.vector("pose_ki", 6, "ratio", [600.0, 600.0, 600.0, 50.0, 50.0, 50.0]),
         pose_kd=t.vector("pose_kd", 6, "ratio", [500.0, 500.0, 500.0, 50.0, 50.0, 50.0]),
-        pose_integral_limit=t.quantity("pose_integral_limit", "force", 100.0, lo=0.0),
+        pose_integral_limit=t.quantity("pose_integral_limit", "force", 300.0, lo=0.0),
         hold_position=t.vector("hold_position", 3, "length"),  # type: ignore[arg-type]
         hold_rpy=t.vector("hold_rpy", 3, "angle", [0.0, 0.0, 0.0]),  # type: ignore[arg-type]
         lift_speed=t.quantity("lift_speed", "speed", 0.2, positive=True),

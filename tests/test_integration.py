@@ -25,7 +25,13 @@ import pytest
 from coordinator.launch import RigProcesses, child_env, free_port
 from coordinator.observe import RigObserver
 from schemas.bus import Bus
-from schemas.messages import CoordinatorStatus, ModuleMode, ModuleState, SetpointMode, TensionSetpoint
+from schemas.messages import (
+    CoordinatorStatus,
+    ModuleMode,
+    ModuleState,
+    SetpointMode,
+    TensionSetpoint,
+)
 from schemas.session import endpoint, open_session
 from tests.conftest import PAPER_RIG, ROOT
 
@@ -44,7 +50,11 @@ class RunningRig:
     logs: Path
 
     def where(self) -> str:
-        """The tail of every process's log (after a stack dump of each live one)."""
+        """The rig's state and the tail of every process's log (after a stack dump of each
+        live process)."""
+        pose = self.observer.pose()
+        status = self.observer.latest_status()
+        head = f"true pose {pose.position if pose else None}\nstatus {status}\n"
         for child in self.procs.children.values():
             if child.process.poll() is None:
                 child.process.send_signal(signal.SIGUSR1)  # faulthandler: all threads' stacks
@@ -53,7 +63,7 @@ class RunningRig:
         for log in sorted(self.logs.glob("*.log")):
             lines = log.read_text(errors="replace").splitlines()[-40:]
             tails.append(f"--- {log.name}\n" + "\n".join(lines))
-        return "\n".join(tails)
+        return head + "\n".join(tails)
 
 
 def _start(logs: Path, modules: tuple[str, ...]) -> RunningRig:
