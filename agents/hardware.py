@@ -7,6 +7,7 @@ world's frames over zenoh. CAN drives register here under their own names.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from typing import Protocol
 
@@ -51,7 +52,7 @@ class SimHardware:
     def send(self, command: Command) -> None:
         self._seq += 1
         self._pub.put(ActuatorCommand(id=self._spec.id, seq=self._seq, current=command.current,
-                                      brake=command.brake))
+                                      brake=command.brake, stamp=time.time()))
 
 
 HardwareFactory = Callable[[Rig, ModuleSpec, Bus], Hardware]

@@ -489,6 +489,7 @@ class ActuatorCommand(Message):
     seq: int = spec(_seq)
     current: float = spec(f64(-1e4, 1e4))  # A
     brake: bool = spec(boolean, default=False)
+    stamp: float = spec(_stamp, default=0.0)  # wall-clock time of the loop step that sent it
 
 
 @dataclass(frozen=True, slots=True)
