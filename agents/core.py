@@ -15,11 +15,18 @@ import math
 from dataclasses import dataclass
 
 from agents.controller import SetpointGuard, TensionController, TensionGains
-from schemas.messages import ModuleInfo, ModuleMode, ModuleState, SetpointMode, TensionSetpoint
+from schemas.messages import (
+    LEAVING,
+    ModuleInfo,
+    ModuleMode,
+    ModuleState,
+    SetpointMode,
+    TensionSetpoint,
+)
 from schemas.rig import ModuleSpec, Rig
 
 LOADED_MARGIN = 20.0  # N above Tmin: a cable this loaded at start stays locked in STANDBY
-LEAVE_TIME = 0.6  # s over which a module that is stopped lets its tension down
+LEAVE_TIME = 0.2  # s over which a stopped module lets down what is left of its tension
 
 
 @dataclass(frozen=True, slots=True)
@@ -85,6 +92,7 @@ class AgentCore:
         self._locked_standby: bool | None = None
         self._last_t: float | None = None
         self._tension = 0.0
+        self.announced = False  # a clean stop is coming: ramp me out
         self.leaving = False  # a clean stop: hand the load over and go slack
         self._leave_rate = 0.0
 
@@ -118,9 +126,14 @@ class AgentCore:
         if self.mode in (ModuleMode.SAFE, ModuleMode.FAULT):
             self.mode = ModuleMode.SAFE  # resumes like a timeout: when setpoints flow
 
+    def announce_leave(self) -> None:
+        """A clean stop, first step: say so in the state (``faults`` holds "leaving") and keep
+        following setpoints while the coordinator ramps this module's share out."""
+        self.announced = True
+
     def leave(self) -> None:
-        """A clean stop: from now on ignore setpoints, let the tension down to zero over
-        LEAVE_TIME and then free the drum (the coordinator has dropped the module)."""
+        """A clean stop, last step (the coordinator has dropped the module): ignore setpoints,
+        let the tension down to zero over LEAVE_TIME and then free the drum."""
         if not self.leaving:
             self.leaving = True
             self._leave_rate = max(self.guard.tracked, self._tension, 1.0) / LEAVE_TIME
@@ -201,7 +214,8 @@ class AgentCore:
             tension_cmd=max(self.guard.tracked, 0.0),
             u=unit_vector(frame.yaw, frame.pitch), length=self.length(frame, tension),
             speed=frame.drum_speed * self.spec.drive.drum_radius, current=frame.current,
-            faults=tuple(self.faults), setpoint_seq=self._setpoint_seq, stamp=stamp)
+            faults=(*self.faults, LEAVING) if self.announced else tuple(self.faults),
+            setpoint_seq=self._setpoint_seq, stamp=stamp)
         return command, state
 
     def length(self, frame: Frame, tension: float) -> float:

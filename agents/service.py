@@ -8,6 +8,7 @@ ModuleInfo as a queryable, and takes setpoints, the coordinator's token and e-st
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import signal
 import time
@@ -53,8 +54,12 @@ class Agent:
         self.token = self.bus.token(keys.alive_module(rig, mid))
 
     async def leave(self, timeout: float = 2.0) -> None:
-        """A clean stop: drop out of the rig (token), then let the tension down and go slack
-        before the process ends; a killed agent's drive brakes instead."""
+        """A clean stop: ask the coordinator to ramp this module's share out, drop out of the
+        rig (token), then let the rest of the tension down and go slack before the process
+        ends. A killed agent's drive brakes instead."""
+        if self.core.mode in (ModuleMode.ACTIVE, ModuleMode.HOLD) and self.core.coordinator_alive:
+            self.core.announce_leave()
+            await asyncio.sleep(self.rig.safety.ramp_in + 0.1)
         self.token.undeclare()
         self.core.leave()
         for _ in range(int(timeout / 0.01)):
@@ -103,9 +108,8 @@ async def run_agent(rig: Rig, module_id: str, backend: str, listen: list[str],
         loop.add_signal_handler(sig, stop.set)
     watchdog = asyncio.create_task(agent.watchdog())
     try:
-        await asyncio.wait_for(stop.wait(), timeout=duration)
-    except TimeoutError:
-        pass
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(stop.wait(), timeout=duration)
         await agent.leave()
     finally:
         watchdog.cancel()

@@ -15,6 +15,7 @@ bounds, every member is commanded SAFE (lock the cable length).
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -26,6 +27,7 @@ from coordinator.qp import TensionResult
 from coordinator.statics import rig_solver
 from schemas.frames import matrix_to_quat, quat_to_matrix, rpy_to_matrix
 from schemas.messages import (
+    LEAVING,
     CoordinatorMode,
     CoordinatorStatus,
     ModuleInfo,
@@ -49,6 +51,8 @@ class Member:
     state_t: float = -math.inf
     joined_t: float | None = None  # when it last became a member
     join_tension: float = 0.0
+    leaving_t: float | None = None  # when it said it is leaving (its state's faults)
+    leave_tension: float = 0.0
     info_problem: str = ""
 
 
@@ -187,6 +191,12 @@ class CoordinatorCore:
             pinned = min(max(m.join_tension, lo[k]), hi[k])
             lo[k] = pinned + f * (lo[k] - pinned)
             hi[k] = pinned + f * (hi[k] - pinned)
+            state = m.state
+            if state is not None and LEAVING in state.faults and m.leaving_t is None:
+                m.leaving_t, m.leave_tension = now, min(max(state.tension, lo[k]), hi[k])
+            if m.leaving_t is not None:  # ramp out: its share goes down to Tmin over ramp_in
+                g = min(max((now - m.leaving_t) / ramp, 0.0), 1.0)
+                hi[k] = min(hi[k], m.leave_tension + g * (lo[k] - m.leave_tension))
         return lo, hi
 
     def cycle(self, now: float) -> CycleOutput:
@@ -252,13 +262,14 @@ class CoordinatorCore:
         self.seq += 1
         ttl_ms = self.rig.safety.hold_after * 1000.0
         mode = SetpointMode.SAFE if safe else SetpointMode.ACTIVE
+        stamp = time.time()
         for k, (module_id, state) in enumerate(zip(ids, states, strict=True)):
             assert state is not None
             tension = float(state.tension_cmd if safe else result.tensions[k])
             self.commanded[module_id] = tension
             out.setpoints.append(TensionSetpoint(
                 id=module_id, seq=self.seq, epoch=self.epoch, tension=max(tension, 0.0),
-                ttl_ms=ttl_ms, mode=mode, state_seq=state.seq))
+                ttl_ms=ttl_ms, mode=mode, state_seq=state.seq, stamp=stamp))
         quat = matrix_to_quat(rotation)
         out.payload = PayloadState(
             seq=self.seq, position=tuple(float(x) for x in position),  # type: ignore[arg-type]
@@ -273,6 +284,7 @@ class CoordinatorCore:
         m = self.members[module_id]
         m.joined_t = now
         m.join_tension = m.state.tension if m.state is not None else 0.0
+        m.leaving_t = None
 
     def _can_carry(self, J: np.ndarray, ids: tuple[str, ...], result: TensionResult) -> bool:
         """Whether the members could hold the payload's weight with their full bounds."""

@@ -28,6 +28,8 @@ SCHEMA_VERSION = 1
 MAX_MESSAGE_BYTES = 65536
 ID_PATTERN = re.compile(r"[a-z0-9_-]{1,64}")
 MAX_MEMBERS = 256
+LEAVING = "leaving"
+"""In a ModuleState's ``faults``: the module is being stopped; ramp its share out."""
 
 
 class ModuleMode(StrEnum):
