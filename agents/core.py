@@ -26,6 +26,7 @@ from schemas.messages import (
 from schemas.rig import ModuleSpec, Rig
 
 LOADED_MARGIN = 20.0  # N above Tmin: a cable this loaded at start stays locked in STANDBY
+TAKE_UP_SPEED = 0.3  # m/s: the fastest a module reels in (slack cable) before easing off
 LEAVE_TIME = 0.2  # s over which a stopped module lets down what is left of its tension
 
 
@@ -207,7 +208,12 @@ class AgentCore:
         else:
             wanted = self.spec.t_min if mode is ModuleMode.STANDBY else self._wanted
             tracked = self.guard.track(wanted, dt)  # HOLD keeps the last valid setpoint
-            command = Command(self.controller.step(tracked, tension, dt), brake=False)
+            current = self.controller.step(tracked, tension, dt)
+            if frame.drum_speed * self.spec.drive.drum_radius < -TAKE_UP_SPEED:
+                # taking up slack too fast: no more pull than the cable carries, so that the
+                # drum does not snap the cable taut
+                current = min(current, max(tension, 0.0) / self.spec.drive.newtons_per_amp())
+            command = Command(current, brake=False)
         self.seq += 1
         state = ModuleState(
             id=self.spec.id, seq=self.seq, mode=mode, tension=tension,

@@ -21,7 +21,8 @@ from schemas.messages import EStop, ModuleMode, TensionSetpoint
 from schemas.rig import Rig
 
 log = logging.getLogger("co3mandr.agent")
-FRAME_TIMEOUT = 0.1  # s without a hardware frame: a sensor fault
+FRAME_TIMEOUT = 0.5  # s without a hardware frame: a sensor fault (the VM stalls up to ~0.12 s;
+# meanwhile the drive's own watchdog has braked the drum after 0.1 s)
 
 
 class Agent:

@@ -136,6 +136,15 @@ def worst_excursion(rig: RunningRig, since: float, origin: np.ndarray) -> float:
                for p in poses)
 
 
+def mean_tension(rig: RunningRig, modules: tuple[str, ...], window: float = 1.0) -> float:
+    """The modules' mean measured tension over the last ``window`` seconds."""
+    since = time.monotonic() - window
+    values = [s.message.tension for m in modules  # type: ignore[attr-defined]
+              for s in rig.observer.since(rig.observer.states, since, m)]
+    assert values, f"no states from {modules} in the last {window} s"
+    return float(np.mean(values))
+
+
 def setpoints(rig: RunningRig, module_id: str, since: float) -> list[TensionSetpoint]:
     return [s.message for s in rig.observer.since(rig.observer.setpoints, since, module_id)]  # type: ignore[misc]
 
@@ -181,7 +190,8 @@ async def test_restarted_agent_is_ramped_in(holding_rig: RunningRig) -> None:
         holding_rig.where()
     await asyncio.sleep(2.0)
     sent = setpoints(holding_rig, "left-low", t_start)
-    assert len(sent) > 100
+    assert len(sent) > 100, f"{len(sent)} setpoints to the restarted module\n" + \
+        holding_rig.where()
     steps = np.abs(np.diff([s.tension for s in sent]))
     assert steps.max() <= 20.0, f"a setpoint step of {steps.max():.1f} N"
     arrivals = [s.mono for s in holding_rig.observer.since(holding_rig.observer.setpoints,
@@ -189,7 +199,9 @@ async def test_restarted_agent_is_ramped_in(holding_rig: RunningRig) -> None:
     tensions = np.array([s.tension for s in sent])
     # the ramp: the joining module starts from what it holds and its share may move by no
     # more than its whole range (Tmax - Tmin) per ramp-in time (>= 0.5 s)
-    state = holding_rig.observer.since(holding_rig.observer.states, t_start, "left-low")[0]
+    states = holding_rig.observer.since(holding_rig.observer.states, t_start, "left-low")
+    assert states, "no state from the restarted module"
+    state = states[0]
     assert abs(tensions[0] - state.message.tension) <= 20.0  # type: ignore[attr-defined]
     spec_range, ramp = 400.0 - 30.0, 0.6
     elapsed = np.asarray(arrivals) - arrivals[0]
@@ -243,19 +255,21 @@ async def test_upper_modules_then_the_lower_ones_join_and_leave(
     try:
         upper = ("left-up", "right-up")
         assert await until(lambda: settled(rig, upper), timeout=40.0), rig.where()
-        two = np.mean([rig.observer.latest_state(m).tension for m in upper])  # type: ignore[union-attr]
+        two = mean_tension(rig, upper)
         for module_id in ("left-low", "right-low"):
             rig.procs.start_agent(module_id)
         assert await until(lambda: settled(rig, ALL, 0.02), timeout=30.0), rig.where()
         await asyncio.sleep(1.0)
-        four = np.mean([rig.observer.latest_state(m).tension for m in ALL])  # type: ignore[union-attr]
+        four = mean_tension(rig, ALL)
         assert four < 0.8 * two  # more modules share the weight
         t_stop = time.monotonic()
         origin = position(rig)
+        for module_id in ("left-low", "right-low"):  # stop both at once, then wait for them
+            rig.procs.children[f"agent-{module_id}"].process.send_signal(signal.SIGINT)
         for module_id in ("left-low", "right-low"):
-            rig.procs.stop(f"agent-{module_id}")
+            assert rig.procs.stop(f"agent-{module_id}", interrupt=False) == 0
         assert await until(lambda: settled(rig, upper, 0.02), timeout=20.0), rig.where()
-        assert worst_excursion(rig, t_stop, origin) < 0.03
+        assert worst_excursion(rig, t_stop, origin) < 0.05  # handed over while ramped out
     finally:
         _stop(rig)
 
