@@ -14,7 +14,7 @@ import signal
 import time
 
 from agents import hardware as hw
-from agents.core import AgentCore, Frame, module_info
+from agents.core import AgentCore, Command, Frame, module_info
 from schemas import keys
 from schemas.bus import Bus
 from schemas.messages import EStop, ModuleMode, TensionSetpoint
@@ -58,10 +58,15 @@ class Agent:
         """A clean stop: ask the coordinator to ramp this module's share out, drop out of the
         rig (token), then let the rest of the tension down and go slack before the process
         ends. A killed agent's drive brakes instead."""
-        if self.core.mode in (ModuleMode.ACTIVE, ModuleMode.HOLD) and self.core.coordinator_alive:
+        handed_over = self.core.mode in (ModuleMode.ACTIVE, ModuleMode.HOLD) and \
+            self.core.coordinator_alive
+        if handed_over:
             self.core.announce_leave()
             await asyncio.sleep(self.rig.safety.ramp_in + 0.1)
         self.token.undeclare()
+        if not handed_over:  # nobody takes its share: the cable stays locked, never dropped
+            self.hardware.send(Command(current=0.0, brake=True))
+            return
         self.core.leave()
         for _ in range(int(timeout / 0.01)):
             if self.core.left or self._last_frame is None:
