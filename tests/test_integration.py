@@ -189,13 +189,13 @@ async def test_restarted_agent_is_ramped_in(holding_rig: RunningRig) -> None:
     assert await until(lambda: "left-low" in members(holding_rig), timeout=20.0), \
         holding_rig.where()
     await asyncio.sleep(2.0)
-    sent = setpoints(holding_rig, "left-low", t_start)
+    seen = holding_rig.observer.since(holding_rig.observer.setpoints, t_start, "left-low")
+    sent: list[TensionSetpoint] = [s.message for s in seen]  # type: ignore[misc]
     assert len(sent) > 100, f"{len(sent)} setpoints to the restarted module\n" + \
         holding_rig.where()
     steps = np.abs(np.diff([s.tension for s in sent]))
     assert steps.max() <= 20.0, f"a setpoint step of {steps.max():.1f} N"
-    arrivals = [s.mono for s in holding_rig.observer.since(holding_rig.observer.setpoints,
-                                                           t_start, "left-low")]
+    arrivals = [s.mono for s in seen]
     tensions = np.array([s.tension for s in sent])
     # the ramp: the joining module starts from what it holds and its share may move by no
     # more than its whole range (Tmax - Tmin) per ramp-in time (>= 0.5 s)
