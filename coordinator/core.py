@@ -67,6 +67,9 @@ class CycleOutput:
     left: list[str] = field(default_factory=list)
 
 
+MAX_STEP = 15.0  # N between two consecutive setpoints of one module
+
+
 def estimated_dof(dof: tuple[int, ...]) -> tuple[int, ...]:
     """The pose coordinates the estimator solves for: the controlled ones, plus the rotation
     in the plane of a planar x-z rig (uncontrolled, but the payload still turns in it)."""
@@ -266,6 +269,11 @@ class CoordinatorCore:
         for k, (module_id, state) in enumerate(zip(ids, states, strict=True)):
             assert state is not None
             tension = float(state.tension_cmd if safe else result.tensions[k])
+            last = self.commanded.get(module_id)
+            if last is not None and module_id not in out.joined and not safe:
+                # no step larger than MAX_STEP between consecutive setpoints, even after a
+                # late cycle (the agents rate-limit as well)
+                tension = min(max(tension, last - MAX_STEP), last + MAX_STEP)
             self.commanded[module_id] = tension
             out.setpoints.append(TensionSetpoint(
                 id=module_id, seq=self.seq, epoch=self.epoch, tension=max(tension, 0.0),
