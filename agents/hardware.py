@@ -26,7 +26,7 @@ class Hardware(Protocol):
     name: str
 
     def start(self, on_frame: FrameHandler) -> None:
-        """Begin delivering frames to ``on_frame`` (in the agent's loop)."""
+        """Begin delivering frames to ``on_frame``, on the backend's own thread."""
 
     def send(self, command: Command) -> None:
         """Apply one period's command."""
@@ -47,7 +47,8 @@ class SimHardware:
             on_frame(Frame(f.load_cell, f.yaw, f.pitch, f.drum_angle, f.drum_speed, f.current,
                            f.t))
 
-        self._bus.subscribe(keys.sim_sensors(self._rig.name, self._spec.id), SensorFrame, handle)
+        self._bus.subscribe(keys.sim_sensors(self._rig.name, self._spec.id), SensorFrame, handle,
+                            inline=True)
 
     def send(self, command: Command) -> None:
         self._seq += 1

@@ -1,11 +1,11 @@
 """``co3mandr coordinator run``: the rig's coordinator process.
 
-Its asyncio loop takes module liveliness, info and states, the sim's true pose (as motion
-capture) and e-stops, and runs a QP cycle of :class:`~coordinator.core.CoordinatorCore` at the
-QP rate, paced by the arrival of module states (so that each cycle works on fresh states and
-answers them at once); a slow timer keeps cycling when no state arrives, so that lost modules
-are still dropped. One coordinator per rig: a coordinator that finds a live coordinator token
-waits in STANDBY, without commanding, until that token goes.
+A thread of its own runs the QP cycle of :class:`~coordinator.core.CoordinatorCore` at the QP
+rate on ``time.sleep`` deadlines; each cycle drains the module states and motion-capture poses
+that wait in zenoh's buffers, so that no Python runs per incoming state. The asyncio loop takes
+module liveliness, info and e-stops, answers operator commands and publishes the status; one
+lock guards the core between them. One coordinator per rig: a coordinator that finds a live
+coordinator token waits in STANDBY, without commanding, until that token goes.
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ import asyncio
 import contextlib
 import logging
 import signal
+import threading
 import time
 from collections import deque
 from typing import Any
@@ -60,15 +61,14 @@ class Coordinator:
         self.commanding = False
         self.cycle_us: deque[float] = deque(maxlen=STATS_WINDOW)
         self.cycle_t: deque[float] = deque(maxlen=STATS_WINDOW)
-        self._last_cycle = -1.0
         self._setpoints: dict[str, Publisher] = {}
         self._payload = bus.publisher(keys.payload_state(rig.name))
         self._status = bus.publisher(keys.coordinator_status(rig.name))
         self._token: Any = None
         self._queried: dict[str, float] = {}
-        self._inbox: dict[str, tuple[ModuleState, float]] = {}
-        self._cycle_pending = False
-        self._trigger_t = 0.0
+        self.lock = threading.Lock()  # the core, between the cycle thread and the loop
+        self._states = bus.channel(keys.module_state(rig.name), ModuleState, 4096)
+        self._poses = bus.channel(keys.sim_pose(rig.name), SimPose, 64)
 
     # ------------------------------------------------------------------ wiring
 
@@ -76,9 +76,7 @@ class Coordinator:
         rig = self.rig.name
         self.bus.liveliness(keys.alive_module(rig), self._on_module_token)
         self.bus.subscribe(f"{keys.PREFIX}/{rig}/module/*/info", ModuleInfo, self._on_info)
-        self.bus.subscribe(keys.module_state(rig), ModuleState, self._on_state, inline=True)
-        self.bus.subscribe(keys.sim_pose(rig), SimPose, self._on_pose)
-        self.bus.subscribe(keys.estop(rig), EStop, lambda e, _k: self.core.on_estop(e.engage))
+        self.bus.subscribe(keys.estop(rig), EStop, self._on_estop)
         self.bus.queryable(keys.coordinator_cmd(rig), self._answer)
         self.bus.liveliness(keys.alive_coordinator(rig), self._on_coordinator_token)
 
@@ -99,10 +97,15 @@ class Coordinator:
             log.info("the rig's coordinator token went: taking the rig")
             asyncio.get_running_loop().call_later(0.01, self.take_rig)
 
+    def _on_estop(self, estop: EStop, _key: str) -> None:
+        with self.lock:
+            self.core.on_estop(estop.engage)
+
     def _on_module_token(self, key: str, alive: bool) -> None:
         module_id = key.rsplit("/", 1)[-1]
         log.info("module %s token %s", module_id, "alive" if alive else "gone")
-        self.core.on_alive(module_id, alive)
+        with self.lock:
+            self.core.on_alive(module_id, alive)
         if alive:
             self._ask_info(module_id)
 
@@ -127,48 +130,47 @@ class Coordinator:
 
     def _on_info(self, info: ModuleInfo, _key: str) -> None:
         log.debug("module %s: info received", info.id)
-        problem = self.core.on_info(info)
+        with self.lock:
+            problem = self.core.on_info(info)
         if problem:
             log.error("%s: not a member", problem)
 
-    def _on_pose(self, pose: SimPose, _key: str) -> None:
-        self.core.on_mocap(pose.position, pose.quaternion, pose.velocity,
-                           pose.angular_velocity, time.monotonic())
-
-    def _on_state(self, state: ModuleState, _key: str) -> None:
-        """On zenoh's thread: keep the newest state; wake the loop when a cycle is due (one
-        hand-over per cycle, not one per state)."""
-        now = time.monotonic()
-        self._inbox[state.id] = (state, now)
-        if now - self._last_cycle >= self.period * 0.95 and not self._cycle_pending:
-            self._cycle_pending = True
-            self._trigger_t = now
-            loop = self.bus.loop
-            assert loop is not None
-            with contextlib.suppress(RuntimeError):
-                loop.call_soon_threadsafe(self._due)
-
-    def _due(self) -> None:
-        self._cycle_pending = False
-        self.cycle(time.monotonic(), self._trigger_t)
-
-    def _take_inbox(self) -> None:
-        for module_id in list(self._inbox):
-            state, t = self._inbox.pop(module_id)
-            member = self.core.members.get(module_id)
-            if member is not None and member.info is None and member.alive:
-                self._ask_info(module_id)
-            self.core.on_state(state, t)
-
     # ------------------------------------------------------------------ the cycle
 
-    def cycle(self, now: float, inputs_t: float | None = None) -> None:
-        """One QP cycle: solve, publish the setpoints and the payload state. The cycle time
-        runs from ``inputs_t``, the arrival of the state that made the cycle due."""
-        self._take_inbox()
+    def run_cycles(self, stop: threading.Event) -> None:
+        """The QP loop, on its own thread on absolute ``time.sleep`` deadlines (never busy):
+        each cycle drains the states and poses that arrived since the last one (they wait in
+        zenoh's buffers, so no Python runs per state), solves and publishes."""
+        deadline = time.monotonic()
+        while not stop.is_set():
+            deadline += self.period
+            delay = deadline - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            elif -delay > 5 * self.period:  # a stall: start afresh rather than race
+                deadline = time.monotonic()
+            with self.lock:
+                self.cycle(time.monotonic())
+
+    def _take_inputs(self, now: float) -> None:
+        loop = self.bus.loop
+        for state in self._states.drain():
+            member = self.core.members.get(state.id)
+            if member is not None and member.info is None and member.alive and loop:
+                with contextlib.suppress(RuntimeError):
+                    loop.call_soon_threadsafe(self._ask_info, state.id)
+            self.core.on_state(state, now)
+        poses = self._poses.drain()
+        if poses:
+            p = poses[-1]
+            self.core.on_mocap(p.position, p.quaternion, p.velocity, p.angular_velocity, now)
+
+    def cycle(self, now: float) -> None:
+        """One QP cycle: take the new inputs, solve, publish the setpoints and the payload
+        state (the caller holds the lock)."""
+        self._take_inputs(now)
         if not self.commanding:
             return
-        self._last_cycle = now
         out = self.core.cycle(now)
         for module_id in out.joined:
             log.info("module %s joined: ramping in over %.1f s", module_id,
@@ -183,7 +185,7 @@ class Coordinator:
             pub.put(sp)
         if out.payload is not None:
             self._payload.put(out.payload)
-        self.cycle_us.append((time.monotonic() - (inputs_t or now)) * 1e6)
+        self.cycle_us.append((time.monotonic() - now) * 1e6)
         self.cycle_t.append(now)
 
     def qp_hz(self) -> float:
@@ -195,24 +197,23 @@ class Coordinator:
         span = recent[-1] - recent[0]
         return (len(recent) - 1) / span if span > 0 else 0.0
 
-    async def timers(self) -> None:
-        """Status at the status rate; a cycle when states stop arriving (modules gone)."""
-        status_every = 1.0 / self.rig.rates.status
-        next_status = time.monotonic()
+    async def publish_status(self) -> None:
+        """CoordinatorStatus at the status rate."""
         while True:
-            await asyncio.sleep(min(0.01, status_every))
-            now = time.monotonic()
-            if not self.commanding:
-                continue
-            if now - self._last_cycle > 2.5 * self.period:
-                self.cycle(now)
-            if now >= next_status:
-                next_status = now + status_every
+            await asyncio.sleep(1.0 / self.rig.rates.status)
+            if self.commanding:
                 recent = list(self.cycle_us)[-500:]
-                self._status.put(self.core.status(now, self.qp_hz(),
-                                                  percentiles(recent, (50,))[0]))
+                with self.lock:
+                    status = self.core.status(time.monotonic(), self.qp_hz(),
+                                              percentiles(recent, (50,))[0])
+                self._status.put(status)
 
     # ------------------------------------------------------------------ operator commands
+
+    def _move_to(self, goal: tuple[float, float, float], now: float,
+                 speed: float | None) -> None:
+        with self.lock:
+            self.core.move_to(goal, now, speed)
 
     def _answer(self, key: str, payload: bytes) -> bytes:
         name = key.rsplit("/", 1)[-1]
@@ -225,7 +226,8 @@ class Coordinator:
                                  f"{key}").encode()
         now = time.monotonic()
         if name == "status":
-            s = self.core.status(now, self.qp_hz())
+            with self.lock:
+                s = self.core.status(now, self.qp_hz())
             return OperatorReply(ok=True, message=f"{s.mode} with {len(s.members)} modules",
                                  data={"members": ",".join(s.members)}).encode()
         if name == "stats":
@@ -245,7 +247,7 @@ class Coordinator:
             goal = (float(position[0]), float(position[1]), float(position[2]))
             asyncio_loop = self.bus.loop
             assert asyncio_loop is not None
-            asyncio_loop.call_soon_threadsafe(self.core.move_to, goal, now, speed)
+            asyncio_loop.call_soon_threadsafe(self._move_to, goal, now, speed)
             return OperatorReply(ok=True, message=f"moving to {goal}").encode()
         return OperatorReply(ok=False, message=f"unknown command {name!r}; use status, stats, "
                              "move").encode()
@@ -268,13 +270,18 @@ async def run_coordinator(rig: Rig, listen: list[str], connect: list[str],
     stop = asyncio.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
-    timers = asyncio.create_task(coordinator.timers())
+    status = asyncio.create_task(coordinator.publish_status())
+    halt = threading.Event()
+    cycles = threading.Thread(target=coordinator.run_cycles, args=(halt,), name="qp",
+                              daemon=True)
+    cycles.start()
     try:
-        await asyncio.wait_for(stop.wait(), timeout=duration)
-    except TimeoutError:
-        pass
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(stop.wait(), timeout=duration)
     finally:
-        timers.cancel()
+        halt.set()
+        cycles.join(timeout=2.0)
+        status.cancel()
         bus.close()
     p50, p99, _, worst = percentiles(coordinator.cycle_us)
     log.info("coordinator stopped: %d cycles, cycle p50 %.0f us p99 %.0f us max %.0f us",

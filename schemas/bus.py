@@ -14,7 +14,7 @@ import contextlib
 import logging
 import time
 from collections.abc import Callable
-from typing import Any, TypeVar
+from typing import Any, Generic, TypeVar
 
 from schemas.errors import SchemaError
 from schemas.messages import Message
@@ -40,6 +40,26 @@ class Publisher:
     def undeclare(self) -> None:
         """Stop publishing on this key."""
         self._pub.undeclare()
+
+
+class Channel(Generic[M]):
+    """A subscriber whose samples wait in zenoh's buffer until ``drain``."""
+
+    def __init__(self, bus: Bus, subscriber: Any, cls: type[M]) -> None:
+        self._bus, self._subscriber, self._cls = bus, subscriber, cls
+
+    def drain(self, limit: int = 4096) -> list[M]:
+        """The valid messages received since the last drain, oldest first."""
+        out: list[M] = []
+        for _ in range(limit):
+            sample = self._subscriber.try_recv()
+            if sample is None:
+                break
+            try:
+                out.append(self._cls.decode(sample.payload.to_bytes()))
+            except SchemaError as exc:
+                self._bus._invalid(str(sample.key_expr), str(exc))
+        return out
 
 
 class Bus:
@@ -94,6 +114,16 @@ class Bus:
                 self._deliver(handler, message, sample_key)
 
         self._keep.append(self.session.declare_subscriber(key, callback))
+
+    def channel(self, key: str, cls: type[M], capacity: int = 1024) -> Channel[M]:
+        """Messages on ``key`` kept in zenoh's ring buffer (the oldest dropped when full) until
+        the caller drains them: no Python runs on zenoh's thread, so a stepping loop that
+        drains once a period costs no thread hand-over per message."""
+        import zenoh
+
+        subscriber = self.session.declare_subscriber(key, zenoh.handlers.RingChannel(capacity))
+        self._keep.append(subscriber)
+        return Channel(self, subscriber, cls)
 
     def liveliness(self, key: str, handler: Callable[[str, bool], None]) -> None:
         """Call ``handler(token_key, alive)`` as tokens under ``key`` appear and go, starting

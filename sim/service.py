@@ -3,8 +3,8 @@
 One thread steps the :class:`~sim.world.World` in real time at the rig's sim rate (1 kHz), on
 absolute ``time.sleep`` deadlines (never busy-waiting), and after each step publishes every
 module's SensorFrame; the true payload pose goes out at the rig's pose rate (the motion-capture
-source in simulation). Actuator commands and disturbances arrive on zenoh's threads and are
-stored for the next step.
+source in simulation). Actuator commands wait in a zenoh ring buffer that each step drains (no
+Python on zenoh's threads per command); disturbances arrive on zenoh's thread.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from schemas import keys
-from schemas.bus import Bus
+from schemas.bus import Bus, Channel
 from schemas.messages import ActuatorCommand, SensorFrame, SimDisturbance, SimPose
 from schemas.rig import Rig
 from sim.world import World
@@ -46,6 +46,7 @@ class SimProcess:
         self.stats = SimStats()
         self.stop_event = threading.Event()
         self._commands: dict[str, ActuatorCommand] = {}
+        self._command_channel: Channel[ActuatorCommand] | None = None
         self._applied: dict[str, int] = {}
         self._disturbance: np.ndarray | None = None
         self._frames = {m: bus.publisher(keys.sim_sensors(rig.name, m)) for m in rig.module_ids}
@@ -55,12 +56,12 @@ class SimProcess:
     def start(self) -> None:
         """Subscribe to commands and disturbances."""
         rig = self.rig.name
-        self.bus.subscribe(keys.sim_command(rig), ActuatorCommand, self._on_command)
+        self._command_channel = self.bus.channel(keys.sim_command(rig), ActuatorCommand)
         self.bus.subscribe(keys.sim_disturbance(rig), SimDisturbance, self._on_disturbance)
 
     def _on_command(self, command: ActuatorCommand, _key: str) -> None:
         if command.id in self._frames:
-            self._commands[command.id] = command  # one assignment: safe across threads
+            self._commands[command.id] = command  # the newest per module
 
     def _on_disturbance(self, message: SimDisturbance, _key: str) -> None:
         self._disturbance = np.asarray(message.wrench, dtype=float)
@@ -68,6 +69,9 @@ class SimProcess:
     def step(self) -> None:
         """Apply the newest commands, advance one period, publish the sensor frames."""
         w = self.world
+        if self._command_channel is not None:
+            for command in self._command_channel.drain():
+                self._on_command(command, "")
         for module_id, command in list(self._commands.items()):
             if self._applied.get(module_id) != command.seq:
                 w.command(module_id, command.current, command.brake, command.seq)
