@@ -81,7 +81,7 @@ class PoseEstimator:
             p = p + delta[:3]
             if self.free.max() > 2:
                 rot = rotation_vector_to_matrix(delta[3:]) @ rot
-            if np.linalg.norm(step) < 1e-6:
+            if np.linalg.norm(step) < 1e-4:  # 0.1 mm: warm at 500 Hz, one step is enough
                 break
         self.position, self.rotation = p, rot
         if self._t is not None and t > self._t:
