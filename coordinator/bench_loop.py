@@ -59,6 +59,10 @@ def bench_loop(rig_file: str, seconds: float = 10.0, settle: float = 6.0,
     """Run a local rig and measure it (see the module docstring)."""
     rig = load_rig(rig_file)
     port = port or free_port()
+    if realtime:  # the measuring process must not be starved by the rig it measures
+        from schemas.session import enable_realtime
+
+        enable_realtime()
     bus = Bus(open_session([endpoint(port)], []))
     observer = RigObserver(bus, rig.name)
     steps: dict[str, list[float]] = defaultdict(list)

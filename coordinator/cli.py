@@ -213,7 +213,7 @@ def _process_options(p: argparse.ArgumentParser, rig: bool = True) -> None:
                    help="zenoh JSON5 configuration (deploy/zenoh/); --listen/--connect "
                         "override its endpoints")
     p.add_argument("--realtime", action="store_true",
-                   help="SCHED_FIFO priority and locked memory where permitted")
+                   help="real-time priority (SCHED_RR) and locked memory where permitted")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after S seconds (default: run until Ctrl-C)")
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])

@@ -73,17 +73,22 @@ def open_session(listen: Sequence[str] = (), connect: Sequence[str] = (), mode: 
 
 
 def enable_realtime(priority: int = 80) -> list[str]:
-    """SCHED_FIFO at ``priority`` and locked memory, where the system permits (as ros2_control's
-    controller manager does); returns a warning per thing it could not do. Never busy-wait in
-    a process that runs with it: on two cores it would starve everything else."""
+    """Real-time scheduling at ``priority`` and locked memory, where the system permits (as
+    ros2_control's controller manager does); returns a warning per thing it could not do.
+    Call it before ``open_session``: zenoh's threads inherit the policy.
+
+    SCHED_RR rather than SCHED_FIFO: a rig's processes and threads run at one priority, and
+    under FIFO one of them runs until it blocks, so on a busy two-core machine the others
+    starved for seconds (measured); RR shares the CPU between them. Never busy-wait in a
+    process that runs with it."""
     import ctypes
     import ctypes.util
 
     warnings = []
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(priority))
     except (PermissionError, OSError) as exc:
-        warnings.append(f"SCHED_FIFO priority {priority} not permitted ({exc.strerror}); "
+        warnings.append(f"SCHED_RR priority {priority} not permitted ({exc.strerror}); "
                         "running with normal scheduling (grant CAP_SYS_NICE or an rtprio limit)")
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
