@@ -19,6 +19,7 @@ import numpy as np
 
 from coordinator.launch import RigProcesses, free_port
 from coordinator.observe import RigObserver
+from coordinator.service import percentiles
 from schemas import keys
 from schemas.bus import Bus
 from schemas.messages import ActuatorCommand, OperatorCommand, OperatorReply
@@ -39,14 +40,6 @@ class LoopFigures:
     round_trip_ms: list[float] = field(default_factory=list)  # p50 p99 p99.9 max
     cpu: dict[str, float] = field(default_factory=dict)  # % of one core
     settled_error_mm: float = 0.0
-
-
-def _quantiles(values: list[float]) -> list[float]:
-    if not values:
-        return [0.0, 0.0, 0.0, 0.0]
-    a = np.asarray(values)
-    return [float(np.percentile(a, 50)), float(np.percentile(a, 99)),
-            float(np.percentile(a, 99.9)), float(a.max())]
 
 
 def _cpu_seconds(pid: int) -> float:
@@ -100,7 +93,7 @@ def bench_loop(rig_file: str, seconds: float = 10.0, settle: float = 6.0,
             s = np.sort(np.asarray(stamps))
             if s.size > 2:
                 figures.loop_hz[module_id] = (s.size - 1) / (s[-1] - s[0])
-                figures.loop_interval_ms[module_id] = _quantiles(list(np.diff(s) * 1e3))
+                figures.loop_interval_ms[module_id] = percentiles(list(np.diff(s) * 1e3))
         trips = []
         for module_id in rig.module_ids:
             sent = {s.message.seq: s.message.stamp  # type: ignore[attr-defined]
@@ -109,7 +102,7 @@ def bench_loop(rig_file: str, seconds: float = 10.0, settle: float = 6.0,
                 stamp = sent.get(seen.message.state_seq)  # type: ignore[attr-defined]
                 if stamp:
                     trips.append((seen.wall - stamp) * 1e3)
-        figures.round_trip_ms = _quantiles(trips)
+        figures.round_trip_ms = percentiles(trips)
         status = observer.latest_status()
         figures.settled_error_mm = status.pose_error * 1e3 if status else float("nan")
     finally:

@@ -189,7 +189,7 @@ class Coordinator:
         self.cycle_t.append(now)
 
     def qp_hz(self) -> float:
-        """Cycles per second over the last second."""
+        """Cycles per second over the last second (the caller holds the lock)."""
         if len(self.cycle_t) < 2:
             return 0.0
         last = self.cycle_t[-1]
@@ -202,8 +202,8 @@ class Coordinator:
         while True:
             await asyncio.sleep(1.0 / self.rig.rates.status)
             if self.commanding:
-                recent = list(self.cycle_us)[-500:]
                 with self.lock:
+                    recent = list(self.cycle_us)[-500:]
                     status = self.core.status(time.monotonic(), self.qp_hz(),
                                               percentiles(recent, (50,))[0])
                 self._status.put(status)
@@ -231,11 +231,13 @@ class Coordinator:
             return OperatorReply(ok=True, message=f"{s.mode} with {len(s.members)} modules",
                                  data={"members": ",".join(s.members)}).encode()
         if name == "stats":
-            p50, p99, p999, worst = percentiles(self.cycle_us)
+            with self.lock:
+                samples, qp_hz = list(self.cycle_us), self.qp_hz()
+            p50, p99, p999, worst = percentiles(samples)
             return OperatorReply(ok=True, data={
                 "cycle_p50_us": p50, "cycle_p99_us": p99, "cycle_p999_us": p999,
                 "cycle_max_us": worst, "cycles": float(len(self.cycle_us)),
-                "qp_hz": self.qp_hz(), "invalid": float(self.bus.invalid)}).encode()
+                "qp_hz": qp_hz, "invalid": float(self.bus.invalid)}).encode()
         if name == "move":
             position = command.args.get("position")
             if not (isinstance(position, list) and len(position) == 3):
