@@ -11,7 +11,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from schemas.frames import cross
+from schemas.frames import Vector, cross
 from schemas.rig import DOF_NAMES, DOF_PRESETS
 
 MIN_CABLE_LENGTH = 1e-6
@@ -22,7 +22,7 @@ class GeometryError(ValueError):
 
 
 def cable_vectors(
-    anchors: np.ndarray, attachments: np.ndarray, position: Sequence[float],
+    anchors: np.ndarray, attachments: np.ndarray, position: Vector,
     rotation: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per cable: unit vector ``u`` (n x 3), lever arm ``r = R b`` (n x 3) and length (n)."""
@@ -44,7 +44,7 @@ def cable_vectors(
 
 
 def structure_matrix(
-    anchors: np.ndarray, attachments: np.ndarray, position: Sequence[float],
+    anchors: np.ndarray, attachments: np.ndarray, position: Vector,
     rotation: np.ndarray,
 ) -> np.ndarray:
     """The 6 x n structure matrix at payload pose (``position`` of the COM, ``rotation``).

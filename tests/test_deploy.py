@@ -73,3 +73,24 @@ def test_router_routes_between_clients() -> None:
     assert router.returncode == 0
 
 
+
+
+def test_realtime_says_what_it_could_not_do(monkeypatch: pytest.MonkeyPatch) -> None:
+    import ctypes
+    import os
+
+    from schemas.session import enable_realtime
+
+    def refuse(*_args: object) -> None:
+        raise PermissionError(1, "Operation not permitted")
+
+    class NoLibc:
+        def mlockall(self, _flags: int) -> int:
+            return -1
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    monkeypatch.setattr(ctypes, "CDLL", lambda *_a, **_k: NoLibc())
+    warnings = enable_realtime()
+    assert len(warnings) == 2
+    assert "SCHED_RR" in warnings[0] and "not permitted" in warnings[0]
+    assert "mlockall failed" in warnings[1]

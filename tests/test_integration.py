@@ -162,6 +162,34 @@ async def test_lifts_and_holds_the_paper_payload(holding_rig: RunningRig) -> Non
     assert worst_excursion(holding_rig, start, TARGET) < 0.01
 
 
+async def test_status_command_shows_the_running_rig(holding_rig: RunningRig) -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "coordinator.cli", "coordinator", "status", "--rig",
+         str(PAPER_RIG), "--connect", holding_rig.procs.hub, "--timeout", "10"],
+        cwd=ROOT, env=child_env(), capture_output=True, text=True, timeout=60, check=False)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "ACTIVE" in out.stdout
+    assert all(m in out.stdout for m in ALL)
+    assert "QP" in out.stdout and "pose err" in out.stdout
+
+
+async def test_a_second_coordinator_stands_by(holding_rig: RunningRig) -> None:
+    assert await until(lambda: settled(holding_rig, ALL, 0.02), timeout=30.0), \
+        holding_rig.where()
+    epochs_before = {s.message.epoch for s in holding_rig.observer.since(  # type: ignore[attr-defined]
+        holding_rig.observer.setpoints, time.monotonic() - 0.5, "left-up")}
+    t_start = time.monotonic()
+    holding_rig.procs.start_coordinator("coordinator-2")
+    await asyncio.sleep(3.0)
+    epochs = {s.message.epoch for s in holding_rig.observer.since(  # type: ignore[attr-defined]
+        holding_rig.observer.setpoints, t_start, "left-up")}
+    assert epochs == epochs_before, "the second coordinator commanded the rig"
+    assert holding_rig.procs.stop("coordinator-2") == 0
+    log = (holding_rig.logs / "coordinator-2.log").read_text()
+    assert "standing by" in log
+    assert settled(holding_rig, ALL, 0.02)
+
+
 async def test_killed_agent_is_dropped_and_three_hold(holding_rig: RunningRig) -> None:
     assert await until(lambda: settled(holding_rig, ALL), timeout=30.0), holding_rig.where()
     origin = position(holding_rig)

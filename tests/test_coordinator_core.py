@@ -1,0 +1,119 @@
+"""The coordinator's cycle, directly: membership, ramp-in, the estimator, operator moves."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from agents.core import module_info
+from coordinator.core import CoordinatorCore
+from coordinator.estimator import PoseEstimator
+from coordinator.geometry import cable_vectors
+from schemas.frames import rpy_to_matrix
+from schemas.messages import ModuleMode, ModuleState
+from schemas.rig import Rig
+
+POSE = np.array([0.1, 0.0, 1.0])
+
+
+def states_at(rig: Rig, position: np.ndarray, tension: float = 100.0,
+              mode: ModuleMode = ModuleMode.ACTIVE) -> list[ModuleState]:
+    units, _, lengths = cable_vectors(rig.anchors(), rig.attachments_from_com(), position,
+                                      np.eye(3))
+    return [ModuleState(id=m, seq=1, mode=mode, tension=tension, tension_cmd=tension,
+                        u=tuple(units[i]), length=float(lengths[i]), speed=0.0, current=1.0)
+            for i, m in enumerate(rig.module_ids)]
+
+
+def ready(rig: Rig, now: float = 0.0) -> CoordinatorCore:
+    core = CoordinatorCore(rig, epoch=3)
+    for m in rig.module_ids:
+        core.on_alive(m, True)
+        core.on_info(module_info(rig, m))
+    for s in states_at(rig, POSE):
+        core.on_state(s, now)
+    return core
+
+
+def test_members_need_token_info_and_fresh_state(paper_rig: Rig) -> None:
+    core = ready(paper_rig)
+    assert core.current_members(0.0) == paper_rig.module_ids
+    core.on_alive("left-low", False)
+    assert "left-low" not in core.current_members(0.0)
+    lost = paper_rig.safety.lost_after
+    assert core.current_members(lost + 0.01) == ()  # every state stale
+    bad = dataclasses.replace(module_info(paper_rig, "right-up"), anchor=(9.0, 0.0, 9.0))
+    assert "differs from the rig file" in core.on_info(bad)
+    assert "right-up" not in core.current_members(0.0)
+
+
+def test_fault_modules_are_not_members(paper_rig: Rig) -> None:
+    core = ready(paper_rig)
+    core.on_state(dataclasses.replace(states_at(paper_rig, POSE)[0], mode=ModuleMode.FAULT),
+                  0.0)
+    assert paper_rig.module_ids[0] not in core.current_members(0.0)
+
+
+def test_joining_modules_are_ramped_in(paper_rig: Rig) -> None:
+    core = ready(paper_rig)
+    first = core.cycle(0.0)
+    assert len(first.setpoints) == 4 and set(first.joined) == set(paper_rig.module_ids)
+    # pinned at the tension each holds when it joins
+    assert all(sp.tension == pytest.approx(100.0) for sp in first.setpoints)
+    ramp = paper_rig.safety.ramp_in
+    t, last = 0.0, {sp.id: sp.tension for sp in first.setpoints}
+    for _ in range(int(ramp / 0.002) + 50):
+        t += 0.002
+        for s in states_at(paper_rig, POSE):
+            core.on_state(s, t)
+        out = core.cycle(t)
+        for sp in out.setpoints:
+            assert abs(sp.tension - last[sp.id]) <= 15.0 + 1e-9
+            last[sp.id] = sp.tension
+    assert out.result is not None and out.result.feasible  # free after the ramp
+    assert all(sp.epoch == 3 for sp in out.setpoints)
+
+
+def test_too_few_modules_to_carry_the_weight_command_safe(paper_rig: Rig) -> None:
+    core = ready(paper_rig)
+    for m in ("left-up", "left-low", "right-low"):
+        core.on_alive(m, False)
+    out = core.cycle(0.0)
+    assert core.mode == "SAFE"
+    assert [sp.mode for sp in out.setpoints] == ["SAFE"]
+
+
+@pytest.mark.parametrize("rig_name", ["paper_rig", "spatial_rig"])
+def test_estimator_recovers_the_pose_from_noisy_cables(rig_name: str,
+                                                       request: pytest.FixtureRequest) -> None:
+    rig: Rig = request.getfixturevalue(rig_name)
+    rng = np.random.default_rng(4)
+    true_p = np.asarray(rig.control.hold_position) + np.array([0.05, 0.0, -0.04])
+    if rig.dof == (0, 1, 2, 3, 4, 5):
+        true_p[1] += 0.03
+        rotation = rpy_to_matrix([0.02, -0.03, 0.05])
+    else:
+        rotation = rpy_to_matrix([0.0, 0.04, 0.0])  # the payload turns in its plane
+    units, _, lengths = cable_vectors(rig.anchors(), rig.attachments_from_com(), true_p,
+                                      rotation)
+    step = 2 * np.pi / 4096  # 12-bit encoders
+    noisy_u = units + rng.normal(0.0, step, units.shape)
+    noisy_u /= np.linalg.norm(noisy_u, axis=1)[:, None]
+    noisy_l = lengths + rng.normal(0.0, 0.0005, lengths.shape)
+    free = (0, 2, 4) if rig.dof == (0, 2) else rig.dof
+    estimator = PoseEstimator(free, rig.control.hold_position)
+    for k in range(10):
+        estimator.update(rig.anchors(), rig.attachments_from_com(), noisy_l, noisy_u, k * 0.002)
+    assert np.linalg.norm(estimator.position - true_p) < 0.005
+    turn = estimator.rotation @ rotation.T
+    assert np.arccos(min(1.0, (np.trace(turn) - 1) / 2)) < 0.01
+
+
+def test_operator_move_sets_a_new_target(paper_rig: Rig) -> None:
+    core = ready(paper_rig)
+    core.cycle(0.0)
+    core.move_to((0.3, 0.0, 1.2), 0.0, speed=0.5)
+    assert core.trajectory is not None
+    assert core.trajectory.at(10.0) == pytest.approx([0.3, 0.0, 1.2])
