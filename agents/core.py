@@ -116,9 +116,12 @@ class AgentCore:
         self.coordinator_alive = alive
 
     def on_estop(self, engage: bool) -> None:
-        """E-stop: lock the cable; a release does not resume by itself (see ``release``)."""
+        """E-stop: lock the cable. Its release (``engage`` False) is the explicit release of
+        ``release``: the module then resumes only when the coordinator's setpoints flow."""
         if engage:
             self.estopped = True
+        else:
+            self.release()
 
     def release(self) -> None:
         """Explicit release of an e-stop or a fault."""

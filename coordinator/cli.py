@@ -164,6 +164,31 @@ def _cmd_coordinator_status(args: argparse.Namespace) -> int:
     return watch(rig.name, args.connect, args.live, args.json, args.timeout)
 
 
+def _cmd_estop(args: argparse.Namespace) -> int:
+    import time
+
+    from schemas import keys
+    from schemas.bus import Bus
+    from schemas.messages import EStop
+    from schemas.rig import load_rig
+    from schemas.session import open_session
+
+    rig = load_rig(args.rig)
+    bus = Bus(open_session([], args.connect))
+    try:
+        time.sleep(0.5)  # let the session meet the rig before the one message goes out
+        message = EStop(engage=not args.release, source=args.source, reason=args.reason,
+                        stamp=time.time())
+        publisher = bus.publisher(keys.estop(rig.name))
+        for _ in range(3):  # a lost packet must not lose an e-stop; repeats are harmless
+            publisher.put(message)
+            time.sleep(0.05)
+    finally:
+        bus.close()
+    print(f"{'released' if args.release else 'ENGAGED'} e-stop of rig {rig.name}")
+    return 0
+
+
 def _cmd_launch(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -316,6 +341,19 @@ def build_parser() -> argparse.ArgumentParser:
     status.add_argument("--json", action="store_true", help="print JSON")
     status.add_argument("--timeout", type=float, default=3.0, metavar="S")
     status.set_defaults(handler=_cmd_coordinator_status)
+
+    estop = sub.add_parser(
+        "estop", help="engage (or --release) the rig's e-stop",
+        description="Publish an EStop: every module locks its cable and the coordinator "
+                    "commands SAFE; --release lets them resume when the coordinator's "
+                    "setpoints flow again.")
+    estop.add_argument("--rig", required=True, help="rig file (TOML)")
+    estop.add_argument("--connect", type=_endpoints, default=["tcp/127.0.0.1:7447"],
+                       metavar="ENDPOINT,...", help="the rig's endpoint")
+    estop.add_argument("--release", action="store_true", help="release the e-stop")
+    estop.add_argument("--source", default="co3mandr-cli", help="who sends it")
+    estop.add_argument("--reason", default="", help="why, for the logs")
+    estop.set_defaults(handler=_cmd_estop)
 
     launch = sub.add_parser(
         "launch", help="a whole simulated rig on this machine (the main job)",

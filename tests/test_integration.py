@@ -190,6 +190,39 @@ async def test_a_second_coordinator_stands_by(holding_rig: RunningRig) -> None:
     assert settled(holding_rig, ALL, 0.02)
 
 
+def _estop(rig: RunningRig, release: bool = False) -> subprocess.CompletedProcess[str]:
+    command = [sys.executable, "-m", "coordinator.cli", "estop", "--rig", str(PAPER_RIG),
+               "--connect", rig.procs.hub, "--reason", "test"]
+    return subprocess.run(command + (["--release"] if release else []), cwd=ROOT,
+                          env=child_env(), capture_output=True, text=True, timeout=60,
+                          check=False)
+
+
+async def test_estop_locks_every_cable_until_released(holding_rig: RunningRig) -> None:
+    assert await until(lambda: settled(holding_rig, ALL, 0.02), timeout=30.0), \
+        holding_rig.where()
+    origin = position(holding_rig)
+    t0 = time.monotonic()
+    out = _estop(holding_rig)
+    assert out.returncode == 0 and "ENGAGED" in out.stdout, out.stdout + out.stderr
+
+    def all_safe() -> bool:
+        return all((s := holding_rig.observer.latest_state(m)) is not None
+                   and s.mode is ModuleMode.SAFE for m in ALL)
+
+    assert await until(all_safe, timeout=5.0), holding_rig.where()
+    status = fresh_status(holding_rig)
+    assert await until(lambda: (s := fresh_status(holding_rig)) is not None
+                       and s.mode == "SAFE", timeout=5.0), status
+    await asyncio.sleep(1.0)
+    assert all_safe()  # setpoints keep flowing, the e-stop holds
+    assert worst_excursion(holding_rig, t0, origin) < 0.02
+    out = _estop(holding_rig, release=True)
+    assert out.returncode == 0 and "released" in out.stdout
+    assert await until(lambda: settled(holding_rig, ALL, 0.02), timeout=20.0), \
+        holding_rig.where()
+
+
 async def test_killed_agent_is_dropped_and_three_hold(holding_rig: RunningRig) -> None:
     assert await until(lambda: settled(holding_rig, ALL), timeout=30.0), holding_rig.where()
     origin = position(holding_rig)
