@@ -51,6 +51,8 @@ class Member:
     state_t: float = -math.inf
     joined_t: float | None = None  # when it last became a member
     join_tension: float = 0.0
+    loop_hz: float = 0.0  # its tension-loop rate, from its states' seq and stamps
+    rate_ref: tuple[int, float] | None = None
     leaving_t: float | None = None  # when it said it is leaving (its state's faults)
     leave_tension: float = 0.0
     info_problem: str = ""
@@ -145,6 +147,12 @@ class CoordinatorCore:
         member = self.members.get(state.id)
         if member is not None:
             member.state, member.state_t = state, now
+            ref = member.rate_ref  # seq counts loop steps: steps per second of its own clock
+            if state.stamp > 0.0 and (ref is None or state.stamp - ref[1] >= 1.0 or
+                                      state.seq < ref[0]):
+                if ref is not None and state.seq > ref[0] and state.stamp > ref[1]:
+                    member.loop_hz = (state.seq - ref[0]) / (state.stamp - ref[1])
+                member.rate_ref = (state.seq, state.stamp)
 
     def on_mocap(self, position: tuple[float, ...], quaternion: tuple[float, ...],
                  velocity: tuple[float, ...], angular_velocity: tuple[float, ...],
@@ -327,4 +335,5 @@ class CoordinatorCore:
             solve_us=float(r.solve_us) if r is not None else 0.0, seq=self.seq, qp_hz=qp_hz,
             cycle_us=cycle_us, pose_error=float(np.linalg.norm(self.goal - position)),
             position=tuple(float(x) for x in position),
-            target=tuple(float(x) for x in target), modes=modes)
+            target=tuple(float(x) for x in target), modes=modes,
+            loop_hz=tuple(self.members[i].loop_hz for i in ids))

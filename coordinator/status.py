@@ -20,7 +20,9 @@ def format_status(s: CoordinatorStatus, width: int = 0) -> str:
     line = (f"{s.mode} | {members or 'no modules'} | pose err {s.pose_error * 1000:.0f} mm "
             f"at z {s.position[2]:.3f} m | residual {max(abs(r) for r in s.residual):.1f} "
             f"{'ok' if s.feasible else 'INFEASIBLE'} | QP {s.qp_hz:.0f} Hz, cycle "
-            f"{s.cycle_us:.0f} us, solve {s.solve_us:.0f} us")
+            f"{s.cycle_us:.0f} us, solve {s.solve_us:.0f} us" +
+            (f" | tension loops {min(s.loop_hz):.0f}-{max(s.loop_hz):.0f} Hz"
+             if s.loop_hz else ""))
     return line[:width] if width > 0 else line
 
 

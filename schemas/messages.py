@@ -419,13 +419,15 @@ class CoordinatorStatus(Message):
     position: tuple[float, ...] = spec(_vec3, default=(0.0, 0.0, 0.0))
     target: tuple[float, ...] = spec(_vec3, default=(0.0, 0.0, 0.0))
     modes: tuple[str, ...] = spec(text_list, default=())
+    loop_hz: tuple[float, ...] = spec(vector(max_len=MAX_MEMBERS, lo=0.0), default=())
     stamp: float = spec(_stamp, default=0.0)
 
     def _validate(self) -> None:
         if len(self.tensions) != len(self.members):
             raise SchemaError(self.NAME, "tensions", "must have one entry per member")
-        if self.modes and len(self.modes) != len(self.members):
-            raise SchemaError(self.NAME, "modes", "must have one entry per member")
+        for name in ("modes", "loop_hz"):
+            if getattr(self, name) and len(getattr(self, name)) != len(self.members):
+                raise SchemaError(self.NAME, name, "must have one entry per member")
 
 
 @dataclass(frozen=True, slots=True)

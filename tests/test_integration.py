@@ -170,7 +170,7 @@ async def test_status_command_shows_the_running_rig(holding_rig: RunningRig) -> 
     assert out.returncode == 0, out.stdout + out.stderr
     assert "ACTIVE" in out.stdout
     assert all(m in out.stdout for m in ALL)
-    assert "QP" in out.stdout and "pose err" in out.stdout
+    assert "QP" in out.stdout and "pose err" in out.stdout and "tension loops" in out.stdout
 
 
 async def test_a_second_coordinator_stands_by(holding_rig: RunningRig) -> None:

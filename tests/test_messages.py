@@ -76,7 +76,8 @@ def coordinator_status(draw: st.DrawFn) -> CoordinatorStatus:
         members=tuple(members), tensions=tuple(draw(positive) for _ in members),
         wrench_des=draw(vec6), wrench=draw(vec6), residual=draw(vec6),
         feasible=draw(st.booleans()), solve_us=draw(positive), seq=draw(seqs),
-        modes=tuple(draw(st.sampled_from([m.value for m in ModuleMode])) for _ in members))
+        modes=tuple(draw(st.sampled_from([m.value for m in ModuleMode])) for _ in members),
+        loop_hz=tuple(draw(positive) for _ in members))
 
 
 args_values = st.one_of(st.booleans(), finite, st.text(max_size=20), st.lists(finite, max_size=6))
