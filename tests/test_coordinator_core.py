@@ -117,3 +117,22 @@ def test_operator_move_sets_a_new_target(paper_rig: Rig) -> None:
     core.move_to((0.3, 0.0, 1.2), 0.0, speed=0.5)
     assert core.trajectory is not None
     assert core.trajectory.at(10.0) == pytest.approx([0.3, 0.0, 1.2])
+
+
+def test_motion_capture_as_the_pose_source(paper_rig: Rig) -> None:
+    core = CoordinatorCore(paper_rig, epoch=1, pose_source="mocap")
+    for m in paper_rig.module_ids:
+        core.on_alive(m, True)
+        core.on_info(module_info(paper_rig, m))
+    for s in states_at(paper_rig, POSE):
+        core.on_state(s, 0.0)
+    core.on_mocap((0.2, 0.0, 0.9), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
+    out = core.cycle(0.001)
+    assert out.payload is not None and out.payload.source == "mocap"
+    assert out.payload.position == pytest.approx((0.2, 0.0, 0.9))
+    # a silent motion-capture source falls back to forward kinematics
+    for s in states_at(paper_rig, POSE):
+        core.on_state(s, 0.5)
+    out = core.cycle(0.5)
+    assert out.payload is not None and out.payload.source == "fk"
+    assert np.linalg.norm(np.subtract(out.payload.position, POSE)) < 0.01
