@@ -13,6 +13,7 @@ import sys
 from collections.abc import Callable, Sequence
 
 from schemas.errors import RigError
+from schemas.session import SessionError
 
 Handler = Callable[[argparse.Namespace], int]
 
@@ -395,7 +396,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     handler: Handler = args.handler
     try:
         return handler(args)
-    except RigError as exc:
+    except (RigError, SessionError) as exc:
         print(f"co3mandr {args.command}: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

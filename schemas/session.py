@@ -27,6 +27,10 @@ starts (an empty value makes ``zenoh.open`` panic). CPU follows thread wake-ups,
 arithmetic: this roughly halves a rig's CPU on two cores."""
 
 
+class SessionError(RuntimeError):
+    """A zenoh session that cannot be opened: says which endpoint and why."""
+
+
 def endpoint(port: int, host: str = "127.0.0.1") -> str:
     """A zenoh TCP locator."""
     if not 0 < port < 65536:
@@ -69,7 +73,16 @@ def open_session(listen: Sequence[str] = (), connect: Sequence[str] = (), mode: 
             config.insert_json5("connect/endpoints", json.dumps(list(connect)))
     else:
         config = zenoh.Config.from_json5(json.dumps(session_settings(listen, connect, mode)))
-    return zenoh.open(config)
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError as exc:
+        text = str(exc)
+        where = ", ".join(listen) or config_file or "the configured endpoints"
+        if "Address already in use" in text:
+            raise SessionError(f"cannot listen on {where}: the address is already in use "
+                               "(another rig? pass another --port or --listen)") from None
+        raise SessionError(f"cannot open a zenoh session (listen {list(listen)}, connect "
+                           f"{list(connect)}): {text.split(' at /')[0]}") from None
 
 
 def enable_realtime(priority: int = 80) -> list[str]:

@@ -81,3 +81,15 @@ def test_bench_qp_prints_a_table() -> None:
     assert out.returncode == 0, out.stderr
     lines = [line for line in out.stdout.splitlines() if line.startswith("| ")]
     assert len(lines) == 1 + 2 * 2 * 3  # header, 2 dofs x 2 sizes x 3 backends
+
+
+def test_launch_on_a_port_in_use_is_a_clear_error() -> None:
+    import socket
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        out = run("launch", "--rig", str(PAPER_RIG), "--port", str(port), "--duration", "1")
+    assert out.returncode == 2
+    assert "already in use" in out.stderr and "Traceback" not in out.stderr
