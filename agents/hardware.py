@@ -43,6 +43,8 @@ class SimHardware:
         self._seq = 0
 
     def start(self, on_frame: FrameHandler) -> None:
+        """Deliver the sim's SensorFrames for this module (on zenoh's thread)."""
+
         def handle(f: SensorFrame, _key: str) -> None:
             on_frame(Frame(f.load_cell, f.yaw, f.pitch, f.drum_angle, f.drum_speed, f.current,
                            f.t))
@@ -51,6 +53,7 @@ class SimHardware:
                             inline=True)
 
     def send(self, command: Command) -> None:
+        """Publish the command to the sim's drive, stamped with the loop step's time."""
         self._seq += 1
         self._pub.put(ActuatorCommand(id=self._spec.id, seq=self._seq, current=command.current,
                                       brake=command.brake, stamp=time.time()))

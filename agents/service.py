@@ -47,6 +47,9 @@ class Agent:
         self._state_every = max(1, round(rig.rates.tension / rig.rates.state))
 
     def start(self) -> None:
+        """Answer the info queryable, take setpoints, tokens and e-stops, start the hardware's
+        frames, publish the info and declare the module's liveliness token (last: a module is
+        announced only once it can answer)."""
         rig, mid = self.rig.name, self.spec.id
         info_wire = self.info.encode()
         self.bus.queryable(keys.module_info(rig, mid), lambda _k, _p: info_wire)

@@ -73,6 +73,8 @@ class Coordinator:
     # ------------------------------------------------------------------ wiring
 
     def start(self) -> None:
+        """Take module tokens, infos and e-stops, answer operator commands and watch the
+        rig's coordinator token (taking the rig is ``take_rig``)."""
         rig = self.rig.name
         self.bus.liveliness(keys.alive_module(rig), self._on_module_token)
         self.bus.subscribe(f"{keys.PREFIX}/{rig}/module/*/info", ModuleInfo, self._on_info)
