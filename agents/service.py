@@ -53,7 +53,7 @@ class Agent:
         rig, mid = self.rig.name, self.spec.id
         info_wire = self.info.encode()
         self.bus.queryable(keys.module_info(rig, mid), lambda _k, _p: info_wire)
-        self.bus.liveliness(keys.alive_coordinator(rig), self._on_coordinator)
+        self.bus.liveliness(keys.alive_coordinator(rig), self._on_coordinator, inline=True)
         self.bus.subscribe(keys.module_setpoint(rig, mid), TensionSetpoint, self._on_setpoint,
                            inline=True)
         self.bus.subscribe(keys.estop(rig), EStop, self._on_estop)

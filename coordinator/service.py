@@ -76,7 +76,7 @@ class Coordinator:
         """Take module tokens, infos and e-stops, answer operator commands and watch the
         rig's coordinator token (taking the rig is ``take_rig``)."""
         rig = self.rig.name
-        self.bus.liveliness(keys.alive_module(rig), self._on_module_token)
+        self.bus.liveliness(keys.alive_module(rig), self._on_module_token, inline=True)
         self.bus.subscribe(f"{keys.PREFIX}/{rig}/module/*/info", ModuleInfo, self._on_info)
         self.bus.subscribe(keys.estop(rig), EStop, self._on_estop)
         self.bus.queryable(keys.coordinator_cmd(rig), self._answer)
@@ -104,12 +104,14 @@ class Coordinator:
             self.core.on_estop(estop.engage)
 
     def _on_module_token(self, key: str, alive: bool) -> None:
+        """On zenoh's thread: a module that is gone is out of the very next cycle."""
         module_id = key.rsplit("/", 1)[-1]
-        log.info("module %s token %s", module_id, "alive" if alive else "gone")
         with self.lock:
             self.core.on_alive(module_id, alive)
-        if alive:
-            self._ask_info(module_id)
+        log.info("module %s token %s", module_id, "alive" if alive else "gone")
+        if alive and self.bus.loop is not None:
+            with contextlib.suppress(RuntimeError):
+                self.bus.loop.call_soon_threadsafe(self._ask_info, module_id)
 
     def _ask_info(self, module_id: str) -> None:
         """Fetch a module's info from its queryable (off the loop: a get blocks)."""

@@ -125,13 +125,20 @@ class Bus:
         self._keep.append(subscriber)
         return Channel(self, subscriber, cls)
 
-    def liveliness(self, key: str, handler: Callable[[str, bool], None]) -> None:
+    def liveliness(self, key: str, handler: Callable[[str, bool], None],
+                   inline: bool = False) -> None:
         """Call ``handler(token_key, alive)`` as tokens under ``key`` appear and go, starting
-        with those alive now."""
+        with those alive now: in the loop, or with ``inline`` on zenoh's thread (the quickest
+        reaction to a peer that is gone)."""
         import zenoh
 
         def callback(sample: Any) -> None:
-            self._deliver(handler, str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+            alive = sample.kind == zenoh.SampleKind.PUT
+            if inline:
+                if not self.closed:
+                    handler(str(sample.key_expr), alive)
+            else:
+                self._deliver(handler, str(sample.key_expr), alive)
 
         self._keep.append(self.session.liveliness().declare_subscriber(key, callback,
                                                                        history=True))
