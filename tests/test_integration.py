@@ -256,11 +256,18 @@ async def test_restarted_agent_is_ramped_in(holding_rig: RunningRig) -> None:
         holding_rig.where()
     steps = np.abs(np.diff([s.tension for s in sent]))
     assert steps.max() <= 20.0, f"a setpoint step of {steps.max():.1f} N"
+    # a stall that makes the module's state stale drops it and it joins again, pinned anew:
+    # the ramp to check starts at its last join (the last gap in its setpoints)
     arrivals = [s.mono for s in seen]
+    gaps = [i for i in range(1, len(arrivals)) if arrivals[i] - arrivals[i - 1] > 0.05]
+    last_join = gaps[-1] if gaps else 0
+    arrivals, sent = arrivals[last_join:], sent[last_join:]
+    assert len(sent) > 100, "the module's last join was too recent to check its ramp"
     tensions = np.array([s.tension for s in sent])
     # the ramp: the joining module starts from what it holds and its share may move by no
     # more than its whole range (Tmax - Tmin) per ramp-in time (>= 0.5 s)
-    states = holding_rig.observer.since(holding_rig.observer.states, t_start, "left-low")
+    states = holding_rig.observer.since(holding_rig.observer.states, arrivals[0] - 0.05,
+                                        "left-low")
     assert states, "no state from the restarted module"
     state = states[0]
     assert abs(tensions[0] - state.message.tension) <= 20.0  # type: ignore[attr-defined]
