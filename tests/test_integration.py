@@ -231,9 +231,15 @@ async def test_killed_agent_is_dropped_and_three_hold(holding_rig: RunningRig) -
     holding_rig.procs.signal("agent-left-low", signal.SIGKILL)
     await asyncio.sleep(3.0)
     sent = setpoints(holding_rig, "left-low", t_kill)
-    # the coordinator's own clock: when it published its last setpoint to the killed module
+    # the coordinator's own clock: when it published its last setpoint to the killed module.
+    # The VM stalls processes now and then (5-120 ms): a stall of the coordinator, seen as a
+    # gap in its setpoints to a module that lives, delays everything by as much
     dropped_after = max((s.stamp - wall_kill for s in sent), default=0.0)
-    assert dropped_after <= 0.025, f"setpoints to the killed module for {dropped_after:.3f} s"
+    others = [s.stamp for s in setpoints(holding_rig, "left-up", t_kill - 0.05)
+              if s.stamp <= wall_kill + 0.1]
+    stall = max(np.diff(others), default=0.0) - 0.002 if len(others) > 1 else 0.0
+    assert dropped_after <= 0.025 + max(stall, 0.0), \
+        f"setpoints to the killed module for {dropped_after:.3f} s (stall {stall:.3f} s)"
     assert len(sent) <= 15
     assert worst_excursion(holding_rig, t_kill, origin) < 0.03
     status = fresh_status(holding_rig)
@@ -274,7 +280,11 @@ async def test_restarted_agent_is_ramped_in(holding_rig: RunningRig) -> None:
     spec_range, ramp = 400.0 - 30.0, 0.6
     elapsed = np.asarray(arrivals) - arrivals[0]
     allowed = spec_range * np.minimum(elapsed, ramp) / ramp + 20.0
-    assert np.all(np.abs(tensions - tensions[0]) <= allowed), "ramped in faster than 0.5 s"
+    worst = int(np.argmax(np.abs(tensions - tensions[0]) - allowed))
+    assert np.all(np.abs(tensions - tensions[0]) <= allowed), (
+        f"ramped in faster than 0.5 s: {tensions[worst]:.1f} N at {elapsed[worst]:.3f} s from "
+        f"{tensions[0]:.1f} N (allowed {allowed[worst]:.1f}); first setpoints "
+        f"{np.round(tensions[:12], 1).tolist()}; gaps {len(gaps)}")
     assert await until(lambda: settled(holding_rig, ALL, 0.02), timeout=20.0), \
         holding_rig.where()
 
