@@ -264,7 +264,9 @@ async def test_restarted_agent_is_ramped_in(holding_rig: RunningRig) -> None:
     assert steps.max() <= 20.0, f"a setpoint step of {steps.max():.1f} N"
     # a stall that makes the module's state stale drops it and it joins again, pinned anew:
     # the ramp to check starts at its last join (the last gap in its setpoints)
-    arrivals = [s.mono for s in seen]
+    # times from the coordinator's own stamps: the observer here may stall and then receive a
+    # burst of setpoints at once
+    arrivals = [s.stamp for s in sent]
     gaps = [i for i in range(1, len(arrivals)) if arrivals[i] - arrivals[i - 1] > 0.05]
     last_join = gaps[-1] if gaps else 0
     arrivals, sent = arrivals[last_join:], sent[last_join:]
@@ -272,8 +274,8 @@ async def test_restarted_agent_is_ramped_in(holding_rig: RunningRig) -> None:
     tensions = np.array([s.tension for s in sent])
     # the ramp: the joining module starts from what it holds and its share may move by no
     # more than its whole range (Tmax - Tmin) per ramp-in time (>= 0.5 s)
-    states = holding_rig.observer.since(holding_rig.observer.states, arrivals[0] - 0.05,
-                                        "left-low")
+    states = holding_rig.observer.since(holding_rig.observer.states,
+                                        seen[last_join].mono - 0.05, "left-low")
     assert states, "no state from the restarted module"
     state = states[0]
     assert abs(tensions[0] - state.message.tension) <= 20.0  # type: ignore[attr-defined]
