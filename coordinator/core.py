@@ -22,7 +22,7 @@ import numpy as np
 
 from coordinator.control import PosePID, Trajectory
 from coordinator.estimator import PoseEstimator
-from coordinator.geometry import GeometryError, structure_matrix_from_units
+from coordinator.geometry import structure_matrix_from_units
 from coordinator.qp import TensionResult
 from coordinator.statics import rig_solver
 from schemas.frames import matrix_to_quat, quat_to_matrix, rpy_to_matrix
@@ -55,7 +55,6 @@ class Member:
     rate_ref: tuple[int, float] | None = None
     leaving_t: float | None = None  # when it said it is leaving (its state's faults)
     leave_tension: float = 0.0
-    info_problem: str = ""
 
 
 @dataclass(slots=True)
@@ -107,11 +106,9 @@ class CoordinatorCore:
         self.last_result: TensionResult | None = None
         self.wrench_des = np.zeros(6)
         self.commanded: dict[str, float] = {}
-        self.safe_reason = ""
         self.estopped = False
         self._last_cycle: float | None = None
         self._mocap_t = -math.inf
-        self._pose_known = False
         self._index = {m: i for i, m in enumerate(rig.module_ids)}
         self._anchors = rig.anchors()
         self._attachments = rig.attachments_from_com()
@@ -139,7 +136,6 @@ class CoordinatorCore:
                 np.linalg.norm(np.subtract(info.attachment, spec.attachment)) > 1e-6:
             problem = f"module {info.id}: its anchor or attachment differs from the rig file"
         member.info = None if problem else info
-        member.info_problem = problem
         return problem
 
     def on_state(self, state: ModuleState, now: float) -> None:
@@ -162,7 +158,6 @@ class CoordinatorCore:
             self.estimator.set_measured(position, quat_to_matrix(quaternion), velocity,
                                         angular_velocity, now)
             self._mocap_t = now
-            self._pose_known = True
 
     def on_estop(self, engage: bool) -> None:
         """An e-stop locks every cable until it is released."""
@@ -254,13 +249,9 @@ class CoordinatorCore:
         out.result = result
         safe = self.estopped or not self._can_carry(J, ids, result)
         if safe:
-            if self.mode is not CoordinatorMode.SAFE:
-                self.safe_reason = "e-stop" if self.estopped else \
-                    f"{len(ids)} module(s) cannot carry the payload"
             self.mode = CoordinatorMode.SAFE
         elif self.mode is CoordinatorMode.SAFE:  # resume: ramp everyone in from what it holds
             self.mode = CoordinatorMode.ACTIVE
-            self.safe_reason = ""
             for module_id in ids:
                 self._join(module_id, now)
             self.pid.reset()
@@ -308,11 +299,8 @@ class CoordinatorCore:
             return True
         rows = list(self.rig.dof)
         idx = [self._index[i] for i in ids]
-        try:
-            check = self.solver.solve(J[rows], self.pid.gravity[rows], self._t_min[idx],
-                                      self._t_max[idx], members=ids)
-        except GeometryError:
-            return False
+        check = self.solver.solve(J[rows], self.pid.gravity[rows], self._t_min[idx],
+                                  self._t_max[idx], members=ids)
         return check.feasible
 
     def status(self, now: float, qp_hz: float = 0.0, cycle_us: float = 0.0) -> CoordinatorStatus:

@@ -55,10 +55,9 @@ class Channel(Generic[M]):
             sample = self._subscriber.try_recv()
             if sample is None:
                 break
-            try:
-                out.append(self._cls.decode(sample.payload.to_bytes()))
-            except SchemaError as exc:
-                self._bus._invalid(str(sample.key_expr), str(exc))
+            message = self._bus._decode(self._cls, sample)
+            if message is not None:
+                out.append(message)
         return out
 
 
@@ -73,15 +72,25 @@ class Bus:
         self._keep: list[Any] = []  # declared entities live as long as the bus
         self.closed = False
 
-    def _deliver(self, handler: Callable[..., object], *args: Any) -> None:
+    def _deliver(self, handler: Callable[..., object], inline: bool, *args: Any) -> None:
+        """Run ``handler(*args)`` here (``inline``, or with no loop) or hand it to the loop;
+        nothing once the bus is closed."""
         if self.closed:
             return
-        if self.loop is None:
+        if inline or self.loop is None:
             handler(*args)
         else:
             # RuntimeError: the loop is closing, the process is stopping
             with contextlib.suppress(RuntimeError):
                 self.loop.call_soon_threadsafe(handler, *args)
+
+    def _decode(self, cls: type[M], sample: Any) -> M | None:
+        """A sample's message, or None (counted and logged) if it is not a valid ``cls``."""
+        try:
+            return cls.decode(sample.payload.to_bytes())
+        except SchemaError as exc:
+            self._invalid(str(sample.key_expr), str(exc))
+            return None
 
     def _invalid(self, key: str, problem: str) -> None:
         self.invalid += 1
@@ -101,17 +110,9 @@ class Bus:
         loop, or with ``inline`` on zenoh's thread (for handlers that only store data)."""
 
         def callback(sample: Any) -> None:
-            sample_key = str(sample.key_expr)
-            try:
-                message = cls.decode(sample.payload.to_bytes())
-            except SchemaError as exc:
-                self._invalid(sample_key, str(exc))
-                return
-            if inline:
-                if not self.closed:
-                    handler(message, sample_key)
-            else:
-                self._deliver(handler, message, sample_key)
+            message = self._decode(cls, sample)
+            if message is not None:
+                self._deliver(handler, inline, message, str(sample.key_expr))
 
         self._keep.append(self.session.declare_subscriber(key, callback))
 
@@ -134,11 +135,7 @@ class Bus:
 
         def callback(sample: Any) -> None:
             alive = sample.kind == zenoh.SampleKind.PUT
-            if inline:
-                if not self.closed:
-                    handler(str(sample.key_expr), alive)
-            else:
-                self._deliver(handler, str(sample.key_expr), alive)
+            self._deliver(handler, inline, str(sample.key_expr), alive)
 
         self._keep.append(self.session.liveliness().declare_subscriber(key, callback,
                                                                        history=True))
