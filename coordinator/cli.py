@@ -245,6 +245,13 @@ def _process_options(p: argparse.ArgumentParser, rig: bool = True) -> None:
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
 
 
+def _client_options(p: argparse.ArgumentParser) -> None:
+    """The options of a tool that talks to a running rig."""
+    p.add_argument("--rig", required=True, help="rig file (TOML)")
+    p.add_argument("--connect", type=_endpoints, default=["tcp/127.0.0.1:7447"],
+                   metavar="ENDPOINT,...", help="the rig's endpoint")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every subcommand."""
     parser = argparse.ArgumentParser(
@@ -335,9 +342,7 @@ def build_parser() -> argparse.ArgumentParser:
     status = coord_sub.add_parser(
         "status", help="members, modes, tensions, pose and loop rates of a running rig",
         description="Print the coordinator's status once, or live.")
-    status.add_argument("--rig", required=True, help="rig file (TOML)")
-    status.add_argument("--connect", type=_endpoints, default=["tcp/127.0.0.1:7447"],
-                        metavar="ENDPOINT,...", help="the rig's endpoint")
+    _client_options(status)
     status.add_argument("--live", action="store_true", help="keep printing until Ctrl-C")
     status.add_argument("--json", action="store_true", help="print JSON")
     status.add_argument("--timeout", type=float, default=3.0, metavar="S")
@@ -348,9 +353,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Publish an EStop: every module locks its cable and the coordinator "
                     "commands SAFE; --release lets them resume when the coordinator's "
                     "setpoints flow again.")
-    estop.add_argument("--rig", required=True, help="rig file (TOML)")
-    estop.add_argument("--connect", type=_endpoints, default=["tcp/127.0.0.1:7447"],
-                       metavar="ENDPOINT,...", help="the rig's endpoint")
+    _client_options(estop)
     estop.add_argument("--release", action="store_true", help="release the e-stop")
     estop.add_argument("--source", default="co3mandr-cli", help="who sends it")
     estop.add_argument("--reason", default="", help="why, for the logs")

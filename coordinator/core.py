@@ -25,7 +25,7 @@ from coordinator.estimator import PoseEstimator
 from coordinator.geometry import structure_matrix_from_units
 from coordinator.qp import TensionResult
 from coordinator.statics import rig_solver
-from schemas.frames import matrix_to_quat, quat_to_matrix, rpy_to_matrix
+from schemas.frames import matrix_to_quat, quat4, quat_to_matrix, rpy_to_matrix, vec3
 from schemas.messages import (
     LEAVING,
     CoordinatorMode,
@@ -277,14 +277,10 @@ class CoordinatorCore:
             out.setpoints.append(TensionSetpoint(
                 id=module_id, seq=self.seq, epoch=self.epoch, tension=max(tension, 0.0),
                 ttl_ms=ttl_ms, mode=mode, state_seq=state.seq, stamp=stamp))
-        quat = matrix_to_quat(rotation)
         out.payload = PayloadState(
-            seq=self.seq, position=tuple(float(x) for x in position),  # type: ignore[arg-type]
-            quaternion=tuple(float(x) for x in quat),  # type: ignore[arg-type]
-            velocity=tuple(float(x) for x in self.estimator.velocity),  # type: ignore[arg-type]
-            angular_velocity=tuple(  # type: ignore[arg-type]
-                float(x) for x in self.estimator.angular_velocity),
-            source=source)
+            seq=self.seq, position=vec3(position), quaternion=quat4(matrix_to_quat(rotation)),
+            velocity=vec3(self.estimator.velocity),
+            angular_velocity=vec3(self.estimator.angular_velocity), source=source)
         return out
 
     def _join(self, module_id: str, now: float) -> None:
@@ -322,6 +318,5 @@ class CoordinatorCore:
             feasible=bool(r.feasible) if r is not None and ids else False,
             solve_us=float(r.solve_us) if r is not None else 0.0, seq=self.seq, qp_hz=qp_hz,
             cycle_us=cycle_us, pose_error=float(np.linalg.norm(self.goal - position)),
-            position=tuple(float(x) for x in position),
-            target=tuple(float(x) for x in target), modes=modes,
+            position=vec3(position), target=vec3(target), modes=modes,
             loop_hz=tuple(self.members[i].loop_hz for i in ids))

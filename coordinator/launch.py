@@ -18,7 +18,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from schemas.session import ZENOH_RUNTIME, endpoint
@@ -51,11 +51,7 @@ class Child:
     """One process of the rig."""
 
     name: str
-    args: list[str]
     process: subprocess.Popen[bytes]
-    port: int
-    log_path: Path | None = None
-    started: float = field(default_factory=time.monotonic)
 
 
 class RigProcesses:
@@ -89,7 +85,7 @@ class RigProcesses:
                                        stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                        preexec_fn=_die_with_parent,
                                        cwd=str(Path(__file__).resolve().parent.parent))
-        child = Child(name, command, process, port, log_path)
+        child = Child(name, process)
         self.children[name] = child
         return child
 
@@ -158,7 +154,8 @@ def run_launch(rig_file: str, modules: Sequence[str] | None, duration: float | N
                port: int | None, realtime: bool = False, log_dir: Path | None = None) -> int:
     """Start the sim, one agent per module and the coordinator; show a live status line;
     stop every process on Ctrl-C or after ``duration`` s and print a summary."""
-    from coordinator.status import StatusWatcher, format_status
+    from coordinator.observe import RigObserver
+    from coordinator.status import format_status
     from schemas.bus import Bus
     from schemas.rig import load_rig
     from schemas.session import open_session
@@ -169,7 +166,7 @@ def run_launch(rig_file: str, modules: Sequence[str] | None, duration: float | N
         rig.module(module_id)  # KeyError naming an unknown module, before anything starts
     port = port or free_port()
     bus = Bus(open_session([endpoint(port)], []))
-    watcher = StatusWatcher(bus, rig.name)
+    observer = RigObserver(bus, rig.name, states=False, setpoints=False, poses=False, history=2)
     procs = RigProcesses(rig_file, port, log_dir, realtime)
     tty = sys.stdout.isatty()
     print(f"co3mandr launch: rig {rig.name}, modules {', '.join(ids)}; zenoh endpoint "
@@ -189,7 +186,7 @@ def run_launch(rig_file: str, modules: Sequence[str] | None, duration: float | N
             for name, code in procs.poll():
                 print(f"\n{name} exited with status {code}", flush=True)
             now = time.monotonic()
-            status = watcher.latest
+            status = observer.latest_status()
             if status is not None and now - last_line >= (0.25 if tty else 2.0):
                 last_line = now
                 line = f"{now - start:6.1f} s | " + format_status(status)
@@ -201,7 +198,7 @@ def run_launch(rig_file: str, modules: Sequence[str] | None, duration: float | N
         interrupted = True
     finally:
         with contextlib.suppress(KeyboardInterrupt):
-            final = watcher.latest
+            final = observer.latest_status()
             results = procs.stop_all()
             bus.close()
     print()

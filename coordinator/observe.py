@@ -28,20 +28,23 @@ class Seen:
 class RigObserver:
     """Records module states, setpoints, the true pose and the coordinator's status."""
 
-    def __init__(self, bus: Bus, rig: str, states: bool = True, setpoints: bool = True) -> None:
+    def __init__(self, bus: Bus, rig: str, states: bool = True, setpoints: bool = True,
+                 poses: bool = True, history: int = HISTORY) -> None:
         self.lock = threading.Lock()
+        self.history = history
         self.states: dict[str, deque[Seen]] = {}
         self.setpoints: dict[str, deque[Seen]] = {}
-        self.poses: deque[Seen] = deque(maxlen=HISTORY)
-        self.status: deque[Seen] = deque(maxlen=HISTORY)
+        self.poses: deque[Seen] = deque(maxlen=history)
+        self.status: deque[Seen] = deque(maxlen=history)
         if states:
             bus.subscribe(keys.module_state(rig), ModuleState,
                           lambda m, _k: self._add(self.states, m.id, m), inline=True)
         if setpoints:
             bus.subscribe(f"{keys.PREFIX}/{rig}/module/*/setpoint", TensionSetpoint,
                           lambda m, _k: self._add(self.setpoints, m.id, m), inline=True)
-        bus.subscribe(keys.sim_pose(rig), SimPose, lambda m, _k: self._append(self.poses, m),
-                      inline=True)
+        if poses:
+            bus.subscribe(keys.sim_pose(rig), SimPose,
+                          lambda m, _k: self._append(self.poses, m), inline=True)
         bus.subscribe(keys.coordinator_status(rig), CoordinatorStatus,
                       lambda m, _k: self._append(self.status, m), inline=True)
 
@@ -52,7 +55,7 @@ class RigObserver:
         queue = table.get(module_id)
         if queue is None:
             with self.lock:
-                queue = table.setdefault(module_id, deque(maxlen=HISTORY))
+                queue = table.setdefault(module_id, deque(maxlen=self.history))
         self._append(queue, message)
 
     # ------------------------------------------------------------------ queries
@@ -64,6 +67,13 @@ class RigObserver:
     def latest_status(self) -> CoordinatorStatus | None:
         """The newest coordinator status."""
         return self.status[-1].message if self.status else None  # type: ignore[return-value]
+
+    def next_status(self, after: float, timeout: float) -> Seen | None:
+        """The newest coordinator status, once one has arrived after monotonic time ``after``
+        (None if none does within ``timeout`` s)."""
+        arrived = self.wait_until(lambda: bool(self.status) and self.status[-1].mono > after,
+                                  timeout)
+        return self.status[-1] if arrived else None
 
     def latest_state(self, module_id: str) -> ModuleState | None:
         """A module's newest state."""

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import json
-import threading
+import math
 import time
 
-from schemas import keys
+from coordinator.observe import RigObserver
 from schemas.bus import Bus
 from schemas.messages import CoordinatorStatus
 
@@ -26,47 +26,27 @@ def format_status(s: CoordinatorStatus, width: int = 0) -> str:
     return line[:width] if width > 0 else line
 
 
-class StatusWatcher:
-    """The newest CoordinatorStatus of a rig (thread-safe; zenoh's thread writes it)."""
-
-    def __init__(self, bus: Bus, rig: str) -> None:
-        self.latest: CoordinatorStatus | None = None
-        self.received = 0
-        self._event = threading.Event()
-        bus.subscribe(keys.coordinator_status(rig), CoordinatorStatus, self._on_status)
-
-    def _on_status(self, status: CoordinatorStatus, _key: str) -> None:
-        self.latest = status
-        self.received += 1
-        self._event.set()
-
-    def wait(self, timeout: float) -> CoordinatorStatus | None:
-        """The next status to arrive within ``timeout`` s (None if none does)."""
-        self._event.clear()
-        self._event.wait(timeout)
-        return self.latest if self._event.is_set() else None
-
-
 def watch(rig: str, connect: list[str], live: bool, as_json: bool, timeout: float) -> int:
     """Print the rig's status once (or live until Ctrl-C); exit 1 if no coordinator answers."""
     from schemas.session import open_session
 
     bus = Bus(open_session([], connect))
-    watcher = StatusWatcher(bus, rig)
+    observer = RigObserver(bus, rig, states=False, setpoints=False, poses=False, history=2)
     try:
-        status = watcher.wait(timeout)
-        if status is None:
+        seen = observer.next_status(-math.inf, timeout)
+        if seen is None:
             print(f"no coordinator status from rig {rig} within {timeout:.1f} s "
                   f"(connected to {', '.join(connect) or 'nothing'})")
             return 1
         while True:
+            status: CoordinatorStatus = seen.message  # type: ignore[assignment]
             print(json.dumps(status.to_dict()) if as_json else format_status(status),
                   flush=True)
             if not live:
                 return 0
             time.sleep(0.5)
-            status = watcher.wait(timeout)
-            if status is None:
+            seen = observer.next_status(seen.mono, timeout)
+            if seen is None:
                 print("the coordinator went silent")
                 return 1
     except KeyboardInterrupt:

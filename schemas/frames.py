@@ -93,3 +93,13 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     out[..., 1] = a2 * b0 - a0 * b2
     out[..., 2] = a0 * b1 - a1 * b0
     return out
+
+
+def vec3(v: Vector) -> tuple[float, float, float]:
+    """A 3-vector as a tuple of floats (the form messages carry)."""
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
+def quat4(q: Vector) -> tuple[float, float, float, float]:
+    """A quaternion (w, x, y, z) as a tuple of floats."""
+    return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))

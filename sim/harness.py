@@ -13,6 +13,12 @@ from schemas.rig import Rig
 from sim.world import World
 
 
+def read_frame(world: World, module_id: str) -> Frame:
+    """A module's readings now, as the frame its agent steps on (stamped with world time)."""
+    r = world.read(module_id)
+    return Frame(r.load_cell, r.yaw, r.pitch, r.drum_angle, r.drum_speed, r.current, world.t)
+
+
 class Harness:
     """World + agents + coordinator, with ideal transport."""
 
@@ -55,11 +61,7 @@ class Harness:
         self._steps += 1
         commands = []
         for module_id, agent in self.agents.items():
-            r = self.world.read(module_id)
-            command, state = agent.step(
-                Frame(r.load_cell, r.yaw, r.pitch, r.drum_angle, r.drum_speed, r.current,
-                      self.world.t),
-                self.t)
+            command, state = agent.step(read_frame(self.world, module_id), self.t)
             commands.append((module_id, command.current, command.brake))
             self.coordinator.on_state(state, self.t)
         self._in_flight.append(commands)

@@ -19,6 +19,7 @@ import numpy as np
 
 from schemas import keys
 from schemas.bus import Bus, Channel
+from schemas.frames import quat4, vec3
 from schemas.messages import ActuatorCommand, SensorFrame, SimDisturbance, SimPose
 from schemas.rig import Rig
 from sim.world import World
@@ -90,9 +91,8 @@ class SimProcess:
         every = max(1, round(self.rig.rates.sim / self.rig.rates.pose))
         if self._seq % every == 0:
             self._pose.put(SimPose(
-                seq=self._seq, t=w.t, position=_vec3(w.position),
-                quaternion=tuple(float(x) for x in w.quaternion()),  # type: ignore[arg-type]
-                velocity=_vec3(w.velocity), angular_velocity=_vec3(w.omega)))
+                seq=self._seq, t=w.t, position=vec3(w.position), quaternion=quat4(w.quaternion()),
+                velocity=vec3(w.velocity), angular_velocity=vec3(w.omega)))
 
     def run(self, duration: float | None = None) -> None:
         """Step in real time until ``stop_event`` is set or ``duration`` has passed."""
@@ -114,10 +114,6 @@ class SimProcess:
             delay = deadline - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
-
-
-def _vec3(v: np.ndarray) -> tuple[float, float, float]:
-    return (float(v[0]), float(v[1]), float(v[2]))
 
 
 def run_sim(rig: Rig, listen: list[str], connect: list[str], config_file: str | None = None,

@@ -13,9 +13,10 @@ from collections import deque
 
 import numpy as np
 
-from agents.core import AgentCore, Frame
+from agents.core import AgentCore
 from schemas.messages import TensionSetpoint
 from schemas.rig import rig_from_dict
+from sim.harness import read_frame
 from sim.world import World
 from tests.conftest import PAPER_RIG
 
@@ -39,9 +40,7 @@ def test_a_50_newton_step_rises_within_75_ms() -> None:
                                          ttl_ms=6.0), t)
         world.step(DT)
         t += DT
-        r = world.read("left-up")
-        command, _ = core.step(Frame(r.load_cell, r.yaw, r.pitch, r.drum_angle, r.drum_speed,
-                                     r.current, world.t), t)
+        command, _ = core.step(read_frame(world, "left-up"), t)
         in_flight.append((command.current, command.brake))
         if len(in_flight) > LATENCY:
             current, brake = in_flight.popleft()

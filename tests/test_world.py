@@ -125,3 +125,18 @@ def test_rotation_stays_orthonormal(paper_rig: Rig) -> None:
     for _ in range(500):
         world.step(1e-3)
     np.testing.assert_allclose(world.rotation @ world.rotation.T, np.eye(3), atol=1e-9)
+
+
+def test_injected_faults_cut_cable_and_frozen_sensors(paper_rig: Rig) -> None:
+    world = hung_world(paper_rig, ("left-up", "right-up"), (0.0, 0.0, 1.0))
+    world.step(1e-3)
+    assert world.cable_tensions()[0] > 0.0
+    world.cut_cable("left-up")
+    assert world.cable_tensions()[0] == 0.0  # a cut cable carries nothing
+    world.freeze_sensors("right-up")
+    frozen = world.read("right-up")
+    for _ in range(50):
+        world.step(1e-3)
+    assert world.read("right-up") == frozen  # the readings stop changing...
+    world.freeze_sensors("right-up", frozen=False)
+    assert world.read("right-up") != frozen  # ...until the fault clears
