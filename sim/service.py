@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from schemas import keys
-from schemas.bus import Bus, Channel
+from schemas.bus import Bus
 from schemas.frames import quat4, vec3
 from schemas.messages import ActuatorCommand, SensorFrame, SimDisturbance, SimPose
 from schemas.rig import Rig
@@ -46,23 +46,17 @@ class SimProcess:
         self.bus = bus
         self.stats = SimStats()
         self.stop_event = threading.Event()
-        self._commands: dict[str, ActuatorCommand] = {}
-        self._command_channel: Channel[ActuatorCommand] | None = None
-        self._applied: dict[str, int] = {}
+        self._commands = bus.channel(keys.sim_command(rig.name), ActuatorCommand)
         self._disturbance: np.ndarray | None = None
         self._frames = {m: bus.publisher(keys.sim_sensors(rig.name, m)) for m in rig.module_ids}
         self._pose = bus.publisher(keys.sim_pose(rig.name))
+        self._pose_every = max(1, round(rig.rates.sim / rig.rates.pose))
         self._seq = 0
 
     def start(self) -> None:
-        """Subscribe to commands and disturbances."""
-        rig = self.rig.name
-        self._command_channel = self.bus.channel(keys.sim_command(rig), ActuatorCommand)
-        self.bus.subscribe(keys.sim_disturbance(rig), SimDisturbance, self._on_disturbance)
-
-    def _on_command(self, command: ActuatorCommand, _key: str) -> None:
-        if command.id in self._frames:
-            self._commands[command.id] = command  # the newest per module
+        """Subscribe to disturbances (commands wait in their ring buffer from the start)."""
+        self.bus.subscribe(keys.sim_disturbance(self.rig.name), SimDisturbance,
+                           self._on_disturbance)
 
     def _on_disturbance(self, message: SimDisturbance, _key: str) -> None:
         self._disturbance = np.asarray(message.wrench, dtype=float)
@@ -70,13 +64,9 @@ class SimProcess:
     def step(self) -> None:
         """Apply the newest commands, advance one period, publish the sensor frames."""
         w = self.world
-        if self._command_channel is not None:
-            for command in self._command_channel.drain():
-                self._on_command(command, "")
-        for module_id, command in list(self._commands.items()):
-            if self._applied.get(module_id) != command.seq:
-                w.command(module_id, command.current, command.brake, command.seq)
-                self._applied[module_id] = command.seq
+        for command in self._commands.drain():  # oldest first: the newest per module wins
+            if command.id in self._frames:
+                w.command(command.id, command.current, command.brake, command.seq)
         if self._disturbance is not None:
             w.set_external_wrench(self._disturbance)
             self._disturbance = None
@@ -88,8 +78,7 @@ class SimProcess:
                                 yaw=r.yaw, pitch=r.pitch, drum_angle=r.drum_angle,
                                 drum_speed=r.drum_speed, current=r.current,
                                 imu_accel=r.imu_accel, command_seq=r.command_seq))
-        every = max(1, round(self.rig.rates.sim / self.rig.rates.pose))
-        if self._seq % every == 0:
+        if self._seq % self._pose_every == 0:
             self._pose.put(SimPose(
                 seq=self._seq, t=w.t, position=vec3(w.position), quaternion=quat4(w.quaternion()),
                 velocity=vec3(w.velocity), angular_velocity=vec3(w.omega)))
