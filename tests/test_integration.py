@@ -244,7 +244,9 @@ async def test_killed_agent_is_dropped_and_three_hold(holding_rig: RunningRig) -
     stall = max(np.diff(others), default=0.0) - 0.002 if len(others) > 1 else 0.0
     assert dropped_after <= PEER_GONE + max(stall, 0.0), \
         f"setpoints to the killed module for {dropped_after:.3f} s (stall {stall:.3f} s)"
-    assert len(sent) <= (PEER_GONE + max(stall, 0.0)) * 500 + 2  # at the 500 Hz QP rate
+    # counted by the coordinator's stamps: a stalled observer receives older ones late
+    after_kill = [s for s in sent if s.stamp >= wall_kill]
+    assert len(after_kill) <= (PEER_GONE + max(stall, 0.0)) * 500 + 2  # at the 500 Hz QP rate
     assert worst_excursion(holding_rig, t_kill, origin) < 0.03
     status = fresh_status(holding_rig)
     assert status is not None and status.mode == "ACTIVE", holding_rig.where()
