@@ -11,6 +11,7 @@ bumplessly from the tension the module holds; SAFE after an e-stop and FAULT nee
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -25,9 +26,10 @@ from schemas.messages import (
 )
 from schemas.rig import ModuleSpec, Rig
 
-LOADED_MARGIN = 20.0  # N above Tmin: a cable this loaded at start stays locked in STANDBY
-TAKE_UP_SPEED = 0.3  # m/s: the fastest a module reels in (slack cable) before easing off
-LEAVE_TIME = 0.2  # s over which a stopped module lets down what is left of its tension
+LOADED_MARGIN = 20.0
+"""N above Tmin: a cable this loaded when the agent starts holds a payload (a restarted
+module), so STANDBY keeps it locked instead of easing it to the pretension."""
+NO_FRAME = "sensor: no frame"
 
 
 @dataclass(frozen=True, slots=True)
@@ -96,6 +98,8 @@ class AgentCore:
         self.announced = False  # a clean stop is coming: ramp me out
         self.leaving = False  # a clean stop: hand the load over and go slack
         self._leave_rate = 0.0
+        self._frame_now: float | None = None  # when the last frame was stepped on
+        self._last_state: ModuleState | None = None
 
     # ------------------------------------------------------------------ inputs
 
@@ -137,10 +141,11 @@ class AgentCore:
 
     def leave(self) -> None:
         """A clean stop, last step (the coordinator has dropped the module): ignore setpoints,
-        let the tension down to zero over LEAVE_TIME and then free the drum."""
+        let the tension down to zero over ``leave_time`` and then free the drum."""
         if not self.leaving:
             self.leaving = True
-            self._leave_rate = max(self.guard.tracked, self._tension, 1.0) / LEAVE_TIME
+            self._leave_rate = max(self.guard.tracked, self._tension, 1.0) / \
+                self.rig.safety.leave_time
 
     @property
     def left(self) -> bool:
@@ -151,6 +156,25 @@ class AgentCore:
         """A sensor or actuator fault."""
         if reason not in self.faults:
             self.faults.append(reason)
+
+    def no_frame(self, now: float, stamp: float = 0.0) -> ModuleState | None:
+        """The hardware gave no frame: once none has come for ``frame_timeout`` s (after a
+        first one), FAULT; returns the state to publish then (the last one, in FAULT), since
+        states stop with the frames."""
+        if self._frame_now is None or now - self._frame_now <= self.rig.safety.frame_timeout:
+            return None
+        self.fault(NO_FRAME)
+        self.mode = ModuleMode.FAULT
+        if self._last_state is None:
+            return None
+        self.seq += 1
+        self._last_state = dataclasses.replace(self._last_state, seq=self.seq,
+                                               mode=ModuleMode.FAULT, faults=self._faults(),
+                                               stamp=stamp)
+        return self._last_state
+
+    def _faults(self) -> tuple[str, ...]:
+        return (*self.faults, LEAVING) if self.announced else tuple(self.faults)
 
     # ------------------------------------------------------------------ the loop
 
@@ -180,6 +204,7 @@ class AgentCore:
         # arrive together but still lie 1 ms apart
         dt = 1.0 / self.rig.rates.tension if self._last_t is None else frame.t - self._last_t
         self._last_t = frame.t
+        self._frame_now = now
         if not all(math.isfinite(x) for x in (frame.load_cell, frame.yaw, frame.pitch,
                                               frame.drum_angle, frame.current)):
             self.fault("sensor: non-finite reading")
@@ -212,7 +237,7 @@ class AgentCore:
             wanted = self.spec.t_min if mode is ModuleMode.STANDBY else self._wanted
             tracked = self.guard.track(wanted, dt)  # HOLD keeps the last valid setpoint
             current = self.controller.step(tracked, tension, dt)
-            if frame.drum_speed * self.spec.drive.drum_radius < -TAKE_UP_SPEED:
+            if frame.drum_speed * self.spec.drive.drum_radius < -self.rig.control.take_up_speed:
                 # taking up slack too fast: no more pull than the cable carries, so that the
                 # drum does not snap the cable taut
                 current = min(current, max(tension, 0.0) / self.spec.drive.newtons_per_amp())
@@ -223,12 +248,12 @@ class AgentCore:
             tension_cmd=max(self.guard.tracked, 0.0),
             u=unit_vector(frame.yaw, frame.pitch), length=self.length(frame, tension),
             speed=frame.drum_speed * self.spec.drive.drum_radius, current=frame.current,
-            faults=(*self.faults, LEAVING) if self.announced else tuple(self.faults),
-            setpoint_seq=self._setpoint_seq, stamp=stamp)
+            faults=self._faults(), setpoint_seq=self._setpoint_seq, stamp=stamp)
+        self._last_state = state
         return command, state
 
     def length(self, frame: Frame, tension: float) -> float:
         """Exit point to attachment: the cable paid out, stretched by its tension."""
         paid_out = max(frame.drum_angle * self.spec.drive.drum_radius, 0.0)
-        stretch = max(tension, 0.0) / self.rig.sim.cable_ea
+        stretch = max(tension, 0.0) / self.spec.cable_ea
         return paid_out * (1.0 + stretch)

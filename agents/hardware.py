@@ -1,23 +1,21 @@
-"""Hardware backends of a module, chosen by name from a registry.
+"""Hardware backends of a module: what the tension loop reads from and writes to.
 
-A backend delivers the module's sensor frames (each one paces the tension loop: the hardware is
-the loop's clock) and takes its actuator commands. Only ``sim`` exists now: the simulated
-world's frames over zenoh. CAN drives register here under their own names.
+A backend is chosen by name from :data:`HARDWARE` (built in: ``sim``; a lab's own through the
+entry-point group ``co3mandr.hardware``). Its ``read`` paces the tension loop: it blocks until
+the hardware's next frame (the hardware is the loop's clock) or a timeout; ``write`` applies
+one period's command. Both run on the module's tension-loop thread only (ros2_control's
+``read``/``write``; the core's ``step`` is the ``update`` between them).
 """
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable
-from typing import Protocol
+from collections.abc import Mapping
+from typing import Any, Protocol
 
 from agents.core import Command, Frame
-from schemas import keys
-from schemas.bus import Bus
-from schemas.messages import ActuatorCommand, SensorFrame
+from schemas.registry import Registry
 from schemas.rig import ModuleSpec, Rig
-
-FrameHandler = Callable[[Frame], None]
+from schemas.runtime.bridge import Bridge
 
 
 class Hardware(Protocol):
@@ -25,49 +23,39 @@ class Hardware(Protocol):
 
     name: str
 
-    def start(self, on_frame: FrameHandler) -> None:
-        """Begin delivering frames to ``on_frame``, on the backend's own thread."""
+    def open(self) -> None:
+        """Connect (called once, before the first ``read``)."""
 
-    def send(self, command: Command) -> None:
-        """Apply one period's command."""
+    def read(self, timeout: float) -> Frame | None:
+        """The next frame, or None when none came within ``timeout`` s."""
 
+    def write(self, command: Command) -> None:
+        """Apply one period's command (never blocks)."""
 
-class SimHardware:
-    """The module's drive and sensors in the simulated world (``co3mandr sim``)."""
-
-    name = "sim"
-
-    def __init__(self, rig: Rig, spec: ModuleSpec, bus: Bus) -> None:
-        self._rig, self._spec, self._bus = rig, spec, bus
-        self._pub = bus.publisher(keys.sim_command(rig.name, spec.id))
-        self._seq = 0
-
-    def start(self, on_frame: FrameHandler) -> None:
-        """Deliver the sim's SensorFrames for this module (on zenoh's thread)."""
-
-        def handle(f: SensorFrame, _key: str) -> None:
-            on_frame(Frame(f.load_cell, f.yaw, f.pitch, f.drum_angle, f.drum_speed, f.current,
-                           f.t))
-
-        self._bus.subscribe(keys.sim_sensors(self._rig.name, self._spec.id), SensorFrame, handle,
-                            inline=True)
-
-    def send(self, command: Command) -> None:
-        """Publish the command to the sim's drive, stamped with the loop step's time."""
-        self._seq += 1
-        self._pub.put(ActuatorCommand(id=self._spec.id, seq=self._seq, current=command.current,
-                                      brake=command.brake, stamp=time.time()))
+    def close(self) -> None:
+        """Release the hardware (after the last ``write``)."""
 
 
-HardwareFactory = Callable[[Rig, ModuleSpec, Bus], Hardware]
-REGISTRY: dict[str, HardwareFactory] = {"sim": SimHardware}
+class HardwareFactory(Protocol):
+    """A backend's constructor: the rig, the module, the process's bridge and the module's
+    ``hardware_options`` (from the rig file, overridden by the command line)."""
+
+    def __call__(self, rig: Rig, spec: ModuleSpec, bridge: Bridge,
+                 options: Mapping[str, Any]) -> Hardware: ...
 
 
-def create(name: str, rig: Rig, spec: ModuleSpec, bus: Bus) -> Hardware:
-    """The backend registered as ``name``; ValueError listing the known ones."""
+HARDWARE = Registry("hardware backend", {"sim": "agents.sim_hardware:SimHardware"},
+                    group="co3mandr.hardware")
+"""The hardware backends, by name."""
+
+
+def create(name: str, rig: Rig, spec: ModuleSpec, bridge: Bridge,
+           options: Mapping[str, Any] | None = None) -> Hardware:
+    """The backend registered as ``name`` for a module; ValueError naming the module and the
+    known backends if there is none."""
     try:
-        factory = REGISTRY[name]
-    except KeyError:
-        raise ValueError(f"unknown hardware backend {name!r} for module {spec.id}; "
-                         f"known: {', '.join(sorted(REGISTRY))}") from None
-    return factory(rig, spec, bus)
+        factory: HardwareFactory = HARDWARE.get(name)
+    except ValueError as exc:
+        raise ValueError(f"module {spec.id}: {exc}") from None
+    merged = {**spec.hardware_options, **(options or {})}
+    return factory(rig, spec, bridge, merged)

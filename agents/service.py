@@ -1,151 +1,208 @@
 """``co3mandr agent``: one module's process.
 
-Each hardware frame runs one tension-loop step where it arrives, on the hardware backend's
-thread (the hardware is the clock): no hand-over to another thread per step, which on this kind
-of machine cost more CPU than the step itself. Setpoints are taken on zenoh's thread as well;
-the asyncio loop holds the rest (the coordinator's token, e-stops, the frame watchdog, the
-clean stop). One lock guards the module's core between them.
+The module's tension-loop thread owns its :class:`~agents.core.AgentCore` (see
+:mod:`schemas.runtime.bridge` for the threading model): each hardware frame runs one step
+where it arrives (read, update, write), after draining what came since the last frame
+(setpoints, e-stops, the coordinator's token, the loop's requests). No frame within the read
+timeout still wakes it, to run the frame watchdog and the requests. The asyncio loop holds
+the lifecycle: start, the signals, the clean stop.
 """
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
+import collections
 import logging
-import signal
+import math
 import threading
 import time
+from collections.abc import Awaitable, Mapping
+from typing import Any
+
+import numpy as np
 
 from agents import hardware as hw
-from agents.core import AgentCore, Command, Frame, module_info
+from agents.core import AgentCore, Command, module_info
 from schemas import keys
-from schemas.bus import Bus
-from schemas.messages import EStop, ModuleMode, TensionSetpoint
+from schemas.errors import SchemaError
+from schemas.messages import (
+    EStop,
+    ModuleMode,
+    OperatorCommand,
+    OperatorReply,
+    TensionSetpoint,
+)
 from schemas.rig import Rig
+from schemas.runtime.bridge import Bridge, Mailbox, Service
 
 log = logging.getLogger("co3mandr.agent")
-FRAME_TIMEOUT = 0.5  # s without a hardware frame: a sensor fault (the VM stalls up to ~0.12 s;
-# meanwhile the drive's own watchdog has braked the drum after 0.1 s)
+READ_TIMEOUT = 0.02  # s: with no frame, the loop still wakes this often (watchdog, requests)
+STATS_WINDOW = 60000  # tension-loop step times kept for the stats query (a minute at 1 kHz)
 
 
-class Agent:
-    """The process around an :class:`AgentCore`."""
+class Agent(Service):
+    """One module's agent: ``async with Agent(rig, module_id, bridge) as agent: await
+    agent.run()``."""
 
-    def __init__(self, rig: Rig, module_id: str, bus: Bus, backend: str) -> None:
+    def __init__(self, rig: Rig, module_id: str, bridge: Bridge, backend: str | None = None,
+                 options: Mapping[str, Any] | None = None) -> None:
+        super().__init__(bridge)
         self.rig = rig
         self.spec = rig.module(module_id)
+        self.name = f"agent-{module_id}"
         self.core = AgentCore(rig, self.spec)
-        self.bus = bus
-        self.hardware = hw.create(backend, rig, self.spec, bus)
-        self.info = module_info(rig, module_id, backend, stamp=time.time())
-        self._state_pub = bus.publisher(keys.module_state(rig.name, module_id))
-        self._last_mode = ModuleMode.STANDBY
-        self._last_frame: float | None = None  # no frame yet: waiting for the hardware
+        self.backend = backend or self.spec.hardware
+        self.hardware = hw.create(self.backend, rig, self.spec, bridge, options)
+        self.info = module_info(rig, module_id, self.backend, stamp=time.time())
+        self.mailbox = Mailbox()
         self.steps = 0
-        self.lock = threading.Lock()
         self.stopped = False  # the drum was locked for good on a stop
+        self.step_times: collections.deque[float] = collections.deque(maxlen=STATS_WINDOW)
+        self._halt = threading.Event()
         self._state_every = max(1, round(rig.rates.tension / rig.rates.state))
+        self._token: Any = None
 
     def start(self) -> None:
-        """Answer the info queryable, take setpoints, tokens and e-stops, start the hardware's
-        frames, publish the info and declare the module's liveliness token (last: a module is
-        announced only once it can answer)."""
-        rig, mid = self.rig.name, self.spec.id
-        info_wire = self.info.encode()
-        self.bus.queryable(keys.module_info(rig, mid), lambda _k, _p: info_wire)
-        self.bus.liveliness(keys.alive_coordinator(rig), self._on_coordinator, inline=True)
-        self.bus.subscribe(keys.module_setpoint(rig, mid), TensionSetpoint, self._on_setpoint,
-                           inline=True)
-        self.bus.subscribe(keys.estop(rig), EStop, self._on_estop)
-        self.hardware.start(self.on_frame)
-        self.bus.publisher(keys.module_info(rig, mid)).put(self.info)
-        self.token = self.bus.token(keys.alive_module(rig, mid))
+        """Answer the info queryable, take setpoints, tokens and e-stops, open the hardware,
+        publish the info and declare the module's token (last: a module is announced only
+        once it can answer)."""
+        rig, mid, b = self.rig.name, self.spec.id, self.bridge
+        b.answer(keys.module_info(rig, mid), self.info.encode())
+        self._coordinators = b.tokens(keys.alive_coordinator(rig))
+        self._setpoints = b.inbox(keys.module_setpoint(rig, mid), TensionSetpoint, 16)
+        self._estops = b.inbox(keys.estop(rig), EStop, 16)
+        self._stats = b.queries(keys.module_stats(rig, mid))
+        self._state = b.publisher(keys.module_state(rig, mid))
+        self.hardware.open()
+        b.publisher(keys.module_info(rig, mid)).put(self.info)
+        self._token = b.token(keys.alive_module(rig, mid))
+        log.info("agent %s of rig %s up (%s hardware)", mid, rig, self.backend)
 
-    def _on_coordinator(self, _key: str, alive: bool) -> None:
-        with self.lock:
-            self.core.on_coordinator(alive)
+    def tasks(self) -> dict[str, Awaitable[object]]:
+        """The tension loop, on its own thread."""
+        return {"tension-loop": self.thread(self._loop, f"tension-{self.spec.id}")}
 
-    def _on_setpoint(self, setpoint: TensionSetpoint, _key: str) -> None:
-        with self.lock:
-            self.core.on_setpoint(setpoint, time.monotonic())
+    def halt(self) -> None:
+        """End the tension loop."""
+        self._halt.set()
 
-    def _on_estop(self, estop: EStop, _key: str) -> None:
-        with self.lock:
-            self.core.on_estop(estop.engage)
+    # ------------------------------------------------------------------ the tension loop
 
-    async def leave(self, timeout: float = 2.0) -> None:
+    def _take_inputs(self, now: float) -> None:
+        core = self.core
+        for _key, alive in self._coordinators.drain():
+            core.on_coordinator(alive)
+        for estop in self._estops.drain():
+            core.on_estop(estop.engage)
+        for setpoint in self._setpoints.drain():
+            core.on_setpoint(setpoint, now)
+        self.mailbox.drain()
+        self._stats.drain(self._answer_stats)
+
+    def _loop(self) -> None:
+        """Read, update, write, once per hardware frame (the tension-loop thread)."""
+        core, hardware, publish = self.core, self.hardware, self._state.put
+        last_mode = core.mode
+        step_times = self.step_times
+        try:
+            while not self._halt.is_set():
+                frame = hardware.read(READ_TIMEOUT)
+                now = time.monotonic()
+                self._take_inputs(now)
+                if self.stopped:
+                    continue
+                if frame is None:
+                    state = core.no_frame(now, time.time())
+                    if state is not None:
+                        if last_mode is not ModuleMode.FAULT:
+                            log.error("module %s: no hardware frame for %.0f ms: FAULT",
+                                      self.spec.id, self.rig.safety.frame_timeout * 1e3)
+                        publish(state)
+                        last_mode = state.mode
+                    continue
+                command, state = core.step(frame, now, stamp=time.time())
+                hardware.write(command)
+                step_times.append(now)
+                self.steps += 1
+                if self.steps % self._state_every == 0 or state.mode is not last_mode:
+                    publish(state)
+                    if state.mode is not last_mode:
+                        log.info("module %s: %s -> %s", self.spec.id, last_mode, state.mode)
+                last_mode = state.mode
+        finally:
+            hardware.close()
+
+    def _answer_stats(self, _key: str, payload: bytes) -> bytes:
+        """The tension loop's step intervals over the last ``args.window`` s (default: all
+        kept), for ``co3mandr/R/module/ID/stats``."""
+        window = math.inf
+        if payload:
+            try:
+                window = float(OperatorCommand.decode(payload).args.get("window", math.inf))
+            except (SchemaError, TypeError, ValueError) as exc:
+                return OperatorReply(ok=False, message=f"stats: {exc}").encode()
+        times = np.asarray(self.step_times)
+        if times.size:
+            times = times[times >= times[-1] - window]
+        intervals = np.diff(times) * 1e3
+        data: dict[str, Any] = {"steps": float(self.steps), "mode": str(self.core.mode),
+                                "rejected": float(self.core.rejected),
+                                "invalid": float(self.bridge.invalid)}
+        if intervals.size:
+            p50, p99, p999 = np.percentile(intervals, (50, 99, 99.9))
+            data.update(interval_p50_ms=float(p50), interval_p99_ms=float(p99),
+                        interval_p999_ms=float(p999), interval_max_ms=float(intervals.max()),
+                        loop_hz=float(1e3 / intervals.mean()))
+        return OperatorReply(ok=True, data=data).encode()
+
+    # ------------------------------------------------------------------ the clean stop
+
+    def _begin_leave(self) -> bool:
+        core = self.core
+        handed_over = core.mode in (ModuleMode.ACTIVE, ModuleMode.HOLD) and \
+            core.coordinator_alive
+        if handed_over:
+            core.announce_leave()
+        return handed_over
+
+    def _lock(self) -> None:
+        self.stopped = True
+        self.hardware.write(Command(current=0.0, brake=True))
+
+    async def finish(self) -> None:
         """A clean stop: ask the coordinator to ramp this module's share out, drop out of the
-        rig (token), then let the rest of the tension down and go slack before the process
-        ends. A killed agent's drive brakes instead."""
-        with self.lock:
-            handed_over = self.core.mode in (ModuleMode.ACTIVE, ModuleMode.HOLD) and \
-                self.core.coordinator_alive
-            if handed_over:
-                self.core.announce_leave()
+        rig (token), then let the rest of the tension down and go slack. With no live
+        coordinator to take its share, the cable stays locked instead. (A killed agent's
+        drive brakes on its own watchdog.)"""
+        handed_over = await self._call(self._begin_leave)
         if handed_over:
             await asyncio.sleep(self.rig.safety.ramp_in + 0.1)
-        self.token.undeclare()
-        with self.lock:
-            if not handed_over:  # nobody takes its share: the cable stays locked, not dropped
-                self.stopped = True
-                self.hardware.send(Command(current=0.0, brake=True))
-                return
-            self.core.leave()
-        for _ in range(int(timeout / 0.01)):
-            if self.core.left or self._last_frame is None:
+        if self._token is not None:
+            self._token.undeclare()
+        if not handed_over:
+            await self._call(self._lock)
+            return
+        await self._call(self.core.leave)
+        for _ in range(200):
+            if await self._call(lambda: self.core.left or self.core.mode is ModuleMode.FAULT):
                 break
             await asyncio.sleep(0.01)
 
-    def on_frame(self, frame: Frame) -> None:
-        """One tension-loop step, on the frame's arrival (on the hardware's thread)."""
-        now = time.monotonic()
-        with self.lock:
-            if self.stopped:
-                return
-            self._last_frame = now
-            command, state = self.core.step(frame, now, stamp=time.time())
-            self.hardware.send(command)
-        self.steps += 1
-        if self.steps % self._state_every == 0 or state.mode is not self._last_mode:
-            self._state_pub.put(state)
-        self._last_mode = state.mode
-
-    async def watchdog(self) -> None:
-        """A module without frames is in FAULT: say so, since its states stop with them."""
-        while True:
-            await asyncio.sleep(0.02)
-            last = self._last_frame
-            if last is not None and time.monotonic() - last > FRAME_TIMEOUT:
-                with self.lock:
-                    if "sensor: no frame" not in self.core.faults:
-                        log.error("module %s: no hardware frame for %.0f ms: FAULT",
-                                  self.spec.id, FRAME_TIMEOUT * 1e3)
-                    self.core.fault("sensor: no frame")
-                    self.core.mode = ModuleMode.FAULT
+    async def _call(self, job: Any) -> Any:
+        return await asyncio.wait_for(self.mailbox.call(job), timeout=2.0)
 
 
-async def run_agent(rig: Rig, module_id: str, backend: str, listen: list[str],
+async def run_agent(rig: Rig, module_id: str, backend: str | None, listen: list[str],
                     connect: list[str], config_file: str | None = None,
-                    duration: float | None = None) -> int:
+                    duration: float | None = None,
+                    options: Mapping[str, Any] | None = None) -> int:
     """Run one module's agent until SIGINT/SIGTERM or ``duration`` seconds."""
-    from schemas.session import open_session
+    from schemas.runtime.bridge import serve
+    from schemas.runtime.session import open_session
 
-    loop = asyncio.get_running_loop()
-    session = open_session(listen, connect, config_file=config_file)
-    bus = Bus(session, loop)
-    agent = Agent(rig, module_id, bus, backend)
-    agent.start()
-    log.info("agent %s of rig %s up (%s hardware)", module_id, rig.name, backend)
-    stop = asyncio.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        loop.add_signal_handler(sig, stop.set)
-    watchdog = asyncio.create_task(agent.watchdog())
-    try:
-        with contextlib.suppress(TimeoutError):
-            await asyncio.wait_for(stop.wait(), timeout=duration)
-        await agent.leave()
-    finally:
-        watchdog.cancel()
-        bus.close()
+    bridge = Bridge(open_session(listen, connect, config_file=config_file))
+    agent = Agent(rig, module_id, bridge, backend, options)
+    await serve(agent, duration)
     log.info("agent %s stopped after %d steps", module_id, agent.steps)
     return 0
+

@@ -30,6 +30,7 @@ from schemas.messages import (
     LEAVING,
     CoordinatorMode,
     CoordinatorStatus,
+    MocapPose,
     ModuleInfo,
     ModuleMode,
     ModuleState,
@@ -68,9 +69,6 @@ class CycleOutput:
     left: list[str] = field(default_factory=list)
 
 
-MAX_STEP = 15.0  # N between two consecutive setpoints of one module
-
-
 def estimated_dof(dof: tuple[int, ...]) -> tuple[int, ...]:
     """The pose coordinates the estimator solves for: the controlled ones, plus the rotation
     in the plane of a planar x-z rig (uncontrolled, but the payload still turns in it)."""
@@ -85,7 +83,15 @@ def _six(rows: tuple[int, ...], values: np.ndarray) -> tuple[float, ...]:
 
 class CoordinatorCore:
     """One rig's coordinator logic. Call the ``on_*`` methods as messages arrive and
-    ``cycle(now)`` at the QP rate; ``now`` is any monotonic clock in seconds."""
+    ``cycle(now)`` at the QP rate; ``now`` is any monotonic clock in seconds.
+
+    A cycle is a few named steps, each a method tested on its own: :meth:`update_members`
+    (who is in), :meth:`estimate` (the payload's pose), :meth:`desired_wrench` (the
+    structure matrix and ``Wdes`` from the pose PID on the target), :meth:`decide_mode`
+    (e-stop, resuming from SAFE), :meth:`solve` (the tension QP, and SAFE when the members
+    cannot carry the weight) and :meth:`setpoints` (one per member, stepped no more than
+    ``setpoint_step_max``).
+    """
 
     def __init__(self, rig: Rig, epoch: int, backend: str | None = None,
                  pose_source: str | None = None) -> None:
@@ -97,8 +103,8 @@ class CoordinatorCore:
         self.active: tuple[str, ...] = ()
         self.mode = CoordinatorMode.IDLE
         self.pose_source = PoseSource(pose_source or rig.control.pose_source)
-        self.estimator = PoseEstimator(estimated_dof(rig.dof), rig.sim.start_position,
-                                       rpy_to_matrix(rig.control.hold_rpy))
+        self.estimator = PoseEstimator(estimated_dof(rig.dof), rig.payload.home_position,
+                                       rpy_to_matrix(rig.payload.home_rpy))
         self.hold_rotation = rpy_to_matrix(rig.control.hold_rpy)
         self.trajectory: Trajectory | None = None
         self.goal = np.asarray(rig.control.hold_position, dtype=float)
@@ -114,6 +120,7 @@ class CoordinatorCore:
         self._attachments = rig.attachments_from_com()
         self._t_min = np.array([m.t_min for m in rig.modules])
         self._t_max = np.array([m.t_max for m in rig.modules])
+        self._rows = list(rig.dof)
 
     # ------------------------------------------------------------------ inputs
 
@@ -150,13 +157,11 @@ class CoordinatorCore:
                     member.loop_hz = (state.seq - ref[0]) / (state.stamp - ref[1])
                 member.rate_ref = (state.seq, state.stamp)
 
-    def on_mocap(self, position: tuple[float, ...], quaternion: tuple[float, ...],
-                 velocity: tuple[float, ...], angular_velocity: tuple[float, ...],
-                 now: float) -> None:
-        """A motion-capture pose (in simulation, the sim's true pose)."""
+    def on_mocap(self, pose: MocapPose, now: float) -> None:
+        """A motion-capture pose (``co3mandr/R/mocap/pose``)."""
         if self.pose_source is PoseSource.MOCAP:
-            self.estimator.set_measured(position, quat_to_matrix(quaternion), velocity,
-                                        angular_velocity, now)
+            self.estimator.set_measured(pose.position, quat_to_matrix(pose.quaternion),
+                                        pose.velocity, pose.angular_velocity, now)
             self._mocap_t = now
 
     def on_estop(self, engage: bool) -> None:
@@ -170,7 +175,7 @@ class CoordinatorCore:
         start = self._target(now) if self.trajectory is not None else self.estimator.position
         self.trajectory = Trajectory(start, self.goal, speed or self.rig.control.lift_speed, now)
 
-    # ------------------------------------------------------------------ the cycle
+    # ------------------------------------------------------------------ the cycle's steps
 
     def current_members(self, now: float) -> tuple[str, ...]:
         """Members now, in rig order."""
@@ -181,6 +186,128 @@ class CoordinatorCore:
                     and now - m.state_t <= lost and m.state.mode is not ModuleMode.FAULT):
                 out.append(module_id)
         return tuple(out)
+
+    def update_members(self, now: float, out: CycleOutput) -> tuple[str, ...]:
+        """Who is in this cycle; a module that joins is pinned at the tension it holds (its
+        ramp-in starts), one that left is out. Records both in ``out``."""
+        ids = self.current_members(now)
+        previous = set(self.active)
+        out.joined = [i for i in ids if i not in previous]
+        out.left = [i for i in self.active if i not in ids]
+        for module_id in out.joined:
+            self._join(module_id, now)
+        self.active = ids
+        return ids
+
+    def estimate(self, ids: tuple[str, ...], now: float) -> PoseSource:
+        """Update the pose estimate: fresh motion capture when the rig uses it, otherwise
+        forward kinematics from the members' cables."""
+        if self.pose_source is PoseSource.MOCAP and \
+                now - self._mocap_t <= self.rig.safety.mocap_timeout:
+            return PoseSource.MOCAP
+        states = [self.members[i].state for i in ids]
+        idx = [self._index[i] for i in ids]
+        self.estimator.update(self._anchors[idx], self._attachments[idx],
+                              np.array([s.length for s in states if s is not None]),
+                              np.array([s.u for s in states if s is not None]), now)
+        return PoseSource.FK
+
+    def desired_wrench(self, ids: tuple[str, ...], now: float, dt: float) -> np.ndarray:
+        """The structure matrix of the members (6 x n, from their measured unit vectors) and,
+        as a side effect, ``wrench_des``: gravity plus the pose PID toward the target."""
+        position, rotation = self.estimator.position, self.estimator.rotation
+        if self.trajectory is None:  # first cycle with members: lift from where it is
+            self.pid.reset()
+            self.trajectory = Trajectory(position, self.goal, self.rig.control.lift_speed, now)
+        units = np.array([s.u for i in ids if (s := self.members[i].state) is not None])
+        levers = self._attachments[[self._index[i] for i in ids]] @ rotation.T
+        J = structure_matrix_from_units(units, levers)
+        self.wrench_des = self.pid.wrench(self._target(now), self.hold_rotation, position,
+                                          rotation, self.estimator.velocity,
+                                          self.estimator.angular_velocity, dt,
+                                          integrate=self.trajectory.done(now))
+        return J
+
+    def decide_mode(self, J: np.ndarray, ids: tuple[str, ...], now: float) -> None:
+        """SAFE on an e-stop; out of SAFE once released and the members can carry the weight
+        again: every member is ramped in anew from what it holds, and the target starts from
+        where the payload is (no tension jump, no lunge)."""
+        if self.estopped:
+            self.mode = CoordinatorMode.SAFE
+        elif self.mode is CoordinatorMode.SAFE and self.can_carry(J, ids):
+            self.mode = CoordinatorMode.ACTIVE
+            for module_id in ids:
+                self._join(module_id, now)
+            self.pid.reset()
+            self.trajectory = Trajectory(self.estimator.position, self.goal,
+                                         self.rig.control.lift_speed, now)
+        elif self.mode is not CoordinatorMode.SAFE:
+            self.mode = CoordinatorMode.ACTIVE
+
+    def solve(self, J: np.ndarray, ids: tuple[str, ...], now: float) -> TensionResult:
+        """The tension QP over the members' bounds (ramping in or out); SAFE when the answer
+        is infeasible and the members could not carry the weight even with full bounds."""
+        lo, hi = self._bounds(ids, now)
+        result = self.solver.solve(J[self._rows], self.wrench_des[self._rows], lo, hi,
+                                   members=ids)
+        self.last_result = result
+        if self.mode is CoordinatorMode.ACTIVE and not result.feasible and \
+                not self.can_carry(J, ids):
+            self.mode = CoordinatorMode.SAFE
+        return result
+
+    def setpoints(self, ids: tuple[str, ...], result: TensionResult, joined: list[str]
+                  ) -> list[TensionSetpoint]:
+        """One setpoint per member: the QP's tension, stepped no more than
+        ``setpoint_step_max`` from the last one (the agents rate-limit too); in SAFE, lock at
+        what each module tracks."""
+        safe = self.mode is CoordinatorMode.SAFE
+        step_max = self.rig.safety.setpoint_step_max
+        ttl_ms = self.rig.safety.hold_after * 1000.0
+        mode = SetpointMode.SAFE if safe else SetpointMode.ACTIVE
+        stamp = time.time()
+        self.seq += 1
+        out = []
+        for k, module_id in enumerate(ids):
+            state = self.members[module_id].state
+            assert state is not None
+            tension = float(state.tension_cmd if safe else result.tensions[k])
+            last = self.commanded.get(module_id)
+            if last is not None and module_id not in joined and not safe:
+                tension = min(max(tension, last - step_max), last + step_max)
+            self.commanded[module_id] = tension
+            out.append(TensionSetpoint(
+                id=module_id, seq=self.seq, epoch=self.epoch, tension=max(tension, 0.0),
+                ttl_ms=ttl_ms, mode=mode, state_seq=state.seq, stamp=stamp))
+        return out
+
+    def payload_state(self, source: PoseSource) -> PayloadState:
+        """The estimate the coordinator controls on."""
+        e = self.estimator
+        return PayloadState(
+            seq=self.seq, position=vec3(e.position), quaternion=quat4(matrix_to_quat(e.rotation)),
+            velocity=vec3(e.velocity), angular_velocity=vec3(e.angular_velocity), source=source)
+
+    def cycle(self, now: float) -> CycleOutput:
+        """One QP cycle: returns the setpoints (one per member) and the payload state."""
+        out = CycleOutput()
+        ids = self.update_members(now, out)
+        dt = 0.0 if self._last_cycle is None else now - self._last_cycle
+        self._last_cycle = now
+        if not ids:
+            self.mode = CoordinatorMode.IDLE
+            self.trajectory = None
+            self.pid.reset()
+            return out
+        source = self.estimate(ids, now)
+        J = self.desired_wrench(ids, now, dt)
+        self.decide_mode(J, ids, now)
+        out.result = self.solve(J, ids, now)
+        out.setpoints = self.setpoints(ids, out.result, out.joined)
+        out.payload = self.payload_state(source)
+        return out
+
+    # ------------------------------------------------------------------ helpers
 
     def _target(self, now: float) -> np.ndarray:
         assert self.trajectory is not None
@@ -205,98 +332,17 @@ class CoordinatorCore:
                 hi[k] = min(hi[k], m.leave_tension + g * (lo[k] - m.leave_tension))
         return lo, hi
 
-    def cycle(self, now: float) -> CycleOutput:
-        """One QP cycle: returns the setpoints (one per member) and the payload state."""
-        out = CycleOutput()
-        ids = self.current_members(now)
-        previous = set(self.active)
-        out.joined = [i for i in ids if i not in previous]
-        out.left = [i for i in self.active if i not in ids]
-        for module_id in out.joined:
-            self._join(module_id, now)
-        self.active = ids
-        dt = 0.0 if self._last_cycle is None else now - self._last_cycle
-        self._last_cycle = now
-        if not ids:
-            self.mode = CoordinatorMode.IDLE
-            self.trajectory = None
-            self.pid.reset()
-            return out
-        states = [self.members[i].state for i in ids]
-        units = np.array([s.u for s in states if s is not None])
-        idx = [self._index[i] for i in ids]
-        if self.pose_source is PoseSource.FK or now - self._mocap_t > 0.1:
-            lengths = np.array([s.length for s in states if s is not None])
-            self.estimator.update(self._anchors[idx], self._attachments[idx], lengths, units,
-                                  now)
-            source = PoseSource.FK
-        else:
-            source = PoseSource.MOCAP
-        position, rotation = self.estimator.position, self.estimator.rotation
-        if self.trajectory is None:  # first cycle with members: lift from where it is
-            self.pid.reset()
-            self.trajectory = Trajectory(position, self.goal, self.rig.control.lift_speed, now)
-        levers = self._attachments[idx] @ rotation.T
-        J = structure_matrix_from_units(units, levers)
-        self.wrench_des = self.pid.wrench(self._target(now), self.hold_rotation, position,
-                                          rotation, self.estimator.velocity,
-                                          self.estimator.angular_velocity, dt,
-                                          integrate=self.trajectory.done(now))
-        rows = list(self.rig.dof)
-        lo, hi = self._bounds(ids, now)
-        result = self.solver.solve(J[rows], self.wrench_des[rows], lo, hi, members=ids)
-        self.last_result = result
-        out.result = result
-        safe = self.estopped or not self._can_carry(J, ids, result)
-        if safe:
-            self.mode = CoordinatorMode.SAFE
-        elif self.mode is CoordinatorMode.SAFE:  # resume: ramp everyone in from what it holds
-            self.mode = CoordinatorMode.ACTIVE
-            for module_id in ids:
-                self._join(module_id, now)
-            self.pid.reset()
-            self.trajectory = Trajectory(position, self.goal, self.rig.control.lift_speed, now)
-            lo, hi = self._bounds(ids, now)
-            result = self.solver.solve(J[rows], self.wrench_des[rows], lo, hi, members=ids)
-            self.last_result = out.result = result
-        else:
-            self.mode = CoordinatorMode.ACTIVE
-        self.seq += 1
-        ttl_ms = self.rig.safety.hold_after * 1000.0
-        mode = SetpointMode.SAFE if safe else SetpointMode.ACTIVE
-        stamp = time.time()
-        for k, (module_id, state) in enumerate(zip(ids, states, strict=True)):
-            assert state is not None
-            tension = float(state.tension_cmd if safe else result.tensions[k])
-            last = self.commanded.get(module_id)
-            if last is not None and module_id not in out.joined and not safe:
-                # no step larger than MAX_STEP between consecutive setpoints, even after a
-                # late cycle (the agents rate-limit as well)
-                tension = min(max(tension, last - MAX_STEP), last + MAX_STEP)
-            self.commanded[module_id] = tension
-            out.setpoints.append(TensionSetpoint(
-                id=module_id, seq=self.seq, epoch=self.epoch, tension=max(tension, 0.0),
-                ttl_ms=ttl_ms, mode=mode, state_seq=state.seq, stamp=stamp))
-        out.payload = PayloadState(
-            seq=self.seq, position=vec3(position), quaternion=quat4(matrix_to_quat(rotation)),
-            velocity=vec3(self.estimator.velocity),
-            angular_velocity=vec3(self.estimator.angular_velocity), source=source)
-        return out
-
     def _join(self, module_id: str, now: float) -> None:
         m = self.members[module_id]
         m.joined_t = now
         m.join_tension = m.state.tension if m.state is not None else 0.0
         m.leaving_t = None
 
-    def _can_carry(self, J: np.ndarray, ids: tuple[str, ...], result: TensionResult) -> bool:
+    def can_carry(self, J: np.ndarray, ids: tuple[str, ...]) -> bool:
         """Whether the members could hold the payload's weight with their full bounds."""
-        if result.feasible:
-            return True
-        rows = list(self.rig.dof)
         idx = [self._index[i] for i in ids]
-        check = self.solver.solve(J[rows], self.pid.gravity[rows], self._t_min[idx],
-                                  self._t_max[idx], members=ids)
+        check = self.solver.solve(J[self._rows], self.pid.gravity[self._rows],
+                                  self._t_min[idx], self._t_max[idx], members=ids)
         return check.feasible
 
     def status(self, now: float, qp_hz: float = 0.0, cycle_us: float = 0.0) -> CoordinatorStatus:

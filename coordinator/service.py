@@ -1,178 +1,173 @@
 """``co3mandr coordinator run``: the rig's coordinator process.
 
-A thread of its own runs the QP cycle of :class:`~coordinator.core.CoordinatorCore` at the QP
-rate on ``time.sleep`` deadlines; each cycle drains the module states and motion-capture poses
-that wait in zenoh's buffers, so that no Python runs per incoming state. The asyncio loop takes
-module liveliness, info and e-stops, answers operator commands and publishes the status; one
-lock guards the core between them. One coordinator per rig: a coordinator that finds a live
-coordinator token waits in STANDBY, without commanding, until that token goes.
+The QP thread (a :class:`~schemas.runtime.bridge.Paced` loop at the QP rate) owns the
+:class:`~coordinator.core.CoordinatorCore`; see :mod:`schemas.runtime.bridge`. Each cycle
+drains what arrived since the last one (module states, infos and tokens, motion capture,
+e-stops, the coordinator token, operator commands), cycles the core and puts one setpoint per
+member, the payload state and, at the status rate, the status. One coordinator per rig: one
+that finds a live coordinator token stands by (STANDBY, commanding nothing) until that token
+goes, then takes the rig from the tensions the modules hold.
 """
 
 from __future__ import annotations
 
-import asyncio
-import contextlib
+import collections
 import logging
-import signal
 import threading
 import time
-from collections import deque
+from collections.abc import Awaitable, Iterable
 from typing import Any
 
 import numpy as np
 
 from coordinator.core import CoordinatorCore
 from schemas import keys
-from schemas.bus import Bus, Publisher
 from schemas.errors import SchemaError
 from schemas.messages import (
     CoordinatorMode,
     EStop,
+    MocapPose,
     ModuleInfo,
     ModuleState,
     OperatorCommand,
     OperatorReply,
-    SimPose,
 )
 from schemas.rig import Rig
+from schemas.runtime.bridge import Bridge, Paced, Publisher, Request, Service
 
 log = logging.getLogger("co3mandr.coordinator")
 STATS_WINDOW = 20000  # cycles kept for the loop statistics
+INFO_RETRY = 0.5  # s between two requests for the info of one module
+LIVELINESS_SETTLE = 0.3  # s for the liveliness history to arrive before taking the rig
 
 
-def percentiles(values: Any, points: tuple[float, ...] = (50, 99, 99.9)) -> list[float]:
-    """Percentiles of ``values`` (empty: zeros)."""
+def percentiles(values: Iterable[float], points: tuple[float, ...] = (50, 99, 99.9)
+                ) -> list[float]:
+    """Percentiles of ``values`` and their maximum (empty: zeros)."""
     array = np.asarray(list(values), dtype=float)
     if array.size == 0:
         return [0.0 for _ in points] + [0.0]
-    return [float(np.percentile(array, p)) for p in points] + [float(array.max())]
+    return [float(x) for x in np.percentile(array, points)] + [float(array.max())]
 
 
-class Coordinator:
+class Coordinator(Service):
     """The process around a :class:`CoordinatorCore`."""
 
-    def __init__(self, rig: Rig, bus: Bus, backend: str | None = None,
+    name = "coordinator"
+
+    def __init__(self, rig: Rig, bridge: Bridge, backend: str | None = None,
                  pose_source: str | None = None, qp_rate: float | None = None) -> None:
+        super().__init__(bridge)
         self.rig = rig
-        self.bus = bus
         self.epoch = time.time_ns() // 1_000_000  # higher than any earlier coordinator's
         self.core = CoordinatorCore(rig, self.epoch, backend, pose_source)
-        self.period = 1.0 / (qp_rate or rig.rates.qp)
+        self.pacer = Paced(1.0 / (qp_rate or rig.rates.qp), self.cycle)
         self.commanding = False
-        self.cycle_us: deque[float] = deque(maxlen=STATS_WINDOW)
-        self.cycle_t: deque[float] = deque(maxlen=STATS_WINDOW)
+        self.cycle_us: collections.deque[float] = collections.deque(maxlen=STATS_WINDOW)
+        self.cycle_t: collections.deque[float] = collections.deque(maxlen=STATS_WINDOW)
+        self._status_every = max(1, round((qp_rate or rig.rates.qp) / rig.rates.status))
         self._setpoints: dict[str, Publisher] = {}
-        self._payload = bus.publisher(keys.payload_state(rig.name))
-        self._status = bus.publisher(keys.coordinator_status(rig.name))
+        self._info_requests: dict[str, Request] = {}
+        self._asked: dict[str, float] = {}
         self._token: Any = None
-        self._queried: dict[str, float] = {}
-        self.lock = threading.Lock()  # the core, between the cycle thread and the loop
-        self._states = bus.channel(keys.module_state(rig.name), ModuleState, 4096)
-        self._poses = bus.channel(keys.sim_pose(rig.name), SimPose, 64)
-
-    # ------------------------------------------------------------------ wiring
+        self._halt = threading.Event()
 
     def start(self) -> None:
-        """Take module tokens, infos and e-stops, answer operator commands and watch the
-        rig's coordinator token (taking the rig is ``take_rig``)."""
-        rig = self.rig.name
-        self.bus.liveliness(keys.alive_module(rig), self._on_module_token, inline=True)
-        self.bus.subscribe(f"{keys.PREFIX}/{rig}/module/*/info", ModuleInfo, self._on_info)
-        self.bus.subscribe(keys.estop(rig), EStop, self._on_estop)
-        self.bus.queryable(keys.coordinator_cmd(rig), self._answer)
-        self.bus.liveliness(keys.alive_coordinator(rig), self._on_coordinator_token)
+        """Declare the inputs the QP thread drains and the outputs it puts."""
+        rig, b = self.rig.name, self.bridge
+        self._states = b.inbox(keys.module_state(rig), ModuleState, 4096)
+        self._infos = b.inbox(f"{keys.PREFIX}/{rig}/module/*/info", ModuleInfo, 256)
+        self._mocap = b.inbox(keys.mocap_pose(rig), MocapPose, 64)
+        self._estops = b.inbox(keys.estop(rig), EStop, 16)
+        self._module_tokens = b.tokens(keys.alive_module(rig))
+        self._coordinator_tokens = b.tokens(keys.alive_coordinator(rig))
+        self._commands = b.queries(keys.coordinator_cmd(rig))
+        self._payload = b.publisher(keys.payload_state(rig))
+        self._status = b.publisher(keys.coordinator_status(rig))
+
+    def tasks(self) -> dict[str, Awaitable[object]]:
+        """The QP loop, on its own thread."""
+        return {"qp": self.thread(self._run, "qp")}
+
+    def halt(self) -> None:
+        """End the QP loop."""
+        self._halt.set()
+        self.pacer.stop()
+
+    def _run(self) -> None:
+        if self._halt.wait(LIVELINESS_SETTLE):
+            return
+        if not self.take_rig():
+            log.warning("another coordinator commands rig %s: standing by", self.rig.name)
+        self.pacer.run()
+
+    # ------------------------------------------------------------------ the rig's token
 
     def take_rig(self) -> bool:
-        """Declare the coordinator token unless another coordinator holds it."""
+        """Declare the coordinator token unless another coordinator holds it (waits up to
+        0.5 s for the answer; on the QP thread, while nothing is commanded)."""
         if self.commanding:
             return True
-        if self.bus.tokens_alive(keys.alive_coordinator(self.rig.name), timeout=0.5):
+        self._coordinator_tokens.drain()  # what it says now is in the answer below
+        if self.bridge.tokens_alive(keys.alive_coordinator(self.rig.name), timeout=0.5):
             self.core.mode = CoordinatorMode.STANDBY
             return False
-        self._token = self.bus.token(keys.alive_coordinator(self.rig.name))
+        self._token = self.bridge.token(keys.alive_coordinator(self.rig.name))
         self.commanding = True
         log.info("coordinator epoch %d commands rig %s", self.epoch, self.rig.name)
         return True
 
-    def _on_coordinator_token(self, _key: str, alive: bool) -> None:
-        if not alive and not self.commanding:
-            log.info("the rig's coordinator token went: taking the rig")
-            asyncio.get_running_loop().call_later(0.01, self.take_rig)
+    # ------------------------------------------------------------------ the cycle
 
-    def _on_estop(self, estop: EStop, _key: str) -> None:
-        with self.lock:
-            self.core.on_estop(estop.engage)
+    def _ask_info(self, module_id: str, now: float) -> None:
+        if now - self._asked.get(module_id, -INFO_RETRY) >= INFO_RETRY:
+            self._asked[module_id] = now
+            self._info_requests[module_id] = self.bridge.request(
+                keys.module_info(self.rig.name, module_id), timeout=1.0)
 
-    def _on_module_token(self, key: str, alive: bool) -> None:
-        """On zenoh's thread: a module that is gone is out of the very next cycle."""
-        module_id = key.rsplit("/", 1)[-1]
-        with self.lock:
-            self.core.on_alive(module_id, alive)
-        log.info("module %s token %s", module_id, "alive" if alive else "gone")
-        if alive and self.bus.loop is not None:
-            with contextlib.suppress(RuntimeError):
-                self.bus.loop.call_soon_threadsafe(self._ask_info, module_id)
-
-    def _ask_info(self, module_id: str) -> None:
-        """Fetch a module's info from its queryable (off the loop: a get blocks)."""
-        loop = asyncio.get_running_loop()
-        now = time.monotonic()
-        if now - self._queried.get(module_id, -1.0) < 0.5:
-            return
-        self._queried[module_id] = now
-
-        def fetch() -> None:
-            for payload in self.bus.query(keys.module_info(self.rig.name, module_id), timeout=1.0):
-                try:
-                    info = ModuleInfo.decode(payload)
-                except SchemaError as exc:
-                    log.warning("module %s: invalid info: %s", module_id, exc)
-                    continue
-                loop.call_soon_threadsafe(self._on_info, info, "")
-
-        loop.run_in_executor(None, fetch)
-
-    def _on_info(self, info: ModuleInfo, _key: str) -> None:
-        log.debug("module %s: info received", info.id)
-        with self.lock:
-            problem = self.core.on_info(info)
+    def _on_info(self, info: ModuleInfo) -> None:
+        problem = self.core.on_info(info)
         if problem:
             log.error("%s: not a member", problem)
 
-    # ------------------------------------------------------------------ the cycle
-
-    def run_cycles(self, stop: threading.Event) -> None:
-        """The QP loop, on its own thread on absolute ``time.sleep`` deadlines (never busy):
-        each cycle drains the states and poses that arrived since the last one (they wait in
-        zenoh's buffers, so no Python runs per state), solves and publishes."""
-        deadline = time.monotonic()
-        while not stop.is_set():
-            deadline += self.period
-            delay = deadline - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-            elif -delay > 5 * self.period:  # a stall: start afresh rather than race
-                deadline = time.monotonic()
-            with self.lock:
-                self.cycle(time.monotonic())
-
     def _take_inputs(self, now: float) -> None:
-        loop = self.bus.loop
+        core = self.core
+        for key, alive in self._module_tokens.drain():
+            module_id = key.rsplit("/", 1)[-1]
+            core.on_alive(module_id, alive)
+            log.info("module %s token %s", module_id, "alive" if alive else "gone")
+            if alive:
+                self._ask_info(module_id, now)
+        for module_id, request in list(self._info_requests.items()):
+            for payload in request.drain():
+                info = self.bridge.decode(ModuleInfo, payload,
+                                          keys.module_info(self.rig.name, module_id))
+                if info is not None:
+                    self._on_info(info)
+            if request.expired(now):
+                del self._info_requests[module_id]
+        for info in self._infos.drain():
+            self._on_info(info)
         for state in self._states.drain():
-            member = self.core.members.get(state.id)
-            if member is not None and member.info is None and member.alive and loop:
-                with contextlib.suppress(RuntimeError):
-                    loop.call_soon_threadsafe(self._ask_info, state.id)
-            self.core.on_state(state, now)
-        poses = self._poses.drain()
-        if poses:
-            p = poses[-1]
-            self.core.on_mocap(p.position, p.quaternion, p.velocity, p.angular_velocity, now)
+            member = core.members.get(state.id)
+            if member is not None and member.info is None and member.alive:
+                self._ask_info(state.id, now)
+            core.on_state(state, now)
+        pose = self._mocap.newest()
+        if pose is not None:
+            core.on_mocap(pose, now)
+        for estop in self._estops.drain():
+            core.on_estop(estop.engage)
+        for _key, alive in self._coordinator_tokens.drain():
+            if not alive and not self.commanding:
+                log.info("the rig's coordinator token went: taking the rig")
+                self.take_rig()
 
     def cycle(self, now: float) -> None:
-        """One QP cycle: take the new inputs, solve, publish the setpoints and the payload
-        state (the caller holds the lock)."""
+        """One QP cycle: take the new inputs, solve, put the setpoints and the payload state;
+        answer operator commands; the status at the status rate."""
         self._take_inputs(now)
+        self._commands.drain(self._answer)
         if not self.commanding:
             return
         out = self.core.cycle(now)
@@ -184,16 +179,19 @@ class Coordinator:
         for sp in out.setpoints:
             pub = self._setpoints.get(sp.id)
             if pub is None:
-                pub = self._setpoints[sp.id] = self.bus.publisher(
+                pub = self._setpoints[sp.id] = self.bridge.publisher(
                     keys.module_setpoint(self.rig.name, sp.id))
             pub.put(sp)
         if out.payload is not None:
             self._payload.put(out.payload)
         self.cycle_us.append((time.monotonic() - now) * 1e6)
         self.cycle_t.append(now)
+        if self.pacer.steps % self._status_every == 0:
+            recent = list(self.cycle_us)[-500:]
+            self._status.put(self.core.status(now, self.qp_hz(), percentiles(recent, (50,))[0]))
 
     def qp_hz(self) -> float:
-        """Cycles per second over the last second (the caller holds the lock)."""
+        """Cycles per second over the last second."""
         if len(self.cycle_t) < 2:
             return 0.0
         last = self.cycle_t[-1]
@@ -201,23 +199,7 @@ class Coordinator:
         span = recent[-1] - recent[0]
         return (len(recent) - 1) / span if span > 0 else 0.0
 
-    async def publish_status(self) -> None:
-        """CoordinatorStatus at the status rate."""
-        while True:
-            await asyncio.sleep(1.0 / self.rig.rates.status)
-            if self.commanding:
-                with self.lock:
-                    recent = list(self.cycle_us)[-500:]
-                    status = self.core.status(time.monotonic(), self.qp_hz(),
-                                              percentiles(recent, (50,))[0])
-                self._status.put(status)
-
     # ------------------------------------------------------------------ operator commands
-
-    def _move_to(self, goal: tuple[float, float, float], now: float,
-                 speed: float | None) -> None:
-        with self.lock:
-            self.core.move_to(goal, now, speed)
 
     def _answer(self, key: str, payload: bytes) -> bytes:
         name = key.rsplit("/", 1)[-1]
@@ -230,18 +212,15 @@ class Coordinator:
                                  f"{key}").encode()
         now = time.monotonic()
         if name == "status":
-            with self.lock:
-                s = self.core.status(now, self.qp_hz())
+            s = self.core.status(now, self.qp_hz())
             return OperatorReply(ok=True, message=f"{s.mode} with {len(s.members)} modules",
                                  data={"members": ",".join(s.members)}).encode()
         if name == "stats":
-            with self.lock:
-                samples, qp_hz = list(self.cycle_us), self.qp_hz()
-            p50, p99, p999, worst = percentiles(samples)
+            p50, p99, p999, worst = percentiles(self.cycle_us)
             return OperatorReply(ok=True, data={
                 "cycle_p50_us": p50, "cycle_p99_us": p99, "cycle_p999_us": p999,
                 "cycle_max_us": worst, "cycles": float(len(self.cycle_us)),
-                "qp_hz": qp_hz, "invalid": float(self.bus.invalid)}).encode()
+                "qp_hz": self.qp_hz(), "invalid": float(self.bridge.invalid)}).encode()
         if name == "move":
             position = command.args.get("position")
             if not (isinstance(position, list) and len(position) == 3):
@@ -251,9 +230,7 @@ class Coordinator:
             if speed is not None and not (isinstance(speed, float) and speed > 0.0):
                 return OperatorReply(ok=False, message="args.speed must be > 0 m/s").encode()
             goal = (float(position[0]), float(position[1]), float(position[2]))
-            asyncio_loop = self.bus.loop
-            assert asyncio_loop is not None
-            asyncio_loop.call_soon_threadsafe(self._move_to, goal, now, speed)
+            self.core.move_to(goal, now, speed)
             return OperatorReply(ok=True, message=f"moving to {goal}").encode()
         return OperatorReply(ok=False, message=f"unknown command {name!r}; use status, stats, "
                              "move").encode()
@@ -264,31 +241,12 @@ async def run_coordinator(rig: Rig, listen: list[str], connect: list[str],
                           backend: str | None = None, pose_source: str | None = None,
                           qp_rate: float | None = None) -> int:
     """Run the coordinator until SIGINT/SIGTERM or ``duration`` seconds."""
-    from schemas.session import open_session
+    from schemas.runtime.bridge import serve
+    from schemas.runtime.session import open_session
 
-    loop = asyncio.get_running_loop()
-    bus = Bus(open_session(listen, connect, config_file=config_file), loop)
-    coordinator = Coordinator(rig, bus, backend, pose_source, qp_rate)
-    coordinator.start()
-    await asyncio.sleep(0.3)  # let the liveliness history arrive
-    if not coordinator.take_rig():
-        log.warning("another coordinator commands rig %s: standing by", rig.name)
-    stop = asyncio.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        loop.add_signal_handler(sig, stop.set)
-    status = asyncio.create_task(coordinator.publish_status())
-    halt = threading.Event()
-    cycles = threading.Thread(target=coordinator.run_cycles, args=(halt,), name="qp",
-                              daemon=True)
-    cycles.start()
-    try:
-        with contextlib.suppress(TimeoutError):
-            await asyncio.wait_for(stop.wait(), timeout=duration)
-    finally:
-        halt.set()
-        cycles.join(timeout=2.0)
-        status.cancel()
-        bus.close()
+    bridge = Bridge(open_session(listen, connect, config_file=config_file))
+    coordinator = Coordinator(rig, bridge, backend, pose_source, qp_rate)
+    await serve(coordinator, duration)
     p50, p99, _, worst = percentiles(coordinator.cycle_us)
     log.info("coordinator stopped: %d cycles, cycle p50 %.0f us p99 %.0f us max %.0f us",
              len(coordinator.cycle_us), p50, p99, worst)

@@ -69,13 +69,30 @@ def estop(rig: str) -> str:
     return f"{_rig(rig)}/estop"
 
 
+def mocap_pose(rig: str) -> str:
+    """MocapPose: the payload's pose from motion capture (the sim stands in for one)."""
+    return f"{_rig(rig)}/mocap/pose"
+
+
+def module_stats(rig: str, module: str) -> str:
+    """A module's tension-loop statistics, answered as a query (OperatorReply)."""
+    return f"{_rig(rig)}/module/{_checked('module id', module)}/stats"
+
+
+def sim_link(rig: str) -> str:
+    """SimLink: the sim's hardware-bus endpoint, answered as a query."""
+    return f"{_rig(rig)}/sim/link"
+
+
 def sim_sensors(rig: str, module: str = "*") -> str:
-    """The simulated world's SensorFrame for one module."""
+    """The simulated world's SensorFrame for one module (as a key: frames travel on the sim
+    link, see :func:`sim_link`)."""
     return f"{_rig(rig)}/sim/module/{_wild(module)}/sensors"
 
 
 def sim_command(rig: str, module: str = "*") -> str:
-    """A module's ActuatorCommand to the simulated world."""
+    """A module's ActuatorCommand to the simulated world (as a key: commands travel on the sim
+    link, see :func:`sim_link`)."""
     return f"{_rig(rig)}/sim/module/{_wild(module)}/command"
 
 
@@ -109,7 +126,7 @@ class Key:
     command: str | None = None
 
 
-_MODULE_TOPICS = {"info", "state", "setpoint"}
+_MODULE_TOPICS = {"info", "state", "setpoint", "stats"}
 _SIM_MODULE_TOPICS = {"sensors", "command"}
 _FIXED = {
     ("alive", "coordinator"): "alive/coordinator",
@@ -118,6 +135,8 @@ _FIXED = {
     ("estop",): "estop",
     ("sim", "payload", "pose"): "sim/payload/pose",
     ("sim", "disturbance"): "sim/disturbance",
+    ("sim", "link"): "sim/link",
+    ("mocap", "pose"): "mocap/pose",
 }
 
 

@@ -486,7 +486,10 @@ class SensorFrame(Message):
 
 @dataclass(frozen=True, slots=True)
 class ActuatorCommand(Message):
-    """A module's command to its simulated drive: motor current, or a locked drum."""
+    """A module's command to its simulated drive: motor current, or a locked drum.
+
+    ``seq`` counts commands from 1; a command with ``seq`` 0 only attaches its sender to the
+    sim link (the sim then sends it this module's frames) and commands nothing."""
 
     NAME: ClassVar[str] = "ActuatorCommand"
     id: str = spec(ident)
@@ -494,6 +497,34 @@ class ActuatorCommand(Message):
     current: float = spec(f64(-1e4, 1e4))  # A
     brake: bool = spec(boolean, default=False)
     stamp: float = spec(_stamp, default=0.0)  # wall-clock time of the loop step that sent it
+
+
+@dataclass(frozen=True, slots=True)
+class MocapPose(Message):
+    """The payload's pose as a motion-capture system measures it (``co3mandr/R/mocap/pose``).
+
+    The sim publishes it in place of a motion-capture system; a bridge for a real one publishes
+    the same. A system that measures only the pose sends its differentiated pose as the
+    velocities. ``stamp``: wall-clock time of the measurement.
+    """
+
+    NAME: ClassVar[str] = "MocapPose"
+    seq: int = spec(_seq)
+    position: tuple[float, float, float] = spec(_vec3)
+    quaternion: tuple[float, float, float, float] = spec(vector(4, unit=True))  # w, x, y, z
+    velocity: tuple[float, float, float] = spec(_vec3)
+    angular_velocity: tuple[float, float, float] = spec(_vec3)
+    stamp: float = spec(_stamp, default=0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class SimLink(Message):
+    """Where the sim takes its modules' actuator commands and sends their sensor frames: a UDP
+    endpoint (``udp/HOST:PORT``), the simulated hardware bus (the sim answers it on
+    ``co3mandr/R/sim/link``)."""
+
+    NAME: ClassVar[str] = "SimLink"
+    endpoint: str = spec(text(256))
 
 
 @dataclass(frozen=True, slots=True)
@@ -519,7 +550,8 @@ class SimDisturbance(Message):
 
 ALL_MESSAGES: tuple[type[Message], ...] = (
     ModuleInfo, ModuleState, TensionSetpoint, PayloadState, CoordinatorStatus, EStop,
-    OperatorCommand, OperatorReply, SensorFrame, ActuatorCommand, SimPose, SimDisturbance,
+    OperatorCommand, OperatorReply, MocapPose, SensorFrame, ActuatorCommand, SimLink, SimPose,
+    SimDisturbance,
 )
 
 

@@ -36,11 +36,15 @@ _MISSING: Any = object()
 
 @dataclass(frozen=True, slots=True)
 class Payload:
-    """The payload: mass (kg), inertia about its COM (kg m^2) and COM, in the payload frame."""
+    """The payload: mass (kg), inertia about its COM (kg m^2) and COM, in the payload frame;
+    ``home_position`` (of the COM, world frame) and ``home_rpy``: where it rests when the rig
+    starts, the pose estimator's first guess (default: the hold pose)."""
 
     mass: float
     inertia: tuple[tuple[float, float, float], ...]
     com: tuple[float, float, float]
+    home_position: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    home_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def gravity_wrench(self) -> np.ndarray:
         """The wrench that holds the payload against gravity: +m g along +z, about the COM."""
@@ -78,7 +82,9 @@ class Drive:
 @dataclass(frozen=True, slots=True)
 class ModuleSpec:
     """One winch module: its cable exit point (``anchor``, world frame), its ``attachment``
-    (payload frame), tension limits (N), tension rate limit (N/s), drive and hardware backend."""
+    (payload frame), tension limits (N), tension rate limit (N/s), drive, the axial stiffness
+    ``cable_ea`` (E*A, N: the cable stretches by tension / EA per metre) and its hardware
+    backend with that backend's options."""
 
     id: str
     anchor: tuple[float, float, float]
@@ -89,6 +95,7 @@ class ModuleSpec:
     drive: Drive
     hardware: str
     hardware_options: Mapping[str, Any] = field(default_factory=dict)
+    cable_ea: float = 5e4
 
 
 @dataclass(frozen=True, slots=True)
@@ -116,13 +123,25 @@ class Rates:
 
 @dataclass(frozen=True, slots=True)
 class Safety:
-    """Staleness rules of DESIGN.md: HOLD after ``hold_after`` s without a fresh setpoint, SAFE
-    after ``safe_after``; a module whose state is older than ``lost_after`` leaves."""
+    """Staleness rules of DESIGN.md and the guards around them.
+
+    HOLD after ``hold_after`` s without a fresh setpoint, SAFE after ``safe_after``; a module
+    whose state is older than ``lost_after`` leaves; a joining module is ramped in over
+    ``ramp_in``. ``frame_timeout``: an agent without hardware frames for this long is in FAULT
+    (the VM stalls up to ~0.12 s; the drive's own watchdog has braked it after ``safe_after``).
+    ``setpoint_step_max``: the coordinator's largest change between two setpoints of a module
+    (N). ``mocap_timeout``: motion capture older than this falls back to forward kinematics.
+    ``leave_time``: a stopped module lets what is left of its tension down over this long.
+    """
 
     hold_after: float
     safe_after: float
     lost_after: float
     ramp_in: float
+    frame_timeout: float = 0.5
+    setpoint_step_max: float = 15.0
+    mocap_timeout: float = 0.1
+    leave_time: float = 0.2
 
 
 @dataclass(frozen=True, slots=True)
@@ -132,6 +151,8 @@ class Control:
     Tension loop (at the cable, in newtons per newton of error): the motor is asked for
     ``T_cmd + kp e + ki int(e) - kd dT/dt``, converted to current by the drive constants.
     Cartesian PID: ``W = gravity + kp e + ki int(e) - kd v`` with per-axis gains.
+    ``take_up_speed`` (m/s): reeling in faster than this, a module pulls no harder than its
+    cable carries, so that the drum does not snap a slack cable taut.
     """
 
     tension_kp: float
@@ -146,13 +167,17 @@ class Control:
     hold_rpy: tuple[float, float, float]
     lift_speed: float
     pose_source: str
+    take_up_speed: float = 0.3
 
 
 @dataclass(frozen=True, slots=True)
 class SimSettings:
-    """The simulated world: cable elasticity, sensors, ground and the payload's start pose."""
+    """The simulated world: cable elasticity, sensors, ground and the payload's start pose.
 
-    cable_ea: float  # axial stiffness E*A of the cable, N; stiffness is EA / length
+    ``cable_ea`` (N): the simulated cables' true axial stiffness; None means each module's own
+    ``cable_ea`` (what the controller assumes), a value models a cable other than assumed."""
+
+    cable_ea: float | None
     cable_damping_ratio: float
     load_cell_noise: float
     load_cell_bias: float
@@ -313,7 +338,8 @@ def rig_from_dict(data: Mapping[str, Any], source: str = "<rig>") -> Rig:
     if not ID_PATTERN.fullmatch(name):
         raise top.error("name", f"must match {ID_PATTERN.pattern}, got {name!r}")
     dof = _read_dof(top)
-    payload = _read_payload(top.table("payload"))
+    control = _read_control(top.table("control", {}))
+    payload = _read_payload(top.table("payload"), control)
     defaults = top.raw("module_defaults", {})
     if not isinstance(defaults, dict):
         raise top.error("module_defaults", "must be a table")
@@ -321,8 +347,7 @@ def rig_from_dict(data: Mapping[str, Any], source: str = "<rig>") -> Rig:
     qp = _read_qp(top.table("qp", {}))
     rates = _read_rates(top.table("rates", {}))
     safety = _read_safety(top.table("safety", {}), rates)
-    control = _read_control(top.table("control", {}))
-    sim = _read_sim(top.table("sim", {}), control)
+    sim = _read_sim(top.table("sim", {}), payload)
     top.finish()
     rig = Rig(name, dof, payload, modules, qp, rates, safety, control, sim, source)
     _check_geometry(rig)
@@ -356,7 +381,7 @@ def _read_dof(top: _Table) -> tuple[int, ...]:
     raise top.error("dof", f"must be a preset or a list of {', '.join(DOF_NAMES)}, got {value!r}")
 
 
-def _read_payload(t: _Table) -> Payload:
+def _read_payload(t: _Table, control: Control) -> Payload:
     mass = t.quantity("mass", "mass", positive=True)
     raw = t.raw("inertia")
     if isinstance(raw, list) and len(raw) == 3 and not any(isinstance(r, list) for r in raw):
@@ -371,9 +396,11 @@ def _read_payload(t: _Table) -> Payload:
     if not np.allclose(inertia, inertia.T) or np.linalg.eigvalsh(inertia).min() <= 0.0:
         raise t.error("inertia", "must be symmetric positive definite")
     com = t.vector("com", 3, "length", [0.0, 0.0, 0.0])
+    home = t.vector("home_position", 3, "length", list(control.hold_position))
+    home_rpy = t.vector("home_rpy", 3, "angle", list(control.hold_rpy))
     t.finish()
     moments = tuple((float(r[0]), float(r[1]), float(r[2])) for r in inertia)
-    return Payload(mass, moments, (com[0], com[1], com[2]))
+    return Payload(mass, moments, (com[0], com[1], com[2]), home, home_rpy)  # type: ignore[arg-type]
 
 
 _DRIVE_DEFAULTS: dict[str, Any] = {
@@ -416,9 +443,10 @@ def _read_modules(top: _Table, defaults: Mapping[str, Any]) -> tuple[ModuleSpec,
         options = t.raw("hardware_options", {})
         if not isinstance(options, dict):
             raise t.error("hardware_options", "must be a table")
+        cable_ea = t.quantity("cable_ea", "force", 5e4, positive=True)
         t.finish()
         specs.append(ModuleSpec(module_id, anchor, attachment, t_min, t_max, rate, drive,  # type: ignore[arg-type]
-                                hardware, dict(options)))
+                                hardware, dict(options), cable_ea))
     return tuple(specs)
 
 
@@ -470,6 +498,10 @@ def _read_safety(t: _Table, rates: Rates) -> Safety:
         safe_after=t.quantity("safe_after", "time", 0.1, positive=True),
         lost_after=t.quantity("lost_after", "time", 0.1, positive=True),
         ramp_in=t.quantity("ramp_in", "time", 0.5, lo=0.5),
+        frame_timeout=t.quantity("frame_timeout", "time", 0.5, positive=True),
+        setpoint_step_max=t.quantity("setpoint_step_max", "force", 15.0, positive=True),
+        mocap_timeout=t.quantity("mocap_timeout", "time", 0.1, positive=True),
+        leave_time=t.quantity("leave_time", "time", 0.2, positive=True),
     )
     if s.safe_after <= s.hold_after:
         raise t.error("safe_after", f"must be longer than hold_after ({s.hold_after} s)")
@@ -493,21 +525,23 @@ def _read_control(t: _Table) -> Control:
         hold_rpy=t.vector("hold_rpy", 3, "angle", [0.0, 0.0, 0.0]),  # type: ignore[arg-type]
         lift_speed=t.quantity("lift_speed", "speed", 0.2, positive=True),
         pose_source=t.text("pose_source", "fk", choices=("fk", "mocap")),
+        take_up_speed=t.quantity("take_up_speed", "speed", 0.3, positive=True),
     )
     t.finish()
     return c
 
 
-def _read_sim(t: _Table, control: Control) -> SimSettings:
+def _read_sim(t: _Table, payload: Payload) -> SimSettings:
     s = SimSettings(
-        cable_ea=t.quantity("cable_ea", "force", 5e4, positive=True),
+        cable_ea=t.quantity("cable_ea", "force", positive=True) if "cable_ea" in t.data
+        else None,
         cable_damping_ratio=t.quantity("cable_damping_ratio", "ratio", 0.05, lo=0.0, hi=2.0),
         load_cell_noise=t.quantity("load_cell_noise", "force", 0.3, lo=0.0),
         load_cell_bias=t.quantity("load_cell_bias", "force", 0.0),
         encoder_bits=t.integer("encoder_bits", 12, lo=4, hi=24),
         drum_encoder_counts=t.integer("drum_encoder_counts", 16384, lo=16, hi=2**24),
         substeps=t.integer("substeps", 1, lo=1, hi=100),
-        start_position=t.vector("start_position", 3, "length", list(control.hold_position)),  # type: ignore[arg-type]
+        start_position=t.vector("start_position", 3, "length", list(payload.home_position)),  # type: ignore[arg-type]
         ground_z=t.quantity("ground_z", "length", -math.inf),
         planar=t.boolean("planar", False),
     )

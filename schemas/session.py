@@ -14,28 +14,33 @@ its frames and faulted); the batching transport hands writes to zenoh's tx threa
 
 from __future__ import annotations
 
-import json
-import os
 from collections.abc import Sequence
 from typing import Any
 
 LEASE_MS = 1000
 ZENOH_RUNTIME = ("(rx: (handover: app), net: (handover: app), acc: (handover: app), "
-                 "app: (worker_threads: 1), tx: (worker_threads: 1))")
-"""zenoh's runtime with one worker thread: must be in the environment before the process
-starts (an empty value makes ``zenoh.open`` panic). CPU follows thread wake-ups, not
-arithmetic: this roughly halves a rig's CPU on two cores."""
+                 "tx: (handover: app), app: (worker_threads: 1))")
+"""zenoh's runtime on one worker thread (transmission included): must be in the environment
+before the process starts (an empty value makes ``zenoh.open`` panic). CPU follows thread
+wake-ups, not arithmetic: an echo process at 1 kHz in and 1.5 kHz out took 10.4 % of a core
+with this, 13.3 % with a separate tx thread and 14.5 % with zenoh's default runtime."""
 
 
-class SessionError(RuntimeError):
-    """A zenoh session that cannot be opened: says which endpoint and why."""
-
-
-def endpoint(port: int, host: str = "127.0.0.1") -> str:
-    """A zenoh TCP locator."""
+def endpoint(port: int, host: str = "127.0.0.1", protocol: str = "tcp") -> str:
+    """A locator ``protocol/host:port`` (zenoh's TCP, or the sim link's UDP)."""
     if not 0 < port < 65536:
         raise ValueError(f"port {port} is outside 1..65535")
-    return f"tcp/{host}:{port}"
+    return f"{protocol}/{host}:{port}"
+
+
+def parse_endpoint(text: str, protocol: str = "udp") -> tuple[str, int]:
+    """``(host, port)`` of a locator ``protocol/host:port``; ValueError saying what is wrong."""
+    prefix = f"{protocol}/"
+    host, sep, port = text.removeprefix(prefix).rpartition(":")
+    if not text.startswith(prefix) or not sep or not host or not port.isdigit() \
+            or not 0 <= int(port) < 65536:
+        raise ValueError(f"{text!r} is not an endpoint like {protocol}/127.0.0.1:7500")
+    return host, int(port)
 
 
 def session_settings(listen: Sequence[str] = (), connect: Sequence[str] = (),
@@ -56,60 +61,3 @@ def session_settings(listen: Sequence[str] = (), connect: Sequence[str] = (),
             "unicast": {"lowlatency": False, "qos": {"enabled": False}},
         },
     }
-
-
-def open_session(listen: Sequence[str] = (), connect: Sequence[str] = (), mode: str = "peer",
-                 config_file: str | None = None) -> Any:
-    """Open a zenoh session: from a JSON5 file if given (deploy/zenoh/*.json5), otherwise
-    from :func:`session_settings`; explicit ``listen``/``connect`` override the file's."""
-    import zenoh
-
-    os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)  # effective only in a fresh process
-    if config_file:
-        config = zenoh.Config.from_file(config_file)
-        if listen:
-            config.insert_json5("listen/endpoints", json.dumps(list(listen)))
-        if connect:
-            config.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    else:
-        config = zenoh.Config.from_json5(json.dumps(session_settings(listen, connect, mode)))
-    try:
-        return zenoh.open(config)
-    except zenoh.ZError as exc:
-        text = str(exc)
-        where = ", ".join(listen) or config_file or "the configured endpoints"
-        if "Address already in use" in text:
-            raise SessionError(f"cannot listen on {where}: the address is already in use "
-                               "(another rig? pass another --port or --listen)") from None
-        raise SessionError(f"cannot open a zenoh session (listen {list(listen)}, connect "
-                           f"{list(connect)}): {text.split(' at /')[0]}") from None
-
-
-def enable_realtime(priority: int = 80) -> list[str]:
-    """Real-time scheduling at ``priority`` and locked memory, where the system permits (as
-    ros2_control's controller manager does); returns a warning per thing it could not do.
-    Call it before ``open_session``: zenoh's threads inherit the policy.
-
-    SCHED_RR rather than SCHED_FIFO: a rig's processes and threads run at one priority, and
-    under FIFO one of them runs until it blocks, so on a busy two-core machine the others
-    starved for seconds (measured); RR shares the CPU between them. Never busy-wait in a
-    process that runs with it."""
-    import ctypes
-    import ctypes.util
-
-    warnings = []
-    try:
-        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(priority))
-    except (PermissionError, OSError) as exc:
-        warnings.append(f"SCHED_RR priority {priority} not permitted ({exc.strerror}); "
-                        "running with normal scheduling (grant CAP_SYS_NICE or an rtprio limit)")
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-        mcl_current, mcl_future = 1, 2
-        if libc.mlockall(mcl_current | mcl_future) != 0:
-            err = ctypes.get_errno()
-            warnings.append(f"mlockall failed ({os.strerror(err)}); memory may be paged "
-                            "(raise the memlock limit)")
-    except OSError as exc:
-        warnings.append(f"mlockall unavailable ({exc})")
-    return warnings

@@ -1,125 +1,179 @@
 """``co3mandr sim``: the simulated world as a process.
 
-One thread steps the :class:`~sim.world.World` in real time at the rig's sim rate (1 kHz), on
-absolute ``time.sleep`` deadlines (never busy-waiting), and after each step publishes every
-module's SensorFrame; the true payload pose goes out at the rig's pose rate (the motion-capture
-source in simulation). Actuator commands wait in a zenoh ring buffer that each step drains (no
-Python on zenoh's threads per command); disturbances arrive on zenoh's thread.
+The world thread (a :class:`~schemas.runtime.bridge.Paced` loop at the rig's sim rate, 1 kHz)
+owns the :class:`~sim.world.World`. Each step it takes the actuator commands that arrived on
+the sim link (the modules' hardware bus: one UDP datagram per command and per frame, see
+:mod:`agents.sim_hardware`), applies the newest external wrench from zenoh, advances one
+period and sends every attached module its SensorFrame; at the pose rate it publishes the true
+pose (SimPose) and, standing in for a motion-capture system, the MocapPose.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
-import signal
-import threading
+import socket
 import time
-from dataclasses import dataclass
+from collections.abc import Awaitable
 
 import numpy as np
 
 from schemas import keys
-from schemas.bus import Bus
+from schemas.errors import SchemaError
 from schemas.frames import quat4, vec3
-from schemas.messages import ActuatorCommand, SensorFrame, SimDisturbance, SimPose
+from schemas.messages import (
+    ActuatorCommand,
+    MocapPose,
+    SensorFrame,
+    SimDisturbance,
+    SimLink,
+    SimPose,
+)
 from schemas.rig import Rig
+from schemas.runtime.bridge import Bridge, Paced, Service
+from schemas.session import endpoint, parse_endpoint
 from sim.world import World
 
 log = logging.getLogger("co3mandr.sim")
-RESYNC_AFTER = 0.05  # s behind real time: skip ahead instead of racing to catch up
+RESYNC_AFTER = 0.05
+"""s behind real time: skip ahead instead of racing to catch up (a VM stall of up to ~0.12 s
+would otherwise be followed by a burst of steps that no drive could follow)."""
+MAX_DATAGRAM = 65536
 
 
-@dataclass(slots=True)
-class SimStats:
-    """How well the world kept real time."""
+class Link:
+    """The sim's end of the simulated hardware bus: a non-blocking UDP socket."""
 
-    steps: int = 0
-    late_steps: int = 0  # steps that started more than one period late
-    resyncs: int = 0  # stalls longer than RESYNC_AFTER, skipped
+    def __init__(self, locator: str, bridge: Bridge, rig: Rig) -> None:
+        host, port = parse_endpoint(locator)
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._sock.bind((host, port))
+        self._sock.setblocking(False)
+        self.endpoint = endpoint(self._sock.getsockname()[1], host, "udp")
+        self.peers: dict[str, tuple[str, int]] = {}
+        self._bridge = bridge
+        self._key = keys.sim_command(rig.name)
+        self._ids = set(rig.module_ids)
+
+    def receive(self) -> list[ActuatorCommand]:
+        """Every command waiting on the socket, oldest first (a sender is attached to its
+        module's frames by any of them; seq 0 only attaches)."""
+        out = []
+        recv = self._sock.recvfrom
+        for _ in range(1024):
+            try:
+                data, sender = recv(MAX_DATAGRAM)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:  # an ICMP error from a peer that went away: nothing to read
+                continue
+            try:
+                command = ActuatorCommand.decode(data)
+            except SchemaError as exc:
+                self._bridge.count_invalid(self._key, str(exc))
+                continue
+            if command.id not in self._ids:
+                self._bridge.count_invalid(self._key, f"no module {command.id!r} in the rig")
+                continue
+            self.peers[command.id] = sender
+            if command.seq > 0:
+                out.append(command)
+        return out
+
+    def send(self, module_id: str, payload: bytes) -> None:
+        """One module's frame to its attached agent (dropped if none, or if the buffer is
+        full: the drive's own watchdog covers a lost frame)."""
+        peer = self.peers.get(module_id)
+        if peer is not None:
+            with contextlib.suppress(OSError):
+                self._sock.sendto(payload, peer)
+
+    def close(self) -> None:
+        """Close the socket."""
+        self._sock.close()
 
 
-class SimProcess:
-    """The world, its stepping thread and its zenoh traffic."""
+class SimProcess(Service):
+    """The world, its stepping thread, its link and its zenoh traffic."""
 
-    def __init__(self, rig: Rig, bus: Bus, seed: int = 0) -> None:
+    name = "sim"
+
+    def __init__(self, rig: Rig, bridge: Bridge, seed: int = 0,
+                 link: str = "udp/127.0.0.1:0") -> None:
+        super().__init__(bridge)
         self.rig = rig
         self.world = World(rig, seed=seed)
-        self.bus = bus
-        self.stats = SimStats()
-        self.stop_event = threading.Event()
-        self._commands = bus.channel(keys.sim_command(rig.name), ActuatorCommand)
-        self._disturbance: np.ndarray | None = None
-        self._frames = {m: bus.publisher(keys.sim_sensors(rig.name, m)) for m in rig.module_ids}
-        self._pose = bus.publisher(keys.sim_pose(rig.name))
+        self.commands = 0  # applied from the link
+        self.link = Link(link, bridge, rig)
+        self.pacer = Paced(1.0 / rig.rates.sim, self._step, RESYNC_AFTER)
         self._pose_every = max(1, round(rig.rates.sim / rig.rates.pose))
         self._seq = 0
 
     def start(self) -> None:
-        """Subscribe to disturbances (commands wait in their ring buffer from the start)."""
-        self.bus.subscribe(keys.sim_disturbance(self.rig.name), SimDisturbance,
-                           self._on_disturbance)
+        """Answer the link query, take disturbances, get the pose publishers ready."""
+        rig = self.rig.name
+        self.bridge.answer(keys.sim_link(rig), SimLink(endpoint=self.link.endpoint).encode())
+        self._disturbances = self.bridge.inbox(keys.sim_disturbance(rig), SimDisturbance, 16)
+        self._pose = self.bridge.publisher(keys.sim_pose(rig))
+        self._mocap = self.bridge.publisher(keys.mocap_pose(rig))
+        log.info("sim of rig %s stepping at %.0f Hz, link %s", rig, self.rig.rates.sim,
+                 self.link.endpoint)
 
-    def _on_disturbance(self, message: SimDisturbance, _key: str) -> None:
-        self._disturbance = np.asarray(message.wrench, dtype=float)
+    def tasks(self) -> dict[str, Awaitable[object]]:
+        """The world, on its own thread."""
+        return {"world": self.thread(self._run, "world")}
+
+    def halt(self) -> None:
+        """End the world thread."""
+        self.pacer.stop()
+
+    def _run(self) -> None:
+        try:
+            self.pacer.run()
+        finally:
+            self.link.close()
+
+    def _step(self, _now: float) -> None:
+        self.step()
 
     def step(self) -> None:
-        """Apply the newest commands, advance one period, publish the sensor frames."""
+        """Apply the newest commands, advance one period, send the sensor frames."""
         w = self.world
-        for command in self._commands.drain():  # oldest first: the newest per module wins
-            if command.id in self._frames:
-                w.command(command.id, command.current, command.brake, command.seq)
-        if self._disturbance is not None:
-            w.set_external_wrench(self._disturbance)
-            self._disturbance = None
+        for command in self.link.receive():  # oldest first: the newest per module wins
+            w.command(command.id, command.current, command.brake, command.seq)
+            self.commands += 1
+        disturbance = self._disturbances.newest()
+        if disturbance is not None:
+            w.set_external_wrench(np.asarray(disturbance.wrench, dtype=float))
         w.step(1.0 / self.rig.rates.sim)
         self._seq += 1
-        for module_id, pub in self._frames.items():
+        for module_id in self.link.peers:
             r = w.read(module_id)
-            pub.put(SensorFrame(id=module_id, seq=self._seq, t=w.t, load_cell=r.load_cell,
-                                yaw=r.yaw, pitch=r.pitch, drum_angle=r.drum_angle,
-                                drum_speed=r.drum_speed, current=r.current,
-                                imu_accel=r.imu_accel, command_seq=r.command_seq))
+            self.link.send(module_id, SensorFrame(
+                id=module_id, seq=self._seq, t=w.t, load_cell=r.load_cell, yaw=r.yaw,
+                pitch=r.pitch, drum_angle=r.drum_angle, drum_speed=r.drum_speed,
+                current=r.current, imu_accel=r.imu_accel, command_seq=r.command_seq).encode())
         if self._seq % self._pose_every == 0:
-            self._pose.put(SimPose(
-                seq=self._seq, t=w.t, position=vec3(w.position), quaternion=quat4(w.quaternion()),
-                velocity=vec3(w.velocity), angular_velocity=vec3(w.omega)))
-
-    def run(self, duration: float | None = None) -> None:
-        """Step in real time until ``stop_event`` is set or ``duration`` has passed."""
-        period = 1.0 / self.rig.rates.sim
-        start = time.monotonic()
-        deadline = start
-        while not self.stop_event.is_set():
-            now = time.monotonic()
-            if duration is not None and now - start >= duration:
-                break
-            if now - deadline > RESYNC_AFTER:
-                self.stats.resyncs += 1
-                deadline = now
-            elif now - deadline > period:
-                self.stats.late_steps += 1
-            self.step()
-            self.stats.steps += 1
-            deadline += period
-            delay = deadline - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
+            position, quaternion = vec3(w.position), quat4(w.quaternion())
+            velocity, omega = vec3(w.velocity), vec3(w.omega)
+            self._pose.put(SimPose(seq=self._seq, t=w.t, position=position,
+                                   quaternion=quaternion, velocity=velocity,
+                                   angular_velocity=omega))
+            self._mocap.put(MocapPose(seq=self._seq, position=position, quaternion=quaternion,
+                                      velocity=velocity, angular_velocity=omega,
+                                      stamp=time.time()))
 
 
-def run_sim(rig: Rig, listen: list[str], connect: list[str], config_file: str | None = None,
-            duration: float | None = None, seed: int = 0) -> int:
+async def run_sim(rig: Rig, listen: list[str], connect: list[str], config_file: str | None = None,
+                  duration: float | None = None, seed: int = 0,
+                  link: str = "udp/127.0.0.1:0") -> int:
     """Run the world process until SIGINT/SIGTERM or ``duration`` seconds."""
-    from schemas.session import open_session
+    from schemas.runtime.bridge import serve
+    from schemas.runtime.session import open_session
 
-    bus = Bus(open_session(listen, connect, config_file=config_file))
-    sim = SimProcess(rig, bus, seed)
-    sim.start()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: sim.stop_event.set())
-    log.info("sim of rig %s stepping at %.0f Hz", rig.name, rig.rates.sim)
-    try:
-        sim.run(duration)
-    finally:
-        bus.close()
-    s = sim.stats
-    log.info("sim stopped: %d steps, %d late, %d resyncs", s.steps, s.late_steps, s.resyncs)
+    bridge = Bridge(open_session(listen, connect, config_file=config_file))
+    sim = SimProcess(rig, bridge, seed, link)
+    await serve(sim, duration)
+    p = sim.pacer
+    log.info("sim stopped: %d steps, %d late, %d resyncs", p.steps, p.late, p.resyncs)
     return 0

@@ -85,7 +85,8 @@ class World:
         self.coulomb = np.array([d.friction_coulomb for d in drives])
         self.viscous = np.array([d.friction_viscous for d in drives])
         self.stiction_band = np.array([d.stiction_band for d in drives])
-        self.ea = rig.sim.cable_ea
+        # the true cables: the sim's own value, or each module's (what its controller assumes)
+        self.ea = np.array([rig.sim.cable_ea or m.cable_ea for m in rig.modules])
         n = len(self.ids)
         self.paid_out = self._geometry()[2].copy()  # s: unstretched cable paid out, m
         self.speed = np.zeros(n)  # ds/dt, m/s (positive: paying out)

@@ -15,7 +15,7 @@ SCRIPT = Path(sys.executable).parent / "co3mandr"
 
 
 def run(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess[str]:
-    command = [str(SCRIPT)] if SCRIPT.exists() else [sys.executable, "-m", "coordinator.cli"]
+    command = [str(SCRIPT)] if SCRIPT.exists() else [sys.executable, "-m", "co3mandr.cli"]
     return subprocess.run([*command, *args], capture_output=True, text=True, timeout=timeout,
                           check=False)
 

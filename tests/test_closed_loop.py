@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from co3mandr.harness import Harness
 from schemas.messages import CoordinatorMode, ModuleMode
 from schemas.rig import Rig
-from sim.harness import Harness
 
 TARGET = np.array([0.0, 0.0, 1.0])
 LATENCY = 5  # ms from a frame to the command that answers it, as over a loaded bus

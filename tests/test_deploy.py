@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from coordinator.launch import child_env, free_port
+from co3mandr.launch import child_env, free_port
 from schemas.session import LEASE_MS, endpoint, session_settings
 from tests.conftest import ROOT
 
@@ -48,7 +48,7 @@ def test_router_routes_between_clients() -> None:
 
     port = free_port()
     router = subprocess.Popen(
-        [sys.executable, "-m", "coordinator.cli", "router", "--listen", endpoint(port),
+        [sys.executable, "-m", "co3mandr.cli", "router", "--listen", endpoint(port),
          "--duration", "30"], cwd=ROOT, env=child_env(), stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT)
     try:
@@ -79,7 +79,7 @@ def test_realtime_says_what_it_could_not_do(monkeypatch: pytest.MonkeyPatch) -> 
     import ctypes
     import os
 
-    from schemas.session import enable_realtime
+    from schemas.runtime.realtime import enable_realtime
 
     def refuse(*_args: object) -> None:
         raise PermissionError(1, "Operation not permitted")

@@ -21,9 +21,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from coordinator.launch import RigProcesses, child_env, free_port
-from coordinator.observe import RigObserver
-from schemas.bus import Bus
+from co3mandr.launch import RigProcesses, child_env, free_port
+from co3mandr.observe import RigObserver
 from schemas.messages import (
     CoordinatorStatus,
     ModuleMode,
@@ -31,7 +30,9 @@ from schemas.messages import (
     SetpointMode,
     TensionSetpoint,
 )
-from schemas.session import endpoint, open_session
+from schemas.runtime.bridge import Bridge
+from schemas.runtime.session import open_session
+from schemas.session import endpoint
 from tests.conftest import PAPER_RIG, ROOT
 
 pytestmark = pytest.mark.integration
@@ -49,7 +50,7 @@ VM), so 25 ms fails about one kill in five for reasons outside this code: 50 ms 
 class RunningRig:
     procs: RigProcesses
     observer: RigObserver
-    bus: Bus
+    bus: Bridge
     logs: Path
 
     def where(self) -> str:
@@ -71,7 +72,7 @@ class RunningRig:
 
 def _start(logs: Path, modules: tuple[str, ...]) -> RunningRig:
     port = free_port()
-    bus = Bus(open_session([endpoint(port)], []))
+    bus = Bridge(open_session([endpoint(port)], []))
     observer = RigObserver(bus, RIG)
     procs = RigProcesses(PAPER_RIG, port, logs)
     procs.start_sim()
@@ -168,7 +169,7 @@ async def test_lifts_and_holds_the_paper_payload(holding_rig: RunningRig) -> Non
 
 async def test_status_command_shows_the_running_rig(holding_rig: RunningRig) -> None:
     out = subprocess.run(
-        [sys.executable, "-m", "coordinator.cli", "coordinator", "status", "--rig",
+        [sys.executable, "-m", "co3mandr.cli", "coordinator", "status", "--rig",
          str(PAPER_RIG), "--connect", holding_rig.procs.hub, "--timeout", "10"],
         cwd=ROOT, env=child_env(), capture_output=True, text=True, timeout=60, check=False)
     assert out.returncode == 0, out.stdout + out.stderr
@@ -195,7 +196,7 @@ async def test_a_second_coordinator_stands_by(holding_rig: RunningRig) -> None:
 
 
 def _estop(rig: RunningRig, release: bool = False) -> subprocess.CompletedProcess[str]:
-    command = [sys.executable, "-m", "coordinator.cli", "estop", "--rig", str(PAPER_RIG),
+    command = [sys.executable, "-m", "co3mandr.cli", "estop", "--rig", str(PAPER_RIG),
                "--connect", rig.procs.hub, "--reason", "test"]
     return subprocess.run(command + (["--release"] if release else []), cwd=ROOT,
                           env=child_env(), capture_output=True, text=True, timeout=60,

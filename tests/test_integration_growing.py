@@ -15,10 +15,11 @@ from pathlib import Path
 
 import pytest
 
-from coordinator.launch import child_env, free_port
-from coordinator.observe import RigObserver
-from schemas.bus import Bus
-from schemas.session import endpoint, open_session
+from co3mandr.launch import child_env, free_port
+from co3mandr.observe import RigObserver
+from schemas.runtime.bridge import Bridge
+from schemas.runtime.session import open_session
+from schemas.session import endpoint
 from tests.conftest import PAPER_RIG, ROOT
 from tests.test_integration import (
     ALL,
@@ -84,11 +85,11 @@ def _children_of(pid: int) -> list[int]:
 async def test_sigint_to_the_launcher_stops_every_process(tmp_path: Path) -> None:
     port = free_port()
     launcher = subprocess.Popen(
-        [sys.executable, "-m", "coordinator.cli", "launch", "--rig", str(PAPER_RIG),
+        [sys.executable, "-m", "co3mandr.cli", "launch", "--rig", str(PAPER_RIG),
          "--port", str(port), "--duration", "120", "--log-dir", str(tmp_path)],
         cwd=ROOT, env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
-        bus = Bus(open_session([], [endpoint(port)]))
+        bus = Bridge(open_session([], [endpoint(port)]))
         observer = RigObserver(bus, RIG, states=False, setpoints=False)
         try:
             seen = await until(lambda: observer.latest_status() is not None, timeout=30.0)

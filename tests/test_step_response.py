@@ -14,9 +14,9 @@ from collections import deque
 import numpy as np
 
 from agents.core import AgentCore
+from co3mandr.harness import read_frame
 from schemas.messages import TensionSetpoint
 from schemas.rig import rig_from_dict
-from sim.harness import read_frame
 from sim.world import World
 from tests.conftest import PAPER_RIG
 

@@ -6,9 +6,9 @@ import json
 import math
 import time
 
-from coordinator.observe import RigObserver
-from schemas.bus import Bus
+from co3mandr.observe import RigObserver
 from schemas.messages import CoordinatorStatus
+from schemas.runtime.bridge import Bridge
 
 
 def format_status(s: CoordinatorStatus, width: int = 0) -> str:
@@ -28,9 +28,9 @@ def format_status(s: CoordinatorStatus, width: int = 0) -> str:
 
 def watch(rig: str, connect: list[str], live: bool, as_json: bool, timeout: float) -> int:
     """Print the rig's status once (or live until Ctrl-C); exit 1 if no coordinator answers."""
-    from schemas.session import open_session
+    from schemas.runtime.session import open_session
 
-    bus = Bus(open_session([], connect))
+    bus = Bridge(open_session([], connect, mode="client"))
     observer = RigObserver(bus, rig, states=False, setpoints=False, poses=False, history=2)
     try:
         seen = observer.next_status(-math.inf, timeout)

@@ -3,7 +3,9 @@
 The rig is a zenoh peer mesh on 127.0.0.1: the launcher listens on ``--port`` (where any outside
 zenoh client sees and commands the whole rig), every child listens on a port of its own and
 connects to the launcher's, and gossip scouting (multicast off) links every peer to every
-other. Children die with the launcher (``PR_SET_PDEATHSIG``), so none outlives it.
+other. The sim's hardware bus (its link) is a UDP port on 127.0.0.1 that the launcher picks
+and hands to the sim and to every agent. Children die with the launcher
+(``PR_SET_PDEATHSIG``), so none outlives it.
 """
 
 from __future__ import annotations
@@ -26,9 +28,9 @@ from schemas.session import ZENOH_RUNTIME, endpoint
 STOP_TIMEOUT = 5.0  # s a child gets to stop cleanly before it is killed
 
 
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that nothing listens on now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+def free_port(kind: int = socket.SOCK_STREAM) -> int:
+    """A TCP (or, with ``socket.SOCK_DGRAM``, UDP) port on 127.0.0.1 that nothing uses now."""
+    with socket.socket(socket.AF_INET, kind) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
 
@@ -66,14 +68,17 @@ class RigProcesses:
         self.log_dir = log_dir
         self.realtime = realtime
         self.extra = list(extra)
+        self.link = endpoint(free_port(socket.SOCK_DGRAM), protocol="udp")
         self.children: dict[str, Child] = {}
         self.exited: list[tuple[str, int]] = []
+        if log_dir is not None:
+            log_dir.mkdir(parents=True, exist_ok=True)
 
     def _spawn(self, name: str, args: list[str]) -> Child:
         if name in self.children and self.children[name].process.poll() is None:
             raise RuntimeError(f"{name} is already running")
         port = free_port()
-        command = [sys.executable, "-m", "coordinator.cli", *args, "--rig", self.rig_file,
+        command = [sys.executable, "-m", "co3mandr", *args, "--rig", self.rig_file,
                    "--listen", endpoint(port), "--connect", self.hub, *self.extra]
         if self.realtime:
             command.append("--realtime")
@@ -91,11 +96,12 @@ class RigProcesses:
 
     def start_sim(self) -> Child:
         """The simulated world."""
-        return self._spawn("sim", ["sim"])
+        return self._spawn("sim", ["sim", "--link", self.link])
 
     def start_agent(self, module_id: str) -> Child:
         """One module's agent."""
-        return self._spawn(f"agent-{module_id}", ["agent", "--module", module_id])
+        return self._spawn(f"agent-{module_id}", ["agent", "--module", module_id,
+                                                  "--hardware-option", f"link={self.link}"])
 
     def start_coordinator(self, name: str = "coordinator") -> Child:
         """The coordinator."""
@@ -154,20 +160,24 @@ def run_launch(rig_file: str, modules: Sequence[str] | None, duration: float | N
                port: int | None, realtime: bool = False, log_dir: Path | None = None) -> int:
     """Start the sim, one agent per module and the coordinator; show a live status line;
     stop every process on Ctrl-C or after ``duration`` s and print a summary."""
-    from coordinator.observe import RigObserver
-    from coordinator.status import format_status
-    from schemas.bus import Bus
+    from co3mandr.observe import RigObserver
+    from co3mandr.status import format_status
     from schemas.rig import load_rig
-    from schemas.session import open_session
+    from schemas.runtime.bridge import Bridge
+    from schemas.runtime.session import open_session
 
     rig = load_rig(rig_file)
     ids = list(modules) if modules else list(rig.module_ids)
     for module_id in ids:
         rig.module(module_id)  # KeyError naming an unknown module, before anything starts
     port = port or free_port()
-    bus = Bus(open_session([endpoint(port)], []))
+    try:
+        procs = RigProcesses(rig_file, port, log_dir, realtime)
+    except OSError as exc:
+        raise SystemExit(f"co3mandr launch: --log-dir {log_dir}: {exc.strerror or exc}") \
+            from None
+    bus = Bridge(open_session([endpoint(port)], []))
     observer = RigObserver(bus, rig.name, states=False, setpoints=False, poses=False, history=2)
-    procs = RigProcesses(rig_file, port, log_dir, realtime)
     tty = sys.stdout.isatty()
     print(f"co3mandr launch: rig {rig.name}, modules {', '.join(ids)}; zenoh endpoint "
           f"{endpoint(port)}" + (f"; logs in {log_dir}" if log_dir else ""), flush=True)

@@ -10,8 +10,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from schemas import keys
-from schemas.bus import Bus
 from schemas.messages import CoordinatorStatus, ModuleState, SimPose, TensionSetpoint
+from schemas.runtime.bridge import Bridge
 
 HISTORY = 60000  # messages kept per stream
 
@@ -28,7 +28,7 @@ class Seen:
 class RigObserver:
     """Records module states, setpoints, the true pose and the coordinator's status."""
 
-    def __init__(self, bus: Bus, rig: str, states: bool = True, setpoints: bool = True,
+    def __init__(self, bus: Bridge, rig: str, states: bool = True, setpoints: bool = True,
                  poses: bool = True, history: int = HISTORY) -> None:
         self.lock = threading.Lock()
         self.history = history
@@ -38,15 +38,15 @@ class RigObserver:
         self.status: deque[Seen] = deque(maxlen=history)
         if states:
             bus.subscribe(keys.module_state(rig), ModuleState,
-                          lambda m, _k: self._add(self.states, m.id, m), inline=True)
+                          lambda m, _k: self._add(self.states, m.id, m))
         if setpoints:
             bus.subscribe(f"{keys.PREFIX}/{rig}/module/*/setpoint", TensionSetpoint,
-                          lambda m, _k: self._add(self.setpoints, m.id, m), inline=True)
+                          lambda m, _k: self._add(self.setpoints, m.id, m))
         if poses:
             bus.subscribe(keys.sim_pose(rig), SimPose,
-                          lambda m, _k: self._append(self.poses, m), inline=True)
+                          lambda m, _k: self._append(self.poses, m))
         bus.subscribe(keys.coordinator_status(rig), CoordinatorStatus,
-                      lambda m, _k: self._append(self.status, m), inline=True)
+                      lambda m, _k: self._append(self.status, m))
 
     def _append(self, queue: deque[Seen], message: object) -> None:
         queue.append(Seen(time.monotonic(), time.time(), message))

@@ -13,7 +13,7 @@ import sys
 from collections.abc import Callable, Sequence
 
 from schemas.errors import RigError
-from schemas.session import SessionError
+from schemas.runtime.session import SessionError
 
 Handler = Callable[[argparse.Namespace], int]
 
@@ -87,7 +87,7 @@ def _cmd_solve(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench_qp(args: argparse.Namespace) -> int:
-    from coordinator.bench import bench_qp, format_rows
+    from co3mandr.bench_qp import bench_qp, format_rows
 
     rows = bench_qp(sizes=args.sizes, steps=args.steps, reference_steps=args.reference_steps,
                     backends=args.backends)
@@ -108,25 +108,34 @@ def _setup_process(args: argparse.Namespace, what: str) -> None:
     logging.basicConfig(level=getattr(logging, args.log_level.upper()),
                         format=f"%(asctime)s {what} %(levelname)s %(message)s")
     if args.realtime:
-        from schemas.session import enable_realtime
+        from schemas.runtime.realtime import enable_realtime
 
         for warning in enable_realtime():
             logging.getLogger("co3mandr").warning("--realtime: %s", warning)
 
 
 def _cmd_sim(args: argparse.Namespace) -> int:
+    import asyncio
+
     from schemas.rig import load_rig
     from sim.service import run_sim
 
     rig = load_rig(args.rig)
     _setup_process(args, "sim")
-    return run_sim(rig, args.listen, args.connect, args.config, args.duration, args.seed)
+    try:
+        return asyncio.run(run_sim(rig, args.listen, args.connect, args.config, args.duration,
+                                   args.seed, args.link))
+    except ValueError as exc:
+        raise SystemExit(f"co3mandr sim: --link: {exc}") from None
+    except OSError as exc:
+        raise SystemExit(f"co3mandr sim: cannot open the link {args.link}: "
+                         f"{exc.strerror or exc}") from None
 
 
 def _cmd_agent(args: argparse.Namespace) -> int:
     import asyncio
 
-    from agents.hardware import REGISTRY
+    from agents.hardware import HARDWARE
     from agents.service import run_agent
     from schemas.rig import load_rig
 
@@ -136,12 +145,15 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     except KeyError as exc:
         raise SystemExit(f"co3mandr agent: {exc.args[0]}") from None
     backend = args.hardware or spec.hardware
-    if backend not in REGISTRY:
+    if backend not in HARDWARE:
         raise SystemExit(f"co3mandr agent: unknown hardware backend {backend!r}; known: "
-                         f"{', '.join(sorted(REGISTRY))}")
+                         f"{', '.join(HARDWARE.names())}")
     _setup_process(args, f"agent-{spec.id}")
-    return asyncio.run(run_agent(rig, spec.id, backend, args.listen, args.connect, args.config,
-                                 args.duration))
+    try:
+        return asyncio.run(run_agent(rig, spec.id, backend, args.listen, args.connect,
+                                     args.config, args.duration, dict(args.hardware_option)))
+    except ValueError as exc:
+        raise SystemExit(f"co3mandr agent: {exc}") from None
 
 
 def _cmd_coordinator_run(args: argparse.Namespace) -> int:
@@ -158,7 +170,7 @@ def _cmd_coordinator_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_coordinator_status(args: argparse.Namespace) -> int:
-    from coordinator.status import watch
+    from co3mandr.status import watch
     from schemas.rig import load_rig
 
     rig = load_rig(args.rig)
@@ -169,15 +181,15 @@ def _cmd_estop(args: argparse.Namespace) -> int:
     import time
 
     from schemas import keys
-    from schemas.bus import Bus
     from schemas.messages import EStop
     from schemas.rig import load_rig
-    from schemas.session import open_session
+    from schemas.runtime.bridge import Bridge
+    from schemas.runtime.session import open_session
 
     rig = load_rig(args.rig)
-    bus = Bus(open_session([], args.connect))
+    bus = Bridge(open_session([], args.connect, mode="client"))
     try:
-        time.sleep(0.5)  # let the session meet the rig before the one message goes out
+        time.sleep(0.2)  # let the session meet the rig before the one message goes out
         message = EStop(engage=not args.release, source=args.source, reason=args.reason,
                         stamp=time.time())
         publisher = bus.publisher(keys.estop(rig.name))
@@ -193,7 +205,7 @@ def _cmd_estop(args: argparse.Namespace) -> int:
 def _cmd_launch(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from coordinator.launch import run_launch
+    from co3mandr.launch import run_launch
 
     try:
         return run_launch(args.rig, args.modules, args.duration, args.port, args.realtime,
@@ -206,7 +218,7 @@ def _cmd_router(args: argparse.Namespace) -> int:
     import signal
     import threading
 
-    from schemas.session import open_session
+    from schemas.runtime.session import open_session
 
     _setup_process(args, "router")
     session = open_session(args.listen, args.connect, mode="router", config_file=args.config)
@@ -217,6 +229,20 @@ def _cmd_router(args: argparse.Namespace) -> int:
     stop.wait(args.duration)
     session.close()
     return 0
+
+
+def _option(text: str) -> tuple[str, object]:
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip():
+        raise argparse.ArgumentTypeError(f"{text!r} is not KEY=VALUE")
+    parsed: object = value
+    for kind in (int, float):
+        try:
+            parsed = kind(value)
+            break
+        except ValueError:
+            continue
+    return key.strip(), parsed
 
 
 def _endpoints(text: str) -> list[str]:
@@ -305,6 +331,7 @@ def build_parser() -> argparse.ArgumentParser:
     loop.add_argument("--settle", type=float, default=6.0, help="lift time before measuring")
     loop.add_argument("--realtime", action="store_true", help="run the rig with --realtime")
     loop.add_argument("--port", type=int, default=None)
+    loop.add_argument("--json", action="store_true", help="print the figures as JSON")
     loop.set_defaults(handler=_cmd_bench_loop)
 
     sim = sub.add_parser("sim", help="the simulated world, as a process",
@@ -313,6 +340,10 @@ def build_parser() -> argparse.ArgumentParser:
                                      "pose, and take each module's actuator commands.")
     _process_options(sim)
     sim.add_argument("--seed", type=int, default=0, help="seed of the sensor noise")
+    sim.add_argument("--link", default="udp/127.0.0.1:0", metavar="ENDPOINT",
+                     help="UDP endpoint of the simulated hardware bus, where agents send their "
+                          "commands and get their frames (default: a free port on 127.0.0.1, "
+                          "answered on co3mandr/<rig>/sim/link)")
     sim.set_defaults(handler=_cmd_sim)
 
     agent = sub.add_parser("agent", help="one module's agent (its tension loop)",
@@ -322,7 +353,12 @@ def build_parser() -> argparse.ArgumentParser:
     _process_options(agent)
     agent.add_argument("--module", required=True, metavar="ID", help="module id in the rig")
     agent.add_argument("--hardware", default=None, metavar="NAME",
-                       help="hardware backend (default: the rig file's; known: sim)")
+                       help="hardware backend (default: the rig file's; built in: sim; more "
+                            "from the entry-point group co3mandr.hardware)")
+    agent.add_argument("--hardware-option", type=_option, action="append", default=[],
+                       metavar="KEY=VALUE",
+                       help="a backend option over the rig file's hardware_options (sim: "
+                            "link=udp/127.0.0.1:PORT, default: ask the sim); repeatable")
     agent.set_defaults(handler=_cmd_agent)
 
     coordinator = sub.add_parser("coordinator", help="the rig's coordinator (run, status)",
@@ -386,10 +422,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _cmd_bench_loop(args: argparse.Namespace) -> int:
-    from coordinator.bench_loop import bench_loop, format_loop
+    import dataclasses
 
-    print(format_loop(bench_loop(args.rig, args.seconds, args.settle, args.realtime,
-                                 args.port)))
+    from co3mandr.bench_loop import bench_loop, format_loop
+
+    figures = bench_loop(args.rig, args.seconds, args.settle, args.realtime, args.port)
+    print(json.dumps(dataclasses.asdict(figures), indent=2) if args.json
+          else format_loop(figures))
     return 0
 
 

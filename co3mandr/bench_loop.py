@@ -1,30 +1,28 @@
 """``co3mandr bench loop``: timing and CPU of a running local rig, measured from outside.
 
 It launches the sim, one agent per module and the coordinator, lets the payload lift and hold,
-then for a window records: every agent's tension-loop steps (the wall stamps of the actuator
-commands it sends, one per step), the coordinator's cycle times (its ``stats`` command), the
-round trip from a module state's publication to the arrival of the setpoint that answers it
-(matched by ``state_seq``), and each process's CPU from /proc.
+then for a window records: every agent's tension-loop step intervals (each agent times its own
+steps; asked with its ``stats`` query over the window), the coordinator's cycle times (its
+``stats`` command), the round trip from a module state's publication to the arrival of the
+setpoint that answers it (matched by ``state_seq``), and each process's CPU from /proc.
 """
 
 from __future__ import annotations
 
 import os
 import time
-from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
-from coordinator.launch import RigProcesses, free_port
-from coordinator.observe import RigObserver
+from co3mandr.launch import RigProcesses, free_port
+from co3mandr.observe import RigObserver
 from coordinator.service import percentiles
 from schemas import keys
-from schemas.bus import Bus
-from schemas.messages import ActuatorCommand, OperatorCommand, OperatorReply
+from schemas.messages import OperatorCommand, OperatorReply
 from schemas.rig import load_rig
-from schemas.session import endpoint, open_session
+from schemas.runtime.bridge import Bridge
+from schemas.runtime.session import open_session
+from schemas.session import endpoint
 
 
 @dataclass
@@ -42,6 +40,12 @@ class LoopFigures:
     settled_error_mm: float = 0.0
 
 
+def _ask(bus: Bridge, key: str, args: dict[str, float] | None = None) -> dict[str, float]:
+    name = key.rsplit("/", 1)[-1]
+    replies = bus.query(key, OperatorCommand(name, args or {}).encode(), timeout=3.0)
+    return OperatorReply.decode(replies[0]).data if replies else {}
+
+
 def _cpu_seconds(pid: int) -> float:
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
@@ -53,19 +57,11 @@ def bench_loop(rig_file: str, seconds: float = 10.0, settle: float = 6.0,
     rig = load_rig(rig_file)
     port = port or free_port()
     if realtime:  # the measuring process must not be starved by the rig it measures
-        from schemas.session import enable_realtime
+        from schemas.runtime.realtime import enable_realtime
 
         enable_realtime()
-    bus = Bus(open_session([endpoint(port)], []))
+    bus = Bridge(open_session([endpoint(port)], []))
     observer = RigObserver(bus, rig.name)
-    steps: dict[str, list[float]] = defaultdict(list)
-    recording = [False]
-
-    def on_command(command: ActuatorCommand, _key: str) -> None:
-        if recording[0]:
-            steps[command.id].append(command.stamp)
-
-    bus.subscribe(keys.sim_command(rig.name), ActuatorCommand, on_command, inline=True)
     procs = RigProcesses(rig_file, port, None, realtime)
     figures = LoopFigures(seconds, realtime)
     try:
@@ -76,24 +72,22 @@ def bench_loop(rig_file: str, seconds: float = 10.0, settle: float = 6.0,
         time.sleep(settle)
         start_cpu = {n: _cpu_seconds(c.process.pid) for n, c in procs.children.items()}
         t0 = time.monotonic()
-        recording[0] = True
         time.sleep(seconds)
-        recording[0] = False
         elapsed = time.monotonic() - t0
         figures.cpu = {n: 100.0 * (_cpu_seconds(c.process.pid) - start_cpu[n]) / elapsed
                        for n, c in procs.children.items()}
-        replies = bus.query(keys.coordinator_cmd(rig.name, "stats"),
-                            OperatorCommand("stats").encode(), timeout=3.0)
-        if replies:
-            data = OperatorReply.decode(replies[0]).data
+        data = _ask(bus, keys.coordinator_cmd(rig.name, "stats"))
+        if data:
             figures.cycle_us = [data["cycle_p50_us"], data["cycle_p99_us"],
                                 data["cycle_p999_us"], data["cycle_max_us"]]
             figures.qp_hz = data["qp_hz"]
-        for module_id, stamps in steps.items():
-            s = np.sort(np.asarray(stamps))
-            if s.size > 2:
-                figures.loop_hz[module_id] = (s.size - 1) / (s[-1] - s[0])
-                figures.loop_interval_ms[module_id] = percentiles(list(np.diff(s) * 1e3))
+        for module_id in rig.module_ids:
+            stats = _ask(bus, keys.module_stats(rig.name, module_id), {"window": elapsed})
+            if "loop_hz" in stats:
+                figures.loop_hz[module_id] = stats["loop_hz"]
+                figures.loop_interval_ms[module_id] = [
+                    stats["interval_p50_ms"], stats["interval_p99_ms"],
+                    stats["interval_p999_ms"], stats["interval_max_ms"]]
         trips = []
         for module_id in rig.module_ids:
             sent = {s.message.seq: s.message.stamp  # type: ignore[attr-defined]

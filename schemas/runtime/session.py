@@ -1,0 +1,43 @@
+"""Opening a zenoh session with the rig's settings (:mod:`schemas.session`)."""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Sequence
+from typing import Any
+
+from schemas.session import ZENOH_RUNTIME, session_settings
+
+
+class SessionError(RuntimeError):
+    """A zenoh session that cannot be opened: says which endpoint and why."""
+
+
+def open_session(listen: Sequence[str] = (), connect: Sequence[str] = (), mode: str = "peer",
+                 config_file: str | None = None) -> Any:
+    """Open a zenoh session: from a JSON5 file if given (deploy/zenoh/*.json5), otherwise
+    from :func:`session_settings`; explicit ``listen``/``connect`` override the file's."""
+    import zenoh
+
+    os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)  # effective only in a fresh process
+    if config_file:
+        config = zenoh.Config.from_file(config_file)
+        if listen:
+            config.insert_json5("listen/endpoints", json.dumps(list(listen)))
+        if connect:
+            config.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    else:
+        config = zenoh.Config.from_json5(json.dumps(session_settings(listen, connect, mode)))
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError as exc:
+        text = str(exc)
+        where = ", ".join(listen) or config_file or "the configured endpoints"
+        if "Address already in use" in text:
+            raise SessionError(f"cannot listen on {where}: the address is already in use "
+                               "(another rig? pass another --port or --listen)") from None
+        raise SessionError(f"cannot open a zenoh session (listen {list(listen)}, connect "
+                           f"{list(connect)}): {text.split(' at /')[0]}") from None
+
+
