@@ -12,7 +12,7 @@ from coordinator.core import CoordinatorCore
 from coordinator.estimator import PoseEstimator
 from coordinator.geometry import cable_vectors
 from schemas.frames import rpy_to_matrix
-from schemas.messages import ModuleMode, ModuleState
+from schemas.messages import MocapPose, ModuleMode, ModuleState
 from schemas.rig import Rig
 
 POSE = np.array([0.1, 0.0, 1.0])
@@ -126,7 +126,8 @@ def test_motion_capture_as_the_pose_source(paper_rig: Rig) -> None:
         core.on_info(module_info(paper_rig, m))
     for s in states_at(paper_rig, POSE):
         core.on_state(s, 0.0)
-    core.on_mocap((0.2, 0.0, 0.9), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
+    core.on_mocap(MocapPose(seq=1, position=(0.2, 0.0, 0.9), quaternion=(1.0, 0.0, 0.0, 0.0),
+                            velocity=(0.0, 0.0, 0.0), angular_velocity=(0.0, 0.0, 0.0)), 0.0)
     out = core.cycle(0.001)
     assert out.payload is not None and out.payload.source == "mocap"
     assert out.payload.position == pytest.approx((0.2, 0.0, 0.9))

@@ -20,6 +20,7 @@ from schemas.messages import (
     CoordinatorStatus,
     EStop,
     Message,
+    MocapPose,
     ModuleInfo,
     ModuleMode,
     ModuleState,
@@ -30,6 +31,7 @@ from schemas.messages import (
     SensorFrame,
     SetpointMode,
     SimDisturbance,
+    SimLink,
     SimPose,
     TensionSetpoint,
     decode_map,
@@ -112,6 +114,9 @@ MESSAGES: dict[type[Message], st.SearchStrategy[Any]] = {
     SimPose: st.builds(SimPose, seq=seqs, t=positive, position=vec3, quaternion=quaternion(),
                        velocity=vec3, angular_velocity=vec3),
     SimDisturbance: st.builds(SimDisturbance, wrench=vec6),
+    MocapPose: st.builds(MocapPose, seq=seqs, position=vec3, quaternion=quaternion(),
+                         velocity=vec3, angular_velocity=vec3, stamp=positive),
+    SimLink: st.builds(SimLink, endpoint=st.text(max_size=40)),
 }
 
 any_message = st.sampled_from(sorted(MESSAGES, key=lambda c: c.NAME)).flatmap(

@@ -88,7 +88,7 @@ def test_stiction_holds_below_the_coulomb_force(paper_rig: Rig) -> None:
     world.command_timeout = 1e9
     world.command("right-up", 0.0)
     # tension of ~5 N against a 10 N Coulomb friction: the drum does not move
-    world.paid_out[i] = world._geometry()[2][i] - 5.0 / (world.ea / world.paid_out[i])
+    world.paid_out[i] = world._geometry()[2][i] - 5.0 / (world.ea[i] / world.paid_out[i])
     start = world.paid_out[i]
     for _ in range(50):
         world.step(1e-3)
