@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
@@ -27,6 +28,7 @@ class QPBenchRow:
     max_us: float
     max_tension_diff: float  # N, against the first backend measured
     feasible_share: float
+    bare_p50_us: float = math.nan  # the same problems, DAQP's own update + solve only
 
 
 def bench_geometry(n: int, dof: int, seed: int = 7) -> tuple[np.ndarray, np.ndarray]:
@@ -69,16 +71,22 @@ def bench_qp(sizes: Sequence[int] = (2, 4, 8, 16, 32), dofs: Sequence[int] = (3,
             for backend in backends:
                 count = reference_steps if backend == "scipy" else steps
                 solver = TensionSolver(backend, tension_weight=1e-3)
-                times, diffs, feasible = [], [0.0], 0
+                times, bare, diffs, feasible = [], [], [0.0], 0
+                model = _bare_daqp(len(selected), n) if backend == "daqp" else None
                 poses = itertools.islice(pose_sequence(steps), count)  # same poses for all
                 for i, (position, rotation) in enumerate(poses):
                     J = structure_matrix(anchors, attachments, list(position), rotation)[selected]
                     w = np.zeros(6)
                     w[2] = mass * 9.81
                     w[0] = 20.0 * math.sin(i / 50.0)
-                    result = solver.solve(J, w[selected], 30.0, 2000.0)
+                    lo, hi = np.full(n, 30.0), np.full(n, 2000.0)
+                    start = time.perf_counter()
+                    result = solver.solve(J, w[selected], lo, hi)
+                    elapsed = time.perf_counter() - start
+                    if model is not None:
+                        bare.append(model(J, w[selected], lo, hi))
                     if i > 0:  # the first call sets the workspace up
-                        times.append(result.solve_us)
+                        times.append(elapsed * 1e6)
                     feasible += result.feasible
                     if backend == backends[0]:
                         reference.append(result.tensions)
@@ -87,16 +95,44 @@ def bench_qp(sizes: Sequence[int] = (2, 4, 8, 16, 32), dofs: Sequence[int] = (3,
                 t = np.array(times)
                 rows.append(QPBenchRow(dof, n, backend, len(t), float(np.percentile(t, 50)),
                                        float(np.percentile(t, 99)), float(t.max()), max(diffs),
-                                       feasible / count))
+                                       feasible / count,
+                                       float(np.percentile(bare[1:], 50)) if bare else math.nan))
     return rows
+
+
+def _bare_daqp(k: int, n: int):  # type: ignore[no-untyped-def]
+    """DAQP alone on the same problem as the solver's (P and q built outside the timing):
+    ``model.update`` and ``model.solve``, in microseconds."""
+    import daqp
+
+    model = daqp.Model()
+    empty = np.zeros((0, n))
+    ready = [False]
+
+    def solve(J: np.ndarray, w: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+        P = 2.0 * (J.T @ J) + 2e-3 * np.eye(n)
+        q = -2.0 * (J.T @ w)
+        start = time.perf_counter()
+        if not ready[0]:
+            model.setup(P, q, empty, hi, lo)
+            ready[0] = True
+        else:
+            model.update(H=P, f=q, bupper=hi, blower=lo)
+        model.solve()
+        return (time.perf_counter() - start) * 1e6
+
+    return solve
 
 
 def format_rows(rows: Sequence[QPBenchRow]) -> str:
     """A Markdown table of benchmark rows."""
-    lines = ["| DoF | modules | backend | calls | p50 us | p99 us | max us | max dT N | feasible |",
-             "|---:|---:|---|---:|---:|---:|---:|---:|---:|"]
+    lines = ["| DoF | modules | backend | calls | p50 us | p99 us | max us | max dT N | feasible "
+             "| bare DAQP p50 us | overhead p50 us |",
+             "|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
+        bare = "" if math.isnan(r.bare_p50_us) else f"{r.bare_p50_us:.1f}"
+        over = "" if math.isnan(r.bare_p50_us) else f"{r.p50_us - r.bare_p50_us:.1f}"
         lines.append(f"| {r.dof} | {r.modules} | {r.backend} | {r.calls} | {r.p50_us:.1f} | "
                      f"{r.p99_us:.1f} | {r.max_us:.1f} | {r.max_tension_diff:.2g} | "
-                     f"{r.feasible_share:.0%} |")
+                     f"{r.feasible_share:.0%} | {bare} | {over} |")
     return "\n".join(lines)

@@ -27,6 +27,7 @@ from typing import Protocol
 import numpy as np
 
 BACKENDS = ("daqp", "osqp", "scipy")
+_sum, _min, _max = np.add.reduce, np.minimum.reduce, np.maximum.reduce
 DEFAULT_BACKEND = "daqp"
 
 
@@ -37,17 +38,26 @@ class QPInputError(ValueError):
 @dataclass(frozen=True, slots=True)
 class TensionResult:
     """One solve: ``tensions`` (n), achieved ``wrench = J @ tensions`` and ``residual =
-    w_des - wrench`` (k), ``feasible`` (every residual row within ``abs + rel |w_des|``),
-    the backend's ``status`` (``solved``, ``inaccurate``, or ``fallback: why``), the cost
-    ``objective`` and the wall time of the solve in microseconds."""
+    w_des - wrench`` (k), ``feasible`` (the wrench can be made within the bounds: every
+    residual row within ``abs + rel |w_des|`` for the tensions returned, or for the exact
+    check the solver then runs), the backend's ``status`` (``solved``, ``inaccurate``, or
+    ``fallback: why``), the wall time of the solve in microseconds, and the weights that
+    give the paper's cost, :attr:`objective`."""
 
     tensions: np.ndarray
     wrench: np.ndarray
     residual: np.ndarray
     feasible: bool
     status: str
-    objective: float
     solve_us: float
+    wrench_weights: np.ndarray
+    tension_weight: float
+
+    @property
+    def objective(self) -> float:
+        """The paper's cost at ``tensions``."""
+        r, t = self.residual, self.tensions
+        return float(np.dot(self.wrench_weights * r, r) + self.tension_weight * np.dot(t, t))
 
 
 def objective(J: np.ndarray, w_des: np.ndarray, tensions: np.ndarray,
@@ -179,8 +189,6 @@ def _as_bounds(name: str, value: float | Sequence[float] | np.ndarray, n: int) -
         array = np.full(n, float(array))
     if array.shape != (n,):
         raise QPInputError(f"{name} must be a scalar or have {n} entries, got shape {array.shape}")
-    if not np.all(np.isfinite(array)):
-        raise QPInputError(f"{name} must be finite, got {array}")
     return array
 
 
@@ -190,7 +198,8 @@ class TensionSolver:
     ``solve`` validates its input (QPInputError), then never raises: a backend failure falls
     back to a bounded projected-gradient solve and says so in ``status``. The workspace is kept
     across calls and rebuilt only when ``members`` (or the problem's size) changes; ``setups``
-    counts the rebuilds.
+    counts the rebuilds. The hot path costs a dozen small numpy operations around the backend
+    (``bench qp`` measures it beside the bare DAQP solve).
     """
 
     def __init__(self, backend: str = DEFAULT_BACKEND,
@@ -205,12 +214,20 @@ class TensionSolver:
             raise QPInputError("residual tolerances must be >= 0")
         self.backend = backend
         self._weights = None if wrench_weights is None else np.asarray(wrench_weights, float)
+        if self._weights is not None and (
+                self._weights.ndim != 1 or not np.all(np.isfinite(self._weights))
+                or np.any(self._weights <= 0.0)):
+            raise QPInputError(f"wrench_weights must be finite and > 0, got {self._weights}")
         self.tension_weight = float(tension_weight)
         self.residual_abs = float(residual_abs)
         self.residual_rel = float(residual_rel)
         self._impl: _Backend | None = None
         self._key: Hashable = None
         self._last: np.ndarray | None = None
+        self._exact: TensionSolver | None = None
+        self._checks = True
+        self._diagonal: np.ndarray | None = None
+        self._ones: dict[int, np.ndarray] = {}
         self.setups = 0
 
     def reset(self) -> None:
@@ -231,15 +248,19 @@ class TensionSolver:
             self.setups += 1
         start = time.perf_counter()
         wt = self.tension_weight
-        Jw = J.T * weights
-        P = 2.0 * (Jw @ J)
-        P[np.diag_indices(n)] += 2.0 * wt
-        q = -2.0 * (Jw @ w_des)
+        Jw = J.T * (2.0 * weights)
+        P = Jw @ J
+        P += self._regulariser(n)
+        q = Jw @ w_des
+        np.negative(q, out=q)
+        # every entry of J reaches the diagonal of P, every entry of w_des reaches q
+        if not math.isfinite(float(_sum(q)) + float(P.trace())):
+            self._check_finite(J, w_des)  # raises, naming what is not finite
         try:
             tensions, status = self._impl.solve(P, q, lo, hi, J, w_des, weights, wt)
-            if tensions.shape != (n,) or not np.all(np.isfinite(tensions)):
-                raise RuntimeError("non-finite solution")
-            tensions = np.clip(tensions, lo, hi)
+            if tensions.shape != (n,):
+                raise RuntimeError(f"a solution of shape {tensions.shape}")
+            tensions = np.minimum(np.maximum(tensions, lo), hi)
         except Exception as exc:  # the loop must go on: fall back, and say so
             guess = self._last if self._last is not None and self._last.shape == (n,) else lo
             tensions = _projected_gradient(P, q, lo, hi, guess)
@@ -249,12 +270,41 @@ class TensionSolver:
         self._last = tensions
         wrench = J @ tensions
         residual = w_des - wrench
-        tolerance = self.residual_abs + self.residual_rel * np.abs(w_des)
-        return TensionResult(
-            tensions=tensions, wrench=wrench, residual=residual,
-            feasible=bool(np.all(np.abs(residual) <= tolerance)), status=status,
-            objective=objective(J, w_des, tensions, weights, wt), solve_us=solve_us,
-        )
+        feasible = self._within(residual, w_des)
+        if not feasible and self._checks:
+            feasible = self._exactly_feasible(J, w_des, lo, hi, members)
+        return TensionResult(tensions, wrench, residual, feasible, status, solve_us, weights,
+                             wt)
+
+    def _regulariser(self, n: int) -> np.ndarray:
+        if self._diagonal is None or self._diagonal.shape[0] != n:
+            self._diagonal = 2.0 * self.tension_weight * np.eye(n)
+        return self._diagonal
+
+    @staticmethod
+    def _check_finite(J: np.ndarray, w: np.ndarray) -> None:
+        if not np.all(np.isfinite(J)):
+            raise QPInputError("J must be finite (it has NaN or inf)")
+        if not np.all(np.isfinite(w)):
+            raise QPInputError(f"w_des must be finite, got {w}")
+        raise QPInputError("J and w_des are too large: the QP's terms overflow")
+
+    def _within(self, residual: np.ndarray, w_des: np.ndarray) -> bool:
+        excess = np.abs(residual) - self.residual_rel * np.abs(w_des)
+        return bool(_max(excess) <= self.residual_abs)
+
+    def _exactly_feasible(self, J: np.ndarray, w_des: np.ndarray, lo: np.ndarray,
+                          hi: np.ndarray, members: Hashable) -> bool:
+        """Whether some tensions within the bounds make the wrench (the paper's cost trades a
+        little residual for smaller tensions; this asks for the residual alone, with a
+        tension weight a million times smaller)."""
+        if self._exact is None:
+            self._exact = TensionSolver(self.backend, self._weights,
+                                        self.tension_weight * 1e-6, self.residual_abs,
+                                        self.residual_rel)
+            self._exact._checks = False  # no check of the check
+        result = self._exact.solve(J, w_des, lo, hi, members)
+        return self._within(result.residual, w_des)
 
     def _validated(self, J: np.ndarray, w_des: Sequence[float] | np.ndarray,
                    t_min: float | Sequence[float] | np.ndarray,
@@ -263,27 +313,28 @@ class TensionSolver:
         J = np.asarray(J, dtype=float)
         if J.ndim != 2 or J.shape[0] == 0 or J.shape[1] == 0:
             raise QPInputError(f"J must be a k x n matrix with k, n >= 1, got shape {J.shape}")
-        if not np.all(np.isfinite(J)):
-            raise QPInputError("J must be finite (it has NaN or inf)")
         k, n = J.shape
         w = np.asarray(w_des, dtype=float)
         if w.shape != (k,):
             raise QPInputError(f"w_des must have {k} entries (the rows of J), got {w.shape}")
-        if not np.all(np.isfinite(w)):
-            raise QPInputError(f"w_des must be finite, got {w}")
         lo = _as_bounds("t_min", t_min, n)
         hi = _as_bounds("t_max", t_max, n)
-        if np.any(lo < 0.0):
-            raise QPInputError(f"t_min must be >= 0 (cables cannot push), got {lo}")
-        bad = np.flatnonzero(lo > hi)
-        if bad.size:
-            j = int(bad[0])
-            raise QPInputError(f"t_min > t_max for cable {j}: {lo[j]} > {hi[j]}")
-        weights = np.ones(k) if self._weights is None else self._weights
-        if weights.shape != (k,):
+        weights = self._weights
+        if weights is None:
+            weights = self._ones.get(k)
+            if weights is None:
+                weights = self._ones[k] = np.ones(k)
+        elif weights.shape != (k,):
             raise QPInputError(f"wrench_weights must have {k} entries, got {weights.shape}")
-        if not np.all(np.isfinite(weights)) or np.any(weights <= 0.0):
-            raise QPInputError(f"wrench_weights must be finite and > 0, got {weights}")
+        # one reduction on the hot path (NaN fails it too); the precise checks say what is wrong
+        if not (float(_min(np.minimum(lo, hi - lo))) >= 0.0 and math.isfinite(float(_sum(hi)))):
+            for name, bound in (("t_min", lo), ("t_max", hi)):
+                if not np.all(np.isfinite(bound)):
+                    raise QPInputError(f"{name} must be finite, got {bound}")
+            if float(lo.min()) < 0.0:
+                raise QPInputError(f"t_min must be >= 0 (cables cannot push), got {lo}")
+            j = int(np.flatnonzero(lo > hi)[0])
+            raise QPInputError(f"t_min > t_max for cable {j}: {lo[j]} > {hi[j]}")
         return J, w, lo, hi, weights
 
 
