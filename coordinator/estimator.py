@@ -16,7 +16,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from schemas.frames import rotation_vector_to_matrix
+from schemas.frames import cross, rotation_vector_to_matrix
 
 LENGTH_SIGMA = 0.002  # m, drum encoder plus cable stretch
 POINT_SIGMA = 0.01  # m, a 12-bit direction over a few metres
@@ -43,55 +43,68 @@ class PoseEstimator:
     def update(self, anchors: np.ndarray, attachments: np.ndarray, lengths: np.ndarray,
                units: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Refine the pose from n measured cables (n x 3 anchors, payload-frame attachments,
-        lengths, unit vectors toward the anchors); returns ``(position, rotation)``."""
+        lengths, unit vectors toward the anchors); returns ``(position, rotation)``.
+
+        The normal equations are summed in closed form: a cable's length row is
+        ``[-d, -(l x d)]`` (``d`` its direction, ``l`` its lever arm ``R b``), its point rows
+        ``[I, -skew(l)]``, whose sum over the cables is ``[[n I, -skew(sum l)], [skew(sum l),
+        tr(L'L) I - L'L]]`` (a few small numpy operations per iteration, not one per cable).
+        """
         n = len(lengths)
         if n == 0:
             return self.position, self.rotation
-        previous_p, previous_r = self.position.copy(), self.rotation.copy()
+        previous_p, previous_r = self.position, self.rotation
         targets = anchors - lengths[:, None] * units
-        p, rot = self.position.copy(), self.rotation.copy()
-        blocks = np.zeros((n, 3, 6))
-        blocks[:, :, :3] = np.eye(3)
+        p, rot = self.position, self.rotation
+        free = self.free
+        wl, wq = 1.0 / LENGTH_SIGMA**2, 1.0 / POINT_SIGMA**2
+        turns = free.max() > 2
         for _ in range(self.iterations):
             levers = attachments @ rot.T
-            points = p + levers
+            points = levers + p
             spans = anchors - points
             dist = np.sqrt(np.einsum("ij,ij->i", spans, spans))
-            dirs = spans / np.maximum(dist, 1e-9)[:, None]
-            # d(point)/d[dp, dphi] = [I, -skew(lever)];  d(dist)/d[dp, dphi] = [-u, -(lever x u)]
-            x, y, z = levers[:, 0], levers[:, 1], levers[:, 2]
-            blocks[:, 0, 4], blocks[:, 0, 5] = z, -y
-            blocks[:, 1, 3], blocks[:, 1, 5] = -z, x
-            blocks[:, 2, 3], blocks[:, 2, 4] = y, -x
-            turn = np.empty_like(dirs)  # lever x u
-            turn[:, 0] = y * dirs[:, 2] - z * dirs[:, 1]
-            turn[:, 1] = z * dirs[:, 0] - x * dirs[:, 2]
-            turn[:, 2] = x * dirs[:, 1] - y * dirs[:, 0]
-            rows = np.vstack([np.hstack([-dirs, -turn]) / LENGTH_SIGMA,
-                              blocks.reshape(3 * n, 6) / POINT_SIGMA])[:, self.free]
-            resid = np.concatenate([(dist - lengths) / LENGTH_SIGMA,
-                                    (points - targets).reshape(-1) / POINT_SIGMA])
-            # normal equations, with a little damping for what the cables cannot see (the turn
-            # of a payload hung on one cable)
-            normal = rows.T @ rows
-            normal[np.diag_indices_from(normal)] += DAMPING
-            step = np.linalg.solve(normal, -(rows.T @ resid))
+            dirs = spans / dist[:, None]
+            rows = np.hstack([dirs, cross(levers, dirs)])  # minus the length rows
+            normal = (rows.T @ rows) * wl
+            errors = points - targets
+            (l00, l01, l02), (l10, l11, l12), (l20, l21, l22) = (levers.T @ levers).tolist()
+            sx, sy, sz = levers.sum(axis=0).tolist()
+            tr = l00 + l11 + l22
+            normal += wq * np.array([
+                [n, 0.0, 0.0, 0.0, sz, -sy],
+                [0.0, n, 0.0, -sz, 0.0, sx],
+                [0.0, 0.0, n, sy, -sx, 0.0],
+                [0.0, -sz, sy, tr - l00, -l01, -l02],
+                [sz, 0.0, -sx, -l10, tr - l11, -l12],
+                [-sy, sx, 0.0, -l20, -l21, tr - l22],
+            ])
+            ex, ey, ez = errors.sum(axis=0).tolist()
+            (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = (levers.T @ errors).tolist()
+            gradient = wq * np.array([ex, ey, ez, m12 - m21, m20 - m02, m01 - m10])
+            gradient -= wl * (rows.T @ (dist - lengths))
+            # a little damping for what the cables cannot see (a payload hung on one cable)
+            reduced = normal[np.ix_(free, free)]
+            reduced.flat[:: len(free) + 1] += DAMPING
+            step = np.linalg.solve(reduced, -gradient[free])
             delta = np.zeros(6)
-            delta[self.free] = step
+            delta[free] = step
             p = p + delta[:3]
-            if self.free.max() > 2:
+            if turns:
                 rot = rotation_vector_to_matrix(delta[3:]) @ rot
-            if np.linalg.norm(step) < 1e-4:  # 0.1 mm: warm at 500 Hz, one step is enough
+            if float(step @ step) < 1e-8:  # 0.1 mm: warm at 500 Hz, one step is enough
                 break
         self.position, self.rotation = p, rot
         if self._t is not None and t > self._t:
             dt = t - self._t
             alpha = min(1.0, dt / 0.02)  # ~20 ms low-pass on the differentiated pose
-            self.velocity += alpha * ((p - previous_p) / dt - self.velocity)
-            spin = rot @ previous_r.T
-            angle = np.array([spin[2, 1] - spin[1, 2], spin[0, 2] - spin[2, 0],
-                              spin[1, 0] - spin[0, 1]]) / 2.0
-            self.angular_velocity += alpha * (angle / dt - self.angular_velocity)
+            self.velocity = self.velocity + alpha * ((p - previous_p) / dt - self.velocity)
+            if turns:
+                spin = (rot @ previous_r.T).tolist()
+                angle = np.array([spin[2][1] - spin[1][2], spin[0][2] - spin[2][0],
+                                  spin[1][0] - spin[0][1]]) / 2.0
+                self.angular_velocity = self.angular_velocity + \
+                    alpha * (angle / dt - self.angular_velocity)
         self._t = t
         return p, rot
 

@@ -6,6 +6,7 @@ Quaternions are ``(w, x, y, z)``, unit norm. Roll-pitch-yaw ``(r, p, y)`` means
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -56,26 +57,35 @@ def matrix_to_quat(m: np.ndarray) -> np.ndarray:
 
 
 def rotation_vector_to_matrix(v: Vector) -> np.ndarray:
-    """Rotation matrix of a rotation vector (axis times angle, rad), by Rodrigues' formula."""
-    vec = np.asarray(v, dtype=float)
-    angle = float(np.linalg.norm(vec))
+    """Rotation matrix of a rotation vector (axis times angle, rad), by Rodrigues' formula
+    (scalar arithmetic: this runs every control cycle on 3 numbers)."""
+    x, y, z = float(v[0]), float(v[1]), float(v[2])
+    angle = math.sqrt(x * x + y * y + z * z)
     if angle < 1e-12:
-        return np.eye(3) + skew(vec)
-    k = skew(vec / angle)
-    return np.eye(3) + np.sin(angle) * k + (1.0 - np.cos(angle)) * (k @ k)
+        return np.array([[1.0, -z, y], [z, 1.0, -x], [-y, x, 1.0]])
+    s, c = math.sin(angle), math.cos(angle)
+    x, y, z = x / angle, y / angle, z / angle
+    t = 1.0 - c
+    return np.array([
+        [c + t * x * x, t * x * y - s * z, t * x * z + s * y],
+        [t * x * y + s * z, c + t * y * y, t * y * z - s * x],
+        [t * x * z - s * y, t * y * z + s * x, c + t * z * z],
+    ])
 
 
 def matrix_to_rotation_vector(m: np.ndarray) -> np.ndarray:
     """Rotation vector (axis times angle) of a rotation matrix."""
-    cos = np.clip((np.trace(m) - 1.0) / 2.0, -1.0, 1.0)
-    angle = float(np.arccos(cos))
-    axis = np.array([m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1]])
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = m.tolist()
+    cos = min(max((m00 + m11 + m22 - 1.0) / 2.0, -1.0), 1.0)
+    angle = math.acos(cos)
+    ax, ay, az = m21 - m12, m02 - m20, m10 - m01
     if angle < 1e-9:
-        return axis / 2.0
-    if np.pi - angle < 1e-6:
+        return np.array([ax / 2.0, ay / 2.0, az / 2.0])
+    if math.pi - angle < 1e-6:
         _, x, y, z = matrix_to_quat(m)
         return np.array([x, y, z]) / np.linalg.norm([x, y, z]) * angle
-    return axis * (angle / (2.0 * np.sin(angle)))
+    f = angle / (2.0 * math.sin(angle))
+    return np.array([ax * f, ay * f, az * f])
 
 
 def skew(v: Vector) -> np.ndarray:
