@@ -80,8 +80,9 @@ class PoseEstimator:
                 [-sy, sx, 0.0, -l20, -l21, tr - l22],
             ])
             ex, ey, ez = errors.sum(axis=0).tolist()
-            (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = (levers.T @ errors).tolist()
-            gradient = wq * np.array([ex, ey, ez, m12 - m21, m20 - m02, m01 - m10])
+            m = (levers.T @ errors).tolist()  # sum of l x e is its antisymmetric part
+            gradient = wq * np.array([ex, ey, ez, m[1][2] - m[2][1], m[2][0] - m[0][2],
+                                      m[0][1] - m[1][0]])
             gradient -= wl * (rows.T @ (dist - lengths))
             # a little damping for what the cables cannot see (a payload hung on one cable)
             reduced = normal[np.ix_(free, free)]

@@ -90,7 +90,7 @@ def matrix_to_rotation_vector(m: np.ndarray) -> np.ndarray:
 
 def skew(v: Vector) -> np.ndarray:
     """The cross-product matrix of v: skew(v) @ w == cross(v, w)."""
-    x, y, z = (float(a) for a in v)
+    x, y, z = v.tolist() if isinstance(v, np.ndarray) else (float(a) for a in v)
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
@@ -98,7 +98,7 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Row-wise cross product (numpy's is slow for small arrays)."""
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
     b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out = np.empty(a.shape if a.shape == b.shape else np.broadcast_shapes(a.shape, b.shape))
     out[..., 0] = a1 * b2 - a2 * b1
     out[..., 1] = a2 * b0 - a0 * b2
     out[..., 2] = a0 * b1 - a1 * b0

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from schemas.frames import cross, matrix_to_quat, rotation_vector_to_matrix
+from schemas.frames import matrix_to_quat, rotation_vector_to_matrix, skew
 from schemas.rig import GRAVITY, Rig
 
 GROUND_STIFFNESS = 2e5  # N/m, the floor the payload starts on
@@ -98,6 +98,7 @@ class World:
         self.cut = np.zeros(n, dtype=bool)  # injected fault: the cable is cut
         self.tensions = np.zeros(n)
         self._cable_mass = self.mass / max(n, 1)  # the mass each cable's damping acts on
+        self._damping_factor = 2.0 * rig.sim.cable_damping_ratio * math.sqrt(self._cable_mass)
         self._inertia_inv = np.linalg.inv(self.inertia)
         self._units = self._geometry()[0]  # cable directions after the last step
         self._bias = rig.sim.load_cell_bias
@@ -105,6 +106,8 @@ class World:
         self._angle_step = 2.0 * math.pi / 2**rig.sim.encoder_bits
         self._drum_step = 2.0 * math.pi / rig.sim.drum_encoder_counts
         self._frozen: dict[int, Reading] = {}
+        self._readings: list[Reading] = []
+        self._sampled_t = math.nan
 
     # ------------------------------------------------------------------ inputs
 
@@ -145,16 +148,17 @@ class World:
         """Per cable: unit vector toward the exit point, lever arm ``R b``, length."""
         levers = self.attachments @ self.rotation.T
         spans = self.anchors - (self.position + levers)
-        lengths = np.sqrt(np.einsum("ij,ij->i", spans, spans))
+        lengths = np.sqrt(np.add.reduce(spans * spans, 1))
         return spans / lengths[:, None], levers, lengths
 
     def _tensions(self, units: np.ndarray, levers: np.ndarray,
                   lengths: np.ndarray) -> np.ndarray:
-        point_velocity = self.velocity + cross(self.omega, levers)
-        lengthening = -np.einsum("ij,ij->i", units, point_velocity)
+        # the attachment points' velocity, v + omega x l, as one product with skew(omega)
+        point_velocity = levers @ skew(self.omega).T + self.velocity
+        lengthening = -np.add.reduce(units * point_velocity, 1)
         stretch = lengths - self.paid_out
         k = self.ea / np.maximum(self.paid_out, 1e-3)
-        c = 2.0 * self.rig.sim.cable_damping_ratio * np.sqrt(k * self._cable_mass)
+        c = self._damping_factor * np.sqrt(k)
         tensions = np.maximum(k * stretch + c * (lengthening - self.speed), 0.0)
         return np.where((stretch > 0.0) & ~self.cut, tensions, 0.0)
 
@@ -166,28 +170,34 @@ class World:
         """Advance the world by ``dt`` seconds."""
         n = self.rig.sim.substeps
         h = dt / n
+        geometry = self._geometry()
         for _ in range(n):
-            self._substep(h)
-        self._units = self._geometry()[0]
+            geometry = self._substep(h, geometry)
+        self._units = geometry[0]
 
-    def _substep(self, h: float) -> None:
-        units, levers, lengths = self._geometry()
+    def _substep(self, h: float, geometry: tuple[np.ndarray, np.ndarray, np.ndarray]
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One substep from the cables' geometry now; returns the geometry after it."""
+        units, levers, lengths = geometry
         tensions = self._tensions(units, levers, lengths)
         self.tensions = tensions
         self._step_winches(h, tensions)
         forces = units * tensions[:, None]
-        force = forces.sum(axis=0) + self.external[:3] + self._ground_force()
+        force = np.add.reduce(forces, 0) + self.external[:3] + self._ground_force()
         force[2] -= self.mass * GRAVITY
         force -= self.drag * self.velocity
-        moment = cross(levers, forces).sum(axis=0) + self.external[3:]
+        m = (levers.T @ forces).tolist()  # the sum of l x f is its antisymmetric part
+        moment = np.array([m[1][2] - m[2][1], m[2][0] - m[0][2], m[0][1] - m[1][0]])
+        moment += self.external[3:]
         moment -= self.angular_drag * self.omega
         if self.planar:
             force[1] = 0.0
             moment[0] = moment[2] = 0.0
         r = self.rotation
-        inertia_world = r @ self.inertia @ r.T
-        gyro = cross(self.omega, inertia_world @ self.omega)
-        alpha = r @ (self._inertia_inv @ (r.T @ (moment - gyro)))
+        wx, wy, wz = body = (r.T @ self.omega).tolist()  # the gyroscopic term, body frame
+        hx, hy, hz = (self.inertia @ body).tolist()
+        gyro = np.array([wy * hz - wz * hy, wz * hx - wx * hz, wx * hy - wy * hx])
+        alpha = r @ (self._inertia_inv @ (r.T @ moment - gyro))
         self.accel = force / self.mass
         # semi-implicit Euler: velocities first, then positions with the new velocities
         self.velocity = self.velocity + h * self.accel
@@ -199,6 +209,7 @@ class World:
         if self.omega.any():
             self.rotation = rotation_vector_to_matrix(h * self.omega) @ self.rotation
         self.t += h
+        return self._geometry()
 
     def _ground_force(self) -> np.ndarray:
         depth = self.ground_z - self.position[2]
@@ -212,13 +223,14 @@ class World:
 
     def _step_winches(self, h: float, tensions: np.ndarray) -> None:
         self.brake |= self.t - self.command_t > self.command_timeout  # the drive's watchdog
-        target = np.clip(self.current_cmd, -self.current_limit, self.current_limit)
+        limit = self.current_limit
+        target = np.minimum(np.maximum(self.current_cmd, -limit), limit)
         self.current += (1.0 - np.exp(-h / self.current_lag)) * (target - self.current)
         drive = tensions - self.newtons_per_amp * self.current
         m = self.m_eff
         stuck = np.abs(self.speed) < self.stiction_band
         # stuck: friction holds up to its Coulomb force whatever brings the drum to rest
-        held = -np.clip(drive + m * self.speed / h, -self.coulomb, self.coulomb)
+        held = -np.minimum(np.maximum(drive + m * self.speed / h, -self.coulomb), self.coulomb)
         friction = np.where(stuck, held, -self.coulomb * np.sign(self.speed))
         friction -= self.viscous * self.speed
         speed = self.speed + h * (drive + friction) / m
@@ -228,30 +240,34 @@ class World:
     # ------------------------------------------------------------------ outputs
 
     def read(self, module_id: str) -> Reading:
-        """One module's sensor readings now, with noise and quantisation."""
+        """One module's sensor readings now, with noise and quantisation (every module's are
+        sampled together, once per step: one noise draw and one vectorised pass)."""
         i = self.index(module_id)
         if i in self._frozen:
             return self._frozen[i]
-        d = -self._units[i]  # from the exit point toward the attachment, as the encoders see it
-        yaw = math.atan2(d[1], d[0])
-        pitch = math.atan2(d[2], math.hypot(d[0], d[1]))
-        load = self.tensions[i] + self._bias + self._rng.normal(0.0, self._noise)
-        drum = self.paid_out[i] / self.radius[i]
-        accel = self.accel + np.array([0.0, 0.0, GRAVITY])
-        return Reading(
-            load_cell=float(load),
-            yaw=self._quantise(yaw, self._angle_step),
-            pitch=self._quantise(pitch, self._angle_step),
-            drum_angle=self._quantise(drum, self._drum_step),
-            drum_speed=float(self.speed[i] / self.radius[i]),
-            current=float(self.current[i]),
-            imu_accel=(float(accel[0]), float(accel[1]), float(accel[2])),
-            command_seq=int(self.command_seq[i]),
-        )
+        if self._sampled_t != self.t or not self._readings:
+            self._sample()
+        return self._readings[i]
 
-    @staticmethod
-    def _quantise(value: float, step: float) -> float:
-        return float(round(value / step) * step)
+    def _sample(self) -> None:
+        d = -self._units  # from the exit point toward the attachment, as the encoders see it
+        yaw = np.arctan2(d[:, 1], d[:, 0])
+        pitch = np.arctan2(d[:, 2], np.hypot(d[:, 0], d[:, 1]))
+        load = self.tensions + self._bias + self._rng.normal(0.0, self._noise, len(self.ids))
+        a = self._angle_step
+        ax, ay, az = self.accel.tolist()
+        accel = (ax, ay, az + GRAVITY)
+        self._readings = [
+            Reading(load_cell=lc, yaw=y, pitch=p, drum_angle=drum, drum_speed=speed,
+                    current=current, imu_accel=accel, command_seq=seq)
+            for lc, y, p, drum, speed, current, seq in zip(
+                load.tolist(), (np.round(yaw / a) * a).tolist(),
+                (np.round(pitch / a) * a).tolist(),
+                (np.round(self.paid_out / self.radius / self._drum_step) *
+                 self._drum_step).tolist(),
+                (self.speed / self.radius).tolist(), self.current.tolist(),
+                self.command_seq.tolist(), strict=True)]
+        self._sampled_t = self.t
 
     def quaternion(self) -> np.ndarray:
         """The payload's orientation as a unit quaternion (w, x, y, z)."""
