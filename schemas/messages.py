@@ -90,7 +90,7 @@ def f64(lo: float = -math.inf, hi: float = math.inf) -> _Check:
             raise SchemaError(msg, name, f"must be in [{lo}, {hi}], got {value}")
         return value
 
-    return check
+    return _fast(check, "float", lo=lo, hi=hi)
 
 
 def i64(lo: int = 0, hi: int = 2**63 - 1) -> _Check:
@@ -103,14 +103,23 @@ def i64(lo: int = 0, hi: int = 2**63 - 1) -> _Check:
             raise SchemaError(msg, name, f"must be in [{lo}, {hi}], got {raw}")
         return raw
 
-    return check
+    return _fast(check, "int", lo=lo, hi=hi)
 
 
-def boolean(msg: str, name: str, raw: Any) -> bool:
-    """A msgpack boolean."""
+def _boolean(msg: str, name: str, raw: Any) -> bool:
     if not isinstance(raw, bool):
         raise SchemaError(msg, name, f"must be a boolean, got {type(raw).__name__}")
     return raw
+
+
+def _fast(check: _Check, kind: str, **params: Any) -> _Check:
+    """Mark a check with what the generated decoder may test inline (see ``_codec``)."""
+    check.fast = (kind, params)  # type: ignore[attr-defined]
+    return check
+
+
+boolean = _fast(_boolean, "bool")
+"""A msgpack boolean."""
 
 
 def text(max_len: int = 256, pattern: re.Pattern[str] | None = None) -> _Check:
@@ -125,7 +134,7 @@ def text(max_len: int = 256, pattern: re.Pattern[str] | None = None) -> _Check:
             raise SchemaError(msg, name, f"must match {pattern.pattern}, got {raw!r}")
         return raw
 
-    return check
+    return _fast(check, "str", max_len=max_len, pattern=pattern)
 
 
 ident = text(64, ID_PATTERN)
@@ -143,7 +152,7 @@ def choice(enum: type[StrEnum]) -> _Check:
             allowed = ", ".join(e.value for e in enum)
             raise SchemaError(msg, name, f"must be one of {allowed}, got {raw!r}") from None
 
-    return check
+    return _fast(check, "enum", values={e.value: e for e in enum})
 
 
 def vector(
@@ -165,7 +174,7 @@ def vector(
             raise SchemaError(msg, name, "must be a unit vector")
         return values
 
-    return check
+    return _fast(check, "vector", n=n, max_len=max_len, unit=unit, lo=lo, hi=hi)
 
 
 def id_list(msg: str, name: str, raw: Any) -> tuple[str, ...]:
@@ -256,8 +265,9 @@ class Message:
         return out
 
     def encode(self) -> bytes:
-        """The msgpack bytes of this message."""
-        return msgpack.packb(self.to_dict(), use_bin_type=True)
+        """The msgpack bytes of this message (``to_dict``, packed: msgpack writes tuples as
+        arrays and the StrEnums as their strings)."""
+        return _codec(type(self)).encode(self)
 
     @classmethod
     def from_dict(cls, data: Any) -> Self:
@@ -275,6 +285,11 @@ class Message:
             )
         if version < 1:
             raise SchemaError(cls.NAME, "v", f"must be at least 1, got {version}")
+        return _codec(cls).build(data)
+
+    @classmethod
+    def _from_fields(cls, data: dict[str, Any]) -> Self:
+        """The field-by-field validation (the generated decoder's slow path and reference)."""
         values: dict[str, Any] = {}
         for name, (check, required) in _checks_of(cls).items():
             if name not in data:
@@ -293,7 +308,7 @@ class Message:
         if len(raw) > MAX_MESSAGE_BYTES:
             raise SchemaError(cls.NAME, "", f"is {len(raw)} bytes, over {MAX_MESSAGE_BYTES}")
         try:
-            data = msgpack.unpackb(raw, raw=False, strict_map_key=False)
+            data = _unpackb(raw, raw=False, strict_map_key=False)
         except Exception as exc:  # msgpack raises many types for bad bytes
             raise SchemaError(cls.NAME, "", f"is not valid msgpack ({exc})") from None
         return cls.from_dict(data)
@@ -303,6 +318,100 @@ class Message:
 
 
 _CHECK_CACHE: dict[type, dict[str, tuple[_Check, bool]]] = {}
+_unpackb = msgpack.unpackb
+
+
+class _Codec:
+    """A message class's encoder and field validation, generated once from its field checks:
+    the common case (a float that is a finite float in range, an id that matches...) is
+    tested inline; anything else goes through the field's own check, which raises the
+    SchemaError naming the field. Decoding a ModuleState took 11 us field by field here."""
+
+    def __init__(self, cls: type[Message]) -> None:
+        checks = _checks_of(cls)
+        env: dict[str, Any] = {"cls": cls, "N": cls.NAME, "SchemaError": SchemaError,
+                               "packb": msgpack.packb, "MISSING": _MISSING_FIELD,
+                               "sqrt": math.sqrt}
+        defaults = {f.name: f for f in dataclasses.fields(cls)}
+        lines = ["def build(data):", "    get = data.get"]
+        for name, (check, required) in checks.items():
+            env[f"c_{name}"] = check
+            slow = f"c_{name}(N, {name!r}, raw)"
+            lines.append(f"    raw = get({name!r}, MISSING)")
+            if required:
+                lines.append(f"    if raw is MISSING: raise SchemaError(N, {name!r}, 'is missing')")
+            else:
+                f = defaults[name]
+                if f.default_factory is not dataclasses.MISSING:
+                    env[f"f_{name}"] = f.default_factory
+                    fallback = f"f_{name}()"
+                else:
+                    env[f"d_{name}"] = f.default
+                    fallback = f"d_{name}"
+                lines.append(f"    if raw is MISSING: {name}_ = {fallback}")
+                lines.append("    else:")
+            pad = "    " if required else "        "
+            lines += [pad + x for x in self._inline(name, check, slow, env)]
+        args = ", ".join(f"{n}_" for n in checks)
+        lines += [f"    m = cls({args})", "    m._validate()", "    return m"]
+        fields = ", ".join(f"{n!r}: m.{n}" for n in checks)
+        lines += ["def encode(m):",
+                  f"    return packb({{'v': {SCHEMA_VERSION}, {fields}}}, use_bin_type=True)"]
+        exec("\n".join(lines), env)
+        self.build = env["build"]
+        self.encode = env["encode"]
+
+    @staticmethod
+    def _inline(name: str, check: _Check, slow: str, env: dict[str, Any]) -> list[str]:
+        fast: tuple[str | None, dict[str, Any]] = getattr(check, "fast", (None, {}))
+        kind, params = fast
+        v = f"{name}_"
+        if kind == "float":
+            env[f"lo_{name}"], env[f"hi_{name}"] = params["lo"], params["hi"]
+            return [f"if type(raw) is float and raw - raw == 0.0 and "
+                    f"lo_{name} <= raw <= hi_{name}: {v} = raw",
+                    f"else: {v} = {slow}"]
+        if kind == "int":
+            env[f"lo_{name}"], env[f"hi_{name}"] = params["lo"], params["hi"]
+            return [f"if type(raw) is int and lo_{name} <= raw <= hi_{name}: {v} = raw",
+                    f"else: {v} = {slow}"]
+        if kind == "bool":
+            return [f"{v} = raw if raw is True or raw is False else {slow}"]
+        if kind == "str":
+            pattern = params["pattern"]
+            env[f"m_{name}"] = pattern.fullmatch if pattern is not None else (lambda _x: True)
+            return [f"if type(raw) is str and len(raw) <= {params['max_len']} and "
+                    f"m_{name}(raw): {v} = raw",
+                    f"else: {v} = {slow}"]
+        if kind == "enum":
+            env[f"e_{name}"] = params["values"]
+            return [f"{v} = e_{name}.get(raw) if type(raw) is str else None",
+                    f"if {v} is None: {v} = {slow}"]
+        if kind == "vector" and params["n"] is not None and params["n"] <= 4:
+            n = params["n"]
+            env[f"lo_{name}"], env[f"hi_{name}"] = params["lo"], params["hi"]
+            items = [f"x{i}" for i in range(n)]
+            ok = " and ".join(f"type({x}) is float and {x} - {x} == 0.0 and "
+                              f"lo_{name} <= {x} <= hi_{name}" for x in items)
+            if params["unit"]:
+                ok += " and abs(sqrt(" + " + ".join(f"{x} * {x}" for x in items) + \
+                      ") - 1.0) <= 1e-3"
+            return [f"if type(raw) is list and len(raw) == {n}:",
+                    f"    {', '.join(items)}, = raw",
+                    f"    {v} = ({', '.join(items)},) if {ok} else {slow}",
+                    f"else: {v} = {slow}"]
+        return [f"{v} = {slow}"]
+
+
+_MISSING_FIELD: Any = object()
+_CODECS: dict[type, _Codec] = {}
+
+
+def _codec(cls: type[Message]) -> _Codec:
+    codec = _CODECS.get(cls)
+    if codec is None:
+        codec = _CODECS[cls] = _Codec(cls)
+    return codec
 
 
 def _checks_of(cls: type) -> dict[str, tuple[_Check, bool]]:

@@ -172,13 +172,20 @@ def test_mutated_messages_raise_only_schema_error(message: Message, data: st.Dat
         wire = msgpack.packb(plain, use_bin_type=True)
     except (OverflowError, ValueError):  # the mutation itself cannot be packed
         return
+    cls = type(message)
     try:
-        decoded = type(message).decode(wire)
+        decoded = cls.decode(wire)
     except SchemaError as exc:
-        assert exc.message == type(message).NAME
+        assert exc.message == cls.NAME
+        if exc.field not in ("", "v"):  # both paths share the checks of the map and version
+            # the generated decoder refuses exactly what the field-by-field checks refuse
+            with pytest.raises(SchemaError, match=f"^{exc.message}"):
+                cls._from_fields(msgpack.unpackb(wire, strict_map_key=False))
         return
-    # a mutation that still decodes must give a valid message of the same type
-    assert type(decoded) is type(message)
+    # a mutation that still decodes must give a valid message of the same type, the same as
+    # the field-by-field checks give
+    assert type(decoded) is cls
+    assert decoded == cls._from_fields(msgpack.unpackb(wire, strict_map_key=False))
 
 
 def _state(**changes: Any) -> dict[str, Any]:
