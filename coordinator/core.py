@@ -256,11 +256,10 @@ class CoordinatorCore:
             self.mode = CoordinatorMode.SAFE
         return result
 
-    def setpoints(self, ids: tuple[str, ...], result: TensionResult, joined: list[str]
-                  ) -> list[TensionSetpoint]:
+    def setpoints(self, ids: tuple[str, ...], result: TensionResult) -> list[TensionSetpoint]:
         """One setpoint per member: the QP's tension, stepped no more than
-        ``setpoint_step_max`` from the last one (the agents rate-limit too); in SAFE, lock at
-        what each module tracks."""
+        ``setpoint_step_max`` from the last one since it joined (the agents rate-limit too);
+        in SAFE, lock at what each module tracks."""
         safe = self.mode is CoordinatorMode.SAFE
         step_max = self.rig.safety.setpoint_step_max
         ttl_ms = self.rig.safety.hold_after * 1000.0
@@ -273,7 +272,7 @@ class CoordinatorCore:
             assert state is not None
             tension = float(state.tension_cmd if safe else result.tensions[k])
             last = self.commanded.get(module_id)
-            if last is not None and module_id not in joined and not safe:
+            if last is not None and not safe:
                 tension = min(max(tension, last - step_max), last + step_max)
             self.commanded[module_id] = tension
             out.append(TensionSetpoint(
@@ -303,7 +302,7 @@ class CoordinatorCore:
         J = self.desired_wrench(ids, now, dt)
         self.decide_mode(J, ids, now)
         out.result = self.solve(J, ids, now)
-        out.setpoints = self.setpoints(ids, out.result, out.joined)
+        out.setpoints = self.setpoints(ids, out.result)
         out.payload = self.payload_state(source)
         return out
 
@@ -337,6 +336,7 @@ class CoordinatorCore:
         m.joined_t = now
         m.join_tension = m.state.tension if m.state is not None else 0.0
         m.leaving_t = None
+        self.commanded.pop(module_id, None)  # its ramp starts from what it holds
 
     def can_carry(self, J: np.ndarray, ids: tuple[str, ...]) -> bool:
         """Whether the members could hold the payload's weight with their full bounds."""

@@ -131,3 +131,19 @@ def test_tension_controller_feed_forward_and_limits() -> None:
     assert c.step(1e6, 0.0, DT) == 20.0  # clamped to the current limit
     with pytest.raises(ValueError, match="newtons_per_amp"):
         TensionController(TensionGains(1, 1, 0, 1), 0.0, 1.0)
+
+
+def test_no_frame_for_the_frame_timeout_is_a_fault_that_is_published(
+        core: AgentCore, paper_rig: Rig) -> None:
+    t = run(core, 0.0, 0.05, every=2)
+    timeout = paper_rig.safety.frame_timeout
+    assert core.no_frame(t + timeout * 0.9) is None and core.mode is not ModuleMode.FAULT
+    state = core.no_frame(t + timeout * 1.1, stamp=12.0)
+    assert state is not None and state.mode is ModuleMode.FAULT
+    assert state.faults == ("sensor: no frame",) and state.stamp == 12.0
+    # frames come back: still FAULT until an explicit release
+    run(core, t + timeout * 1.2, 0.05, every=2)
+    assert core.mode is ModuleMode.FAULT
+    core.release()
+    run(core, t + timeout * 1.3, 0.05, every=2)
+    assert core.mode is ModuleMode.ACTIVE

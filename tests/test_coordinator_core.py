@@ -8,11 +8,18 @@ import numpy as np
 import pytest
 
 from agents.core import module_info
-from coordinator.core import CoordinatorCore
+from coordinator.core import CoordinatorCore, CycleOutput
 from coordinator.estimator import PoseEstimator
 from coordinator.geometry import cable_vectors
 from schemas.frames import rpy_to_matrix
-from schemas.messages import MocapPose, ModuleMode, ModuleState
+from schemas.messages import (
+    CoordinatorMode,
+    MocapPose,
+    ModuleMode,
+    ModuleState,
+    PoseSource,
+    SetpointMode,
+)
 from schemas.rig import Rig
 
 POSE = np.array([0.1, 0.0, 1.0])
@@ -137,3 +144,99 @@ def test_motion_capture_as_the_pose_source(paper_rig: Rig) -> None:
     out = core.cycle(0.5)
     assert out.payload is not None and out.payload.source == "fk"
     assert np.linalg.norm(np.subtract(out.payload.position, POSE)) < 0.01
+
+
+# --------------------------------------------------------------------------- the cycle's steps
+
+
+def test_update_members_records_who_joined_and_left(paper_rig: Rig) -> None:
+    core = ready(paper_rig)
+    out = CycleOutput()
+    assert core.update_members(0.0, out) == paper_rig.module_ids
+    assert out.joined == list(paper_rig.module_ids) and out.left == []
+    core.on_alive("right-low", False)
+    out = CycleOutput()
+    assert "right-low" not in core.update_members(0.001, out)
+    assert out.joined == [] and out.left == ["right-low"]
+
+
+def test_estimate_uses_fresh_motion_capture_only(paper_rig: Rig) -> None:
+    core = CoordinatorCore(paper_rig, epoch=1, pose_source="mocap")
+    for m in paper_rig.module_ids:
+        core.on_alive(m, True)
+        core.on_info(module_info(paper_rig, m))
+        core.on_state(states_at(paper_rig, POSE)[paper_rig.module_ids.index(m)], 0.0)
+    ids = core.current_members(0.0)
+    assert core.estimate(ids, 0.0) == PoseSource.FK  # no capture yet
+    core.on_mocap(MocapPose(seq=1, position=(0.2, 0.0, 0.9), quaternion=(1.0, 0.0, 0.0, 0.0),
+                            velocity=(0.0, 0.0, 0.0), angular_velocity=(0.0, 0.0, 0.0)), 0.0)
+    timeout = paper_rig.safety.mocap_timeout
+    assert core.estimate(ids, timeout * 0.9) == PoseSource.MOCAP
+    assert core.estimator.position == pytest.approx((0.2, 0.0, 0.9))
+    assert core.estimate(ids, timeout * 1.1) == PoseSource.FK
+    assert np.linalg.norm(core.estimator.position - POSE) < 0.01
+
+
+def test_desired_wrench_at_rest_is_the_weight(paper_rig: Rig) -> None:
+    core = ready(paper_rig)
+    core.goal = POSE.copy()
+    ids = core.current_members(0.0)
+    core.estimate(ids, 0.0)
+    J = core.desired_wrench(ids, 0.0, 0.002)
+    assert J.shape == (6, len(ids))
+    weight = paper_rig.payload.mass * 9.81
+    # at the target and at rest the pose PID adds nothing but what the estimate is off by
+    assert core.wrench_des[2] == pytest.approx(weight, abs=0.02 * weight)
+    assert core.wrench_des[[1, 3, 5]] == pytest.approx(0.0)  # rows the rig does not control
+
+
+def test_decide_mode_estop_and_resume_from_what_the_modules_hold(paper_rig: Rig) -> None:
+    core = ready(paper_rig)
+    core.cycle(0.0)
+    assert core.mode is CoordinatorMode.ACTIVE
+    core.on_estop(True)
+    out = core.cycle(0.002)
+    assert core.mode is CoordinatorMode.SAFE
+    assert {sp.mode for sp in out.setpoints} == {SetpointMode.SAFE}
+    # in SAFE each module is told to lock at what it tracks
+    assert [sp.tension for sp in out.setpoints] == pytest.approx([100.0] * 4)
+    core.on_estop(False)
+    for s in states_at(paper_rig, POSE, tension=120.0):
+        core.on_state(s, 0.004)
+    out = core.cycle(0.004)
+    assert core.mode is CoordinatorMode.ACTIVE
+    # every member is ramped in anew: bounds pinned at what it holds now
+    assert all(core.members[m].joined_t == 0.004 for m in paper_rig.module_ids)
+    assert [sp.tension for sp in out.setpoints] == pytest.approx([120.0] * 4, abs=1e-6)
+
+
+def test_solve_goes_safe_when_the_members_cannot_carry_the_weight(paper_rig: Rig) -> None:
+    heavy = dataclasses.replace(paper_rig, payload=dataclasses.replace(
+        paper_rig.payload, mass=paper_rig.payload.mass * 20))
+    late = heavy.safety.ramp_in * 2  # the joins have ramped in: full bounds
+    for rig, mode in ((heavy, CoordinatorMode.SAFE), (paper_rig, CoordinatorMode.ACTIVE)):
+        core = ready(rig)
+        core.cycle(0.0)
+        for s in states_at(rig, POSE):
+            core.on_state(s, late)
+        out = core.cycle(late)
+        assert out.result is not None
+        assert out.result.feasible is (mode is CoordinatorMode.ACTIVE)
+        assert core.mode is mode
+
+
+def test_setpoint_steps_are_capped_by_the_rig_setting(paper_rig: Rig) -> None:
+    cap = 4.0
+    rig = dataclasses.replace(paper_rig, safety=dataclasses.replace(
+        paper_rig.safety, setpoint_step_max=cap))
+    core = ready(rig)
+    first = core.cycle(0.0)
+    core.goal = POSE + np.array([0.0, 0.0, 0.5])  # a big jump in the wanted wrench
+    core.trajectory = None
+    late = rig.safety.ramp_in * 2
+    for s in states_at(rig, POSE):
+        core.on_state(s, late)
+    second = core.cycle(late)
+    steps = [abs(b.tension - a.tension) for a, b in zip(first.setpoints, second.setpoints,
+                                                        strict=True)]
+    assert max(steps) == pytest.approx(cap)  # the QP asked for more; the cap holds it

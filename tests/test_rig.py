@@ -140,3 +140,28 @@ def test_module_defaults_are_merged() -> None:
     assert rig.module("left-low").t_max == 400.0
     with pytest.raises(KeyError, match="nobody"):
         rig.module("nobody")
+
+
+def test_settings_that_were_constants_come_from_the_rig_file(paper_rig: Rig) -> None:
+    # the defaults are the values the code had as constants
+    s, c = paper_rig.safety, paper_rig.control
+    assert (s.frame_timeout, s.setpoint_step_max, s.mocap_timeout, s.leave_time) == \
+        (0.5, 15.0, 0.1, 0.2)
+    assert c.take_up_speed == 0.3
+    assert paper_rig.module("left-up").cable_ea == 5e4  # from [module_defaults]
+    assert paper_rig.payload.home_position == (0.0, 0.0, 0.15)
+    assert paper_rig.sim.cable_ea is None  # the sim's cables are the modules' own
+    assert paper_rig.sim.start_position == paper_rig.payload.home_position
+    data = _paper_data()
+    data["safety"].update(frame_timeout="250 ms", setpoint_step_max="8 N",
+                          mocap_timeout="50 ms", leave_time="0.4 s")
+    data["control"]["take_up_speed"] = "200 mm/s"
+    data["sim"]["cable_ea"] = "1e5 N"
+    data["modules"][1]["cable_ea"] = "7 kN"
+    rig = rig_from_dict(data)
+    assert (rig.safety.frame_timeout, rig.safety.setpoint_step_max, rig.safety.mocap_timeout,
+            rig.safety.leave_time) == pytest.approx((0.25, 8.0, 0.05, 0.4))
+    assert rig.control.take_up_speed == pytest.approx(0.2)
+    assert rig.sim.cable_ea == 1e5 and rig.modules[1].cable_ea == 7e3
+    data["safety"]["setpoint_step_max"] = "8 kg"
+    assert "safety.setpoint_step_max: wrong unit" in _error(data)
