@@ -121,6 +121,8 @@ class CoordinatorCore:
         self._t_min = np.array([m.t_min for m in rig.modules])
         self._t_max = np.array([m.t_max for m in rig.modules])
         self._rows = list(rig.dof)
+        self._geometry_ids: tuple[str, ...] = ()
+        self._geometry = (self._anchors[[]], self._attachments[[]])
 
     # ------------------------------------------------------------------ inputs
 
@@ -205,12 +207,20 @@ class CoordinatorCore:
         if self.pose_source is PoseSource.MOCAP and \
                 now - self._mocap_t <= self.rig.safety.mocap_timeout:
             return PoseSource.MOCAP
+        anchors, attachments = self._geometry_of(ids)
         states = [self.members[i].state for i in ids]
-        idx = [self._index[i] for i in ids]
-        self.estimator.update(self._anchors[idx], self._attachments[idx],
+        self.estimator.update(anchors, attachments,
                               np.array([s.length for s in states if s is not None]),
                               np.array([s.u for s in states if s is not None]), now)
         return PoseSource.FK
+
+    def _geometry_of(self, ids: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+        """The members' anchors and attachments (rebuilt only when the members change)."""
+        if self._geometry_ids != ids:
+            idx = [self._index[i] for i in ids]
+            self._geometry = (self._anchors[idx], self._attachments[idx])
+            self._geometry_ids = ids
+        return self._geometry
 
     def desired_wrench(self, ids: tuple[str, ...], now: float, dt: float) -> np.ndarray:
         """The structure matrix of the members (6 x n, from their measured unit vectors) and,
@@ -220,7 +230,7 @@ class CoordinatorCore:
             self.pid.reset()
             self.trajectory = Trajectory(position, self.goal, self.rig.control.lift_speed, now)
         units = np.array([s.u for i in ids if (s := self.members[i].state) is not None])
-        levers = self._attachments[[self._index[i] for i in ids]] @ rotation.T
+        levers = self._geometry_of(ids)[1] @ rotation.T
         J = structure_matrix_from_units(units, levers)
         self.wrench_des = self.pid.wrench(self._target(now), self.hold_rotation, position,
                                           rotation, self.estimator.velocity,

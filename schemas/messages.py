@@ -199,6 +199,9 @@ def text_list(msg: str, name: str, raw: Any) -> tuple[str, ...]:
     return tuple(check(msg, f"{name}[{i}]", x) for i, x in enumerate(raw))
 
 
+text_list.fast = ("empty-list", {})  # type: ignore[attr-defined]
+
+
 _ARG_NAME = re.compile(r"[a-z][a-z0-9_]{0,31}")
 
 
@@ -387,6 +390,8 @@ class _Codec:
             env[f"e_{name}"] = params["values"]
             return [f"{v} = e_{name}.get(raw) if type(raw) is str else None",
                     f"if {v} is None: {v} = {slow}"]
+        if kind == "empty-list":  # the usual case of a module's faults: none
+            return [f"{v} = () if type(raw) is list and not raw else {slow}"]
         if kind == "vector" and params["n"] is not None and params["n"] <= 4:
             n = params["n"]
             env[f"lo_{name}"], env[f"hi_{name}"] = params["lo"], params["hi"]
