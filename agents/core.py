@@ -11,7 +11,6 @@ bumplessly from the tension the module holds; SAFE after an e-stop and FAULT nee
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -99,7 +98,7 @@ class AgentCore:
         self.leaving = False  # a clean stop: hand the load over and go slack
         self._leave_rate = 0.0
         self._frame_now: float | None = None  # when the last frame was stepped on
-        self._last_state: ModuleState | None = None
+        self._frame: Frame | None = None
 
     # ------------------------------------------------------------------ inputs
 
@@ -165,13 +164,8 @@ class AgentCore:
             return None
         self.fault(NO_FRAME)
         self.mode = ModuleMode.FAULT
-        if self._last_state is None:
-            return None
         self.seq += 1
-        self._last_state = dataclasses.replace(self._last_state, seq=self.seq,
-                                               mode=ModuleMode.FAULT, faults=self._faults(),
-                                               stamp=stamp)
-        return self._last_state
+        return self.state(stamp)
 
     def _faults(self) -> tuple[str, ...]:
         return (*self.faults, LEAVING) if self.announced else tuple(self.faults)
@@ -198,8 +192,14 @@ class AgentCore:
         return ModuleMode.HOLD if age > self.rig.safety.hold_after else ModuleMode.ACTIVE
 
     def step(self, frame: Frame, now: float, stamp: float = 0.0) -> tuple[Command, ModuleState]:
-        """One tension-loop period, on the arrival of a hardware frame (``now`` a monotonic
-        clock; ``stamp`` the wall-clock time the state carries)."""
+        """One tension-loop period and the state after it (``now`` a monotonic clock;
+        ``stamp`` the wall-clock time the state carries)."""
+        command = self.update(frame, now)
+        return command, self.state(stamp)
+
+    def update(self, frame: Frame, now: float) -> Command:
+        """One tension-loop period, on the arrival of a hardware frame: the drive's command
+        (the state to publish is :meth:`state`, built only when it is published)."""
         # the hardware's clock, not the arrival time: frames that queue up behind a stall
         # arrive together but still lie 1 ms apart
         dt = 1.0 / self.rig.rates.tension if self._last_t is None else frame.t - self._last_t
@@ -243,14 +243,20 @@ class AgentCore:
                 current = min(current, max(tension, 0.0) / self.spec.drive.newtons_per_amp())
             command = Command(current, brake=False)
         self.seq += 1
+        self._frame = frame
+        return command
+
+    def state(self, stamp: float = 0.0) -> ModuleState:
+        """The module's state after the last :meth:`update`."""
+        frame, tension = self._frame, self._tension
+        assert frame is not None, "update() first"
         state = ModuleState(
-            id=self.spec.id, seq=self.seq, mode=mode, tension=tension,
+            id=self.spec.id, seq=self.seq, mode=self.mode, tension=tension,
             tension_cmd=max(self.guard.tracked, 0.0),
             u=unit_vector(frame.yaw, frame.pitch), length=self.length(frame, tension),
             speed=frame.drum_speed * self.spec.drive.drum_radius, current=frame.current,
             faults=self._faults(), setpoint_seq=self._setpoint_seq, stamp=stamp)
-        self._last_state = state
-        return command, state
+        return state
 
     def length(self, frame: Frame, tension: float) -> float:
         """Exit point to attachment: the cable paid out, stretched by its tension."""

@@ -37,6 +37,9 @@ from schemas.runtime.bridge import Bridge, Mailbox, Service
 
 log = logging.getLogger("co3mandr.agent")
 READ_TIMEOUT = 0.02  # s: with no frame, the loop still wakes this often (watchdog, requests)
+RARE_EVERY = 4
+"""Setpoints are drained every step; the coordinator's token, e-stops and requests every
+RARE_EVERY-th (4 ms at 1 kHz: well inside the 50 ms in which a module must be SAFE)."""
 STATS_WINDOW = 60000  # tension-loop step times kept for the stats query (a minute at 1 kHz)
 
 
@@ -61,6 +64,7 @@ class Agent(Service):
         self._halt = threading.Event()
         self._state_every = max(1, round(rig.rates.tension / rig.rates.state))
         self._token: Any = None
+        self._polls = 0
 
     def start(self) -> None:
         """Answer the info queryable, take setpoints, tokens and e-stops, open the hardware,
@@ -90,12 +94,15 @@ class Agent(Service):
 
     def _take_inputs(self, now: float) -> None:
         core = self.core
+        for setpoint in self._setpoints.drain():
+            core.on_setpoint(setpoint, now)
+        self._polls += 1
+        if self._polls % RARE_EVERY:
+            return
         for _key, alive in self._coordinators.drain():
             core.on_coordinator(alive)
         for estop in self._estops.drain():
             core.on_estop(estop.engage)
-        for setpoint in self._setpoints.drain():
-            core.on_setpoint(setpoint, now)
         self.mailbox.drain()
         self._stats.drain(self._answer_stats)
 
@@ -120,15 +127,14 @@ class Agent(Service):
                         publish(state)
                         last_mode = state.mode
                     continue
-                command, state = core.step(frame, now, stamp=time.time())
-                hardware.write(command)
+                hardware.write(core.update(frame, now))
                 step_times.append(now)
                 self.steps += 1
-                if self.steps % self._state_every == 0 or state.mode is not last_mode:
-                    publish(state)
-                    if state.mode is not last_mode:
-                        log.info("module %s: %s -> %s", self.spec.id, last_mode, state.mode)
-                last_mode = state.mode
+                if self.steps % self._state_every == 0 or core.mode is not last_mode:
+                    publish(core.state(time.time()))
+                    if core.mode is not last_mode:
+                        log.info("module %s: %s -> %s", self.spec.id, last_mode, core.mode)
+                last_mode = core.mode
         finally:
             hardware.close()
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import socket
+import struct
 import time
 from collections.abc import Mapping
 from typing import Any
@@ -49,6 +50,7 @@ class SimHardware:
         self._last_frame = -1e9
         self._last_attach = -1e9
         self._seq = 0
+        self._timeout = -1.0
         self._key = keys.sim_sensors(rig.name, spec.id)
 
     def open(self) -> None:
@@ -77,7 +79,13 @@ class SimHardware:
         now = time.monotonic()
         if now - self._last_frame > REATTACH:
             self._find_sim(now)
-        self._sock.settimeout(timeout)
+        if timeout != self._timeout:
+            # the kernel's receive timeout: one system call per frame (Python's own timeout
+            # polls first, which is two)
+            micros = max(int(timeout * 1e6), 1)
+            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO,
+                                  struct.pack("ll", micros // 1_000_000, micros % 1_000_000))
+            self._timeout = timeout
         try:
             data = self._sock.recv(MAX_DATAGRAM)
         except (TimeoutError, BlockingIOError):
