@@ -1,1 +1,2 @@
-"""The coordinator: geometry, the tension QP, membership, estimation, wrench sources and the CLI."""
+"""The coordinator: geometry, the tension QP, membership, estimation, the pose PID and the
+coordinator process (``co3mandr coordinator run``)."""

@@ -122,6 +122,11 @@ class _Osqp:
     def solve(self, P: np.ndarray, q: np.ndarray, lo: np.ndarray, hi: np.ndarray,
               J: np.ndarray, w_des: np.ndarray, w: np.ndarray, wt: float
               ) -> tuple[np.ndarray, str]:
+        x, status = self._solve(P, q, lo, hi)
+        return np.minimum(np.maximum(x, lo), hi), status  # ADMM meets the bounds to tolerance
+
+    def _solve(self, P: np.ndarray, q: np.ndarray, lo: np.ndarray, hi: np.ndarray
+               ) -> tuple[np.ndarray, str]:
         if self._solver is None:
             sp = self._sp
             solver = self._osqp.OSQP()
@@ -157,7 +162,7 @@ class _Scipy:
     def solve(self, P: np.ndarray, q: np.ndarray, lo: np.ndarray, hi: np.ndarray,
               J: np.ndarray, w_des: np.ndarray, w: np.ndarray, wt: float
               ) -> tuple[np.ndarray, str]:
-        sw = np.sqrt(w)
+        sw = np.sqrt(w / 2.0)  # the solver hands backends twice the wrench weights
         a = np.vstack([sw[:, None] * J, math.sqrt(wt) * np.eye(self._n)])
         b = np.concatenate([sw * w_des, np.zeros(self._n)])
         result = self._lsq(a, b, bounds=(lo, hi), method="bvls", tol=1e-12)
@@ -227,7 +232,7 @@ class TensionSolver:
         self._exact: TensionSolver | None = None
         self._checks = True
         self._diagonal: np.ndarray | None = None
-        self._ones: dict[int, np.ndarray] = {}
+        self._twice: dict[int, np.ndarray] = {}  # twice the wrench weights, per row count
         self.setups = 0
 
     def reset(self) -> None:
@@ -248,33 +253,34 @@ class TensionSolver:
             self.setups += 1
         start = time.perf_counter()
         wt = self.tension_weight
-        Jw = J.T * (2.0 * weights)
+        Jw = J.T * weights  # weights: twice the wrench weights, see _validated
         P = Jw @ J
         P += self._regulariser(n)
         q = Jw @ w_des
         np.negative(q, out=q)
-        # every entry of J reaches the diagonal of P, every entry of w_des reaches q
-        if not math.isfinite(float(_sum(q)) + float(P.trace())):
-            self._check_finite(J, w_des)  # raises, naming what is not finite
         try:
             tensions, status = self._impl.solve(P, q, lo, hi, J, w_des, weights, wt)
             if tensions.shape != (n,):
                 raise RuntimeError(f"a solution of shape {tensions.shape}")
-            tensions = np.minimum(np.maximum(tensions, lo), hi)
         except Exception as exc:  # the loop must go on: fall back, and say so
             guess = self._last if self._last is not None and self._last.shape == (n,) else lo
             tensions = _projected_gradient(P, q, lo, hi, guess)
             status = f"fallback: {exc}"
             self._impl = None
         solve_us = (time.perf_counter() - start) * 1e6
-        self._last = tensions
         wrench = J @ tensions
         residual = w_des - wrench
         feasible = self._within(residual, w_des)
-        if not feasible and self._checks:
-            feasible = self._exactly_feasible(J, w_des, lo, hi, members)
-        return TensionResult(tensions, wrench, residual, feasible, status, solve_us, weights,
-                             wt)
+        if not feasible:
+            # a residual out of tolerance is also what non-finite input gives: say so first
+            if not (np.all(np.isfinite(J)) and np.all(np.isfinite(w_des))):
+                self._impl = None
+                self._check_finite(J, w_des)
+            if self._checks:
+                feasible = self._exactly_feasible(J, w_des, lo, hi, members)
+        self._last = tensions
+        return TensionResult(tensions, wrench, residual, feasible, status, solve_us,
+                             weights / 2.0, wt)
 
     def _regulariser(self, n: int) -> np.ndarray:
         if self._diagonal is None or self._diagonal.shape[0] != n:
@@ -285,13 +291,14 @@ class TensionSolver:
     def _check_finite(J: np.ndarray, w: np.ndarray) -> None:
         if not np.all(np.isfinite(J)):
             raise QPInputError("J must be finite (it has NaN or inf)")
-        if not np.all(np.isfinite(w)):
-            raise QPInputError(f"w_des must be finite, got {w}")
-        raise QPInputError("J and w_des are too large: the QP's terms overflow")
+        raise QPInputError(f"w_des must be finite, got {w}")
 
     def _within(self, residual: np.ndarray, w_des: np.ndarray) -> bool:
-        excess = np.abs(residual) - self.residual_rel * np.abs(w_des)
-        return bool(_max(excess) <= self.residual_abs)
+        a, rel = self.residual_abs, self.residual_rel
+        for r, w in zip(residual.tolist(), w_des.tolist(), strict=True):
+            if not abs(r) <= a + rel * abs(w):  # NaN fails too
+                return False
+        return True
 
     def _exactly_feasible(self, J: np.ndarray, w_des: np.ndarray, lo: np.ndarray,
                           hi: np.ndarray, members: Hashable) -> bool:
@@ -319,13 +326,13 @@ class TensionSolver:
             raise QPInputError(f"w_des must have {k} entries (the rows of J), got {w.shape}")
         lo = _as_bounds("t_min", t_min, n)
         hi = _as_bounds("t_max", t_max, n)
-        weights = self._weights
+        weights = self._twice.get(k)
         if weights is None:
-            weights = self._ones.get(k)
-            if weights is None:
-                weights = self._ones[k] = np.ones(k)
-        elif weights.shape != (k,):
-            raise QPInputError(f"wrench_weights must have {k} entries, got {weights.shape}")
+            if self._weights is not None and self._weights.shape != (k,):
+                raise QPInputError(f"wrench_weights must have {k} entries, got "
+                                   f"{self._weights.shape}")
+            weights = self._twice[k] = 2.0 * (np.ones(k) if self._weights is None
+                                              else self._weights)
         # one reduction on the hot path (NaN fails it too); the precise checks say what is wrong
         if not (float(_min(np.minimum(lo, hi - lo))) >= 0.0 and math.isfinite(float(_sum(hi)))):
             for name, bound in (("t_min", lo), ("t_max", hi)):

@@ -40,7 +40,7 @@ import logging
 import signal
 import threading
 import time
-from collections.abc import Awaitable, Callable, Iterator
+from collections.abc import Awaitable, Callable
 from typing import Any, Generic, Self, TypeVar
 
 from schemas.errors import SchemaError
@@ -497,13 +497,3 @@ async def serve(service: Service, duration: float | None = None) -> None:
         finally:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 loop.remove_signal_handler(sig)
-
-
-@contextlib.contextmanager
-def opened(session: Any) -> Iterator[Bridge]:
-    """A bridge over ``session`` for a tool's lifetime (closed on exit)."""
-    bridge = Bridge(session)
-    try:
-        yield bridge
-    finally:
-        bridge.close()
