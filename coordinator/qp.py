@@ -26,6 +26,8 @@ from typing import Protocol
 
 import numpy as np
 
+from schemas.registry import Registry
+
 BACKENDS = ("daqp", "osqp", "scipy")
 _sum, _min, _max = np.add.reduce, np.minimum.reduce, np.maximum.reduce
 DEFAULT_BACKEND = "daqp"
@@ -171,7 +173,12 @@ class _Scipy:
         return np.clip(result.x, lo, hi), "solved"
 
 
-_BACKEND_CLASSES: dict[str, type] = {"daqp": _Daqp, "osqp": _Osqp, "scipy": _Scipy}
+QP_BACKENDS = Registry("QP backend", {"daqp": "coordinator.qp:_Daqp",
+                                      "osqp": "coordinator.qp:_Osqp",
+                                      "scipy": "coordinator.qp:_Scipy"}, group="co3mandr.qp")
+"""The QP backends, by name: a class taking the number of cables, with ``solve(P, q, lo, hi,
+J, w_des, w, wt) -> (tensions, status)`` (``w`` twice the wrench weights); more from the
+entry-point group ``co3mandr.qp``."""
 
 
 def _projected_gradient(P: np.ndarray, q: np.ndarray, lo: np.ndarray, hi: np.ndarray,
@@ -211,8 +218,10 @@ class TensionSolver:
                  wrench_weights: Sequence[float] | np.ndarray | None = None,
                  tension_weight: float = 1e-3, residual_abs: float = 2.0,
                  residual_rel: float = 0.02) -> None:
-        if backend not in _BACKEND_CLASSES:
-            raise QPInputError(f"unknown QP backend {backend!r}; use one of {', '.join(BACKENDS)}")
+        try:
+            self._factory = QP_BACKENDS.get(backend)
+        except ValueError as exc:
+            raise QPInputError(str(exc)) from None
         if not (math.isfinite(tension_weight) and tension_weight > 0.0):
             raise QPInputError(f"tension_weight must be finite and > 0, got {tension_weight}")
         if not (residual_abs >= 0.0 and residual_rel >= 0.0):
@@ -248,7 +257,7 @@ class TensionSolver:
         n = J.shape[1]
         key = (n, members)
         if self._impl is None or key != self._key:
-            self._impl = _BACKEND_CLASSES[self.backend](n)
+            self._impl = self._factory(n)
             self._key, self._last = key, None
             self.setups += 1
         start = time.perf_counter()
