@@ -434,6 +434,11 @@ def _cmd_bench_loop(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``co3mandr`` console command."""
+    import signal
+
+    # Ctrl-C raises KeyboardInterrupt even when this process was started with SIGINT ignored
+    # (a background job of a shell inherits that, and Python then leaves it ignored)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     args = build_parser().parse_args(argv)
     handler: Handler = args.handler
     try:
