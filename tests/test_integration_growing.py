@@ -13,56 +13,55 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from co3mandr.launch import child_env, free_port
 from co3mandr.observe import RigObserver
+from coordinator.statics import solve_at_pose
 from schemas.runtime.bridge import Bridge
 from schemas.runtime.session import open_session
 from schemas.session import endpoint
-from tests.conftest import PAPER_RIG, ROOT
-from tests.test_integration import (
-    ALL,
-    RIG,
-    _start,
-    _stop,
-    mean_tension,
-    position,
-    settled,
-    until,
-    worst_excursion,
-)
+from tests.conftest import PAPER_RIG, ROOT, start_rig, stop_rig, until
 
 pytestmark = pytest.mark.integration
+
+ALL = ("left-up", "left-low", "right-up", "right-low")
+UPPER = ("left-up", "right-up")
 
 
 # --------------------------------------------------------------------------- growing rig
 
 
-async def test_upper_modules_then_the_lower_ones_join_and_leave(
-        tmp_path: Path) -> None:
-    rig = _start(tmp_path, ("left-up", "right-up"))
+async def test_upper_modules_then_the_lower_ones_join_and_leave(tmp_path: Path) -> None:
+    rig = start_rig(tmp_path, UPPER)
     try:
-        upper = ("left-up", "right-up")
-        assert await until(lambda: settled(rig, upper), timeout=40.0), rig.where()
-        two = mean_tension(rig, upper)
+        assert await until(lambda: rig.settled(UPPER), timeout=40.0), rig.where()
+        two = rig.mean_tension(UPPER)
         for module_id in ("left-low", "right-low"):
             rig.procs.start_agent(module_id)
-        assert await until(lambda: settled(rig, ALL, 0.02), timeout=30.0), rig.where()
-        await asyncio.sleep(1.0)
-        four = mean_tension(rig, ALL)
-        assert four < 0.8 * two  # more modules share the weight
+        assert await until(lambda: rig.settled(ALL, 0.02), timeout=30.0), rig.where()
+        await asyncio.sleep(1.0)  # a window of states to average
+        four = rig.mean_tension(ALL)
+        # statics at the hold pose: four share the weight with a mean tension 0.58 of two's;
+        # the margin is the stiction band (+-10 N at the cable) on tensions of 100-230 N
+        hold = rig.rig.control.hold_position
+        expected = (solve_at_pose(rig.rig, hold, np.eye(3)).result.tensions.mean() /
+                    solve_at_pose(rig.rig, hold, np.eye(3), modules=UPPER)
+                    .result.tensions.mean())
+        assert four / two == pytest.approx(expected, abs=0.08), (four, two, expected)
         t_stop = time.monotonic()
-        origin = position(rig)
+        origin = rig.position()
         for module_id in ("left-low", "right-low"):  # stop both at once, then wait for them
             rig.procs.children[f"agent-{module_id}"].process.send_signal(signal.SIGINT)
         for module_id in ("left-low", "right-low"):
             assert rig.procs.stop(f"agent-{module_id}", interrupt=False) == 0
-        assert await until(lambda: settled(rig, upper, 0.02), timeout=20.0), rig.where()
-        # handed over while ramped out: a few mm on an idle machine, more under load
-        assert worst_excursion(rig, t_stop, origin) < 0.2
+        assert await until(lambda: rig.settled(UPPER, 0.02), timeout=20.0), rig.where()
+        # handed over while ramped out over ramp_in: the upper pair takes the share with the
+        # position loop closed, a few mm (2 mm idle); 3 cm is the margin for a stalled VM
+        assert rig.worst_excursion(t_stop, origin) < 0.03
     finally:
-        _stop(rig)
+        stop_rig(rig)
 
 
 # --------------------------------------------------------------------------- the launcher
@@ -85,12 +84,12 @@ def _children_of(pid: int) -> list[int]:
 async def test_sigint_to_the_launcher_stops_every_process(tmp_path: Path) -> None:
     port = free_port()
     launcher = subprocess.Popen(
-        [sys.executable, "-m", "co3mandr.cli", "launch", "--rig", str(PAPER_RIG),
+        [sys.executable, "-m", "co3mandr", "launch", "--rig", str(PAPER_RIG),
          "--port", str(port), "--duration", "120", "--log-dir", str(tmp_path)],
         cwd=ROOT, env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
-        bus = Bridge(open_session([], [endpoint(port)]))
-        observer = RigObserver(bus, RIG, states=False, setpoints=False)
+        bus = Bridge(open_session([], [endpoint(port)]))  # peer: retries until it is up
+        observer = RigObserver(bus, "paper-planar4", states=False, setpoints=False)
         try:
             seen = await until(lambda: observer.latest_status() is not None, timeout=30.0)
         finally:
