@@ -29,6 +29,7 @@ LOADED_MARGIN = 20.0
 """N above Tmin: a cable this loaded when the agent starts holds a payload (a restarted
 module), so STANDBY keeps it locked instead of easing it to the pretension."""
 NO_FRAME = "sensor: no frame"
+NOT_FOLLOWING = "actuator: tension does not follow its command"
 
 
 @dataclass(frozen=True, slots=True)
@@ -99,6 +100,7 @@ class AgentCore:
         self._leave_rate = 0.0
         self._frame_now: float | None = None  # when the last frame was stepped on
         self._frame: Frame | None = None
+        self._off_since: float | None = None  # since when the tension is off its command
 
     # ------------------------------------------------------------------ inputs
 
@@ -242,9 +244,20 @@ class AgentCore:
                 # drum does not snap the cable taut
                 current = min(current, max(tension, 0.0) / self.spec.drive.newtons_per_amp())
             command = Command(current, brake=False)
+            if mode is not ModuleMode.STANDBY:
+                self._watch_following(tracked, tension, now)
         self.seq += 1
         self._frame = frame
         return command
+
+    def _watch_following(self, tracked: float, tension: float, now: float) -> None:
+        s = self.rig.safety
+        if abs(tracked - tension) <= s.follow_error_max:
+            self._off_since = None
+        elif self._off_since is None:
+            self._off_since = now
+        elif now - self._off_since > s.follow_error_time:
+            self.fault(NOT_FOLLOWING)
 
     def state(self, stamp: float = 0.0) -> ModuleState:
         """The module's state after the last :meth:`update`."""

@@ -132,6 +132,9 @@ class Safety:
     ``setpoint_step_max``: the coordinator's largest change between two setpoints of a module
     (N). ``mocap_timeout``: motion capture older than this falls back to forward kinematics.
     ``leave_time``: a stopped module lets what is left of its tension down over this long.
+    ``follow_error_max`` (N) and ``follow_error_time`` (s): a module whose measured tension
+    stays further than that from what it tracks, for longer than that, has an actuator fault
+    (a jammed drum, a dead drive).
     """
 
     hold_after: float
@@ -142,6 +145,8 @@ class Safety:
     setpoint_step_max: float = 15.0
     mocap_timeout: float = 0.1
     leave_time: float = 0.2
+    follow_error_max: float = 80.0
+    follow_error_time: float = 0.3
 
 
 @dataclass(frozen=True, slots=True)
@@ -502,6 +507,8 @@ def _read_safety(t: _Table, rates: Rates) -> Safety:
         setpoint_step_max=t.quantity("setpoint_step_max", "force", 15.0, positive=True),
         mocap_timeout=t.quantity("mocap_timeout", "time", 0.1, positive=True),
         leave_time=t.quantity("leave_time", "time", 0.2, positive=True),
+        follow_error_max=t.quantity("follow_error_max", "force", 80.0, positive=True),
+        follow_error_time=t.quantity("follow_error_time", "time", 0.3, positive=True),
     )
     if s.safe_after <= s.hold_after:
         raise t.error("safe_after", f"must be longer than hold_after ({s.hold_after} s)")

@@ -96,6 +96,8 @@ class World:
         self.command_t = np.full(n, -math.inf)  # world time of each module's last command
         self.command_seq = np.zeros(n, dtype=np.int64)
         self.cut = np.zeros(n, dtype=bool)  # injected fault: the cable is cut
+        self.dropped = np.zeros(n, dtype=bool)  # injected fault: the load cell reads NaN
+        self.jammed = np.zeros(n, dtype=bool)  # injected fault: the drum does not turn
         self.tensions = np.zeros(n)
         self._cable_mass = self.mass / max(n, 1)  # the mass each cable's damping acts on
         self._damping_factor = 2.0 * rig.sim.cable_damping_ratio * math.sqrt(self._cable_mass)
@@ -133,6 +135,16 @@ class World:
     def cut_cable(self, module_id: str) -> None:
         """Injected fault: the cable breaks."""
         self.cut[self.index(module_id)] = True
+
+    def drop_sensor(self, module_id: str, dropped: bool = True) -> None:
+        """Injected fault: the module's load cell drops out (its channel reads NaN, as an
+        analog input out of range does)."""
+        self.dropped[self.index(module_id)] = dropped
+
+    def stick_motor(self, module_id: str, stuck: bool = True) -> None:
+        """Injected fault: the module's drum jams (it stops turning whatever the motor does;
+        the drive does not know)."""
+        self.jammed[self.index(module_id)] = stuck
 
     def freeze_sensors(self, module_id: str, frozen: bool = True) -> None:
         """Injected fault: the module's readings stop changing."""
@@ -234,7 +246,7 @@ class World:
         friction = np.where(stuck, held, -self.coulomb * np.sign(self.speed))
         friction -= self.viscous * self.speed
         speed = self.speed + h * (drive + friction) / m
-        self.speed = np.where(self.brake, 0.0, speed)
+        self.speed = np.where(self.brake | self.jammed, 0.0, speed)
         self.paid_out = np.maximum(self.paid_out + h * self.speed, 1e-3)
 
     # ------------------------------------------------------------------ outputs
@@ -254,6 +266,7 @@ class World:
         yaw = np.arctan2(d[:, 1], d[:, 0])
         pitch = np.arctan2(d[:, 2], np.hypot(d[:, 0], d[:, 1]))
         load = self.tensions + self._bias + self._rng.normal(0.0, self._noise, len(self.ids))
+        load[self.dropped] = math.nan
         a = self._angle_step
         ax, ay, az = self.accel.tolist()
         accel = (ax, ay, az + GRAVITY)

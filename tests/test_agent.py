@@ -7,7 +7,7 @@ import math
 import pytest
 
 from agents.controller import SetpointGuard, TensionController, TensionGains
-from agents.core import AgentCore, Frame, unit_vector
+from agents.core import LOADED_MARGIN, AgentCore, Frame, unit_vector
 from schemas.messages import ModuleMode, SetpointMode, TensionSetpoint
 from schemas.rig import Rig
 
@@ -32,46 +32,87 @@ def core(paper_rig: Rig) -> AgentCore:
     return c
 
 
-def run(core: AgentCore, start: float, seconds: float, tension: float = 30.0,
+def run(core: AgentCore, start: float, seconds: float, tension: float | None = 30.0,
         every: int = 0, value: float = 100.0) -> float:
-    """Step for ``seconds`` (a setpoint of ``value`` every ``every`` steps if given)."""
+    """Step for ``seconds`` (a setpoint of ``value`` every ``every`` steps if given); the load
+    cell reads ``tension``, or with None what the module tracks (an ideal drive)."""
     t = start
     for k in range(round(seconds / DT)):
         if every and k % every == 0:
             core.on_setpoint(setpoint(value, seq=k + 1), t)
-        core.step(frame(t, tension), t)
+        core.step(frame(t, core.guard.tracked if tension is None else tension), t)
         t += DT
     return t
 
 
-def test_standby_holds_pretension_then_tracks(core: AgentCore) -> None:
+def test_standby_holds_pretension_then_tracks(core: AgentCore, paper_rig: Rig) -> None:
+    spec = paper_rig.module("left-up")
     command, state = core.step(frame(0.0, 0.0), 0.0)
     assert state.mode is ModuleMode.STANDBY and not command.brake
-    assert state.tension_cmd == pytest.approx(30.0)
+    assert state.tension_cmd == pytest.approx(spec.t_min)
     t = run(core, DT, 0.1, every=2)
     assert core.mode is ModuleMode.ACTIVE
+    # rate limited toward the 100 N asked, from Tmin: there after (100 - 30) / rate
+    assert core.guard.tracked == pytest.approx(100.0)
     _, state = core.step(frame(t), t)
-    assert state.tension_cmd > 30.0  # rate limited toward 100 N
+    assert state.tension_cmd == pytest.approx(100.0)
 
 
-def test_hold_after_three_periods_then_safe(core: AgentCore, paper_rig: Rig) -> None:
-    t = run(core, 0.0, 0.2, every=2)
-    assert core.mode is ModuleMode.ACTIVE
+def test_standby_keeps_a_loaded_cable_locked(core: AgentCore, paper_rig: Rig) -> None:
+    """A restarted module whose cable already carries the payload drops nothing: STANDBY
+    locks it instead of easing it to the pretension."""
+    loaded = paper_rig.module("left-up").t_min + LOADED_MARGIN + 50.0
+    for k in range(50):
+        command, state = core.step(frame(k * DT, loaded), k * DT)
+        assert state.mode is ModuleMode.STANDBY and command.brake
+    fresh = AgentCore(paper_rig, paper_rig.module("left-up"))
+    command, _ = fresh.step(frame(0.0, paper_rig.module("left-up").t_min), 0.0)
+    assert not command.brake  # an unloaded cable is held at Tmin by the motor
+
+
+@pytest.mark.parametrize("margin", [0.9, 1.1])
+def test_hold_and_safe_start_at_their_thresholds(core: AgentCore, paper_rig: Rig,
+                                                 margin: float) -> None:
+    """ACTIVE just before ``hold_after``, HOLD just after; HOLD just before ``safe_after``,
+    SAFE just after (the rig's own settings)."""
     hold_after, safe_after = paper_rig.safety.hold_after, paper_rig.safety.safe_after
-    t = run(core, t, hold_after + 0.002)
+    t = run(core, 0.0, 0.1, every=1)  # a setpoint at every step, the last one at t - DT
+    last = t - DT
+    core.step(frame(last + hold_after * margin), last + hold_after * margin)
+    assert core.mode is (ModuleMode.ACTIVE if margin < 1 else ModuleMode.HOLD)
+    core.step(frame(last + safe_after * margin), last + safe_after * margin)
+    assert core.mode is (ModuleMode.HOLD if margin < 1 else ModuleMode.SAFE)
+
+
+def test_hold_keeps_the_last_setpoint_and_never_extrapolates(core: AgentCore,
+                                                             paper_rig: Rig) -> None:
+    t = 0.0
+    for k in range(200):  # a rising series: 60, 60.5, 61 ... N, one every 2 ms
+        if k % 2 == 0:
+            core.on_setpoint(setpoint(60.0 + 0.25 * k, seq=k + 1), t)
+        core.step(frame(t, 60.0 + 0.25 * k), t)
+        t += DT
+    last = 60.0 + 0.25 * 198
+    t = run(core, t, paper_rig.safety.hold_after * 3, tension=last)
     assert core.mode is ModuleMode.HOLD
-    tracked = core.guard.tracked
-    t = run(core, t, 0.01)
-    assert core.guard.tracked == pytest.approx(tracked, abs=1.0)  # keeps, never extrapolates
-    t = run(core, t, safe_after)
+    # tracks the last value received, not where the series was heading
+    assert core.guard.tracked == pytest.approx(last)
+    run(core, t, paper_rig.safety.safe_after * 0.5, tension=last)
+    assert core.guard.tracked == pytest.approx(last)
+
+
+def test_safe_after_a_timeout_resumes_bumplessly(core: AgentCore, paper_rig: Rig) -> None:
+    t = run(core, 0.0, 0.2, every=2)
+    t = run(core, t, paper_rig.safety.safe_after * 1.2)
     assert core.mode is ModuleMode.SAFE
     command, _ = core.step(frame(t), t)
     assert command.brake  # SAFE locks the cable length
-    # leaves SAFE bumplessly when setpoints flow again: from the tension it holds
+    # leaves SAFE when setpoints flow again: from the tension it holds, then rate limited
     core.on_setpoint(setpoint(300.0, seq=999), t)
     _, state = core.step(frame(t + DT, 80.0), t + DT)
     assert state.mode is ModuleMode.ACTIVE
-    assert state.tension_cmd == pytest.approx(80.0, abs=10.0)
+    rate = paper_rig.module("left-up").tension_rate_max
+    assert state.tension_cmd == pytest.approx(80.0 + rate * DT)
 
 
 def test_coordinator_token_gone_means_safe(core: AgentCore) -> None:
@@ -102,9 +143,10 @@ def test_lower_epoch_and_foreign_setpoints_are_refused(core: AgentCore) -> None:
 
 def test_setpoints_are_clamped_and_rate_limited(core: AgentCore, paper_rig: Rig) -> None:
     spec = paper_rig.module("left-up")
-    t = run(core, 0.0, 0.01, every=1, value=5000.0)
+    t = run(core, 0.0, 0.01, every=1, value=5000.0, tension=None)
     assert core.guard.tracked <= spec.t_min + spec.tension_rate_max * 0.011 + 1e-9
-    run(core, t, 1.0, every=1, value=5000.0)
+    run(core, t, 1.0, every=1, value=5000.0, tension=None)
+    assert core.mode is ModuleMode.ACTIVE
     assert core.guard.tracked == pytest.approx(spec.t_max)
     guard = SetpointGuard(30.0, 400.0, 1000.0)
     assert guard.track(-50.0, 1.0) == 30.0
@@ -147,3 +189,20 @@ def test_no_frame_for_the_frame_timeout_is_a_fault_that_is_published(
     core.release()
     run(core, t + timeout * 1.3, 0.05, every=2)
     assert core.mode is ModuleMode.ACTIVE
+
+
+def test_a_tension_that_does_not_follow_is_an_actuator_fault(core: AgentCore,
+                                                             paper_rig: Rig) -> None:
+    s = paper_rig.safety
+    t = run(core, 0.0, 0.1, every=2, value=200.0, tension=None)
+    assert core.mode is ModuleMode.ACTIVE
+    # the drum jams: the load cell stays at 100 N while the module tracks 200 N
+    off = 200.0 - 100.0
+    assert off > s.follow_error_max
+    t = run(core, t, s.follow_error_time * 0.8, every=2, value=200.0, tension=100.0)
+    assert core.mode is ModuleMode.ACTIVE  # not yet
+    run(core, t, s.follow_error_time * 0.4, every=2, value=200.0, tension=100.0)
+    assert core.mode is ModuleMode.FAULT
+    assert core.faults == ["actuator: tension does not follow its command"]
+    command, _ = core.step(frame(t + 1.0, 100.0), t + 1.0)
+    assert command.brake  # FAULT locks the cable

@@ -186,3 +186,22 @@ def test_the_registry_loads_lazily_and_names_what_it_knows(monkeypatch: pytest.M
                         lambda group: [_Entry()] if group == "co3mandr.test-widgets" else [])
     plugged = Registry("widget", {}, group="co3mandr.test-widgets")
     assert plugged.names() == ["plugged"] and plugged.get("plugged")(9.0) == 3.0
+
+
+def test_invalid_messages_are_counted_and_their_log_rate_limited(
+        bridge: Bridge, caplog: pytest.LogCaptureFixture, monkeypatch: pytest.MonkeyPatch) -> None:
+    import schemas.runtime.bridge as module
+
+    clock = [100.0]
+    monkeypatch.setattr(module.time, "monotonic", lambda: clock[0])
+    with caplog.at_level("WARNING", logger="co3mandr.bridge"):
+        for _ in range(50):
+            assert bridge.decode(EStop, b"\x93junk", "co3mandr/r/estop") is None
+            clock[0] += 0.01  # 50 in half a second: one line
+        clock[0] += module.LOG_EVERY
+        bridge.decode(EStop, b"\x93junk", "co3mandr/r/estop")
+        bridge.decode(EStop, b"\x93junk", "co3mandr/r/other")  # another key logs on its own
+    assert bridge.invalid == 52
+    lines = [r.getMessage() for r in caplog.records]
+    assert len(lines) == 3, lines
+    assert "co3mandr/r/estop (51 so far)" in lines[1] and "co3mandr/r/other" in lines[2]

@@ -3,28 +3,83 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
-from tests.conftest import PAPER_RIG
+from co3mandr.cli import build_parser
+from co3mandr.launch import free_port
+from schemas.rig import load_rig
+from schemas.session import endpoint
+from tests.conftest import PAPER_RIG, cli, weight
+from tests.conftest import cli as run
 
-SCRIPT = Path(sys.executable).parent / "co3mandr"
-
-
-def run(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess[str]:
-    command = [str(SCRIPT)] if SCRIPT.exists() else [sys.executable, "-m", "co3mandr.cli"]
-    return subprocess.run([*command, *args], capture_output=True, text=True, timeout=timeout,
-                          check=False)
+SUBCOMMANDS = [("solve",), ("bench", "qp"), ("bench", "loop"), ("sim",), ("agent",),
+               ("coordinator", "run"), ("coordinator", "status"), ("estop",), ("launch",),
+               ("router",)]
 
 
 def test_help_lists_every_subcommand() -> None:
-    out = run("--help")
+    out = cli("--help")
     assert out.returncode == 0
-    for name in ("solve", "bench"):
+    parser_names = set(build_parser()._subparsers._group_actions[0].choices)  # type: ignore[union-attr]
+    assert parser_names == {words[0] for words in SUBCOMMANDS}
+    for name in parser_names:
         assert name in out.stdout
+
+
+@pytest.mark.parametrize("words", SUBCOMMANDS, ids=" ".join)
+def test_every_subcommand_has_help(words: tuple[str, ...]) -> None:
+    out = cli(*words, "--help", timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.startswith("usage: co3mandr " + " ".join(words))
+
+
+@pytest.mark.parametrize("words", [("sim",), ("agent", "--module", "left-up"),
+                                   ("coordinator", "run")], ids=" ".join)
+def test_each_process_runs_for_its_duration_and_exits_cleanly(words: tuple[str, ...]) -> None:
+    # alone on a free port: a sim with no agent, an agent with no sim, a coordinator with no
+    # modules; each starts, runs its second and stops with status 0
+    out = cli(*words, "--rig", str(PAPER_RIG), "--listen", endpoint(free_port()),
+              "--duration", "1", timeout=60)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "Traceback" not in out.stderr
+
+
+def test_the_router_runs_for_its_duration() -> None:
+    out = cli("router", "--listen", endpoint(free_port()), "--duration", "1", timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert "zenoh router listening" in out.stdout
+
+
+@pytest.mark.parametrize("words", [("coordinator", "status"), ("estop",)], ids=" ".join)
+def test_clients_without_a_rig_say_so(words: tuple[str, ...]) -> None:
+    out = cli(*words, "--rig", str(PAPER_RIG), "--connect", endpoint(free_port()), timeout=60)
+    assert out.returncode == 2, out.stdout + out.stderr
+    assert "cannot open a zenoh session" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_launch_runs_the_rig_for_its_duration(tmp_path: Path) -> None:
+    logs = tmp_path / "new" / "logs"  # made on the way
+    out = cli("launch", "--rig", str(PAPER_RIG), "--port", str(free_port()), "--duration",
+              "8", "--log-dir", str(logs), timeout=120)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "last status: ACTIVE" in out.stdout
+    assert {p.name for p in logs.iterdir()} == {
+        "sim.log", "coordinator.log", *(f"agent-{m}.log" for m in
+                                        ("left-up", "left-low", "right-up", "right-low"))}
+
+
+def test_bench_loop_measures_a_short_run() -> None:
+    out = cli("bench", "loop", "--seconds", "2", "--settle", "4", "--json",
+              "--port", str(free_port()), timeout=180)
+    assert out.returncode == 0, out.stderr
+    figures = json.loads(out.stdout)
+    assert set(figures["loop_hz"]) == {"left-up", "left-low", "right-up", "right-low"}
+    assert all(900.0 < hz < 1100.0 for hz in figures["loop_hz"].values())
+    assert figures["qp_hz"] > 250.0 and len(figures["cycle_us"]) == 4
+    assert set(figures["cpu"]) == {"sim", "coordinator", "agent-left-up", "agent-left-low",
+                                   "agent-right-up", "agent-right-low"}
 
 
 def test_solve_table() -> None:
@@ -40,7 +95,7 @@ def test_solve_json() -> None:
     data = json.loads(out.stdout)
     assert set(data["tensions"]) == {"left-up", "right-up"}
     assert data["feasible"] is True
-    assert data["wrench"]["z"] == pytest.approx(27.2 * 9.81, rel=0.01)
+    assert data["wrench"]["z"] == pytest.approx(weight(load_rig(PAPER_RIG)), rel=0.01)
 
 
 def test_solve_infeasible_exits_3() -> None:
@@ -79,8 +134,16 @@ def test_bad_rig_file(tmp_path: Path) -> None:
 def test_bench_qp_prints_a_table() -> None:
     out = run("bench", "qp", "--sizes", "2,4", "--steps", "30", "--reference-steps", "10")
     assert out.returncode == 0, out.stderr
-    lines = [line for line in out.stdout.splitlines() if line.startswith("| ")]
-    assert len(lines) == 1 + 2 * 2 * 3  # header, 2 dofs x 2 sizes x 3 backends
+    rows = [line.split("|")[1:-1] for line in out.stdout.splitlines()
+            if line.startswith("| ") and "backend" not in line]
+    assert [(r[0].strip(), r[1].strip(), r[2].strip()) for r in rows] == [
+        (dof, n, backend) for dof in ("3", "6") for n in ("2", "4")
+        for backend in ("daqp", "osqp", "scipy")]
+    for row in rows:
+        p50, p99 = float(row[4]), float(row[5])
+        assert 0.0 < p50 <= p99
+        bare = row[9].strip()
+        assert (bare != "") is (row[2].strip() == "daqp")  # DAQP's rows time it bare too
 
 
 def test_launch_on_a_port_in_use_is_a_clear_error() -> None:

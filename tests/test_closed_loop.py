@@ -9,6 +9,7 @@ import pytest
 from co3mandr.harness import Harness
 from schemas.messages import CoordinatorMode, ModuleMode
 from schemas.rig import Rig
+from tests.conftest import weight
 
 TARGET = np.array([0.0, 0.0, 1.0])
 LATENCY = 5  # ms from a frame to the command that answers it, as over a loaded bus
@@ -21,14 +22,16 @@ def lifted(paper_rig: Rig) -> Harness:
     return h
 
 
-def test_lifts_and_holds_the_paper_payload(lifted: Harness) -> None:
+def test_lifts_and_holds_the_paper_payload(lifted: Harness, paper_rig: Rig) -> None:
     assert np.linalg.norm(lifted.world.position - TARGET) < 0.01
     assert all(a.mode is ModuleMode.ACTIVE for a in lifted.agents.values())
     assert lifted.coordinator.mode is CoordinatorMode.ACTIVE
     # the cables carry the weight: vertical force of the tensions = m g
     units = lifted.world._geometry()[0]
-    assert float(units[:, 2] @ lifted.world.tensions) == pytest.approx(27.2 * 9.81, rel=0.03)
-    assert np.all(lifted.world.tensions >= 30.0 - 5.0)
+    assert float(units[:, 2] @ lifted.world.tensions) == pytest.approx(weight(paper_rig),
+                                                                       rel=0.03)
+    floor = min(m.t_min for m in paper_rig.modules)
+    assert np.all(lifted.world.tensions >= floor - 5.0)  # 5 N: the load cell's noise and lag
 
 
 def test_losing_a_module_and_rejoining(paper_rig: Rig) -> None:
@@ -54,7 +57,7 @@ def test_losing_a_module_and_rejoining(paper_rig: Rig) -> None:
                 steps.append(abs(sp.tension - last.tension))
             last = sp
     assert "left-low" in h.coordinator.active
-    assert max(steps) <= 20.0
+    assert max(steps) <= paper_rig.safety.setpoint_step_max + 1e-9
     assert np.linalg.norm(h.world.position - TARGET) < 0.02
 
 
@@ -67,8 +70,13 @@ def test_coordinator_loss_locks_every_cable(paper_rig: Rig) -> None:
         agent.on_coordinator(False)
     h.run(0.005)
     assert all(a.mode is ModuleMode.SAFE for a in h.agents.values())
-    h.run(1.0)
-    assert np.linalg.norm(h.world.position - before) < 0.02
+    # the worst excursion over the next second, not only where it ends: locked drums hold
+    # the payload on elastic cables, a few mm of sag and swing (2 cm is the margin)
+    worst = 0.0
+    for _ in range(1000):
+        h.step()
+        worst = max(worst, float(np.linalg.norm(h.world.position - before)))
+    assert worst < 0.02
 
 
 def test_too_few_modules_command_safe(paper_rig: Rig) -> None:
@@ -79,3 +87,19 @@ def test_too_few_modules_command_safe(paper_rig: Rig) -> None:
     h.run(0.05)
     assert h.coordinator.mode is CoordinatorMode.SAFE
     assert h.agents["right-up"].mode is ModuleMode.SAFE
+
+
+@pytest.mark.parametrize("fault", ["drop_sensor", "stick_motor"])
+def test_a_sensor_dropout_or_a_jammed_drum_faults_that_module_only(paper_rig: Rig,
+                                                                   fault: str) -> None:
+    h = Harness(paper_rig, latency_steps=LATENCY)
+    h.run(6.0)
+    getattr(h.world, fault)("right-low")
+    if fault == "stick_motor":  # a jam shows once the module must change its tension
+        h.coordinator.move_to((0.3, 0.0, 1.2), h.t, speed=0.2)
+    h.run(2.5)
+    assert h.agents["right-low"].mode is ModuleMode.FAULT
+    assert "right-low" not in h.coordinator.active
+    others = [m for m in paper_rig.module_ids if m != "right-low"]
+    assert all(h.agents[m].mode is ModuleMode.ACTIVE for m in others)
+    assert h.coordinator.mode is CoordinatorMode.ACTIVE

@@ -240,3 +240,38 @@ def test_setpoint_steps_are_capped_by_the_rig_setting(paper_rig: Rig) -> None:
     steps = [abs(b.tension - a.tension) for a, b in zip(first.setpoints, second.setpoints,
                                                         strict=True)]
     assert max(steps) == pytest.approx(cap)  # the QP asked for more; the cap holds it
+
+
+def test_a_module_leaves_when_its_state_is_older_than_lost_after(paper_rig: Rig) -> None:
+    core = ready(paper_rig)
+    lost = paper_rig.safety.lost_after
+    fresh = [s for s in states_at(paper_rig, POSE) if s.id != "left-low"]
+    for now in (lost * 0.9, lost * 1.1):
+        for s in fresh:
+            core.on_state(s, now)
+        members = core.current_members(now)
+        assert ("left-low" in members) is (now < lost), now  # its state is from t = 0
+        assert {s.id for s in fresh} <= set(members)
+
+
+def test_safe_is_left_once_enough_modules_return(paper_rig: Rig) -> None:
+    core = ready(paper_rig)
+    core.cycle(0.0)
+    assert core.mode is CoordinatorMode.ACTIVE
+    for m in ("left-up", "left-low", "right-low"):
+        core.on_alive(m, False)
+    t = 0.002
+    for s in states_at(paper_rig, POSE):
+        core.on_state(s, t)
+    core.cycle(t)
+    assert core.mode is CoordinatorMode.SAFE  # one cable cannot hold the planar payload
+    for m in ("left-up", "right-low"):
+        core.on_alive(m, True)
+    t = 0.004
+    for s in states_at(paper_rig, POSE, tension=90.0):
+        core.on_state(s, t)
+    out = core.cycle(t)
+    assert core.mode is CoordinatorMode.ACTIVE
+    assert set(core.active) == {"left-up", "right-up", "right-low"}
+    # bumpless: every member is pinned at what it holds
+    assert [sp.tension for sp in out.setpoints] == pytest.approx([90.0] * 3, abs=1e-6)

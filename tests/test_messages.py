@@ -34,6 +34,7 @@ from schemas.messages import (
     SimLink,
     SimPose,
     TensionSetpoint,
+    _checks_of,
     decode_map,
 )
 
@@ -183,9 +184,15 @@ def test_mutated_messages_raise_only_schema_error(message: Message, data: st.Dat
                 cls._from_fields(msgpack.unpackb(wire, strict_map_key=False))
         return
     # a mutation that still decodes must give a valid message of the same type, the same as
-    # the field-by-field checks give
+    # the field-by-field checks give, every field of which passes its own check, and that
+    # re-encodes to the map it decodes from
     assert type(decoded) is cls
     assert decoded == cls._from_fields(msgpack.unpackb(wire, strict_map_key=False))
+    again = decoded.to_dict()
+    for name, (check, _required) in _checks_of(cls).items():
+        check(cls.NAME, name, again[name])
+    assert msgpack.unpackb(decoded.encode(), raw=False) == again
+    assert cls.decode(decoded.encode()) == decoded
 
 
 def _state(**changes: Any) -> dict[str, Any]:
@@ -263,3 +270,25 @@ def test_operator_arguments_are_checked() -> None:
     bad["args"] = {"position": [0.0, float("nan")]}
     with pytest.raises(SchemaError, match=r"args\.position"):
         OperatorCommand.from_dict(bad)
+
+
+# DESIGN.md's minimum fields of each message, as a generic msgpack reader sees them
+MINIMUM_FIELDS = {
+    ModuleState: {"v", "id", "seq", "mode", "tension", "tension_cmd", "u", "length", "speed",
+                  "current", "faults", "setpoint_seq"},
+    TensionSetpoint: {"v", "id", "seq", "epoch", "tension", "ttl_ms"},
+    PayloadState: {"v", "seq", "position", "quaternion", "velocity", "angular_velocity",
+                   "source"},
+    CoordinatorStatus: {"v", "epoch", "mode", "members", "wrench_des", "wrench", "residual",
+                        "feasible", "solve_us"},
+}
+
+
+@pytest.mark.parametrize("cls", list(MINIMUM_FIELDS), ids=lambda c: c.NAME)
+@given(data=st.data())
+@settings(max_examples=20, deadline=None)
+def test_design_minimum_fields_are_on_the_wire(cls: type[Message], data: st.DataObject) -> None:
+    message = data.draw(MESSAGES[cls])
+    wire = msgpack.unpackb(message.encode(), raw=False)
+    assert MINIMUM_FIELDS[cls] <= set(wire)
+    assert wire["v"] == 1

@@ -165,3 +165,11 @@ def test_settings_that_were_constants_come_from_the_rig_file(paper_rig: Rig) -> 
     assert rig.sim.cable_ea == 1e5 and rig.modules[1].cable_ea == 7e3
     data["safety"]["setpoint_step_max"] = "8 kg"
     assert "safety.setpoint_step_max: wrong unit" in _error(data)
+
+
+def test_a_ramp_in_shorter_than_half_a_second_is_refused() -> None:
+    data = _paper_data()
+    data["safety"]["ramp_in"] = "0.49 s"
+    assert "safety.ramp_in: must be in [0.5, inf], got 0.49" in _error(data)
+    data["safety"]["ramp_in"] = "0.5 s"
+    assert rig_from_dict(data).safety.ramp_in == 0.5
