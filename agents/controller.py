@@ -3,7 +3,7 @@
 The tension loop is the paper's: a PID on the load-cell error plus a current feed-forward of the
 commanded tension, in force units at the cable, turned into motor current by the drive's
 newtons per amp. The guard clamps every setpoint to the module's ``[Tmin, Tmax]`` and its tension
-rate limit, and refuses setpoints of an epoch lower than the highest seen.
+rate limit.
 """
 
 from __future__ import annotations
@@ -66,22 +66,14 @@ class TensionController:
 
 
 class SetpointGuard:
-    """What a module does to a setpoint before tracking it: reject a lower epoch, clamp to
+    """What a module does to a setpoint's tension before tracking it: clamp to
     ``[t_min, t_max]``, and limit the tension rate (``rate_max`` N/s) from what it tracks."""
 
     def __init__(self, t_min: float, t_max: float, rate_max: float) -> None:
         if not 0.0 <= t_min <= t_max:
             raise ValueError(f"need 0 <= t_min <= t_max, got {t_min}, {t_max}")
         self.t_min, self.t_max, self.rate_max = t_min, t_max, rate_max
-        self.epoch = -1
         self.tracked = t_min
-
-    def accept_epoch(self, epoch: int) -> bool:
-        """True for an epoch at least as high as any seen (and remember it)."""
-        if epoch < self.epoch:
-            return False
-        self.epoch = epoch
-        return True
 
     def start_from(self, tension: float) -> None:
         """Rate-limit from ``tension`` on (bumpless: from what the module holds now)."""

@@ -84,7 +84,8 @@ class AgentCore:
         self.mode = ModuleMode.STANDBY
         self.faults: list[str] = []
         self.seq = 0
-        self.coordinator_alive = False
+        self._coordinators: set[int] = set()  # epochs of the live coordinator tokens
+        self.reject_reason = ""
         self.estopped = False
         self.rejected = 0
         self._wanted = spec.t_min
@@ -104,11 +105,33 @@ class AgentCore:
 
     # ------------------------------------------------------------------ inputs
 
+    @property
+    def coordinator_alive(self) -> bool:
+        """Whether a coordinator holds the rig's token now."""
+        return bool(self._coordinators)
+
+    @property
+    def commanding_epoch(self) -> int | None:
+        """The epoch of the coordinator that holds the rig's token (the highest, should two
+        ever hold one)."""
+        return max(self._coordinators) if self._coordinators else None
+
     def on_setpoint(self, sp: TensionSetpoint, now: float) -> bool:
-        """A setpoint for this module; False (and counted) if it is refused."""
-        if sp.id != self.spec.id or not self.coordinator_alive or \
-                not self.guard.accept_epoch(sp.epoch):
+        """A setpoint for this module; False (counted, with the reason in ``reject_reason``)
+        if it is refused. Only the coordinator whose token is alive now commands: a setpoint
+        of any other epoch, higher or lower, changes nothing."""
+        epoch = self.commanding_epoch
+        if sp.id != self.spec.id:
+            reason = f"a setpoint for module {sp.id}"
+        elif epoch is None:
+            reason = "no live coordinator"
+        elif sp.epoch != epoch:
+            reason = f"epoch {sp.epoch} is not the commanding coordinator's ({epoch})"
+        else:
+            reason = ""
+        if reason:
             self.rejected += 1
+            self.reject_reason = reason
             return False
         self._wanted = sp.tension
         self._setpoint_t = now
@@ -116,9 +139,12 @@ class AgentCore:
         self._setpoint_mode = sp.mode
         return True
 
-    def on_coordinator(self, alive: bool) -> None:
-        """The rig's coordinator token appeared or went."""
-        self.coordinator_alive = alive
+    def on_coordinator(self, epoch: int, alive: bool) -> None:
+        """The token of the coordinator of ``epoch`` appeared or went."""
+        if alive:
+            self._coordinators.add(epoch)
+        else:
+            self._coordinators.discard(epoch)
 
     def on_estop(self, engage: bool) -> None:
         """E-stop: lock the cable. Its release (``engage`` False) is the explicit release of
@@ -245,14 +271,19 @@ class AgentCore:
                 current = min(current, max(tension, 0.0) / self.spec.drive.newtons_per_amp())
             command = Command(current, brake=False)
             if mode is not ModuleMode.STANDBY:
-                self._watch_following(tracked, tension, now)
+                self._watch_following(tracked, tension, frame.drum_speed, now)
         self.seq += 1
         self._frame = frame
         return command
 
-    def _watch_following(self, tracked: float, tension: float, now: float) -> None:
-        s = self.rig.safety
-        if abs(tracked - tension) <= s.follow_error_max:
+    def _watch_following(self, tracked: float, tension: float, drum_speed: float,
+                         now: float) -> None:
+        """An actuator fault: the tension stays off what it tracks while the drum does not
+        turn (a jammed drum, a dead drive). Off while turning is taking up slack (the speed
+        governor holds the pull back on purpose) or paying out: not a fault."""
+        s, drive = self.rig.safety, self.spec.drive
+        turning = abs(drum_speed * drive.drum_radius) > drive.stiction_band
+        if turning or abs(tracked - tension) <= s.follow_error_max:
             self._off_since = None
         elif self._off_since is None:
             self._off_since = now
@@ -268,7 +299,8 @@ class AgentCore:
             tension_cmd=max(self.guard.tracked, 0.0),
             u=unit_vector(frame.yaw, frame.pitch), length=self.length(frame, tension),
             speed=frame.drum_speed * self.spec.drive.drum_radius, current=frame.current,
-            faults=self._faults(), setpoint_seq=self._setpoint_seq, stamp=stamp)
+            faults=self._faults(), setpoint_seq=self._setpoint_seq, stamp=stamp,
+            rejected=self.rejected, reject_reason=self.reject_reason)
         return state
 
     def length(self, frame: Frame, tension: float) -> float:

@@ -99,8 +99,10 @@ class Agent(Service):
         self._polls += 1
         if self._polls % RARE_EVERY:
             return
-        for _key, alive in self._coordinators.drain():
-            core.on_coordinator(alive)
+        for key, alive in self._coordinators.drain():
+            epoch = _epoch_of(key)
+            if epoch is not None:
+                core.on_coordinator(epoch, alive)
         for estop in self._estops.drain():
             core.on_estop(estop.engage)
         self.mailbox.drain()
@@ -133,7 +135,8 @@ class Agent(Service):
                 if self.steps % self._state_every == 0 or core.mode is not last_mode:
                     publish(core.state(time.time()))
                     if core.mode is not last_mode:
-                        log.info("module %s: %s -> %s", self.spec.id, last_mode, core.mode)
+                        log.info("module %s: %s -> %s%s", self.spec.id, last_mode, core.mode,
+                                 f" ({', '.join(core.faults)})" if core.faults else "")
                 last_mode = core.mode
         finally:
             hardware.close()
@@ -196,6 +199,13 @@ class Agent(Service):
 
     async def _call(self, job: Any) -> Any:
         return await asyncio.wait_for(self.mailbox.call(job), timeout=2.0)
+
+
+def _epoch_of(key: str) -> int | None:
+    try:
+        return keys.parse(key).epoch
+    except ValueError:  # a token that is not a coordinator's epoch: not a coordinator
+        return None
 
 
 async def run_agent(rig: Rig, module_id: str, backend: str | None, listen: list[str],

@@ -43,7 +43,7 @@ class Harness:
     def add(self, module_id: str) -> None:
         """Start a module's agent."""
         agent = AgentCore(self.rig, self.rig.module(module_id))
-        agent.on_coordinator(self.coordinator_alive)
+        agent.on_coordinator(self.coordinator.epoch, self.coordinator_alive)
         self.agents[module_id] = agent
         self.coordinator.on_info(module_info(self.rig, module_id))
         self.coordinator.on_alive(module_id, True)

@@ -112,7 +112,7 @@ class Coordinator(Service):
         if self.bridge.tokens_alive(keys.alive_coordinator(self.rig.name), timeout=0.5):
             self.core.mode = CoordinatorMode.STANDBY
             return False
-        self._token = self.bridge.token(keys.alive_coordinator(self.rig.name))
+        self._token = self.bridge.token(keys.alive_coordinator(self.rig.name, self.epoch))
         self.commanding = True
         log.info("coordinator epoch %d commands rig %s", self.epoch, self.rig.name)
         return True

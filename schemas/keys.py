@@ -42,9 +42,15 @@ def alive_module(rig: str, module: str = "*") -> str:
     return f"{_rig(rig)}/alive/module/{_wild(module)}"
 
 
-def alive_coordinator(rig: str) -> str:
-    """The rig's coordinator token: only its holder commands the rig."""
-    return f"{_rig(rig)}/alive/coordinator"
+def alive_coordinator(rig: str, epoch: int | None = None) -> str:
+    """The token of the coordinator that commands the rig, named by its epoch
+    (``co3mandr/R/alive/coordinator/EPOCH``; without an epoch: every such token). A module
+    follows only setpoints of the epoch whose token is alive."""
+    if epoch is None:
+        return f"{_rig(rig)}/alive/coordinator/*"
+    if isinstance(epoch, bool) or not isinstance(epoch, int) or epoch < 0:
+        raise ValueError(f"coordinator epoch {epoch!r} must be an integer >= 0")
+    return f"{_rig(rig)}/alive/coordinator/{epoch}"
 
 
 def payload_state(rig: str) -> str:
@@ -124,12 +130,12 @@ class Key:
     topic: str
     module: str | None = None
     command: str | None = None
+    epoch: int | None = None
 
 
 _MODULE_TOPICS = {"info", "state", "setpoint", "stats"}
 _SIM_MODULE_TOPICS = {"sensors", "command"}
 _FIXED = {
-    ("alive", "coordinator"): "alive/coordinator",
     ("payload", "state"): "payload/state",
     ("coordinator", "status"): "coordinator/status",
     ("estop",): "estop",
@@ -152,6 +158,10 @@ def parse(key: str) -> Key:
         return Key(rig, "alive/module", module=_parsed_id(key, rest[2]))
     if len(rest) == 4 and rest[:2] == ["sim", "module"] and rest[3] in _SIM_MODULE_TOPICS:
         return Key(rig, f"sim/module/{rest[3]}", module=_parsed_id(key, rest[2]))
+    if len(rest) == 3 and rest[:2] == ["alive", "coordinator"]:
+        if not rest[2].isdigit():
+            raise ValueError(f"key {key!r}: the coordinator epoch {rest[2]!r} is not a number")
+        return Key(rig, "alive/coordinator", epoch=int(rest[2]))
     if len(rest) == 3 and rest[:2] == ["coordinator", "cmd"]:
         return Key(rig, "coordinator/cmd", command=_parsed_id(key, rest[2]))
     topic = _FIXED.get(tuple(rest))

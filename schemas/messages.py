@@ -473,6 +473,8 @@ class ModuleState(Message):
     faults: tuple[str, ...] = spec(text_list, default=())
     setpoint_seq: int = spec(_seq, default=0)
     stamp: float = spec(_stamp, default=0.0)
+    rejected: int = spec(_seq, default=0)  # setpoints refused so far
+    reject_reason: str = spec(text(256), default="")  # why the last one was
 
 
 @dataclass(frozen=True, slots=True)

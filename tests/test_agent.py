@@ -12,6 +12,7 @@ from schemas.messages import ModuleMode, SetpointMode, TensionSetpoint
 from schemas.rig import Rig
 
 DT = 1e-3
+EPOCH = 1_765_670_400_000  # a coordinator's epoch: its start in ms
 
 
 def frame(t: float, tension: float = 30.0) -> Frame:
@@ -19,7 +20,7 @@ def frame(t: float, tension: float = 30.0) -> Frame:
                  current=1.0, t=t)
 
 
-def setpoint(tension: float, seq: int = 1, epoch: int = 5,
+def setpoint(tension: float, seq: int = 1, epoch: int = EPOCH,
              mode: SetpointMode = SetpointMode.ACTIVE) -> TensionSetpoint:
     return TensionSetpoint(id="left-up", seq=seq, epoch=epoch, tension=tension, ttl_ms=6.0,
                            mode=mode)
@@ -28,7 +29,7 @@ def setpoint(tension: float, seq: int = 1, epoch: int = 5,
 @pytest.fixture
 def core(paper_rig: Rig) -> AgentCore:
     c = AgentCore(paper_rig, paper_rig.module("left-up"))
-    c.on_coordinator(True)
+    c.on_coordinator(EPOCH, True)
     return c
 
 
@@ -117,7 +118,7 @@ def test_safe_after_a_timeout_resumes_bumplessly(core: AgentCore, paper_rig: Rig
 
 def test_coordinator_token_gone_means_safe(core: AgentCore) -> None:
     t = run(core, 0.0, 0.1, every=2)
-    core.on_coordinator(False)
+    core.on_coordinator(EPOCH, False)
     core.step(frame(t), t)
     assert core.mode is ModuleMode.SAFE
     assert not core.on_setpoint(setpoint(100.0, seq=10_000), t)  # no live coordinator
@@ -133,12 +134,29 @@ def test_estop_needs_an_explicit_release(core: AgentCore) -> None:
     assert core.mode is ModuleMode.ACTIVE
 
 
-def test_lower_epoch_and_foreign_setpoints_are_refused(core: AgentCore) -> None:
-    assert core.on_setpoint(setpoint(100.0, epoch=7), 0.0)
-    assert not core.on_setpoint(setpoint(100.0, epoch=6), 0.0)
-    other = TensionSetpoint(id="right-up", seq=1, epoch=9, tension=50.0, ttl_ms=6.0)
+def test_only_the_commanding_coordinators_epoch_is_followed(core: AgentCore) -> None:
+    assert core.on_setpoint(setpoint(100.0, epoch=EPOCH), 0.0)
+    # a forged epoch far above the coordinator's (a millisecond timestamp: 2**62 will do)
+    assert not core.on_setpoint(setpoint(300.0, epoch=2**62), 0.0)
+    assert "is not the commanding coordinator's" in core.reject_reason
+    # ... changes nothing: the real coordinator's next setpoint is still followed
+    assert core.on_setpoint(setpoint(110.0, epoch=EPOCH, seq=2), 0.001)
+    assert core._wanted == 110.0
+    assert not core.on_setpoint(setpoint(100.0, epoch=EPOCH - 1), 0.0)  # a replayed old one
+    other = TensionSetpoint(id="right-up", seq=1, epoch=EPOCH, tension=50.0, ttl_ms=6.0)
     assert not core.on_setpoint(other, 0.0)
-    assert core.rejected == 2
+    assert core.rejected == 3
+
+
+def test_a_new_coordinator_takes_over_with_its_own_epoch(core: AgentCore) -> None:
+    t = run(core, 0.0, 0.1, every=2)
+    core.on_coordinator(EPOCH, False)  # the first coordinator is gone
+    assert not core.on_setpoint(setpoint(100.0, epoch=EPOCH), t)
+    new = EPOCH + 5000
+    core.on_coordinator(new, True)
+    assert core.commanding_epoch == new
+    assert not core.on_setpoint(setpoint(100.0, epoch=EPOCH), t)  # the old one's, replayed
+    assert core.on_setpoint(setpoint(100.0, epoch=new), t)
 
 
 def test_setpoints_are_clamped_and_rate_limited(core: AgentCore, paper_rig: Rig) -> None:

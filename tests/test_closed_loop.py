@@ -67,7 +67,7 @@ def test_coordinator_loss_locks_every_cable(paper_rig: Rig) -> None:
     before = h.world.position.copy()
     h.coordinator_alive = False
     for agent in h.agents.values():
-        agent.on_coordinator(False)
+        agent.on_coordinator(h.coordinator.epoch, False)
     h.run(0.005)
     assert all(a.mode is ModuleMode.SAFE for a in h.agents.values())
     # the worst excursion over the next second, not only where it ends: locked drums hold

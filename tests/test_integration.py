@@ -259,3 +259,42 @@ async def test_killed_coordinator_locks_every_cable(holding_rig: RunningRig) -> 
         assert np.abs(np.diff([s.tension for s in sent])).max(initial=0.0) <= step_max + 1e-9
     assert holding_rig.worst_excursion(t_kill, origin) < 0.02
     assert await until(lambda: holding_rig.settled(ALL, 0.02), timeout=20.0)
+
+
+async def test_forged_and_replayed_setpoints_change_nothing(holding_rig: RunningRig) -> None:
+    """An outside client on the rig's port puts well-formed setpoints of a forged epoch far
+    above the coordinator's (2**62) and replays old ones: the module refuses and counts them,
+    keeps following the real coordinator, and the payload stays within 1 cm."""
+    from schemas import keys
+    from schemas.runtime.bridge import Bridge
+    from schemas.runtime.session import open_session
+
+    assert await until(lambda: holding_rig.settled(ALL, 0.02), timeout=30.0), \
+        holding_rig.where()
+    origin = holding_rig.position()
+    real = holding_rig.setpoints("left-up", time.monotonic() - 0.5)
+    assert real, "no setpoints from the coordinator"
+    before = holding_rig.observer.latest_state("left-up")
+    assert before is not None
+    t0 = time.monotonic()
+    outsider = Bridge(open_session([], [holding_rig.procs.hub], mode="client"))
+    try:
+        pub = outsider.publisher(keys.module_setpoint(holding_rig.rig.name, "left-up"))
+        for k in range(400):  # 0.8 s at the QP rate: forged and replayed in turn
+            forged = TensionSetpoint(id="left-up", seq=10**9 + k, epoch=2**62,
+                                     tension=350.0, ttl_ms=6.0)
+            pub.put(forged if k % 2 else real[0])
+            await asyncio.sleep(QP_PERIOD)
+    finally:
+        outsider.close()
+    await asyncio.sleep(0.5)
+    states: list[ModuleState] = [s.message for s in holding_rig.observer.since(  # type: ignore[misc]
+        holding_rig.observer.states, t0, "left-up")]
+    assert states and states[-1].rejected > before.rejected + 100, \
+        (before.rejected, states[-1].rejected if states else None)
+    assert "is not the commanding coordinator's" in states[-1].reject_reason
+    # it followed the real coordinator throughout: what it applied is the coordinator's seq
+    assert all(s.setpoint_seq < 10**9 for s in states)
+    assert all(s.mode in (ModuleMode.ACTIVE, ModuleMode.HOLD) for s in states)
+    assert holding_rig.worst_excursion(t0, origin) < 0.01
+    assert holding_rig.settled(ALL, 0.02)

@@ -12,7 +12,7 @@ from schemas import keys
     (keys.module_state("rig1", "m_2"), "module/state", "m_2", None),
     (keys.module_setpoint("rig1", "a"), "module/setpoint", "a", None),
     (keys.alive_module("rig1", "a"), "alive/module", "a", None),
-    (keys.alive_coordinator("rig1"), "alive/coordinator", None, None),
+    (keys.alive_coordinator("rig1", 1765670400123), "alive/coordinator", None, None),
     (keys.payload_state("rig1"), "payload/state", None, None),
     (keys.coordinator_status("rig1"), "coordinator/status", None, None),
     (keys.coordinator_cmd("rig1", "move"), "coordinator/cmd", None, "move"),
@@ -35,7 +35,9 @@ def test_design_md_spelling() -> None:
     assert keys.module_state("r", "id") == "co3mandr/r/module/id/state"
     assert keys.module_setpoint("r", "id") == "co3mandr/r/module/id/setpoint"
     assert keys.alive_module("r", "id") == "co3mandr/r/alive/module/id"
-    assert keys.alive_coordinator("r") == "co3mandr/r/alive/coordinator"
+    assert keys.alive_coordinator("r", 42) == "co3mandr/r/alive/coordinator/42"
+    assert keys.alive_coordinator("r") == "co3mandr/r/alive/coordinator/*"
+    assert keys.parse(keys.alive_coordinator("r", 42)).epoch == 42
     assert keys.payload_state("r") == "co3mandr/r/payload/state"
     assert keys.coordinator_status("r") == "co3mandr/r/coordinator/status"
     assert keys.coordinator_cmd("r") == "co3mandr/r/coordinator/cmd/**"

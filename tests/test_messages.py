@@ -91,7 +91,7 @@ MESSAGES: dict[type[Message], st.SearchStrategy[Any]] = {
         ModuleState, id=ids, seq=seqs, mode=st.sampled_from(list(ModuleMode)), tension=finite,
         tension_cmd=positive, u=unit3(), length=positive, speed=finite, current=finite,
         faults=st.lists(st.text(max_size=10), max_size=3).map(tuple), setpoint_seq=seqs,
-        stamp=positive),
+        stamp=positive, rejected=seqs, reject_reason=st.text(max_size=40)),
     TensionSetpoint: st.builds(
         TensionSetpoint, id=ids, seq=seqs, epoch=seqs, tension=positive, ttl_ms=positive,
         mode=st.sampled_from(list(SetpointMode)), state_seq=seqs, stamp=positive),

@@ -30,7 +30,7 @@ def test_a_50_newton_step_rises_within_75_ms() -> None:
     paper_rig = rig_from_dict(data)
     world = World(paper_rig, seed=1)
     core = AgentCore(paper_rig, paper_rig.module("left-up"))
-    core.on_coordinator(True)
+    core.on_coordinator(1, True)
     in_flight: deque[tuple[float, bool]] = deque()
     tensions, t, wanted = [], 0.0, 30.0
     for k in range(1500):
