@@ -174,6 +174,15 @@ class Agent(Service):
             core.announce_leave()
         return handed_over
 
+    def _drop_token(self) -> None:
+        if self._token is not None:
+            self._token.undeclare()
+            self._token = None
+
+    def _leave_now(self) -> None:
+        self.core.leave()
+        self._drop_token()
+
     def _lock(self) -> None:
         self.stopped = True
         self.hardware.write(Command(current=0.0, brake=True))
@@ -184,14 +193,15 @@ class Agent(Service):
         coordinator to take its share, the cable stays locked instead. (A killed agent's
         drive brakes on its own watchdog.)"""
         handed_over = await self._call(self._begin_leave)
-        if handed_over:
-            await asyncio.sleep(self.rig.safety.ramp_in + 0.1)
-        if self._token is not None:
-            self._token.undeclare()
         if not handed_over:
+            self._drop_token()
             await self._call(self._lock)
             return
-        await self._call(self.core.leave)
+        await asyncio.sleep(self.rig.safety.ramp_in + 0.1)
+        # one step of the tension thread: from here it ignores setpoints and lets its share
+        # down, and it is out of the rig (a stall between the two would let the module go
+        # SAFE, locked, while the others still move the payload)
+        await self._call(self._leave_now)
         for _ in range(200):
             if await self._call(lambda: self.core.left or self.core.mode is ModuleMode.FAULT):
                 break

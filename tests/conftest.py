@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import time
+import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,6 +45,12 @@ def spatial_rig() -> Rig:
 
 
 # --------------------------------------------------------------------------- rig values
+
+
+def rig_data(path: Path = PAPER_RIG) -> dict[str, Any]:
+    """A shipped rig file as the TOML data it holds, to change and validate anew with
+    ``rig_from_dict`` (a fresh copy each call)."""
+    return tomllib.loads(path.read_text())
 
 
 def weight(rig: Rig) -> float:

@@ -21,6 +21,7 @@ from schemas.messages import (
     SetpointMode,
 )
 from schemas.rig import Rig
+from tests.conftest import patched
 
 POSE = np.array([0.1, 0.0, 1.0])
 
@@ -64,23 +65,42 @@ def test_fault_modules_are_not_members(paper_rig: Rig) -> None:
 
 
 def test_joining_modules_are_ramped_in(paper_rig: Rig) -> None:
-    core = ready(paper_rig)
+    """The ramp's shape and duration: a module that joins at 30 N while its share is far
+    above is held to ``pinned + (t - join) / ramp_in * (Tmax - pinned)`` (the step cap made
+    large so that it does not hide the ramp), and so reaches its share no sooner than that."""
+    rig = patched(paper_rig, "safety", setpoint_step_max=1e6)
+    core = ready(rig)
+    low = [dataclasses.replace(s, tension=30.0, tension_cmd=30.0)
+           for s in states_at(rig, POSE)]
+    for s in low:
+        core.on_state(s, 0.0)
     first = core.cycle(0.0)
-    assert len(first.setpoints) == 4 and set(first.joined) == set(paper_rig.module_ids)
-    # pinned at the tension each holds when it joins
-    assert all(sp.tension == pytest.approx(100.0) for sp in first.setpoints)
-    ramp = paper_rig.safety.ramp_in
-    t, last = 0.0, {sp.id: sp.tension for sp in first.setpoints}
-    for _ in range(int(ramp / 0.002) + 50):
-        t += 0.002
-        for s in states_at(paper_rig, POSE):
-            core.on_state(s, t)
+    assert set(first.joined) == set(rig.module_ids)
+    assert [sp.tension for sp in first.setpoints] == pytest.approx([30.0] * 4)  # pinned
+    ramp, period = rig.safety.ramp_in, 0.002
+    share: dict[str, float] = {}
+    t, history = 0.0, []
+    for _ in range(int(2 * ramp / period)):
+        t += period
+        for s in low:
+            core.on_state(dataclasses.replace(s, seq=s.seq + 1), t)
         out = core.cycle(t)
-        for sp in out.setpoints:
-            assert abs(sp.tension - last[sp.id]) <= 15.0 + 1e-9
-            last[sp.id] = sp.tension
-    assert out.result is not None and out.result.feasible  # free after the ramp
-    assert all(sp.epoch == 3 for sp in out.setpoints)
+        history.append((t, {sp.id: sp.tension for sp in out.setpoints}))
+    share = history[-1][1]  # free after the ramp: each module's share
+    assert out.result is not None and out.result.feasible
+    for module_id in rig.module_ids:
+        spec = rig.module(module_id)
+        assert share[module_id] > 30.0 + 10.0, "the test needs a share well above the pin"
+        for t, tensions in history:
+            envelope = 30.0 + min(t / ramp, 1.0) * (spec.t_max - 30.0)
+            assert tensions[module_id] <= envelope + 1e-6, (module_id, t)
+        # the ramp sets the pace: at the envelope until the share is reached
+        reached = next(t for t, tensions in history
+                       if tensions[module_id] >= share[module_id] - 0.5)
+        assert reached >= (share[module_id] - 0.5 - 30.0) / (spec.t_max - 30.0) * ramp - 1e-9
+        # and early on it sits on the envelope: the ramp's shape, not just a bound
+        t, tensions = history[9]
+        assert tensions[module_id] == pytest.approx(30.0 + t / ramp * (spec.t_max - 30.0))
 
 
 def test_too_few_modules_to_carry_the_weight_command_safe(paper_rig: Rig) -> None:
@@ -118,12 +138,21 @@ def test_estimator_recovers_the_pose_from_noisy_cables(rig_name: str,
     assert np.arccos(min(1.0, (np.trace(turn) - 1) / 2)) < 0.01
 
 
-def test_operator_move_sets_a_new_target(paper_rig: Rig) -> None:
+def test_operator_move_goes_in_a_straight_line_at_its_speed(paper_rig: Rig) -> None:
     core = ready(paper_rig)
     core.cycle(0.0)
+    start = core.trajectory.at(0.0).copy() if core.trajectory is not None else None
+    assert start is not None
+    goal = np.array([0.3, 0.0, 1.2])
     core.move_to((0.3, 0.0, 1.2), 0.0, speed=0.5)
-    assert core.trajectory is not None
-    assert core.trajectory.at(10.0) == pytest.approx([0.3, 0.0, 1.2])
+    trajectory = core.trajectory
+    assert trajectory is not None
+    distance = float(np.linalg.norm(goal - start))
+    assert trajectory.duration == pytest.approx(distance / 0.5)
+    half = trajectory.at(trajectory.duration / 2)
+    assert half == pytest.approx((start + goal) / 2)  # straight, at constant speed
+    assert not trajectory.done(trajectory.duration * 0.99) and trajectory.done(
+        trajectory.duration)
 
 
 def test_motion_capture_as_the_pose_source(paper_rig: Rig) -> None:

@@ -7,7 +7,6 @@ import json
 import subprocess
 import sys
 import threading
-import time
 
 import pytest
 
@@ -48,18 +47,19 @@ def test_router_routes_between_clients() -> None:
 
     port = free_port()
     router = subprocess.Popen(
-        [sys.executable, "-m", "co3mandr.cli", "router", "--listen", endpoint(port),
+        [sys.executable, "-m", "co3mandr", "router", "--listen", endpoint(port),
          "--duration", "30"], cwd=ROOT, env=child_env(), stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT)
     try:
-        time.sleep(1.5)
+        assert router.stdout is not None
+        line = router.stdout.readline()  # it says so once it listens (bounded: --duration)
+        assert b"zenoh router listening" in line, line
         config = json.dumps(session_settings([], [endpoint(port)], mode="client"))
         sub_session = zenoh.open(zenoh.Config.from_json5(config))
         pub_session = zenoh.open(zenoh.Config.from_json5(config))
         got = threading.Event()
         sub = sub_session.declare_subscriber("co3mandr/test/estop", lambda _s: got.set())
-        time.sleep(0.5)
-        for _ in range(20):
+        for _ in range(50):  # until the subscription has reached the router: 5 s at most
             pub_session.put("co3mandr/test/estop", b"x")
             if got.wait(0.1):
                 break

@@ -210,9 +210,15 @@ async def test_restarted_agent_is_ramped_in(holding_rig: RunningRig) -> None:
         holding_rig.where()
 
 
-async def test_killed_coordinator_locks_every_cable(holding_rig: RunningRig) -> None:
+async def test_killed_coordinator_locks_every_cable_and_the_standby_takes_over(
+        holding_rig: RunningRig) -> None:
     assert await until(lambda: holding_rig.settled(ALL, 0.02), timeout=30.0), \
         holding_rig.where()
+    holding_rig.procs.start_coordinator("coordinator-standby")
+    log = holding_rig.logs / "coordinator-standby.log"
+    assert await until(lambda: log.exists() and "standing by" in log.read_text(), 30.0), \
+        holding_rig.where()
+    first_epoch = holding_rig.setpoints("left-up", time.monotonic() - 0.2)[-1].epoch
     origin = holding_rig.position()
     wall_kill = time.time()
     t_kill = time.monotonic()
@@ -242,17 +248,20 @@ async def test_killed_coordinator_locks_every_cable(holding_rig: RunningRig) -> 
     assert holding_rig.worst_excursion(t_kill, origin) < 0.02
     held = {m: holding_rig.observer.latest_state(m).tension for m in ALL}  # type: ignore[union-attr]
 
-    t_new = time.monotonic()
-    holding_rig.procs.start_coordinator()
-    assert await until(lambda: holding_rig.observer.since(holding_rig.observer.status, t_new)
-                       != [] and set(holding_rig.members()) == set(ALL), timeout=20.0), \
+    # the standby saw the token go and took the rig with an epoch of its own
+    t_new = t_kill
+    assert await until(lambda: any(s.epoch != first_epoch
+                                   for s in holding_rig.setpoints("left-up", t_kill)), 20.0), \
+        holding_rig.where()
+    assert "taking the rig" in log.read_text()
+    assert await until(lambda: set(holding_rig.members()) == set(ALL), timeout=20.0), \
         holding_rig.where()
     step_max = holding_rig.rig.safety.setpoint_step_max
     assert await until(lambda: all(len(holding_rig.setpoints(m, t_new)) > 200 for m in ALL),
                        timeout=20.0), holding_rig.where()
     for module_id in ALL:
         sent = [s for s in holding_rig.setpoints(module_id, t_new)
-                if s.mode is SetpointMode.ACTIVE]
+                if s.mode is SetpointMode.ACTIVE and s.epoch > first_epoch]
         assert sent, f"no setpoint from the new coordinator to {module_id}"
         assert abs(sent[0].tension - held[module_id]) <= step_max, \
             f"{module_id}: first setpoint {sent[0].tension:.1f} N, it held {held[module_id]:.1f}"

@@ -36,13 +36,15 @@ UPPER = ("left-up", "right-up")
 async def test_upper_modules_then_the_lower_ones_join_and_leave(tmp_path: Path) -> None:
     rig = start_rig(tmp_path, UPPER)
     try:
-        assert await until(lambda: rig.settled(UPPER), timeout=40.0), rig.where()
+        assert await until(lambda: rig.settled(UPPER, 0.005), timeout=40.0), rig.where()
         two = rig.mean_tension(UPPER)
         for module_id in ("left-low", "right-low"):
             rig.procs.start_agent(module_id)
-        assert await until(lambda: rig.settled(ALL, 0.02), timeout=30.0), rig.where()
+        # the joins have ramped in and the payload is back where it was held
+        assert await until(lambda: rig.settled(ALL, 0.005), timeout=30.0), rig.where()
         await asyncio.sleep(1.0)  # a window of states to average
         four = rig.mean_tension(ALL)
+        assert await until(lambda: rig.settled(ALL, 0.005), timeout=10.0), rig.where()
         # statics at the hold pose: four share the weight with a mean tension 0.58 of two's;
         # the margin is the stiction band (+-10 N at the cable) on tensions of 100-230 N
         hold = rig.rig.control.hold_position
@@ -57,9 +59,9 @@ async def test_upper_modules_then_the_lower_ones_join_and_leave(tmp_path: Path) 
         for module_id in ("left-low", "right-low"):
             assert rig.procs.stop(f"agent-{module_id}", interrupt=False) == 0
         assert await until(lambda: rig.settled(UPPER, 0.02), timeout=20.0), rig.where()
-        # handed over while ramped out over ramp_in: the upper pair takes the share with the
-        # position loop closed, a few mm (2 mm idle); 3 cm is the margin for a stalled VM
-        assert rig.worst_excursion(t_stop, origin) < 0.03
+        # handed over while ramped out over ramp_in, then let down: 1.8 mm in the in-process
+        # harness with 5 ms of latency; the margin to 2 cm is for the VM's stalls
+        assert rig.worst_excursion(t_stop, origin) < 0.02
     finally:
         stop_rig(rig)
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -13,7 +12,7 @@ import pytest
 from schemas.errors import RigError
 from schemas.rig import Rig, load_rig, parse_rig, rig_from_dict
 from schemas.units import parse_quantity
-from tests.conftest import PAPER_RIG
+from tests.conftest import rig_data
 
 
 @pytest.mark.parametrize(("value", "dimension", "si"), [
@@ -58,7 +57,7 @@ def test_spatial_rig(spatial_rig: Rig) -> None:
 
 
 def _paper_data() -> dict[str, Any]:
-    return tomllib.loads(PAPER_RIG.read_text())
+    return rig_data()
 
 
 def _module(data: dict[str, Any], index: int) -> dict[str, Any]:

@@ -8,7 +8,6 @@ this experiment uses, the 50 N step takes 33 ms and the overshoot is a few newto
 
 from __future__ import annotations
 
-import tomllib
 from collections import deque
 
 import numpy as np
@@ -18,14 +17,14 @@ from co3mandr.harness import read_frame
 from schemas.messages import TensionSetpoint
 from schemas.rig import rig_from_dict
 from sim.world import World
-from tests.conftest import PAPER_RIG
+from tests.conftest import rig_data
 
 DT = 1e-3
 LATENCY = 2  # ms from a frame to the command that answers it
 
 
 def test_a_50_newton_step_rises_within_75_ms() -> None:
-    data = tomllib.loads(PAPER_RIG.read_text())
+    data = rig_data()
     data["module_defaults"]["tension_rate_max"] = "1500 N/s"
     paper_rig = rig_from_dict(data)
     world = World(paper_rig, seed=1)

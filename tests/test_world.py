@@ -8,16 +8,14 @@ import pytest
 from schemas.frames import rpy_to_matrix
 from schemas.rig import GRAVITY, Rig, rig_from_dict
 from sim.world import World
-from tests.conftest import PAPER_RIG
+from tests.conftest import rig_data
 
 
 def hung_world(rig: Rig, modules: tuple[str, ...], position: tuple[float, float, float],
                damping: float = 0.5) -> World:
     """The payload hung at ``position`` on the braked cables of ``modules`` (the others
     slack), cables stiff and damped."""
-    import tomllib
-
-    data = tomllib.loads(PAPER_RIG.read_text())
+    data = rig_data()
     data["sim"].update(start_position=list(position), cable_ea=2e6, cable_damping_ratio=damping,
                        ground_z=-10.0, load_cell_noise=0.0, substeps=10)
     world = World(rig_from_dict(data), command_timeout=1e9)
