@@ -48,16 +48,23 @@ def test_losing_a_module_and_rejoining(paper_rig: Rig) -> None:
     assert worst < 0.03
     assert h.coordinator.mode is CoordinatorMode.ACTIVE
     h.add("left-low")
-    steps, last = [], None
+    sent: list[tuple[float, float]] = []  # (time since the join, tension)
+    joined: float | None = None
+    last_seq = -1
     for _ in range(1500):
         h.step()
         sp = next((s for s in (h.last.setpoints if h.last else []) if s.id == "left-low"), None)
-        if sp is not None and (last is None or sp.seq != last.seq):
-            if last is not None:
-                steps.append(abs(sp.tension - last.tension))
-            last = sp
+        if sp is not None and sp.seq != last_seq:
+            joined = h.t if joined is None else joined
+            sent.append((h.t - joined, sp.tension))
+            last_seq = sp.seq
     assert "left-low" in h.coordinator.active
-    assert max(steps) <= paper_rig.safety.setpoint_step_max + 1e-9
+    # from what it holds, within the ramp's envelope: its range over ramp_in
+    ramp, spec = paper_rig.safety.ramp_in, paper_rig.module("left-low")
+    pinned = sent[0][1]
+    for elapsed, tension in sent:
+        allowed = min(elapsed / ramp, 1.0) * (spec.t_max - spec.t_min)
+        assert abs(tension - pinned) <= allowed + 1e-6, (elapsed, tension, pinned)
     assert np.linalg.norm(h.world.position - TARGET) < 0.02
 
 

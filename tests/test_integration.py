@@ -210,13 +210,8 @@ async def test_restarted_agent_is_ramped_in(holding_rig: RunningRig) -> None:
         holding_rig.where()
 
 
-async def test_killed_coordinator_locks_every_cable_and_the_standby_takes_over(
-        holding_rig: RunningRig) -> None:
+async def test_killed_coordinator_locks_every_cable(holding_rig: RunningRig) -> None:
     assert await until(lambda: holding_rig.settled(ALL, 0.02), timeout=30.0), \
-        holding_rig.where()
-    holding_rig.procs.start_coordinator("coordinator-standby")
-    log = holding_rig.logs / "coordinator-standby.log"
-    assert await until(lambda: log.exists() and "standing by" in log.read_text(), 30.0), \
         holding_rig.where()
     first_epoch = holding_rig.setpoints("left-up", time.monotonic() - 0.2)[-1].epoch
     origin = holding_rig.position()
@@ -248,13 +243,10 @@ async def test_killed_coordinator_locks_every_cable_and_the_standby_takes_over(
     assert holding_rig.worst_excursion(t_kill, origin) < 0.02
     held = {m: holding_rig.observer.latest_state(m).tension for m in ALL}  # type: ignore[union-attr]
 
-    # the standby saw the token go and took the rig with an epoch of its own
-    t_new = t_kill
-    assert await until(lambda: any(s.epoch != first_epoch
-                                   for s in holding_rig.setpoints("left-up", t_kill)), 20.0), \
-        holding_rig.where()
-    assert "taking the rig" in log.read_text()
-    assert await until(lambda: set(holding_rig.members()) == set(ALL), timeout=20.0), \
+    t_new = time.monotonic()
+    holding_rig.procs.start_coordinator()
+    assert await until(lambda: holding_rig.observer.since(holding_rig.observer.status, t_new)
+                       != [] and set(holding_rig.members()) == set(ALL), timeout=20.0), \
         holding_rig.where()
     step_max = holding_rig.rig.safety.setpoint_step_max
     assert await until(lambda: all(len(holding_rig.setpoints(m, t_new)) > 200 for m in ALL),
@@ -307,3 +299,37 @@ async def test_forged_and_replayed_setpoints_change_nothing(holding_rig: Running
     assert all(s.mode in (ModuleMode.ACTIVE, ModuleMode.HOLD) for s in states)
     assert holding_rig.worst_excursion(t0, origin) < 0.01
     assert holding_rig.settled(ALL, 0.02)
+
+
+async def test_a_standby_coordinator_takes_over_from_the_held_tensions(
+        holding_rig: RunningRig) -> None:
+    assert await until(lambda: holding_rig.settled(ALL, 0.02), timeout=30.0), \
+        holding_rig.where()
+    holding_rig.procs.start_coordinator("coordinator-standby")
+    log = holding_rig.logs / "coordinator-standby.log"
+    assert await until(lambda: log.exists() and "standing by" in log.read_text(), 30.0), \
+        holding_rig.where()
+    first_epoch = holding_rig.setpoints("left-up", time.monotonic() - 0.2)[-1].epoch
+    origin = holding_rig.position()
+    held = {m: holding_rig.observer.latest_state(m).tension for m in ALL}  # type: ignore[union-attr]
+    t_kill = time.monotonic()
+    holding_rig.procs.signal("coordinator", signal.SIGKILL)
+
+    def new_setpoints(module_id: str) -> list[TensionSetpoint]:
+        return [s for s in holding_rig.setpoints(module_id, t_kill)
+                if s.epoch != first_epoch and s.mode is SetpointMode.ACTIVE]
+
+    # it sees the token go and takes the rig with an epoch of its own
+    assert await until(lambda: all(len(new_setpoints(m)) > 200 for m in ALL), 20.0), \
+        holding_rig.where()
+    assert "taking the rig" in log.read_text()
+    step_max = holding_rig.rig.safety.setpoint_step_max
+    for module_id in ALL:
+        sent = new_setpoints(module_id)
+        assert sent[0].epoch > first_epoch
+        # bumpless: from what each module held, then no step over the cap
+        assert abs(sent[0].tension - held[module_id]) <= step_max, \
+            f"{module_id}: first setpoint {sent[0].tension:.1f} N, it held {held[module_id]:.1f}"
+        assert np.abs(np.diff([s.tension for s in sent])).max(initial=0.0) <= step_max + 1e-9
+    assert holding_rig.worst_excursion(t_kill, origin) < 0.02
+    assert await until(lambda: holding_rig.settled(ALL, 0.02), timeout=20.0)
