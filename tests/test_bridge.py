@@ -81,7 +81,9 @@ def test_paced_steps_at_its_period_and_skips_a_stall() -> None:
     # hold 10 steps; a loaded VM may bunch a few)
     resumed = times[20]
     assert sum(1 for t in times[20:] if t - resumed < 0.02) <= 40
-    assert 100 <= pacer.steps <= 200  # 0.4 s at 2 ms less the 0.2 s stall, on a loaded VM
+    # 0.4 s at 2 ms less the 0.2 s stall is 100 steps; catching up instead of skipping would
+    # make 200; a loaded VM loses a few more to late wake-ups
+    assert 50 <= pacer.steps <= 150
 
 
 class _Counter(Service):

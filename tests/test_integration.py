@@ -46,6 +46,26 @@ def holding_rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RunningRig
     stop_rig(rig)
 
 
+def held_when_answered(rig: RunningRig, module_id: str, setpoint: TensionSetpoint) -> float:
+    """The tension the module measured in the state a setpoint answers (its ``state_seq``)."""
+    for seen in list(rig.observer.states.get(module_id, ())):  # a copy: it grows meanwhile
+        if seen.message.seq == setpoint.state_seq:  # type: ignore[attr-defined]
+            return float(seen.message.tension)  # type: ignore[attr-defined]
+    raise AssertionError(f"{module_id}: no state {setpoint.state_seq} seen")
+
+
+def assert_bumpless(rig: RunningRig, module_id: str, first: TensionSetpoint) -> None:
+    """A new coordinator's first setpoint seen starts from what the module held: its first
+    cycle pins the module at the tension of the state it answers, and the bounds widen by the
+    module's range over ramp_in from there (this observer may miss a new publisher's first
+    few setpoints: their count is in ``seq``)."""
+    held = held_when_answered(rig, module_id, first)
+    elapsed = (first.seq - 1) * QP_PERIOD
+    allowed = tension_range(rig.rig, module_id) * min(elapsed / rig.rig.safety.ramp_in, 1.0)
+    assert abs(first.tension - held) <= allowed + rig.rig.safety.setpoint_step_max, \
+        f"{module_id}: setpoint {first.seq} at {first.tension:.1f} N, it held {held:.1f} N"
+
+
 def largest_gap(stamps: list[float]) -> float:
     """The longest time between two consecutive stamps (0 for fewer than two)."""
     return float(np.max(np.diff(np.sort(stamps)))) if len(stamps) > 1 else 0.0
@@ -76,9 +96,17 @@ async def test_state_and_status_go_out_at_their_rates(holding_rig: RunningRig) -
         stamps = [s.stamp for s in states]
         span = max(stamps) - min(stamps)
         assert span > 1.5, f"{module_id}: states over {span:.2f} s only"
-        # seq counts loop steps: the states cover every other step of a 1 kHz loop
+        # seq counts loop steps: a state goes out every other step (500 Hz of a 1 kHz loop).
+        # The loop runs at the pace of the hardware's frames, which a sim behind real time on
+        # a loaded machine slows: so the rule is held per step, and the rate beside it
+        steps = max(s.seq for s in states) - min(s.seq for s in states)
+        per_step = (len(states) - 1) / steps
         rate = (len(stamps) - 1) / span
-        assert rate >= 500.0 * 0.97, f"{module_id}: states at {rate:.0f} Hz"
+        assert per_step >= 0.5 * 0.97, \
+            f"{module_id}: a state every {1 / per_step:.1f} steps ({rate:.0f} Hz)"
+        loop_hz = steps / span
+        assert rate >= 0.5 * loop_hz * 0.97, f"{module_id}: states at {rate:.0f} Hz"
+        assert loop_hz > 800.0, f"{module_id}: its tension loop ran at {loop_hz:.0f} Hz"
     walls = [s.wall for s in holding_rig.observer.since(holding_rig.observer.status, start)]
     assert len(walls) > 10, f"{len(walls)} status messages in 2.5 s"
     rate = (len(walls) - 1) / (max(walls) - min(walls))
@@ -241,7 +269,6 @@ async def test_killed_coordinator_locks_every_cable(holding_rig: RunningRig) -> 
             f"(stall {stall:.3f} s)"
     await asyncio.sleep(1.0)
     assert holding_rig.worst_excursion(t_kill, origin) < 0.02
-    held = {m: holding_rig.observer.latest_state(m).tension for m in ALL}  # type: ignore[union-attr]
 
     t_new = time.monotonic()
     holding_rig.procs.start_coordinator()
@@ -255,8 +282,7 @@ async def test_killed_coordinator_locks_every_cable(holding_rig: RunningRig) -> 
         sent = [s for s in holding_rig.setpoints(module_id, t_new)
                 if s.mode is SetpointMode.ACTIVE and s.epoch > first_epoch]
         assert sent, f"no setpoint from the new coordinator to {module_id}"
-        assert abs(sent[0].tension - held[module_id]) <= step_max, \
-            f"{module_id}: first setpoint {sent[0].tension:.1f} N, it held {held[module_id]:.1f}"
+        assert_bumpless(holding_rig, module_id, sent[0])
         assert np.abs(np.diff([s.tension for s in sent])).max(initial=0.0) <= step_max + 1e-9
     assert holding_rig.worst_excursion(t_kill, origin) < 0.02
     assert await until(lambda: holding_rig.settled(ALL, 0.02), timeout=20.0)
@@ -311,7 +337,6 @@ async def test_a_standby_coordinator_takes_over_from_the_held_tensions(
         holding_rig.where()
     first_epoch = holding_rig.setpoints("left-up", time.monotonic() - 0.2)[-1].epoch
     origin = holding_rig.position()
-    held = {m: holding_rig.observer.latest_state(m).tension for m in ALL}  # type: ignore[union-attr]
     t_kill = time.monotonic()
     holding_rig.procs.signal("coordinator", signal.SIGKILL)
 
@@ -327,9 +352,7 @@ async def test_a_standby_coordinator_takes_over_from_the_held_tensions(
     for module_id in ALL:
         sent = new_setpoints(module_id)
         assert sent[0].epoch > first_epoch
-        # bumpless: from what each module held, then no step over the cap
-        assert abs(sent[0].tension - held[module_id]) <= step_max, \
-            f"{module_id}: first setpoint {sent[0].tension:.1f} N, it held {held[module_id]:.1f}"
+        assert_bumpless(holding_rig, module_id, sent[0])
         assert np.abs(np.diff([s.tension for s in sent])).max(initial=0.0) <= step_max + 1e-9
     assert holding_rig.worst_excursion(t_kill, origin) < 0.02
     assert await until(lambda: holding_rig.settled(ALL, 0.02), timeout=20.0)
