@@ -47,8 +47,9 @@ def holding_rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RunningRig
 
 
 def held_when_answered(rig: RunningRig, module_id: str, setpoint: TensionSetpoint) -> float:
-    """The tension the module measured in the state a setpoint answers (its ``state_seq``)."""
-    for seen in list(rig.observer.states.get(module_id, ())):  # a copy: it grows meanwhile
+    """The tension the module measured in the state a setpoint answers (its ``state_seq``;
+    the newest such state: a restarted agent counts its states from 1 again)."""
+    for seen in reversed(list(rig.observer.states.get(module_id, ()))):  # a copy: it grows
         if seen.message.seq == setpoint.state_seq:  # type: ignore[attr-defined]
             return float(seen.message.tension)  # type: ignore[attr-defined]
     raise AssertionError(f"{module_id}: no state {setpoint.state_seq} seen")
