@@ -62,13 +62,6 @@ class TensionResult:
         return float(np.dot(self.wrench_weights * r, r) + self.tension_weight * np.dot(t, t))
 
 
-def objective(J: np.ndarray, w_des: np.ndarray, tensions: np.ndarray,
-              wrench_weights: np.ndarray, tension_weight: float) -> float:
-    """The paper's cost at ``tensions``."""
-    r = w_des - J @ tensions
-    return float(np.dot(wrench_weights * r, r) + tension_weight * np.dot(tensions, tensions))
-
-
 class _Backend(Protocol):
     def solve(self, P: np.ndarray, q: np.ndarray, lo: np.ndarray, hi: np.ndarray,
               J: np.ndarray, w_des: np.ndarray, w: np.ndarray, wt: float
