@@ -234,7 +234,9 @@ class TensionSolver:
         self._exact: TensionSolver | None = None
         self._checks = True
         self._diagonal: np.ndarray | None = None
-        self._twice: dict[int, np.ndarray] = {}  # twice the wrench weights, per row count
+        # the wrench weights, and twice them (what P and q are built from), per row count
+        self._plain: dict[int, np.ndarray] = {}
+        self._twice: dict[int, np.ndarray] = {}
         self.setups = 0
 
     def reset(self) -> None:
@@ -282,7 +284,7 @@ class TensionSolver:
                 feasible = self._exactly_feasible(J, w_des, lo, hi, members)
         self._last = tensions
         return TensionResult(tensions, wrench, residual, feasible, status, solve_us,
-                             weights / 2.0, wt)
+                             self._plain[J.shape[0]], wt)
 
     def _regulariser(self, n: int) -> np.ndarray:
         if self._diagonal is None or self._diagonal.shape[0] != n:
@@ -333,8 +335,8 @@ class TensionSolver:
             if self._weights is not None and self._weights.shape != (k,):
                 raise QPInputError(f"wrench_weights must have {k} entries, got "
                                    f"{self._weights.shape}")
-            weights = self._twice[k] = 2.0 * (np.ones(k) if self._weights is None
-                                              else self._weights)
+            self._plain[k] = np.ones(k) if self._weights is None else self._weights
+            weights = self._twice[k] = 2.0 * self._plain[k]
         # one reduction on the hot path (NaN fails it too); the precise checks say what is wrong
         if not (float(_min(np.minimum(lo, hi - lo))) >= 0.0 and math.isfinite(float(_sum(hi)))):
             for name, bound in (("t_min", lo), ("t_max", hi)):

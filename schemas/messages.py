@@ -257,14 +257,7 @@ class Message:
         """The message as a plain map, ``v`` included, exactly as it goes on the wire."""
         out: dict[str, Any] = {"v": SCHEMA_VERSION}
         for name in _checks_of(type(self)):
-            value = getattr(self, name)
-            # the hot path of every loop: plain scalars and flat float tuples go as they are
-            if type(value) is tuple and all(type(x) is float for x in value):
-                out[name] = list(value)
-            elif type(value) in (float, int, str, bool):
-                out[name] = value
-            else:
-                out[name] = _plain(value)
+            out[name] = _plain(getattr(self, name))
         return out
 
     def encode(self) -> bytes:
