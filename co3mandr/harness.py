@@ -5,10 +5,13 @@ experiments; the processes run the same cores."""
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 from agents.core import AgentCore, Frame, module_info
+from coordinator.commands import Commands
 from coordinator.core import CoordinatorCore, CycleOutput
+from schemas.messages import ModuleState, OperatorCommand, OperatorReply, TensionSetpoint
 from schemas.rig import Rig
 from sim.world import World
 
@@ -20,15 +23,19 @@ def read_frame(world: World, module_id: str) -> Frame:
 
 
 class Harness:
-    """World + agents + coordinator, with ideal transport."""
+    """World + agents + coordinator, with ideal transport: ``latency_steps`` sim periods
+    between a module's frame and the command that answers it (its drive's bus), and
+    ``bus_latency_steps`` between the agents and the coordinator each way (the network)."""
 
     def __init__(self, rig: Rig, modules: Sequence[str] | None = None, seed: int = 0,
-                 latency_steps: int = 0) -> None:
+                 latency_steps: int = 0, bus_latency_steps: int = 0) -> None:
         self.rig = rig
         self.world = World(rig, seed=seed)
         self.dt = 1.0 / rig.rates.sim
         self.agents: dict[str, AgentCore] = {}
         self.coordinator = CoordinatorCore(rig, epoch=1)
+        self.commands = Commands(self.coordinator)
+        self.before_step: list[Callable[[Harness], None]] = []  # e.g. a scripted operator
         self.coordinator_alive = True
         self.t = 0.0
         self._steps = 0
@@ -37,6 +44,9 @@ class Harness:
         # frames and commands in flight: each reaches the other side ``latency_steps`` later
         self.latency_steps = latency_steps
         self._in_flight: deque[list[tuple[str, float, bool]]] = deque()
+        self.bus_latency_steps = bus_latency_steps
+        self._states: deque[tuple[int, list[ModuleState]]] = deque()
+        self._setpoints: deque[tuple[int, list[TensionSetpoint]]] = deque()
         for module_id in modules or rig.module_ids:
             self.add(module_id)
 
@@ -53,24 +63,37 @@ class Harness:
         del self.agents[module_id]
         self.coordinator.on_alive(module_id, False)
 
+    def command(self, name: str, **args: Any) -> OperatorReply:
+        """An operator command, as the coordinator's queryable would carry it out now."""
+        return self.commands.execute(OperatorCommand(name, args), self.t)
+
     def step(self) -> None:
         """One sim period: every agent steps on its frame, then (at the QP rate) the
         coordinator cycles and its setpoints reach the agents."""
+        for hook in self.before_step:
+            hook(self)
         self.world.step(self.dt)
         self.t += self.dt
         self._steps += 1
-        commands = []
+        commands, states = [], []
         for module_id, agent in self.agents.items():
             command, state = agent.step(read_frame(self.world, module_id), self.t)
             commands.append((module_id, command.current, command.brake))
-            self.coordinator.on_state(state, self.t)
+            states.append(state)
         self._in_flight.append(commands)
         while len(self._in_flight) > self.latency_steps:
             for module_id, current, brake in self._in_flight.popleft():
                 self.world.command(module_id, current, brake)
+        due = self._steps - self.bus_latency_steps
+        self._states.append((self._steps, states))
+        while self._states and self._states[0][0] <= due:
+            for state in self._states.popleft()[1]:
+                self.coordinator.on_state(state, self.t)
         if self.coordinator_alive and self._steps % self._qp_every == 0:
             self.last = self.coordinator.cycle(self.t)
-            for sp in self.last.setpoints:
+            self._setpoints.append((self._steps, self.last.setpoints))
+        while self._setpoints and self._setpoints[0][0] <= due:
+            for sp in self._setpoints.popleft()[1]:
                 if sp.id in self.agents:
                     self.agents[sp.id].on_setpoint(sp, self.t)
 

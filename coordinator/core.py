@@ -20,12 +20,22 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from coordinator.control import PosePID, Trajectory
+from coordinator.control import PosePID
 from coordinator.estimator import PoseEstimator
 from coordinator.geometry import structure_matrix_from_units
+from coordinator.motion import Limits, Reference, blend, smoothstep
 from coordinator.qp import TensionResult
+from coordinator.sources import Box, Goto, Hold, Source
 from coordinator.statics import rig_solver
-from schemas.frames import matrix_to_quat, quat4, quat_to_matrix, rpy_to_matrix, vec3
+from coordinator.workspace import Reach
+from schemas.frames import (
+    matrix_to_quat,
+    matrix_to_rotation_vector,
+    quat4,
+    quat_to_matrix,
+    rpy_to_matrix,
+    vec3,
+)
 from schemas.messages import (
     LEAVING,
     CoordinatorMode,
@@ -75,6 +85,9 @@ def estimated_dof(dof: tuple[int, ...]) -> tuple[int, ...]:
     return tuple(sorted(set(dof) | {4})) if set(dof) == {0, 2} else dof
 
 
+HANDOVER = 0.3  # s over which a new wrench source takes over from the last one
+
+
 def _six(rows: tuple[int, ...], values: np.ndarray) -> tuple[float, ...]:
     out = np.zeros(6)
     out[list(rows)] = values
@@ -105,9 +118,24 @@ class CoordinatorCore:
         self.pose_source = PoseSource(pose_source or rig.control.pose_source)
         self.estimator = PoseEstimator(estimated_dof(rig.dof), rig.payload.home_position,
                                        rpy_to_matrix(rig.payload.home_rpy))
-        self.hold_rotation = rpy_to_matrix(rig.control.hold_rpy)
-        self.trajectory: Trajectory | None = None
-        self.goal = np.asarray(rig.control.hold_position, dtype=float)
+        c = rig.control
+        self.limits = Limits(c.max_speed, c.max_acceleration, c.max_angular_speed,
+                             c.max_angular_acceleration)
+        self.box = Box(np.asarray(rig.workspace.lo), np.asarray(rig.workspace.hi),
+                       np.isin(np.arange(3), rig.dof))
+        self.rotation_axes = np.isin(np.arange(3, 6), rig.dof).astype(float)
+        self.reach = Reach(rig)  # its own warm solver: checks do not disturb the cycle's
+        # the wrench source, and the one it took over from (blended out over HANDOVER)
+        self.source: Source | None = None  # None: lift to ``goal`` on the first cycle
+        self.motion = 0  # counts the accepted motion commands
+        self.reference: Reference | None = None
+        self._previous: Source | None = None
+        self._switched_t = -math.inf
+        self.goal = np.asarray(c.hold_position, dtype=float)
+        self.goal_rotation = rpy_to_matrix(c.hold_rpy)
+        self.external = np.zeros(6)  # estimated external wrench on the payload (filtered)
+        self._velocity_before: np.ndarray | None = None
+        self._acceleration = np.zeros(3)
         self.seq = 0
         self.last_result: TensionResult | None = None
         self.wrench_des = np.zeros(6)
@@ -170,12 +198,33 @@ class CoordinatorCore:
         """An e-stop locks every cable until it is released."""
         self.estopped = engage
 
+    def switch(self, source: Source, now: float, motion: bool = True) -> Source:
+        """Make ``source`` the wrench source from ``now``; the last one is blended out over
+        ``HANDOVER``. ``motion`` counts it as a new operator motion."""
+        self._previous, self._switched_t = self.source, now
+        self.source = source
+        if motion:
+            self.motion += 1
+        return source
+
+    def current_reference(self, now: float) -> Reference:
+        """Where the reference is now (a new source starts from it): the last one given, or
+        the estimated pose at rest before the first cycle."""
+        if self.reference is not None:
+            return self.reference
+        return Reference.at_rest(self.estimator.position, self.estimator.rotation)
+
     def move_to(self, goal: tuple[float, float, float], now: float,
-                speed: float | None = None) -> None:
-        """Move the payload's target to ``goal`` at ``speed`` (default: the lift speed)."""
-        self.goal = np.asarray(goal, dtype=float)
-        start = self._target(now) if self.trajectory is not None else self.estimator.position
-        self.trajectory = Trajectory(start, self.goal, speed or self.rig.control.lift_speed, now)
+                speed: float | None = None, rotation: np.ndarray | None = None) -> Goto:
+        """Move the payload in a straight line to ``goal`` (and ``rotation``; default: the
+        orientation it is being held at) at ``speed`` (default: the rig's top speed). The
+        caller checks the target (:mod:`coordinator.commands`)."""
+        start = self.current_reference(now)
+        self.goal = np.asarray(goal, dtype=float).copy()
+        self.goal_rotation = start.rotation.copy() if rotation is None else rotation.copy()
+        source = Goto(start, self.goal, self.goal_rotation, self.limits.with_speed(speed), now)
+        self.switch(source, now)
+        return source
 
     # ------------------------------------------------------------------ the cycle's steps
 
@@ -224,19 +273,65 @@ class CoordinatorCore:
 
     def desired_wrench(self, ids: tuple[str, ...], now: float, dt: float) -> np.ndarray:
         """The structure matrix of the members (6 x n, from their measured unit vectors) and,
-        as a side effect, ``wrench_des``: gravity plus the pose PID toward the target."""
+        as side effects, the external wrench estimate and ``wrench_des``: gravity plus the
+        pose PID toward the wrench source's reference."""
         position, rotation = self.estimator.position, self.estimator.rotation
-        if self.trajectory is None:  # first cycle with members: lift from where it is
+        if self.source is None:  # first cycle with members: lift from where it is
             self.pid.reset()
-            self.trajectory = Trajectory(position, self.goal, self.rig.control.lift_speed, now)
+            self._lift(now)
         units = np.array([s.u for i in ids if (s := self.members[i].state) is not None])
         levers = self._geometry_of(ids)[1] @ rotation.T
         J = structure_matrix_from_units(units, levers)
-        self.wrench_des = self.pid.wrench(self._target(now), self.hold_rotation, position,
-                                          rotation, self.estimator.velocity,
+        self._estimate_external(J, ids, dt)
+        ref = self._reference(now, dt)
+        assert self.source is not None
+        self.wrench_des = self.pid.wrench(ref.position, ref.rotation, position, rotation,
+                                          self.estimator.velocity,
                                           self.estimator.angular_velocity, dt,
-                                          integrate=self.trajectory.done(now))
+                                          integrate=self.source.done(now),
+                                          target_velocity=ref.velocity,
+                                          target_angular_velocity=ref.angular_velocity)
         return J
+
+    def _lift(self, now: float) -> None:
+        """A goto from the estimated pose (at rest) to ``goal`` at the lift speed."""
+        start = Reference.at_rest(self.estimator.position, self.estimator.rotation)
+        self.reference = None
+        self._previous = None
+        self.source = Goto(start, self.goal, self.goal_rotation,
+                           self.limits.with_speed(self.rig.control.lift_speed), now)
+
+    def _reference(self, now: float, dt: float) -> Reference:
+        """The source's reference, blended from the last source's during a hand-over."""
+        assert self.source is not None
+        ref = self.source.reference(now, dt, self.external)
+        if self._previous is not None:
+            w = smoothstep((now - self._switched_t) / HANDOVER)
+            if w < 1.0:
+                ref = blend(self._previous.reference(now, dt, self.external), ref, w)
+            else:
+                self._previous = None
+        if self.source.duration == math.inf or isinstance(self.source, Hold):
+            self.goal, self.goal_rotation = ref.position, ref.rotation  # resume here
+        self.reference = ref
+        return ref
+
+    def _estimate_external(self, J: np.ndarray, ids: tuple[str, ...], dt: float) -> None:
+        """The external wrench on the payload, from the measured tensions, the payload's
+        motion and its weight: ``W_ext = M a - J T + m g``, low-passed (no extra sensor)."""
+        if not dt > 0.0:
+            return
+        tensions = np.array([s.tension for i in ids if (s := self.members[i].state) is not None])
+        velocity = self.estimator.velocity
+        if self._velocity_before is not None:
+            accel = (velocity - self._velocity_before) / dt
+            a = 1.0 - math.exp(-2.0 * math.pi * self.rig.amplify.filter * dt)
+            self._acceleration += a * (accel - self._acceleration)
+        self._velocity_before = velocity.copy()
+        wrench = self.pid.gravity - J @ tensions
+        wrench[:3] += self.rig.payload.mass * self._acceleration
+        a = 1.0 - math.exp(-2.0 * math.pi * self.rig.amplify.filter * dt)
+        self.external += a * (np.where(self.pid.mask, wrench, 0.0) - self.external)
 
     def decide_mode(self, J: np.ndarray, ids: tuple[str, ...], now: float) -> None:
         """SAFE on an e-stop; out of SAFE once released and the members can carry the weight
@@ -249,8 +344,7 @@ class CoordinatorCore:
             for module_id in ids:
                 self._join(module_id, now)
             self.pid.reset()
-            self.trajectory = Trajectory(self.estimator.position, self.goal,
-                                         self.rig.control.lift_speed, now)
+            self._lift(now)
         elif self.mode is not CoordinatorMode.SAFE:
             self.mode = CoordinatorMode.ACTIVE
 
@@ -305,7 +399,7 @@ class CoordinatorCore:
         self._last_cycle = now
         if not ids:
             self.mode = CoordinatorMode.IDLE
-            self.trajectory = None
+            self.source = self.reference = self._previous = None
             self.pid.reset()
             return out
         source = self.estimate(ids, now)
@@ -317,10 +411,6 @@ class CoordinatorCore:
         return out
 
     # ------------------------------------------------------------------ helpers
-
-    def _target(self, now: float) -> np.ndarray:
-        assert self.trajectory is not None
-        return self.trajectory.at(now)
 
     def _bounds(self, ids: tuple[str, ...], now: float) -> tuple[np.ndarray, np.ndarray]:
         idx = [self._index[i] for i in ids]
@@ -355,14 +445,35 @@ class CoordinatorCore:
                                   self._t_min[idx], self._t_max[idx], members=ids)
         return check.feasible
 
+    def errors(self) -> tuple[float, float]:
+        """Distance (m) and angle (rad) from the estimated pose to the goal, on the
+        controlled rows."""
+        e = self.estimator
+        axes = self.box.axes
+        distance = float(np.linalg.norm((self.goal - e.position) * axes))
+        turn = matrix_to_rotation_vector(self.goal_rotation @ e.rotation.T) * self.rotation_axes
+        return distance, float(np.linalg.norm(turn))
+
+    def arrived(self, now: float) -> bool:
+        """The motion is over and the payload is at its goal within the tolerances."""
+        if self.source is None or self.mode is not CoordinatorMode.ACTIVE or \
+                not self.source.done(now):
+            return False
+        distance, angle = self.errors()
+        c = self.rig.control
+        return distance <= c.position_tolerance and angle <= c.orientation_tolerance
+
     def status(self, now: float, qp_hz: float = 0.0, cycle_us: float = 0.0) -> CoordinatorStatus:
         """The coordinator's summary for its status topic."""
         ids = self.active
         r = self.last_result
         rows = self.rig.dof
         zeros = (0.0,) * 6
-        target = self._target(now) if self.trajectory is not None else self.goal
+        ref = self.reference
+        target = ref.position if ref is not None else self.goal
+        target_rotation = ref.rotation if ref is not None else self.goal_rotation
         position = self.estimator.position
+        distance, angle = self.errors()
         modes = tuple(str(s.mode) if (s := self.members[i].state) is not None else "?"
                       for i in ids)
         return CoordinatorStatus(
@@ -373,6 +484,11 @@ class CoordinatorCore:
             residual=_six(rows, r.residual) if r is not None and ids else zeros,
             feasible=bool(r.feasible) if r is not None and ids else False,
             solve_us=float(r.solve_us) if r is not None else 0.0, seq=self.seq, qp_hz=qp_hz,
-            cycle_us=cycle_us, pose_error=float(np.linalg.norm(self.goal - position)),
-            position=vec3(position), target=vec3(target), modes=modes,
-            loop_hz=tuple(self.members[i].loop_hz for i in ids))
+            cycle_us=cycle_us, pose_error=distance, position=vec3(position),
+            target=vec3(target), modes=modes,
+            loop_hz=tuple(self.members[i].loop_hz for i in ids),
+            source=self.source.name if self.source is not None else "",
+            motion=self.motion, arrived=self.arrived(now),
+            quaternion=quat4(matrix_to_quat(self.estimator.rotation)),
+            target_quaternion=quat4(matrix_to_quat(target_rotation)),
+            orientation_error=angle, external=tuple(float(x) for x in self.external))

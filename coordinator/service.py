@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from coordinator.commands import Commands
 from coordinator.core import CoordinatorCore
 from schemas import keys
 from schemas.errors import SchemaError
@@ -61,6 +62,7 @@ class Coordinator(Service):
         self.rig = rig
         self.epoch = time.time_ns() // 1_000_000  # higher than any earlier coordinator's
         self.core = CoordinatorCore(rig, self.epoch, backend, pose_source)
+        self.commands = Commands(self.core)
         self.pacer = Paced(1.0 / (qp_rate or rig.rates.qp), self.cycle)
         self.commanding = False
         self.cycle_us: collections.deque[float] = collections.deque(maxlen=STATS_WINDOW)
@@ -71,6 +73,7 @@ class Coordinator(Service):
         self._asked: dict[str, float] = {}
         self._token: Any = None
         self._halt = threading.Event()
+        self._now = time.monotonic()  # the cycle's clock, for the commands it answers
 
     def start(self) -> None:
         """Declare the inputs the QP thread drains and the outputs it puts."""
@@ -167,6 +170,7 @@ class Coordinator(Service):
         """One QP cycle: take the new inputs, solve, put the setpoints and the payload state;
         answer operator commands; the status at the status rate."""
         self._take_inputs(now)
+        self._now = now
         self._commands.drain(self._answer)
         if not self.commanding:
             return
@@ -210,7 +214,7 @@ class Coordinator(Service):
         if command.command != name:
             return OperatorReply(ok=False, message=f"command {command.command!r} sent to "
                                  f"{key}").encode()
-        now = time.monotonic()
+        now = self._now
         if name == "status":
             s = self.core.status(now, self.qp_hz())
             return OperatorReply(ok=True, message=f"{s.mode} with {len(s.members)} modules",
@@ -221,19 +225,14 @@ class Coordinator(Service):
                 "cycle_p50_us": p50, "cycle_p99_us": p99, "cycle_p999_us": p999,
                 "cycle_max_us": worst, "cycles": float(len(self.cycle_us)),
                 "qp_hz": self.qp_hz(), "invalid": float(self.bridge.invalid)}).encode()
-        if name == "move":
-            position = command.args.get("position")
-            if not (isinstance(position, list) and len(position) == 3):
-                return OperatorReply(ok=False, message="move needs args.position = [x, y, z] "
-                                     "(m)").encode()
-            speed = command.args.get("speed")
-            if speed is not None and not (isinstance(speed, float) and speed > 0.0):
-                return OperatorReply(ok=False, message="args.speed must be > 0 m/s").encode()
-            goal = (float(position[0]), float(position[1]), float(position[2]))
-            self.core.move_to(goal, now, speed)
-            return OperatorReply(ok=True, message=f"moving to {goal}").encode()
-        return OperatorReply(ok=False, message=f"unknown command {name!r}; use status, stats, "
-                             "move").encode()
+        if not self.commanding:
+            return OperatorReply(ok=False, message=f"{name}: this coordinator stands by: "
+                                 "another one commands the rig").encode()
+        motion = self.core.motion
+        reply = self.commands.execute(command, now)
+        if reply.ok and self.core.motion != motion:  # not every renewal of a jog
+            log.info("operator %s: %s", name, reply.message)
+        return reply.encode()
 
 
 async def run_coordinator(rig: Rig, listen: list[str], connect: list[str],

@@ -202,11 +202,13 @@ def text_list(msg: str, name: str, raw: Any) -> tuple[str, ...]:
 text_list.fast = ("empty-list", {})  # type: ignore[attr-defined]
 
 
+MAX_ROWS = 10000  # rows of a list-of-lists argument
 _ARG_NAME = re.compile(r"[a-z][a-z0-9_]{0,31}")
 
 
 def arguments(msg: str, name: str, raw: Any) -> dict[str, Any]:
-    """A map of named operator arguments: numbers, strings, booleans or lists of numbers."""
+    """A map of named operator arguments: numbers, strings, booleans, lists of numbers or
+    lists of lists of numbers (a path's waypoints)."""
     if not isinstance(raw, dict):
         raise SchemaError(msg, name, f"must be a map, got {type(raw).__name__}")
     if len(raw) > 32:
@@ -222,6 +224,11 @@ def arguments(msg: str, name: str, raw: Any) -> dict[str, Any]:
             out[key] = _finite(msg, where, value)
         elif isinstance(value, str):
             out[key] = text(1024)(msg, where, value)
+        elif isinstance(value, list | tuple) and value and isinstance(value[0], list | tuple):
+            if len(value) > MAX_ROWS:
+                raise SchemaError(msg, where, f"must have at most {MAX_ROWS} rows")
+            out[key] = [list(vector(max_len=256)(msg, f"{where}[{k}]", row))
+                        for k, row in enumerate(value)]
         elif isinstance(value, list | tuple):
             out[key] = list(vector(max_len=256)(msg, where, value))
         else:
@@ -530,6 +537,18 @@ class CoordinatorStatus(Message):
     modes: tuple[str, ...] = spec(text_list, default=())
     loop_hz: tuple[float, ...] = spec(vector(max_len=MAX_MEMBERS, lo=0.0), default=())
     stamp: float = spec(_stamp, default=0.0)
+    # the wrench source (hold, stop, goto, path, jog, amplify) and its motion: ``motion``
+    # counts accepted motion commands (an OperatorReply gives the number of its own);
+    # ``arrived``: that motion is over and the payload is at its goal within the rig's
+    # position and orientation tolerances
+    source: str = spec(text(16), default="")
+    motion: int = spec(_seq, default=0)
+    arrived: bool = spec(boolean, default=False)
+    quaternion: tuple[float, ...] = spec(vector(4, unit=True), default=(1.0, 0.0, 0.0, 0.0))
+    target_quaternion: tuple[float, ...] = spec(vector(4, unit=True),
+                                                default=(1.0, 0.0, 0.0, 0.0))
+    orientation_error: float = spec(f64(0.0), default=0.0)  # rad, to the goal
+    external: tuple[float, ...] = spec(_vec6, default=(0.0,) * 6)  # estimated, N and N m
 
     def _validate(self) -> None:
         if len(self.tensions) != len(self.members):

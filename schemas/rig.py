@@ -173,6 +173,33 @@ class Control:
     lift_speed: float
     pose_source: str
     take_up_speed: float = 0.3
+    max_speed: float = 0.25
+    max_acceleration: float = 0.5
+    max_angular_speed: float = math.radians(20.0)
+    max_angular_acceleration: float = math.radians(40.0)
+    position_tolerance: float = 0.01
+    orientation_tolerance: float = math.radians(0.5)
+
+
+@dataclass(frozen=True, slots=True)
+class Workspace:
+    """Where operator commands may send the payload's COM: a box in the world frame (m), on
+    the axes the rig controls. Targets inside it are still refused where the modules could
+    not hold the payload (the wrench-feasible workspace, checked per command)."""
+
+    lo: tuple[float, float, float]
+    hi: tuple[float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class AmplifySettings:
+    """Force amplification's admittance: ``mass dv/dt + damping v = F_ext`` once the
+    estimated external force exceeds ``deadband``; ``filter`` (Hz) low-passes the estimate."""
+
+    mass: float = 15.0
+    damping: float = 150.0
+    deadband: float = 3.0
+    filter: float = 5.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -208,6 +235,8 @@ class Rig:
     safety: Safety
     control: Control
     sim: SimSettings
+    workspace: Workspace
+    amplify: AmplifySettings
     source: str = "<rig>"
 
     def module(self, module_id: str) -> ModuleSpec:
@@ -353,8 +382,11 @@ def rig_from_dict(data: Mapping[str, Any], source: str = "<rig>") -> Rig:
     rates = _read_rates(top.table("rates", {}))
     safety = _read_safety(top.table("safety", {}), rates)
     sim = _read_sim(top.table("sim", {}), payload)
+    workspace = _read_workspace(top.table("workspace", {}), modules, payload, control)
+    amplify = _read_amplify(top.table("amplify", {}))
     top.finish()
-    rig = Rig(name, dof, payload, modules, qp, rates, safety, control, sim, source)
+    rig = Rig(name, dof, payload, modules, qp, rates, safety, control, sim, workspace, amplify,
+              source)
     _check_geometry(rig)
     return rig
 
@@ -533,9 +565,46 @@ def _read_control(t: _Table) -> Control:
         lift_speed=t.quantity("lift_speed", "speed", 0.2, positive=True),
         pose_source=t.text("pose_source", "fk", choices=("fk", "mocap")),
         take_up_speed=t.quantity("take_up_speed", "speed", 0.3, positive=True),
+        max_speed=t.quantity("max_speed", "speed", 0.25, positive=True),
+        max_acceleration=t.quantity("max_acceleration", "acceleration", 0.5, positive=True),
+        max_angular_speed=t.quantity("max_angular_speed", "angular_speed", "20 deg/s",
+                                     positive=True),
+        max_angular_acceleration=t.quantity("max_angular_acceleration", "angular_acceleration",
+                                            "40 deg/s^2", positive=True),
+        position_tolerance=t.quantity("position_tolerance", "length", 0.01, positive=True),
+        orientation_tolerance=t.quantity("orientation_tolerance", "angle", "0.5 deg",
+                                         positive=True),
     )
     t.finish()
     return c
+
+
+def _read_workspace(t: _Table, modules: tuple[ModuleSpec, ...], payload: Payload,
+                    control: Control) -> Workspace:
+    """The box; by default the anchors' bounding box, reaching down to the home and hold
+    poses."""
+    anchors = np.array([m.anchor for m in modules], dtype=float)
+    low = np.minimum(anchors.min(axis=0), np.minimum(payload.home_position,
+                                                     control.hold_position))
+    high = anchors.max(axis=0)
+    lo = t.vector("min", 3, "length", low.tolist())
+    hi = t.vector("max", 3, "length", high.tolist())
+    for i, axis in enumerate("xyz"):
+        if lo[i] > hi[i]:
+            raise t.error("min", f"{axis} ({lo[i]} m) is above max {axis} ({hi[i]} m)")
+    t.finish()
+    return Workspace(lo, hi)  # type: ignore[arg-type]
+
+
+def _read_amplify(t: _Table) -> AmplifySettings:
+    a = AmplifySettings(
+        mass=t.quantity("mass", "mass", 15.0, positive=True),
+        damping=t.quantity("damping", "damping", 150.0, positive=True),
+        deadband=t.quantity("deadband", "force", 3.0, lo=0.0),
+        filter=t.quantity("filter", "frequency", 5.0, positive=True),
+    )
+    t.finish()
+    return a
 
 
 def _read_sim(t: _Table, payload: Payload) -> SimSettings:

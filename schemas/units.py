@@ -20,7 +20,10 @@ UNITS: dict[str, dict[str, float]] = {
     "damping": {"N*s/m": 1.0},
     "stiffness": {"N/m": 1.0, "kN/m": 1e3},
     "speed": {"m/s": 1.0, "mm/s": 1e-3},
+    "acceleration": {"m/s^2": 1.0, "mm/s^2": 1e-3},
     "angle": {"rad": 1.0, "deg": math.pi / 180.0},
+    "angular_speed": {"rad/s": 1.0, "deg/s": math.pi / 180.0},
+    "angular_acceleration": {"rad/s^2": 1.0, "deg/s^2": math.pi / 180.0},
     "ratio": {"": 1.0},
 }
 

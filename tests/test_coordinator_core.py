@@ -138,21 +138,21 @@ def test_estimator_recovers_the_pose_from_noisy_cables(rig_name: str,
     assert np.arccos(min(1.0, (np.trace(turn) - 1) / 2)) < 0.01
 
 
-def test_operator_move_goes_in_a_straight_line_at_its_speed(paper_rig: Rig) -> None:
+def test_operator_move_goes_in_a_straight_line_under_the_speed_limit(paper_rig: Rig) -> None:
     core = ready(paper_rig)
     core.cycle(0.0)
-    start = core.trajectory.at(0.0).copy() if core.trajectory is not None else None
-    assert start is not None
+    start = core.current_reference(0.0).position.copy()
     goal = np.array([0.3, 0.0, 1.2])
-    core.move_to((0.3, 0.0, 1.2), 0.0, speed=0.5)
-    trajectory = core.trajectory
-    assert trajectory is not None
+    source = core.move_to((0.3, 0.0, 1.2), 0.0, speed=0.1)
+    profile = source.profile
     distance = float(np.linalg.norm(goal - start))
-    assert trajectory.duration == pytest.approx(distance / 0.5)
-    half = trajectory.at(trajectory.duration / 2)
-    assert half == pytest.approx((start + goal) / 2)  # straight, at constant speed
-    assert not trajectory.done(trajectory.duration * 0.99) and trajectory.done(
-        trajectory.duration)
+    accel = paper_rig.control.max_acceleration
+    assert profile.duration == pytest.approx(distance / 0.1 + 0.1 / accel)  # a trapezoid
+    half = profile.at(profile.duration / 2)
+    assert half.position == pytest.approx((start + goal) / 2)  # straight and symmetric
+    assert np.linalg.norm(half.velocity) == pytest.approx(0.1)  # at its top speed
+    assert not source.done(profile.duration * 0.99) and source.done(profile.duration)
+    assert core.motion == 1
 
 
 def test_motion_capture_as_the_pose_source(paper_rig: Rig) -> None:
@@ -261,7 +261,7 @@ def test_setpoint_steps_are_capped_by_the_rig_setting(paper_rig: Rig) -> None:
     core = ready(rig)
     first = core.cycle(0.0)
     core.goal = POSE + np.array([0.0, 0.0, 0.5])  # a big jump in the wanted wrench
-    core.trajectory = None
+    core.source = None
     late = rig.safety.ramp_in * 2
     for s in states_at(rig, POSE):
         core.on_state(s, late)
