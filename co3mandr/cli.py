@@ -11,9 +11,13 @@ import json
 import math
 import sys
 from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING
 
 from schemas.errors import RigError
 from schemas.runtime.session import SessionError
+
+if TYPE_CHECKING:
+    from co3mandr.client import RigClient
 
 Handler = Callable[[argparse.Namespace], int]
 
@@ -180,25 +184,116 @@ def _cmd_coordinator_status(args: argparse.Namespace) -> int:
 def _cmd_estop(args: argparse.Namespace) -> int:
     import time
 
-    from schemas import keys
-    from schemas.messages import EStop
+    from co3mandr.client import RigClient
     from schemas.rig import load_rig
-    from schemas.runtime.bridge import Bridge
-    from schemas.runtime.session import open_session
 
     rig = load_rig(args.rig)
-    bus = Bridge(open_session([], args.connect, mode="client"))
-    try:
+    with RigClient(rig.name, args.connect) as client:
         time.sleep(0.2)  # let the session meet the rig before the one message goes out
-        message = EStop(engage=not args.release, source=args.source, reason=args.reason,
-                        stamp=time.time())
-        publisher = bus.publisher(keys.estop(rig.name))
-        for _ in range(3):  # a lost packet must not lose an e-stop; repeats are harmless
-            publisher.put(message)
-            time.sleep(0.05)
-    finally:
-        bus.close()
+        client.estop(not args.release, args.reason)
     print(f"{'released' if args.release else 'ENGAGED'} e-stop of rig {rig.name}")
+    return 0
+
+
+def _motion_args(args: argparse.Namespace) -> dict[str, object]:
+    """The OperatorCommand arguments of a motion subcommand."""
+    import math
+
+    action = args.action
+    out: dict[str, object] = {}
+    if getattr(args, "speed", None) is not None:
+        out["speed"] = args.speed
+    if action == "goto":
+        out["position"] = list(args.position)
+        if args.rpy is not None:
+            out["rpy"] = [math.radians(a) if args.degrees else a for a in args.rpy]
+    elif action == "path":
+        if args.square is not None:
+            out["square"] = args.square
+            if args.plane:
+                out["plane"] = args.plane
+        else:
+            from co3mandr.client import read_waypoints
+
+            try:
+                out["waypoints"] = read_waypoints(args.file)
+            except ValueError as exc:
+                raise SystemExit(f"co3mandr coordinator path: {exc}") from None
+        out["loops"] = args.loops
+    elif action == "amplify":
+        out["on"] = not args.off
+        if args.mass is not None:
+            out["mass"] = args.mass
+        if args.damping is not None:
+            out["damping"] = args.damping
+    return out
+
+
+def _cmd_motion(args: argparse.Namespace) -> int:
+    """goto, path, jog, amplify, hold, stop: send the command; --wait follows it."""
+    import math
+    import time
+
+    from co3mandr.client import ClientError, RigClient
+    from schemas.rig import load_rig
+
+    rig = load_rig(args.rig)
+    where = f"co3mandr coordinator {args.action}"
+    with RigClient(rig.name, args.connect) as client:
+        try:
+            if args.action == "jog":
+                return _jog(client, args, where)
+            reply = client.command(args.action, _motion_args(args))
+        except ClientError as exc:
+            print(f"{where}: {exc}", file=sys.stderr)
+            return 1
+        if not reply.ok:
+            print(f"{where}: refused: {reply.message}", file=sys.stderr)
+            return 1
+        print(reply.message, flush=True)
+        if not getattr(args, "wait", False):
+            return 0
+        motion = int(reply.data.get("motion", 0))
+        duration = float(reply.data.get("duration_s", 0.0))
+        t0 = time.monotonic()
+        outcome = client.follow(motion, max(duration, 0.0), args.timeout)
+        errors = ""
+        if not math.isnan(outcome.position_error):
+            errors = (f": position error {outcome.position_error * 1000:.1f} mm, orientation "
+                      f"error {math.degrees(outcome.orientation_error):.2f} deg")
+        took = f" after {time.monotonic() - t0:.1f} s"
+        if outcome.ok:
+            print(f"arrived{took}{errors}")
+            return 0
+        print(f"{where}: failed{took}: {outcome.message}{errors}", file=sys.stderr)
+        return 1
+
+
+def _jog(client: RigClient, args: argparse.Namespace, where: str) -> int:
+    """Renew a jog every 0.1 s for --seconds, then stop (the payload decelerates and holds)."""
+    import time
+
+    command = {"velocity": list(args.velocity), "ttl_ms": 300.0}
+    if args.angular is not None:
+        command["angular_velocity"] = list(args.angular)
+    end = time.monotonic() + args.seconds
+    first = True
+    for _ in range(int(args.seconds / 0.1) + 2):
+        reply = client.command("jog", command)
+        if not reply.ok:
+            print(f"{where}: refused: {reply.message}", file=sys.stderr)
+            return 1
+        if first:
+            print(reply.message, flush=True)
+            first = False
+        if time.monotonic() + 0.1 >= end:
+            break
+        time.sleep(0.1)
+    client.command("stop")
+    status = client.status(1.0)
+    if status is not None:
+        p = status.position
+        print(f"stopped at ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m")
     return 0
 
 
@@ -276,6 +371,70 @@ def _client_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rig", required=True, help="rig file (TOML)")
     p.add_argument("--connect", type=_endpoints, default=["tcp/127.0.0.1:7447"],
                    metavar="ENDPOINT,...", help="the rig's endpoint")
+
+
+def _motion_parsers(coord_sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """``co3mandr coordinator goto|path|jog|amplify|hold|stop``."""
+
+    def add(name: str, help_text: str, description: str) -> argparse.ArgumentParser:
+        p = coord_sub.add_parser(name, help=help_text, description=description)
+        _client_options(p)
+        p.set_defaults(handler=_cmd_motion)
+        return p
+
+    def wait(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--wait", action="store_true",
+                       help="follow the payload until it arrives (within the rig's position "
+                            "tolerance), print the error; exit 1 if it fails or times out")
+        p.add_argument("--timeout", type=float, default=None, metavar="S",
+                       help="give up waiting after S seconds (default: the expected time "
+                            "plus 15 s)")
+
+    def speed(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--speed", type=_finite, default=None, metavar="V",
+                       help="top speed, m/s (default and most: the rig's control.max_speed)")
+
+    goto = add("goto", "move the payload in a straight line to a pose",
+               "Move the payload's COM in a straight line to X Y Z (m, world frame) and, on a "
+               "6-DoF rig, turn it to --rpy; refused outside the workspace.")
+    goto.add_argument("position", nargs=3, type=_finite, metavar=("X", "Y", "Z"))
+    goto.add_argument("--rpy", nargs=3, type=_finite, default=None, metavar=("R", "P", "Y"),
+                      help="roll, pitch, yaw, rad (default: keep the orientation)")
+    goto.add_argument("--degrees", action="store_true", help="--rpy is in degrees")
+    speed(goto)
+    wait(goto)
+    path = add("path", "follow a square or a list of waypoints",
+               "Follow a square (centred on where the payload is, in the rig's plane) or the "
+               "waypoints of a CSV file (x,y,z[,roll,pitch,yaw] per row; m, rad), stopping at "
+               "each; refused if any pose along it is outside the workspace.")
+    shape = path.add_mutually_exclusive_group(required=True)
+    shape.add_argument("--square", type=_finite, default=None, metavar="SIZE",
+                       help="side of the square, m")
+    shape.add_argument("--file", default=None, metavar="WAYPOINTS.csv")
+    path.add_argument("--plane", choices=["xz", "xy", "yz"], default=None,
+                      help="the square's plane (default: xz on a planar rig, else xy)")
+    path.add_argument("--loops", type=int, default=1, metavar="N")
+    speed(path)
+    wait(path)
+    jog = add("jog", "move the payload at a velocity for a while",
+              "Teleoperate by velocity: renew a jog of VX VY VZ (m/s) every 0.1 s for "
+              "--seconds, then stop and hold. If this client dies the payload stops within "
+              "the jog's 300 ms.")
+    jog.add_argument("velocity", nargs=3, type=_finite, metavar=("VX", "VY", "VZ"))
+    jog.add_argument("--angular", nargs=3, type=_finite, default=None,
+                     metavar=("WX", "WY", "WZ"), help="angular velocity, rad/s (6-DoF rigs)")
+    jog.add_argument("--seconds", type=float, default=1.0, metavar="S")
+    amplify = add("amplify", "force amplification on (or --off)",
+                  "Let an operator push the payload around while the rig carries its weight: "
+                  "the payload follows the external force through an admittance.")
+    amplify.add_argument("--off", action="store_true", help="stop amplifying and hold")
+    amplify.add_argument("--mass", type=_finite, default=None, metavar="KG",
+                         help="virtual mass (default: the rig file's amplify.mass)")
+    amplify.add_argument("--damping", type=_finite, default=None, metavar="NS_PER_M",
+                         help="virtual damping, N s/m (default: the rig file's)")
+    add("hold", "hold the payload where its reference is", "Hold the current pose.")
+    add("stop", "decelerate and hold", "Decelerate at the rig's acceleration limit, then "
+        "hold.")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -361,7 +520,8 @@ def build_parser() -> argparse.ArgumentParser:
                             "link=udp/127.0.0.1:PORT, default: ask the sim); repeatable")
     agent.set_defaults(handler=_cmd_agent)
 
-    coordinator = sub.add_parser("coordinator", help="the rig's coordinator (run, status)",
+    coordinator = sub.add_parser("coordinator", help="the rig's coordinator (run, status, "
+                                 "goto, path, jog, amplify, hold, stop)",
                                  description="Run or watch the rig's coordinator.")
     coord_sub = coordinator.add_subparsers(dest="action", required=True, metavar="ACTION")
     run = coord_sub.add_parser(
@@ -383,6 +543,8 @@ def build_parser() -> argparse.ArgumentParser:
     status.add_argument("--json", action="store_true", help="print JSON")
     status.add_argument("--timeout", type=float, default=3.0, metavar="S")
     status.set_defaults(handler=_cmd_coordinator_status)
+
+    _motion_parsers(coord_sub)
 
     estop = sub.add_parser(
         "estop", help="engage (or --release) the rig's e-stop",

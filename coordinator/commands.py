@@ -132,14 +132,19 @@ class Commands:
 
     def _check_moves(self, start: Reference, poses: list[tuple[np.ndarray, np.ndarray]]
                      ) -> None:
-        members = self.core.active
+        """Every target, then every pose along the way to it, inside the workspace of the
+        members now."""
+        reach, members = self.core.reach, self.core.active
+        label = "waypoint {k}" if len(poses) > 1 else "the target"
+        for k, (goal, goal_rotation) in enumerate(poses):
+            problem = reach.problem(goal, goal_rotation, members)
+            if problem:
+                raise CommandError(f"{label.format(k=k)} {problem}")
         position, rotation = start.position, start.rotation
         for k, (goal, goal_rotation) in enumerate(poses):
-            problem = self.core.reach.move_problem(position, rotation, goal, goal_rotation,
-                                                   members)
+            problem = reach.move_problem(position, rotation, goal, goal_rotation, members)
             if problem:
-                where = f"waypoint {k}" if len(poses) > 1 else "the target"
-                raise CommandError(f"{where} refused: {problem}")
+                raise CommandError(f"the way to {label.format(k=k)} passes {problem}")
             position, rotation = goal, goal_rotation
 
     # ------------------------------------------------------------------ the commands
@@ -236,8 +241,9 @@ class Commands:
                                f"got {ttl_ms!r}")
         source = core.source
         if not isinstance(source, Jog):  # a renewal keeps the jog (and its motion number)
-            source = core.switch(Jog(core.current_reference(now), core.limits, core.box,
-                                     core.rotation_axes), now)
+            source = Jog(core.current_reference(now), core.limits, core.box,
+                         core.rotation_axes)
+            core.switch(source, now)
         source.renew(velocity, spin, ttl_ms / 1000.0, now)
         return source, f"jogging at {np.round(velocity, 3).tolist()} m/s for {ttl_ms:g} ms"
 

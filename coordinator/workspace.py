@@ -65,15 +65,16 @@ class Reach:
 
     def problem(self, position: Vector, rotation: np.ndarray,
                 modules: Sequence[str] | None = None) -> str:
-        """Why the payload cannot be at this pose ("" when it can)."""
+        """Why the payload cannot be at this pose ("" when it can): "(x, y, z) m, outside
+        ...")."""
         p = np.asarray(position, dtype=float)
         if not self.in_box(p):
             lo, hi = self.rig.workspace.lo, self.rig.workspace.hi
-            return (f"({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m is outside the workspace box "
+            return (f"({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m, outside the workspace box "
                     f"[{lo[0]}, {hi[0]}] x [{lo[1]}, {hi[1]}] x [{lo[2]}, {hi[2]}] m")
         if not self.holds(p, rotation, modules):
             who = f"the {len(modules)} members" if modules is not None else "the modules"
-            return (f"({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m is outside the wrench-feasible "
+            return (f"({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m, outside the wrench-feasible "
                     f"workspace: {who} cannot hold the payload there within their tension "
                     "limits")
         return ""

@@ -1,0 +1,149 @@
+"""An operator's client of a running rig: send OperatorCommands to the coordinator's command
+queryable and follow its status (the CLI's goto, path, jog, amplify, hold, stop, and teleop).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from co3mandr.observe import RigObserver
+from schemas import keys
+from schemas.errors import SchemaError
+from schemas.messages import CoordinatorStatus, EStop, OperatorCommand, OperatorReply
+from schemas.runtime.bridge import Bridge
+
+WAIT_MARGIN = 15.0  # s a --wait allows beyond the motion's expected duration
+
+
+class ClientError(RuntimeError):
+    """The rig did not answer, or answered something that is not an OperatorReply."""
+
+
+@dataclass(frozen=True, slots=True)
+class Outcome:
+    """How a followed motion ended."""
+
+    ok: bool
+    message: str
+    position_error: float = math.nan
+    orientation_error: float = math.nan
+
+
+class RigClient:
+    """A zenoh client session to one rig (``connect``: its endpoints; client mode, so that a
+    query sent right after opening is answered)."""
+
+    def __init__(self, rig: str, connect: list[str]) -> None:
+        from schemas.runtime.session import open_session
+
+        self.rig = rig
+        self.connect = connect
+        self.bridge = Bridge(open_session([], connect, mode="client"))
+        self.observer = RigObserver(self.bridge, rig, states=False, setpoints=False,
+                                    poses=False, history=200)
+        self._estop = self.bridge.publisher(keys.estop(rig))
+
+    def close(self) -> None:
+        """End the session."""
+        self.bridge.close()
+
+    def __enter__(self) -> RigClient:
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        self.close()
+
+    def command(self, name: str, args: dict[str, Any] | None = None,
+                timeout: float = 3.0) -> OperatorReply:
+        """Send one command and return the coordinator's reply (ClientError if none)."""
+        payload = OperatorCommand(name, args or {}, time.time()).encode()
+        replies = self.bridge.query(keys.coordinator_cmd(self.rig, name), payload, timeout)
+        if not replies:
+            raise ClientError(f"no coordinator of rig {self.rig} answered {name!r} within "
+                              f"{timeout:.1f} s (connected to {', '.join(self.connect)})")
+        try:
+            return OperatorReply.decode(replies[0])
+        except SchemaError as exc:
+            raise ClientError(f"the coordinator's reply to {name!r} is not valid: {exc}") \
+                from None
+
+    def status(self, timeout: float = 3.0) -> CoordinatorStatus | None:
+        """The newest coordinator status (waiting up to ``timeout`` s for a first one)."""
+        seen = self.observer.next_status(-math.inf, timeout)
+        return seen.message if seen is not None else None  # type: ignore[return-value]
+
+    def estop(self, engage: bool, reason: str = "") -> None:
+        """Engage or release the rig's e-stop (sent three times: a lost packet must not
+        lose an e-stop; repeats are harmless)."""
+        message = EStop(engage=engage, source="co3mandr-client", reason=reason,
+                        stamp=time.time())
+        for _ in range(3):
+            self._estop.put(message)
+            time.sleep(0.02)
+
+    def follow(self, motion: int, duration: float, timeout: float | None = None,
+               poll: float = 0.05) -> Outcome:
+        """Follow motion number ``motion`` until the payload has arrived (within the rig's
+        tolerances), the motion fails (SAFE, replaced by another command, the coordinator
+        silent) or ``timeout`` s pass (default: its duration plus a margin)."""
+        limit = (duration + WAIT_MARGIN) if timeout is None else timeout
+        end = time.monotonic() + limit
+        last_seen = time.monotonic()
+        for _ in range(int(limit / poll) + 2):
+            seen = self.observer.status[-1] if self.observer.status else None
+            if seen is not None:
+                s: CoordinatorStatus = seen.message  # type: ignore[assignment]
+                last_seen = max(last_seen, seen.mono)
+                if s.motion > motion:
+                    return Outcome(False, f"motion {motion} was replaced by motion {s.motion} "
+                                          f"({s.source})", s.pose_error, s.orientation_error)
+                if s.motion == motion and s.mode == "SAFE":
+                    return Outcome(False, "the coordinator went SAFE (e-stop, or the modules "
+                                          "cannot hold the payload)", s.pose_error,
+                                   s.orientation_error)
+                if s.motion == motion and s.arrived:
+                    return Outcome(True, "arrived", s.pose_error, s.orientation_error)
+            now = time.monotonic()
+            if now - last_seen > 2.0:
+                return Outcome(False, "the coordinator went silent")
+            if now >= end:
+                break
+            time.sleep(poll)
+        s = self.observer.latest_status()  # type: ignore[assignment]
+        return Outcome(False, f"timed out after {limit:.0f} s",
+                       s.pose_error if s is not None else math.nan,
+                       s.orientation_error if s is not None else math.nan)
+
+
+def read_waypoints(path: str) -> list[list[float]]:
+    """Waypoints from a CSV file: one pose per row, ``x, y, z`` (m) or ``x, y, z, roll, pitch,
+    yaw`` (m, rad); a first row of column names is skipped, as are blank lines and ``#``
+    comments. ValueError naming the file and line of a bad row."""
+    import csv
+
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            rows = list(csv.reader(f))
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    out: list[list[float]] = []
+    for number, row in enumerate(rows, start=1):
+        cells = [c.strip() for c in row]
+        if not any(cells) or cells[0].startswith("#"):
+            continue
+        try:
+            values = [float(c) for c in cells if c]
+        except ValueError:
+            if not out and number == next(i for i, r in enumerate(rows, 1) if any(r)):
+                continue  # the header
+            raise ValueError(f"{path}:{number}: not numbers: {','.join(row)}") from None
+        if len(values) not in (3, 6) or not all(math.isfinite(v) for v in values):
+            raise ValueError(f"{path}:{number}: expected 3 (x, y, z) or 6 (x, y, z, roll, "
+                             f"pitch, yaw) finite numbers, got {len(values)}")
+        out.append(values)
+    if not out:
+        raise ValueError(f"{path}: no waypoints")
+    return out
