@@ -297,6 +297,68 @@ def _jog(client: RigClient, args: argparse.Namespace, where: str) -> int:
     return 0
 
 
+def _cmd_experiment(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from rich.progress import Progress, TaskID
+
+    from co3mandr.experiments import LIVE, NAMES, TITLES, _fmt, _rows, run
+    from schemas.rig import load_rig
+
+    rig = load_rig(args.rig)
+    names = list(NAMES) if args.name == "all" else [args.name]
+    if args.live and not set(names) & set(LIVE):
+        raise SystemExit(f"co3mandr experiment: --live runs {' and '.join(LIVE)} only")
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise SystemExit(f"co3mandr experiment: --out {out}: {exc.strerror or exc}") from None
+    results = []
+    with Progress(transient=False) as bar:
+        for name in names:
+            live = args.live and name in LIVE
+            task = bar.add_task(f"{name} ({'live' if live else 'fast'})", total=1.0)
+            def advance(fraction: float, task: TaskID = task) -> None:
+                bar.update(task, completed=min(fraction, 1.0))
+
+            try:
+                results.append(run(name, rig, out, live, advance))
+            except (RuntimeError, ValueError) as exc:
+                bar.stop()
+                raise SystemExit(f"co3mandr experiment {name}: {exc}") from None
+            bar.update(task, completed=1.0)
+    for result in results:
+        print(f"\n{TITLES[result.name]} -> {out / result.name}/report.md")
+        for figure, ours, paper in _rows(result):
+            print(f"  {figure:<40} ours {_fmt(ours):>10}   paper {_fmt(paper)}")
+    return 0
+
+
+def _cmd_workspace(args: argparse.Namespace) -> int:
+    from co3mandr.workspace_plot import plot_workspace
+    from coordinator.workspace import workspace_map
+    from schemas.rig import load_rig
+
+    rig = load_rig(args.rig)
+    if args.resolution <= 0.0:
+        raise SystemExit("co3mandr workspace: --resolution must be > 0 m")
+    if args.payload is not None and args.payload <= 0.0:
+        raise SystemExit("co3mandr workspace: --payload must be > 0 kg")
+    ws = workspace_map(rig, args.resolution, args.payload, args.level)
+    mass = args.payload or rig.payload.mass
+    axes = "".join("xyz"[a] for a in ws.axes)
+    where = f"the {axes} plane" + (f" at {'xyz'[ws.fixed[0]]} = {ws.fixed[1]:g} m")
+    print(f"rig {rig.name}, payload {mass:g} kg, {where}, {ws.in_box.sum()} poses every "
+          f"{args.resolution:g} m")
+    print(f"  wrench-feasible with every module:    {ws.full_fraction * 100:5.1f} %")
+    print(f"  wrench-feasible with any one lost:    {ws.spare_fraction * 100:5.1f} %")
+    if args.out:
+        plot_workspace(rig, ws, mass, args.out)
+        print(f"map written to {args.out}")
+    return 0
+
+
 def _cmd_launch(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -573,6 +635,36 @@ def build_parser() -> argparse.ArgumentParser:
                         help="run every process with --realtime")
     launch.add_argument("--log-dir", default=None, help="write each process's log here")
     launch.set_defaults(handler=_cmd_launch)
+
+    workspace = sub.add_parser(
+        "workspace", help="where the rig can hold its payload (a PNG map)",
+        description="Over a grid of poses in the rig's workspace box (the x-z plane of a "
+                    "planar rig, a horizontal slice of a spatial one), where the modules can "
+                    "hold the payload with every tension inside its limits, and where they "
+                    "still can with any one module lost. Prints the feasible fractions; "
+                    "--out writes the map.")
+    workspace.add_argument("--rig", required=True, help="rig file (TOML)")
+    workspace.add_argument("--payload", type=_finite, default=None, metavar="KG",
+                           help="payload mass (default: the rig file's)")
+    workspace.add_argument("--out", default=None, metavar="FILE.png")
+    workspace.add_argument("--resolution", type=_finite, default=0.05, metavar="M",
+                           help="grid step (default 0.05 m)")
+    workspace.add_argument("--level", type=_finite, default=None, metavar="Z",
+                           help="height of a spatial rig's slice (default: the hold pose's)")
+    workspace.set_defaults(handler=_cmd_workspace)
+
+    experiment = sub.add_parser(
+        "experiment", help="the paper's experiments (step, backdrive, scaling, amplify, all)",
+        description="Reproduce the paper's experiments E1-E4 in simulation and write, for "
+                    "each, DIR/<name>/report.md, figures.json and a PNG beside the paper's "
+                    "figures. Fast by default (one process on a simulated clock); --live runs "
+                    "scaling and amplify through the multi-process rig in real time.")
+    experiment.add_argument("name", choices=["step", "backdrive", "scaling", "amplify", "all"])
+    experiment.add_argument("--rig", required=True, help="rig file (TOML)")
+    experiment.add_argument("--out", required=True, metavar="DIR")
+    experiment.add_argument("--live", action="store_true",
+                            help="scaling and amplify through the multi-process rig")
+    experiment.set_defaults(handler=_cmd_experiment)
 
     router = sub.add_parser(
         "router", help="a zenoh router for a rig across machines",

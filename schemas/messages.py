@@ -666,6 +666,8 @@ class SimPose(Message):
     quaternion: tuple[float, float, float, float] = spec(vector(4, unit=True))
     velocity: tuple[float, float, float] = spec(_vec3)
     angular_velocity: tuple[float, float, float] = spec(_vec3)
+    tensions: tuple[float, ...] = spec(vector(max_len=MAX_MEMBERS), default=())  # true, N,
+    # one per module of the rig file, in its order
 
 
 @dataclass(frozen=True, slots=True)

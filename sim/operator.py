@@ -40,7 +40,7 @@ class ScriptedOperator:
     """A hand that follows ``moves`` from ``start`` (m, world frame) beginning at ``t0``,
     pulling the payload's handle (at its COM) through a spring-damper arm."""
 
-    def __init__(self, start: Sequence[float], moves: Sequence[Move], t0: float,
+    def __init__(self, start: Sequence[float] | np.ndarray, moves: Sequence[Move], t0: float,
                  stiffness: float = ARM_STIFFNESS, damping: float = ARM_DAMPING) -> None:
         self.start = np.asarray(start, dtype=float).copy()
         self.stiffness = stiffness

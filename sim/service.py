@@ -158,7 +158,8 @@ class SimProcess(Service):
             velocity, omega = vec3(w.velocity), vec3(w.omega)
             self._pose.put(SimPose(seq=self._seq, t=w.t, position=position,
                                    quaternion=quaternion, velocity=velocity,
-                                   angular_velocity=omega))
+                                   angular_velocity=omega,
+                                   tensions=tuple(w.tensions.tolist())))
             self._mocap.put(MocapPose(seq=self._seq, position=position, quaternion=quaternion,
                                       velocity=velocity, angular_velocity=omega,
                                       stamp=time.time()))

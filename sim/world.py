@@ -74,6 +74,7 @@ class World:
         self.rotation = np.eye(3)
         self.omega = np.zeros(3)
         self.external = np.zeros(6)
+        self.fixed = False  # the payload is held by hand or tied down (see place_payload)
         self.accel = np.zeros(3)
         self.drag, self.angular_drag = DRAG, ANGULAR_DRAG
         drives = [m.drive for m in rig.modules]
@@ -131,6 +132,16 @@ class World:
     def set_external_wrench(self, wrench: np.ndarray) -> None:
         """An external wrench on the payload (world frame, about the COM), held until replaced."""
         self.external = np.asarray(wrench, dtype=float).copy()
+
+    def place_payload(self, position: np.ndarray, velocity: np.ndarray | None = None) -> None:
+        """Hold the payload by hand: from now on it is where it is put and moves only at the
+        given velocity (none: tied to the ground); the cables and winches still act. The
+        paper's E1 ties a cable to the ground, its E2 pulls the cable out and in by hand."""
+        self.fixed = True
+        self.position = np.asarray(position, dtype=float).copy()
+        self.velocity = np.zeros(3) if velocity is None else np.asarray(velocity, float).copy()
+        self.omega = np.zeros(3)
+        self.accel = np.zeros(3)
 
     def cut_cable(self, module_id: str) -> None:
         """Injected fault: the cable breaks."""
@@ -194,6 +205,10 @@ class World:
         tensions = self._tensions(units, levers, lengths)
         self.tensions = tensions
         self._step_winches(h, tensions)
+        if self.fixed:
+            self.position = self.position + h * self.velocity
+            self.t += h
+            return self._geometry()
         forces = units * tensions[:, None]
         force = np.add.reduce(forces, 0) + self.external[:3] + self._ground_force()
         force[2] -= self.mass * GRAVITY
