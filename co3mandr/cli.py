@@ -359,6 +359,13 @@ def _cmd_workspace(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_teleop(args: argparse.Namespace) -> int:
+    from co3mandr.teleop import run_teleop
+    from schemas.rig import load_rig
+
+    return run_teleop(load_rig(args.rig), args.connect, args.duration)
+
+
 def _cmd_launch(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -635,6 +642,17 @@ def build_parser() -> argparse.ArgumentParser:
                         help="run every process with --realtime")
     launch.add_argument("--log-dir", default=None, help="write each process's log here")
     launch.set_defaults(handler=_cmd_launch)
+
+    teleop = sub.add_parser(
+        "teleop", help="keyboard teleoperation in the terminal",
+        description="Jog the payload with the arrow keys (and page up/down on a spatial rig) "
+                    "while a live panel shows the pose, the target, each module's tension and "
+                    "mode and the QP rate; +/- speed, h hold, a amplify, space e-stop, r "
+                    "release, q quit. Releasing a key or losing the terminal stops the payload.")
+    _client_options(teleop)
+    teleop.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="quit after S seconds")
+    teleop.set_defaults(handler=_cmd_teleop)
 
     workspace = sub.add_parser(
         "workspace", help="where the rig can hold its payload (a PNG map)",

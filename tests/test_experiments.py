@@ -1,0 +1,73 @@
+"""The paper's experiments in the fast mode (one process, simulated clock): each figure inside
+a band that physics fixes, and the outputs a reader opens (report.md, figures.json, PNG)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from co3mandr import experiments
+from schemas.rig import Rig
+
+
+def test_e1_steps_rise_within_75_ms_with_the_rigs_motor_model(paper_rig: Rig) -> None:
+    result = experiments.run_step(paper_rig)
+    steps = result.ours["steps"]
+    assert [s["step_n"] for s in steps] == [50, 100, 150, 200]
+    for s in steps:
+        assert 0.0 < s["rise_s"] < 0.075, s
+        # the ramp of the rig's tension-rate limit bounds the rise from below
+        assert s["rise_s"] >= 0.8 * s["step_n"] / result.ours["tension_rate_max"] * 0.5
+        assert s["settle_s"] < 0.3, s  # it settles on the step
+        assert s["overshoot_pct"] < 40.0, s
+
+
+def test_e2_backdrive_error_stays_in_the_stiction_band(paper_rig: Rig) -> None:
+    result = experiments.run_backdrive(paper_rig)
+    rms = result.ours["tension_error_rms_n"]
+    assert list(rms) == ["0", "50", "100", "150", "200"]
+    coulomb = paper_rig.module(result.ours["module"]).drive.friction_coulomb
+    assert 0.0 < result.ours["stiction_band_n"] <= coulomb  # inside the paper's +-10 N
+    assert max(rms.values()) < coulomb
+    assert rms["200"] < 2.0 * rms["50"] + 1.0  # the error does not grow with the tension
+
+
+def test_e3_four_modules_halve_the_mean_tension(paper_rig: Rig) -> None:
+    result = experiments.run_scaling(paper_rig)
+    ours = result.ours
+    assert ours["mean_tension_ratio"] == pytest.approx(0.5, abs=0.15)
+    assert 0.5 < ours["max_tension_ratio"] < 1.0
+    assert ours["max_path_error_m"] < 0.137  # within the paper's 13.7 cm
+    assert ours["two"]["samples"] > 100 and ours["four"]["samples"] > 100
+
+
+def test_e4_the_operator_pushes_with_a_fraction_of_the_weight(paper_rig: Rig,
+                                                              tmp_path: Path) -> None:
+    result = experiments.run_amplify(paper_rig)
+    ours = result.ours
+    # the admittance's damping at the hand's peak speed, plus what the arm stores: well
+    # under the weight, and not nothing (the operator does move 27 kg)
+    assert 3.0 < ours["operator_force_mean_pct_weight"] < 20.0
+    assert ours["operator_force_max_pct_weight"] < 40.0
+    assert ours["x_range_m"] > 0.6 and ours["z_range_m"] > 0.35  # it walked +-X and +-Z
+    folder = experiments.write(result, tmp_path)
+    figures = json.loads((folder / "figures.json").read_text())
+    assert figures["experiment"] == "amplify" and figures["live"] is False
+    assert figures["rig"] == paper_rig.name
+    assert set(figures["ours"]) >= {"operator_force_max_pct_weight",
+                                    "operator_force_mean_pct_weight"}
+    assert figures["paper"]["operator_force_max_pct_weight"] == 39.4
+    report = (folder / "report.md").read_text()
+    assert "| operator force max (% weight) |" in report and "amplify.png" in report
+    assert (folder / "amplify.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_report_shape_for_every_experiment(paper_rig: Rig, tmp_path: Path) -> None:
+    result = experiments.run_step(paper_rig)
+    folder = experiments.write(result, tmp_path)
+    assert {p.name for p in folder.iterdir()} == {"report.md", "figures.json", "step.png"}
+    figures = json.loads((folder / "figures.json").read_text())
+    assert set(figures) == {"experiment", "rig", "live", "ours", "paper"}
+    assert set(figures["ours"]["steps"][0]) == {"step_n", "rise_s", "settle_s", "overshoot_pct"}
