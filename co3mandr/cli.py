@@ -239,11 +239,12 @@ def _cmd_motion(args: argparse.Namespace) -> int:
 
     rig = load_rig(args.rig)
     where = f"co3mandr coordinator {args.action}"
+    command = _motion_args(args)  # a bad waypoint file is said before anything connects
     with RigClient(rig.name, args.connect) as client:
         try:
             if args.action == "jog":
                 return _jog(client, args, where)
-            reply = client.command(args.action, _motion_args(args))
+            reply = client.command(args.action, command)
         except ClientError as exc:
             print(f"{where}: {exc}", file=sys.stderr)
             return 1

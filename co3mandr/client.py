@@ -34,14 +34,15 @@ class Outcome:
 
 class RigClient:
     """A zenoh client session to one rig (``connect``: its endpoints; client mode, so that a
-    query sent right after opening is answered)."""
+    query sent right after opening is answered), or ``bridge``, a session of the caller's
+    (the client closes it)."""
 
-    def __init__(self, rig: str, connect: list[str]) -> None:
+    def __init__(self, rig: str, connect: list[str], bridge: Bridge | None = None) -> None:
         from schemas.runtime.session import open_session
 
         self.rig = rig
         self.connect = connect
-        self.bridge = Bridge(open_session([], connect, mode="client"))
+        self.bridge = bridge or Bridge(open_session([], connect, mode="client"))
         self.observer = RigObserver(self.bridge, rig, states=False, setpoints=False,
                                     poses=False, history=200)
         self._estop = self.bridge.publisher(keys.estop(rig))

@@ -384,18 +384,23 @@ def _live_rig_file(rig: Rig, modules: Sequence[str], work: Path) -> Path:
 
 
 def _started(rig_file: Path, work: Path) -> Any:
+    """The rig's processes, and a client on the session they connect to (the hub, as the
+    launcher's)."""
     from co3mandr.client import RigClient
     from co3mandr.launch import RigProcesses, free_port
     from schemas.rig import load_rig
+    from schemas.runtime.bridge import Bridge
+    from schemas.runtime.session import open_session
+    from schemas.session import endpoint
 
     rig = load_rig(rig_file)
-    procs = RigProcesses(rig_file, free_port(), work / "logs")
+    port = free_port()
+    client = RigClient(rig.name, [], Bridge(open_session([endpoint(port)], [])))
+    procs = RigProcesses(rig_file, port, work / "logs")
     procs.start_sim()
     for module_id in rig.module_ids:
         procs.start_agent(module_id)
     procs.start_coordinator()
-    time.sleep(1.0)  # the hub listens once the sim is up
-    client = RigClient(rig.name, [procs.hub])
     return rig, procs, client
 
 
