@@ -199,7 +199,7 @@ def run_backdrive(rig: Rig, progress: Progress = _nothing, module: str | None = 
     }, {"speed": speeds[keep], "error": errors[keep], "commanded": commanded[keep]},
         [f"module {module_id}, its tension floor lowered to 0 N for the 0 N level; the hand "
          f"moves the attachment {stroke * 100:.0f} cm along the cable and back "
-         f"({period:g} s period); stiction band = the 95th percentile of |error| "
+         f"({period:g} s period); stiction band = the 95th percentile of abs(error) "
          f"(Coulomb friction of the rig file: {spec.drive.friction_coulomb:g} N)"])
 
 
@@ -545,7 +545,7 @@ def _rows(result: Result) -> list[tuple[str, Any, Any]]:
     if result.name == "backdrive":
         return [(f"error RMS at {k} N (N)", v, "within +-10") for k, v in
                 o["tension_error_rms_n"].items()] + [
-            ("stiction band, 95 % of |error| (N)", o["stiction_band_n"], p["stiction_band_n"])]
+            ("stiction band, 95 % of abs(error) (N)", o["stiction_band_n"], p["stiction_band_n"])]
     if result.name == "scaling":
         return [("max path error, two modules (m)", o["two"]["max_path_error_m"], None),
                 ("max path error, four modules (m)", o["four"]["max_path_error_m"], None),
@@ -608,7 +608,8 @@ def plot(result: Result, path: Path) -> None:
         sc = ax.scatter(s["speed"], s["error"], c=s["commanded"], s=3, cmap="viridis")
         fig.colorbar(sc, ax=ax, label="commanded tension (N)")
         for y in (-10, 10):
-            ax.axhline(y, color="k", ls="--", lw=0.8)
+            ax.axhline(y, color="k", ls="--", lw=0.8,
+                       label="paper: +-10 N stiction band" if y > 0 else None)
         ax.set(xlabel="cable speed (m/s, + paying out)", ylabel="tension error (N)")
         levels = list(o["tension_error_rms_n"])
         side.bar(range(len(levels)), list(o["tension_error_rms_n"].values()),
