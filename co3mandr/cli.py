@@ -204,7 +204,7 @@ def _motion_args(args: argparse.Namespace) -> dict[str, object]:
     if getattr(args, "speed", None) is not None:
         out["speed"] = args.speed
     if action == "goto":
-        out["position"] = list(args.position)
+        out["position"] = [args.x, args.y, args.z]
         if args.rpy is not None:
             out["rpy"] = [math.radians(a) if args.degrees else a for a in args.rpy]
     elif action == "path":
@@ -274,7 +274,7 @@ def _jog(client: RigClient, args: argparse.Namespace, where: str) -> int:
     """Renew a jog every 0.1 s for --seconds, then stop (the payload decelerates and holds)."""
     import time
 
-    command = {"velocity": list(args.velocity), "ttl_ms": 300.0}
+    command = {"velocity": [args.vx, args.vy, args.vz], "ttl_ms": 300.0}
     if args.angular is not None:
         command["angular_velocity"] = list(args.angular)
     end = time.monotonic() + args.seconds
@@ -467,7 +467,9 @@ def _motion_parsers(coord_sub: argparse._SubParsersAction[argparse.ArgumentParse
     goto = add("goto", "move the payload in a straight line to a pose",
                "Move the payload's COM in a straight line to X Y Z (m, world frame) and, on a "
                "6-DoF rig, turn it to --rpy; refused outside the workspace.")
-    goto.add_argument("position", nargs=3, type=_finite, metavar=("X", "Y", "Z"))
+    for axis in "XYZ":
+        goto.add_argument(axis.lower(), type=_finite, metavar=axis,
+                          help=f"{axis.lower()} of the COM, m (world frame)")
     goto.add_argument("--rpy", nargs=3, type=_finite, default=None, metavar=("R", "P", "Y"),
                       help="roll, pitch, yaw, rad (default: keep the orientation)")
     goto.add_argument("--degrees", action="store_true", help="--rpy is in degrees")
@@ -490,7 +492,9 @@ def _motion_parsers(coord_sub: argparse._SubParsersAction[argparse.ArgumentParse
               "Teleoperate by velocity: renew a jog of VX VY VZ (m/s) every 0.1 s for "
               "--seconds, then stop and hold. If this client dies the payload stops within "
               "the jog's 300 ms.")
-    jog.add_argument("velocity", nargs=3, type=_finite, metavar=("VX", "VY", "VZ"))
+    for axis in "XYZ":
+        jog.add_argument(f"v{axis.lower()}", type=_finite, metavar=f"V{axis}",
+                         help=f"velocity along {axis.lower()}, m/s")
     jog.add_argument("--angular", nargs=3, type=_finite, default=None,
                      metavar=("WX", "WY", "WZ"), help="angular velocity, rad/s (6-DoF rigs)")
     jog.add_argument("--seconds", type=float, default=1.0, metavar="S")

@@ -15,8 +15,10 @@ from tests.conftest import PAPER_RIG, cli, weight
 from tests.conftest import cli as run
 
 SUBCOMMANDS = [("solve",), ("bench", "qp"), ("bench", "loop"), ("sim",), ("agent",),
-               ("coordinator", "run"), ("coordinator", "status"), ("estop",), ("launch",),
-               ("router",)]
+               ("coordinator", "run"), ("coordinator", "status"), ("coordinator", "goto"),
+               ("coordinator", "path"), ("coordinator", "jog"), ("coordinator", "amplify"),
+               ("coordinator", "hold"), ("coordinator", "stop"), ("estop",), ("launch",),
+               ("router",), ("teleop",), ("workspace",), ("experiment",)]
 
 
 def test_help_lists_every_subcommand() -> None:
