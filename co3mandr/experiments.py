@@ -263,7 +263,7 @@ def _square_fast(rig: Rig, size: float, speed: float, progress: Progress
     reply = h.command("path", square=size, speed=speed)
     if not reply.ok:
         raise RuntimeError(f"{rig.name}: {reply.message}")
-    center = h.coordinator.current_reference(h.t).position.copy()
+    center = h.coordinator.current_reference().position.copy()
     duration = float(reply.data["duration_s"])
     positions, tensions = [], []
     steps = round((duration + 1.0) / 0.01)
@@ -470,7 +470,7 @@ def _amplify_live(rig: Rig, moves: Sequence[Any], progress: Progress, work: Path
         operator = ScriptedOperator(pose.position, moves, t0 + 0.5)
         record = []
         total = operator.end - t0 + 1.0
-        for _ in range(int(total / 0.005) + 1):
+        for _ in range(int(total / 0.005) * 4 + 10):  # bounded; the clock ends it
             now = time.monotonic()
             if now - t0 > total:
                 break

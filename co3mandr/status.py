@@ -17,7 +17,9 @@ def format_status(s: CoordinatorStatus, width: int = 0) -> str:
                        for m, t, mode in zip(s.members, s.tensions,
                                              s.modes or ("ACTIVE",) * len(s.members),
                                              strict=True))
-    line = (f"{s.mode} | {members or 'no modules'} | pose err {s.pose_error * 1000:.0f} mm "
+    source = f" {s.source}" if s.source else ""
+    line = (f"{s.mode}{source} | {members or 'no modules'} | pose err "
+            f"{s.pose_error * 1000:.0f} mm "
             f"at z {s.position[2]:.3f} m | residual {max(abs(r) for r in s.residual):.1f} "
             f"{'ok' if s.feasible else 'INFEASIBLE'} | QP {s.qp_hz:.0f} Hz, cycle "
             f"{s.cycle_us:.0f} us, solve {s.solve_us:.0f} us" +

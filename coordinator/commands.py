@@ -117,7 +117,7 @@ class Commands:
                                                                                 np.ndarray]:
         """A position (3) or pose (6: position and rpy) on the controlled axes only."""
         position = values[:3]
-        current = self.core.current_reference(0.0)
+        current = self.core.current_reference()
         if np.any(~self.translations & (np.abs(position - current.position) > 1e-6)):
             axis = "xyz"[int(np.argmax(~self.translations))]
             raise CommandError(f"{where}: the rig does not control {axis}; keep it at "
@@ -150,19 +150,19 @@ class Commands:
     # ------------------------------------------------------------------ the commands
 
     def _hold(self, args: dict[str, Any], now: float) -> tuple[Source, str]:
-        ref = self.core.current_reference(now)
+        ref = self.core.current_reference()
         source = self.core.switch(Hold(ref.position, ref.rotation), now)
         p = ref.position
         return source, f"holding at ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m"
 
     def _stop(self, args: dict[str, Any], now: float) -> tuple[Source, str]:
-        source = self.core.switch(Stop(self.core.current_reference(now), self.core.limits,
+        source = self.core.switch(Stop(self.core.current_reference(), self.core.limits,
                                        now), now)
         return source, f"stopping within {source.duration:.2f} s, then holding"
 
     def _goto(self, args: dict[str, Any], now: float) -> tuple[Source, str]:
         core = self.core
-        start = core.current_reference(now)
+        start = core.current_reference()
         values = _vector(args, "position", 3)
         if "rpy" in args:
             values = np.concatenate([values, _vector(args, "rpy", 3)])
@@ -176,7 +176,7 @@ class Commands:
 
     def _path(self, args: dict[str, Any], now: float) -> tuple[Source, str]:
         core = self.core
-        start = core.current_reference(now)
+        start = core.current_reference()
         if ("square" in args) == ("waypoints" in args):
             raise CommandError("needs either args.square (size, m) or args.waypoints")
         if "square" in args:
@@ -241,7 +241,7 @@ class Commands:
                                f"got {ttl_ms!r}")
         source = core.source
         if not isinstance(source, Jog):  # a renewal keeps the jog (and its motion number)
-            source = Jog(core.current_reference(now), core.limits, core.box,
+            source = Jog(core.current_reference(), core.limits, core.box,
                          core.rotation_axes)
             core.switch(source, now)
         source.renew(velocity, spin, ttl_ms / 1000.0, now)
@@ -259,7 +259,7 @@ class Commands:
             if not isinstance(core.source, Amplify):
                 raise CommandError("force amplification is not on")
             return self._stop(args, now)
-        source = core.switch(Amplify(core.current_reference(now), core.limits, core.box,
+        source = core.switch(Amplify(core.current_reference(), core.limits, core.box,
                                      Admittance(mass, damping, settings.deadband)), now)
         return source, (f"force amplification on: virtual mass {mass:g} kg, damping "
                         f"{damping:g} N s/m")

@@ -25,7 +25,7 @@ from coordinator.estimator import PoseEstimator
 from coordinator.geometry import structure_matrix_from_units
 from coordinator.motion import Limits, Reference, blend, smoothstep
 from coordinator.qp import TensionResult
-from coordinator.sources import Box, Goto, Hold, Source
+from coordinator.sources import Box, Goto, Path, Source
 from coordinator.statics import rig_solver
 from coordinator.workspace import Reach
 from schemas.frames import (
@@ -207,7 +207,7 @@ class CoordinatorCore:
             self.motion += 1
         return source
 
-    def current_reference(self, now: float) -> Reference:
+    def current_reference(self) -> Reference:
         """Where the reference is now (a new source starts from it): the last one given, or
         the estimated pose at rest before the first cycle."""
         if self.reference is not None:
@@ -219,7 +219,7 @@ class CoordinatorCore:
         """Move the payload in a straight line to ``goal`` (and ``rotation``; default: the
         orientation it is being held at) at ``speed`` (default: the rig's top speed). The
         caller checks the target (:mod:`coordinator.commands`)."""
-        start = self.current_reference(now)
+        start = self.current_reference()
         self.goal = np.asarray(goal, dtype=float).copy()
         self.goal_rotation = start.rotation.copy() if rotation is None else rotation.copy()
         source = Goto(start, self.goal, self.goal_rotation, self.limits.with_speed(speed), now)
@@ -311,8 +311,8 @@ class CoordinatorCore:
                 ref = blend(self._previous.reference(now, dt, self.external), ref, w)
             else:
                 self._previous = None
-        if self.source.duration == math.inf or isinstance(self.source, Hold):
-            self.goal, self.goal_rotation = ref.position, ref.rotation  # resume here
+        if not isinstance(self.source, Goto | Path):  # no goal of its own: it is where it is
+            self.goal, self.goal_rotation = ref.position, ref.rotation
         self.reference = ref
         return ref
 

@@ -141,7 +141,7 @@ def test_estimator_recovers_the_pose_from_noisy_cables(rig_name: str,
 def test_operator_move_goes_in_a_straight_line_under_the_speed_limit(paper_rig: Rig) -> None:
     core = ready(paper_rig)
     core.cycle(0.0)
-    start = core.current_reference(0.0).position.copy()
+    start = core.current_reference().position.copy()
     goal = np.array([0.3, 0.0, 1.2])
     source = core.move_to((0.3, 0.0, 1.2), 0.0, speed=0.1)
     profile = source.profile
