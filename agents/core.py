@@ -43,6 +43,7 @@ class Frame:
     drum_speed: float  # rad/s
     current: float  # A
     t: float  # s, the hardware's own clock: the loop's time step comes from it
+    fault: str = ""  # a fault the hardware reports (a drive's error, a silent bus)
 
 
 @dataclass(frozen=True, slots=True)
@@ -236,6 +237,8 @@ class AgentCore:
         if not all(math.isfinite(x) for x in (frame.load_cell, frame.yaw, frame.pitch,
                                               frame.drum_angle, frame.current)):
             self.fault("sensor: non-finite reading")
+        if frame.fault:
+            self.fault(frame.fault)
         tension = frame.load_cell if math.isfinite(frame.load_cell) else self._tension
         self._tension = tension
         previous = self.mode

@@ -1,7 +1,8 @@
 """Hardware backends of a module: what the tension loop reads from and writes to.
 
-A backend is chosen by name from :data:`HARDWARE` (built in: ``sim``; a lab's own through the
-entry-point group ``co3mandr.hardware``). Its ``read`` paces the tension loop: it blocks until
+A backend is chosen by name from :data:`HARDWARE` (built in: ``sim``, ``mit-can``,
+``odrive-can`` and their ``-emulated`` twins; a lab's own through the entry-point group
+``co3mandr.hardware``). Its ``read`` paces the tension loop: it blocks until
 the hardware's next frame (the hardware is the loop's clock) or a timeout; ``write`` applies
 one period's command. Both run on the module's tension-loop thread only (ros2_control's
 ``read``/``write``; the core's ``step`` is the ``update`` between them).
@@ -44,8 +45,13 @@ class HardwareFactory(Protocol):
                  options: Mapping[str, Any]) -> Hardware: ...
 
 
-HARDWARE = Registry("hardware backend", {"sim": "agents.sim_hardware:SimHardware"},
-                    group="co3mandr.hardware")
+HARDWARE = Registry("hardware backend", {
+    "sim": "agents.sim_hardware:SimHardware",
+    "mit-can": "agents.can.hardware:mit_can",
+    "odrive-can": "agents.can.hardware:odrive_can",
+    "mit-can-emulated": "agents.can.hardware:mit_can_emulated",
+    "odrive-can-emulated": "agents.can.hardware:odrive_can_emulated",
+}, group="co3mandr.hardware")
 """The hardware backends, by name."""
 
 

@@ -125,12 +125,17 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     from sim.service import run_sim
 
     rig = load_rig(args.rig)
+    for module_id, _, _ in args.drive:
+        try:
+            rig.module(module_id)
+        except KeyError as exc:
+            raise SystemExit(f"co3mandr sim: --drive: {exc.args[0]}") from None
     _setup_process(args, "sim")
     try:
         return asyncio.run(run_sim(rig, args.listen, args.connect, args.config, args.duration,
-                                   args.seed, args.link))
+                                   args.seed, args.link, args.drive))
     except ValueError as exc:
-        raise SystemExit(f"co3mandr sim: --link: {exc}") from None
+        raise SystemExit(f"co3mandr sim: {exc}") from None
     except OSError as exc:
         raise SystemExit(f"co3mandr sim: cannot open the link {args.link}: "
                          f"{exc.strerror or exc}") from None
@@ -374,7 +379,7 @@ def _cmd_launch(args: argparse.Namespace) -> int:
 
     try:
         return run_launch(args.rig, args.modules, args.duration, args.port, args.realtime,
-                          Path(args.log_dir) if args.log_dir else None)
+                          Path(args.log_dir) if args.log_dir else None, args.hardware)
     except KeyError as exc:
         raise SystemExit(f"co3mandr launch: {exc.args[0]}") from None
 
@@ -408,6 +413,14 @@ def _option(text: str) -> tuple[str, object]:
         except ValueError:
             continue
     return key.strip(), parsed
+
+
+def _drive(text: str) -> tuple[str, str, str]:
+    module_id, sep, rest = text.partition("=")
+    protocol, at, channel = rest.partition("@")
+    if not sep or not at or protocol not in ("mit", "odrive") or not channel.startswith("udp/"):
+        raise argparse.ArgumentTypeError(f"{text!r} is not MODULE=mit|odrive@udp/HOST:PORT")
+    return module_id.strip(), protocol, channel
 
 
 def _endpoints(text: str) -> list[str]:
@@ -577,6 +590,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help="UDP endpoint of the simulated hardware bus, where agents send their "
                           "commands and get their frames (default: a free port on 127.0.0.1, "
                           "answered on co3mandr/<rig>/sim/link)")
+    sim.add_argument("--drive", type=_drive, action="append", default=[],
+                     metavar="MODULE=mit|odrive@udp/HOST:PORT",
+                     help="emulate MODULE's CAN drive (MIT protocol or ODrive CANSimple) on a "
+                          "co3mandr-udp CAN bus listening there; repeatable")
     sim.set_defaults(handler=_cmd_sim)
 
     agent = sub.add_parser("agent", help="one module's agent (its tension loop)",
@@ -646,6 +663,10 @@ def build_parser() -> argparse.ArgumentParser:
     launch.add_argument("--realtime", action="store_true",
                         help="run every process with --realtime")
     launch.add_argument("--log-dir", default=None, help="write each process's log here")
+    launch.add_argument("--hardware", default="sim",
+                        choices=["sim", "mit-can-emulated", "odrive-can-emulated"],
+                        help="every module's backend: the sim's link, or a CAN driver to a "
+                             "drive the sim emulates (default sim)")
     launch.set_defaults(handler=_cmd_launch)
 
     teleop = sub.add_parser(

@@ -61,7 +61,8 @@ class RigProcesses:
     integration tests and the loop benchmark)."""
 
     def __init__(self, rig_file: str | Path, port: int, log_dir: Path | None = None,
-                 realtime: bool = False, extra: Sequence[str] = ()) -> None:
+                 realtime: bool = False, extra: Sequence[str] = (), hardware: str = "sim",
+                 modules: Sequence[str] = ()) -> None:
         self.rig_file = str(rig_file)
         self.port = port
         self.hub = endpoint(port)
@@ -69,6 +70,12 @@ class RigProcesses:
         self.realtime = realtime
         self.extra = list(extra)
         self.link = endpoint(free_port(socket.SOCK_DGRAM), protocol="udp")
+        self.hardware = hardware
+        # an emulated CAN drive per module: the bus its agent and the sim's drive share
+        protocol = {"mit-can-emulated": "mit", "odrive-can-emulated": "odrive"}.get(hardware)
+        self.protocol = protocol
+        self.buses = {m: endpoint(free_port(socket.SOCK_DGRAM), protocol="udp")
+                      for m in modules} if protocol else {}
         self.children: dict[str, Child] = {}
         self.exited: list[tuple[str, int]] = []
         if log_dir is not None:
@@ -96,12 +103,17 @@ class RigProcesses:
 
     def start_sim(self) -> Child:
         """The simulated world."""
-        return self._spawn("sim", ["sim", "--link", self.link])
+        drives = [a for m, bus in self.buses.items()
+                  for a in ("--drive", f"{m}={self.protocol}@{bus}")]
+        return self._spawn("sim", ["sim", "--link", self.link, *drives])
 
     def start_agent(self, module_id: str) -> Child:
         """One module's agent."""
-        return self._spawn(f"agent-{module_id}", ["agent", "--module", module_id,
-                                                  "--hardware-option", f"link={self.link}"])
+        args = ["agent", "--module", module_id, "--hardware-option", f"link={self.link}"]
+        if module_id in self.buses:
+            args += ["--hardware", self.hardware, "--hardware-option",
+                     f"channel={self.buses[module_id]}"]
+        return self._spawn(f"agent-{module_id}", args)
 
     def start_coordinator(self, name: str = "coordinator") -> Child:
         """The coordinator."""
@@ -157,7 +169,8 @@ class RigProcesses:
 
 
 def run_launch(rig_file: str, modules: Sequence[str] | None, duration: float | None,
-               port: int | None, realtime: bool = False, log_dir: Path | None = None) -> int:
+               port: int | None, realtime: bool = False, log_dir: Path | None = None,
+               hardware: str = "sim") -> int:
     """Start the sim, one agent per module and the coordinator; show a live status line;
     stop every process on Ctrl-C or after ``duration`` s and print a summary."""
     from co3mandr.observe import RigObserver
@@ -172,7 +185,7 @@ def run_launch(rig_file: str, modules: Sequence[str] | None, duration: float | N
         rig.module(module_id)  # KeyError naming an unknown module, before anything starts
     port = port or free_port()
     try:
-        procs = RigProcesses(rig_file, port, log_dir, realtime)
+        procs = RigProcesses(rig_file, port, log_dir, realtime, hardware=hardware, modules=ids)
     except OSError as exc:
         raise SystemExit(f"co3mandr launch: --log-dir {log_dir}: {exc.strerror or exc}") \
             from None

@@ -190,12 +190,12 @@ def id_list(msg: str, name: str, raw: Any) -> tuple[str, ...]:
 
 
 def text_list(msg: str, name: str, raw: Any) -> tuple[str, ...]:
-    """A short list of short strings (fault names)."""
+    """A short list of short strings (fault names and reasons)."""
     if not isinstance(raw, list | tuple):
         raise SchemaError(msg, name, f"must be a list, got {type(raw).__name__}")
     if len(raw) > 32:
         raise SchemaError(msg, name, "must have at most 32 elements")
-    check = text(64)
+    check = text(200)
     return tuple(check(msg, f"{name}[{i}]", x) for i, x in enumerate(raw))
 
 

@@ -14,7 +14,9 @@ import contextlib
 import logging
 import socket
 import time
-from collections.abc import Awaitable
+from collections.abc import Awaitable, Sequence
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -32,6 +34,7 @@ from schemas.messages import (
 from schemas.rig import Rig
 from schemas.runtime.bridge import Bridge, Paced, Service
 from schemas.session import endpoint, parse_endpoint
+from sim.drives import MitDrive, OdriveAxis, OdriveConfig, motor_of
 from sim.world import World
 
 log = logging.getLogger("co3mandr.sim")
@@ -93,18 +96,71 @@ class Link:
         self._sock.close()
 
 
+DRIVES = ("mit", "odrive")
+
+
+@dataclass
+class EmulatedDrive:
+    """One module's emulated CAN drive and the bus (``co3mandr-udp``) it answers on."""
+
+    module_id: str
+    device: MitDrive | OdriveAxis
+    bus: Any  # schemas.runtime.can_udp.UdpCanBus
+
+    def step(self, world: World, now: float) -> None:
+        """Take the frames that came, answer them, and command the world's motor."""
+        dev, bus = self.device, self.bus
+        for _ in range(256):
+            msg = bus.recv(0.0)
+            if msg is None:
+                break
+            for reply in dev.handle(msg, now):
+                bus.send(reply)
+        r = world.read(self.module_id)
+        spec = world.rig.module(self.module_id)
+        out = dev.output(motor_of(spec.drive, r.drum_angle, r.drum_speed, r.current), now)
+        world.command(self.module_id, out.current, out.brake)
+        if isinstance(dev, OdriveAxis):
+            for frame in dev.cyclic(now):
+                bus.send(frame)
+
+
+def emulated_drive(rig: Rig, module_id: str, protocol: str, channel: str,
+                   node_id: int | None = None) -> EmulatedDrive:
+    """A module's drive emulator listening on ``channel`` (``udp/127.0.0.1:PORT``)."""
+    from schemas.can.mit import DRIVE_MODELS
+    from schemas.runtime.can_udp import UdpCanBus
+
+    spec = rig.module(module_id)
+    options = spec.hardware_options
+    node = node_id if node_id is not None else int(options.get(
+        "node_id", rig.module_ids.index(module_id) + 1))
+    if protocol == "mit":
+        device: MitDrive | OdriveAxis = MitDrive(
+            node, DRIVE_MODELS[str(options.get("model", "ak80-9"))], spec.drive)
+    elif protocol == "odrive":
+        device = OdriveAxis(node, spec.drive, OdriveConfig(
+            firmware=str(options.get("firmware", "0.6"))))
+    else:
+        raise ValueError(f"unknown drive protocol {protocol!r}; use {', '.join(DRIVES)}")
+    return EmulatedDrive(module_id, device, UdpCanBus(f"listen:{channel}"))
+
+
 class SimProcess(Service):
-    """The world, its stepping thread, its link and its zenoh traffic."""
+    """The world, its stepping thread, its link, its emulated drives and its zenoh traffic."""
 
     name = "sim"
 
     def __init__(self, rig: Rig, bridge: Bridge, seed: int = 0,
-                 link: str = "udp/127.0.0.1:0") -> None:
+                 link: str = "udp/127.0.0.1:0",
+                 drives: Sequence[EmulatedDrive] = ()) -> None:
         super().__init__(bridge)
         self.rig = rig
         self.world = World(rig, seed=seed)
         self.commands = 0  # applied from the link
         self.link = Link(link, bridge, rig)
+        self.drives = list(drives)
+        self._driven = {d.module_id for d in self.drives}
         self.pacer = Paced(1.0 / rig.rates.sim, self._step, RESYNC_AFTER)
         self._pose_every = max(1, round(rig.rates.sim / rig.rates.pose))
         self._seq = 0
@@ -132,6 +188,8 @@ class SimProcess(Service):
             self.pacer.run()
         finally:
             self.link.close()
+            for drive in self.drives:
+                drive.bus.shutdown()
 
     def _step(self, _now: float) -> None:
         self.step()
@@ -140,8 +198,12 @@ class SimProcess(Service):
         """Apply the newest commands, advance one period, send the sensor frames."""
         w = self.world
         for command in self.link.receive():  # oldest first: the newest per module wins
-            w.command(command.id, command.current, command.brake, command.seq)
-            self.commands += 1
+            if command.id not in self._driven:  # a CAN drive commands its motor itself
+                w.command(command.id, command.current, command.brake, command.seq)
+                self.commands += 1
+        now = time.monotonic()
+        for drive in self.drives:
+            drive.step(w, now)
         disturbance = self._disturbances.newest()
         if disturbance is not None:
             w.set_external_wrench(np.asarray(disturbance.wrench, dtype=float))
@@ -167,13 +229,19 @@ class SimProcess(Service):
 
 async def run_sim(rig: Rig, listen: list[str], connect: list[str], config_file: str | None = None,
                   duration: float | None = None, seed: int = 0,
-                  link: str = "udp/127.0.0.1:0") -> int:
-    """Run the world process until SIGINT/SIGTERM or ``duration`` seconds."""
+                  link: str = "udp/127.0.0.1:0",
+                  drives: Sequence[tuple[str, str, str]] = ()) -> int:
+    """Run the world process until SIGINT/SIGTERM or ``duration`` seconds; ``drives``:
+    (module, protocol, channel) of each emulated CAN drive."""
     from schemas.runtime.bridge import serve
     from schemas.runtime.session import open_session
 
+    emulated = [emulated_drive(rig, m, p, c) for m, p, c in drives]
     bridge = Bridge(open_session(listen, connect, config_file=config_file))
-    sim = SimProcess(rig, bridge, seed, link)
+    sim = SimProcess(rig, bridge, seed, link, emulated)
+    for d in emulated:
+        log.info("module %s: emulated %s drive, node %d, on %s", d.module_id,
+                 type(d.device).__name__, d.device.node_id, d.bus.endpoint)
     await serve(sim, duration)
     p = sim.pacer
     log.info("sim stopped: %d steps, %d late, %d resyncs", p.steps, p.late, p.resyncs)

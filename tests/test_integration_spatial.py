@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import asyncio
 import math
-import time
 from collections.abc import Iterator
 
 import numpy as np
@@ -23,6 +22,7 @@ pytestmark = pytest.mark.integration
 REST = 1.5  # s at rest before the pose is measured
 POSITION_TOLERANCE = 0.01
 ANGLE_TOLERANCE = math.radians(0.5)
+POSES = 100  # half a second of true poses at 200 Hz
 
 
 @pytest.fixture(scope="module")
@@ -35,9 +35,9 @@ def spatial(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RunningRig]:
 
 def true_errors(rig: RunningRig, position: np.ndarray, rotation: np.ndarray
                 ) -> tuple[float, float]:
-    """The mean true pose error over the last half second (distance m, angle rad)."""
-    since = time.monotonic() - 0.5
-    poses = [s.message for s in rig.observer.since(rig.observer.poses, since)]
+    """The mean true pose error over the newest half second of true poses (distance m,
+    angle rad): counted in the sim's poses, not in this process's clock."""
+    poses = [s.message for s in list(rig.observer.poses)[-POSES:]]
     assert poses, "no true pose"
     p = np.mean([q.position for q in poses], axis=0)  # type: ignore[attr-defined]
     angles = [np.linalg.norm(matrix_to_rotation_vector(

@@ -1,0 +1,353 @@
+"""CAN drivers of a module's drive, over any python-can bus: the MIT motor protocol and ODrive
+CANSimple. They run on the module's tension-loop thread: ``start`` arms the drive (or raises
+:class:`DriveError` saying why it will not), ``command`` sends one period's torque (or a
+position hold for a locked drum), ``receive`` drains the bus and keeps the drive's newest state
+and any fault.
+
+Bus faults: ``silent_after`` commands in a row without a reply and a bus that refuses frames
+(bus-off) are faults (counted in commands, not seconds: a stalled process sends none, so a
+stall is not taken for a dead drive); frames from other node ids, frames this protocol cannot
+read and CAN error frames are counted and ignored; a drive's own fault code is a fault, named.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import can
+
+from schemas.can import mit, odrive
+from schemas.can.odrive import PASSTHROUGH, AxisState, Command, ControlMode
+from schemas.rig import Drive
+
+TURN = 2.0 * math.pi
+HOLD_KP = 50.0  # N m/rad of the MIT drive's position hold (a locked drum)
+HOLD_KD = 1.0  # N m s/rad
+
+
+class DriveError(RuntimeError):
+    """The drive cannot be armed (watchdog off, in an error state, silent...)."""
+
+
+@dataclass
+class BusStats:
+    """What a driver counted on its bus."""
+
+    sent: int = 0
+    replies: int = 0
+    others: int = 0  # frames of other node ids
+    garbage: int = 0  # frames of this node it could not read
+    error_frames: int = 0
+    clamped: int = 0  # command fields outside the drive's ranges
+
+
+@dataclass
+class DriveState:
+    """The drive's newest state: motor current (A), shaft velocity (rad/s) and position
+    (rad), when it was heard from last (monotonic s) and its fault ("" if none)."""
+
+    current: float = 0.0
+    velocity: float = 0.0
+    position: float = 0.0
+    heard: float = -math.inf
+    fault: str = ""
+    counts: BusStats = field(default_factory=BusStats)
+
+
+class Driver(Protocol):
+    """One drive on a CAN bus."""
+
+    state: DriveState
+
+    def start(self, now: float) -> None:
+        """Arm the drive; DriveError saying why not."""
+
+    def command(self, current: float, brake: bool, now: float) -> None:
+        """This period's motor current, or a locked drum."""
+
+    def receive(self, now: float) -> None:
+        """Drain the bus; update the state (and the fault)."""
+
+    def stop(self) -> None:
+        """Disarm the drive (its brake holds the drum)."""
+
+
+class _Base:
+    def __init__(self, bus: can.BusABC, node_id: int, drive: Drive, silent_after: int
+                 ) -> None:
+        self.bus = bus
+        self.node_id = node_id
+        self.drive = drive
+        self.silent_after = silent_after
+        self.reply_timeout = 0.02  # s to wait for an answer while arming
+        self.state = DriveState()
+        self._started = -math.inf
+        self._unanswered = 0  # commands sent since the last reply
+
+    def _send(self, arbitration_id: int, data: bytes, remote: bool = False) -> None:
+        try:
+            self.bus.send(can.Message(arbitration_id=arbitration_id, data=data,
+                                      is_extended_id=False, is_remote_frame=remote))
+            self.state.counts.sent += 1
+        except can.CanError as exc:  # bus-off, or a controller that refuses the frame
+            self._fail(f"bus: cannot send to node {self.node_id} ({exc})")
+
+    def _fail(self, reason: str) -> None:
+        if not self.state.fault:
+            self.state.fault = reason
+
+    def _frames(self) -> list[can.Message]:
+        out = []
+        for _ in range(256):
+            try:
+                msg = self.bus.recv(0.0)
+            except can.CanError as exc:
+                self._fail(f"bus: cannot receive ({exc})")
+                break
+            if msg is None:
+                break
+            if msg.is_error_frame:
+                self.state.counts.error_frames += 1
+                continue
+            out.append(msg)
+        return out
+
+    def _heard(self, now: float) -> None:
+        self.state.heard = now
+        self._unanswered = 0
+
+    def _check_silence(self) -> None:
+        if self._unanswered > self.silent_after:
+            self._fail(f"drive: no reply from node {self.node_id} to {self._unanswered} "
+                       "commands")
+
+
+class MitDriver(_Base):
+    """A drive speaking the MIT motor protocol: motor mode on start, kp = kd = 0 with the
+    feed-forward torque for tension control, a position hold (kp, kd) for a locked drum."""
+
+    def __init__(self, bus: can.BusABC, node_id: int, drive: Drive, ranges: mit.MitRanges,
+                 silent_after: int = 20) -> None:
+        super().__init__(bus, node_id, drive, silent_after)
+        self.ranges = ranges
+
+    def start(self, now: float) -> None:
+        """Enter motor mode and wait (bounded) for the drive's reply."""
+        import time
+
+        self._started = now
+        for _ in range(3):
+            self._send(self.node_id, mit.ENTER)
+            end = time.monotonic() + self.reply_timeout * 5
+            for _ in range(1000):
+                self.receive(time.monotonic())
+                if self.state.heard >= now or time.monotonic() > end:
+                    break
+                time.sleep(0.001)
+            if self.state.heard >= now:
+                return
+        raise DriveError(f"MIT drive {self.node_id} does not answer motor-mode entry")
+
+    def command(self, current: float, brake: bool, now: float) -> None:
+        """Torque for this period (the torque constant turns the loop's current into it), or
+        a position hold where the shaft is."""
+        if brake:
+            c = mit.MitCommand(position=self._wrapped(), kp=HOLD_KP, kd=HOLD_KD)
+        else:
+            c = mit.MitCommand(torque=current * self.drive.torque_constant)
+        data, clamped = mit.pack_command(c, self.ranges)
+        self.state.counts.clamped += clamped
+        self._send(self.node_id, data)
+        self._unanswered += 1
+
+    def _wrapped(self) -> float:
+        r = self.ranges.p_max
+        return (self.state.position + r) % (2.0 * r) - r
+
+    def receive(self, now: float) -> None:
+        """Replies of this node (the first data byte is its id)."""
+        s = self.state
+        for msg in self._frames():
+            data = bytes(msg.data)
+            if len(data) != 6:
+                if len(data) == 8 and msg.arbitration_id != 0:
+                    s.counts.others += 1  # another controller's command on a shared bus
+                else:
+                    s.counts.garbage += 1
+                continue
+            if data[0] != self.node_id:
+                s.counts.others += 1
+                continue
+            reply = mit.unpack_reply(data, self.ranges)
+            s.position, s.velocity = reply.position, reply.velocity
+            s.current = reply.torque / self.drive.torque_constant
+            self._heard(now)
+            s.counts.replies += 1
+        self._check_silence()
+
+    def stop(self) -> None:
+        """Exit motor mode."""
+        self._send(self.node_id, mit.EXIT)
+
+
+class OdriveDriver(_Base):
+    """An ODrive axis over CANSimple: checks its watchdog (over SDO) and its errors, sets
+    torque control and closed loop; every torque command feeds the watchdog; its heartbeat's
+    error code is a fault, named."""
+
+    def __init__(self, bus: can.BusABC, node_id: int, drive: Drive, firmware: str = "0.6",
+                 watchdog_max: float = 0.05, endpoints: dict[str, int] | None = None,
+                 silent_after: int = 20, heartbeat_after: int = 500) -> None:
+        super().__init__(bus, node_id, drive, silent_after)
+        if firmware not in odrive.FIRMWARES:
+            raise ValueError(f"ODrive firmware must be one of {', '.join(odrive.FIRMWARES)}, "
+                             f"got {firmware!r}")
+        self.firmware = firmware
+        self.watchdog_max = watchdog_max
+        self.endpoints = endpoints or {"axis0.config.enable_watchdog": 1,
+                                       "axis0.config.watchdog_timeout": 2}
+        self.heartbeat_after = heartbeat_after  # commands without a heartbeat: a fault
+        self._since_heartbeat = 0
+        self.axis_state = AxisState.UNDEFINED
+        self.errors = 0
+        self._heartbeat = -math.inf
+        self._sdo: dict[int, int] = {}
+        self._holding = False
+
+    def _put(self, command: Command, **signals: float) -> None:
+        self._send(*odrive.encode(self.node_id, command, **signals))
+
+    def _wait(self, done: Callable[[], object], seconds: float,
+              feed: Callable[[], None] | None = None) -> bool:
+        """Receive until ``done()`` (bounded by ``seconds``); ``feed`` every 5 ms meanwhile."""
+        import time
+
+        end = time.monotonic() + seconds
+        for k in range(10000):
+            if feed is not None and k % 5 == 0:
+                feed()
+            self.receive(time.monotonic(), check=False)
+            if done():
+                return True
+            if time.monotonic() > end:
+                return False
+            time.sleep(0.001)
+        return False
+
+    def _feed(self) -> None:
+        """Keep the watchdog fed and ask for the heartbeat (arming, before the loop runs)."""
+        self._put(Command.SET_INPUT_TORQUE, Input_Torque=0.0)
+        self._send(odrive.frame_id(self.node_id, Command.HEARTBEAT), b"", remote=True)
+
+    def _read_sdo(self, name: str) -> int:
+        endpoint = self.endpoints[name]
+        self._sdo.pop(endpoint, None)
+        self._put(Command.RX_SDO, Opcode=0, Endpoint_Id=endpoint, Reserved=0, Value=0)
+        if not self._wait(lambda: endpoint in self._sdo, 0.2):
+            raise DriveError(f"ODrive {self.node_id} does not answer the SDO read of {name}")
+        return self._sdo[endpoint]
+
+    def start(self, now: float) -> None:
+        """Refuse a drive whose watchdog is off or longer than ``watchdog_max``, or that is in
+        an error state; else torque control, passthrough, closed loop."""
+        self._started = now
+        self._send(odrive.frame_id(self.node_id, Command.HEARTBEAT), b"", remote=True)
+        if not self._wait(lambda: self._heartbeat >= now, 0.3):
+            raise DriveError(f"ODrive {self.node_id}: no heartbeat")
+        if self.errors:
+            raise DriveError(f"ODrive {self.node_id} is in an error state: "
+                             + ", ".join(odrive.error_names(self.errors, self.firmware)))
+        if not self._read_sdo("axis0.config.enable_watchdog"):
+            raise DriveError(f"ODrive {self.node_id}: its watchdog is off "
+                             "(axis0.config.enable_watchdog); a dead agent would leave it "
+                             "driving")
+        raw = self._read_sdo("axis0.config.watchdog_timeout")
+        timeout = struct.unpack("<f", struct.pack("<I", raw))[0]
+        if not 0.0 < timeout <= self.watchdog_max * (1.0 + 1e-6):  # float32 of 0.05 > 0.05
+            raise DriveError(f"ODrive {self.node_id}: its watchdog timeout is {timeout * 1000:.0f}"
+                             f" ms, more than the {self.watchdog_max * 1000:.0f} ms allowed")
+        self._put(Command.SET_CONTROLLER_MODE, Control_Mode=int(ControlMode.TORQUE),
+                  Input_Mode=PASSTHROUGH)
+        self._put(Command.SET_INPUT_TORQUE, Input_Torque=0.0)
+        self._put(Command.SET_AXIS_STATE, Axis_Requested_State=int(AxisState.CLOSED_LOOP_CONTROL))
+        if not self._wait(lambda: self.axis_state is AxisState.CLOSED_LOOP_CONTROL or
+                          self.errors, 0.5, self._feed):
+            raise DriveError(f"ODrive {self.node_id} does not enter closed-loop control")
+        if self.errors:
+            raise DriveError(f"ODrive {self.node_id}: "
+                             + ", ".join(odrive.error_names(self.errors, self.firmware)))
+
+    def command(self, current: float, brake: bool, now: float) -> None:
+        """Torque for this period, or a position hold (position control at its estimate)."""
+        self._put_counted()
+        if brake:
+            if not self._holding:
+                self._put(Command.SET_CONTROLLER_MODE, Control_Mode=int(ControlMode.POSITION),
+                          Input_Mode=PASSTHROUGH)
+                self._holding = True
+            self._put(Command.SET_INPUT_POS, Input_Pos=self.state.position / TURN, Vel_FF=0.0,
+                      Torque_FF=0.0)
+            return
+        if self._holding:
+            self._put(Command.SET_CONTROLLER_MODE, Control_Mode=int(ControlMode.TORQUE),
+                      Input_Mode=PASSTHROUGH)
+            self._holding = False
+        self._put(Command.SET_INPUT_TORQUE, Input_Torque=current * self.drive.torque_constant)
+
+    def _put_counted(self) -> None:
+        self._unanswered += 1
+        self._since_heartbeat += 1
+
+    def receive(self, now: float, check: bool = True) -> None:
+        """Heartbeats, encoder estimates, Iq and SDO answers of this node."""
+        s = self.state
+        for msg in self._frames():
+            node, _ = odrive.split_id(msg.arbitration_id)
+            if node != self.node_id:
+                s.counts.others += 1
+                continue
+            if msg.is_remote_frame:
+                continue
+            try:
+                _, command, v = odrive.decode(msg.arbitration_id, bytes(msg.data))
+            except ValueError:
+                s.counts.garbage += 1
+                continue
+            s.counts.replies += 1
+            if command is Command.HEARTBEAT:
+                self._heartbeat = now
+                self._since_heartbeat = 0
+                self.errors = int(v["Axis_Error"])
+                try:
+                    self.axis_state = AxisState(int(v["Axis_State"]))
+                except ValueError:
+                    self.axis_state = AxisState.UNDEFINED
+            elif command is Command.GET_ENCODER_ESTIMATES:
+                s.position, s.velocity = v["Pos_Estimate"] * TURN, v["Vel_Estimate"] * TURN
+                self._heard(now)
+            elif command is Command.GET_IQ:
+                s.current = v["Iq_Measured"]
+                self._heard(now)
+            elif command is Command.TX_SDO:
+                self._sdo[int(v["Endpoint_Id"])] = int(v["Value"])
+        if not check:
+            return
+        if self.errors:
+            self._fail(f"drive: ODrive {self.node_id} error "
+                       + ", ".join(odrive.error_names(self.errors, self.firmware)))
+        elif self.axis_state is not AxisState.CLOSED_LOOP_CONTROL and \
+                self._heartbeat > self._started:
+            self._fail(f"drive: ODrive {self.node_id} left closed-loop control "
+                       f"({self.axis_state.name})")
+        if self._since_heartbeat > self.heartbeat_after:
+            self._fail(f"drive: no heartbeat from ODrive {self.node_id} over "
+                       f"{self._since_heartbeat} commands")
+        self._check_silence()
+
+    def stop(self) -> None:
+        """Idle the axis (its brake holds the drum)."""
+        self._put(Command.SET_AXIS_STATE, Axis_Requested_State=int(AxisState.IDLE))

@@ -1,0 +1,121 @@
+"""The MIT motor protocol (mini cheetah actuators, CubeMars AK series and others), pure.
+
+A command is 8 bytes: position (16 bits), velocity (12), kp (12), kd (12) and feed-forward
+torque (12), each a linear map of the drive's configured range onto its unsigned bits, big
+endian, packed without gaps. A reply is 6 bytes: the drive's id, position (16), velocity (12)
+and torque (12). Three special 8-byte frames enter and exit motor mode and set the zero.
+Tension control sends kp = kd = 0 and the torque only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+ENTER = bytes([0xFF] * 7 + [0xFC])
+EXIT = bytes([0xFF] * 7 + [0xFD])
+ZERO = bytes([0xFF] * 7 + [0xFE])
+
+
+@dataclass(frozen=True, slots=True)
+class MitRanges:
+    """The ranges a drive model maps onto its bits: position (rad), velocity (rad/s), kp
+    (N m/rad), kd (N m s/rad), torque (N m); position, velocity and torque are symmetric."""
+
+    p_max: float
+    v_max: float
+    kp_max: float
+    kd_max: float
+    t_max: float
+
+
+DRIVE_MODELS: dict[str, MitRanges] = {
+    # the mini cheetah actuator's firmware; the CubeMars AK series in MIT mode
+    "mini-cheetah": MitRanges(12.5, 65.0, 500.0, 5.0, 18.0),
+    "ak80-9": MitRanges(12.5, 50.0, 500.0, 5.0, 18.0),
+    "ak70-10": MitRanges(12.5, 50.0, 500.0, 5.0, 24.0),
+    "ak10-9": MitRanges(12.5, 50.0, 500.0, 5.0, 65.0),
+    "ak60-6": MitRanges(12.5, 45.0, 500.0, 5.0, 15.0),
+}
+
+
+@dataclass(frozen=True, slots=True)
+class MitCommand:
+    """One MIT command (SI units at the motor shaft)."""
+
+    position: float = 0.0
+    velocity: float = 0.0
+    kp: float = 0.0
+    kd: float = 0.0
+    torque: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class MitReply:
+    """A drive's reply: its id, shaft position, velocity and torque."""
+
+    node_id: int
+    position: float
+    velocity: float
+    torque: float
+
+
+def to_uint(x: float, lo: float, hi: float, bits: int) -> tuple[int, bool]:
+    """``x`` in ``[lo, hi]`` as an unsigned ``bits``-bit integer, and whether it was clamped
+    (outside the range, or not a number)."""
+    clamped = not lo <= x <= hi
+    if x != x:  # NaN
+        x = 0.0 if lo <= 0.0 <= hi else lo
+    x = min(max(x, lo), hi)
+    top = (1 << bits) - 1
+    return round((x - lo) * top / (hi - lo)), clamped
+
+
+def to_float(u: int, lo: float, hi: float, bits: int) -> float:
+    """The inverse of :func:`to_uint`."""
+    return lo + u * (hi - lo) / ((1 << bits) - 1)
+
+
+def pack_command(c: MitCommand, r: MitRanges) -> tuple[bytes, int]:
+    """The 8-byte frame of a command, and how many of its fields were clamped."""
+    p, cp = to_uint(c.position, -r.p_max, r.p_max, 16)
+    v, cv = to_uint(c.velocity, -r.v_max, r.v_max, 12)
+    kp, ckp = to_uint(c.kp, 0.0, r.kp_max, 12)
+    kd, ckd = to_uint(c.kd, 0.0, r.kd_max, 12)
+    t, ct = to_uint(c.torque, -r.t_max, r.t_max, 12)
+    data = bytes([p >> 8, p & 0xFF, v >> 4, ((v & 0xF) << 4) | (kp >> 8), kp & 0xFF,
+                  kd >> 4, ((kd & 0xF) << 4) | (t >> 8), t & 0xFF])
+    return data, sum((cp, cv, ckp, ckd, ct))
+
+
+def unpack_command(data: bytes, r: MitRanges) -> MitCommand:
+    """A command from its 8 bytes (what the drive does with it); ValueError if it is not 8."""
+    if len(data) != 8:
+        raise ValueError(f"an MIT command has 8 bytes, got {len(data)}")
+    p = (data[0] << 8) | data[1]
+    v = (data[2] << 4) | (data[3] >> 4)
+    kp = ((data[3] & 0xF) << 8) | data[4]
+    kd = (data[5] << 4) | (data[6] >> 4)
+    t = ((data[6] & 0xF) << 8) | data[7]
+    return MitCommand(to_float(p, -r.p_max, r.p_max, 16), to_float(v, -r.v_max, r.v_max, 12),
+                      to_float(kp, 0.0, r.kp_max, 12), to_float(kd, 0.0, r.kd_max, 12),
+                      to_float(t, -r.t_max, r.t_max, 12))
+
+
+def pack_reply(reply: MitReply, r: MitRanges) -> tuple[bytes, int]:
+    """The 6-byte reply frame (the drive's side), and how many fields were clamped."""
+    p, cp = to_uint(reply.position, -r.p_max, r.p_max, 16)
+    v, cv = to_uint(reply.velocity, -r.v_max, r.v_max, 12)
+    t, ct = to_uint(reply.torque, -r.t_max, r.t_max, 12)
+    return (bytes([reply.node_id & 0xFF, p >> 8, p & 0xFF, v >> 4, ((v & 0xF) << 4) | (t >> 8),
+                   t & 0xFF]), cp + cv + ct)
+
+
+def unpack_reply(data: bytes, r: MitRanges) -> MitReply:
+    """A reply from its 6 bytes; ValueError if it is not 6."""
+    if len(data) != 6:
+        raise ValueError(f"an MIT reply has 6 bytes, got {len(data)}")
+    p = (data[1] << 8) | data[2]
+    v = (data[3] << 4) | (data[4] >> 4)
+    t = ((data[4] & 0xF) << 8) | data[5]
+    return MitReply(data[0], to_float(p, -r.p_max, r.p_max, 16),
+                    to_float(v, -r.v_max, r.v_max, 12), to_float(t, -r.t_max, r.t_max, 12))

@@ -1,0 +1,345 @@
+"""The CAN protocols, their emulated drives and the drivers, over python-can buses.
+
+Byte layouts are checked against frames worked out by hand from each protocol's
+documentation; the drivers run against the emulators on python-can's ``virtual`` bus, with the
+emulator stepped in the test (no threads, no clocks: ``now`` is given)."""
+
+from __future__ import annotations
+
+import itertools
+import struct
+from collections.abc import Iterator
+
+import can
+import pytest
+
+from agents.can.drivers import DriveError, MitDriver, OdriveDriver
+from schemas.can import mit, odrive
+from schemas.rig import Rig
+from schemas.runtime.can_udp import UdpCanBus, pack_frame, unpack_frame
+from sim.drives import MitDrive, Motor, OdriveAxis, OdriveConfig, Output
+
+AK80 = mit.DRIVE_MODELS["ak80-9"]
+_channels = itertools.count()
+
+
+@pytest.fixture
+def buses() -> Iterator[tuple[can.BusABC, can.BusABC]]:
+    channel = f"test-{next(_channels)}"
+    host = can.Bus(interface="virtual", channel=channel)
+    device = can.Bus(interface="virtual", channel=channel)
+    yield host, device
+    host.shutdown()
+    device.shutdown()
+
+
+MOTOR = Motor(1.0, 0.5, 2.0)  # the world's motor: 1 rad, 0.5 rad/s, 2 A
+
+
+def serve(device_bus: can.BusABC, device: MitDrive | OdriveAxis, now: float,
+          motor: Motor = MOTOR) -> Output:
+    """One period of the emulated drive: take its frames, answer, cyclic messages, output."""
+    for _ in range(64):
+        msg = device_bus.recv(0.0)
+        if msg is None:
+            break
+        for reply in device.handle(msg, now):
+            device_bus.send(reply)
+    out = device.output(motor, now)
+    if isinstance(device, OdriveAxis):
+        for frame in device.cyclic(now):
+            device_bus.send(frame)
+    return out
+
+
+# --------------------------------------------------------------------------- MIT bytes
+
+
+def test_mit_zero_command_by_hand() -> None:
+    # mid-range of each field: 32767.5 -> 32768 (0x8000), 2047.5 -> 2048 (0x800); kp = kd = 0
+    data, clamped = mit.pack_command(mit.MitCommand(), AK80)
+    assert data == bytes.fromhex("8000800000000800") and clamped == 0
+
+
+def test_mit_range_ends_by_hand() -> None:
+    top = mit.MitCommand(position=12.5, velocity=50.0, kp=500.0, kd=5.0, torque=18.0)
+    assert mit.pack_command(top, AK80) == (bytes.fromhex("ffffffffffffffff"), 0)
+    bottom = mit.MitCommand(position=-12.5, velocity=-50.0, kp=0.0, kd=0.0, torque=-18.0)
+    assert mit.pack_command(bottom, AK80) == (bytes(8), 0)
+
+
+def test_mit_values_outside_the_ranges_are_clamped_and_counted() -> None:
+    wild = mit.MitCommand(position=40.0, velocity=-99.0, kp=-1.0, kd=9.0, torque=float("nan"))
+    data, clamped = mit.pack_command(wild, AK80)
+    assert clamped == 5
+    back = mit.unpack_command(data, AK80)
+    assert back.position == 12.5 and back.velocity == -50.0 and back.kp == 0.0
+    assert back.kd == 5.0 and abs(back.torque) < 0.01  # NaN: no torque
+
+
+def test_mit_reply_by_hand_and_round_trip() -> None:
+    reply = mit.unpack_reply(bytes([3, 0xFF, 0xFF, 0x00, 0x0F, 0xFF]), AK80)
+    assert reply.node_id == 3 and reply.position == 12.5
+    assert reply.velocity == -50.0 and reply.torque == 18.0
+    data, _ = mit.pack_reply(mit.MitReply(7, 1.25, -3.0, 2.5), AK80)
+    back = mit.unpack_reply(data, AK80)
+    assert back.node_id == 7
+    assert back.position == pytest.approx(1.25, abs=25 / 65535)
+    assert back.velocity == pytest.approx(-3.0, abs=100 / 4095)
+    assert back.torque == pytest.approx(2.5, abs=36 / 4095)
+    with pytest.raises(ValueError, match="6 bytes"):
+        mit.unpack_reply(b"\x01\x02", AK80)
+
+
+# --------------------------------------------------------------------------- ODrive bytes
+
+
+def test_odrive_frames_by_hand() -> None:
+    # node 3, Set_Input_Torque (0x0E): id 3 << 5 | 0x0E = 0x6E; 1.5 f32 = 0x3FC00000, LE
+    assert odrive.encode(3, odrive.Command.SET_INPUT_TORQUE, Input_Torque=1.5) == \
+        (0x6E, bytes.fromhex("0000c03f00000000"))
+    # Set_Axis_State CLOSED_LOOP_CONTROL (8) to node 1: id 0x27
+    assert odrive.encode(1, odrive.Command.SET_AXIS_STATE, Axis_Requested_State=8) == \
+        (0x27, bytes.fromhex("0800000000000000"))
+    node, command, v = odrive.decode(0x61, bytes.fromhex("0000000108000000"))
+    assert (node, command) == (3, odrive.Command.HEARTBEAT)
+    assert v["Axis_Error"] == 0x01000000 and v["Axis_State"] == 8
+    with pytest.raises(ValueError, match="unknown CANSimple command"):
+        odrive.decode(0x7F, bytes(8))
+    with pytest.raises(ValueError, match="needs 8 bytes"):
+        odrive.decode(0x69, bytes(3))  # Get_Encoder_Estimates cut short
+    with pytest.raises(ValueError, match="0-63"):
+        odrive.frame_id(64, odrive.Command.HEARTBEAT)
+
+
+def test_odrive_error_names() -> None:
+    assert odrive.error_names(0x01000020) == ["DRV_FAULT", "WATCHDOG_TIMER_EXPIRED"]
+    assert odrive.error_names(0x800, "0.5") == ["WATCHDOG_TIMER_EXPIRED"]
+    assert odrive.error_names(0x80000000 | 0x20) == ["DRV_FAULT", "0x80000000"]
+
+
+# --------------------------------------------------------------------------- the UDP bus
+
+
+def test_udp_can_frames_round_trip_and_garbage_is_counted() -> None:
+    msg = can.Message(arbitration_id=0x1ABCDE, is_extended_id=True, data=b"\x01\x02\x03")
+    back = unpack_frame(pack_frame(msg))
+    assert back.arbitration_id == 0x1ABCDE and back.is_extended_id and back.data == b"\x01\x02\x03"
+    with pytest.raises(ValueError, match="13 bytes"):
+        unpack_frame(b"short")
+    hub = UdpCanBus("listen:udp/127.0.0.1:0")
+    node = UdpCanBus(hub.endpoint)
+    try:
+        node.send(can.Message(arbitration_id=0x6E, data=bytes(8), is_extended_id=False))
+        got = hub.recv(2.0)
+        assert got is not None and got.arbitration_id == 0x6E
+        hub.send(can.Message(arbitration_id=0x61, data=b"\x09", is_extended_id=False))
+        answer = node.recv(2.0)
+        assert answer is not None and answer.data == b"\x09"
+        node._sock.sendto(b"not a frame", ("127.0.0.1", int(hub.endpoint.rsplit(":", 1)[1])))
+        assert hub.recv(0.2) is None and hub.garbage == 1
+    finally:
+        node.shutdown()
+        hub.shutdown()
+
+
+# --------------------------------------------------------------------------- MIT driver
+
+
+def test_mit_driver_drives_the_emulated_motor(buses: tuple[can.BusABC, can.BusABC],
+                                              paper_rig: Rig) -> None:
+    host, device_bus = buses
+    drive = paper_rig.modules[0].drive
+    device = MitDrive(3, AK80, drive, timeout=0.05)
+    driver = MitDriver(host, 3, drive, AK80)
+    driver._send(3, mit.ENTER)
+    serve(device_bus, device, 0.0)
+    assert device.enabled
+    for k in range(10):
+        driver.command(4.0, False, k * 0.001)
+        out = serve(device_bus, device, k * 0.001)
+        driver.receive(k * 0.001)
+    assert out.current == pytest.approx(4.0, abs=0.02) and not out.brake
+    assert driver.state.current == pytest.approx(2.0, abs=0.02)  # the motor's own current
+    assert driver.state.velocity == pytest.approx(0.5, abs=0.03)
+    assert not driver.state.fault
+    # a locked drum: a position hold, which the drive holds
+    driver.command(0.0, True, 0.011)
+    assert serve(device_bus, device, 0.011).brake
+    # commands stop: the drive's timeout holds the drum within its 50 ms
+    assert serve(device_bus, device, 0.07).brake
+    assert device.timed_out and device.stats.timeouts == 1
+
+
+def test_mit_driver_start_without_a_drive_says_so(buses: tuple[can.BusABC, can.BusABC],
+                                                  paper_rig: Rig) -> None:
+    host, _ = buses
+    driver = MitDriver(host, 3, paper_rig.modules[0].drive, AK80)
+    with pytest.raises(DriveError, match="does not answer motor-mode entry"):
+        driver.start(0.0)
+
+
+# --------------------------------------------------------------------------- ODrive driver
+
+
+def odrive_pair(buses: tuple[can.BusABC, can.BusABC], rig: Rig, config: OdriveConfig
+                ) -> tuple[OdriveDriver, OdriveAxis]:
+    drive = rig.modules[0].drive
+    axis = OdriveAxis(5, drive, config)
+    return OdriveDriver(buses[0], 5, drive), axis
+
+
+def start_with(driver: OdriveDriver, axis: OdriveAxis, device_bus: can.BusABC) -> None:
+    """Run the driver's start with the axis served meanwhile (the driver waits on the bus)."""
+    import threading
+    import time
+
+    stop = threading.Event()
+
+    def run() -> None:
+        for _ in range(100000):
+            if stop.is_set():
+                return
+            serve(device_bus, axis, time.monotonic())
+            time.sleep(0.0005)
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    try:
+        driver.start(time.monotonic())
+    finally:
+        stop.set()
+        thread.join(timeout=5)
+
+
+@pytest.mark.parametrize(("config", "problem"), [
+    (OdriveConfig(enable_watchdog=False), "watchdog is off"),
+    (OdriveConfig(watchdog_timeout=0.1), "watchdog timeout is 100 ms"),
+])
+def test_odrive_start_refuses_an_unsafe_watchdog(buses: tuple[can.BusABC, can.BusABC],
+                                                 paper_rig: Rig, config: OdriveConfig,
+                                                 problem: str) -> None:
+    driver, axis = odrive_pair(buses, paper_rig, config)
+    with pytest.raises(DriveError, match=problem):
+        start_with(driver, axis, buses[1])
+    assert axis.state is odrive.AxisState.IDLE  # never armed
+
+
+def test_odrive_start_refuses_a_drive_in_error(buses: tuple[can.BusABC, can.BusABC],
+                                               paper_rig: Rig) -> None:
+    driver, axis = odrive_pair(buses, paper_rig, OdriveConfig())
+    axis.inject(0x20)
+    with pytest.raises(DriveError, match="error state: DRV_FAULT"):
+        start_with(driver, axis, buses[1])
+
+
+def test_odrive_drives_and_its_watchdog_holds(buses: tuple[can.BusABC, can.BusABC],
+                                              paper_rig: Rig) -> None:
+    driver, axis = odrive_pair(buses, paper_rig, OdriveConfig())
+    start_with(driver, axis, buses[1])
+    assert axis.state is odrive.AxisState.CLOSED_LOOP_CONTROL
+    t0 = axis.last_frame
+    for k in range(20):
+        driver.command(3.0, False, t0 + k * 0.001)
+        out = serve(buses[1], axis, t0 + k * 0.001)
+        driver.receive(t0 + k * 0.001)
+    assert out.current == pytest.approx(3.0) and not out.brake
+    assert driver.state.current == pytest.approx(2.0)
+    assert not driver.state.fault
+    out = serve(buses[1], axis, t0 + 0.02 + 0.051)  # the agent died
+    assert out.brake
+    assert axis.errors == odrive.WATCHDOG_EXPIRED["0.6"]
+    axis._next.clear()  # the heartbeat now
+    serve(buses[1], axis, t0 + 0.08)
+    driver.receive(t0 + 0.08)
+    assert "WATCHDOG_TIMER_EXPIRED" in driver.state.fault
+
+
+# --------------------------------------------------------------------------- bus faults
+
+
+def armed_mit(buses: tuple[can.BusABC, can.BusABC], rig: Rig) -> tuple[MitDriver, MitDrive]:
+    host, device_bus = buses
+    drive = rig.modules[0].drive
+    device = MitDrive(3, AK80, drive)
+    driver = MitDriver(host, 3, drive, AK80, silent_after=20)
+    driver._send(3, mit.ENTER)
+    serve(device_bus, device, 0.0)
+    driver.receive(0.0)
+    return driver, device
+
+
+def test_no_reply_is_a_fault(buses: tuple[can.BusABC, can.BusABC], paper_rig: Rig) -> None:
+    driver, _ = armed_mit(buses, paper_rig)
+    for k in range(25):  # the drive is gone: nobody serves the bus
+        driver.command(1.0, False, k * 0.001)
+        driver.receive(k * 0.001)
+    assert "no reply from node 3 to 21 commands" in driver.state.fault
+
+
+def test_late_replies_are_not_a_fault(buses: tuple[can.BusABC, can.BusABC],
+                                      paper_rig: Rig) -> None:
+    driver, device = armed_mit(buses, paper_rig)
+    for k in range(100):  # the drive answers every fifth period, five at once
+        driver.command(1.0, False, k * 0.001)
+        if k % 5 == 4:
+            serve(buses[1], device, k * 0.001)
+        driver.receive(k * 0.001)
+    assert not driver.state.fault and driver.state.counts.replies >= 95
+
+
+def test_replies_of_another_node_garbage_and_error_frames_are_ignored(
+        buses: tuple[can.BusABC, can.BusABC], paper_rig: Rig) -> None:
+    driver, device = armed_mit(buses, paper_rig)
+    other, _ = mit.pack_reply(mit.MitReply(9, 5.0, 5.0, 5.0), AK80)
+    for k in range(10):
+        driver.command(1.0, False, k * 0.001)
+        serve(buses[1], device, k * 0.001)
+        buses[1].send(can.Message(arbitration_id=0, data=other, is_extended_id=False))
+        buses[1].send(can.Message(arbitration_id=0, data=b"\x03\x01", is_extended_id=False))
+        buses[1].send(can.Message(arbitration_id=0, is_error_frame=True, is_extended_id=False))
+        driver.receive(k * 0.001)
+    counts = driver.state.counts
+    assert counts.others == 10 and counts.garbage == 10 and counts.error_frames == 10
+    assert driver.state.position != pytest.approx(5.0, abs=0.1)  # node 9's reply not taken
+    assert not driver.state.fault
+
+
+def test_bus_off_is_a_fault(paper_rig: Rig) -> None:
+    class BusOff(can.BusABC):
+        def __init__(self) -> None:
+            super().__init__(channel="bus-off")
+
+        def send(self, msg: can.Message, timeout: float | None = None) -> None:
+            raise can.CanOperationError("Transmit buffer full: bus-off")
+
+        def _recv_internal(self, timeout: float | None) -> tuple[None, bool]:
+            return None, False
+
+    bus = BusOff()
+    driver = MitDriver(bus, 3, paper_rig.modules[0].drive, AK80)
+    driver.command(1.0, False, 0.0)
+    assert driver.state.fault.startswith("bus: cannot send to node 3") and \
+        "bus-off" in driver.state.fault
+    bus.shutdown()
+
+
+def test_a_drive_fault_code_is_a_named_fault(buses: tuple[can.BusABC, can.BusABC],
+                                             paper_rig: Rig) -> None:
+    driver, axis = odrive_pair(buses, paper_rig, OdriveConfig())
+    start_with(driver, axis, buses[1])
+    t0 = axis.last_frame
+    axis.inject(0x20)  # DRV_FAULT
+    axis._next.clear()
+    driver.command(1.0, False, t0)
+    assert serve(buses[1], axis, t0).brake
+    driver.receive(t0)
+    assert driver.state.fault == "drive: ODrive 5 error DRV_FAULT"
+
+
+def test_sdo_watchdog_value_is_a_float(buses: tuple[can.BusABC, can.BusABC],
+                                       paper_rig: Rig) -> None:
+    _, axis = odrive_pair(buses, paper_rig, OdriveConfig(watchdog_timeout=0.04))
+    answer = axis._sdo(2)[0]
+    _, _, v = odrive.decode(answer.arbitration_id, bytes(answer.data))
+    assert struct.unpack("<f", struct.pack("<I", int(v["Value"])))[0] == pytest.approx(0.04)
