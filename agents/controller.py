@@ -11,6 +11,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from schemas.rig import Drive
+
 
 @dataclass(frozen=True, slots=True)
 class TensionGains:
@@ -63,6 +65,18 @@ class TensionController:
         force = tension_cmd + g.kp * error + self._integral - g.kd * self._rate
         current = force / self.newtons_per_amp
         return min(max(current, -self.current_limit), self.current_limit)
+
+
+def tension_from_current(drive: Drive, current: float, cable_speed: float) -> float:
+    """A proprioceptive tension estimate (N) from the motor current (A) and the cable's speed
+    (m/s, positive paying out), for a module without a load cell: the drum's balance
+    ``T = F_motor + friction``, the motor's pull ``kt i ratio / r`` plus the friction that
+    opposes the drum's motion (viscous, and Coulomb once it slides; inside the stiction band
+    the friction is anywhere within +-Coulomb, so the estimate is off by up to that)."""
+    force = current * drive.newtons_per_amp()
+    if abs(cable_speed) > drive.stiction_band:
+        force += math.copysign(drive.friction_coulomb, cable_speed)
+    return force + drive.friction_viscous * cable_speed
 
 
 class SetpointGuard:

@@ -14,7 +14,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from agents.controller import SetpointGuard, TensionController, TensionGains
+from agents.controller import (
+    SetpointGuard,
+    TensionController,
+    TensionGains,
+    tension_from_current,
+)
 from schemas.messages import (
     LEAVING,
     ModuleInfo,
@@ -61,7 +66,7 @@ def module_info(rig: Rig, module_id: str, backend: str | None = None,
     return ModuleInfo(id=spec.id, anchor=spec.anchor, attachment=spec.attachment,
                       t_min=spec.t_min, t_max=spec.t_max,
                       tension_rate_max=spec.tension_rate_max, backend=backend or spec.hardware,
-                      stamp=stamp)
+                      stamp=stamp, tension_source=spec.tension_source)
 
 
 def unit_vector(yaw: float, pitch: float) -> tuple[float, float, float]:
@@ -82,6 +87,7 @@ class AgentCore:
         self.controller = TensionController(gains, spec.drive.newtons_per_amp(),
                                             spec.drive.current_limit)
         self.guard = SetpointGuard(spec.t_min, spec.t_max, spec.tension_rate_max)
+        self._from_current = spec.tension_source == "current"  # no load cell
         self.mode = ModuleMode.STANDBY
         self.faults: list[str] = []
         self.seq = 0
@@ -239,7 +245,13 @@ class AgentCore:
             self.fault("sensor: non-finite reading")
         if frame.fault:
             self.fault(frame.fault)
-        tension = frame.load_cell if math.isfinite(frame.load_cell) else self._tension
+        if self._from_current:
+            drive = self.spec.drive
+            tension = tension_from_current(drive, frame.current,
+                                           frame.drum_speed * drive.drum_radius)
+        else:
+            tension = frame.load_cell
+        tension = tension if math.isfinite(tension) else self._tension
         self._tension = tension
         previous = self.mode
         mode = self._next_mode(now)

@@ -450,6 +450,7 @@ class ModuleInfo(Message):
     tension_rate_max: float = spec(f64(0.0, 1e9))
     backend: str = spec(text(64, re.compile(r"[A-Za-z0-9_.:-]+")))
     stamp: float = spec(_stamp, default=0.0)
+    tension_source: str = spec(text(16), default="load-cell")  # or "current" (no load cell)
 
     def _validate(self) -> None:
         if self.t_min > self.t_max:

@@ -96,6 +96,7 @@ class ModuleSpec:
     hardware: str
     hardware_options: Mapping[str, Any] = field(default_factory=dict)
     cable_ea: float = 5e4
+    tension_source: str = "load-cell"  # or "current": estimated from the motor current
 
 
 @dataclass(frozen=True, slots=True)
@@ -440,6 +441,7 @@ def _read_payload(t: _Table, control: Control) -> Payload:
     return Payload(mass, moments, (com[0], com[1], com[2]), home, home_rpy)  # type: ignore[arg-type]
 
 
+TENSION_SOURCES = ("load-cell", "current")
 _DRIVE_DEFAULTS: dict[str, Any] = {
     "drum_radius": 0.05, "belt_ratio": 3.0, "torque_constant": 0.35, "rotor_inertia": 1e-4,
     "drum_inertia": 5e-4, "current_limit": 20.0, "current_lag": 0.5e-3,
@@ -476,14 +478,21 @@ def _read_modules(top: _Table, defaults: Mapping[str, Any]) -> tuple[ModuleSpec,
             if q[k] <= 0.0:
                 raise t.error(k, f"must be greater than zero, got {q[k]}")
         drive = Drive(**q)
-        hardware = t.text("hardware", "sim")
+        raw_hardware = t.raw("hardware", "sim")
         options = t.raw("hardware_options", {})
         if not isinstance(options, dict):
             raise t.error("hardware_options", "must be a table")
+        if isinstance(raw_hardware, dict):  # [modules.hardware]: backend = "...", its options
+            table = _Table(t.source, t.where("hardware"), raw_hardware)
+            hardware = table.text("backend")
+            options = {**{k: v for k, v in raw_hardware.items() if k != "backend"}, **options}
+        else:
+            hardware = t.text("hardware", "sim")
         cable_ea = t.quantity("cable_ea", "force", 5e4, positive=True)
+        source = t.text("tension_source", "load-cell", choices=TENSION_SOURCES)
         t.finish()
         specs.append(ModuleSpec(module_id, anchor, attachment, t_min, t_max, rate, drive,  # type: ignore[arg-type]
-                                hardware, dict(options), cable_ea))
+                                hardware, dict(options), cable_ea, source))
     return tuple(specs)
 
 

@@ -107,6 +107,12 @@ class EmulatedDrive:
     device: MitDrive | OdriveAxis
     bus: Any  # schemas.runtime.can_udp.UdpCanBus
 
+    @property
+    def watchdog(self) -> float:
+        """The drive's command timeout, s."""
+        dev = self.device
+        return dev.timeout if isinstance(dev, MitDrive) else dev.config.watchdog_timeout
+
     def step(self, world: World, now: float) -> None:
         """Take the frames that came, answer them, and command the world's motor."""
         dev, bus = self.device, self.bus
@@ -118,7 +124,11 @@ class EmulatedDrive:
                 bus.send(reply)
         r = world.read(self.module_id)
         spec = world.rig.module(self.module_id)
+        timeouts = dev.stats.timeouts
         out = dev.output(motor_of(spec.drive, r.drum_angle, r.drum_speed, r.current), now)
+        if dev.stats.timeouts > timeouts:
+            log.warning("module %s: its drive's watchdog expired (no command for %.0f ms): "
+                        "the drum is held", self.module_id, self.watchdog * 1000)
         world.command(self.module_id, out.current, out.brake)
         if isinstance(dev, OdriveAxis):
             for frame in dev.cyclic(now):

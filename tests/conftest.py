@@ -171,13 +171,15 @@ class RunningRig:
                                                         module_id)]
 
 
-def start_rig(logs: Path, modules: tuple[str, ...], rig_file: Path = PAPER_RIG) -> RunningRig:
-    """The sim, an agent per module and the coordinator as processes, with an observer."""
+def start_rig(logs: Path, modules: tuple[str, ...], rig_file: Path = PAPER_RIG,
+              hardware: str = "sim") -> RunningRig:
+    """The sim, an agent per module and the coordinator as processes, with an observer
+    (``hardware``: every agent's backend, as ``launch --hardware``)."""
     port = free_port()
     bus = Bridge(open_session([endpoint(port)], []))
     rig = load_rig(rig_file)
     observer = RigObserver(bus, rig.name)
-    procs = RigProcesses(rig_file, port, logs)
+    procs = RigProcesses(rig_file, port, logs, hardware=hardware, modules=modules)
     procs.start_sim()
     for module_id in modules:
         procs.start_agent(module_id)

@@ -272,9 +272,9 @@ def armed_mit(buses: tuple[can.BusABC, can.BusABC], rig: Rig) -> tuple[MitDriver
 def test_no_reply_is_a_fault(buses: tuple[can.BusABC, can.BusABC], paper_rig: Rig) -> None:
     driver, _ = armed_mit(buses, paper_rig)
     for k in range(25):  # the drive is gone: nobody serves the bus
-        driver.command(1.0, False, k * 0.001)
-        driver.receive(k * 0.001)
-    assert "no reply from node 3 to 21 commands" in driver.state.fault
+        driver.command(1.0, False, k * 0.002)
+        driver.receive(k * 0.002)
+    assert "no reply from node 3 to 21 commands (40 ms)" in driver.state.fault
 
 
 def test_late_replies_are_not_a_fault(buses: tuple[can.BusABC, can.BusABC],

@@ -4,9 +4,9 @@ CANSimple. They run on the module's tension-loop thread: ``start`` arms the driv
 position hold for a locked drum), ``receive`` drains the bus and keeps the drive's newest state
 and any fault.
 
-Bus faults: ``silent_after`` commands in a row without a reply and a bus that refuses frames
-(bus-off) are faults (counted in commands, not seconds: a stalled process sends none, so a
-stall is not taken for a dead drive); frames from other node ids, frames this protocol cannot
+Bus faults: ``silent_after`` commands in a row and as many milliseconds without a reply, and
+a bus that refuses frames (bus-off), are faults (in commands as well as time: a stalled
+process sends none, so a stall is not taken for a dead drive); frames from other node ids, frames this protocol cannot
 read and CAN error frames are counted and ignored; a drive's own fault code is a fault, named.
 """
 
@@ -120,10 +120,14 @@ class _Base:
         self.state.heard = now
         self._unanswered = 0
 
-    def _check_silence(self) -> None:
-        if self._unanswered > self.silent_after:
+    def _check_silence(self, now: float) -> None:
+        """A dead drive: ``silent_after`` commands and as many milliseconds without a reply
+        (a stalled process sends no commands; a burst of commands after a stall comes faster
+        than a drive's cyclic replies)."""
+        quiet = now - max(self.state.heard, self._started)
+        if self._unanswered > self.silent_after and quiet > self.silent_after / 1000.0:
             self._fail(f"drive: no reply from node {self.node_id} to {self._unanswered} "
-                       "commands")
+                       f"commands ({quiet * 1000:.0f} ms)")
 
 
 class MitDriver(_Base):
@@ -187,7 +191,7 @@ class MitDriver(_Base):
             s.current = reply.torque / self.drive.torque_constant
             self._heard(now)
             s.counts.replies += 1
-        self._check_silence()
+        self._check_silence(now)
 
     def stop(self) -> None:
         """Exit motor mode."""
@@ -346,7 +350,7 @@ class OdriveDriver(_Base):
         if self._since_heartbeat > self.heartbeat_after:
             self._fail(f"drive: no heartbeat from ODrive {self.node_id} over "
                        f"{self._since_heartbeat} commands")
-        self._check_silence()
+        self._check_silence(now)
 
     def stop(self) -> None:
         """Idle the axis (its brake holds the drum)."""
