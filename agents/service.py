@@ -218,17 +218,74 @@ def _epoch_of(key: str) -> int | None:
         return None
 
 
-async def run_agent(rig: Rig, module_id: str, backend: str | None, listen: list[str],
-                    connect: list[str], config_file: str | None = None,
+class ModuleComputer(Service):
+    """Several modules in one process (a stack of winches on one computer): one
+    :class:`Agent` each, with its own tension-loop thread, state, setpoints, token and mode,
+    sharing the process's zenoh session. A module whose loop dies is logged and drops out of
+    the rig (its token goes; its drive's watchdog holds its drum); the others go on."""
+
+    name = "module-computer"
+
+    def __init__(self, agents: list[Agent], bridge: Bridge) -> None:
+        super().__init__(bridge)
+        self.agents = agents
+        self._halted: asyncio.Event | None = None
+
+    def start(self) -> None:
+        """Start every module."""
+        self._halted = asyncio.Event()
+        for agent in self.agents:
+            agent.start()
+
+    def tasks(self) -> dict[str, Awaitable[object]]:
+        """Every module's tension loop, each on its own thread, each failing alone (the
+        wrappers count as threads: they end when the threads are halted, not cancelled)."""
+        out: dict[str, Awaitable[object]] = {}
+        for agent in self.agents:
+            for name, task in agent.tasks().items():
+                future = asyncio.ensure_future(self._alone(agent, task))
+                self._threads.add(future)
+                out[f"{agent.spec.id}:{name}"] = future
+        return out
+
+    async def _alone(self, agent: Agent, task: Awaitable[object]) -> None:
+        try:
+            await task
+        except Exception:
+            log.exception("module %s: its tension loop died; the other modules go on",
+                          agent.spec.id)
+            agent._drop_token()
+            assert self._halted is not None
+            await self._halted.wait()  # not done: the others run until the process stops
+
+    def halt(self) -> None:
+        """End every tension loop."""
+        for agent in self.agents:
+            agent.halt()
+        if self._halted is not None:
+            self._halted.set()
+
+    async def finish(self) -> None:
+        """Every module's clean stop, together."""
+        await asyncio.gather(*(agent.finish() for agent in self.agents),
+                             return_exceptions=True)
+
+
+async def run_agent(rig: Rig, module_ids: str | list[str], backend: str | None,
+                    listen: list[str], connect: list[str], config_file: str | None = None,
                     duration: float | None = None,
                     options: Mapping[str, Any] | None = None) -> int:
-    """Run one module's agent until SIGINT/SIGTERM or ``duration`` seconds."""
+    """Run one module's agent (or, for a list, the modules of one computer) until
+    SIGINT/SIGTERM or ``duration`` seconds."""
     from schemas.runtime.bridge import serve
     from schemas.runtime.session import open_session
 
+    ids = [module_ids] if isinstance(module_ids, str) else list(module_ids)
     bridge = Bridge(open_session(listen, connect, config_file=config_file))
-    agent = Agent(rig, module_id, bridge, backend, options)
-    await serve(agent, duration)
-    log.info("agent %s stopped after %d steps", module_id, agent.steps)
+    agents = [Agent(rig, module_id, bridge, backend, options) for module_id in ids]
+    service: Service = agents[0] if len(agents) == 1 else ModuleComputer(agents, bridge)
+    await serve(service, duration)
+    for agent in agents:
+        log.info("agent %s stopped after %d steps", agent.spec.id, agent.steps)
     return 0
 

@@ -150,17 +150,21 @@ def _cmd_agent(args: argparse.Namespace) -> int:
 
     rig = load_rig(args.rig)
     try:
-        spec = rig.module(args.module)
+        specs = [rig.module(m) for m in args.module]
     except KeyError as exc:
         raise SystemExit(f"co3mandr agent: {exc.args[0]}") from None
-    backend = args.hardware or spec.hardware
-    if backend not in HARDWARE:
-        raise SystemExit(f"co3mandr agent: unknown hardware backend {backend!r}; known: "
-                         f"{', '.join(HARDWARE.names())}")
-    _setup_process(args, f"agent-{spec.id}")
+    if len(set(args.module)) != len(args.module):
+        raise SystemExit("co3mandr agent: --module names a module twice")
+    for spec in specs:
+        backend = args.hardware or spec.hardware
+        if backend not in HARDWARE:
+            raise SystemExit(f"co3mandr agent: unknown hardware backend {backend!r} "
+                             f"(module {spec.id}); known: {', '.join(HARDWARE.names())}")
+    _setup_process(args, "agent-" + "+".join(s.id for s in specs))
     try:
-        return asyncio.run(run_agent(rig, spec.id, backend, args.listen, args.connect,
-                                     args.config, args.duration, dict(args.hardware_option)))
+        return asyncio.run(run_agent(rig, [s.id for s in specs], args.hardware, args.listen,
+                                     args.connect, args.config, args.duration,
+                                     dict(args.hardware_option)))
     except ValueError as exc:
         raise SystemExit(f"co3mandr agent: {exc}") from None
 
@@ -379,7 +383,8 @@ def _cmd_launch(args: argparse.Namespace) -> int:
 
     try:
         return run_launch(args.rig, args.modules, args.duration, args.port, args.realtime,
-                          Path(args.log_dir) if args.log_dir else None, args.hardware)
+                          Path(args.log_dir) if args.log_dir else None, args.hardware,
+                          args.group_by)
     except KeyError as exc:
         raise SystemExit(f"co3mandr launch: {exc.args[0]}") from None
 
@@ -601,7 +606,9 @@ def build_parser() -> argparse.ArgumentParser:
                                        "frames, its state, liveliness token and info, and the "
                                        "modes and safety rules of the design.")
     _process_options(agent)
-    agent.add_argument("--module", required=True, metavar="ID", help="module id in the rig")
+    agent.add_argument("--module", required=True, type=_module_list, metavar="ID[,ID...]",
+                       help="module id in the rig; several (a stack on one computer) each get "
+                            "their own tension loop, state, token and mode in this process")
     agent.add_argument("--hardware", default=None, metavar="NAME",
                        help="hardware backend (default: the rig file's; built in: sim; more "
                             "from the entry-point group co3mandr.hardware)")
@@ -667,6 +674,11 @@ def build_parser() -> argparse.ArgumentParser:
                         choices=["sim", "mit-can-emulated", "odrive-can-emulated"],
                         help="every module's backend: the sim's link, or a CAN driver to a "
                              "drive the sim emulates (default sim)")
+    launch.add_argument("--group-by", choices=["module", "stack"], default=None,
+                        help="one agent process per module, or per module computer (a stack: "
+                             "the rig file's computer setting, else the modules on one post; "
+                             "with emulated CAN they share a bus). Default: stack when the rig "
+                             "file names computers, else module")
     launch.set_defaults(handler=_cmd_launch)
 
     teleop = sub.add_parser(

@@ -23,6 +23,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from schemas.rig import Rig
 from schemas.session import ZENOH_RUNTIME, endpoint
 
 STOP_TIMEOUT = 5.0  # s a child gets to stop cleanly before it is killed
@@ -56,13 +57,32 @@ class Child:
     process: subprocess.Popen[bytes]
 
 
+def module_groups(rig: Rig, modules: Sequence[str], group_by: str = "module"
+                  ) -> dict[str, list[str]]:
+    """The agent processes of a launch: one per module (``module``), or one per module
+    computer (``stack``: the rig file's ``computer`` of each module, else the modules whose
+    cables leave from the same post, the same x and y). Named by their modules."""
+    if group_by not in ("module", "stack"):
+        raise ValueError(f"group_by must be module or stack, got {group_by!r}")
+    groups: dict[str, list[str]] = {}
+    for module_id in modules:
+        spec = rig.module(module_id)
+        if group_by == "module":
+            key = module_id
+        else:
+            key = spec.computer or f"post {spec.anchor[0]:.3f} {spec.anchor[1]:.3f}"
+        groups.setdefault(key, []).append(module_id)
+    return {"+".join(ids): ids for ids in groups.values()}
+
+
 class RigProcesses:
     """Start, kill and stop the processes of a local simulated rig (for launch, the
     integration tests and the loop benchmark)."""
 
     def __init__(self, rig_file: str | Path, port: int, log_dir: Path | None = None,
                  realtime: bool = False, extra: Sequence[str] = (), hardware: str = "sim",
-                 modules: Sequence[str] = ()) -> None:
+                 modules: Sequence[str] = (), groups: dict[str, list[str]] | None = None
+                 ) -> None:
         self.rig_file = str(rig_file)
         self.port = port
         self.hub = endpoint(port)
@@ -74,8 +94,13 @@ class RigProcesses:
         # an emulated CAN drive per module: the bus its agent and the sim's drive share
         protocol = {"mit-can-emulated": "mit", "odrive-can-emulated": "odrive"}.get(hardware)
         self.protocol = protocol
-        self.buses = {m: endpoint(free_port(socket.SOCK_DGRAM), protocol="udp")
-                      for m in modules} if protocol else {}
+        # a stack's modules share one bus (a node id each)
+        self.groups = groups or {m: [m] for m in modules}
+        self.buses: dict[str, str] = {}
+        if protocol:
+            for ids in self.groups.values():
+                bus = endpoint(free_port(socket.SOCK_DGRAM), protocol="udp")
+                self.buses.update({m: bus for m in ids})
         self.children: dict[str, Child] = {}
         self.exited: list[tuple[str, int]] = []
         if log_dir is not None:
@@ -108,11 +133,12 @@ class RigProcesses:
         return self._spawn("sim", ["sim", "--link", self.link, *drives])
 
     def start_agent(self, module_id: str) -> Child:
-        """One module's agent."""
-        args = ["agent", "--module", module_id, "--hardware-option", f"link={self.link}"]
-        if module_id in self.buses:
+        """One module's agent, or (``a+b``) the agent process of a module computer."""
+        ids = module_id.split("+")
+        args = ["agent", "--module", ",".join(ids), "--hardware-option", f"link={self.link}"]
+        if ids[0] in self.buses:
             args += ["--hardware", self.hardware, "--hardware-option",
-                     f"channel={self.buses[module_id]}"]
+                     f"channel={self.buses[ids[0]]}"]
         return self._spawn(f"agent-{module_id}", args)
 
     def start_coordinator(self, name: str = "coordinator") -> Child:
@@ -170,7 +196,7 @@ class RigProcesses:
 
 def run_launch(rig_file: str, modules: Sequence[str] | None, duration: float | None,
                port: int | None, realtime: bool = False, log_dir: Path | None = None,
-               hardware: str = "sim") -> int:
+               hardware: str = "sim", group_by: str | None = None) -> int:
     """Start the sim, one agent per module and the coordinator; show a live status line;
     stop every process on Ctrl-C or after ``duration`` s and print a summary."""
     from co3mandr.observe import RigObserver
@@ -185,7 +211,10 @@ def run_launch(rig_file: str, modules: Sequence[str] | None, duration: float | N
         rig.module(module_id)  # KeyError naming an unknown module, before anything starts
     port = port or free_port()
     try:
-        procs = RigProcesses(rig_file, port, log_dir, realtime, hardware=hardware, modules=ids)
+        groups = module_groups(rig, ids, group_by or (
+            "stack" if any(rig.module(m).computer for m in ids) else "module"))
+        procs = RigProcesses(rig_file, port, log_dir, realtime, hardware=hardware, modules=ids,
+                             groups=groups)
     except OSError as exc:
         raise SystemExit(f"co3mandr launch: --log-dir {log_dir}: {exc.strerror or exc}") \
             from None
@@ -200,8 +229,8 @@ def run_launch(rig_file: str, modules: Sequence[str] | None, duration: float | N
     results: list[tuple[str, int]] = []
     try:
         procs.start_sim()
-        for module_id in ids:
-            procs.start_agent(module_id)
+        for name in groups:
+            procs.start_agent(name)
         procs.start_coordinator()
         last_line = 0.0
         while duration is None or time.monotonic() - start < duration:

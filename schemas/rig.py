@@ -97,6 +97,7 @@ class ModuleSpec:
     hardware_options: Mapping[str, Any] = field(default_factory=dict)
     cable_ea: float = 5e4
     tension_source: str = "load-cell"  # or "current": estimated from the motor current
+    computer: str = ""  # the module computer it shares with others (a stack), if any
 
 
 @dataclass(frozen=True, slots=True)
@@ -490,9 +491,13 @@ def _read_modules(top: _Table, defaults: Mapping[str, Any]) -> tuple[ModuleSpec,
             hardware = t.text("hardware", "sim")
         cable_ea = t.quantity("cable_ea", "force", 5e4, positive=True)
         source = t.text("tension_source", "load-cell", choices=TENSION_SOURCES)
+        computer = t.text("computer", module_id)
+        if not ID_PATTERN.fullmatch(computer):
+            raise t.error("computer", f"must match {ID_PATTERN.pattern}, got {computer!r}")
         t.finish()
         specs.append(ModuleSpec(module_id, anchor, attachment, t_min, t_max, rate, drive,  # type: ignore[arg-type]
-                                hardware, dict(options), cable_ea, source))
+                                hardware, dict(options), cable_ea, source,
+                                computer if "computer" in entry else ""))
     return tuple(specs)
 
 

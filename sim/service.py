@@ -100,60 +100,68 @@ DRIVES = ("mit", "odrive")
 
 
 @dataclass
-class EmulatedDrive:
-    """One module's emulated CAN drive and the bus (``co3mandr-udp``) it answers on."""
+class EmulatedBus:
+    """Emulated CAN drives on one bus (``co3mandr-udp``): one module's, or a stack's that
+    share a bus with a node id each."""
 
-    module_id: str
-    device: MitDrive | OdriveAxis
+    devices: dict[str, MitDrive | OdriveAxis]  # module id -> its drive
     bus: Any  # schemas.runtime.can_udp.UdpCanBus
 
-    @property
-    def watchdog(self) -> float:
-        """The drive's command timeout, s."""
-        dev = self.device
+    def watchdog(self, module_id: str) -> float:
+        """A drive's command timeout, s."""
+        dev = self.devices[module_id]
         return dev.timeout if isinstance(dev, MitDrive) else dev.config.watchdog_timeout
 
     def step(self, world: World, now: float) -> None:
-        """Take the frames that came, answer them, and command the world's motor."""
-        dev, bus = self.device, self.bus
+        """Every drive takes the frames that came and answers its own; each commands its
+        module's motor in the world."""
+        bus = self.bus
         for _ in range(256):
             msg = bus.recv(0.0)
             if msg is None:
                 break
-            for reply in dev.handle(msg, now):
-                bus.send(reply)
-        r = world.read(self.module_id)
-        spec = world.rig.module(self.module_id)
-        timeouts = dev.stats.timeouts
-        out = dev.output(motor_of(spec.drive, r.drum_angle, r.drum_speed, r.current), now)
-        if dev.stats.timeouts > timeouts:
-            log.warning("module %s: its drive's watchdog expired (no command for %.0f ms): "
-                        "the drum is held", self.module_id, self.watchdog * 1000)
-        world.command(self.module_id, out.current, out.brake)
-        if isinstance(dev, OdriveAxis):
-            for frame in dev.cyclic(now):
-                bus.send(frame)
+            for dev in self.devices.values():
+                for reply in dev.handle(msg, now):
+                    bus.send(reply)
+        for module_id, dev in self.devices.items():
+            r = world.read(module_id)
+            spec = world.rig.module(module_id)
+            timeouts = dev.stats.timeouts
+            out = dev.output(motor_of(spec.drive, r.drum_angle, r.drum_speed, r.current), now)
+            if dev.stats.timeouts > timeouts:
+                log.warning("module %s: its drive's watchdog expired (no command for %.0f ms): "
+                            "the drum is held", module_id, self.watchdog(module_id) * 1000)
+            world.command(module_id, out.current, out.brake)
+            if isinstance(dev, OdriveAxis):
+                for frame in dev.cyclic(now):
+                    bus.send(frame)
 
 
-def emulated_drive(rig: Rig, module_id: str, protocol: str, channel: str,
-                   node_id: int | None = None) -> EmulatedDrive:
-    """A module's drive emulator listening on ``channel`` (``udp/127.0.0.1:PORT``)."""
+def emulated_drive(rig: Rig, module_id: str, protocol: str) -> MitDrive | OdriveAxis:
+    """A module's drive emulator, with the node id, model and firmware of its rig file's
+    hardware options (node id default: its place in the rig, from 1)."""
     from schemas.can.mit import DRIVE_MODELS
-    from schemas.runtime.can_udp import UdpCanBus
 
     spec = rig.module(module_id)
     options = spec.hardware_options
-    node = node_id if node_id is not None else int(options.get(
-        "node_id", rig.module_ids.index(module_id) + 1))
+    node = int(options.get("node_id", rig.module_ids.index(module_id) + 1))
     if protocol == "mit":
-        device: MitDrive | OdriveAxis = MitDrive(
-            node, DRIVE_MODELS[str(options.get("model", "ak80-9"))], spec.drive)
-    elif protocol == "odrive":
-        device = OdriveAxis(node, spec.drive, OdriveConfig(
+        return MitDrive(node, DRIVE_MODELS[str(options.get("model", "ak80-9"))], spec.drive)
+    if protocol == "odrive":
+        return OdriveAxis(node, spec.drive, OdriveConfig(
             firmware=str(options.get("firmware", "0.6"))))
-    else:
-        raise ValueError(f"unknown drive protocol {protocol!r}; use {', '.join(DRIVES)}")
-    return EmulatedDrive(module_id, device, UdpCanBus(f"listen:{channel}"))
+    raise ValueError(f"unknown drive protocol {protocol!r}; use {', '.join(DRIVES)}")
+
+
+def emulated_buses(rig: Rig, drives: Sequence[tuple[str, str, str]]) -> list[EmulatedBus]:
+    """The buses of ``drives`` (module, protocol, channel): modules on one channel share it."""
+    from schemas.runtime.can_udp import UdpCanBus
+
+    by_channel: dict[str, dict[str, MitDrive | OdriveAxis]] = {}
+    for module_id, protocol, channel in drives:
+        by_channel.setdefault(channel, {})[module_id] = emulated_drive(rig, module_id, protocol)
+    return [EmulatedBus(devices, UdpCanBus(f"listen:{channel}"))
+            for channel, devices in by_channel.items()]
 
 
 class SimProcess(Service):
@@ -163,14 +171,14 @@ class SimProcess(Service):
 
     def __init__(self, rig: Rig, bridge: Bridge, seed: int = 0,
                  link: str = "udp/127.0.0.1:0",
-                 drives: Sequence[EmulatedDrive] = ()) -> None:
+                 buses: Sequence[EmulatedBus] = ()) -> None:
         super().__init__(bridge)
         self.rig = rig
         self.world = World(rig, seed=seed)
         self.commands = 0  # applied from the link
         self.link = Link(link, bridge, rig)
-        self.drives = list(drives)
-        self._driven = {d.module_id for d in self.drives}
+        self.buses = list(buses)
+        self._driven = {m for b in self.buses for m in b.devices}
         self.pacer = Paced(1.0 / rig.rates.sim, self._step, RESYNC_AFTER)
         self._pose_every = max(1, round(rig.rates.sim / rig.rates.pose))
         self._seq = 0
@@ -198,8 +206,8 @@ class SimProcess(Service):
             self.pacer.run()
         finally:
             self.link.close()
-            for drive in self.drives:
-                drive.bus.shutdown()
+            for bus in self.buses:
+                bus.bus.shutdown()
 
     def _step(self, _now: float) -> None:
         self.step()
@@ -212,8 +220,8 @@ class SimProcess(Service):
                 w.command(command.id, command.current, command.brake, command.seq)
                 self.commands += 1
         now = time.monotonic()
-        for drive in self.drives:
-            drive.step(w, now)
+        for bus in self.buses:
+            bus.step(w, now)
         disturbance = self._disturbances.newest()
         if disturbance is not None:
             w.set_external_wrench(np.asarray(disturbance.wrench, dtype=float))
@@ -246,12 +254,13 @@ async def run_sim(rig: Rig, listen: list[str], connect: list[str], config_file: 
     from schemas.runtime.bridge import serve
     from schemas.runtime.session import open_session
 
-    emulated = [emulated_drive(rig, m, p, c) for m, p, c in drives]
+    buses = emulated_buses(rig, drives)
     bridge = Bridge(open_session(listen, connect, config_file=config_file))
-    sim = SimProcess(rig, bridge, seed, link, emulated)
-    for d in emulated:
-        log.info("module %s: emulated %s drive, node %d, on %s", d.module_id,
-                 type(d.device).__name__, d.device.node_id, d.bus.endpoint)
+    sim = SimProcess(rig, bridge, seed, link, buses)
+    for b in buses:
+        for module_id, dev in b.devices.items():
+            log.info("module %s: emulated %s drive, node %d, on %s", module_id,
+                     type(dev).__name__, dev.node_id, b.bus.endpoint)
     await serve(sim, duration)
     p = sim.pacer
     log.info("sim stopped: %d steps, %d late, %d resyncs", p.steps, p.late, p.resyncs)

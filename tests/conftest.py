@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from co3mandr.launch import RigProcesses, child_env, free_port
+from co3mandr.launch import RigProcesses, child_env, free_port, module_groups
 from co3mandr.observe import RigObserver
 from schemas.messages import CoordinatorStatus, TensionSetpoint
 from schemas.rig import GRAVITY, Rig, load_rig
@@ -172,17 +172,19 @@ class RunningRig:
 
 
 def start_rig(logs: Path, modules: tuple[str, ...], rig_file: Path = PAPER_RIG,
-              hardware: str = "sim") -> RunningRig:
-    """The sim, an agent per module and the coordinator as processes, with an observer
-    (``hardware``: every agent's backend, as ``launch --hardware``)."""
+              hardware: str = "sim", group_by: str = "module") -> RunningRig:
+    """The sim, an agent per module (or per stack) and the coordinator as processes, with an
+    observer (``hardware``, ``group_by``: as ``launch --hardware``, ``--group-by``)."""
     port = free_port()
     bus = Bridge(open_session([endpoint(port)], []))
     rig = load_rig(rig_file)
     observer = RigObserver(bus, rig.name)
-    procs = RigProcesses(rig_file, port, logs, hardware=hardware, modules=modules)
+    groups = module_groups(rig, modules, group_by)
+    procs = RigProcesses(rig_file, port, logs, hardware=hardware, modules=modules,
+                         groups=groups)
     procs.start_sim()
-    for module_id in modules:
-        procs.start_agent(module_id)
+    for name in groups:
+        procs.start_agent(name)
     procs.start_coordinator()
     return RunningRig(procs, observer, bus, logs, rig)
 

@@ -6,8 +6,9 @@ and any fault.
 
 Bus faults: ``silent_after`` commands in a row and as many milliseconds without a reply, and
 a bus that refuses frames (bus-off), are faults (in commands as well as time: a stalled
-process sends none, so a stall is not taken for a dead drive); frames from other node ids, frames this protocol cannot
-read and CAN error frames are counted and ignored; a drive's own fault code is a fault, named.
+process sends none, so a stall is not taken for a dead drive); frames from other node ids,
+frames this protocol cannot read and CAN error frames are counted and ignored; a drive's own
+fault code is a fault, named.
 """
 
 from __future__ import annotations

@@ -1,0 +1,104 @@
+"""Several modules in one agent process (a stack on one module computer): each has its own
+loop, state and token; one whose loop dies drops out and the other goes on. And the launched
+rig grouped by stack, each stack's two drives on one emulated CAN bus, holds its payload."""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Iterator
+
+import pytest
+
+from agents.core import Frame
+from agents.service import Agent, ModuleComputer
+from co3mandr.launch import free_port, module_groups
+from schemas import keys
+from schemas.rig import Rig
+from schemas.runtime.bridge import Bridge
+from schemas.runtime.session import open_session
+from schemas.session import endpoint
+from tests.conftest import RunningRig, start_rig, stop_rig, until
+
+
+class Steady:
+    """Hardware whose frames come every millisecond; ``broken`` makes its reads raise."""
+
+    name = "steady"
+
+    def __init__(self) -> None:
+        self.t = 0.0
+        self.broken = False
+
+    def open(self) -> None:
+        return None
+
+    def read(self, timeout: float) -> Frame | None:
+        import time
+
+        if self.broken:
+            raise OSError("the drive's USB adapter was unplugged")
+        time.sleep(0.001)
+        self.t += 0.001
+        return Frame(30.0, 0.0, 0.5, 10.0, 0.0, 0.0, self.t)
+
+    def write(self, command: object) -> None:
+        return None
+
+    def close(self) -> None:
+        return None
+
+
+def test_groups_by_module_and_by_stack(paper_rig: Rig) -> None:
+    ids = paper_rig.module_ids
+    assert module_groups(paper_rig, ids) == {m: [m] for m in ids}
+    assert module_groups(paper_rig, ids, "stack") == {
+        "left-up+left-low": ["left-up", "left-low"], "right-up+right-low": ["right-up",
+                                                                            "right-low"]}
+    with pytest.raises(ValueError, match="module or stack"):
+        module_groups(paper_rig, ids, "rack")
+
+
+async def test_one_module_dying_leaves_the_other_running(paper_rig: Rig) -> None:
+    hub = endpoint(free_port())
+    watcher = Bridge(open_session([hub], []))
+    bridge = Bridge(open_session([endpoint(free_port())], [hub]))
+    try:
+        tokens = watcher.tokens(keys.alive_module(paper_rig.name))
+        await asyncio.sleep(0.5)  # the two sessions meet
+        agents = [Agent(paper_rig, m, bridge, "sim", {"link": "udp/127.0.0.1:9"})
+                  for m in ("left-up", "left-low")]
+        hardware = [Steady(), Steady()]
+        for agent, hw in zip(agents, hardware, strict=True):
+            agent.hardware = hw  # type: ignore[assignment]
+        computer = ModuleComputer(agents, bridge)
+        async with computer:
+            runner = asyncio.create_task(computer.run())
+            assert await until(lambda: all(a.steps > 50 for a in agents), timeout=10.0)
+            hardware[1].broken = True
+            await asyncio.sleep(0.5)
+            steps = agents[0].steps
+            await asyncio.sleep(0.5)
+            assert agents[0].steps > steps + 100  # left-up goes on
+            assert not runner.done()  # and so does the process
+            gone = [key for key, alive in tokens.drain() if not alive]
+            assert any(key.endswith("/left-low") for key in gone)  # left-low left the rig
+            computer.stop()
+            await asyncio.wait_for(runner, timeout=10.0)
+    finally:
+        watcher.close()
+
+
+@pytest.fixture
+def stacked(tmp_path_factory: pytest.TempPathFactory, paper_rig: Rig) -> Iterator[RunningRig]:
+    ids = paper_rig.module_ids
+    rig = start_rig(tmp_path_factory.mktemp("stacked"), ids, hardware="mit-can-emulated",
+                    group_by="stack")
+    yield rig
+    stop_rig(rig)
+
+
+@pytest.mark.integration
+async def test_a_rig_of_two_stacks_on_shared_buses_holds(stacked: RunningRig) -> None:
+    ids = stacked.rig.module_ids
+    assert set(stacked.procs.children) >= {"agent-left-up+left-low", "agent-right-up+right-low"}
+    assert await until(lambda: stacked.settled(ids, 0.02), timeout=40.0), stacked.where()
