@@ -21,6 +21,15 @@ from schemas.can.odrive import AxisState, Command, ControlMode
 from schemas.rig import Drive
 
 TURN = 2.0 * math.pi
+SDO_ENDPOINTS = {  # the endpoint ids this emulated firmware gives its settings (a real
+    # firmware's come from its flat_endpoints.json; the rig file gives them to the driver)
+    "axis0.config.enable_watchdog": 1, "axis0.config.watchdog_timeout": 2,
+    "axis0.config.can.encoder_msg_rate_ms": 3, "axis0.config.can.iq_msg_rate_ms": 4,
+    "axis0.config.can.heartbeat_msg_rate_ms": 5,
+}
+RATES = {"axis0.config.can.encoder_msg_rate_ms": "encoder_rate",
+         "axis0.config.can.iq_msg_rate_ms": "iq_rate",
+         "axis0.config.can.heartbeat_msg_rate_ms": "heartbeat_rate"}
 
 
 @dataclass(frozen=True, slots=True)
@@ -127,16 +136,16 @@ class MitDrive:
 @dataclass
 class OdriveConfig:
     """The axis's configuration (what odrivetool would set): firmware, watchdog, the cyclic
-    message rates (s; 0 = off), and the endpoint ids of its watchdog settings over SDO."""
+    message rates (s; 0 = off; the host may set them over SDO on firmware 0.6), and the
+    endpoint ids of these settings."""
 
     firmware: str = "0.6"
     enable_watchdog: bool = True
     watchdog_timeout: float = 0.05
     heartbeat_rate: float = 0.1
-    encoder_rate: float = 0.001
-    iq_rate: float = 0.001
-    endpoints: dict[str, int] = field(default_factory=lambda: {
-        "axis0.config.enable_watchdog": 1, "axis0.config.watchdog_timeout": 2})
+    encoder_rate: float = 0.01  # the firmware's default; the driver asks for 1 ms
+    iq_rate: float = 0.0
+    endpoints: dict[str, int] = field(default_factory=lambda: dict(SDO_ENDPOINTS))
 
 
 class OdriveAxis:
@@ -220,19 +229,26 @@ class OdriveAxis:
             self.inject(odrive.ESTOP_REQUESTED[self.config.firmware])
         elif command is Command.CLEAR_ERRORS:
             self.errors = 0
-        elif command is Command.RX_SDO:
-            return self._sdo(int(s["Endpoint_Id"]))
+        elif command is Command.RX_SDO and self.config.firmware == "0.6":  # 0.5 has no SDO
+            return self._sdo(int(s["Endpoint_Id"]), int(s["Opcode"]), int(s["Value"]))
         return []
 
-    def _sdo(self, endpoint_id: int) -> list[can.Message]:
+    def _sdo(self, endpoint_id: int, opcode: int = 0, value: int = 0) -> list[can.Message]:
+        """An SDO read (opcode 0, answered) or write (1: the cyclic rates, in ms)."""
         names = {v: k for k, v in self.config.endpoints.items()}
         name = names.get(endpoint_id)
         if name is None:
             return []
+        if opcode == 1:
+            if name in RATES:
+                setattr(self.config, RATES[name], value / 1000.0)
+            return []
         if name.endswith("enable_watchdog"):
             value = int(self.config.enable_watchdog)
-        else:
+        elif name.endswith("watchdog_timeout"):
             value = struct.unpack("<I", struct.pack("<f", self.config.watchdog_timeout))[0]
+        else:
+            value = round(getattr(self.config, RATES[name]) * 1000.0)
         return [self._frame(Command.TX_SDO, Reserved0=0, Endpoint_Id=endpoint_id, Reserved1=0,
                             Value=value)]
 

@@ -14,7 +14,11 @@ import can
 import pytest
 
 from agents.can.drivers import DriveError, MitDriver, OdriveDriver
+from agents.can.hardware import CanHardware
+from agents.core import AgentCore, Frame
+from agents.hardware import HARDWARE
 from schemas.can import mit, odrive
+from schemas.messages import ModuleMode
 from schemas.rig import Rig
 from schemas.runtime.can_udp import UdpCanBus, pack_frame, unpack_frame
 from sim.drives import MitDrive, Motor, OdriveAxis, OdriveConfig, Output
@@ -343,3 +347,88 @@ def test_sdo_watchdog_value_is_a_float(buses: tuple[can.BusABC, can.BusABC],
     answer = axis._sdo(2)[0]
     _, _, v = odrive.decode(answer.arbitration_id, bytes(answer.data))
     assert struct.unpack("<f", struct.pack("<I", int(v["Value"])))[0] == pytest.approx(0.04)
+
+
+def test_odrive_start_sets_the_cyclic_rates_and_reads_the_bus_voltage(
+        buses: tuple[can.BusABC, can.BusABC], paper_rig: Rig) -> None:
+    driver, axis = odrive_pair(buses, paper_rig, OdriveConfig())
+    assert axis.config.encoder_rate == 0.01 and axis.config.iq_rate == 0.0  # as shipped
+    start_with(driver, axis, buses[1])
+    assert axis.config.encoder_rate == 0.001 and axis.config.iq_rate == 0.001
+    assert driver.bus_voltage == pytest.approx(24.0)
+
+
+def test_odrive_firmware_05_needs_the_watchdog_it_was_given(
+        buses: tuple[can.BusABC, can.BusABC], paper_rig: Rig) -> None:
+    drive = paper_rig.modules[0].drive
+    axis = OdriveAxis(5, drive, OdriveConfig(firmware="0.5", encoder_rate=0.001,
+                                             iq_rate=0.001))
+    with pytest.raises(DriveError, match=r"firmware 0\.5.*watchdog_timeout"):
+        start_with(OdriveDriver(buses[0], 5, drive, firmware="0.5"), axis, buses[1])
+    driver = OdriveDriver(buses[0], 5, drive, firmware="0.5", watchdog_timeout=0.05)
+    start_with(driver, axis, buses[1])
+    assert axis.state is odrive.AxisState.CLOSED_LOOP_CONTROL
+    with pytest.raises(ValueError, match="firmware must be one of"):
+        OdriveDriver(buses[0], 5, drive, firmware="0.4")
+
+
+class Sensors:
+    """The module's sensors, for a CAN backend under test: a frame per read."""
+
+    name = "test-sensors"
+
+    def __init__(self, *_: object) -> None:
+        self.t = 0.0
+
+    def open(self) -> None:
+        return None
+
+    def read(self, timeout: float) -> Frame:
+        self.t += 0.001
+        return Frame(100.0, 0.0, 0.5, 10.0, 0.0, 0.0, self.t)
+
+    def write(self, command: object) -> None:
+        return None
+
+    def close(self) -> None:
+        return None
+
+
+def test_the_agent_refuses_a_drive_whose_watchdog_is_off_and_says_why(paper_rig: Rig) -> None:
+    import threading
+    import time
+
+    HARDWARE.register("test-sensors", Sensors)
+    channel = f"refuse-{next(_channels)}"
+    device_bus = can.Bus(interface="virtual", channel=channel)
+    spec = paper_rig.modules[0]
+    axis = OdriveAxis(1, spec.drive, OdriveConfig(enable_watchdog=False))
+    stop = threading.Event()
+
+    def run() -> None:
+        for _ in range(100000):
+            if stop.is_set():
+                return
+            serve(device_bus, axis, time.monotonic())
+            time.sleep(0.0005)
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    hardware = CanHardware(paper_rig, spec, None, {  # type: ignore[arg-type]
+        "interface": "virtual", "channel": channel, "sensors": "test-sensors", "node_id": 1},
+        "odrive")
+    try:
+        hardware.open()
+        frame = hardware.read(0.01)
+        assert frame is not None and "its watchdog is off" in frame.fault
+        core = AgentCore(paper_rig, spec)
+        core.on_coordinator(1, True)
+        core.update(frame, 0.0)
+        assert core.mode is ModuleMode.FAULT
+        assert any("watchdog is off" in f for f in core.faults)
+        assert axis.state is odrive.AxisState.IDLE  # it never drove
+    finally:
+        stop.set()
+        thread.join(timeout=5)
+        hardware.close()
+        device_bus.shutdown()

@@ -26,6 +26,11 @@ from schemas.can.odrive import PASSTHROUGH, AxisState, Command, ControlMode
 from schemas.rig import Drive
 
 TURN = 2.0 * math.pi
+ENDPOINTS = {  # the SDO endpoint ids of the settings the driver reads and writes (firmware 0.6;
+    # a real drive's come from its firmware's flat_endpoints.json: rig-file option endpoints)
+    "axis0.config.enable_watchdog": 1, "axis0.config.watchdog_timeout": 2,
+    "axis0.config.can.encoder_msg_rate_ms": 3, "axis0.config.can.iq_msg_rate_ms": 4,
+}
 HOLD_KP = 50.0  # N m/rad of the MIT drive's position hold (a locked drum)
 HOLD_KD = 1.0  # N m s/rad
 
@@ -206,15 +211,18 @@ class OdriveDriver(_Base):
 
     def __init__(self, bus: can.BusABC, node_id: int, drive: Drive, firmware: str = "0.6",
                  watchdog_max: float = 0.05, endpoints: dict[str, int] | None = None,
-                 silent_after: int = 20, heartbeat_after: int = 500) -> None:
+                 silent_after: int = 20, heartbeat_after: int = 500,
+                 watchdog_timeout: float | None = None, rate_ms: int = 1) -> None:
         super().__init__(bus, node_id, drive, silent_after)
         if firmware not in odrive.FIRMWARES:
             raise ValueError(f"ODrive firmware must be one of {', '.join(odrive.FIRMWARES)}, "
                              f"got {firmware!r}")
         self.firmware = firmware
         self.watchdog_max = watchdog_max
-        self.endpoints = endpoints or {"axis0.config.enable_watchdog": 1,
-                                       "axis0.config.watchdog_timeout": 2}
+        self.endpoints = endpoints or dict(ENDPOINTS)
+        self.watchdog_timeout = watchdog_timeout  # firmware 0.5: as configured, unreadable
+        self.rate_ms = rate_ms  # the encoder estimates' and Iq's cyclic period asked for
+        self.bus_voltage = math.nan
         self.heartbeat_after = heartbeat_after  # commands without a heartbeat: a fault
         self._since_heartbeat = 0
         self.axis_state = AxisState.UNDEFINED
@@ -266,15 +274,29 @@ class OdriveDriver(_Base):
         if self.errors:
             raise DriveError(f"ODrive {self.node_id} is in an error state: "
                              + ", ".join(odrive.error_names(self.errors, self.firmware)))
-        if not self._read_sdo("axis0.config.enable_watchdog"):
-            raise DriveError(f"ODrive {self.node_id}: its watchdog is off "
-                             "(axis0.config.enable_watchdog); a dead agent would leave it "
-                             "driving")
-        raw = self._read_sdo("axis0.config.watchdog_timeout")
-        timeout = struct.unpack("<f", struct.pack("<I", raw))[0]
+        if self.firmware == "0.5":  # no SDO: what the rig file says odrivetool set
+            if self.watchdog_timeout is None:
+                raise DriveError(f"ODrive {self.node_id} (firmware 0.5) cannot report its "
+                                 "watchdog over CAN: give its axis0.config.watchdog_timeout "
+                                 "as the hardware option watchdog_timeout")
+            timeout = self.watchdog_timeout
+        else:
+            if not self._read_sdo("axis0.config.enable_watchdog"):
+                raise DriveError(f"ODrive {self.node_id}: its watchdog is off "
+                                 "(axis0.config.enable_watchdog); a dead agent would leave it "
+                                 "driving")
+            raw = self._read_sdo("axis0.config.watchdog_timeout")
+            timeout = struct.unpack("<f", struct.pack("<I", raw))[0]
         if not 0.0 < timeout <= self.watchdog_max * (1.0 + 1e-6):  # float32 of 0.05 > 0.05
             raise DriveError(f"ODrive {self.node_id}: its watchdog timeout is {timeout * 1000:.0f}"
                              f" ms, more than the {self.watchdog_max * 1000:.0f} ms allowed")
+        if self.firmware == "0.6":  # the loop needs the motor's state every period
+            for name in ("axis0.config.can.encoder_msg_rate_ms",
+                         "axis0.config.can.iq_msg_rate_ms"):
+                self._put(Command.RX_SDO, Opcode=1, Endpoint_Id=self.endpoints[name],
+                          Reserved=0, Value=self.rate_ms)
+        self._send(odrive.frame_id(self.node_id, Command.GET_BUS_VOLTAGE_CURRENT), b"",
+                   remote=True)
         self._put(Command.SET_CONTROLLER_MODE, Control_Mode=int(ControlMode.TORQUE),
                   Input_Mode=PASSTHROUGH)
         self._put(Command.SET_INPUT_TORQUE, Input_Torque=0.0)
@@ -339,6 +361,8 @@ class OdriveDriver(_Base):
                 self._heard(now)
             elif command is Command.TX_SDO:
                 self._sdo[int(v["Endpoint_Id"])] = int(v["Value"])
+            elif command is Command.GET_BUS_VOLTAGE_CURRENT:
+                self.bus_voltage = v["Bus_Voltage"]
         if not check:
             return
         if self.errors:

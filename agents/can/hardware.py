@@ -8,7 +8,8 @@ from the drive. Options (rig file ``hardware_options`` or ``--hardware-option``)
 ``interface`` (python-can interface, e.g. ``socketcan``, ``pcan``; emulated: ``co3mandr-udp``),
 ``channel`` (``can0``; emulated: ``udp/127.0.0.1:PORT``), ``bitrate``, ``node_id``, for MIT
 ``model`` (a drive model of :data:`schemas.can.mit.DRIVE_MODELS`), for ODrive ``firmware``
-("0.5" or "0.6"), and ``silent_after`` (commands without a reply before the drive is taken for
+("0.5" or "0.6"; 0.5 cannot report its watchdog: give ``watchdog_timeout``, s, as
+odrivetool set it), and ``silent_after`` (commands without a reply before the drive is taken for
 dead, default 20: 20 ms at 1 kHz).
 """
 
@@ -58,6 +59,9 @@ class CanHardware:
         self.silent_after = _option(options, spec, "silent_after", int, 20)
         self.model = _option(options, spec, "model", str, "ak80-9")
         self.firmware = _option(options, spec, "firmware", str, "0.6")
+        timeout = options.get("watchdog_timeout")
+        self.watchdog_timeout = None if timeout is None else \
+            _option(options, spec, "watchdog_timeout", float, 0.0)
         if protocol == "mit" and self.model not in mit.DRIVE_MODELS:
             raise ValueError(f"module {spec.id}: unknown MIT drive model {self.model!r}; known: "
                              f"{', '.join(mit.DRIVE_MODELS)}")
@@ -79,7 +83,8 @@ class CanHardware:
         self.driver = (MitDriver(self.bus, self.node_id, drive, mit.DRIVE_MODELS[self.model],
                                  self.silent_after) if self.protocol == "mit" else
                        OdriveDriver(self.bus, self.node_id, drive, self.firmware,
-                                    silent_after=self.silent_after))
+                                    silent_after=self.silent_after,
+                                    watchdog_timeout=self.watchdog_timeout))
         self._armed = False
         self._tried = -RETRY
 
