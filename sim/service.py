@@ -140,13 +140,13 @@ class EmulatedBus:
 def emulated_drive(rig: Rig, module_id: str, protocol: str) -> MitDrive | OdriveAxis:
     """A module's drive emulator, with the node id, model and firmware of its rig file's
     hardware options (node id default: its place in the rig, from 1)."""
-    from schemas.can.mit import DRIVE_MODELS
+    from schemas.can.mit import ranges_of
 
     spec = rig.module(module_id)
     options = spec.hardware_options
     node = int(options.get("node_id", rig.module_ids.index(module_id) + 1))
     if protocol == "mit":
-        return MitDrive(node, DRIVE_MODELS[str(options.get("model", "ak80-9"))], spec.drive)
+        return MitDrive(node, ranges_of(options), spec.drive)
     if protocol == "odrive":
         return OdriveAxis(node, spec.drive, OdriveConfig(
             firmware=str(options.get("firmware", "0.6"))))

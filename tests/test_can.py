@@ -432,3 +432,13 @@ def test_the_agent_refuses_a_drive_whose_watchdog_is_off_and_says_why(paper_rig:
         thread.join(timeout=5)
         hardware.close()
         device_bus.shutdown()
+
+
+def test_mit_ranges_from_the_rig_files_options() -> None:
+    assert mit.ranges_of({}) == AK80
+    assert mit.ranges_of({"model": "ak10-9"}).t_max == 65.0
+    assert mit.ranges_of({"model": "ak80-9", "t_max": 12}).t_max == 12.0
+    with pytest.raises(ValueError, match="unknown MIT drive model 'ak99'"):
+        mit.ranges_of({"model": "ak99"})
+    with pytest.raises(ValueError, match="v_max must be a number > 0"):
+        mit.ranges_of({"v_max": -1})

@@ -7,7 +7,8 @@ The module's sensors (load cell, cable direction encoders, drum encoder) are rea
 from the drive. Options (rig file ``hardware_options`` or ``--hardware-option``):
 ``interface`` (python-can interface, e.g. ``socketcan``, ``pcan``; emulated: ``co3mandr-udp``),
 ``channel`` (``can0``; emulated: ``udp/127.0.0.1:PORT``), ``bitrate``, ``node_id``, for MIT
-``model`` (a drive model of :data:`schemas.can.mit.DRIVE_MODELS`), for ODrive ``firmware``
+``model`` (a drive model of :data:`schemas.can.mit.DRIVE_MODELS`; ``p_max``, ``v_max``,
+``kp_max``, ``kd_max``, ``t_max`` override its ranges), for ODrive ``firmware``
 ("0.5" or "0.6"; 0.5 cannot report its watchdog: give ``watchdog_timeout``, s, as
 odrivetool set it), and ``silent_after`` (commands without a reply before the drive is taken for
 dead, default 20: 20 ms at 1 kHz).
@@ -57,14 +58,14 @@ class CanHardware:
         self.bitrate = _option(options, spec, "bitrate", int, 1_000_000)
         self.node_id = _option(options, spec, "node_id", int, rig.module_ids.index(spec.id) + 1)
         self.silent_after = _option(options, spec, "silent_after", int, 20)
-        self.model = _option(options, spec, "model", str, "ak80-9")
         self.firmware = _option(options, spec, "firmware", str, "0.6")
         timeout = options.get("watchdog_timeout")
         self.watchdog_timeout = None if timeout is None else \
             _option(options, spec, "watchdog_timeout", float, 0.0)
-        if protocol == "mit" and self.model not in mit.DRIVE_MODELS:
-            raise ValueError(f"module {spec.id}: unknown MIT drive model {self.model!r}; known: "
-                             f"{', '.join(mit.DRIVE_MODELS)}")
+        try:
+            self.ranges = mit.ranges_of(options)
+        except ValueError as exc:
+            raise ValueError(f"module {spec.id}: {exc}") from None
         sensors = _option(options, spec, "sensors", str, "sim")
         sensor_options = {k: v for k, v in options.items() if k == "link"}
         self.sensors = create(sensors, rig, spec, bridge, sensor_options)
@@ -80,7 +81,7 @@ class CanHardware:
             kwargs["bitrate"] = self.bitrate
         self.bus = can.Bus(**kwargs)
         drive = self.spec.drive
-        self.driver = (MitDriver(self.bus, self.node_id, drive, mit.DRIVE_MODELS[self.model],
+        self.driver = (MitDriver(self.bus, self.node_id, drive, self.ranges,
                                  self.silent_after) if self.protocol == "mit" else
                        OdriveDriver(self.bus, self.node_id, drive, self.firmware,
                                     silent_after=self.silent_after,

@@ -9,7 +9,9 @@ Tension control sends kp = kd = 0 and the torque only.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 ENTER = bytes([0xFF] * 7 + [0xFC])
 EXIT = bytes([0xFF] * 7 + [0xFD])
@@ -36,6 +38,24 @@ DRIVE_MODELS: dict[str, MitRanges] = {
     "ak10-9": MitRanges(12.5, 50.0, 500.0, 5.0, 65.0),
     "ak60-6": MitRanges(12.5, 45.0, 500.0, 5.0, 15.0),
 }
+
+
+def ranges_of(options: Mapping[str, Any]) -> MitRanges:
+    """A drive's ranges from a module's hardware options: its ``model`` (default ak80-9),
+    with any of ``p_max``, ``v_max``, ``kp_max``, ``kd_max``, ``t_max`` given instead
+    (a drive configured otherwise); ValueError naming an unknown model or a bad value."""
+    model = options.get("model", "ak80-9")
+    if model not in DRIVE_MODELS:
+        raise ValueError(f"unknown MIT drive model {model!r}; known: {', '.join(DRIVE_MODELS)} "
+                         "(or give p_max, v_max, kp_max, kd_max, t_max)")
+    base = DRIVE_MODELS[model]
+    values = []
+    for name in ("p_max", "v_max", "kp_max", "kd_max", "t_max"):
+        value = options.get(name, getattr(base, name))
+        if isinstance(value, bool) or not isinstance(value, int | float) or not value > 0:
+            raise ValueError(f"hardware option {name} must be a number > 0, got {value!r}")
+        values.append(float(value))
+    return MitRanges(*values)
 
 
 @dataclass(frozen=True, slots=True)
