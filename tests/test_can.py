@@ -6,8 +6,11 @@ emulator stepped in the test (no threads, no clocks: ``now`` is given)."""
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import struct
+import threading
+import time
 from collections.abc import Iterator
 
 import can
@@ -193,11 +196,9 @@ def odrive_pair(buses: tuple[can.BusABC, can.BusABC], rig: Rig, config: OdriveCo
     return OdriveDriver(buses[0], 5, drive), axis
 
 
-def start_with(driver: OdriveDriver, axis: OdriveAxis, device_bus: can.BusABC) -> None:
-    """Run the driver's start with the axis served meanwhile (the driver waits on the bus)."""
-    import threading
-    import time
-
+@contextlib.contextmanager
+def served(device_bus: can.BusABC, axis: OdriveAxis) -> Iterator[None]:
+    """The axis served on a thread of its own meanwhile (for what waits on the bus)."""
     stop = threading.Event()
 
     def run() -> None:
@@ -210,10 +211,16 @@ def start_with(driver: OdriveDriver, axis: OdriveAxis, device_bus: can.BusABC) -
     thread = threading.Thread(target=run, daemon=True)
     thread.start()
     try:
-        driver.start(time.monotonic())
+        yield
     finally:
         stop.set()
         thread.join(timeout=5)
+
+
+def start_with(driver: OdriveDriver, axis: OdriveAxis, device_bus: can.BusABC) -> None:
+    """Run the driver's start with the axis served meanwhile (the driver waits on the bus)."""
+    with served(device_bus, axis):
+        driver.start(time.monotonic())
 
 
 @pytest.mark.parametrize(("config", "problem"), [
@@ -395,31 +402,18 @@ class Sensors:
 
 
 def test_the_agent_refuses_a_drive_whose_watchdog_is_off_and_says_why(paper_rig: Rig) -> None:
-    import threading
-    import time
-
     HARDWARE.register("test-sensors", Sensors)
     channel = f"refuse-{next(_channels)}"
     device_bus = can.Bus(interface="virtual", channel=channel)
     spec = paper_rig.modules[0]
     axis = OdriveAxis(1, spec.drive, OdriveConfig(enable_watchdog=False))
-    stop = threading.Event()
-
-    def run() -> None:
-        for _ in range(100000):
-            if stop.is_set():
-                return
-            serve(device_bus, axis, time.monotonic())
-            time.sleep(0.0005)
-
-    thread = threading.Thread(target=run, daemon=True)
-    thread.start()
     hardware = CanHardware(paper_rig, spec, None, {  # type: ignore[arg-type]
         "interface": "virtual", "channel": channel, "sensors": "test-sensors", "node_id": 1},
         "odrive")
     try:
-        hardware.open()
-        frame = hardware.read(0.01)
+        with served(device_bus, axis):
+            hardware.open()
+            frame = hardware.read(0.01)
         assert frame is not None and "its watchdog is off" in frame.fault
         core = AgentCore(paper_rig, spec)
         core.on_coordinator(1, True)
@@ -428,8 +422,6 @@ def test_the_agent_refuses_a_drive_whose_watchdog_is_off_and_says_why(paper_rig:
         assert any("watchdog is off" in f for f in core.faults)
         assert axis.state is odrive.AxisState.IDLE  # it never drove
     finally:
-        stop.set()
-        thread.join(timeout=5)
         hardware.close()
         device_bus.shutdown()
 

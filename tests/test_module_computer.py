@@ -5,6 +5,7 @@ rig grouped by stack, each stack's two drives on one emulated CAN bus, holds its
 from __future__ import annotations
 
 import asyncio
+import time
 from collections.abc import Iterator
 
 import pytest
@@ -33,8 +34,6 @@ class Steady:
         return None
 
     def read(self, timeout: float) -> Frame | None:
-        import time
-
         if self.broken:
             raise OSError("the drive's USB adapter was unplugged")
         time.sleep(0.001)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import struct
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -147,8 +148,6 @@ class MitDriver(_Base):
 
     def start(self, now: float) -> None:
         """Enter motor mode and wait (bounded) for the drive's reply."""
-        import time
-
         self._started = now
         for _ in range(3):
             self._send(self.node_id, mit.ENTER)
@@ -237,8 +236,6 @@ class OdriveDriver(_Base):
     def _wait(self, done: Callable[[], object], seconds: float,
               feed: Callable[[], None] | None = None) -> bool:
         """Receive until ``done()`` (bounded by ``seconds``); ``feed`` every 5 ms meanwhile."""
-        import time
-
         end = time.monotonic() + seconds
         for k in range(10000):
             if feed is not None and k % 5 == 0:

@@ -15,6 +15,7 @@ import contextlib
 import select
 import socket
 import struct
+import time
 from typing import Any
 
 import can
@@ -76,8 +77,6 @@ class UdpCanBus(can.BusABC):
                 self._sock.sendto(data, peer)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        import time
-
         end = None if timeout is None else time.monotonic() + timeout
         for _ in range(100000):
             try:
