@@ -33,6 +33,8 @@ from schemas.rig import ModuleSpec, Rig
 LOADED_MARGIN = 20.0
 """N above Tmin: a cable this loaded when the agent starts holds a payload (a restarted
 module), so STANDBY keeps it locked instead of easing it to the pretension."""
+CABLE_SLACK = 0.5  # of the tension floor: under it, a cable is slack or broken
+CABLE_DROP = 20.0  # N: a sudden drop this large (and more than half) in one sample
 NO_FRAME = "sensor: no frame"
 NOT_FOLLOWING = "actuator: tension does not follow its command"
 
@@ -88,6 +90,9 @@ class AgentCore:
                                             spec.drive.current_limit)
         self.guard = SetpointGuard(spec.t_min, spec.t_max, spec.tension_rate_max)
         self._from_current = spec.tension_source == "current"  # no load cell
+        self._cable_before: float | None = None
+        self._cable_bad = 0  # samples in a row that look like a broken cable
+        self._cable_taut = False  # it has carried the floor since it went ACTIVE
         self.mode = ModuleMode.STANDBY
         self.faults: list[str] = []
         self.seq = 0
@@ -260,6 +265,7 @@ class AgentCore:
             self.guard.start_from(tension)  # bumpless from what the module holds
             self.controller.reset()
             self._commanded = True
+            self._cable_taut = False
         self.mode = mode
         if mode is ModuleMode.STANDBY and self._locked_standby is None:
             self._locked_standby = tension > self.spec.t_min + LOADED_MARGIN
@@ -287,9 +293,28 @@ class AgentCore:
             command = Command(current, brake=False)
             if mode is not ModuleMode.STANDBY:
                 self._watch_following(tracked, tension, frame.drum_speed, now)
+                self._watch_cable(tracked, tension, frame.drum_speed)
         self.seq += 1
         self._frame = frame
         return command
+
+    def _watch_cable(self, tracked: float, tension: float, drum_speed: float) -> None:
+        """A broken or slack cable, within two samples: the tension under half the floor
+        while the module tracks at least the floor, or a sudden drop (more than half of it and
+        more than ``CABLE_DROP`` N in one sample) while the cable runs out."""
+        floor = self.spec.t_min
+        before = self._cable_before
+        self._cable_before = tension
+        if not self._cable_taut:  # a cable breaks once it has carried the floor: not while
+            self._cable_taut = tension >= floor  # it is first taken up
+            return
+        low = floor > 0.0 and tracked >= floor and tension < CABLE_SLACK * floor
+        drop = before is not None and drum_speed > 0.0 and \
+            before - tension > max(0.5 * before, CABLE_DROP)
+        self._cable_bad = self._cable_bad + 1 if low or drop else 0
+        if self._cable_bad >= 2:
+            self.fault(f"cable: broken or slack ({tension:.1f} N, floor {floor:.0f} N)")
+            self.mode = ModuleMode.FAULT  # in this very state: the coordinator drops it now
 
     def _watch_following(self, tracked: float, tension: float, drum_speed: float,
                          now: float) -> None:

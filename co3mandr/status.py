@@ -25,6 +25,8 @@ def format_status(s: CoordinatorStatus, width: int = 0) -> str:
             f"{s.cycle_us:.0f} us, solve {s.solve_us:.0f} us" +
             (f" | tension loops {min(s.loop_hz):.0f}-{max(s.loop_hz):.0f} Hz"
              if s.loop_hz else ""))
+    if s.out:
+        line += " | out: " + "; ".join(s.out)
     return line[:width] if width > 0 else line
 
 

@@ -66,6 +66,9 @@ class Member:
     rate_ref: tuple[int, float] | None = None
     leaving_t: float | None = None  # when it said it is leaving (its state's faults)
     leave_tension: float = 0.0
+    low: int = 0  # states in a row with the tension under half the floor (a broken cable)
+    taut: bool = False  # it has carried the floor since it joined
+    out_reason: str = ""  # why it is not a member (a fault, a broken cable), "" if it is
 
 
 @dataclass(slots=True)
@@ -176,10 +179,23 @@ class CoordinatorCore:
         return problem
 
     def on_state(self, state: ModuleState, now: float) -> None:
-        """A module's state."""
+        """A module's state (and the coordinator's own check for a broken cable: two states
+        in a row under half the floor, once the cable has carried it, while the module is
+        commanded at least the floor)."""
         member = self.members.get(state.id)
         if member is not None:
             member.state, member.state_t = state, now
+            floor = self.rig.module(state.id).t_min
+            if state.tension >= floor:
+                member.taut = True
+            low = member.taut and state.mode is ModuleMode.ACTIVE and \
+                state.tension_cmd >= floor > 0.0 and state.tension < 0.5 * floor
+            member.low = member.low + 1 if low else 0
+            if member.low >= 2 and not member.out_reason:
+                member.out_reason = (f"cable: broken or slack ({state.tension:.1f} N, floor "
+                                     f"{floor:.0f} N)")
+            elif state.mode is ModuleMode.FAULT and state.faults and not member.out_reason:
+                member.out_reason = state.faults[0]
             ref = member.rate_ref  # seq counts loop steps: steps per second of its own clock
             if state.stamp > 0.0 and (ref is None or state.stamp - ref[1] >= 1.0 or
                                       state.seq < ref[0]):
@@ -234,7 +250,8 @@ class CoordinatorCore:
         out = []
         for module_id, m in self.members.items():
             if (m.alive and m.info is not None and m.state is not None
-                    and now - m.state_t <= lost and m.state.mode is not ModuleMode.FAULT):
+                    and now - m.state_t <= lost and m.state.mode is not ModuleMode.FAULT
+                    and not (m.low >= 2 and m.out_reason.startswith("cable"))):
                 out.append(module_id)
         return tuple(out)
 
@@ -434,6 +451,7 @@ class CoordinatorCore:
     def _join(self, module_id: str, now: float) -> None:
         m = self.members[module_id]
         m.joined_t = now
+        m.out_reason, m.low, m.taut = "", 0, False
         m.join_tension = m.state.tension if m.state is not None else 0.0
         m.leaving_t = None
         self.commanded.pop(module_id, None)  # its ramp starts from what it holds
@@ -491,4 +509,6 @@ class CoordinatorCore:
             motion=self.motion, arrived=self.arrived(now),
             quaternion=quat4(matrix_to_quat(self.estimator.rotation)),
             target_quaternion=quat4(matrix_to_quat(target_rotation)),
-            orientation_error=angle, external=tuple(float(x) for x in self.external))
+            orientation_error=angle, external=tuple(float(x) for x in self.external),
+            out=tuple(f"{i}: {m.out_reason}" for i, m in self.members.items()
+                      if m.out_reason and i not in ids))

@@ -112,6 +112,11 @@ def sim_disturbance(rig: str) -> str:
     return f"{_rig(rig)}/sim/disturbance"
 
 
+def sim_fault(rig: str) -> str:
+    """SimFault: a fault injected into the simulated world (sim only)."""
+    return f"{_rig(rig)}/sim/fault"
+
+
 def rig_all(rig: str) -> str:
     """Every key of one rig."""
     return f"{_rig(rig)}/**"

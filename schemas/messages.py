@@ -550,6 +550,7 @@ class CoordinatorStatus(Message):
                                                 default=(1.0, 0.0, 0.0, 0.0))
     orientation_error: float = spec(f64(0.0), default=0.0)  # rad, to the goal
     external: tuple[float, ...] = spec(_vec6, default=(0.0,) * 6)  # estimated, N and N m
+    out: tuple[str, ...] = spec(text_list, default=())  # "module: why" of each dropped module
 
     def _validate(self) -> None:
         if len(self.tensions) != len(self.members):
@@ -679,10 +680,30 @@ class SimDisturbance(Message):
     wrench: tuple[float, ...] = spec(_vec6)
 
 
+class FaultKind(StrEnum):
+    """A fault the sim can inject into one module."""
+
+    CUT_CABLE = "cut-cable"
+    DROP_SENSOR = "drop-sensor"
+    STICK_MOTOR = "stick-motor"
+    FREEZE_SENSORS = "freeze-sensors"
+
+
+@dataclass(frozen=True, slots=True)
+class SimFault(Message):
+    """A fault injected into the simulated world (``co3mandr/R/sim/fault``): ``on`` False
+    clears it (a cut cable stays cut)."""
+
+    NAME: ClassVar[str] = "SimFault"
+    module: str = spec(ident)
+    fault: FaultKind = spec(choice(FaultKind))
+    on: bool = spec(boolean, default=True)
+
+
 ALL_MESSAGES: tuple[type[Message], ...] = (
     ModuleInfo, ModuleState, TensionSetpoint, PayloadState, CoordinatorStatus, EStop,
     OperatorCommand, OperatorReply, MocapPose, SensorFrame, ActuatorCommand, SimLink, SimPose,
-    SimDisturbance,
+    SimDisturbance, SimFault,
 )
 
 

@@ -25,9 +25,11 @@ from schemas.errors import SchemaError
 from schemas.frames import quat4, vec3
 from schemas.messages import (
     ActuatorCommand,
+    FaultKind,
     MocapPose,
     SensorFrame,
     SimDisturbance,
+    SimFault,
     SimLink,
     SimPose,
 )
@@ -188,6 +190,7 @@ class SimProcess(Service):
         rig = self.rig.name
         self.bridge.answer(keys.sim_link(rig), SimLink(endpoint=self.link.endpoint).encode())
         self._disturbances = self.bridge.inbox(keys.sim_disturbance(rig), SimDisturbance, 16)
+        self._faults = self.bridge.inbox(keys.sim_fault(rig), SimFault, 16)
         self._pose = self.bridge.publisher(keys.sim_pose(rig))
         self._mocap = self.bridge.publisher(keys.mocap_pose(rig))
         log.info("sim of rig %s stepping at %.0f Hz, link %s", rig, self.rig.rates.sim,
@@ -212,6 +215,25 @@ class SimProcess(Service):
     def _step(self, _now: float) -> None:
         self.step()
 
+    def inject(self, fault: SimFault) -> None:
+        """Apply an injected fault to the world (an unknown module is counted and logged)."""
+        w = self.world
+        try:
+            if fault.fault is FaultKind.CUT_CABLE:
+                if fault.on:
+                    w.cut_cable(fault.module)
+            elif fault.fault is FaultKind.DROP_SENSOR:
+                w.drop_sensor(fault.module, fault.on)
+            elif fault.fault is FaultKind.STICK_MOTOR:
+                w.stick_motor(fault.module, fault.on)
+            else:
+                w.freeze_sensors(fault.module, fault.on)
+        except KeyError as exc:
+            self.bridge.count_invalid(keys.sim_fault(self.rig.name), str(exc.args[0]))
+            return
+        log.warning("injected fault: %s %s %s", fault.fault, fault.module,
+                    "on" if fault.on else "off")
+
     def step(self) -> None:
         """Apply the newest commands, advance one period, send the sensor frames."""
         w = self.world
@@ -222,6 +244,8 @@ class SimProcess(Service):
         now = time.monotonic()
         for bus in self.buses:
             bus.step(w, now)
+        for fault in self._faults.drain():
+            self.inject(fault)
         disturbance = self._disturbances.newest()
         if disturbance is not None:
             w.set_external_wrench(np.asarray(disturbance.wrench, dtype=float))
