@@ -33,8 +33,11 @@ from schemas.rig import ModuleSpec, Rig
 LOADED_MARGIN = 20.0
 """N above Tmin: a cable this loaded when the agent starts holds a payload (a restarted
 module), so STANDBY keeps it locked instead of easing it to the pretension."""
-CABLE_SLACK = 0.5  # of the tension floor: under it, a cable is slack or broken
+CABLE_SLACK = 3.0  # N (and under a tenth of the floor): a cable reading less is slack or broken
+# (a taut cable's transients dip well under the floor: 10 N after a fast 80 -> 30 N step, 4.5 N
+# in a lift on a loaded machine; a cut cable reads its load cell's noise, about 0.3 N)
 CABLE_DROP = 20.0  # N: a sudden drop this large (and more than half) in one sample
+CABLE_TAUT = 200  # samples (0.2 s at 1 kHz) a cable must carry the floor before it can "break"
 NO_FRAME = "sensor: no frame"
 NOT_FOLLOWING = "actuator: tension does not follow its command"
 
@@ -92,7 +95,7 @@ class AgentCore:
         self._from_current = spec.tension_source == "current"  # no load cell
         self._cable_before: float | None = None
         self._cable_bad = 0  # samples in a row that look like a broken cable
-        self._cable_taut = False  # it has carried the floor since it went ACTIVE
+        self._cable_taut = 0  # samples in a row it has carried the floor since it went ACTIVE
         self.mode = ModuleMode.STANDBY
         self.faults: list[str] = []
         self.seq = 0
@@ -265,7 +268,7 @@ class AgentCore:
             self.guard.start_from(tension)  # bumpless from what the module holds
             self.controller.reset()
             self._commanded = True
-            self._cable_taut = False
+            self._cable_taut = 0
         self.mode = mode
         if mode is ModuleMode.STANDBY and self._locked_standby is None:
             self._locked_standby = tension > self.spec.t_min + LOADED_MARGIN
@@ -299,22 +302,31 @@ class AgentCore:
         return command
 
     def _watch_cable(self, tracked: float, tension: float, drum_speed: float) -> None:
-        """A broken or slack cable, within two samples: the tension under half the floor
-        while the module tracks at least the floor, or a sudden drop (more than half of it and
-        more than ``CABLE_DROP`` N in one sample) while the cable runs out."""
+        """A broken cable, within two samples: a cable that carried the floor a while and
+        suddenly reads slack (from over half the floor to under ``CABLE_SLACK`` and a tenth of
+        the floor in one sample, and still so in the next) while the module tracks at least
+        the floor; or a sudden drop (more than half and more than ``CABLE_DROP`` N in a sample,
+        twice) while the cable runs out. A cable that goes slack slowly (a module held while
+        the others moved the payload) is taken up again, not faulted."""
         floor = self.spec.t_min
         before = self._cable_before
         self._cable_before = tension
-        if not self._cable_taut:  # a cable breaks once it has carried the floor: not while
-            self._cable_taut = tension >= floor  # it is first taken up
+        if self._cable_taut < CABLE_TAUT:  # a cable breaks once it has carried the floor for a
+            # while: not while it is taken up (a slack cable snapping taut bounces)
+            self._cable_taut = self._cable_taut + 1 if tension >= floor else 0
+            self._cable_bad = 0
             return
-        low = floor > 0.0 and tracked >= floor and tension < CABLE_SLACK * floor
+        slack = floor > 0.0 and tracked >= floor and tension < min(CABLE_SLACK, 0.1 * floor)
+        snapped = slack and before is not None and (before >= 0.5 * floor or
+                                                    self._cable_bad > 0)
         drop = before is not None and drum_speed > 0.0 and \
             before - tension > max(0.5 * before, CABLE_DROP)
-        self._cable_bad = self._cable_bad + 1 if low or drop else 0
+        self._cable_bad = self._cable_bad + 1 if snapped or drop else 0
         if self._cable_bad >= 2:
-            self.fault(f"cable: broken or slack ({tension:.1f} N, floor {floor:.0f} N)")
+            self.fault(f"cable: broken ({tension:.1f} N, floor {floor:.0f} N)")
             self.mode = ModuleMode.FAULT  # in this very state: the coordinator drops it now
+        elif slack and not snapped:
+            self._cable_taut = 0  # slack, but not snapped: to be taken up again
 
     def _watch_following(self, tracked: float, tension: float, drum_speed: float,
                          now: float) -> None:

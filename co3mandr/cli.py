@@ -316,6 +316,8 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
     from schemas.rig import load_rig
 
     rig = load_rig(args.rig)
+    if args.name == "faults":
+        return _faults(args)
     names = list(NAMES) if args.name == "all" else [args.name]
     if args.live and not set(names) & set(LIVE):
         raise SystemExit(f"co3mandr experiment: --live runs {' and '.join(LIVE)} only")
@@ -342,6 +344,28 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
         print(f"\n{TITLES[result.name]} -> {out / result.name}/report.md")
         for figure, ours, paper in _rows(result):
             print(f"  {figure:<40} ours {_fmt(ours):>10}   paper {_fmt(paper)}")
+    return 0
+
+
+def _faults(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from rich.progress import Progress
+
+    from co3mandr.faults import run_faults
+
+    out = Path(args.out)
+    with Progress() as bar:
+        task = bar.add_task("faults (live)", total=1.0)
+        try:
+            results = run_faults(args.rig, out, lambda f: bar.update(task, completed=f))
+        except RuntimeError as exc:
+            raise SystemExit(f"co3mandr experiment faults: {exc}") from None
+    print(f"fault scenarios -> {out / 'faults'}/report.md")
+    for s in results:
+        print(f"  {s.name:<30} detected {s.detected_ms:7.0f} ms  moved "
+              f"{s.max_displacement_m * 1000:6.1f} mm  max {s.max_tension_n:5.0f} N  "
+              f"{'recovered' if s.recovered else 'NOT recovered'}")
     return 0
 
 
@@ -715,7 +739,10 @@ def build_parser() -> argparse.ArgumentParser:
                     "each, DIR/<name>/report.md, figures.json and a PNG beside the paper's "
                     "figures. Fast by default (one process on a simulated clock); --live runs "
                     "scaling and amplify through the multi-process rig in real time.")
-    experiment.add_argument("name", choices=["step", "backdrive", "scaling", "amplify", "all"])
+    experiment.add_argument("name", choices=["step", "backdrive", "scaling", "amplify", "all",
+                                             "faults"],
+                            help="a paper experiment, all four, or the fault scenarios (live, "
+                                 "on the multi-process rig)")
     experiment.add_argument("--rig", required=True, help="rig file (TOML)")
     experiment.add_argument("--out", required=True, metavar="DIR")
     experiment.add_argument("--live", action="store_true",

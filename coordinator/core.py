@@ -66,8 +66,9 @@ class Member:
     rate_ref: tuple[int, float] | None = None
     leaving_t: float | None = None  # when it said it is leaving (its state's faults)
     leave_tension: float = 0.0
-    low: int = 0  # states in a row with the tension under half the floor (a broken cable)
-    taut: bool = False  # it has carried the floor since it joined
+    low: int = 0  # states in a row since its cable snapped (a broken cable)
+    before: float = 0.0  # the tension of its state before
+    taut: int = 0  # states in a row it has carried the floor since it joined
     out_reason: str = ""  # why it is not a member (a fault, a broken cable), "" if it is
 
 
@@ -89,6 +90,7 @@ def estimated_dof(dof: tuple[int, ...]) -> tuple[int, ...]:
 
 
 HANDOVER = 0.3  # s over which a new wrench source takes over from the last one
+TAUT_STATES = 100  # states (0.2 s at 500 Hz) a cable must carry the floor before it can break
 
 
 def _six(rows: tuple[int, ...], values: np.ndarray) -> tuple[float, ...]:
@@ -179,22 +181,12 @@ class CoordinatorCore:
         return problem
 
     def on_state(self, state: ModuleState, now: float) -> None:
-        """A module's state (and the coordinator's own check for a broken cable: two states
-        in a row under half the floor, once the cable has carried it, while the module is
-        commanded at least the floor)."""
+        """A module's state."""
         member = self.members.get(state.id)
         if member is not None:
             member.state, member.state_t = state, now
-            floor = self.rig.module(state.id).t_min
-            if state.tension >= floor:
-                member.taut = True
-            low = member.taut and state.mode is ModuleMode.ACTIVE and \
-                state.tension_cmd >= floor > 0.0 and state.tension < 0.5 * floor
-            member.low = member.low + 1 if low else 0
-            if member.low >= 2 and not member.out_reason:
-                member.out_reason = (f"cable: broken or slack ({state.tension:.1f} N, floor "
-                                     f"{floor:.0f} N)")
-            elif state.mode is ModuleMode.FAULT and state.faults and not member.out_reason:
+            self._watch_cable(member, state)
+            if state.mode is ModuleMode.FAULT and state.faults and not member.out_reason:
                 member.out_reason = state.faults[0]
             ref = member.rate_ref  # seq counts loop steps: steps per second of its own clock
             if state.stamp > 0.0 and (ref is None or state.stamp - ref[1] >= 1.0 or
@@ -202,6 +194,24 @@ class CoordinatorCore:
                 if ref is not None and state.seq > ref[0] and state.stamp > ref[1]:
                     member.loop_hz = (state.seq - ref[0]) / (state.stamp - ref[1])
                 member.rate_ref = (state.seq, state.stamp)
+
+    def _watch_cable(self, member: Member, state: ModuleState) -> None:
+        """The coordinator's own check for a broken cable, whatever the agent says: a cable
+        that carried the floor a while snaps from over half the floor to under 3 N and a tenth
+        of it, two states in a row, while the module is commanded at least the floor."""
+        floor = self.rig.module(state.id).t_min
+        before, member.before = member.before, state.tension
+        if member.taut < TAUT_STATES:  # carried the floor a while: not being taken up
+            member.taut = member.taut + 1 if state.tension >= floor else 0
+            return
+        slack = state.mode is ModuleMode.ACTIVE and state.tension_cmd >= floor > 0.0 and \
+            state.tension < min(3.0, 0.1 * floor)
+        snapped = slack and (before >= 0.5 * floor or member.low > 0)
+        member.low = member.low + 1 if snapped else 0
+        if slack and not snapped:
+            member.taut = 0  # slack, not snapped: to be taken up again
+        if member.low >= 2 and not member.out_reason:
+            member.out_reason = f"cable: broken ({state.tension:.1f} N, floor {floor:.0f} N)"
 
     def on_mocap(self, pose: MocapPose, now: float) -> None:
         """A motion-capture pose (``co3mandr/R/mocap/pose``)."""
@@ -451,7 +461,7 @@ class CoordinatorCore:
     def _join(self, module_id: str, now: float) -> None:
         m = self.members[module_id]
         m.joined_t = now
-        m.out_reason, m.low, m.taut = "", 0, False
+        m.out_reason, m.low, m.taut = "", 0, 0
         m.join_tension = m.state.tension if m.state is not None else 0.0
         m.leaving_t = None
         self.commanded.pop(module_id, None)  # its ramp starts from what it holds

@@ -13,9 +13,9 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from agents.core import AgentCore, Frame
+from agents.core import CABLE_TAUT, AgentCore, Frame
 from co3mandr.harness import Harness
-from coordinator.core import CoordinatorCore
+from coordinator.core import TAUT_STATES, CoordinatorCore
 from schemas import keys
 from schemas.messages import (
     CoordinatorMode,
@@ -43,29 +43,29 @@ def step(core: AgentCore, tension: float, k: int, wanted: float = 100.0) -> None
 
 def test_the_agent_catches_a_cut_cable_within_two_samples(paper_rig: Rig) -> None:
     core = active_core(paper_rig)
-    for k in range(50):
+    for k in range(CABLE_TAUT + 50):  # a cable that has carried its load a while
         step(core, 100.0, k)
     assert core.mode is ModuleMode.ACTIVE
-    step(core, 0.3, 50)
+    step(core, 0.3, CABLE_TAUT + 50)
     assert core.mode is ModuleMode.ACTIVE  # one sample could be noise
-    step(core, 0.2, 51)
+    step(core, 0.2, CABLE_TAUT + 51)
     assert core.mode is ModuleMode.FAULT  # the second says so, in this very state
-    assert core.faults == ["cable: broken or slack (0.2 N, floor 30 N)"]
+    assert core.faults == ["cable: broken (0.2 N, floor 30 N)"]
     assert core.state(0.0).mode is ModuleMode.FAULT
 
 
 def test_a_cable_being_taken_up_is_not_broken(paper_rig: Rig) -> None:
     core = active_core(paper_rig)
-    for k in range(200):  # slack at first, then taut: the take-up of a fresh module
-        step(core, 0.0 if k < 100 else 40.0, k)
+    for k in range(600):  # slack, then bouncing taut and slack: a cable being taken up
+        step(core, 0.0 if k < 100 else (40.0 if (k // 50) % 2 else 0.5), k)
     assert core.mode is ModuleMode.ACTIVE and not core.faults
 
 
 def test_a_sudden_drop_while_paying_out_is_caught(paper_rig: Rig) -> None:
     core = active_core(paper_rig)
-    for k in range(50):
+    for k in range(CABLE_TAUT + 50):
         step(core, 200.0, k, wanted=200.0)
-    for k, tension in enumerate((60.0, 25.0), start=50):  # dropping, above half the floor
+    for k, tension in enumerate((60.0, 25.0), start=CABLE_TAUT + 50):  # dropping, yet carrying
         core.on_setpoint(TensionSetpoint(id=core.spec.id, seq=k + 1, epoch=1, tension=200.0,
                                          ttl_ms=6.0), k * 0.001)
         core.update(Frame(tension, 0.0, 0.5, 10.0, 2.0, 1.0, k * 0.001), k * 0.001)
@@ -77,7 +77,7 @@ def test_the_coordinator_drops_a_module_whose_cable_broke(paper_rig: Rig) -> Non
 
     core: CoordinatorCore = ready(paper_rig)
     core.cycle(0.0)
-    for k, tension in enumerate((100.0, 100.0, 0.4, 0.3)):
+    for k, tension in enumerate([100.0] * (TAUT_STATES + 5) + [0.4, 0.3]):
         t = 0.002 * (k + 1)
         for s in states_at(paper_rig, POSE):
             if s.id == "right-low":  # its agent did not say so: the coordinator sees it
@@ -85,7 +85,7 @@ def test_the_coordinator_drops_a_module_whose_cable_broke(paper_rig: Rig) -> Non
             core.on_state(s, t)
         core.cycle(t)
     assert "right-low" not in core.active
-    assert core.status(0.01).out == ("right-low: cable: broken or slack (0.3 N, floor 30 N)",)
+    assert core.status(t).out == ("right-low: cable: broken (0.3 N, floor 30 N)",)
 
 
 def test_a_cut_cable_in_the_rig_is_survived_and_two_are_safe(paper_rig: Rig) -> None:
@@ -124,7 +124,7 @@ async def test_a_cable_cut_over_the_wire_is_survived(rig: RunningRig) -> None:
     assert await until(lambda: set(rig.members()) == set(three), timeout=5.0), rig.where()
     state = rig.observer.latest_state("right-low")
     assert state is not None and state.mode is ModuleMode.FAULT
-    assert state.faults[0].startswith("cable: broken or slack")
+    assert state.faults[0].startswith("cable: broken")
     await asyncio.sleep(1.0)
     assert rig.worst_excursion(t0, origin) < 0.03, rig.where()
     status = rig.fresh_status()

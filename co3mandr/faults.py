@@ -1,0 +1,209 @@
+"""``co3mandr experiment faults``: fault scenarios against the multi-process rig, with figures.
+
+On one launched rig, in turn: the coordinator frozen (SIGSTOP) for 30 ms, 300 ms and 3 s; one
+agent frozen for the same; a forged setpoint from an outside client (an epoch of 2**62); an
+agent killed (and restarted); a cable cut (over ``co3mandr/<rig>/sim/fault``). For each: when
+it was detected (the first sign on the wire: a module in HOLD or SAFE, dropped, refusing, or in
+FAULT), the payload's largest displacement (the sim's true pose), the largest cable tension,
+and whether the rig recovered (ACTIVE with the expected members, the payload back within
+2 cm). Writes ``DIR/faults/report.md`` and ``DIR/faults/figures.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from co3mandr.launch import RigProcesses, free_port
+from co3mandr.observe import RigObserver
+from schemas import keys
+from schemas.messages import FaultKind, ModuleMode, SimFault, TensionSetpoint
+from schemas.rig import Rig, load_rig
+from schemas.runtime.bridge import Bridge
+from schemas.runtime.session import open_session
+from schemas.session import endpoint
+
+VICTIM = "right-low"  # the module the module-level faults hit (the rig's last one)
+SETTLE = 40.0  # s for the rig to lift, or to recover
+WINDOW = 4.0  # s after a fault over which its figures are taken
+QUIET = 2.0  # s at rest before each fault
+
+
+@dataclass
+class Scenario:
+    """One fault's figures."""
+
+    name: str
+    fault: str
+    detected_ms: float
+    max_displacement_m: float
+    max_tension_n: float
+    recovered: bool
+
+
+class _Rig:
+    """The launched rig and an observer of its wire."""
+
+    def __init__(self, rig_file: Path, work: Path) -> None:
+        self.rig = load_rig(rig_file)
+        port = free_port()
+        self.bus = Bridge(open_session([endpoint(port)], []))
+        self.observer = RigObserver(self.bus, self.rig.name)
+        self.procs = RigProcesses(rig_file, port, work / "logs")
+        self.procs.start_sim()
+        for module_id in self.rig.module_ids:
+            self.procs.start_agent(module_id)
+        self.procs.start_coordinator()
+
+    def position(self) -> np.ndarray:
+        pose = self.observer.pose()
+        return np.asarray(pose.position) if pose is not None else np.full(3, math.nan)
+
+    def settled(self, members: tuple[str, ...], target: np.ndarray) -> bool:
+        s = self.observer.latest_status()
+        return (s is not None and s.mode == "ACTIVE" and set(s.members) == set(members)
+                and float(np.linalg.norm(self.position() - target)) < 0.02)
+
+    def wait(self, predicate: Callable[[], bool], timeout: float) -> bool:
+        return self.observer.wait_until(predicate, timeout)
+
+    def first(self, since: float, sign: Callable[[Any], bool], table: Any) -> float:
+        """Monotonic time of the first message since ``since`` that shows ``sign``."""
+        queues = table.values() if isinstance(table, dict) else [table]
+        times = [s.mono for q in queues for s in list(q) if s.mono >= since and sign(s.message)]
+        return min(times) if times else math.nan
+
+    def figures(self, since: float, origin: np.ndarray) -> tuple[float, float]:
+        poses = self.observer.since(self.observer.poses, since)
+        moved = max((float(np.linalg.norm(np.asarray(p.message.position) - origin))  # type: ignore[attr-defined]
+                     for p in poses), default=math.nan)
+        tension = max((s.message.tension for q in self.observer.states.values()  # type: ignore[attr-defined]
+                       for s in list(q) if s.mono >= since), default=math.nan)
+        return moved, tension
+
+    def close(self) -> None:
+        self.procs.stop_all()
+        self.bus.close()
+
+
+def run_faults(rig_file: str | Path, out: Path, progress: Callable[[float], None] = lambda _: None
+               ) -> list[Scenario]:
+    """Run every scenario on one launched rig; write the report; the figures."""
+    folder = out / "faults"
+    folder.mkdir(parents=True, exist_ok=True)
+    r = _Rig(Path(rig_file), folder)
+    rig: Rig = r.rig
+    ids = rig.module_ids
+    target = np.asarray(rig.control.hold_position)
+    results: list[Scenario] = []
+    plan: list[tuple[str, str, Callable[[], None], Callable[[Any], bool], Any]] = []
+
+    def freeze(name: str, seconds: float) -> Callable[[], None]:
+        def act() -> None:
+            process = r.procs.children[name].process
+            process.send_signal(signal.SIGSTOP)
+            time.sleep(seconds)
+            process.send_signal(signal.SIGCONT)
+        return act
+
+    def not_active(m: Any) -> bool:
+        return m.mode in (ModuleMode.HOLD, ModuleMode.SAFE)
+
+    for seconds in (0.03, 0.3, 3.0):
+        plan.append((f"coordinator frozen {seconds * 1000:.0f} ms", "SIGSTOP, then SIGCONT",
+                     freeze("coordinator", seconds), not_active, r.observer.states))
+    def dropped(s: Any) -> bool:
+        return VICTIM not in s.members
+
+    for seconds in (0.03, 0.3, 3.0):
+        plan.append((f"agent {VICTIM} frozen {seconds * 1000:.0f} ms", "SIGSTOP, then SIGCONT",
+                     freeze(f"agent-{VICTIM}", seconds), dropped, r.observer.status))
+
+    def forge() -> None:
+        publisher = r.bus.publisher(keys.module_setpoint(rig.name, VICTIM))
+        for seq in range(1, 11):
+            publisher.put(TensionSetpoint(id=VICTIM, seq=10**9 + seq, epoch=2**62,
+                                          tension=rig.module(VICTIM).t_max, ttl_ms=6.0))
+            time.sleep(0.01)
+
+    baseline = {"rejected": 0}
+
+    def refused(m: Any) -> bool:
+        return bool(m.id == VICTIM and (m.rejected or 0) > baseline["rejected"])
+
+    plan.append(("forged setpoint", "epoch 2**62 at Tmax from an outside client", forge,
+                 refused, r.observer.states))
+
+    def kill() -> None:
+        r.procs.signal(f"agent-{VICTIM}", signal.SIGKILL)
+        r.procs.poll()
+        time.sleep(2.0)
+        r.procs.start_agent(VICTIM)
+
+    plan.append((f"agent {VICTIM} killed", "SIGKILL, restarted 2 s later", kill, dropped,
+                 r.observer.status))
+
+    def cut() -> None:
+        r.bus.publisher(keys.sim_fault(rig.name)).put(
+            SimFault(module=VICTIM, fault=FaultKind.CUT_CABLE))
+
+    def broken(m: Any) -> bool:
+        return bool(m.id == VICTIM and m.mode is ModuleMode.FAULT)
+
+    plan.append((f"cable of {VICTIM} cut", "sim fault cut-cable", cut, broken,
+                 r.observer.states))
+    try:
+        if not r.wait(lambda: r.settled(ids, target), SETTLE):
+            raise RuntimeError("the rig did not lift its payload to the hold pose")
+        time.sleep(QUIET)
+        for k, (name, fault, act, sign, table) in enumerate(plan):
+            state = r.observer.latest_state(VICTIM)
+            baseline["rejected"] = (state.rejected or 0) if state is not None else 0
+            origin = r.position()
+            t0 = time.monotonic()
+            act()
+            members = ids if "cut" not in name else tuple(m for m in ids if m != VICTIM)
+            recovered = r.wait(lambda m=members, o=origin: r.settled(m, o),  # type: ignore[misc]
+                               SETTLE)
+            time.sleep(max(0.0, WINDOW - (time.monotonic() - t0)))
+            detected = r.first(t0, sign, table)
+            moved, tension = r.figures(t0, origin)
+            results.append(Scenario(name, fault, (detected - t0) * 1000.0, moved, tension,
+                                    recovered))
+            progress((k + 1) / len(plan))
+            time.sleep(QUIET)  # the next fault starts from a payload at rest
+    finally:
+        r.close()
+    write_report(rig, results, folder)
+    return results
+
+
+def write_report(rig: Rig, results: list[Scenario], folder: Path) -> None:
+    """``report.md`` and ``figures.json``."""
+    (folder / "figures.json").write_text(json.dumps({
+        "experiment": "faults", "rig": rig.name, "live": True,
+        "scenarios": [asdict(s) for s in results]}, indent=2) + "\n", encoding="utf-8")
+    lines = [f"# Fault scenarios (rig {rig.name})", "",
+             "On the multi-process rig over zenoh, one after the other. Detected: the first "
+             "sign on the wire (a module in HOLD or SAFE, the module dropped, its refusal "
+             "counted, or its FAULT), from the fault's start. Displacement: the sim's true "
+             "pose. Recovered: ACTIVE with the expected members, the payload within 2 cm.", "",
+             "| scenario | fault | detected (ms) | largest displacement (mm) | largest tension "
+             "(N) | recovered |", "|---|---|---|---|---|---|"]
+    for s in results:
+        lines.append(f"| {s.name} | {s.fault} | "
+                     f"{'-' if math.isnan(s.detected_ms) else f'{s.detected_ms:.0f}'} | "
+                     f"{s.max_displacement_m * 1000:.1f} | {s.max_tension_n:.0f} | "
+                     f"{'yes' if s.recovered else 'NO'} |")
+    lines += ["", "A 30 ms freeze of the coordinator is inside the modules' HOLD (3 QP periods "
+              "= 6 ms, then HOLD; SAFE only after 100 ms): detected as HOLD. The cut cable's "
+              "module stays out (its cable is gone); the three others hold.", ""]
+    (folder / "report.md").write_text("\n".join(lines), encoding="utf-8")

@@ -1,0 +1,30 @@
+"""``co3mandr experiment faults`` on the multi-process rig: every scenario detected, the payload
+kept within a few centimetres, the rig recovered, and the report and figures written."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from co3mandr.faults import run_faults
+from tests.conftest import PAPER_RIG
+
+pytestmark = pytest.mark.integration
+
+
+def test_the_fault_report(tmp_path: Path) -> None:
+    results = run_faults(PAPER_RIG, tmp_path)
+    names = [s.name for s in results]
+    assert len(names) == 9 and names[-1] == "cable of right-low cut"
+    for s in results:
+        assert s.recovered, s
+        assert s.max_displacement_m < 0.03, s
+        if "30 ms" not in s.name or s.name.startswith("coordinator"):
+            assert not math.isnan(s.detected_ms), s  # a 30 ms agent freeze may go unseen
+    figures = json.loads((tmp_path / "faults" / "figures.json").read_text())
+    assert figures["experiment"] == "faults" and len(figures["scenarios"]) == 9
+    report = (tmp_path / "faults" / "report.md").read_text()
+    assert "| forged setpoint |" in report and "| cable of right-low cut |" in report

@@ -1,0 +1,79 @@
+"""Frozen processes (SIGSTOP, then SIGCONT) on the multi-process rig: the coordinator for 30 ms
+(the modules hold), 300 ms and 3 s (they go SAFE, then resume from what they hold when its
+setpoints flow again); one agent for the same times (the coordinator drops it, re-solves with
+the rest, and ramps it back in). Displacements on the sim's true pose."""
+
+from __future__ import annotations
+
+import asyncio
+import signal
+import time
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+
+from schemas.messages import ModuleMode
+from tests.conftest import RunningRig, start_rig, stop_rig, until
+
+pytestmark = pytest.mark.integration
+
+ALL = ("left-up", "left-low", "right-up", "right-low")
+FREEZES = (0.03, 0.3, 3.0)
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RunningRig]:
+    running = start_rig(tmp_path_factory.mktemp("frozen"), ALL)
+    yield running
+    stop_rig(running)
+
+
+def largest_tension_step(rig: RunningRig, module_id: str, since: float) -> float:
+    """The largest change of a module's measured tension between two of its states."""
+    tensions = [s.message.tension for s in  # type: ignore[attr-defined]
+                rig.observer.since(rig.observer.states, since, module_id)]
+    return float(np.abs(np.diff(tensions)).max()) if len(tensions) > 1 else 0.0
+
+
+async def freeze(rig: RunningRig, name: str, seconds: float) -> tuple[float, float]:
+    """SIGSTOP ``name`` for ``seconds``, SIGCONT; the monotonic times of both."""
+    process = rig.procs.children[name].process
+    process.send_signal(signal.SIGSTOP)
+    stopped = time.monotonic()
+    try:
+        await asyncio.sleep(seconds)
+    finally:
+        process.send_signal(signal.SIGCONT)
+    return stopped, time.monotonic()
+
+
+@pytest.mark.parametrize("seconds", FREEZES)
+async def test_a_frozen_coordinator(rig: RunningRig, seconds: float) -> None:
+    assert await until(lambda: rig.settled(ALL, 0.02), timeout=40.0), rig.where()
+    origin = rig.position()
+    stopped, resumed = await freeze(rig, "coordinator", seconds)
+    safe = any(s.message.mode is ModuleMode.SAFE for m in ALL  # type: ignore[attr-defined]
+               for s in rig.observer.since(rig.observer.states, stopped, m))
+    if seconds < rig.rig.safety.safe_after:
+        assert not safe, "a 30 ms freeze is inside HOLD: no module may go SAFE"
+    else:
+        assert safe, "a freeze beyond safe_after must put the modules in SAFE"
+    assert await until(lambda: rig.settled(ALL, 0.02), timeout=20.0), rig.where()
+    assert rig.worst_excursion(stopped, origin) < 0.02, rig.where()
+    for module_id in ALL:  # resumed from what each held: rate-limited, no jump
+        assert largest_tension_step(rig, module_id, resumed) < 20.0, module_id
+
+
+@pytest.mark.parametrize("seconds", FREEZES)
+async def test_a_frozen_agent(rig: RunningRig, seconds: float) -> None:
+    assert await until(lambda: rig.settled(ALL, 0.02), timeout=40.0), rig.where()
+    origin = rig.position()
+    stopped, resumed = await freeze(rig, "agent-right-low", seconds)
+    if seconds > rig.rig.safety.lost_after * 2:
+        dropped = any("right-low" not in s.message.members  # type: ignore[attr-defined]
+                      for s in rig.observer.since(rig.observer.status, stopped))
+        assert dropped, "the coordinator must drop a module frozen beyond lost_after"
+    assert await until(lambda: rig.settled(ALL, 0.02), timeout=30.0), rig.where()
+    assert rig.worst_excursion(stopped, origin) < 0.03, rig.where()
+    assert largest_tension_step(rig, "right-low", resumed + 0.5) < 20.0
