@@ -369,6 +369,25 @@ def _faults(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_certs_make(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from co3mandr.certs import make_certs, roles
+    from schemas.rig import load_rig
+
+    rig = load_rig(args.rig)
+    try:
+        written = make_certs(rig, Path(args.out), args.host)
+    except FileExistsError as exc:
+        raise SystemExit(f"co3mandr certs make: {exc}") from None
+    except OSError as exc:
+        raise SystemExit(f"co3mandr certs make: --out {args.out}: {exc.strerror or exc}") \
+            from None
+    print(f"{len(written)} files in {args.out}: ca.pem, ca.key and a certificate and key for "
+          + ", ".join(roles(rig)))
+    return 0
+
+
 def _cmd_workspace(args: argparse.Namespace) -> int:
     from co3mandr.workspace_plot import plot_workspace
     from coordinator.workspace import workspace_map
@@ -704,6 +723,21 @@ def build_parser() -> argparse.ArgumentParser:
                              "with emulated CAN they share a bus). Default: stack when the rig "
                              "file names computers, else module")
     launch.set_defaults(handler=_cmd_launch)
+
+    certs = sub.add_parser("certs", help="certificates for a secured rig (make)",
+                           description="Certificates for zenoh's TLS transport.")
+    certs_sub = certs.add_subparsers(dest="certs", required=True, metavar="ACTION")
+    make = certs_sub.add_parser(
+        "make", help="a CA and a certificate and key per role of the rig",
+        description="Make ca.pem (and ca.key) and <role>.pem, <role>.key for coordinator, "
+                    "sim, operator, observer and module-<id> per module; the common name is "
+                    "the role. Refuses to overwrite.")
+    make.add_argument("--rig", required=True, help="rig file (TOML)")
+    make.add_argument("--out", required=True, metavar="DIR")
+    make.add_argument("--host", action="append", default=[], metavar="NAME_OR_IP",
+                      help="a host name or address the certificates are also valid for "
+                           "(besides localhost and 127.0.0.1); repeatable")
+    make.set_defaults(handler=_cmd_certs_make)
 
     teleop = sub.add_parser(
         "teleop", help="keyboard teleoperation in the terminal",

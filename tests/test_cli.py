@@ -18,7 +18,7 @@ SUBCOMMANDS = [("solve",), ("bench", "qp"), ("bench", "loop"), ("sim",), ("agent
                ("coordinator", "run"), ("coordinator", "status"), ("coordinator", "goto"),
                ("coordinator", "path"), ("coordinator", "jog"), ("coordinator", "amplify"),
                ("coordinator", "hold"), ("coordinator", "stop"), ("estop",), ("launch",),
-               ("router",), ("teleop",), ("workspace",), ("experiment",)]
+               ("router",), ("teleop",), ("workspace",), ("experiment",), ("certs", "make")]
 
 
 def test_help_lists_every_subcommand() -> None:
