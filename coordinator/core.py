@@ -224,13 +224,12 @@ class CoordinatorCore:
         """An e-stop locks every cable until it is released."""
         self.estopped = engage
 
-    def switch(self, source: Source, now: float, motion: bool = True) -> Source:
-        """Make ``source`` the wrench source from ``now``; the last one is blended out over
-        ``HANDOVER``. ``motion`` counts it as a new operator motion."""
+    def switch(self, source: Source, now: float) -> Source:
+        """Make ``source`` the wrench source from ``now``, a new operator motion; the last
+        one is blended out over ``HANDOVER``."""
         self._previous, self._switched_t = self.source, now
         self.source = source
-        if motion:
-            self.motion += 1
+        self.motion += 1
         return source
 
     def current_reference(self) -> Reference:
