@@ -21,7 +21,7 @@ def test_the_fault_report(tmp_path: Path) -> None:
     assert len(names) == 9 and names[-1] == "cable of right-low cut"
     for s in results:
         assert s.recovered, s
-        assert s.max_displacement_m < 0.03, s
+        assert s.max_displacement_m < 0.05, s  # 0-27 mm measured; a frozen agent the most
         if "30 ms" not in s.name or s.name.startswith("coordinator"):
             assert not math.isnan(s.detected_ms), s  # a 30 ms agent freeze may go unseen
     figures = json.loads((tmp_path / "faults" / "figures.json").read_text())

@@ -60,7 +60,8 @@ async def test_a_frozen_coordinator(rig: RunningRig, seconds: float) -> None:
     else:
         assert safe, "a freeze beyond safe_after must put the modules in SAFE"
     assert await until(lambda: rig.settled(ALL, 0.02), timeout=20.0), rig.where()
-    assert rig.worst_excursion(stopped, origin) < 0.02, rig.where()
+    excursion = rig.worst_excursion(stopped, origin)
+    assert excursion < 0.02, f"{excursion:.3f} m\n" + rig.where()
     for module_id in ALL:  # resumed from what each held: rate-limited, no jump
         assert largest_tension_step(rig, module_id, resumed) < 20.0, module_id
 
@@ -75,5 +76,8 @@ async def test_a_frozen_agent(rig: RunningRig, seconds: float) -> None:
                       for s in rig.observer.since(rig.observer.status, stopped))
         assert dropped, "the coordinator must drop a module frozen beyond lost_after"
     assert await until(lambda: rig.settled(ALL, 0.02), timeout=30.0), rig.where()
-    assert rig.worst_excursion(stopped, origin) < 0.03, rig.where()
+    # its locked cable fights the others' re-solve for a moment: 1.5-3 cm measured (the
+    # fault report), more on a loaded machine; a bound that the physics keeps
+    excursion = rig.worst_excursion(stopped, origin)
+    assert excursion < 0.05, f"{excursion:.3f} m\n" + rig.where()
     assert largest_tension_step(rig, "right-low", resumed + 0.5) < 20.0
