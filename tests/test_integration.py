@@ -242,7 +242,7 @@ async def test_restarted_agent_is_ramped_in(holding_rig: RunningRig) -> None:
 async def test_killed_coordinator_locks_every_cable(holding_rig: RunningRig) -> None:
     assert await until(lambda: holding_rig.settled(ALL, 0.02), timeout=30.0), \
         holding_rig.where()
-    first_epoch = holding_rig.setpoints("left-up", time.monotonic() - 0.2)[-1].epoch
+    first_epoch = holding_rig.setpoints("left-up", time.monotonic() - 5.0)[-1].epoch
     origin = holding_rig.position()
     wall_kill = time.time()
     t_kill = time.monotonic()
@@ -336,7 +336,7 @@ async def test_a_standby_coordinator_takes_over_from_the_held_tensions(
     log = holding_rig.logs / "coordinator-standby.log"
     assert await until(lambda: log.exists() and "standing by" in log.read_text(), 30.0), \
         holding_rig.where()
-    first_epoch = holding_rig.setpoints("left-up", time.monotonic() - 0.2)[-1].epoch
+    first_epoch = holding_rig.setpoints("left-up", time.monotonic() - 5.0)[-1].epoch
     origin = holding_rig.position()
     t_kill = time.monotonic()
     holding_rig.procs.signal("coordinator", signal.SIGKILL)

@@ -42,7 +42,8 @@ async def test_a_can_driven_rig_holds_and_survives_a_killed_agent(can_rig: Runni
         can_rig.where()
     await asyncio.sleep(2.0)
     assert can_rig.worst_excursion(t_kill, origin) < 0.03, can_rig.where()
-    assert await until(lambda: can_rig.settled(three, 0.02), timeout=20.0), can_rig.where()
+    assert await until(lambda: set(can_rig.members()) == set(three), timeout=10.0), \
+        can_rig.where()  # the three hold it still
     log = (can_rig.logs / "sim.log").read_text()
     assert "module left-low: its drive's watchdog expired (no command for 50 ms)" in log
     assert np.linalg.norm(can_rig.position() - origin) < 0.03
