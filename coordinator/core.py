@@ -25,7 +25,7 @@ from coordinator.estimator import PoseEstimator
 from coordinator.geometry import structure_matrix_from_units
 from coordinator.motion import Limits, Reference, blend, smoothstep
 from coordinator.qp import TensionResult
-from coordinator.sources import Box, Goto, Path, Source
+from coordinator.sources import Amplify, Box, Goto, Jog, Path, Source
 from coordinator.statics import rig_solver
 from coordinator.workspace import Reach
 from schemas.frames import (
@@ -136,6 +136,7 @@ class CoordinatorCore:
         self.reference: Reference | None = None
         self._previous: Source | None = None
         self._switched_t = -math.inf
+        self._lost = False  # every member was lost while a source ran
         self.goal = np.asarray(c.hold_position, dtype=float)
         self.goal_rotation = rpy_to_matrix(c.hold_rpy)
         self.external = np.zeros(6)  # estimated external wrench on the payload (filtered)
@@ -305,6 +306,9 @@ class CoordinatorCore:
         if self.source is None:  # first cycle with members: lift from where it is
             self.pid.reset()
             self._lift(now)
+        elif self._lost:  # members again after none: go on from where the payload is
+            self._lost = False
+            self._resume(now)
         units = np.array([s.u for i in ids if (s := self.members[i].state) is not None])
         levers = self._geometry_of(ids)[1] @ rotation.T
         J = structure_matrix_from_units(units, levers)
@@ -326,6 +330,20 @@ class CoordinatorCore:
         self._previous = None
         self.source = Goto(start, self.goal, self.goal_rotation,
                            self.limits.with_speed(self.rig.control.lift_speed), now)
+
+    def _resume(self, now: float) -> None:
+        """After every member was lost (a stalled network, a restarted rig): force
+        amplification and a jog go on from the payload at rest (the operator's mode is kept);
+        any other motion is given up for a lift to its goal from where the payload is."""
+        start = Reference.at_rest(self.estimator.position, self.estimator.rotation)
+        source = self.source
+        self.reference, self._previous = None, None
+        if isinstance(source, Amplify):
+            self.source = Amplify(start, self.limits, self.box, source.admittance)
+        elif isinstance(source, Jog):
+            self.source = Jog(start, self.limits, self.box, self.rotation_axes)
+        else:
+            self._lift(now)
 
     def _reference(self, now: float, dt: float) -> Reference:
         """The source's reference, blended from the last source's during a hand-over."""
@@ -425,7 +443,7 @@ class CoordinatorCore:
         self._last_cycle = now
         if not ids:
             self.mode = CoordinatorMode.IDLE
-            self.source = self.reference = self._previous = None
+            self._lost = self.source is not None
             self.pid.reset()
             return out
         source = self.estimate(ids, now)

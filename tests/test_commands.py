@@ -162,3 +162,21 @@ def test_amplify_off_stops_and_holds(paper_rig: Rig) -> None:
     reply = h.command("amplify", on=False)
     assert reply.ok and reply.data["source"] == "stop"
     assert math.isfinite(reply.data["duration_s"])
+
+
+def test_amplification_survives_every_member_being_lost_for_a_moment(paper_rig: Rig) -> None:
+    h = Harness(paper_rig, latency_steps=LATENCY)
+    h.run(7.0)
+    assert h.command("amplify", mass=20.0).ok
+    h.run(0.5)
+    motion = h.coordinator.motion
+    for module_id in paper_rig.module_ids:  # the network stalls: no state reaches it
+        h.coordinator.members[module_id].state_t = -1e9
+    h.coordinator.cycle(h.t)
+    assert h.coordinator.mode is CoordinatorMode.IDLE
+    h.run(2.0)  # the states flow again
+    source = h.coordinator.source
+    assert source is not None and source.name == "amplify"  # the operator's mode is kept
+    assert source.admittance.mass == 20.0  # type: ignore[attr-defined]
+    assert h.coordinator.motion == motion and h.coordinator.mode is CoordinatorMode.ACTIVE
+    assert np.linalg.norm(h.world.position - paper_rig.control.hold_position) < 0.02
