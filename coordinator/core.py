@@ -25,7 +25,7 @@ from coordinator.estimator import PoseEstimator
 from coordinator.geometry import structure_matrix_from_units
 from coordinator.motion import Limits, Reference, blend, smoothstep
 from coordinator.qp import TensionResult
-from coordinator.sources import Amplify, Box, Goto, Jog, Path, Source
+from coordinator.sources import Amplify, Goto, Jog, Path, Source
 from coordinator.statics import rig_solver
 from coordinator.workspace import Reach
 from schemas.frames import (
@@ -126,10 +126,9 @@ class CoordinatorCore:
         c = rig.control
         self.limits = Limits(c.max_speed, c.max_acceleration, c.max_angular_speed,
                              c.max_angular_acceleration)
-        self.box = Box(np.asarray(rig.workspace.lo), np.asarray(rig.workspace.hi),
-                       np.isin(np.arange(3), rig.dof))
-        self.rotation_axes = np.isin(np.arange(3, 6), rig.dof).astype(float)
         self.reach = Reach(rig)  # its own warm solver: checks do not disturb the cycle's
+        self.box = self.reach.box
+        self.rotation_axes = np.isin(np.arange(3, 6), rig.dof).astype(float)
         # the wrench source, and the one it took over from (blended out over HANDOVER)
         self.source: Source | None = None  # None: lift to ``goal`` on the first cycle
         self.motion = 0  # counts the accepted motion commands
@@ -367,14 +366,13 @@ class CoordinatorCore:
             return
         tensions = np.array([s.tension for i in ids if (s := self.members[i].state) is not None])
         velocity = self.estimator.velocity
+        a = 1.0 - math.exp(-2.0 * math.pi * self.rig.amplify.filter * dt)
         if self._velocity_before is not None:
             accel = (velocity - self._velocity_before) / dt
-            a = 1.0 - math.exp(-2.0 * math.pi * self.rig.amplify.filter * dt)
             self._acceleration += a * (accel - self._acceleration)
         self._velocity_before = velocity.copy()
         wrench = self.pid.gravity - J @ tensions
         wrench[:3] += self.rig.payload.mass * self._acceleration
-        a = 1.0 - math.exp(-2.0 * math.pi * self.rig.amplify.filter * dt)
         self.external += a * (np.where(self.pid.mask, wrench, 0.0) - self.external)
 
     def decide_mode(self, J: np.ndarray, ids: tuple[str, ...], now: float) -> None:

@@ -26,7 +26,8 @@ from typing import Protocol
 import numpy as np
 
 from coordinator.motion import Limits, Profile, Reference
-from schemas.frames import rotation_vector_to_matrix
+from schemas.frames import Vector, rotation_vector_to_matrix
+from schemas.rig import Rig
 
 
 @dataclass(frozen=True, slots=True)
@@ -37,6 +38,12 @@ class Box:
     hi: np.ndarray
     axes: np.ndarray  # bool (3,): the translations the rig controls
 
+    @staticmethod
+    def of(rig: Rig) -> Box:
+        """The rig file's ``[workspace]`` box on the axes the rig controls."""
+        return Box(np.asarray(rig.workspace.lo, dtype=float),
+                   np.asarray(rig.workspace.hi, dtype=float), np.isin(np.arange(3), rig.dof))
+
     def clamp(self, position: np.ndarray, velocity: np.ndarray
               ) -> tuple[np.ndarray, np.ndarray]:
         """The position held inside the box, and the velocity without its outward part."""
@@ -46,7 +53,7 @@ class Box:
         out_high = (position > self.hi) & self.axes & (velocity > 0.0)
         return inside, np.where(out_low | out_high, 0.0, velocity)
 
-    def contains(self, position: np.ndarray, margin: float = 1e-9) -> bool:
+    def contains(self, position: Vector, margin: float = 1e-9) -> bool:
         """Whether ``position`` is inside on every controlled axis."""
         p = np.asarray(position, dtype=float)
         return bool(np.all(~self.axes | ((p >= self.lo - margin) & (p <= self.hi + margin))))
@@ -189,11 +196,6 @@ class Path:
         while self._index > 0 and now < segments[self._index].t0:
             self._index -= 1
         return segments[self._index].at(now)
-
-    def segment_at(self, now: float) -> int:
-        """Which segment is under way at ``now`` (0: the move to the first waypoint)."""
-        return next((k for k, s in enumerate(self.segments) if now < s.end),
-                    len(self.segments) - 1)
 
     def done(self, now: float) -> bool:
         """True once the last segment has ended."""

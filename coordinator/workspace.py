@@ -16,6 +16,7 @@ import numpy as np
 
 from coordinator.geometry import GeometryError, structure_matrix
 from coordinator.qp import TensionSolver
+from coordinator.sources import Box
 from coordinator.statics import rig_solver
 from schemas.frames import (
     Vector,
@@ -40,14 +41,11 @@ class Reach:
         self._t_max = np.array([m.t_max for m in rig.modules])
         self._rows = list(rig.dof)
         self._gravity = rig.payload.gravity_wrench()[self._rows]
-        self._lo = np.asarray(rig.workspace.lo)
-        self._hi = np.asarray(rig.workspace.hi)
-        self._axes = np.isin(np.arange(3), rig.dof)
+        self.box = Box.of(rig)
 
     def in_box(self, position: Vector) -> bool:
         """Inside the rig file's workspace box on the controlled axes."""
-        p = np.asarray(position, dtype=float)
-        return bool(np.all(~self._axes | ((p >= self._lo - 1e-9) & (p <= self._hi + 1e-9))))
+        return self.box.contains(position)
 
     def holds(self, position: Vector, rotation: np.ndarray,
               modules: Sequence[str] | None = None) -> bool:

@@ -142,11 +142,12 @@ class EmulatedBus:
 def emulated_drive(rig: Rig, module_id: str, protocol: str) -> MitDrive | OdriveAxis:
     """A module's drive emulator, with the node id, model and firmware of its rig file's
     hardware options (node id default: its place in the rig, from 1)."""
+    from schemas.can import node_id_of
     from schemas.can.mit import ranges_of
 
     spec = rig.module(module_id)
     options = spec.hardware_options
-    node = int(options.get("node_id", rig.module_ids.index(module_id) + 1))
+    node = int(node_id_of(rig.module_ids, module_id, options))
     if protocol == "mit":
         return MitDrive(node, ranges_of(options), spec.drive)
     if protocol == "odrive":

@@ -307,7 +307,8 @@ class OdriveDriver(_Base):
 
     def command(self, current: float, brake: bool, now: float) -> None:
         """Torque for this period, or a position hold (position control at its estimate)."""
-        self._put_counted()
+        self._unanswered += 1
+        self._since_heartbeat += 1
         if brake:
             if not self._holding:
                 self._put(Command.SET_CONTROLLER_MODE, Control_Mode=int(ControlMode.POSITION),
@@ -321,10 +322,6 @@ class OdriveDriver(_Base):
                       Input_Mode=PASSTHROUGH)
             self._holding = False
         self._put(Command.SET_INPUT_TORQUE, Input_Torque=current * self.drive.torque_constant)
-
-    def _put_counted(self) -> None:
-        self._unanswered += 1
-        self._since_heartbeat += 1
 
     def receive(self, now: float, check: bool = True) -> None:
         """Heartbeats, encoder estimates, Iq and SDO answers of this node."""

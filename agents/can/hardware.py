@@ -24,7 +24,7 @@ import can
 
 from agents.can.drivers import DriveError, Driver, MitDriver, OdriveDriver
 from agents.core import Command, Frame
-from schemas.can import mit
+from schemas.can import mit, node_id_of
 from schemas.rig import ModuleSpec, Rig
 from schemas.runtime.bridge import Bridge
 
@@ -56,7 +56,8 @@ class CanHardware:
         self.interface = _option(options, spec, "interface", str, default_interface)
         self.channel = _option(options, spec, "channel", str, "can0")
         self.bitrate = _option(options, spec, "bitrate", int, 1_000_000)
-        self.node_id = _option(options, spec, "node_id", int, rig.module_ids.index(spec.id) + 1)
+        self.node_id = _option(options, spec, "node_id", int,
+                               node_id_of(rig.module_ids, spec.id, options))
         self.silent_after = _option(options, spec, "silent_after", int, 20)
         self.firmware = _option(options, spec, "firmware", str, "0.6")
         timeout = options.get("watchdog_timeout")
