@@ -383,7 +383,7 @@ def _live_rig_file(rig: Rig, modules: Sequence[str], work: Path) -> Path:
     return path
 
 
-def _started(rig_file: Path, work: Path) -> Any:
+def start_live_rig(rig_file: Path, work: Path) -> Any:
     """The rig's processes, and a client on the session they connect to (the hub, as the
     launcher's)."""
     from co3mandr.client import RigClient
@@ -420,7 +420,7 @@ def _square_live(rig: Rig, modules: Sequence[str], size: float, speed: float,
 
     assert work is not None
     work.mkdir(parents=True, exist_ok=True)
-    live_rig, procs, client = _started(_live_rig_file(rig, modules, work), work)
+    live_rig, procs, client = start_live_rig(_live_rig_file(rig, modules, work), work)
     try:
         observer = RigObserver(client.bridge, live_rig.name, setpoints=False, states=False)
         _wait_lifted(client)
@@ -454,7 +454,7 @@ def _amplify_live(rig: Rig, moves: Sequence[Any], progress: Progress, work: Path
 
     assert work is not None
     work.mkdir(parents=True, exist_ok=True)
-    live_rig, procs, client = _started(Path(rig.source), work)
+    live_rig, procs, client = start_live_rig(Path(rig.source), work)
     try:
         observer = RigObserver(client.bridge, live_rig.name, setpoints=False, states=False,
                                history=100)

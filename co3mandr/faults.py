@@ -22,14 +22,11 @@ from typing import Any
 
 import numpy as np
 
-from co3mandr.launch import RigProcesses, free_port
+from co3mandr.experiments import start_live_rig
 from co3mandr.observe import RigObserver
 from schemas import keys
 from schemas.messages import FaultKind, ModuleMode, SimFault, TensionSetpoint
-from schemas.rig import Rig, load_rig
-from schemas.runtime.bridge import Bridge
-from schemas.runtime.session import open_session
-from schemas.session import endpoint
+from schemas.rig import Rig
 
 VICTIM = "right-low"  # the module the module-level faults hit (the rig's last one)
 SETTLE = 40.0  # s for the rig to lift, or to recover
@@ -53,15 +50,9 @@ class _Rig:
     """The launched rig and an observer of its wire."""
 
     def __init__(self, rig_file: Path, work: Path) -> None:
-        self.rig = load_rig(rig_file)
-        port = free_port()
-        self.bus = Bridge(open_session([endpoint(port)], []))
+        self.rig, self.procs, self.client = start_live_rig(rig_file, work)
+        self.bus = self.client.bridge
         self.observer = RigObserver(self.bus, self.rig.name)
-        self.procs = RigProcesses(rig_file, port, work / "logs")
-        self.procs.start_sim()
-        for module_id in self.rig.module_ids:
-            self.procs.start_agent(module_id)
-        self.procs.start_coordinator()
 
     def position(self) -> np.ndarray:
         pose = self.observer.pose()
@@ -91,7 +82,7 @@ class _Rig:
 
     def close(self) -> None:
         self.procs.stop_all()
-        self.bus.close()
+        self.client.close()
 
 
 def run_faults(rig_file: str | Path, out: Path, progress: Callable[[float], None] = lambda _: None
