@@ -404,13 +404,17 @@ def start_live_rig(rig_file: Path, work: Path) -> Any:
     return rig, procs, client
 
 
-def _wait_lifted(client: Any, timeout: float = 40.0) -> None:
+def _wait_lifted(client: Any, modules: Sequence[str], timeout: float = 40.0) -> None:
+    """Until the payload is at the hold pose with every one of ``modules`` a member (a module
+    joining late, under load, would change the tensions in the middle of a run)."""
     for _ in range(int(timeout / 0.2)):
         s = client.observer.latest_status()
-        if s is not None and s.arrived and s.source == "goto":
+        if (s is not None and s.arrived and s.source == "goto"
+                and set(modules) <= set(s.members)):
             return
         time.sleep(0.2)
-    raise RuntimeError("the live rig did not lift its payload to the hold pose")
+    raise RuntimeError(f"the live rig did not lift its payload to the hold pose with all of "
+                       f"{', '.join(modules)}")
 
 
 def _square_live(rig: Rig, modules: Sequence[str], size: float, speed: float,
@@ -423,7 +427,7 @@ def _square_live(rig: Rig, modules: Sequence[str], size: float, speed: float,
     live_rig, procs, client = start_live_rig(_live_rig_file(rig, modules, work), work)
     try:
         observer = RigObserver(client.bridge, live_rig.name, setpoints=False, states=False)
-        _wait_lifted(client)
+        _wait_lifted(client, modules)
         progress(0.15)
         center = np.asarray(client.observer.latest_status().target)
         reply = client.command("path", {"square": size, "speed": speed})
@@ -458,7 +462,7 @@ def _amplify_live(rig: Rig, moves: Sequence[Any], progress: Progress, work: Path
     try:
         observer = RigObserver(client.bridge, live_rig.name, setpoints=False, states=False,
                                history=100)
-        _wait_lifted(client)
+        _wait_lifted(client, live_rig.module_ids)
         progress(0.15)
         reply = client.command("amplify")
         if not reply.ok:

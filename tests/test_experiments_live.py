@@ -27,5 +27,7 @@ def test_live_scaling(paper_rig: Rig, tmp_path: Path) -> None:
     result = experiments.run_scaling(paper_rig, size=0.5, live=True, work=tmp_path)
     ours = result.ours
     assert result.live
-    assert ours["mean_tension_ratio"] == pytest.approx(0.5, abs=0.15)
+    # The paper's "about half"; this rig's minimum-tension QP gives 0.58 for this square (the
+    # fast harness, docs/experiments/scaling); the band is the live loops' ripple around it.
+    assert ours["mean_tension_ratio"] == pytest.approx(0.58, abs=0.12)
     assert ours["max_path_error_m"] < 0.137
