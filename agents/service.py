@@ -34,6 +34,7 @@ from schemas.messages import (
 )
 from schemas.rig import Rig
 from schemas.runtime.bridge import Bridge, Mailbox, Service
+from schemas.security import Security
 
 log = logging.getLogger("co3mandr.agent")
 READ_TIMEOUT = 0.02  # s: with no frame, the loop still wakes this often (watchdog, requests)
@@ -274,14 +275,16 @@ class ModuleComputer(Service):
 async def run_agent(rig: Rig, module_ids: str | list[str], backend: str | None,
                     listen: list[str], connect: list[str], config_file: str | None = None,
                     duration: float | None = None,
-                    options: Mapping[str, Any] | None = None) -> int:
+                    options: Mapping[str, Any] | None = None,
+                    security: Security | None = None) -> int:
     """Run one module's agent (or, for a list, the modules of one computer) until
-    SIGINT/SIGTERM or ``duration`` seconds."""
+    SIGINT/SIGTERM or ``duration`` seconds (``security``: a secured rig's TLS and access
+    control)."""
     from schemas.runtime.bridge import serve
     from schemas.runtime.session import open_session
 
     ids = [module_ids] if isinstance(module_ids, str) else list(module_ids)
-    bridge = Bridge(open_session(listen, connect, config_file=config_file))
+    bridge = Bridge(open_session(listen, connect, config_file=config_file, security=security))
     agents = [Agent(rig, module_id, bridge, backend, options) for module_id in ids]
     service: Service = agents[0] if len(agents) == 1 else ModuleComputer(agents, bridge)
     await serve(service, duration)

@@ -1,8 +1,10 @@
 """``co3mandr certs make``: a certificate authority and one certificate per role of a rig, for
 zenoh's TLS transport with mutual authentication (made with the cryptography library).
 
-Roles: ``coordinator``, ``sim``, ``operator``, ``observer`` and ``module-<id>`` per module;
-each certificate's common name is its role (what access control matches), valid for client
+Roles (:mod:`schemas.security` says what each may do): ``coordinator``, ``sim``,
+``operator``, ``observer``, ``router``, ``module-<id>`` per module and ``computer-<name>`` per
+module computer of the rig file; each certificate's common name is its role (what access
+control matches), valid for client
 and server authentication, for ``localhost`` and 127.0.0.1 and any ``hosts`` given. Writes
 ``ca.pem`` and ``ca.key`` (to sign more later), and ``<role>.pem`` and ``<role>.key``; keys
 are readable by their owner only. Nothing is overwritten: a folder that already holds a
@@ -18,14 +20,9 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from schemas.rig import Rig
+from schemas.security import roles
 
 DAYS = 825  # the longest validity that common TLS stacks accept for a leaf
-
-
-def roles(rig: Rig) -> list[str]:
-    """The rig's roles, in the order the files are made."""
-    return ["coordinator", "sim", "operator", "observer",
-            *(f"module-{m}" for m in rig.module_ids)]
 
 
 def make_certs(rig: Rig, out: Path, hosts: Sequence[str] = (), days: int = DAYS) -> list[Path]:

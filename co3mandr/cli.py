@@ -11,6 +11,7 @@ import json
 import math
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 from schemas.errors import RigError
@@ -18,6 +19,10 @@ from schemas.runtime.session import SessionError
 
 if TYPE_CHECKING:
     from co3mandr.client import RigClient
+    from schemas.rig import Rig
+    from schemas.security import Security
+
+DEFAULT_PORT = 7447
 
 Handler = Callable[[argparse.Namespace], int]
 
@@ -118,6 +123,22 @@ def _setup_process(args: argparse.Namespace, what: str) -> None:
             logging.getLogger("co3mandr").warning("--realtime: %s", warning)
 
 
+def _security(args: argparse.Namespace, rig: Rig, role: str, what: str) -> Security | None:
+    """The process's or client's part in a secured rig (``--tls``; a client's
+    ``--tls-role`` over ``role``), or None; exits saying what is missing."""
+    from schemas.security import Security
+
+    if not getattr(args, "tls", None):
+        return None
+    role = getattr(args, "tls_role", None) or role
+    try:
+        security = Security(Path(args.tls), role, rig)
+        security.check([*getattr(args, "listen", []), *args.connect])
+    except (FileNotFoundError, KeyError, ValueError) as exc:
+        raise SystemExit(f"co3mandr {what}: {exc.args[0]}") from None
+    return security
+
+
 def _cmd_sim(args: argparse.Namespace) -> int:
     import asyncio
 
@@ -133,7 +154,8 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     _setup_process(args, "sim")
     try:
         return asyncio.run(run_sim(rig, args.listen, args.connect, args.config, args.duration,
-                                   args.seed, args.link, args.drive))
+                                   args.seed, args.link, args.drive,
+                                   _security(args, rig, "sim", "sim")))
     except ValueError as exc:
         raise SystemExit(f"co3mandr sim: {exc}") from None
     except OSError as exc:
@@ -147,6 +169,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     from agents.hardware import HARDWARE
     from agents.service import run_agent
     from schemas.rig import load_rig
+    from schemas.security import agent_role
 
     rig = load_rig(args.rig)
     try:
@@ -160,11 +183,16 @@ def _cmd_agent(args: argparse.Namespace) -> int:
         if backend not in HARDWARE:
             raise SystemExit(f"co3mandr agent: unknown hardware backend {backend!r} "
                              f"(module {spec.id}); known: {', '.join(HARDWARE.names())}")
+    try:
+        role = agent_role(rig, args.module) if args.tls else ""
+    except ValueError as exc:
+        raise SystemExit(f"co3mandr agent: {exc}") from None
+    security = _security(args, rig, role, "agent")
     _setup_process(args, "agent-" + "+".join(s.id for s in specs))
     try:
         return asyncio.run(run_agent(rig, [s.id for s in specs], args.hardware, args.listen,
                                      args.connect, args.config, args.duration,
-                                     dict(args.hardware_option)))
+                                     dict(args.hardware_option), security))
     except ValueError as exc:
         raise SystemExit(f"co3mandr agent: {exc}") from None
 
@@ -176,10 +204,11 @@ def _cmd_coordinator_run(args: argparse.Namespace) -> int:
     from schemas.rig import load_rig
 
     rig = load_rig(args.rig)
+    security = _security(args, rig, "coordinator", "coordinator run")
     _setup_process(args, "coordinator")
     return asyncio.run(run_coordinator(rig, args.listen, args.connect, args.config,
                                        args.duration, args.backend, args.pose_source,
-                                       args.qp_rate))
+                                       args.qp_rate, security))
 
 
 def _cmd_coordinator_status(args: argparse.Namespace) -> int:
@@ -187,7 +216,8 @@ def _cmd_coordinator_status(args: argparse.Namespace) -> int:
     from schemas.rig import load_rig
 
     rig = load_rig(args.rig)
-    return watch(rig.name, args.connect, args.live, args.json, args.timeout)
+    return watch(rig.name, args.connect, args.live, args.json, args.timeout,
+                 _security(args, rig, "observer", "coordinator status"))
 
 
 def _cmd_estop(args: argparse.Namespace) -> int:
@@ -197,7 +227,8 @@ def _cmd_estop(args: argparse.Namespace) -> int:
     from schemas.rig import load_rig
 
     rig = load_rig(args.rig)
-    with RigClient(rig.name, args.connect) as client:
+    with RigClient(rig.name, args.connect,
+                   security=_security(args, rig, "operator", "estop")) as client:
         time.sleep(0.2)  # let the session meet the rig before the one message goes out
         client.estop(not args.release, args.reason)
     print(f"{'released' if args.release else 'ENGAGED'} e-stop of rig {rig.name}")
@@ -249,7 +280,9 @@ def _cmd_motion(args: argparse.Namespace) -> int:
     rig = load_rig(args.rig)
     where = f"co3mandr coordinator {args.action}"
     command = _motion_args(args)  # a bad waypoint file is said before anything connects
-    with RigClient(rig.name, args.connect) as client:
+    with RigClient(rig.name, args.connect,
+                   security=_security(args, rig, "operator", where[len("co3mandr "):])
+                   ) as client:
         try:
             if args.action == "jog":
                 return _jog(client, args, where)
@@ -308,7 +341,6 @@ def _jog(client: RigClient, args: argparse.Namespace, where: str) -> int:
 
 
 def _cmd_experiment(args: argparse.Namespace) -> int:
-    from pathlib import Path
 
     from rich.progress import Progress, TaskID
 
@@ -348,7 +380,6 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
 
 
 def _faults(args: argparse.Namespace) -> int:
-    from pathlib import Path
 
     from rich.progress import Progress
 
@@ -370,10 +401,10 @@ def _faults(args: argparse.Namespace) -> int:
 
 
 def _cmd_certs_make(args: argparse.Namespace) -> int:
-    from pathlib import Path
 
-    from co3mandr.certs import make_certs, roles
+    from co3mandr.certs import make_certs
     from schemas.rig import load_rig
+    from schemas.security import roles
 
     rig = load_rig(args.rig)
     try:
@@ -416,18 +447,19 @@ def _cmd_teleop(args: argparse.Namespace) -> int:
     from co3mandr.teleop import run_teleop
     from schemas.rig import load_rig
 
-    return run_teleop(load_rig(args.rig), args.connect, args.duration)
+    rig = load_rig(args.rig)
+    return run_teleop(rig, args.connect, args.duration,
+                      _security(args, rig, "operator", "teleop"))
 
 
 def _cmd_launch(args: argparse.Namespace) -> int:
-    from pathlib import Path
 
     from co3mandr.launch import run_launch
 
     try:
         return run_launch(args.rig, args.modules, args.duration, args.port, args.realtime,
                           Path(args.log_dir) if args.log_dir else None, args.hardware,
-                          args.group_by)
+                          args.group_by, Path(args.tls) if args.tls else None)
     except KeyError as exc:
         raise SystemExit(f"co3mandr launch: {exc.args[0]}") from None
 
@@ -438,8 +470,16 @@ def _cmd_router(args: argparse.Namespace) -> int:
 
     from schemas.runtime.session import open_session
 
+    security = None
+    if args.tls:
+        from schemas.rig import load_rig
+
+        if not args.rig:
+            raise SystemExit("co3mandr router: --tls needs --rig (access control is the rig's)")
+        security = _security(args, load_rig(args.rig), "router", "router")
     _setup_process(args, "router")
-    session = open_session(args.listen, args.connect, mode="router", config_file=args.config)
+    session = open_session(args.listen, args.connect, mode="router", config_file=args.config,
+                           security=security)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -480,9 +520,17 @@ def _endpoints(text: str) -> list[str]:
     return items
 
 
+def _tls_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--tls", default=None, metavar="DIR",
+                   help="a secured rig: TLS with mutual authentication and access control, "
+                        "with the certificates `co3mandr certs make` wrote to DIR (every "
+                        "endpoint tls/HOST:PORT)")
+
+
 def _process_options(p: argparse.ArgumentParser, rig: bool = True) -> None:
-    if rig:
-        p.add_argument("--rig", required=True, help="rig file (TOML)")
+    p.add_argument("--rig", required=rig, help="rig file (TOML)" if rig else
+                   "rig file (TOML): with --tls, whose access control to enforce")
+    _tls_option(p)
     p.add_argument("--listen", type=_endpoints, default=[], metavar="ENDPOINT,...",
                    help="zenoh endpoints to listen on, e.g. tcp/127.0.0.1:7448")
     p.add_argument("--connect", type=_endpoints, default=[], metavar="ENDPOINT,...",
@@ -500,8 +548,13 @@ def _process_options(p: argparse.ArgumentParser, rig: bool = True) -> None:
 def _client_options(p: argparse.ArgumentParser) -> None:
     """The options of a tool that talks to a running rig."""
     p.add_argument("--rig", required=True, help="rig file (TOML)")
-    p.add_argument("--connect", type=_endpoints, default=["tcp/127.0.0.1:7447"],
-                   metavar="ENDPOINT,...", help="the rig's endpoint")
+    p.add_argument("--connect", type=_endpoints, default=None, metavar="ENDPOINT,...",
+                   help="the rig's endpoint (default tcp/127.0.0.1:7447, with --tls "
+                        "tls/127.0.0.1:7447)")
+    _tls_option(p)
+    p.add_argument("--tls-role", default=None, metavar="ROLE",
+                   help="with --tls, whose certificate to present (default: operator for "
+                        "commands, observer for status)")
 
 
 def _motion_parsers(coord_sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -722,6 +775,7 @@ def build_parser() -> argparse.ArgumentParser:
                              "the rig file's computer setting, else the modules on one post; "
                              "with emulated CAN they share a bus). Default: stack when the rig "
                              "file names computers, else module")
+    _tls_option(launch)
     launch.set_defaults(handler=_cmd_launch)
 
     certs = sub.add_parser("certs", help="certificates for a secured rig (make)",
@@ -730,8 +784,9 @@ def build_parser() -> argparse.ArgumentParser:
     make = certs_sub.add_parser(
         "make", help="a CA and a certificate and key per role of the rig",
         description="Make ca.pem (and ca.key) and <role>.pem, <role>.key for coordinator, "
-                    "sim, operator, observer and module-<id> per module; the common name is "
-                    "the role. Refuses to overwrite.")
+                    "sim, operator, observer, router, module-<id> per module and "
+                    "computer-<name> per module computer; the common name is the role. "
+                    "Refuses to overwrite.")
     make.add_argument("--rig", required=True, help="rig file (TOML)")
     make.add_argument("--out", required=True, metavar="DIR")
     make.add_argument("--host", action="append", default=[], metavar="NAME_OR_IP",
@@ -811,6 +866,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     # (a background job of a shell inherits that, and Python then leaves it ignored)
     signal.signal(signal.SIGINT, signal.default_int_handler)
     args = build_parser().parse_args(argv)
+    if "connect" in args and args.connect is None:  # a client's default: this machine's rig
+        from schemas.session import endpoint
+
+        args.connect = [endpoint(DEFAULT_PORT, protocol="tls" if args.tls else "tcp")]
     handler: Handler = args.handler
     try:
         return handler(args)

@@ -14,6 +14,7 @@ from schemas import keys
 from schemas.errors import SchemaError
 from schemas.messages import CoordinatorStatus, EStop, OperatorCommand, OperatorReply
 from schemas.runtime.bridge import Bridge
+from schemas.security import Security
 
 WAIT_MARGIN = 15.0  # s a --wait allows beyond the motion's expected duration
 
@@ -35,14 +36,17 @@ class Outcome:
 class RigClient:
     """A zenoh client session to one rig (``connect``: its endpoints; client mode, so that a
     query sent right after opening is answered), or ``bridge``, a session of the caller's
-    (the client closes it)."""
+    (the client closes it); ``security``: a secured rig's certificate and access control."""
 
-    def __init__(self, rig: str, connect: list[str], bridge: Bridge | None = None) -> None:
+    def __init__(self, rig: str, connect: list[str], bridge: Bridge | None = None,
+                 security: Security | None = None) -> None:
         from schemas.runtime.session import open_session
 
         self.rig = rig
         self.connect = connect
-        self.bridge = bridge or Bridge(open_session([], connect, mode="client"))
+        self.role = security.role if security else None
+        self.bridge = bridge or Bridge(open_session([], connect, mode="client",
+                                                    security=security))
         self.observer = RigObserver(self.bridge, rig, states=False, setpoints=False,
                                     poses=False, history=200)
         self._estop = self.bridge.publisher(keys.estop(rig))
@@ -63,8 +67,11 @@ class RigClient:
         payload = OperatorCommand(name, args or {}, time.time()).encode()
         replies = self.bridge.query(keys.coordinator_cmd(self.rig, name), payload, timeout)
         if not replies:
+            denied = "" if self.role is None else \
+                f"; or the rig's access control does not let {self.role} send it"
             raise ClientError(f"no coordinator of rig {self.rig} answered {name!r} within "
-                              f"{timeout:.1f} s (connected to {', '.join(self.connect)})")
+                              f"{timeout:.1f} s (connected to {', '.join(self.connect)}"
+                              f"{denied})")
         try:
             return OperatorReply.decode(replies[0])
         except SchemaError as exc:

@@ -6,6 +6,10 @@ connects to the launcher's, and gossip scouting (multicast off) links every peer
 other. The sim's hardware bus (its link) is a UDP port on 127.0.0.1 that the launcher picks
 and hands to the sim and to every agent. Children die with the launcher
 (``PR_SET_PDEATHSIG``), so none outlives it.
+
+With ``tls`` (a folder of ``co3mandr certs make``), every endpoint is ``tls/127.0.0.1:PORT``,
+every child presents its role's certificate and enforces the rig's access control, and the
+launcher's hub presents ``router``'s: the rig's own router, where outside clients land.
 """
 
 from __future__ import annotations
@@ -81,11 +85,13 @@ class RigProcesses:
 
     def __init__(self, rig_file: str | Path, port: int, log_dir: Path | None = None,
                  realtime: bool = False, extra: Sequence[str] = (), hardware: str = "sim",
-                 modules: Sequence[str] = (), groups: dict[str, list[str]] | None = None
-                 ) -> None:
-        self.rig_file = str(rig_file)
+                 modules: Sequence[str] = (), groups: dict[str, list[str]] | None = None,
+                 tls: Path | None = None) -> None:
+        self.rig_file = str(Path(rig_file).resolve())  # the children run in the project's folder
         self.port = port
-        self.hub = endpoint(port)
+        self.tls = tls.resolve() if tls else None
+        self.protocol_zenoh = "tls" if tls else "tcp"
+        self.hub = endpoint(port, protocol=self.protocol_zenoh)
         self.log_dir = log_dir
         self.realtime = realtime
         self.extra = list(extra)
@@ -111,7 +117,10 @@ class RigProcesses:
             raise RuntimeError(f"{name} is already running")
         port = free_port()
         command = [sys.executable, "-m", "co3mandr", *args, "--rig", self.rig_file,
-                   "--listen", endpoint(port), "--connect", self.hub, *self.extra]
+                   "--listen", endpoint(port, protocol=self.protocol_zenoh),
+                   "--connect", self.hub, *self.extra]
+        if self.tls:
+            command += ["--tls", str(self.tls)]
         if self.realtime:
             command.append("--realtime")
         log_path = None if self.log_dir is None else self.log_dir / f"{name}.log"
@@ -196,14 +205,17 @@ class RigProcesses:
 
 def run_launch(rig_file: str, modules: Sequence[str] | None, duration: float | None,
                port: int | None, realtime: bool = False, log_dir: Path | None = None,
-               hardware: str = "sim", group_by: str | None = None) -> int:
+               hardware: str = "sim", group_by: str | None = None,
+               tls: Path | None = None) -> int:
     """Start the sim, one agent per module and the coordinator; show a live status line;
-    stop every process on Ctrl-C or after ``duration`` s and print a summary."""
+    stop every process on Ctrl-C or after ``duration`` s and print a summary (``tls``: a
+    secured rig, the certificates' folder)."""
     from co3mandr.observe import RigObserver
     from co3mandr.status import format_status
     from schemas.rig import load_rig
     from schemas.runtime.bridge import Bridge
     from schemas.runtime.session import open_session
+    from schemas.security import Security, agent_role
 
     rig = load_rig(rig_file)
     ids = list(modules) if modules else list(rig.module_ids)
@@ -213,16 +225,25 @@ def run_launch(rig_file: str, modules: Sequence[str] | None, duration: float | N
     try:
         groups = module_groups(rig, ids, group_by or (
             "stack" if any(rig.module(m).computer for m in ids) else "module"))
+        security = None if tls is None else Security(tls, "router", rig)
+        if security is not None:
+            for members in groups.values():
+                Security(tls, agent_role(rig, members), rig)  # every agent has its certificate
         procs = RigProcesses(rig_file, port, log_dir, realtime, hardware=hardware, modules=ids,
-                             groups=groups)
+                             groups=groups, tls=tls)
+    except FileNotFoundError as exc:
+        raise SystemExit(f"co3mandr launch: {exc.args[0]}") from None
+    except ValueError as exc:
+        raise SystemExit(f"co3mandr launch: --tls: {exc}") from None
     except OSError as exc:
         raise SystemExit(f"co3mandr launch: --log-dir {log_dir}: {exc.strerror or exc}") \
             from None
-    bus = Bridge(open_session([endpoint(port)], []))
+    bus = Bridge(open_session([procs.hub], [], security=security))
     observer = RigObserver(bus, rig.name, states=False, setpoints=False, poses=False, history=2)
     tty = sys.stdout.isatty()
     print(f"co3mandr launch: rig {rig.name}, modules {', '.join(ids)}; zenoh endpoint "
-          f"{endpoint(port)}" + (f"; logs in {log_dir}" if log_dir else ""), flush=True)
+          f"{procs.hub}" + (f" (secured: certificates in {tls})" if tls else "")
+          + (f"; logs in {log_dir}" if log_dir else ""), flush=True)
     start = time.monotonic()
     interrupted = False
     final = None

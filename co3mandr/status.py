@@ -9,6 +9,7 @@ import time
 from co3mandr.observe import RigObserver
 from schemas.messages import CoordinatorStatus
 from schemas.runtime.bridge import Bridge
+from schemas.security import Security
 
 
 def format_status(s: CoordinatorStatus, width: int = 0) -> str:
@@ -30,11 +31,12 @@ def format_status(s: CoordinatorStatus, width: int = 0) -> str:
     return line[:width] if width > 0 else line
 
 
-def watch(rig: str, connect: list[str], live: bool, as_json: bool, timeout: float) -> int:
+def watch(rig: str, connect: list[str], live: bool, as_json: bool, timeout: float,
+          security: Security | None = None) -> int:
     """Print the rig's status once (or live until Ctrl-C); exit 1 if no coordinator answers."""
     from schemas.runtime.session import open_session
 
-    bus = Bridge(open_session([], connect, mode="client"))
+    bus = Bridge(open_session([], connect, mode="client", security=security))
     observer = RigObserver(bus, rig, states=False, setpoints=False, poses=False, history=2)
     try:
         seen = observer.next_status(-math.inf, timeout)

@@ -27,6 +27,7 @@ from rich.table import Table
 from co3mandr.client import ClientError, RigClient
 from schemas.messages import CoordinatorStatus
 from schemas.rig import Rig
+from schemas.security import Security
 
 RENEW = 0.1  # s between two jogs while a key is held
 TTL_MS = 300.0
@@ -128,7 +129,8 @@ def panel(rig: Rig, status: CoordinatorStatus | None, speed: float, message: str
     return Panel(table, title=f"co3mandr teleop - {rig.name}")
 
 
-def run_teleop(rig: Rig, connect: list[str], duration: float | None = None) -> int:
+def run_teleop(rig: Rig, connect: list[str], duration: float | None = None,
+               security: Security | None = None) -> int:
     """Teleoperate until ``q``, Ctrl-C, the end of input or ``duration`` seconds."""
     from rich.console import Console
     from rich.live import Live
@@ -146,7 +148,7 @@ def run_teleop(rig: Rig, connect: list[str], duration: float | None = None) -> i
     jogging = False
     last_jog = 0.0
     start = time.monotonic()
-    with RigClient(rig.name, connect) as client, raw_terminal(fd), \
+    with RigClient(rig.name, connect, security=security) as client, raw_terminal(fd), \
             Live(panel(rig, None, SPEEDS[speed_index], message, estopped),
                  console=Console(), refresh_per_second=10, transient=True) as live:
         while duration is None or time.monotonic() - start < duration:

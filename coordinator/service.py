@@ -35,6 +35,7 @@ from schemas.messages import (
 )
 from schemas.rig import Rig
 from schemas.runtime.bridge import Bridge, Paced, Publisher, Request, Service
+from schemas.security import Security
 
 log = logging.getLogger("co3mandr.coordinator")
 STATS_WINDOW = 20000  # cycles kept for the loop statistics
@@ -238,12 +239,14 @@ class Coordinator(Service):
 async def run_coordinator(rig: Rig, listen: list[str], connect: list[str],
                           config_file: str | None = None, duration: float | None = None,
                           backend: str | None = None, pose_source: str | None = None,
-                          qp_rate: float | None = None) -> int:
-    """Run the coordinator until SIGINT/SIGTERM or ``duration`` seconds."""
+                          qp_rate: float | None = None, security: Security | None = None
+                          ) -> int:
+    """Run the coordinator until SIGINT/SIGTERM or ``duration`` seconds (``security``: a
+    secured rig's TLS and access control)."""
     from schemas.runtime.bridge import serve
     from schemas.runtime.session import open_session
 
-    bridge = Bridge(open_session(listen, connect, config_file=config_file))
+    bridge = Bridge(open_session(listen, connect, config_file=config_file, security=security))
     coordinator = Coordinator(rig, bridge, backend, pose_source, qp_rate)
     await serve(coordinator, duration)
     p50, p99, _, worst = percentiles(coordinator.cycle_us)

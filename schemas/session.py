@@ -15,7 +15,10 @@ its frames and faulted); the batching transport hands writes to zenoh's tx threa
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from schemas.security import Security
 
 LEASE_MS = 1000
 ZENOH_RUNTIME = ("(rx: (handover: app), net: (handover: app), acc: (handover: app), "
@@ -44,13 +47,15 @@ def parse_endpoint(text: str, protocol: str = "udp") -> tuple[str, int]:
 
 
 def session_settings(listen: Sequence[str] = (), connect: Sequence[str] = (),
-                     mode: str = "peer", lease_ms: int = LEASE_MS) -> dict[str, Any]:
-    """The settings of one process's session, as a zenoh JSON5 configuration map."""
+                     mode: str = "peer", lease_ms: int = LEASE_MS,
+                     security: Security | None = None) -> dict[str, Any]:
+    """The settings of one process's session, as a zenoh JSON5 configuration map; with
+    ``security``, TLS only (ValueError for another endpoint) and the rig's access control."""
     if mode not in ("peer", "client", "router"):
         raise ValueError(f"zenoh mode must be peer, client or router, got {mode!r}")
     if not 0 < lease_ms <= LEASE_MS:
         raise ValueError(f"lease must be in 1..{LEASE_MS} ms, got {lease_ms}")
-    return {
+    settings = {
         "mode": mode,
         "listen": {"endpoints": list(listen)},
         "connect": {"endpoints": list(connect)},
@@ -61,3 +66,8 @@ def session_settings(listen: Sequence[str] = (), connect: Sequence[str] = (),
             "unicast": {"lowlatency": False, "qos": {"enabled": False}},
         },
     }
+    if security is not None:
+        security.check([*listen, *connect])
+        settings["transport"]["link"]["tls"] = security.tls()  # type: ignore[index]
+        settings["access_control"] = security.access_control()
+    return settings

@@ -35,6 +35,7 @@ from schemas.messages import (
 )
 from schemas.rig import Rig
 from schemas.runtime.bridge import Bridge, Paced, Service
+from schemas.security import Security
 from schemas.session import endpoint, parse_endpoint
 from sim.drives import MitDrive, OdriveAxis, OdriveConfig, motor_of
 from sim.world import World
@@ -273,14 +274,16 @@ class SimProcess(Service):
 async def run_sim(rig: Rig, listen: list[str], connect: list[str], config_file: str | None = None,
                   duration: float | None = None, seed: int = 0,
                   link: str = "udp/127.0.0.1:0",
-                  drives: Sequence[tuple[str, str, str]] = ()) -> int:
+                  drives: Sequence[tuple[str, str, str]] = (),
+                  security: Security | None = None) -> int:
     """Run the world process until SIGINT/SIGTERM or ``duration`` seconds; ``drives``:
-    (module, protocol, channel) of each emulated CAN drive."""
+    (module, protocol, channel) of each emulated CAN drive; ``security``: a secured rig's TLS
+    and access control."""
     from schemas.runtime.bridge import serve
     from schemas.runtime.session import open_session
 
     buses = emulated_buses(rig, drives)
-    bridge = Bridge(open_session(listen, connect, config_file=config_file))
+    bridge = Bridge(open_session(listen, connect, config_file=config_file, security=security))
     sim = SimProcess(rig, bridge, seed, link, buses)
     for b in buses:
         for module_id, dev in b.devices.items():

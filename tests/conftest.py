@@ -25,7 +25,7 @@ from schemas.messages import CoordinatorStatus, TensionSetpoint
 from schemas.rig import GRAVITY, Rig, load_rig
 from schemas.runtime.bridge import Bridge
 from schemas.runtime.session import open_session
-from schemas.session import endpoint
+from schemas.security import Security
 
 ROOT = Path(__file__).resolve().parent.parent
 RIGS = ROOT / "deploy" / "rigs"
@@ -172,16 +172,19 @@ class RunningRig:
 
 
 def start_rig(logs: Path, modules: tuple[str, ...], rig_file: Path = PAPER_RIG,
-              hardware: str = "sim", group_by: str = "module") -> RunningRig:
+              hardware: str = "sim", group_by: str = "module", tls: Path | None = None
+              ) -> RunningRig:
     """The sim, an agent per module (or per stack) and the coordinator as processes, with an
-    observer (``hardware``, ``group_by``: as ``launch --hardware``, ``--group-by``)."""
+    observer (``hardware``, ``group_by``, ``tls``: as ``launch --hardware``, ``--group-by``,
+    ``--tls``; the observer's session is then the hub, as ``router``)."""
     port = free_port()
-    bus = Bridge(open_session([endpoint(port)], []))
     rig = load_rig(rig_file)
-    observer = RigObserver(bus, rig.name)
     groups = module_groups(rig, modules, group_by)
     procs = RigProcesses(rig_file, port, logs, hardware=hardware, modules=modules,
-                         groups=groups)
+                         groups=groups, tls=tls)
+    security = None if tls is None else Security(tls, "router", rig)
+    bus = Bridge(open_session([procs.hub], [], security=security))
+    observer = RigObserver(bus, rig.name)
     procs.start_sim()
     for name in groups:
         procs.start_agent(name)

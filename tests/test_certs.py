@@ -10,8 +10,8 @@ from pathlib import Path
 from cryptography import x509
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-from co3mandr.certs import roles
 from schemas.rig import Rig
+from schemas.security import roles
 from tests.conftest import PAPER_RIG, cli
 
 
@@ -21,8 +21,8 @@ def test_certs_make(tmp_path: Path, paper_rig: Rig) -> None:
                  "10.0.0.5", "--host", "coordinator.lab")
     assert result.returncode == 0, result.stderr
     expected = roles(paper_rig)
-    assert expected[:4] == ["coordinator", "sim", "operator", "observer"]
-    assert "module-left-up" in expected and len(expected) == 4 + len(paper_rig.modules)
+    assert expected[:5] == ["coordinator", "sim", "operator", "observer", "router"]
+    assert "module-left-up" in expected and len(expected) == 5 + len(paper_rig.modules)
     ca = x509.load_pem_x509_certificate((out / "ca.pem").read_bytes())
     assert ca.extensions.get_extension_for_class(x509.BasicConstraints).value.ca
     for role in expected:

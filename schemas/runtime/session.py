@@ -5,9 +5,12 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from schemas.session import ZENOH_RUNTIME, session_settings
+
+if TYPE_CHECKING:
+    from schemas.security import Security
 
 
 class SessionError(RuntimeError):
@@ -15,9 +18,11 @@ class SessionError(RuntimeError):
 
 
 def open_session(listen: Sequence[str] = (), connect: Sequence[str] = (), mode: str = "peer",
-                 config_file: str | None = None) -> Any:
+                 config_file: str | None = None, security: Security | None = None) -> Any:
     """Open a zenoh session: from a JSON5 file if given (deploy/zenoh/*.json5), otherwise
-    from :func:`session_settings`; explicit ``listen``/``connect`` override the file's."""
+    from :func:`session_settings`; explicit ``listen``/``connect`` override the file's.
+    ``security``: TLS with this role's certificate and the rig's access control (over a
+    file's own)."""
     import zenoh
 
     os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)  # effective only in a fresh process
@@ -27,8 +32,13 @@ def open_session(listen: Sequence[str] = (), connect: Sequence[str] = (), mode: 
             config.insert_json5("listen/endpoints", json.dumps(list(listen)))
         if connect:
             config.insert_json5("connect/endpoints", json.dumps(list(connect)))
+        if security is not None:
+            security.check([*_endpoints(config, "listen"), *_endpoints(config, "connect")])
+            config.insert_json5("transport/link/tls", json.dumps(security.tls()))
+            config.insert_json5("access_control", json.dumps(security.access_control()))
     else:
-        config = zenoh.Config.from_json5(json.dumps(session_settings(listen, connect, mode)))
+        config = zenoh.Config.from_json5(json.dumps(
+            session_settings(listen, connect, mode, security=security)))
     try:
         return zenoh.open(config)
     except zenoh.ZError as exc:
@@ -41,3 +51,7 @@ def open_session(listen: Sequence[str] = (), connect: Sequence[str] = (), mode: 
                            f"{list(connect)}): {text.split(' at /')[0]}") from None
 
 
+def _endpoints(config: Any, which: str) -> list[str]:
+    """A configuration's listen or connect endpoints (a list, or a list per mode)."""
+    value = json.loads(config.get_json(f"{which}/endpoints"))
+    return [e for v in value.values() for e in v] if isinstance(value, dict) else list(value)

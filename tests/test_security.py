@@ -1,0 +1,254 @@
+"""A secured rig (issue 10 §2): zenoh's TLS with mutual authentication, and access control by
+the certificates' common names. The pure parts (the grants, the settings) directly; then a
+multi-process rig started with certificates from ``co3mandr certs make``: it lifts and holds;
+a client without a valid certificate cannot connect; ``observer``'s or a module's certificate
+cannot put a setpoint, an e-stop or a command (the module never sees them, the payload does
+not move); ``operator`` commands it."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from co3mandr.certs import make_certs
+from co3mandr.client import ClientError, RigClient
+from schemas import keys
+from schemas.messages import EStop, ModuleMode, ModuleState, TensionSetpoint
+from schemas.rig import Rig
+from schemas.runtime.bridge import Bridge
+from schemas.runtime.session import SessionError, open_session
+from schemas.security import Security, access_control, agent_role, grants, roles
+from schemas.session import endpoint, session_settings
+from tests.conftest import PAPER_RIG, RunningRig, cli, start_rig, stop_rig, until
+
+ALL = ("left-up", "left-low", "right-up", "right-low")
+
+
+# --------------------------------------------------------------------------- pure
+
+
+def _allowed(rig: Rig, role: str, message: str, key: str) -> bool:
+    """Whether the rig's access control lets ``role`` send ``message`` on ``key`` (a concrete
+    key: the grants' ``*`` and ``**`` matched as zenoh does)."""
+    import re
+
+    control = access_control(rig)
+    policy = next(p for p in control["policies"] if p["subjects"] == [role])
+    rules = {r["id"]: r for r in control["rules"]}
+    for rule in (rules[i] for i in policy["rules"]):
+        if message not in rule["messages"] or "ingress" not in rule["flows"]:
+            continue
+        for expr in rule["key_exprs"]:
+            pattern = re.escape(expr).replace(r"\*\*", ".*").replace(r"\*", "[^/]+")
+            if re.fullmatch(pattern, key):
+                return True
+    return False
+
+
+def test_each_role_sends_only_what_it_must(paper_rig: Rig) -> None:
+    k = "co3mandr/paper-planar4"
+    assert _allowed(paper_rig, "coordinator", "put", f"{k}/module/left-up/setpoint")
+    assert _allowed(paper_rig, "coordinator", "reply", f"{k}/coordinator/cmd/goto")
+    assert _allowed(paper_rig, "module-left-up", "put", f"{k}/module/left-up/state")
+    assert not _allowed(paper_rig, "module-left-up", "put", f"{k}/module/right-up/state")
+    assert not _allowed(paper_rig, "module-left-up", "put", f"{k}/module/left-up/setpoint")
+    assert _allowed(paper_rig, "module-left-up", "declare_subscriber",
+                    f"{k}/module/left-up/setpoint")
+    assert not _allowed(paper_rig, "module-left-up", "declare_subscriber",
+                        f"{k}/module/right-up/setpoint")
+    assert not _allowed(paper_rig, "module-left-up", "liveliness_token",
+                        f"{k}/alive/coordinator/5")
+    for role in ("observer", "operator"):
+        assert _allowed(paper_rig, role, "declare_subscriber", f"{k}/coordinator/status")
+        assert not _allowed(paper_rig, role, "put", f"{k}/module/left-up/setpoint")
+    assert not _allowed(paper_rig, "observer", "query", f"{k}/coordinator/cmd/goto")
+    assert not _allowed(paper_rig, "observer", "put", f"{k}/estop")
+    assert _allowed(paper_rig, "operator", "query", f"{k}/coordinator/cmd/goto")
+    assert _allowed(paper_rig, "operator", "put", f"{k}/estop")
+    assert not _allowed(paper_rig, "sim", "put", f"{k}/module/left-up/setpoint")
+    assert _allowed(paper_rig, "sim", "put", f"{k}/sim/payload/pose")
+    assert not _allowed(paper_rig, "router", "put", "co3mandr/another-rig/estop")
+    control = access_control(paper_rig)
+    assert control["enabled"] and control["default_permission"] == "deny"
+    assert {s["id"] for s in control["subjects"]} == set(roles(paper_rig))
+
+
+def test_a_module_computer_presents_its_computer_certificate(paper_rig: Rig) -> None:
+    import dataclasses
+
+    stack = dataclasses.replace(paper_rig, modules=tuple(
+        dataclasses.replace(m, computer="left" if m.id.startswith("left") else "")
+        for m in paper_rig.modules))
+    assert "computer-left" in roles(stack) and "computer-left" not in roles(paper_rig)
+    assert agent_role(stack, ["left-up"]) == "module-left-up"
+    assert agent_role(stack, ["left-up", "left-low"]) == "computer-left"
+    assert len(grants(stack, "computer-left")) == 2 * len(grants(stack, "module-left-up"))
+    with pytest.raises(ValueError, match="not the modules of one `computer`"):
+        agent_role(stack, ["left-up", "right-up"])
+    with pytest.raises(KeyError, match="no role 'module-nope'"):
+        grants(stack, "module-nope")
+
+
+def test_security_says_what_is_missing_and_refuses_plain_tcp(paper_rig: Rig,
+                                                              tmp_path: Path) -> None:
+    with pytest.raises(FileNotFoundError, match="no ca.pem"):
+        Security(tmp_path, "operator", paper_rig)
+    make_certs(paper_rig, tmp_path)
+    with pytest.raises(KeyError, match="no role 'pilot'"):
+        Security(tmp_path, "pilot", paper_rig)
+    security = Security(tmp_path, "operator", paper_rig)
+    settings = session_settings(["tls/127.0.0.1:7447"], [], security=security)
+    tls = settings["transport"]["link"]["tls"]
+    assert tls["enable_mtls"] and tls["connect_certificate"].endswith("operator.pem")
+    assert settings["access_control"]["enabled"]
+    with pytest.raises(ValueError, match="'tcp/127.0.0.1:7447' is not tls/HOST:PORT"):
+        session_settings([], ["tcp/127.0.0.1:7447"], security=security)
+
+
+# --------------------------------------------------------------------------- secured rig
+
+
+@pytest.fixture(scope="module")
+def certs(tmp_path_factory: pytest.TempPathFactory, paper_rig: Rig) -> Path:
+    out = tmp_path_factory.mktemp("tls")
+    done = cli("certs", "make", "--rig", str(PAPER_RIG), "--out", str(out))
+    assert done.returncode == 0, done.stderr
+    return out
+
+
+@pytest.fixture(scope="module")
+def secured_rig(tmp_path_factory: pytest.TempPathFactory, certs: Path) -> Iterator[RunningRig]:
+    rig = start_rig(tmp_path_factory.mktemp("secured"), ALL, tls=certs)
+    yield rig
+    stop_rig(rig)
+
+
+def _as(rig: RunningRig, certs: Path, role: str) -> Bridge:
+    """An outside client on the secured rig's hub, presenting ``role``'s certificate."""
+    return Bridge(open_session([], [rig.procs.hub], mode="client",
+                               security=Security(certs, role, rig.rig)))
+
+
+@pytest.mark.integration
+async def test_the_secured_rig_lifts_and_holds(secured_rig: RunningRig, certs: Path) -> None:
+    assert secured_rig.procs.hub.startswith("tls/")
+    assert await until(lambda: secured_rig.settled(ALL, 0.01), timeout=40.0), \
+        secured_rig.where()
+    out = cli("coordinator", "status", "--rig", str(PAPER_RIG), "--tls", str(certs),
+              "--connect", secured_rig.procs.hub, timeout=60)
+    assert out.returncode == 0 and out.stdout.startswith("ACTIVE"), out.stdout + out.stderr
+
+
+@pytest.mark.integration
+async def test_no_valid_certificate_cannot_connect(secured_rig: RunningRig, certs: Path,
+                                                   tmp_path: Path) -> None:
+    port = int(secured_rig.procs.hub.rpartition(":")[2])
+    with pytest.raises(SessionError, match="Unable to connect"):
+        open_session([], [endpoint(port)], mode="client")  # plain TCP
+    with pytest.raises(SessionError, match="Unable to connect"):
+        open_session([], [secured_rig.procs.hub], mode="client")  # TLS, no certificate
+    make_certs(secured_rig.rig, tmp_path)  # the same roles, another authority
+    with pytest.raises(SessionError, match="Unable to connect"):
+        open_session([], [secured_rig.procs.hub], mode="client",
+                     security=Security(tmp_path, "operator", secured_rig.rig))
+    out = cli("coordinator", "status", "--rig", str(PAPER_RIG), "--connect",
+              secured_rig.procs.hub, "--timeout", "2", timeout=60)
+    assert out.returncode != 0 and "Unable to connect" in out.stderr + out.stdout
+
+
+async def _try_to_command(client: Bridge, rig: RunningRig) -> None:
+    """Forged setpoints to left-up, an e-stop and a goto, as an outsider would send them."""
+    name = rig.rig.name
+    setpoints = client.publisher(keys.module_setpoint(name, "left-up"))
+    estops = client.publisher(keys.estop(name))
+    await asyncio.sleep(0.3)  # the publishers meet the rig
+    for k in range(200):
+        setpoints.put(TensionSetpoint(id="left-up", seq=10**9 + k, epoch=2**62,
+                                      tension=350.0, ttl_ms=6.0))
+        if k % 50 == 0:
+            estops.put(EStop(engage=True, source="outsider", reason="test", stamp=time.time()))
+        await asyncio.sleep(0.002)
+
+
+@pytest.mark.integration
+async def test_observer_and_module_certificates_cannot_command(secured_rig: RunningRig,
+                                                               certs: Path) -> None:
+    rig = secured_rig
+    assert await until(lambda: rig.settled(ALL, 0.01), timeout=40.0), rig.where()
+    origin = rig.position()
+    for role in ("observer", "module-right-up"):
+        before = rig.observer.latest_state("left-up")
+        assert before is not None
+        t0 = time.monotonic()
+        client = _as(rig, certs, role)
+        try:
+            await _try_to_command(client, rig)
+            with pytest.raises(ClientError, match=f"does not let {role} send it"):
+                RigClient(rig.rig.name, [rig.procs.hub], client,
+                          Security(certs, role, rig.rig)).command(
+                              "goto", {"position": [0.2, 0.0, 1.0]}, timeout=1.0)
+        finally:
+            client.close()
+        await asyncio.sleep(0.3)
+        states: list[ModuleState] = [s.message for s in rig.observer.since(  # type: ignore[misc]
+            rig.observer.states, t0, "left-up")]
+        assert states, rig.where()
+        # the module never saw them: not refused by the epoch check, dropped before it
+        assert states[-1].rejected == before.rejected, (role, states[-1].reject_reason)
+        assert all(s.mode is ModuleMode.ACTIVE for s in states), role
+        status = rig.fresh_status()
+        assert status is not None and status.mode == "ACTIVE" and status.source == "goto", role
+        assert rig.worst_excursion(t0, origin) < 0.01, role
+    # the control: the coordinator's certificate may put setpoints, so the same forgery
+    # reaches the module, whose epoch check refuses it (§1)
+    before = rig.observer.latest_state("left-up")
+    assert before is not None
+    client = _as(rig, certs, "coordinator")
+    try:
+        await _try_to_command(client, rig)
+    finally:
+        client.close()
+    assert await until(lambda: (s := rig.observer.latest_state("left-up")) is not None
+                       and s.rejected > before.rejected + 50, timeout=5.0), rig.where()
+
+
+@pytest.mark.integration
+async def test_operator_commands_the_secured_rig(secured_rig: RunningRig, certs: Path) -> None:
+    rig = secured_rig
+    assert await until(lambda: rig.settled(ALL, 0.01), timeout=40.0), rig.where()
+    target = rig.target + np.array([0.1, 0.0, 0.0])
+    out = cli("coordinator", "goto", *map(str, target), "--wait", "--rig", str(PAPER_RIG),
+              "--tls", str(certs), "--connect", rig.procs.hub, timeout=90)
+    assert out.returncode == 0 and "arrived" in out.stdout, out.stdout + out.stderr
+    assert float(np.linalg.norm(rig.position() - target)) < 0.01
+    with RigClient(rig.rig.name, [rig.procs.hub],
+                   security=Security(certs, "operator", rig.rig)) as client:
+        await asyncio.sleep(0.3)
+        client.estop(True, "secured test")
+        assert await until(lambda: (s := rig.fresh_status()) is not None and s.mode == "SAFE",
+                           timeout=5.0), rig.fresh_status()
+        client.estop(False, "")
+        assert await until(lambda: (s := rig.fresh_status()) is not None
+                           and s.mode == "ACTIVE", timeout=20.0), rig.where()
+        reply = client.command("goto", {"position": list(rig.target)})
+        assert reply.ok, reply.message
+    assert await until(lambda: rig.settled(ALL, 0.01), timeout=20.0), rig.where()
+
+
+@pytest.mark.integration
+def test_launch_runs_a_secured_rig(certs: Path, tmp_path: Path) -> None:
+    from co3mandr.launch import free_port
+
+    missing = cli("launch", "--rig", str(PAPER_RIG), "--tls", str(tmp_path), "--duration", "1")
+    assert missing.returncode != 0 and "no ca.pem" in missing.stderr, missing.stderr
+    assert "Traceback" not in missing.stderr
+    out = cli("launch", "--rig", str(PAPER_RIG), "--tls", str(certs), "--port",
+              str(free_port()), "--duration", "8", timeout=120)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "zenoh endpoint tls/127.0.0.1:" in out.stdout and "secured" in out.stdout
+    assert "last status: ACTIVE" in out.stdout
