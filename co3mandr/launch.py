@@ -225,8 +225,9 @@ def run_launch(rig_file: str, modules: Sequence[str] | None, duration: float | N
     try:
         groups = module_groups(rig, ids, group_by or (
             "stack" if any(rig.module(m).computer for m in ids) else "module"))
-        security = None if tls is None else Security(tls, "router", rig)
-        if security is not None:
+        security = None
+        if tls is not None:
+            security = Security(tls, "router", rig)
             for members in groups.values():
                 Security(tls, agent_role(rig, members), rig)  # every agent has its certificate
         procs = RigProcesses(rig_file, port, log_dir, realtime, hardware=hardware, modules=ids,

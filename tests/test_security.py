@@ -96,7 +96,7 @@ def test_a_module_computer_presents_its_computer_certificate(paper_rig: Rig) -> 
 
 def test_security_says_what_is_missing_and_refuses_plain_tcp(paper_rig: Rig,
                                                               tmp_path: Path) -> None:
-    with pytest.raises(FileNotFoundError, match="no ca.pem"):
+    with pytest.raises(FileNotFoundError, match=r"no ca\.pem"):
         Security(tmp_path, "operator", paper_rig)
     make_certs(paper_rig, tmp_path)
     with pytest.raises(KeyError, match="no role 'pilot'"):
@@ -106,7 +106,7 @@ def test_security_says_what_is_missing_and_refuses_plain_tcp(paper_rig: Rig,
     tls = settings["transport"]["link"]["tls"]
     assert tls["enable_mtls"] and tls["connect_certificate"].endswith("operator.pem")
     assert settings["access_control"]["enabled"]
-    with pytest.raises(ValueError, match="'tcp/127.0.0.1:7447' is not tls/HOST:PORT"):
+    with pytest.raises(ValueError, match=r"'tcp/127\.0\.0\.1:7447' is not tls/HOST:PORT"):
         session_settings([], ["tcp/127.0.0.1:7447"], security=security)
 
 
