@@ -17,7 +17,8 @@ from tests.conftest import ROOT
 ZENOH = ROOT / "deploy" / "zenoh"
 
 
-@pytest.mark.parametrize("name", ["local.json5", "lan-peer.json5", "lan-router.json5"])
+@pytest.mark.parametrize("name", ["local.json5", "lan-peer.json5", "lan-router.json5",
+                                  "lan-peer-tls.json5", "lan-router-tls.json5"])
 def test_zenoh_configurations_parse_with_scouting_off_and_short_lease(name: str) -> None:
     import zenoh
 

@@ -252,3 +252,52 @@ def test_launch_runs_a_secured_rig(certs: Path, tmp_path: Path) -> None:
     assert out.returncode == 0, out.stdout + out.stderr
     assert "zenoh endpoint tls/127.0.0.1:" in out.stdout and "secured" in out.stdout
     assert "last status: ACTIVE" in out.stdout
+
+
+def test_the_lan_router_checks_its_clients(certs: Path, paper_rig: Rig) -> None:
+    """deploy/zenoh/lan-router-tls.json5 with --tls: an operator's e-stop reaches a
+    subscriber through it; an observer's does not."""
+    import subprocess
+    import sys
+    import threading
+
+    from co3mandr.launch import child_env, free_port
+    from tests.conftest import ROOT
+
+    listen = endpoint(free_port(), protocol="tls")
+    router = subprocess.Popen(
+        [sys.executable, "-m", "co3mandr", "router", "--config",
+         str(ROOT / "deploy" / "zenoh" / "lan-router-tls.json5"), "--listen", listen,
+         "--rig", str(PAPER_RIG), "--tls", str(certs), "--duration", "60"],
+        cwd=ROOT, env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    sessions = []
+    try:
+        assert router.stdout is not None
+        line = router.stdout.readline()  # it says so once it listens (bounded: --duration)
+        assert b"zenoh router listening" in line, line + router.stdout.read()
+        key = keys.estop(paper_rig.name)
+        heard: list[str] = []
+        got = threading.Event()
+        watcher, operator, observer = (
+            open_session([], [listen], mode="client", security=Security(certs, role, paper_rig))
+            for role in ("observer", "operator", "observer"))
+        sessions += [watcher, operator, observer]
+
+        def hear(sample: object) -> None:
+            heard.append(bytes(sample.payload.to_bytes()).decode())  # type: ignore[attr-defined]
+            got.set()
+
+        watcher.declare_subscriber(key, hear)
+        for _ in range(50):  # until the subscription has reached the router: 5 s at most
+            observer.put(key, b"observer")
+            operator.put(key, b"operator")
+            if got.wait(0.1):
+                break
+        time.sleep(0.3)
+        assert "operator" in heard and "observer" not in heard, heard
+    finally:
+        for session in sessions:
+            session.close()
+        router.terminate()
+        router.wait(timeout=15)
+    assert router.returncode == 0
