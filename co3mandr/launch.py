@@ -86,7 +86,7 @@ class RigProcesses:
     def __init__(self, rig_file: str | Path, port: int, log_dir: Path | None = None,
                  realtime: bool = False, extra: Sequence[str] = (), hardware: str = "sim",
                  modules: Sequence[str] = (), groups: dict[str, list[str]] | None = None,
-                 tls: Path | None = None) -> None:
+                 tls: Path | None = None, link_host: str = "127.0.0.1") -> None:
         self.rig_file = str(Path(rig_file).resolve())  # the children run in the project's folder
         self.port = port
         self.tls = tls.resolve() if tls else None
@@ -95,7 +95,7 @@ class RigProcesses:
         self.log_dir = log_dir
         self.realtime = realtime
         self.extra = list(extra)
-        self.link = endpoint(free_port(socket.SOCK_DGRAM), protocol="udp")
+        self.link = endpoint(free_port(socket.SOCK_DGRAM), link_host, protocol="udp")
         self.hardware = hardware
         # an emulated CAN drive per module: the bus its agent and the sim's drive share
         protocol = {"mit-can-emulated": "mit", "odrive-can-emulated": "odrive"}.get(hardware)
@@ -112,13 +112,16 @@ class RigProcesses:
         if log_dir is not None:
             log_dir.mkdir(parents=True, exist_ok=True)
 
-    def _spawn(self, name: str, args: list[str]) -> Child:
+    def _spawn(self, name: str, args: list[str], netns: str | None = None,
+               host: str = "127.0.0.1", hub: str | None = None) -> Child:
         if name in self.children and self.children[name].process.poll() is None:
             raise RuntimeError(f"{name} is already running")
-        port = free_port()
+        port = free_port()  # free here: in another namespace, free there (nothing else runs)
         command = [sys.executable, "-m", "co3mandr", *args, "--rig", self.rig_file,
-                   "--listen", endpoint(port, protocol=self.protocol_zenoh),
-                   "--connect", self.hub, *self.extra]
+                   "--listen", endpoint(port, host, protocol=self.protocol_zenoh),
+                   "--connect", hub or self.hub, *self.extra]
+        if netns:
+            command = ["ip", "netns", "exec", netns, *command]
         if self.tls:
             command += ["--tls", str(self.tls)]
         if self.realtime:
@@ -141,14 +144,17 @@ class RigProcesses:
                   for a in ("--drive", f"{m}={self.protocol}@{bus}")]
         return self._spawn("sim", ["sim", "--link", self.link, *drives])
 
-    def start_agent(self, module_id: str) -> Child:
-        """One module's agent, or (``a+b``) the agent process of a module computer."""
+    def start_agent(self, module_id: str, netns: str | None = None, host: str = "127.0.0.1",
+                    hub: str | None = None) -> Child:
+        """One module's agent, or (``a+b``) the agent process of a module computer; in
+        network namespace ``netns`` (as root), listening on ``host``, connecting to ``hub``
+        (an address of the hub's that the namespace reaches)."""
         ids = module_id.split("+")
         args = ["agent", "--module", ",".join(ids), "--hardware-option", f"link={self.link}"]
         if ids[0] in self.buses:
             args += ["--hardware", self.hardware, "--hardware-option",
                      f"channel={self.buses[ids[0]]}"]
-        return self._spawn(f"agent-{module_id}", args)
+        return self._spawn(f"agent-{module_id}", args, netns, host, hub)
 
     def start_coordinator(self, name: str = "coordinator") -> Child:
         """The coordinator."""
