@@ -18,6 +18,8 @@ from schemas.errors import RigError
 from schemas.runtime.session import SessionError
 
 if TYPE_CHECKING:
+    import threading
+
     from co3mandr.client import RigClient
     from schemas.rig import Rig
     from schemas.security import Security
@@ -443,6 +445,118 @@ def _cmd_workspace(args: argparse.Namespace) -> int:
     return 0
 
 
+def _stop_on_signals() -> threading.Event:
+    """An event set by SIGINT or SIGTERM (a tool's clean stop)."""
+    import signal
+    import threading
+
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    return stop
+
+
+def _cmd_record(args: argparse.Namespace) -> int:
+    import shlex
+
+    from co3mandr.recording import read_run, recover, run_record
+    from schemas.rig import load_rig
+    from schemas.runtime.session import open_session
+
+    if args.recover:
+        source = Path(args.recover)
+        out = Path(args.out) if args.out else source.with_suffix(".recovered.mcap")
+        try:
+            run = recover(source, out)
+        except (OSError, ValueError) as exc:
+            raise SystemExit(f"co3mandr record --recover: {exc}") from None
+        print(f"{len(run.messages)} messages on {len({m[1] for m in run.messages})} keys "
+              f"recovered from {source}" + ("" if run.complete else " (it was cut off)")
+              + f" into {out}")
+        return 0
+    if not args.rig or not args.out:
+        raise SystemExit("co3mandr record: --rig and --out are needed (or --recover FILE)")
+    rig = load_rig(args.rig)
+    security = _security(args, rig, "observer", "record")
+    stop = _stop_on_signals()
+    session = open_session([], args.connect, security=security)
+    try:
+        recorder = run_record(session, rig.name, Path(args.rig), Path(args.out),
+                              shlex.join(sys.argv), args.duration, stop)
+    except FileExistsError as exc:
+        raise SystemExit(f"co3mandr record: --out: {exc}") from None
+    finally:
+        session.close()
+    print(f"{args.out}: {recorder.summary()}")
+    read_run(Path(args.out))  # it reads back
+    return 0
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from co3mandr.recording import read_run, replay
+    from schemas.runtime.session import open_session
+    from schemas.session import endpoint
+
+    try:
+        run = read_run(Path(args.file))
+    except (OSError, ValueError) as exc:
+        raise SystemExit(f"co3mandr replay: {exc}") from None
+    if args.speed <= 0:
+        raise SystemExit(f"co3mandr replay: --speed must be > 0, got {args.speed}")
+    stop = _stop_on_signals()
+    where = endpoint(args.port)
+    session = open_session([where], args.connect)
+    print(f"replaying {len(run.messages)} messages of rig {run.rig_name} from {args.file} at "
+          f"{args.speed:g}x on {where}", flush=True)
+    try:
+        sent = replay(session, run, args.speed, stop)
+    finally:
+        session.close()
+    print(f"{sent} messages replayed")
+    return 0
+
+
+def _cmd_view(args: argparse.Namespace) -> int:
+    from co3mandr.view import View, run_view
+    from schemas.rig import load_rig
+    from schemas.runtime.session import open_session
+
+    rig = load_rig(args.rig)
+    security = _security(args, rig, "observer", "view")
+    stop = _stop_on_signals()
+    session = open_session([], args.connect, security=security)
+    try:
+        view = View(rig, session, args.port, args.host)
+    except RuntimeError as exc:
+        session.close()
+        raise SystemExit(f"co3mandr view: cannot serve on {args.host}:{args.port}: {exc}") \
+            from None
+    print(f"Foxglove live view of rig {rig.name} on ws://{args.host}:{view.port} (open it in "
+          f"Foxglove: Open connection, Foxglove WebSocket)", flush=True)
+    try:
+        run_view(view, stop, args.duration)
+    finally:
+        view.close()
+        session.close()
+    return 0
+
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from co3mandr.plot_run import plot_run
+    from co3mandr.recording import read_run
+
+    try:
+        run = read_run(Path(args.file))
+    except (OSError, ValueError) as exc:
+        raise SystemExit(f"co3mandr plot: {exc}") from None
+    try:
+        written = plot_run(run, Path(args.out))
+    except OSError as exc:
+        raise SystemExit(f"co3mandr plot: --out {args.out}: {exc.strerror or exc}") from None
+    print(f"{len(written)} files in {args.out}: " + ", ".join(p.name for p in written))
+    return 0
+
+
 def _cmd_teleop(args: argparse.Namespace) -> int:
     from co3mandr.teleop import run_teleop
     from schemas.rig import load_rig
@@ -459,15 +573,13 @@ def _cmd_launch(args: argparse.Namespace) -> int:
     try:
         return run_launch(args.rig, args.modules, args.duration, args.port, args.realtime,
                           Path(args.log_dir) if args.log_dir else None, args.hardware,
-                          args.group_by, Path(args.tls) if args.tls else None)
+                          args.group_by, Path(args.tls) if args.tls else None,
+                          Path(args.record) if args.record else None, args.view)
     except KeyError as exc:
         raise SystemExit(f"co3mandr launch: {exc.args[0]}") from None
 
 
 def _cmd_router(args: argparse.Namespace) -> int:
-    import signal
-    import threading
-
     from schemas.runtime.session import open_session
 
     security = None
@@ -480,9 +592,7 @@ def _cmd_router(args: argparse.Namespace) -> int:
     _setup_process(args, "router")
     session = open_session(args.listen, args.connect, mode="router", config_file=args.config,
                            security=security)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = _stop_on_signals()
     print(f"zenoh router listening on {', '.join(args.listen)}", flush=True)
     stop.wait(args.duration)
     session.close()
@@ -776,6 +886,11 @@ def build_parser() -> argparse.ArgumentParser:
                              "with emulated CAN they share a bus). Default: stack when the rig "
                              "file names computers, else module")
     _tls_option(launch)
+    launch.add_argument("--record", default=None, metavar="RUN.mcap",
+                        help="record the run into an MCAP file (co3mandr record)")
+    launch.add_argument("--view", type=int, nargs="?", const=8765, default=None,
+                        metavar="PORT", help="serve the Foxglove live view (co3mandr view) on "
+                                             "PORT (default 8765)")
     launch.set_defaults(handler=_cmd_launch)
 
     certs = sub.add_parser("certs", help="certificates for a secured rig (make)",
@@ -793,6 +908,60 @@ def build_parser() -> argparse.ArgumentParser:
                       help="a host name or address the certificates are also valid for "
                            "(besides localhost and 127.0.0.1); repeatable")
     make.set_defaults(handler=_cmd_certs_make)
+
+    record = sub.add_parser(
+        "record", help="record a rig's wire into an MCAP file",
+        description="Record every message on co3mandr/<rig>/** into an MCAP file: a channel "
+                    "per key, each message as JSON with its JSON Schema, the rig file attached, "
+                    "the version and command line as metadata (Foxglove opens it). Ctrl-C or "
+                    "--duration ends it. --recover rewrites a cut-off recording as a whole file.")
+    record.add_argument("--rig", default=None, help="rig file (TOML)")
+    record.add_argument("--connect", type=_endpoints, default=None, metavar="ENDPOINT,...",
+                        help="the rig's endpoint (default tcp/127.0.0.1:7447)")
+    _tls_option(record)
+    record.add_argument("--tls-role", default=None, metavar="ROLE",
+                        help="with --tls, whose certificate to present (default observer)")
+    record.add_argument("--out", default=None, metavar="RUN.mcap")
+    record.add_argument("--duration", type=float, default=None, metavar="S")
+    record.add_argument("--recover", default=None, metavar="RUN.mcap",
+                        help="read a cut-off recording up to its last chunk and write it "
+                             "whole to --out (default RUN.recovered.mcap)")
+    record.set_defaults(handler=_cmd_record)
+
+    replay = sub.add_parser(
+        "replay", help="publish a recording back onto zenoh",
+        description="Publish every message of an MCAP recording on its key, with its "
+                    "original timing (--speed scales it), listening on 127.0.0.1:--port: "
+                    "coordinator status, the live view and any client see the recorded rig.")
+    replay.add_argument("file", metavar="RUN.mcap")
+    replay.add_argument("--speed", type=float, default=1.0)
+    replay.add_argument("--port", type=int, default=DEFAULT_PORT,
+                        help="127.0.0.1 port where clients connect (default 7447)")
+    replay.add_argument("--connect", type=_endpoints, default=[], metavar="ENDPOINT,...",
+                        help="also connect to these endpoints")
+    replay.set_defaults(handler=_cmd_replay)
+
+    view = sub.add_parser(
+        "view", help="the rig live in Foxglove (WebSocket)",
+        description="Serve Foxglove's WebSocket protocol: a 3D scene of the frame, modules, "
+                    "cables coloured by tension, the payload at its estimate and target, the "
+                    "operator's force when amplifying; channels of tensions, modes and QP rate "
+                    "for plot panels. deploy/foxglove/co3mandr.json is a layout for it.")
+    _client_options(view)
+    view.add_argument("--port", type=int, default=8765, help="WebSocket port (default 8765)")
+    view.add_argument("--host", default="127.0.0.1",
+                      help="address to serve on (default 127.0.0.1)")
+    view.add_argument("--duration", type=float, default=None, metavar="S")
+    view.set_defaults(handler=_cmd_view)
+
+    plot = sub.add_parser(
+        "plot", help="PNG plots and a summary of a recorded run",
+        description="Plot a recording (co3mandr record): each module's measured and "
+                    "commanded tension, the payload's position and its target, the modes, the "
+                    "QP rate and cycle time, and summary.md.")
+    plot.add_argument("file", metavar="RUN.mcap")
+    plot.add_argument("--out", required=True, metavar="DIR")
+    plot.set_defaults(handler=_cmd_plot)
 
     teleop = sub.add_parser(
         "teleop", help="keyboard teleoperation in the terminal",

@@ -587,13 +587,10 @@ def report_markdown(result: Result) -> str:
 
 def plot(result: Result, path: Path) -> None:
     """The experiment's figure: ours on the left, the paper's figures beside it."""
-    import matplotlib
+    from co3mandr.plotting import pyplot, save
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (ax, side) = plt.subplots(1, 2, figsize=(12, 4.5),
-                                   gridspec_kw={"width_ratios": [2, 1]})
+    fig, (ax, side) = pyplot().subplots(1, 2, figsize=(12, 4.5),
+                                        gridspec_kw={"width_ratios": [2, 1]})
     s, o, p = result.series, result.ours, PAPER[result.name]
     if result.name == "step":
         for trace in s["traces"]:
@@ -651,9 +648,7 @@ def plot(result: Result, path: Path) -> None:
     side.set_title("ours beside the paper's figures")
     ax.legend(fontsize=8)
     side.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save(fig, path)
 
 
 def write(result: Result, out: Path) -> Path:

@@ -31,6 +31,7 @@ from schemas.rig import Rig
 from schemas.session import ZENOH_RUNTIME, endpoint
 
 STOP_TIMEOUT = 5.0  # s a child gets to stop cleanly before it is killed
+TOOLS = ("recorder", "view")  # children that watch the rig: stopped after it
 
 
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
@@ -113,18 +114,20 @@ class RigProcesses:
             log_dir.mkdir(parents=True, exist_ok=True)
 
     def _spawn(self, name: str, args: list[str], netns: str | None = None,
-               host: str = "127.0.0.1", hub: str | None = None) -> Child:
+               host: str = "127.0.0.1", hub: str | None = None, tool: bool = False) -> Child:
         if name in self.children and self.children[name].process.poll() is None:
             raise RuntimeError(f"{name} is already running")
         port = free_port()  # free here: in another namespace, free there (nothing else runs)
         command = [sys.executable, "-m", "co3mandr", *args, "--rig", self.rig_file,
-                   "--listen", endpoint(port, host, protocol=self.protocol_zenoh),
-                   "--connect", hub or self.hub, *self.extra]
+                   "--connect", hub or self.hub]
+        if not tool:  # a rig process: it listens for its peers, with the launch's options
+            command += ["--listen", endpoint(port, host, protocol=self.protocol_zenoh),
+                        *self.extra]
         if netns:
             command = ["ip", "netns", "exec", netns, *command]
         if self.tls:
             command += ["--tls", str(self.tls)]
-        if self.realtime:
+        if self.realtime and not tool:
             command.append("--realtime")
         log_path = None if self.log_dir is None else self.log_dir / f"{name}.log"
         with contextlib.ExitStack() as stack:
@@ -160,6 +163,14 @@ class RigProcesses:
         """The coordinator."""
         return self._spawn(name, ["coordinator", "run"])
 
+    def start_recorder(self, out: Path) -> Child:
+        """``co3mandr record`` of the rig into ``out`` (stopped last: it keeps the end)."""
+        return self._spawn("recorder", ["record", "--out", str(out.resolve())], tool=True)
+
+    def start_view(self, port: int) -> Child:
+        """``co3mandr view`` of the rig on WebSocket port ``port``."""
+        return self._spawn("view", ["view", "--port", str(port)], tool=True)
+
     def signal(self, name: str, sig: int) -> None:
         """Send ``sig`` to one child (SIGKILL to simulate a crash)."""
         self.children[name].process.send_signal(sig)
@@ -193,11 +204,13 @@ class RigProcesses:
 
     def stop_all(self) -> list[tuple[str, int]]:
         """Stop the coordinator first (the modules lock their cables), then the agents,
-        then the world; returns (name, exit code) of each."""
+        then the world, then the recorder and the view; returns (name, exit code) of each."""
         names = list(self.children)
+        tools = [n for n in names if n in TOOLS]
         ranks = [[n for n in names if n.startswith("coordinator")],
                  [n for n in names if n.startswith("agent-")]]
-        ranks.append([n for n in names if n not in ranks[0] + ranks[1]])
+        ranks.append([n for n in names if n not in ranks[0] + ranks[1] + tools])
+        ranks.append(tools)
         results: list[tuple[str, int]] = []
         for rank in ranks:
             for name in rank:  # interrupt a whole rank at once, then wait for each
@@ -209,13 +222,25 @@ class RigProcesses:
         return results
 
 
+def _wait_for(record: Path, procs: RigProcesses, timeout: float = 20.0) -> None:
+    """Until the recorder has made its file (it subscribes first), or it has exited."""
+    for _ in range(int(timeout / 0.05)):
+        if record.exists() or "recorder" not in procs.children \
+                or procs.children["recorder"].process.poll() is not None:
+            break
+        time.sleep(0.05)
+    time.sleep(0.2)  # its subscription reaches the hub
+
+
 def run_launch(rig_file: str, modules: Sequence[str] | None, duration: float | None,
                port: int | None, realtime: bool = False, log_dir: Path | None = None,
                hardware: str = "sim", group_by: str | None = None,
-               tls: Path | None = None) -> int:
+               tls: Path | None = None, record: Path | None = None,
+               view: int | None = None) -> int:
     """Start the sim, one agent per module and the coordinator; show a live status line;
     stop every process on Ctrl-C or after ``duration`` s and print a summary (``tls``: a
-    secured rig, the certificates' folder)."""
+    secured rig, the certificates' folder; ``record``: record the run into this MCAP file;
+    ``view``: serve the Foxglove live view on this port)."""
     from co3mandr.observe import RigObserver
     from co3mandr.status import format_status
     from schemas.rig import load_rig
@@ -245,6 +270,8 @@ def run_launch(rig_file: str, modules: Sequence[str] | None, duration: float | N
     except OSError as exc:
         raise SystemExit(f"co3mandr launch: --log-dir {log_dir}: {exc.strerror or exc}") \
             from None
+    if record is not None and record.exists():
+        raise SystemExit(f"co3mandr launch: --record {record} already exists: not overwritten")
     bus = Bridge(open_session([procs.hub], [], security=security))
     observer = RigObserver(bus, rig.name, states=False, setpoints=False, poses=False, history=2)
     tty = sys.stdout.isatty()
@@ -256,10 +283,16 @@ def run_launch(rig_file: str, modules: Sequence[str] | None, duration: float | N
     final = None
     results: list[tuple[str, int]] = []
     try:
+        if record is not None:
+            procs.start_recorder(record)
+            _wait_for(record, procs)
         procs.start_sim()
         for name in groups:
             procs.start_agent(name)
         procs.start_coordinator()
+        if view is not None:
+            procs.start_view(view)
+            print(f"Foxglove live view on ws://127.0.0.1:{view}", flush=True)
         last_line = 0.0
         while duration is None or time.monotonic() - start < duration:
             time.sleep(0.1)
@@ -294,5 +327,11 @@ def run_launch(rig_file: str, modules: Sequence[str] | None, duration: float | N
               f"{target[2]:.3f}) m, error {final.pose_error * 1000:.1f} mm")
     else:
         print("no coordinator status was received")
+    if record is not None and record.exists():
+        from co3mandr.recording import read_run
+
+        run = read_run(record)
+        print(f"recorded {len(run.messages)} messages on {len({m[1] for m in run.messages})} "
+              f"keys into {record}" + ("" if run.complete else " (cut off)"))
     bad = [name for name, code in results if code not in (0, -signal.SIGINT)]
     return 1 if bad or final is None else 0

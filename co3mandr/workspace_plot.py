@@ -10,10 +10,9 @@ from schemas.rig import Rig
 
 def plot_workspace(rig: Rig, ws: WorkspaceMap, mass: float, path: str) -> None:
     """Write a PNG: feasible with every module, with any one lost, infeasible; the anchors."""
-    import matplotlib
+    from co3mandr.plotting import pyplot, save
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     from matplotlib.colors import ListedColormap
 
     level = np.where(ws.spare, 2, np.where(ws.full, 1, 0)).astype(float)
@@ -37,6 +36,4 @@ def plot_workspace(rig: Rig, ws: WorkspaceMap, mass: float, path: str) -> None:
                                      f"({ws.spare_fraction * 100:.0f} %)"),
         Patch(color="#9ecae1", label=f"holds with every module ({ws.full_fraction * 100:.0f} %)"),
         Patch(color="#e8e8e8", label="cannot hold")], loc="lower right", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save(fig, path)

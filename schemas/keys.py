@@ -146,6 +146,7 @@ _FIXED = {
     ("estop",): "estop",
     ("sim", "payload", "pose"): "sim/payload/pose",
     ("sim", "disturbance"): "sim/disturbance",
+    ("sim", "fault"): "sim/fault",
     ("sim", "link"): "sim/link",
     ("mocap", "pose"): "mocap/pose",
 }
