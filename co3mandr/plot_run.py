@@ -20,6 +20,7 @@ from co3mandr.recording import Run
 MODES = ["STANDBY", "ACTIVE", "HOLD", "SAFE", "FAULT"]
 COORDINATOR_MODES = ["IDLE", "ACTIVE", "SAFE", "STANDBY"]
 MAX_CHANGES = 40  # mode changes listed in the summary
+BLIP = 0.05  # s: a HOLD this short and back to ACTIVE is a late setpoint, counted, not listed
 
 
 def _by_module(run: Run, topic: str) -> dict[str, list[tuple[float, dict[str, Any]]]]:
@@ -40,6 +41,9 @@ def run_figures(run: Run) -> dict[str, Any]:
                    for _, m in series), default=(float("nan"), ""))
     errors = [(t, m["pose_error"]) for t, m in status if m.get("pose_error") is not None]
     worst = max(errors, key=lambda e: e[1], default=(float("nan"), float("nan")))
+    arrived = next((t for t, m in status if m.get("arrived")), None)
+    tracking = max((e for e in errors if arrived is not None and e[0] >= arrived),
+                   key=lambda e: e[1], default=(float("nan"), float("nan")))
     changes: list[tuple[float, str, str, str]] = []
     faults: dict[str, tuple[float, str]] = {}
     for module_id, series in sorted(states.items()):
@@ -60,12 +64,28 @@ def run_figures(run: Run) -> dict[str, Any]:
         for out in m.get("out", []):
             faults.setdefault(f"out {out}", (t, "coordinator"))
     changes.sort()
+    blips = _hold_blips(changes)
     return {"duration_s": duration, "messages": len(run.messages),
             "keys": len({m[1] for m in run.messages}), "complete": run.complete,
             "rig": run.rig_name, "modules": sorted(states),
             "max_tension_n": float(largest[0]), "max_tension_module": largest[1],
             "max_position_error_m": float(worst[1]), "max_position_error_at_s": float(worst[0]),
-            "mode_changes": changes, "faults": sorted((t, name) for name, (t, _) in faults.items())}
+            "first_arrived_s": arrived, "max_tracking_error_m": float(tracking[1]),
+            "max_tracking_error_at_s": float(tracking[0]),
+            "mode_changes": [c for k, c in enumerate(changes) if k not in blips],
+            "hold_blips": len(blips) // 2, "faults": sorted((t, name) for name, (t, _) in faults.items())}
+
+
+def _hold_blips(changes: list[tuple[float, str, str, str]]) -> set[int]:
+    """The indices of ACTIVE -> HOLD -> ACTIVE pairs of one module within :data:`BLIP`."""
+    last: dict[str, int] = {}
+    out: set[int] = set()
+    for k, (t, who, a, b) in enumerate(changes):
+        if a == "ACTIVE" and b == "HOLD":
+            last[who] = k
+        elif a == "HOLD" and b == "ACTIVE" and who in last and t - changes[last[who]][0] < BLIP:
+            out.update((last.pop(who), k))
+    return out
 
 
 def summary_markdown(figures: dict[str, Any]) -> str:
@@ -78,8 +98,13 @@ def summary_markdown(figures: dict[str, Any]) -> str:
              f"- modules: {', '.join(f['modules']) or 'none'}",
              f"- largest tension: {f['max_tension_n']:.1f} N ({f['max_tension_module']})",
              f"- largest position error: {f['max_position_error_m'] * 1000:.1f} mm at "
-             f"{f['max_position_error_at_s']:.1f} s",
-             f"- mode changes: {len(f['mode_changes'])}", ""]
+             f"{f['max_position_error_at_s']:.1f} s" + (
+                 f"; once the payload first arrived ({f['first_arrived_s']:.1f} s): "
+                 f"{f['max_tracking_error_m'] * 1000:.1f} mm at "
+                 f"{f['max_tracking_error_at_s']:.1f} s" if f["first_arrived_s"] is not None
+                 else ""),
+             f"- mode changes: {len(f['mode_changes'])}, besides {f['hold_blips']} HOLDs of "
+             f"under {BLIP * 1000:.0f} ms (a setpoint late, then on time again)", ""]
     if f["mode_changes"]:
         lines += ["| t (s) | who | from | to |", "|---|---|---|---|"]
         lines += [f"| {t:.2f} | {who} | {a} | {b} |"

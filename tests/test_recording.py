@@ -298,3 +298,15 @@ async def test_the_live_view_serves_the_scene(recorded: tuple[RunningRig, Path])
         except subprocess.TimeoutExpired:
             view.kill()
             view.wait(timeout=10)
+
+
+def test_the_foxglove_layout_shows_the_views_channels(paper_rig: Rig) -> None:
+    layout = json.loads((ROOT / "deploy" / "foxglove" / "paper-planar4.json").read_text())
+    panels_ = layout["configById"]
+    assert panels_["3D!co3mandr"]["topics"]["/co3mandr/scene"]["visible"]
+    paths = [p["value"] for c in panels_.values() for p in c.get("paths", [])]
+    for module_id in paper_rig.module_ids:
+        assert f'/co3mandr/tensions.modules[:]{{id=="{module_id}"}}.tension' in paths
+    assert "/co3mandr/status.qp_hz" in paths
+    ids = json.dumps(layout["layout"])
+    assert all(panel in ids for panel in panels_)  # every panel is placed
