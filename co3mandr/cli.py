@@ -509,7 +509,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     print(f"replaying {len(run.messages)} messages of rig {run.rig_name} from {args.file} at "
           f"{args.speed:g}x on {where}", flush=True)
     try:
-        sent = replay(session, run, args.speed, stop)
+        sent = replay(session, run, args.speed, stop, args.wait)
     finally:
         session.close()
     print(f"{sent} messages replayed")
@@ -574,7 +574,8 @@ def _cmd_launch(args: argparse.Namespace) -> int:
         return run_launch(args.rig, args.modules, args.duration, args.port, args.realtime,
                           Path(args.log_dir) if args.log_dir else None, args.hardware,
                           args.group_by, Path(args.tls) if args.tls else None,
-                          Path(args.record) if args.record else None, args.view)
+                          Path(args.record) if args.record else None, args.view,
+                          args.transport)
     except KeyError as exc:
         raise SystemExit(f"co3mandr launch: {exc.args[0]}") from None
 
@@ -634,7 +635,7 @@ def _tls_option(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tls", default=None, metavar="DIR",
                    help="a secured rig: TLS with mutual authentication and access control, "
                         "with the certificates `co3mandr certs make` wrote to DIR (every "
-                        "endpoint tls/HOST:PORT)")
+                        "endpoint quic/HOST:PORT or tls/HOST:PORT)")
 
 
 def _process_options(p: argparse.ArgumentParser, rig: bool = True) -> None:
@@ -660,7 +661,7 @@ def _client_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rig", required=True, help="rig file (TOML)")
     p.add_argument("--connect", type=_endpoints, default=None, metavar="ENDPOINT,...",
                    help="the rig's endpoint (default tcp/127.0.0.1:7447, with --tls "
-                        "tls/127.0.0.1:7447)")
+                        "quic/127.0.0.1:7447)")
     _tls_option(p)
     p.add_argument("--tls-role", default=None, metavar="ROLE",
                    help="with --tls, whose certificate to present (default: operator for "
@@ -886,6 +887,10 @@ def build_parser() -> argparse.ArgumentParser:
                              "with emulated CAN they share a bus). Default: stack when the rig "
                              "file names computers, else module")
     _tls_option(launch)
+    launch.add_argument("--transport", choices=["quic", "tls"], default="quic",
+                        help="with --tls, the links: quic (TLS 1.3 over UDP, the default) or "
+                             "tls (over TCP: a silently dead link stalls the others for up "
+                             "to 10 s, see README)")
     launch.add_argument("--record", default=None, metavar="RUN.mcap",
                         help="record the run into an MCAP file (co3mandr record)")
     launch.add_argument("--view", type=int, nargs="?", const=8765, default=None,
@@ -939,6 +944,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="127.0.0.1 port where clients connect (default 7447)")
     replay.add_argument("--connect", type=_endpoints, default=[], metavar="ENDPOINT,...",
                         help="also connect to these endpoints")
+    replay.add_argument("--wait", type=float, default=5.0, metavar="S",
+                        help="wait up to S seconds for a first subscriber before starting "
+                             "(default 5)")
     replay.set_defaults(handler=_cmd_replay)
 
     view = sub.add_parser(
@@ -1038,7 +1046,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if "connect" in args and args.connect is None:  # a client's default: this machine's rig
         from schemas.session import endpoint
 
-        args.connect = [endpoint(DEFAULT_PORT, protocol="tls" if args.tls else "tcp")]
+        args.connect = [endpoint(DEFAULT_PORT, protocol="quic" if args.tls else "tcp")]
     handler: Handler = args.handler
     try:
         return handler(args)

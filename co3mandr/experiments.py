@@ -383,20 +383,33 @@ def _live_rig_file(rig: Rig, modules: Sequence[str], work: Path) -> Path:
     return path
 
 
-def start_live_rig(rig_file: Path, work: Path) -> Any:
+def start_live_rig(rig_file: Path, work: Path, isolated: tuple[str, Any] | None = None,
+                   tls: Path | None = None) -> Any:
     """The rig's processes, and a client on the session they connect to (the hub, as the
-    launcher's)."""
+    launcher's). ``isolated``: (module, :class:`co3mandr.netns.Namespace`): that module's
+    agent runs in the namespace, reaching the hub over its ``net`` link and the sim over its
+    ``bus`` link (the rig's ``procs.agent_options[module]`` restart it there). ``tls``: a
+    secured rig over QUIC with these certificates (the hub as ``router``)."""
     from co3mandr.client import RigClient
     from co3mandr.launch import RigProcesses, free_port
     from schemas.rig import load_rig
     from schemas.runtime.bridge import Bridge
     from schemas.runtime.session import open_session
+    from schemas.security import Security
     from schemas.session import endpoint
 
     rig = load_rig(rig_file)
     port = free_port()
-    client = RigClient(rig.name, [], Bridge(open_session([endpoint(port)], [])))
-    procs = RigProcesses(rig_file, port, work / "logs")
+    procs = RigProcesses(rig_file, port, work / "logs",
+                         link_host=isolated[1].bus[0] if isolated else "127.0.0.1", tls=tls)
+    listen = [procs.hub]
+    if isolated is not None:
+        module_id, ns = isolated
+        listen.append(endpoint(free_port(), ns.net[0], protocol=procs.protocol_zenoh))
+        procs.agent_options[module_id] = {"netns": ns.name, "host": ns.net[1],
+                                          "hub": listen[-1]}
+    security = Security(tls, "router", rig) if tls is not None else None
+    client = RigClient(rig.name, [], Bridge(open_session(listen, [], security=security)))
     procs.start_sim()
     for module_id in rig.module_ids:
         procs.start_agent(module_id)

@@ -1,8 +1,12 @@
 """``co3mandr experiment faults``: fault scenarios against the multi-process rig, with figures.
 
 On one launched rig, in turn: the coordinator frozen (SIGSTOP) for 30 ms, 300 ms and 3 s; one
-agent frozen for the same; a forged setpoint from an outside client (an epoch of 2**62); an
-agent killed (and restarted); a cable cut (over ``co3mandr/<rig>/sim/fault``). For each: when
+agent frozen for the same; a forged setpoint from an outside client (an epoch of 2**62); that
+agent's network link cut for 3 s (where this machine lets us put it in a network namespace
+of its own, :mod:`co3mandr.netns`; the report says why not otherwise); the agent killed (and
+restarted); a cable cut (over ``co3mandr/<rig>/sim/fault``). The rig runs secured over QUIC
+(certificates made for the run), as it would across machines: over TCP a silently dead link
+stalls every session for up to 10 s (see :mod:`co3mandr.launch`). For each: when
 it was detected (the first sign on the wire: a module in HOLD or SAFE, dropped, refusing, or in
 FAULT), the payload's largest displacement (the sim's true pose), the largest cable tension,
 and whether the rig recovered (ACTIVE with the expected members, the payload back within
@@ -11,11 +15,12 @@ and whether the rig recovered (ACTIVE with the expected members, the payload bac
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import signal
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -23,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from co3mandr.experiments import start_live_rig
+from co3mandr.netns import Namespace, NamespaceError, namespace
 from co3mandr.observe import RigObserver
 from schemas import keys
 from schemas.messages import FaultKind, ModuleMode, SimFault, TensionSetpoint
@@ -47,10 +53,18 @@ class Scenario:
 
 
 class _Rig:
-    """The launched rig and an observer of its wire."""
+    """The launched rig and an observer of its wire (``ns``: the victim's agent runs in it)."""
 
-    def __init__(self, rig_file: Path, work: Path) -> None:
-        self.rig, self.procs, self.client = start_live_rig(rig_file, work)
+    def __init__(self, rig_file: Path, work: Path, ns: Namespace | None) -> None:
+        from co3mandr.certs import make_certs
+        from schemas.rig import load_rig
+
+        self.ns = ns
+        certs = work / "tls"
+        if not (certs / "ca.pem").exists():
+            make_certs(load_rig(rig_file), certs)
+        self.rig, self.procs, self.client = start_live_rig(
+            rig_file, work, (VICTIM, ns) if ns is not None else None, tls=certs)
         self.bus = self.client.bridge
         self.observer = RigObserver(self.bus, self.rig.name)
 
@@ -90,7 +104,18 @@ def run_faults(rig_file: str | Path, out: Path, progress: Callable[[float], None
     """Run every scenario on one launched rig; write the report; the figures."""
     folder = out / "faults"
     folder.mkdir(parents=True, exist_ok=True)
-    r = _Rig(Path(rig_file), folder)
+    with contextlib.ExitStack() as stack:
+        skipped: list[str] = []
+        try:
+            ns: Namespace | None = stack.enter_context(namespace())
+        except NamespaceError as exc:
+            ns = None
+            skipped.append(f"network link of {VICTIM} cut: skipped ({exc})")
+        return _run(_Rig(Path(rig_file), folder, ns), folder, progress, skipped)
+
+
+def _run(r: _Rig, folder: Path, progress: Callable[[float], None], skipped: list[str]
+         ) -> list[Scenario]:
     rig: Rig = r.rig
     ids = rig.module_ids
     target = np.asarray(rig.control.hold_position)
@@ -133,6 +158,17 @@ def run_faults(rig_file: str | Path, out: Path, progress: Callable[[float], None
     plan.append(("forged setpoint", "epoch 2**62 at Tmax from an outside client", forge,
                  refused, r.observer.states))
 
+    if r.ns is not None:
+        ns = r.ns
+
+        def unplug() -> None:
+            ns.cut(up=False)
+            time.sleep(3.0)
+            ns.cut(up=True)
+
+        plan.append((f"network link of {VICTIM} cut 3 s", "its veth link down, then up",
+                     unplug, dropped, r.observer.status))
+
     def kill() -> None:
         r.procs.signal(f"agent-{VICTIM}", signal.SIGKILL)
         r.procs.poll()
@@ -161,7 +197,8 @@ def run_faults(rig_file: str | Path, out: Path, progress: Callable[[float], None
             origin = r.position()
             t0 = time.monotonic()
             act()
-            members = ids if "cut" not in name else tuple(m for m in ids if m != VICTIM)
+            # a cut cable's module stays out (its cable is gone)
+            members = tuple(m for m in ids if m != VICTIM) if name.startswith("cable") else ids
             recovered = r.wait(lambda m=members, o=origin: r.settled(m, o),  # type: ignore[misc]
                                SETTLE)
             time.sleep(max(0.0, WINDOW - (time.monotonic() - t0)))
@@ -173,17 +210,20 @@ def run_faults(rig_file: str | Path, out: Path, progress: Callable[[float], None
             time.sleep(QUIET)  # the next fault starts from a payload at rest
     finally:
         r.close()
-    write_report(rig, results, folder)
+    write_report(rig, results, folder, skipped)
     return results
 
 
-def write_report(rig: Rig, results: list[Scenario], folder: Path) -> None:
+def write_report(rig: Rig, results: list[Scenario], folder: Path,
+                 skipped: Sequence[str] = ()) -> None:
     """``report.md`` and ``figures.json``."""
     (folder / "figures.json").write_text(json.dumps({
         "experiment": "faults", "rig": rig.name, "live": True,
-        "scenarios": [asdict(s) for s in results]}, indent=2) + "\n", encoding="utf-8")
+        "scenarios": [asdict(s) for s in results], "skipped": list(skipped)}, indent=2) + "\n",
+        encoding="utf-8")
     lines = [f"# Fault scenarios (rig {rig.name})", "",
-             "On the multi-process rig over zenoh, one after the other. Detected: the first "
+             "On the multi-process rig over zenoh, secured (mutual TLS over QUIC, access "
+             "control), one after the other. Detected: the first "
              "sign on the wire (a module in HOLD or SAFE, the module dropped, its refusal "
              "counted, or its FAULT), from the fault's start. Displacement: the sim's true "
              "pose. Recovered: ACTIVE with the expected members, the payload within 2 cm.", "",
@@ -194,6 +234,7 @@ def write_report(rig: Rig, results: list[Scenario], folder: Path) -> None:
                      f"{'-' if math.isnan(s.detected_ms) else f'{s.detected_ms:.0f}'} | "
                      f"{s.max_displacement_m * 1000:.1f} | {s.max_tension_n:.0f} | "
                      f"{'yes' if s.recovered else 'NO'} |")
+    lines += [f"| {why} | | | | | |" for why in skipped]
     lines += ["", "A 30 ms freeze of the coordinator is inside the modules' HOLD (3 QP periods "
               "= 6 ms, then HOLD; SAFE only after 100 ms): detected as HOLD. The cut cable's "
               "module stays out (its cable is gone); the three others hold.", ""]

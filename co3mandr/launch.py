@@ -32,6 +32,12 @@ from schemas.session import ZENOH_RUNTIME, endpoint
 
 STOP_TIMEOUT = 5.0  # s a child gets to stop cleanly before it is killed
 TOOLS = ("recorder", "view")  # children that watch the rig: stopped after it
+SECURE_TRANSPORTS = ("quic", "tls")
+"""A secured rig's zenoh links: QUIC (TLS 1.3 over UDP; the default) or TLS over TCP. Over
+TCP, a peer whose link goes silently dark (a cut cable) stalls every session linked to it for
+up to 10 s when zenoh closes that link (a 10 s SO_LINGER on close, zenoh issues #1101 and
+#2718; reproduced here with a module behind a cut veth link: every module went SAFE). QUIC
+has no kernel linger: the others go on."""
 
 
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
@@ -87,11 +93,14 @@ class RigProcesses:
     def __init__(self, rig_file: str | Path, port: int, log_dir: Path | None = None,
                  realtime: bool = False, extra: Sequence[str] = (), hardware: str = "sim",
                  modules: Sequence[str] = (), groups: dict[str, list[str]] | None = None,
-                 tls: Path | None = None, link_host: str = "127.0.0.1") -> None:
+                 tls: Path | None = None, link_host: str = "127.0.0.1",
+                 transport: str = "quic") -> None:
         self.rig_file = str(Path(rig_file).resolve())  # the children run in the project's folder
         self.port = port
         self.tls = tls.resolve() if tls else None
-        self.protocol_zenoh = "tls" if tls else "tcp"
+        if transport not in SECURE_TRANSPORTS:
+            raise ValueError(f"a secured rig's transport is tls or quic, got {transport!r}")
+        self.protocol_zenoh = transport if tls else "tcp"
         self.hub = endpoint(port, protocol=self.protocol_zenoh)
         self.log_dir = log_dir
         self.realtime = realtime
@@ -109,6 +118,8 @@ class RigProcesses:
                 bus = endpoint(free_port(socket.SOCK_DGRAM), protocol="udp")
                 self.buses.update({m: bus for m in ids})
         self.children: dict[str, Child] = {}
+        # start_agent's netns, host and hub of a module that runs elsewhere (co3mandr.netns)
+        self.agent_options: dict[str, dict[str, str]] = {}
         self.exited: list[tuple[str, int]] = []
         if log_dir is not None:
             log_dir.mkdir(parents=True, exist_ok=True)
@@ -151,7 +162,11 @@ class RigProcesses:
                     hub: str | None = None) -> Child:
         """One module's agent, or (``a+b``) the agent process of a module computer; in
         network namespace ``netns`` (as root), listening on ``host``, connecting to ``hub``
-        (an address of the hub's that the namespace reaches)."""
+        (an address of the hub's that the namespace reaches); by default as
+        ``agent_options`` says for that module."""
+        where = self.agent_options.get(module_id, {})
+        netns, hub = netns or where.get("netns"), hub or where.get("hub")
+        host = where.get("host", host)
         ids = module_id.split("+")
         args = ["agent", "--module", ",".join(ids), "--hardware-option", f"link={self.link}"]
         if ids[0] in self.buses:
@@ -236,11 +251,11 @@ def run_launch(rig_file: str, modules: Sequence[str] | None, duration: float | N
                port: int | None, realtime: bool = False, log_dir: Path | None = None,
                hardware: str = "sim", group_by: str | None = None,
                tls: Path | None = None, record: Path | None = None,
-               view: int | None = None) -> int:
+               view: int | None = None, transport: str = "quic") -> int:
     """Start the sim, one agent per module and the coordinator; show a live status line;
     stop every process on Ctrl-C or after ``duration`` s and print a summary (``tls``: a
-    secured rig, the certificates' folder; ``record``: record the run into this MCAP file;
-    ``view``: serve the Foxglove live view on this port)."""
+    secured rig, the certificates' folder, over ``transport``; ``record``: record the run into
+    this MCAP file; ``view``: serve the Foxglove live view on this port)."""
     from co3mandr.observe import RigObserver
     from co3mandr.status import format_status
     from schemas.rig import load_rig
@@ -262,7 +277,7 @@ def run_launch(rig_file: str, modules: Sequence[str] | None, duration: float | N
             for members in groups.values():
                 Security(tls, agent_role(rig, members), rig)  # every agent has its certificate
         procs = RigProcesses(rig_file, port, log_dir, realtime, hardware=hardware, modules=ids,
-                             groups=groups, tls=tls)
+                             groups=groups, tls=tls, transport=transport)
     except FileNotFoundError as exc:
         raise SystemExit(f"co3mandr launch: {exc.args[0]}") from None
     except ValueError as exc:

@@ -73,7 +73,8 @@ def run_figures(run: Run) -> dict[str, Any]:
             "first_arrived_s": arrived, "max_tracking_error_m": float(tracking[1]),
             "max_tracking_error_at_s": float(tracking[0]),
             "mode_changes": [c for k, c in enumerate(changes) if k not in blips],
-            "hold_blips": len(blips) // 2, "faults": sorted((t, name) for name, (t, _) in faults.items())}
+            "hold_blips": len(blips) // 2,
+            "faults": sorted((t, name) for name, (t, _) in faults.items())}
 
 
 def _hold_blips(changes: list[tuple[float, str, str, str]]) -> set[int]:

@@ -266,10 +266,26 @@ def recover(path: Path, out: Path) -> Run:
     return run
 
 
-def replay(session: Any, run: Run, speed: float, stop: threading.Event) -> int:
+def replay(session: Any, run: Run, speed: float, stop: threading.Event,
+           wait: float = 0.0) -> int:
     """Put every message of ``run`` on its key with its recorded timing (scaled by
-    ``speed``) until the end or ``stop``; how many were put."""
+    ``speed``) until the end or ``stop``, after up to ``wait`` s for a first subscriber; how
+    many were put. A publisher that falls behind blocks (its timing slips, nothing is lost)."""
+    import zenoh
+
     publishers: dict[str, Any] = {}
+
+    def publisher(key: str) -> Any:
+        if key not in publishers:
+            publishers[key] = session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK)
+        return publishers[key]
+
+    if run.messages:
+        first = publisher(run.messages[0][1])
+        for _ in range(int(wait / 0.05)):  # bounded: until someone listens, or ``wait``
+            if first.matching_status.matching or stop.wait(0.05):
+                break
     start = time.monotonic()
     sent = 0
     for due, key, payload in iter_replay(run, speed):
@@ -278,10 +294,7 @@ def replay(session: Any, run: Run, speed: float, stop: threading.Event) -> int:
             break
         if stop.is_set():
             break
-        publisher = publishers.get(key)
-        if publisher is None:
-            publisher = publishers[key] = session.declare_publisher(key)
-        publisher.put(payload)
+        publisher(key).put(payload)
         sent += 1
     for publisher in publishers.values():
         publisher.undeclare()

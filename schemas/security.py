@@ -34,6 +34,7 @@ from typing import Any
 
 from schemas.rig import Rig
 
+SECURE_PROTOCOLS = ("tls/", "quic/")
 FIXED_ROLES = ("coordinator", "sim", "operator", "observer", "router")
 ALL_MESSAGES = ("put", "delete", "declare_subscriber", "query", "declare_queryable", "reply",
                 "liveliness_token", "declare_liveliness_subscriber", "liveliness_query")
@@ -163,8 +164,8 @@ class Security:
         return access_control(self.rig)
 
     def check(self, endpoints: Sequence[str]) -> None:
-        """ValueError naming the first endpoint that is not TLS."""
+        """ValueError naming the first endpoint that is neither TLS nor QUIC (TLS over UDP)."""
         for e in endpoints:
-            if not e.startswith("tls/"):
+            if not e.startswith(SECURE_PROTOCOLS):
                 raise ValueError(f"a secured rig speaks TLS only: endpoint {e!r} is not "
-                                 f"tls/HOST:PORT")
+                                 f"tls/HOST:PORT or quic/HOST:PORT")

@@ -172,8 +172,8 @@ class RunningRig:
 
 
 def start_rig(logs: Path, modules: tuple[str, ...], rig_file: Path = PAPER_RIG,
-              hardware: str = "sim", group_by: str = "module", tls: Path | None = None
-              ) -> RunningRig:
+              hardware: str = "sim", group_by: str = "module", tls: Path | None = None,
+              transport: str = "quic") -> RunningRig:
     """The sim, an agent per module (or per stack) and the coordinator as processes, with an
     observer (``hardware``, ``group_by``, ``tls``: as ``launch --hardware``, ``--group-by``,
     ``--tls``; the observer's session is then the hub, as ``router``)."""
@@ -181,7 +181,7 @@ def start_rig(logs: Path, modules: tuple[str, ...], rig_file: Path = PAPER_RIG,
     rig = load_rig(rig_file)
     groups = module_groups(rig, modules, group_by)
     procs = RigProcesses(rig_file, port, logs, hardware=hardware, modules=modules,
-                         groups=groups, tls=tls)
+                         groups=groups, tls=tls, transport=transport)
     security = None if tls is None else Security(tls, "router", rig)
     bus = Bridge(open_session([procs.hub], [], security=security))
     observer = RigObserver(bus, rig.name)

@@ -18,7 +18,8 @@ SUBCOMMANDS = [("solve",), ("bench", "qp"), ("bench", "loop"), ("sim",), ("agent
                ("coordinator", "run"), ("coordinator", "status"), ("coordinator", "goto"),
                ("coordinator", "path"), ("coordinator", "jog"), ("coordinator", "amplify"),
                ("coordinator", "hold"), ("coordinator", "stop"), ("estop",), ("launch",),
-               ("router",), ("teleop",), ("workspace",), ("experiment",), ("certs", "make")]
+               ("router",), ("teleop",), ("workspace",), ("experiment",), ("certs", "make"),
+               ("record",), ("replay",), ("view",), ("plot",)]
 
 
 def test_help_lists_every_subcommand() -> None:

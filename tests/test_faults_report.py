@@ -18,13 +18,16 @@ pytestmark = pytest.mark.integration
 def test_the_fault_report(tmp_path: Path) -> None:
     results = run_faults(PAPER_RIG, tmp_path)
     names = [s.name for s in results]
-    assert len(names) == 9 and names[-1] == "cable of right-low cut"
+    figures = json.loads((tmp_path / "faults" / "figures.json").read_text())
+    # the link cut needs a network namespace: where this machine refuses one, it says why
+    linked = not figures["skipped"]
+    assert ("network link of right-low cut 3 s" in names) == linked, figures["skipped"]
+    assert len(names) == 9 + linked and names[-1] == "cable of right-low cut"
     for s in results:
         assert s.recovered, s
         assert s.max_displacement_m < 0.05, s  # 0-27 mm measured; a frozen agent the most
         if "30 ms" not in s.name or s.name.startswith("coordinator"):
             assert not math.isnan(s.detected_ms), s  # a 30 ms agent freeze may go unseen
-    figures = json.loads((tmp_path / "faults" / "figures.json").read_text())
-    assert figures["experiment"] == "faults" and len(figures["scenarios"]) == 9
+    assert figures["experiment"] == "faults" and len(figures["scenarios"]) == 9 + linked
     report = (tmp_path / "faults" / "report.md").read_text()
     assert "| forged setpoint |" in report and "| cable of right-low cut |" in report

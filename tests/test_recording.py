@@ -193,8 +193,8 @@ async def test_a_replay_shows_the_recorded_keys_and_counts(recorded: tuple[Runni
         session.close()
     assert set(heard) == set(recorded_counts), set(recorded_counts) ^ set(heard)
     for key, n in recorded_counts.items():
-        # the first ~second may go before this session has met the replayer
-        assert heard[key] >= 0.7 * n and heard[key] <= n, (key, heard[key], n)
+        # the replayer waits for this subscriber and blocks rather than drop
+        assert heard[key] >= 0.98 * n and heard[key] <= n, (key, heard[key], n)
     out_status = cli("coordinator", "status", "--rig", str(PAPER_RIG), "--connect",
                      endpoint(port), "--timeout", "1", timeout=30)
     assert out_status.returncode != 0  # the replay is over: nothing answers now

@@ -49,6 +49,7 @@ from schemas.messages import Message
 M = TypeVar("M", bound=Message)
 T = TypeVar("T")
 log = logging.getLogger("co3mandr.bridge")
+CLOSE_TIMEOUT = 1.0  # s a session's close may take before a stopping process goes on
 LOG_EVERY = 5.0  # s between two log lines about the invalid messages of one key
 
 
@@ -391,7 +392,19 @@ class Bridge:
             with contextlib.suppress(Exception):  # already gone with the session
                 entity.undeclare()
         self._keep.clear()
-        self.session.close()
+        # Over QUIC, zenoh's close waited up to 10 s for peers that had just gone (an agent
+        # stopping after the coordinator): bounded here; the process's exit ends the rest.
+        done = threading.Event()
+
+        def close() -> None:
+            with contextlib.suppress(Exception):
+                self.session.close()
+            done.set()
+
+        threading.Thread(target=close, name="zenoh-close", daemon=True).start()
+        if not done.wait(CLOSE_TIMEOUT):
+            log.warning("the zenoh session did not close within %.1f s: left to the exit",
+                        CLOSE_TIMEOUT)
 
 
 class Service:
