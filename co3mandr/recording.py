@@ -289,15 +289,15 @@ def replay(session: Any, run: Run, speed: float, stop: threading.Event,
     start = time.monotonic()
     sent = 0
     for due, key, payload in iter_replay(run, speed):
-        wait = start + due - time.monotonic()
-        if wait > 0.0005 and stop.wait(wait):
+        ahead = start + due - time.monotonic()
+        if ahead > 0.0005 and stop.wait(ahead):
             break
         if stop.is_set():
             break
         publisher(key).put(payload)
         sent += 1
-    for publisher in publishers.values():
-        publisher.undeclare()
+    for declared in publishers.values():
+        declared.undeclare()
     return sent
 
 
