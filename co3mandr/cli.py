@@ -12,7 +12,7 @@ import math
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from schemas.errors import RigError
 from schemas.runtime.session import SessionError
@@ -492,15 +492,22 @@ def _cmd_record(args: argparse.Namespace) -> int:
     return 0
 
 
+def _read_run(path: str, what: str) -> Any:
+    """A recording read back, or exit saying why not."""
+    from co3mandr.recording import read_run
+
+    try:
+        return read_run(Path(path))
+    except (OSError, ValueError) as exc:
+        raise SystemExit(f"co3mandr {what}: {exc}") from None
+
+
 def _cmd_replay(args: argparse.Namespace) -> int:
-    from co3mandr.recording import read_run, replay
+    from co3mandr.recording import replay
     from schemas.runtime.session import open_session
     from schemas.session import endpoint
 
-    try:
-        run = read_run(Path(args.file))
-    except (OSError, ValueError) as exc:
-        raise SystemExit(f"co3mandr replay: {exc}") from None
+    run = _read_run(args.file, "replay")
     if args.speed <= 0:
         raise SystemExit(f"co3mandr replay: --speed must be > 0, got {args.speed}")
     stop = _stop_on_signals()
@@ -543,12 +550,8 @@ def _cmd_view(args: argparse.Namespace) -> int:
 
 def _cmd_plot(args: argparse.Namespace) -> int:
     from co3mandr.plot_run import plot_run
-    from co3mandr.recording import read_run
 
-    try:
-        run = read_run(Path(args.file))
-    except (OSError, ValueError) as exc:
-        raise SystemExit(f"co3mandr plot: {exc}") from None
+    run = _read_run(args.file, "plot")
     try:
         written = plot_run(run, Path(args.out))
     except OSError as exc:
