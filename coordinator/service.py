@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import collections
 import logging
+import math
 import threading
 import time
 from collections.abc import Awaitable, Iterable
@@ -41,6 +42,12 @@ log = logging.getLogger("co3mandr.coordinator")
 STATS_WINDOW = 20000  # cycles kept for the loop statistics
 INFO_RETRY = 0.5  # s between two requests for the info of one module
 LIVELINESS_SETTLE = 0.3  # s for the liveliness history to arrive before taking the rig
+QUARANTINE = 2.0
+"""After a stall of the coordinator's own longer than ``lost_after`` (SIGSTOP, a starved VM),
+the states that arrive in the next ``QUARANTINE * lost_after`` are dropped: they are the
+backlog its sockets kept while it stood still, stamped as new when read. Its modules then
+rejoin from fresh states, each pinned at the tension it holds (a 32 N step was seen when the
+backlog's old tensions seeded the resumption)."""
 
 
 def percentiles(values: Iterable[float], points: tuple[float, ...] = (50, 99, 99.9)
@@ -75,6 +82,8 @@ class Coordinator(Service):
         self._token: Any = None
         self._halt = threading.Event()
         self._now = time.monotonic()  # the cycle's clock, for the commands it answers
+        self._last_cycle: float | None = None
+        self._quarantine_until = -math.inf  # after a stall of its own: states not trusted
 
     def start(self) -> None:
         """Declare the inputs the QP thread drains and the outputs it puts."""
@@ -152,7 +161,10 @@ class Coordinator(Service):
                 del self._info_requests[module_id]
         for info in self._infos.drain():
             self._on_info(info)
-        for state in self._states.drain():
+        states = self._states.drain()
+        if now < self._quarantine_until:
+            states = []  # the backlog of a stall: old states stamped as new on arrival
+        for state in states:
             member = core.members.get(state.id)
             if member is not None and member.info is None and member.alive:
                 self._ask_info(state.id, now)
@@ -170,6 +182,15 @@ class Coordinator(Service):
     def cycle(self, now: float) -> None:
         """One QP cycle: take the new inputs, solve, put the setpoints and the payload state;
         answer operator commands; the status at the status rate."""
+        stalled = self._last_cycle is not None and \
+            now - self._last_cycle > self.rig.safety.lost_after
+        if stalled:
+            assert self._last_cycle is not None
+            log.warning("the coordinator stalled for %.2f s (frozen, or starved): its "
+                        "modules' states are taken afresh after %.2f s", now - self._last_cycle,
+                        QUARANTINE * self.rig.safety.lost_after)
+            self._quarantine_until = now + QUARANTINE * self.rig.safety.lost_after
+        self._last_cycle = now
         self._take_inputs(now)
         self._now = now
         self._commands.drain(self._answer)
