@@ -42,12 +42,15 @@ log = logging.getLogger("co3mandr.coordinator")
 STATS_WINDOW = 20000  # cycles kept for the loop statistics
 INFO_RETRY = 0.5  # s between two requests for the info of one module
 LIVELINESS_SETTLE = 0.3  # s for the liveliness history to arrive before taking the rig
-QUARANTINE = 2.0
-"""After a stall of the coordinator's own longer than ``lost_after`` (SIGSTOP, a starved VM),
-the states that arrive in the next ``QUARANTINE * lost_after`` are dropped: they are the
-backlog its sockets kept while it stood still, stamped as new when read. Its modules then
-rejoin from fresh states, each pinned at the tension it holds (a 32 N step was seen when the
-backlog's old tensions seeded the resumption)."""
+STALL = 1.0
+QUARANTINE = 0.2
+"""After a stall of the coordinator's own longer than ``STALL`` s (SIGSTOP; zenoh's lease:
+its links have gone), the states that arrive in the next ``QUARANTINE`` s are dropped: they
+are the backlog its sockets kept while it stood still, stamped as new when read. Its modules
+(in SAFE by then) rejoin from fresh states, each pinned at the tension it holds (a 32 N step
+was seen after a 3 s freeze when the backlog's old tensions seeded the resumption). Shorter
+stalls, which a loaded machine makes often, go on as before: a quarantine after a 0.15 s
+starvation dropped every module and an emulated drive's watchdog faulted one."""
 
 
 def percentiles(values: Iterable[float], points: tuple[float, ...] = (50, 99, 99.9)
@@ -182,14 +185,10 @@ class Coordinator(Service):
     def cycle(self, now: float) -> None:
         """One QP cycle: take the new inputs, solve, put the setpoints and the payload state;
         answer operator commands; the status at the status rate."""
-        stalled = self._last_cycle is not None and \
-            now - self._last_cycle > self.rig.safety.lost_after
-        if stalled:
-            assert self._last_cycle is not None
-            log.warning("the coordinator stalled for %.2f s (frozen, or starved): its "
-                        "modules' states are taken afresh after %.2f s", now - self._last_cycle,
-                        QUARANTINE * self.rig.safety.lost_after)
-            self._quarantine_until = now + QUARANTINE * self.rig.safety.lost_after
+        if self._last_cycle is not None and now - self._last_cycle > STALL:
+            log.warning("the coordinator stood still for %.2f s: its modules' states are "
+                        "taken afresh after %.2f s", now - self._last_cycle, QUARANTINE)
+            self._quarantine_until = now + QUARANTINE
         self._last_cycle = now
         self._take_inputs(now)
         self._now = now
