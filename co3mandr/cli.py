@@ -925,7 +925,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "--duration ends it. --recover rewrites a cut-off recording as a whole file.")
     record.add_argument("--rig", default=None, help="rig file (TOML)")
     record.add_argument("--connect", type=_endpoints, default=None, metavar="ENDPOINT,...",
-                        help="the rig's endpoint (default tcp/127.0.0.1:7447)")
+                        help="the rig's endpoint (default tcp/127.0.0.1:7447, with --tls "
+                             "quic/127.0.0.1:7447)")
     _tls_option(record)
     record.add_argument("--tls-role", default=None, metavar="ROLE",
                         help="with --tls, whose certificate to present (default observer)")
@@ -957,7 +958,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Serve Foxglove's WebSocket protocol: a 3D scene of the frame, modules, "
                     "cables coloured by tension, the payload at its estimate and target, the "
                     "operator's force when amplifying; channels of tensions, modes and QP rate "
-                    "for plot panels. deploy/foxglove/co3mandr.json is a layout for it.")
+                    "for plot panels. deploy/foxglove/paper-planar4.json is a layout for it.")
     _client_options(view)
     view.add_argument("--port", type=int, default=8765, help="WebSocket port (default 8765)")
     view.add_argument("--host", default="127.0.0.1",
