@@ -21,11 +21,6 @@ if TYPE_CHECKING:
     from schemas.security import Security
 
 LEASE_MS = 1000
-BLOCK_CLOSE_US = 500_000
-"""How long a message zenoh may not drop (a declaration, a token) waits for a peer's link
-before zenoh closes that link (zenoh's default: 5 s). A peer that cannot take one within half
-a lease is as good as gone; with 5 s, a process stopping beside a peer that had just gone
-waited 5 s per undeclaration over QUIC (26 s for an agent's stop, seen here)."""
 ZENOH_RUNTIME = ("(rx: (handover: app), net: (handover: app), acc: (handover: app), "
                  "tx: (handover: app), app: (worker_threads: 1))")
 """zenoh's runtime on one worker thread (transmission included): must be in the environment
@@ -67,9 +62,7 @@ def session_settings(listen: Sequence[str] = (), connect: Sequence[str] = (),
         "scouting": {"multicast": {"enabled": False},
                      "gossip": {"enabled": True, "multihop": True}},
         "transport": {
-            "link": {"tx": {"lease": lease_ms, "keep_alive": 4,
-                            "queue": {"congestion_control": {"block": {
-                                "wait_before_close": BLOCK_CLOSE_US}}}}},
+            "link": {"tx": {"lease": lease_ms, "keep_alive": 4}},
             "unicast": {"lowlatency": False, "qos": {"enabled": False}},
         },
     }

@@ -11,7 +11,7 @@ import threading
 import pytest
 
 from co3mandr.launch import child_env, free_port
-from schemas.session import BLOCK_CLOSE_US, LEASE_MS, endpoint, session_settings
+from schemas.session import LEASE_MS, endpoint, session_settings
 from tests.conftest import ROOT
 
 ZENOH = ROOT / "deploy" / "zenoh"
@@ -26,7 +26,6 @@ def test_zenoh_configurations_parse_with_scouting_off_and_short_lease(name: str)
     zenoh.Config.from_json5(text)  # raises on a bad file
     assert "multicast: { enabled: false }" in text
     assert f"lease: {LEASE_MS}" in text
-    assert f"wait_before_close: {BLOCK_CLOSE_US}" in text
 
 
 def test_session_settings_refuse_a_long_lease() -> None:

@@ -388,15 +388,16 @@ class Bridge:
         if self.closed:
             return
         self.closed = True
-        for entity in reversed(self._keep):
-            with contextlib.suppress(Exception):  # already gone with the session
-                entity.undeclare()
-        self._keep.clear()
-        # Over QUIC, zenoh's close waited up to 10 s for peers that had just gone (an agent
-        # stopping after the coordinator): bounded here; the process's exit ends the rest.
+        # Over QUIC, an undeclaration (each up to 5 s) and zenoh's close (up to 10 s) waited
+        # for peers that had just gone (an agent stopping after the coordinator took 26 s):
+        # bounded here; the process's exit ends the rest.
         done = threading.Event()
 
         def close() -> None:
+            for entity in reversed(self._keep):
+                with contextlib.suppress(Exception):  # already gone with the session
+                    entity.undeclare()
+            self._keep.clear()
             with contextlib.suppress(Exception):
                 self.session.close()
             done.set()
