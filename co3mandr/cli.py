@@ -1053,12 +1053,29 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.connect = [endpoint(DEFAULT_PORT, protocol="quic" if args.tls else "tcp")]
     handler: Handler = args.handler
     try:
-        return handler(args)
+        code = handler(args)
     except (RigError, SessionError) as exc:
         print(f"co3mandr {args.command}: {exc}", file=sys.stderr)
-        return 2
+        code = 2
     except KeyboardInterrupt:
-        return 130
+        code = 130
+    _exit_if_a_close_is_pending(code)
+    return code
+
+
+def _exit_if_a_close_is_pending(code: int) -> None:
+    """Leave at once when a zenoh session's close still runs on its thread (see
+    ``schemas.runtime.bridge.CLOSE_PENDING``), with ``code``, the output flushed."""
+    import logging
+    import os
+
+    from schemas.runtime import bridge
+
+    if bridge.CLOSE_PENDING:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        logging.shutdown()
+        os._exit(code)
 
 
 if __name__ == "__main__":

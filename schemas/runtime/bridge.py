@@ -50,6 +50,9 @@ M = TypeVar("M", bound=Message)
 T = TypeVar("T")
 log = logging.getLogger("co3mandr.bridge")
 CLOSE_TIMEOUT = 1.0  # s a session's close may take before a stopping process goes on
+CLOSE_PENDING = False
+"""A close is still running on its thread: the process must leave with ``os._exit`` (the
+interpreter's own exit would tear that thread down inside zenoh and abort)."""
 LOG_EVERY = 5.0  # s between two log lines about the invalid messages of one key
 
 
@@ -388,6 +391,15 @@ class Bridge:
         if self.closed:
             return
         self.closed = True
+        from schemas.runtime.session import QUIC_SESSIONS
+
+        if id(self.session) not in QUIC_SESSIONS:  # TCP and TLS close at once
+            for entity in reversed(self._keep):
+                with contextlib.suppress(Exception):  # already gone with the session
+                    entity.undeclare()
+            self._keep.clear()
+            self.session.close()
+            return
         # Over QUIC, an undeclaration (each up to 5 s) and zenoh's close (up to 10 s) waited
         # for peers that had just gone (an agent stopping after the coordinator took 26 s):
         # bounded here; the process's exit ends the rest.
@@ -404,6 +416,8 @@ class Bridge:
 
         threading.Thread(target=close, name="zenoh-close", daemon=True).start()
         if not done.wait(CLOSE_TIMEOUT):
+            global CLOSE_PENDING
+            CLOSE_PENDING = True
             log.warning("the zenoh session did not close within %.1f s: left to the exit",
                         CLOSE_TIMEOUT)
 

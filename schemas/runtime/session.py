@@ -13,6 +13,10 @@ if TYPE_CHECKING:
     from schemas.security import Security
 
 
+QUIC_SESSIONS: set[int] = set()
+"""The sessions on QUIC links (by ``id``): their close is bounded (``Bridge.close``)."""
+
+
 class SessionError(RuntimeError):
     """A zenoh session that cannot be opened: says which endpoint and why."""
 
@@ -40,7 +44,11 @@ def open_session(listen: Sequence[str] = (), connect: Sequence[str] = (), mode: 
         config = zenoh.Config.from_json5(json.dumps(
             session_settings(listen, connect, mode, security=security)))
     try:
-        return zenoh.open(config)
+        session = zenoh.open(config)
+        if any(e.startswith("quic/") for e in [*_endpoints(config, "listen"),
+                                              *_endpoints(config, "connect")]):
+            QUIC_SESSIONS.add(id(session))
+        return session
     except zenoh.ZError as exc:
         text = str(exc)
         where = ", ".join(listen) or config_file or "the configured endpoints"
