@@ -414,8 +414,11 @@ class Bridge:
                 self.session.close()
             done.set()
 
-        threading.Thread(target=close, name="zenoh-close", daemon=True).start()
-        if not done.wait(CLOSE_TIMEOUT):
+        closer = threading.Thread(target=close, name="zenoh-close", daemon=True)
+        closer.start()
+        if done.wait(CLOSE_TIMEOUT):
+            closer.join(CLOSE_TIMEOUT)  # let it end: an exit beside it in zenoh aborts
+        if closer.is_alive():
             global CLOSE_PENDING
             CLOSE_PENDING = True
             log.warning("the zenoh session did not close within %.1f s: left to the exit",
