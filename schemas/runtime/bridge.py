@@ -394,35 +394,31 @@ class Bridge:
         from schemas.runtime.session import QUIC_SESSIONS
 
         if id(self.session) not in QUIC_SESSIONS:  # TCP and TLS close at once
-            for entity in reversed(self._keep):
-                with contextlib.suppress(Exception):  # already gone with the session
-                    entity.undeclare()
-            self._keep.clear()
-            self.session.close()
+            self._shut()
             return
         # Over QUIC, an undeclaration (each up to 5 s) and zenoh's close (up to 10 s) waited
         # for peers that had just gone (an agent stopping after the coordinator took 26 s):
         # bounded here; the process's exit ends the rest.
-        done = threading.Event()
-
-        def close() -> None:
-            for entity in reversed(self._keep):
-                with contextlib.suppress(Exception):  # already gone with the session
-                    entity.undeclare()
-            self._keep.clear()
-            with contextlib.suppress(Exception):
-                self.session.close()
-            done.set()
-
-        closer = threading.Thread(target=close, name="zenoh-close", daemon=True)
+        closer = threading.Thread(target=self._shut_quietly, name="zenoh-close", daemon=True)
         closer.start()
-        if done.wait(CLOSE_TIMEOUT):
-            closer.join(CLOSE_TIMEOUT)  # let it end: an exit beside it in zenoh aborts
+        closer.join(CLOSE_TIMEOUT)  # to its end: an exit beside it, inside zenoh, aborts
         if closer.is_alive():
             global CLOSE_PENDING
             CLOSE_PENDING = True
             log.warning("the zenoh session did not close within %.1f s: left to the exit",
                         CLOSE_TIMEOUT)
+
+    def _shut(self) -> None:
+        """Undeclare everything (what is already gone is let be) and close the session."""
+        for entity in reversed(self._keep):
+            with contextlib.suppress(Exception):  # already gone with the session
+                entity.undeclare()
+        self._keep.clear()
+        self.session.close()
+
+    def _shut_quietly(self) -> None:
+        with contextlib.suppress(Exception):  # on its own thread: nobody to tell
+            self._shut()
 
 
 class Service:
