@@ -5,7 +5,9 @@ A backend is chosen by name from :data:`HARDWARE` (built in: ``sim``, ``mit-can`
 ``co3mandr.hardware``). Its ``read`` paces the tension loop: it blocks until
 the hardware's next frame (the hardware is the loop's clock) or a timeout; ``write`` applies
 one period's command. Both run on the module's tension-loop thread only (ros2_control's
-``read``/``write``; the core's ``step`` is the ``update`` between them).
+``read``/``write``; the core's ``step`` is the ``update`` between them). A backend may also
+have ``counts() -> Mapping[str, float]``, what it counted (a CAN driver's frames by kind),
+which the module's stats query reports.
 """
 
 from __future__ import annotations

@@ -11,7 +11,6 @@ the lifecycle: start, the signals, the clean stop.
 from __future__ import annotations
 
 import asyncio
-import collections
 import logging
 import math
 import threading
@@ -42,6 +41,30 @@ RARE_EVERY = 4
 """Setpoints are drained every step; the coordinator's token, e-stops and requests every
 RARE_EVERY-th (4 ms at 1 kHz: well inside the 50 ms in which a module must be SAFE)."""
 STATS_WINDOW = 60000  # tension-loop step times kept for the stats query (a minute at 1 kHz)
+STATS_POLL = 0.05  # s between two looks for stats queries (answered off the tension loop)
+
+
+class StepTimes:
+    """The newest ``size`` step times in a ring: written by the tension loop (a store and a
+    count per step), read by another thread (a copy, oldest first, without the two oldest,
+    where a write that runs meanwhile lands)."""
+
+    def __init__(self, size: int) -> None:
+        self._ring = np.zeros(size)
+        self.count = 0
+
+    def append(self, t: float) -> None:
+        """One step's time (the tension loop only)."""
+        self._ring[self.count % len(self._ring)] = t
+        self.count += 1
+
+    def snapshot(self) -> np.ndarray:
+        """The kept times, oldest first (any thread)."""
+        n, size = self.count, len(self._ring)
+        if n <= size:
+            return self._ring[:n].copy()
+        k = n % size
+        return np.concatenate((self._ring[k:], self._ring[:k]))[2:]
 
 
 class Agent(Service):
@@ -61,7 +84,7 @@ class Agent(Service):
         self.mailbox = Mailbox()
         self.steps = 0
         self.stopped = False  # the drum was locked for good on a stop
-        self.step_times: collections.deque[float] = collections.deque(maxlen=STATS_WINDOW)
+        self.step_times = StepTimes(STATS_WINDOW)
         self._halt = threading.Event()
         self._state_every = max(1, round(rig.rates.tension / rig.rates.state))
         self._token: Any = None
@@ -84,8 +107,15 @@ class Agent(Service):
         log.info("agent %s of rig %s up (%s hardware)", mid, rig, self.backend)
 
     def tasks(self) -> dict[str, Awaitable[object]]:
-        """The tension loop, on its own thread."""
-        return {"tension-loop": self.thread(self._loop, f"tension-{self.spec.id}")}
+        """The tension loop, on its own thread; the stats queries, answered on the asyncio
+        loop (their statistics cost milliseconds the tension loop has not got)."""
+        return {"tension-loop": self.thread(self._loop, f"tension-{self.spec.id}"),
+                "stats": self._serve_stats()}
+
+    async def _serve_stats(self) -> None:
+        while not self._halt.is_set():
+            self._stats.drain(self._answer_stats)
+            await asyncio.sleep(STATS_POLL)
 
     def halt(self) -> None:
         """End the tension loop."""
@@ -107,7 +137,6 @@ class Agent(Service):
         for estop in self._estops.drain():
             core.on_estop(estop.engage)
         self.mailbox.drain()
-        self._stats.drain(self._answer_stats)
 
     def _loop(self) -> None:
         """Read, update, write, once per hardware frame (the tension-loop thread)."""
@@ -144,20 +173,24 @@ class Agent(Service):
 
     def _answer_stats(self, _key: str, payload: bytes) -> bytes:
         """The tension loop's step intervals over the last ``args.window`` s (default: all
-        kept), for ``co3mandr/R/module/ID/stats``."""
+        kept), its mode and counts and the hardware's, for ``co3mandr/R/module/ID/stats``
+        (on the asyncio loop: what it reads of the loop's are single values)."""
         window = math.inf
         if payload:
             try:
                 window = float(OperatorCommand.decode(payload).args.get("window", math.inf))
             except (SchemaError, TypeError, ValueError) as exc:
                 return OperatorReply(ok=False, message=f"stats: {exc}").encode()
-        times = np.asarray(self.step_times)
+        times = self.step_times.snapshot()
         if times.size:
             times = times[times >= times[-1] - window]
         intervals = np.diff(times) * 1e3
         data: dict[str, Any] = {"steps": float(self.steps), "mode": str(self.core.mode),
                                 "rejected": float(self.core.rejected),
                                 "invalid": float(self.bridge.invalid)}
+        counts = getattr(self.hardware, "counts", None)
+        if counts is not None:
+            data.update(counts())
         if intervals.size:
             p50, p99, p999 = np.percentile(intervals, (50, 99, 99.9))
             data.update(interval_p50_ms=float(p50), interval_p99_ms=float(p99),

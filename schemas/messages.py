@@ -681,12 +681,24 @@ class SimDisturbance(Message):
 
 
 class FaultKind(StrEnum):
-    """A fault the sim can inject into one module."""
+    """A fault the sim can inject into one module: into the world (the first four), or into
+    the module's emulated CAN bus and drive (``can-*``, ``drive-fault``; a module without an
+    emulated drive refuses them)."""
 
     CUT_CABLE = "cut-cable"
     DROP_SENSOR = "drop-sensor"
     STICK_MOTOR = "stick-motor"
     FREEZE_SENSORS = "freeze-sensors"
+    CAN_SILENT = "can-silent"  # the drive hears and answers nothing (its CAN cable pulled)
+    CAN_LATE = "can-late"  # the drive's replies arrive late (CAN_LATE_S)
+    CAN_FOREIGN = "can-foreign"  # a node of another id talks on the bus
+    CAN_GARBAGE = "can-garbage"  # frames the protocol cannot read
+    CAN_ERROR_FRAMES = "can-error-frames"  # CAN error frames (a noisy bus)
+    CAN_BUS_OFF = "can-bus-off"  # the module's bus goes bus-off (every node on it)
+    DRIVE_FAULT = "drive-fault"  # the drive faults (ODrive: DRV_FAULT; MIT: it leaves motor mode)
+
+
+CAN_LATE_S = 0.005  # how late a drive's replies come under FaultKind.CAN_LATE
 
 
 @dataclass(frozen=True, slots=True)

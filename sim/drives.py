@@ -68,7 +68,9 @@ class MitDrive:
     """An MIT-protocol drive (mini cheetah, CubeMars AK): motor mode on ENTER, off on EXIT,
     the zero on ZERO; it replies to each frame addressed to it. Its command timeout
     (``timeout`` s) holds the drum when commands stop; a command with kp > 0 holds a position
-    (the drive's own fast position loop, modelled as the drum held)."""
+    (the drive's own fast position loop, modelled as the drum held). The protocol has no fault
+    codes: a drive that has ``faulted`` leaves motor mode, holds its drum and answers
+    nothing until the fault is cleared."""
 
     def __init__(self, node_id: int, ranges: mit.MitRanges, drive: Drive,
                  timeout: float = 0.05) -> None:
@@ -81,12 +83,16 @@ class MitDrive:
         self.command = mit.MitCommand()
         self.last_command = -math.inf
         self.timed_out = False
+        self.faulted = False
         self.stats = DriveStats()
         self._motor = Motor(0.0, 0.0, 0.0)
 
     def handle(self, msg: can.Message, now: float) -> list[can.Message]:
         """One frame from the bus; the replies to put on it."""
         if msg.is_error_frame or msg.is_remote_frame:
+            return []
+        if self.faulted:
+            self.enabled = False
             return []
         if msg.arbitration_id != self.node_id:
             self.stats.others += 1
@@ -124,6 +130,8 @@ class MitDrive:
     def output(self, motor: Motor, now: float) -> Output:
         """The motor command for this period, from the newest CAN command."""
         self._motor = motor
+        if self.faulted:
+            self.enabled = False
         if self.enabled and now - self.last_command > self.timeout:
             if not self.timed_out:
                 self.stats.timeouts += 1

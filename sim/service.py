@@ -14,16 +14,20 @@ import contextlib
 import logging
 import socket
 import time
+from collections import deque
 from collections.abc import Awaitable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
+import can
 import numpy as np
 
 from schemas import keys
+from schemas.can import mit, odrive
 from schemas.errors import SchemaError
 from schemas.frames import quat4, vec3
 from schemas.messages import (
+    CAN_LATE_S,
     ActuatorCommand,
     FaultKind,
     MocapPose,
@@ -102,30 +106,105 @@ class Link:
 DRIVES = ("mit", "odrive")
 
 
+CAN_FAULTS = frozenset({FaultKind.CAN_SILENT, FaultKind.CAN_LATE, FaultKind.CAN_FOREIGN,
+                        FaultKind.CAN_GARBAGE, FaultKind.CAN_ERROR_FRAMES,
+                        FaultKind.CAN_BUS_OFF, FaultKind.DRIVE_FAULT})
+FOREIGN_NODE = 0x3E  # the node id of FaultKind.CAN_FOREIGN's stranger (no rig module's)
+
+
 @dataclass
 class EmulatedBus:
     """Emulated CAN drives on one bus (``co3mandr-udp``): one module's, or a stack's that
-    share a bus with a node id each."""
+    share a bus with a node id each; and the bus faults injected into it (``faults``: module
+    id -> the ``can-*`` faults on, see :meth:`inject`)."""
 
     devices: dict[str, MitDrive | OdriveAxis]  # module id -> its drive
     bus: Any  # schemas.runtime.can_udp.UdpCanBus
+    faults: dict[str, set[FaultKind]] = field(default_factory=dict)
+    late: deque[tuple[float, can.Message]] = field(default_factory=deque)
 
     def watchdog(self, module_id: str) -> float:
         """A drive's command timeout, s."""
         dev = self.devices[module_id]
         return dev.timeout if isinstance(dev, MitDrive) else dev.config.watchdog_timeout
 
+    def has(self, module_id: str, kind: FaultKind) -> bool:
+        """Whether ``kind`` is on for ``module_id``."""
+        return kind in self.faults.get(module_id, ())
+
+    def inject(self, module_id: str, kind: FaultKind, on: bool) -> None:
+        """Turn a bus fault of one module's drive on or off. ``can-bus-off`` is the whole
+        bus's (every node on it; announced with SocketCAN's bus-off and restarted error
+        frames); ``drive-fault`` off clears the drive's error, as odrivetool would."""
+        from schemas.runtime.can_udp import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED
+
+        dev = self.devices[module_id]
+        active = self.faults.setdefault(module_id, set())
+        if on:
+            active.add(kind)
+        else:
+            active.discard(kind)
+        if kind is FaultKind.CAN_BUS_OFF:
+            self.bus.send(can.Message(arbitration_id=CAN_ERR_BUSOFF if on else
+                                      CAN_ERR_RESTARTED, is_error_frame=True,
+                                      is_extended_id=False, dlc=8, data=bytes(8)))
+        elif kind is FaultKind.DRIVE_FAULT:
+            if isinstance(dev, OdriveAxis):
+                if on:
+                    dev.inject(odrive.DRIVE_FAULT[dev.config.firmware])
+                else:
+                    dev.errors = 0
+            else:
+                dev.faulted = on
+
+    def _bus_off(self) -> bool:
+        return any(FaultKind.CAN_BUS_OFF in f for f in self.faults.values())
+
+    def _put(self, module_id: str, msg: can.Message, now: float) -> None:
+        if self.has(module_id, FaultKind.CAN_LATE):
+            self.late.append((now + CAN_LATE_S, msg))
+        else:
+            self.bus.send(msg)
+
+    def _noise(self, module_id: str, dev: MitDrive | OdriveAxis) -> None:
+        """This period's frames of the module's noise faults (a stranger, garbage, errors)."""
+        from schemas.runtime.can_udp import CAN_ERR_PROT
+
+        f = self.faults.get(module_id, ())
+        if FaultKind.CAN_FOREIGN in f:
+            if isinstance(dev, MitDrive):
+                data, _ = mit.pack_reply(mit.MitReply(FOREIGN_NODE, 1.0, 1.0, 1.0), dev.ranges)
+                self.bus.send(can.Message(arbitration_id=0, data=data, is_extended_id=False))
+            else:
+                i, data = odrive.encode(FOREIGN_NODE, odrive.Command.GET_ENCODER_ESTIMATES,
+                                        Pos_Estimate=1.0, Vel_Estimate=1.0)
+                self.bus.send(can.Message(arbitration_id=i, data=data, is_extended_id=False))
+        if FaultKind.CAN_GARBAGE in f:  # too short for any reply of its protocol
+            i = 0 if isinstance(dev, MitDrive) else odrive.frame_id(dev.node_id,
+                                                    odrive.Command.GET_ENCODER_ESTIMATES)
+            self.bus.send(can.Message(arbitration_id=i, data=b"\x5a\xa5", is_extended_id=False))
+        if FaultKind.CAN_ERROR_FRAMES in f:
+            self.bus.send(can.Message(arbitration_id=CAN_ERR_PROT, is_error_frame=True,
+                                      is_extended_id=False, dlc=8, data=bytes(8)))
+
     def step(self, world: World, now: float) -> None:
         """Every drive takes the frames that came and answers its own; each commands its
-        module's motor in the world."""
+        module's motor in the world. ``now``: the world's time. A bus that is off carries
+        nothing; a silent drive hears and says nothing."""
         bus = self.bus
+        off = self._bus_off()
         for _ in range(256):
             msg = bus.recv(0.0)
             if msg is None:
                 break
-            for dev in self.devices.values():
-                for reply in dev.handle(msg, now):
-                    bus.send(reply)
+            if off:
+                continue
+            for module_id, dev in self.devices.items():
+                if not self.has(module_id, FaultKind.CAN_SILENT):
+                    for reply in dev.handle(msg, now):
+                        self._put(module_id, reply, now)
+        while self.late and self.late[0][0] <= now:
+            bus.send(self.late.popleft()[1])
         for module_id, dev in self.devices.items():
             r = world.read(module_id)
             spec = world.rig.module(module_id)
@@ -135,9 +214,12 @@ class EmulatedBus:
                 log.warning("module %s: its drive's watchdog expired (no command for %.0f ms): "
                             "the drum is held", module_id, self.watchdog(module_id) * 1000)
             world.command(module_id, out.current, out.brake)
+            if off or self.has(module_id, FaultKind.CAN_SILENT):
+                continue
             if isinstance(dev, OdriveAxis):
                 for frame in dev.cyclic(now):
-                    bus.send(frame)
+                    self._put(module_id, frame, now)
+            self._noise(module_id, dev)
 
 
 def emulated_drive(rig: Rig, module_id: str, protocol: str) -> MitDrive | OdriveAxis:
@@ -221,7 +303,13 @@ class SimProcess(Service):
         """Apply an injected fault to the world (an unknown module is counted and logged)."""
         w = self.world
         try:
-            if fault.fault is FaultKind.CUT_CABLE:
+            if fault.fault in CAN_FAULTS:
+                bus = next((b for b in self.buses if fault.module in b.devices), None)
+                if bus is None:
+                    raise KeyError(f"module {fault.module!r} has no emulated CAN drive "
+                                   f"(a {fault.fault} fault needs one)")
+                bus.inject(fault.module, fault.fault, fault.on)
+            elif fault.fault is FaultKind.CUT_CABLE:
                 if fault.on:
                     w.cut_cable(fault.module)
             elif fault.fault is FaultKind.DROP_SENSOR:
@@ -243,9 +331,8 @@ class SimProcess(Service):
             if command.id not in self._driven:  # a CAN drive commands its motor itself
                 w.command(command.id, command.current, command.brake, command.seq)
                 self.commands += 1
-        now = time.monotonic()
-        for bus in self.buses:
-            bus.step(w, now)
+        for bus in self.buses:  # the drives live in the world: on its clock, which a stall of
+            bus.step(w, w.t)  # this process stops too (a drive's watchdog then sees no gap)
         for fault in self._faults.drain():
             self.inject(fault)
         disturbance = self._disturbances.newest()

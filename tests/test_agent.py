@@ -224,3 +224,16 @@ def test_a_tension_that_does_not_follow_is_an_actuator_fault(core: AgentCore,
     assert core.faults == ["actuator: tension does not follow its command"]
     command, _ = core.step(frame(t + 1.0, 100.0), t + 1.0)
     assert command.brake  # FAULT locks the cable
+
+
+def test_step_times_keep_the_newest_oldest_first() -> None:
+    from agents.service import StepTimes
+
+    times = StepTimes(5)
+    assert times.snapshot().size == 0
+    for t in range(3):
+        times.append(float(t))
+    assert times.snapshot().tolist() == [0.0, 1.0, 2.0]
+    for t in range(3, 12):
+        times.append(float(t))
+    assert times.snapshot().tolist() == [9.0, 10.0, 11.0]  # the ring's 5 less its 2 oldest

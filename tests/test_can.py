@@ -21,10 +21,18 @@ from agents.can.hardware import CanHardware
 from agents.core import AgentCore, Frame
 from agents.hardware import HARDWARE
 from schemas.can import mit, odrive
-from schemas.messages import ModuleMode
+from schemas.messages import FaultKind, ModuleMode, SimFault
 from schemas.rig import Rig
-from schemas.runtime.can_udp import UdpCanBus, pack_frame, unpack_frame
+from schemas.runtime.can_udp import (
+    CAN_ERR_BUSOFF,
+    CAN_ERR_RESTARTED,
+    UdpCanBus,
+    pack_frame,
+    unpack_frame,
+)
 from sim.drives import MitDrive, Motor, OdriveAxis, OdriveConfig, Output
+from sim.service import EmulatedBus, SimProcess, emulated_drive
+from sim.world import World
 
 AK80 = mit.DRIVE_MODELS["ak80-9"]
 _channels = itertools.count()
@@ -150,6 +158,27 @@ def test_udp_can_frames_round_trip_and_garbage_is_counted() -> None:
         hub.shutdown()
 
 
+def test_udp_bus_off_refuses_to_send_until_restarted() -> None:
+    hub = UdpCanBus("listen:udp/127.0.0.1:0")
+    node = UdpCanBus(hub.endpoint)
+    try:
+        node.send(can.Message(arbitration_id=0x6E, data=bytes(8), is_extended_id=False))
+        assert hub.recv(2.0) is not None  # the hub knows the node now
+        hub.send(can.Message(arbitration_id=CAN_ERR_BUSOFF, is_error_frame=True,
+                             is_extended_id=False, dlc=8, data=bytes(8)))
+        got = node.recv(2.0)
+        assert got is not None and got.is_error_frame and node.state is can.BusState.ERROR
+        with pytest.raises(can.CanOperationError, match="bus-off"):
+            node.send(can.Message(arbitration_id=0x6E, data=bytes(8), is_extended_id=False))
+        hub.send(can.Message(arbitration_id=CAN_ERR_RESTARTED, is_error_frame=True,
+                             is_extended_id=False, dlc=8, data=bytes(8)))
+        assert node.recv(2.0) is not None and node.state is can.BusState.ACTIVE
+        node.send(can.Message(arbitration_id=0x6E, data=bytes(8), is_extended_id=False))
+    finally:
+        node.shutdown()
+        hub.shutdown()
+
+
 # --------------------------------------------------------------------------- MIT driver
 
 
@@ -194,6 +223,50 @@ def odrive_pair(buses: tuple[can.BusABC, can.BusABC], rig: Rig, config: OdriveCo
     drive = rig.modules[0].drive
     axis = OdriveAxis(5, drive, config)
     return OdriveDriver(buses[0], 5, drive), axis
+
+
+def emulated_pair(buses: tuple[can.BusABC, can.BusABC], rig: Rig, protocol: str
+                  ) -> tuple[MitDriver | OdriveDriver, EmulatedBus, World]:
+    """The driver of the first module to its emulated drive on the sim's bus, in a world
+    holding the payload up (armed: the driver's start, with the bus stepped meanwhile)."""
+    world = World(rig, seed=1)
+    world.place_payload(world.position)
+    module_id = rig.module_ids[0]
+    emulated = EmulatedBus({module_id: emulated_drive(rig, module_id, protocol)}, buses[1])
+    drive = rig.modules[0].drive
+    driver: MitDriver | OdriveDriver = (MitDriver(buses[0], 1, drive, AK80) if protocol == "mit"
+                                        else OdriveDriver(buses[0], 1, drive))
+    stop = threading.Event()
+
+    def run() -> None:
+        for _ in range(100000):
+            if stop.is_set():
+                return
+            emulated.step(world, time.monotonic())
+            time.sleep(0.0005)
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    try:
+        driver.start(time.monotonic())
+    finally:
+        stop.set()
+        thread.join(timeout=5.0)
+    return driver, emulated, world
+
+
+class _NoBuses:
+    """Just enough of a SimProcess for its inject: a world, no emulated buses."""
+
+    def __init__(self, rig: Rig) -> None:
+        self.world = World(rig, seed=1)
+        self.buses: list[EmulatedBus] = []
+        self.rig = rig
+        self.invalid: list[tuple[str, str]] = []
+        self.bridge = self
+
+    def count_invalid(self, key: str, why: str) -> None:
+        self.invalid.append((key, why))
 
 
 @contextlib.contextmanager
@@ -333,6 +406,66 @@ def test_bus_off_is_a_fault(paper_rig: Rig) -> None:
     assert driver.state.fault.startswith("bus: cannot send to node 3") and \
         "bus-off" in driver.state.fault
     bus.shutdown()
+
+
+@pytest.mark.parametrize("protocol", ["mit", "odrive"])
+@pytest.mark.parametrize(("kind", "count"), [
+    (FaultKind.CAN_FOREIGN, "others"), (FaultKind.CAN_GARBAGE, "garbage"),
+    (FaultKind.CAN_ERROR_FRAMES, "error_frames"), (FaultKind.CAN_LATE, "replies")])
+def test_the_emulated_bus_noise_reaches_the_driver_and_is_ignored(
+        buses: tuple[can.BusABC, can.BusABC], paper_rig: Rig, protocol: str, kind: FaultKind,
+        count: str) -> None:
+    driver, emulated, world = emulated_pair(buses, paper_rig, protocol)
+    emulated.inject("left-up", kind, True)
+    t0 = time.monotonic()
+    replies = []
+    for k in range(60):
+        driver.command(1.0, False, t0 + k * 0.001)
+        emulated.step(world, t0 + k * 0.001)
+        before = driver.state.counts.replies
+        driver.receive(t0 + k * 0.001)
+        replies.append(driver.state.counts.replies - before)
+    assert getattr(driver.state.counts, count) >= 50, driver.state.counts
+    assert not driver.state.fault
+    if kind is FaultKind.CAN_LATE:  # the first replies came 5 ms late, then every period
+        assert sum(replies[:4]) == 0 and sum(replies[10:]) >= 45
+
+
+@pytest.mark.parametrize(("protocol", "kind", "reason"), [
+    ("mit", FaultKind.CAN_SILENT, "drive: no reply from node 1"),
+    ("odrive", FaultKind.CAN_SILENT, "drive: no reply from node 1"),
+    ("mit", FaultKind.DRIVE_FAULT, "drive: no reply from node 1"),
+    ("odrive", FaultKind.DRIVE_FAULT, "drive: ODrive 1 error DRV_FAULT"),
+])
+def test_a_silent_or_faulted_emulated_drive_is_a_fault_and_holds_its_drum(
+        buses: tuple[can.BusABC, can.BusABC], paper_rig: Rig, protocol: str, kind: FaultKind,
+        reason: str) -> None:
+    driver, emulated, world = emulated_pair(buses, paper_rig, protocol)
+    emulated.inject("left-up", kind, True)
+    t0 = time.monotonic()
+    for k in range(150):
+        driver.command(1.0, False, t0 + k * 0.001)
+        emulated.step(world, t0 + k * 0.001)
+        driver.receive(t0 + k * 0.001)
+    assert driver.state.fault.startswith(reason), driver.state.fault
+    assert world.brake[0]  # the drive holds the drum (watchdog, or its fault)
+
+
+def test_an_injected_bus_fault_needs_an_emulated_drive(paper_rig: Rig) -> None:
+    sim = _NoBuses(paper_rig)
+    SimProcess.inject(sim, SimFault(module="left-up",  # type: ignore[arg-type]
+                                    fault=FaultKind.CAN_SILENT))
+    assert sim.invalid == [("co3mandr/paper-planar4/sim/fault",
+                            "module 'left-up' has no emulated CAN drive (a can-silent fault "
+                            "needs one)")]
+
+
+def test_odrive_start_clears_a_watchdog_expiry_alone(buses: tuple[can.BusABC, can.BusABC],
+                                                     paper_rig: Rig) -> None:
+    driver, axis = odrive_pair(buses, paper_rig, OdriveConfig())
+    axis.inject(odrive.WATCHDOG_EXPIRED["0.6"])  # what the last agent left, dying
+    start_with(driver, axis, buses[1])
+    assert axis.state is odrive.AxisState.CLOSED_LOOP_CONTROL and not axis.errors
 
 
 def test_a_drive_fault_code_is_a_named_fault(buses: tuple[can.BusABC, can.BusABC],

@@ -1,7 +1,11 @@
 """The four-module rig with every agent driving its motor over CAN, to the drives the sim
-emulates (``launch --hardware mit-can-emulated | odrive-can-emulated``): it lifts and holds,
-and a SIGKILLed agent's drive times out and holds its drum: the payload moves less than 3 cm
-and the other three hold it."""
+emulates (``launch --hardware mit-can-emulated | odrive-can-emulated``): it lifts and holds;
+bus faults injected into one module's bus (``co3mandr/<rig>/sim/fault``, ``can-*`` and
+``drive-fault``) are ignored where they should be, or end in FAULT with the reason in the
+module's state, while the other three hold the payload; and a SIGKILLed agent's drive times
+out and holds its drum: the payload moves less than 3 cm and the other three hold it.
+
+One rig per protocol serves every test of this file, in order (the kill last)."""
 
 from __future__ import annotations
 
@@ -13,15 +17,31 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from schemas.messages import ModuleMode
+from co3mandr.bench_loop import _ask
+from schemas import keys
+from schemas.messages import FaultKind, ModuleMode, SimFault
 from tests.conftest import RunningRig, start_rig, stop_rig, until
 
 pytestmark = pytest.mark.integration
 
 ALL = ("left-up", "left-low", "right-up", "right-low")
+VICTIM = "right-low"
+OTHERS = ("left-up", "left-low", "right-up")
+NOISE = {  # a fault the driver ignores, and the stats count that shows it arrived
+    FaultKind.CAN_LATE: "can_replies",
+    FaultKind.CAN_FOREIGN: "can_others",
+    FaultKind.CAN_GARBAGE: "can_garbage",
+    FaultKind.CAN_ERROR_FRAMES: "can_error_frames",
+}
+FAULTS = {  # a fault that ends in FAULT: (protocol -> the reason the module's state gives)
+    FaultKind.CAN_SILENT: {"mit": "drive: no reply from node 4", "odrive": "drive: no reply"},
+    FaultKind.CAN_BUS_OFF: {"mit": "bus: cannot send to node 4", "odrive": "bus: cannot send"},
+    FaultKind.DRIVE_FAULT: {"mit": "drive: no reply from node 4",  # MIT has no fault codes
+                            "odrive": "drive: ODrive 4 error DRV_FAULT"},
+}
 
 
-@pytest.fixture(params=["mit-can-emulated", "odrive-can-emulated"])
+@pytest.fixture(scope="module", params=["mit-can-emulated", "odrive-can-emulated"])
 def can_rig(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
             ) -> Iterator[RunningRig]:
     rig = start_rig(tmp_path_factory.mktemp(request.param), ALL, hardware=request.param)
@@ -29,11 +49,87 @@ def can_rig(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFac
     stop_rig(rig)
 
 
-async def test_a_can_driven_rig_holds_and_survives_a_killed_agent(can_rig: RunningRig) -> None:
-    assert await until(lambda: can_rig.settled(ALL, 0.02), timeout=40.0), can_rig.where()
+def protocol(rig: RunningRig) -> str:
+    return rig.procs.protocol or ""
+
+
+def inject(rig: RunningRig, kind: FaultKind, on: bool) -> None:
+    rig.bus.publisher(keys.sim_fault(rig.rig.name)).put(SimFault(module=VICTIM, fault=kind,
+                                                                 on=on))
+
+
+def counts(rig: RunningRig) -> dict[str, float]:
+    return _ask(rig.bus, keys.module_stats(rig.rig.name, VICTIM))
+
+
+def at_rest(rig: RunningRig, members: tuple[str, ...]) -> bool:
+    pose = rig.observer.pose()
+    return rig.settled(members, 0.01) and pose is not None and \
+        float(np.linalg.norm(pose.velocity)) < 0.005
+
+
+async def holding(rig: RunningRig, members: tuple[str, ...] = ALL) -> None:
+    """The rig ACTIVE with ``members`` and the payload at rest at its target."""
+    assert await until(lambda: at_rest(rig, members), timeout=40.0), rig.where()
+
+
+async def test_a_can_driven_rig_holds(can_rig: RunningRig) -> None:
+    await holding(can_rig)
     for module_id in ALL:
         state = can_rig.observer.latest_state(module_id)
-        assert state is not None and state.mode is ModuleMode.ACTIVE, can_rig.where()
+        assert state is not None and state.mode in (ModuleMode.ACTIVE, ModuleMode.HOLD), \
+            can_rig.where()  # (HOLD: a setpoint 6 ms late, as a loaded machine has them)
+    assert counts(can_rig)["can_replies"] > 100
+
+
+@pytest.mark.parametrize("kind", list(NOISE))
+async def test_bus_noise_is_ignored(can_rig: RunningRig, kind: FaultKind) -> None:
+    await holding(can_rig)
+    origin, before = can_rig.position(), counts(can_rig)
+    t0 = time.monotonic()
+    inject(can_rig, kind, True)
+    try:
+        await asyncio.sleep(1.5)
+        after = counts(can_rig)
+    finally:
+        inject(can_rig, kind, False)
+    key = NOISE[kind]
+    assert after[key] - before[key] > 200, (kind, before, after)  # it did reach the driver
+    states = can_rig.observer.since(can_rig.observer.states, t0, VICTIM)
+    assert states and all(not s.message.faults and s.message.mode is not ModuleMode.FAULT  # type: ignore[attr-defined]
+                          for s in states), states[-1]
+    assert set(can_rig.members()) == set(ALL), can_rig.where()
+    moved = can_rig.worst_excursion(t0, origin)
+    print(f"EXCURSION {kind} {moved:.4f}")
+    assert moved < 0.01, can_rig.where()
+
+
+@pytest.mark.parametrize("kind", list(FAULTS))
+async def test_a_bus_fault_is_a_named_fault_and_the_rest_holds(can_rig: RunningRig,
+                                                               kind: FaultKind) -> None:
+    await holding(can_rig)
+    origin = can_rig.position()
+    t0 = time.monotonic()
+    inject(can_rig, kind, True)
+    try:
+        assert await until(lambda: set(can_rig.members()) == set(OTHERS), timeout=5.0), \
+            can_rig.where()
+        state = can_rig.observer.latest_state(VICTIM)
+        assert state is not None and state.mode is ModuleMode.FAULT, state
+        reason = FAULTS[kind][protocol(can_rig)]
+        assert any(f.startswith(reason) for f in state.faults), (reason, state.faults)
+        await asyncio.sleep(1.0)
+        assert can_rig.worst_excursion(t0, origin) < 0.03, can_rig.where()
+        assert set(can_rig.members()) == set(OTHERS), can_rig.where()  # the three hold it
+    finally:  # the fault cleared (the cable plugged back, the drive's error cleared)
+        inject(can_rig, kind, False)
+        can_rig.procs.stop(f"agent-{VICTIM}")  # and the module restarted, as its operator would
+        can_rig.procs.start_agent(VICTIM)
+    await holding(can_rig)
+
+
+async def test_a_killed_agents_drive_holds_its_drum(can_rig: RunningRig) -> None:
+    await holding(can_rig)
     origin = can_rig.position()
     t_kill = time.monotonic()
     can_rig.procs.signal("agent-left-low", signal.SIGKILL)

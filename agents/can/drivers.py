@@ -32,6 +32,8 @@ ENDPOINTS = {  # the SDO endpoint ids of the settings the driver reads and write
     "axis0.config.enable_watchdog": 1, "axis0.config.watchdog_timeout": 2,
     "axis0.config.can.encoder_msg_rate_ms": 3, "axis0.config.can.iq_msg_rate_ms": 4,
 }
+SILENT_AFTER = 50  # commands, and as many ms, without a reply: a dead drive (its own
+# watchdog holds the drum meanwhile; the coordinator's lost_after is 100 ms)
 HOLD_KP = 50.0  # N m/rad of the MIT drive's position hold (a locked drum)
 HOLD_KD = 1.0  # N m s/rad
 
@@ -142,7 +144,7 @@ class MitDriver(_Base):
     feed-forward torque for tension control, a position hold (kp, kd) for a locked drum."""
 
     def __init__(self, bus: can.BusABC, node_id: int, drive: Drive, ranges: mit.MitRanges,
-                 silent_after: int = 20) -> None:
+                 silent_after: int = SILENT_AFTER) -> None:
         super().__init__(bus, node_id, drive, silent_after)
         self.ranges = ranges
 
@@ -210,7 +212,7 @@ class OdriveDriver(_Base):
 
     def __init__(self, bus: can.BusABC, node_id: int, drive: Drive, firmware: str = "0.6",
                  watchdog_max: float = 0.05, endpoints: dict[str, int] | None = None,
-                 silent_after: int = 20, heartbeat_after: int = 500,
+                 silent_after: int = SILENT_AFTER, heartbeat_after: int = 500,
                  watchdog_timeout: float | None = None, rate_ms: int = 1) -> None:
         super().__init__(bus, node_id, drive, silent_after)
         if firmware not in odrive.FIRMWARES:
@@ -268,6 +270,8 @@ class OdriveDriver(_Base):
         self._send(odrive.frame_id(self.node_id, Command.HEARTBEAT), b"", remote=True)
         if not self._wait(lambda: self._heartbeat >= now, 0.3):
             raise DriveError(f"ODrive {self.node_id}: no heartbeat")
+        if self.errors == odrive.WATCHDOG_EXPIRED[self.firmware]:
+            self._clear_watchdog_expiry()
         if self.errors:
             raise DriveError(f"ODrive {self.node_id} is in an error state: "
                              + ", ".join(odrive.error_names(self.errors, self.firmware)))
@@ -304,6 +308,15 @@ class OdriveDriver(_Base):
         if self.errors:
             raise DriveError(f"ODrive {self.node_id}: "
                              + ", ".join(odrive.error_names(self.errors, self.firmware)))
+
+    def _clear_watchdog_expiry(self) -> None:
+        """A watchdog expiry alone is what an agent that died leaves on its drive (which then
+        held the drum): clear it, and see the heartbeat say so. Any other error stays for
+        the operator to read and clear."""
+        asked = time.monotonic()
+        self._put(Command.CLEAR_ERRORS, Identify=0)
+        self._send(odrive.frame_id(self.node_id, Command.HEARTBEAT), b"", remote=True)
+        self._wait(lambda: self._heartbeat > asked and not self.errors, 0.3)
 
     def command(self, current: float, brake: bool, now: float) -> None:
         """Torque for this period, or a position hold (position control at its estimate)."""

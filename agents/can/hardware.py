@@ -11,18 +11,19 @@ from the drive. Options (rig file ``hardware_options`` or ``--hardware-option``)
 ``kp_max``, ``kd_max``, ``t_max`` override its ranges), for ODrive ``firmware``
 ("0.5" or "0.6"; 0.5 cannot report its watchdog: give ``watchdog_timeout``, s, as
 odrivetool set it), and ``silent_after`` (commands without a reply before the drive is taken for
-dead, default 20: 20 ms at 1 kHz).
+dead, default 50: 50 ms at 1 kHz).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Mapping
 from typing import Any
 
 import can
 
-from agents.can.drivers import DriveError, Driver, MitDriver, OdriveDriver
+from agents.can.drivers import SILENT_AFTER, DriveError, Driver, MitDriver, OdriveDriver
 from agents.core import Command, Frame
 from schemas.can import mit, node_id_of
 from schemas.rig import ModuleSpec, Rig
@@ -58,7 +59,7 @@ class CanHardware:
         self.bitrate = _option(options, spec, "bitrate", int, 1_000_000)
         self.node_id = _option(options, spec, "node_id", int,
                                node_id_of(rig.module_ids, spec.id, options))
-        self.silent_after = _option(options, spec, "silent_after", int, 20)
+        self.silent_after = _option(options, spec, "silent_after", int, SILENT_AFTER)
         self.firmware = _option(options, spec, "firmware", str, "0.6")
         timeout = options.get("watchdog_timeout")
         self.watchdog_timeout = None if timeout is None else \
@@ -118,6 +119,14 @@ class CanHardware:
         """The loop's command to the drive (nothing while it is not armed: it holds)."""
         if self.driver is not None and self._armed:
             self.driver.command(command.current, command.brake, time.monotonic())
+
+    def counts(self) -> dict[str, float]:
+        """The driver's counts on its bus (``can_sent``, ``can_replies``, ``can_others``,
+        ``can_garbage``, ``can_error_frames``, ``can_clamped``), for the stats query."""
+        if self.driver is None:
+            return {}
+        return {f"can_{k}": float(v) for k, v in
+                dataclasses.asdict(self.driver.state.counts).items()}
 
     def close(self) -> None:
         """Disarm the drive (its brake holds), close the bus and the sensors."""

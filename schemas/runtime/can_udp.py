@@ -7,6 +7,11 @@ talks to them through python-can exactly as it would through ``socketcan`` or ``
 one, as a shared bus carries every frame to every node. One datagram per frame: the
 arbitration id with its flags (bit 31 extended, 30 remote, 29 error frame), the length, and
 eight data bytes.
+
+Bus-off is signalled as SocketCAN does, by an error frame whose id carries the error class:
+:data:`CAN_ERR_BUSOFF` puts every node's end of the bus in bus-off (``state`` is
+``BusState.ERROR`` and :meth:`UdpCanBus.send` raises ``CanOperationError``, as a controller
+that has gone bus-off refuses to transmit), :data:`CAN_ERR_RESTARTED` brings it back.
 """
 
 from __future__ import annotations
@@ -25,6 +30,9 @@ from schemas.session import endpoint, parse_endpoint
 _FRAME = struct.Struct("<IB8s")
 EXTENDED, REMOTE, ERROR = 1 << 31, 1 << 30, 1 << 29
 LISTEN = "listen:"
+CAN_ERR_PROT = 0x08  # error classes in an error frame's id (linux/can/error.h)
+CAN_ERR_BUSOFF = 0x40
+CAN_ERR_RESTARTED = 0x100
 
 
 def pack_frame(msg: can.Message) -> bytes:
@@ -67,10 +75,23 @@ class UdpCanBus(can.BusABC):
         self.endpoint = endpoint(self._sock.getsockname()[1], host, "udp")
         self.channel_info = f"co3mandr-udp {self.endpoint}"
         self.garbage = 0  # datagrams that were not CAN frames
+        self.bus_off = False
         super().__init__(channel=channel, **kwargs)
 
+    @property
+    def state(self) -> can.BusState:
+        """``ERROR`` while the bus is off, else ``ACTIVE``."""
+        return can.BusState.ERROR if self.bus_off else can.BusState.ACTIVE
+
+    @state.setter
+    def state(self, new_state: can.BusState) -> None:
+        raise NotImplementedError("a co3mandr-udp bus's state is the bus's, not settable")
+
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        """Put a frame on the bus (a peer that is gone loses it, as a bus without it would)."""
+        """Put a frame on the bus (a peer that is gone loses it, as a bus without it would);
+        ``CanOperationError`` while the bus is off."""
+        if self.bus_off and not self.listening:
+            raise can.CanOperationError(f"{self.channel_info}: the controller is bus-off")
         data = pack_frame(msg)
         for peer in list(self._peers):
             with contextlib.suppress(OSError):
@@ -91,9 +112,16 @@ class UdpCanBus(can.BusABC):
             if self.listening:
                 self._peers.add(sender)
             try:
-                return unpack_frame(data, time.time()), False
+                msg = unpack_frame(data, time.time())
             except ValueError:
                 self.garbage += 1
+                continue
+            if msg.is_error_frame and not self.listening:
+                if msg.arbitration_id & CAN_ERR_BUSOFF:
+                    self.bus_off = True
+                elif msg.arbitration_id & CAN_ERR_RESTARTED:
+                    self.bus_off = False
+            return msg, False
         return None, False
 
     def shutdown(self) -> None:
