@@ -39,6 +39,7 @@ from schemas.messages import (
 )
 from schemas.rig import Rig
 from schemas.runtime.bridge import Bridge, Paced, Service
+from schemas.runtime.can_udp import CAN_ERR_BUSOFF, CAN_ERR_PROT, CAN_ERR_RESTARTED
 from schemas.security import Security
 from schemas.session import endpoint, parse_endpoint
 from sim.drives import MitDrive, OdriveAxis, OdriveConfig, motor_of
@@ -136,8 +137,6 @@ class EmulatedBus:
         """Turn a bus fault of one module's drive on or off. ``can-bus-off`` is the whole
         bus's (every node on it; announced with SocketCAN's bus-off and restarted error
         frames); ``drive-fault`` off clears the drive's error, as odrivetool would."""
-        from schemas.runtime.can_udp import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED
-
         dev = self.devices[module_id]
         active = self.faults.setdefault(module_id, set())
         if on:
@@ -168,8 +167,6 @@ class EmulatedBus:
 
     def _noise(self, module_id: str, dev: MitDrive | OdriveAxis) -> None:
         """This period's frames of the module's noise faults (a stranger, garbage, errors)."""
-        from schemas.runtime.can_udp import CAN_ERR_PROT
-
         f = self.faults.get(module_id, ())
         if FaultKind.CAN_FOREIGN in f:
             if isinstance(dev, MitDrive):
