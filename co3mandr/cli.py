@@ -329,7 +329,7 @@ def _jog(client: RigClient, args: argparse.Namespace, where: str) -> int:
             print(f"{where}: refused: {reply.message}", file=sys.stderr)
             return 1
         if first:
-            print(reply.message, flush=True)
+            print(f"jogging at {command['velocity']} m/s for {args.seconds:g} s", flush=True)
             first = False
         if time.monotonic() + 0.1 >= end:
             break

@@ -245,7 +245,8 @@ class Commands:
                          core.rotation_axes)
             core.switch(source, now)
         source.renew(velocity, spin, ttl_ms / 1000.0, now)
-        return source, f"jogging at {np.round(velocity, 3).tolist()} m/s for {ttl_ms:g} ms"
+        return source, (f"jogging at {np.round(velocity, 3).tolist()} m/s for {ttl_ms:g} ms "
+                        "unless renewed")
 
     def _amplify(self, args: dict[str, Any], now: float) -> tuple[Source, str]:
         core = self.core
