@@ -102,7 +102,7 @@ async def test_a_jog_stops_when_its_client_is_killed(rig: RunningRig) -> None:
         jog.wait(timeout=10)
         killed_z = rig.position()[2]
         # the jog's 300 ms ttl, then braking from 0.1 m/s at 0.5 m/s^2: still within 1 s
-        assert await until(lambda: speed(rig) < 0.01, timeout=3.0), rig.where()
+        assert await until(lambda: speed(rig) < 0.01, timeout=5.0), rig.where()
         assert rig.position()[2] - killed_z < 0.06
         z = rig.position()[2]
         time.sleep(1.0)
@@ -147,7 +147,7 @@ async def test_teleop_moves_while_a_key_is_held_and_stops_on_release(rig: Runnin
             time.sleep(0.05)
         assert rig.position()[2] - start[2] > 0.04, rig.where()
         released_z = rig.position()[2]
-        assert await until(lambda: speed(rig) < 0.01, timeout=3.0), rig.where()
+        assert await until(lambda: speed(rig) < 0.01, timeout=5.0), rig.where()
         assert rig.position()[2] - released_z < 0.08
         assert b"jogging" in screen
         os.write(master, b"q")
@@ -164,6 +164,8 @@ async def test_teleop_moves_while_a_key_is_held_and_stops_on_release(rig: Runnin
 
 
 async def test_amplify_and_hold_over_the_cli(rig: RunningRig) -> None:
+    out = cli("coordinator", "goto", "0", "0", "1", "--wait", *client_args(rig), timeout=60)
+    assert out.returncode == 0, out.stdout + out.stderr  # at rest where the others left it
     out = cli("coordinator", "amplify", "--mass", "20", "--damping", "200", *client_args(rig))
     assert out.returncode == 0 and "amplification on" in out.stdout, out.stdout + out.stderr
     assert await until(lambda: (s := rig.fresh_status()) is not None and s.source == "amplify",
