@@ -255,6 +255,21 @@ def emulated_pair(buses: tuple[can.BusABC, can.BusABC], rig: Rig, protocol: str
     return driver, emulated, world
 
 
+def periods(driver: MitDriver | OdriveDriver, emulated: EmulatedBus, world: World, n: int
+            ) -> list[int]:
+    """``n`` 1 ms periods of command, the bus's step and receive; the replies of each."""
+    t0 = time.monotonic()
+    replies = []
+    for k in range(n):
+        now = t0 + k * 0.001
+        driver.command(1.0, False, now)
+        emulated.step(world, now)
+        before = driver.state.counts.replies
+        driver.receive(now)
+        replies.append(driver.state.counts.replies - before)
+    return replies
+
+
 class _NoBuses:
     """Just enough of a SimProcess for its inject: a world, no emulated buses."""
 
@@ -417,14 +432,7 @@ def test_the_emulated_bus_noise_reaches_the_driver_and_is_ignored(
         count: str) -> None:
     driver, emulated, world = emulated_pair(buses, paper_rig, protocol)
     emulated.inject("left-up", kind, True)
-    t0 = time.monotonic()
-    replies = []
-    for k in range(60):
-        driver.command(1.0, False, t0 + k * 0.001)
-        emulated.step(world, t0 + k * 0.001)
-        before = driver.state.counts.replies
-        driver.receive(t0 + k * 0.001)
-        replies.append(driver.state.counts.replies - before)
+    replies = periods(driver, emulated, world, 60)
     assert getattr(driver.state.counts, count) >= 50, driver.state.counts
     assert not driver.state.fault
     if kind is FaultKind.CAN_LATE:  # the first replies came 5 ms late, then every period
@@ -442,11 +450,7 @@ def test_a_silent_or_faulted_emulated_drive_is_a_fault_and_holds_its_drum(
         reason: str) -> None:
     driver, emulated, world = emulated_pair(buses, paper_rig, protocol)
     emulated.inject("left-up", kind, True)
-    t0 = time.monotonic()
-    for k in range(150):
-        driver.command(1.0, False, t0 + k * 0.001)
-        emulated.step(world, t0 + k * 0.001)
-        driver.receive(t0 + k * 0.001)
+    periods(driver, emulated, world, 150)
     assert driver.state.fault.startswith(reason), driver.state.fault
     assert world.brake[0]  # the drive holds the drum (watchdog, or its fault)
 
