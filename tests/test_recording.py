@@ -192,9 +192,10 @@ async def test_a_replay_shows_the_recorded_keys_and_counts(recorded: tuple[Runni
             replayer.wait(timeout=10)
         session.close()
     assert set(heard) == set(recorded_counts), set(recorded_counts) ^ set(heard)
+    counts = {key: (heard[key], n) for key, n in recorded_counts.items()}
     for key, n in recorded_counts.items():
         # the replayer waits for this subscriber and blocks rather than drop
-        assert heard[key] >= 0.98 * n and heard[key] <= n, (key, heard[key], n)
+        assert heard[key] >= 0.98 * n and heard[key] <= n, (key, counts, lines[-300:])
     out_status = cli("coordinator", "status", "--rig", str(PAPER_RIG), "--connect",
                      endpoint(port), "--timeout", "1", timeout=30)
     assert out_status.returncode != 0  # the replay is over: nothing answers now
