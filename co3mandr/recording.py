@@ -286,6 +286,8 @@ def replay(session: Any, run: Run, speed: float, stop: threading.Event,
         for _ in range(int(wait / 0.05)):  # bounded: until someone listens, or ``wait``
             if first.matching_status.matching or stop.wait(0.05):
                 break
+        if wait > 0 and not first.matching_status.matching:
+            print(f"no subscriber after {wait:g} s: replaying anyway", flush=True)
     start = time.monotonic()
     sent = 0
     for due, key, payload in iter_replay(run, speed):

@@ -177,7 +177,8 @@ async def test_a_replay_shows_the_recorded_keys_and_counts(recorded: tuple[Runni
     replayer = None
     try:
         replayer = subprocess.Popen(
-            [sys.executable, "-m", "co3mandr", "replay", str(out), "--port", str(port)],
+            [sys.executable, "-m", "co3mandr", "replay", str(out), "--port", str(port),
+             "--wait", "30"],  # zenoh's connect retries back off: 5 s can pass first
             cwd=ROOT, env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
         # this session dials the replayer's port until it listens (zenoh retries)
         session.declare_subscriber(f"co3mandr/{paper_rig.name}/**",
