@@ -146,7 +146,8 @@ def test_a_recording_holds_every_key_at_its_rate(recorded: tuple[RunningRig, Pat
     status = [json.loads(m.data) for _, c, m in make_reader(out.open("rb")).iter_messages()
               if c.topic == f"{k}/coordinator/status"]
     qp_hz = float(np.mean([s["qp_hz"] for s in status]))  # the rig's own measured QP rate
-    nominal = {f"{k}/coordinator/status": rates.status, f"{k}/payload/state": qp_hz,
+    status_every = max(1, round(rates.qp / rates.status))  # the status: every n-th QP cycle
+    nominal = {f"{k}/coordinator/status": qp_hz / status_every, f"{k}/payload/state": qp_hz,
                f"{k}/sim/payload/pose": rates.pose, f"{k}/mocap/pose": rates.pose,
                **{f"{k}/module/{m}/state": rates.state for m in ALL},
                **{f"{k}/module/{m}/setpoint": qp_hz for m in ALL}}
