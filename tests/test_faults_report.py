@@ -15,6 +15,12 @@ from tests.conftest import PAPER_RIG
 pytestmark = pytest.mark.integration
 
 
+def logs(folder: Path) -> str:
+    """The last 30 lines of every process's log of the report's rig."""
+    return "\n".join(f"--- {log.name}\n" + "\n".join(
+        log.read_text(errors="replace").splitlines()[-30:]) for log in sorted(folder.glob("*.log")))
+
+
 def test_the_fault_report(tmp_path: Path) -> None:
     results = run_faults(PAPER_RIG, tmp_path)
     names = [s.name for s in results]
@@ -24,7 +30,7 @@ def test_the_fault_report(tmp_path: Path) -> None:
     assert ("network link of right-low cut 3 s" in names) == linked, figures["skipped"]
     assert len(names) == 9 + linked and names[-1] == "cable of right-low cut"
     for s in results:
-        assert s.recovered, s
+        assert s.recovered, (s, logs(tmp_path / "faults" / "logs"))
         assert s.max_displacement_m < 0.05, s  # 0-27 mm measured; a frozen agent the most
         if "30 ms" not in s.name or s.name.startswith("coordinator"):
             assert not math.isnan(s.detected_ms), s  # a 30 ms agent freeze may go unseen
