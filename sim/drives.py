@@ -91,8 +91,7 @@ class MitDrive:
         """One frame from the bus; the replies to put on it."""
         if msg.is_error_frame or msg.is_remote_frame:
             return []
-        if self.faulted:
-            self.enabled = False
+        if self.faulted:  # answers nothing (``output`` keeps it out of motor mode)
             return []
         if msg.arbitration_id != self.node_id:
             self.stats.others += 1

@@ -39,7 +39,12 @@ from schemas.messages import (
 )
 from schemas.rig import Rig
 from schemas.runtime.bridge import Bridge, Paced, Service
-from schemas.runtime.can_udp import CAN_ERR_BUSOFF, CAN_ERR_PROT, CAN_ERR_RESTARTED
+from schemas.runtime.can_udp import (
+    CAN_ERR_BUSOFF,
+    CAN_ERR_PROT,
+    CAN_ERR_RESTARTED,
+    error_frame,
+)
 from schemas.security import Security
 from schemas.session import endpoint, parse_endpoint
 from sim.drives import MitDrive, OdriveAxis, OdriveConfig, motor_of
@@ -144,9 +149,7 @@ class EmulatedBus:
         else:
             active.discard(kind)
         if kind is FaultKind.CAN_BUS_OFF:
-            self.bus.send(can.Message(arbitration_id=CAN_ERR_BUSOFF if on else
-                                      CAN_ERR_RESTARTED, is_error_frame=True,
-                                      is_extended_id=False, dlc=8, data=bytes(8)))
+            self.bus.send(error_frame(CAN_ERR_BUSOFF if on else CAN_ERR_RESTARTED))
         elif kind is FaultKind.DRIVE_FAULT:
             if isinstance(dev, OdriveAxis):
                 if on:
@@ -181,8 +184,7 @@ class EmulatedBus:
                                                     odrive.Command.GET_ENCODER_ESTIMATES)
             self.bus.send(can.Message(arbitration_id=i, data=b"\x5a\xa5", is_extended_id=False))
         if FaultKind.CAN_ERROR_FRAMES in f:
-            self.bus.send(can.Message(arbitration_id=CAN_ERR_PROT, is_error_frame=True,
-                                      is_extended_id=False, dlc=8, data=bytes(8)))
+            self.bus.send(error_frame(CAN_ERR_PROT))
 
     def step(self, world: World, now: float) -> None:
         """Every drive takes the frames that came and answers its own; each commands its

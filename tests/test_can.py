@@ -11,7 +11,7 @@ import itertools
 import struct
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import can
 import pytest
@@ -27,6 +27,7 @@ from schemas.runtime.can_udp import (
     CAN_ERR_BUSOFF,
     CAN_ERR_RESTARTED,
     UdpCanBus,
+    error_frame,
     pack_frame,
     unpack_frame,
 )
@@ -164,14 +165,12 @@ def test_udp_bus_off_refuses_to_send_until_restarted() -> None:
     try:
         node.send(can.Message(arbitration_id=0x6E, data=bytes(8), is_extended_id=False))
         assert hub.recv(2.0) is not None  # the hub knows the node now
-        hub.send(can.Message(arbitration_id=CAN_ERR_BUSOFF, is_error_frame=True,
-                             is_extended_id=False, dlc=8, data=bytes(8)))
+        hub.send(error_frame(CAN_ERR_BUSOFF))
         got = node.recv(2.0)
         assert got is not None and got.is_error_frame and node.state is can.BusState.ERROR
         with pytest.raises(can.CanOperationError, match="bus-off"):
             node.send(can.Message(arbitration_id=0x6E, data=bytes(8), is_extended_id=False))
-        hub.send(can.Message(arbitration_id=CAN_ERR_RESTARTED, is_error_frame=True,
-                             is_extended_id=False, dlc=8, data=bytes(8)))
+        hub.send(error_frame(CAN_ERR_RESTARTED))
         assert node.recv(2.0) is not None and node.state is can.BusState.ACTIVE
         node.send(can.Message(arbitration_id=0x6E, data=bytes(8), is_extended_id=False))
     finally:
@@ -236,22 +235,8 @@ def emulated_pair(buses: tuple[can.BusABC, can.BusABC], rig: Rig, protocol: str
     drive = rig.modules[0].drive
     driver: MitDriver | OdriveDriver = (MitDriver(buses[0], 1, drive, AK80) if protocol == "mit"
                                         else OdriveDriver(buses[0], 1, drive))
-    stop = threading.Event()
-
-    def run() -> None:
-        for _ in range(100000):
-            if stop.is_set():
-                return
-            emulated.step(world, time.monotonic())
-            time.sleep(0.0005)
-
-    thread = threading.Thread(target=run, daemon=True)
-    thread.start()
-    try:
+    with running(lambda: emulated.step(world, time.monotonic())):
         driver.start(time.monotonic())
-    finally:
-        stop.set()
-        thread.join(timeout=5.0)
     return driver, emulated, world
 
 
@@ -285,15 +270,16 @@ class _NoBuses:
 
 
 @contextlib.contextmanager
-def served(device_bus: can.BusABC, axis: OdriveAxis) -> Iterator[None]:
-    """The axis served on a thread of its own meanwhile (for what waits on the bus)."""
+def running(period: Callable[[], object]) -> Iterator[None]:
+    """``period()`` every 0.5 ms on a thread of its own meanwhile (a device for what waits
+    on the bus)."""
     stop = threading.Event()
 
     def run() -> None:
         for _ in range(100000):
             if stop.is_set():
                 return
-            serve(device_bus, axis, time.monotonic())
+            period()
             time.sleep(0.0005)
 
     thread = threading.Thread(target=run, daemon=True)
@@ -303,6 +289,11 @@ def served(device_bus: can.BusABC, axis: OdriveAxis) -> Iterator[None]:
     finally:
         stop.set()
         thread.join(timeout=5)
+
+
+def served(device_bus: can.BusABC, axis: OdriveAxis) -> contextlib.AbstractContextManager[None]:
+    """The axis served on a thread of its own meanwhile (for what waits on the bus)."""
+    return running(lambda: serve(device_bus, axis, time.monotonic()))
 
 
 def start_with(driver: OdriveDriver, axis: OdriveAxis, device_bus: can.BusABC) -> None:

@@ -35,6 +35,13 @@ CAN_ERR_BUSOFF = 0x40
 CAN_ERR_RESTARTED = 0x100
 
 
+def error_frame(error_class: int) -> can.Message:
+    """A CAN error frame of ``error_class`` (e.g. :data:`CAN_ERR_BUSOFF`), as SocketCAN
+    reports one."""
+    return can.Message(arbitration_id=error_class, is_error_frame=True, is_extended_id=False,
+                       dlc=8, data=bytes(8))
+
+
 def pack_frame(msg: can.Message) -> bytes:
     """One datagram of a CAN frame."""
     flags = (EXTENDED if msg.is_extended_id else 0) | (REMOTE if msg.is_remote_frame else 0) | \
