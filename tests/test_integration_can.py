@@ -34,8 +34,10 @@ NOISE = {  # a fault the driver ignores, and the stats count that shows it arriv
     FaultKind.CAN_ERROR_FRAMES: "can_error_frames",
 }
 FAULTS = {  # a fault that ends in FAULT: (protocol -> the reason the module's state gives)
-    FaultKind.CAN_SILENT: {"mit": "drive: no reply from node 4", "odrive": "drive: no reply"},
-    FaultKind.CAN_BUS_OFF: {"mit": "bus: cannot send to node 4", "odrive": "bus: cannot send"},
+    FaultKind.CAN_SILENT: {"mit": "drive: no reply from node 4",
+                           "odrive": "drive: no reply from node 4"},
+    FaultKind.CAN_BUS_OFF: {"mit": "bus: cannot send to node 4",
+                            "odrive": "bus: cannot send to node 4"},
     FaultKind.DRIVE_FAULT: {"mit": "drive: no reply from node 4",  # MIT has no fault codes
                             "odrive": "drive: ODrive 4 error DRV_FAULT"},
 }
@@ -99,9 +101,7 @@ async def test_bus_noise_is_ignored(can_rig: RunningRig, kind: FaultKind) -> Non
     assert states and all(not s.message.faults and s.message.mode is not ModuleMode.FAULT  # type: ignore[attr-defined]
                           for s in states), states[-1]
     assert set(can_rig.members()) == set(ALL), can_rig.where()
-    moved = can_rig.worst_excursion(t0, origin)
-    print(f"EXCURSION {kind} {moved:.4f}")
-    assert moved < 0.01, can_rig.where()
+    assert can_rig.worst_excursion(t0, origin) < 0.01, can_rig.where()
 
 
 @pytest.mark.parametrize("kind", list(FAULTS))

@@ -102,7 +102,7 @@ async def test_a_jog_stops_when_its_client_is_killed(rig: RunningRig) -> None:
         jog.wait(timeout=10)
         killed_z = rig.position()[2]
         # the jog's 300 ms ttl, then braking from 0.1 m/s at 0.5 m/s^2: still within 1 s
-        assert await until(lambda: speed(rig) < 0.01, timeout=5.0), rig.where()
+        assert await until(lambda: speed(rig) < 0.01, timeout=3.0), rig.where()
         assert rig.position()[2] - killed_z < 0.06
         z = rig.position()[2]
         time.sleep(1.0)
