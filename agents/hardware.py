@@ -16,9 +16,9 @@ from collections.abc import Mapping
 from typing import Any, Protocol
 
 from agents.core import Command, Frame
-from schemas.registry import Registry
+from runtime.bridge import Bridge
+from runtime.registry import Registry
 from schemas.rig import ModuleSpec, Rig
-from schemas.runtime.bridge import Bridge
 
 
 class Hardware(Protocol):

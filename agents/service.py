@@ -1,7 +1,7 @@
 """``co3mandr agent``: one module's process.
 
 The module's tension-loop thread owns its :class:`~agents.core.AgentCore` (see
-:mod:`schemas.runtime.bridge` for the threading model): each hardware frame runs one step
+:mod:`runtime.bridge` for the threading model): each hardware frame runs one step
 where it arrives (read, update, write), after draining what came since the last frame
 (setpoints, e-stops, the coordinator's token, the loop's requests). No frame within the read
 timeout still wakes it, to run the frame watchdog and the requests. The asyncio loop holds
@@ -22,6 +22,10 @@ import numpy as np
 
 from agents import hardware as hw
 from agents.core import AgentCore, Command, module_info
+from runtime.bridge import Bridge, open_bridge
+from runtime.lifecycle import Service
+from runtime.security import Security
+from runtime.threads import Mailbox
 from schemas import keys
 from schemas.errors import SchemaError
 from schemas.messages import (
@@ -32,8 +36,6 @@ from schemas.messages import (
     TensionSetpoint,
 )
 from schemas.rig import Rig
-from schemas.runtime.bridge import Bridge, Mailbox, Service
-from schemas.security import Security
 
 log = logging.getLogger("co3mandr.agent")
 READ_TIMEOUT = 0.02  # s: with no frame, the loop still wakes this often (watchdog, requests)
@@ -313,11 +315,11 @@ async def run_agent(rig: Rig, module_ids: str | list[str], backend: str | None,
     """Run one module's agent (or, for a list, the modules of one computer) until
     SIGINT/SIGTERM or ``duration`` seconds (``security``: a secured rig's TLS and access
     control)."""
-    from schemas.runtime.bridge import serve
-    from schemas.runtime.session import open_session
+    from runtime.lifecycle import serve
+
 
     ids = [module_ids] if isinstance(module_ids, str) else list(module_ids)
-    bridge = Bridge(open_session(listen, connect, config_file=config_file, security=security))
+    bridge = open_bridge(listen, connect, config_file=config_file, security=security)
     agents = [Agent(rig, module_id, bridge, backend, options) for module_id in ids]
     service: Service = agents[0] if len(agents) == 1 else ModuleComputer(agents, bridge)
     await serve(service, duration)

@@ -18,12 +18,12 @@ from collections.abc import Mapping
 from typing import Any
 
 from agents.core import Command, Frame
+from runtime.bridge import Bridge, Request
+from runtime.session import parse_endpoint
 from schemas import keys
 from schemas.errors import SchemaError
 from schemas.messages import ActuatorCommand, SensorFrame, SimLink
 from schemas.rig import ModuleSpec, Rig
-from schemas.runtime.bridge import Bridge, Request
-from schemas.session import parse_endpoint
 
 REATTACH = 0.5  # s without a frame before asking the sim again
 MAX_DATAGRAM = 65536

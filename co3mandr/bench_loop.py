@@ -17,12 +17,11 @@ from pathlib import Path
 from co3mandr.launch import RigProcesses, free_port
 from co3mandr.observe import RigObserver
 from coordinator.service import percentiles
+from runtime.bridge import Bridge, open_bridge
+from runtime.session import endpoint
 from schemas import keys
 from schemas.messages import OperatorCommand, OperatorReply
 from schemas.rig import load_rig
-from schemas.runtime.bridge import Bridge
-from schemas.runtime.session import open_session
-from schemas.session import endpoint
 
 
 @dataclass
@@ -57,10 +56,10 @@ def bench_loop(rig_file: str, seconds: float = 10.0, settle: float = 6.0,
     rig = load_rig(rig_file)
     port = port or free_port()
     if realtime:  # the measuring process must not be starved by the rig it measures
-        from schemas.runtime.realtime import enable_realtime
+        from runtime.realtime import enable_realtime
 
         enable_realtime()
-    bus = Bridge(open_session([endpoint(port)], []))
+    bus = open_bridge([endpoint(port)], [])
     observer = RigObserver(bus, rig.name)
     procs = RigProcesses(rig_file, port, None, realtime)
     figures = LoopFigures(seconds, realtime)

@@ -1,7 +1,7 @@
 """``co3mandr certs make``: a certificate authority and one certificate per role of a rig, for
 zenoh's TLS transport with mutual authentication (made with the cryptography library).
 
-Roles (:mod:`schemas.security` says what each may do): ``coordinator``, ``sim``,
+Roles (:mod:`runtime.security` says what each may do): ``coordinator``, ``sim``,
 ``operator``, ``observer``, ``router``, ``module-<id>`` per module and ``computer-<name>`` per
 module computer of the rig file; each certificate's common name is its role (what access
 control matches), valid for client
@@ -19,8 +19,8 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 
+from runtime.security import roles
 from schemas.rig import Rig
-from schemas.security import roles
 
 DAYS = 825  # the longest validity that common TLS stacks accept for a leaf
 

@@ -14,15 +14,15 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from runtime.session import SessionError
 from schemas.errors import RigError
-from schemas.runtime.session import SessionError
 
 if TYPE_CHECKING:
     import threading
 
     from co3mandr.client import RigClient
+    from runtime.security import Security
     from schemas.rig import Rig
-    from schemas.security import Security
 
 DEFAULT_PORT = 7447
 
@@ -119,7 +119,7 @@ def _setup_process(args: argparse.Namespace, what: str) -> None:
     logging.basicConfig(level=getattr(logging, args.log_level.upper()),
                         format=f"%(asctime)s {what} %(levelname)s %(message)s")
     if args.realtime:
-        from schemas.runtime.realtime import enable_realtime
+        from runtime.realtime import enable_realtime
 
         for warning in enable_realtime():
             logging.getLogger("co3mandr").warning("--realtime: %s", warning)
@@ -128,7 +128,7 @@ def _setup_process(args: argparse.Namespace, what: str) -> None:
 def _security(args: argparse.Namespace, rig: Rig, role: str, what: str) -> Security | None:
     """The process's or client's part in a secured rig (``--tls``; a client's
     ``--tls-role`` over ``role``), or None; exits saying what is missing."""
-    from schemas.security import Security
+    from runtime.security import Security
 
     if not getattr(args, "tls", None):
         return None
@@ -170,8 +170,8 @@ def _cmd_agent(args: argparse.Namespace) -> int:
 
     from agents.hardware import HARDWARE
     from agents.service import run_agent
+    from runtime.security import agent_role
     from schemas.rig import load_rig
-    from schemas.security import agent_role
 
     rig = load_rig(args.rig)
     try:
@@ -405,8 +405,8 @@ def _faults(args: argparse.Namespace) -> int:
 def _cmd_certs_make(args: argparse.Namespace) -> int:
 
     from co3mandr.certs import make_certs
+    from runtime.security import roles
     from schemas.rig import load_rig
-    from schemas.security import roles
 
     rig = load_rig(args.rig)
     try:
@@ -460,8 +460,8 @@ def _cmd_record(args: argparse.Namespace) -> int:
     import shlex
 
     from co3mandr.recording import read_run, recover, run_record
+    from runtime.session import open_session
     from schemas.rig import load_rig
-    from schemas.runtime.session import open_session
 
     if args.recover:
         source = Path(args.recover)
@@ -504,8 +504,7 @@ def _read_run(path: str, what: str) -> Any:
 
 def _cmd_replay(args: argparse.Namespace) -> int:
     from co3mandr.recording import replay
-    from schemas.runtime.session import open_session
-    from schemas.session import endpoint
+    from runtime.session import endpoint, open_session
 
     run = _read_run(args.file, "replay")
     if args.speed <= 0:
@@ -525,8 +524,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
 def _cmd_view(args: argparse.Namespace) -> int:
     from co3mandr.view import View, run_view
+    from runtime.session import open_session
     from schemas.rig import load_rig
-    from schemas.runtime.session import open_session
 
     rig = load_rig(args.rig)
     security = _security(args, rig, "observer", "view")
@@ -584,7 +583,7 @@ def _cmd_launch(args: argparse.Namespace) -> int:
 
 
 def _cmd_router(args: argparse.Namespace) -> int:
-    from schemas.runtime.session import open_session
+    from runtime.session import open_session
 
     security = None
     if args.tls:
@@ -1048,7 +1047,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGINT, signal.default_int_handler)
     args = build_parser().parse_args(argv)
     if "connect" in args and args.connect is None:  # a client's default: this machine's rig
-        from schemas.session import endpoint
+        from runtime.session import endpoint
 
         args.connect = [endpoint(DEFAULT_PORT, protocol="quic" if args.tls else "tcp")]
     handler: Handler = args.handler
@@ -1065,13 +1064,13 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _exit_if_a_close_is_pending(code: int) -> None:
     """Leave at once when a zenoh session's close still runs on its thread (see
-    ``schemas.runtime.bridge.CLOSE_PENDING``), with ``code``, the output flushed."""
+    :func:`runtime.bridge.close_pending`), with ``code``, the output flushed."""
     import logging
     import os
 
-    from schemas.runtime import bridge
+    from runtime.bridge import close_pending
 
-    if bridge.CLOSE_PENDING:
+    if close_pending():
         sys.stdout.flush()
         sys.stderr.flush()
         logging.shutdown()

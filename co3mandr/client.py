@@ -10,11 +10,11 @@ from dataclasses import dataclass
 from typing import Any
 
 from co3mandr.observe import RigObserver
+from runtime.bridge import Bridge, open_bridge
+from runtime.security import Security
 from schemas import keys
 from schemas.errors import SchemaError
 from schemas.messages import CoordinatorStatus, EStop, OperatorCommand, OperatorReply
-from schemas.runtime.bridge import Bridge
-from schemas.security import Security
 
 WAIT_MARGIN = 15.0  # s a --wait allows beyond the motion's expected duration
 
@@ -40,13 +40,13 @@ class RigClient:
 
     def __init__(self, rig: str, connect: list[str], bridge: Bridge | None = None,
                  security: Security | None = None) -> None:
-        from schemas.runtime.session import open_session
+
 
         self.rig = rig
         self.connect = connect
         self.role = security.role if security else None
-        self.bridge = bridge or Bridge(open_session([], connect, mode="client",
-                                                    security=security))
+        self.bridge = bridge or open_bridge([], connect, mode="client",
+                                                    security=security)
         self.observer = RigObserver(self.bridge, rig, states=False, setpoints=False,
                                     poses=False, history=200)
         self._estop = self.bridge.publisher(keys.estop(rig))

@@ -392,11 +392,10 @@ def start_live_rig(rig_file: Path, work: Path, isolated: tuple[str, Any] | None 
     secured rig over QUIC with these certificates (the hub as ``router``)."""
     from co3mandr.client import RigClient
     from co3mandr.launch import RigProcesses, free_port
+    from runtime.bridge import open_bridge
+    from runtime.security import Security
+    from runtime.session import endpoint
     from schemas.rig import load_rig
-    from schemas.runtime.bridge import Bridge
-    from schemas.runtime.session import open_session
-    from schemas.security import Security
-    from schemas.session import endpoint
 
     rig = load_rig(rig_file)
     port = free_port()
@@ -409,7 +408,7 @@ def start_live_rig(rig_file: Path, work: Path, isolated: tuple[str, Any] | None 
         procs.agent_options[module_id] = {"netns": ns.name, "host": ns.net[1],
                                           "hub": listen[-1]}
     security = Security(tls, "router", rig) if tls is not None else None
-    client = RigClient(rig.name, [], Bridge(open_session(listen, [], security=security)))
+    client = RigClient(rig.name, [], open_bridge(listen, [], security=security))
     procs.start_sim()
     for module_id in rig.module_ids:
         procs.start_agent(module_id)

@@ -27,8 +27,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from runtime.session import ZENOH_RUNTIME, endpoint
 from schemas.rig import Rig
-from schemas.session import ZENOH_RUNTIME, endpoint
 
 STOP_TIMEOUT = 5.0  # s a child gets to stop cleanly before it is killed
 TOOLS = ("recorder", "view")  # children that watch the rig: stopped after it
@@ -258,10 +258,9 @@ def run_launch(rig_file: str, modules: Sequence[str] | None, duration: float | N
     this MCAP file; ``view``: serve the Foxglove live view on this port)."""
     from co3mandr.observe import RigObserver
     from co3mandr.status import format_status
+    from runtime.bridge import open_bridge
+    from runtime.security import Security, agent_role
     from schemas.rig import load_rig
-    from schemas.runtime.bridge import Bridge
-    from schemas.runtime.session import open_session
-    from schemas.security import Security, agent_role
 
     rig = load_rig(rig_file)
     ids = list(modules) if modules else list(rig.module_ids)
@@ -287,7 +286,7 @@ def run_launch(rig_file: str, modules: Sequence[str] | None, duration: float | N
             from None
     if record is not None and record.exists():
         raise SystemExit(f"co3mandr launch: --record {record} already exists: not overwritten")
-    bus = Bridge(open_session([procs.hub], [], security=security))
+    bus = open_bridge([procs.hub], [], security=security)
     observer = RigObserver(bus, rig.name, states=False, setpoints=False, poses=False, history=2)
     tty = sys.stdout.isatty()
     print(f"co3mandr launch: rig {rig.name}, modules {', '.join(ids)}; zenoh endpoint "

@@ -9,9 +9,9 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from runtime.bridge import Bridge
 from schemas import keys
 from schemas.messages import CoordinatorStatus, ModuleState, SimPose, TensionSetpoint
-from schemas.runtime.bridge import Bridge
 
 HISTORY = 60000  # messages kept per stream
 

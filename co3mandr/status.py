@@ -7,9 +7,9 @@ import math
 import time
 
 from co3mandr.observe import RigObserver
+from runtime.bridge import open_bridge
+from runtime.security import Security
 from schemas.messages import CoordinatorStatus
-from schemas.runtime.bridge import Bridge
-from schemas.security import Security
 
 
 def format_status(s: CoordinatorStatus, width: int = 0) -> str:
@@ -34,9 +34,9 @@ def format_status(s: CoordinatorStatus, width: int = 0) -> str:
 def watch(rig: str, connect: list[str], live: bool, as_json: bool, timeout: float,
           security: Security | None = None) -> int:
     """Print the rig's status once (or live until Ctrl-C); exit 1 if no coordinator answers."""
-    from schemas.runtime.session import open_session
 
-    bus = Bridge(open_session([], connect, mode="client", security=security))
+
+    bus = open_bridge([], connect, mode="client", security=security)
     observer = RigObserver(bus, rig, states=False, setpoints=False, poses=False, history=2)
     try:
         seen = observer.next_status(-math.inf, timeout)

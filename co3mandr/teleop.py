@@ -25,9 +25,9 @@ from rich.panel import Panel
 from rich.table import Table
 
 from co3mandr.client import ClientError, RigClient
+from runtime.security import Security
 from schemas.messages import CoordinatorStatus
 from schemas.rig import Rig
-from schemas.security import Security
 
 RENEW = 0.1  # s between two jogs while a key is held
 TTL_MS = 300.0

@@ -26,7 +26,7 @@ from typing import Protocol
 
 import numpy as np
 
-from schemas.registry import Registry
+from runtime.registry import Registry
 
 BACKENDS = ("daqp", "osqp", "scipy")
 _sum, _min, _max = np.add.reduce, np.minimum.reduce, np.maximum.reduce

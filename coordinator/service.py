@@ -1,7 +1,7 @@
 """``co3mandr coordinator run``: the rig's coordinator process.
 
-The QP thread (a :class:`~schemas.runtime.bridge.Paced` loop at the QP rate) owns the
-:class:`~coordinator.core.CoordinatorCore`; see :mod:`schemas.runtime.bridge`. Each cycle
+The QP thread (a :class:`~runtime.bridge.Paced` loop at the QP rate) owns the
+:class:`~coordinator.core.CoordinatorCore`; see :mod:`runtime.bridge`. Each cycle
 drains what arrived since the last one (module states, infos and tokens, motion capture,
 e-stops, the coordinator token, operator commands), cycles the core and puts one setpoint per
 member, the payload state and, at the status rate, the status. One coordinator per rig: one
@@ -23,6 +23,10 @@ import numpy as np
 
 from coordinator.commands import Commands
 from coordinator.core import CoordinatorCore
+from runtime.bridge import Bridge, Publisher, Request, open_bridge
+from runtime.lifecycle import Service
+from runtime.security import Security
+from runtime.threads import Paced
 from schemas import keys
 from schemas.errors import SchemaError
 from schemas.messages import (
@@ -35,8 +39,6 @@ from schemas.messages import (
     OperatorReply,
 )
 from schemas.rig import Rig
-from schemas.runtime.bridge import Bridge, Paced, Publisher, Request, Service
-from schemas.security import Security
 
 log = logging.getLogger("co3mandr.coordinator")
 STATS_WINDOW = 20000  # cycles kept for the loop statistics
@@ -263,10 +265,10 @@ async def run_coordinator(rig: Rig, listen: list[str], connect: list[str],
                           ) -> int:
     """Run the coordinator until SIGINT/SIGTERM or ``duration`` seconds (``security``: a
     secured rig's TLS and access control)."""
-    from schemas.runtime.bridge import serve
-    from schemas.runtime.session import open_session
+    from runtime.lifecycle import serve
 
-    bridge = Bridge(open_session(listen, connect, config_file=config_file, security=security))
+
+    bridge = open_bridge(listen, connect, config_file=config_file, security=security)
     coordinator = Coordinator(rig, bridge, backend, pose_source, qp_rate)
     await serve(coordinator, duration)
     p50, p99, _, worst = percentiles(coordinator.cycle_us)

@@ -1,6 +1,6 @@
 """``co3mandr sim``: the simulated world as a process.
 
-The world thread (a :class:`~schemas.runtime.bridge.Paced` loop at the rig's sim rate, 1 kHz)
+The world thread (a :class:`~runtime.bridge.Paced` loop at the rig's sim rate, 1 kHz)
 owns the :class:`~sim.world.World`. Each step it takes the actuator commands that arrived on
 the sim link (the modules' hardware bus: one UDP datagram per command and per frame, see
 :mod:`agents.sim_hardware`), applies the newest external wrench from zenoh, advances one
@@ -22,6 +22,17 @@ from typing import Any
 import can
 import numpy as np
 
+from runtime.bridge import Bridge, open_bridge
+from runtime.can_udp import (
+    CAN_ERR_BUSOFF,
+    CAN_ERR_PROT,
+    CAN_ERR_RESTARTED,
+    error_frame,
+)
+from runtime.lifecycle import Service
+from runtime.security import Security
+from runtime.session import endpoint, parse_endpoint
+from runtime.threads import Paced
 from schemas import keys
 from schemas.can import mit, odrive
 from schemas.errors import SchemaError
@@ -38,15 +49,6 @@ from schemas.messages import (
     SimPose,
 )
 from schemas.rig import Rig
-from schemas.runtime.bridge import Bridge, Paced, Service
-from schemas.runtime.can_udp import (
-    CAN_ERR_BUSOFF,
-    CAN_ERR_PROT,
-    CAN_ERR_RESTARTED,
-    error_frame,
-)
-from schemas.security import Security
-from schemas.session import endpoint, parse_endpoint
 from sim.drives import MitDrive, OdriveAxis, OdriveConfig, motor_of
 from sim.world import World
 
@@ -125,7 +127,7 @@ class EmulatedBus:
     id -> the ``can-*`` faults on, see :meth:`inject`)."""
 
     devices: dict[str, MitDrive | OdriveAxis]  # module id -> its drive
-    bus: Any  # schemas.runtime.can_udp.UdpCanBus
+    bus: Any  # runtime.can_udp.UdpCanBus
     faults: dict[str, set[FaultKind]] = field(default_factory=dict)
     late: deque[tuple[float, can.Message]] = field(default_factory=deque)
 
@@ -240,7 +242,7 @@ def emulated_drive(rig: Rig, module_id: str, protocol: str) -> MitDrive | Odrive
 
 def emulated_buses(rig: Rig, drives: Sequence[tuple[str, str, str]]) -> list[EmulatedBus]:
     """The buses of ``drives`` (module, protocol, channel): modules on one channel share it."""
-    from schemas.runtime.can_udp import UdpCanBus
+    from runtime.can_udp import UdpCanBus
 
     by_channel: dict[str, dict[str, MitDrive | OdriveAxis]] = {}
     for module_id, protocol, channel in drives:
@@ -365,11 +367,11 @@ async def run_sim(rig: Rig, listen: list[str], connect: list[str], config_file: 
     """Run the world process until SIGINT/SIGTERM or ``duration`` seconds; ``drives``:
     (module, protocol, channel) of each emulated CAN drive; ``security``: a secured rig's TLS
     and access control."""
-    from schemas.runtime.bridge import serve
-    from schemas.runtime.session import open_session
+    from runtime.lifecycle import serve
+
 
     buses = emulated_buses(rig, drives)
-    bridge = Bridge(open_session(listen, connect, config_file=config_file, security=security))
+    bridge = open_bridge(listen, connect, config_file=config_file, security=security)
     sim = SimProcess(rig, bridge, seed, link, buses)
     for b in buses:
         for module_id, dev in b.devices.items():

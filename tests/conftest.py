@@ -21,11 +21,10 @@ import pytest
 
 from co3mandr.launch import RigProcesses, child_env, free_port, module_groups
 from co3mandr.observe import RigObserver
+from runtime.bridge import Bridge, open_bridge
+from runtime.security import Security
 from schemas.messages import CoordinatorStatus, TensionSetpoint
 from schemas.rig import GRAVITY, Rig, load_rig
-from schemas.runtime.bridge import Bridge
-from schemas.runtime.session import open_session
-from schemas.security import Security
 
 ROOT = Path(__file__).resolve().parent.parent
 RIGS = ROOT / "deploy" / "rigs"
@@ -183,7 +182,7 @@ def start_rig(logs: Path, modules: tuple[str, ...], rig_file: Path = PAPER_RIG,
     procs = RigProcesses(rig_file, port, logs, hardware=hardware, modules=modules,
                          groups=groups, tls=tls, transport=transport)
     security = None if tls is None else Security(tls, "router", rig)
-    bus = Bridge(open_session([procs.hub], [], security=security))
+    bus = open_bridge([procs.hub], [], security=security)
     observer = RigObserver(bus, rig.name)
     procs.start_sim()
     for name in groups:

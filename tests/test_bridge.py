@@ -11,17 +11,18 @@ from collections.abc import Awaitable, Iterator
 import pytest
 
 from co3mandr.launch import free_port
+from runtime.bridge import Bridge, open_bridge
+from runtime.lifecycle import Service
+from runtime.registry import Registry
+from runtime.session import endpoint
+from runtime.threads import Mailbox, Paced
 from schemas import keys
 from schemas.messages import EStop, OperatorReply
-from schemas.registry import Registry
-from schemas.runtime.bridge import Bridge, Mailbox, Paced, Service
-from schemas.runtime.session import open_session
-from schemas.session import endpoint
 
 
 @pytest.fixture
 def bridge() -> Iterator[Bridge]:
-    b = Bridge(open_session([endpoint(free_port())], []))
+    b = open_bridge([endpoint(free_port())], [])
     yield b
     b.close()
 
@@ -182,7 +183,7 @@ def test_the_registry_loads_lazily_and_names_what_it_knows(monkeypatch: pytest.M
     class _Entry:
         name, value = "plugged", "math:sqrt"
 
-    import schemas.registry as module
+    import runtime.registry as module
 
     monkeypatch.setattr(module.metadata, "entry_points",
                         lambda group: [_Entry()] if group == "co3mandr.test-widgets" else [])
@@ -192,7 +193,7 @@ def test_the_registry_loads_lazily_and_names_what_it_knows(monkeypatch: pytest.M
 
 def test_invalid_messages_are_counted_and_their_log_rate_limited(
         bridge: Bridge, caplog: pytest.LogCaptureFixture, monkeypatch: pytest.MonkeyPatch) -> None:
-    import schemas.runtime.bridge as module
+    import runtime.bridge as module
 
     clock = [100.0]
     monkeypatch.setattr(module.time, "monotonic", lambda: clock[0])

@@ -20,10 +20,7 @@ from agents.can.drivers import DriveError, MitDriver, OdriveDriver
 from agents.can.hardware import CanHardware
 from agents.core import AgentCore, Frame
 from agents.hardware import HARDWARE
-from schemas.can import mit, odrive
-from schemas.messages import FaultKind, ModuleMode, SimFault
-from schemas.rig import Rig
-from schemas.runtime.can_udp import (
+from runtime.can_udp import (
     CAN_ERR_BUSOFF,
     CAN_ERR_RESTARTED,
     UdpCanBus,
@@ -31,6 +28,9 @@ from schemas.runtime.can_udp import (
     pack_frame,
     unpack_frame,
 )
+from schemas.can import mit, odrive
+from schemas.messages import FaultKind, ModuleMode, SimFault
+from schemas.rig import Rig
 from sim.drives import MitDrive, Motor, OdriveAxis, OdriveConfig, Output
 from sim.service import EmulatedBus, SimProcess, emulated_drive
 from sim.world import World

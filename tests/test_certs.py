@@ -10,8 +10,8 @@ from pathlib import Path
 from cryptography import x509
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
+from runtime.security import roles
 from schemas.rig import Rig
-from schemas.security import roles
 from tests.conftest import PAPER_RIG, cli
 
 

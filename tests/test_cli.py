@@ -9,8 +9,8 @@ import pytest
 
 from co3mandr.cli import build_parser
 from co3mandr.launch import free_port
+from runtime.session import endpoint
 from schemas.rig import load_rig
-from schemas.session import endpoint
 from tests.conftest import PAPER_RIG, cli, weight
 from tests.conftest import cli as run
 

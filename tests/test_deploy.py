@@ -11,7 +11,7 @@ import threading
 import pytest
 
 from co3mandr.launch import child_env, free_port
-from schemas.session import LEASE_MS, endpoint, session_settings
+from runtime.session import LEASE_MS, endpoint, session_settings
 from tests.conftest import ROOT
 
 ZENOH = ROOT / "deploy" / "zenoh"
@@ -80,7 +80,7 @@ def test_realtime_says_what_it_could_not_do(monkeypatch: pytest.MonkeyPatch) -> 
     import ctypes
     import os
 
-    from schemas.runtime.realtime import enable_realtime
+    from runtime.realtime import enable_realtime
 
     def refuse(*_args: object) -> None:
         raise PermissionError(1, "Operation not permitted")

@@ -293,9 +293,9 @@ async def test_forged_and_replayed_setpoints_change_nothing(holding_rig: Running
     """An outside client on the rig's port puts well-formed setpoints of a forged epoch far
     above the coordinator's (2**62) and replays old ones: the module refuses and counts them,
     keeps following the real coordinator, and the payload stays within 1 cm."""
+    from runtime.bridge import open_bridge
     from schemas import keys
-    from schemas.runtime.bridge import Bridge
-    from schemas.runtime.session import open_session
+
 
     assert await until(lambda: holding_rig.settled(ALL, 0.02), timeout=30.0), \
         holding_rig.where()
@@ -305,7 +305,7 @@ async def test_forged_and_replayed_setpoints_change_nothing(holding_rig: Running
     before = holding_rig.observer.latest_state("left-up")
     assert before is not None
     t0 = time.monotonic()
-    outsider = Bridge(open_session([], [holding_rig.procs.hub], mode="client"))
+    outsider = open_bridge([], [holding_rig.procs.hub], mode="client")
     try:
         pub = outsider.publisher(keys.module_setpoint(holding_rig.rig.name, "left-up"))
         for k in range(400):  # 0.8 s at the QP rate: forged and replayed in turn

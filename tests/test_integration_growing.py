@@ -19,9 +19,8 @@ import pytest
 from co3mandr.launch import child_env, free_port
 from co3mandr.observe import RigObserver
 from coordinator.statics import solve_at_pose
-from schemas.runtime.bridge import Bridge
-from schemas.runtime.session import open_session
-from schemas.session import endpoint
+from runtime.bridge import open_bridge
+from runtime.session import endpoint
 from tests.conftest import PAPER_RIG, ROOT, start_rig, stop_rig, until
 
 pytestmark = pytest.mark.integration
@@ -91,7 +90,7 @@ async def test_sigint_to_the_launcher_stops_every_process(tmp_path: Path) -> Non
          "--port", str(port), "--duration", "120", "--log-dir", str(tmp_path)],
         cwd=ROOT, env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
-        bus = Bridge(open_session([], [endpoint(port)]))  # peer: retries until it is up
+        bus = open_bridge([], [endpoint(port)])  # peer: retries until it is up
         observer = RigObserver(bus, "paper-planar4", states=False, setpoints=False)
         try:
             seen = await until(lambda: observer.latest_status() is not None, timeout=30.0)

@@ -1,6 +1,7 @@
-"""The house's import rules (DESIGN.md, Layout), read from the source with ``ast``: the process
-packages import only ``schemas`` and themselves, ``schemas`` imports none of them, nothing
-imports the umbrella, and the controller never reads the simulator's settings."""
+"""The house's import rules (docs/design.md, Layout), read from the source with ``ast``: the
+process packages import ``schemas``, ``runtime`` and themselves; ``runtime`` imports ``schemas``;
+``schemas`` imports none of ours and no zenoh, threads, asyncio or cryptography; nothing imports
+the umbrella; and the controller never reads the simulator's settings."""
 
 from __future__ import annotations
 
@@ -11,14 +12,17 @@ import pytest
 
 from tests.conftest import ROOT
 
-PACKAGES = ("agents", "coordinator", "sim", "schemas", "co3mandr")
+PACKAGES = ("agents", "coordinator", "sim", "runtime", "schemas", "co3mandr")
 ALLOWED = {
-    "agents": {"agents", "schemas"},
-    "coordinator": {"coordinator", "schemas"},
-    "sim": {"sim", "schemas"},
+    "agents": {"agents", "schemas", "runtime"},
+    "coordinator": {"coordinator", "schemas", "runtime"},
+    "sim": {"sim", "schemas", "runtime"},
+    "runtime": {"runtime", "schemas"},
     "schemas": {"schemas"},
     "co3mandr": set(PACKAGES),
 }
+IMPURE = ("zenoh", "threading", "asyncio", "cryptography", "concurrent", "socket", "can")
+"""What the pure contract may not import: I/O, threads and the libraries that do them."""
 
 
 def _imports(path: Path) -> list[tuple[int, str]]:
@@ -43,10 +47,13 @@ def violations(root: Path) -> list[str]:
                     rule = (f"{package} imports only {', '.join(sorted(allowed))}"
                             if package != "schemas" else "schemas imports none of the others")
                     out.append(f"{path.relative_to(root)}:{line}: imports {name} ({rule})")
+                elif package == "schemas" and top in IMPURE:
+                    out.append(f"{path.relative_to(root)}:{line}: imports {name} (schemas is "
+                               "pure: no zenoh, threads, asyncio, sockets or cryptography)")
     return out
 
 
-def test_the_process_packages_import_only_schemas_and_themselves() -> None:
+def test_the_process_packages_import_only_schemas_runtime_and_themselves() -> None:
     assert violations(ROOT) == []
 
 
@@ -54,10 +61,15 @@ def test_a_broken_rule_is_named(tmp_path: Path) -> None:
     for package in PACKAGES:
         (tmp_path / package).mkdir()
     (tmp_path / "agents" / "bad.py").write_text("import os\nfrom coordinator.qp import x\n")
-    (tmp_path / "schemas" / "worse.py").write_text("import co3mandr.cli\n")
+    (tmp_path / "runtime" / "up.py").write_text("from agents.core import AgentCore\n")
+    (tmp_path / "schemas" / "worse.py").write_text("import co3mandr.cli\nimport zenoh\n")
     assert violations(tmp_path) == [
-        "agents/bad.py:2: imports coordinator.qp (agents imports only agents, schemas)",
+        "agents/bad.py:2: imports coordinator.qp (agents imports only agents, runtime, "
+        "schemas)",
+        "runtime/up.py:1: imports agents.core (runtime imports only runtime, schemas)",
         "schemas/worse.py:1: imports co3mandr.cli (schemas imports none of the others)",
+        "schemas/worse.py:2: imports zenoh (schemas is pure: no zenoh, threads, asyncio, "
+        "sockets or cryptography)",
     ]
 
 

@@ -13,11 +13,10 @@ import pytest
 from agents.core import Frame
 from agents.service import Agent, ModuleComputer
 from co3mandr.launch import free_port, module_groups
+from runtime.bridge import open_bridge
+from runtime.session import endpoint
 from schemas import keys
 from schemas.rig import Rig
-from schemas.runtime.bridge import Bridge
-from schemas.runtime.session import open_session
-from schemas.session import endpoint
 from tests.conftest import RunningRig, start_rig, stop_rig, until
 
 
@@ -59,8 +58,8 @@ def test_groups_by_module_and_by_stack(paper_rig: Rig) -> None:
 
 async def test_one_module_dying_leaves_the_other_running(paper_rig: Rig) -> None:
     hub = endpoint(free_port())
-    watcher = Bridge(open_session([hub], []))
-    bridge = Bridge(open_session([endpoint(free_port())], [hub]))
+    watcher = open_bridge([hub], [])
+    bridge = open_bridge([endpoint(free_port())], [hub])
     try:
         tokens = watcher.tokens(keys.alive_module(paper_rig.name))
         await asyncio.sleep(0.5)  # the two sessions meet

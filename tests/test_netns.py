@@ -23,11 +23,10 @@ from co3mandr.launch import RigProcesses, free_port, module_groups
 from co3mandr.netns import Namespace, NamespaceError
 from co3mandr.netns import namespace as make_namespace
 from co3mandr.observe import RigObserver
+from runtime.bridge import open_bridge
+from runtime.security import Security
+from runtime.session import endpoint
 from schemas.rig import load_rig
-from schemas.runtime.bridge import Bridge
-from schemas.runtime.session import open_session
-from schemas.security import Security
-from schemas.session import endpoint
 from tests.conftest import PAPER_RIG, RunningRig, stop_rig, until
 
 pytestmark = pytest.mark.integration
@@ -60,8 +59,8 @@ def split_rig(namespace: Namespace, tmp_path: Path) -> Iterator[RunningRig]:
     outside = endpoint(free_port(), namespace.net[0], protocol="quic")
     procs.agent_options[CUT] = {"netns": namespace.name, "host": namespace.net[1],
                                 "hub": outside}
-    bus = Bridge(open_session([procs.hub, outside], [],
-                              security=Security(certs, "router", rig)))
+    bus = open_bridge([procs.hub, outside], [],
+                              security=Security(certs, "router", rig))
     running = RunningRig(procs, RigObserver(bus, rig.name), bus, tmp_path, rig)
     try:
         procs.start_sim()

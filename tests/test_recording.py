@@ -166,8 +166,7 @@ def test_a_recording_holds_every_key_at_its_rate(recorded: tuple[RunningRig, Pat
 async def test_a_replay_shows_the_recorded_keys_and_counts(recorded: tuple[RunningRig, Path],
                                                            paper_rig: Rig, tmp_path: Path
                                                            ) -> None:
-    from schemas.runtime.session import open_session
-    from schemas.session import endpoint
+    from runtime.session import endpoint, open_session
 
     _, out = recorded
     run = read_run(out)

@@ -17,13 +17,12 @@ import pytest
 
 from co3mandr.certs import make_certs
 from co3mandr.client import ClientError, RigClient
+from runtime.bridge import Bridge, open_bridge
+from runtime.security import Security, access_control, agent_role, grants, roles
+from runtime.session import SessionError, endpoint, open_session, session_settings
 from schemas import keys
 from schemas.messages import EStop, ModuleMode, ModuleState, TensionSetpoint
 from schemas.rig import Rig
-from schemas.runtime.bridge import Bridge
-from schemas.runtime.session import SessionError, open_session
-from schemas.security import Security, access_control, agent_role, grants, roles
-from schemas.session import endpoint, session_settings
 from tests.conftest import PAPER_RIG, RunningRig, cli, start_rig, stop_rig, until
 
 ALL = ("left-up", "left-low", "right-up", "right-low")
@@ -132,8 +131,8 @@ def secured_rig(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPat
 
 def _as(rig: RunningRig, certs: Path, role: str) -> Bridge:
     """An outside client on the secured rig's hub, presenting ``role``'s certificate."""
-    return Bridge(open_session([], [rig.procs.hub], mode="client",
-                               security=Security(certs, role, rig.rig)))
+    return open_bridge([], [rig.procs.hub], mode="client",
+                               security=Security(certs, role, rig.rig))
 
 
 @pytest.mark.integration

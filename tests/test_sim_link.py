@@ -12,18 +12,17 @@ import pytest
 from agents.core import Command
 from agents.hardware import HARDWARE, create
 from co3mandr.launch import free_port
+from runtime.bridge import Bridge, open_bridge
+from runtime.session import endpoint, parse_endpoint
 from schemas import keys
 from schemas.messages import ActuatorCommand, SensorFrame, SimLink
 from schemas.rig import Rig
-from schemas.runtime.bridge import Bridge
-from schemas.runtime.session import open_session
-from schemas.session import endpoint, parse_endpoint
 from sim.service import Link
 
 
 @pytest.fixture
 def bridge() -> Iterator[Bridge]:
-    b = Bridge(open_session([endpoint(free_port())], []))
+    b = open_bridge([endpoint(free_port())], [])
     yield b
     b.close()
 

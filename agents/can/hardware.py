@@ -25,9 +25,9 @@ import can
 
 from agents.can.drivers import SILENT_AFTER, DriveError, Driver, MitDriver, OdriveDriver
 from agents.core import Command, Frame
+from runtime.bridge import Bridge
 from schemas.can import mit, node_id_of
 from schemas.rig import ModuleSpec, Rig
-from schemas.runtime.bridge import Bridge
 
 RETRY = 1.0  # s between two attempts to arm a drive that refused
 

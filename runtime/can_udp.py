@@ -25,7 +25,7 @@ from typing import Any
 
 import can
 
-from schemas.session import endpoint, parse_endpoint
+from runtime.session import endpoint, parse_endpoint
 
 _FRAME = struct.Struct("<IB8s")
 EXTENDED, REMOTE, ERROR = 1 << 31, 1 << 30, 1 << 29

@@ -1,59 +1,43 @@
-"""The one bridge between zenoh's threads, the processes' own threads and the asyncio loop.
-
-Every crossing between threads goes through this module; service code never takes a lock or
-registers a zenoh callback of its own. The model is an actor per process: **one thread owns
-the process's core** and is the only one that touches it. Inputs wait for it in buffers that
-it drains at the start of each step (zenoh's ring channels, or a :class:`Mailbox`), so no
-Python runs on zenoh's threads per message and no lock is needed.
-
-Which thread runs what:
-
-- **agent** (``agents.service``): each module's *tension-loop thread* is paced by its hardware
-  (the hardware is the clock): it blocks on the hardware's next frame, drains the setpoints,
-  e-stops, the coordinator's token events and the loop's requests, steps the core, sends the
-  command to the drive and puts the state. When no frame comes it wakes on the receive
-  timeout and runs the frame watchdog itself.
-- **coordinator** (``coordinator.service``): the *QP thread*, a :class:`Paced` thread on
-  ``time.sleep`` deadlines at the QP rate: it drains the module states, infos, tokens,
-  motion-capture poses, e-stops and operator commands, cycles the core, and puts the setpoints,
-  the payload state and (at the status rate) the status. Operator commands are answered from
-  that thread.
-- **sim** (``sim.service``): the *world thread*, a :class:`Paced` thread at the sim rate.
-- **the asyncio loop** of each process holds the lifecycle only: start, the signals (SIGINT
-  and SIGTERM, one path: :func:`serve`), ``--duration``, the clean stop. It talks to the
-  owning thread through :meth:`Mailbox.call`.
-
-Why (measured on this 2-core VM, see README): a thread hand-over per message cost more CPU
-than the work it carried, so the hot paths step where the data arrives (the agent on its
-hardware's frame) or drain once a period (the coordinator, the sim); zenoh's callbacks into
-Python cost a wake-up and the GIL per sample, its ring channels neither. Publishers drop
-rather than block (``CongestionControl.DROP``): a peer that is frozen must never stall a
-control loop.
-"""
+"""The process's zenoh I/O: publishers that never block, and inboxes that zenoh fills and the
+owning thread drains (no Python runs on zenoh's threads per message, so no lock is needed).
+Which thread owns what, and why: :mod:`runtime.threads`."""
 
 from __future__ import annotations
 
-import asyncio
-import collections
 import contextlib
 import logging
-import signal
 import threading
 import time
-from collections.abc import Awaitable, Callable
-from typing import Any, Generic, Self, TypeVar
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any, Generic, TypeVar
 
+from runtime.session import open_session_with_quic
 from schemas.errors import SchemaError
 from schemas.messages import Message
 
+if TYPE_CHECKING:
+    from runtime.security import Security
+
 M = TypeVar("M", bound=Message)
-T = TypeVar("T")
 log = logging.getLogger("co3mandr.bridge")
 CLOSE_TIMEOUT = 1.0  # s a session's close may take before a stopping process goes on
-CLOSE_PENDING = False
-"""A close is still running on its thread: the process must leave with ``os._exit`` (the
-interpreter's own exit would tear that thread down inside zenoh and abort)."""
+CLOSER = "zenoh-close"  # the name of the thread a bounded close runs on
 LOG_EVERY = 5.0  # s between two log lines about the invalid messages of one key
+
+
+def close_pending() -> bool:
+    """True while a bounded close (:meth:`Bridge.close`) still runs on its thread: the process
+    must then leave with ``os._exit`` (the interpreter's own exit would tear that thread down
+    inside zenoh and abort)."""
+    return any(t.name == CLOSER and t.is_alive() for t in threading.enumerate())
+
+
+def open_bridge(listen: Sequence[str] = (), connect: Sequence[str] = (), mode: str = "peer",
+                config_file: str | None = None, security: Security | None = None) -> Bridge:
+    """A :class:`Bridge` on a new session (:func:`runtime.session.open_session`'s arguments)
+    that knows its transport."""
+    session, quic = open_session_with_quic(listen, connect, mode, config_file, security)
+    return Bridge(session, bounded_close=quic)
 
 
 class Publisher:
@@ -185,100 +169,14 @@ class QueryInbox:
         return count
 
 
-class Mailbox:
-    """Requests to the owning thread from any other (the asyncio loop, a signal): posted here,
-    run by the owner at its next :meth:`drain`."""
-
-    def __init__(self) -> None:
-        self._jobs: collections.deque[Callable[[], None]] = collections.deque()
-
-    def post(self, job: Callable[[], None]) -> None:
-        """Run ``job()`` on the owning thread at its next drain (thread-safe)."""
-        self._jobs.append(job)
-
-    def drain(self) -> None:
-        """Run every posted job, oldest first (on the owning thread)."""
-        jobs = self._jobs
-        while jobs:
-            jobs.popleft()()
-
-    async def call(self, job: Callable[[], T]) -> T:
-        """From the asyncio loop: run ``job()`` on the owning thread and return its result."""
-        loop = asyncio.get_running_loop()
-        future: asyncio.Future[T] = loop.create_future()
-
-        def run() -> None:
-            try:
-                result = job()
-            except BaseException as exc:  # handed to the caller, not lost on the thread
-                loop.call_soon_threadsafe(_settle, future, None, exc)
-            else:
-                loop.call_soon_threadsafe(_settle, future, result, None)
-
-        self.post(run)
-        return await future
-
-
-def _settle(future: asyncio.Future[Any], result: Any, exc: BaseException | None) -> None:
-    if future.done():
-        return
-    if exc is not None:
-        future.set_exception(exc)
-    else:
-        future.set_result(result)
-
-
-class Paced:
-    """A loop on absolute ``time.sleep`` deadlines (never busy): ``step(now)`` once a period.
-
-    After a stall of more than ``resync_after`` it starts afresh from now rather than racing
-    to catch up; ``late`` counts steps that started more than a period late and ``resyncs`` the
-    stalls skipped.
-    """
-
-    def __init__(self, period: float, step: Callable[[float], None],
-                 resync_after: float | None = None) -> None:
-        if not period > 0.0:
-            raise ValueError(f"period must be > 0, got {period}")
-        self.period = period
-        self.step = step
-        self.resync_after = 5 * period if resync_after is None else resync_after
-        self.stop_event = threading.Event()
-        self.steps = 0
-        self.late = 0
-        self.resyncs = 0
-
-    def run(self, duration: float | None = None) -> None:
-        """Step until ``stop()`` or ``duration`` seconds (on the calling thread)."""
-        start = deadline = time.monotonic()
-        stop = self.stop_event
-        while not stop.is_set():
-            now = time.monotonic()
-            if duration is not None and now - start >= duration:
-                break
-            behind = now - deadline
-            if behind > self.resync_after:
-                self.resyncs += 1
-                deadline = now
-            elif behind > self.period:
-                self.late += 1
-            self.step(now)
-            self.steps += 1
-            deadline += self.period
-            delay = deadline - time.monotonic()
-            if delay > 0.0:
-                time.sleep(delay)
-
-    def stop(self) -> None:
-        """Ask the loop to end after its current step (thread-safe)."""
-        self.stop_event.set()
-
-
 class Bridge:
     """One process's view of the rig's traffic, and the buffers its owning thread drains."""
 
-    def __init__(self, session: Any) -> None:
+    def __init__(self, session: Any, bounded_close: bool = False) -> None:
+        """``bounded_close``: the session has QUIC links, whose close is bounded
+        (:meth:`close`); :func:`open_bridge` knows."""
         self.session = session
+        self.bounded_close = bounded_close
         self.invalid = 0
         self.closed = False
         self._last_log: dict[str, float] = {}
@@ -386,27 +284,26 @@ class Bridge:
         replies = self.session.liveliness().get(key, timeout=timeout)
         return [str(r.ok.key_expr) for r in replies if r.ok is not None]
 
-    def close(self) -> None:
-        """Undeclare everything and close the session."""
+    def close(self) -> bool:
+        """Undeclare everything and close the session; True when the close is still pending
+        on its thread (then :func:`close_pending` holds until it ends)."""
         if self.closed:
-            return
+            return close_pending()
         self.closed = True
-        from schemas.runtime.session import QUIC_SESSIONS
-
-        if id(self.session) not in QUIC_SESSIONS:  # TCP and TLS close at once
+        if not self.bounded_close:  # TCP and TLS close at once
             self._shut()
-            return
+            return False
         # Over QUIC, an undeclaration (each up to 5 s) and zenoh's close (up to 10 s) waited
         # for peers that had just gone (an agent stopping after the coordinator took 26 s):
         # bounded here; the process's exit ends the rest.
-        closer = threading.Thread(target=self._shut_quietly, name="zenoh-close", daemon=True)
+        closer = threading.Thread(target=self._shut_quietly, name=CLOSER, daemon=True)
         closer.start()
         closer.join(CLOSE_TIMEOUT)  # to its end: an exit beside it, inside zenoh, aborts
         if closer.is_alive():
-            global CLOSE_PENDING
-            CLOSE_PENDING = True
             log.warning("the zenoh session did not close within %.1f s: left to the exit",
                         CLOSE_TIMEOUT)
+            return True
+        return False
 
     def _shut(self) -> None:
         """Undeclare everything (what is already gone is let be) and close the session."""
@@ -419,108 +316,3 @@ class Bridge:
     def _shut_quietly(self) -> None:
         with contextlib.suppress(Exception):  # on its own thread: nobody to tell
             self._shut()
-
-
-class Service:
-    """One long-lived process: an async context manager whose ``run`` supervises its named
-    tasks in a TaskGroup (aiomqtt's style)::
-
-        async with Agent(rig, module_id, bridge) as agent:
-            await agent.run()
-
-    Subclasses give ``start`` (declare, start their owning thread's work), ``tasks`` (name ->
-    coroutine, typically ``asyncio.to_thread`` of the owning thread's loop) and ``finish``
-    (the clean stop, while the threads still run). ``stop()`` ends ``run``; :func:`serve`
-    calls it on SIGINT and SIGTERM.
-    """
-
-    name = "service"
-
-    def __init__(self, bridge: Bridge) -> None:
-        self.bridge = bridge
-        self._stopping: asyncio.Event | None = None
-        self._threads: set[asyncio.Future[None]] = set()
-
-    def start(self) -> None:
-        """Declare what the service needs and get its threads ready."""
-
-    def tasks(self) -> dict[str, Awaitable[object]]:
-        """The service's long-running tasks, by name (see :meth:`thread`)."""
-        return {}
-
-    def halt(self) -> None:
-        """Tell the owning thread(s) to end their loops (thread-safe)."""
-
-    async def finish(self) -> None:
-        """The clean stop, once asked to stop and before the threads are halted."""
-
-    def thread(self, target: Callable[[], None], name: str) -> Awaitable[None]:
-        """Run ``target`` on a thread of its own named ``name``: a task of ``tasks`` that
-        ends when the thread does (its exception propagates to the TaskGroup); ``halt`` is
-        what ends it, never a cancellation."""
-        loop = asyncio.get_running_loop()
-        future: asyncio.Future[None] = loop.create_future()
-
-        def body() -> None:
-            try:
-                target()
-            except BaseException as exc:
-                loop.call_soon_threadsafe(_settle, future, None, exc)
-            else:
-                loop.call_soon_threadsafe(_settle, future, None, None)
-
-        self._threads.add(future)
-        threading.Thread(target=body, name=name, daemon=True).start()
-        return future
-
-    async def __aenter__(self) -> Self:
-        self._stopping = asyncio.Event()
-        self.start()
-        return self
-
-    async def __aexit__(self, *exc: object) -> None:
-        self.halt()
-        self.bridge.close()
-
-    def stop(self) -> None:
-        """End ``run`` (from the loop's thread)."""
-        if self._stopping is not None:
-            self._stopping.set()
-
-    async def run(self, duration: float | None = None) -> None:
-        """Run the tasks until ``stop()``, ``duration`` s, or one of them ends or fails (its
-        exception propagates); the threads are halted and waited for."""
-        assert self._stopping is not None, "use `async with service:` first"
-        async with asyncio.TaskGroup() as group:
-            jobs = self.tasks()
-            running = {name: group.create_task(_as_coroutine(job), name=f"{self.name}:{name}")
-                       for name, job in jobs.items()}
-            waiter = group.create_task(self._stopping.wait(), name=f"{self.name}:stop")
-            with contextlib.suppress(TimeoutError):
-                async with asyncio.timeout(duration):
-                    await asyncio.wait({*running.values(), waiter},
-                                       return_when=asyncio.FIRST_COMPLETED)
-            if not any(task.done() for task in running.values()):
-                await self.finish()  # asked to stop, every task alive: the clean stop
-            self.halt()  # the threads end their loops; their tasks then complete
-            waiter.cancel()
-            for name, task in running.items():
-                if jobs[name] not in self._threads:
-                    task.cancel()
-
-
-async def _as_coroutine(job: Awaitable[object]) -> object:
-    return await job
-
-
-async def serve(service: Service, duration: float | None = None) -> None:
-    """Run a service until SIGINT, SIGTERM or ``duration`` seconds: the one shutdown path."""
-    loop = asyncio.get_running_loop()
-    async with service:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, service.stop)
-        try:
-            await service.run(duration)
-        finally:
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                loop.remove_signal_handler(sig)

@@ -1,4 +1,4 @@
-"""Zenoh session configuration shared by every process of a rig.
+"""Zenoh sessions of a rig's processes: their settings, and opening them.
 
 Peer mode with explicit endpoints; multicast scouting off (a rig never floods a network it was
 not asked to use); gossip scouting on, so that peers that know one endpoint find every other
@@ -14,11 +14,13 @@ its frames and faulted); the batching transport hands writes to zenoh's tx threa
 
 from __future__ import annotations
 
+import json
+import os
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from schemas.security import Security
+    from runtime.security import Security
 
 LEASE_MS = 1000
 ZENOH_RUNTIME = ("(rx: (handover: app), net: (handover: app), acc: (handover: app), "
@@ -71,3 +73,57 @@ def session_settings(listen: Sequence[str] = (), connect: Sequence[str] = (),
         settings["transport"]["link"]["tls"] = security.tls()  # type: ignore[index]
         settings["access_control"] = security.access_control()
     return settings
+
+
+class SessionError(RuntimeError):
+    """A zenoh session that cannot be opened: says which endpoint and why."""
+
+
+def open_session(listen: Sequence[str] = (), connect: Sequence[str] = (), mode: str = "peer",
+                 config_file: str | None = None, security: Security | None = None) -> Any:
+    """Open a zenoh session: from a JSON5 file if given (deploy/zenoh/*.json5), otherwise
+    from :func:`session_settings`; explicit ``listen``/``connect`` override the file's.
+    ``security``: TLS with this role's certificate and the rig's access control (over a
+    file's own)."""
+    return open_session_with_quic(listen, connect, mode, config_file, security)[0]
+
+
+def open_session_with_quic(listen: Sequence[str] = (), connect: Sequence[str] = (),
+                    mode: str = "peer", config_file: str | None = None,
+                    security: Security | None = None) -> tuple[Any, bool]:
+    """:func:`open_session`, and whether any of its links is QUIC (whose close must be
+    bounded: see :meth:`runtime.bridge.Bridge.close`)."""
+    import zenoh
+
+    os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)  # effective only in a fresh process
+    if config_file:
+        config = zenoh.Config.from_file(config_file)
+        if listen:
+            config.insert_json5("listen/endpoints", json.dumps(list(listen)))
+        if connect:
+            config.insert_json5("connect/endpoints", json.dumps(list(connect)))
+        if security is not None:
+            security.check([*_endpoints(config, "listen"), *_endpoints(config, "connect")])
+            config.insert_json5("transport/link/tls", json.dumps(security.tls()))
+            config.insert_json5("access_control", json.dumps(security.access_control()))
+    else:
+        config = zenoh.Config.from_json5(json.dumps(
+            session_settings(listen, connect, mode, security=security)))
+    try:
+        session = zenoh.open(config)
+        return session, any(e.startswith("quic/") for e in [*_endpoints(config, "listen"),
+                                                            *_endpoints(config, "connect")])
+    except zenoh.ZError as exc:
+        text = str(exc)
+        where = ", ".join(listen) or config_file or "the configured endpoints"
+        if "Address already in use" in text:
+            raise SessionError(f"cannot listen on {where}: the address is already in use "
+                               "(another rig? pass another --port or --listen)") from None
+        raise SessionError(f"cannot open a zenoh session (listen {list(listen)}, connect "
+                           f"{list(connect)}): {text.split(' at /')[0]}") from None
+
+
+def _endpoints(config: Any, which: str) -> list[str]:
+    """A configuration's listen or connect endpoints (a list, or a list per mode)."""
+    value = json.loads(config.get_json(f"{which}/endpoints"))
+    return [e for v in value.values() for e in v] if isinstance(value, dict) else list(value)
