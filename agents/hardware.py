@@ -15,9 +15,9 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any, Protocol
 
+from agents.backends import HARDWARE
 from agents.core import Command, Frame
 from runtime.bridge import Bridge
-from runtime.registry import Registry
 from schemas.rig import ModuleSpec, Rig
 
 
@@ -45,16 +45,6 @@ class HardwareFactory(Protocol):
 
     def __call__(self, rig: Rig, spec: ModuleSpec, bridge: Bridge,
                  options: Mapping[str, Any]) -> Hardware: ...
-
-
-HARDWARE = Registry("hardware backend", {
-    "sim": "agents.sim_hardware:SimHardware",
-    "mit-can": "agents.can.hardware:mit_can",
-    "odrive-can": "agents.can.hardware:odrive_can",
-    "mit-can-emulated": "agents.can.hardware:mit_can_emulated",
-    "odrive-can-emulated": "agents.can.hardware:odrive_can_emulated",
-}, group="co3mandr.hardware")
-"""The hardware backends, by name."""
 
 
 def create(name: str, rig: Rig, spec: ModuleSpec, bridge: Bridge,

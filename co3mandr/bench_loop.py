@@ -14,14 +14,11 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from co3mandr.launch import RigProcesses, free_port
-from co3mandr.observe import RigObserver
+from co3mandr.launch import LiveRig
 from coordinator.service import percentiles
-from runtime.bridge import Bridge, open_bridge
-from runtime.session import endpoint
+from runtime.bridge import Bridge
 from schemas import keys
 from schemas.messages import OperatorCommand, OperatorReply
-from schemas.rig import load_rig
 
 
 @dataclass
@@ -53,21 +50,16 @@ def _cpu_seconds(pid: int) -> float:
 def bench_loop(rig_file: str, seconds: float = 10.0, settle: float = 6.0,
                realtime: bool = False, port: int | None = None) -> LoopFigures:
     """Run a local rig and measure it (see the module docstring)."""
-    rig = load_rig(rig_file)
-    port = port or free_port()
     if realtime:  # the measuring process must not be starved by the rig it measures
         from runtime.realtime import enable_realtime
 
         enable_realtime()
-    bus = open_bridge([endpoint(port)], [])
-    observer = RigObserver(bus, rig.name)
-    procs = RigProcesses(rig_file, port, None, realtime)
+    live = LiveRig(rig_file, port=port, realtime=realtime, group_by="module")
+    rig = live.rig
     figures = LoopFigures(seconds, realtime)
     try:
-        procs.start_sim()
-        for module_id in rig.module_ids:
-            procs.start_agent(module_id)
-        procs.start_coordinator()
+        live.start()
+        bus, observer, procs = live.open(), live.observer, live.procs
         time.sleep(settle)
         start_cpu = {n: _cpu_seconds(c.process.pid) for n, c in procs.children.items()}
         t0 = time.monotonic()
@@ -99,8 +91,7 @@ def bench_loop(rig_file: str, seconds: float = 10.0, settle: float = 6.0,
         status = observer.latest_status()
         figures.settled_error_mm = status.pose_error * 1e3 if status else float("nan")
     finally:
-        procs.stop_all()
-        bus.close()
+        live.stop()
     return figures
 
 

@@ -1,11 +1,17 @@
 """An operator's client of a running rig: send OperatorCommands to the coordinator's command
 queryable and follow its status (the CLI's goto, path, jog, amplify, hold, stop, and teleop).
+
+From a lab's script::
+
+    with RigClient("paper-planar4", ["tcp/127.0.0.1:7447"]) as rig:
+        print(rig.goto([0.5, 0.0, 1.2]))  # Outcome(ok=True, message='arrived', ...)
 """
 
 from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -17,10 +23,16 @@ from schemas.errors import SchemaError
 from schemas.messages import CoordinatorStatus, EStop, OperatorCommand, OperatorReply
 
 WAIT_MARGIN = 15.0  # s a --wait allows beyond the motion's expected duration
+JOG_TTL_MS = 300.0  # a jog's life unless renewed
+JOG_RENEW = 0.1  # s between two renewals of a jog
 
 
 class ClientError(RuntimeError):
     """The rig did not answer, or answered something that is not an OperatorReply."""
+
+
+class Refused(ClientError):
+    """The coordinator answered and refused the command (its reply's message says why)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -45,8 +57,7 @@ class RigClient:
         self.rig = rig
         self.connect = connect
         self.role = security.role if security else None
-        self.bridge = bridge or open_bridge([], connect, mode="client",
-                                                    security=security)
+        self.bridge = bridge or open_bridge([], connect, mode="client", security=security)
         self.observer = RigObserver(self.bridge, rig, states=False, setpoints=False,
                                     poses=False, history=200)
         self._estop = self.bridge.publisher(keys.estop(rig))
@@ -91,6 +102,51 @@ class RigClient:
         for _ in range(3):
             self._estop.put(message)
             time.sleep(0.02)
+
+    def send(self, name: str, args: dict[str, Any] | None = None) -> OperatorReply:
+        """:meth:`command`, and :class:`Refused` unless the coordinator accepted it."""
+        reply = self.command(name, args)
+        if not reply.ok:
+            raise Refused(f"refused: {reply.message}")
+        return reply
+
+    def follow_reply(self, reply: OperatorReply, timeout: float | None = None) -> Outcome:
+        """Follow the motion an accepted command started (its reply names it)."""
+        return self.follow(int(reply.data.get("motion", 0)),
+                           max(float(reply.data.get("duration_s", 0.0)), 0.0), timeout)
+
+    def goto(self, position: Sequence[float], rpy: Sequence[float] | None = None,
+             speed: float | None = None, wait: bool = True,
+             timeout: float | None = None) -> Outcome:
+        """Move the payload's COM in a straight line to ``position`` (m; and to ``rpy``, rad,
+        on a 6-DoF rig) and, with ``wait``, follow it until it arrives."""
+        args: dict[str, Any] = {"position": [float(v) for v in position]}
+        if rpy is not None:
+            args["rpy"] = [float(v) for v in rpy]
+        if speed is not None:
+            args["speed"] = float(speed)
+        reply = self.send("goto", args)
+        return self.follow_reply(reply, timeout) if wait else Outcome(True, reply.message)
+
+    def jog(self, velocity: Sequence[float], seconds: float,
+            angular_velocity: Sequence[float] | None = None, ttl_ms: float = JOG_TTL_MS,
+            on_start: Callable[[OperatorReply], None] | None = None) -> CoordinatorStatus | None:
+        """Jog at ``velocity`` (m/s) for ``seconds``: renewed every :data:`JOG_RENEW` s (each
+        jog lasts its ``ttl_ms`` unless renewed, so the payload stops if this client dies),
+        then stop; the newest status once stopped. :class:`Refused` if a renewal is."""
+        command: dict[str, Any] = {"velocity": [float(v) for v in velocity], "ttl_ms": ttl_ms}
+        if angular_velocity is not None:
+            command["angular_velocity"] = [float(v) for v in angular_velocity]
+        end = time.monotonic() + seconds
+        for n in range(int(seconds / JOG_RENEW) + 2):
+            reply = self.send("jog", command)
+            if n == 0 and on_start is not None:
+                on_start(reply)
+            if time.monotonic() + JOG_RENEW >= end:
+                break
+            time.sleep(JOG_RENEW)
+        self.command("stop")
+        return self.status(1.0)
 
     def follow(self, motion: int, duration: float, timeout: float | None = None,
                poll: float = 0.05) -> Outcome:

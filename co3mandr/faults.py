@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from co3mandr.experiments import start_live_rig
+from co3mandr.launch import LiveRig
 from co3mandr.netns import Namespace, NamespaceError, namespace
 from co3mandr.observe import RigObserver
 from schemas import keys
@@ -63,10 +63,10 @@ class _Rig:
         certs = work / "tls"
         if not (certs / "ca.pem").exists():
             make_certs(load_rig(rig_file), certs)
-        self.rig, self.procs, self.client = start_live_rig(
-            rig_file, work, (VICTIM, ns) if ns is not None else None, tls=certs)
-        self.bus = self.client.bridge
-        self.observer = RigObserver(self.bus, self.rig.name)
+        self.live = LiveRig(rig_file, work / "logs", tls=certs,
+                            isolated=(VICTIM, ns) if ns is not None else None).start()
+        self.rig, self.procs, self.bus = self.live.rig, self.live.procs, self.live.open()
+        self.observer: RigObserver = self.live.observer
 
     def position(self) -> np.ndarray:
         pose = self.observer.pose()
@@ -94,9 +94,8 @@ class _Rig:
                        for s in list(q) if s.mono >= since), default=math.nan)
         return moved, tension
 
-    def close(self) -> None:
-        self.procs.stop_all()
-        self.client.close()
+    def close(self) -> list[str]:
+        return self.live.stop()
 
 
 def run_faults(rig_file: str | Path, out: Path, progress: Callable[[float], None] = lambda _: None
@@ -209,7 +208,7 @@ def _run(r: _Rig, folder: Path, progress: Callable[[float], None], skipped: list
             progress((k + 1) / len(plan))
             time.sleep(QUIET)  # the next fault starts from a payload at rest
     finally:
-        r.close()
+        skipped += [f"the rig's stop: {problem}" for problem in r.close()]
     write_report(rig, results, folder, skipped)
     return results
 

@@ -26,11 +26,20 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from runtime.session import ZENOH_RUNTIME, endpoint
 from schemas.rig import Rig
 
+if TYPE_CHECKING:
+    from co3mandr.client import RigClient
+    from co3mandr.observe import RigObserver
+    from runtime.bridge import Bridge
+
 STOP_TIMEOUT = 5.0  # s a child gets to stop cleanly before it is killed
+CLEAN_EXITS = (0, -signal.SIGINT)  # what a child stopped with SIGINT may exit with
+EMULATED_DRIVES = {"mit-can-emulated": "mit", "odrive-can-emulated": "odrive"}
+"""The backends whose drive the sim emulates, with the protocol it speaks."""
 TOOLS = ("recorder", "view")  # children that watch the rig: stopped after it
 SECURE_TRANSPORTS = ("quic", "tls")
 """A secured rig's zenoh links: QUIC (TLS 1.3 over UDP; the default) or TLS over TCP. Over
@@ -108,7 +117,7 @@ class RigProcesses:
         self.link = endpoint(free_port(socket.SOCK_DGRAM), link_host, protocol="udp")
         self.hardware = hardware
         # an emulated CAN drive per module: the bus its agent and the sim's drive share
-        protocol = {"mit-can-emulated": "mit", "odrive-can-emulated": "odrive"}.get(hardware)
+        protocol = EMULATED_DRIVES.get(hardware)
         self.protocol = protocol
         # a stack's modules share one bus (a node id each)
         self.groups = groups or {m: [m] for m in modules}
@@ -172,6 +181,8 @@ class RigProcesses:
         if ids[0] in self.buses:
             args += ["--hardware", self.hardware, "--hardware-option",
                      f"channel={self.buses[ids[0]]}"]
+        elif self.hardware != "sim":  # a backend of the registry's (a lab's plugin)
+            args += ["--hardware", self.hardware]
         return self._spawn(f"agent-{module_id}", args, netns, host, hub)
 
     def start_coordinator(self, name: str = "coordinator") -> Child:
@@ -187,10 +198,12 @@ class RigProcesses:
         return self._spawn("view", ["view", "--port", str(port)], tool=True)
 
     def signal(self, name: str, sig: int) -> None:
-        """Send ``sig`` to one child (SIGKILL to simulate a crash)."""
+        """Send ``sig`` to one child (SIGKILL to simulate a crash: the child is then reaped
+        and gone from ``children``, its exit in ``exited``, and may be started again)."""
         self.children[name].process.send_signal(sig)
         if sig == signal.SIGKILL:
-            self.children[name].process.wait(timeout=STOP_TIMEOUT)
+            child = self.children.pop(name)
+            self.exited.append((name, child.process.wait(timeout=STOP_TIMEOUT)))
 
     def poll(self) -> list[tuple[str, int]]:
         """Children that exited since the last poll, with their exit codes."""
@@ -237,14 +250,161 @@ class RigProcesses:
         return results
 
 
-def _wait_for(record: Path, procs: RigProcesses, timeout: float = 20.0) -> None:
-    """Until the recorder has made its file (it subscribes first), or it has exited."""
-    for _ in range(int(timeout / 0.05)):
-        if record.exists() or "recorder" not in procs.children \
-                or procs.children["recorder"].process.poll() is not None:
-            break
-        time.sleep(0.05)
-    time.sleep(0.2)  # its subscription reaches the hub
+TRACEBACK = "Traceback (most recent call last)"
+
+
+class LiveRig:
+    """A local simulated rig as processes (:class:`RigProcesses`), started in the one order
+    (a recorder first, then the sim, the agents, the coordinator, a live view) with a session
+    on its hub and an observer of its wire: used by ``launch``, ``bench loop``, the live
+    experiments, the fault report and the tests. ``stop`` stops every process, checks each
+    exit and scans the logs for a traceback::
+
+        with LiveRig("deploy/rigs/paper-planar4.toml", Path("logs")) as live:
+            live.wait_lifted()
+
+    ``modules`` (default all), ``hardware``, ``group_by``, ``tls``, ``transport``,
+    ``realtime``: as ``launch``'s options; ``isolated`` (module, a
+    :class:`co3mandr.netns.Namespace`): that module's agent runs in the namespace, reaching
+    the hub over its ``net`` link and the sim over its ``bus`` link; ``observe``: the
+    observer's options (:class:`co3mandr.observe.RigObserver`).
+    """
+
+    def __init__(self, rig_file: str | Path, log_dir: Path | None = None, *,
+                 modules: Sequence[str] | None = None, hardware: str = "sim",
+                 group_by: str | None = None, tls: Path | None = None,
+                 transport: str = "quic", port: int | None = None, realtime: bool = False,
+                 isolated: tuple[str, Any] | None = None,
+                 observe: dict[str, Any] | None = None) -> None:
+        from runtime.security import Security, agent_role
+        from schemas.rig import load_rig
+
+        self.rig = load_rig(rig_file)
+        ids = list(modules) if modules else list(self.rig.module_ids)
+        for module_id in ids:
+            self.rig.module(module_id)  # KeyError naming an unknown module, before anything
+        self.modules = tuple(ids)
+        self.groups = module_groups(self.rig, ids, group_by or (
+            "stack" if any(self.rig.module(m).computer for m in ids) else "module"))
+        self.security = None
+        if tls is not None:
+            self.security = Security(tls, "router", self.rig)
+            for members in self.groups.values():
+                Security(tls, agent_role(self.rig, members), self.rig)  # each has its own
+        self.log_dir = log_dir
+        self.procs = RigProcesses(rig_file, port or free_port(), log_dir, realtime,
+                                  hardware=hardware, modules=ids, groups=self.groups, tls=tls,
+                                  link_host=isolated[1].bus[0] if isolated else "127.0.0.1",
+                                  transport=transport)
+        self.listen = [self.procs.hub]
+        if isolated is not None:
+            module_id, ns = isolated
+            self.listen.append(endpoint(free_port(), ns.net[0], protocol=self.procs.protocol_zenoh))
+            self.procs.agent_options[module_id] = {"netns": ns.name, "host": ns.net[1],
+                                                   "hub": self.listen[-1]}
+        self.observe = observe or {}
+        self._bridge: Bridge | None = None
+        self._observer: RigObserver | None = None
+        self.results: list[tuple[str, int]] = []
+
+    def open(self) -> Bridge:
+        """The session on the rig's hub (where outside clients land) and its observer, opened
+        on first use."""
+        from co3mandr.observe import RigObserver
+        from runtime.bridge import open_bridge
+
+        if self._bridge is None:
+            self._bridge = open_bridge(self.listen, [], security=self.security)
+            self._observer = RigObserver(self._bridge, self.rig.name, **self.observe)
+        return self._bridge
+
+    @property
+    def bridge(self) -> Bridge:
+        """The hub's session (:meth:`open`)."""
+        return self.open()
+
+    @property
+    def observer(self) -> RigObserver:
+        """The observer of the rig's wire, on the hub's session."""
+        self.open()
+        assert self._observer is not None
+        return self._observer
+
+    def start(self, record: Path | None = None, view: int | None = None) -> LiveRig:
+        """Open the hub, then start the recorder (``record``: into this MCAP file; it
+        subscribes before anything else runs), the sim, every agent, the coordinator and the
+        live view (``view``: its port)."""
+        self.open()
+        if record is not None:
+            self.procs.start_recorder(record)
+            self._wait_for_recorder(record)
+        self.procs.start_sim()
+        for name in self.groups:
+            self.procs.start_agent(name)
+        self.procs.start_coordinator()
+        if view is not None:
+            self.procs.start_view(view)
+        return self
+
+    def _wait_for_recorder(self, record: Path, timeout: float = 20.0) -> None:
+        """Until the recorder has made its file (it subscribes first), or it has exited."""
+        for _ in range(int(timeout / 0.05)):
+            child = self.procs.children.get("recorder")
+            if record.exists() or child is None or child.process.poll() is not None:
+                break
+            time.sleep(0.05)
+        time.sleep(0.2)  # its subscription reaches the hub
+
+    def client(self) -> RigClient:
+        """An operator's client on the hub's session (closing it closes the session)."""
+        from co3mandr.client import RigClient
+
+        return RigClient(self.rig.name, [], self.open())
+
+    def lifted(self, modules: Sequence[str] | None = None) -> bool:
+        """The payload has arrived at its hold pose with every one of ``modules`` (default:
+        the rig's) a member."""
+        s = self.observer.latest_status()
+        return (s is not None and s.arrived and s.source == "goto"
+                and set(modules or self.modules) <= set(s.members))
+
+    def wait_lifted(self, timeout: float = 40.0, modules: Sequence[str] | None = None) -> None:
+        """Until :meth:`lifted` (a module joining late, under load, would change the tensions
+        in the middle of a run); RuntimeError after ``timeout`` s."""
+        for _ in range(int(timeout / 0.1) + 1):
+            if self.lifted(modules):
+                return
+            time.sleep(0.1)
+        raise RuntimeError(f"the live rig did not lift its payload to the hold pose with all "
+                           f"of {', '.join(modules or self.modules)} within {timeout:g} s")
+
+    def stop(self) -> list[str]:
+        """Stop every process (the coordinator first) and close the session; what went
+        wrong: a process that did not exit cleanly, a traceback in a log."""
+        self.results = self.procs.stop_all()
+        if self._bridge is not None:
+            self._bridge.close()
+        return self.problems()
+
+    def problems(self) -> list[str]:
+        """The children stopped by :meth:`stop` that did not exit cleanly, and the logs with a
+        traceback in them."""
+        out = [f"{name} exited with status {code}" for name, code in self.results
+               if code not in CLEAN_EXITS]
+        if self.log_dir is not None and self.log_dir.is_dir():
+            for log in sorted(self.log_dir.glob("*.log")):
+                if TRACEBACK in log.read_text(errors="replace"):
+                    out.append(f"{log.name} holds a traceback")
+        return out
+
+    def __enter__(self) -> LiveRig:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        import logging
+
+        for problem in self.stop():
+            logging.getLogger("co3mandr.launch").warning("the rig's stop: %s", problem)
 
 
 def run_launch(rig_file: str, modules: Sequence[str] | None, duration: float | None,
@@ -255,65 +415,36 @@ def run_launch(rig_file: str, modules: Sequence[str] | None, duration: float | N
     """Start the sim, one agent per module and the coordinator; show a live status line;
     stop every process on Ctrl-C or after ``duration`` s and print a summary (``tls``: a
     secured rig, the certificates' folder, over ``transport``; ``record``: record the run into
-    this MCAP file; ``view``: serve the Foxglove live view on this port)."""
-    from co3mandr.observe import RigObserver
+    this MCAP file; ``view``: serve the Foxglove live view on this port). ValueError,
+    KeyError and OSError say what of the arguments is wrong, before anything starts."""
     from co3mandr.status import format_status
-    from runtime.bridge import open_bridge
-    from runtime.security import Security, agent_role
-    from schemas.rig import load_rig
 
-    rig = load_rig(rig_file)
-    ids = list(modules) if modules else list(rig.module_ids)
-    for module_id in ids:
-        rig.module(module_id)  # KeyError naming an unknown module, before anything starts
-    port = port or free_port()
-    try:
-        groups = module_groups(rig, ids, group_by or (
-            "stack" if any(rig.module(m).computer for m in ids) else "module"))
-        security = None
-        if tls is not None:
-            security = Security(tls, "router", rig)
-            for members in groups.values():
-                Security(tls, agent_role(rig, members), rig)  # every agent has its certificate
-        procs = RigProcesses(rig_file, port, log_dir, realtime, hardware=hardware, modules=ids,
-                             groups=groups, tls=tls, transport=transport)
-    except FileNotFoundError as exc:
-        raise SystemExit(f"co3mandr launch: {exc.args[0]}") from None
-    except ValueError as exc:
-        raise SystemExit(f"co3mandr launch: --tls: {exc}") from None
-    except OSError as exc:
-        raise SystemExit(f"co3mandr launch: --log-dir {log_dir}: {exc.strerror or exc}") \
-            from None
+    live = LiveRig(rig_file, log_dir, modules=modules, hardware=hardware, group_by=group_by,
+                   tls=tls, transport=transport, port=port, realtime=realtime,
+                   observe={"states": False, "setpoints": False, "poses": False,
+                            "history": 2})
     if record is not None and record.exists():
-        raise SystemExit(f"co3mandr launch: --record {record} already exists: not overwritten")
-    bus = open_bridge([procs.hub], [], security=security)
-    observer = RigObserver(bus, rig.name, states=False, setpoints=False, poses=False, history=2)
+        raise FileExistsError(f"--record {record} already exists: not overwritten")
+    bridge = live.open()
     tty = sys.stdout.isatty()
-    print(f"co3mandr launch: rig {rig.name}, modules {', '.join(ids)}; zenoh endpoint "
-          f"{procs.hub}" + (f" (secured: certificates in {tls})" if tls else "")
+    print(f"co3mandr launch: rig {live.rig.name}, modules {', '.join(live.modules)}; zenoh "
+          f"endpoint {live.procs.hub}" + (f" (secured: certificates in {tls})" if tls else "")
           + (f"; logs in {log_dir}" if log_dir else ""), flush=True)
     start = time.monotonic()
     interrupted = False
     final = None
-    results: list[tuple[str, int]] = []
+    problems: list[str] = []
     try:
-        if record is not None:
-            procs.start_recorder(record)
-            _wait_for(record, procs)
-        procs.start_sim()
-        for name in groups:
-            procs.start_agent(name)
-        procs.start_coordinator()
+        live.start(record, view)
         if view is not None:
-            procs.start_view(view)
             print(f"Foxglove live view on ws://127.0.0.1:{view}", flush=True)
         last_line = 0.0
         while duration is None or time.monotonic() - start < duration:
             time.sleep(0.1)
-            for name, code in procs.poll():
+            for name, code in live.procs.poll():
                 print(f"\n{name} exited with status {code}", flush=True)
             now = time.monotonic()
-            status = observer.latest_status()
+            status = live.observer.latest_status()
             if status is not None and now - last_line >= (0.25 if tty else 2.0):
                 last_line = now
                 line = f"{now - start:6.1f} s | " + format_status(status)
@@ -325,14 +456,16 @@ def run_launch(rig_file: str, modules: Sequence[str] | None, duration: float | N
         interrupted = True
     finally:
         with contextlib.suppress(KeyboardInterrupt):
-            final = observer.latest_status()
-            results = procs.stop_all()
-            bus.close()
+            final = live.observer.latest_status()
+            problems = live.stop()
+            bridge.close()
     print()
     print(f"stopped after {time.monotonic() - start:.1f} s" +
           (" (Ctrl-C)" if interrupted else ""))
-    for name, code in procs.exited:
+    for name, code in live.procs.exited:
         print(f"  {name}: exit status {code}")
+    for problem in problems:
+        print(f"  problem: {problem}")
     if final is not None:
         print("last status: " + format_status(final))
         target = final.target
@@ -347,5 +480,4 @@ def run_launch(rig_file: str, modules: Sequence[str] | None, duration: float | N
         run = read_run(record)
         print(f"recorded {len(run.messages)} messages on {len({m[1] for m in run.messages})} "
               f"keys into {record}" + ("" if run.complete else " (cut off)"))
-    bad = [name for name, code in results if code not in (0, -signal.SIGINT)]
-    return 1 if bad or final is None else 0
+    return 1 if problems or final is None else 0

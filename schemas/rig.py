@@ -7,7 +7,9 @@ or strings with a unit (``"250 mm"``); see :mod:`schemas.units`.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import re
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -267,15 +269,49 @@ class Rig:
 # --------------------------------------------------------------------------- reading
 
 
+@dataclass(frozen=True, slots=True)
+class Setting:
+    """One key of a rig file as the loader declares it where it reads it: its table (``""``
+    at the top, ``modules`` for every ``[[modules]]``), kind (``quantity``, ``vector``,
+    ``integer``, ``boolean``, ``text``, ``table``, ``value``), dimension (its SI unit is
+    ``schemas.units.UNITS[dimension]``'s first), default (``None``: required; a computed
+    default is said in words), range and choices. :func:`rig_settings` lists them all."""
+
+    table: str
+    key: str
+    kind: str
+    dimension: str = ""
+    default: Any = None
+    lo: float = -math.inf
+    hi: float = math.inf
+    positive: bool = False
+    choices: tuple[str, ...] = ()
+    length: int = 0
+
+
 class _Table:
     """One TOML table being read: typed getters that name the field on error, and a check
-    that every key was used (typos are errors, not silently ignored)."""
+    that every key was used (typos are errors, not silently ignored). With ``notes``, each
+    getter also declares its key there (:class:`Setting`), and so do the tables it opens."""
 
-    def __init__(self, source: str, path: str, data: Any) -> None:
+    def __init__(self, source: str, path: str, data: Any,
+                 notes: list[Setting] | None = None) -> None:
         if not isinstance(data, dict):
             raise RigError(source, path or "<top>", f"must be a table, got {type(data).__name__}")
         self.source, self.path, self.data = source, path, data
         self.used: set[str] = set()
+        self.notes = notes
+
+    def sub(self, path: str, data: Any) -> _Table:
+        """A table read beside this one (a module's, a row's), declaring into the same notes."""
+        return _Table(self.source, path, data, self.notes)
+
+    def note(self, key: str, kind: str, default: Any = _MISSING, **facts: Any) -> None:
+        """Declare ``key`` (nothing without notes)."""
+        if self.notes is not None:
+            table = re.sub(r"\[\d+\]( \([^)]*\))?", "", self.path)  # modules[2] (x) -> modules
+            self.notes.append(Setting(table, key, kind, default=None if default is _MISSING
+                                      else default, **facts))
 
     def where(self, key: str) -> str:
         return f"{self.path}.{key}" if self.path else key
@@ -283,7 +319,9 @@ class _Table:
     def error(self, key: str, problem: str) -> RigError:
         return RigError(self.source, self.where(key), problem)
 
-    def raw(self, key: str, default: Any = _MISSING) -> Any:
+    def raw(self, key: str, default: Any = _MISSING, kind: str = "value") -> Any:
+        if kind:
+            self.note(key, kind, default)
         self.used.add(key)
         if key in self.data:
             return self.data[key]
@@ -293,7 +331,9 @@ class _Table:
 
     def quantity(self, key: str, dimension: str, default: Any = _MISSING, *,
                  lo: float = -math.inf, hi: float = math.inf, positive: bool = False) -> float:
-        value = self.raw(key, default)
+        self.note(key, "quantity", default, dimension=dimension, lo=lo, hi=hi,
+                  positive=positive)
+        value = self.raw(key, default, kind="")
         try:
             number = parse_quantity(value, dimension)
         except ValueError as exc:
@@ -306,7 +346,8 @@ class _Table:
 
     def vector(self, key: str, n: int, dimension: str,
                default: Any = _MISSING) -> tuple[float, ...]:
-        value = self.raw(key, default)
+        self.note(key, "vector", default, dimension=dimension, length=n)
+        value = self.raw(key, default, kind="")
         if not isinstance(value, list) or len(value) != n:
             raise self.error(key, f"must be a list of {n} {dimension} values, got {value!r}")
         out = []
@@ -318,7 +359,8 @@ class _Table:
         return tuple(out)
 
     def integer(self, key: str, default: Any = _MISSING, *, lo: int = 0, hi: int = 2**31) -> int:
-        value = self.raw(key, default)
+        self.note(key, "integer", default, lo=lo, hi=hi)
+        value = self.raw(key, default, kind="")
         if isinstance(value, bool) or not isinstance(value, int):
             raise self.error(key, f"must be an integer, got {value!r}")
         if not lo <= value <= hi:
@@ -326,13 +368,15 @@ class _Table:
         return value
 
     def boolean(self, key: str, default: Any = _MISSING) -> bool:
-        value = self.raw(key, default)
+        self.note(key, "boolean", default)
+        value = self.raw(key, default, kind="")
         if not isinstance(value, bool):
             raise self.error(key, f"must be true or false, got {value!r}")
         return value
 
     def text(self, key: str, default: Any = _MISSING, *, choices: tuple[str, ...] = ()) -> str:
-        value = self.raw(key, default)
+        self.note(key, "text", default, choices=choices)
+        value = self.raw(key, default, kind="")
         if not isinstance(value, str) or not value:
             raise self.error(key, f"must be a non-empty string, got {value!r}")
         if choices and value not in choices:
@@ -340,7 +384,7 @@ class _Table:
         return value
 
     def table(self, key: str, default: Any = _MISSING) -> _Table:
-        return _Table(self.source, self.where(key), self.raw(key, default))
+        return self.sub(self.where(key), self.raw(key, default, kind="table"))
 
     def finish(self) -> None:
         unknown = sorted(set(self.data) - self.used)
@@ -367,9 +411,37 @@ def parse_rig(text: str, source: str = "<rig>") -> Rig:
     return rig_from_dict(data, source)
 
 
-def rig_from_dict(data: Mapping[str, Any], source: str = "<rig>") -> Rig:
-    """Validate an already-parsed rig description."""
-    top = _Table(source, "", dict(data))
+COMPUTED_DEFAULTS = {
+    ("payload", "home_position"): "control.hold_position",
+    ("payload", "home_rpy"): "control.hold_rpy",
+    ("modules", "computer"): "its own id (a computer of its own)",
+    ("sim", "start_position"): "payload.home_position",
+    ("sim", "cable_ea"): "each module's own cable_ea",
+    ("workspace", "min"): "the anchors' box, down to the home and hold poses",
+    ("workspace", "max"): "the anchors' box",
+}
+"""The defaults that follow from other settings, in words (the loader computes them)."""
+
+
+def rig_settings(data: Mapping[str, Any]) -> list[Setting]:
+    """Every key a rig file may hold, as the loader declares it while it reads ``data`` (a
+    valid rig: every table is read, defaults included), once each, in reading order; a
+    default that follows from other settings is said in words (:data:`COMPUTED_DEFAULTS`)."""
+    notes: list[Setting] = []
+    rig_from_dict(data, "<rig>", notes)
+    seen: dict[tuple[str, str], Setting] = {}
+    for setting in notes:
+        where = (setting.table, setting.key)
+        if where in COMPUTED_DEFAULTS:
+            setting = dataclasses.replace(setting, default=COMPUTED_DEFAULTS[where])
+        seen.setdefault(where, setting)
+    return list(seen.values())
+
+
+def rig_from_dict(data: Mapping[str, Any], source: str = "<rig>",
+                  notes: list[Setting] | None = None) -> Rig:
+    """Validate an already-parsed rig description (``notes``: see :func:`rig_settings`)."""
+    top = _Table(source, "", dict(data), notes)
     name = top.text("name")
     if not ID_PATTERN.fullmatch(name):
         raise top.error("name", f"must match {ID_PATTERN.pattern}, got {name!r}")
@@ -428,7 +500,7 @@ def _read_payload(t: _Table, control: Control) -> Payload:
         inertia = np.diag(diag)
     elif isinstance(raw, list) and len(raw) == 3 and all(isinstance(r, list) for r in raw):
         rows = [_Table(t.source, t.where("inertia"), {"row": r}).vector("row", 3, "inertia")
-                for r in raw]
+                for r in raw]  # no notes: a row is not a key
         inertia = np.array(rows)
     else:
         raise t.error("inertia", "must be 3 principal moments or a 3 x 3 matrix (kg m^2)")
@@ -460,7 +532,7 @@ def _read_modules(top: _Table, defaults: Mapping[str, Any]) -> tuple[ModuleSpec,
         if not isinstance(entry, dict):
             raise RigError(top.source, f"modules[{i}]", "must be a table")
         label = f"modules[{i}]" + (f" ({entry['id']})" if isinstance(entry.get("id"), str) else "")
-        t = _Table(top.source, label, {**defaults, **entry})
+        t = top.sub(label, {**defaults, **entry})
         module_id = t.text("id")
         if not ID_PATTERN.fullmatch(module_id):
             raise t.error("id", f"must match {ID_PATTERN.pattern}, got {module_id!r}")
@@ -484,7 +556,7 @@ def _read_modules(top: _Table, defaults: Mapping[str, Any]) -> tuple[ModuleSpec,
         if not isinstance(options, dict):
             raise t.error("hardware_options", "must be a table")
         if isinstance(raw_hardware, dict):  # [modules.hardware]: backend = "...", its options
-            table = _Table(t.source, t.where("hardware"), raw_hardware)
+            table = t.sub(t.where("hardware"), raw_hardware)
             hardware = table.text("backend")
             options = {**{k: v for k, v in raw_hardware.items() if k != "backend"}, **options}
         else:
@@ -514,7 +586,7 @@ def _read_qp(t: _Table) -> QPSettings:
     weights = t.raw("wrench_weights", {})
     if not isinstance(weights, dict):
         raise t.error("wrench_weights", f"must be a table of {', '.join(DOF_NAMES)} -> weight")
-    w = _Table(t.source, t.where("wrench_weights"), weights)
+    w = t.sub(t.where("wrench_weights"), weights)
     wrench_weights = tuple(w.quantity(n, "ratio", 1.0, positive=True) for n in DOF_NAMES)
     w.finish()
     tension_weight = t.quantity("tension_weight", "ratio", 1e-3, positive=True)
@@ -622,6 +694,7 @@ def _read_amplify(t: _Table) -> AmplifySettings:
 
 
 def _read_sim(t: _Table, payload: Payload) -> SimSettings:
+    t.note("cable_ea", "quantity", dimension="force", positive=True)  # read only where given
     s = SimSettings(
         cable_ea=t.quantity("cable_ea", "force", positive=True) if "cable_ea" in t.data
         else None,

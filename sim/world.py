@@ -89,7 +89,7 @@ class World:
         # the true cables: the sim's own value, or each module's (what its controller assumes)
         self.ea = np.array([rig.sim.cable_ea or m.cable_ea for m in rig.modules])
         n = len(self.ids)
-        self.paid_out = self._geometry()[2].copy()  # s: unstretched cable paid out, m
+        self.paid_out = self.geometry()[2].copy()  # s: unstretched cable paid out, m
         self.speed = np.zeros(n)  # ds/dt, m/s (positive: paying out)
         self.current = np.zeros(n)  # A, after the current loop
         self.current_cmd = np.zeros(n)  # A
@@ -103,7 +103,7 @@ class World:
         self._cable_mass = self.mass / max(n, 1)  # the mass each cable's damping acts on
         self._damping_factor = 2.0 * rig.sim.cable_damping_ratio * math.sqrt(self._cable_mass)
         self._inertia_inv = np.linalg.inv(self.inertia)
-        self._units = self._geometry()[0]  # cable directions after the last step
+        self._units = self.geometry()[0]  # cable directions after the last step
         self._bias = rig.sim.load_cell_bias
         self._noise = rig.sim.load_cell_noise
         self._angle_step = 2.0 * math.pi / 2**rig.sim.encoder_bits
@@ -167,7 +167,7 @@ class World:
 
     # ------------------------------------------------------------------ physics
 
-    def _geometry(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def geometry(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per cable: unit vector toward the exit point, lever arm ``R b``, length."""
         levers = self.attachments @ self.rotation.T
         spans = self.anchors - (self.position + levers)
@@ -187,13 +187,13 @@ class World:
 
     def cable_tensions(self) -> np.ndarray:
         """Each cable's tension now: elastic plus damping when stretched, zero when slack."""
-        return self._tensions(*self._geometry())
+        return self._tensions(*self.geometry())
 
     def step(self, dt: float) -> None:
         """Advance the world by ``dt`` seconds."""
         n = self.rig.sim.substeps
         h = dt / n
-        geometry = self._geometry()
+        geometry = self.geometry()
         for _ in range(n):
             geometry = self._substep(h, geometry)
         self._units = geometry[0]
@@ -208,7 +208,7 @@ class World:
         if self.fixed:
             self.position = self.position + h * self.velocity
             self.t += h
-            return self._geometry()
+            return self.geometry()
         forces = units * tensions[:, None]
         force = np.add.reduce(forces, 0) + self.external[:3] + self._ground_force()
         force[2] -= self.mass * GRAVITY
@@ -236,7 +236,7 @@ class World:
         if self.omega.any():
             self.rotation = rotation_vector_to_matrix(h * self.omega) @ self.rotation
         self.t += h
-        return self._geometry()
+        return self.geometry()
 
     def _ground_force(self) -> np.ndarray:
         depth = self.ground_z - self.position[2]
@@ -308,7 +308,7 @@ class World:
         kinetic += 0.5 * float(self.omega @ inertia_world @ self.omega)
         kinetic += 0.5 * float(np.sum(self.m_eff * self.speed**2))
         potential = self.mass * GRAVITY * float(self.position[2])
-        stretch = np.where(self.cut, 0.0, np.maximum(self._geometry()[2] - self.paid_out, 0.0))
+        stretch = np.where(self.cut, 0.0, np.maximum(self.geometry()[2] - self.paid_out, 0.0))
         potential += float(np.sum(0.5 * self.ea / np.maximum(self.paid_out, 1e-3) * stretch**2))
         depth = self.ground_z - float(self.position[2])
         if depth > 0.0:

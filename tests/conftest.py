@@ -5,24 +5,23 @@ multi-process rig with its observer."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import dataclasses
+import io
 import signal
 import subprocess
 import sys
 import time
 import tomllib
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
-from co3mandr.launch import RigProcesses, child_env, free_port, module_groups
-from co3mandr.observe import RigObserver
-from runtime.bridge import Bridge, open_bridge
-from runtime.security import Security
+from co3mandr.launch import LiveRig, child_env
+from runtime.bridge import Bridge
 from schemas.messages import CoordinatorStatus, TensionSetpoint
 from schemas.rig import GRAVITY, Rig, load_rig
 
@@ -33,6 +32,27 @@ SPATIAL_RIG = RIGS / "spatial-box8.toml"
 SCRIPT = Path(sys.executable).parent / "co3mandr"
 
 
+class _NoProcessHere(subprocess.Popen):  # type: ignore[type-arg]
+    """What ``subprocess.Popen`` is in a test without the ``integration`` marker."""
+
+    test = ""
+
+    def __init__(self, args: Any, *_: Any, **__: Any) -> None:
+        pytest.fail(f"{self.test} starts a process ({args!r}) but is not marked integration: "
+                    "mark it, or keep it in-process (the quick run, "
+                    "`pytest -m 'not integration'`, starts none)", pytrace=False)
+
+
+@pytest.fixture(autouse=True)
+def _processes_only_in_integration_tests(request: pytest.FixtureRequest,
+                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    """The guard that keeps the quick run quick: only ``integration`` tests start processes
+    (``subprocess``, and through it asyncio's subprocesses)."""
+    if request.node.get_closest_marker("integration") is None:
+        guard = type("NoProcessHere", (_NoProcessHere,), {"test": request.node.nodeid})
+        monkeypatch.setattr(subprocess, "Popen", guard)
+
+
 @pytest.fixture(scope="session")
 def paper_rig() -> Rig:
     return load_rig(PAPER_RIG)
@@ -41,6 +61,14 @@ def paper_rig() -> Rig:
 @pytest.fixture(scope="session")
 def spatial_rig() -> Rig:
     return load_rig(SPATIAL_RIG)
+
+
+@pytest.fixture(scope="session")
+def e1(tmp_path_factory: pytest.TempPathFactory) -> tuple[subprocess.CompletedProcess[str], Path]:
+    """E1 run once for the session, as a user runs it (``co3mandr experiment step``, in this
+    process): what it printed, and the folder it wrote into."""
+    out = tmp_path_factory.mktemp("e1")
+    return cli_here("experiment", "step", "--rig", str(PAPER_RIG), "--out", str(out)), out
 
 
 # --------------------------------------------------------------------------- rig values
@@ -73,6 +101,21 @@ def patched(rig: Rig, section: str, **changes: Any) -> Rig:
 # --------------------------------------------------------------------------- processes
 
 
+def cli_here(*args: str) -> subprocess.CompletedProcess[str]:
+    """The ``co3mandr`` command run in this process (for the quick run: no process starts),
+    its output captured, as :func:`cli` gives it."""
+    from co3mandr.cli import run
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = run(list(args))
+        except SystemExit as exc:  # argparse: --help, a usage error
+            code = exc.code if isinstance(exc.code, int) else int(exc.code is not None)
+    return subprocess.CompletedProcess(["co3mandr", *args], code, out.getvalue(),
+                                       err.getvalue())
+
+
 def cli(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess[str]:
     """Run the installed ``co3mandr`` command as a user does, output captured."""
     command = [str(SCRIPT)] if SCRIPT.exists() else [sys.executable, "-m", "co3mandr"]
@@ -92,15 +135,20 @@ async def until(predicate: Callable[[], bool], timeout: float, poll: float = 0.0
     return predicate()
 
 
-@dataclass
-class RunningRig:
-    """A multi-process rig on 127.0.0.1 and an observer of its wire."""
+class RunningRig(LiveRig):
+    """A multi-process rig on 127.0.0.1 (:class:`co3mandr.launch.LiveRig`), with the tests'
+    views of its wire."""
 
-    procs: RigProcesses
-    observer: RigObserver
-    bus: Bridge
-    logs: Path
-    rig: Rig
+    @property
+    def bus(self) -> Bridge:
+        """The hub's session."""
+        return self.bridge
+
+    @property
+    def logs(self) -> Path:
+        """The folder of the processes' logs."""
+        assert self.log_dir is not None
+        return self.log_dir
 
     @property
     def target(self) -> np.ndarray:
@@ -172,27 +220,20 @@ class RunningRig:
 
 def start_rig(logs: Path, modules: tuple[str, ...], rig_file: Path = PAPER_RIG,
               hardware: str = "sim", group_by: str = "module", tls: Path | None = None,
-              transport: str = "quic") -> RunningRig:
+              transport: str = "quic", isolated: tuple[str, Any] | None = None) -> RunningRig:
     """The sim, an agent per module (or per stack) and the coordinator as processes, with an
     observer (``hardware``, ``group_by``, ``tls``: as ``launch --hardware``, ``--group-by``,
-    ``--tls``; the observer's session is then the hub, as ``router``)."""
-    port = free_port()
-    rig = load_rig(rig_file)
-    groups = module_groups(rig, modules, group_by)
-    procs = RigProcesses(rig_file, port, logs, hardware=hardware, modules=modules,
-                         groups=groups, tls=tls, transport=transport)
-    security = None if tls is None else Security(tls, "router", rig)
-    bus = open_bridge([procs.hub], [], security=security)
-    observer = RigObserver(bus, rig.name)
-    procs.start_sim()
-    for name in groups:
-        procs.start_agent(name)
-    procs.start_coordinator()
-    return RunningRig(procs, observer, bus, logs, rig)
+    ``--tls``; the observer's session is then the hub, as ``router``; ``isolated``: as
+    :class:`LiveRig`'s)."""
+    rig = RunningRig(rig_file, logs, modules=modules, hardware=hardware, group_by=group_by,
+                     tls=tls, transport=transport, isolated=isolated)
+    rig.start()
+    return rig
 
 
 def stop_rig(rig: RunningRig) -> None:
-    """Stop every child (and check that each was reaped) and the observer."""
-    rig.procs.stop_all()
-    rig.bus.close()
+    """Stop every child and the observer: each child reaped, each exit clean, no traceback in
+    a log."""
+    problems = rig.stop()
     assert not rig.procs.children  # every child was stopped and reaped
+    assert problems == [], "\n".join(problems)

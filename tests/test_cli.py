@@ -1,4 +1,6 @@
-"""The ``co3mandr`` command, run as a user runs it: a subprocess of the installed script."""
+"""The ``co3mandr`` command as a user types it: in this process where no rig is needed (every
+subcommand's help, its clear errors), as a subprocess of the installed script where it starts
+processes (marked integration), and once as a smoke test of the script itself."""
 
 from __future__ import annotations
 
@@ -11,18 +13,19 @@ from co3mandr.cli import build_parser
 from co3mandr.launch import free_port
 from runtime.session import endpoint
 from schemas.rig import load_rig
-from tests.conftest import PAPER_RIG, cli, weight
-from tests.conftest import cli as run
+from tests.conftest import PAPER_RIG, cli, cli_here, weight
+from tests.conftest import cli_here as run
 
 SUBCOMMANDS = [("solve",), ("bench", "qp"), ("bench", "loop"), ("sim",), ("agent",),
                ("coordinator", "run"), ("coordinator", "status"), ("coordinator", "goto"),
                ("coordinator", "path"), ("coordinator", "jog"), ("coordinator", "amplify"),
                ("coordinator", "hold"), ("coordinator", "stop"), ("estop",), ("launch",),
                ("router",), ("teleop",), ("workspace",), ("experiment",), ("certs", "make"),
-               ("record",), ("replay",), ("view",), ("plot",)]
+               ("record",), ("replay",), ("view",), ("plot",), ("docs",)]
 
 
-def test_help_lists_every_subcommand() -> None:
+@pytest.mark.integration
+def test_the_installed_command_lists_every_subcommand() -> None:
     out = cli("--help")
     assert out.returncode == 0
     parser_names = set(build_parser()._subparsers._group_actions[0].choices)  # type: ignore[union-attr]
@@ -33,11 +36,31 @@ def test_help_lists_every_subcommand() -> None:
 
 @pytest.mark.parametrize("words", SUBCOMMANDS, ids=" ".join)
 def test_every_subcommand_has_help(words: tuple[str, ...]) -> None:
-    out = cli(*words, "--help", timeout=60)
+    out = cli_here(*words, "--help")
     assert out.returncode == 0, out.stderr
     assert out.stdout.startswith("usage: co3mandr " + " ".join(words))
 
 
+def test_the_hardware_help_reads_the_registry() -> None:
+    from agents.backends import HARDWARE
+
+    HARDWARE.register("lab-winch", "nowhere:Nothing")  # a lab's plugin, as its entry point
+    try:
+        for words in (("agent",), ("launch",)):
+            out = cli_here(*words, "--help")
+            assert "lab-winch" in " ".join(out.stdout.split()), out.stdout
+    finally:
+        HARDWARE._targets.pop("lab-winch")
+
+
+def test_launch_refuses_an_unknown_backend_naming_the_known() -> None:
+    out = cli_here("launch", "--rig", str(PAPER_RIG), "--hardware", "nope", "--duration", "1")
+    assert out.returncode == 2
+    assert out.stderr.startswith("co3mandr launch: --hardware: unknown hardware backend 'nope'")
+    assert "mit-can-emulated" in out.stderr
+
+
+@pytest.mark.integration
 @pytest.mark.parametrize("words", [("sim",), ("agent", "--module", "left-up"),
                                    ("coordinator", "run")], ids=" ".join)
 def test_each_process_runs_for_its_duration_and_exits_cleanly(words: tuple[str, ...]) -> None:
@@ -49,6 +72,7 @@ def test_each_process_runs_for_its_duration_and_exits_cleanly(words: tuple[str, 
     assert "Traceback" not in out.stderr
 
 
+@pytest.mark.integration
 def test_the_router_runs_for_its_duration() -> None:
     out = cli("router", "--listen", endpoint(free_port()), "--duration", "1", timeout=60)
     assert out.returncode == 0, out.stderr
@@ -57,11 +81,12 @@ def test_the_router_runs_for_its_duration() -> None:
 
 @pytest.mark.parametrize("words", [("coordinator", "status"), ("estop",)], ids=" ".join)
 def test_clients_without_a_rig_say_so(words: tuple[str, ...]) -> None:
-    out = cli(*words, "--rig", str(PAPER_RIG), "--connect", endpoint(free_port()), timeout=60)
+    out = cli_here(*words, "--rig", str(PAPER_RIG), "--connect", endpoint(free_port()))
     assert out.returncode == 2, out.stdout + out.stderr
     assert "cannot open a zenoh session" in out.stderr and "Traceback" not in out.stderr
 
 
+@pytest.mark.integration
 def test_launch_runs_the_rig_for_its_duration(tmp_path: Path) -> None:
     logs = tmp_path / "new" / "logs"  # made on the way
     out = cli("launch", "--rig", str(PAPER_RIG), "--port", str(free_port()), "--duration",
@@ -73,6 +98,7 @@ def test_launch_runs_the_rig_for_its_duration(tmp_path: Path) -> None:
                                         ("left-up", "left-low", "right-up", "right-low"))}
 
 
+@pytest.mark.integration
 def test_bench_loop_measures_a_short_run() -> None:
     out = cli("bench", "loop", "--seconds", "2", "--settle", "4", "--json",
               "--port", str(free_port()), timeout=180)
@@ -112,7 +138,7 @@ def test_solve_infeasible_exits_3() -> None:
 @pytest.mark.parametrize(("args", "code", "message"), [
     (["--position", "0", "0", "nan"], 2, "not finite"),
     (["--position", "0", "0"], 2, "--position"),
-    (["--position", "0", "0", "1", "--modules", "left-up,nobody"], 1, "nobody"),
+    (["--position", "0", "0", "1", "--modules", "left-up,nobody"], 2, "nobody"),
 ])
 def test_solve_bad_input(args: list[str], code: int, message: str) -> None:
     out = run("solve", "--rig", str(PAPER_RIG), *args)
@@ -122,8 +148,8 @@ def test_solve_bad_input(args: list[str], code: int, message: str) -> None:
 
 def test_solve_coincident_pose_is_a_clear_error() -> None:
     out = run("solve", "--rig", str(PAPER_RIG), "--position", "-1.85", "0", "2.35")
-    assert out.returncode == 1
-    assert "coincides" in out.stderr
+    assert out.returncode == 2  # bad input: a pose on an anchor
+    assert out.stderr.startswith("co3mandr solve: at position") and "coincides" in out.stderr
 
 
 def test_bad_rig_file(tmp_path: Path) -> None:

@@ -5,12 +5,14 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import pytest
 
 from co3mandr.client import read_waypoints
 from co3mandr.launch import free_port
-from tests.conftest import PAPER_RIG, SPATIAL_RIG, cli
+from tests.conftest import PAPER_RIG, SPATIAL_RIG
+from tests.conftest import cli_here as cli
 
 
 def test_workspace_prints_fractions_and_writes_a_png(tmp_path: Path) -> None:
@@ -31,10 +33,10 @@ def test_workspace_of_the_spatial_rig_is_a_slice() -> None:
     assert "the xy plane at z = 1.5 m" in result.stdout
 
 
-def test_experiment_step_writes_its_report(tmp_path: Path) -> None:
-    result = cli("experiment", "step", "--rig", str(PAPER_RIG), "--out", str(tmp_path))
+def test_experiment_step_writes_its_report(e1: tuple[Any, Path], tmp_path: Path) -> None:
+    result, out = e1
     assert result.returncode == 0, result.stderr
-    figures = json.loads((tmp_path / "step" / "figures.json").read_text())
+    figures = json.loads((out / "step" / "figures.json").read_text())
     assert figures["experiment"] == "step" and len(figures["ours"]["steps"]) == 4
     assert "50 N step: rise" in result.stdout
     refused = cli("experiment", "step", "--live", "--rig", str(PAPER_RIG), "--out",
@@ -45,7 +47,7 @@ def test_experiment_step_writes_its_report(tmp_path: Path) -> None:
 def test_a_motion_command_without_a_rig_says_so() -> None:
     port = free_port()
     result = cli("coordinator", "goto", "0", "0", "1", "--rig", str(PAPER_RIG), "--connect",
-                 f"tcp/127.0.0.1:{port}", timeout=60)
+                 f"tcp/127.0.0.1:{port}")
     assert result.returncode != 0
     assert "cannot open a zenoh session" in result.stderr or "no coordinator" in result.stderr
 

@@ -27,7 +27,7 @@ def test_lifts_and_holds_the_paper_payload(lifted: Harness, paper_rig: Rig) -> N
     assert all(a.mode is ModuleMode.ACTIVE for a in lifted.agents.values())
     assert lifted.coordinator.mode is CoordinatorMode.ACTIVE
     # the cables carry the weight: vertical force of the tensions = m g
-    units = lifted.world._geometry()[0]
+    units = lifted.world.geometry()[0]
     assert float(units[:, 2] @ lifted.world.tensions) == pytest.approx(weight(paper_rig),
                                                                        rel=0.03)
     floor = min(m.t_min for m in paper_rig.modules)

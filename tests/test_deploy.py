@@ -43,6 +43,7 @@ def test_service_units_name_the_commands() -> None:
     assert "co3mandr coordinator run" in coordinator
 
 
+@pytest.mark.integration
 def test_router_routes_between_clients() -> None:
     import zenoh
 
@@ -76,6 +77,7 @@ def test_router_routes_between_clients() -> None:
 
 
 
+@pytest.mark.integration
 def test_realtime_says_what_it_could_not_do(monkeypatch: pytest.MonkeyPatch) -> None:
     import ctypes
     import os

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -12,14 +13,22 @@ from co3mandr import experiments
 from schemas.rig import Rig
 
 
-def test_e1_steps_rise_within_75_ms_with_the_rigs_motor_model(paper_rig: Rig) -> None:
-    result = experiments.run_step(paper_rig)
-    steps = result.ours["steps"]
+def _e1(e1: tuple[Any, Path]) -> dict[str, Any]:
+    """E1's figures.json, from the session's one run of it."""
+    result, out = e1
+    assert result.returncode == 0, result.stderr
+    figures: dict[str, Any] = json.loads((out / "step" / "figures.json").read_text())
+    return figures
+
+
+def test_e1_steps_rise_within_75_ms_with_the_rigs_motor_model(e1: tuple[Any, Path]) -> None:
+    ours = _e1(e1)["ours"]
+    steps = ours["steps"]
     assert [s["step_n"] for s in steps] == [50, 100, 150, 200]
     for s in steps:
         assert 0.0 < s["rise_s"] < 0.075, s
         # the ramp of the rig's tension-rate limit bounds the rise from below
-        assert s["rise_s"] >= 0.8 * s["step_n"] / result.ours["tension_rate_max"] * 0.5
+        assert s["rise_s"] >= 0.8 * s["step_n"] / ours["tension_rate_max"] * 0.5
         assert s["settle_s"] < 0.3, s  # it settles on the step
         assert s["overshoot_pct"] < 40.0, s
 
@@ -64,10 +73,9 @@ def test_e4_the_operator_pushes_with_a_fraction_of_the_weight(paper_rig: Rig,
     assert (folder / "amplify.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_report_shape_for_every_experiment(paper_rig: Rig, tmp_path: Path) -> None:
-    result = experiments.run_step(paper_rig)
-    folder = experiments.write(result, tmp_path)
+def test_report_shape_for_every_experiment(e1: tuple[Any, Path]) -> None:
+    folder = e1[1] / "step"
     assert {p.name for p in folder.iterdir()} == {"report.md", "figures.json", "step.png"}
-    figures = json.loads((folder / "figures.json").read_text())
+    figures = _e1(e1)
     assert set(figures) == {"experiment", "rig", "live", "ours", "paper"}
     assert set(figures["ours"]["steps"][0]) == {"step_n", "rise_s", "settle_s", "overshoot_pct"}

@@ -1,10 +1,15 @@
-"""ruff and mypy stay clean: run as part of the suite so that CI keeps them so."""
+"""ruff and mypy stay clean: run as part of the suite so that CI keeps them so (as processes:
+in the full run, not the quick one)."""
 
 from __future__ import annotations
 
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.integration
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -19,15 +19,10 @@ import numpy as np
 import pytest
 
 from co3mandr.certs import make_certs
-from co3mandr.launch import RigProcesses, free_port, module_groups
 from co3mandr.netns import Namespace, NamespaceError
 from co3mandr.netns import namespace as make_namespace
-from co3mandr.observe import RigObserver
-from runtime.bridge import open_bridge
-from runtime.security import Security
-from runtime.session import endpoint
 from schemas.rig import load_rig
-from tests.conftest import PAPER_RIG, RunningRig, stop_rig, until
+from tests.conftest import PAPER_RIG, RunningRig, start_rig, stop_rig, until
 
 pytestmark = pytest.mark.integration
 
@@ -49,24 +44,10 @@ def namespace() -> Iterator[Namespace]:
 def split_rig(namespace: Namespace, tmp_path: Path) -> Iterator[RunningRig]:
     """The paper rig with ``CUT``'s agent in the namespace: the hub listens on 127.0.0.1 and on
     the ``net`` link's host end; the sim's link is on the ``bus`` link's host end."""
-    rig = load_rig(PAPER_RIG)
     certs = tmp_path / "tls"
-    make_certs(rig, certs)
-    port = free_port()
-    procs = RigProcesses(PAPER_RIG, port, tmp_path, modules=ALL,
-                         groups=module_groups(rig, ALL), link_host=namespace.bus[0],
-                         tls=certs, transport="quic")
-    outside = endpoint(free_port(), namespace.net[0], protocol="quic")
-    procs.agent_options[CUT] = {"netns": namespace.name, "host": namespace.net[1],
-                                "hub": outside}
-    bus = open_bridge([procs.hub, outside], [],
-                              security=Security(certs, "router", rig))
-    running = RunningRig(procs, RigObserver(bus, rig.name), bus, tmp_path, rig)
+    make_certs(load_rig(PAPER_RIG), certs)
+    running = start_rig(tmp_path, ALL, tls=certs, transport="quic", isolated=(CUT, namespace))
     try:
-        procs.start_sim()
-        for module_id in ALL:
-            procs.start_agent(module_id)
-        procs.start_coordinator()
         yield running
     finally:
         namespace.cut(up=True)

@@ -257,6 +257,7 @@ def test_launch_runs_a_secured_rig(certs: Path, tmp_path: Path) -> None:
     assert "last status: ACTIVE" in out.stdout
 
 
+@pytest.mark.integration
 def test_the_lan_router_checks_its_clients(certs: Path, paper_rig: Rig) -> None:
     """deploy/zenoh/lan-router-tls.json5 with --tls: an operator's e-stop reaches a
     subscriber through it; an observer's does not."""

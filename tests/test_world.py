@@ -31,7 +31,7 @@ def test_hung_payload_settles_where_statics_says(paper_rig: Rig) -> None:
     for _ in range(3000):  # 3 s
         world.step(1e-3)
     assert np.linalg.norm(world.velocity) < 1e-3
-    units = world._geometry()[0]
+    units = world.geometry()[0]
     tensions = world.cable_tensions()
     assert tensions[1] == 0.0 and tensions[3] == 0.0  # slack cables exert nothing
     # statics at the settled pose: the two cable tensions that hold m g, from a 2 x 2 solve
@@ -86,7 +86,7 @@ def test_stiction_holds_below_the_coulomb_force(paper_rig: Rig) -> None:
     world.command_timeout = 1e9
     world.command("right-up", 0.0)
     # tension of ~5 N against a 10 N Coulomb friction: the drum does not move
-    world.paid_out[i] = world._geometry()[2][i] - 5.0 / (world.ea[i] / world.paid_out[i])
+    world.paid_out[i] = world.geometry()[2][i] - 5.0 / (world.ea[i] / world.paid_out[i])
     start = world.paid_out[i]
     for _ in range(50):
         world.step(1e-3)
@@ -101,7 +101,7 @@ def test_sensors_are_quantised_and_point_along_the_cable(paper_rig: Rig) -> None
     assert reading.yaw / step == pytest.approx(round(reading.yaw / step), abs=1e-9)
     d = np.array([np.cos(reading.pitch) * np.cos(reading.yaw),
                   np.cos(reading.pitch) * np.sin(reading.yaw), np.sin(reading.pitch)])
-    u = world._geometry()[0][0]
+    u = world.geometry()[0][0]
     np.testing.assert_allclose(-d, u, atol=2 * step)
     radius = paper_rig.module("left-up").drive.drum_radius
     assert reading.drum_angle * radius == pytest.approx(world.paid_out[0], abs=1e-4)

@@ -1,0 +1,92 @@
+"""``co3mandr experiment``: the paper's experiments E1-E4, and the fault scenarios."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from co3mandr.cli.common import FAILED, CliError, SubParsers, command, load, out_option, rig_option
+
+NAMES = ("step", "backdrive", "scaling", "amplify")  # the paper's (co3mandr.experiments.NAMES)
+
+
+def register(sub: SubParsers) -> None:
+    """Add ``experiment``."""
+    experiment = command(
+        sub, "experiment", _experiment,
+        help="the paper's experiments (step, backdrive, scaling, amplify, all)",
+        description="Reproduce the paper's experiments E1-E4 in simulation and write, for "
+                    "each, DIR/<name>/report.md, figures.json and a PNG beside the paper's "
+                    "figures. Fast by default (one process on a simulated clock); --live runs "
+                    "scaling and amplify through the multi-process rig in real time.")
+    experiment.add_argument("name", choices=[*NAMES, "all", "faults"],
+                            help="a paper experiment, all four, or the fault scenarios (live, "
+                                 "on the multi-process rig)")
+    rig_option(experiment)
+    out_option(experiment)
+    experiment.add_argument("--live", action="store_true",
+                            help="scaling and amplify through the multi-process rig")
+
+
+def _out(args: argparse.Namespace) -> Path:
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CliError(f"--out {out}: {exc.strerror or exc}") from None
+    return out
+
+
+def _experiment(args: argparse.Namespace) -> int:
+    from rich.progress import Progress, TaskID
+
+    from co3mandr.experiments import EXPERIMENTS, LIVE, fmt, run
+
+    rig = load(args)
+    if args.name == "faults":
+        return _faults(args)
+    names = list(EXPERIMENTS) if args.name == "all" else [args.name]
+    if args.live and not set(names) & set(LIVE):
+        raise CliError(f"--live runs {' and '.join(LIVE)} only")
+    out = _out(args)
+    results = []
+    with Progress(transient=False) as bar:
+        for name in names:
+            live = args.live and name in LIVE
+            task = bar.add_task(f"{name} ({'live' if live else 'fast'})", total=1.0)
+
+            def advance(fraction: float, task: TaskID = task) -> None:
+                bar.update(task, completed=min(fraction, 1.0))
+
+            try:
+                results.append(run(name, rig, out, live, advance))
+            except (RuntimeError, ValueError) as exc:
+                bar.stop()
+                raise CliError(f"{name}: {exc}", FAILED) from None
+            bar.update(task, completed=1.0)
+    for result in results:
+        experiment = EXPERIMENTS[result.name]
+        print(f"\n{experiment.title} -> {out / result.name}/report.md")
+        for figure, ours, paper in experiment.rows(result):
+            print(f"  {figure:<40} ours {fmt(ours):>10}   paper {fmt(paper)}")
+    return 0
+
+
+def _faults(args: argparse.Namespace) -> int:
+    from rich.progress import Progress
+
+    from co3mandr.faults import run_faults
+
+    out = _out(args)
+    with Progress() as bar:
+        task = bar.add_task("faults (live)", total=1.0)
+        try:
+            results = run_faults(args.rig, out, lambda f: bar.update(task, completed=f))
+        except RuntimeError as exc:
+            raise CliError(f"faults: {exc}", FAILED) from None
+    print(f"fault scenarios -> {out / 'faults'}/report.md")
+    for s in results:
+        print(f"  {s.name:<30} detected {s.detected_ms:7.0f} ms  moved "
+              f"{s.max_displacement_m * 1000:6.1f} mm  max {s.max_tension_n:5.0f} N  "
+              f"{'recovered' if s.recovered else 'NOT recovered'}")
+    return 0

@@ -1,0 +1,53 @@
+"""The paper's four experiments, reproduced in simulation (``co3mandr experiment``).
+
+Each experiment steps the same agent and coordinator code as the processes. By default it runs
+in one process on a simulated clock (deterministic, faster than real time: the
+:class:`~co3mandr.harness.Harness`); ``live`` runs scaling and amplify through the multi-process
+rig over zenoh instead, in real time. Each writes ``report.md``, ``figures.json`` and a PNG
+(matplotlib, Agg backend) under ``DIR/<name>/``. One module each, an :class:`Experiment`:
+
+- :mod:`~co3mandr.experiments.step` (E1): one module, its cable tied to the ground, 30 N then
+  steps of 50-200 N;
+- :mod:`~co3mandr.experiments.backdrive` (E2): constant tensions 0-200 N while the cable is
+  pulled out and in by hand;
+- :mod:`~co3mandr.experiments.scaling` (E3): a 1 m square with the upper two modules, then with
+  all four;
+- :mod:`~co3mandr.experiments.amplify` (E4): a scripted operator walks the payload through +-X
+  and +-Z by a handle.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from co3mandr.experiments.amplify import Amplify, run_amplify
+from co3mandr.experiments.backdrive import Backdrive, run_backdrive
+from co3mandr.experiments.base import Experiment, Progress, Result, fmt, nothing
+from co3mandr.experiments.scaling import Scaling, run_scaling
+from co3mandr.experiments.step import Step, run_step
+from schemas.rig import Rig
+
+EXPERIMENTS: dict[str, Experiment] = {e.name: e for e in (Step(), Backdrive(), Scaling(),
+                                                          Amplify())}
+"""Every experiment, by name, in the paper's order."""
+NAMES = tuple(EXPERIMENTS)
+LIVE = tuple(name for name, e in EXPERIMENTS.items() if e.live)
+
+__all__ = ["EXPERIMENTS", "LIVE", "NAMES", "Experiment", "Result", "fmt", "run",
+           "run_amplify", "run_backdrive", "run_scaling", "run_step", "write"]
+
+
+def write(result: Result, out: Path) -> Path:
+    """Write a result's ``report.md``, ``figures.json`` and PNG under ``out/<name>/``."""
+    return EXPERIMENTS[result.name].write(result, out)
+
+
+def run(name: str, rig: Rig, out: Path, live: bool = False,
+        progress: Progress = nothing) -> Result:
+    """Run one experiment (``live`` only where it can) and write its outputs."""
+    experiment = EXPERIMENTS.get(name)
+    if experiment is None:
+        raise ValueError(f"unknown experiment {name!r}; use {', '.join(NAMES)} or all")
+    result = experiment.run(rig, progress, live and experiment.live, out / name / "live")
+    experiment.write(result, out)
+    return result
