@@ -193,7 +193,7 @@ MEANING: dict[str, str] = {
     "drum_speed": "drum speed, rad/s", "imu_accel": "the module's IMU, m/s^2",
     "command_seq": "`seq` of the last ActuatorCommand applied",
     "brake": "lock the drum", "endpoint": "the sim link's UDP endpoint",
-    "wrench": "N and N m, six rows", "fault": "the fault's kind", "on": "on or off",
+    "fault": "the fault's kind", "on": "on or off",
 }
 """What each message field means, with its unit; a field's own comment in
 ``schemas/messages.py`` is used first."""
@@ -258,6 +258,14 @@ def _bounds(schema: dict[str, Any]) -> str:
     return f"{'' if lo is None else f'{lo:g}'} .. {'' if hi is None else f'{hi:g}'}"
 
 
+def _field_default(f: dataclasses.Field[Any]) -> str:
+    if f.default is not dataclasses.MISSING:
+        return f"`{f.default}`"
+    if f.default_factory is not dataclasses.MISSING:
+        return f"`{f.default_factory()}`"
+    return "required"
+
+
 def key_builders() -> list[tuple[str, str, str, str]]:
     """(key pattern, a concrete key, builder, what) of every key of the contract, from the
     builders of :mod:`schemas.keys`."""
@@ -301,12 +309,8 @@ def wire_markdown() -> str:
                   "| field | type | range | default | what |", "|---|---|---|---|---|"]
         fields = {f.name: f for f in dataclasses.fields(cls)}
         for name, prop in schema["properties"].items():
-            f = fields.get(name)
-            default = "required" if f is None or (
-                f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
-            ) else f"`{f.default if f.default is not dataclasses.MISSING else f.default_factory()}`"
-            if name == "v":
-                default = f"`{messages.SCHEMA_VERSION}`"
+            default = f"`{messages.SCHEMA_VERSION}`" if name == "v" else _field_default(
+                fields[name])
             lines.append(f"| `{name}` | {_type(prop)} | {_bounds(prop)} | {default} | "
                          f"{meaning(cls, name, comments) if name != 'v' else MEANING['v']} |")
         lines.append("")
