@@ -1,6 +1,6 @@
 """One module's logic, pure: modes and staleness rules, setpoint checks, the tension loop step.
 
-Modes (DESIGN.md): STANDBY holds the pretension ``Tmin`` (or, if its cable is already loaded
+Modes (docs/design.md): STANDBY holds the pretension ``Tmin`` (or, if its cable is already loaded
 when the agent starts, keeps it locked so that a restarted module drops nothing) and waits;
 ACTIVE tracks setpoints; HOLD keeps the last valid tension once the newest setpoint is older than
 ``hold_after``; SAFE locks the cable length once it is older than ``safe_after``, when the

@@ -213,7 +213,7 @@ OVERRIDES = {
 }
 
 
-def _field_comments() -> dict[str, str]:
+def field_comments() -> dict[str, str]:
     """``Class.field`` -> the comment on its line(s) in schemas/messages.py."""
     source = inspect.getsource(messages)
     by_line: dict[int, str] = {}
@@ -283,7 +283,7 @@ def key_builders() -> list[tuple[str, str, str, str]]:
 
 def wire_markdown() -> str:
     """``docs/wire.md``."""
-    comments = _field_comments()
+    comments = field_comments()
     lines = [HEADER.format(what="`schemas/keys.py`, `schemas/catalog.py` and "
                                 "`schemas/messages.py`"),
              "# The wire", "",

@@ -3,7 +3,7 @@
 The process (:mod:`coordinator.service`) feeds it what arrives over zenoh and publishes what
 ``cycle`` returns; everything here is plain data and arithmetic, tested directly.
 
-Membership (DESIGN.md): a module is a member while its liveliness token is alive, its info is
+Membership (docs/design.md): a module is a member while its liveliness token is alive, its info is
 known and valid, and its newest state is younger than ``lost_after``; a FAULT module is not.
 A joining module is ramped in over ``ramp_in``: its tension bounds start pinned at the tension it
 holds when it joins and widen linearly to ``[Tmin, Tmax]``, so that neither a fresh module

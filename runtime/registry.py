@@ -41,6 +41,11 @@ class Registry:
             self._targets[name] = f"<object {target!r}>"
             self._loaded[name] = target
 
+    def unregister(self, name: str) -> None:
+        """Remove an entry added at run time (KeyError if there is none)."""
+        del self._targets[name]
+        self._loaded.pop(name, None)
+
     def names(self) -> list[str]:
         """Every known name: built in, registered, and from the entry-point group."""
         self._scan()

@@ -6,7 +6,7 @@ peer listening on the same network and form a full mesh (a peer does not forward
 messages). ``transport/link/tx/lease`` is at most 1000 ms, so a frozen peer is declared gone
 within about a second; a killed one goes at once (its links close).
 
-Departure from DESIGN.md: ``transport/unicast/lowlatency`` stays off. With it on, a publisher
+``transport/unicast/lowlatency`` stays off (the first design had it on). With it on, a publisher
 writes to each link from its own thread, and that write blocked for seconds while the link to a
 SIGKILLed peer was torn down (seen here: the sim's stepping thread stalled, so every module lost
 its frames and faulted); the batching transport hands writes to zenoh's tx thread instead.

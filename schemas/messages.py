@@ -33,7 +33,7 @@ LEAVING = "leaving"
 
 
 class ModuleMode(StrEnum):
-    """Agent modes of DESIGN.md, in their order of escalation."""
+    """Agent modes (docs/design.md), in their order of escalation."""
 
     STANDBY = "STANDBY"
     ACTIVE = "ACTIVE"

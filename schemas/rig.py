@@ -127,7 +127,7 @@ class Rates:
 
 @dataclass(frozen=True, slots=True)
 class Safety:
-    """Staleness rules of DESIGN.md and the guards around them.
+    """Staleness rules of docs/design.md (Modes and safety) and the guards around them.
 
     HOLD after ``hold_after`` s without a fresh setpoint, SAFE after ``safe_after``; a module
     whose state is older than ``lost_after`` leaves; a joining module is ramped in over
@@ -609,7 +609,7 @@ def _read_rates(t: _Table) -> Rates:
         pose=t.quantity("pose", "frequency", 200.0, lo=1.0, hi=10000.0),
     )
     if r.state < 500.0:
-        raise t.error("state", f"must be at least 500 Hz (DESIGN.md), got {r.state}")
+        raise t.error("state", f"must be at least 500 Hz (the wire contract), got {r.state}")
     t.finish()
     return r
 

@@ -1,4 +1,4 @@
-"""The simulated world of DESIGN.md as a pure stepping model (no zenoh, no asyncio).
+"""The simulated world (docs/design.md) as a pure stepping model (no zenoh, no asyncio).
 
 Payload: a rigid body (mass, inertia about its COM) under gravity, cable forces, an external
 wrench and ground contact, optionally held to the x-z plane. Cable ``i`` runs from its exit point

@@ -13,7 +13,7 @@ import subprocess
 import sys
 import time
 import tomllib
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +22,14 @@ import pytest
 
 from co3mandr.launch import LiveRig, child_env
 from runtime.bridge import Bridge
-from schemas.messages import CoordinatorStatus, TensionSetpoint
+from schemas import keys
+from schemas.messages import (
+    CoordinatorStatus,
+    EStop,
+    OperatorCommand,
+    OperatorReply,
+    TensionSetpoint,
+)
 from schemas.rig import GRAVITY, Rig, load_rig
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -150,6 +157,46 @@ class RunningRig(LiveRig):
         assert self.log_dir is not None
         return self.log_dir
 
+    def command(self, name: str, args: dict[str, Any] | None = None) -> OperatorReply:
+        """An operator command on the hub's session, and the coordinator's reply."""
+        replies = self.bus.query(keys.coordinator_cmd(self.rig.name, name),
+                                 OperatorCommand(name, args or {}).encode(), timeout=3.0)
+        assert replies, f"no reply to {name}\n" + self.where()
+        return OperatorReply.decode(replies[0])
+
+    def reset(self, timeout: float = 40.0) -> bool:
+        """Back to a known hold between tests: every module's agent and one coordinator named
+        ``coordinator`` running (what a test killed is started again, what it added is
+        stopped), the e-stop released, the payload at the hold pose and ACTIVE with every
+        module. False when that cannot be had within ``timeout`` s (the sim gone, a module
+        faulted for good): then a fresh rig is wanted."""
+        self.procs.poll()
+        if "sim" not in self.procs.children:
+            return False
+        wanted = {"sim", "coordinator", *(f"agent-{g}" for g in self.groups)}
+        for name in [n for n in self.procs.children if n not in wanted]:
+            self.procs.stop(name)
+        for group in self.groups:
+            if f"agent-{group}" not in self.procs.children:
+                self.procs.start_agent(group)
+        if "coordinator" not in self.procs.children:
+            self.procs.start_coordinator()
+        self.bus.publisher(keys.estop(self.rig.name)).put(
+            EStop(engage=False, source="tests", reason="reset", stamp=time.time()))
+        end = time.monotonic() + timeout
+        moved = False
+        for _ in range(int(timeout / 0.1) + 1):
+            if self.settled(self.modules, 0.01):
+                return True
+            status = self.fresh_status()
+            if (not moved and status is not None and status.mode == "ACTIVE"
+                    and set(status.members) == set(self.modules)):
+                moved = self.command("goto", {"position": list(self.target)}).ok
+            if time.monotonic() > end:
+                break
+            time.sleep(0.1)
+        return False
+
     @property
     def target(self) -> np.ndarray:
         """The hold position of the rig file."""
@@ -229,6 +276,50 @@ def start_rig(logs: Path, modules: tuple[str, ...], rig_file: Path = PAPER_RIG,
                      tls=tls, transport=transport, isolated=isolated)
     rig.start()
     return rig
+
+
+class SharedRig:
+    """The paper rig with all four modules, plain, shared by the multi-process tests of a
+    session (``plain_rig``): each test gets it reset to a known hold (:meth:`RunningRig.reset`),
+    or a fresh one where it cannot be, or where the test before said it spoiled it (a cable
+    cut for good)."""
+
+    def __init__(self, folders: pytest.TempPathFactory) -> None:
+        self._folders = folders
+        self.rig: RunningRig | None = None
+        self.spoiled = False
+        self.starts = 0
+        self.problems: list[str] = []
+
+    def get(self) -> RunningRig:
+        """The rig at its hold, every process running (a fresh one if need be)."""
+        if self.rig is not None and not self.spoiled and self.rig.reset():
+            return self.rig
+        self.close()
+        self.rig = start_rig(self._folders.mktemp("plain"), load_rig(PAPER_RIG).module_ids)
+        self.starts += 1
+        self.spoiled = False
+        return self.rig
+
+    def close(self) -> None:
+        """Stop the rig; what went wrong in its stop is kept for the session's end."""
+        if self.rig is not None:
+            self.problems += self.rig.stop()
+            self.rig = None
+
+
+@pytest.fixture(scope="session")
+def shared_rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[SharedRig]:
+    shared = SharedRig(tmp_path_factory)
+    yield shared
+    shared.close()
+    assert shared.problems == [], "\n".join(shared.problems)
+
+
+@pytest.fixture
+def plain_rig(shared_rig: SharedRig) -> RunningRig:
+    """The session's plain paper rig, at its hold (:class:`SharedRig`)."""
+    return shared_rig.get()
 
 
 def stop_rig(rig: RunningRig) -> None:

@@ -25,7 +25,7 @@ from schemas.messages import (
     TensionSetpoint,
 )
 from schemas.rig import Rig
-from tests.conftest import RunningRig, start_rig, stop_rig, until
+from tests.conftest import RunningRig, SharedRig, until
 
 
 def active_core(rig: Rig) -> AgentCore:
@@ -106,10 +106,10 @@ def test_a_cut_cable_in_the_rig_is_survived_and_two_are_safe(paper_rig: Rig) -> 
 
 
 @pytest.fixture
-def rig(tmp_path_factory: pytest.TempPathFactory, paper_rig: Rig) -> Iterator[RunningRig]:
-    running = start_rig(tmp_path_factory.mktemp("cable"), paper_rig.module_ids)
-    yield running
-    stop_rig(running)
+def rig(shared_rig: SharedRig) -> Iterator[RunningRig]:
+    """The session's plain rig; the cut cable spoils it for the tests after."""
+    yield shared_rig.get()
+    shared_rig.spoiled = True
 
 
 @pytest.mark.integration

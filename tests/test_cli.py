@@ -50,7 +50,7 @@ def test_the_hardware_help_reads_the_registry() -> None:
             out = cli_here(*words, "--help")
             assert "lab-winch" in " ".join(out.stdout.split()), out.stdout
     finally:
-        HARDWARE._targets.pop("lab-winch")
+        HARDWARE.unregister("lab-winch")
 
 
 def test_launch_refuses_an_unknown_backend_naming_the_known() -> None:

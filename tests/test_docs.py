@@ -27,7 +27,7 @@ def test_docs_check_says_stale_and_exits_1(monkeypatch: pytest.MonkeyPatch) -> N
 
 
 def test_every_message_field_says_what_it_is() -> None:
-    comments = docs._field_comments()
+    comments = docs.field_comments()
     missing = [f"{cls.__name__}.{f.name}" for cls in set(catalog.MESSAGE_OF_TOPIC.values())
                for f in dataclasses.fields(cls) if not docs.meaning(cls, f.name, comments)]
     assert missing == [], "say what these fields are in co3mandr/docs.py's MEANING"

@@ -1,4 +1,5 @@
-"""The structure matrix: DESIGN.md's sign convention, rigid-body statics, row selection."""
+"""The structure matrix: the sign convention of docs/design.md, rigid-body statics, row
+selection."""
 
 from __future__ import annotations
 

@@ -2,8 +2,9 @@
 separate OS processes over zenoh, on 127.0.0.1 only, a free port per rig, multicast scouting
 off, every child cleaned up.
 
-One rig runs through the holding tests in order (lift and hold, its publish rates, a second
-coordinator, an e-stop, lose an agent, restart it, lose the coordinator, a new coordinator).
+The session's plain rig (``plain_rig``) runs through the holding tests, reset to its hold
+before each (lift and hold, its publish rates, a second coordinator, an e-stop, lose an agent,
+restart it, lose the coordinator, a new coordinator): each stands on its own.
 Every wait is bounded in time and count, and waits for the event itself. Bounds in time come
 from the processes' own stamps, with the stall the machine imposed, seen in those stamps,
 added: the VM stalls processes for up to ~120 ms now and then.
@@ -14,7 +15,6 @@ from __future__ import annotations
 import asyncio
 import signal
 import time
-from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -24,8 +24,6 @@ from tests.conftest import (
     PAPER_RIG,
     RunningRig,
     cli,
-    start_rig,
-    stop_rig,
     tension_range,
     until,
 )
@@ -39,11 +37,10 @@ link took 6-33 ms here (median 16 ms over 10 kills on this loaded 2-core VM): 50
 QP_PERIOD = 0.002
 
 
-@pytest.fixture(scope="module")
-def holding_rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RunningRig]:
-    rig = start_rig(tmp_path_factory.mktemp("holding"), ALL)
-    yield rig
-    stop_rig(rig)
+@pytest.fixture
+def holding_rig(plain_rig: RunningRig) -> RunningRig:
+    """The session's plain rig, reset to its hold before each test."""
+    return plain_rig
 
 
 def held_when_answered(rig: RunningRig, module_id: str, setpoint: TensionSetpoint) -> float:
@@ -85,8 +82,8 @@ async def test_lifts_and_holds_the_paper_payload(holding_rig: RunningRig) -> Non
 
 
 async def test_state_and_status_go_out_at_their_rates(holding_rig: RunningRig) -> None:
-    """DESIGN: ModuleState >= 500 Hz, CoordinatorStatus 10-50 Hz, counted by the publishers'
-    own stamps over two seconds (arrival at this observer may bunch after a stall)."""
+    """The wire contract: ModuleState >= 500 Hz, CoordinatorStatus 10-50 Hz, counted by the
+    publishers' own stamps over two seconds (arrival at this observer may bunch after a stall)."""
     assert await until(lambda: holding_rig.settled(ALL, 0.02), timeout=30.0), \
         holding_rig.where()
     start = time.monotonic()
@@ -199,8 +196,9 @@ async def test_killed_agent_is_dropped_and_three_hold(holding_rig: RunningRig) -
 
 
 async def test_restarted_agent_is_ramped_in(holding_rig: RunningRig) -> None:
-    if "agent-left-low" in holding_rig.procs.children:  # an earlier test failed midway
-        holding_rig.procs.stop("agent-left-low")
+    holding_rig.procs.signal("agent-left-low", signal.SIGKILL)
+    assert await until(lambda: "left-low" not in holding_rig.members(), timeout=10.0), \
+        holding_rig.where()
     t_start = time.monotonic()
     holding_rig.procs.start_agent("left-low")
     assert await until(lambda: "left-low" in holding_rig.members(), timeout=20.0), \

@@ -8,13 +8,12 @@ from __future__ import annotations
 import asyncio
 import signal
 import time
-from collections.abc import Iterator
 
 import numpy as np
 import pytest
 
 from schemas.messages import ModuleMode
-from tests.conftest import RunningRig, start_rig, stop_rig, until
+from tests.conftest import RunningRig, until
 
 pytestmark = pytest.mark.integration
 
@@ -22,11 +21,10 @@ ALL = ("left-up", "left-low", "right-up", "right-low")
 FREEZES = (0.03, 0.3, 3.0)
 
 
-@pytest.fixture(scope="module")
-def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RunningRig]:
-    running = start_rig(tmp_path_factory.mktemp("frozen"), ALL)
-    yield running
-    stop_rig(running)
+@pytest.fixture
+def rig(plain_rig: RunningRig) -> RunningRig:
+    """The session's plain rig, reset to its hold before each test."""
+    return plain_rig
 
 
 def largest_tension_step(rig: RunningRig, module_id: str, since: float) -> float:

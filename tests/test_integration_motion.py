@@ -12,7 +12,6 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -20,18 +19,17 @@ import pytest
 from co3mandr.launch import child_env
 from schemas import keys
 from schemas.messages import OperatorCommand, OperatorReply
-from tests.conftest import PAPER_RIG, ROOT, SCRIPT, RunningRig, cli, start_rig, stop_rig, until
+from tests.conftest import PAPER_RIG, ROOT, SCRIPT, RunningRig, cli, until
 
 pytestmark = pytest.mark.integration
 
 ALL = ("left-up", "left-low", "right-up", "right-low")
 
 
-@pytest.fixture(scope="module")
-def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RunningRig]:
-    running = start_rig(tmp_path_factory.mktemp("motion"), ALL)
-    yield running
-    stop_rig(running)
+@pytest.fixture
+def rig(plain_rig: RunningRig) -> RunningRig:
+    """The session's plain rig, reset to its hold before each test."""
+    return plain_rig
 
 
 def client_args(rig: RunningRig) -> list[str]:

@@ -276,7 +276,8 @@ def test_operator_arguments_are_checked() -> None:
         OperatorCommand.from_dict(bad)
 
 
-# DESIGN.md's minimum fields of each message, as a generic msgpack reader sees them
+# the wire contract's minimum fields of each message (docs/wire.md), as a generic msgpack
+# reader sees them
 MINIMUM_FIELDS = {
     ModuleState: {"v", "id", "seq", "mode", "tension", "tension_cmd", "u", "length", "speed",
                   "current", "faults", "setpoint_seq"},
