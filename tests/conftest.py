@@ -183,10 +183,12 @@ class RunningRig(LiveRig):
             self.procs.start_coordinator()
         self.bus.publisher(keys.estop(self.rig.name)).put(
             EStop(engage=False, source="tests", reason="reset", stamp=time.time()))
-        end = time.monotonic() + timeout
+        since = time.monotonic()  # a status from before now may be a stopped coordinator's
+        end = since + timeout
         moved = False
         for _ in range(int(timeout / 0.1) + 1):
-            if self.settled(self.modules, 0.01):
+            if self.observer.since(self.observer.status, since) and \
+                    self.settled(self.modules, 0.01):
                 return True
             status = self.fresh_status()
             if (not moved and status is not None and status.mode == "ACTIVE"
@@ -308,12 +310,36 @@ class SharedRig:
             self.rig = None
 
 
+SHARED = pytest.StashKey[SharedRig]()
+
+
 @pytest.fixture(scope="session")
-def shared_rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[SharedRig]:
+def shared_rig(request: pytest.FixtureRequest,
+               tmp_path_factory: pytest.TempPathFactory) -> Iterator[SharedRig]:
     shared = SharedRig(tmp_path_factory)
+    request.config.stash[SHARED] = shared
     yield shared
     shared.close()
     assert shared.problems == [], "\n".join(shared.problems)
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """The tests on the shared rig run one after the other (where the first of them stands),
+    those that spoil it last, so that it starts once and never runs beside another rig."""
+    users = [i for i in items if "shared_rig" in getattr(i, "fixturenames", ())]
+    users.sort(key=lambda i: i.get_closest_marker("spoils_rig") is not None)  # those last
+    if users:
+        first = items.index(users[0])
+        rest = [i for i in items if i not in users]
+        items[:] = rest[:first] + users + rest[first:]
+
+
+def pytest_runtest_setup(item: pytest.Item) -> None:
+    """Stop the shared rig before the first test that does not use it: two rigs at once
+    would share this machine's two cores."""
+    shared = item.config.stash.get(SHARED, None)
+    if shared is not None and "shared_rig" not in getattr(item, "fixturenames", ()):
+        shared.close()
 
 
 @pytest.fixture

@@ -107,12 +107,13 @@ def test_a_cut_cable_in_the_rig_is_survived_and_two_are_safe(paper_rig: Rig) -> 
 
 @pytest.fixture
 def rig(shared_rig: SharedRig) -> Iterator[RunningRig]:
-    """The session's plain rig; the cut cable spoils it for the tests after."""
+    """The session's plain rig; the cut cable spoils it for any test after."""
     yield shared_rig.get()
     shared_rig.spoiled = True
 
 
 @pytest.mark.integration
+@pytest.mark.spoils_rig
 async def test_a_cable_cut_over_the_wire_is_survived(rig: RunningRig) -> None:
     ids = rig.rig.module_ids
     assert await until(lambda: rig.settled(ids, 0.02), timeout=40.0), rig.where()

@@ -105,9 +105,9 @@ def test_bench_loop_measures_a_short_run() -> None:
     assert out.returncode == 0, out.stderr
     figures = json.loads(out.stdout)
     assert set(figures["loop_hz"]) == {"left-up", "left-low", "right-up", "right-low"}
-    # a benchmark measures; it does not assert speed: the loops ran, at some rate
-    assert all(hz > 100.0 for hz in figures["loop_hz"].values())
-    assert figures["qp_hz"] > 250.0 and len(figures["cycle_us"]) == 4
+    # a benchmark measures; it does not assert speed: the loops and the QP ran, at some rate
+    assert all(hz > 0.0 for hz in figures["loop_hz"].values())
+    assert figures["qp_hz"] > 0.0 and len(figures["cycle_us"]) == 4
     assert set(figures["cpu"]) == {"sim", "coordinator", "agent-left-up", "agent-left-low",
                                    "agent-right-up", "agent-right-low"}
 

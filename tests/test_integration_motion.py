@@ -70,8 +70,9 @@ async def test_bad_commands_over_the_wire_change_nothing(rig: RunningRig) -> Non
     assert not reply.ok and "unknown command" in reply.message
     after = rig.fresh_status()
     assert after is not None and after.motion == before.motion  # nothing started
-    # move stays a synonym of goto; its reply carries the time it expects to take
-    reply = query(rig, "move", OperatorCommand("move", {"position": [0.0, 0.0, 1.0]}).encode())
+    # move stays a synonym of goto; its reply carries the time it expects to take (10 cm
+    # from the hold pose, where the rig's reset leaves the payload)
+    reply = query(rig, "move", OperatorCommand("move", {"position": [0.1, 0.0, 1.0]}).encode())
     assert reply.ok and reply.data["source"] == "goto" and reply.data["duration_s"] > 0.0
 
 
