@@ -81,10 +81,10 @@ def bench_loop(rig_file: str, seconds: float = 10.0, settle: float = 6.0,
                     stats["interval_p999_ms"], stats["interval_max_ms"]]
         trips = []
         for module_id in rig.module_ids:
-            sent = {s.message.seq: s.message.stamp  # type: ignore[attr-defined]
+            sent = {s.message.seq: s.message.stamp
                     for s in observer.since(observer.states, t0, module_id)}
             for seen in observer.since(observer.setpoints, t0, module_id):
-                stamp = sent.get(seen.message.state_seq)  # type: ignore[attr-defined]
+                stamp = sent.get(seen.message.state_seq)
                 if stamp:
                     trips.append((seen.wall - stamp) * 1e3)
         figures.round_trip_ms = percentiles(trips)

@@ -92,7 +92,7 @@ class RigClient:
     def status(self, timeout: float = 3.0) -> CoordinatorStatus | None:
         """The newest coordinator status (waiting up to ``timeout`` s for a first one)."""
         seen = self.observer.next_status(-math.inf, timeout)
-        return seen.message if seen is not None else None  # type: ignore[return-value]
+        return seen.message if seen is not None else None
 
     def estop(self, engage: bool, reason: str = "") -> None:
         """Engage or release the rig's e-stop (sent three times: a lost packet must not
@@ -159,7 +159,7 @@ class RigClient:
         for _ in range(int(limit / poll) + 2):
             seen = self.observer.status[-1] if self.observer.status else None
             if seen is not None:
-                s: CoordinatorStatus = seen.message  # type: ignore[assignment]
+                s: CoordinatorStatus = seen.message
                 last_seen = max(last_seen, seen.mono)
                 if s.motion > motion:
                     return Outcome(False, f"motion {motion} was replaced by motion {s.motion} "

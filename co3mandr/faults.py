@@ -88,9 +88,9 @@ class _Rig:
 
     def figures(self, since: float, origin: np.ndarray) -> tuple[float, float]:
         poses = self.observer.since(self.observer.poses, since)
-        moved = max((float(np.linalg.norm(np.asarray(p.message.position) - origin))  # type: ignore[attr-defined]
+        moved = max((float(np.linalg.norm(np.asarray(p.message.position) - origin))
                      for p in poses), default=math.nan)
-        tension = max((s.message.tension for q in self.observer.states.values()  # type: ignore[attr-defined]
+        tension = max((s.message.tension for q in self.observer.states.values()
                        for s in list(q) if s.mono >= since), default=math.nan)
         return moved, tension
 

@@ -1,5 +1,9 @@
 """A passive observer of a running rig: records what goes over the wire, for the loop
-benchmark and the multi-process tests. It subscribes and never publishes."""
+benchmark and the multi-process tests. It subscribes and never publishes.
+
+It keeps each message as it arrived, with its arrival times, and decodes it only when it is
+read: a four-module rig sends some 4,500 messages a second, and decoding each on zenoh's
+thread cost this process, on the rig's own cores, more than reading the few a test looks at."""
 
 from __future__ import annotations
 
@@ -7,22 +11,32 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from typing import Any
 
 from runtime.bridge import Bridge
 from schemas import keys
-from schemas.messages import CoordinatorStatus, ModuleState, SimPose, TensionSetpoint
+from schemas.messages import CoordinatorStatus, Message, ModuleState, SimPose, TensionSetpoint
 
 HISTORY = 60000  # messages kept per stream
 
 
-@dataclass(frozen=True, slots=True)
 class Seen:
-    """A message and when it arrived here (monotonic and wall clock)."""
+    """A message and when it arrived here (monotonic and wall clock); ``message`` decodes it
+    on first use (None if it is not a valid message of its type: counted on the bridge)."""
 
-    mono: float
-    wall: float
-    message: object
+    __slots__ = ("_bridge", "_cls", "_decoded", "_key", "_payload", "mono", "wall")
+
+    def __init__(self, mono: float, wall: float, cls: type[Message], payload: bytes,
+                 key: str, bridge: Bridge) -> None:
+        self.mono, self.wall = mono, wall
+        self._cls, self._payload, self._key, self._bridge = cls, payload, key, bridge
+        self._decoded: Message | None = None
+
+    @property
+    def message(self) -> Any:
+        if self._decoded is None:
+            self._decoded = self._bridge.decode(self._cls, self._payload, self._key)
+        return self._decoded
 
 
 class RigObserver:
@@ -36,37 +50,45 @@ class RigObserver:
         self.setpoints: dict[str, deque[Seen]] = {}
         self.poses: deque[Seen] = deque(maxlen=history)
         self.status: deque[Seen] = deque(maxlen=history)
+        self._bus = bus
         if states:
-            bus.subscribe(keys.module_state(rig), ModuleState,
-                          lambda m, _k: self._add(self.states, m.id, m))
+            self._keep(keys.module_state(rig), ModuleState, self.states)
         if setpoints:
-            bus.subscribe(f"{keys.PREFIX}/{rig}/module/*/setpoint", TensionSetpoint,
-                          lambda m, _k: self._add(self.setpoints, m.id, m))
+            self._keep(f"{keys.PREFIX}/{rig}/module/*/setpoint", TensionSetpoint, self.setpoints)
         if poses:
-            bus.subscribe(keys.sim_pose(rig), SimPose,
-                          lambda m, _k: self._append(self.poses, m))
-        bus.subscribe(keys.coordinator_status(rig), CoordinatorStatus,
-                      lambda m, _k: self._append(self.status, m))
+            self._keep(keys.sim_pose(rig), SimPose, self.poses)
+        self._keep(keys.coordinator_status(rig), CoordinatorStatus, self.status)
 
-    def _append(self, queue: deque[Seen], message: object) -> None:
-        queue.append(Seen(time.monotonic(), time.time(), message))
+    def _keep(self, key: str, cls: type[Message], into: dict[str, deque[Seen]] | deque[Seen]
+              ) -> None:
+        """Keep every message on ``key`` in ``into`` (a table by module id: the key's
+        ``module/ID/...`` segment)."""
+        bus, history, lock = self._bus, self.history, self.lock
+        monotonic, wall = time.monotonic, time.time
 
-    def _add(self, table: dict[str, deque[Seen]], module_id: str, message: object) -> None:
-        queue = table.get(module_id)
-        if queue is None:
-            with self.lock:
-                queue = table.setdefault(module_id, deque(maxlen=self.history))
-        self._append(queue, message)
+        def keep(payload: bytes, key_expr: str) -> None:
+            seen = Seen(monotonic(), wall(), cls, payload, key_expr, bus)
+            if isinstance(into, deque):
+                into.append(seen)
+                return
+            module_id = key_expr.split("/")[3]
+            queue = into.get(module_id)
+            if queue is None:
+                with lock:
+                    queue = into.setdefault(module_id, deque(maxlen=history))
+            queue.append(seen)
+
+        bus.subscribe_raw(key, keep)
 
     # ------------------------------------------------------------------ queries
 
     def pose(self) -> SimPose | None:
         """The newest true pose."""
-        return self.poses[-1].message if self.poses else None  # type: ignore[return-value]
+        return self.poses[-1].message if self.poses else None
 
     def latest_status(self) -> CoordinatorStatus | None:
         """The newest coordinator status."""
-        return self.status[-1].message if self.status else None  # type: ignore[return-value]
+        return self.status[-1].message if self.status else None
 
     def next_status(self, after: float, timeout: float) -> Seen | None:
         """The newest coordinator status, once one has arrived after monotonic time ``after``
@@ -78,7 +100,7 @@ class RigObserver:
     def latest_state(self, module_id: str) -> ModuleState | None:
         """A module's newest state."""
         queue = self.states.get(module_id)
-        return queue[-1].message if queue else None  # type: ignore[return-value]
+        return queue[-1].message if queue else None
 
     def since(self, table: dict[str, deque[Seen]] | deque[Seen], t: float,
               module_id: str | None = None) -> list[Seen]:

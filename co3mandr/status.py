@@ -45,7 +45,7 @@ def watch(rig: str, connect: list[str], live: bool, as_json: bool, timeout: floa
                   f"(connected to {', '.join(connect) or 'nothing'})")
             return 1
         while True:
-            status: CoordinatorStatus = seen.message  # type: ignore[assignment]
+            status: CoordinatorStatus = seen.message
             print(json.dumps(status.to_dict()) if as_json else format_status(status),
                   flush=True)
             if not live:

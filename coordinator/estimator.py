@@ -12,11 +12,12 @@ encoders) make the problem well posed when lengths alone are not.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
 
-from schemas.frames import cross, rotation_vector_to_matrix
+from schemas.frames import rotation_vector_to_matrix
 
 LENGTH_SIGMA = 0.002  # m, drum encoder plus cable stretch
 POINT_SIGMA = 0.01  # m, a 12-bit direction over a few metres
@@ -48,53 +49,80 @@ class PoseEstimator:
         The normal equations are summed in closed form: a cable's length row is
         ``[-d, -(l x d)]`` (``d`` its direction, ``l`` its lever arm ``R b``), its point rows
         ``[I, -skew(l)]``, whose sum over the cables is ``[[n I, -skew(sum l)], [skew(sum l),
-        tr(L'L) I - L'L]]`` (a few small numpy operations per iteration, not one per cable).
+        tr(L'L) I - L'L]]``; only the rows of the free coordinates are formed, in plain floats.
         """
         n = len(lengths)
         if n == 0:
             return self.position, self.rotation
         previous_p, previous_r = self.position, self.rotation
-        targets = anchors - lengths[:, None] * units
-        p, rot = self.position, self.rotation
-        free = self.free
+        # plain floats for a handful of cables: numpy's call overhead dominated this step
+        a_rows, b_rows = anchors.tolist(), attachments.tolist()
+        lens, u_rows = lengths.tolist(), units.tolist()
+        targets = [(a[0] - ln * u[0], a[1] - ln * u[1], a[2] - ln * u[2])
+                   for a, ln, u in zip(a_rows, lens, u_rows, strict=True)]
+        px, py, pz = self.position.tolist()
+        rot = self.rotation.tolist()
+        free = self.free.tolist()
         wl, wq = 1.0 / LENGTH_SIGMA**2, 1.0 / POINT_SIGMA**2
-        turns = free.max() > 2
+        turns = max(free) > 2
         for _ in range(self.iterations):
-            levers = attachments @ rot.T
-            points = levers + p
-            spans = anchors - points
-            dist = np.sqrt(np.einsum("ij,ij->i", spans, spans))
-            dirs = spans / dist[:, None]
-            rows = np.hstack([dirs, cross(levers, dirs)])  # minus the length rows
-            normal = (rows.T @ rows) * wl
-            errors = points - targets
-            (l00, l01, l02), (l10, l11, l12), (l20, l21, l22) = (levers.T @ levers).tolist()
-            sx, sy, sz = levers.sum(axis=0).tolist()
-            tr = l00 + l11 + l22
-            normal += wq * np.array([
-                [n, 0.0, 0.0, 0.0, sz, -sy],
-                [0.0, n, 0.0, -sz, 0.0, sx],
-                [0.0, 0.0, n, sy, -sx, 0.0],
-                [0.0, -sz, sy, tr - l00, -l01, -l02],
-                [sz, 0.0, -sx, -l10, tr - l11, -l12],
-                [-sy, sx, 0.0, -l20, -l21, tr - l22],
-            ])
-            ex, ey, ez = errors.sum(axis=0).tolist()
-            m = (levers.T @ errors).tolist()  # sum of l x e is its antisymmetric part
-            gradient = wq * np.array([ex, ey, ez, m[1][2] - m[2][1], m[2][0] - m[0][2],
-                                      m[0][1] - m[1][0]])
-            gradient -= wl * (rows.T @ (dist - lengths))
-            # a little damping for what the cables cannot see (a payload hung on one cable)
-            reduced = normal[np.ix_(free, free)]
-            reduced.flat[:: len(free) + 1] += DAMPING
-            step = np.linalg.solve(reduced, -gradient[free])
-            delta = np.zeros(6)
-            delta[free] = step
-            p = p + delta[:3]
+            (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = rot
+            normal = [[0.0] * 6 for _ in range(6)]
+            gradient = [0.0] * 6
+            sx = sy = sz = ex = ey = ez = 0.0
+            ll = [0.0] * 9  # sum of l l'
+            le = [0.0] * 9  # sum of l e'
+            for (ax, ay, az), (bx, by, bz), ln, (tx, ty, tz) in zip(
+                    a_rows, b_rows, lens, targets, strict=True):
+                lx = r00 * bx + r01 * by + r02 * bz
+                ly = r10 * bx + r11 * by + r12 * bz
+                lz = r20 * bx + r21 * by + r22 * bz
+                qx, qy, qz = lx + px, ly + py, lz + pz
+                dx, dy, dz = ax - qx, ay - qy, az - qz
+                dist = math.sqrt(dx * dx + dy * dy + dz * dz)
+                dx, dy, dz = dx / dist, dy / dist, dz / dist
+                row = (dx, dy, dz, ly * dz - lz * dy, lz * dx - lx * dz, lx * dy - ly * dx)
+                residual = wl * (dist - ln)
+                for pos, j in enumerate(free):
+                    rj = row[j]
+                    gradient[j] -= rj * residual
+                    nj, wr = normal[j], wl * rj
+                    for k in free[pos:]:  # the upper triangle: mirrored below
+                        nj[k] += wr * row[k]
+                sx, sy, sz = sx + lx, sy + ly, sz + lz
+                fx, fy, fz = qx - tx, qy - ty, qz - tz
+                ex, ey, ez = ex + fx, ey + fy, ez + fz
+                for i, li in enumerate((lx, ly, lz)):
+                    ll[3 * i] += li * lx
+                    ll[3 * i + 1] += li * ly
+                    ll[3 * i + 2] += li * lz
+                    le[3 * i] += li * fx
+                    le[3 * i + 1] += li * fy
+                    le[3 * i + 2] += li * fz
+            tr = ll[0] + ll[4] + ll[8]
+            points = (
+                (n, 0.0, 0.0, 0.0, sz, -sy),
+                (0.0, n, 0.0, -sz, 0.0, sx),
+                (0.0, 0.0, n, sy, -sx, 0.0),
+                (0.0, -sz, sy, tr - ll[0], -ll[1], -ll[2]),
+                (sz, 0.0, -sx, -ll[3], tr - ll[4], -ll[5]),
+                (-sy, sx, 0.0, -ll[6], -ll[7], tr - ll[8]),
+            )
+            # the point rows' gradient: sum of e, and sum of l x e (the antisymmetric part)
+            point_gradient = (ex, ey, ez, le[5] - le[7], le[6] - le[2], le[1] - le[3])
+            reduced = [[normal[min(j, k)][max(j, k)] + wq * points[j][k]
+                        + (DAMPING if j == k else 0.0) for k in free] for j in free]
+            rhs = [-(gradient[j] + wq * point_gradient[j]) for j in free]
+            step = _solve(reduced, rhs)
+            delta = [0.0] * 6
+            for j, value in zip(free, step, strict=True):
+                delta[j] = value
+            px, py, pz = px + delta[0], py + delta[1], pz + delta[2]
             if turns:
-                rot = rotation_vector_to_matrix(delta[3:]) @ rot
-            if float(step @ step) < 1e-8:  # 0.1 mm: warm at 500 Hz, one step is enough
+                rot = (rotation_vector_to_matrix(delta[3:]) @ np.array(rot)).tolist()
+            if sum(v * v for v in step) < 1e-8:  # 0.1 mm: warm at 500 Hz, one step is enough
                 break
+        p, rot = np.array([px, py, pz]), np.array(rot)
         self.position, self.rotation = p, rot
         if self._t is not None and t > self._t:
             dt = t - self._t
@@ -118,3 +146,28 @@ class PoseEstimator:
         self.velocity = np.asarray(velocity, dtype=float).copy()
         self.angular_velocity = np.asarray(angular_velocity, dtype=float).copy()
         self._t = t
+
+
+def _solve(a: list[list[float]], b: list[float]) -> list[float]:
+    """``x`` with ``a x = b`` for a small symmetric positive definite ``a`` (Gaussian
+    elimination with partial pivoting; ``a`` and ``b`` are consumed)."""
+    k = len(b)
+    for col in range(k):
+        pivot = max(range(col, k), key=lambda r: abs(a[r][col]))
+        if pivot != col:
+            a[col], a[pivot] = a[pivot], a[col]
+            b[col], b[pivot] = b[pivot], b[col]
+        head = a[col]
+        inv = 1.0 / head[col]
+        for r in range(col + 1, k):
+            row = a[r]
+            f = row[col] * inv
+            if f:
+                for c in range(col, k):
+                    row[c] -= f * head[c]
+                b[r] -= f * b[col]
+    x = [0.0] * k
+    for r in range(k - 1, -1, -1):
+        row = a[r]
+        x[r] = (b[r] - sum(row[c] * x[c] for c in range(r + 1, k))) / row[r]
+    return x

@@ -272,6 +272,16 @@ class Bridge:
 
         self._keep.append(self.session.declare_subscriber(key, callback))
 
+    def subscribe_raw(self, key: str, handler: Callable[[bytes, str], object]) -> None:
+        """Call ``handler(payload, key)`` on zenoh's thread for every sample on ``key``,
+        undecoded: for a recorder of many messages that decodes only what it reads."""
+
+        def callback(sample: Any) -> None:
+            if not self.closed:
+                handler(sample.payload.to_bytes(), str(sample.key_expr))
+
+        self._keep.append(self.session.declare_subscriber(key, callback))
+
     # ------------------------------------------------------------------ blocking (tools, start-up)
 
     def query(self, key: str, payload: bytes = b"", timeout: float = 2.0) -> list[bytes]:

@@ -105,8 +105,8 @@ def _square_live(rig: Rig, modules: Sequence[str], size: float, speed: float,
         if not outcome.ok:
             raise RuntimeError(f"the live square failed: {outcome.message}")
         poses = observer.since(observer.poses, t0)
-        p = np.array([s.message.position for s in poses])  # type: ignore[attr-defined]
-        tensions = np.array([s.message.tensions for s in poses])  # type: ignore[attr-defined]
+        p = np.array([s.message.position for s in poses])
+        tensions = np.array([s.message.tensions for s in poses])
         progress(1.0)
     corners = square_corners(center, size, (0, 2))
     return path_figures(p, tensions, corners), p, corners
