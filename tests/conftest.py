@@ -157,6 +157,26 @@ class RunningRig(LiveRig):
         assert self.log_dir is not None
         return self.log_dir
 
+    def sim_hz(self, since: float) -> float:
+        """The world's step rate since monotonic ``since``: its own step count (the true
+        pose's ``seq``) over the time its poses took to arrive."""
+        poses = self.observer.since(self.observer.poses, since)
+        assert len(poses) > 10, "too few true poses to measure the sim's rate"
+        steps = poses[-1].message.seq - poses[0].message.seq
+        return float(steps / (poses[-1].mono - poses[0].mono))
+
+    def unless_behind(self, since: float, what: str) -> None:
+        """Skip what follows, saying so with the figure, where this machine ran the rig below
+        90 % of real time since ``since``: a check of control or rates at the rig's own
+        rates on the wall clock is then a check of the machine, not of the software (the
+        sim clock of issue 13 is to lift this). Nothing is skipped on a machine that keeps
+        time."""
+        factor = self.sim_hz(since) / self.rig.rates.sim
+        if factor < 0.9:
+            pytest.skip(f"{what}: this machine ran the rig at {factor:.2f} of real time "
+                        f"(the sim at {factor * self.rig.rates.sim:.0f} Hz of "
+                        f"{self.rig.rates.sim:.0f})")
+
     def command(self, name: str, args: dict[str, Any] | None = None) -> OperatorReply:
         """An operator command on the hub's session, and the coordinator's reply."""
         replies = self.bus.query(keys.coordinator_cmd(self.rig.name, name),

@@ -78,7 +78,10 @@ async def test_lifts_and_holds_the_paper_payload(holding_rig: RunningRig) -> Non
         holding_rig.where()
     start = time.monotonic()
     await asyncio.sleep(2.0)  # a window to watch, not a synchronisation
-    assert holding_rig.worst_excursion(start, holding_rig.target) < 0.01
+    excursion = holding_rig.worst_excursion(start, holding_rig.target)
+    if excursion >= 0.01:
+        holding_rig.unless_behind(start, f"held within {excursion * 1000:.1f} mm, not 10")
+    assert excursion < 0.01
 
 
 async def test_state_and_status_go_out_at_their_rates(holding_rig: RunningRig) -> None:
@@ -104,6 +107,11 @@ async def test_state_and_status_go_out_at_their_rates(holding_rig: RunningRig) -
             f"{module_id}: a state every {1 / per_step:.1f} steps ({rate:.0f} Hz)"
         loop_hz = steps / span
         assert rate >= 0.5 * loop_hz * 0.97, f"{module_id}: states at {rate:.0f} Hz"
+        # it steps on every frame of its hardware, whatever the machine's speed
+        sim_hz = holding_rig.sim_hz(start)
+        assert loop_hz >= 0.95 * sim_hz, f"{module_id}: {loop_hz:.0f} Hz, frames {sim_hz:.0f}"
+        if loop_hz <= 800.0:
+            holding_rig.unless_behind(start, f"{module_id}'s loop at {loop_hz:.0f} Hz")
         assert loop_hz > 800.0, f"{module_id}: its tension loop ran at {loop_hz:.0f} Hz"
     walls = [s.wall for s in holding_rig.observer.since(holding_rig.observer.status, start)]
     assert len(walls) > 10, f"{len(walls)} status messages in 2.5 s"

@@ -7,6 +7,7 @@ recovered); the live view served and read by a WebSocket client."""
 from __future__ import annotations
 
 import asyncio
+import itertools
 import json
 import signal
 import subprocess
@@ -114,7 +115,7 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Running
 
 
 @pytest.mark.integration
-def test_a_recording_holds_every_key_at_its_rate(recorded: tuple[RunningRig, Path],
+def test_a_recording_holds_every_message_of_every_key(recorded: tuple[RunningRig, Path],
                                                  paper_rig: Rig) -> None:
     from mcap.reader import make_reader
 
@@ -126,7 +127,8 @@ def test_a_recording_holds_every_key_at_its_rate(recorded: tuple[RunningRig, Pat
         channels = {c.topic: c for c in summary.channels.values()}
         schemas = summary.schemas
         counts = Counter()
-        spans: dict[str, list[int]] = {}
+        seqs_of: dict[str, list[int]] = {}
+        modes_of: dict[str, list[str | None]] = {}
         validators = {sid: jsonschema.Draft202012Validator(json.loads(s.data))
                       for sid, s in schemas.items()}
         for schema, channel, message in reader.iter_messages():
@@ -134,7 +136,9 @@ def test_a_recording_holds_every_key_at_its_rate(recorded: tuple[RunningRig, Pat
             assert channel.message_encoding == "json"
             validators[schema.id].validate(json.loads(message.data))  # raises if not valid
             counts[channel.topic] += 1
-            spans.setdefault(channel.topic, []).append(message.log_time)
+            data = json.loads(message.data)
+            seqs_of.setdefault(channel.topic, []).append(data["seq"])
+            modes_of.setdefault(channel.topic, []).append(data.get("mode"))
         attachments = list(reader.iter_attachments())
         metadata = {m.name: m.metadata for m in reader.iter_metadata()}
     k = f"co3mandr/{paper_rig.name}"
@@ -142,19 +146,23 @@ def test_a_recording_holds_every_key_at_its_rate(recorded: tuple[RunningRig, Pat
                 f"{k}/mocap/pose", *(f"{k}/module/{m}/state" for m in ALL),
                 *(f"{k}/module/{m}/setpoint" for m in ALL)}
     assert expected <= set(channels), sorted(set(channels))
+    # every message its publisher sent while it recorded, whatever pace the rig kept on this
+    # machine: each key's seq counts its publisher's steps, one message every `stride` (and a
+    # module's state once more on each change of its mode)
     rates = paper_rig.rates
-    status = [json.loads(m.data) for _, c, m in make_reader(out.open("rb")).iter_messages()
-              if c.topic == f"{k}/coordinator/status"]
-    qp_hz = float(np.mean([s["qp_hz"] for s in status]))  # the rig's own measured QP rate
-    status_every = max(1, round(rates.qp / rates.status))  # the status: every n-th QP cycle
-    nominal = {f"{k}/coordinator/status": qp_hz / status_every, f"{k}/payload/state": qp_hz,
-               f"{k}/sim/payload/pose": rates.pose, f"{k}/mocap/pose": rates.pose,
-               **{f"{k}/module/{m}/state": rates.state for m in ALL},
-               **{f"{k}/module/{m}/setpoint": qp_hz for m in ALL}}
-    for topic, hz in nominal.items():
-        stamps = spans[topic]
-        seen = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) / 1e9)
-        assert seen == pytest.approx(hz, rel=0.10), (topic, seen, hz, counts[topic])
+    status_every = max(1, round(rates.qp / rates.status))
+    strides = {f"{k}/coordinator/status": status_every, f"{k}/payload/state": 1,
+               f"{k}/sim/payload/pose": round(rates.sim / rates.pose),
+               f"{k}/mocap/pose": round(rates.sim / rates.pose),
+               **{f"{k}/module/{m}/state": round(rates.tension / rates.state) for m in ALL},
+               **{f"{k}/module/{m}/setpoint": 1 for m in ALL}}
+    for topic, stride in strides.items():
+        seqs, modes = sorted(seqs_of[topic]), modes_of[topic]
+        changes = sum(a != b for a, b in itertools.pairwise(modes)) \
+            if topic.endswith("/state") and "/module/" in topic else 0
+        regular = (seqs[-1] - seqs[0]) // stride + 1  # a change may fall on a regular step
+        assert 0.98 * regular <= counts[topic] <= regular + changes, \
+            (topic, counts[topic], regular, changes)
     assert sum(counts.values()) == summary.statistics.message_count
     assert [a.name for a in attachments] == [PAPER_RIG.name]
     assert attachments[0].data == PAPER_RIG.read_bytes()
