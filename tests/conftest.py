@@ -347,11 +347,10 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """The tests on the shared rig run one after the other (where the first of them stands),
     those that spoil it last, so that it starts once and never runs beside another rig."""
     users = [i for i in items if "shared_rig" in getattr(i, "fixturenames", ())]
-    users.sort(key=lambda i: i.get_closest_marker("spoils_rig") is not None)  # those last
     if users:
-        first = items.index(users[0])
-        rest = [i for i in items if i not in users]
-        items[:] = rest[:first] + users + rest[first:]
+        first = items.index(users[0])  # no test before it uses the rig
+        users.sort(key=lambda i: i.get_closest_marker("spoils_rig") is not None)  # those last
+        items[:] = items[:first] + users + [i for i in items[first:] if i not in users]
 
 
 def pytest_runtest_setup(item: pytest.Item) -> None:
