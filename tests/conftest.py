@@ -213,7 +213,12 @@ class RunningRig(LiveRig):
             status = self.fresh_status()
             if (not moved and status is not None and status.mode == "ACTIVE"
                     and set(status.members) == set(self.modules)):
-                moved = self.command("goto", {"position": list(self.target)}).ok
+                # a coordinator just started may not answer yet: asked again next time
+                replies = self.bus.query(
+                    keys.coordinator_cmd(self.rig.name, "goto"),
+                    OperatorCommand("goto", {"position": self.target.tolist()}).encode(),
+                    timeout=1.0)
+                moved = bool(replies) and OperatorReply.decode(replies[0]).ok
             if time.monotonic() > end:
                 break
             time.sleep(0.1)
