@@ -79,6 +79,11 @@ class _Daqp:
         self._ready = False
         self._empty = np.zeros((0, n))
 
+    def __deepcopy__(self, memo: dict[int, object]) -> _Daqp:
+        # DAQP's model cannot be copied: a copy sets up its own at its first solve (the QP is
+        # strictly convex, so its answer does not depend on the warm start)
+        return _Daqp(self._n)
+
     def solve(self, P: np.ndarray, q: np.ndarray, lo: np.ndarray, hi: np.ndarray,
               J: np.ndarray, w_des: np.ndarray, w: np.ndarray, wt: float
               ) -> tuple[np.ndarray, str]:
@@ -113,6 +118,9 @@ class _Osqp:
         self._triu = (rows[order], cols[order])
         self._solved = int(osqp.SolverStatus.OSQP_SOLVED)
         self._inaccurate = int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
+
+    def __deepcopy__(self, memo: dict[int, object]) -> _Osqp:
+        return _Osqp(self._n)  # as _Daqp's: its own workspace at its first solve
 
     def solve(self, P: np.ndarray, q: np.ndarray, lo: np.ndarray, hi: np.ndarray,
               J: np.ndarray, w_des: np.ndarray, w: np.ndarray, wt: float

@@ -3,6 +3,8 @@ coordinator loss. The multi-process tests repeat these over zenoh."""
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 
@@ -17,6 +19,7 @@ LATENCY = 5  # ms from a frame to the command that answers it, as over a loaded 
 
 @pytest.fixture(scope="module")
 def lifted(paper_rig: Rig) -> Harness:
+    """The paper rig lifted to its hold (tests that change it work on a copy)."""
     h = Harness(paper_rig, latency_steps=LATENCY)
     h.run(6.0)
     return h
@@ -34,9 +37,8 @@ def test_lifts_and_holds_the_paper_payload(lifted: Harness, paper_rig: Rig) -> N
     assert np.all(lifted.world.tensions >= floor - 5.0)  # 5 N: the load cell's noise and lag
 
 
-def test_losing_a_module_and_rejoining(paper_rig: Rig) -> None:
-    h = Harness(paper_rig, latency_steps=LATENCY)
-    h.run(6.0)
+def test_losing_a_module_and_rejoining(paper_rig: Rig, lifted: Harness) -> None:
+    h = copy.deepcopy(lifted)  # lifted once for the module: 6 s of simulated time
     before = h.world.position.copy()
     h.remove("left-low")
     h.run(0.01)
@@ -68,9 +70,8 @@ def test_losing_a_module_and_rejoining(paper_rig: Rig) -> None:
     assert np.linalg.norm(h.world.position - TARGET) < 0.02
 
 
-def test_coordinator_loss_locks_every_cable(paper_rig: Rig) -> None:
-    h = Harness(paper_rig, latency_steps=LATENCY)
-    h.run(6.0)
+def test_coordinator_loss_locks_every_cable(paper_rig: Rig, lifted: Harness) -> None:
+    h = copy.deepcopy(lifted)  # lifted once for the module: 6 s of simulated time
     before = h.world.position.copy()
     h.coordinator_alive = False
     for agent in h.agents.values():
@@ -86,9 +87,8 @@ def test_coordinator_loss_locks_every_cable(paper_rig: Rig) -> None:
     assert worst < 0.02
 
 
-def test_too_few_modules_command_safe(paper_rig: Rig) -> None:
-    h = Harness(paper_rig, latency_steps=LATENCY)
-    h.run(6.0)
+def test_too_few_modules_command_safe(paper_rig: Rig, lifted: Harness) -> None:
+    h = copy.deepcopy(lifted)  # lifted once for the module: 6 s of simulated time
     for module_id in ("left-up", "left-low", "right-low"):
         h.remove(module_id)
     h.run(0.05)
@@ -97,10 +97,9 @@ def test_too_few_modules_command_safe(paper_rig: Rig) -> None:
 
 
 @pytest.mark.parametrize("fault", ["drop_sensor", "stick_motor"])
-def test_a_sensor_dropout_or_a_jammed_drum_faults_that_module_only(paper_rig: Rig,
+def test_a_sensor_dropout_or_a_jammed_drum_faults_that_module_only(paper_rig: Rig, lifted: Harness,
                                                                    fault: str) -> None:
-    h = Harness(paper_rig, latency_steps=LATENCY)
-    h.run(6.0)
+    h = copy.deepcopy(lifted)  # lifted once for the module: 6 s of simulated time
     getattr(h.world, fault)("right-low")
     if fault == "stick_motor":  # a jam shows once the module must change its tension
         h.coordinator.move_to((0.3, 0.0, 1.2), h.t, speed=0.2)

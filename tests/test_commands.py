@@ -4,6 +4,7 @@ coordinator code as the processes, on a simulated clock)."""
 
 from __future__ import annotations
 
+import copy
 import math
 from typing import Any
 
@@ -21,6 +22,7 @@ LATENCY = 2
 
 @pytest.fixture(scope="module")
 def lifted(paper_rig: Rig) -> Harness:
+    """The paper rig lifted to its hold (tests that move it work on a copy)."""
     h = Harness(paper_rig, latency_steps=LATENCY)
     h.run(7.0)
     assert h.coordinator.arrived(h.t)
@@ -79,9 +81,8 @@ def test_motion_commands_are_refused_while_safe(paper_rig: Rig) -> None:
     assert h.coordinator.mode is CoordinatorMode.SAFE
 
 
-def test_goto_and_path_arrive_and_report_their_duration(paper_rig: Rig) -> None:
-    h = Harness(paper_rig, latency_steps=LATENCY)
-    h.run(7.0)
+def test_goto_and_path_arrive_and_report_their_duration(paper_rig: Rig, lifted: Harness) -> None:
+    h = copy.deepcopy(lifted)  # lifted once for the module: 7 s of simulated time
     reply = h.command("goto", position=[0.5, 0.0, 1.3], speed=0.2)
     assert reply.ok and reply.data["source"] == "goto"
     h.run(reply.data["duration_s"] + 1.0)
@@ -98,9 +99,8 @@ def test_goto_and_path_arrive_and_report_their_duration(paper_rig: Rig) -> None:
     assert np.linalg.norm(h.world.position - [-0.5, 0.0, 1.2]) < tolerance
 
 
-def test_a_switch_mid_motion_does_not_jump_the_tensions(paper_rig: Rig) -> None:
-    h = Harness(paper_rig, latency_steps=LATENCY)
-    h.run(7.0)
+def test_a_switch_mid_motion_does_not_jump_the_tensions(paper_rig: Rig, lifted: Harness) -> None:
+    h = copy.deepcopy(lifted)  # lifted once for the module: 7 s of simulated time
     h.command("goto", position=[0.8, 0.0, 1.0])
     h.run(1.5)  # at top speed
     commanded = []
@@ -114,9 +114,9 @@ def test_a_switch_mid_motion_does_not_jump_the_tensions(paper_rig: Rig) -> None:
     assert np.linalg.norm(h.world.velocity) < 0.01  # stopped, and holds
 
 
-def test_a_jog_moves_the_payload_and_stops_when_it_is_not_renewed(paper_rig: Rig) -> None:
-    h = Harness(paper_rig, latency_steps=LATENCY)
-    h.run(7.0)
+def test_a_jog_moves_the_payload_and_stops_when_it_is_not_renewed(paper_rig: Rig,
+                                                                  lifted: Harness) -> None:
+    h = copy.deepcopy(lifted)  # lifted once for the module: 7 s of simulated time
     start = h.world.position.copy()
     for _ in range(10):
         assert h.command("jog", velocity=[0.0, 0.0, 0.1], ttl_ms=300.0).ok
@@ -164,9 +164,9 @@ def test_amplify_off_stops_and_holds(paper_rig: Rig) -> None:
     assert math.isfinite(reply.data["duration_s"])
 
 
-def test_amplification_survives_every_member_being_lost_for_a_moment(paper_rig: Rig) -> None:
-    h = Harness(paper_rig, latency_steps=LATENCY)
-    h.run(7.0)
+def test_amplification_survives_every_member_being_lost_for_a_moment(paper_rig: Rig,
+                                                                     lifted: Harness) -> None:
+    h = copy.deepcopy(lifted)  # lifted once for the module: 7 s of simulated time
     assert h.command("amplify", mass=20.0).ok
     h.run(0.5)
     motion = h.coordinator.motion
