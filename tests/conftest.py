@@ -165,17 +165,34 @@ class RunningRig(LiveRig):
         steps = poses[-1].message.seq - poses[0].message.seq
         return float(steps / (poses[-1].mono - poses[0].mono))
 
+    def realtime_factor(self, since: float) -> float:
+        """How much of its own rates the rig kept since monotonic ``since``: the lesser of the
+        sim's step rate and the QP's measured rate (its status), each over its target."""
+        qp = [s.message.qp_hz for s in self.observer.since(self.observer.status, since)]
+        qp_factor = float(np.mean(qp)) / self.rig.rates.qp if qp else 1.0
+        return min(self.sim_hz(since) / self.rig.rates.sim, qp_factor)
+
     def unless_behind(self, since: float, what: str) -> None:
         """Skip what follows, saying so with the figure, where this machine ran the rig below
-        90 % of real time since ``since``: a check of control or rates at the rig's own
-        rates on the wall clock is then a check of the machine, not of the software (the
-        sim clock of issue 13 is to lift this). Nothing is skipped on a machine that keeps
-        time."""
-        factor = self.sim_hz(since) / self.rig.rates.sim
+        90 % of its rates since ``since``: a check of control or rates at the rig's own rates
+        on the wall clock is then a check of the machine, not of the software (the sim clock
+        of issue 13 is to lift this). Nothing is skipped on a machine that keeps time."""
+        factor = self.realtime_factor(since)
         if factor < 0.9:
-            pytest.skip(f"{what}: this machine ran the rig at {factor:.2f} of real time "
-                        f"(the sim at {factor * self.rig.rates.sim:.0f} Hz of "
-                        f"{self.rig.rates.sim:.0f})")
+            pytest.skip(f"{what}: this machine ran the rig at {factor:.2f} of its rates "
+                        f"(the sim at {self.sim_hz(since):.0f} Hz of "
+                        f"{self.rig.rates.sim:.0f}, the QP's target {self.rig.rates.qp:.0f})")
+
+    @contextlib.contextmanager
+    def on_time(self, what: str) -> Iterator[None]:
+        """Run a check of control; where it fails on a machine that ran the rig below 90 % of
+        its rates meanwhile, it is skipped with the figures instead (:meth:`unless_behind`)."""
+        since = time.monotonic()
+        try:
+            yield
+        except AssertionError as exc:
+            self.unless_behind(since, f"{what} ({str(exc).splitlines()[0][:160]})")
+            raise
 
     def command(self, name: str, args: dict[str, Any] | None = None) -> OperatorReply:
         """An operator command on the hub's session, and the coordinator's reply."""

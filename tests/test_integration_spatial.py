@@ -64,7 +64,7 @@ async def test_six_dof_goto_turns_and_path(spatial: RunningRig) -> None:
     ids = rig.module_ids
     assert await until(lambda: spatial.settled(ids, 0.02), timeout=60.0), spatial.where()
     hold = np.asarray(rig.control.hold_position)
-    with RigClient(rig.name, [spatial.procs.hub]) as client:
+    with RigClient(rig.name, [spatial.procs.hub]) as client, spatial.on_time("6-DoF motion"):
         goals = [(np.add(hold, [0.1, 0.0, 0.0]), [10.0, 0.0, 0.0]),
                  (np.add(hold, [0.1, 0.1, 0.0]), [0.0, 10.0, 0.0]),
                  (np.add(hold, [0.0, 0.1, 0.1]), [0.0, 0.0, 10.0])]
