@@ -17,6 +17,7 @@ import pytest
 
 from co3mandr.certs import make_certs
 from co3mandr.client import ClientError, RigClient
+from coordinator.estimator import POINT_SIGMA
 from runtime.bridge import Bridge, open_bridge
 from runtime.security import Security, access_control, agent_role, grants, roles
 from runtime.session import SessionError, endpoint, open_session, session_settings
@@ -228,7 +229,11 @@ async def test_operator_commands_the_secured_rig(secured_rig: RunningRig, certs:
     out = cli("coordinator", "goto", *map(str, target), "--wait", "--rig", str(PAPER_RIG),
               "--tls", str(certs), "--connect", rig.procs.hub, timeout=90)
     assert out.returncode == 0 and "arrived" in out.stdout, out.stdout + out.stderr
-    assert float(np.linalg.norm(rig.position() - target)) < 0.01
+    # arrived: the coordinator's estimate is within its position tolerance; the truth is
+    # within that plus the estimate's own error (12-bit cable directions: about 1 cm), as in
+    # test_integration_motion
+    bound = rig.rig.control.position_tolerance + POINT_SIGMA
+    assert float(np.linalg.norm(rig.position() - target)) < bound
     with RigClient(rig.rig.name, [rig.procs.hub],
                    security=Security(certs, "operator", rig.rig)) as client:
         await asyncio.sleep(0.3)
