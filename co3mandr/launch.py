@@ -425,7 +425,7 @@ def run_launch(rig_file: str, modules: Sequence[str] | None, duration: float | N
                             "history": 2})
     if record is not None and record.exists():
         raise FileExistsError(f"--record {record} already exists: not overwritten")
-    bridge = live.open()
+    live.open()
     tty = sys.stdout.isatty()
     print(f"co3mandr launch: rig {live.rig.name}, modules {', '.join(live.modules)}; zenoh "
           f"endpoint {live.procs.hub}" + (f" (secured: certificates in {tls})" if tls else "")
@@ -457,8 +457,7 @@ def run_launch(rig_file: str, modules: Sequence[str] | None, duration: float | N
     finally:
         with contextlib.suppress(KeyboardInterrupt):
             final = live.observer.latest_status()
-            problems = live.stop()
-            bridge.close()
+            problems = live.stop()  # closes the hub's session too
     print()
     print(f"stopped after {time.monotonic() - start:.1f} s" +
           (" (Ctrl-C)" if interrupted else ""))

@@ -24,13 +24,12 @@ import numpy as np
 from rich.panel import Panel
 from rich.table import Table
 
-from co3mandr.client import ClientError, RigClient
+from co3mandr.client import JOG_TTL_MS, ClientError, RigClient
 from runtime.security import Security
 from schemas.messages import CoordinatorStatus
 from schemas.rig import Rig
 
 RENEW = 0.1  # s between two jogs while a key is held
-TTL_MS = 300.0
 FIRST_REPEAT = 0.6  # s a key counts as held after its first press (auto-repeat's delay)
 REPEAT = 0.15  # s it counts as held after a repeat
 SPEEDS = (0.02, 0.05, 0.1, 0.15, 0.2, 0.25)  # m/s
@@ -176,7 +175,7 @@ def run_teleop(rig: Rig, connect: list[str], duration: float | None = None,
                     velocity = sum((moves[k] for k in held), np.zeros(3))
                     reply = client.command("jog", {
                         "velocity": (velocity * SPEEDS[speed_index]).tolist(),
-                        "ttl_ms": TTL_MS}, timeout=1.0)
+                        "ttl_ms": JOG_TTL_MS}, timeout=1.0)
                     message = reply.message if reply.ok else f"refused: {reply.message}"
                     last_jog, jogging = now, reply.ok
                 elif not held and jogging:

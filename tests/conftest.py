@@ -194,13 +194,6 @@ class RunningRig(LiveRig):
             self.unless_behind(since, f"{what} ({str(exc).splitlines()[0][:160]})")
             raise
 
-    def command(self, name: str, args: dict[str, Any] | None = None) -> OperatorReply:
-        """An operator command on the hub's session, and the coordinator's reply."""
-        replies = self.bus.query(keys.coordinator_cmd(self.rig.name, name),
-                                 OperatorCommand(name, args or {}).encode(), timeout=3.0)
-        assert replies, f"no reply to {name}\n" + self.where()
-        return OperatorReply.decode(replies[0])
-
     def reset(self, timeout: float = 40.0) -> bool:
         """Back to a known hold between tests: every module's agent and one coordinator named
         ``coordinator`` running (what a test killed is started again, what it added is
