@@ -11,6 +11,7 @@ HARDWARE = Registry("hardware backend", {
     "odrive-can": "agents.can.hardware:odrive_can",
     "mit-can-emulated": "agents.can.hardware:mit_can_emulated",
     "odrive-can-emulated": "agents.can.hardware:odrive_can_emulated",
+    "can-sensor": "agents.can.sensors:CanSensors",
 }, group="co3mandr.hardware")
 """The hardware backends, by name: built in, and a lab's own through the entry-point group
 ``co3mandr.hardware``."""

@@ -1,18 +1,20 @@
 """One module's logic, pure: modes and staleness rules, setpoint checks, the tension loop step.
 
-Modes (docs/design.md): STANDBY holds the pretension ``Tmin`` (or, if its cable is already loaded
-when the agent starts, keeps it locked so that a restarted module drops nothing) and waits;
-ACTIVE tracks setpoints; HOLD keeps the last valid tension once the newest setpoint is older than
-``hold_after``; SAFE locks the cable length once it is older than ``safe_after``, when the
-coordinator's token goes, when the coordinator asks for it, or on an e-stop; FAULT on a sensor
-or actuator fault. SAFE after a timeout is left when the live coordinator's setpoints flow again,
-bumplessly from the tension the module holds; SAFE after an e-stop and FAULT need ``release``.
+Modes (docs/design.md; the table is :data:`agents.modes.AGENT`): STANDBY holds the pretension
+``Tmin`` (or, if its cable is already loaded when the agent starts, keeps it locked so that a
+restarted module drops nothing) and waits; ACTIVE tracks setpoints; HOLD keeps the last valid
+tension once the newest setpoint is older than ``hold_after``; SAFE locks the cable length once
+it is older than ``safe_after``, when the coordinator's token goes, when the coordinator asks
+for it, or on an e-stop; FAULT on a sensor or actuator fault. SAFE after a timeout is left when
+the live coordinator's setpoints flow again, bumplessly from the tension the module holds; SAFE
+after an e-stop once it is released; FAULT only by a fault reset (:meth:`AgentCore.reset`)
+whose causes are gone.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+import time
 
 from agents.controller import (
     SetpointGuard,
@@ -20,6 +22,9 @@ from agents.controller import (
     TensionGains,
     tension_from_current,
 )
+from agents.hardware import Command, Frame
+from agents.modes import AGENT, DRIVEN, Action, Event
+from schemas.detectors import CableWatch
 from schemas.messages import (
     LEAVING,
     ModuleInfo,
@@ -33,35 +38,16 @@ from schemas.rig import ModuleSpec, Rig
 LOADED_MARGIN = 20.0
 """N above Tmin: a cable this loaded when the agent starts holds a payload (a restarted
 module), so STANDBY keeps it locked instead of easing it to the pretension."""
-CABLE_SLACK = 3.0  # N (and under a tenth of the floor): a cable reading less is slack or broken
-# (a taut cable's transients dip well under the floor: 10 N after a fast 80 -> 30 N step, 4.5 N
-# in a lift on a loaded machine; a cut cable reads its load cell's noise, about 0.3 N)
-CABLE_DROP = 20.0  # N: a sudden drop this large (and more than half) in one sample
-CABLE_TAUT = 200  # samples (0.2 s at 1 kHz) a cable must carry the floor before it can "break"
+EPOCH_AHEAD = 60.0
+"""s: a coordinator token whose epoch (its start, in ms of the wall clock) lies further ahead
+of this module's clock is not a coordinator's (a forged far-future epoch once locked every
+module out of the real coordinator)."""
+TAKEOVER_RACE = 1.0
+"""s after a module chose its commanding coordinator during which a higher epoch still takes
+over (two coordinators that started together: every module settles on the same one); after
+it, a live coordinator is never taken over by a later token."""
 NO_FRAME = "sensor: no frame"
 NOT_FOLLOWING = "actuator: tension does not follow its command"
-
-
-@dataclass(frozen=True, slots=True)
-class Frame:
-    """One reading of the module's hardware (the sim's SensorFrame or a drive's reply)."""
-
-    load_cell: float  # N
-    yaw: float  # rad, direction of the cable from its exit point
-    pitch: float  # rad
-    drum_angle: float  # rad; 0 = no cable paid out
-    drum_speed: float  # rad/s
-    current: float  # A
-    t: float  # s, the hardware's own clock: the loop's time step comes from it
-    fault: str = ""  # a fault the hardware reports (a drive's error, a silent bus)
-
-
-@dataclass(frozen=True, slots=True)
-class Command:
-    """What the module tells its drive for one period."""
-
-    current: float
-    brake: bool
 
 
 def module_info(rig: Rig, module_id: str, backend: str | None = None,
@@ -81,8 +67,45 @@ def unit_vector(yaw: float, pitch: float) -> tuple[float, float, float]:
     return (-cp * math.cos(yaw), -cp * math.sin(yaw), -math.sin(pitch))
 
 
+class CommandingCoordinator:
+    """Which coordinator commands this module: the rule of docs/design.md (Agent modes and
+    safety). A token whose epoch lies more than :data:`EPOCH_AHEAD` ahead of the module's
+    wall clock is refused. With none commanding, the highest live epoch takes command; a
+    higher one that appears within :data:`TAKEOVER_RACE` of that choice takes over (two
+    coordinators that started together), a later one never while the commanding token lives:
+    a standby takes over only once it is gone (the hand-over of ``coordinator run``). What a
+    plain rig cannot tell apart (a forged token of a plausible epoch declared while none
+    commands) is what ``--tls`` closes."""
+
+    def __init__(self) -> None:
+        self.live: set[int] = set()
+        self.epoch: int | None = None
+        self._chosen_at = -math.inf
+
+    def on_token(self, epoch: int, alive: bool, now: float, wall: float) -> str:
+        """A coordinator token appeared or went (``now`` monotonic, ``wall`` the wall clock
+        in seconds); returns why it is refused ("" if it is not)."""
+        if not alive:
+            self.live.discard(epoch)
+            if epoch == self.epoch:
+                self.epoch = max(self.live) if self.live else None
+                self._chosen_at = now
+            return ""
+        ahead = epoch / 1000.0 - wall
+        if ahead > EPOCH_AHEAD:
+            return (f"coordinator token of epoch {epoch} refused: {ahead:.3g} s ahead of this "
+                    f"module's clock (at most {EPOCH_AHEAD:g} s)")
+        self.live.add(epoch)
+        if self.epoch is None:
+            self.epoch, self._chosen_at = epoch, now
+        elif epoch > self.epoch and now - self._chosen_at <= TAKEOVER_RACE:
+            self.epoch = epoch
+        return ""
+
+
 class AgentCore:
-    """The modes, the setpoint guard and the tension loop of one module."""
+    """The modes (:data:`agents.modes.AGENT`), the setpoint guard and the tension loop of one
+    module."""
 
     def __init__(self, rig: Rig, spec: ModuleSpec) -> None:
         self.rig = rig
@@ -93,26 +116,26 @@ class AgentCore:
                                             spec.drive.current_limit)
         self.guard = SetpointGuard(spec.t_min, spec.t_max, spec.tension_rate_max)
         self._from_current = spec.tension_source == "current"  # no load cell
-        self._cable_before: float | None = None
-        self._cable_bad = 0  # samples in a row that look like a broken cable
-        self._cable_taut = 0  # samples in a row it has carried the floor since it went ACTIVE
+        self.cable = CableWatch(rig.safety.cable, spec.t_min)
         self.mode = ModuleMode.STANDBY
         self.faults: list[str] = []
         self.seq = 0
-        self._coordinators: set[int] = set()  # epochs of the live coordinator tokens
+        self.commanding = CommandingCoordinator()
         self.reject_reason = ""
-        self.estopped = False
         self.rejected = 0
+        # inputs the events are classified from (:meth:`event`)
+        self.estopped = False  # latched until released
+        self.leaving = False  # a clean stop's last step was taken: let down and go slack
+        self.announced = False  # a clean stop is coming: ramp me out (a flag in the state)
+        self._commanded = False  # a setpoint has been followed (TRACK or RESUME)
         self._wanted = spec.t_min
         self._setpoint_t = -math.inf
         self._setpoint_seq = 0
+        self._setpoint_epoch: int | None = None
         self._setpoint_mode = SetpointMode.ACTIVE
-        self._commanded = False  # has a setpoint ever been followed
-        self._locked_standby: bool | None = None
+        self._standby_locked = False  # a loaded cable at start: decided on the first frame
         self._last_t: float | None = None
         self._tension = 0.0
-        self.announced = False  # a clean stop is coming: ramp me out
-        self.leaving = False  # a clean stop: hand the load over and go slack
         self._leave_rate = 0.0
         self._frame_now: float | None = None  # when the last frame was stepped on
         self._frame: Frame | None = None
@@ -122,19 +145,20 @@ class AgentCore:
 
     @property
     def coordinator_alive(self) -> bool:
-        """Whether a coordinator holds the rig's token now."""
-        return bool(self._coordinators)
+        """Whether a coordinator commands this module now."""
+        return self.commanding.epoch is not None
 
     @property
     def commanding_epoch(self) -> int | None:
-        """The epoch of the coordinator that holds the rig's token (the highest, should two
-        ever hold one)."""
-        return max(self._coordinators) if self._coordinators else None
+        """The epoch of the coordinator that commands this module (see
+        :class:`CommandingCoordinator`)."""
+        return self.commanding.epoch
 
     def on_setpoint(self, sp: TensionSetpoint, now: float) -> bool:
         """A setpoint for this module; False (counted, with the reason in ``reject_reason``)
-        if it is refused. Only the coordinator whose token is alive now commands: a setpoint
-        of any other epoch, higher or lower, changes nothing."""
+        if it is refused. Only the commanding coordinator commands, and its ``seq`` strictly
+        increases: a setpoint of any other epoch, or one not newer than the last followed (a
+        replay, or one overtaken), changes nothing."""
         epoch = self.commanding_epoch
         if sp.id != self.spec.id:
             reason = f"a setpoint for module {sp.id}"
@@ -142,6 +166,8 @@ class AgentCore:
             reason = "no live coordinator"
         elif sp.epoch != epoch:
             reason = f"epoch {sp.epoch} is not the commanding coordinator's ({epoch})"
+        elif sp.epoch == self._setpoint_epoch and sp.seq <= self._setpoint_seq:
+            reason = f"seq {sp.seq} is not after {self._setpoint_seq} (a replay, or late)"
         else:
             reason = ""
         if reason:
@@ -150,31 +176,52 @@ class AgentCore:
             return False
         self._wanted = sp.tension
         self._setpoint_t = now
-        self._setpoint_seq = sp.seq
+        self._setpoint_seq, self._setpoint_epoch = sp.seq, sp.epoch
         self._setpoint_mode = sp.mode
         return True
 
-    def on_coordinator(self, epoch: int, alive: bool) -> None:
-        """The token of the coordinator of ``epoch`` appeared or went."""
-        if alive:
-            self._coordinators.add(epoch)
-        else:
-            self._coordinators.discard(epoch)
+    def on_coordinator(self, epoch: int, alive: bool, now: float = 0.0,
+                       wall: float | None = None) -> None:
+        """The token of the coordinator of ``epoch`` appeared or went (``wall``: this
+        module's wall clock, s; the time now if not given)."""
+        reason = self.commanding.on_token(epoch, alive, now,
+                                          time.time() if wall is None else wall)
+        if reason:
+            self.rejected += 1
+            self.reject_reason = reason
 
     def on_estop(self, engage: bool) -> None:
-        """E-stop: lock the cable. Its release (``engage`` False) is the explicit release of
-        ``release``: the module then resumes only when the coordinator's setpoints flow."""
-        if engage:
-            self.estopped = True
-        else:
-            self.release()
+        """An e-stop engages (locks the cable) or is released: released, the module resumes
+        only when the coordinator's setpoints flow. A release clears no fault."""
+        self.estopped = engage
 
-    def release(self) -> None:
-        """Explicit release of an e-stop or a fault."""
-        self.estopped = False
-        self.faults.clear()
-        if self.mode in (ModuleMode.SAFE, ModuleMode.FAULT):
-            self.mode = ModuleMode.SAFE  # resumes like a timeout: when setpoints flow
+    def reset(self, now: float) -> str:
+        """The fault reset, a deliberate act of its own (ISO 13850, IEC 60204-1): FAULT ->
+        SAFE, which resumes like a timeout, when the setpoints flow. Refused, with the
+        reason, while a fault's cause is still there; "" once done (or with no fault)."""
+        if self.mode is not ModuleMode.FAULT:
+            return ""
+        causes = self.persisting(now)
+        if causes:
+            return "reset refused: " + "; ".join(causes)
+        self._enter(Event.RESET)
+        return ""
+
+    def persisting(self, now: float) -> list[str]:
+        """The causes of this module's faults that are still there (``now`` on the clock
+        of :meth:`update`)."""
+        frame, out = self._frame, []
+        if frame is None or self._frame_now is None or \
+                now - self._frame_now > self.rig.safety.frame_timeout:
+            out.append("no hardware frame")
+        elif frame.fault:
+            out.append(f"the hardware still reports {frame.fault!r}")
+        elif not _finite(frame):
+            out.append("a sensor still reads non-finite")
+        slack = self.cable.still_slack(self._tension)
+        if slack:
+            out.append(slack)
+        return out
 
     def announce_leave(self) -> None:
         """A clean stop, first step: say so in the state (``faults`` holds "leaving") and keep
@@ -195,44 +242,74 @@ class AgentCore:
         return self.leaving and self.guard.tracked <= 0.0
 
     def fault(self, reason: str) -> None:
-        """A sensor or actuator fault."""
+        """A sensor or actuator fault (latched: FAULT at the next decision)."""
         if reason not in self.faults:
             self.faults.append(reason)
 
     def no_frame(self, now: float, stamp: float = 0.0) -> ModuleState | None:
         """The hardware gave no frame: once none has come for ``frame_timeout`` s (after a
         first one), FAULT; returns the state to publish then (the last one, in FAULT), since
-        states stop with the frames."""
+        states stop with the frames. ``now`` on the clock of :meth:`update`'s."""
         if self._frame_now is None or now - self._frame_now <= self.rig.safety.frame_timeout:
             return None
+        return self.frames_lost(stamp)
+
+    def frames_lost(self, stamp: float = 0.0) -> ModuleState:
+        """The hardware's frames have stopped for longer than the loop allows (its caller
+        judged it, on the wall clock: a loop that steps on the sim's time cannot see its own
+        clock stop): FAULT, and the state to publish."""
         self.fault(NO_FRAME)
-        self.mode = ModuleMode.FAULT
+        self._enter(Event.FAULT)
         self.seq += 1
         return self.state(stamp)
 
     def _faults(self) -> tuple[str, ...]:
         return (*self.faults, LEAVING) if self.announced else tuple(self.faults)
 
-    # ------------------------------------------------------------------ the loop
+    # ------------------------------------------------------------------ the mode machine
 
-    def _next_mode(self, now: float) -> ModuleMode:
+    def event(self, now: float) -> Event:
+        """What this step knows, as the first :class:`agents.modes.Event` that holds."""
         if self.faults:
-            return ModuleMode.FAULT
+            return Event.FAULT
+        if self.leaving:
+            return Event.LEAVE
         if self.estopped:
-            return ModuleMode.SAFE
-        if not self._commanded:
-            fresh = now - self._setpoint_t <= self.rig.safety.hold_after
-            if fresh and self._setpoint_mode is SetpointMode.ACTIVE:
-                return ModuleMode.ACTIVE
-            return ModuleMode.STANDBY
+            return Event.ESTOP
         age = now - self._setpoint_t
-        if not self.coordinator_alive or age > self.rig.safety.safe_after or \
-                self._setpoint_mode is SetpointMode.SAFE:
-            return ModuleMode.SAFE
-        if self.mode in (ModuleMode.SAFE, ModuleMode.FAULT):
-            # leave SAFE only on a fresh ACTIVE setpoint from the live coordinator
-            return ModuleMode.ACTIVE if age <= self.rig.safety.hold_after else self.mode
-        return ModuleMode.HOLD if age > self.rig.safety.hold_after else ModuleMode.ACTIVE
+        s = self.rig.safety
+        if not self._commanded:
+            fresh = age <= s.hold_after and self._setpoint_mode is SetpointMode.ACTIVE
+            return Event.FRESH if fresh and self.coordinator_alive else Event.UNCOMMANDED
+        if not self.coordinator_alive:
+            return Event.COORDINATOR_GONE
+        if self._setpoint_mode is SetpointMode.SAFE:
+            return Event.SAFE_ASKED
+        if age > s.safe_after:
+            return Event.STALE
+        if age > s.hold_after:
+            return Event.LATE
+        return Event.FRESH
+
+    def _enter(self, event: Event) -> None:
+        """Take the table's edge for ``event`` in this mode, if there is one: the one place
+        a module's mode changes."""
+        edge = AGENT.next(self.mode, event)
+        if edge is None:
+            return
+        self.mode = ModuleMode(edge.target)
+        if edge.action in (Action.TRACK, Action.RESUME):
+            self.guard.start_from(self._tension)  # bumpless from what the module holds
+            self.controller.reset()
+            self._commanded = True
+            if edge.action is Action.TRACK:
+                self.cable.rearm()  # taken up anew: judged once taut again
+        elif edge.action is Action.CLEAR:
+            self.faults.clear()
+            self.cable.clear()
+            self._off_since = None
+
+    # ------------------------------------------------------------------ the loop
 
     def step(self, frame: Frame, now: float, stamp: float = 0.0) -> tuple[Command, ModuleState]:
         """One tension-loop period and the state after it (``now`` a monotonic clock;
@@ -241,15 +318,16 @@ class AgentCore:
         return command, self.state(stamp)
 
     def update(self, frame: Frame, now: float) -> Command:
-        """One tension-loop period, on the arrival of a hardware frame: the drive's command
-        (the state to publish is :meth:`state`, built only when it is published)."""
+        """One tension-loop period, on the arrival of a hardware frame: the mode machine
+        decides, the detectors judge the sample (a fault they find takes FAULT in this very
+        step), the mode's command goes to the drive (the state to publish is :meth:`state`,
+        built only when it is published)."""
         # the hardware's clock, not the arrival time: frames that queue up behind a stall
         # arrive together but still lie 1 ms apart
         dt = 1.0 / self.rig.rates.tension if self._last_t is None else frame.t - self._last_t
         self._last_t = frame.t
         self._frame_now = now
-        if not all(math.isfinite(x) for x in (frame.load_cell, frame.yaw, frame.pitch,
-                                              frame.drum_angle, frame.current)):
+        if not _finite(frame):
             self.fault("sensor: non-finite reading")
         if frame.fault:
             self.fault(frame.fault)
@@ -261,72 +339,44 @@ class AgentCore:
             tension = frame.load_cell
         tension = tension if math.isfinite(tension) else self._tension
         self._tension = tension
-        previous = self.mode
-        mode = self._next_mode(now)
-        if mode is ModuleMode.ACTIVE and previous in (ModuleMode.SAFE, ModuleMode.FAULT,
-                                                      ModuleMode.STANDBY):
-            self.guard.start_from(tension)  # bumpless from what the module holds
-            self.controller.reset()
-            self._commanded = True
-            self._cable_taut = 0
-        self.mode = mode
-        if mode is ModuleMode.STANDBY and self._locked_standby is None:
-            self._locked_standby = tension > self.spec.t_min + LOADED_MARGIN
+        self._enter(self.event(now))
+        driven = self.mode in DRIVEN
+        if driven:
+            self._watch_following(self.guard.tracked, tension, frame.drum_speed, now)
+        verdict = self.cable.update(frame.t, tension, self.guard.tracked,
+                                    frame.drum_speed > 0.0, driven)
+        if verdict:
+            self.fault(verdict)
+        if self.faults:  # a fault the detectors found locks this very step
+            self._enter(Event.FAULT)
+        if self._frame is None:  # the first frame
+            self._standby_locked = tension > self.spec.t_min + LOADED_MARGIN
             self.guard.start_from(tension)
-        if self.leaving and mode is not ModuleMode.FAULT:
-            mode = self.mode = ModuleMode.STANDBY
-            self.guard.tracked = max(self.guard.tracked - self._leave_rate * dt, 0.0)
-            if self.guard.tracked > 0.0:
-                command = Command(self.controller.step(self.guard.tracked, tension, dt), False)
-            else:
-                command = Command(current=0.0, brake=False)  # slack: the drum turns freely
-        elif mode in (ModuleMode.SAFE, ModuleMode.FAULT) or \
-                (mode is ModuleMode.STANDBY and self._locked_standby):
-            self.guard.start_from(tension)
-            self.controller.reset()
-            command = Command(current=tension / self.spec.drive.newtons_per_amp(), brake=True)
-        else:
-            wanted = self.spec.t_min if mode is ModuleMode.STANDBY else self._wanted
-            tracked = self.guard.track(wanted, dt)  # HOLD keeps the last valid setpoint
-            current = self.controller.step(tracked, tension, dt)
-            if frame.drum_speed * self.spec.drive.drum_radius < -self.rig.control.take_up_speed:
-                # taking up slack too fast: no more pull than the cable carries, so that the
-                # drum does not snap the cable taut
-                current = min(current, max(tension, 0.0) / self.spec.drive.newtons_per_amp())
-            command = Command(current, brake=False)
-            if mode is not ModuleMode.STANDBY:
-                self._watch_following(tracked, tension, frame.drum_speed, now)
-                self._watch_cable(tracked, tension, frame.drum_speed)
         self.seq += 1
         self._frame = frame
-        return command
+        return self._command(frame, tension, dt)
 
-    def _watch_cable(self, tracked: float, tension: float, drum_speed: float) -> None:
-        """A broken cable, within two samples: a cable that carried the floor a while and
-        suddenly reads slack (from over half the floor to under ``CABLE_SLACK`` and a tenth of
-        the floor in one sample, and still so in the next) while the module tracks at least
-        the floor; or a sudden drop (more than half and more than ``CABLE_DROP`` N in a sample,
-        twice) while the cable runs out. A cable that goes slack slowly (a module held while
-        the others moved the payload) is taken up again, not faulted."""
-        floor = self.spec.t_min
-        before = self._cable_before
-        self._cable_before = tension
-        if self._cable_taut < CABLE_TAUT:  # a cable breaks once it has carried the floor for a
-            # while: not while it is taken up (a slack cable snapping taut bounces)
-            self._cable_taut = self._cable_taut + 1 if tension >= floor else 0
-            self._cable_bad = 0
-            return
-        slack = floor > 0.0 and tracked >= floor and tension < min(CABLE_SLACK, 0.1 * floor)
-        snapped = slack and before is not None and (before >= 0.5 * floor or
-                                                    self._cable_bad > 0)
-        drop = before is not None and drum_speed > 0.0 and \
-            before - tension > max(0.5 * before, CABLE_DROP)
-        self._cable_bad = self._cable_bad + 1 if snapped or drop else 0
-        if self._cable_bad >= 2:
-            self.fault(f"cable: broken ({tension:.1f} N, floor {floor:.0f} N)")
-            self.mode = ModuleMode.FAULT  # in this very state: the coordinator drops it now
-        elif slack and not snapped:
-            self._cable_taut = 0  # slack, but not snapped: to be taken up again
+    def _command(self, frame: Frame, tension: float, dt: float) -> Command:
+        """What the mode does at the drive."""
+        mode, npa = self.mode, self.spec.drive.newtons_per_amp()
+        if mode is ModuleMode.STANDBY and self.leaving:
+            self.guard.tracked = max(self.guard.tracked - self._leave_rate * dt, 0.0)
+            if self.guard.tracked > 0.0:
+                return Command(self.controller.step(self.guard.tracked, tension, dt), False)
+            return Command(current=0.0, brake=False)  # slack: the drum turns freely
+        if mode in (ModuleMode.SAFE, ModuleMode.FAULT) or \
+                (mode is ModuleMode.STANDBY and self._standby_locked):
+            self.guard.start_from(tension)
+            self.controller.reset()
+            return Command(current=tension / npa, brake=True)
+        wanted = self.spec.t_min if mode is ModuleMode.STANDBY else self._wanted
+        tracked = self.guard.track(wanted, dt)  # HOLD keeps the last valid setpoint
+        current = self.controller.step(tracked, tension, dt)
+        if frame.drum_speed * self.spec.drive.drum_radius < -self.rig.control.take_up_speed:
+            # taking up slack too fast: no more pull than the cable carries, so that the drum
+            # does not snap the cable taut
+            current = min(current, max(tension, 0.0) / npa)
+        return Command(current, brake=False)
 
     def _watch_following(self, tracked: float, tension: float, drum_speed: float,
                          now: float) -> None:
@@ -360,3 +410,9 @@ class AgentCore:
         paid_out = max(frame.drum_angle * self.spec.drive.drum_radius, 0.0)
         stretch = max(tension, 0.0) / self.spec.cable_ea
         return paid_out * (1.0 + stretch)
+
+
+def _finite(frame: Frame) -> bool:
+    """Whether every reading of a frame is finite (a sum of finite readings is finite)."""
+    return math.isfinite(frame.load_cell + frame.yaw + frame.pitch + frame.drum_angle +
+                         frame.current)

@@ -1,24 +1,84 @@
-"""Hardware backends of a module: what the tension loop reads from and writes to.
+"""Hardware backends of a module: what the tension loop reads from and writes to. This module
+is the whole of the plugin API a lab implements: :class:`Hardware` (the Protocol),
+:class:`Frame` and :class:`Command` (what goes in and out each period), :class:`Options` (its
+options, typed and checked once) and :class:`HardwareFactory` (its constructor's signature).
 
 A backend is chosen by name from :data:`HARDWARE` (built in: ``sim``, ``mit-can``,
-``odrive-can`` and their ``-emulated`` twins; a lab's own through the entry-point group
-``co3mandr.hardware``). Its ``read`` paces the tension loop: it blocks until
-the hardware's next frame (the hardware is the loop's clock) or a timeout; ``write`` applies
-one period's command. Both run on the module's tension-loop thread only (ros2_control's
-``read``/``write``; the core's ``step`` is the ``update`` between them). A backend may also
-have ``counts() -> Mapping[str, float]``, what it counted (a CAN driver's frames by kind),
-which the module's stats query reports.
+``odrive-can`` and their ``-emulated`` twins, and ``can-sensor``, the sensors alone; a lab's
+own through the entry-point group ``co3mandr.hardware``). Its ``read`` paces the tension loop:
+it blocks until the hardware's next frame (the hardware is the loop's clock) or a timeout;
+``write`` applies one period's command. Both run on the module's tension-loop thread only
+(ros2_control's ``read``/``write``; the core's ``step`` is the ``update`` between them): slow
+exchanges (arming a drive, SDO reads) belong on a thread of the backend's own. A backend may
+also have ``counts() -> Mapping[str, float]``, what it counted (a CAN driver's frames by kind,
+its bus's load), which the module's stats query reports.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any, Protocol
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
 from agents.backends import HARDWARE
-from agents.core import Command, Frame
-from runtime.bridge import Bridge
 from schemas.rig import ModuleSpec, Rig
+
+if TYPE_CHECKING:
+    from runtime.bridge import Bridge
+
+T = TypeVar("T")
+
+
+@dataclass(frozen=True, slots=True)
+class Frame:
+    """One reading of the module's hardware (the sim's SensorFrame or a drive's reply)."""
+
+    load_cell: float  # N
+    yaw: float  # rad, direction of the cable from its exit point
+    pitch: float  # rad
+    drum_angle: float  # rad; 0 = no cable paid out
+    drum_speed: float  # rad/s
+    current: float  # A
+    t: float  # s, the hardware's own clock: the loop's time step comes from it
+    fault: str = ""  # a fault the hardware reports (a drive's error, a silent bus)
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """What the module tells its drive for one period."""
+
+    current: float
+    brake: bool
+
+
+class Options:
+    """A backend's options (the rig file's ``hardware_options`` over the command line's), each
+    read once with its type and default; a wrong type is a ValueError naming the module and
+    the option."""
+
+    def __init__(self, spec: ModuleSpec, options: Mapping[str, Any]) -> None:
+        self.spec = spec
+        self.options = options
+
+    def get(self, name: str, kind: type[T], default: T) -> T:
+        """Option ``name`` as a ``kind`` (an int is taken for a float), else ``default``."""
+        value = self.options.get(name, default)
+        if kind is float and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if not isinstance(value, kind) or (isinstance(value, bool) and kind is not bool):
+            raise ValueError(f"module {self.spec.id}: hardware option {name} must be a "
+                             f"{kind.__name__}, got {value!r}")
+        return value
+
+    def choice(self, name: str, choices: tuple[str, ...], default: str) -> str:
+        """Option ``name``, one of ``choices``."""
+        value = self.get(name, str, default)
+        if value not in choices:
+            raise ValueError(f"module {self.spec.id}: hardware option {name} must be one of "
+                             f"{', '.join(choices)}, got {value!r}")
+        return value
+
+
 
 
 class Hardware(Protocol):

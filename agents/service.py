@@ -21,7 +21,8 @@ from typing import Any
 import numpy as np
 
 from agents import hardware as hw
-from agents.core import AgentCore, Command, module_info
+from agents.core import AgentCore, module_info
+from agents.hardware import Command
 from runtime.bridge import Bridge, open_bridge
 from runtime.lifecycle import Service
 from runtime.security import Security
@@ -29,21 +30,57 @@ from runtime.threads import Mailbox
 from schemas import keys
 from schemas.errors import SchemaError
 from schemas.messages import (
+    LOCKSTEP_WAIT,
     EStop,
     ModuleMode,
     OperatorCommand,
     OperatorReply,
     TensionSetpoint,
+    checked_clock,
 )
 from schemas.rig import Rig
 
 log = logging.getLogger("co3mandr.agent")
 READ_TIMEOUT = 0.02  # s: with no frame, the loop still wakes this often (watchdog, requests)
 RARE_EVERY = 4
-"""Setpoints are drained every step; the coordinator's token, e-stops and requests every
-RARE_EVERY-th (4 ms at 1 kHz: well inside the 50 ms in which a module must be SAFE)."""
+"""Setpoints are drained every step (drained every other one, at the state rate, their age
+read 1 ms later flipped a module between ACTIVE and HOLD four times as often here: HOLD comes
+after 6 ms); the coordinator's token, e-stops and requests every RARE_EVERY-th step (4 ms at
+1 kHz: well inside the 50 ms in which a module must be SAFE)."""
+SIM_CLOCK_FRAME_TIMEOUT = 4 * LOCKSTEP_WAIT
+"""s of wall clock without a frame before a loop on the sim's clock faults: the lockstep sim
+may wait up to LOCKSTEP_WAIT for a silent process before it steps on."""
 STATS_WINDOW = 60000  # tension-loop step times kept for the stats query (a minute at 1 kHz)
 STATS_POLL = 0.05  # s between two looks for stats queries (answered off the tension loop)
+
+
+class ModeLog:
+    """What the loop logs of its mode changes: every one, but the flips between ACTIVE and
+    HOLD (a setpoint late by a few ms on a loaded machine: HOLD comes after 6 ms) at most once
+    every ``every`` s, with how many there were (hundreds a second were logged here, each
+    costing the loop a formatted line)."""
+
+    FLIPS = frozenset({ModuleMode.ACTIVE, ModuleMode.HOLD})
+
+    def __init__(self, every: float = 1.0) -> None:
+        self.every = every
+        self.flips = 0  # ACTIVE <-> HOLD flips not logged yet
+        self._logged = -math.inf
+
+    def line(self, before: ModuleMode, after: ModuleMode, now: float) -> str | None:
+        """The words to log for a change from ``before`` to ``after`` at monotonic ``now``,
+        or None to stay quiet."""
+        if {before, after} <= self.FLIPS:
+            self.flips += 1
+            if now - self._logged < self.every:
+                return None
+            words = f"{before} -> {after}" + (
+                f" ({self.flips} flips between ACTIVE and HOLD since the last said: setpoints "
+                f"late)" if self.flips > 1 else "")
+        else:
+            words = f"{before} -> {after}"
+        self._logged, self.flips = now, 0
+        return words
 
 
 class StepTimes:
@@ -74,13 +111,21 @@ class Agent(Service):
     agent.run()``."""
 
     def __init__(self, rig: Rig, module_id: str, bridge: Bridge, backend: str | None = None,
-                 options: Mapping[str, Any] | None = None) -> None:
+                 options: Mapping[str, Any] | None = None, clock: str = "wall") -> None:
         super().__init__(bridge)
+        checked_clock(clock)
         self.rig = rig
+        self.clock = clock
+        self.frame_timeout = rig.safety.frame_timeout if clock == "wall" else \
+            max(rig.safety.frame_timeout, SIM_CLOCK_FRAME_TIMEOUT)
+        self.loop_now = time.monotonic()  # the tension loop's clock at its last step
         self.spec = rig.module(module_id)
         self.name = f"agent-{module_id}"
         self.core = AgentCore(rig, self.spec)
         self.backend = backend or self.spec.hardware
+        if clock == "sim" and self.backend != "sim":
+            raise ValueError(f"module {module_id}: --clock sim steps modules on the sim's "
+                             f"frames (hardware sim), not on {self.backend!r}")
         self.hardware = hw.create(self.backend, rig, self.spec, bridge, options)
         self.info = module_info(rig, module_id, self.backend, stamp=time.time())
         self.mailbox = Mailbox()
@@ -102,6 +147,7 @@ class Agent(Service):
         self._setpoints = b.inbox(keys.module_setpoint(rig, mid), TensionSetpoint, 16)
         self._estops = b.inbox(keys.estop(rig), EStop, 16)
         self._stats = b.queries(keys.module_stats(rig, mid))
+        self._resets = b.queries(keys.module_reset(rig, mid))
         self._state = b.publisher(keys.module_state(rig, mid))
         self.hardware.open()
         b.publisher(keys.module_info(rig, mid)).put(self.info)
@@ -127,51 +173,78 @@ class Agent(Service):
 
     def _take_inputs(self, now: float) -> None:
         core = self.core
+        self._polls += 1
         for setpoint in self._setpoints.drain():
             core.on_setpoint(setpoint, now)
-        self._polls += 1
         if self._polls % RARE_EVERY:
             return
         for key, alive in self._coordinators.drain():
             epoch = _epoch_of(key)
             if epoch is not None:
-                core.on_coordinator(epoch, alive)
+                core.on_coordinator(epoch, alive, now, time.time())
         for estop in self._estops.drain():
             core.on_estop(estop.engage)
+        # on this thread (the core is this loop's), on its clock now
+        self._resets.drain(lambda _key, _payload: self._answer_reset(now))
         self.mailbox.drain()
 
     def _loop(self) -> None:
-        """Read, update, write, once per hardware frame (the tension-loop thread)."""
+        """Read, update, write, once per hardware frame (the tension-loop thread). ``now`` is
+        the monotonic clock, or on the sim's clock the frame's own time; the frame watchdog
+        is on the monotonic clock either way."""
         core, hardware, publish = self.core, self.hardware, self._state.put
         last_mode = core.mode
+        mode_log = ModeLog()
         step_times = self.step_times
+        on_sim_clock = self.clock == "sim"
+        last_frame: float | None = None  # monotonic
+        now = 0.0
         try:
             while not self._halt.is_set():
                 frame = hardware.read(READ_TIMEOUT)
-                now = time.monotonic()
+                wall = time.monotonic()
+                if frame is not None:
+                    last_frame = wall
+                    now = frame.t if on_sim_clock else wall
+                elif not on_sim_clock:
+                    now = wall
                 self._take_inputs(now)
                 if self.stopped:
                     continue
                 if frame is None:
-                    state = core.no_frame(now, time.time())
-                    if state is not None:
+                    if last_frame is not None and wall - last_frame > self.frame_timeout:
+                        state = core.frames_lost(time.time())
                         if last_mode is not ModuleMode.FAULT:
                             log.error("module %s: no hardware frame for %.0f ms: FAULT",
-                                      self.spec.id, self.rig.safety.frame_timeout * 1e3)
+                                      self.spec.id, self.frame_timeout * 1e3)
                         publish(state)
                         last_mode = state.mode
                     continue
                 hardware.write(core.update(frame, now))
+                self.loop_now = now
                 step_times.append(now)
                 self.steps += 1
                 if self.steps % self._state_every == 0 or core.mode is not last_mode:
                     publish(core.state(time.time()))
                     if core.mode is not last_mode:
-                        log.info("module %s: %s -> %s%s", self.spec.id, last_mode, core.mode,
-                                 f" ({', '.join(core.faults)})" if core.faults else "")
+                        words = mode_log.line(last_mode, core.mode, wall)
+                        if words is not None:
+                            log.info("module %s: %s%s", self.spec.id, words,
+                                     f" ({', '.join(core.faults)})" if core.faults else "")
                 last_mode = core.mode
         finally:
             hardware.close()
+
+    def _answer_reset(self, now: float) -> bytes:
+        """A fault reset (``co3mandr reset``): done, or refused with the causes still there."""
+        was = self.core.mode
+        refused = self.core.reset(now)
+        if refused:
+            return OperatorReply(ok=False, message=f"{self.spec.id}: {refused}").encode()
+        if was is ModuleMode.FAULT:
+            log.info("module %s: fault reset: FAULT -> %s", self.spec.id, self.core.mode)
+        return OperatorReply(ok=True, message=f"{self.spec.id}: "
+                             + ("reset" if was is ModuleMode.FAULT else "no fault")).encode()
 
     def _answer_stats(self, _key: str, payload: bytes) -> bytes:
         """The tension loop's step intervals over the last ``args.window`` s (default: all
@@ -233,7 +306,7 @@ class Agent(Service):
             self._drop_token()
             await self._call(self._lock)
             return
-        await asyncio.sleep(self.rig.safety.ramp_in + 0.1)
+        await self._after(self.rig.safety.ramp_in + 0.1)
         # one step of the tension thread: from here it ignores setpoints and lets its share
         # down, and it is out of the rig (a stall between the two would let the module go
         # SAFE, locked, while the others still move the payload)
@@ -241,6 +314,13 @@ class Agent(Service):
         for _ in range(200):
             if await self._call(lambda: self.core.left or self.core.mode is ModuleMode.FAULT):
                 break
+            await asyncio.sleep(0.01)
+
+    async def _after(self, seconds: float) -> None:
+        """Wait ``seconds`` of the tension loop's clock (on the sim's clock, however slowly it
+        runs; at most ten times as long on the wall clock)."""
+        start, begun = self.loop_now, time.monotonic()
+        while self.loop_now - start < seconds and time.monotonic() - begun < 10.0 * seconds:
             await asyncio.sleep(0.01)
 
     async def _call(self, job: Any) -> Any:
@@ -311,16 +391,16 @@ async def run_agent(rig: Rig, module_ids: str | list[str], backend: str | None,
                     listen: list[str], connect: list[str], config_file: str | None = None,
                     duration: float | None = None,
                     options: Mapping[str, Any] | None = None,
-                    security: Security | None = None) -> int:
+                    security: Security | None = None, clock: str = "wall") -> int:
     """Run one module's agent (or, for a list, the modules of one computer) until
     SIGINT/SIGTERM or ``duration`` seconds (``security``: a secured rig's TLS and access
-    control)."""
+    control; ``clock``: ``sim`` to step on the sim's time)."""
     from runtime.lifecycle import serve
 
 
     ids = [module_ids] if isinstance(module_ids, str) else list(module_ids)
     bridge = open_bridge(listen, connect, config_file=config_file, security=security)
-    agents = [Agent(rig, module_id, bridge, backend, options) for module_id in ids]
+    agents = [Agent(rig, module_id, bridge, backend, options, clock) for module_id in ids]
     service: Service = agents[0] if len(agents) == 1 else ModuleComputer(agents, bridge)
     await serve(service, duration)
     for agent in agents:

@@ -17,7 +17,7 @@ import time
 from collections.abc import Mapping
 from typing import Any
 
-from agents.core import Command, Frame
+from agents.hardware import Command, Frame
 from runtime.bridge import Bridge, Request
 from runtime.session import parse_endpoint
 from schemas import keys
@@ -50,6 +50,7 @@ class SimHardware:
         self._last_frame = -1e9
         self._last_attach = -1e9
         self._seq = 0
+        self._frame_seq = 0  # the last frame read
         self._timeout = -1.0
         self._key = keys.sim_sensors(rig.name, spec.id)
 
@@ -93,21 +94,25 @@ class SimHardware:
         except OSError:  # e.g. the sim's port closed: try again at the next read
             return None
         try:
-            f = SensorFrame.decode(data)
+            (module_id, seq, t, load_cell, yaw, pitch, drum_angle, drum_speed, current,
+             _ax, _ay, _az, _command_seq) = SensorFrame.unpack(data)
         except SchemaError as exc:
             self._bridge.count_invalid(self._key, str(exc))
             return None
-        if f.id != self._spec.id:
-            self._bridge.count_invalid(self._key, f"a frame of module {f.id!r}")
+        if module_id != self._spec.id:
+            self._bridge.count_invalid(self._key, f"a frame of module {module_id!r}")
             return None
         self._last_frame = now
-        return Frame(f.load_cell, f.yaw, f.pitch, f.drum_angle, f.drum_speed, f.current, f.t)
+        self._frame_seq = seq
+        return Frame(load_cell, yaw, pitch, drum_angle, drum_speed, current, t)
 
     def write(self, command: Command) -> None:
-        """Send the command to the sim's drive, stamped with the loop step's time."""
+        """Send the command to the sim's drive, stamped with the loop step's time and the
+        frame it answers."""
         self._seq += 1
         self._send(ActuatorCommand(id=self._spec.id, seq=self._seq, current=command.current,
-                                   brake=command.brake, stamp=time.time()))
+                                   brake=command.brake, stamp=time.time(),
+                                   frame_seq=self._frame_seq))
 
     def _send(self, command: ActuatorCommand) -> None:
         if self._sock is None or self._sim is None:

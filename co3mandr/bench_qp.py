@@ -100,6 +100,92 @@ def bench_qp(sizes: Sequence[int] = (2, 4, 8, 16, 32), dofs: Sequence[int] = (3,
     return rows
 
 
+@dataclass(frozen=True, slots=True)
+class EdgeCheck:
+    """The QP's answer against its flag near the edge of the workspace (:func:`edge_check`)."""
+
+    poses: int
+    missed: int  # the paper's cost leaves a residual out of tolerance
+    exact_exist: int  # of those, poses where bounded tensions that make the wrench exist (LP)
+    flag_disagrees: int  # feasible=True with the returned tensions out of tolerance
+    wrong_false: int  # feasible=False where the LP finds tensions within tolerance
+    solve_p50_us: float  # the whole solve at these poses (the exact fallback included)
+    solve_max_us: float
+
+
+def edge_poses(count: int, seed: int = 11) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Poses of the bench's 8-cable box out to the edge of its workspace: 0.5-2.0 m from the
+    centre of its 6 m frame, 0.5-3.2 m high, turned by up to 0.3 rad about each axis."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(count):
+        r, a = rng.uniform(0.5, 2.0), rng.uniform(0.0, 2.0 * math.pi)
+        position = np.array([r * math.cos(a), r * math.sin(a), rng.uniform(0.5, 3.2)])
+        out.append((position, rpy_to_matrix(tuple(rng.uniform(-0.3, 0.3, 3)))))
+    return out
+
+
+def edge_check(count: int = 400, n: int = 8, mass: float = 120.0, t_min: float = 30.0,
+               t_max: float = 2500.0, backend: str = "daqp") -> EdgeCheck:
+    """At ``count`` poses near the edge of the 6-DoF box's workspace (:func:`edge_poses`), with
+    the default weights: where the paper's cost misses the weight's wrench, whether bounded
+    tensions that make it exist (an LP: scipy's HiGHS), and whether the solver's ``feasible``
+    agrees with the tensions it returns."""
+    from scipy.optimize import linprog
+
+    anchors, attachments = bench_geometry(n, 6)
+    solver = TensionSolver(backend, tension_weight=1e-3)
+    paper = TensionSolver(backend, tension_weight=1e-3, exact=False)  # the paper's cost alone
+    w = np.zeros(6)
+    w[2] = mass * 9.81
+    lo, hi = np.full(n, t_min), np.full(n, t_max)
+    tol = solver.residual_abs + solver.residual_rel * np.abs(w)
+    missed = exact = disagree = wrong_false = 0
+    times = []
+    for position, rotation in edge_poses(count):
+        J = structure_matrix(anchors, attachments, list(position), rotation)
+        start = time.perf_counter()
+        result = solver.solve(J, w, lo, hi)
+        times.append((time.perf_counter() - start) * 1e6)
+        if paper.solve(J, w, lo, hi).feasible:
+            exists = True
+        else:
+            missed += 1
+            lp = linprog(np.zeros(n), A_ub=np.vstack([J, -J]),
+                         b_ub=np.concatenate([w + tol, tol - w]),
+                         bounds=list(zip(lo, hi, strict=True)), method="highs")
+            exists = lp.status == 0
+            exact += exists
+        within = bool(np.all(np.abs(result.residual) <= tol))
+        disagree += result.feasible and not within
+        wrong_false += exists and not result.feasible
+    return EdgeCheck(count, missed, exact, disagree, wrong_false,
+                     float(np.percentile(times, 50)), float(max(times)))
+
+
+def format_edge(check: EdgeCheck) -> str:
+    """One paragraph of :func:`edge_check`'s figures."""
+    return (f"edge of the workspace (8-cable 6-DoF box, {check.poses} poses): the paper's cost "
+            f"misses at {check.missed}, exact tensions exist at {check.exact_exist} of them; "
+            f"feasible=True with tensions out of tolerance: {check.flag_disagrees}; "
+            f"feasible=False where tensions within tolerance exist: {check.wrong_false}; "
+            f"solve p50 {check.solve_p50_us:.0f} us, max {check.solve_max_us:.0f} us")
+
+
+def bare_daqp_p50(n: int = 8, dof: int = 6, steps: int = 1000, mass: float = 120.0) -> float:
+    """The p50 of DAQP's own update and solve (us) over ``steps`` poses of the bench's rig of
+    ``n`` modules: the part of a QP cycle no code of ours is in (the machine's calibration)."""
+    selected = [0, 1, 2] if dof == 3 else [0, 1, 2, 3, 4, 5]
+    anchors, attachments = bench_geometry(n, dof)
+    model = _bare_daqp(len(selected), n)
+    w = np.zeros(6)
+    w[2] = mass * 9.81
+    lo, hi = np.full(n, 30.0), np.full(n, 2000.0)
+    times = [model(structure_matrix(anchors, attachments, list(p), r)[selected], w[selected],
+                   lo, hi) for p, r in pose_sequence(steps)]
+    return float(np.percentile(times[1:], 50))
+
+
 def _bare_daqp(k: int, n: int):  # type: ignore[no-untyped-def]
     """DAQP alone on the same problem as the solver's (P and q built outside the timing):
     ``model.update`` and ``model.solve``, in microseconds."""

@@ -25,6 +25,7 @@ from schemas.messages import CoordinatorStatus, EStop, OperatorCommand, Operator
 WAIT_MARGIN = 15.0  # s a --wait allows beyond the motion's expected duration
 JOG_TTL_MS = 300.0  # a jog's life unless renewed
 JOG_RENEW = 0.1  # s between two renewals of a jog
+SLOWEST = 0.05  # the lowest real-time factor of a rig on the sim's clock a follow waits for
 
 
 class ClientError(RuntimeError):
@@ -103,6 +104,24 @@ class RigClient:
             self._estop.put(message)
             time.sleep(0.02)
 
+    def reset(self, modules: Sequence[str], timeout: float = 2.0) -> list[OperatorReply]:
+        """The fault reset of ``modules``: each module's own (its FAULT to SAFE, refused while
+        a cause persists), then the coordinator's (its own broken-cable verdicts); one reply
+        each, a module that does not answer as a refusal that says so."""
+        out = []
+        for module_id in modules:
+            replies = self.bridge.query(keys.module_reset(self.rig, module_id), b"", timeout)
+            try:
+                out.append(OperatorReply.decode(replies[0]) if replies else OperatorReply(
+                    ok=False, message=f"{module_id}: no answer within {timeout:.1f} s"))
+            except SchemaError as exc:
+                out.append(OperatorReply(ok=False, message=f"{module_id}: {exc}"))
+        try:
+            out.append(self.command("reset", {"modules": ",".join(modules)}, timeout))
+        except ClientError as exc:
+            out.append(OperatorReply(ok=False, message=str(exc)))
+        return out
+
     def send(self, name: str, args: dict[str, Any] | None = None) -> OperatorReply:
         """:meth:`command`, and :class:`Refused` unless the coordinator accepted it."""
         reply = self.command(name, args)
@@ -130,10 +149,13 @@ class RigClient:
 
     def jog(self, velocity: Sequence[float], seconds: float,
             angular_velocity: Sequence[float] | None = None, ttl_ms: float = JOG_TTL_MS,
-            on_start: Callable[[OperatorReply], None] | None = None) -> CoordinatorStatus | None:
+            on_start: Callable[[OperatorReply], None] | None = None,
+            on_late: Callable[[str], None] | None = None) -> CoordinatorStatus | None:
         """Jog at ``velocity`` (m/s) for ``seconds``: renewed every :data:`JOG_RENEW` s (each
         jog lasts its ``ttl_ms`` unless renewed, so the payload stops if this client dies),
-        then stop; the newest status once stopped. :class:`Refused` if a renewal is."""
+        then stop; the newest status once stopped. :class:`Refused` if a renewal is;
+        ``on_late(words)`` for a renewal that came after its jog had lapsed (the payload then
+        crawls: see :func:`late_renewal`)."""
         command: dict[str, Any] = {"velocity": [float(v) for v in velocity], "ttl_ms": ttl_ms}
         if angular_velocity is not None:
             command["angular_velocity"] = [float(v) for v in angular_velocity]
@@ -142,6 +164,9 @@ class RigClient:
             reply = self.send("jog", command)
             if n == 0 and on_start is not None:
                 on_start(reply)
+            late = late_renewal(reply)
+            if late and on_late is not None:
+                on_late(late)
             if time.monotonic() + JOG_RENEW >= end:
                 break
             time.sleep(JOG_RENEW)
@@ -152,15 +177,19 @@ class RigClient:
                poll: float = 0.05) -> Outcome:
         """Follow motion number ``motion`` until the payload has arrived (within the rig's
         tolerances), the motion fails (SAFE, replaced by another command, the coordinator
-        silent) or ``timeout`` s pass (default: its duration plus a margin)."""
+        silent) or ``timeout`` s pass (default: its duration plus a margin, the duration on
+        the rig's own time if it runs on the sim's clock)."""
         limit = (duration + WAIT_MARGIN) if timeout is None else timeout
-        end = time.monotonic() + limit
-        last_seen = time.monotonic()
-        for _ in range(int(limit / poll) + 2):
+        last_seen = before = time.monotonic()
+        elapsed = 0.0  # of the rig's time: on the sim's clock, wall time x its real-time factor
+        factor = 1.0
+        for _ in range(int(limit / SLOWEST / poll) + 2):
             seen = self.observer.status[-1] if self.observer.status else None
             if seen is not None:
                 s: CoordinatorStatus = seen.message
                 last_seen = max(last_seen, seen.mono)
+                if timeout is None and s.clock == "sim" and s.realtime_factor > 0.0:
+                    factor = max(min(s.realtime_factor, 1.0), SLOWEST)
                 if s.motion > motion:
                     return Outcome(False, f"motion {motion} was replaced by motion {s.motion} "
                                           f"({s.source})", s.pose_error, s.orientation_error)
@@ -171,15 +200,27 @@ class RigClient:
                 if s.motion == motion and s.arrived:
                     return Outcome(True, "arrived", s.pose_error, s.orientation_error)
             now = time.monotonic()
+            elapsed += (now - before) * factor
+            before = now
             if now - last_seen > 2.0:
                 return Outcome(False, "the coordinator went silent")
-            if now >= end:
+            if elapsed >= limit:
                 break
             time.sleep(poll)
         s = self.observer.latest_status()  # type: ignore[assignment]
-        return Outcome(False, f"timed out after {limit:.0f} s",
+        return Outcome(False, f"timed out after {limit:.0f} s" +
+                       (" of the rig's time (on the sim's clock)" if factor != 1.0 else ""),
                        s.pose_error if s is not None else math.nan,
                        s.orientation_error if s is not None else math.nan)
+
+
+def late_renewal(reply: OperatorReply) -> str:
+    """In words, how late a jog renewal came, from the coordinator's reply ("" in time)."""
+    lapsed = float(reply.data.get("lapsed_ms", 0.0) or 0.0)
+    if lapsed <= 0.0:
+        return ""
+    return (f"a jog renewal came {lapsed:.0f} ms after its jog had lapsed: the payload slows "
+            "between renewals (this machine or its network is behind: see the status line)")
 
 
 def read_waypoints(path: str) -> list[list[float]]:

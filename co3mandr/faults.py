@@ -146,7 +146,7 @@ def _run(r: _Rig, folder: Path, progress: Callable[[float], None], skipped: list
         publisher = r.bus.publisher(keys.module_setpoint(rig.name, VICTIM))
         for seq in range(1, 11):
             publisher.put(TensionSetpoint(id=VICTIM, seq=10**9 + seq, epoch=2**62,
-                                          tension=rig.module(VICTIM).t_max, ttl_ms=6.0))
+                                          tension=rig.module(VICTIM).t_max))
             time.sleep(0.01)
 
     baseline = {"rejected": 0}

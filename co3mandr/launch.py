@@ -49,11 +49,40 @@ up to 10 s when zenoh closes that link (a 10 s SO_LINGER on close, zenoh issues 
 has no kernel linger: the others go on."""
 
 
-def free_port(kind: int = socket.SOCK_STREAM) -> int:
-    """A TCP (or, with ``socket.SOCK_DGRAM``, UDP) port on 127.0.0.1 that nothing uses now."""
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+_GIVEN: set[int] = set()
+
+
+def _ephemeral_floor() -> int:
+    """The lowest port the kernel hands out to sockets bound to port 0 (and to connections)."""
+    try:
+        return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768
+
+
+def free_port() -> int:
+    """A port on 127.0.0.1 that nothing uses now, over TCP and UDP both (for either use),
+    below the kernel's ephemeral range and never given before by this process. A port the
+    kernel itself chose (a bind to port 0) was taken again by some other socket before the
+    child that was to listen on it had started (seen here: a QUIC agent's "address already in
+    use", its UDP port an ephemeral one that a peer's QUIC client socket had bound
+    meanwhile)."""
+    import random
+
+    top = _ephemeral_floor()
+    for _ in range(500):
+        port = random.randrange(min(10000, top - 1000), top)
+        if port in _GIVEN:
+            continue
+        try:
+            for kind in (socket.SOCK_STREAM, socket.SOCK_DGRAM):
+                with socket.socket(socket.AF_INET, kind) as s:
+                    s.bind(("127.0.0.1", port))
+        except OSError:
+            continue
+        _GIVEN.add(port)
+        return port
+    raise RuntimeError(f"no free port below {top} on 127.0.0.1 after 500 tries")
 
 
 def _die_with_parent() -> None:
@@ -67,6 +96,9 @@ def child_env() -> dict[str, str]:
     env.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
     env["PYTHONUNBUFFERED"] = "1"
     return env
+
+
+SLOW_LIFT = 5.0  # on the sim's clock: wall seconds per rig second before a lift is given up
 
 
 @dataclass
@@ -114,7 +146,7 @@ class RigProcesses:
         self.log_dir = log_dir
         self.realtime = realtime
         self.extra = list(extra)
-        self.link = endpoint(free_port(socket.SOCK_DGRAM), link_host, protocol="udp")
+        self.link = endpoint(free_port(), link_host, protocol="udp")
         self.hardware = hardware
         # an emulated CAN drive per module: the bus its agent and the sim's drive share
         protocol = EMULATED_DRIVES.get(hardware)
@@ -124,7 +156,7 @@ class RigProcesses:
         self.buses: dict[str, str] = {}
         if protocol:
             for ids in self.groups.values():
-                bus = endpoint(free_port(socket.SOCK_DGRAM), protocol="udp")
+                bus = endpoint(free_port(), protocol="udp")
                 self.buses.update({m: bus for m in ids})
         self.children: dict[str, Child] = {}
         # start_agent's netns, host and hub of a module that runs elsewhere (co3mandr.netns)
@@ -264,7 +296,7 @@ class LiveRig:
             live.wait_lifted()
 
     ``modules`` (default all), ``hardware``, ``group_by``, ``tls``, ``transport``,
-    ``realtime``: as ``launch``'s options; ``isolated`` (module, a
+    ``realtime``, ``clock``: as ``launch``'s options; ``isolated`` (module, a
     :class:`co3mandr.netns.Namespace`): that module's agent runs in the namespace, reaching
     the hub over its ``net`` link and the sim over its ``bus`` link; ``observe``: the
     observer's options (:class:`co3mandr.observe.RigObserver`).
@@ -275,9 +307,16 @@ class LiveRig:
                  group_by: str | None = None, tls: Path | None = None,
                  transport: str = "quic", port: int | None = None, realtime: bool = False,
                  isolated: tuple[str, Any] | None = None,
-                 observe: dict[str, Any] | None = None) -> None:
+                 observe: dict[str, Any] | None = None, clock: str = "wall") -> None:
         from runtime.security import Security, agent_role
+        from schemas.messages import checked_clock
         from schemas.rig import load_rig
+
+        checked_clock(clock)
+        if clock == "sim" and hardware != "sim":
+            raise ValueError(f"--clock sim steps the modules on the sim's frames: it needs "
+                             f"--hardware sim, not {hardware}")
+        self.clock = clock
 
         self.rig = load_rig(rig_file)
         ids = list(modules) if modules else list(self.rig.module_ids)
@@ -293,6 +332,7 @@ class LiveRig:
                 Security(tls, agent_role(self.rig, members), self.rig)  # each has its own
         self.log_dir = log_dir
         self.procs = RigProcesses(rig_file, port or free_port(), log_dir, realtime,
+                                  extra=["--clock", clock] if clock != "wall" else [],
                                   hardware=hardware, modules=ids, groups=self.groups, tls=tls,
                                   link_host=isolated[1].bus[0] if isolated else "127.0.0.1",
                                   transport=transport)
@@ -370,13 +410,31 @@ class LiveRig:
 
     def wait_lifted(self, timeout: float = 40.0, modules: Sequence[str] | None = None) -> None:
         """Until :meth:`lifted` (a module joining late, under load, would change the tensions
-        in the middle of a run); RuntimeError after ``timeout`` s."""
-        for _ in range(int(timeout / 0.1) + 1):
+        in the middle of a run); RuntimeError after ``timeout`` s, saying where the rig stood.
+        On the sim's clock ``timeout`` counts the rig's time (the true pose's), so that a slow
+        machine is given the rig time a fast one is; the wall clock then stops waiting only
+        after ``SLOW_LIFT`` times ``timeout``."""
+        start = time.monotonic()
+        first = None
+        for _ in range(int(timeout * (SLOW_LIFT if self.clock == "sim" else 1.0) / 0.1) + 1):
             if self.lifted(modules):
                 return
+            pose = self.observer.pose()
+            if self.clock == "sim" and pose is not None:
+                first = pose.t if first is None else first
+                if pose.t - first > timeout:
+                    break
+            elif self.clock != "sim" and time.monotonic() - start > timeout:
+                break
             time.sleep(0.1)
-        raise RuntimeError(f"the live rig did not lift its payload to the hold pose with all "
-                           f"of {', '.join(modules or self.modules)} within {timeout:g} s")
+        pose, status = self.observer.pose(), self.observer.latest_status()
+        raise RuntimeError(
+            f"the live rig did not lift its payload to the hold pose with all of "
+            f"{', '.join(modules or self.modules)} within {timeout:g} s of "
+            f"{'its own' if self.clock == 'sim' else 'wall'} time "
+            f"({time.monotonic() - start:.0f} s of wall clock); true pose "
+            f"{pose.position if pose else None} at t={pose.t if pose else None}; "
+            f"status: {status}")
 
     def stop(self) -> list[str]:
         """Stop every process (the coordinator first) and close the session; what went
@@ -411,16 +469,17 @@ def run_launch(rig_file: str, modules: Sequence[str] | None, duration: float | N
                port: int | None, realtime: bool = False, log_dir: Path | None = None,
                hardware: str = "sim", group_by: str | None = None,
                tls: Path | None = None, record: Path | None = None,
-               view: int | None = None, transport: str = "quic") -> int:
+               view: int | None = None, transport: str = "quic", clock: str = "wall") -> int:
     """Start the sim, one agent per module and the coordinator; show a live status line;
     stop every process on Ctrl-C or after ``duration`` s and print a summary (``tls``: a
     secured rig, the certificates' folder, over ``transport``; ``record``: record the run into
-    this MCAP file; ``view``: serve the Foxglove live view on this port). ValueError,
+    this MCAP file; ``view``: serve the Foxglove live view on this port; ``clock``: what the
+    rig steps on, ``wall`` or ``sim``). ValueError,
     KeyError and OSError say what of the arguments is wrong, before anything starts."""
-    from co3mandr.status import format_status
+    from co3mandr.status import behind, format_status
 
     live = LiveRig(rig_file, log_dir, modules=modules, hardware=hardware, group_by=group_by,
-                   tls=tls, transport=transport, port=port, realtime=realtime,
+                   tls=tls, transport=transport, port=port, realtime=realtime, clock=clock,
                    observe={"states": False, "setpoints": False, "poses": False,
                             "history": 2})
     if record is not None and record.exists():
@@ -438,7 +497,7 @@ def run_launch(rig_file: str, modules: Sequence[str] | None, duration: float | N
         live.start(record, view)
         if view is not None:
             print(f"Foxglove live view on ws://127.0.0.1:{view}", flush=True)
-        last_line = 0.0
+        last_line = last_warning = 0.0
         while duration is None or time.monotonic() - start < duration:
             time.sleep(0.1)
             for name, code in live.procs.poll():
@@ -452,6 +511,10 @@ def run_launch(rig_file: str, modules: Sequence[str] | None, duration: float | N
                     print("\r" + line[:200].ljust(200), end="", flush=True)
                 else:
                     print(line, flush=True)
+                warning = behind(status)
+                if warning and now - last_warning >= 10.0:  # said again every 10 s
+                    last_warning = now
+                    print(("\n" if tty else "") + "warning: " + warning, flush=True)
     except KeyboardInterrupt:
         interrupted = True
     finally:

@@ -24,11 +24,52 @@ def format_status(s: CoordinatorStatus, width: int = 0) -> str:
             f"at z {s.position[2]:.3f} m | residual {max(abs(r) for r in s.residual):.1f} "
             f"{'ok' if s.feasible else 'INFEASIBLE'} | QP {s.qp_hz:.0f} Hz, cycle "
             f"{s.cycle_us:.0f} us, solve {s.solve_us:.0f} us" +
+            (f", {s.late_cycles} cycles late" if s.late_cycles else "") +
             (f" | tension loops {min(s.loop_hz):.0f}-{max(s.loop_hz):.0f} Hz"
-             if s.loop_hz else ""))
+             if s.loop_hz else "") +
+            (f" | {clock_words(s)}" if s.clock else ""))
     if s.out:
         line += " | out: " + "; ".join(s.out)
     return line[:width] if width > 0 else line
+
+
+def clock_words(s: CoordinatorStatus) -> str:
+    """The clock the rig follows and its real-time factor ("wall clock, real time x0.67";
+    "" from a coordinator that does not say)."""
+    if not s.clock:
+        return ""
+    return f"{s.clock} clock" + (f", real time x{s.realtime_factor:.2f}"
+                                 if s.realtime_factor else "")
+
+
+BEHIND = 0.9
+"""A rig below this fraction of its real-time factor or of its rates is behind."""
+
+
+def behind(s: CoordinatorStatus) -> str:
+    """In words, how far the rig is behind real time or its rates ("" when it keeps time, or
+    when the status does not say: an older coordinator's)."""
+    if not s.qp_target or not s.loop_target or not s.qp_hz:
+        return ""  # an older coordinator's, or one that has not cycled for a second yet
+    measured = [hz for hz in s.loop_hz if hz > 0.0]  # 0: a member not measured yet
+    loops = f"loops {min(measured):.0f} Hz of {s.loop_target:.0f}" if measured else ""
+    qp = f"QP {s.qp_hz:.0f} Hz of {s.qp_target:.0f}"
+    rates = ", ".join(x for x in (loops, qp) if x)
+    slow_rates = s.qp_hz < BEHIND * s.qp_target or \
+        (bool(measured) and min(measured) < BEHIND * s.loop_target)
+    rtf = s.realtime_factor
+    if s.clock == "sim":
+        if slow_rates:
+            return (f"the rig misses its rates on the sim clock ({rates}): a process does "
+                    "not follow the sim's time")
+        if 0.0 < rtf < BEHIND:
+            return (f"this machine runs the rig at {rtf:.2f} of real time on the sim clock "
+                    f"({rates} of its own time): right, but slower than real time")
+        return ""
+    if slow_rates or 0.0 < rtf < BEHIND:
+        factor = f"at {rtf:.2f} of real time" if rtf > 0.0 else "behind its rates"
+        return f"this machine runs the rig {factor}: {rates}; try --clock sim"
+    return ""
 
 
 def watch(rig: str, connect: list[str], live: bool, as_json: bool, timeout: float,

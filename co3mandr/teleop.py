@@ -3,7 +3,8 @@
 Keys: arrows and page up/down jog along the rig's axes (planar x-z rig: left/right x, up/down
 z; spatial rig: left/right x, up/down y, page up/down z); ``+``/``-`` step the speed; ``h``
 holds; ``a`` toggles force amplification; the space bar engages the e-stop, ``r`` releases
-it; ``q`` quits. A jog is renewed every 0.1 s with a 300 ms ttl while its key is held (the
+it; ``f`` resets every module's faults (refused, with the reason, while a cause persists);
+``q`` quits. A jog is renewed every 0.1 s with a 300 ms ttl while its key is held (the
 terminal's auto-repeat), so releasing the key, closing the terminal or killing this process
 stops the payload within the ttl.
 """
@@ -24,7 +25,8 @@ import numpy as np
 from rich.panel import Panel
 from rich.table import Table
 
-from co3mandr.client import JOG_TTL_MS, ClientError, RigClient
+from co3mandr.client import JOG_TTL_MS, ClientError, RigClient, late_renewal
+from co3mandr.status import behind, clock_words
 from runtime.security import Security
 from schemas.messages import CoordinatorStatus
 from schemas.rig import Rig
@@ -114,8 +116,12 @@ def panel(rig: Rig, status: CoordinatorStatus | None, speed: float, message: str
         table.add_row("rig", f"{rig.name}: waiting for the coordinator's status")
     else:
         p, t = status.position, status.target
+        clock = f"  {clock_words(status)}" if status.clock else ""
         table.add_row("mode", f"{status.mode}  source {status.source or '-'}  QP "
-                      f"{status.qp_hz:.0f} Hz" + ("  E-STOP" if estopped else ""))
+                      f"{status.qp_hz:.0f} Hz{clock}" + ("  E-STOP" if estopped else ""))
+        warning = behind(status)
+        if warning:
+            table.add_row("behind", f"[bold yellow]{warning}[/]")
         table.add_row("pose", f"({p[0]:+.3f}, {p[1]:+.3f}, {p[2]:+.3f}) m")
         table.add_row("target", f"({t[0]:+.3f}, {t[1]:+.3f}, {t[2]:+.3f}) m")
         modes = status.modes or ("?",) * len(status.members)
@@ -123,7 +129,8 @@ def panel(rig: Rig, status: CoordinatorStatus | None, speed: float, message: str
             table.add_row(member, f"{tension:7.1f} N  {mode}")
     table.add_row("speed", f"{speed:.2f} m/s  (+/- to change)")
     table.add_row("keys", "arrows" + ("" if 1 not in rig.dof else ", page up/down") +
-                  ": move   h: hold   a: amplify   space: e-stop   r: release   q: quit")
+                  ": move   h: hold   a: amplify   space: e-stop   r: release   "
+                  "f: fault reset   q: quit")
     table.add_row("", message)
     return Panel(table, title=f"co3mandr teleop - {rig.name}")
 
@@ -167,7 +174,7 @@ def run_teleop(rig: Rig, connect: list[str], duration: float | None = None,
                     elif key == "-":
                         speed_index = max(speed_index - 1, 0)
                     else:
-                        message, estopped, amplifying = _action(client, key, estopped,
+                        message, estopped, amplifying = _action(client, rig, key, estopped,
                                                                 amplifying, message)
             held = keyboard.held(now)
             try:
@@ -176,7 +183,8 @@ def run_teleop(rig: Rig, connect: list[str], duration: float | None = None,
                     reply = client.command("jog", {
                         "velocity": (velocity * SPEEDS[speed_index]).tolist(),
                         "ttl_ms": JOG_TTL_MS}, timeout=1.0)
-                    message = reply.message if reply.ok else f"refused: {reply.message}"
+                    message = (late_renewal(reply) or reply.message) if reply.ok else \
+                        f"refused: {reply.message}"
                     last_jog, jogging = now, reply.ok
                 elif not held and jogging:
                     client.command("stop", timeout=1.0)
@@ -188,8 +196,8 @@ def run_teleop(rig: Rig, connect: list[str], duration: float | None = None,
     return _quit(client, jogging)
 
 
-def _action(client: RigClient, key: str, estopped: bool, amplifying: bool, message: str
-            ) -> tuple[str, bool, bool]:
+def _action(client: RigClient, rig: Rig, key: str, estopped: bool, amplifying: bool,
+            message: str) -> tuple[str, bool, bool]:
     try:
         if key == "space":
             client.estop(True, "teleop space bar")
@@ -197,6 +205,11 @@ def _action(client: RigClient, key: str, estopped: bool, amplifying: bool, messa
         if key == "r":
             client.estop(False, "teleop release")
             return "e-stop released", False, amplifying
+        if key == "f":
+            replies = client.reset(rig.module_ids, timeout=1.0)
+            refused = [r.message for r in replies if not r.ok]
+            return ("fault reset refused: " + "; ".join(refused) if refused
+                    else "faults reset"), estopped, amplifying
         if key == "h":
             reply = client.command("hold", timeout=1.0)
             return reply.message, estopped, False

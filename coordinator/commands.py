@@ -26,7 +26,8 @@ amplify    ``on`` (default true); ``mass`` kg and ``damping`` N s/m of the admit
 
 The reply of an accepted command carries ``data.motion`` (the number the coordinator's status
 reports as ``motion`` while it runs), ``data.duration_s`` (the time the motion is expected to
-take; -1 when open-ended) and ``data.source``.
+take; -1 when open-ended) and ``data.source``; a jog's also ``data.lapsed_ms``, how long
+after its jog had lapsed a renewal came (0: in time; read on the coordinator's clock).
 """
 
 from __future__ import annotations
@@ -87,6 +88,7 @@ class Commands:
         self.translations = core.box.axes
         self.rotations = core.rotation_axes.astype(bool)
         self.plane = "xz" if 1 not in rig.dof else "xy"
+        self.lapsed_ms = 0.0  # how late the newest jog renewal came (0: in time)
 
     def execute(self, command: OperatorCommand, now: float) -> OperatorReply:
         """Carry out ``command`` at ``now`` (the core's clock) and answer it."""
@@ -99,9 +101,12 @@ class Commands:
             source, message = getattr(self, f"_{name}")(command.args, now)
         except CommandError as exc:
             return OperatorReply(ok=False, message=f"{command.command}: {exc}")
-        return OperatorReply(ok=True, message=message, data={
+        data: dict[str, Any] = {
             "motion": float(self.core.motion), "source": source.name,
-            "duration_s": source.duration if math.isfinite(source.duration) else -1.0})
+            "duration_s": source.duration if math.isfinite(source.duration) else -1.0}
+        if name == "jog":
+            data["lapsed_ms"] = self.lapsed_ms  # > 0: the renewal came late
+        return OperatorReply(ok=True, message=message, data=data)
 
     # ------------------------------------------------------------------ checks
 
@@ -240,13 +245,19 @@ class Commands:
             raise CommandError(f"args.ttl_ms must be in (0, {JOG_TTL_MAX_MS:g}] ms, "
                                f"got {ttl_ms!r}")
         source = core.source
+        self.lapsed_ms = 0.0
         if not isinstance(source, Jog):  # a renewal keeps the jog (and its motion number)
             source = Jog(core.current_reference(), core.limits, core.box,
                          core.rotation_axes)
             core.switch(source, now)
+        elif now > source.expires:  # a renewal that came after its jog had lapsed
+            self.lapsed_ms = (now - source.expires) * 1e3
         source.renew(velocity, spin, ttl_ms / 1000.0, now)
+        late = f"; this renewal came {self.lapsed_ms:.0f} ms after the jog had lapsed (the " \
+            "payload had begun to stop): renew more often, or look at the machine's load" \
+            if self.lapsed_ms else ""
         return source, (f"jogging at {np.round(velocity, 3).tolist()} m/s for {ttl_ms:g} ms "
-                        "unless renewed")
+                        f"unless renewed{late}")
 
     def _amplify(self, args: dict[str, Any], now: float) -> tuple[Source, str]:
         core = self.core

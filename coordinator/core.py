@@ -23,11 +23,13 @@ import numpy as np
 from coordinator.control import PosePID
 from coordinator.estimator import PoseEstimator
 from coordinator.geometry import structure_matrix_from_units
+from coordinator.modes import COORDINATOR, Action, Event
 from coordinator.motion import Limits, Reference, blend, smoothstep
 from coordinator.qp import TensionResult
 from coordinator.sources import Amplify, Goto, Jog, Path, Source
 from coordinator.statics import rig_solver
 from coordinator.workspace import Reach
+from schemas.detectors import CableRules, CableWatch
 from schemas.frames import (
     matrix_to_quat,
     matrix_to_rotation_vector,
@@ -66,9 +68,9 @@ class Member:
     rate_ref: tuple[int, float] | None = None
     leaving_t: float | None = None  # when it said it is leaving (its state's faults)
     leave_tension: float = 0.0
-    low: int = 0  # states in a row since its cable snapped (a broken cable)
-    before: float = 0.0  # the tension of its state before
-    taut: int = 0  # states in a row it has carried the floor since it joined
+    # the coordinator's own broken-cable detector (with the module's floor: CoordinatorCore)
+    cable: CableWatch = field(default_factory=lambda: CableWatch(CableRules(), 0.0))
+    cable_clock: tuple[int, float] | None = None  # (seq, stamp) of its last state judged
     out_reason: str = ""  # why it is not a member (a fault, a broken cable), "" if it is
 
 
@@ -90,7 +92,6 @@ def estimated_dof(dof: tuple[int, ...]) -> tuple[int, ...]:
 
 
 HANDOVER = 0.3  # s over which a new wrench source takes over from the last one
-TAUT_STATES = 100  # states (0.2 s at 500 Hz) a cable must carry the floor before it can break
 
 
 def _six(rows: tuple[int, ...], values: np.ndarray) -> tuple[float, ...]:
@@ -117,7 +118,9 @@ class CoordinatorCore:
         self.epoch = epoch
         self.solver = rig_solver(rig, backend)
         self.pid = PosePID(rig)
-        self.members: dict[str, Member] = {m: Member() for m in rig.module_ids}
+        self.members: dict[str, Member] = {
+            m.id: Member(cable=CableWatch(rig.safety.cable, m.t_min))
+            for m in rig.modules}
         self.active: tuple[str, ...] = ()
         self.mode = CoordinatorMode.IDLE
         self.pose_source = PoseSource(pose_source or rig.control.pose_source)
@@ -160,12 +163,14 @@ class CoordinatorCore:
     # ------------------------------------------------------------------ inputs
 
     def on_alive(self, module_id: str, alive: bool) -> None:
-        """A module's liveliness token appeared (True) or went (False)."""
+        """A module's liveliness token appeared (True) or went (False): a new process starts
+        afresh (its cable judged anew)."""
         member = self.members.get(module_id)
         if member is not None:
             member.alive = alive
             if not alive:
-                member.state_t = -math.inf  # a new process starts afresh
+                member.state_t = -math.inf
+                self._clear_cable(member)
 
     def on_info(self, info: ModuleInfo) -> str:
         """A module's info; returns a problem ("" if it matches the rig file)."""
@@ -184,34 +189,62 @@ class CoordinatorCore:
         """A module's state."""
         member = self.members.get(state.id)
         if member is not None:
+            before = member.state
             member.state, member.state_t = state, now
+            if before is not None and before.mode is ModuleMode.FAULT and \
+                    state.mode is not ModuleMode.FAULT:
+                self._clear_cable(member)  # the module's fault was reset
             self._watch_cable(member, state)
             if state.mode is ModuleMode.FAULT and state.faults and not member.out_reason:
                 member.out_reason = state.faults[0]
-            ref = member.rate_ref  # seq counts loop steps: steps per second of its own clock
-            if state.stamp > 0.0 and (ref is None or state.stamp - ref[1] >= 1.0 or
-                                      state.seq < ref[0]):
-                if ref is not None and state.seq > ref[0] and state.stamp > ref[1]:
-                    member.loop_hz = (state.seq - ref[0]) / (state.stamp - ref[1])
-                member.rate_ref = (state.seq, state.stamp)
+            ref = member.rate_ref  # seq counts loop steps: steps per second of the clock the
+            # coordinator follows (over a second or more: arrival jitter averages out)
+            if ref is None or now - ref[1] >= 1.0 or state.seq < ref[0]:
+                if ref is not None and state.seq > ref[0] and now > ref[1]:
+                    member.loop_hz = (state.seq - ref[0]) / (now - ref[1])
+                member.rate_ref = (state.seq, now)
 
     def _watch_cable(self, member: Member, state: ModuleState) -> None:
-        """The coordinator's own check for a broken cable, whatever the agent says: a cable
-        that carried the floor a while snaps from over half the floor to under 3 N and a tenth
-        of it, two states in a row, while the module is commanded at least the floor."""
-        floor = self.rig.module(state.id).t_min
-        before, member.before = member.before, state.tension
-        if member.taut < TAUT_STATES:  # carried the floor a while: not being taken up
-            member.taut = member.taut + 1 if state.tension >= floor else 0
-            return
-        slack = state.mode is ModuleMode.ACTIVE and state.tension_cmd >= floor > 0.0 and \
-            state.tension < min(3.0, 0.1 * floor)
-        snapped = slack and (before >= 0.5 * floor or member.low > 0)
-        member.low = member.low + 1 if snapped else 0
-        if slack and not snapped:
-            member.taut = 0  # slack, not snapped: to be taken up again
-        if member.low >= 2 and not member.out_reason:
-            member.out_reason = f"cable: broken ({state.tension:.1f} N, floor {floor:.0f} N)"
+        """The coordinator's own check for a broken cable, whatever the agent says: the one
+        detector of :mod:`schemas.detectors`, on the module's own time (its states' ``seq``
+        counts its tension-loop steps; a fall between two states is a snap only if neither
+        their steps nor their stamps put them further apart than ``snap_time``; never their
+        arrival). Only the states of a driven cable (ACTIVE, HOLD) are
+        judged: one cut while its module was SAFE is caught once it stays slack through
+        ``cable_takeup_time`` after the module resumes."""
+        rate = self.rig.rates.tension
+        t = state.seq / rate  # the module's own time: its loop's steps
+        clock = member.cable_clock  # the gap since its last state: the longer of its steps
+        # and its stamps (a frozen agent's steps stop while the world goes on); not the
+        # stamps for how long a cable stays slack (a loaded machine stretches them)
+        gap = None if clock is None else max((state.seq - clock[0]) / rate,
+                                             state.stamp - clock[1])
+        member.cable_clock = (state.seq, state.stamp)
+        tracked = state.tension_cmd if state.mode is ModuleMode.ACTIVE else -math.inf
+        verdict = member.cable.update(t, state.tension, tracked, state.speed > 0.0,
+                                      state.mode in (ModuleMode.ACTIVE, ModuleMode.HOLD), gap)
+        if verdict and not member.out_reason:
+            member.out_reason = verdict
+
+    def reset(self, module_id: str) -> str:
+        """The fault reset of one module, on the coordinator's side: its own broken-cable
+        verdict is forgotten, unless the module's newest state still reads slack. Returns why
+        it is refused ("" when done, or with nothing to reset); KeyError for an unknown id."""
+        if module_id not in self.members:
+            raise KeyError(f"module {module_id!r} is not in rig {self.rig.name}")
+        member = self.members[module_id]
+        slack = member.cable.still_slack(member.state.tension) if member.state else ""
+        if slack:
+            return slack
+        self._clear_cable(member)
+        return ""
+
+    @staticmethod
+    def _clear_cable(member: Member) -> None:
+        if member.cable.verdict and member.out_reason == member.cable.verdict:
+            member.out_reason = ""
+        member.cable.clear()
+        member.cable_clock = None
 
     def on_mocap(self, pose: MocapPose, now: float) -> None:
         """A motion-capture pose (``co3mandr/R/mocap/pose``)."""
@@ -260,7 +293,7 @@ class CoordinatorCore:
         for module_id, m in self.members.items():
             if (m.alive and m.info is not None and m.state is not None
                     and now - m.state_t <= lost and m.state.mode is not ModuleMode.FAULT
-                    and not (m.low >= 2 and m.out_reason.startswith("cable"))):
+                    and not m.cable.verdict):
                 out.append(module_id)
         return tuple(out)
 
@@ -380,15 +413,36 @@ class CoordinatorCore:
         again: every member is ramped in anew from what it holds, and the target starts from
         where the payload is (no tension jump, no lunge)."""
         if self.estopped:
-            self.mode = CoordinatorMode.SAFE
-        elif self.mode is CoordinatorMode.SAFE and self.can_carry(J, ids):
-            self.mode = CoordinatorMode.ACTIVE
+            self._enter(Event.ESTOP, now, ids)
+        elif self.mode is CoordinatorMode.SAFE:
+            if self.can_carry(J, ids):
+                self._enter(Event.CAN_CARRY, now, ids)
+        else:
+            self._enter(Event.MEMBERS, now, ids)
+
+    def stand_by(self) -> None:
+        """Another coordinator holds the rig's token: this one commands nothing."""
+        self._enter(Event.STAND_BY, 0.0, ())
+
+    def take_rig(self) -> None:
+        """This coordinator now holds the rig's token (the other's went)."""
+        self._enter(Event.TAKE_RIG, 0.0, ())
+
+    def _enter(self, event: Event, now: float, ids: tuple[str, ...]) -> None:
+        """Take the table's edge for ``event`` in this mode, if there is one: the one place
+        the coordinator's mode changes."""
+        edge = COORDINATOR.next(self.mode, event)
+        if edge is None:
+            return
+        self.mode = CoordinatorMode(edge.target)
+        if edge.action is Action.LOSE:
+            self._lost = self.source is not None
+            self.pid.reset()
+        elif edge.action is Action.RESUME:
             for module_id in ids:
                 self._join(module_id, now)
             self.pid.reset()
             self._lift(now)
-        elif self.mode is not CoordinatorMode.SAFE:
-            self.mode = CoordinatorMode.ACTIVE
 
     def solve(self, J: np.ndarray, ids: tuple[str, ...], now: float) -> TensionResult:
         """The tension QP over the members' bounds (ramping in or out); SAFE when the answer
@@ -399,7 +453,7 @@ class CoordinatorCore:
         self.last_result = result
         if self.mode is CoordinatorMode.ACTIVE and not result.feasible and \
                 not self.can_carry(J, ids):
-            self.mode = CoordinatorMode.SAFE
+            self._enter(Event.CANNOT_CARRY, now, ids)
         return result
 
     def setpoints(self, ids: tuple[str, ...], result: TensionResult) -> list[TensionSetpoint]:
@@ -408,7 +462,6 @@ class CoordinatorCore:
         in SAFE, lock at what each module tracks."""
         safe = self.mode is CoordinatorMode.SAFE
         step_max = self.rig.safety.setpoint_step_max
-        ttl_ms = self.rig.safety.hold_after * 1000.0
         mode = SetpointMode.SAFE if safe else SetpointMode.ACTIVE
         stamp = time.time()
         self.seq += 1
@@ -423,7 +476,7 @@ class CoordinatorCore:
             self.commanded[module_id] = tension
             out.append(TensionSetpoint(
                 id=module_id, seq=self.seq, epoch=self.epoch, tension=max(tension, 0.0),
-                ttl_ms=ttl_ms, mode=mode, state_seq=state.seq, stamp=stamp))
+                mode=mode, state_seq=state.seq, stamp=stamp))
         return out
 
     def payload_state(self, source: PoseSource) -> PayloadState:
@@ -440,9 +493,7 @@ class CoordinatorCore:
         dt = 0.0 if self._last_cycle is None else now - self._last_cycle
         self._last_cycle = now
         if not ids:
-            self.mode = CoordinatorMode.IDLE
-            self._lost = self.source is not None
-            self.pid.reset()
+            self._enter(Event.NO_MEMBERS, now, ids)
             return out
         source = self.estimate(ids, now)
         J = self.desired_wrench(ids, now, dt)
@@ -476,7 +527,8 @@ class CoordinatorCore:
     def _join(self, module_id: str, now: float) -> None:
         m = self.members[module_id]
         m.joined_t = now
-        m.out_reason, m.low, m.taut = "", 0, 0
+        m.out_reason = ""
+        m.cable.rearm()  # taken up anew: judged once taut again
         m.join_tension = m.state.tension if m.state is not None else 0.0
         m.leaving_t = None
         self.commanded.pop(module_id, None)  # its ramp starts from what it holds
@@ -506,8 +558,11 @@ class CoordinatorCore:
         c = self.rig.control
         return distance <= c.position_tolerance and angle <= c.orientation_tolerance
 
-    def status(self, now: float, qp_hz: float = 0.0, cycle_us: float = 0.0) -> CoordinatorStatus:
-        """The coordinator's summary for its status topic."""
+    def status(self, now: float, qp_hz: float = 0.0, cycle_us: float = 0.0, clock: str = "",
+               realtime_factor: float = 0.0, qp_target: float = 0.0,
+               late_cycles: int = 0) -> CoordinatorStatus:
+        """The coordinator's summary for its status topic (``clock``, ``realtime_factor``,
+        ``qp_target`` and ``late_cycles``: its process's, which the core does not know)."""
         ids = self.active
         r = self.last_result
         rows = self.rig.dof
@@ -536,4 +591,7 @@ class CoordinatorCore:
             target_quaternion=quat4(matrix_to_quat(target_rotation)),
             orientation_error=angle, external=tuple(float(x) for x in self.external),
             out=tuple(f"{i}: {m.out_reason}" for i, m in self.members.items()
-                      if m.out_reason and i not in ids))
+                      if m.out_reason and i not in ids),
+            clock=clock, realtime_factor=realtime_factor,
+            qp_target=qp_target or self.rig.rates.qp, loop_target=self.rig.rates.tension,
+            late_cycles=late_cycles)

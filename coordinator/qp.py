@@ -40,11 +40,11 @@ class QPInputError(ValueError):
 @dataclass(frozen=True, slots=True)
 class TensionResult:
     """One solve: ``tensions`` (n), achieved ``wrench = J @ tensions`` and ``residual =
-    w_des - wrench`` (k), ``feasible`` (the wrench can be made within the bounds: every
-    residual row within ``abs + rel |w_des|`` for the tensions returned, or for the exact
-    check the solver then runs), the backend's ``status`` (``solved``, ``inaccurate``, or
-    ``fallback: why``), the wall time of the solve in microseconds, and the weights that
-    give the paper's cost, :attr:`objective`."""
+    w_des - wrench`` (k), ``feasible`` (exactly when every residual row of the tensions
+    returned is within ``abs + rel |w_des|``), the backend's ``status`` (``solved``,
+    ``inaccurate``, or ``fallback: why``; with ``; exact`` or ``; within`` when the exact
+    step replaced the paper's answer), the wall time of the solve in microseconds (the exact
+    step included), and the weights that give the paper's cost, :attr:`objective`."""
 
     tensions: np.ndarray
     wrench: np.ndarray
@@ -209,7 +209,11 @@ class TensionSolver:
     """A warm tension-QP solver for the control loop.
 
     ``solve`` validates its input (QPInputError), then never raises: a backend failure falls
-    back to a bounded projected-gradient solve and says so in ``status``. The workspace is kept
+    back to a bounded projected-gradient solve and says so in ``status``. When the paper's
+    cost leaves a residual out of tolerance (it trades a little wrench for smaller tensions,
+    which at the edge of the workspace can be a lot) and ``exact`` is on, the exact step
+    (:meth:`_exact`) returns the least tensions that make the wrench, if any exist: the
+    tensions returned and ``feasible`` always agree. The workspace is kept
     across calls and rebuilt only when ``members`` (or the problem's size) changes; ``setups``
     counts the rebuilds. The hot path costs a dozen small numpy operations around the backend
     (``bench qp`` measures it beside the bare DAQP solve).
@@ -218,7 +222,7 @@ class TensionSolver:
     def __init__(self, backend: str = DEFAULT_BACKEND,
                  wrench_weights: Sequence[float] | np.ndarray | None = None,
                  tension_weight: float = 1e-3, residual_abs: float = 2.0,
-                 residual_rel: float = 0.02) -> None:
+                 residual_rel: float = 0.02, exact: bool = True) -> None:
         try:
             self._factory = QP_BACKENDS.get(backend)
         except ValueError as exc:
@@ -239,8 +243,7 @@ class TensionSolver:
         self._impl: _Backend | None = None
         self._key: Hashable = None
         self._last: np.ndarray | None = None
-        self._exact: TensionSolver | None = None
-        self._checks = True
+        self._exact_step = exact
         self._diagonal: np.ndarray | None = None
         # the wrench weights, and twice them (what P and q are built from), per row count
         self._plain: dict[int, np.ndarray] = {}
@@ -288,8 +291,14 @@ class TensionSolver:
             if not (np.all(np.isfinite(J)) and np.all(np.isfinite(w_des))):
                 self._impl = None
                 self._check_finite(J, w_des)
-            if self._checks:
-                feasible = self._exactly_feasible(J, w_des, lo, hi, members)
+            exact = self._exact(J, w_des, lo, hi) if self._exact_step else None
+            if exact is not None:  # the paper's cost traded the wrench for smaller tensions
+                tensions, how = exact
+                status = f"{status}; {how}"
+                wrench = J @ tensions
+                residual = w_des - wrench
+                feasible = self._within(residual, w_des)
+            solve_us = (time.perf_counter() - start) * 1e6
         self._last = tensions
         return TensionResult(tensions, wrench, residual, feasible, status, solve_us,
                              self._plain[J.shape[0]], wt)
@@ -312,18 +321,26 @@ class TensionSolver:
                 return False
         return True
 
-    def _exactly_feasible(self, J: np.ndarray, w_des: np.ndarray, lo: np.ndarray,
-                          hi: np.ndarray, members: Hashable) -> bool:
-        """Whether some tensions within the bounds make the wrench (the paper's cost trades a
-        little residual for smaller tensions; this asks for the residual alone, with a
-        tension weight a million times smaller)."""
-        if self._exact is None:
-            self._exact = TensionSolver(self.backend, self._weights,
-                                        self.tension_weight * 1e-6, self.residual_abs,
-                                        self.residual_rel)
-            self._exact._checks = False  # no check of the check
-        result = self._exact.solve(J, w_des, lo, hi, members)
-        return self._within(result.residual, w_des)
+    def _exact(self, J: np.ndarray, w_des: np.ndarray, lo: np.ndarray,
+               hi: np.ndarray) -> tuple[np.ndarray, str] | None:
+        """The least tensions within the bounds that make the wrench: ``J T = w_des`` as
+        equality constraints (DAQP, whatever the backend); failing that (a wrench at the very
+        edge of what the bounds allow), the least tensions within the residual tolerance
+        (a thousandth inside it: the solver's own precision). None when neither exists."""
+        import daqp
+
+        k, n = J.shape
+        H = self._regulariser(n)  # the paper's tension term alone (daqp leaves it as it is)
+        f = np.zeros(n)
+        band = 0.999 * (self.residual_abs + self.residual_rel * np.abs(w_des))
+        for name, width, sense in (("exact", np.zeros(k), 5), ("within", band, 0)):
+            upper = np.concatenate([hi, w_des + width])
+            lower = np.concatenate([lo, w_des - width])
+            senses = np.concatenate([np.zeros(n), np.full(k, sense)]).astype(np.intc)
+            x, _, flag, _ = daqp.solve(H, f, J, upper, lower, senses)
+            if flag in (1, 2):
+                return np.minimum(np.maximum(np.asarray(x, dtype=float), lo), hi), name
+        return None
 
     def _validated(self, J: np.ndarray, w_des: Sequence[float] | np.ndarray,
                    t_min: float | Sequence[float] | np.ndarray,

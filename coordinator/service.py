@@ -30,13 +30,16 @@ from runtime.threads import Paced
 from schemas import keys
 from schemas.errors import SchemaError
 from schemas.messages import (
-    CoordinatorMode,
+    CoordinatorCycle,
+    CoordinatorStatus,
     EStop,
     MocapPose,
     ModuleInfo,
     ModuleState,
     OperatorCommand,
     OperatorReply,
+    SimClock,
+    checked_clock,
 )
 from schemas.rig import Rig
 
@@ -70,9 +73,14 @@ class Coordinator(Service):
     name = "coordinator"
 
     def __init__(self, rig: Rig, bridge: Bridge, backend: str | None = None,
-                 pose_source: str | None = None, qp_rate: float | None = None) -> None:
+                 pose_source: str | None = None, qp_rate: float | None = None,
+                 clock: str = "wall") -> None:
         super().__init__(bridge)
+        checked_clock(clock)
         self.rig = rig
+        self.clock = clock
+        self.realtime_factor = 0.0  # the sim's, from its clock (0: no sim heard)
+        self.cycles = 0
         self.epoch = time.time_ns() // 1_000_000  # higher than any earlier coordinator's
         self.core = CoordinatorCore(rig, self.epoch, backend, pose_source)
         self.commands = Commands(self.core)
@@ -102,6 +110,8 @@ class Coordinator(Service):
         self._commands = b.queries(keys.coordinator_cmd(rig))
         self._payload = b.publisher(keys.payload_state(rig))
         self._status = b.publisher(keys.coordinator_status(rig))
+        self._ticks = b.waking_inbox(keys.sim_clock(rig), SimClock, 64)
+        self._cycled = b.publisher(keys.coordinator_cycle(rig))
 
     def tasks(self) -> dict[str, Awaitable[object]]:
         """The QP loop, on its own thread."""
@@ -117,7 +127,34 @@ class Coordinator(Service):
             return
         if not self.take_rig():
             log.warning("another coordinator commands rig %s: standing by", self.rig.name)
-        self.pacer.run()
+        if self.clock == "sim":
+            self._follow_clock()
+        else:
+            self.pacer.run()
+
+    def _follow_clock(self) -> None:
+        """On the sim's clock: one cycle per QP period of simulated time, on the sim's ticks,
+        each answered with a CoordinatorCycle once its setpoints are out."""
+        period = self.pacer.period
+        due = -math.inf
+        silent_since = time.monotonic()
+        while not self._halt.is_set():
+            if not self._ticks.wait(0.1):
+                if time.monotonic() - silent_since > 2.0:
+                    log.warning("no tick from the sim's clock for 2 s (is the sim running, "
+                                "with --clock sim?)")
+                    silent_since = time.monotonic()
+                continue
+            ticks = self._ticks.drain()
+            if not ticks:
+                continue
+            silent_since = time.monotonic()
+            tick = ticks[-1]  # ticks missed while this process stood still are not replayed
+            self.realtime_factor = tick.realtime_factor
+            if tick.t >= due - 1e-9:
+                self.cycle(tick.t)
+                due = tick.t + period
+            self._cycled.put(CoordinatorCycle(epoch=self.epoch, t=tick.t))
 
     # ------------------------------------------------------------------ the rig's token
 
@@ -128,9 +165,10 @@ class Coordinator(Service):
             return True
         self._coordinator_tokens.drain()  # what it says now is in the answer below
         if self.bridge.tokens_alive(keys.alive_coordinator(self.rig.name), timeout=0.5):
-            self.core.mode = CoordinatorMode.STANDBY
+            self.core.stand_by()
             return False
         self._token = self.bridge.token(keys.alive_coordinator(self.rig.name, self.epoch))
+        self.core.take_rig()
         self.commanding = True
         log.info("coordinator epoch %d commands rig %s", self.epoch, self.rig.name)
         return True
@@ -179,14 +217,20 @@ class Coordinator(Service):
             core.on_mocap(pose, now)
         for estop in self._estops.drain():
             core.on_estop(estop.engage)
+        if self.clock == "wall":  # the sim's ticks, ten a second: its real-time factor
+            for tick in self._ticks.drain():
+                self.realtime_factor = tick.realtime_factor
         for _key, alive in self._coordinator_tokens.drain():
             if not alive and not self.commanding:
                 log.info("the rig's coordinator token went: taking the rig")
                 self.take_rig()
 
     def cycle(self, now: float) -> None:
-        """One QP cycle: take the new inputs, solve, put the setpoints and the payload state;
-        answer operator commands; the status at the status rate."""
+        """One QP cycle at time ``now`` (of the clock the process follows): take the new
+        inputs, solve, put the setpoints and the payload state; answer operator commands; the
+        status at the status rate."""
+        started = time.perf_counter()
+        self.cycles += 1
         if self._last_cycle is not None and now - self._last_cycle > STALL:
             log.warning("the coordinator stood still for %.2f s: its modules' states are "
                         "taken afresh after %.2f s", now - self._last_cycle, QUARANTINE)
@@ -211,11 +255,17 @@ class Coordinator(Service):
             pub.put(sp)
         if out.payload is not None:
             self._payload.put(out.payload)
-        self.cycle_us.append((time.monotonic() - now) * 1e6)
+        self.cycle_us.append((time.perf_counter() - started) * 1e6)
         self.cycle_t.append(now)
-        if self.pacer.steps % self._status_every == 0:
+        if self.cycles % self._status_every == 0:
             recent = list(self.cycle_us)[-500:]
-            self._status.put(self.core.status(now, self.qp_hz(), percentiles(recent, (50,))[0]))
+            self._status.put(self.status(now, percentiles(recent, (50,))[0]))
+
+    def status(self, now: float, cycle_us: float = 0.0) -> CoordinatorStatus:
+        """The core's status with this process's clock, rates and real-time factor."""
+        return self.core.status(now, self.qp_hz(), cycle_us, clock=self.clock,
+                                realtime_factor=self.realtime_factor,
+                                qp_target=1.0 / self.pacer.period, late_cycles=self.pacer.late)
 
     def qp_hz(self) -> float:
         """Cycles per second over the last second."""
@@ -239,7 +289,7 @@ class Coordinator(Service):
                                  f"{key}").encode()
         now = self._now
         if name == "status":
-            s = self.core.status(now, self.qp_hz())
+            s = self.status(now)
             return OperatorReply(ok=True, message=f"{s.mode} with {len(s.members)} modules",
                                  data={"members": ",".join(s.members)}).encode()
         if name == "stats":
@@ -247,7 +297,10 @@ class Coordinator(Service):
             return OperatorReply(ok=True, data={
                 "cycle_p50_us": p50, "cycle_p99_us": p99, "cycle_p999_us": p999,
                 "cycle_max_us": worst, "cycles": float(len(self.cycle_us)),
+                "cycles_total": float(self.cycles), "realtime_factor": self.realtime_factor,
                 "qp_hz": self.qp_hz(), "invalid": float(self.bridge.invalid)}).encode()
+        if name == "reset":
+            return self._reset(command).encode()
         if not self.commanding:
             return OperatorReply(ok=False, message=f"{name}: this coordinator stands by: "
                                  "another one commands the rig").encode()
@@ -257,19 +310,36 @@ class Coordinator(Service):
             log.info("operator %s: %s", name, reply.message)
         return reply.encode()
 
+    def _reset(self, command: OperatorCommand) -> OperatorReply:
+        """``reset`` {``modules``: "id,id,..." (default all)}: forget this coordinator's own
+        broken-cable verdicts of those modules (each module resets its own faults)."""
+        named = command.args.get("modules", ",".join(self.rig.module_ids))
+        if not isinstance(named, str) or not named:
+            return OperatorReply(ok=False, message="reset: args.modules must be module ids "
+                                 "separated by commas")
+        modules = named.split(",")
+        unknown = [m for m in modules if m not in self.rig.module_ids]
+        if unknown:  # nothing is reset unless every module named is the rig's
+            return OperatorReply(ok=False, message=f"reset: no module {', '.join(unknown)} in "
+                                 f"rig {self.rig.name}")
+        refused = [f"{m}: {why}" for m in modules if (why := self.core.reset(m))]
+        if refused:
+            return OperatorReply(ok=False, message="reset refused: " + "; ".join(refused))
+        return OperatorReply(ok=True, message=f"reset {', '.join(modules)}")
+
 
 async def run_coordinator(rig: Rig, listen: list[str], connect: list[str],
                           config_file: str | None = None, duration: float | None = None,
                           backend: str | None = None, pose_source: str | None = None,
-                          qp_rate: float | None = None, security: Security | None = None
-                          ) -> int:
+                          qp_rate: float | None = None, security: Security | None = None,
+                          clock: str = "wall") -> int:
     """Run the coordinator until SIGINT/SIGTERM or ``duration`` seconds (``security``: a
-    secured rig's TLS and access control)."""
+    secured rig's TLS and access control; ``clock``: ``sim`` to cycle on the sim's time)."""
     from runtime.lifecycle import serve
 
 
     bridge = open_bridge(listen, connect, config_file=config_file, security=security)
-    coordinator = Coordinator(rig, bridge, backend, pose_source, qp_rate)
+    coordinator = Coordinator(rig, bridge, backend, pose_source, qp_rate, clock)
     await serve(coordinator, duration)
     p50, p99, _, worst = percentiles(coordinator.cycle_us)
     log.info("coordinator stopped: %d cycles, cycle p50 %.0f us p99 %.0f us max %.0f us",

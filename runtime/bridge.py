@@ -4,8 +4,11 @@ Which thread owns what, and why: :mod:`runtime.threads`."""
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import logging
+import select
+import socket
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -87,6 +90,57 @@ class Inbox(Generic[M]):
         """Only the newest valid message since the last drain."""
         messages = self.drain()
         return messages[-1] if messages else None
+
+
+class WakingInbox(Generic[M]):
+    """An :class:`Inbox` that can be waited on, beside sockets: zenoh's thread keeps each
+    sample's bytes and writes one byte to a socket pair, so the owning thread may block in
+    ``select`` on :meth:`fileno` (the sim on its own clock waits for the coordinator's
+    answers beside its modules' commands; a coordinator on the sim's clock waits for its
+    ticks). The one callback of ours on zenoh's thread: a store and a send, no decoding."""
+
+    def __init__(self, bridge: Bridge, cls: type[M], capacity: int) -> None:
+        self._bridge, self._cls = bridge, cls
+        self._queue: collections.deque[tuple[bytes, str]] = collections.deque(maxlen=capacity)
+        self._read, self._write = socket.socketpair()
+        self._read.setblocking(False)
+        self._write.setblocking(False)
+
+    def on_sample(self, sample: Any) -> None:
+        """zenoh's thread: keep the sample, wake the owner."""
+        self._queue.append((sample.payload.to_bytes(), str(sample.key_expr)))
+        with contextlib.suppress(OSError):  # full: a wake-up is pending anyway; closed: gone
+            self._write.send(b"\0")
+
+    def fileno(self) -> int:
+        """The socket that is readable while samples wait (for ``select``)."""
+        return self._read.fileno()
+
+    def wait(self, timeout: float) -> bool:
+        """Block until a sample waits or ``timeout`` s pass; True if one waits."""
+        if self._queue:
+            return True
+        readable, _, _ = select.select([self._read], [], [], max(timeout, 0.0))
+        return bool(readable) or bool(self._queue)
+
+    def drain(self) -> list[M]:
+        """The valid messages received since the last drain, oldest first."""
+        with contextlib.suppress(OSError):
+            while self._read.recv(4096):
+                pass
+        out: list[M] = []
+        queue = self._queue
+        while queue:
+            payload, key = queue.popleft()
+            message = self._bridge.decode(self._cls, payload, key)
+            if message is not None:
+                out.append(message)
+        return out
+
+    def undeclare(self) -> None:
+        """Close the socket pair (the bridge's close)."""
+        self._read.close()
+        self._write.close()
 
 
 class TokenInbox:
@@ -231,6 +285,13 @@ class Bridge:
         subscriber = self.session.declare_subscriber(key, zenoh.handlers.RingChannel(capacity))
         self._keep.append(subscriber)
         return Inbox(self, subscriber, cls)
+
+    def waking_inbox(self, key: str, cls: type[M], capacity: int = 1024) -> WakingInbox[M]:
+        """Messages on ``key`` kept for the owning thread to wait for and drain."""
+        inbox = WakingInbox(self, cls, capacity)
+        self._keep.append(self.session.declare_subscriber(key, inbox.on_sample))
+        self._keep.append(inbox)  # closed before its subscriber goes (the list runs backward)
+        return inbox
 
     def tokens(self, key: str, capacity: int = 1024) -> TokenInbox:
         """Liveliness tokens under ``key`` (those alive now first), kept to drain."""

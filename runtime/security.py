@@ -18,8 +18,8 @@ Roles (``RULES``):
 - ``computer-<name>``: the modules of one module computer (the rig file's ``computer``): the
   union of theirs, for one agent process serving them.
 - ``sim``: only the ``sim/`` keys and the motion-capture pose it stands in for.
-- ``operator``: coordinator commands, e-stops, the simulated operator's push and faults, and
-  everything ``observer`` may do.
+- ``operator``: coordinator commands, e-stops, fault resets, the simulated operator's push and
+  faults, and everything ``observer`` may do.
 - ``observer``: subscribes and queries info, stats and status; puts nothing.
 - ``router``: the rig's own router (or the launcher's hub): forwards anything, having checked
   it on its own ingress.
@@ -50,24 +50,27 @@ def _module(module_id: str) -> list[Grant]:
             (("liveliness_token",), (f"alive/module/{module_id}",)),
             (("declare_subscriber",), (f"{own}/setpoint", "estop")),
             (("declare_liveliness_subscriber", "liveliness_query"), ("alive/coordinator/*",)),
-            (("declare_queryable", "reply"), (f"{own}/info", f"{own}/stats")),
+            (("declare_queryable", "reply"), (f"{own}/info", f"{own}/stats",
+                                              f"{own}/reset")),
             (("query",), ("sim/link",))]
 
 
 _OBSERVER: list[Grant] = [(READ, ("**",)),
                           (("query",), ("module/*/info", "module/*/stats", "sim/link",
+                                        "sim/stats",
                                         "coordinator/status"))]
 RULES: dict[str, list[Grant]] = {
-    "coordinator": [(("put",), ("module/*/setpoint", "payload/state", "coordinator/status")),
+    "coordinator": [(("put",), ("module/*/setpoint", "payload/state", "coordinator/status",
+                                "coordinator/cycle")),
                     (("liveliness_token",), ("alive/coordinator/*",)),
                     (READ, ("**",)),
                     (("declare_queryable", "reply"), ("coordinator/cmd/**",)),
                     (("query",), ("module/*/info",))],
     "sim": [(("put",), ("sim/**", "mocap/pose")),
-            (("declare_subscriber",), ("sim/**",)),
+            (("declare_subscriber",), ("sim/**", "coordinator/cycle")),
             (("declare_queryable", "reply"), ("sim/**",))],
     "operator": [*_OBSERVER,
-                 (("query",), ("coordinator/cmd/**",)),
+                 (("query",), ("coordinator/cmd/**", "module/*/reset")),
                  (("put",), ("estop", "sim/disturbance", "sim/fault"))],
     "observer": _OBSERVER,
     "router": [(ALL_MESSAGES, ("**",))],

@@ -14,7 +14,9 @@ its frames and faulted); the batching transport hands writes to zenoh's tx threa
 
 from __future__ import annotations
 
+import ipaddress
 import json
+import logging
 import os
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
@@ -75,6 +77,26 @@ def session_settings(listen: Sequence[str] = (), connect: Sequence[str] = (),
     return settings
 
 
+log = logging.getLogger("co3mandr.session")
+PLAIN_WARNING = ("a plain (not --tls) rig session listens on {where}, beyond this machine: "
+                 "anyone who reaches it can put a fresh setpoint or an e-stop (docs/design.md, "
+                 "Modes and safety); run the rig with --tls")
+
+
+def beyond_loopback(endpoints: Sequence[str]) -> list[str]:
+    """The endpoints among ``endpoints`` whose host is not a loopback address."""
+    out = []
+    for e in endpoints:
+        host = e.split("/", 1)[-1].rsplit(":", 1)[0].strip("[]")
+        try:
+            loopback = ipaddress.ip_address(host).is_loopback
+        except ValueError:
+            loopback = host == "localhost"
+        if not loopback:
+            out.append(e)
+    return out
+
+
 class SessionError(RuntimeError):
     """A zenoh session that cannot be opened: says which endpoint and why."""
 
@@ -109,6 +131,9 @@ def open_session_with_quic(listen: Sequence[str] = (), connect: Sequence[str] = 
     else:
         config = zenoh.Config.from_json5(json.dumps(
             session_settings(listen, connect, mode, security=security)))
+    exposed = beyond_loopback(_endpoints(config, "listen"))
+    if security is None and exposed:
+        log.warning(PLAIN_WARNING.format(where=", ".join(exposed)))
     try:
         session = zenoh.open(config)
         return session, any(e.startswith("quic/") for e in [*_endpoints(config, "listen"),

@@ -18,8 +18,11 @@ Which thread runs what:
   ``time.sleep`` deadlines at the QP rate: it drains the module states, infos, tokens,
   motion-capture poses, e-stops and operator commands, cycles the core, and puts the setpoints,
   the payload state and (at the status rate) the status. Operator commands are answered from
-  that thread.
-- **sim** (``sim.service``): the *world thread*, a :class:`Paced` thread at the sim rate.
+  that thread. On the sim's clock (``--clock sim``) it waits for the sim's ticks instead and
+  cycles once per QP period of simulated time.
+- **sim** (``sim.service``): the *world thread*, a :class:`Paced` thread at the sim rate; on
+  its own clock it also waits, after each step, for its modules' and coordinator's answers
+  (lockstep, :mod:`sim.clock`).
 - **the asyncio loop** of each process holds the lifecycle only: start, the signals (SIGINT
   and SIGTERM, one path: :func:`serve`), ``--duration``, the clean stop. It talks to the
   owning thread through :meth:`Mailbox.call`.

@@ -37,23 +37,26 @@ def quat_to_matrix(q: Vector) -> np.ndarray:
 
 
 def matrix_to_quat(m: np.ndarray) -> np.ndarray:
-    """Unit quaternion (w, x, y, z) of a rotation matrix, with w >= 0."""
-    t = np.trace(m)
+    """Unit quaternion (w, x, y, z) of a rotation matrix, with w >= 0 (in floats: this runs
+    every QP cycle)."""
+    rows = m.tolist() if isinstance(m, np.ndarray) else m
+    t = rows[0][0] + rows[1][1] + rows[2][2]
     if t > 0.0:
-        s = 2.0 * np.sqrt(t + 1.0)
-        q = np.array([0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s,
-                      (m[1, 0] - m[0, 1]) / s])
+        s = 2.0 * math.sqrt(t + 1.0)
+        q = [0.25 * s, (rows[2][1] - rows[1][2]) / s, (rows[0][2] - rows[2][0]) / s,
+             (rows[1][0] - rows[0][1]) / s]
     else:
-        i = int(np.argmax(np.diag(m)))
+        i = max(range(3), key=lambda d: rows[d][d])
         j, k = (i + 1) % 3, (i + 2) % 3
-        s = 2.0 * np.sqrt(1.0 + m[i, i] - m[j, j] - m[k, k])
-        q = np.empty(4)
-        q[0] = (m[k, j] - m[j, k]) / s
+        s = 2.0 * math.sqrt(1.0 + rows[i][i] - rows[j][j] - rows[k][k])
+        q = [0.0] * 4
+        q[0] = (rows[k][j] - rows[j][k]) / s
         q[1 + i] = 0.25 * s
-        q[1 + j] = (m[j, i] + m[i, j]) / s
-        q[1 + k] = (m[k, i] + m[i, k]) / s
-    q /= np.linalg.norm(q)
-    return q if q[0] >= 0.0 else -q
+        q[1 + j] = (rows[j][i] + rows[i][j]) / s
+        q[1 + k] = (rows[k][i] + rows[i][k]) / s
+    norm = math.sqrt(sum(x * x for x in q))
+    sign = 1.0 if q[0] >= 0.0 else -1.0
+    return np.array([sign * x / norm for x in q])
 
 
 def rotation_vector_to_matrix(v: Vector) -> np.ndarray:

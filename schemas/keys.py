@@ -85,9 +85,29 @@ def module_stats(rig: str, module: str) -> str:
     return f"{_rig(rig)}/module/{_checked('module id', module)}/stats"
 
 
+def module_reset(rig: str, module: str) -> str:
+    """A module's fault reset, asked as a query (OperatorReply: done, or why it is refused)."""
+    return f"{_rig(rig)}/module/{_checked('module id', module)}/reset"
+
+
 def sim_link(rig: str) -> str:
     """SimLink: the sim's hardware-bus endpoint, answered as a query."""
     return f"{_rig(rig)}/sim/link"
+
+
+def sim_clock(rig: str) -> str:
+    """SimClock: the sim's time and real-time factor."""
+    return f"{_rig(rig)}/sim/clock"
+
+
+def sim_stats(rig: str) -> str:
+    """The sim's step statistics, answered as a query (OperatorReply)."""
+    return f"{_rig(rig)}/sim/stats"
+
+
+def coordinator_cycle(rig: str) -> str:
+    """CoordinatorCycle: a coordinator on the sim's clock has cycled for a tick."""
+    return f"{_rig(rig)}/coordinator/cycle"
 
 
 def sim_sensors(rig: str, module: str = "*") -> str:
@@ -138,7 +158,7 @@ class Key:
     epoch: int | None = None
 
 
-_MODULE_TOPICS = {"info", "state", "setpoint", "stats"}
+_MODULE_TOPICS = {"info", "state", "setpoint", "stats", "reset"}
 _SIM_MODULE_TOPICS = {"sensors", "command"}
 _FIXED = {
     ("payload", "state"): "payload/state",
@@ -148,6 +168,9 @@ _FIXED = {
     ("sim", "disturbance"): "sim/disturbance",
     ("sim", "fault"): "sim/fault",
     ("sim", "link"): "sim/link",
+    ("sim", "clock"): "sim/clock",
+    ("sim", "stats"): "sim/stats",
+    ("coordinator", "cycle"): "coordinator/cycle",
     ("mocap", "pose"): "mocap/pose",
 }
 

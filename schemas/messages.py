@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
+import struct
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -480,7 +481,10 @@ class ModuleState(Message):
 
 @dataclass(frozen=True, slots=True)
 class TensionSetpoint(Message):
-    """The coordinator's tension for one module, valid for ``ttl_ms``.
+    """The coordinator's tension for one module. Within an ``epoch``, ``seq`` strictly
+    increases: a module follows only a setpoint newer than the last it followed, and only
+    for ``hold_after`` of its own clock (no time-to-live on the wire: judging a setpoint's age
+    by its sender's stamp would need the machines' clocks in step).
 
     ``mode`` SAFE tells the module to lock its cable length. ``state_seq`` is the ``seq`` of
     the newest ModuleState of that module the QP saw (for round-trip measurement).
@@ -491,7 +495,6 @@ class TensionSetpoint(Message):
     seq: int = spec(_seq)
     epoch: int = spec(_seq)
     tension: float = spec(_force)
-    ttl_ms: float = spec(f64(0.0, 60000.0))
     mode: SetpointMode = spec(choice(SetpointMode), default=SetpointMode.ACTIVE)
     state_seq: int = spec(_seq, default=0)
     stamp: float = spec(_stamp, default=0.0)
@@ -551,6 +554,15 @@ class CoordinatorStatus(Message):
     orientation_error: float = spec(f64(0.0), default=0.0)  # rad, to the goal
     external: tuple[float, ...] = spec(_vec6, default=(0.0,) * 6)  # estimated, N and N m
     out: tuple[str, ...] = spec(text_list, default=())  # "module: why" of each dropped module
+    # what the rig steps on ("wall", "sim"; "" from an older coordinator), the sim's real-time
+    # factor (0: no sim heard), and the rates qp_hz and loop_hz are measured against
+    clock: str = spec(text(8), default="")
+    realtime_factor: float = spec(f64(0.0), default=0.0)
+    qp_target: float = spec(f64(0.0), default=0.0)
+    loop_target: float = spec(f64(0.0), default=0.0)
+    # QP cycles since the coordinator started that began more than a period late (a deadline
+    # missed: the machine could not keep the rate), reported, not averaged away
+    late_cycles: int = spec(_seq, default=0)
 
     def _validate(self) -> None:
         if len(self.tensions) != len(self.members):
@@ -596,9 +608,48 @@ class OperatorReply(Message):
 
 # ----------------------------------------------------------------- the simulated world
 
+LINK_VERSION = 1
+"""Version of the sim link's binary layout (the first byte of every datagram)."""
+_LINK_HEAD = struct.Struct("<BBB")  # version, kind, length of the module id
+_FRAME_BODY = struct.Struct("<Q10dQ")
+_COMMAND_BODY = struct.Struct("<QQd?d")
+_FRAME_KIND, _COMMAND_KIND = ord("F"), ord("C")
+
+
+def _link_id(msg: str, payload: bytes, kind: int, body: struct.Struct) -> tuple[str, int]:
+    """The module id of a sim-link datagram and where its body starts; SchemaError if its
+    version, kind or size is not this layout's."""
+    if len(payload) < _LINK_HEAD.size:
+        raise SchemaError(msg, "", f"is {len(payload)} bytes: too short for its header")
+    version, got, n = _LINK_HEAD.unpack_from(payload)
+    if version != LINK_VERSION or got != kind:
+        raise SchemaError(msg, "", f"is not a sim-link {chr(kind)} datagram of version "
+                          f"{LINK_VERSION} (version {version}, kind {got})")
+    start = _LINK_HEAD.size + n
+    if len(payload) != start + body.size:
+        raise SchemaError(msg, "", f"is {len(payload)} bytes, not {start + body.size}")
+    try:
+        module_id = payload[_LINK_HEAD.size:start].decode()
+    except UnicodeDecodeError:
+        raise SchemaError(msg, "id", "is not UTF-8") from None
+    if not ID_PATTERN.fullmatch(module_id):
+        raise SchemaError(msg, "id", f"{module_id!r} is not a module id")
+    return module_id, start
+
+
+def _link_head(module_id: str, kind: int) -> bytes:
+    raw = module_id.encode()
+    return _LINK_HEAD.pack(LINK_VERSION, kind, len(raw)) + raw
+
+
 @dataclass(frozen=True, slots=True)
 class SensorFrame(Message):
-    """One module's raw sensor readings from the simulated world (its hardware's frame)."""
+    """One module's raw sensor readings from the simulated world (its hardware's frame).
+
+    On the sim link (a hardware bus, not the rig's network) it travels in a fixed binary
+    layout, as a drive's frame would: :meth:`encode` and :meth:`decode` (and the tuple of
+    :meth:`unpack`, the tension loop's hot path) check the layout and the id, not the values:
+    a reading is what the sensor says, and the agent judges it (a non-finite one is a fault)."""
 
     NAME: ClassVar[str] = "SensorFrame"
     id: str = spec(ident)
@@ -613,13 +664,44 @@ class SensorFrame(Message):
     imu_accel: tuple[float, float, float] = spec(_vec3, default=(0.0, 0.0, 9.81))
     command_seq: int = spec(_seq, default=0)  # seq of the last actuator command applied
 
+    def encode(self) -> bytes:
+        """The frame's sim-link datagram."""
+        return _link_head(self.id, _FRAME_KIND) + _FRAME_BODY.pack(
+            self.seq, self.t, self.load_cell, self.yaw, self.pitch, self.drum_angle,
+            self.drum_speed, self.current, *self.imu_accel, self.command_seq)
+
+    @staticmethod
+    def pack(module_id: str, seq: int, t: float, load_cell: float, yaw: float, pitch: float,
+             drum_angle: float, drum_speed: float, current: float,
+             imu_accel: tuple[float, float, float], command_seq: int) -> bytes:
+        """A frame's datagram from its values (the sim's hot path: no object built)."""
+        return _link_head(module_id, _FRAME_KIND) + _FRAME_BODY.pack(
+            seq, t, load_cell, yaw, pitch, drum_angle, drum_speed, current, *imu_accel,
+            command_seq)
+
+    @classmethod
+    def unpack(cls, payload: bytes) -> tuple[Any, ...]:
+        """``(id, seq, t, load_cell, yaw, pitch, drum_angle, drum_speed, current, ax, ay, az,
+        command_seq)`` of a datagram; SchemaError if it is not a frame."""
+        module_id, start = _link_id(cls.NAME, payload, _FRAME_KIND, _FRAME_BODY)
+        return (module_id, *_FRAME_BODY.unpack_from(payload, start))
+
+    @classmethod
+    def decode(cls, payload: bytes | bytearray | memoryview) -> Self:
+        """The frame of a sim-link datagram; SchemaError if it is not one."""
+        v = cls.unpack(bytes(payload))
+        return cls(v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7], v[8],
+                   (v[9], v[10], v[11]), v[12])
+
 
 @dataclass(frozen=True, slots=True)
 class ActuatorCommand(Message):
     """A module's command to its simulated drive: motor current, or a locked drum.
 
     ``seq`` counts commands from 1; a command with ``seq`` 0 only attaches its sender to the
-    sim link (the sim then sends it this module's frames) and commands nothing."""
+    sim link (the sim then sends it this module's frames) and commands nothing.
+    ``frame_seq``: the frame this command answers (0: none), which a sim on its own clock
+    waits for before it steps again. The same fixed binary layout as :class:`SensorFrame`."""
 
     NAME: ClassVar[str] = "ActuatorCommand"
     id: str = spec(ident)
@@ -627,6 +709,28 @@ class ActuatorCommand(Message):
     current: float = spec(f64(-1e4, 1e4))  # A
     brake: bool = spec(boolean, default=False)
     stamp: float = spec(_stamp, default=0.0)  # wall-clock time of the loop step that sent it
+    frame_seq: int = spec(_seq, default=0)
+
+    def encode(self) -> bytes:
+        """The command's sim-link datagram."""
+        return _link_head(self.id, _COMMAND_KIND) + _COMMAND_BODY.pack(
+            self.seq, self.frame_seq, self.current, self.brake, self.stamp)
+
+    @classmethod
+    def decode(cls, payload: bytes | bytearray | memoryview) -> Self:
+        """The command of a sim-link datagram; SchemaError if it is not one, or if its
+        current is not finite (a drive must never be driven by one)."""
+        raw = bytes(payload)
+        module_id, start = _link_id(cls.NAME, raw, _COMMAND_KIND, _COMMAND_BODY)
+        seq, frame_seq, current, brake, stamp = _COMMAND_BODY.unpack_from(raw, start)
+        if not -1e4 <= current <= 1e4:
+            raise SchemaError(cls.NAME, "current", f"must be a finite current within 1e4 A, "
+                              f"got {current}")
+        return cls(module_id, seq, current, brake, stamp, frame_seq)
+
+
+LINK_MESSAGES: tuple[type[Message], ...] = (SensorFrame, ActuatorCommand)
+"""The sim link's messages: fixed binary datagrams on a hardware bus, not msgpack maps."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -655,6 +759,50 @@ class SimLink(Message):
 
     NAME: ClassVar[str] = "SimLink"
     endpoint: str = spec(text(256))
+
+
+CLOCKS = ("wall", "sim")
+"""What a rig's processes step on: the wall clock (the default: an operator expects real
+time), or the sim's time, which the sim advances in lockstep with its modules and
+coordinator (``--clock sim``: a simulated rig that is right however slow the machine)."""
+
+
+def checked_clock(clock: str) -> str:
+    """``clock`` if it is one of :data:`CLOCKS`; ValueError saying which are, otherwise."""
+    if clock not in CLOCKS:
+        raise ValueError(f"clock must be one of {', '.join(CLOCKS)}, got {clock!r}")
+    return clock
+
+
+LOCKSTEP_WAIT = 0.25
+"""s of wall clock the sim on its own clock waits for a module's command or the
+coordinator's cycle before it steps without it (a process that stopped answering; its
+watchdogs then act as on the wall clock)."""
+
+
+@dataclass(frozen=True, slots=True)
+class SimClock(Message):
+    """The sim's time (``co3mandr/R/sim/clock``): on the sim clock, one tick per QP period of
+    simulated time, which the coordinator cycles on and answers with a CoordinatorCycle; on
+    the wall clock, ten a second, for the real-time factor. ``realtime_factor``: simulated
+    seconds per wall second over about the last second."""
+
+    NAME: ClassVar[str] = "SimClock"
+    seq: int = spec(_seq)
+    t: float = spec(f64(0.0))  # simulated time, s
+    realtime_factor: float = spec(f64(0.0))
+    lockstep: bool = spec(boolean, default=False)  # the rig steps on this clock
+    stamp: float = spec(_stamp, default=0.0)  # wall-clock time of the tick
+
+
+@dataclass(frozen=True, slots=True)
+class CoordinatorCycle(Message):
+    """A coordinator on the sim's clock has cycled for the tick of time ``t`` and put its
+    setpoints (``co3mandr/R/coordinator/cycle``): the sim steps on once it is in."""
+
+    NAME: ClassVar[str] = "CoordinatorCycle"
+    epoch: int = spec(_seq)
+    t: float = spec(f64(0.0))
 
 
 @dataclass(frozen=True, slots=True)
@@ -715,7 +863,7 @@ class SimFault(Message):
 ALL_MESSAGES: tuple[type[Message], ...] = (
     ModuleInfo, ModuleState, TensionSetpoint, PayloadState, CoordinatorStatus, EStop,
     OperatorCommand, OperatorReply, MocapPose, SensorFrame, ActuatorCommand, SimLink, SimPose,
-    SimDisturbance, SimFault,
+    SimDisturbance, SimFault, SimClock, CoordinatorCycle,
 )
 
 

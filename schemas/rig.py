@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from schemas.detectors import CableRules
 from schemas.errors import RigError
 from schemas.frames import rpy_to_matrix
 from schemas.messages import ID_PATTERN
@@ -138,7 +139,9 @@ class Safety:
     ``leave_time``: a stopped module lets what is left of its tension down over this long.
     ``follow_error_max`` (N) and ``follow_error_time`` (s): a module whose measured tension
     stays further than that from what it tracks, for longer than that, has an actuator fault
-    (a jammed drum, a dead drive).
+    (a jammed drum, a dead drive). ``cable``: the broken-cable detector's thresholds (the
+    table's ``cable_*``, :class:`schemas.detectors.CableRules`), one detector for the agent
+    and the coordinator.
     """
 
     hold_after: float
@@ -151,6 +154,7 @@ class Safety:
     leave_time: float = 0.2
     follow_error_max: float = 80.0
     follow_error_time: float = 0.3
+    cable: CableRules = field(default_factory=CableRules)
 
 
 @dataclass(frozen=True, slots=True)
@@ -462,7 +466,20 @@ def rig_from_dict(data: Mapping[str, Any], source: str = "<rig>",
     rig = Rig(name, dof, payload, modules, qp, rates, safety, control, sim, workspace, amplify,
               source)
     _check_geometry(rig)
+    _check_buses(rig)
     return rig
+
+
+def _check_buses(rig: Rig) -> None:
+    """No CAN bus may carry more than its budget (``schemas.can.budget.LOAD_MAX`` of its
+    bitrate, worst case) of its modules' frames."""
+    from schemas.can.budget import LOAD_MAX, over_budget, rig_buses
+
+    over = over_budget(rig_buses(rig))
+    if over:
+        raise RigError(rig.source, "modules.hardware", "; ".join(
+            f"{b.describe()}, over the {LOAD_MAX:.0%} a bus may carry (put its modules on "
+            "buses of their own, or raise its bitrate)" for b in over))
 
 
 def _check_geometry(rig: Rig) -> None:
@@ -627,6 +644,16 @@ def _read_safety(t: _Table, rates: Rates) -> Safety:
         leave_time=t.quantity("leave_time", "time", 0.2, positive=True),
         follow_error_max=t.quantity("follow_error_max", "force", 80.0, positive=True),
         follow_error_time=t.quantity("follow_error_time", "time", 0.3, positive=True),
+        # a taut cable's transients dip well under the floor (10 N after a fast 80 -> 30 N
+        # step, 4.5 N in a lift on a loaded machine); a cut cable reads its load cell's
+        # noise, about 0.3 N
+        cable=CableRules(
+            slack=t.quantity("cable_slack", "force", 3.0, positive=True),
+            drop=t.quantity("cable_drop", "force", 20.0, positive=True),
+            taut_time=t.quantity("cable_taut_time", "time", 0.2, positive=True),
+            snap_time=t.quantity("cable_snap_time", "time", 0.003, positive=True),
+            confirm_time=t.quantity("cable_confirm_time", "time", 0.002, lo=0.0),
+            takeup_time=t.quantity("cable_takeup_time", "time", 0.5, positive=True)),
     )
     if s.safe_after <= s.hold_after:
         raise t.error("safe_after", f"must be longer than hold_after ({s.hold_after} s)")

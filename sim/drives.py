@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import can
 
-from schemas.can import mit, odrive
+from schemas.can import mit, odrive, sensor_node
 from schemas.can.odrive import AxisState, Command, ControlMode
 from schemas.rig import Drive
 
@@ -39,6 +39,18 @@ class Motor:
     angle: float  # rad
     velocity: float  # rad/s
     current: float  # A, measured
+
+
+PLANTS = ("reversed-motor", "load-cell-sign", "watchdog-off", "drive-error", "slack-cable")
+"""Faults a bring-up tool should find, planted in an emulated module (``co3mandr sim
+--plant``): a motor wired the other way round, a load cell of the wrong sign, a drive whose
+watchdog is off, a drive in error (an ODrive's DRV_FAULT, an AK drive's over-current code); and
+the bench's state for one, its cable unhooked (slack, the drum free)."""
+
+
+def reversed_motor(motor: Motor) -> Motor:
+    """What a drive whose motor is wired the other way round sees of the world's motor."""
+    return Motor(-motor.angle, -motor.velocity, -motor.current)
 
 
 @dataclass(frozen=True, slots=True)
@@ -73,9 +85,15 @@ class MitDrive:
     nothing until the fault is cleared."""
 
     def __init__(self, node_id: int, ranges: mit.MitRanges, drive: Drive,
-                 timeout: float = 0.05) -> None:
+                 timeout: float = 0.05, reply_bytes: int = 6, master_id: int = 0) -> None:
         self.node_id = node_id
         self.ranges = ranges
+        self.reply_bytes = reply_bytes  # 6; 7 (motorcontrol: bus voltage); 8 (AK: temperature,
+        self.master_id = master_id  # error code); the replies' arbitration id
+        self.error = 0  # an AK drive's error code (8-byte replies), 0: none
+        self.reversed = False  # its motor wired the other way round (a planted fault)
+        self.bus_voltage = 24.0
+        self.temperature = 35.0
         self.drive = drive
         self.timeout = timeout
         self.enabled = False
@@ -123,12 +141,14 @@ class MitDrive:
         position = (self._motor.angle - self.offset + r.p_max) % span - r.p_max
         torque = self._motor.current * self.drive.torque_constant
         data, _ = mit.pack_reply(mit.MitReply(self.node_id, position, self._motor.velocity,
-                                              torque), r)
-        return can.Message(arbitration_id=0, data=data, is_extended_id=False)
+                                              torque, self.bus_voltage, self.temperature,
+                                              self.error), r, self.reply_bytes)
+        return can.Message(arbitration_id=self.master_id, data=data, is_extended_id=False)
 
     def output(self, motor: Motor, now: float) -> Output:
         """The motor command for this period, from the newest CAN command."""
-        self._motor = motor
+        self._motor = reversed_motor(motor) if self.reversed else motor
+        sign = -1.0 if self.reversed else 1.0
         if self.faulted:
             self.enabled = False
         if self.enabled and now - self.last_command > self.timeout:
@@ -137,7 +157,7 @@ class MitDrive:
             self.timed_out = True
         if not self.enabled or self.timed_out or self.command.kp > 0.0:
             return Output(0.0, True)
-        return Output(self.command.torque / self.drive.torque_constant, False)
+        return Output(sign * self.command.torque / self.drive.torque_constant, False)
 
 
 @dataclass
@@ -174,6 +194,7 @@ class OdriveAxis:
         self._motor = Motor(0.0, 0.0, 0.0)
         self._next: dict[Command, float] = {}
         self.bus_voltage = 24.0
+        self.reversed = False  # its motor wired the other way round (a planted fault)
 
     def inject(self, error: int) -> None:
         """A fault of the drive itself (e.g. DRV_FAULT): it disarms with that error."""
@@ -181,14 +202,21 @@ class OdriveAxis:
         self.state = AxisState.IDLE
 
     def _frame(self, command: Command, **signals: float) -> can.Message:
-        arbitration_id, data = odrive.encode(self.node_id, command, **signals)
+        arbitration_id, data = odrive.encode(self.node_id, command, self.config.firmware,
+                                             **signals)
         return can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)
 
     def _answer(self, command: Command) -> can.Message | None:
         m = self._motor
         if command is Command.HEARTBEAT:
+            if self.config.firmware == "0.5":
+                motor_failed = bool(self.errors & odrive.DRIVE_FAULT["0.5"])
+                return self._frame(command, Axis_Error=self.errors, Axis_State=int(self.state),
+                                   Motor_Error_Flag=int(motor_failed),
+                                   Encoder_Error_Flag=0, Controller_Error_Flag=0,
+                                   Trajectory_Done_Flag=0)
             return self._frame(command, Axis_Error=self.errors, Axis_State=int(self.state),
-                               Procedure_Result=0, Trajectory_Done=0)
+                               Procedure_Result=0, Trajectory_Done_Flag=0)
         if command is Command.GET_ENCODER_ESTIMATES:
             return self._frame(command, Pos_Estimate=m.angle / TURN, Vel_Estimate=m.velocity / TURN)
         if command is Command.GET_IQ:
@@ -196,6 +224,11 @@ class OdriveAxis:
                                Iq_Measured=m.current)
         if command is Command.GET_ERROR:
             return self._frame(command, Active_Errors=self.errors, Disarm_Reason=self.errors)
+        if command is Command.GET_VERSION and self.config.firmware == "0.6":
+            return self._frame(command, Protocol_Version=2, Hw_Version_Major=3,
+                               Hw_Version_Minor=6, Hw_Version_Variant=56, Fw_Version_Major=0,
+                               Fw_Version_Minor=6, Fw_Version_Revision=10,
+                               Fw_Version_Unreleased=0)
         if command is Command.GET_BUS_VOLTAGE_CURRENT:
             return self._frame(command, Bus_Voltage=self.bus_voltage,
                                Bus_Current=m.current * 0.5)
@@ -217,7 +250,8 @@ class OdriveAxis:
                 answer = None
             return [answer] if answer is not None else []
         try:
-            _, command, s = odrive.decode(msg.arbitration_id, bytes(msg.data))
+            _, command, s = odrive.decode(msg.arbitration_id, bytes(msg.data),
+                                          self.config.firmware)
         except ValueError:
             self.stats.garbage += 1
             return []
@@ -261,7 +295,7 @@ class OdriveAxis:
 
     def output(self, motor: Motor, now: float) -> Output:
         """The motor command for this period (the watchdog checked first)."""
-        self._motor = motor
+        self._motor = reversed_motor(motor) if self.reversed else motor
         c = self.config
         if self.state is AxisState.CLOSED_LOOP_CONTROL and c.enable_watchdog and \
                 now - self.last_frame > c.watchdog_timeout:
@@ -270,7 +304,8 @@ class OdriveAxis:
         if self.state is not AxisState.CLOSED_LOOP_CONTROL or \
                 self.control_mode is not ControlMode.TORQUE:
             return Output(0.0, True)
-        return Output(self.torque / self.drive.torque_constant, False)
+        sign = -1.0 if self.reversed else 1.0
+        return Output(sign * self.torque / self.drive.torque_constant, False)
 
     def cyclic(self, now: float) -> list[can.Message]:
         """The cyclic messages due at ``now``."""
@@ -283,4 +318,51 @@ class OdriveAxis:
                 answer = self._answer(command)
                 if answer is not None:
                     out.append(answer)
+        return out
+
+
+class SensorNode:
+    """A module's sensor node (:mod:`schemas.can.sensor_node`) on its CAN bus: each world step
+    a Sample of the load cell and the direction encoders (pulley roll: 0, the model's pulley
+    does not roll), before it a Drum where the node reads the drum (``drum``), the IMU every
+    ``imu_every`` steps and its Status every ``status_every``. A reading the world drops (NaN)
+    goes out as "no reading" with the load cell's fault bit set; ``tension_sign`` -1 is a load
+    cell wired the wrong way round (a planted fault for ``hw check``)."""
+
+    def __init__(self, node_id: int, drum_counts: int, drum: bool = True, rate: int = 1000,
+                 imu_every: int = 10, status_every: int = 100, tension_sign: float = 1.0
+                 ) -> None:
+        self.node_id = node_id
+        self.drum_counts = drum_counts
+        self.drum = drum
+        self.rate = rate
+        self.imu_every = imu_every
+        self.status_every = status_every
+        self.tension_sign = tension_sign
+        self.firmware = (1, 0)
+        self.seq = 0
+        self.faults = 0
+
+    def _message(self, message: sensor_node.Message, data: bytes) -> can.Message:
+        return can.Message(arbitration_id=sensor_node.frame_id(self.node_id, message),
+                           data=data, is_extended_id=False)
+
+    def frames(self, load_cell: float, yaw: float, pitch: float, drum_angle: float,
+               drum_speed: float, accel: tuple[float, float, float]) -> list[can.Message]:
+        """This step's frames, in the order they go on the bus (the Sample last)."""
+        self.seq = (self.seq + 1) & 0xFF
+        self.faults = self.faults & ~0x01 | (0x01 if load_cell != load_cell else 0)
+        out = []
+        if self.drum:
+            count = round(drum_angle / (2.0 * math.pi) * self.drum_counts)
+            out.append(self._message(sensor_node.Message.DRUM,
+                                     sensor_node.pack_drum(self.seq, count, drum_speed)))
+        if self.seq % self.imu_every == 0:
+            out.append(self._message(sensor_node.Message.IMU,
+                                     sensor_node.pack_imu(self.seq, accel)))
+        if self.seq % self.status_every == 0:
+            out.append(self._message(sensor_node.Message.STATUS, sensor_node.pack_status(
+                sensor_node.Status(self.faults, self.firmware, self.rate, 0))))
+        out.append(self._message(sensor_node.Message.SAMPLE, sensor_node.pack_sample(
+            self.seq, self.tension_sign * load_cell, yaw, 0.0, pitch)))
         return out

@@ -5,13 +5,18 @@ owns the :class:`~sim.world.World`. Each step it takes the actuator commands tha
 the sim link (the modules' hardware bus: one UDP datagram per command and per frame, see
 :mod:`agents.sim_hardware`), applies the newest external wrench from zenoh, advances one
 period and sends every attached module its SensorFrame; at the pose rate it publishes the true
-pose (SimPose) and, standing in for a motion-capture system, the MocapPose.
+pose (SimPose) and, standing in for a motion-capture system, the MocapPose. On the sim's clock
+(``--clock sim``) it is the rig's clock: after each step it waits for its modules' commands
+and its coordinator's cycles (:mod:`sim.clock`), and it publishes a SimClock tick every QP
+period of simulated time.
 """
 
 from __future__ import annotations
 
 import contextlib
 import logging
+import math
+import select
 import socket
 import time
 from collections import deque
@@ -39,17 +44,23 @@ from schemas.errors import SchemaError
 from schemas.frames import quat4, vec3
 from schemas.messages import (
     CAN_LATE_S,
+    LOCKSTEP_WAIT,
     ActuatorCommand,
+    CoordinatorCycle,
     FaultKind,
     MocapPose,
+    OperatorReply,
     SensorFrame,
+    SimClock,
     SimDisturbance,
     SimFault,
     SimLink,
     SimPose,
+    checked_clock,
 )
 from schemas.rig import Rig
-from sim.drives import MitDrive, OdriveAxis, OdriveConfig, motor_of
+from sim.clock import Lockstep, RealtimeFactor
+from sim.drives import PLANTS, MitDrive, OdriveAxis, OdriveConfig, SensorNode, motor_of
 from sim.world import World
 
 log = logging.getLogger("co3mandr.sim")
@@ -98,6 +109,10 @@ class Link:
                 out.append(command)
         return out
 
+    def fileno(self) -> int:
+        """The socket (for ``select``)."""
+        return self._sock.fileno()
+
     def send(self, module_id: str, payload: bytes) -> None:
         """One module's frame to its attached agent (dropped if none, or if the buffer is
         full: the drive's own watchdog covers a lost frame)."""
@@ -122,14 +137,17 @@ FOREIGN_NODE = 0x3E  # the node id of FaultKind.CAN_FOREIGN's stranger (no rig m
 
 @dataclass
 class EmulatedBus:
-    """Emulated CAN drives on one bus (``co3mandr-udp``): one module's, or a stack's that
-    share a bus with a node id each; and the bus faults injected into it (``faults``: module
-    id -> the ``can-*`` faults on, see :meth:`inject`)."""
+    """Emulated CAN drives and sensor nodes on one bus (``co3mandr-udp``): one module's, or a
+    stack's that share a bus with a node id each; and the bus faults injected into it
+    (``faults``: module id -> the ``can-*`` faults on, see :meth:`inject`; a silent or late
+    drive is the drive's alone, its sensor node goes on)."""
 
     devices: dict[str, MitDrive | OdriveAxis]  # module id -> its drive
     bus: Any  # runtime.can_udp.UdpCanBus
+    nodes: dict[str, SensorNode] = field(default_factory=dict)  # module id -> its sensor node
     faults: dict[str, set[FaultKind]] = field(default_factory=dict)
     late: deque[tuple[float, can.Message]] = field(default_factory=deque)
+    _out: list[can.Message] = field(default_factory=list)  # this step's frames, in order
 
     def watchdog(self, module_id: str) -> float:
         """A drive's command timeout, s."""
@@ -168,31 +186,35 @@ class EmulatedBus:
         if self.has(module_id, FaultKind.CAN_LATE):
             self.late.append((now + CAN_LATE_S, msg))
         else:
-            self.bus.send(msg)
+            self._out.append(msg)
 
     def _noise(self, module_id: str, dev: MitDrive | OdriveAxis) -> None:
         """This period's frames of the module's noise faults (a stranger, garbage, errors)."""
         f = self.faults.get(module_id, ())
+        out = self._out
         if FaultKind.CAN_FOREIGN in f:
             if isinstance(dev, MitDrive):
                 data, _ = mit.pack_reply(mit.MitReply(FOREIGN_NODE, 1.0, 1.0, 1.0), dev.ranges)
-                self.bus.send(can.Message(arbitration_id=0, data=data, is_extended_id=False))
+                out.append(can.Message(arbitration_id=0, data=data, is_extended_id=False))
             else:
                 i, data = odrive.encode(FOREIGN_NODE, odrive.Command.GET_ENCODER_ESTIMATES,
+                                        dev.config.firmware,
                                         Pos_Estimate=1.0, Vel_Estimate=1.0)
-                self.bus.send(can.Message(arbitration_id=i, data=data, is_extended_id=False))
+                out.append(can.Message(arbitration_id=i, data=data, is_extended_id=False))
         if FaultKind.CAN_GARBAGE in f:  # too short for any reply of its protocol
             i = 0 if isinstance(dev, MitDrive) else odrive.frame_id(dev.node_id,
                                                     odrive.Command.GET_ENCODER_ESTIMATES)
-            self.bus.send(can.Message(arbitration_id=i, data=b"\x5a\xa5", is_extended_id=False))
+            out.append(can.Message(arbitration_id=i, data=b"\x5a\xa5", is_extended_id=False))
         if FaultKind.CAN_ERROR_FRAMES in f:
-            self.bus.send(error_frame(CAN_ERR_PROT))
+            out.append(error_frame(CAN_ERR_PROT))
 
     def step(self, world: World, now: float) -> None:
         """Every drive takes the frames that came and answers its own; each commands its
-        module's motor in the world. ``now``: the world's time. A bus that is off carries
-        nothing; a silent drive hears and says nothing."""
+        module's motor in the world; each sensor node samples. ``now``: the world's time. A
+        bus that is off carries nothing; a silent drive hears and says nothing. The step's
+        frames go on the bus together (one datagram)."""
         bus = self.bus
+        self._out = out = []
         off = self._bus_off()
         for _ in range(256):
             msg = bus.recv(0.0)
@@ -205,22 +227,37 @@ class EmulatedBus:
                     for reply in dev.handle(msg, now):
                         self._put(module_id, reply, now)
         while self.late and self.late[0][0] <= now:
-            bus.send(self.late.popleft()[1])
+            out.append(self.late.popleft()[1])
         for module_id, dev in self.devices.items():
             r = world.read(module_id)
             spec = world.rig.module(module_id)
             timeouts = dev.stats.timeouts
-            out = dev.output(motor_of(spec.drive, r.drum_angle, r.drum_speed, r.current), now)
+            out_cmd = dev.output(motor_of(spec.drive, r.drum_angle, r.drum_speed, r.current),
+                                 now)
             if dev.stats.timeouts > timeouts:
                 log.warning("module %s: its drive's watchdog expired (no command for %.0f ms): "
                             "the drum is held", module_id, self.watchdog(module_id) * 1000)
-            world.command(module_id, out.current, out.brake)
-            if off or self.has(module_id, FaultKind.CAN_SILENT):
+            world.command(module_id, out_cmd.current, out_cmd.brake)
+            if off:
+                continue
+            node = self.nodes.get(module_id)
+            if node is not None:
+                out += node.frames(r.load_cell, r.yaw, r.pitch, r.drum_angle, r.drum_speed,
+                                   r.imu_accel)
+            if self.has(module_id, FaultKind.CAN_SILENT):
                 continue
             if isinstance(dev, OdriveAxis):
                 for frame in dev.cyclic(now):
                     self._put(module_id, frame, now)
             self._noise(module_id, dev)
+        if off:
+            return
+        send_all = getattr(bus, "send_all", None)  # a co3mandr-udp bus: in one datagram
+        if send_all is not None:
+            send_all(out)
+        else:
+            for msg in out:
+                bus.send(msg)
 
 
 def emulated_drive(rig: Rig, module_id: str, protocol: str) -> MitDrive | OdriveAxis:
@@ -233,22 +270,63 @@ def emulated_drive(rig: Rig, module_id: str, protocol: str) -> MitDrive | Odrive
     options = spec.hardware_options
     node = int(node_id_of(rig.module_ids, module_id, options))
     if protocol == "mit":
-        return MitDrive(node, ranges_of(options), spec.drive)
+        model = mit.DRIVE_MODELS.get(str(options.get("model", "ak80-9")))
+        return MitDrive(node, ranges_of(options), spec.drive,
+                        reply_bytes=model.reply_bytes if model else 6,
+                        master_id=int(options.get("master_id", 0)))
     if protocol == "odrive":
         return OdriveAxis(node, spec.drive, OdriveConfig(
             firmware=str(options.get("firmware", "0.6"))))
     raise ValueError(f"unknown drive protocol {protocol!r}; use {', '.join(DRIVES)}")
 
 
-def emulated_buses(rig: Rig, drives: Sequence[tuple[str, str, str]]) -> list[EmulatedBus]:
-    """The buses of ``drives`` (module, protocol, channel): modules on one channel share it."""
+def emulated_node(rig: Rig, module_id: str) -> SensorNode:
+    """A module's sensor-node emulator, with the node id and drum source of its rig file's
+    hardware options (node id default: 32 + its place in the rig, from 0)."""
+    from schemas.can import sensor_node_of
+
+    spec = rig.module(module_id)
+    options = spec.hardware_options
+    return SensorNode(int(sensor_node_of(rig.module_ids, module_id, options)),
+                      rig.sim.drum_encoder_counts, drum=options.get("drum", "sensor") == "sensor",
+                      rate=round(rig.rates.sim))
+
+
+def emulated_buses(rig: Rig, drives: Sequence[tuple[str, str, str]],
+                   plants: Sequence[tuple[str, str]] = ()) -> list[EmulatedBus]:
+    """The buses of ``drives`` (module, protocol, channel), each module's drive with its
+    sensor node: modules on one channel share it. ``plants``: (module, fault of
+    :data:`sim.drives.PLANTS`) planted in its emulation."""
     from runtime.can_udp import UdpCanBus
 
     by_channel: dict[str, dict[str, MitDrive | OdriveAxis]] = {}
     for module_id, protocol, channel in drives:
         by_channel.setdefault(channel, {})[module_id] = emulated_drive(rig, module_id, protocol)
-    return [EmulatedBus(devices, UdpCanBus(f"listen:{channel}"))
-            for channel, devices in by_channel.items()]
+    buses = [EmulatedBus(devices, UdpCanBus(f"listen:{channel}"),
+                         {m: emulated_node(rig, m) for m in devices})
+             for channel, devices in by_channel.items()]
+    for module_id, fault in plants:
+        bus = next((b for b in buses if module_id in b.devices), None)
+        if bus is None or fault not in PLANTS:
+            raise ValueError(f"cannot plant {fault!r} in {module_id!r}: it needs an emulated "
+                             f"drive (--drive) and one of {', '.join(PLANTS)}")
+        dev = bus.devices[module_id]
+        if fault == "slack-cable":  # the world's (SimProcess unhooks it)
+            continue
+        if fault == "reversed-motor":
+            dev.reversed = True
+        elif fault == "load-cell-sign":
+            bus.nodes[module_id].tension_sign = -1.0
+        elif fault == "drive-error":
+            if isinstance(dev, MitDrive):
+                dev.error = 2  # an AK drive's "over current"
+            else:
+                dev.inject(odrive.DRIVE_FAULT[dev.config.firmware])
+        elif isinstance(dev, MitDrive):
+            dev.timeout = math.inf
+        else:
+            dev.config.enable_watchdog = False
+    return buses
 
 
 class SimProcess(Service):
@@ -258,9 +336,19 @@ class SimProcess(Service):
 
     def __init__(self, rig: Rig, bridge: Bridge, seed: int = 0,
                  link: str = "udp/127.0.0.1:0",
-                 buses: Sequence[EmulatedBus] = ()) -> None:
+                 buses: Sequence[EmulatedBus] = (), clock: str = "wall") -> None:
         super().__init__(bridge)
+        checked_clock(clock)
         self.rig = rig
+        self.lockstep = clock == "sim"
+        self.waits = Lockstep()  # who a lockstep step waits for
+        self.realtime = RealtimeFactor()
+        self._pending: list[ActuatorCommand] = []
+        self._tick_every = max(1, round(rig.rates.sim / rig.rates.qp)) if self.lockstep \
+            else max(1, round(rig.rates.sim / 10.0))
+        # the lockstep ticks' times: the last one awaited, and the newest with its step
+        self._tick: float | None = None
+        self._newest_tick: tuple[int, float] | None = None
         self.world = World(rig, seed=seed)
         self.commands = 0  # applied from the link
         self.link = Link(link, bridge, rig)
@@ -278,7 +366,12 @@ class SimProcess(Service):
         self._faults = self.bridge.inbox(keys.sim_fault(rig), SimFault, 16)
         self._pose = self.bridge.publisher(keys.sim_pose(rig))
         self._mocap = self.bridge.publisher(keys.mocap_pose(rig))
-        log.info("sim of rig %s stepping at %.0f Hz, link %s", rig, self.rig.rates.sim,
+        self._clock = self.bridge.publisher(keys.sim_clock(rig))
+        self._stats = self.bridge.queries(keys.sim_stats(rig))
+        self._cycles = self.bridge.waking_inbox(keys.coordinator_cycle(rig), CoordinatorCycle,
+                                                256)
+        log.info("sim of rig %s stepping at %.0f Hz on the %s clock, link %s", rig,
+                 self.rig.rates.sim, "sim's own" if self.lockstep else "wall",
                  self.link.endpoint)
 
     def tasks(self) -> dict[str, Awaitable[object]]:
@@ -299,6 +392,53 @@ class SimProcess(Service):
 
     def _step(self, _now: float) -> None:
         self.step()
+        if self.lockstep:
+            self.wait_for_answers()
+        if self._seq % 50 == 0:
+            self._stats.drain(self._answer_stats)
+
+    def _take_commands(self) -> None:
+        commands = self.link.receive()
+        self._pending += commands
+        if self.lockstep:
+            for command in commands:
+                self.waits.on_command(command.id, command.frame_seq)
+            for cycle in self._cycles.drain():
+                self.waits.on_cycle(cycle.epoch, cycle.t)
+
+    def wait_for_answers(self) -> None:
+        """On the sim clock: block until every module that follows the clock has answered
+        this step's frame and every coordinator the tick before this step, or
+        ``LOCKSTEP_WAIT`` s have passed (then step without the silent ones, logged)."""
+        newest = self._newest_tick
+        if newest is not None and newest[0] < self._seq:
+            # a step of slack: the coordinator cycles for a tick while the world and its
+            # modules take the next step (its setpoints then reach the loops a frame later,
+            # as on the wall clock; without it the paper rig ran here at 0.42 of real time,
+            # with it at 0.50)
+            self._tick = newest[1]
+        deadline = time.monotonic() + LOCKSTEP_WAIT
+        waitables = [self.link.fileno(), self._cycles.fileno()]
+        while True:
+            self._take_commands()
+            missing = self.waits.missing(self._seq, self._tick)
+            if not missing:
+                return
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0:
+                log.warning("sim clock: no answer from %s within %.0f ms: stepping without "
+                            "until it answers", ", ".join(missing), LOCKSTEP_WAIT * 1e3)
+                self.waits.drop(missing)
+                return
+            select.select(waitables, [], [], remaining)
+
+    def _answer_stats(self, _key: str, _payload: bytes) -> bytes:
+        p = self.pacer
+        return OperatorReply(ok=True, data={
+            "steps": float(p.steps), "t": self.world.t, "late": float(p.late),
+            "resyncs": float(p.resyncs), "realtime_factor": self.realtime.value,
+            "lockstep": self.lockstep, "stepped_without": float(self.waits.dropped),
+            "invalid": float(self.bridge.invalid)}).encode()
 
     def inject(self, fault: SimFault) -> None:
         """Apply an injected fault to the world (an unknown module is counted and logged)."""
@@ -328,7 +468,9 @@ class SimProcess(Service):
     def step(self) -> None:
         """Apply the newest commands, advance one period, send the sensor frames."""
         w = self.world
-        for command in self.link.receive():  # oldest first: the newest per module wins
+        self._take_commands()
+        commands, self._pending = self._pending, []
+        for command in commands:  # oldest first: the newest per module wins
             if command.id not in self._driven:  # a CAN drive commands its motor itself
                 w.command(command.id, command.current, command.brake, command.seq)
                 self.commands += 1
@@ -341,12 +483,18 @@ class SimProcess(Service):
             w.set_external_wrench(np.asarray(disturbance.wrench, dtype=float))
         w.step(1.0 / self.rig.rates.sim)
         self._seq += 1
+        pack, send, t, seq = SensorFrame.pack, self.link.send, w.t, self._seq
         for module_id in self.link.peers:
             r = w.read(module_id)
-            self.link.send(module_id, SensorFrame(
-                id=module_id, seq=self._seq, t=w.t, load_cell=r.load_cell, yaw=r.yaw,
-                pitch=r.pitch, drum_angle=r.drum_angle, drum_speed=r.drum_speed,
-                current=r.current, imu_accel=r.imu_accel, command_seq=r.command_seq).encode())
+            send(module_id, pack(module_id, seq, t, r.load_cell, r.yaw, r.pitch, r.drum_angle,
+                                 r.drum_speed, r.current, r.imu_accel, r.command_seq))
+        if self._seq % self._tick_every == 0:
+            wall = time.time()
+            self._clock.put(SimClock(seq=self._seq, t=t,
+                                     realtime_factor=self.realtime.update(wall, t),
+                                     lockstep=self.lockstep, stamp=wall))
+            if self.lockstep:
+                self._newest_tick = (self._seq, t)
         if self._seq % self._pose_every == 0:
             position, quaternion = vec3(w.position), quat4(w.quaternion())
             velocity, omega = vec3(w.velocity), vec3(w.omega)
@@ -363,21 +511,26 @@ async def run_sim(rig: Rig, listen: list[str], connect: list[str], config_file: 
                   duration: float | None = None, seed: int = 0,
                   link: str = "udp/127.0.0.1:0",
                   drives: Sequence[tuple[str, str, str]] = (),
-                  security: Security | None = None) -> int:
+                  security: Security | None = None, clock: str = "wall",
+                  plants: Sequence[tuple[str, str]] = ()) -> int:
     """Run the world process until SIGINT/SIGTERM or ``duration`` seconds; ``drives``:
     (module, protocol, channel) of each emulated CAN drive; ``security``: a secured rig's TLS
-    and access control."""
+    and access control; ``clock``: ``sim`` to be the rig's clock, in lockstep)."""
     from runtime.lifecycle import serve
 
 
-    buses = emulated_buses(rig, drives)
+    buses = emulated_buses(rig, drives, plants)
     bridge = open_bridge(listen, connect, config_file=config_file, security=security)
-    sim = SimProcess(rig, bridge, seed, link, buses)
+    sim = SimProcess(rig, bridge, seed, link, buses, clock)
+    for module_id, fault in plants:
+        if fault == "slack-cable":
+            sim.world.cut_cable(module_id)  # unhooked from the payload, on the bench
     for b in buses:
         for module_id, dev in b.devices.items():
             log.info("module %s: emulated %s drive, node %d, on %s", module_id,
                      type(dev).__name__, dev.node_id, b.bus.endpoint)
     await serve(sim, duration)
     p = sim.pacer
-    log.info("sim stopped: %d steps, %d late, %d resyncs", p.steps, p.late, p.resyncs)
+    log.info("sim stopped: %d steps (%.1f s simulated), %d late, %d resyncs, real-time "
+             "factor %.2f", p.steps, sim.world.t, p.late, p.resyncs, sim.realtime.value)
     return 0

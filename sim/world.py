@@ -103,6 +103,16 @@ class World:
         self._cable_mass = self.mass / max(n, 1)  # the mass each cable's damping acts on
         self._damping_factor = 2.0 * rig.sim.cable_damping_ratio * math.sqrt(self._cable_mass)
         self._inertia_inv = np.linalg.inv(self.inertia)
+        # the constants of the step in floats (:class:`_Step`)
+        self._cables = list(zip(self.anchors.tolist(), self.attachments.tolist(), strict=True))
+        self._inertia, self._inertia_inverse = self.inertia.tolist(), self._inertia_inv.tolist()
+        self._ea, self._npa, self._m_eff = (self.ea.tolist(), self.newtons_per_amp.tolist(),
+                                            self.m_eff.tolist())
+        self._limit, self._band = self.current_limit.tolist(), self.stiction_band.tolist()
+        self._coulomb, self._viscous = self.coulomb.tolist(), self.viscous.tolist()
+        self._ground_damping = 2.0 * math.sqrt(GROUND_STIFFNESS * self.mass)
+        self._radius = self.radius.tolist()
+        self._lag: tuple[float, list[float]] = (math.nan, [])
         self._units = self.geometry()[0]  # cable directions after the last step
         self._bias = rig.sim.load_cell_bias
         self._noise = rig.sim.load_cell_noise
@@ -185,84 +195,25 @@ class World:
         tensions = np.maximum(k * stretch + c * (lengthening - self.speed), 0.0)
         return np.where((stretch > 0.0) & ~self.cut, tensions, 0.0)
 
+    def _lag_factors(self, h: float) -> list[float]:
+        """Each current loop's first-order step over ``h`` s (kept for the last ``h``)."""
+        if self._lag[0] != h:
+            self._lag = (h, [1.0 - math.exp(-h / lag) for lag in self.current_lag.tolist()])
+        return self._lag[1]
+
     def cable_tensions(self) -> np.ndarray:
         """Each cable's tension now: elastic plus damping when stretched, zero when slack."""
         return self._tensions(*self.geometry())
 
     def step(self, dt: float) -> None:
-        """Advance the world by ``dt`` seconds."""
+        """Advance the world by ``dt`` seconds, in ``rig.sim.substeps`` substeps.
+
+        The step is plain arithmetic on floats (:class:`_Step`): for a handful of cables,
+        numpy's call overhead was most of its cost. The state stays in the arrays, read at
+        the step's start and written at its end, so that whatever changes them between two
+        steps (a fault, a test) is seen."""
         n = self.rig.sim.substeps
-        h = dt / n
-        geometry = self.geometry()
-        for _ in range(n):
-            geometry = self._substep(h, geometry)
-        self._units = geometry[0]
-
-    def _substep(self, h: float, geometry: tuple[np.ndarray, np.ndarray, np.ndarray]
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """One substep from the cables' geometry now; returns the geometry after it."""
-        units, levers, lengths = geometry
-        tensions = self._tensions(units, levers, lengths)
-        self.tensions = tensions
-        self._step_winches(h, tensions)
-        if self.fixed:
-            self.position = self.position + h * self.velocity
-            self.t += h
-            return self.geometry()
-        forces = units * tensions[:, None]
-        force = np.add.reduce(forces, 0) + self.external[:3] + self._ground_force()
-        force[2] -= self.mass * GRAVITY
-        force -= self.drag * self.velocity
-        m = (levers.T @ forces).tolist()  # the sum of l x f is its antisymmetric part
-        moment = np.array([m[1][2] - m[2][1], m[2][0] - m[0][2], m[0][1] - m[1][0]])
-        moment += self.external[3:]
-        moment -= self.angular_drag * self.omega
-        if self.planar:
-            force[1] = 0.0
-            moment[0] = moment[2] = 0.0
-        r = self.rotation
-        wx, wy, wz = body = (r.T @ self.omega).tolist()  # the gyroscopic term, body frame
-        hx, hy, hz = (self.inertia @ body).tolist()
-        gyro = np.array([wy * hz - wz * hy, wz * hx - wx * hz, wx * hy - wy * hx])
-        alpha = r @ (self._inertia_inv @ (r.T @ moment - gyro))
-        self.accel = force / self.mass
-        # semi-implicit Euler: velocities first, then positions with the new velocities
-        self.velocity = self.velocity + h * self.accel
-        self.omega = self.omega + h * alpha
-        if self.planar:
-            self.velocity[1] = 0.0
-            self.omega[0] = self.omega[2] = 0.0
-        self.position = self.position + h * self.velocity
-        if self.omega.any():
-            self.rotation = rotation_vector_to_matrix(h * self.omega) @ self.rotation
-        self.t += h
-        return self.geometry()
-
-    def _ground_force(self) -> np.ndarray:
-        depth = self.ground_z - self.position[2]
-        if not depth > 0.0:
-            return np.zeros(3)
-        c = 2.0 * math.sqrt(GROUND_STIFFNESS * self.mass)
-        normal = max(0.0, GROUND_STIFFNESS * depth - c * self.velocity[2])
-        slide = self.velocity[:2]
-        friction = -GROUND_FRICTION * normal * np.tanh(slide / GROUND_SLIP)
-        return np.array([friction[0], friction[1], normal])
-
-    def _step_winches(self, h: float, tensions: np.ndarray) -> None:
-        self.brake |= self.t - self.command_t > self.command_timeout  # the drive's watchdog
-        limit = self.current_limit
-        target = np.minimum(np.maximum(self.current_cmd, -limit), limit)
-        self.current += (1.0 - np.exp(-h / self.current_lag)) * (target - self.current)
-        drive = tensions - self.newtons_per_amp * self.current
-        m = self.m_eff
-        stuck = np.abs(self.speed) < self.stiction_band
-        # stuck: friction holds up to its Coulomb force whatever brings the drum to rest
-        held = -np.minimum(np.maximum(drive + m * self.speed / h, -self.coulomb), self.coulomb)
-        friction = np.where(stuck, held, -self.coulomb * np.sign(self.speed))
-        friction -= self.viscous * self.speed
-        speed = self.speed + h * (drive + friction) / m
-        self.speed = np.where(self.brake | self.jammed, 0.0, speed)
-        self.paid_out = np.maximum(self.paid_out + h * self.speed, 1e-3)
+        _Step(self).run(dt / n, n)
 
     # ------------------------------------------------------------------ outputs
 
@@ -277,24 +228,25 @@ class World:
         return self._readings[i]
 
     def _sample(self) -> None:
-        d = -self._units  # from the exit point toward the attachment, as the encoders see it
-        yaw = np.arctan2(d[:, 1], d[:, 0])
-        pitch = np.arctan2(d[:, 2], np.hypot(d[:, 0], d[:, 1]))
-        load = self.tensions + self._bias + self._rng.normal(0.0, self._noise, len(self.ids))
-        load[self.dropped] = math.nan
-        a = self._angle_step
+        noise = self._rng.normal(0.0, self._noise, len(self.ids)).tolist()
+        a, drum_step, bias = self._angle_step, self._drum_step, self._bias
         ax, ay, az = self.accel.tolist()
         accel = (ax, ay, az + GRAVITY)
-        self._readings = [
-            Reading(load_cell=lc, yaw=y, pitch=p, drum_angle=drum, drum_speed=speed,
-                    current=current, imu_accel=accel, command_seq=seq)
-            for lc, y, p, drum, speed, current, seq in zip(
-                load.tolist(), (np.round(yaw / a) * a).tolist(),
-                (np.round(pitch / a) * a).tolist(),
-                (np.round(self.paid_out / self.radius / self._drum_step) *
-                 self._drum_step).tolist(),
-                (self.speed / self.radius).tolist(), self.current.tolist(),
-                self.command_seq.tolist(), strict=True)]
+        readings = []
+        for (ux, uy, uz), tension, e, dropped, s, speed, radius, current, seq in zip(
+                self._units.tolist(), self.tensions.tolist(), noise, self.dropped.tolist(),
+                self.paid_out.tolist(), self.speed.tolist(), self._radius,
+                self.current.tolist(), self.command_seq.tolist(), strict=True):
+            # the encoders see the cable from the exit point toward the attachment: -u
+            yaw = math.atan2(-uy, -ux)
+            pitch = math.atan2(-uz, math.hypot(ux, uy))
+            readings.append(Reading(
+                load_cell=math.nan if dropped else tension + bias + e,
+                yaw=round(yaw / a) * a, pitch=round(pitch / a) * a,
+                drum_angle=round(s / radius / drum_step) * drum_step,
+                drum_speed=speed / radius, current=current, imu_accel=accel,
+                command_seq=seq))
+        self._readings = readings
         self._sampled_t = self.t
 
     def quaternion(self) -> np.ndarray:
@@ -315,3 +267,184 @@ class World:
             potential += 0.5 * GROUND_STIFFNESS * depth**2
         return kinetic + potential
 
+
+
+class _Step:
+    """One :meth:`World.step` in plain floats: the world's arrays as lists, its substeps, and
+    the lists written back. The physics is the module docstring's, term for term."""
+
+    def __init__(self, w: World) -> None:
+        self.w = w
+        self.p = w.position.tolist()
+        self.v = w.velocity.tolist()
+        self.om = w.omega.tolist()
+        self.r = w.rotation.tolist()
+        self.s = w.paid_out.tolist()
+        self.speed = w.speed.tolist()
+        self.current = w.current.tolist()
+        self.brake = w.brake.tolist()
+        self.t = w.t
+
+    def run(self, h: float, substeps: int) -> None:
+        """``substeps`` substeps of ``h`` s, then the state back into the world."""
+        w = self.w
+        geometry = self.geometry()
+        tensions: list[float] = []
+        accel = w.accel.tolist()
+        for _ in range(substeps):
+            tensions = self.tensions(*geometry)
+            self.winches(h, tensions)
+            if w.fixed:
+                self.p = [x + h * y for x, y in zip(self.p, self.v, strict=True)]
+                self.t += h
+            else:
+                accel = self.payload(h, geometry[0], geometry[1], tensions)
+            geometry = self.geometry()
+        w.position, w.velocity = np.array(self.p), np.array(self.v)
+        w.omega, w.rotation = np.array(self.om), np.array(self.r)
+        w.paid_out, w.speed = np.array(self.s), np.array(self.speed)
+        w.current, w.brake = np.array(self.current), np.array(self.brake, dtype=bool)
+        w.tensions, w.t = np.array(tensions), self.t
+        if not w.fixed:
+            w.accel = np.array(accel)
+        w._units = np.array(geometry[0])
+
+    def geometry(self) -> tuple[list[list[float]], list[list[float]], list[float]]:
+        """Per cable: unit vector toward the exit point, lever arm ``R b``, length."""
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self.r
+        px, py, pz = self.p
+        units, levers, lengths = [], [], []
+        for (ax, ay, az), (bx, by, bz) in self.w._cables:
+            lx = r00 * bx + r01 * by + r02 * bz
+            ly = r10 * bx + r11 * by + r12 * bz
+            lz = r20 * bx + r21 * by + r22 * bz
+            dx, dy, dz = ax - px - lx, ay - py - ly, az - pz - lz
+            length = math.sqrt(dx * dx + dy * dy + dz * dz)
+            units.append([dx / length, dy / length, dz / length])
+            levers.append([lx, ly, lz])
+            lengths.append(length)
+        return units, levers, lengths
+
+    def tensions(self, units: list[list[float]], levers: list[list[float]],
+                 lengths: list[float]) -> list[float]:
+        """Each cable's tension: elastic plus damping when stretched, zero when slack."""
+        w = self.w
+        vx, vy, vz = self.v
+        wx, wy, wz = self.om
+        damping = w._damping_factor
+        out = []
+        for (ux, uy, uz), (lx, ly, lz), length, s, speed, ea, cut in zip(
+                units, levers, lengths, self.s, self.speed, w._ea, w.cut.tolist(),
+                strict=True):
+            stretch = length - s
+            if stretch <= 0.0 or cut:
+                out.append(0.0)
+                continue
+            # the attachment point's velocity, v + omega x l, along the cable (lengthening)
+            lengthening = -(ux * (vx + wy * lz - wz * ly) + uy * (vy + wz * lx - wx * lz) +
+                            uz * (vz + wx * ly - wy * lx))
+            k = ea / max(s, 1e-3)
+            out.append(max(k * stretch + damping * math.sqrt(k) * (lengthening - speed), 0.0))
+        return out
+
+    def winches(self, h: float, tensions: list[float]) -> None:
+        """Each drum under its cable's tension, its motor, its friction and its brake."""
+        w = self.w
+        late = self.t - w.command_timeout  # the drive's watchdog: a command older brakes
+        lag = w._lag_factors(h)
+        current, speed, paid_out, brake = self.current, self.speed, self.s, self.brake
+        for i, (tension, cmd, limit, npa, m, band, coulomb, viscous, commanded, jammed) in \
+                enumerate(zip(tensions, w.current_cmd.tolist(), w._limit, w._npa, w._m_eff,
+                              w._band, w._coulomb, w._viscous, w.command_t.tolist(),
+                              w.jammed.tolist(), strict=True)):
+            braked = brake[i] = brake[i] or commanded < late
+            target = min(max(cmd, -limit), limit)
+            current[i] += lag[i] * (target - current[i])
+            drive = tension - npa * current[i]
+            v = speed[i]
+            if abs(v) < band:  # stuck: friction holds up to its Coulomb force
+                friction = -min(max(drive + m * v / h, -coulomb), coulomb)
+            else:
+                friction = -coulomb if v > 0.0 else coulomb
+            friction -= viscous * v
+            speed[i] = 0.0 if braked or jammed else v + h * (drive + friction) / m
+            paid_out[i] = max(paid_out[i] + h * speed[i], 1e-3)
+
+    def payload(self, h: float, units: list[list[float]], levers: list[list[float]],
+                tensions: list[float]) -> list[float]:
+        """The rigid payload under its cables, gravity, the external wrench, drag and the
+        ground, one semi-implicit Euler substep; its acceleration."""
+        w = self.w
+        fx = fy = fz = mx = my = mz = 0.0
+        for (ux, uy, uz), (lx, ly, lz), tension in zip(units, levers, tensions, strict=True):
+            gx, gy, gz = ux * tension, uy * tension, uz * tension
+            fx, fy, fz = fx + gx, fy + gy, fz + gz
+            mx, my, mz = mx + ly * gz - lz * gy, my + lz * gx - lx * gz, mz + lx * gy - ly * gx
+        ex, ey, ez, emx, emy, emz = w.external.tolist()
+        gfx, gfy, gfz = self.ground()
+        vx, vy, vz = self.v
+        wx, wy, wz = self.om
+        drag, spin_drag, mass = w.drag, w.angular_drag, w.mass
+        fx += ex + gfx - drag * vx
+        fy += ey + gfy - drag * vy
+        fz += ez + gfz - mass * GRAVITY - drag * vz
+        mx += emx - spin_drag * wx
+        my += emy - spin_drag * wy
+        mz += emz - spin_drag * wz
+        if w.planar:
+            fy = mx = mz = 0.0
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self.r
+        # in the body frame: the gyroscopic term and the moment, then back to the world
+        bx = r00 * wx + r10 * wy + r20 * wz
+        by = r01 * wx + r11 * wy + r21 * wz
+        bz = r02 * wx + r12 * wy + r22 * wz
+        (i00, i01, i02), (i10, i11, i12), (i20, i21, i22) = w._inertia
+        hx = i00 * bx + i01 * by + i02 * bz
+        hy = i10 * bx + i11 * by + i12 * bz
+        hz = i20 * bx + i21 * by + i22 * bz
+        qx = r00 * mx + r10 * my + r20 * mz - (by * hz - bz * hy)
+        qy = r01 * mx + r11 * my + r21 * mz - (bz * hx - bx * hz)
+        qz = r02 * mx + r12 * my + r22 * mz - (bx * hy - by * hx)
+        (j00, j01, j02), (j10, j11, j12), (j20, j21, j22) = w._inertia_inverse
+        ax_ = j00 * qx + j01 * qy + j02 * qz
+        ay_ = j10 * qx + j11 * qy + j12 * qz
+        az_ = j20 * qx + j21 * qy + j22 * qz
+        alpha = (r00 * ax_ + r01 * ay_ + r02 * az_, r10 * ax_ + r11 * ay_ + r12 * az_,
+                 r20 * ax_ + r21 * ay_ + r22 * az_)
+        accel = [fx / mass, fy / mass, fz / mass]
+        # semi-implicit Euler: velocities first, then positions with the new velocities
+        vx, vy, vz = vx + h * accel[0], vy + h * accel[1], vz + h * accel[2]
+        wx, wy, wz = wx + h * alpha[0], wy + h * alpha[1], wz + h * alpha[2]
+        if w.planar:
+            vy = wx = wz = 0.0
+        self.v, self.om = [vx, vy, vz], [wx, wy, wz]
+        px, py, pz = self.p
+        self.p = [px + h * vx, py + h * vy, pz + h * vz]
+        if wx or wy or wz:
+            self.r = _turn(h * wx, h * wy, h * wz, self.r)
+        self.t += h
+        return accel
+
+    def ground(self) -> tuple[float, float, float]:
+        """The floor's push and friction on the payload (none above it)."""
+        w = self.w
+        depth = w.ground_z - self.p[2]
+        if not depth > 0.0:
+            return 0.0, 0.0, 0.0
+        vx, vy, vz = self.v
+        normal = max(0.0, GROUND_STIFFNESS * depth - w._ground_damping * vz)
+        return (-GROUND_FRICTION * normal * math.tanh(vx / GROUND_SLIP),
+                -GROUND_FRICTION * normal * math.tanh(vy / GROUND_SLIP), normal)
+
+
+def _turn(x: float, y: float, z: float, r: list[list[float]]) -> list[list[float]]:
+    """``rotation_vector_to_matrix((x, y, z)) @ r``, in floats."""
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = \
+        rotation_vector_to_matrix((x, y, z)).tolist()
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = r
+    return [[a00 * r00 + a01 * r10 + a02 * r20, a00 * r01 + a01 * r11 + a02 * r21,
+             a00 * r02 + a01 * r12 + a02 * r22],
+            [a10 * r00 + a11 * r10 + a12 * r20, a10 * r01 + a11 * r11 + a12 * r21,
+             a10 * r02 + a11 * r12 + a12 * r22],
+            [a20 * r00 + a21 * r10 + a22 * r20, a20 * r01 + a21 * r11 + a22 * r21,
+             a20 * r02 + a21 * r12 + a22 * r22]]

@@ -40,11 +40,17 @@ SCRIPT = Path(sys.executable).parent / "co3mandr"
 
 
 class _NoProcessHere(subprocess.Popen):  # type: ignore[type-arg]
-    """What ``subprocess.Popen`` is in a test without the ``integration`` marker."""
+    """What ``subprocess.Popen`` is in a test without the ``integration`` marker: a library's
+    own helper (matplotlib's ``fc-list`` on a fresh machine's first plot) runs; a Python
+    process, ours, fails the test."""
 
     test = ""
 
-    def __init__(self, args: Any, *_: Any, **__: Any) -> None:
+    def __init__(self, args: Any, *rest: Any, **kwargs: Any) -> None:
+        argv = [str(a) for a in args] if isinstance(args, list | tuple) else [str(args)]
+        if not any("python" in Path(a).name or "co3mandr" in a for a in argv[:3]):
+            super().__init__(args, *rest, **kwargs)
+            return
         pytest.fail(f"{self.test} starts a process ({args!r}) but is not marked integration: "
                     "mark it, or keep it in-process (the quick run, "
                     "`pytest -m 'not integration'`, starts none)", pytrace=False)
@@ -142,6 +148,11 @@ async def until(predicate: Callable[[], bool], timeout: float, poll: float = 0.0
     return predicate()
 
 
+STILL = 0.005
+"""m/s: a payload slower than this is held still (a goto's cruise is 0.1-0.3 m/s; the paper
+rig's hold, measured here over 6 s: p99 0.8 mm/s, and 1.5 mm/s beside two CPU hogs)."""
+
+
 class RunningRig(LiveRig):
     """A multi-process rig on 127.0.0.1 (:class:`co3mandr.launch.LiveRig`), with the tests'
     views of its wire."""
@@ -156,43 +167,6 @@ class RunningRig(LiveRig):
         """The folder of the processes' logs."""
         assert self.log_dir is not None
         return self.log_dir
-
-    def sim_hz(self, since: float) -> float:
-        """The world's step rate since monotonic ``since``: its own step count (the true
-        pose's ``seq``) over the time its poses took to arrive."""
-        poses = self.observer.since(self.observer.poses, since)
-        assert len(poses) > 10, "too few true poses to measure the sim's rate"
-        steps = poses[-1].message.seq - poses[0].message.seq
-        return float(steps / (poses[-1].mono - poses[0].mono))
-
-    def realtime_factor(self, since: float) -> float:
-        """How much of its own rates the rig kept since monotonic ``since``: the lesser of the
-        sim's step rate and the QP's measured rate (its status), each over its target."""
-        qp = [s.message.qp_hz for s in self.observer.since(self.observer.status, since)]
-        qp_factor = float(np.mean(qp)) / self.rig.rates.qp if qp else 1.0
-        return min(self.sim_hz(since) / self.rig.rates.sim, qp_factor)
-
-    def unless_behind(self, since: float, what: str) -> None:
-        """Skip what follows, saying so with the figure, where this machine ran the rig below
-        90 % of its rates since ``since``: a check of control or rates at the rig's own rates
-        on the wall clock is then a check of the machine, not of the software (the sim clock
-        of issue 13 is to lift this). Nothing is skipped on a machine that keeps time."""
-        factor = self.realtime_factor(since)
-        if factor < 0.9:
-            pytest.skip(f"{what}: this machine ran the rig at {factor:.2f} of its rates "
-                        f"(the sim at {self.sim_hz(since):.0f} Hz of "
-                        f"{self.rig.rates.sim:.0f}, the QP's target {self.rig.rates.qp:.0f})")
-
-    @contextlib.contextmanager
-    def on_time(self, what: str) -> Iterator[None]:
-        """Run a check of control; where it fails on a machine that ran the rig below 90 % of
-        its rates meanwhile, it is skipped with the figures instead (:meth:`unless_behind`)."""
-        since = time.monotonic()
-        try:
-            yield
-        except AssertionError as exc:
-            self.unless_behind(since, f"{what} ({str(exc).splitlines()[0][:160]})")
-            raise
 
     def reset(self, timeout: float = 40.0) -> bool:
         """Back to a known hold between tests: every module's agent and one coordinator named
@@ -274,12 +248,15 @@ class RunningRig(LiveRig):
         return status.members if status is not None else ()
 
     def settled(self, modules: tuple[str, ...], tolerance: float = 0.01) -> bool:
-        """ACTIVE with exactly ``modules``, the payload within ``tolerance`` of the target."""
+        """ACTIVE with exactly ``modules``, the payload within ``tolerance`` of the target and
+        still (slower than :data:`STILL`: a payload still arriving from a goto is not an origin
+        to measure a test's excursions from)."""
         status = self.fresh_status()
         pose = self.observer.pose()
         return (status is not None and pose is not None and status.mode == "ACTIVE"
                 and set(status.members) == set(modules)
-                and float(np.linalg.norm(np.asarray(pose.position) - self.target)) < tolerance)
+                and float(np.linalg.norm(np.asarray(pose.position) - self.target)) < tolerance
+                and float(np.linalg.norm(pose.velocity)) < STILL)
 
     def worst_excursion(self, since: float, origin: np.ndarray) -> float:
         """The largest distance of the true pose from ``origin`` since monotonic ``since``."""
@@ -304,22 +281,26 @@ class RunningRig(LiveRig):
 
 def start_rig(logs: Path, modules: tuple[str, ...], rig_file: Path = PAPER_RIG,
               hardware: str = "sim", group_by: str = "module", tls: Path | None = None,
-              transport: str = "quic", isolated: tuple[str, Any] | None = None) -> RunningRig:
+              transport: str = "quic", isolated: tuple[str, Any] | None = None,
+              clock: str = "wall") -> RunningRig:
     """The sim, an agent per module (or per stack) and the coordinator as processes, with an
-    observer (``hardware``, ``group_by``, ``tls``: as ``launch --hardware``, ``--group-by``,
-    ``--tls``; the observer's session is then the hub, as ``router``; ``isolated``: as
-    :class:`LiveRig`'s)."""
+    observer (``hardware``, ``group_by``, ``tls``, ``clock``: as ``launch --hardware``,
+    ``--group-by``, ``--tls``, ``--clock``; the observer's session is then the hub, as
+    ``router``; ``isolated``: as :class:`LiveRig`'s). Tests that judge control run on the
+    sim's clock (right on a slow or loaded machine); those that judge timing faults (freezes,
+    kills, link cuts) on the wall clock."""
     rig = RunningRig(rig_file, logs, modules=modules, hardware=hardware, group_by=group_by,
-                     tls=tls, transport=transport, isolated=isolated)
+                     tls=tls, transport=transport, isolated=isolated, clock=clock)
     rig.start()
     return rig
 
 
 class SharedRig:
     """The paper rig with all four modules, plain, shared by the multi-process tests of a
-    session (``plain_rig``): each test gets it reset to a known hold (:meth:`RunningRig.reset`),
-    or a fresh one where it cannot be, or where the test before said it spoiled it (a cable
-    cut for good)."""
+    session (``plain_rig`` on the wall clock, ``sim_rig`` on the sim's): each test gets it
+    reset to a known hold (:meth:`RunningRig.reset`), or a fresh one where it cannot be, where
+    the test before said it spoiled it (a cable cut for good), or where it runs on the other
+    clock."""
 
     def __init__(self, folders: pytest.TempPathFactory) -> None:
         self._folders = folders
@@ -328,14 +309,17 @@ class SharedRig:
         self.starts = 0
         self.problems: list[str] = []
 
-    def get(self) -> RunningRig:
-        """The rig at its hold, every process running (a fresh one if need be)."""
-        if self.rig is not None and not self.spoiled and self.rig.reset():
+    def get(self, clock: str = "wall") -> RunningRig:
+        """The rig at its hold on ``clock``, every process running (a fresh one if need be)."""
+        if self.rig is not None and not self.spoiled and self.rig.clock == clock and \
+                self.rig.reset():
             return self.rig
         self.close()
-        self.rig = start_rig(self._folders.mktemp("plain"), load_rig(PAPER_RIG).module_ids)
+        self.rig = start_rig(self._folders.mktemp("plain"), load_rig(PAPER_RIG).module_ids,
+                             clock=clock)
         self.starts += 1
         self.spoiled = False
+        self.rig.wait_lifted(timeout=60.0)  # a fresh rig too is at its hold for the test
         return self.rig
 
     def close(self) -> None:
@@ -364,7 +348,9 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     users = [i for i in items if "shared_rig" in getattr(i, "fixturenames", ())]
     if users:
         first = items.index(users[0])  # no test before it uses the rig
-        users.sort(key=lambda i: i.get_closest_marker("spoils_rig") is not None)  # those last
+        # the sim clock's first (one rig each), those that spoil it last
+        users.sort(key=lambda i: ("sim_rig" not in getattr(i, "fixturenames", ()),
+                                  i.get_closest_marker("spoils_rig") is not None))
         items[:] = items[:first] + users + [i for i in items[first:] if i not in users]
 
 
@@ -378,8 +364,14 @@ def pytest_runtest_setup(item: pytest.Item) -> None:
 
 @pytest.fixture
 def plain_rig(shared_rig: SharedRig) -> RunningRig:
-    """The session's plain paper rig, at its hold (:class:`SharedRig`)."""
+    """The session's plain paper rig on the wall clock, at its hold (:class:`SharedRig`)."""
     return shared_rig.get()
+
+
+@pytest.fixture
+def sim_rig(shared_rig: SharedRig) -> RunningRig:
+    """The session's plain paper rig on the sim's clock, at its hold (:class:`SharedRig`)."""
+    return shared_rig.get("sim")
 
 
 def stop_rig(rig: RunningRig) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import pytest
@@ -13,6 +14,7 @@ from schemas.rig import Rig
 
 DT = 1e-3
 EPOCH = 1_765_670_400_000  # a coordinator's epoch: its start in ms
+SEQ = itertools.count(1000)  # the setpoints' seq, strictly increasing as a coordinator's
 
 
 def frame(t: float, tension: float = 30.0) -> Frame:
@@ -22,7 +24,7 @@ def frame(t: float, tension: float = 30.0) -> Frame:
 
 def setpoint(tension: float, seq: int = 1, epoch: int = EPOCH,
              mode: SetpointMode = SetpointMode.ACTIVE) -> TensionSetpoint:
-    return TensionSetpoint(id="left-up", seq=seq, epoch=epoch, tension=tension, ttl_ms=6.0,
+    return TensionSetpoint(id="left-up", seq=seq, epoch=epoch, tension=tension,
                            mode=mode)
 
 
@@ -40,7 +42,7 @@ def run(core: AgentCore, start: float, seconds: float, tension: float | None = 3
     t = start
     for k in range(round(seconds / DT)):
         if every and k % every == 0:
-            core.on_setpoint(setpoint(value, seq=k + 1), t)
+            core.on_setpoint(setpoint(value, seq=next(SEQ)), t)
         core.step(frame(t, core.guard.tracked if tension is None else tension), t)
         t += DT
     return t
@@ -90,7 +92,7 @@ def test_hold_keeps_the_last_setpoint_and_never_extrapolates(core: AgentCore,
     t = 0.0
     for k in range(200):  # a rising series: 60, 60.5, 61 ... N, one every 2 ms
         if k % 2 == 0:
-            core.on_setpoint(setpoint(60.0 + 0.25 * k, seq=k + 1), t)
+            core.on_setpoint(setpoint(60.0 + 0.25 * k, seq=next(SEQ)), t)
         core.step(frame(t, 60.0 + 0.25 * k), t)
         t += DT
     last = 60.0 + 0.25 * 198
@@ -109,7 +111,7 @@ def test_safe_after_a_timeout_resumes_bumplessly(core: AgentCore, paper_rig: Rig
     command, _ = core.step(frame(t), t)
     assert command.brake  # SAFE locks the cable length
     # leaves SAFE when setpoints flow again: from the tension it holds, then rate limited
-    core.on_setpoint(setpoint(300.0, seq=999), t)
+    core.on_setpoint(setpoint(300.0, seq=next(SEQ)), t)
     _, state = core.step(frame(t + DT, 80.0), t + DT)
     assert state.mode is ModuleMode.ACTIVE
     rate = paper_rig.module("left-up").tension_rate_max
@@ -129,7 +131,7 @@ def test_estop_needs_an_explicit_release(core: AgentCore) -> None:
     core.on_estop(True)
     t = run(core, t, 0.05, every=2)
     assert core.mode is ModuleMode.SAFE  # setpoints keep flowing, the e-stop holds
-    core.release()
+    core.on_estop(False)
     t = run(core, t, 0.05, every=2)
     assert core.mode is ModuleMode.ACTIVE
 
@@ -143,7 +145,7 @@ def test_only_the_commanding_coordinators_epoch_is_followed(core: AgentCore) -> 
     assert core.on_setpoint(setpoint(110.0, epoch=EPOCH, seq=2), 0.001)
     assert core._wanted == 110.0
     assert not core.on_setpoint(setpoint(100.0, epoch=EPOCH - 1), 0.0)  # a replayed old one
-    other = TensionSetpoint(id="right-up", seq=1, epoch=EPOCH, tension=50.0, ttl_ms=6.0)
+    other = TensionSetpoint(id="right-up", seq=1, epoch=EPOCH, tension=50.0)
     assert not core.on_setpoint(other, 0.0)
     assert core.rejected == 3
 
@@ -201,12 +203,17 @@ def test_no_frame_for_the_frame_timeout_is_a_fault_that_is_published(
     state = core.no_frame(t + timeout * 1.1, stamp=12.0)
     assert state is not None and state.mode is ModuleMode.FAULT
     assert state.faults == ("sensor: no frame",) and state.stamp == 12.0
-    # frames come back: still FAULT until an explicit release
-    run(core, t + timeout * 1.2, 0.05, every=2)
+    assert core.reset(t + timeout * 1.1) == "reset refused: no hardware frame"
+    # frames come back: still FAULT, an e-stop's release clears no fault; a reset does
+    t = run(core, t + timeout * 1.2, 0.05, every=2)
     assert core.mode is ModuleMode.FAULT
-    core.release()
-    run(core, t + timeout * 1.3, 0.05, every=2)
-    assert core.mode is ModuleMode.ACTIVE
+    core.on_estop(True)
+    core.on_estop(False)
+    t = run(core, t, 0.05, every=2)
+    assert core.mode is ModuleMode.FAULT
+    assert core.reset(t) == ""
+    run(core, t, 0.05, every=2)
+    assert core.mode is ModuleMode.ACTIVE and not core.faults
 
 
 def test_a_tension_that_does_not_follow_is_an_actuator_fault(core: AgentCore,
@@ -237,3 +244,16 @@ def test_step_times_keep_the_newest_oldest_first() -> None:
     for t in range(3, 12):
         times.append(float(t))
     assert times.snapshot().tolist() == [9.0, 10.0, 11.0]  # the ring's 5 less its 2 oldest
+
+
+def test_flips_between_active_and_hold_are_logged_once_a_second_with_their_count() -> None:
+    from agents.service import ModeLog
+
+    log = ModeLog(every=1.0)
+    A, H, S = ModuleMode.ACTIVE, ModuleMode.HOLD, ModuleMode.SAFE
+    assert log.line(A, H, 10.0) == "ACTIVE -> HOLD"
+    assert log.line(H, A, 10.004) is None and log.line(A, H, 10.5) is None
+    assert log.line(H, A, 11.1) == ("HOLD -> ACTIVE (3 flips between ACTIVE and HOLD since the "
+                                    "last said: setpoints late)")
+    assert log.line(A, S, 11.2) == "ACTIVE -> SAFE"  # any other change is said at once
+    assert log.line(S, A, 11.201) == "SAFE -> ACTIVE"

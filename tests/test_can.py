@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import contextlib
 import itertools
+import json
 import struct
 import threading
 import time
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
 import can
 import pytest
@@ -35,7 +37,7 @@ from sim.drives import MitDrive, Motor, OdriveAxis, OdriveConfig, Output
 from sim.service import EmulatedBus, SimProcess, emulated_drive
 from sim.world import World
 
-AK80 = mit.DRIVE_MODELS["ak80-9"]
+AK80 = mit.DRIVE_MODELS["ak80-9"].ranges
 _channels = itertools.count()
 
 
@@ -103,7 +105,7 @@ def test_mit_reply_by_hand_and_round_trip() -> None:
     assert back.position == pytest.approx(1.25, abs=25 / 65535)
     assert back.velocity == pytest.approx(-3.0, abs=100 / 4095)
     assert back.torque == pytest.approx(2.5, abs=36 / 4095)
-    with pytest.raises(ValueError, match="6 bytes"):
+    with pytest.raises(ValueError, match="6, 7 or 8 bytes"):
         mit.unpack_reply(b"\x01\x02", AK80)
 
 
@@ -120,7 +122,7 @@ def test_odrive_frames_by_hand() -> None:
     node, command, v = odrive.decode(0x61, bytes.fromhex("0000000108000000"))
     assert (node, command) == (3, odrive.Command.HEARTBEAT)
     assert v["Axis_Error"] == 0x01000000 and v["Axis_State"] == 8
-    with pytest.raises(ValueError, match="unknown CANSimple command"):
+    with pytest.raises(ValueError, match="not one co3mandr reads"):
         odrive.decode(0x7F, bytes(8))
     with pytest.raises(ValueError, match="needs 8 bytes"):
         odrive.decode(0x69, bytes(3))  # Get_Encoder_Estimates cut short
@@ -490,7 +492,7 @@ def test_odrive_start_sets_the_cyclic_rates_and_reads_the_bus_voltage(
     assert axis.config.encoder_rate == 0.01 and axis.config.iq_rate == 0.0  # as shipped
     start_with(driver, axis, buses[1])
     assert axis.config.encoder_rate == 0.001 and axis.config.iq_rate == 0.001
-    assert driver.bus_voltage == pytest.approx(24.0)
+    assert driver.state.bus_voltage == pytest.approx(24.0)
 
 
 def test_odrive_firmware_05_needs_the_watchdog_it_was_given(
@@ -540,8 +542,12 @@ def test_the_agent_refuses_a_drive_whose_watchdog_is_off_and_says_why(paper_rig:
         "odrive")
     try:
         with served(device_bus, axis):
-            hardware.open()
-            frame = hardware.read(0.01)
+            hardware.open()  # it arms on a thread of its own: no frame until it has tried
+            for _ in range(300):  # its sensors answer at once: 3 s in all
+                frame = hardware.read(0.01)
+                if frame is not None:
+                    break
+                time.sleep(0.01)
         assert frame is not None and "its watchdog is off" in frame.fault
         core = AgentCore(paper_rig, spec)
         core.on_coordinator(1, True)
@@ -562,3 +568,48 @@ def test_mit_ranges_from_the_rig_files_options() -> None:
         mit.ranges_of({"model": "ak99"})
     with pytest.raises(ValueError, match="v_max must be a number > 0"):
         mit.ranges_of({"v_max": -1})
+
+
+def test_odrive_endpoint_ids_from_the_firmwares_file(tmp_path: Path, paper_rig: Rig) -> None:
+    """A real 0.6 drive numbers its SDO endpoints in its flat_endpoints.json: the driver takes
+    them from there (or a table), and says which it lacks."""
+    from agents.can.drivers import ENDPOINTS, load_endpoints
+
+    ids = {name: 200 + k for k, name in enumerate(ENDPOINTS)}
+    path = tmp_path / "flat_endpoints.json"
+    path.write_text(json.dumps({"version": "0.6.10", "endpoints": {
+        name: {"id": i, "type": "bool", "access": "rw"} for name, i in ids.items()}}))
+    assert load_endpoints(path=str(path)) == ids
+    assert load_endpoints({**ids, "other": 3}) == ids
+    assert load_endpoints() == ENDPOINTS
+    with pytest.raises(ValueError, match=r"lack axis0\.config\.watchdog_timeout"):
+        load_endpoints({"axis0.config.enable_watchdog": 1})
+    with pytest.raises(ValueError, match="cannot read ODrive endpoints"):
+        load_endpoints(path=str(tmp_path / "missing.json"))
+    hardware = CanHardware(paper_rig, paper_rig.modules[0], None,  # type: ignore[arg-type]
+                           {"interface": "virtual", "channel": "endpoints",
+                            "endpoints_file": str(path), "sensors": "sim"}, "odrive")
+    assert hardware.endpoints == ids
+
+
+@pytest.mark.parametrize("firmware", ["0.5", "0.6"])
+def test_the_odrive_messages_of_every_period_are_packed_as_the_database_says(
+        firmware: str) -> None:
+    """The torque command, encoder estimates and Iq, packed by hand each period: the same
+    bytes as the CAN database's, and read back the same."""
+    db = odrive.database(firmware)
+    for command, names in odrive.FLOATS.items():
+        message = db.get_message_by_name(odrive.MESSAGES[firmware][command])
+        for values in ((0.0,) * len(names), (1.5, -2.25)[:len(names)],
+                       (-3.4e38, 3.4e38)[:len(names)], (1e-7, -123.456)[:len(names)]):
+            signals = dict(zip(names, values, strict=True))
+            arbitration_id, data = odrive.encode(5, command, firmware, **signals)
+            assert arbitration_id == 5 << 5 | command
+            assert data == bytes(message.encode(signals, padding=False))
+            _, back_command, back = odrive.decode(arbitration_id, data, firmware)
+            assert back_command is command
+            assert back == pytest.approx(message.decode(data))
+    with pytest.raises(ValueError, match="SET_INPUT_TORQUE: float too large"):
+        odrive.encode(1, odrive.Command.SET_INPUT_TORQUE, firmware, Input_Torque=1e40)
+    with pytest.raises(ValueError, match="needs 8 bytes"):
+        odrive.decode(odrive.frame_id(1, odrive.Command.GET_IQ), bytes(3), firmware)

@@ -21,7 +21,8 @@ SUBCOMMANDS = [("solve",), ("bench", "qp"), ("bench", "loop"), ("sim",), ("agent
                ("coordinator", "path"), ("coordinator", "jog"), ("coordinator", "amplify"),
                ("coordinator", "hold"), ("coordinator", "stop"), ("estop",), ("launch",),
                ("router",), ("teleop",), ("workspace",), ("experiment",), ("certs", "make"),
-               ("record",), ("replay",), ("view",), ("plot",), ("docs",)]
+               ("record",), ("replay",), ("view",), ("plot",), ("docs",), ("hw", "scan"),
+               ("hw", "check"), ("hw", "monitor"), ("reset",)]
 
 
 @pytest.mark.integration
@@ -100,8 +101,10 @@ def test_launch_runs_the_rig_for_its_duration(tmp_path: Path) -> None:
 
 @pytest.mark.integration
 def test_bench_loop_measures_a_short_run() -> None:
-    out = cli("bench", "loop", "--seconds", "2", "--settle", "4", "--json",
-              "--port", str(free_port()), timeout=180)
+    """On the sim's clock beside one CPU hog: every figure is there, the CPU per step of each
+    process among them, with the machine's calibration."""
+    out = cli("bench", "loop", "--seconds", "2", "--settle", "4", "--json", "--clock", "sim",
+              "--hogs", "1", "--port", str(free_port()), timeout=180)
     assert out.returncode == 0, out.stderr
     figures = json.loads(out.stdout)
     assert set(figures["loop_hz"]) == {"left-up", "left-low", "right-up", "right-low"}
@@ -110,6 +113,16 @@ def test_bench_loop_measures_a_short_run() -> None:
     assert figures["qp_hz"] > 0.0 and len(figures["cycle_us"]) == 4
     assert set(figures["cpu"]) == {"sim", "coordinator", "agent-left-up", "agent-left-low",
                                    "agent-right-up", "agent-right-low"}
+    assert set(figures["cpu_per_step_us"]) == set(figures["cpu"])
+    assert all(us > 0.0 for us in figures["cpu_per_step_us"].values())
+    assert figures["clock"] == "sim" and figures["hogs"] == 1
+    assert 0.0 < figures["realtime_factor"] <= 1.1
+    assert figures["calibration"]["python_loop_s"] > 0.0
+    assert figures["calibration"]["daqp_8x6_p50_us"] > 0.0
+    # a held rig beside a hog trips nothing (the issue's figure: false trips must be 0)
+    assert figures["false_trips"] == {"module FAULT": 0, "module SAFE": 0,
+                                      "coordinator SAFE": 0, "module out": 0}, figures
+    assert figures["hold_flips"] >= 0 and figures["late_cycles"] >= 0
 
 
 def test_solve_table() -> None:
@@ -162,8 +175,10 @@ def test_bad_rig_file(tmp_path: Path) -> None:
 
 
 def test_bench_qp_prints_a_table() -> None:
-    out = run("bench", "qp", "--sizes", "2,4", "--steps", "30", "--reference-steps", "10")
+    out = run("bench", "qp", "--sizes", "2,4", "--steps", "30", "--reference-steps", "10",
+              "--edge", "40")
     assert out.returncode == 0, out.stderr
+    assert "feasible=True with tensions out of tolerance: 0;" in out.stdout, out.stdout
     rows = [line.split("|")[1:-1] for line in out.stdout.splitlines()
             if line.startswith("| ") and "backend" not in line]
     assert [(r[0].strip(), r[1].strip(), r[2].strip()) for r in rows] == [

@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from co3mandr.client import late_renewal
 from co3mandr.harness import Harness
 from schemas.messages import CoordinatorMode
 from schemas.rig import Rig
@@ -119,9 +120,15 @@ def test_a_jog_moves_the_payload_and_stops_when_it_is_not_renewed(paper_rig: Rig
     h = copy.deepcopy(lifted)  # lifted once for the module: 7 s of simulated time
     start = h.world.position.copy()
     for _ in range(10):
-        assert h.command("jog", velocity=[0.0, 0.0, 0.1], ttl_ms=300.0).ok
+        reply = h.command("jog", velocity=[0.0, 0.0, 0.1], ttl_ms=300.0)
+        assert reply.ok and reply.data["lapsed_ms"] == 0.0  # renewed in time
         h.run(0.1)
     assert h.world.position[2] - start[2] > 0.05
+    h.run(0.3)  # 0.4 s after the last renewal: 100 ms after its jog had lapsed
+    late = h.command("jog", velocity=[0.0, 0.0, 0.1], ttl_ms=300.0)
+    assert late.ok and late.data["lapsed_ms"] == pytest.approx(100.0, abs=2.0)
+    assert "after the jog had lapsed" in late.message
+    assert late_renewal(late).startswith("a jog renewal came 100 ms after its jog had lapsed")
     h.run(1.5)  # no renewal: the ttl runs out
     z = h.world.position[2]
     h.run(1.0)

@@ -304,3 +304,58 @@ def test_safe_is_left_once_enough_modules_return(paper_rig: Rig) -> None:
     assert set(core.active) == {"left-up", "right-up", "right-low"}
     # bumpless: every member is pinned at what it holds
     assert [sp.tension for sp in out.setpoints] == pytest.approx([90.0] * 3, abs=1e-6)
+
+
+def test_safe_follows_exactly_when_no_bounded_tensions_carry_the_weight(paper_rig: Rig) -> None:
+    """The heaviest payload the paper rig's four cables carry at ``POSE`` with their full
+    bounds (an LP, outside the code under test), and the heaviest whose weight they make
+    within the QP's residual tolerance (``abs + rel |w|``): a payload 2 % lighter than the
+    first and one 1 % lighter than the second are held ACTIVE with tensions that make their
+    weight to that tolerance; 1 % heavier than the second, the QP says infeasible and SAFE
+    follows."""
+    from scipy.optimize import linprog
+
+    from coordinator.geometry import structure_matrix_from_units
+
+    units = np.array([s.u for s in states_at(paper_rig, POSE)])
+    J = structure_matrix_from_units(units, paper_rig.attachments_from_com())[list(paper_rig.dof)]
+    n = len(paper_rig.module_ids)
+    g = np.zeros(len(paper_rig.dof))
+    g[list(paper_rig.dof).index(2)] = 9.81  # the weight per kilogram on the z row
+    # maximise m subject to J T = m g, Tmin <= T <= Tmax: variables (T, m)
+    lp = linprog(np.r_[np.zeros(n), -1.0], A_eq=np.c_[J, -g], b_eq=np.zeros(len(g)),
+                 bounds=[(m.t_min, m.t_max) for m in paper_rig.modules] + [(0.0, None)],
+                 method="highs")
+    heaviest = float(lp.x[-1])
+    assert heaviest > paper_rig.payload.mass
+    late = paper_rig.safety.ramp_in * 2  # joined and ramped in: full bounds
+    held_here = patched(paper_rig, "control", hold_position=tuple(POSE))  # Wdes: the weight
+    q = paper_rig.qp
+    edge = (heaviest * 9.81 + q.residual_abs) / ((1.0 - q.residual_rel) * 9.81)
+    for mass, mode in ((0.98 * heaviest, CoordinatorMode.ACTIVE),
+                       (0.99 * edge, CoordinatorMode.ACTIVE),
+                       (1.01 * edge, CoordinatorMode.SAFE)):
+        rig = dataclasses.replace(held_here, payload=dataclasses.replace(
+            paper_rig.payload, mass=mass))
+        core = ready(rig)
+        core.cycle(0.0)
+        for s in states_at(rig, POSE):
+            core.on_state(s, late)
+        out = core.cycle(late)
+        assert out.result is not None and core.mode is mode, (mass, out.result)
+        assert out.result.feasible is (mode is CoordinatorMode.ACTIVE)
+        if mode is CoordinatorMode.ACTIVE:  # its tensions make the weight, to tolerance
+            w = core.wrench_des[list(rig.dof)]
+            assert np.all(np.abs(out.result.wrench - w) <= q.residual_abs +
+                          q.residual_rel * np.abs(w)), out.result
+
+
+def test_late_cycles_are_reported_in_the_status_and_its_line(paper_rig: Rig) -> None:
+    from co3mandr.status import format_status
+
+    core = ready(paper_rig)
+    core.cycle(0.0)
+    on_time = core.status(0.0, qp_hz=500.0)
+    assert on_time.late_cycles == 0 and "late" not in format_status(on_time)
+    late = core.status(0.0, qp_hz=380.0, late_cycles=1234)
+    assert late.late_cycles == 1234 and "1234 cycles late" in format_status(late)

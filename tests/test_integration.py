@@ -13,13 +13,32 @@ added: the VM stalls processes for up to ~120 ms now and then.
 from __future__ import annotations
 
 import asyncio
+import itertools
+import math
 import signal
 import time
 
 import numpy as np
 import pytest
 
-from schemas.messages import ModuleMode, ModuleState, SetpointMode, TensionSetpoint
+from agents.core import module_info
+from schemas import keys
+from schemas.errors import SchemaError
+from schemas.messages import (
+    CoordinatorCycle,
+    EStop,
+    FaultKind,
+    Message,
+    MocapPose,
+    ModuleMode,
+    ModuleState,
+    OperatorCommand,
+    OperatorReply,
+    SetpointMode,
+    SimDisturbance,
+    SimFault,
+    TensionSetpoint,
+)
 from tests.conftest import (
     PAPER_RIG,
     RunningRig,
@@ -72,51 +91,46 @@ def largest_gap(stamps: list[float]) -> float:
 # --------------------------------------------------------------------------- holding rig
 
 
-async def test_lifts_and_holds_the_paper_payload(holding_rig: RunningRig) -> None:
-    ok = await until(lambda: holding_rig.settled(ALL), timeout=40.0)
-    assert ok, f"not settled: {holding_rig.position()}, members {holding_rig.members()}\n" + \
-        holding_rig.where()
+async def test_lifts_and_holds_the_paper_payload(sim_rig: RunningRig) -> None:
+    """On the sim's clock: the hold is the software's, whatever this machine's speed."""
+    ok = await until(lambda: sim_rig.settled(ALL), timeout=60.0)
+    assert ok, f"not settled: {sim_rig.position()}, members {sim_rig.members()}\n" + \
+        sim_rig.where()
     start = time.monotonic()
     await asyncio.sleep(2.0)  # a window to watch, not a synchronisation
-    excursion = holding_rig.worst_excursion(start, holding_rig.target)
-    if excursion >= 0.01:
-        holding_rig.unless_behind(start, f"held within {excursion * 1000:.1f} mm, not 10")
-    assert excursion < 0.01
+    assert sim_rig.worst_excursion(start, sim_rig.target) < 0.01
 
 
-async def test_state_and_status_go_out_at_their_rates(holding_rig: RunningRig) -> None:
-    """The wire contract: ModuleState >= 500 Hz, CoordinatorStatus 10-50 Hz, counted by the
-    publishers' own stamps over two seconds (arrival at this observer may bunch after a stall)."""
-    assert await until(lambda: holding_rig.settled(ALL, 0.02), timeout=30.0), \
-        holding_rig.where()
+async def test_state_and_status_go_out_at_their_rates(sim_rig: RunningRig) -> None:
+    """The wire contract on the rig's own clock (the sim's: counted against its steps and
+    its simulated time): every loop steps on every frame, at 1 kHz; ModuleState every other
+    step, 500 Hz; CoordinatorStatus 10-50 Hz; and the status says the clock it follows."""
+    assert await until(lambda: sim_rig.settled(ALL, 0.02), timeout=60.0), sim_rig.where()
     start = time.monotonic()
     await asyncio.sleep(2.5)
+    poses = sim_rig.observer.since(sim_rig.observer.poses, start)
+    assert len(poses) > 10, "too few true poses"
+    sim_steps = poses[-1].message.seq - poses[0].message.seq
+    sim_span = poses[-1].message.t - poses[0].message.t
+    assert sim_steps / sim_span == pytest.approx(sim_rig.rig.rates.sim, rel=0.01)
     for module_id in ALL:
-        states: list[ModuleState] = [s.message for s in holding_rig.observer.since(  # type: ignore[misc]
-            holding_rig.observer.states, start, module_id)]
-        stamps = [s.stamp for s in states]
-        span = max(stamps) - min(stamps)
-        assert span > 1.5, f"{module_id}: states over {span:.2f} s only"
-        # seq counts loop steps: a state goes out every other step (500 Hz of a 1 kHz loop).
-        # The loop runs at the pace of the hardware's frames, which a sim behind real time on
-        # a loaded machine slows: so the rule is held per step, and the rate beside it
+        states: list[ModuleState] = [s.message for s in sim_rig.observer.since(
+            sim_rig.observer.states, start, module_id)]
+        assert len(states) > 100, f"{module_id}: {len(states)} states"
+        # seq counts loop steps: a state goes out every other step (500 Hz of a 1 kHz loop)
         steps = max(s.seq for s in states) - min(s.seq for s in states)
         per_step = (len(states) - 1) / steps
-        rate = (len(stamps) - 1) / span
-        assert per_step >= 0.5 * 0.97, \
-            f"{module_id}: a state every {1 / per_step:.1f} steps ({rate:.0f} Hz)"
-        loop_hz = steps / span
-        assert rate >= 0.5 * loop_hz * 0.97, f"{module_id}: states at {rate:.0f} Hz"
-        # it steps on every frame of its hardware, whatever the machine's speed
-        sim_hz = holding_rig.sim_hz(start)
-        assert loop_hz >= 0.95 * sim_hz, f"{module_id}: {loop_hz:.0f} Hz, frames {sim_hz:.0f}"
-        if loop_hz <= 800.0:
-            holding_rig.unless_behind(start, f"{module_id}'s loop at {loop_hz:.0f} Hz")
-        assert loop_hz > 800.0, f"{module_id}: its tension loop ran at {loop_hz:.0f} Hz"
-    walls = [s.wall for s in holding_rig.observer.since(holding_rig.observer.status, start)]
-    assert len(walls) > 10, f"{len(walls)} status messages in 2.5 s"
-    rate = (len(walls) - 1) / (max(walls) - min(walls))
-    assert 10.0 <= rate <= 50.0, f"status at {rate:.1f} Hz"
+        assert per_step >= 0.5 * 0.97, f"{module_id}: a state every {1 / per_step:.1f} steps"
+        # it steps on every frame of its hardware: 1 kHz of the rig's time
+        assert steps >= 0.97 * sim_steps, f"{module_id}: {steps} steps, {sim_steps} frames"
+    statuses = sim_rig.observer.since(sim_rig.observer.status, start)
+    assert len(statuses) > 10, f"{len(statuses)} status messages in 2.5 s"
+    rate = (len(statuses) - 1) / sim_span
+    assert 10.0 <= rate <= 50.0, f"status at {rate:.1f} Hz of the rig's time"
+    last = statuses[-1].message
+    assert last.clock == "sim" and last.qp_hz == pytest.approx(500.0, rel=0.03)
+    assert min(last.loop_hz) == pytest.approx(1000.0, rel=0.03)
+    assert 0.0 < last.realtime_factor <= 1.1
 
 
 async def test_status_command_shows_the_running_rig(holding_rig: RunningRig) -> None:
@@ -174,6 +188,40 @@ async def test_estop_locks_every_cable_until_released(holding_rig: RunningRig) -
         holding_rig.where()
 
 
+async def test_a_fault_needs_its_own_reset_and_refuses_while_its_cause_persists(
+        holding_rig: RunningRig) -> None:
+    """A load cell that reads NaN faults its module; an e-stop's release leaves the FAULT;
+    ``co3mandr reset`` is refused while the sensor still reads NaN (exit 1, the reason
+    printed), and once it reads again the module resets and is ramped back in: the payload
+    held within 2 cm throughout."""
+    rig = holding_rig
+    assert await until(lambda: rig.settled(ALL, 0.02), timeout=30.0), rig.where()
+    origin, t0 = rig.position(), time.monotonic()
+    faults = rig.bus.publisher(keys.sim_fault(rig.rig.name))
+    faults.put(SimFault(module="right-low", fault=FaultKind.DROP_SENSOR))
+    three = tuple(m for m in ALL if m != "right-low")
+    assert await until(lambda: set(rig.members()) == set(three), timeout=5.0), rig.where()
+    for release in (False, True):
+        out = cli("estop", "--rig", str(PAPER_RIG), "--connect", rig.procs.hub,
+                  *(["--release"] if release else []), timeout=60)
+        assert out.returncode == 0, out.stderr
+    assert await until(lambda: (s := rig.fresh_status()) is not None and s.mode == "ACTIVE",
+                       timeout=20.0), rig.where()
+    state = rig.observer.latest_state("right-low")
+    assert state is not None and state.mode is ModuleMode.FAULT, state
+    reset = ("reset", "--rig", str(PAPER_RIG), "--connect", rig.procs.hub, "--module",
+             "right-low")
+    out = cli(*reset, timeout=60)
+    assert out.returncode == 1 and "REFUSED right-low: reset refused: a sensor still reads " \
+        "non-finite" in out.stdout, out.stdout + out.stderr
+    faults.put(SimFault(module="right-low", fault=FaultKind.DROP_SENSOR, on=False))
+    await asyncio.sleep(0.3)
+    out = cli(*reset, timeout=60)
+    assert out.returncode == 0 and "right-low: reset" in out.stdout, out.stdout + out.stderr
+    assert await until(lambda: rig.settled(ALL, 0.02), timeout=20.0), rig.where()
+    assert rig.worst_excursion(t0, origin) < 0.02
+
+
 async def test_killed_agent_is_dropped_and_three_hold(holding_rig: RunningRig) -> None:
     assert await until(lambda: holding_rig.settled(ALL), timeout=30.0), holding_rig.where()
     origin = holding_rig.position()
@@ -228,7 +276,10 @@ async def test_restarted_agent_is_ramped_in(holding_rig: RunningRig) -> None:
     states = holding_rig.observer.since(holding_rig.observer.states,
                                         seen[last_join].mono - 0.05, "left-low")
     assert states, "no state from the restarted module"
-    held = states[0].message.tension  # type: ignore[attr-defined]
+    # what it held: its tension, or its pretension Tmin while it still takes its cable up
+    # (STANDBY tracks Tmin; a setpoint is never below it)
+    first_state: ModuleState = states[0].message  # type: ignore[assignment]
+    held = max(first_state.tension, holding_rig.rig.module("left-low").t_min)
     step_max = holding_rig.rig.safety.setpoint_step_max
     assert abs(tensions[0] - held) <= step_max, \
         f"first setpoint {tensions[0]:.1f} N, the module held {held:.1f} N"
@@ -295,43 +346,87 @@ async def test_killed_coordinator_locks_every_cable(holding_rig: RunningRig) -> 
     assert await until(lambda: holding_rig.settled(ALL, 0.02), timeout=20.0)
 
 
+def _states(rig: RunningRig, since: float, module_id: str) -> list[ModuleState]:
+    """A module's states seen since monotonic ``since``."""
+    return [s.message for s in rig.observer.since(  # type: ignore[misc]
+        rig.observer.states, since, module_id)]
+
+
+def _applied_in_order(states: list[ModuleState]) -> bool:
+    """The setpoint each state says was applied never goes back (a restarted coordinator's
+    first seq excepted: it is another epoch, not seen in these tests)."""
+    seqs = [s.setpoint_seq for s in states]
+    return all(b >= a for a, b in itertools.pairwise(seqs))
+
+
 async def test_forged_and_replayed_setpoints_change_nothing(holding_rig: RunningRig) -> None:
-    """An outside client on the rig's port puts well-formed setpoints of a forged epoch far
-    above the coordinator's (2**62) and replays old ones: the module refuses and counts them,
-    keeps following the real coordinator, and the payload stays within 1 cm."""
+    """An outside client on the rig's port replays 1 s of the real coordinator's setpoints to
+    every module for 2 s (the same epoch: a same-epoch replay), with well-formed setpoints of
+    a forged epoch (2**62) among them: every module refuses and counts them, the setpoint it
+    applies never goes back, it keeps following the real coordinator, and the payload stays
+    within 1 cm."""
     from runtime.bridge import open_bridge
-    from schemas import keys
 
-
-    assert await until(lambda: holding_rig.settled(ALL, 0.02), timeout=30.0), \
-        holding_rig.where()
-    origin = holding_rig.position()
-    real = holding_rig.setpoints("left-up", time.monotonic() - 0.5)
-    assert real, "no setpoints from the coordinator"
-    before = holding_rig.observer.latest_state("left-up")
-    assert before is not None
+    rig = holding_rig
+    assert await until(lambda: rig.settled(ALL, 0.02), timeout=30.0), rig.where()
+    origin = rig.position()
+    await asyncio.sleep(1.0)
+    recorded = {m: rig.setpoints(m, time.monotonic() - 1.0) for m in ALL}
+    assert all(len(v) > 100 for v in recorded.values()), {m: len(v) for m, v in recorded.items()}
+    before = {m: rig.observer.latest_state(m) for m in ALL}
     t0 = time.monotonic()
-    outsider = open_bridge([], [holding_rig.procs.hub], mode="client")
+    outsider = open_bridge([], [rig.procs.hub], mode="client")
     try:
-        pub = outsider.publisher(keys.module_setpoint(holding_rig.rig.name, "left-up"))
-        for k in range(400):  # 0.8 s at the QP rate: forged and replayed in turn
-            forged = TensionSetpoint(id="left-up", seq=10**9 + k, epoch=2**62,
-                                     tension=350.0, ttl_ms=6.0)
-            pub.put(forged if k % 2 else real[0])
+        pubs = {m: outsider.publisher(keys.module_setpoint(rig.rig.name, m)) for m in ALL}
+        for k in range(round(2.0 / QP_PERIOD)):  # 2 s of the recording, twice over
+            for m in ALL:
+                sp = recorded[m][k % len(recorded[m])]
+                pubs[m].put(sp if k % 10 else TensionSetpoint(
+                    id=m, seq=10**9 + k, epoch=2**62, tension=350.0))
             await asyncio.sleep(QP_PERIOD)
     finally:
         outsider.close()
     await asyncio.sleep(0.5)
-    states: list[ModuleState] = [s.message for s in holding_rig.observer.since(  # type: ignore[misc]
-        holding_rig.observer.states, t0, "left-up")]
-    assert states and states[-1].rejected > before.rejected + 100, \
-        (before.rejected, states[-1].rejected if states else None)
-    assert "is not the commanding coordinator's" in states[-1].reject_reason
-    # it followed the real coordinator throughout: what it applied is the coordinator's seq
-    assert all(s.setpoint_seq < 10**9 for s in states)
-    assert all(s.mode in (ModuleMode.ACTIVE, ModuleMode.HOLD) for s in states)
-    assert holding_rig.worst_excursion(t0, origin) < 0.01
-    assert holding_rig.settled(ALL, 0.02)
+    for m in ALL:
+        states, first = _states(rig, t0, m), before[m]
+        assert states and first is not None
+        assert states[-1].rejected > first.rejected + 400, (m, states[-1].rejected)
+        assert _applied_in_order(states), m
+        assert states[-1].setpoint_seq > max(sp.seq for sp in recorded[m])  # still followed
+        assert all(s.setpoint_seq < 10**9 for s in states)
+        assert all(s.mode in (ModuleMode.ACTIVE, ModuleMode.HOLD) for s in states), m
+    assert rig.worst_excursion(t0, origin) < 0.01
+    assert await until(lambda: rig.settled(ALL, 0.02), timeout=10.0), rig.where()
+
+
+async def test_a_forged_coordinator_token_takes_no_command(holding_rig: RunningRig) -> None:
+    """An outside client declares coordinator tokens for 3 s: one of epoch 2**62 (refused: far
+    ahead of the modules' clocks) and one of the wall clock now (plausible, but a live
+    coordinator is not taken over): every module keeps following the real coordinator (its
+    applied seq keeps rising, never SAFE) and the payload stays within 1 cm."""
+    from runtime.bridge import open_bridge
+
+    rig = holding_rig
+    assert await until(lambda: rig.settled(ALL, 0.02), timeout=30.0), rig.where()
+    origin, t0 = rig.position(), time.monotonic()
+    before = {m: rig.observer.latest_state(m) for m in ALL}
+    outsider = open_bridge([], [rig.procs.hub], mode="client")
+    try:
+        tokens = [outsider.token(keys.alive_coordinator(rig.rig.name, epoch))
+                  for epoch in (2**62, time.time_ns() // 1_000_000)]
+        await asyncio.sleep(3.0)
+        for token in tokens:
+            token.undeclare()
+    finally:
+        outsider.close()
+    await asyncio.sleep(0.5)
+    for m in ALL:
+        states, first = _states(rig, t0, m), before[m]
+        assert states and first is not None
+        assert all(s.mode in (ModuleMode.ACTIVE, ModuleMode.HOLD) for s in states), m
+        assert _applied_in_order(states) and states[-1].setpoint_seq > first.setpoint_seq + 1000
+        assert states[-1].rejected > first.rejected, m  # the far-future token, counted
+    assert rig.worst_excursion(t0, origin) < 0.01
 
 
 async def test_a_standby_coordinator_takes_over_from_the_held_tensions(
@@ -363,3 +458,94 @@ async def test_a_standby_coordinator_takes_over_from_the_held_tensions(
         assert np.abs(np.diff([s.tension for s in sent])).max(initial=0.0) <= step_max + 1e-9
     assert holding_rig.worst_excursion(t_kill, origin) < 0.02
     assert await until(lambda: holding_rig.settled(ALL, 0.02), timeout=20.0)
+
+
+def hostile_payloads(template: Message) -> list[bytes]:
+    """Invalid variants of a valid message: bytes that are not msgpack, a map that is not
+    one, and the message's map with each field made NaN, out of range or of a wrong type.
+    Only variants the message's own decoder refuses are returned (none is a valid message)."""
+    import msgpack
+
+    out = [b"\xc1\xc1 not msgpack", msgpack.packb([1, 2, 3]), msgpack.packb({"v": 1})]
+    base = template.to_dict()
+    for name, value in base.items():
+        if name == "v":
+            continue
+        for bad in (math.nan, 1e300, -1e300, "text", [math.nan] * 3, {"a": 1}):
+            if type(bad) is type(value):
+                continue
+            out.append(msgpack.packb({**base, name: bad}))
+    refused = []
+    for payload in out:
+        try:
+            type(template).decode(payload)
+        except SchemaError:
+            refused.append(payload)
+    return refused
+
+
+async def test_hostile_traffic_on_every_key_changes_nothing(holding_rig: RunningRig) -> None:
+    """2 s of invalid messages (not msgpack, wrong types, NaN, out of range) on every key a
+    rig process listens to (setpoints, e-stops, states, motion capture, the sim's keys, the
+    coordinator's commands): every loop keeps stepping, the invalid messages are counted,
+    the commands are answered with a refusal, and the payload stays within 1 cm."""
+    from runtime.bridge import open_bridge
+
+    rig = holding_rig
+    name = rig.rig.name
+    assert await until(lambda: rig.settled(ALL, 0.02), timeout=30.0), rig.where()
+    state = rig.observer.latest_state("left-up")
+    assert state is not None
+    templates: dict[str, Message] = {
+        keys.module_setpoint(name, "left-up"): TensionSetpoint(
+            id="left-up", seq=1, epoch=1, tension=100.0),
+        keys.module_state(name, "left-up"): state,
+        keys.module_info(name, "left-up"): module_info(rig.rig, "left-up"),
+        keys.estop(name): EStop(engage=False, source="hostile", reason="", stamp=1.0),
+        keys.mocap_pose(name): MocapPose(seq=1, position=(0.0, 0.0, 1.0),
+                                         quaternion=(1.0, 0.0, 0.0, 0.0),
+                                         velocity=(0.0, 0.0, 0.0),
+                                         angular_velocity=(0.0, 0.0, 0.0)),
+        keys.sim_disturbance(name): SimDisturbance(wrench=(0.0,) * 6),
+        keys.sim_fault(name): SimFault(module="left-up", fault=FaultKind.DROP_SENSOR, on=False),
+        keys.coordinator_cycle(name): CoordinatorCycle(epoch=1, t=0.0),
+    }
+    payloads = {k: hostile_payloads(t) for k, t in templates.items()}
+    assert all(len(p) >= 5 for p in payloads.values()), {k: len(p) for k, p in payloads.items()}
+
+    def stats() -> dict[str, dict[str, float]]:
+        out = {}
+        for who, key in [("coordinator", keys.coordinator_cmd(name, "stats")),
+                         *((m, keys.module_stats(name, m)) for m in ALL)]:
+            replies = rig.bus.query(key, b"", timeout=2.0)
+            assert replies, f"{who} does not answer its stats"
+            out[who] = dict(OperatorReply.decode(replies[0]).data)
+        return out
+
+    before = stats()
+    origin, t0 = rig.position(), time.monotonic()
+    outsider = open_bridge([], [rig.procs.hub], mode="client")
+    sent = 0
+    try:
+        pubs = {k: outsider.publisher(k) for k in payloads}
+        for _ in range(round(2.0 / 0.01)):  # 2 s: every variant on every key, every 10 ms
+            for key, variants in payloads.items():
+                pubs[key].put_bytes(variants[sent % len(variants)])
+            sent += 1
+            await asyncio.sleep(0.01)
+        for payload in (b"\xc1", OperatorCommand("goto", {"position": [math.nan, 0.0, 1.0]},
+                                                 1.0).encode()):
+            replies = outsider.query(keys.coordinator_cmd(name, "goto"), payload, timeout=2.0)
+            assert replies and not OperatorReply.decode(replies[0]).ok
+    finally:
+        outsider.close()
+    elapsed = time.monotonic() - t0
+    after = stats()
+    assert rig.worst_excursion(t0, origin) < 0.01
+    assert after["coordinator"]["invalid"] > before["coordinator"]["invalid"] + 100
+    assert after["left-up"]["invalid"] > before["left-up"]["invalid"] + 100  # its setpoints
+    for m in ALL:  # every loop kept stepping: at least half its rate meanwhile
+        assert after[m]["steps"] - before[m]["steps"] > 0.5 * rig.rig.rates.tension * elapsed, m
+    assert after["coordinator"]["cycles_total"] - before["coordinator"]["cycles_total"] > \
+        0.5 * rig.rig.rates.qp * elapsed
+    assert await until(lambda: rig.settled(ALL, 0.02), timeout=10.0), rig.where()

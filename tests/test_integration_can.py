@@ -5,14 +5,20 @@ bus faults injected into one module's bus (``co3mandr/<rig>/sim/fault``, ``can-*
 module's state, while the other three hold the payload; and a SIGKILLed agent's drive times
 out and holds its drum: the payload moves less than 3 cm and the other three hold it.
 
-One rig per protocol serves every test of this file, in order (the kill last)."""
+One rig per protocol serves every test of this file, in order; and python-can's own logger, a
+listen-only node, hears every node of an emulated bus."""
 
 from __future__ import annotations
 
 import asyncio
+import collections
+import re
 import signal
+import subprocess
+import sys
 import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,7 +26,7 @@ import pytest
 from co3mandr.bench_loop import _ask
 from schemas import keys
 from schemas.messages import FaultKind, ModuleMode, SimFault
-from tests.conftest import RunningRig, start_rig, stop_rig, until
+from tests.conftest import PAPER_RIG, RunningRig, start_rig, stop_rig, until
 
 pytestmark = pytest.mark.integration
 
@@ -36,17 +42,31 @@ NOISE = {  # a fault the driver ignores, and the stats count that shows it arriv
 FAULTS = {  # a fault that ends in FAULT: (protocol -> the reason the module's state gives)
     FaultKind.CAN_SILENT: {"mit": "drive: no reply from node 4",
                            "odrive": "drive: no reply from node 4"},
-    FaultKind.CAN_BUS_OFF: {"mit": "bus: cannot send to node 4",
-                            "odrive": "bus: cannot send to node 4"},
+    FaultKind.CAN_BUS_OFF: {"mit": "bus: ", "odrive": "bus: "},  # its channel is bus-off
     FaultKind.DRIVE_FAULT: {"mit": "drive: no reply from node 4",  # MIT has no fault codes
                             "odrive": "drive: ODrive 4 error DRV_FAULT"},
 }
 
 
+def rig_at_500_hz(folder: Path) -> Path:
+    """The paper rig with its world and tension loops at 500 Hz. With every frame of a
+    module on its emulated CAN bus, the 1 kHz rig takes all of this machine's two cores
+    (docs/benchmarks.md) and its agents then miss their drives' 50 ms watchdogs; these tests
+    judge the bus, its faults and their handling, which do not need the paper's 1 kHz."""
+    text = PAPER_RIG.read_text()
+    for key in ("tension", "sim"):
+        text, n = re.subn(rf'^{key} = "1 kHz"', f'{key} = "500 Hz"', text, flags=re.M)
+        assert n == 1, f"the paper rig's {key} rate"
+    path = folder / "paper-planar4-500hz.toml"
+    path.write_text(text)
+    return path
+
+
 @pytest.fixture(scope="module", params=["mit-can-emulated", "odrive-can-emulated"])
 def can_rig(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
             ) -> Iterator[RunningRig]:
-    rig = start_rig(tmp_path_factory.mktemp(request.param), ALL, hardware=request.param)
+    folder = tmp_path_factory.mktemp(request.param)
+    rig = start_rig(folder, ALL, rig_file=rig_at_500_hz(folder), hardware=request.param)
     yield rig
     stop_rig(rig)
 
@@ -143,3 +163,36 @@ async def test_a_killed_agents_drive_holds_its_drum(can_rig: RunningRig) -> None
     log = (can_rig.logs / "sim.log").read_text()
     assert "module left-low: its drive's watchdog expired (no command for 50 ms)" in log
     assert np.linalg.norm(can_rig.position() - origin) < 0.03
+
+
+def test_python_cans_own_logger_hears_every_node_of_an_emulated_bus(
+        can_rig: RunningRig, tmp_path: Path) -> None:
+    """The emulated bus is a bus: python-can's ``can.logger``, a listen-only node that sends
+    nothing, logs the victim's drive commands (the agent's), its drive's replies and its sensor
+    node's frames, as it would on a real one."""
+    log = tmp_path / "bus.log"
+    channel = can_rig.procs.buses[VICTIM]
+    logger = subprocess.Popen([sys.executable, "-m", "can.logger", "-i", "co3mandr-udp",
+                               "-c", channel, "-f", str(log)], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.PIPE)
+    try:
+        time.sleep(3.0)  # a window to log, not a synchronisation
+    finally:
+        logger.send_signal(signal.SIGINT)
+        _, err = logger.communicate(timeout=10.0)
+    # the canutils log format: "(time) channel ID#DATA R"
+    ids = collections.Counter(int(line.split()[2].split("#")[0], 16)
+                              for line in log.read_text().splitlines() if line.startswith("("))
+    node, sensor = 4, 32 + ALL.index(VICTIM)  # right-low: the rig's fourth module
+    kind = protocol(can_rig)
+    drive_ids = ({node}, {0}) if kind == "mit" else \
+        ({node << 5 | 0x0E}, {node << 5 | 0x14})  # the torque command; Iq
+    commands, replies = drive_ids
+    samples = ids[sensor << 5 | 0x01]  # the sensor node's Sample, one a world step
+    assert samples > 250, (ids, err)  # 3 s at 500 Hz less the logger's start, loaded
+    # every node heard: a command and the drive's replies each step, the IMU every tenth
+    assert sum(ids[i] for i in commands) == pytest.approx(samples, rel=0.1), ids
+    assert sum(ids[i] for i in replies) >= 0.9 * samples * len(replies), ids
+    assert ids[sensor << 5 | 0x03] == pytest.approx(samples / 10, rel=0.2), ids
+    if kind == "odrive":  # its encoder estimates at 100 Hz (the drum is the sensor node's)
+        assert ids[node << 5 | 0x09] == pytest.approx(samples / 5, rel=0.2), ids

@@ -28,7 +28,7 @@ POSES = 100  # half a second of true poses at 200 Hz
 @pytest.fixture(scope="module")
 def spatial(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RunningRig]:
     rig = start_rig(tmp_path_factory.mktemp("spatial"), load_rig(SPATIAL_RIG).module_ids,
-                    SPATIAL_RIG)
+                    SPATIAL_RIG, clock="sim")  # ten processes on two cores: judged in its time
     yield rig
     stop_rig(rig)
 
@@ -64,7 +64,7 @@ async def test_six_dof_goto_turns_and_path(spatial: RunningRig) -> None:
     ids = rig.module_ids
     assert await until(lambda: spatial.settled(ids, 0.02), timeout=60.0), spatial.where()
     hold = np.asarray(rig.control.hold_position)
-    with RigClient(rig.name, [spatial.procs.hub]) as client, spatial.on_time("6-DoF motion"):
+    with RigClient(rig.name, [spatial.procs.hub]) as client:
         goals = [(np.add(hold, [0.1, 0.0, 0.0]), [10.0, 0.0, 0.0]),
                  (np.add(hold, [0.1, 0.1, 0.0]), [0.0, 10.0, 0.0]),
                  (np.add(hold, [0.0, 0.1, 0.1]), [0.0, 0.0, 10.0])]

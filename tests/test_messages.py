@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import struct
 from typing import Any
 
 import msgpack
@@ -14,8 +15,11 @@ from hypothesis import strategies as st
 from schemas.errors import SchemaError
 from schemas.messages import (
     ALL_MESSAGES,
+    LINK_MESSAGES,
+    LINK_VERSION,
     SCHEMA_VERSION,
     ActuatorCommand,
+    CoordinatorCycle,
     CoordinatorMode,
     CoordinatorStatus,
     EStop,
@@ -31,6 +35,7 @@ from schemas.messages import (
     PoseSource,
     SensorFrame,
     SetpointMode,
+    SimClock,
     SimDisturbance,
     SimFault,
     SimLink,
@@ -95,7 +100,7 @@ MESSAGES: dict[type[Message], st.SearchStrategy[Any]] = {
         faults=st.lists(st.text(max_size=10), max_size=3).map(tuple), setpoint_seq=seqs,
         stamp=positive, rejected=seqs, reject_reason=st.text(max_size=40)),
     TensionSetpoint: st.builds(
-        TensionSetpoint, id=ids, seq=seqs, epoch=seqs, tension=positive, ttl_ms=positive,
+        TensionSetpoint, id=ids, seq=seqs, epoch=seqs, tension=positive,
         mode=st.sampled_from(list(SetpointMode)), state_seq=seqs, stamp=positive),
     PayloadState: st.builds(
         PayloadState, seq=seqs, position=vec3, quaternion=quaternion(), velocity=vec3,
@@ -112,8 +117,8 @@ MESSAGES: dict[type[Message], st.SearchStrategy[Any]] = {
         SensorFrame, id=ids, seq=seqs, t=positive, load_cell=finite,
         yaw=st.floats(-3.2, 3.2), pitch=st.floats(-3.2, 3.2), drum_angle=finite,
         drum_speed=finite, current=finite, imu_accel=vec3, command_seq=seqs),
-    ActuatorCommand: st.builds(ActuatorCommand, id=ids, seq=seqs, current=finite,
-                               brake=st.booleans()),
+    ActuatorCommand: st.builds(ActuatorCommand, id=ids, seq=seqs, current=st.floats(-1e4, 1e4),
+                               brake=st.booleans(), stamp=positive, frame_seq=seqs),
     SimPose: st.builds(SimPose, seq=seqs, t=positive, position=vec3, quaternion=quaternion(),
                        velocity=vec3, angular_velocity=vec3),
     SimDisturbance: st.builds(SimDisturbance, wrench=vec6),
@@ -122,10 +127,16 @@ MESSAGES: dict[type[Message], st.SearchStrategy[Any]] = {
     MocapPose: st.builds(MocapPose, seq=seqs, position=vec3, quaternion=quaternion(),
                          velocity=vec3, angular_velocity=vec3, stamp=positive),
     SimLink: st.builds(SimLink, endpoint=st.text(max_size=40)),
+    SimClock: st.builds(SimClock, seq=seqs, t=positive, realtime_factor=positive,
+                        lockstep=st.booleans(), stamp=positive),
+    CoordinatorCycle: st.builds(CoordinatorCycle, epoch=seqs, t=positive),
 }
 
 any_message = st.sampled_from(sorted(MESSAGES, key=lambda c: c.NAME)).flatmap(
     lambda cls: MESSAGES[cls])
+map_message = st.sampled_from(sorted(set(MESSAGES) - set(LINK_MESSAGES),
+                                     key=lambda c: c.NAME)).flatmap(lambda cls: MESSAGES[cls])
+link_message = st.sampled_from(LINK_MESSAGES).flatmap(lambda cls: MESSAGES[cls])
 
 
 def test_every_message_has_a_strategy() -> None:
@@ -139,7 +150,7 @@ def test_round_trip(message: Message) -> None:
     assert type(message).decode(wire) == message
 
 
-@given(any_message)
+@given(map_message)
 @settings(max_examples=200, deadline=None)
 def test_a_generic_msgpack_reader_sees_a_plain_map(message: Message) -> None:
     plain = msgpack.unpackb(message.encode(), raw=False)
@@ -163,7 +174,7 @@ junk = st.one_of(st.none(), st.booleans(), st.integers(-(2**70), 2**70),
                  st.dictionaries(st.text(max_size=3), st.integers(), max_size=3))
 
 
-@given(any_message, st.data())
+@given(map_message, st.data())
 @settings(max_examples=400, deadline=None)
 def test_mutated_messages_raise_only_schema_error(message: Message, data: st.DataObject) -> None:
     plain = message.to_dict()
@@ -281,7 +292,7 @@ def test_operator_arguments_are_checked() -> None:
 MINIMUM_FIELDS = {
     ModuleState: {"v", "id", "seq", "mode", "tension", "tension_cmd", "u", "length", "speed",
                   "current", "faults", "setpoint_seq"},
-    TensionSetpoint: {"v", "id", "seq", "epoch", "tension", "ttl_ms"},
+    TensionSetpoint: {"v", "id", "seq", "epoch", "tension"},
     PayloadState: {"v", "seq", "position", "quaternion", "velocity", "angular_velocity",
                    "source"},
     CoordinatorStatus: {"v", "epoch", "mode", "members", "wrench_des", "wrench", "residual",
@@ -297,3 +308,27 @@ def test_design_minimum_fields_are_on_the_wire(cls: type[Message], data: st.Data
     wire = msgpack.unpackb(message.encode(), raw=False)
     assert MINIMUM_FIELDS[cls] <= set(wire)
     assert wire["v"] == 1
+
+
+@given(link_message, st.data())
+@settings(max_examples=300, deadline=None)
+def test_a_sim_link_datagram_is_its_fixed_layout_or_refused(message: Message,
+                                                          data: st.DataObject) -> None:
+    wire = message.encode()
+    cls = type(message)
+    assert cls.decode(wire) == message
+    cut = data.draw(st.integers(0, len(wire) - 1))
+    with pytest.raises(SchemaError, match=f"^{cls.NAME}"):
+        cls.decode(wire[:cut])  # any truncation
+    with pytest.raises(SchemaError, match="is not a sim-link"):
+        cls.decode(bytes([LINK_VERSION + 1]) + wire[1:])  # another layout's version
+    other = SensorFrame if cls is ActuatorCommand else ActuatorCommand
+    with pytest.raises(SchemaError, match="is not a sim-link"):
+        other.decode(wire)  # a frame is not a command, nor the other way round
+
+
+def test_a_command_with_a_current_that_is_not_finite_is_refused() -> None:
+    wire = ActuatorCommand(id="m", seq=1, current=1.0).encode()
+    bad = wire[:-17] + struct.pack("<d", math.nan) + wire[-9:]
+    with pytest.raises(SchemaError, match=r"ActuatorCommand\.current: must be a finite"):
+        ActuatorCommand.decode(bad)

@@ -88,8 +88,11 @@ async def test_one_module_dying_leaves_the_other_running(paper_rig: Rig) -> None
 
 @pytest.fixture
 def stacked(tmp_path_factory: pytest.TempPathFactory, paper_rig: Rig) -> Iterator[RunningRig]:
+    from tests.test_integration_can import rig_at_500_hz  # all of it on CAN: see there
+
     ids = paper_rig.module_ids
-    rig = start_rig(tmp_path_factory.mktemp("stacked"), ids, hardware="mit-can-emulated",
+    folder = tmp_path_factory.mktemp("stacked")
+    rig = start_rig(folder, ids, rig_file=rig_at_500_hz(folder), hardware="mit-can-emulated",
                     group_by="stack")
     yield rig
     stop_rig(rig)

@@ -54,8 +54,12 @@ def test_kkt_on_random_geometries(backend: str, seed: int, n: int, k: int) -> No
     J, w = random_problem(seed, n, k)
     lo, hi = np.full(n, 30.0), np.full(n, 800.0)
     result = solve_tensions(J, w, lo, hi, backend=backend)
-    assert result.status in ("solved", "inaccurate")
-    assert_kkt(J, w, result, lo, hi)
+    status, _, exact = result.status.partition("; ")
+    assert status in ("solved", "inaccurate") and exact in ("", "exact", "within")
+    if exact:  # the paper's cost missed and the exact step made the wrench instead
+        assert result.feasible and np.all(result.tensions >= lo) and np.all(result.tensions <= hi)
+    else:
+        assert_kkt(J, w, result, lo, hi)
     np.testing.assert_allclose(result.wrench, J @ result.tensions)
     np.testing.assert_allclose(result.residual, w - result.wrench)
 
@@ -188,3 +192,39 @@ def test_backend_failure_falls_back_and_never_raises(monkeypatch: pytest.MonkeyP
     np.testing.assert_allclose(result.tensions, good.tensions, atol=1.0)
     again = solver.solve(J, w, 30.0, 800.0)  # a fresh workspace after the failure
     assert again.status == "solved"
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_the_answer_and_its_flag_agree_at_the_bounds_edge(backend: str) -> None:
+    """Two vertical cables of 60 N each under a weight, with a tension weight large enough
+    that the paper's cost trades a third of the wrench for smaller tensions: where bounded
+    tensions make the wrench, they are returned (the least of them); where only tensions
+    within the residual tolerance exist (just inside what the bounds allow), the least of
+    those; just outside it, not feasible."""
+    solver = TensionSolver(backend, tension_weight=1.0)
+    J, lo, hi = np.array([[1.0, 1.0]]), np.zeros(2), np.full(2, 60.0)
+    paper = TensionSolver(backend, tension_weight=1.0, exact=False).solve(J, [100.0], lo, hi)
+    assert not paper.feasible and paper.tensions == pytest.approx([33.3, 33.3], abs=0.1)
+    inside = solver.solve(J, [100.0], lo, hi)
+    assert inside.feasible and inside.status.endswith("exact")
+    assert inside.tensions == pytest.approx([50.0, 50.0], abs=1e-6)
+    tolerance = solver.residual_abs + solver.residual_rel * 124.0  # 4.48 N at 124 N
+    edge = solver.solve(J, [124.0], lo, hi)  # 4 N more than the bounds make
+    assert tolerance > 124.0 - 120.0 and edge.feasible and edge.status.endswith("within")
+    # the least tensions within the tolerance: on its edge (a thousandth inside), equal
+    assert edge.tensions.sum() == pytest.approx(124.0 - 0.999 * tolerance, abs=1e-6)
+    assert edge.tensions[0] == pytest.approx(edge.tensions[1], abs=1e-6)
+    beyond = solver.solve(J, [125.0], lo, hi)  # 5 N more: out of its 4.5 N tolerance
+    assert not beyond.feasible and abs(beyond.residual[0]) > solver.residual_abs + \
+        solver.residual_rel * 125.0
+
+
+def test_feasible_is_true_exactly_when_the_tensions_make_the_wrench() -> None:
+    """At the edge of the 8-cable box's workspace (``bench qp --edge``): the flag agrees with
+    the tensions returned at every pose, and wherever an LP finds bounded tensions within
+    tolerance, the solver returns such tensions."""
+    from co3mandr.bench_qp import edge_check
+
+    check = edge_check(120)
+    assert check.missed > 0 and check.exact_exist > 0  # the edge was reached: not vacuous
+    assert check.flag_disagrees == 0 and check.wrong_false == 0, check

@@ -171,7 +171,7 @@ async def _try_to_command(client: Bridge, rig: RunningRig) -> None:
     await asyncio.sleep(0.3)  # the publishers meet the rig
     for k in range(200):
         setpoints.put(TensionSetpoint(id="left-up", seq=10**9 + k, epoch=2**62,
-                                      tension=350.0, ttl_ms=6.0))
+                                      tension=350.0))
         if k % 50 == 0:
             estops.put(EStop(engage=True, source="outsider", reason="test", stamp=time.time()))
         await asyncio.sleep(0.002)
@@ -310,3 +310,21 @@ def test_the_lan_router_checks_its_clients(certs: Path, paper_rig: Rig) -> None:
         router.terminate()
         router.wait(timeout=15)
     assert router.returncode == 0
+
+
+def test_a_plain_session_beyond_loopback_is_warned_of(caplog: pytest.LogCaptureFixture,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    import zenoh
+
+    from runtime.session import beyond_loopback
+
+    assert beyond_loopback(["tcp/127.0.0.1:7447", "tcp/localhost:1", "tcp/[::1]:2"]) == []
+    assert beyond_loopback(["tcp/0.0.0.0:7447", "tcp/192.168.1.5:7447"]) == [
+        "tcp/0.0.0.0:7447", "tcp/192.168.1.5:7447"]
+    monkeypatch.setattr(zenoh, "open", lambda config: object())  # nothing is opened
+    with caplog.at_level("WARNING", logger="co3mandr.session"):
+        open_session(["tcp/127.0.0.1:7447"], [])
+        assert caplog.text == ""
+        open_session(["tcp/192.168.1.5:7447"], [])
+    assert "listens on tcp/192.168.1.5:7447, beyond this machine" in caplog.text
+    assert "--tls" in caplog.text

@@ -35,8 +35,7 @@ def test_a_50_newton_step_rises_within_75_ms() -> None:
     for k in range(1500):
         if k == 700:
             wanted = 80.0
-        core.on_setpoint(TensionSetpoint(id="left-up", seq=k + 1, epoch=1, tension=wanted,
-                                         ttl_ms=6.0), t)
+        core.on_setpoint(TensionSetpoint(id="left-up", seq=k + 1, epoch=1, tension=wanted), t)
         world.step(DT)
         t += DT
         command, _ = core.step(read_frame(world, "left-up"), t)

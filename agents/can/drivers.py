@@ -16,9 +16,10 @@ from __future__ import annotations
 import math
 import struct
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Protocol
+from pathlib import Path
+from typing import Any, Protocol
 
 import can
 
@@ -27,11 +28,34 @@ from schemas.can.odrive import PASSTHROUGH, AxisState, Command, ControlMode
 from schemas.rig import Drive
 
 TURN = 2.0 * math.pi
-ENDPOINTS = {  # the SDO endpoint ids of the settings the driver reads and writes (firmware 0.6;
-    # a real drive's come from its firmware's flat_endpoints.json: rig-file option endpoints)
+ENDPOINTS = {  # the SDO endpoint ids of the settings the driver reads and writes, as the
+    # emulated 0.6 firmware numbers them; a real drive's come from its firmware's
+    # flat_endpoints.json (hardware option endpoints_file) or a table (option endpoints)
     "axis0.config.enable_watchdog": 1, "axis0.config.watchdog_timeout": 2,
     "axis0.config.can.encoder_msg_rate_ms": 3, "axis0.config.can.iq_msg_rate_ms": 4,
 }
+
+
+def load_endpoints(table: Mapping[str, Any] | None = None, path: str | None = None
+                   ) -> dict[str, int]:
+    """The SDO endpoint ids the ODrive driver needs: from ``table`` (name -> id), or from an
+    ODrive firmware's ``flat_endpoints.json`` at ``path`` (``{"endpoints": {name: {"id": N,
+    ...}}}``), else :data:`ENDPOINTS`; ValueError naming a missing one."""
+    if table is None and path is None:
+        return dict(ENDPOINTS)
+    if path is not None:
+        import json
+
+        try:
+            raw = json.loads(Path(path).read_text())["endpoints"]
+            table = {name: entry["id"] for name, entry in raw.items()}
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise ValueError(f"cannot read ODrive endpoints from {path}: {exc}") from None
+    assert table is not None
+    missing = [name for name in ENDPOINTS if not isinstance(table.get(name), int)]
+    if missing:
+        raise ValueError(f"the ODrive endpoint ids lack {', '.join(missing)}")
+    return {name: int(table[name]) for name in ENDPOINTS}
 SILENT_AFTER = 50  # commands, and as many ms, without a reply: a dead drive (its own
 # watchdog holds the drum meanwhile; the coordinator's lost_after is 100 ms)
 HOLD_KP = 50.0  # N m/rad of the MIT drive's position hold (a locked drum)
@@ -57,7 +81,8 @@ class BusStats:
 @dataclass
 class DriveState:
     """The drive's newest state: motor current (A), shaft velocity (rad/s) and position
-    (rad), when it was heard from last (monotonic s) and its fault ("" if none)."""
+    (rad), when it was heard from last (monotonic s) and its fault ("" if none); where the
+    drive reports them, its bus voltage (V) and temperature (degrees C), else NaN."""
 
     current: float = 0.0
     velocity: float = 0.0
@@ -65,6 +90,8 @@ class DriveState:
     heard: float = -math.inf
     fault: str = ""
     counts: BusStats = field(default_factory=BusStats)
+    bus_voltage: float = math.nan
+    temperature: float = math.nan
 
 
 class Driver(Protocol):
@@ -141,12 +168,16 @@ class _Base:
 
 class MitDriver(_Base):
     """A drive speaking the MIT motor protocol: motor mode on start, kp = kd = 0 with the
-    feed-forward torque for tension control, a position hold (kp, kd) for a locked drum."""
+    feed-forward torque for tension control, a position hold (kp, kd) for a locked drum.
+    Its replies (6, 7 or 8 bytes: :mod:`schemas.can.mit`) come on the host's id
+    ``master_id`` (motorcontrol's CAN_MASTER, 0 unless the drive was set otherwise); an AK
+    drive's error code is a fault, named."""
 
     def __init__(self, bus: can.BusABC, node_id: int, drive: Drive, ranges: mit.MitRanges,
-                 silent_after: int = SILENT_AFTER) -> None:
+                 silent_after: int = SILENT_AFTER, master_id: int = 0) -> None:
         super().__init__(bus, node_id, drive, silent_after)
         self.ranges = ranges
+        self.master_id = master_id
 
     def start(self, now: float) -> None:
         """Enter motor mode and wait (bounded) for the drive's reply."""
@@ -184,18 +215,25 @@ class MitDriver(_Base):
         s = self.state
         for msg in self._frames():
             data = bytes(msg.data)
-            if len(data) != 6:
-                if len(data) == 8 and msg.arbitration_id != 0:
-                    s.counts.others += 1  # another controller's command on a shared bus
-                else:
-                    s.counts.garbage += 1
+            if msg.arbitration_id != self.master_id:
+                s.counts.others += 1  # a command to a drive, or another protocol's frame
+                continue
+            if len(data) not in mit.REPLY_LENGTHS:
+                s.counts.garbage += 1
                 continue
             if data[0] != self.node_id:
-                s.counts.others += 1
+                s.counts.others += 1  # another drive's reply on a shared bus
                 continue
             reply = mit.unpack_reply(data, self.ranges)
             s.position, s.velocity = reply.position, reply.velocity
             s.current = reply.torque / self.drive.torque_constant
+            if reply.bus_voltage is not None:
+                s.bus_voltage = reply.bus_voltage
+            if reply.temperature is not None:
+                s.temperature = reply.temperature
+            if reply.error:
+                self._fail(f"drive: MIT drive {self.node_id} reports "
+                           f"{mit.error_name(reply.error)} (code {reply.error})")
             self._heard(now)
             s.counts.replies += 1
         self._check_silence(now)
@@ -213,7 +251,8 @@ class OdriveDriver(_Base):
     def __init__(self, bus: can.BusABC, node_id: int, drive: Drive, firmware: str = "0.6",
                  watchdog_max: float = 0.05, endpoints: dict[str, int] | None = None,
                  silent_after: int = SILENT_AFTER, heartbeat_after: int = 500,
-                 watchdog_timeout: float | None = None, rate_ms: int = 1) -> None:
+                 watchdog_timeout: float | None = None, rate_ms: int = 1,
+                 encoder_rate_ms: int = 1) -> None:
         super().__init__(bus, node_id, drive, silent_after)
         if firmware not in odrive.FIRMWARES:
             raise ValueError(f"ODrive firmware must be one of {', '.join(odrive.FIRMWARES)}, "
@@ -222,18 +261,20 @@ class OdriveDriver(_Base):
         self.watchdog_max = watchdog_max
         self.endpoints = endpoints or dict(ENDPOINTS)
         self.watchdog_timeout = watchdog_timeout  # firmware 0.5: as configured, unreadable
-        self.rate_ms = rate_ms  # the encoder estimates' and Iq's cyclic period asked for
-        self.bus_voltage = math.nan
+        self.rate_ms = rate_ms  # Iq's cyclic period asked for (the loop's current)
+        self.encoder_rate_ms = encoder_rate_ms  # the encoder estimates' (a drum read from
+        # the drive needs them every period; else the locked drum's hold position only)
         self.heartbeat_after = heartbeat_after  # commands without a heartbeat: a fault
         self._since_heartbeat = 0
         self.axis_state = AxisState.UNDEFINED
         self.errors = 0
+        self.flags: list[str] = []  # firmware 0.5: the heartbeat's error flags set
         self._heartbeat = -math.inf
         self._sdo: dict[int, int] = {}
         self._holding = False
 
     def _put(self, command: Command, **signals: float) -> None:
-        self._send(*odrive.encode(self.node_id, command, **signals))
+        self._send(*odrive.encode(self.node_id, command, self.firmware, **signals))
 
     def _wait(self, done: Callable[[], object], seconds: float,
               feed: Callable[[], None] | None = None) -> bool:
@@ -272,9 +313,10 @@ class OdriveDriver(_Base):
             raise DriveError(f"ODrive {self.node_id}: no heartbeat")
         if self.errors == odrive.WATCHDOG_EXPIRED[self.firmware]:
             self._clear_watchdog_expiry()
-        if self.errors:
+        if self.errors or self.flags:
             raise DriveError(f"ODrive {self.node_id} is in an error state: "
-                             + ", ".join(odrive.error_names(self.errors, self.firmware)))
+                             + ", ".join(odrive.error_names(self.errors, self.firmware)
+                                         + self.flags))
         if self.firmware == "0.5":  # no SDO: what the rig file says odrivetool set
             if self.watchdog_timeout is None:
                 raise DriveError(f"ODrive {self.node_id} (firmware 0.5) cannot report its "
@@ -291,11 +333,11 @@ class OdriveDriver(_Base):
         if not 0.0 < timeout <= self.watchdog_max * (1.0 + 1e-6):  # float32 of 0.05 > 0.05
             raise DriveError(f"ODrive {self.node_id}: its watchdog timeout is {timeout * 1000:.0f}"
                              f" ms, more than the {self.watchdog_max * 1000:.0f} ms allowed")
-        if self.firmware == "0.6":  # the loop needs the motor's state every period
-            for name in ("axis0.config.can.encoder_msg_rate_ms",
-                         "axis0.config.can.iq_msg_rate_ms"):
+        if self.firmware == "0.6":  # the loop needs the motor's current every period
+            for name, rate in (("axis0.config.can.encoder_msg_rate_ms", self.encoder_rate_ms),
+                               ("axis0.config.can.iq_msg_rate_ms", self.rate_ms)):
                 self._put(Command.RX_SDO, Opcode=1, Endpoint_Id=self.endpoints[name],
-                          Reserved=0, Value=self.rate_ms)
+                          Reserved=0, Value=rate)
         self._send(odrive.frame_id(self.node_id, Command.GET_BUS_VOLTAGE_CURRENT), b"",
                    remote=True)
         self._put(Command.SET_CONTROLLER_MODE, Control_Mode=int(ControlMode.TORQUE),
@@ -314,7 +356,10 @@ class OdriveDriver(_Base):
         held the drum): clear it, and see the heartbeat say so. Any other error stays for
         the operator to read and clear."""
         asked = time.monotonic()
-        self._put(Command.CLEAR_ERRORS, Identify=0)
+        if self.firmware == "0.5":
+            self._put(Command.CLEAR_ERRORS)
+        else:
+            self._put(Command.CLEAR_ERRORS, Identify=0)
         self._send(odrive.frame_id(self.node_id, Command.HEARTBEAT), b"", remote=True)
         self._wait(lambda: self._heartbeat > asked and not self.errors, 0.3)
 
@@ -347,7 +392,8 @@ class OdriveDriver(_Base):
             if msg.is_remote_frame:
                 continue
             try:
-                _, command, v = odrive.decode(msg.arbitration_id, bytes(msg.data))
+                _, command, v = odrive.decode(msg.arbitration_id, bytes(msg.data),
+                                              self.firmware)
             except ValueError:
                 s.counts.garbage += 1
                 continue
@@ -356,6 +402,8 @@ class OdriveDriver(_Base):
                 self._heartbeat = now
                 self._since_heartbeat = 0
                 self.errors = int(v["Axis_Error"])
+                self.flags = [name for signal, name in odrive.HEARTBEAT_FLAGS.items()
+                              if v.get(signal)]
                 try:
                     self.axis_state = AxisState(int(v["Axis_State"]))
                 except ValueError:
@@ -369,12 +417,12 @@ class OdriveDriver(_Base):
             elif command is Command.TX_SDO:
                 self._sdo[int(v["Endpoint_Id"])] = int(v["Value"])
             elif command is Command.GET_BUS_VOLTAGE_CURRENT:
-                self.bus_voltage = v["Bus_Voltage"]
+                s.bus_voltage = v["Bus_Voltage"]
         if not check:
             return
-        if self.errors:
+        if self.errors or self.flags:
             self._fail(f"drive: ODrive {self.node_id} error "
-                       + ", ".join(odrive.error_names(self.errors, self.firmware)))
+                       + ", ".join(odrive.error_names(self.errors, self.firmware) + self.flags))
         elif self.axis_state is not AxisState.CLOSED_LOOP_CONTROL and \
                 self._heartbeat > self._started:
             self._fail(f"drive: ODrive {self.node_id} left closed-loop control "

@@ -16,6 +16,7 @@ from co3mandr.cli import (
     coordinator,
     docs,
     experiment,
+    hw,
     launch,
     operator,
     processes,
@@ -24,8 +25,8 @@ from co3mandr.cli import (
 )
 from co3mandr.cli.common import DEFAULT_PORT, USAGE, CliError, Handler
 
-GROUPS = (statics, bench, processes, coordinator, operator, launch, certs, runs, experiment,
-          docs)
+GROUPS = (statics, bench, processes, coordinator, operator, launch, hw, certs, runs,
+          experiment, docs)
 """The command groups, in the order ``--help`` lists them."""
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from co3mandr.cli.common import SubParsers, command, module_list
+from co3mandr.cli.common import CliError, SubParsers, clock_option, command, module_list
 
 
 def register(sub: SubParsers) -> None:
@@ -25,6 +25,9 @@ def register(sub: SubParsers) -> None:
     qp.add_argument("--reference-steps", type=int, default=300, help="poses for scipy")
     qp.add_argument("--backends", type=module_list, default=["daqp", "osqp", "scipy"],
                     metavar="NAME,...")
+    qp.add_argument("--edge", type=int, default=400, metavar="POSES",
+                    help="poses near the edge of the 8-cable box's workspace at which the "
+                         "QP's answer is checked against its flag and an LP (0: none)")
 
     loop = command(
         what, "loop", _loop, "bench loop",
@@ -37,15 +40,26 @@ def register(sub: SubParsers) -> None:
     loop.add_argument("--settle", type=float, default=6.0, help="lift time before measuring")
     loop.add_argument("--realtime", action="store_true", help="run the rig with --realtime")
     loop.add_argument("--port", type=int, default=None)
+    clock_option(loop)
+    loop.add_argument("--hogs", type=int, default=0, metavar="N",
+                      help="run N CPU hogs beside the rig while it is measured")
+    loop.add_argument("--hardware", default="sim",
+                      choices=("sim", "mit-can-emulated", "odrive-can-emulated"),
+                      help="the modules' hardware: sim (the default), or an emulated CAN drive "
+                           "and sensor node each (all their I/O over the emulated CAN bus)")
     loop.add_argument("--json", action="store_true", help="print the figures as JSON")
 
 
 def _qp(args: argparse.Namespace) -> int:
-    from co3mandr.bench_qp import bench_qp, format_rows
+    from co3mandr.bench_qp import bench_qp, edge_check, format_edge, format_rows
 
+    if args.edge < 0:
+        raise CliError(f"--edge must be >= 0, got {args.edge}")
     rows = bench_qp(sizes=args.sizes, steps=args.steps, reference_steps=args.reference_steps,
                     backends=args.backends)
     print(format_rows(rows))
+    if args.edge:
+        print("\n" + format_edge(edge_check(args.edge, backend=args.backends[0])))
     return 0
 
 
@@ -54,7 +68,10 @@ def _loop(args: argparse.Namespace) -> int:
 
     from co3mandr.bench_loop import bench_loop, format_loop
 
-    figures = bench_loop(args.rig, args.seconds, args.settle, args.realtime, args.port)
+    if args.hogs < 0:
+        raise CliError(f"--hogs must be >= 0, got {args.hogs}")
+    figures = bench_loop(args.rig, args.seconds, args.settle, args.realtime, args.port,
+                         args.clock, args.hogs, args.hardware)
     print(json.dumps(dataclasses.asdict(figures), indent=2) if args.json
           else format_loop(figures))
     return 0

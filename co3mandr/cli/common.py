@@ -110,6 +110,18 @@ def tls_option(p: argparse.ArgumentParser, role_default: str | None = None) -> N
                        help=f"with --tls, whose certificate to present (default {role_default})")
 
 
+CLOCK_HELP = ("what the rig steps on: wall (real time, the default) or sim (the sim's time, "
+              "in lockstep: a simulated rig keeps its 1 kHz loops and its QP rate in its own "
+              "time however slow the machine, and runs slower than real time when it must)")
+
+
+def clock_option(p: argparse.ArgumentParser) -> None:
+    """``--clock wall|sim``."""
+    from schemas.messages import CLOCKS
+
+    p.add_argument("--clock", default="wall", choices=CLOCKS, help=CLOCK_HELP)
+
+
 def process_options(p: argparse.ArgumentParser, rig: bool = True) -> None:
     """The options of a rig process (sim, agent, coordinator, router)."""
     rig_option(p, rig, "rig file (TOML)" if rig else

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 import time
 from typing import TYPE_CHECKING
 
@@ -13,6 +14,7 @@ from co3mandr.cli.common import (
     CliError,
     SubParsers,
     client_options,
+    clock_option,
     command,
     finite,
     load,
@@ -37,6 +39,7 @@ def register(sub: SubParsers) -> None:
         description="Track the modules, estimate the payload pose, solve the tension QP at the "
                     "QP rate and publish one setpoint per module.")
     process_options(run)
+    clock_option(run)
     run.add_argument("--backend", default=None, help="QP backend (default: the rig's)")
     run.add_argument("--pose-source", default=None, choices=["fk", "mocap"],
                      help="pose feedback (default: the rig's control.pose_source)")
@@ -129,7 +132,7 @@ def _run(args: argparse.Namespace) -> int:
     setup_process(args, "coordinator")
     return asyncio.run(run_coordinator(rig, args.listen, args.connect, args.config,
                                        args.duration, args.backend, args.pose_source,
-                                       args.qp_rate, secured))
+                                       args.qp_rate, secured, args.clock))
 
 
 def _status(args: argparse.Namespace) -> int:
@@ -203,8 +206,18 @@ def _motion(args: argparse.Namespace) -> int:
 
 def _jog(client: RigClient, args: argparse.Namespace) -> int:
     velocity = [args.vx, args.vy, args.vz]
+    late: list[str] = []
+
+    def warn(words: str) -> None:
+        if not late:  # said once, counted at the end
+            print(f"warning: {words}", file=sys.stderr, flush=True)
+        late.append(words)
+
     status = client.jog(velocity, args.seconds, args.angular, on_start=lambda _: print(
-        f"jogging at {velocity} m/s for {args.seconds:g} s", flush=True))
+        f"jogging at {velocity} m/s for {args.seconds:g} s", flush=True), on_late=warn)
+    if len(late) > 1:
+        print(f"warning: {len(late)} renewals came after their jog had lapsed",
+              file=sys.stderr)
     if status is not None:
         p = status.position
         print(f"stopped at ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m")

@@ -18,14 +18,16 @@ def register(sub: SubParsers) -> None:
         description="Reproduce the paper's experiments E1-E4 in simulation and write, for "
                     "each, DIR/<name>/report.md, figures.json and a PNG beside the paper's "
                     "figures. Fast by default (one process on a simulated clock); --live runs "
-                    "scaling and amplify through the multi-process rig in real time.")
+                    "scaling and amplify through the multi-process rig, on the sim's clock "
+                    "(the same figures on a slow or loaded machine).")
     experiment.add_argument("name", choices=[*NAMES, "all", "faults"],
                             help="a paper experiment, all four, or the fault scenarios (live, "
                                  "on the multi-process rig)")
     rig_option(experiment)
     out_option(experiment)
     experiment.add_argument("--live", action="store_true",
-                            help="scaling and amplify through the multi-process rig")
+                            help="scaling and amplify through the multi-process rig (on the "
+                                 "sim's clock: --clock sim)")
 
 
 def _out(args: argparse.Namespace) -> Path:

@@ -9,6 +9,7 @@ from co3mandr.cli.common import (
     DEFAULT_PORT,
     CliError,
     SubParsers,
+    clock_option,
     command,
     duration_option,
     module_list,
@@ -46,6 +47,7 @@ def register(sub: SubParsers) -> None:
                              "the rig file's computer setting, else the modules on one post; "
                              "with emulated CAN they share a bus). Default: stack when the rig "
                              "file names computers, else module")
+    clock_option(launch)
     tls_option(launch)
     launch.add_argument("--transport", choices=["quic", "tls"], default="quic",
                         help="with --tls, the links: quic (TLS 1.3 over UDP, the default) or "
@@ -70,7 +72,7 @@ def _launch(args: argparse.Namespace) -> int:
                           Path(args.log_dir) if args.log_dir else None, args.hardware,
                           args.group_by, Path(args.tls) if args.tls else None,
                           Path(args.record) if args.record else None, args.view,
-                          args.transport)
+                          args.transport, args.clock)
     except KeyError as exc:
         raise unknown_module(exc) from None
     except FileExistsError as exc:

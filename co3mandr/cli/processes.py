@@ -8,6 +8,7 @@ import argparse
 from co3mandr.cli.common import (
     CliError,
     SubParsers,
+    clock_option,
     command,
     load,
     module_list,
@@ -42,6 +43,7 @@ def register(sub: SubParsers) -> None:
                               "publish each module's sensor frames and the true payload pose, "
                               "and take each module's actuator commands.")
     process_options(sim)
+    clock_option(sim)
     sim.add_argument("--seed", type=int, default=0, help="seed of the sensor noise")
     sim.add_argument("--link", default="udp/127.0.0.1:0", metavar="ENDPOINT",
                      help="UDP endpoint of the simulated hardware bus, where agents send their "
@@ -49,14 +51,21 @@ def register(sub: SubParsers) -> None:
                           "answered on co3mandr/<rig>/sim/link)")
     sim.add_argument("--drive", type=_drive, action="append", default=[],
                      metavar="MODULE=mit|odrive@udp/HOST:PORT",
-                     help="emulate MODULE's CAN drive (MIT protocol or ODrive CANSimple) on a "
-                          "co3mandr-udp CAN bus listening there; repeatable")
+                     help="emulate MODULE's CAN drive (MIT protocol or ODrive CANSimple) and "
+                          "its sensor node on a co3mandr-udp CAN bus listening there; "
+                          "repeatable")
+    sim.add_argument("--plant", type=_plant, action="append", default=[],
+                     metavar="MODULE=FAULT",
+                     help="plant a fault in MODULE's emulated drive or sensor node, for the "
+                          "bring-up tools to find: reversed-motor, load-cell-sign, "
+                          "watchdog-off; repeatable")
 
     agent = command(sub, "agent", _agent, help="one module's agent (its tension loop)",
                     description="Run one module: its 1 kHz tension loop on its hardware's "
                                 "frames, its state, liveliness token and info, and the modes "
                                 "and safety rules of the design.")
     process_options(agent)
+    clock_option(agent)
     agent.add_argument("--module", required=True, type=module_list, metavar="ID[,ID...]",
                        help="module id in the rig; several (a stack on one computer) each get "
                             "their own tension loop, state, token and mode in this process")
@@ -75,6 +84,13 @@ def register(sub: SubParsers) -> None:
     process_options(router, rig=False)
 
 
+def _plant(text: str) -> tuple[str, str]:
+    module, sep, fault = text.partition("=")
+    if not sep or not module or not fault:
+        raise argparse.ArgumentTypeError(f"{text!r} is not MODULE=FAULT")
+    return module, fault
+
+
 def _sim(args: argparse.Namespace) -> int:
     import asyncio
 
@@ -90,7 +106,7 @@ def _sim(args: argparse.Namespace) -> int:
     try:
         return asyncio.run(run_sim(rig, args.listen, args.connect, args.config, args.duration,
                                    args.seed, args.link, args.drive,
-                                   security(args, rig, "sim")))
+                                   security(args, rig, "sim"), args.clock, args.plant))
     except ValueError as exc:
         raise CliError(str(exc)) from None
     except OSError as exc:
@@ -125,7 +141,7 @@ def _agent(args: argparse.Namespace) -> int:
     try:
         return asyncio.run(run_agent(rig, [s.id for s in specs], args.hardware, args.listen,
                                      args.connect, args.config, args.duration,
-                                     dict(args.hardware_option), secured))
+                                     dict(args.hardware_option), secured, args.clock))
     except ValueError as exc:
         raise CliError(str(exc)) from None
 

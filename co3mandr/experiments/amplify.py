@@ -57,33 +57,38 @@ def _amplify_fast(rig: Rig, moves: Sequence[Any], progress: Progress,
     return _columns(record)
 
 
+SLOWEST = 0.1  # the lowest real-time factor a live run waits for before it gives up
+
+
 def _amplify_live(rig: Rig, moves: Sequence[Any], progress: Progress, work: Path) -> Record:
-    """The operator as an outside actor: it reads the true pose (200 Hz) and pushes through
-    the sim's disturbance key, as a person's hand would."""
+    """The operator as an outside actor on the sim's clock: it reads the true pose (200 Hz of
+    simulated time, stamped with it) and pushes through the sim's disturbance key, as a
+    person's hand would, its script timed by the pose's simulated time."""
     from co3mandr.launch import LiveRig
     from schemas import keys
     from schemas.messages import SimDisturbance
 
     work.mkdir(parents=True, exist_ok=True)
     record: list[tuple[float, float, np.ndarray, bool]] = []
-    with LiveRig(Path(rig.source), work / "logs",
+    with LiveRig(Path(rig.source), work / "logs", clock="sim",
                  observe={"setpoints": False, "states": False, "history": 100}) as live:
-        live.wait_lifted()
+        live.wait_lifted(timeout=40.0 / SLOWEST)
         progress(0.15)
         client, observer = live.client(), live.observer
         client.send("amplify")
         push = client.bridge.publisher(keys.sim_disturbance(live.rig.name))
         pose = observer.pose()
         assert pose is not None
-        t0 = time.monotonic()
+        t0 = pose.t
         operator = ScriptedOperator(pose.position, moves, t0 + 0.5)
         total = operator.end - t0 + 1.0
-        for _ in range(int(total / 0.005) * 4 + 10):  # bounded; the clock ends it
-            now = time.monotonic()
-            if now - t0 > total:
-                break
+        deadline = time.monotonic() + total / SLOWEST
+        for _ in range(int(total / SLOWEST / 0.005) + 10):  # bounded; the sim's clock ends it
             pose = observer.pose()
             assert pose is not None
+            now = pose.t
+            if now - t0 > total or time.monotonic() > deadline:
+                break
             force = operator.force(now, np.asarray(pose.position), np.asarray(pose.velocity))
             push.put(SimDisturbance(wrench=(*force.tolist(), 0.0, 0.0, 0.0)))
             record.append((now, float(np.linalg.norm(force)), np.asarray(pose.position),
@@ -92,6 +97,9 @@ def _amplify_live(rig: Rig, moves: Sequence[Any], progress: Progress, work: Path
             time.sleep(0.005)
         push.put(SimDisturbance(wrench=(0.0,) * 6))
         client.command("stop")
+        if now - t0 <= total:
+            raise RuntimeError(f"the live rig ran slower than {SLOWEST:g} of real time: "
+                               f"{now - t0:.1f} of {total:.1f} s simulated")
     return _columns(record)
 
 

@@ -90,9 +90,9 @@ def _square_live(rig: Rig, modules: Sequence[str], size: float, speed: float,
     from co3mandr.launch import LiveRig
 
     work.mkdir(parents=True, exist_ok=True)
-    with LiveRig(subset_file(rig, modules, work), work / "logs",
+    with LiveRig(subset_file(rig, modules, work), work / "logs", clock="sim",
                  observe={"setpoints": False, "states": False}) as live:
-        live.wait_lifted()
+        live.wait_lifted(timeout=120.0)
         progress(0.15)
         client = live.client()
         observer = live.observer

@@ -54,8 +54,7 @@ def run_step(rig: Rig, progress: Progress = nothing, module: str | None = None,
         for k in range(hold + response):
             wanted = BASE if k < hold else BASE + step
             seq += 1
-            core.on_setpoint(TensionSetpoint(id=module_id, seq=seq, epoch=1, tension=wanted,
-                                             ttl_ms=6.0), t)
+            core.on_setpoint(TensionSetpoint(id=module_id, seq=seq, epoch=1, tension=wanted), t)
             world.step(dt)
             t += dt
             command, _ = core.step(read_frame(world, module_id), t)

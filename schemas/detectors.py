@@ -1,0 +1,137 @@
+"""Fault detectors shared by the agent and the coordinator, pure and in seconds.
+
+Each detector is fed samples stamped with the time of the module's own loop (the agent: its
+hardware frame's time; the coordinator: a state's ``seq`` over the tension-loop rate), never
+the time they arrived, so a change of rate or a burst of late states changes nothing but the
+detection's resolution. Thresholds come from the rig's ``[safety]`` table
+(:class:`schemas.rig.Safety`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True, slots=True)
+class CableRules:
+    """When a cable counts as broken (``[safety]``: ``cable_slack``, ``cable_drop``,
+    ``cable_taut_time``, ``cable_snap_time``, ``cable_confirm_time``, ``cable_takeup_time``),
+    for any module: its floor is the watch's (:class:`CableWatch`).
+
+    A cable can break once it has carried its floor (``t_min``) for ``taut_time`` s (not while
+    it is taken up: a slack cable snapping taut bounces). It has snapped when its tension
+    falls from over half the floor to under ``slack`` N (and a tenth of the floor) within
+    ``snap_time`` s while the module tracks at least the floor, or when it drops by more than
+    half and more than ``drop`` N within ``snap_time`` s while the cable runs out; and it is
+    broken when it stays so for ``confirm_time`` s and for two samples after the first (one
+    sample could be noise; a coordinator's states at 500 Hz confirm over 4 ms, an agent's
+    samples at 1 kHz over the 2 ms). Samples further apart than ``snap_time``
+    cannot tell a snap from a cable going slack slowly (a module held while the others moved
+    the payload): they are not judged. A cable that goes slack slowly is taken up again, not
+    faulted. Across a stretch in which the cable was not driven (SAFE, or its agent stalled)
+    nothing tells a cut from a slow slackening (the others may have moved the payload): a
+    cable driven again that reads slack is broken only if it stays slack, tracked at the floor,
+    for ``takeup_time`` s (a slack, whole cable is taken up at the take-up speed well within
+    it)."""
+
+    slack: float = 3.0
+    drop: float = 20.0
+    taut_time: float = 0.2
+    snap_time: float = 0.003
+    confirm_time: float = 0.002
+    takeup_time: float = 0.5
+
+
+class CableWatch:
+    """The broken-cable detector of one module whose floor (``t_min``) is ``floor``
+    (:class:`CableRules`)."""
+
+    def __init__(self, rules: CableRules, floor: float) -> None:
+        self.rules = rules
+        self.floor = floor
+        self._before: tuple[float, float] | None = None  # (t, tension) of the last sample
+        self._taut_since: float | None = None  # carrying the floor since
+        self._bad_since: float | None = None  # snapped since, still slack or dropping
+        self._bad_samples = 0  # samples since then, that one included
+        self._held = False  # samples since the last judged one were of a cable not driven
+        self._slack_since_held: float | None = None  # driven again, and slack since
+        self.verdict = ""  # the fault once it is broken ("" until then)
+
+    @property
+    def armed(self) -> bool:
+        """It has carried the floor long enough to be judged (at the last sample)."""
+        return self._taut_since is not None and self._before is not None and \
+            self._before[0] - self._taut_since >= self.rules.taut_time
+
+    def still_slack(self, tension: float) -> str:
+        """Why a broken cable's fault may not be reset now ("" if it may): it still reads
+        under ``slack`` N."""
+        if self.verdict and tension < self.rules.slack:
+            return f"the cable still reads {tension:.1f} N (slack)"
+        return ""
+
+    def clear(self) -> None:
+        """Forget everything (a fault reset, a new process): judged anew once taut again."""
+        self._before, self._taut_since, self._bad_since, self.verdict = None, None, None, ""
+        self._bad_samples = 0
+        self._held, self._slack_since_held = False, None
+
+    def rearm(self) -> None:
+        """The cable is to be taken up anew (a fresh start of tracking): armed again only
+        after it has carried the floor for ``taut_time``; a verdict stays."""
+        self._taut_since, self._bad_since, self._slack_since_held = None, None, None
+        self._bad_samples = 0
+
+    def update(self, t: float, tension: float, tracked: float, paying_out: bool,
+               driven: bool = True, gap: float | None = None) -> str:
+        """One sample: the time (s, the module's own clock: its loop's), the measured tension,
+        the tension tracked, whether the cable runs out, and whether it is driven (tracking:
+        ACTIVE or HOLD; a locked or idle cable is judged as it was when it is driven again).
+        ``gap``: how far apart this sample and the last may have been in the world (default:
+        their difference in ``t``), if that can be longer (an agent frozen while the world
+        went on); it decides whether a fall is a snap, ``t`` how long a cable stays slack.
+        Returns the verdict ("" while the cable is not judged broken)."""
+        r, floor = self.rules, self.floor
+        if not driven:
+            self._held = True
+            return self.verdict
+        held, self._held = self._held, False
+        before, self._before = self._before, (t, tension)
+        if self.verdict or not math.isfinite(tension):
+            return self.verdict
+        if not self.armed:
+            if tension >= floor:
+                self._taut_since = t if self._taut_since is None else self._taut_since
+            else:
+                self._taut_since = None
+            self._bad_since, self._bad_samples = None, 0
+            return ""
+        slack = floor > 0.0 and tracked >= floor and tension < min(r.slack, 0.1 * floor)
+        if held and slack:
+            self._slack_since_held = t
+        if self._slack_since_held is not None:  # driven again after a held stretch, slack
+            if tension >= 0.5 * floor:
+                self._slack_since_held = None  # taken up: judged anew once taut a while
+                self._taut_since = None
+            elif t - self._slack_since_held >= r.takeup_time:
+                self.verdict = (f"cable: broken ({tension:.1f} N for {r.takeup_time:g} s "
+                                f"of take-up, floor {floor:.0f} N)")
+            return self.verdict
+        if before is not None and gap is None:
+            gap = t - before[0]
+        close = before is not None and gap is not None and 0.0 < gap <= r.snap_time
+        snapped = slack and close and before is not None and before[1] >= 0.5 * floor
+        dropped = close and paying_out and before is not None and \
+            before[1] - tension > max(0.5 * before[1], r.drop)
+        if snapped or dropped or (slack and self._bad_since is not None):
+            self._bad_since = t if self._bad_since is None else self._bad_since
+            self._bad_samples += 1
+        else:
+            self._bad_since, self._bad_samples = None, 0
+            if slack:  # slack, but not snapped: to be taken up again
+                self._taut_since = None
+        if self._bad_since is not None and t - self._bad_since >= r.confirm_time and \
+                self._bad_samples >= 3:
+            self.verdict = f"cable: broken ({tension:.1f} N, floor {floor:.0f} N)"
+        return self.verdict

@@ -1,0 +1,86 @@
+"""The broken-cable detector (schemas/detectors.py) pinned at each of its boundaries, in
+seconds: just inside, no trip; just outside, a trip."""
+
+from __future__ import annotations
+
+import pytest
+
+from schemas.detectors import CableRules, CableWatch
+
+RULES = CableRules()  # the defaults of the rig's [safety] table
+FLOOR = 30.0
+MS = 0.001
+
+
+def taut(rules: CableRules = RULES, seconds: float = 0.3, every: float = MS) -> tuple[
+        CableWatch, float]:
+    """A watch fed a cable carrying 100 N for ``seconds``; the time of its last sample."""
+    watch, t = CableWatch(rules, FLOOR), 0.0
+    for _ in range(round(seconds / every)):
+        t += every
+        watch.update(t, 100.0, 100.0, False)
+    return watch, t
+
+
+def test_it_is_armed_only_after_the_taut_time() -> None:
+    watch, t = taut(seconds=RULES.taut_time * 0.9)
+    assert not watch.armed
+    for k in range(10):  # cut now: a cable not yet armed is being taken up, not broken
+        watch.update(t + (k + 1) * MS, 0.2, 100.0, False)
+    assert watch.verdict == ""
+    watch, t = taut(seconds=RULES.taut_time * 1.1)
+    assert watch.armed
+
+
+@pytest.mark.parametrize("every", [0.002, 0.004])
+def test_samples_further_apart_than_the_snap_time_are_not_judged(every: float) -> None:
+    """States 2 ms apart (500 Hz) can tell a snap; 4 ms apart (a coordinator at 250 Hz) cannot,
+    against a snap time of 3 ms."""
+    watch, t = taut(every=every)
+    for k in range(5):
+        watch.update(t + (k + 1) * every, 0.2, 100.0, False)
+    assert (watch.verdict != "") is (every <= RULES.snap_time), watch.verdict
+
+
+def test_a_snap_is_broken_once_it_stays_slack_for_the_confirm_time() -> None:
+    watch, t = taut()
+    confirm = round(RULES.confirm_time / MS)
+    for k in range(confirm):
+        assert watch.update(t + (k + 1) * MS, 0.2, 100.0, False) == ""
+    assert watch.update(t + (confirm + 1) * MS, 0.2, 100.0, False).startswith("cable: broken")
+
+
+def test_a_snap_that_recovers_within_the_confirm_time_is_noise() -> None:
+    watch, t = taut()
+    watch.update(t + MS, 0.2, 100.0, False)
+    watch.update(t + 2 * MS, 95.0, 100.0, False)
+    for k in range(3, 50):
+        watch.update(t + k * MS, 100.0, 100.0, False)
+    assert watch.verdict == ""
+
+
+def test_a_cable_not_tracked_at_the_floor_is_not_judged_slack() -> None:
+    watch, t = taut()
+    for k in range(10):
+        watch.update(t + (k + 1) * MS, 0.2, FLOOR * 0.9, False)  # let down on purpose
+    assert watch.verdict == ""
+
+
+def test_after_a_held_stretch_the_take_up_time_is_the_boundary() -> None:
+    for stays, broken in ((0.9, False), (1.1, True)):
+        watch, t = taut()
+        watch.update(t + 0.1, 0.2, 100.0, False, driven=False)  # SAFE: held
+        t += 0.2
+        for k in range(round(RULES.takeup_time * stays / MS)):
+            watch.update(t + k * MS, 0.2, 100.0, False)
+        assert (watch.verdict != "") is broken, stays
+
+
+def test_two_samples_never_confirm_a_break() -> None:
+    """States at 500 Hz: slack in two of them (2 ms, the confirm time) is not enough, a third
+    is (one sample after the first could still be noise: seen as a false trip of the
+    coordinator's in the growing-rig test while its agent, at 1 kHz, found none)."""
+    watch, t = taut(every=0.002)
+    for k in range(2):
+        assert watch.update(t + (k + 1) * 0.002, 0.2, 100.0, False) == ""
+    assert watch.update(t + 3 * 0.002, 0.2, 100.0, False).startswith("cable: broken")
