@@ -267,27 +267,29 @@ def recover(path: Path, out: Path) -> Run:
 
 
 def replay(session: Any, run: Run, speed: float, stop: threading.Event,
-           wait: float = 0.0) -> int:
+           wait: float = 0.0, linger: float = 0.5) -> int:
     """Put every message of ``run`` on its key with its recorded timing (scaled by
-    ``speed``) until the end or ``stop``, after up to ``wait`` s for a first subscriber; how
-    many were put. A publisher that falls behind blocks (its timing slips, nothing is lost)."""
+    ``speed``) until the end or ``stop``, after up to ``wait`` s for a subscriber of every
+    key; how many were put. A publisher that falls behind blocks (its timing slips, nothing
+    is lost), and the publishers stay declared ``linger`` s after the last put, since zenoh
+    has no flush and a message still queued when its session closes is lost."""
     import zenoh
 
-    publishers: dict[str, Any] = {}
+    keys = list(dict.fromkeys(key for _, key, _, _ in run.messages))
+    publishers = {key: session.declare_publisher(
+        key, congestion_control=zenoh.CongestionControl.BLOCK) for key in keys}
 
-    def publisher(key: str) -> Any:
-        if key not in publishers:
-            publishers[key] = session.declare_publisher(
-                key, congestion_control=zenoh.CongestionControl.BLOCK)
-        return publishers[key]
+    def unmatched() -> list[str]:
+        return [key for key, p in publishers.items() if not p.matching_status.matching]
 
-    if run.messages:
-        first = publisher(run.messages[0][1])
-        for _ in range(int(wait / 0.05)):  # bounded: until someone listens, or ``wait``
-            if first.matching_status.matching or stop.wait(0.05):
-                break
-        if wait > 0 and not first.matching_status.matching:
-            print(f"no subscriber after {wait:g} s: replaying anyway", flush=True)
+    waiting = unmatched() if wait > 0 else []
+    for _ in range(int(wait / 0.05)):  # bounded: until every key has a listener, or ``wait``
+        if not waiting or stop.wait(0.05):
+            break
+        waiting = unmatched()
+    if waiting:
+        print(f"no subscriber of {len(waiting)} of {len(keys)} keys after {wait:g} s "
+              f"(first: {waiting[0]}): replaying anyway", flush=True)
     start = time.monotonic()
     sent = 0
     for due, key, payload in iter_replay(run, speed):
@@ -296,8 +298,10 @@ def replay(session: Any, run: Run, speed: float, stop: threading.Event,
             break
         if stop.is_set():
             break
-        publisher(key).put(payload)
+        publishers[key].put(payload)
         sent += 1
+    if sent:
+        stop.wait(linger)
     for declared in publishers.values():
         declared.undeclare()
     return sent

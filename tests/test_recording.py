@@ -16,8 +16,10 @@ import time
 from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import jsonschema
+import msgpack
 import numpy as np
 import pytest
 
@@ -181,6 +183,15 @@ async def test_a_replay_shows_the_recorded_keys_and_counts(recorded: tuple[Runni
     recorded_counts = Counter(key for _, key, _, _ in run.messages)
     port = free_port()
     heard: Counter[str] = Counter()
+    heard_seqs: dict[str, list[int]] = {}
+
+    def hear(sample: Any) -> None:
+        key = str(sample.key_expr)
+        heard.update([key])
+        if key.endswith("/state"):
+            heard_seqs.setdefault(key, []).append(
+                msgpack.unpackb(sample.payload.to_bytes())["seq"])
+
     session = open_session([], [endpoint(port)], mode="peer")
     replayer = None
     try:
@@ -189,8 +200,7 @@ async def test_a_replay_shows_the_recorded_keys_and_counts(recorded: tuple[Runni
              "--wait", "30"],  # zenoh's connect retries back off: 5 s can pass first
             cwd=ROOT, env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
         # this session dials the replayer's port until it listens (zenoh retries)
-        session.declare_subscriber(f"co3mandr/{paper_rig.name}/**",
-                                   lambda s: heard.update([str(s.key_expr)]))
+        session.declare_subscriber(f"co3mandr/{paper_rig.name}/**", hear)
         assert replayer.stdout is not None
         lines = replayer.stdout.read().decode()  # it ends when the run does (5 s)
         assert replayer.wait(timeout=60) == 0, lines
@@ -204,10 +214,24 @@ async def test_a_replay_shows_the_recorded_keys_and_counts(recorded: tuple[Runni
     counts = {key: (heard[key], n) for key, n in recorded_counts.items()}
     for key, n in recorded_counts.items():
         # the replayer waits for this subscriber and blocks rather than drop
-        assert heard[key] >= 0.98 * n and heard[key] <= n, (key, counts, lines[-300:])
+        assert heard[key] >= 0.98 * n and heard[key] <= n, (
+            key, counts, _missed(run, key, heard_seqs.get(key, [])), lines[-300:])
     out_status = cli("coordinator", "status", "--rig", str(PAPER_RIG), "--connect",
                      endpoint(port), "--timeout", "1", timeout=30)
     assert out_status.returncode != 0  # the replay is over: nothing answers now
+
+
+def _missed(run: Any, key: str, seqs: list[int]) -> str:
+    """Where the messages of ``key`` that a replay's listener missed lie in the run: the
+    first, the last and how many, by seq (states only)."""
+    if not key.endswith("/state"):
+        return "no seq"
+    recorded = [m["seq"] for _, k, _, m in run.messages if k == key]
+    missed = sorted(set(recorded) - set(seqs))
+    if not missed:
+        return "none missed"
+    return (f"recorded seq {recorded[0]}..{recorded[-1]}, missed {len(missed)}: "
+            f"{missed[:5]} .. {missed[-5:]}")
 
 
 @pytest.mark.integration

@@ -49,8 +49,8 @@ def register(sub: SubParsers) -> None:
     replay.add_argument("--connect", type=endpoints, default=[], metavar="ENDPOINT,...",
                         help="also connect to these endpoints")
     replay.add_argument("--wait", type=float, default=5.0, metavar="S",
-                        help="wait up to S seconds for a first subscriber before starting "
-                             "(default 5)")
+                        help="wait up to S seconds for a subscriber of every recorded key "
+                             "before starting (default 5)")
 
     view = command(
         sub, "view", _view, help="the rig live in Foxglove (WebSocket)",
