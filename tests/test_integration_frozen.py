@@ -6,10 +6,10 @@ the rest, and ramps it back in). Displacements on the sim's true pose."""
 from __future__ import annotations
 
 import asyncio
+import itertools
 import signal
 import time
 
-import numpy as np
 import pytest
 
 from schemas.messages import ModuleMode
@@ -27,11 +27,18 @@ def rig(plain_rig: RunningRig) -> RunningRig:
     return plain_rig
 
 
-def largest_tension_step(rig: RunningRig, module_id: str, since: float) -> float:
-    """The largest change of a module's measured tension between two of its states."""
-    tensions = [s.message.tension for s in  # type: ignore[attr-defined]
-                rig.observer.since(rig.observer.states, since, module_id)]
-    return float(np.abs(np.diff(tensions)).max()) if len(tensions) > 1 else 0.0
+async def largest_tension_step(rig: RunningRig, module_id: str, since: float) -> float:
+    """The largest change of a module's measured tension between two of its states one
+    state period apart (by their seq: the observer, on a loaded machine, can miss states,
+    and a change across such a gap is no step), over at least the first second from
+    ``since``."""
+    await asyncio.sleep(max(since + 1.0 - time.monotonic(), 0.0))
+    states = [s.message for s in rig.observer.since(rig.observer.states, since, module_id)]
+    period = round(rig.rig.rates.tension / rig.rig.rates.state)  # loop steps per state
+    steps = [abs(b.tension - a.tension) for a, b in itertools.pairwise(states)  # type: ignore[attr-defined]
+             if 0 < b.seq - a.seq <= period]  # type: ignore[attr-defined]
+    assert len(steps) >= 100, f"{module_id}: {len(steps)} states one period apart heard"
+    return max(steps)
 
 
 async def freeze(rig: RunningRig, name: str, seconds: float) -> tuple[float, float]:
@@ -61,7 +68,7 @@ async def test_a_frozen_coordinator(rig: RunningRig, seconds: float) -> None:
     excursion = rig.worst_excursion(stopped, origin)
     assert excursion < 0.02, f"{excursion:.3f} m\n" + rig.where()
     for module_id in ALL:  # resumed from what each held: rate-limited, no jump
-        assert largest_tension_step(rig, module_id, resumed) < 20.0, module_id
+        assert await largest_tension_step(rig, module_id, resumed) < 20.0, module_id
 
 
 @pytest.mark.parametrize("seconds", FREEZES)
@@ -78,4 +85,4 @@ async def test_a_frozen_agent(rig: RunningRig, seconds: float) -> None:
     # fault report), more on a loaded machine; a bound that the physics keeps
     excursion = rig.worst_excursion(stopped, origin)
     assert excursion < 0.05, f"{excursion:.3f} m\n" + rig.where()
-    assert largest_tension_step(rig, "right-low", resumed + 0.5) < 20.0
+    assert await largest_tension_step(rig, "right-low", resumed + 0.5) < 20.0
