@@ -9,9 +9,12 @@ rate limit.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 from schemas.rig import Drive
+
+FRICTION_ARRIVED = 0.5  # N: a move's tension this close to its reference has arrived
 
 
 @dataclass(frozen=True, slots=True)
@@ -25,31 +28,80 @@ class TensionGains:
     filter_hz: float
 
 
-class TensionController:
-    """PID plus feed-forward: ``current = (T_cmd + kp e + ki integral(e) - kd dT/dt) / (N/A)``.
+@dataclass(frozen=True, slots=True)
+class Winch:
+    """What the tension loop knows of its winch, at the cable: Coulomb friction (N), viscous
+    friction (N s/m), the reflected mass of drum and rotor (kg), and the loop's latency (s,
+    from a frame to the current that answers it). ``move_rate`` (N/s): a commanded tension
+    moving faster than this is a move, whose friction is pushed through until the tension
+    arrives."""
 
-    The derivative acts on the filtered measurement (no kick on setpoint steps); the integral is
-    clamped so that the command stays within the current limit (no wind-up).
+    coulomb: float = 0.0
+    viscous: float = 0.0
+    mass: float = 0.0
+    latency: float = 0.0
+    move_rate: float = 300.0
+
+
+class TensionController:
+    """PID plus feed-forward: ``current = (T_ref + F_winch + kp e + ki integral(e)
+    - kd dT/dt) / (N/A)``, with ``T_ref`` the shaped reference (:class:`SetpointGuard`), its
+    rate ``r`` and its change ``a``.
+
+    ``F_winch``, the winch's feed-forward (:class:`Winch`): the force that moves the drum at
+    the cable's stretch rate ``r / k`` (``k`` the cable's stiffness), ``(viscous r + mass a)
+    / k``, and the Coulomb friction that opposes it: ``coulomb sat(r / move_rate)`` while the
+    reference moves, and for a move, ``coulomb`` in its direction until the tension arrives
+    (the drum would otherwise stick short of it). At rest it is zero and stays zero until the
+    reference moves again: the static friction holds, nothing chatters. The error ``e`` is
+    taken against the reference of ``latency`` ago, so that the PI does not fight the loop's
+    own delay. The derivative acts on the filtered measurement; the integral is clamped so
+    that the command stays within the current limit (no wind-up).
     """
 
-    def __init__(self, gains: TensionGains, newtons_per_amp: float, current_limit: float) -> None:
+    def __init__(self, gains: TensionGains, newtons_per_amp: float, current_limit: float,
+                 winch: Winch | None = None, rate_hz: float = 1000.0) -> None:
         if newtons_per_amp <= 0.0 or current_limit <= 0.0:
             raise ValueError("newtons_per_amp and current_limit must be > 0")
         self.gains = gains
         self.newtons_per_amp = newtons_per_amp
         self.current_limit = current_limit
+        self.winch = winch or Winch()
+        self._delay = max(round(self.winch.latency * rate_hz), 0)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the integral, the filter and the reference's history (after the drum was
+        locked)."""
         self._integral = 0.0
         self._filtered: float | None = None
         self._rate = 0.0
+        self._history: deque[float] = deque(maxlen=self._delay + 1)
+        self._moving = 0.0  # the direction of the move whose friction is pushed through
 
-    def reset(self) -> None:
-        """Forget the integral and the filter (after the drum was locked)."""
-        self._integral = 0.0
-        self._filtered = None
-        self._rate = 0.0
+    def feed_forward(self, error: float, rate: float, accel: float, stiffness: float) -> float:
+        """The winch's feed-forward force (N) for the reference's rate and change and the
+        tension's error."""
+        w = self.winch
+        if abs(rate) > w.move_rate:
+            direction = math.copysign(1.0, rate)
+            if direction != self._moving:
+                # a move starts: what the integral held against the static friction at rest
+                # is the move's friction's job now
+                self._integral = 0.0
+            self._moving = direction
+        elif self._moving and error * self._moving <= FRICTION_ARRIVED:
+            self._moving = 0.0  # arrived: the static friction holds it
+        friction = w.coulomb * (self._moving if self._moving else
+                                min(max(rate / w.move_rate, -1.0), 1.0))
+        drum = (w.viscous * rate + w.mass * accel) / stiffness if stiffness > 0.0 else 0.0
+        return friction + drum
 
-    def step(self, tension_cmd: float, tension: float, dt: float) -> float:
-        """One loop period: the motor current (A) for the commanded and measured tension (N)."""
+    def step(self, reference: float, tension: float, dt: float, rate: float = 0.0,
+             accel: float = 0.0, stiffness: float = 0.0) -> float:
+        """One loop period: the motor current (A) for the reference tension (N), its rate
+        (N/s) and change (N/s^2), the measured tension (N) and the cable's stiffness (N/m;
+        0: no drum feed-forward)."""
         g = self.gains
         dt = min(max(dt, 1e-5), 0.05)  # a late frame must not blow up the derivative
         if self._filtered is None:
@@ -58,11 +110,13 @@ class TensionController:
         previous = self._filtered
         self._filtered += alpha * (tension - self._filtered)
         self._rate = (self._filtered - previous) / dt
-        error = tension_cmd - tension
+        self._history.append(reference)
+        error = self._history[0] - tension
         limit = self.current_limit * self.newtons_per_amp
         if g.ki > 0.0:
             self._integral = min(max(self._integral + g.ki * error * dt, -limit), limit)
-        force = tension_cmd + g.kp * error + self._integral - g.kd * self._rate
+        force = reference + self.feed_forward(error, rate, accel, stiffness) + \
+            g.kp * error + self._integral - g.kd * self._rate
         current = force / self.newtons_per_amp
         return min(max(current, -self.current_limit), self.current_limit)
 
@@ -81,21 +135,43 @@ def tension_from_current(drive: Drive, current: float, cable_speed: float) -> fl
 
 class SetpointGuard:
     """What a module does to a setpoint's tension before tracking it: clamp to
-    ``[t_min, t_max]``, and limit the tension rate (``rate_max`` N/s) from what it tracks."""
+    ``[t_min, t_max]``, and shape it: its rate within ``rate_max`` (N/s) and the rate's change
+    within ``accel_max`` (N/s^2; 0: no limit), slowing down in time to arrive without
+    overshoot. The shaped reference is ``tracked``, its rate ``rate``, its change ``accel``."""
 
-    def __init__(self, t_min: float, t_max: float, rate_max: float) -> None:
+    def __init__(self, t_min: float, t_max: float, rate_max: float,
+                 accel_max: float = 0.0) -> None:
         if not 0.0 <= t_min <= t_max:
             raise ValueError(f"need 0 <= t_min <= t_max, got {t_min}, {t_max}")
         self.t_min, self.t_max, self.rate_max = t_min, t_max, rate_max
+        self.accel_max = accel_max
         self.tracked = t_min
+        self.rate = 0.0
+        self.accel = 0.0
 
     def start_from(self, tension: float) -> None:
-        """Rate-limit from ``tension`` on (bumpless: from what the module holds now)."""
+        """Shape from ``tension`` at rest on (bumpless: from what the module holds now)."""
         self.tracked = min(max(tension, self.t_min), self.t_max)
+        self.rate = self.accel = 0.0
 
     def track(self, wanted: float, dt: float) -> float:
-        """The tension to track this period, moving toward ``wanted`` within the limits."""
+        """The reference to track this period, moving toward ``wanted`` within the limits."""
+        dt = max(dt, 0.0)
         target = min(max(wanted, self.t_min), self.t_max)
-        step = self.rate_max * max(dt, 0.0)
-        self.tracked += min(max(target - self.tracked, -step), step)
+        left = target - self.tracked
+        if self.accel_max <= 0.0 or dt == 0.0:
+            step = min(max(left, -self.rate_max * dt), self.rate_max * dt)
+            rate = step / dt if dt else 0.0
+        else:
+            # the fastest rate from which the reference still stops at the target
+            stopping = math.sqrt(2.0 * self.accel_max * abs(left))
+            wanted_rate = math.copysign(min(self.rate_max, stopping), left)
+            dv = self.accel_max * dt
+            rate = self.rate + min(max(wanted_rate - self.rate, -dv), dv)
+            step = rate * dt
+            if step * left >= 0.0 and abs(step) >= abs(left):
+                step, rate = left, 0.0  # arrives within this period
+        self.accel = (rate - self.rate) / dt if dt else 0.0
+        self.rate = rate
+        self.tracked += step
         return self.tracked

@@ -20,6 +20,7 @@ from agents.controller import (
     SetpointGuard,
     TensionController,
     TensionGains,
+    Winch,
     tension_from_current,
 )
 from agents.hardware import Command, Frame
@@ -112,9 +113,13 @@ class AgentCore:
         self.spec = spec
         c = rig.control
         gains = TensionGains(c.tension_kp, c.tension_ki, c.tension_kd, c.tension_filter)
-        self.controller = TensionController(gains, spec.drive.newtons_per_amp(),
-                                            spec.drive.current_limit)
-        self.guard = SetpointGuard(spec.t_min, spec.t_max, spec.tension_rate_max)
+        d = spec.drive
+        self.controller = TensionController(
+            gains, d.newtons_per_amp(), d.current_limit,
+            Winch(d.friction_coulomb, d.friction_viscous, d.reflected_mass(),
+                  c.tension_latency), rig.rates.tension)
+        self.guard = SetpointGuard(spec.t_min, spec.t_max, spec.tension_rate_max,
+                                   c.tension_accel_max)
         self._from_current = spec.tension_source == "current"  # no load cell
         self.cable = CableWatch(rig.safety.cable, spec.t_min)
         self.mode = ModuleMode.STANDBY
@@ -336,7 +341,7 @@ class AgentCore:
             tension = tension_from_current(drive, frame.current,
                                            frame.drum_speed * drive.drum_radius)
         else:
-            tension = frame.load_cell
+            tension = self.spec.tension_of(frame.load_cell)
         tension = tension if math.isfinite(tension) else self._tension
         self._tension = tension
         self._enter(self.event(now))
@@ -371,12 +376,17 @@ class AgentCore:
             return Command(current=tension / npa, brake=True)
         wanted = self.spec.t_min if mode is ModuleMode.STANDBY else self._wanted
         tracked = self.guard.track(wanted, dt)  # HOLD keeps the last valid setpoint
-        current = self.controller.step(tracked, tension, dt)
+        current = self.controller.step(tracked, tension, dt, self.guard.rate, self.guard.accel,
+                                       self._stiffness(frame, tension))
         if frame.drum_speed * self.spec.drive.drum_radius < -self.rig.control.take_up_speed:
             # taking up slack too fast: no more pull than the cable carries, so that the drum
             # does not snap the cable taut
             current = min(current, max(tension, 0.0) / npa)
         return Command(current, brake=False)
+
+    def _stiffness(self, frame: Frame, tension: float) -> float:
+        """The cable's axial stiffness now (N/m): EA over the length it spans."""
+        return self.spec.cable_ea / max(self.length(frame, tension), 0.05)
 
     def _watch_following(self, tracked: float, tension: float, drum_speed: float,
                          now: float) -> None:

@@ -58,7 +58,9 @@ class Payload:
 class Drive:
     """A module's winch: drum, belt and motor (torque constant, rotor inertia, limits, friction).
 
-    Friction is given at the cable: Coulomb (N) outside a stiction band (m/s), viscous (N s/m).
+    Friction is given at the cable: Coulomb (N) outside a stiction band (m/s), viscous (N s/m);
+    inside the band the drum sticks until the pull on it exceeds the breakaway force (N; by
+    default, and never less than, the Coulomb force).
     """
 
     drum_radius: float
@@ -71,6 +73,11 @@ class Drive:
     friction_coulomb: float
     friction_viscous: float
     stiction_band: float
+    friction_breakaway: float = 0.0  # N: what holds a stuck drum (at least the Coulomb force)
+
+    def __post_init__(self) -> None:
+        if self.friction_breakaway < self.friction_coulomb:
+            object.__setattr__(self, "friction_breakaway", self.friction_coulomb)
 
     def newtons_per_amp(self) -> float:
         """Cable tension produced per amp of motor current."""
@@ -101,6 +108,12 @@ class ModuleSpec:
     cable_ea: float = 5e4
     tension_source: str = "load-cell"  # or "current": estimated from the motor current
     computer: str = ""  # the module computer it shares with others (a stack), if any
+    load_cell_offset: float = 0.0  # N: what the load cell reads at zero tension
+    load_cell_scale: float = 1.0  # its reading per newton of tension
+
+    def tension_of(self, reading: float) -> float:
+        """The tension (N) a reading of this module's load cell means (its calibration)."""
+        return (reading - self.load_cell_offset) / self.load_cell_scale
 
 
 @dataclass(frozen=True, slots=True)
@@ -172,6 +185,8 @@ class Control:
     tension_ki: float
     tension_kd: float
     tension_filter: float
+    tension_accel_max: float
+    tension_latency: float
     pose_kp: tuple[float, ...]
     pose_ki: tuple[float, ...]
     pose_kd: tuple[float, ...]
@@ -215,7 +230,13 @@ class SimSettings:
     """The simulated world: cable elasticity, sensors, ground and the payload's start pose.
 
     ``cable_ea`` (N): the simulated cables' true axial stiffness; None means each module's own
-    ``cable_ea`` (what the controller assumes), a value models a cable other than assumed."""
+    ``cable_ea`` (what the controller assumes), a value models a cable other than assumed.
+    The true winches and load cells may differ from the rig file's, as a real module's do:
+    each load cell reads ``load_cell_scale`` times the tension plus ``load_cell_bias``; each
+    winch's friction (Coulomb, breakaway, viscous, stiction band), torque constant, current
+    lag and rotor inertia is the rig file's times its own factor drawn from ``1 +-
+    winch_spread`` (seeded by ``winch_seed`` and the module's place), the friction then times
+    ``friction_scale``."""
 
     cable_ea: float | None
     cable_damping_ratio: float
@@ -227,6 +248,10 @@ class SimSettings:
     start_position: tuple[float, float, float]
     ground_z: float
     planar: bool
+    load_cell_scale: float = 1.0
+    winch_spread: float = 0.0
+    winch_seed: int = 0
+    friction_scale: float = 1.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -567,7 +592,11 @@ def _read_modules(top: _Table, defaults: Mapping[str, Any]) -> tuple[ModuleSpec,
         for k in ("drum_radius", "belt_ratio", "torque_constant", "current_limit"):
             if q[k] <= 0.0:
                 raise t.error(k, f"must be greater than zero, got {q[k]}")
-        drive = Drive(**q)
+        breakaway = t.quantity("friction_breakaway", "force", q["friction_coulomb"], lo=0.0)
+        if breakaway < q["friction_coulomb"]:
+            raise t.error("friction_breakaway", f"must be at least friction_coulomb "
+                                                f"({q['friction_coulomb']} N), got {breakaway}")
+        drive = Drive(**q, friction_breakaway=breakaway)
         raw_hardware = t.raw("hardware", "sim")
         options = t.raw("hardware_options", {})
         if not isinstance(options, dict):
@@ -580,13 +609,15 @@ def _read_modules(top: _Table, defaults: Mapping[str, Any]) -> tuple[ModuleSpec,
             hardware = t.text("hardware", "sim")
         cable_ea = t.quantity("cable_ea", "force", 5e4, positive=True)
         source = t.text("tension_source", "load-cell", choices=TENSION_SOURCES)
+        offset = t.quantity("load_cell_offset", "force", 0.0)
+        scale = t.quantity("load_cell_scale", "ratio", 1.0, positive=True)
         computer = t.text("computer", module_id)
         if not ID_PATTERN.fullmatch(computer):
             raise t.error("computer", f"must match {ID_PATTERN.pattern}, got {computer!r}")
         t.finish()
         specs.append(ModuleSpec(module_id, anchor, attachment, t_min, t_max, rate, drive,  # type: ignore[arg-type]
                                 hardware, dict(options), cable_ea, source,
-                                computer if "computer" in entry else ""))
+                                computer if "computer" in entry else "", offset, scale))
     return tuple(specs)
 
 
@@ -669,6 +700,12 @@ def _read_control(t: _Table) -> Control:
         tension_ki=t.quantity("tension_ki", "frequency", 20.0, lo=0.0),
         tension_kd=t.quantity("tension_kd", "time", 0.0, lo=0.0),
         tension_filter=t.quantity("tension_filter", "frequency", 150.0, positive=True),
+        # the reference's rate changes within this: the drum's mass is brought up to the
+        # cable's stretch rate and down again without ringing the cable
+        tension_accel_max=t.quantity("tension_accel_max", "force_accel", 1e5, lo=0.0),
+        # a frame to the current that answers it: the PI compares with the reference of
+        # this long ago
+        tension_latency=t.quantity("tension_latency", "time", 0.003, lo=0.0, hi=0.05),
         pose_kp=t.vector("pose_kp", 6, "ratio", [1500.0, 1500.0, 1500.0, 200.0, 200.0, 200.0]),
         pose_ki=t.vector("pose_ki", 6, "ratio", [600.0, 600.0, 600.0, 50.0, 50.0, 50.0]),
         pose_kd=t.vector("pose_kd", 6, "ratio", [500.0, 500.0, 500.0, 50.0, 50.0, 50.0]),
@@ -734,6 +771,10 @@ def _read_sim(t: _Table, payload: Payload) -> SimSettings:
         start_position=t.vector("start_position", 3, "length", list(payload.home_position)),  # type: ignore[arg-type]
         ground_z=t.quantity("ground_z", "length", -math.inf),
         planar=t.boolean("planar", False),
+        load_cell_scale=t.quantity("load_cell_scale", "ratio", 1.0, positive=True),
+        winch_spread=t.quantity("winch_spread", "ratio", 0.0, lo=0.0, hi=0.9),
+        winch_seed=t.integer("winch_seed", 0, lo=0, hi=2**31),
+        friction_scale=t.quantity("friction_scale", "ratio", 1.0, positive=True),
     )
     t.finish()
     return s

@@ -12,6 +12,7 @@ UNITS: dict[str, dict[str, float]] = {
     "mass": {"kg": 1.0, "g": 1e-3},
     "force": {"N": 1.0, "kN": 1e3},
     "force_rate": {"N/s": 1.0, "kN/s": 1e3},
+    "force_accel": {"N/s^2": 1.0, "kN/s^2": 1e3},
     "inertia": {"kg*m^2": 1.0, "g*cm^2": 1e-7},
     "time": {"s": 1.0, "ms": 1e-3, "us": 1e-6},
     "frequency": {"Hz": 1.0, "kHz": 1e3},

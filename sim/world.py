@@ -20,12 +20,13 @@ cable paid out), measured current, IMU acceleration of the payload.
 from __future__ import annotations
 
 import math
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
 from schemas.frames import matrix_to_quat, rotation_vector_to_matrix, skew
-from schemas.rig import GRAVITY, Rig
+from schemas.rig import GRAVITY, Drive, Rig
 
 GROUND_STIFFNESS = 2e5  # N/m, the floor the payload starts on
 GROUND_FRICTION = 0.6  # Coulomb coefficient against sliding on the floor
@@ -46,6 +47,28 @@ class Reading:
     current: float
     imu_accel: tuple[float, float, float]
     command_seq: int
+
+
+def true_drives(rig: Rig) -> list[Drive]:
+    """Each module's true winch in the sim: the rig file's, each of its friction (Coulomb,
+    breakaway, viscous, stiction band), torque constant, current lag and rotor inertia times
+    a factor of its own from ``1 +- rig.sim.winch_spread`` (uniform, seeded by
+    ``rig.sim.winch_seed`` and the module's place in the rig), the friction then times
+    ``rig.sim.friction_scale`` (a rig file whose friction is off by that much)."""
+    s = rig.sim
+    out = []
+    for place, spec in enumerate(rig.modules):
+        d = spec.drive
+        rng = np.random.default_rng([s.winch_seed, place])
+        f = (1.0 + s.winch_spread * rng.uniform(-1.0, 1.0, 7)).tolist()
+        coulomb = d.friction_coulomb * f[0] * s.friction_scale
+        out.append(dataclasses.replace(
+            d, friction_coulomb=coulomb,
+            friction_breakaway=max(d.friction_breakaway * f[1] * s.friction_scale, coulomb),
+            friction_viscous=d.friction_viscous * f[2] * s.friction_scale,
+            stiction_band=d.stiction_band * f[3], torque_constant=d.torque_constant * f[4],
+            current_lag=d.current_lag * f[5], rotor_inertia=d.rotor_inertia * f[6]))
+    return out
 
 
 class World:
@@ -77,7 +100,8 @@ class World:
         self.fixed = False  # the payload is held by hand or tied down (see place_payload)
         self.accel = np.zeros(3)
         self.drag, self.angular_drag = DRAG, ANGULAR_DRAG
-        drives = [m.drive for m in rig.modules]
+        drives = true_drives(rig)
+        self.drives = drives
         self.radius = np.array([d.drum_radius for d in drives])
         self.newtons_per_amp = np.array([d.newtons_per_amp() for d in drives])
         self.m_eff = np.array([d.reflected_mass() for d in drives])
@@ -110,11 +134,12 @@ class World:
                                             self.m_eff.tolist())
         self._limit, self._band = self.current_limit.tolist(), self.stiction_band.tolist()
         self._coulomb, self._viscous = self.coulomb.tolist(), self.viscous.tolist()
+        self._breakaway = [d.friction_breakaway for d in drives]
         self._ground_damping = 2.0 * math.sqrt(GROUND_STIFFNESS * self.mass)
         self._radius = self.radius.tolist()
         self._lag: tuple[float, list[float]] = (math.nan, [])
         self._units = self.geometry()[0]  # cable directions after the last step
-        self._bias = rig.sim.load_cell_bias
+        self._bias, self._gain = rig.sim.load_cell_bias, rig.sim.load_cell_scale
         self._noise = rig.sim.load_cell_noise
         self._angle_step = 2.0 * math.pi / 2**rig.sim.encoder_bits
         self._drum_step = 2.0 * math.pi / rig.sim.drum_encoder_counts
@@ -229,7 +254,7 @@ class World:
 
     def _sample(self) -> None:
         noise = self._rng.normal(0.0, self._noise, len(self.ids)).tolist()
-        a, drum_step, bias = self._angle_step, self._drum_step, self._bias
+        a, drum_step, bias, gain = self._angle_step, self._drum_step, self._bias, self._gain
         ax, ay, az = self.accel.tolist()
         accel = (ax, ay, az + GRAVITY)
         readings = []
@@ -241,7 +266,7 @@ class World:
             yaw = math.atan2(-uy, -ux)
             pitch = math.atan2(-uz, math.hypot(ux, uy))
             readings.append(Reading(
-                load_cell=math.nan if dropped else tension + bias + e,
+                load_cell=math.nan if dropped else gain * tension + bias + e,
                 yaw=round(yaw / a) * a, pitch=round(pitch / a) * a,
                 drum_angle=round(s / radius / drum_step) * drum_step,
                 drum_speed=speed / radius, current=current, imu_accel=accel,
@@ -353,17 +378,18 @@ class _Step:
         late = self.t - w.command_timeout  # the drive's watchdog: a command older brakes
         lag = w._lag_factors(h)
         current, speed, paid_out, brake = self.current, self.speed, self.s, self.brake
-        for i, (tension, cmd, limit, npa, m, band, coulomb, viscous, commanded, jammed) in \
-                enumerate(zip(tensions, w.current_cmd.tolist(), w._limit, w._npa, w._m_eff,
-                              w._band, w._coulomb, w._viscous, w.command_t.tolist(),
-                              w.jammed.tolist(), strict=True)):
+        for i, (tension, cmd, limit, npa, m, band, coulomb, breakaway, viscous, commanded,
+                jammed) in enumerate(zip(tensions, w.current_cmd.tolist(), w._limit, w._npa,
+                                         w._m_eff, w._band, w._coulomb, w._breakaway,
+                                         w._viscous, w.command_t.tolist(), w.jammed.tolist(),
+                                         strict=True)):
             braked = brake[i] = brake[i] or commanded < late
             target = min(max(cmd, -limit), limit)
             current[i] += lag[i] * (target - current[i])
             drive = tension - npa * current[i]
             v = speed[i]
-            if abs(v) < band:  # stuck: friction holds up to its Coulomb force
-                friction = -min(max(drive + m * v / h, -coulomb), coulomb)
+            if abs(v) < band:  # stuck: friction holds up to the breakaway force
+                friction = -min(max(drive + m * v / h, -breakaway), breakaway)
             else:
                 friction = -coulomb if v > 0.0 else coulomb
             friction -= viscous * v

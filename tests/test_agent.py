@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import math
 
+import numpy as np
 import pytest
 
 from agents.controller import SetpointGuard, TensionController, TensionGains
@@ -110,12 +111,21 @@ def test_safe_after_a_timeout_resumes_bumplessly(core: AgentCore, paper_rig: Rig
     assert core.mode is ModuleMode.SAFE
     command, _ = core.step(frame(t), t)
     assert command.brake  # SAFE locks the cable length
-    # leaves SAFE when setpoints flow again: from the tension it holds, then rate limited
+    # leaves SAFE when setpoints flow again: from the tension it holds at rest, then its
+    # rate gathered within the rate's limit of change and held within the rate limit
     core.on_setpoint(setpoint(300.0, seq=next(SEQ)), t)
     _, state = core.step(frame(t + DT, 80.0), t + DT)
     assert state.mode is ModuleMode.ACTIVE
+    accel = paper_rig.control.tension_accel_max
+    assert state.tension_cmd == pytest.approx(80.0 + accel * DT * DT)
     rate = paper_rig.module("left-up").tension_rate_max
-    assert state.tension_cmd == pytest.approx(80.0 + rate * DT)
+    commanded = [state.tension_cmd]
+    for k in range(2, 60):
+        core.on_setpoint(setpoint(300.0, seq=next(SEQ)), t + k * DT)
+        commanded.append(core.step(frame(t + k * DT, 80.0), t + k * DT)[1].tension_cmd)
+    steps = np.diff(commanded)
+    assert steps.max() == pytest.approx(rate * DT)  # at its limit once gathered
+    assert np.diff(steps).max() <= accel * DT * DT + 1e-9
 
 
 def test_coordinator_token_gone_means_safe(core: AgentCore) -> None:
