@@ -20,6 +20,7 @@ or that it did not stick down to the slowest speed tried (nothing to write).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -28,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agents.hardware import Command, Frame, Hardware
-from schemas.rig import ModuleSpec
+from schemas.rig import GRAVITY, ModuleSpec
 
 CABLES = ("tied", "slack")
 SETTLE = 0.15  # s of each plateau not judged (the speed loop settling)
@@ -95,10 +96,11 @@ def _lstsq(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]
 def fit_tied(current: np.ndarray, tension: np.ndarray, cable_speed: np.ndarray,
              sliding: float) -> tuple[Estimate, Estimate, Estimate, float]:
     """Newtons per amp, Coulomb friction and breakaway force from a tied cable's load cell
-    against the current: where the drum slides (``|speed| > sliding`` m/s) ``T = npa i -
-    F_c sign(-v) + c`` (reeling in, ``v < 0``, the motor pulls through the friction); where it
-    is stuck, ``|T - npa i - c|`` is what the static friction holds, the breakaway its most.
-    The RMS residual of the sliding fit last."""
+    against the current: where the drum slides (``|speed| > sliding`` m/s) ``T = npa i +
+    F_c sign(v) + c`` (reeling in, ``v < 0``, the motor pulls through the friction); where it
+    is stuck, ``|T - npa i - c|`` is what the static friction holds, and the breakaway is
+    what it held in its last frame at rest each time it broke away (sliding within five
+    frames). The RMS residual of the sliding fit last."""
     moving = np.abs(cable_speed) > sliding
     if moving.sum() < 20 or len(set(np.sign(cable_speed[moving]))) < 2:
         raise ValueError("the drum hardly moved in one direction or both: is the cable tied "
@@ -109,11 +111,21 @@ def fit_tied(current: np.ndarray, tension: np.ndarray, cable_speed: np.ndarray,
     if npa <= 0.0:
         raise ValueError(f"the load cell falls as the motor pulls (slope {npa:.3g} N/A): "
                          "check the motor's direction and the load cell's sign (hw check)")
-    held = np.abs(tension[~moving] - npa * current[~moving] - offset)
-    breakaway = max(float(np.percentile(held, 99.5)) if held.size else coulomb, coulomb)
+    held = np.abs(tension - npa * current - offset)
+    stuck = np.abs(cable_speed) < 0.25 * sliding
+    ahead = np.lib.stride_tricks.sliding_window_view(np.append(moving, [False] * 5), 5)
+    starts = np.flatnonzero(stuck[:-1] & ~stuck[1:] & ahead[1:len(stuck)].any(axis=1))
+    if starts.size >= 2:
+        held_at = held[starts]
+        breakaway = Estimate("breakaway force", max(float(np.median(held_at)), float(coulomb)),
+                             float(np.std(held_at) / math.sqrt(starts.size)) + rms, "N",
+                             "friction_breakaway")
+    else:
+        breakaway = Estimate("breakaway force", float(coulomb), float(s_c), "N",
+                             "friction_breakaway")
     return (Estimate("newtons per amp", float(npa), float(s_npa), "N/A"),
             Estimate("Coulomb friction", float(coulomb), float(s_c), "N", "friction_coulomb"),
-            Estimate("breakaway force", breakaway, rms, "N", "friction_breakaway"), rms)
+            breakaway, rms)
 
 
 def fit_slack(speeds: np.ndarray, forces: np.ndarray) -> tuple[Estimate, Estimate, float]:
@@ -130,15 +142,18 @@ def fit_slack(speeds: np.ndarray, forces: np.ndarray) -> tuple[Estimate, Estimat
 
 
 def fit_lag(t: np.ndarray, commanded: np.ndarray, measured: np.ndarray,
-            max_delay: int = 8) -> tuple[Estimate, int, float]:
+            limit: float = math.inf, max_delay: int = 8) -> tuple[Estimate, int, float]:
     """The current loop's first-order lag (s) after a dead time of whole frames: for each
-    dead time ``d``, ``i[k+1] - i[k] = alpha (c[k-d] - i[k])`` by least squares; the dead
-    time with the least residual wins. The lag, the dead time (frames) and the RMS residual."""
+    dead time ``d``, ``i[k+1] - i[k] = alpha (c[k-d] - i[k])`` by least squares over the
+    commands within the drive's current ``limit``; the dead time with the least residual
+    wins. The lag, the dead time (frames) and the RMS residual. Steps of current tell the
+    lag from the dead time; a ramp does not."""
     h = float(np.median(np.diff(t)))
     best: tuple[float, int, float, float] | None = None
     for d in range(max_delay + 1):
         n = len(measured) - 1
         k = np.arange(d, n)
+        k = k[np.abs(commanded[k - d]) < limit]
         drive = commanded[k - d] - measured[k]
         step = measured[k + 1] - measured[k]
         if not np.any(np.abs(drive) > 1e-6):
@@ -158,10 +173,11 @@ def fit_lag(t: np.ndarray, commanded: np.ndarray, measured: np.ndarray,
 
 
 def _run(hw: Hardware, seconds: float, policy: Callable[[Frame, float], float],
-         record: Record, brake: bool = False) -> None:
+         brake: bool = False) -> Record:
     """Drive the hardware for ``seconds`` of its own clock: each frame, ``policy(frame,
     t)`` gives the current (A); every frame is recorded (bounded: a silent backend ends it
     after 1 s without frames)."""
+    record = Record()
     start: float | None = None
     current = 0.0
     silent_since = time.monotonic()
@@ -177,12 +193,13 @@ def _run(hw: Hardware, seconds: float, policy: Callable[[Frame, float], float],
         start = frame.t if start is None else start
         t = frame.t - start
         if t >= seconds:
-            return
+            break
         record.t.append(frame.t)
         record.commanded.append(current)
         record.frames.append(frame)
         current = policy(frame, t)
         hw.write(Command(current, brake))
+    return record
 
 
 def _triangle(lo: float, hi: float, rate: float) -> Callable[[float], float]:
@@ -195,21 +212,33 @@ def _triangle(lo: float, hi: float, rate: float) -> Callable[[float], float]:
     return at
 
 
+def _current_steps(hw: Hardware, spec: ModuleSpec, base: float, step: float,
+                   out: Identified, period: float = 0.02, seconds: float = 0.3) -> int:
+    """Steps of current between ``base`` and ``base + step`` (A), ``period`` s each: the
+    current lag fitted into ``out``; the dead time (frames) returned."""
+    rec = _run(hw, seconds, lambda f, t: base + (step if int(t / period) % 2 else 0.0))
+    # the first frames may still answer the command before these
+    t, commanded, current, _, _ = (a[10:] for a in rec.arrays())
+    lag, dead, rms = fit_lag(t, commanded, current, spec.drive.current_limit)
+    out.add(lag)
+    out.residuals["current loop"] = rms
+    return dead
+
+
 def identify_tied(hw: Hardware, spec: ModuleSpec, cycles: int = 4,
                   rate: float = 800.0) -> Identified:
     """The tied procedure: a triangle of pull between twice the friction and 40 % of
-    ``t_max`` (by the rig file's newtons per amp) at ``rate`` N/s, ``cycles`` times."""
+    ``t_max`` (by the rig file's newtons per amp) at ``rate`` N/s, ``cycles`` times, then
+    steps of current on the low pull for the current lag."""
     d = spec.drive
     npa0 = d.newtons_per_amp()
     lo = max(2.0 * d.friction_coulomb, spec.t_min)
     hi = max(0.4 * spec.t_max, lo + 4.0 * d.friction_coulomb)
     out = Identified("tied")
-    record = Record()
-    _run(hw, 0.3, lambda f, t: lo / npa0, record)  # take up and settle at the low pull
-    check = Record()
+    _run(hw, 0.3, lambda f, t: lo / npa0)  # take up and settle at the low pull
     wave = _triangle(lo, hi, rate)
-    _run(hw, cycles * 2.0 * (hi - lo) / rate, lambda f, t: wave(t) / npa0, check)
-    t, commanded, current, reading, speed = check.arrays()
+    rec = _run(hw, cycles * 2.0 * (hi - lo) / rate, lambda f, t: wave(t) / npa0)
+    t, _, current, reading, speed = rec.arrays()
     tension = np.array([spec.tension_of(r) for r in reading])
     cable_speed = speed * d.drum_radius
     travel = float(np.ptp(np.cumsum(cable_speed) * np.median(np.diff(t))))
@@ -217,125 +246,173 @@ def identify_tied(hw: Hardware, spec: ModuleSpec, cycles: int = 4,
     if travel > max(10.0 * stretch, 0.05):
         raise ValueError(f"the drum paid out and in {travel * 100:.0f} cm under the pull: "
                          "the cable is not tied to a fixed point")
-    sliding = 2.0 * d.stiction_band
-    npa, coulomb, breakaway, rms = fit_tied(current, tension, cable_speed, sliding)
+    npa, coulomb, breakaway, rms = fit_tied(current, tension, cable_speed,
+                                            2.0 * d.stiction_band)
     for e in (npa, coulomb, breakaway):
         out.add(e)
     out.residuals["load cell against current (sliding)"] = rms
-    lag, dead, lag_rms = fit_lag(t, commanded, current)
-    out.add(lag)
-    out.residuals["current loop"] = lag_rms
+    dead = _current_steps(hw, spec, lo / npa0, d.friction_coulomb / npa0, out)
     out.notes.append(f"pull {lo:.0f}-{hi:.0f} N at {rate:.0f} N/s, {cycles} cycles; the drum "
                      f"moved {travel * 1000:.1f} mm at most; the drive answers "
                      f"{dead} frame(s) after a command")
     return out
 
 
-def _speed_policy(target: float, spec: ModuleSpec, npa: float, coulomb: float,
-                  viscous: float) -> Callable[[Frame, float], float]:
-    """A PI speed loop on the free drum (cable speed ``target`` m/s, positive paying out)
-    with the friction as feed-forward; the current (A)."""
-    d = spec.drive
-    mass = d.reflected_mass()
-    kp, ki = mass / 0.01, mass / 0.01 / 0.03
-    state = {"integral": 0.0}
+class _SpeedLoop:
+    """A PI speed loop on the drum (cable speed ``target`` m/s, positive paying out) with
+    the friction (``coulomb`` N and ``viscous`` N s/m) and, with ``load``, the load cell's
+    tension as feed-forward: called with a frame, the current (A)."""
 
-    def policy(frame: Frame, t: float) -> float:
-        v = frame.drum_speed * d.drum_radius
-        error = target - v
-        state["integral"] += ki * error * 0.001
-        # the motor pulls in with a positive current: paying out needs a negative one
-        force = -(math.copysign(coulomb, target) + viscous * target) - kp * error - \
-            state["integral"]
-        return min(max(force / npa, -d.current_limit), d.current_limit)
-    return policy
+    def __init__(self, target: float, spec: ModuleSpec, npa: float, coulomb: float,
+                 viscous: float, load: bool = True) -> None:
+        self.target, self.spec, self.npa = target, spec, npa
+        self.coulomb, self.viscous, self.load = coulomb, viscous, load
+        mass = spec.drive.reflected_mass()
+        self.kp, self.ki = mass / 0.005, mass / 0.005 / 0.02
+        self.integral = 0.0
+        self.t = math.nan
+
+    def __call__(self, frame: Frame, t: float) -> float:
+        d = self.spec.drive
+        error = self.target - frame.drum_speed * d.drum_radius
+        if self.t == self.t:  # not the first frame
+            self.integral += self.ki * error * (frame.t - self.t)
+        self.t = frame.t
+        # m s'' = T - F_motor - friction: the motor's force (positive reels in)
+        tension = self.spec.tension_of(frame.load_cell) if self.load else 0.0
+        force = tension - math.copysign(self.coulomb, self.target) - \
+            self.viscous * self.target - self.kp * error - self.integral
+        return min(max(force / self.npa, -d.current_limit), d.current_limit)
+
+
+
+def _plateau(hw: Hardware, spec: ModuleSpec, target: float, npa: float, coulomb: float,
+             viscous: float, seconds: float, steady: bool = True) -> tuple[float, float]:
+    """The free drum held at ``target`` m/s for ``seconds``: its mean cable speed and the
+    mean force against the motion (``-npa i``, N: the slack cable pulls nothing, and the load
+    cell's noise is left out) over the plateau's second half (``steady``: a ValueError if the
+    drum stopped or turned back in it)."""
+    rec = _run(hw, seconds, _SpeedLoop(target, spec, npa, coulomb, viscous, load=False))
+    t, _, current, _, speed = rec.arrays()
+    keep = (t - t[0]) > 0.5 * seconds
+    measured = speed[keep] * spec.drive.drum_radius
+    if steady and np.any(np.sign(measured) != np.sign(target)):
+        raise ValueError(f"the drum did not keep {target * 1000:+.0f} mm/s (it read "
+                         f"{measured.min() * 1000:+.1f}..{measured.max() * 1000:+.1f}): is "
+                         "the cable slack, and the drum free?")
+    return float(measured.mean()), float(np.mean(-npa * current[keep]))
 
 
 def identify_slack(hw: Hardware, spec: ModuleSpec, npa: float | None = None,
                    speeds: tuple[float, ...] = (0.05, 0.1, 0.2, 0.3),
                    hold: float = 0.5) -> Identified:
     """The slack procedure: the free drum held at each of ``speeds`` (m/s) both ways for
-    ``hold`` s; the friction from the current it takes (through ``npa``, the tied
-    procedure's newtons per amp, else the rig file's), then the stiction band by bisection on
-    the slowest speed the drum keeps steadily."""
+    ``hold`` s: the Coulomb and viscous friction from the force it takes (through ``npa``,
+    the tied procedure's newtons per amp, else the rig file's); a slow rise of pull from
+    rest, each way twice: the breakaway force; four coast-downs: the stiction band (the
+    speed at which the drum stops short); steps of current with the drum stuck: the
+    current lag."""
     d = spec.drive
     npa = npa or d.newtons_per_amp()
     out = Identified("slack")
-    record = Record()
-    _run(hw, 0.2, lambda f, t: 0.0, record)
-    zero = float(np.mean([spec.tension_of(f.load_cell) for f in record.frames]))
+    rest = _run(hw, 0.2, lambda f, t: 0.0, brake=True)
+    zero = float(np.mean([spec.tension_of(f.load_cell) for f in rest.frames]))
     if abs(zero) > max(5.0, 0.05 * spec.t_max):
         raise ValueError(f"the load cell reads {zero:+.1f} N with no pull: the cable is not "
                          "slack (unhook it), or the load cell's zero is off (hw "
                          "calibrate-load-cell)")
-    plateau_v, plateau_f = [], []
-    everything = Record()
-    for v in [s * sign for s in speeds for sign in (1.0, -1.0)]:
-        rec = Record()
-        _run(hw, hold, _speed_policy(v, spec, npa, d.friction_coulomb, d.friction_viscous),
-             rec)
-        t, commanded, current, _, speed = rec.arrays()
-        keep = (t - t[0]) > SETTLE
-        measured = speed[keep] * d.drum_radius
-        if np.any(np.sign(measured) != np.sign(v)):
-            raise ValueError(f"the drum did not keep {v:+.2f} m/s (it read "
-                             f"{measured.min():+.3f}..{measured.max():+.3f}): is the cable "
-                             "slack, and the drum free?")
-        plateau_v.append(float(measured.mean()))
-        plateau_f.append(float(-npa * current[keep].mean()))
-        everything.t += rec.t
-        everything.commanded += rec.commanded
-        everything.frames += rec.frames
-    coulomb, viscous, rms = fit_slack(np.array(plateau_v), np.array(plateau_f))
+    plateaus = [_plateau(hw, spec, v, npa, d.friction_coulomb, d.friction_viscous, hold)
+                for v in (s * sign for s in speeds for sign in (1.0, -1.0))]
+    plateau_v = np.array([p[0] for p in plateaus])
+    plateau_f = np.array([p[1] for p in plateaus])
+    coulomb, viscous, rms = fit_slack(plateau_v, plateau_f)
     out.add(coulomb)
     out.add(viscous)
     out.residuals["friction against speed (plateaus)"] = rms
-    t, commanded, current, _, _ = everything.arrays()
-    segments = np.flatnonzero(np.diff(t) > 0.5 * max(np.median(np.diff(t)), 1e-6) * 10)
-    first = slice(0, int(segments[0]) + 1 if segments.size else len(t))
-    lag, _, lag_rms = fit_lag(t[first], commanded[first], current[first])
-    out.add(lag)
-    out.residuals["current loop"] = lag_rms
-    band = _stiction_band(hw, spec, npa, coulomb.value, viscous.value)
-    if band is None:
-        out.notes.append(
-            "stiction band: the drum slid steadily down to 1 mm/s: its breakaway force is "
-            "its Coulomb force, and the band decides nothing (the rig file's is kept)")
-    else:
+    fc, b = coulomb.value, viscous.value
+    breaks = [_breakaway(hw, spec, npa, fc, sign) for sign in (1.0, -1.0, 1.0, -1.0)]
+    held = float(np.mean(breaks))
+    spread = float(np.std(breaks)) + rms
+    out.add(Estimate("breakaway force", max(held, fc), spread, "N", "friction_breakaway"))
+    band = _stiction_band(hw, spec, npa, fc, b)
+    if band is not None:
         out.add(band)
+    else:
+        out.notes.append(f"stiction band: the drum slowed down to a standstill without "
+                         f"stopping short (its breakaway {held:.1f} N against {fc:.1f} N "
+                         "sliding): the band decides nothing here (not written)")
+    dead = _current_steps(hw, spec, 0.0, 0.5 * fc / npa, out)
     out.notes.append("plateaus " + ", ".join(f"{v * 1000:+.0f} mm/s: {f:+.1f} N" for v, f in
-                                             zip(plateau_v, plateau_f, strict=True)))
+                                             zip(plateau_v, plateau_f, strict=True)) +
+                     f"; the drive answers {dead} frame(s) after a command")
     return out
 
 
-def _sticks(hw: Hardware, spec: ModuleSpec, target: float, npa: float, coulomb: float,
-            viscous: float) -> bool:
-    """Whether the free drum, driven at ``target`` m/s, stops on the way (a frame at rest
-    after the speed loop's settling)."""
-    rec = Record()
-    _run(hw, 0.4, _speed_policy(target, spec, npa, coulomb, viscous), rec)
-    t, _, _, _, speed = rec.arrays()
-    keep = (t - t[0]) > SETTLE
-    return bool(np.any(np.abs(speed[keep] * spec.drive.drum_radius) < 0.1 * abs(target)))
+def _breakaway(hw: Hardware, spec: ModuleSpec, npa: float, coulomb: float, sign: float,
+               rate: float = 20.0) -> float:
+    """The free drum's breakaway force (N), one way: from rest, a push (``sign`` > 0 pays
+    out) rising from half its Coulomb force at ``rate`` N/s until the drum turns; what it
+    held the frame before. The drum is let go as soon as it turns."""
+    band = spec.drive.stiction_band
+    _run(hw, 0.3, lambda f, t: 0.0)  # to rest
+    state = {"force": 0.0, "moved": False}
+
+    def policy(frame: Frame, t: float) -> float:
+        if state["moved"] or abs(frame.drum_speed * spec.drive.drum_radius) > 2.0 * band:
+            state["moved"] = True
+            return 0.0
+        state["force"] = abs(npa * frame.current)  # the slack cable pulls nothing
+        return -sign * (0.5 * coulomb + rate * t) / npa
+
+    _run(hw, 3.0 * coulomb / rate + 0.5, policy)
+    if not state["moved"]:
+        raise ValueError(f"the drum did not turn under {3.5 * coulomb:.0f} N: is it free?")
+    return state["force"]
+
+
+def _slow_down(hw: Hardware, spec: ModuleSpec, npa: float, coulomb: float, viscous: float,
+               sign: float, start: float = 0.02, seconds: float = 1.0) -> float | None:
+    """The speed (m/s) at which the free drum, held at ``start`` m/s (``sign`` > 0 paying
+    out) and then slowed to a standstill over ``seconds`` by its speed loop, stops short (its
+    speed falls in one frame by ten frames' slowing down and at least 0.2 mm/s, and under a
+    third of what it was within three frames: the static friction took hold); None if it
+    follows the slowing down to the end (no band to find)."""
+    speed_loop = _SpeedLoop(sign * start, spec, npa, coulomb, viscous, load=False)
+    state = {"last": 0.0, "band": math.nan, "before": 0.0, "frames": 0}
+    drop = max(2e-4, 10.0 * start / seconds * 1e-3)  # ten frames' slowing down in one
+
+    def policy(frame: Frame, t: float) -> float:
+        v = frame.drum_speed * spec.drive.drum_radius
+        slowing = t > 0.5
+        if slowing and math.isnan(state["band"]):
+            if state["frames"] and abs(v) < state["before"] / 3.0:
+                state["band"] = state["before"]  # confirmed: it stopped
+            elif state["frames"]:
+                state["frames"] -= 1
+            elif abs(state["last"]) - abs(v) > drop:  # a stop, if it lasts
+                state["before"], state["frames"] = abs(state["last"]), 3
+        state["last"] = v
+        if not math.isnan(state["band"]) or t > 0.5 + seconds:
+            return 0.0
+        speed_loop.target = sign * start * (1.0 - (t - 0.5) / seconds) if slowing else \
+            sign * start
+        return speed_loop(frame, t)
+
+    _run(hw, 0.5 + seconds + 0.1, policy)
+    return None if math.isnan(state["band"]) else state["band"]
 
 
 def _stiction_band(hw: Hardware, spec: ModuleSpec, npa: float, coulomb: float,
-                   viscous: float, lo: float = 0.001, hi: float = 0.05,
-                   iterations: int = 7) -> Estimate | None:
-    """The stiction band by bisection (geometric) between ``lo`` and ``hi`` m/s on whether
-    the drum sticks; None if it does not stick even at ``lo``."""
-    if not _sticks(hw, spec, lo, npa, coulomb, viscous):
+                   viscous: float) -> Estimate | None:
+    """The stiction band from four slow-downs (two each way): the mean and the spread of
+    where the drum stopped short, or None if it did not at least three times."""
+    bands = [_slow_down(hw, spec, npa, coulomb, viscous, sign)
+             for sign in (1.0, -1.0, 1.0, -1.0)]
+    found = [b for b in bands if b is not None]
+    if len(found) < 3:
         return None
-    if _sticks(hw, spec, hi, npa, coulomb, viscous):
-        raise ValueError(f"the drum sticks even at {hi * 1000:.0f} mm/s: is it free?")
-    for _ in range(iterations):
-        mid = math.sqrt(lo * hi)
-        if _sticks(hw, spec, mid, npa, coulomb, viscous):
-            lo = mid
-        else:
-            hi = mid
-    value = math.sqrt(lo * hi)
-    return Estimate("stiction band", value, (hi - lo) / 2.0, "m/s", "stiction_band")
+    return Estimate("stiction band", float(np.mean(found)),
+                    float(np.std(found)) + 1e-4, "m/s", "stiction_band")
 
 
 def torque_constant(spec: ModuleSpec, newtons_per_amp: float) -> float:
@@ -343,3 +420,113 @@ def torque_constant(spec: ModuleSpec, newtons_per_amp: float) -> float:
     radius and belt ratio (what the rig file holds)."""
     d = spec.drive
     return newtons_per_amp * d.drum_radius / d.belt_ratio
+
+
+# ---------------------------------------------------------------- load cell
+
+
+@dataclass
+class LoadCellFit:
+    """A load cell's calibration: its zero (the reading at no tension) and scale (reading per
+    newton), what the motor's current said of the hanging mass, and whether the two agree."""
+
+    offset: Estimate
+    scale: Estimate
+    weight: float  # N, m g
+    by_current: float  # N, the tension the motor's current says (lifting and lowering)
+    friction_seen: float  # N, half the current's gap between lifting and lowering
+    allowed: float  # N, the disagreement the friction and the newtons per amp explain
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def agrees(self) -> bool:
+        """Whether the calibrated load cell and the current tell the same tension."""
+        return abs(self.weight - self.by_current) <= self.allowed
+
+
+def load_cell_zero(hw: Hardware, spec: ModuleSpec, seconds: float = 1.0) -> Estimate:
+    """The load cell's zero: its mean raw reading with the cable slack and the drum braked;
+    a ValueError if the drum turns (something pulls the cable)."""
+    rec = _run(hw, seconds, lambda f, t: 0.0, brake=True)
+    readings = np.array([f.load_cell for f in rec.frames])
+    if not np.all(np.isfinite(readings)):
+        raise ValueError("the load cell reads NaN: check its wiring (hw check)")
+    return Estimate("load cell zero", float(readings.mean()),
+                    float(readings.std() / math.sqrt(len(readings))), "N", "load_cell_offset")
+
+
+def load_cell_scale(hw: Hardware, spec: ModuleSpec, mass: float, offset: float,
+                    speed: float = 0.02) -> LoadCellFit:
+    """The load cell's scale with ``mass`` kg hanging from the cable: held by the brake for
+    a second (its mean reading over the zero, per newton of ``m g``), then lifted and
+    lowered at ``speed`` m/s by the motor; the tension the current says is the mean of the
+    two (the friction cancels), which must agree with ``m g`` within the module's Coulomb
+    friction and 5 % (its newtons per amp: identify it first)."""
+    d = spec.drive
+    weight = mass * GRAVITY
+    held = _run(hw, 1.5, lambda f, t: 0.0, brake=True)
+    readings = np.array([f.load_cell for f in held.frames[len(held.frames) // 3:]])
+    raw = float(readings.mean()) - offset
+    if not raw > 0.0:
+        raise ValueError(f"the load cell reads {raw:+.1f} over its zero with {mass:g} kg "
+                         "hanging: is the mass on the cable, and the load cell's sign right "
+                         "(hw check --cable tied)?")
+    scale = raw / weight
+    sigma = float(readings.std() / math.sqrt(len(readings))) / weight
+    calibrated = dataclasses.replace(spec, load_cell_offset=offset, load_cell_scale=scale)
+    npa = d.newtons_per_amp()
+    currents = []
+    for v in (-speed, speed):  # lift, then lower
+        rec = _run(hw, 1.0, _SpeedLoop(v, calibrated, npa, d.friction_coulomb,
+                                          d.friction_viscous))
+        t, _, current, _, drum = rec.arrays()
+        keep = (t - t[0]) > 0.5
+        if np.any(np.sign(drum[keep]) != np.sign(v)):
+            raise ValueError(f"the drum did not keep {v * 100:+.0f} cm/s with the mass on it: "
+                             "is it hanging freely?")
+        currents.append(float(current[keep].mean()))
+    by_current = npa * (currents[0] + currents[1]) / 2.0
+    friction = npa * (currents[0] - currents[1]) / 2.0
+    return LoadCellFit(
+        Estimate("load cell zero", offset, 0.0, "N", "load_cell_offset"),
+        Estimate("load cell scale", scale, sigma, "", "load_cell_scale"),
+        weight, by_current, friction, d.friction_coulomb + 0.05 * weight,
+        [f"{mass:g} kg ({weight:.1f} N) read {raw:+.2f} over the zero; lifted and lowered at "
+         f"{speed * 100:.0f} cm/s the current said {by_current:.1f} N with {friction:.1f} N "
+         "of friction"])
+
+
+# ---------------------------------------------------------------- the rig file
+
+
+def merged(*found: Identified) -> dict[str, Estimate]:
+    """The estimates of one or more procedures, by name: where two found one parameter, the
+    one with the smaller uncertainty."""
+    out: dict[str, Estimate] = {}
+    for identified in found:
+        for name, e in identified.estimates.items():
+            if name not in out or e.sigma < out[name].sigma:
+                out[name] = e
+    return out
+
+
+def settings(spec: ModuleSpec, estimates: dict[str, Estimate]) -> dict[str, str | float]:
+    """The rig file's settings for ``estimates``, as the rig file writes them (quantities
+    with their units): the newtons per amp as the torque constant (the drum radius and the
+    belt ratio kept)."""
+    units = {"friction_coulomb": ("N", 1.0), "friction_breakaway": ("N", 1.0),
+             "friction_viscous": ("N*s/m", 1.0), "current_lag": ("ms", 1e3),
+             "stiction_band": ("mm/s", 1e3), "load_cell_offset": ("N", 1.0)}
+    out: dict[str, str | float] = {}
+    for e in estimates.values():
+        if e.name == "newtons per amp":
+            out["torque_constant"] = f"{torque_constant(spec, e.value):.4g} N*m/A"
+        elif e.setting == "load_cell_scale":
+            out[e.setting] = float(f"{e.value:.6g}")
+        elif e.setting in units:
+            unit, factor = units[e.setting]
+            out[e.setting] = f"{e.value * factor:.4g} {unit}"
+    found = {e.setting: e.value for e in estimates.values()}
+    if found.get("friction_breakaway", math.inf) < found.get("friction_coulomb", -math.inf):
+        out["friction_breakaway"] = out["friction_coulomb"]  # a rig file's rule
+    return out

@@ -4,6 +4,7 @@ experiments; the processes run the same cores."""
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -13,7 +14,7 @@ from coordinator.commands import Commands
 from coordinator.core import CoordinatorCore, CycleOutput
 from schemas.messages import ModuleState, OperatorCommand, OperatorReply, TensionSetpoint
 from schemas.rig import Rig
-from sim.world import World
+from sim.world import World, hanging_rig
 
 
 def read_frame(world: World, module_id: str) -> Frame:
@@ -101,3 +102,58 @@ class Harness:
         """Step for ``seconds`` of world time."""
         for _ in range(round(seconds / self.dt)):
             self.step()
+
+
+BENCH_CABLES = ("tied", "slack", "hanging")
+
+
+class BenchHardware:
+    """One module of a simulated world on the bench, as a :class:`agents.hardware.Hardware`
+    in this process: its cable ``tied`` to a fixed point (the payload held where it is),
+    ``slack`` (unhooked, the drum free) or ``hanging`` (``mass`` kg hanging from it, free;
+    its other cables unhooked). Each ``read`` steps the world one sim period (the
+    world is the clock: no waiting); a command reaches the drive ``latency_steps`` periods
+    after the frame it answers, as over its bus. For the identification and calibration
+    tools' tests and for tuning without processes."""
+
+    name = "bench"
+
+    def __init__(self, rig: Rig, module_id: str, cable: str = "tied", seed: int = 0,
+                 latency_steps: int = 1, mass: float = 0.0) -> None:
+        if cable not in BENCH_CABLES:
+            raise ValueError(f"cable must be one of {', '.join(BENCH_CABLES)}, got {cable!r}")
+        if cable == "hanging":
+            rig = hanging_rig(rig, module_id, mass)
+        self.world = World(rig, seed=seed, command_timeout=math.inf)
+        self.module_id = module_id
+        self.i = self.world.index(module_id)
+        self.dt = 1.0 / rig.rates.sim
+        self.latency_steps = latency_steps
+        self._in_flight: deque[tuple[float, bool]] = deque()
+        for other in self.world.ids:  # the other modules' cables are unhooked
+            if other != module_id:
+                self.world.cut_cable(other)
+        if cable == "slack":
+            self.world.cut_cable(module_id)
+        elif cable == "tied":
+            self.world.place_payload(self.world.position)
+        self.world.brake[:] = False
+        self.world.command_t[:] = 0.0
+
+    def open(self) -> None:
+        """Nothing to connect."""
+
+    def read(self, timeout: float) -> Frame | None:
+        """Step the world one period; the module's frame then."""
+        self.world.step(self.dt)
+        return read_frame(self.world, self.module_id)
+
+    def write(self, command: Any) -> None:
+        """The command, applied ``latency_steps`` periods later."""
+        self._in_flight.append((command.current, command.brake))
+        while len(self._in_flight) > self.latency_steps:
+            current, brake = self._in_flight.popleft()
+            self.world.command(self.module_id, current, brake)
+
+    def close(self) -> None:
+        """Nothing to release."""

@@ -12,6 +12,7 @@ import struct
 import time
 from collections import Counter
 from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -183,6 +184,60 @@ class Check:
     fix: str = ""
 
 
+def can_hardware(rig: Rig, module_id: str, options: Mapping[str, Any],
+                 hardware: str | None = None) -> Any:
+    """A module's CAN backend (its rig file's hardware, or ``hardware``; ``options`` over its
+    options), not yet opened; a ValueError if the module has no CAN drive."""
+    from agents.can.hardware import CanHardware
+    from schemas.can.budget import CAN_BACKENDS
+
+    spec = rig.module(module_id)
+    backend = hardware or spec.hardware
+    protocol = CAN_BACKENDS.get(backend)
+    if protocol is None:
+        raise ValueError(f"module {module_id} runs on {backend!r}, not a CAN drive: give "
+                         "its [modules.hardware] backend mit-can or odrive-can (or --hardware)")
+    return CanHardware(rig, spec, None, {**spec.hardware_options, **options},  # type: ignore[arg-type]
+                       protocol, emulated=backend.endswith("-emulated"))
+
+
+@contextmanager
+def armed(rig: Rig, module_id: str, options: Mapping[str, Any], hardware: str | None = None,
+          sim: str = "") -> Iterator[Any]:
+    """A module's hardware, opened and its drive armed, closed (braked) after: its CAN backend,
+    or with ``sim`` (a cable of :data:`co3mandr.harness.BENCH_CABLES`, ``hanging:KG`` for a
+    hanging mass) the rig's simulated winch on the bench in this process. A RuntimeError
+    saying why if the drive does not arm within 4 s."""
+    from agents.hardware import Command as HwCommand
+
+    if sim:
+        from co3mandr.harness import BenchHardware
+
+        cable, _, mass = sim.partition(":")
+        yield BenchHardware(rig, module_id, cable, mass=float(mass or 0.0))
+        return
+    hw = can_hardware(rig, module_id, options, hardware)
+    hw.open()
+    try:
+        step = _Stepper(hw)
+        for _ in range(40):
+            step.run(0.1, None)
+            if hw.armed or hw.problem:
+                break
+        if not hw.armed:
+            raise RuntimeError(f"module {module_id}: the drive did not arm: "
+                               f"{hw.problem or 'no answer'} (hw check says more)")
+        yield hw
+    finally:
+        try:
+            for _ in range(100):
+                if hw.read(0.1) is not None:
+                    hw.write(HwCommand(0.0, True))
+                    break
+        finally:
+            hw.close()
+
+
 def rig_file_line(path: str | Path, module_id: str) -> int | None:
     """The line of the rig file that gives ``module_id`` its id (1-based), if it is found."""
     pattern = re.compile(rf"""^\s*id\s*=\s*["']{re.escape(module_id)}["']""")
@@ -233,17 +288,9 @@ def check(rig: Rig, module_id: str, options: Mapping[str, Any], cable: str = "sl
     does the load cell read the pull's sign and size. ``move_seconds``: watch the direction
     encoders while the user moves the cable by hand.
     """
-    from agents.can.hardware import CanHardware
-    from schemas.can.budget import CAN_BACKENDS
-
     spec = rig.module(module_id)
-    backend = hardware or spec.hardware
-    protocol = CAN_BACKENDS.get(backend)
-    if protocol is None:
-        raise ValueError(f"module {module_id} runs on {backend!r}, not a CAN drive: give "
-                         "its [modules.hardware] backend mit-can or odrive-can (or --hardware)")
-    hw = CanHardware(rig, spec, None, {**spec.hardware_options, **options},  # type: ignore[arg-type]
-                     protocol, emulated=backend.endswith("-emulated"))
+    hw = can_hardware(rig, module_id, options, hardware)
+    protocol = hw.protocol
     where = rig_file_line(rig.source, module_id) if Path(rig.source).exists() else None
     line = f"{rig.source}, line {where} (module {module_id}): " if where else \
         f"{rig.source} (module {module_id}): "

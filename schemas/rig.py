@@ -110,6 +110,9 @@ class ModuleSpec:
     computer: str = ""  # the module computer it shares with others (a stack), if any
     load_cell_offset: float = 0.0  # N: what the load cell reads at zero tension
     load_cell_scale: float = 1.0  # its reading per newton of tension
+    # the winch as bought: the drive without the module's identified settings (IDENTIFIED);
+    # the sim's true winch is drawn around it (None: the drive)
+    datasheet: Drive | None = None
 
     def tension_of(self, reading: float) -> float:
         """The tension (N) a reading of this module's load cell means (its calibration)."""
@@ -588,15 +591,9 @@ def _read_modules(top: _Table, defaults: Mapping[str, Any]) -> tuple[ModuleSpec,
         if t_min > t_max:
             raise t.error("t_min", f"Tmin {t_min} N is greater than Tmax {t_max} N")
         rate = t.quantity("tension_rate_max", "force_rate", 5000.0, positive=True)
-        q = {k: t.quantity(k, _DRIVE_DIMENSIONS[k], v, lo=0.0) for k, v in _DRIVE_DEFAULTS.items()}
-        for k in ("drum_radius", "belt_ratio", "torque_constant", "current_limit"):
-            if q[k] <= 0.0:
-                raise t.error(k, f"must be greater than zero, got {q[k]}")
-        breakaway = t.quantity("friction_breakaway", "force", q["friction_coulomb"], lo=0.0)
-        if breakaway < q["friction_coulomb"]:
-            raise t.error("friction_breakaway", f"must be at least friction_coulomb "
-                                                f"({q['friction_coulomb']} N), got {breakaway}")
-        drive = Drive(**q, friction_breakaway=breakaway)
+        drive = _read_drive(t)
+        datasheet = _read_drive(_Table(top.source, label, {
+            k: v for k, v in {**defaults, **entry}.items() if k not in IDENTIFIED}))
         raw_hardware = t.raw("hardware", "sim")
         options = t.raw("hardware_options", {})
         if not isinstance(options, dict):
@@ -617,8 +614,27 @@ def _read_modules(top: _Table, defaults: Mapping[str, Any]) -> tuple[ModuleSpec,
         t.finish()
         specs.append(ModuleSpec(module_id, anchor, attachment, t_min, t_max, rate, drive,  # type: ignore[arg-type]
                                 hardware, dict(options), cable_ea, source,
-                                computer if "computer" in entry else "", offset, scale))
+                                computer if "computer" in entry else "", offset, scale,
+                                datasheet))
     return tuple(specs)
+
+
+IDENTIFIED = ("torque_constant", "friction_coulomb", "friction_breakaway", "friction_viscous",
+              "current_lag", "stiction_band")
+"""The winch settings ``co3mandr hw identify --write`` puts into a module's table."""
+
+
+def _read_drive(t: _Table) -> Drive:
+    """A module's winch from its table (the defaults merged in)."""
+    q = {k: t.quantity(k, _DRIVE_DIMENSIONS[k], v, lo=0.0) for k, v in _DRIVE_DEFAULTS.items()}
+    for k in ("drum_radius", "belt_ratio", "torque_constant", "current_limit"):
+        if q[k] <= 0.0:
+            raise t.error(k, f"must be greater than zero, got {q[k]}")
+    breakaway = t.quantity("friction_breakaway", "force", q["friction_coulomb"], lo=0.0)
+    if breakaway < q["friction_coulomb"]:
+        raise t.error("friction_breakaway", f"must be at least friction_coulomb "
+                                            f"({q['friction_coulomb']} N), got {breakaway}")
+    return Drive(**q, friction_breakaway=breakaway)
 
 
 _DRIVE_DIMENSIONS = {

@@ -41,11 +41,14 @@ class Motor:
     current: float  # A, measured
 
 
-PLANTS = ("reversed-motor", "load-cell-sign", "watchdog-off", "drive-error", "slack-cable")
+BENCH = ("slack-cable", "tied-cable", "hanging-mass")
+PLANTS = ("reversed-motor", "load-cell-sign", "watchdog-off", "drive-error", *BENCH)
 """Faults a bring-up tool should find, planted in an emulated module (``co3mandr sim
 --plant``): a motor wired the other way round, a load cell of the wrong sign, a drive whose
 watchdog is off, a drive in error (an ODrive's DRV_FAULT, an AK drive's over-current code); and
-the bench's state for one, its cable unhooked (slack, the drum free)."""
+the bench's states of :data:`BENCH` (the world's, not the drive's): its cable unhooked (slack,
+the drum free), tied to a fixed point (the payload held where it is), or the rig's payload
+hanging from it alone (the other cables unhooked: a load-cell calibration's mass)."""
 
 
 def reversed_motor(motor: Motor) -> Motor:

@@ -60,8 +60,8 @@ from schemas.messages import (
 )
 from schemas.rig import Rig
 from sim.clock import Lockstep, RealtimeFactor
-from sim.drives import PLANTS, MitDrive, OdriveAxis, OdriveConfig, SensorNode, motor_of
-from sim.world import World
+from sim.drives import BENCH, PLANTS, MitDrive, OdriveAxis, OdriveConfig, SensorNode, motor_of
+from sim.world import World, hanging_rig
 
 log = logging.getLogger("co3mandr.sim")
 RESYNC_AFTER = 0.05
@@ -311,7 +311,7 @@ def emulated_buses(rig: Rig, drives: Sequence[tuple[str, str, str]],
             raise ValueError(f"cannot plant {fault!r} in {module_id!r}: it needs an emulated "
                              f"drive (--drive) and one of {', '.join(PLANTS)}")
         dev = bus.devices[module_id]
-        if fault == "slack-cable":  # the world's (SimProcess unhooks it)
+        if fault in BENCH:  # the world's (run_sim sets it up)
             continue
         if fault == "reversed-motor":
             dev.reversed = True
@@ -520,11 +520,21 @@ async def run_sim(rig: Rig, listen: list[str], connect: list[str], config_file: 
 
 
     buses = emulated_buses(rig, drives, plants)
+    hanging = [m for m, fault in plants if fault == "hanging-mass"]
+    if len(hanging) > 1:
+        raise ValueError(f"one module at a time can hold the hanging mass, not "
+                         f"{', '.join(hanging)}")
+    world_rig = hanging_rig(rig, hanging[0], rig.payload.mass) if hanging else rig
     bridge = open_bridge(listen, connect, config_file=config_file, security=security)
-    sim = SimProcess(rig, bridge, seed, link, buses, clock)
-    for module_id, fault in plants:
+    sim = SimProcess(world_rig, bridge, seed, link, buses, clock)
+    for module_id, fault in plants:  # the bench's states
         if fault == "slack-cable":
-            sim.world.cut_cable(module_id)  # unhooked from the payload, on the bench
+            sim.world.cut_cable(module_id)
+        elif fault == "tied-cable":
+            sim.world.place_payload(sim.world.position)
+    for module_id in rig.module_ids if hanging else ():
+        if module_id != hanging[0]:
+            sim.world.cut_cable(module_id)
     for b in buses:
         for module_id, dev in b.devices.items():
             log.info("module %s: emulated %s drive, node %d, on %s", module_id,

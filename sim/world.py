@@ -19,8 +19,8 @@ cable paid out), measured current, IMU acceleration of the payload.
 
 from __future__ import annotations
 
-import math
 import dataclasses
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -50,15 +50,17 @@ class Reading:
 
 
 def true_drives(rig: Rig) -> list[Drive]:
-    """Each module's true winch in the sim: the rig file's, each of its friction (Coulomb,
-    breakaway, viscous, stiction band), torque constant, current lag and rotor inertia times
-    a factor of its own from ``1 +- rig.sim.winch_spread`` (uniform, seeded by
-    ``rig.sim.winch_seed`` and the module's place in the rig), the friction then times
-    ``rig.sim.friction_scale`` (a rig file whose friction is off by that much)."""
+    """Each module's true winch in the sim: its data sheet's (the rig file's winch without the
+    settings ``hw identify`` writes into the module's table, so that identifying a module
+    does not change what it is), each of its friction (Coulomb, breakaway, viscous, stiction
+    band), torque constant, current lag and rotor inertia times a factor of its own from ``1
+    +- rig.sim.winch_spread`` (uniform, seeded by ``rig.sim.winch_seed`` and the module's
+    place in the rig), the friction then times ``rig.sim.friction_scale`` (a rig file whose
+    friction is off by that much)."""
     s = rig.sim
     out = []
     for place, spec in enumerate(rig.modules):
-        d = spec.drive
+        d = spec.datasheet or spec.drive
         rng = np.random.default_rng([s.winch_seed, place])
         f = (1.0 + s.winch_spread * rng.uniform(-1.0, 1.0, 7)).tolist()
         coulomb = d.friction_coulomb * f[0] * s.friction_scale
@@ -69,6 +71,22 @@ def true_drives(rig: Rig) -> list[Drive]:
             stiction_band=d.stiction_band * f[3], torque_constant=d.torque_constant * f[4],
             current_lag=d.current_lag * f[5], rotor_inertia=d.rotor_inertia * f[6]))
     return out
+
+
+def hanging_rig(rig: Rig, module_id: str, mass: float) -> Rig:
+    """The rig with ``mass`` kg hanging at rest from one module's cable, a metre under its
+    exit point (or less, clear of the ground): the world's payload is that mass, attached at
+    its centre (a load-cell calibration's bench; unhook the other cables)."""
+    if not mass > 0.0:
+        raise ValueError(f"a hanging mass must be positive, got {mass!r} kg")
+    spec = rig.module(module_id)
+    drop = min(1.0, spec.anchor[2] - rig.sim.ground_z - 0.3)
+    modules = tuple(dataclasses.replace(m, attachment=(0.0, 0.0, 0.0)) if m.id == module_id
+                    else m for m in rig.modules)
+    start = (spec.anchor[0], spec.anchor[1], spec.anchor[2] - drop)
+    return dataclasses.replace(
+        rig, modules=modules, payload=dataclasses.replace(rig.payload, mass=mass),
+        sim=dataclasses.replace(rig.sim, start_position=start))
 
 
 class World:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from typing import Any
 
@@ -30,8 +31,10 @@ def _bus_options(parser: argparse.ArgumentParser) -> None:
 
 
 def register(sub: SubParsers) -> None:
-    """Add ``hw scan``, ``hw check`` and ``hw monitor``."""
-    hw = sub.add_parser("hw", help="bring-up tools for a real module (scan, check, monitor)",
+    """Add ``hw scan``, ``hw check``, ``hw identify``, ``hw calibrate-load-cell`` and ``hw
+    monitor``."""
+    hw = sub.add_parser("hw", help="bring-up tools for a real module (scan, check, identify, "
+                                   "calibrate-load-cell, monitor)",
                         description="Bring a real module up over python-can: who is on its "
                                     "bus, does it do what its rig file says, and its traffic.")
     actions = hw.add_subparsers(dest="action", required=True, metavar="ACTION")
@@ -78,6 +81,49 @@ def register(sub: SubParsers) -> None:
                        "(interface, channel...); repeatable")
     check.add_argument("--json", action="store_true", help="print JSON instead of a table")
 
+    ident = command(actions, "identify", _identify, "hw identify",
+                    help="identify one module's winch (friction, newtons per amp, current "
+                         "lag) and write it into the rig file",
+                    description="With the module's cable tied to a fixed point: a slow "
+                                "triangle of pull and steps of current give the newtons per "
+                                "amp (load cell against current), the Coulomb friction, the "
+                                "breakaway force and the current lag. With it slack "
+                                "(unhooked): steady speeds both ways, slow rises of pull and "
+                                "coast-downs give the Coulomb and viscous friction, the "
+                                "breakaway force and the stiction band. Each with its "
+                                "uncertainty and each fit's residual; --write puts them into "
+                                "the module's [[modules]] table (a diff shown, comments kept). "
+                                "Run it tied, then slack: the slack procedure uses the newtons "
+                                "per amp in the rig file.")
+    _module_options(ident)
+    ident.add_argument("--cable", choices=("tied", "slack"), required=True,
+                       help="how the cable is: tied to a fixed point, or slack (unhooked)")
+    ident.add_argument("--write", action="store_true",
+                       help="put the identified settings into the rig file")
+
+    cal = command(actions, "calibrate-load-cell", _calibrate, "hw calibrate-load-cell",
+                  help="find one module's load-cell zero and scale with a known mass",
+                  description="Its zero with the cable slack (unhooked, the drum braked), its "
+                              "scale with a known mass hanging from the cable (the drum "
+                              "braked), then the mass lifted and lowered a little by the motor: "
+                              "the tension its current says must agree with the mass's weight "
+                              "within the module's friction and 5 %, or nothing is written "
+                              "(exit status 1). --write puts load_cell_offset and "
+                              "load_cell_scale into the module's table (a diff shown). Run it "
+                              "before hw identify --cable tied, which reads the load cell.")
+    _module_options(cal)
+    cal.add_argument("--mass", type=finite, default=None, metavar="KG",
+                     help="the hanging mass, kg (weighed: the scale is as good as it); "
+                          "needed but for --step zero")
+    cal.add_argument("--step", choices=("both", "zero", "scale"), default="both",
+                     help="both (default), or only the zero (the cable slack), or only the "
+                          "scale (the mass hanging; the zero from the rig file)")
+    cal.add_argument("--yes", action="store_true",
+                     help="do not wait for Enter between the steps (the cable is already as "
+                          "each step asks; with --sim always)")
+    cal.add_argument("--write", action="store_true",
+                     help="put the calibration into the rig file")
+
     mon = command(actions, "monitor", _monitor, "hw monitor",
                   help="the bus's frames decoded, live, with its load",
                   description="Every frame on the bus by id, decoded by co3mandr's protocols "
@@ -91,6 +137,160 @@ def register(sub: SubParsers) -> None:
                      help="ODrive firmware (default 0.6)")
     mon.add_argument("--seconds", type=finite, default=None, metavar="S",
                      help="stop after S s (default: at Ctrl-C)")
+
+
+def _module_options(parser: argparse.ArgumentParser) -> None:
+    """The options of a tool that drives one module."""
+    rig_option(parser)
+    parser.add_argument("--module", required=True, metavar="ID")
+    parser.add_argument("--hardware", default=None, metavar="NAME",
+                        help="its CAN backend (default: the rig file's): mit-can, "
+                             "odrive-can, mit-can-emulated, odrive-can-emulated")
+    parser.add_argument("--hardware-option", type=option, action="append", default=[],
+                        metavar="KEY=VALUE", help="a backend option over the rig file's "
+                        "(interface, channel...); repeatable")
+    parser.add_argument("--sim", action="store_true",
+                        help="no hardware: the rig's simulated winch on the bench in this "
+                             "process (its [sim] table's truth; the cable as asked)")
+    parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
+
+
+def _estimate_rows(spec: Any, estimates: Any) -> list[list[str]]:
+    """One row an estimate: its name, value and uncertainty, its setting, the rig file's
+    value now and the one it would write, both in the rig file's words."""
+    import dataclasses
+
+    from agents.identify import settings
+
+    rows = []
+    for e in estimates:
+        new = settings(spec, {e.name: e})
+        if not new:
+            rows.append([e.name, e.line().split(": ", 1)[1], "-", "-", "-"])
+            continue
+        (setting, value), = new.items()
+        now_value = spec.drive.newtons_per_amp() if e.name == "newtons per amp" else \
+            getattr(spec.drive, setting, getattr(spec, setting, math.nan))
+        now = settings(spec, {e.name: dataclasses.replace(e, value=now_value)})[setting]
+        rows.append([e.name, e.line().split(": ", 1)[1], setting, str(now), str(value)])
+    return rows
+
+
+def _written(args: argparse.Namespace, module_id: str, values: dict[str, Any]) -> str:
+    from co3mandr.rigedit import set_module_settings, write_module_settings
+
+    if not values:
+        return "nothing to write"
+    if not args.write:
+        _, diff = set_module_settings(args.rig, module_id, values)
+        return diff + "(not written: --write puts these into the rig file)"
+    return write_module_settings(args.rig, module_id, values) + f"written: {args.rig}"
+
+
+def _identify(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from agents.identify import identify_slack, identify_tied, merged, settings
+    from co3mandr.hw import armed
+
+    rig = load(args)
+    try:
+        spec = rig.module(args.module)
+        with armed(rig, args.module, dict(args.hardware_option), args.hardware,
+                   args.cable if args.sim else "") as hw:
+            found = identify_tied(hw, spec) if args.cable == "tied" else \
+                identify_slack(hw, spec)
+    except KeyError:
+        raise CliError(f"no module {args.module!r} in rig {rig.name}") from None
+    except ValueError as exc:
+        raise CliError(f"module {args.module}, cable {args.cable}: {exc}") from None
+    except RuntimeError as exc:
+        raise CliError(str(exc), FAILED) from None
+    estimates = merged(found)
+    values = settings(spec, estimates)
+    if args.json:
+        print(json.dumps({"cable": found.cable, "settings": values,
+                          "estimates": [dataclasses.asdict(e) for e in estimates.values()],
+                          "residuals": found.residuals, "notes": found.notes}, indent=2))
+    else:
+        print(_table(_estimate_rows(spec, estimates.values()),
+                     ["parameter", "identified", "setting", "rig file now", "new"]))
+        for name, rms in found.residuals.items():
+            print(f"residual, {name}: {rms:.3g} (RMS)")
+        for note in found.notes:
+            print(note)
+    try:
+        print(_written(args, args.module, values))
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    return 0
+
+
+def _calibrate(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from agents.identify import Estimate, load_cell_scale, load_cell_zero
+    from co3mandr.hw import armed
+
+    rig = load(args)
+    if args.step != "zero" and not (args.mass is not None and args.mass > 0.0):
+        raise CliError(f"--mass must be given and positive, got {args.mass} kg")
+
+    def ready(what: str) -> None:
+        if not (args.yes or args.sim):
+            input(f"module {args.module}: {what}, then press Enter ")
+
+    options = dict(args.hardware_option)
+    fit = None
+    try:
+        spec = rig.module(args.module)
+        if args.step == "scale":
+            zero = Estimate("load cell zero", spec.load_cell_offset, 0.0, "N",
+                            "load_cell_offset")
+        else:
+            ready("unhook the cable (slack), the drum braked")
+            with armed(rig, args.module, options, args.hardware,
+                       "slack" if args.sim else "") as hw:
+                zero = load_cell_zero(hw, spec)
+        if args.step != "zero":
+            ready(f"hang {args.mass:g} kg from the cable, still, clear of the ground")
+            with armed(rig, args.module, options, args.hardware,
+                       f"hanging:{args.mass}" if args.sim else "") as hw:
+                fit = load_cell_scale(hw, spec, args.mass, zero.value)
+    except KeyError:
+        raise CliError(f"no module {args.module!r} in rig {rig.name}") from None
+    except ValueError as exc:
+        raise CliError(f"module {args.module}: {exc}") from None
+    except RuntimeError as exc:
+        raise CliError(str(exc), FAILED) from None
+    values: dict[str, str | float] = {"load_cell_offset": f"{zero.value:.4g} N"}
+    if fit is not None:
+        values["load_cell_scale"] = float(f"{fit.scale.value:.6g}")
+    if args.json:
+        print(json.dumps({"offset": dataclasses.asdict(zero)} | ({} if fit is None else {
+            "scale": dataclasses.asdict(fit.scale), "weight": fit.weight,
+            "by_current": fit.by_current, "friction_seen": fit.friction_seen,
+            "allowed": fit.allowed, "agrees": fit.agrees}), indent=2))
+    else:
+        print(f"load cell zero: {zero.value:+.3f} +- {zero.sigma:.2g} N "
+              f"(rig file now {spec.load_cell_offset:g})")
+        if fit is not None:
+            print(f"load cell scale: {fit.scale.value:.5f} +- {fit.scale.sigma:.2g} "
+                  f"(rig file now {spec.load_cell_scale:g})")
+            print(*fit.notes, sep="\n")
+    if fit is not None and not fit.agrees:
+        raise CliError(
+            f"module {args.module}: refused: {args.mass:g} kg weighs {fit.weight:.1f} N and the "
+            f"motor's current says {fit.by_current:.1f} N, "
+            f"{abs(fit.weight - fit.by_current):.1f} N apart where the friction and the newtons "
+            f"per amp explain {fit.allowed:.1f} N: "
+            "is the mass hanging freely and weighed right, and the winch identified (hw "
+            "identify --cable tied --write)? Nothing written", FAILED)
+    try:
+        print(_written(args, args.module, values))
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    return 0
 
 
 def _open(args: argparse.Namespace) -> Any:

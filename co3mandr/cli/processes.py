@@ -58,7 +58,9 @@ def register(sub: SubParsers) -> None:
                      metavar="MODULE=FAULT",
                      help="plant a fault in MODULE's emulated drive or sensor node, for the "
                           "bring-up tools to find: reversed-motor, load-cell-sign, "
-                          "watchdog-off; repeatable")
+                          "watchdog-off, drive-error; or put it on the bench: slack-cable "
+                          "(unhooked), tied-cable (the payload held), hanging-mass (the "
+                          "payload hanging from its cable alone); repeatable")
 
     agent = command(sub, "agent", _agent, help="one module's agent (its tension loop)",
                     description="Run one module: its 1 kHz tension loop on its hardware's "

@@ -19,6 +19,23 @@ from sim.world import World
 LEVELS = (0.0, 50.0, 100.0, 150.0, 200.0)
 
 
+def error_by_speed(speed: np.ndarray, error: np.ndarray, peak: float,
+                   bins: int = 11) -> dict[str, list[float]]:
+    """The paper's curve of E2: the tension error's mean and RMS (N) in ``bins`` equal bins
+    of the cable's speed (m/s) over ``+-peak``; a bin with no sample is left out."""
+    edges = np.linspace(-peak, peak, bins + 1)
+    which = np.clip(np.digitize(speed, edges) - 1, 0, bins - 1)
+    out: dict[str, list[float]] = {"speed_m_s": [], "mean_n": [], "rms_n": [], "samples": []}
+    for b in range(bins):
+        e = error[which == b]
+        if e.size:
+            out["speed_m_s"].append(float((edges[b] + edges[b + 1]) / 2.0))
+            out["mean_n"].append(float(e.mean()))
+            out["rms_n"].append(float(np.sqrt(np.mean(e**2))))
+            out["samples"].append(int(e.size))
+    return out
+
+
 def run_backdrive(rig: Rig, progress: Progress = nothing, module: str | None = None,
                   stroke: float = 0.15, period: float = 4.0, cycles: int = 2) -> Result:
     """E2: each constant tension (0-200 N) while a hand pulls the cable out and in by
@@ -59,9 +76,12 @@ def run_backdrive(rig: Rig, progress: Progress = nothing, module: str | None = N
         progress((n + 1) / len(LEVELS))
     band = float(np.percentile(np.abs(errors), 95))
     keep = slice(None, None, 10)
+    peak = stroke * 2.0 * math.pi / period
     return Result("backdrive", rig.name, False, {
         "tension_error_rms_n": rms, "stiction_band_n": band, "module": module_id,
-        "stroke_m": stroke, "peak_speed_m_s": stroke * 2.0 * math.pi / period,
+        "stroke_m": stroke, "peak_speed_m_s": peak,
+        "error_by_speed": error_by_speed(np.array(speeds),
+                                         np.array(errors), peak),
     }, {"speed": speeds[keep], "error": errors[keep], "commanded": commanded[keep]},
         [f"module {module_id}, its tension floor lowered to 0 N for the 0 N level; the hand "
          f"moves the attachment {stroke * 100:.0f} cm along the cable and back "
@@ -88,7 +108,10 @@ class Backdrive(Experiment):
         return [(f"error RMS at {k} N (N)", v, "within +-10")
                 for k, v in o["tension_error_rms_n"].items()] + [
             ("stiction band, 95 % of abs(error) (N)", o["stiction_band_n"],
-             self.paper["stiction_band_n"])]
+             self.paper["stiction_band_n"])] + [
+            (f"mean error at {v * 100:+.0f} cm/s (N)", e, "slopes down")
+            for v, e in zip(o["error_by_speed"]["speed_m_s"], o["error_by_speed"]["mean_n"],
+                            strict=True)]
 
     def draw(self, result: Result, ax: Any, side: Any) -> None:
         s, o = result.series, result.ours
@@ -97,6 +120,11 @@ class Backdrive(Experiment):
         for y in (-10, 10):
             ax.axhline(y, color="k", ls="--", lw=0.8,
                        label="paper: +-10 N stiction band" if y > 0 else None)
+        curve = o.get("error_by_speed")
+        if curve:
+            ax.plot(curve["speed_m_s"], curve["mean_n"], "r-o", ms=3,
+                    label="ours: mean error by speed")
+        ax.legend(loc="upper right", fontsize=7)
         ax.set(xlabel="cable speed (m/s, + paying out)", ylabel="tension error (N)")
         levels = list(o["tension_error_rms_n"])
         side.bar(range(len(levels)), list(o["tension_error_rms_n"].values()),
