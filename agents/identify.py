@@ -14,13 +14,17 @@ current against the commanded one, a first-order lag after a dead time of whole 
 The stiction band (the speed under which a stuck drum stays stuck) shows only where the
 breakaway force exceeds the Coulomb force: a drum that needs no more to start than to keep
 moving slides steadily at any speed it is driven at, and the band decides nothing. The slack
-procedure drives the drum ever slower (bisection) and reports the band where the drum sticks,
-or that it did not stick down to the slowest speed tried (nothing to write).
+procedure slows the turning drum to a stop under a speed loop, a few times, and reports the
+speed at which it stuck, or that it never stuck before the loop's own stop (nothing to write);
+its breakaway comes from a slow ramp of force on the still drum.
+
+The load cell's zero is its reading with the cable slack and the drum braked; its scale, with
+a weighed mass hanging from the cable, held still by the motor and then lifted and lowered:
+the current says the tension too, and the two must agree (:func:`load_cell_scale`).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -444,6 +448,65 @@ class LoadCellFit:
         return abs(self.weight - self.by_current) <= self.allowed
 
 
+class _Hoist:
+    """A slow PI speed loop on the drum with ``mass`` kg hanging, over one run of
+    :data:`PHASES`: held still, lifted at ``speed`` m/s, then lowered. The weight (N) and the
+    friction are its feed-forward, never the load cell (not yet trusted); its bandwidth,
+    20 rad/s on the drum and the mass together (at most 200 rad/s on the drum alone), stays
+    well under the hanging mass's bounce on the cable's stretch: a stiffer loop stick-slips
+    the drum. Its integral
+    carries over from phase to phase (it takes up a wrong weight while the mass is held)."""
+
+    BANDWIDTH = 20.0  # rad/s
+    PHASES = ((1.5, 0.0), (1.5, -1.0), (1.5, 1.0))  # (seconds, direction: + lowers)
+
+    def __init__(self, speed: float, spec: ModuleSpec, npa: float, weight: float,
+                 mass: float) -> None:
+        self.speed, self.drive, self.npa, self.weight = speed, spec.drive, npa, weight
+        drum = self.drive.reflected_mass()
+        # the drum alone must stay well under the loop's rate with a frame of dead time
+        self.kp = min((drum + mass) * self.BANDWIDTH, drum * 10.0 * self.BANDWIDTH)
+        self.ki = self.kp * self.BANDWIDTH / 4.0
+        self.integral = 0.0
+        self.t = math.nan
+
+    @classmethod
+    def seconds(cls) -> float:
+        return sum(s for s, _ in cls.PHASES)
+
+    @classmethod
+    def windows(cls) -> list[tuple[float, float, float]]:
+        """The judged part of each phase, its last second: (start, end, direction)."""
+        out, start = [], 0.0
+        for seconds, direction in cls.PHASES:
+            out.append((start + seconds - 1.0, start + seconds, direction))
+            start += seconds
+        return out
+
+    def target(self, t: float) -> float:
+        """The cable speed (m/s) at ``t`` s of the run: each phase ramps to its speed over
+        0.2 s from the one before."""
+        start, before = 0.0, 0.0
+        for seconds, direction in self.PHASES:
+            if t < start + seconds:
+                ramp = min(1.0, (t - start) / 0.2)
+                return self.speed * (before + (direction - before) * ramp)
+            start, before = start + seconds, direction
+        return self.speed * before
+
+    def __call__(self, frame: Frame, t: float) -> float:
+        d = self.drive
+        target = self.target(t)
+        error = target - frame.drum_speed * d.drum_radius
+        if self.t == self.t:
+            self.integral += self.ki * error * (frame.t - self.t)
+        self.t = frame.t
+        coulomb = math.copysign(d.friction_coulomb, target) if target else 0.0
+        force = self.weight - coulomb - d.friction_viscous * target - self.kp * error - \
+            self.integral
+        return min(max(force / self.npa, -d.current_limit), d.current_limit)
+
+
 def load_cell_zero(hw: Hardware, spec: ModuleSpec, seconds: float = 1.0) -> Estimate:
     """The load cell's zero: its mean raw reading with the cable slack and the drum braked;
     a ValueError if the drum turns (something pulls the cable)."""
@@ -457,33 +520,41 @@ def load_cell_zero(hw: Hardware, spec: ModuleSpec, seconds: float = 1.0) -> Esti
 
 def load_cell_scale(hw: Hardware, spec: ModuleSpec, mass: float, offset: float,
                     speed: float = 0.02) -> LoadCellFit:
-    """The load cell's scale with ``mass`` kg hanging from the cable: held by the brake for
-    a second (its mean reading over the zero, per newton of ``m g``), then lifted and
-    lowered at ``speed`` m/s by the motor; the tension the current says is the mean of the
-    two (the friction cancels), which must agree with ``m g`` within the module's Coulomb
-    friction and 5 % (its newtons per amp: identify it first)."""
+    """The load cell's scale with ``mass`` kg hanging from the cable (:class:`_Hoist`): held
+    still by the motor, whose loop damps the mass's bounce, its mean reading over the zero
+    per newton of ``m g``; then lifted and lowered at ``speed`` m/s: the tension the current
+    says is the mean of the two (the friction cancels), which must agree with ``m g`` within
+    the module's Coulomb friction and 5 % (its newtons per amp: identify it first). Before
+    the brake lets go, a mass the winch cannot lift and lower, or a reading under half what
+    the rig file's scale expects (no mass, or the load cell's sign), is a ValueError."""
     d = spec.drive
     weight = mass * GRAVITY
-    held = _run(hw, 1.5, lambda f, t: 0.0, brake=True)
-    readings = np.array([f.load_cell for f in held.frames[len(held.frames) // 3:]])
-    raw = float(readings.mean()) - offset
-    if not raw > 0.0:
-        raise ValueError(f"the load cell reads {raw:+.1f} over its zero with {mass:g} kg "
-                         "hanging: is the mass on the cable, and the load cell's sign right "
-                         "(hw check --cable tied)?")
-    scale = raw / weight
-    sigma = float(readings.std() / math.sqrt(len(readings))) / weight
-    calibrated = dataclasses.replace(spec, load_cell_offset=offset, load_cell_scale=scale)
     npa = d.newtons_per_amp()
+    most = d.current_limit * npa - d.friction_coulomb - d.friction_viscous * speed
+    if not 2.0 * d.friction_coulomb <= weight <= 0.9 * most:
+        raise ValueError(f"{mass:g} kg ({weight:.0f} N) is out of the winch's reach: it must "
+                         f"weigh {2.0 * d.friction_coulomb:.0f}-{0.9 * most:.0f} N (twice "
+                         "the friction to be lowered, 90 % of the most the motor lifts)")
+    held = _run(hw, 0.5, lambda f, t: 0.0, brake=True)
+    raw = float(np.mean([f.load_cell for f in held.frames])) - offset
+    if not raw > 0.5 * weight * spec.load_cell_scale:
+        raise ValueError(f"the load cell reads {raw:+.1f} over its zero with {mass:g} kg "
+                         f"({weight:.0f} N) hanging: is the mass on the cable, and the load "
+                         "cell's sign right (hw check --cable tied)?")
+    rec = _run(hw, _Hoist.seconds(), _Hoist(speed, spec, npa, weight, mass))
+    t, _, current, reading, drum = rec.arrays()
+    t = t - t[0]
+    start, end, _ = _Hoist.windows()[0]
+    still = reading[(t >= start) & (t < end)]
+    raw = float(still.mean()) - offset
+    scale = raw / weight
+    sigma = float(still.std() / math.sqrt(len(still))) / weight
     currents = []
-    for v in (-speed, speed):  # lift, then lower
-        rec = _run(hw, 1.0, _SpeedLoop(v, calibrated, npa, d.friction_coulomb,
-                                          d.friction_viscous))
-        t, _, current, _, drum = rec.arrays()
-        keep = (t - t[0]) > 0.5
-        if np.any(np.sign(drum[keep]) != np.sign(v)):
-            raise ValueError(f"the drum did not keep {v * 100:+.0f} cm/s with the mass on it: "
-                             "is it hanging freely?")
+    for start, end, direction in _Hoist.windows()[1:]:  # lift, then lower
+        keep = (t >= start) & (t < end)
+        if np.any(np.sign(drum[keep]) != direction):
+            raise ValueError(f"the drum did not keep {direction * speed * 100:+.0f} cm/s with "
+                             "the mass on it: is it hanging freely?")
         currents.append(float(current[keep].mean()))
     by_current = npa * (currents[0] + currents[1]) / 2.0
     friction = npa * (currents[0] - currents[1]) / 2.0
@@ -491,9 +562,9 @@ def load_cell_scale(hw: Hardware, spec: ModuleSpec, mass: float, offset: float,
         Estimate("load cell zero", offset, 0.0, "N", "load_cell_offset"),
         Estimate("load cell scale", scale, sigma, "", "load_cell_scale"),
         weight, by_current, friction, d.friction_coulomb + 0.05 * weight,
-        [f"{mass:g} kg ({weight:.1f} N) read {raw:+.2f} over the zero; lifted and lowered at "
-         f"{speed * 100:.0f} cm/s the current said {by_current:.1f} N with {friction:.1f} N "
-         "of friction"])
+        [f"{mass:g} kg ({weight:.1f} N) held still read {raw:+.2f} over the zero; lifted and "
+         f"lowered at {speed * 100:.0f} cm/s the current said {by_current:.1f} N with "
+         f"{friction:.1f} N of friction"])
 
 
 # ---------------------------------------------------------------- the rig file

@@ -9,7 +9,6 @@ import dataclasses
 import math
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +32,7 @@ from co3mandr.rigedit import set_module_settings, write_module_settings
 from schemas.errors import RigError
 from schemas.rig import Drive, Rig, load_rig
 from sim.world import true_drives
-from tests.conftest import PAPER_RIG, SPATIAL_RIG
+from tests.conftest import PAPER_RIG, SPATIAL_RIG, cli_here
 
 SPREAD = 0.3
 
@@ -219,8 +218,7 @@ def test_settings_go_into_the_modules_table_with_comments_kept(tmp_path: Path) -
 
 
 def _hw(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "co3mandr", "hw", *args],
-                          capture_output=True, text=True, timeout=120)
+    return cli_here("hw", *args)
 
 
 def test_identified_rig_steps_without_overshoot(tmp_path: Path) -> None:

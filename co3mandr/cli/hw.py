@@ -104,8 +104,8 @@ def register(sub: SubParsers) -> None:
     cal = command(actions, "calibrate-load-cell", _calibrate, "hw calibrate-load-cell",
                   help="find one module's load-cell zero and scale with a known mass",
                   description="Its zero with the cable slack (unhooked, the drum braked), its "
-                              "scale with a known mass hanging from the cable (the drum "
-                              "braked), then the mass lifted and lowered a little by the motor: "
+                              "scale with a known mass hanging from the cable, held still "
+                              "by the motor, then lifted and lowered a little: "
                               "the tension its current says must agree with the mass's weight "
                               "within the module's friction and 5 %, or nothing is written "
                               "(exit status 1). --write puts load_cell_offset and "
