@@ -552,9 +552,11 @@ def load_cell_scale(hw: Hardware, spec: ModuleSpec, mass: float, offset: float,
     currents = []
     for start, end, direction in _Hoist.windows()[1:]:  # lift, then lower
         keep = (t >= start) & (t < end)
-        if np.any(np.sign(drum[keep]) != direction):
+        moving = float(np.mean(np.sign(drum[keep]) == direction))
+        if moving < 0.9:  # a frame or two of stick-slip biases the mean current little
             raise ValueError(f"the drum did not keep {direction * speed * 100:+.0f} cm/s with "
-                             "the mass on it: is it hanging freely?")
+                             f"the mass on it (it moved {moving:.0%} of the time): is it "
+                             "hanging freely?")
         currents.append(float(current[keep].mean()))
     by_current = npa * (currents[0] + currents[1]) / 2.0
     friction = npa * (currents[0] - currents[1]) / 2.0

@@ -137,6 +137,8 @@ class BenchHardware:
             self.world.cut_cable(module_id)
         elif cable == "tied":
             self.world.place_payload(self.world.position)
+        else:
+            self.world.hang_still(module_id)
         self.world.brake[:] = False
         self.world.command_t[:] = 0.0
 

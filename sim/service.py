@@ -535,6 +535,8 @@ async def run_sim(rig: Rig, listen: list[str], connect: list[str], config_file: 
     for module_id in rig.module_ids if hanging else ():
         if module_id != hanging[0]:
             sim.world.cut_cable(module_id)
+    if hanging:
+        sim.world.hang_still(hanging[0])
     for b in buses:
         for module_id, dev in b.devices.items():
             log.info("module %s: emulated %s drive, node %d, on %s", module_id,

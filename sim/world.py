@@ -196,6 +196,16 @@ class World:
         self.omega = np.zeros(3)
         self.accel = np.zeros(3)
 
+    def hang_still(self, module_id: str) -> None:
+        """The payload hanging at rest from this module's cable alone: the cable paid out
+        short of its length by the stretch that holds the payload's weight (a mass hung and
+        left to settle, not dropped onto a cable at its unstretched length)."""
+        i = self.index(module_id)
+        length = float(self.geometry()[2][i])
+        weight = self.mass * GRAVITY
+        self.paid_out[i] = length * self.ea[i] / (self.ea[i] + weight)
+        self.tensions = self.cable_tensions()
+
     def cut_cable(self, module_id: str) -> None:
         """Injected fault: the cable breaks."""
         self.cut[self.index(module_id)] = True

@@ -94,7 +94,7 @@ def test_identify_and_calibrate_on_emulated_modules(tmp_path: Path) -> None:
     mass = believed.payload.mass  # the sim hangs the rig's payload
     with _bench(path, tmp_path / "sim-hanging.log", {"right-up": "hanging-mass"}) as channel:
         wrong = _hw(channel, "calibrate-load-cell", *rig_args, "--module", "right-up",
-                    "--step", "scale", "--mass", f"{2.0 * mass}", "--write", "--yes")
+                    "--step", "scale", "--mass", f"{0.7 * mass}", "--write", "--yes")
         assert wrong.returncode == 1 and "refused" in wrong.stderr, wrong.stdout + wrong.stderr
         scale = _hw(channel, "calibrate-load-cell", *rig_args, "--module", "right-up",
                     "--step", "scale", "--mass", f"{mass}", "--write", "--yes")

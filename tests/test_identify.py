@@ -30,7 +30,7 @@ from co3mandr.experiments.step import run_step
 from co3mandr.harness import BenchHardware
 from co3mandr.rigedit import set_module_settings, write_module_settings
 from schemas.errors import RigError
-from schemas.rig import Drive, Rig, load_rig
+from schemas.rig import GRAVITY, Drive, Rig, load_rig
 from sim.world import true_drives
 from tests.conftest import PAPER_RIG, SPATIAL_RIG, cli_here
 
@@ -186,6 +186,18 @@ def test_load_cell_calibration_finds_the_bias_and_scale(paper_rig: Rig) -> None:
     assert not wrong.agrees
     with pytest.raises(ValueError, match="is the mass on the cable"):
         load_cell_scale(BenchHardware(rig, "right-up", "slack"), spec, 12.0, zero.value)
+
+
+def test_a_hung_mass_starts_still_and_one_out_of_reach_is_refused(paper_rig: Rig) -> None:
+    hw = BenchHardware(paper_rig, "right-up", "hanging", mass=12.0)
+    weight = 12.0 * GRAVITY
+    assert abs(hw.world.tensions[hw.i] - weight) < 0.001 * weight
+    spec = paper_rig.module("right-up")
+    with pytest.raises(ValueError, match="out of the winch's reach"):
+        load_cell_scale(hw, spec, 60.0, 0.0)  # 589 N where the motor lifts 420 N
+    with pytest.raises(ValueError, match="out of the winch's reach"):
+        load_cell_scale(hw, spec, 1.0, 0.0)  # lighter than twice the friction: not lowered
+    assert hw.world.t == 0.0  # refused before anything moved
 
 
 # ---------------------------------------------------------------- the rig file
