@@ -29,8 +29,10 @@ def test_e1_steps_rise_within_75_ms_with_the_rigs_motor_model(e1: tuple[Any, Pat
         assert 0.0 < s["rise_s"] < 0.075, s
         # the ramp of the rig's tension-rate limit bounds the rise from below
         assert s["rise_s"] >= 0.8 * s["step_n"] / ours["tension_rate_max"] * 0.5
-        assert s["settle_s"] < 0.3, s  # it settles on the step
-        assert s["overshoot_pct"] < 40.0, s
+        # the paper's shape (issue 16): the loop's friction feed-forward and drum term leave
+        # virtually no overshoot, and it settles within +-5 % in under 100 ms
+        assert s["settle_s"] < 0.1, s
+        assert s["overshoot_pct"] <= 5.0, s
 
 
 def test_e2_backdrive_error_stays_in_the_stiction_band(paper_rig: Rig) -> None:
@@ -38,9 +40,19 @@ def test_e2_backdrive_error_stays_in_the_stiction_band(paper_rig: Rig) -> None:
     rms = result.ours["tension_error_rms_n"]
     assert list(rms) == ["0", "50", "100", "150", "200"]
     coulomb = paper_rig.module(result.ours["module"]).drive.friction_coulomb
-    assert 0.0 < result.ours["stiction_band_n"] <= coulomb  # inside the paper's +-10 N
-    assert max(rms.values()) < coulomb
+    # inside the paper's +-10 N, and inside half the Coulomb friction: the loop's friction
+    # feed-forward cancels the rest (without it the band is the whole Coulomb friction)
+    assert 0.0 < result.ours["stiction_band_n"] <= 0.5 * coulomb
+    assert max(rms.values()) < 0.3 * coulomb
     assert rms["200"] < 2.0 * rms["50"] + 1.0  # the error does not grow with the tension
+    curve = result.ours["error_by_speed"]  # the paper's figure: error against speed
+    assert len(curve["speed_m_s"]) == len(curve["mean_n"]) == 11 and min(curve["samples"]) > 0
+    assert max(abs(e) for e in curve["mean_n"]) < coulomb
+    slow = [abs(e) for v, e in zip(curve["speed_m_s"], curve["mean_n"], strict=True)
+            if 0.0 < abs(v) < 0.1]
+    fast = [abs(e) for v, e in zip(curve["speed_m_s"], curve["mean_n"], strict=True)
+            if abs(v) > 0.15]
+    assert max(slow) > 2.0 * max(fast)  # the error is the stiction's: it peaks at low speed
 
 
 def test_e3_four_modules_halve_the_mean_tension(paper_rig: Rig) -> None:
@@ -48,7 +60,8 @@ def test_e3_four_modules_halve_the_mean_tension(paper_rig: Rig) -> None:
     ours = result.ours
     assert ours["mean_tension_ratio"] == pytest.approx(0.5, abs=0.15)
     assert 0.5 < ours["max_tension_ratio"] < 1.0
-    assert ours["max_path_error_m"] < 0.137  # within the paper's 13.7 cm
+    # the paper's 13.7 cm, and ours: 1.3 cm at 0.25 m/s with the coordinator's pose loop
+    assert ours["max_path_error_m"] < 0.03
     assert ours["two"]["samples"] > 100 and ours["four"]["samples"] > 100
 
 

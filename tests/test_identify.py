@@ -234,12 +234,14 @@ def _hw(*args: str) -> subprocess.CompletedProcess[str]:
 
 
 def test_identified_rig_steps_without_overshoot(tmp_path: Path) -> None:
-    """A rig file whose winches are up to 30 % off: E1 misses the paper's shape; after ``hw
+    """A rig file whose winches are up to 30 % off, their friction 30 % above it: E1 misses
+    the paper's shape; after ``hw
     identify --sim --write`` (tied, then slack) on every module it meets it."""
     path = tmp_path / "rig.toml"
     text = PAPER_RIG.read_text().replace(
         'friction_coulomb = "10 N"', 'friction_coulomb = "10 N"\nfriction_breakaway = "13 N"')
-    path.write_text(text.replace("[sim]", "[sim]\nwinch_spread = 0.3\nwinch_seed = 1", 1))
+    path.write_text(text.replace(
+        "[sim]", "[sim]\nwinch_spread = 0.3\nwinch_seed = 1\nfriction_scale = 1.3", 1))
     mis_set = load_rig(path)
     before = run_step(mis_set).ours["steps"]
     assert any(s["overshoot_pct"] > 5.0 or s["settle_s"] > 0.1 for s in before), before
@@ -252,9 +254,10 @@ def test_identified_rig_steps_without_overshoot(tmp_path: Path) -> None:
     identified = load_rig(path)
     assert true_drives(identified) == true_drives(mis_set)
     after = run_step(identified).ours["steps"]
-    for s in after:
-        assert s["rise_s"] < 0.075 and s["overshoot_pct"] <= 5.0, after
-    assert after[0]["settle_s"] < 0.1, after
+    print("E1 mis-set:", [(s["rise_s"], s["overshoot_pct"], s["settle_s"]) for s in before])
+    print("E1 identified:", [(s["rise_s"], s["overshoot_pct"], s["settle_s"]) for s in after])
+    for s in after:  # the paper's shape (issue 16)
+        assert s["rise_s"] < 0.075 and s["overshoot_pct"] <= 5.0 and s["settle_s"] < 0.1, after
 
 
 def test_calibrate_load_cell_cli(tmp_path: Path) -> None:
