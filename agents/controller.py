@@ -121,16 +121,38 @@ class TensionController:
         return min(max(current, -self.current_limit), self.current_limit)
 
 
-def tension_from_current(drive: Drive, current: float, cable_speed: float) -> float:
-    """A proprioceptive tension estimate (N) from the motor current (A) and the cable's speed
-    (m/s, positive paying out), for a module without a load cell: the drum's balance
-    ``T = F_motor + friction``, the motor's pull ``kt i ratio / r`` plus the friction that
-    opposes the drum's motion (viscous, and Coulomb once it slides; inside the stiction band
-    the friction is anywhere within +-Coulomb, so the estimate is off by up to that)."""
+def tension_from_current(drive: Drive, current: float, cable_speed: float,
+                         cable_accel: float = 0.0) -> float:
+    """A proprioceptive tension estimate (N) from the motor current (A), the cable's speed
+    (m/s, positive paying out) and its acceleration (m/s^2), for a module without a load
+    cell: the drum's balance ``T = F_motor + friction + m_eff s''``, the motor's pull
+    ``kt i ratio / r`` plus the friction that opposes the drum's motion (viscous, and Coulomb
+    once it slides; inside the stiction band the friction is anywhere within +-Coulomb, so the
+    estimate is off by up to that) plus what accelerates the drum's reflected mass."""
     force = current * drive.newtons_per_amp()
     if abs(cable_speed) > drive.stiction_band:
         force += math.copysign(drive.friction_coulomb, cable_speed)
-    return force + drive.friction_viscous * cable_speed
+    return force + drive.friction_viscous * cable_speed + drive.reflected_mass() * cable_accel
+
+
+class TensionFromCurrent:
+    """:func:`tension_from_current` over a module's frames, the cable's acceleration the
+    backward difference of its speed between frames. Unfiltered on purpose: a filter's lag
+    of even 1 ms costs more than the noise (the drum's speed changes within a few frames at
+    every stick and slip); a 12-bit MIT speed step (about 1 mm/s of cable) is 0.6 N of
+    ``m_eff s''`` at 1 kHz."""
+
+    def __init__(self, drive: Drive) -> None:
+        self.drive = drive
+        self.accel = 0.0
+        self._speed: float | None = None
+
+    def update(self, current: float, cable_speed: float, dt: float) -> float:
+        """The tension estimate (N) for one frame, ``dt`` s after the one before."""
+        if self._speed is not None and dt > 0.0:
+            self.accel = (cable_speed - self._speed) / dt
+        self._speed = cable_speed
+        return tension_from_current(self.drive, current, cable_speed, self.accel)
 
 
 class SetpointGuard:

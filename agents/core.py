@@ -19,9 +19,9 @@ import time
 from agents.controller import (
     SetpointGuard,
     TensionController,
+    TensionFromCurrent,
     TensionGains,
     Winch,
-    tension_from_current,
 )
 from agents.hardware import Command, Frame
 from agents.modes import AGENT, DRIVEN, Action, Event
@@ -120,7 +120,9 @@ class AgentCore:
                   c.tension_latency), rig.rates.tension)
         self.guard = SetpointGuard(spec.t_min, spec.t_max, spec.tension_rate_max,
                                    c.tension_accel_max)
-        self._from_current = spec.tension_source == "current"  # no load cell
+        # no load cell: the tension from the motor's current
+        self._from_current = (TensionFromCurrent(spec.drive)
+                              if spec.tension_source == "current" else None)
         self.cable = CableWatch(rig.safety.cable, spec.t_min)
         self.mode = ModuleMode.STANDBY
         self.faults: list[str] = []
@@ -336,10 +338,9 @@ class AgentCore:
             self.fault("sensor: non-finite reading")
         if frame.fault:
             self.fault(frame.fault)
-        if self._from_current:
-            drive = self.spec.drive
-            tension = tension_from_current(drive, frame.current,
-                                           frame.drum_speed * drive.drum_radius)
+        if self._from_current is not None:
+            tension = self._from_current.update(
+                frame.current, frame.drum_speed * self.spec.drive.drum_radius, dt)
         else:
             tension = self.spec.tension_of(frame.load_cell)
         tension = tension if math.isfinite(tension) else self._tension

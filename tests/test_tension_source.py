@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from agents.controller import tension_from_current
+from agents.controller import TensionFromCurrent, tension_from_current
 from co3mandr.harness import Harness
 from schemas.errors import RigError
 from schemas.rig import Rig, rig_from_dict
@@ -40,6 +40,35 @@ def test_a_rig_without_load_cells_lifts_and_holds(paper_rig: Rig) -> None:
     # held still, the drums sit in their stiction band: off by at most the Coulomb friction
     assert float(np.sqrt(np.mean(np.square(errors)))) < coulomb
     assert h.agents["left-up"].state(0.0).mode == "ACTIVE"
+
+
+def test_tension_from_current_sees_the_drum_accelerate(paper_rig: Rig) -> None:
+    drive = paper_rig.modules[0].drive
+    estimate = TensionFromCurrent(drive)
+    at_rest = estimate.update(5.0, 0.0, 0.001)
+    # 0.1 m/s more within a millisecond: 100 m/s^2 through the drum's reflected mass
+    speeding = estimate.update(5.0, 0.1, 0.001)
+    assert speeding - at_rest == pytest.approx(
+        drive.friction_coulomb + drive.friction_viscous * 0.1 + drive.reflected_mass() * 100.0)
+
+
+def test_tension_from_current_follows_a_goto(paper_rig: Rig) -> None:
+    """Every module estimating, during a 0.5 m goto at 0.25 m/s: within the issue's 8 N RMS
+    (what the drum's inertia and stiction leave: 3.3 N here, 11 N without the inertia term)."""
+    rig = dataclasses.replace(paper_rig, modules=tuple(
+        dataclasses.replace(m, tension_source="current") for m in paper_rig.modules))
+    h = Harness(rig, latency_steps=2)
+    h.run(8.0)
+    reply = h.command("goto", position=[0.5, 0.0, 1.0], speed=0.25)
+    assert reply.ok, reply
+    errors = []
+    for _ in range(1250):  # its 2.5 s
+        h.run(0.002)
+        errors += [h.agents[m].state(0.0).tension - h.world.tensions[i]
+                   for i, m in enumerate(rig.module_ids)]
+    assert float(np.sqrt(np.mean(np.square(errors)))) < 6.0
+    h.run(2.0)
+    assert np.linalg.norm(h.world.position - [0.5, 0.0, 1.0]) < 0.005
 
 
 def test_hardware_as_a_table_and_the_tension_source() -> None:
