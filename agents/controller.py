@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from schemas.rig import Drive
 
 FRICTION_ARRIVED = 0.5  # N: a move's tension this close to its reference has arrived
+RATE_FILTER = 0.05  # s: the low-pass on the reference's rate that the friction follows
 
 
 @dataclass(frozen=True, slots=True)
@@ -50,9 +51,11 @@ class TensionController:
 
     ``F_winch``, the winch's feed-forward (:class:`Winch`): the force that moves the drum at
     the cable's stretch rate ``r / k`` (``k`` the cable's stiffness), ``(viscous r + mass a)
-    / k``, and the Coulomb friction that opposes it: ``coulomb sat(r / move_rate)`` while the
-    reference moves, and for a move, ``coulomb`` in its direction until the tension arrives
-    (the drum would otherwise stick short of it). At rest it is zero and stays zero until the
+    / k``, and the Coulomb friction that opposes it: ``coulomb sat(r_f / move_rate)`` while
+    the reference moves (``r_f``: its rate through a low-pass of :data:`RATE_FILTER`), and
+    for a move (the reference more than twice the Coulomb friction short of its setpoint and
+    heading there), ``coulomb`` in its direction until the tension arrives (the drum would
+    otherwise stick short of it). At rest it is zero and stays zero until the
     reference moves again: the static friction holds, nothing chatters. The error ``e`` is
     taken against the reference of ``latency`` ago, so that the PI does not fight the loop's
     own delay. The derivative acts on the filtered measurement; the integral is clamped so
@@ -78,13 +81,20 @@ class TensionController:
         self._rate = 0.0
         self._history: deque[float] = deque(maxlen=self._delay + 1)
         self._moving = 0.0  # the direction of the move whose friction is pushed through
+        self._rate_ff = 0.0  # the reference's rate as the friction follows it
 
-    def feed_forward(self, error: float, rate: float, accel: float, stiffness: float) -> float:
-        """The winch's feed-forward force (N) for the reference's rate and change and the
-        tension's error."""
+    def feed_forward(self, error: float, rate: float, accel: float, stiffness: float,
+                     dt: float, to_go: float = 0.0) -> float:
+        """The winch's feed-forward force (N) for the reference's rate and change, the
+        tension's error and what the reference has still ``to_go`` to its setpoint (N),
+        ``dt`` s after the last period."""
         w = self.winch
-        if abs(rate) > w.move_rate:
-            direction = math.copysign(1.0, rate)
+        # the friction follows the reference's rate through a low-pass of RATE_FILTER: the
+        # QP's setpoint-to-setpoint wobble, a few ms each way, would otherwise flip it every
+        # cycle and chatter the drum (the friction is what damps the drum on its cable)
+        self._rate_ff += (rate - self._rate_ff) * dt / (RATE_FILTER + dt)
+        if abs(to_go) > 2.0 * w.coulomb and to_go * rate > 0.0:  # a move, not a wobble
+            direction = math.copysign(1.0, to_go)
             if direction != self._moving:
                 # a move starts: what the integral held against the static friction at rest
                 # is the move's friction's job now
@@ -93,12 +103,12 @@ class TensionController:
         elif self._moving and error * self._moving <= FRICTION_ARRIVED:
             self._moving = 0.0  # arrived: the static friction holds it
         friction = w.coulomb * (self._moving if self._moving else
-                                min(max(rate / w.move_rate, -1.0), 1.0))
+                                min(max(self._rate_ff / w.move_rate, -1.0), 1.0))
         drum = (w.viscous * rate + w.mass * accel) / stiffness if stiffness > 0.0 else 0.0
         return friction + drum
 
     def step(self, reference: float, tension: float, dt: float, rate: float = 0.0,
-             accel: float = 0.0, stiffness: float = 0.0) -> float:
+             accel: float = 0.0, stiffness: float = 0.0, to_go: float = 0.0) -> float:
         """One loop period: the motor current (A) for the reference tension (N), its rate
         (N/s) and change (N/s^2), the measured tension (N) and the cable's stiffness (N/m;
         0: no drum feed-forward)."""
@@ -115,7 +125,7 @@ class TensionController:
         limit = self.current_limit * self.newtons_per_amp
         if g.ki > 0.0:
             self._integral = min(max(self._integral + g.ki * error * dt, -limit), limit)
-        force = reference + self.feed_forward(error, rate, accel, stiffness) + \
+        force = reference + self.feed_forward(error, rate, accel, stiffness, dt, to_go) + \
             g.kp * error + self._integral - g.kd * self._rate
         current = force / self.newtons_per_amp
         return min(max(current, -self.current_limit), self.current_limit)

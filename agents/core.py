@@ -114,12 +114,12 @@ class AgentCore:
         c = rig.control
         gains = TensionGains(c.tension_kp, c.tension_ki, c.tension_kd, c.tension_filter)
         d = spec.drive
-        self.controller = TensionController(
-            gains, d.newtons_per_amp(), d.current_limit,
-            Winch(d.friction_coulomb, d.friction_viscous, d.reflected_mass(),
-                  c.tension_latency), rig.rates.tension)
+        winch = Winch(d.friction_coulomb, d.friction_viscous, d.reflected_mass(),
+                      c.tension_latency) if c.winch_feedforward else Winch()
+        self.controller = TensionController(gains, d.newtons_per_amp(), d.current_limit, winch,
+                                            rig.rates.tension)
         self.guard = SetpointGuard(spec.t_min, spec.t_max, spec.tension_rate_max,
-                                   c.tension_accel_max)
+                                   c.tension_accel_max if c.winch_feedforward else 0.0)
         # no load cell: the tension from the motor's current
         self._from_current = (TensionFromCurrent(spec.drive)
                               if spec.tension_source == "current" else None)
@@ -378,7 +378,7 @@ class AgentCore:
         wanted = self.spec.t_min if mode is ModuleMode.STANDBY else self._wanted
         tracked = self.guard.track(wanted, dt)  # HOLD keeps the last valid setpoint
         current = self.controller.step(tracked, tension, dt, self.guard.rate, self.guard.accel,
-                                       self._stiffness(frame, tension))
+                                       self._stiffness(frame, tension), wanted - tracked)
         if frame.drum_speed * self.spec.drive.drum_radius < -self.rig.control.take_up_speed:
             # taking up slack too fast: no more pull than the cable carries, so that the drum
             # does not snap the cable taut
