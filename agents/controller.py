@@ -16,6 +16,7 @@ from schemas.rig import Drive
 
 FRICTION_ARRIVED = 0.5  # N: a move's tension this close to its reference has arrived
 RATE_FILTER = 0.05  # s: the low-pass on the reference's rate that the friction follows
+ARRIVAL_ACCEL = 10.0  # the most change of rate an arrival reports, in accel_max
 
 
 @dataclass(frozen=True, slots=True)
@@ -203,7 +204,16 @@ class SetpointGuard:
             step = rate * dt
             if step * left >= 0.0 and abs(step) >= abs(left):
                 step, rate = left, 0.0  # arrives within this period
-        self.accel = (rate - self.rate) / dt if dt else 0.0
+        # an arrival stops the rate within one period: as a change, the rate over that
+        # period, which the drum's feed-forward turns into the kick that stops the drum. A
+        # setpoint that wobbles toward the reference makes such arrivals of millions of
+        # N/s^2 (seen over CAN at 500 Hz: kicks of 200 N, the drum set ringing); the change
+        # reported stays within ARRIVAL_ACCEL times accel_max
+        if self.accel_max > 0.0 and dt > 0.0:
+            most = ARRIVAL_ACCEL * self.accel_max
+            self.accel = min(max((rate - self.rate) / dt, -most), most)
+        else:
+            self.accel = 0.0  # unshaped: its changes are steps, not a change to feed forward
         self.rate = rate
         self.tracked += step
         return self.tracked
