@@ -8,7 +8,13 @@ import math
 import numpy as np
 import pytest
 
-from agents.controller import SetpointGuard, TensionController, TensionGains
+from agents.controller import (
+    ARRIVAL_ACCEL,
+    SetpointGuard,
+    TensionController,
+    TensionGains,
+    Winch,
+)
 from agents.core import LOADED_MARGIN, AgentCore, Frame, unit_vector
 from schemas.messages import ModuleMode, SetpointMode, TensionSetpoint
 from schemas.rig import Rig
@@ -180,6 +186,33 @@ def test_setpoints_are_clamped_and_rate_limited(core: AgentCore, paper_rig: Rig)
     assert core.guard.tracked == pytest.approx(spec.t_max)
     guard = SetpointGuard(30.0, 400.0, 1000.0)
     assert guard.track(-50.0, 1.0) == 30.0
+
+
+def test_an_arrival_reports_a_bounded_change_of_rate() -> None:
+    guard = SetpointGuard(30.0, 400.0, 4000.0, accel_max=1e5)
+    for _ in range(20):  # moving up at speed
+        guard.track(300.0, 0.001)
+    assert guard.rate > 1000.0
+    guard.track(guard.tracked + 0.5, 0.001)  # the setpoint wobbles to just ahead: it arrives
+    assert guard.rate == 0.0
+    assert abs(guard.accel) <= ARRIVAL_ACCEL * 1e5  # not the rate over a millisecond
+    unshaped = SetpointGuard(30.0, 400.0, 4000.0)
+    unshaped.track(300.0, 0.001)
+    assert unshaped.rate == 4000.0 and unshaped.accel == 0.0  # steps, nothing to feed forward
+
+
+def test_the_friction_does_not_follow_the_qps_wobble() -> None:
+    """A reference that wobbles +-5 N every 2 ms gets next to no friction feed-forward; a
+    move of 50 N gets the whole Coulomb force until it arrives."""
+    winch = Winch(coulomb=10.0, viscous=2.0, mass=0.56)
+    c = TensionController(TensionGains(0.3, 20.0, 0.0, 150.0), 21.0, 20.0, winch, 500.0)
+    pushed = [c.feed_forward(0.0, 2500.0 * (-1) ** k, 0.0, 0.0, 0.002) for k in range(200)]
+    assert max(abs(f) for f in pushed[-50:]) < 0.2 * winch.coulomb
+    c.reset()
+    assert c.feed_forward(40.0, 2000.0, 0.0, 0.0, 0.002, to_go=45.0) == winch.coulomb
+    # arrived: no move any more, the rate's low-pass (50 ms) decays; the static friction holds
+    rest = [c.feed_forward(0.2, 0.0, 0.0, 0.0, 0.002) for _ in range(150)]
+    assert 0.0 < rest[0] < winch.coulomb and rest[-1] < 0.05 * winch.coulomb
 
 
 def test_non_finite_reading_is_a_fault(core: AgentCore) -> None:
