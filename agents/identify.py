@@ -168,9 +168,36 @@ def fit_lag(t: np.ndarray, commanded: np.ndarray, measured: np.ndarray,
     if best is None:
         raise ValueError("the measured current does not follow the command")
     alpha, d, s_alpha, rms = best
+    edges = _edge_fractions(commanded, measured, limit, max_delay)
+    if len(edges) >= 3:  # each step on its own: a bus's jitter of a frame spoils only its own
+        alpha = float(np.median(edges))
+        s_alpha = float(np.std(edges) / math.sqrt(len(edges)))
+    if not 0.0 < alpha < 1.0:
+        raise ValueError("the measured current does not follow the command")
     lag = -h / math.log(1.0 - alpha)
     s_lag = h * s_alpha / ((1.0 - alpha) * math.log(1.0 - alpha) ** 2)
     return Estimate("current lag", lag, s_lag, "s", "current_lag"), d, rms
+
+
+def _edge_fractions(commanded: np.ndarray, measured: np.ndarray, limit: float,
+                    max_delay: int) -> list[float]:
+    """For each step of the command (within ``limit``): the fraction of the way to it that
+    the measured current moves in its first frame of moving, which for a first-order lag is
+    ``alpha`` whatever the dead time before it."""
+    out = []
+    for k in np.flatnonzero(np.abs(np.diff(commanded)) > 1e-6) + 1:
+        target, size = commanded[k], commanded[k] - commanded[k - 1]
+        if abs(target) >= limit:
+            continue
+        for j in range(k, min(k + max_delay + 1, len(measured) - 1)):
+            moved = measured[j + 1] - measured[j]
+            if moved * size > 0.1 * size * size:  # moving toward it (each frame of a first-
+                # order lag moves the same fraction of what is left: any frame will do)
+                gap = target - measured[j]
+                if gap * size > 0.0:
+                    out.append(float(moved / gap))
+                break
+    return out
 
 
 # ---------------------------------------------------------------- procedures
@@ -545,10 +572,18 @@ def load_cell_scale(hw: Hardware, spec: ModuleSpec, mass: float, offset: float,
     t, _, current, reading, drum = rec.arrays()
     t = t - t[0]
     start, end, _ = _Hoist.windows()[0]
-    still = reading[(t >= start) & (t < end)]
+    held = (t >= start) & (t < end)
+    still = reading[held]
     raw = float(still.mean()) - offset
-    scale = raw / weight
-    sigma = float(still.std() / math.sqrt(len(still))) / weight
+    # what the cable carried on the mean: m (g - dv/dt), v the mass's speed down (the cable
+    # paying out); a mass still settling when the window opens would bias it otherwise
+    v = drum[held] * d.drum_radius
+    edge = max(len(v) // 20, 1)
+    span = float(t[held][-edge:].mean() - t[held][:edge].mean())
+    settling = float(v[-edge:].mean() - v[:edge].mean()) / span if span > 0.0 else 0.0
+    carried = mass * (GRAVITY - settling)
+    scale = raw / carried
+    sigma = float(still.std() / math.sqrt(len(still))) / carried
     currents = []
     for start, end, direction in _Hoist.windows()[1:]:  # lift, then lower
         keep = (t >= start) & (t < end)
@@ -564,9 +599,10 @@ def load_cell_scale(hw: Hardware, spec: ModuleSpec, mass: float, offset: float,
         Estimate("load cell zero", offset, 0.0, "N", "load_cell_offset"),
         Estimate("load cell scale", scale, sigma, "", "load_cell_scale"),
         weight, by_current, friction, d.friction_coulomb + 0.05 * weight,
-        [f"{mass:g} kg ({weight:.1f} N) held still read {raw:+.2f} over the zero; lifted and "
-         f"lowered at {speed * 100:.0f} cm/s the current said {by_current:.1f} N with "
-         f"{friction:.1f} N of friction"])
+        [f"{mass:g} kg ({weight:.1f} N) held still read {raw:+.2f} over the zero (it carried "
+         f"{carried:.1f} N, settling at {settling:+.3f} m/s^2); lifted and lowered at "
+         f"{speed * 100:.0f} cm/s the current said {by_current:.1f} N with {friction:.1f} N "
+         "of friction"])
 
 
 # ---------------------------------------------------------------- the rig file

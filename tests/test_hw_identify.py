@@ -111,4 +111,4 @@ def test_identify_and_calibrate_on_emulated_modules(tmp_path: Path) -> None:
     assert abs(up.drive.friction_breakaway - t.friction_breakaway) < 0.1 * t.friction_breakaway
     assert abs(up.drive.current_lag - t.current_lag) < 0.1 * t.current_lag
     assert abs(right.load_cell_offset - BIAS) < 0.5
-    assert abs(right.load_cell_scale - SCALE) < 0.005 * SCALE
+    assert abs(right.load_cell_scale - SCALE) < 0.005 * SCALE, scale.stdout + wrong.stderr
