@@ -185,7 +185,7 @@ def _edge_fractions(commanded: np.ndarray, measured: np.ndarray, limit: float,
     the measured current moves in its first frame of moving, which for a first-order lag is
     ``alpha`` whatever the dead time before it."""
     out = []
-    for k in np.flatnonzero(np.abs(np.diff(commanded)) > 1e-6) + 1:
+    for k in (np.flatnonzero(np.abs(np.diff(commanded)) > 1e-6) + 1).tolist():
         target, size = commanded[k], commanded[k] - commanded[k - 1]
         if abs(target) >= limit:
             continue
