@@ -114,6 +114,39 @@ def patched(rig: Rig, section: str, **changes: Any) -> Rig:
 # --------------------------------------------------------------------------- processes
 
 
+@contextlib.contextmanager
+def emulated_bench(rig: Path, plants: dict[str, tuple[str, list[str]]], log: Path,
+                   seconds: float = 300.0) -> Iterator[str]:
+    """A sim of ``rig`` whose ``plants`` (module: its drive's protocol, its plants) are
+    emulated drives with their sensor nodes on one co3mandr-udp bus: the bus's channel, once
+    its sensor nodes are heard; the sim stopped after."""
+    import can
+
+    from co3mandr.launch import free_port
+
+    channel = f"udp/127.0.0.1:{free_port()}"
+    args = [sys.executable, "-m", "co3mandr", "sim", "--rig", str(rig), "--listen",
+            f"tcp/127.0.0.1:{free_port()}", "--duration", f"{seconds:g}"]
+    for module, (protocol, states) in plants.items():
+        args += ["--drive", f"{module}={protocol}@{channel}"]
+        args += [a for state in states for a in ("--plant", f"{module}={state}")]
+    with log.open("wb") as out:
+        sim = subprocess.Popen(args, stdout=out, stderr=subprocess.STDOUT, env=child_env())
+    try:
+        bus = can.Bus(interface="co3mandr-udp", channel=channel)
+        try:  # until its sensor nodes are heard (the sim is up)
+            for _ in range(200):
+                if bus.recv(0.1) is not None:
+                    break
+                assert sim.poll() is None, log.read_text()
+        finally:
+            bus.shutdown()
+        yield channel
+    finally:
+        sim.terminate()
+        sim.wait(timeout=10.0)
+
+
 def cli_here(*args: str) -> subprocess.CompletedProcess[str]:
     """The ``co3mandr`` command run in this process (for the quick run: no process starts),
     its output captured, as :func:`cli` gives it."""

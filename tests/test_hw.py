@@ -15,10 +15,10 @@ import can
 import pytest
 
 from co3mandr.hw import Check, check, describe, monitor, scan
-from co3mandr.launch import child_env, free_port
+from co3mandr.launch import child_env
 from schemas.can.budget import frame_bits
 from schemas.rig import load_rig
-from tests.conftest import RIGS
+from tests.conftest import RIGS, emulated_bench
 
 pytestmark = pytest.mark.integration
 
@@ -39,28 +39,9 @@ HARDWARE = {"mit": "mit-can-emulated", "odrive": "odrive-can-emulated"}
 @pytest.fixture(scope="module")
 def bench(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     """The emulated stack's bus (its channel), its sim stopped after the tests."""
-    channel = f"udp/127.0.0.1:{free_port()}"
-    args = [sys.executable, "-m", "co3mandr", "sim", "--rig", str(SPATIAL), "--listen",
-            f"tcp/127.0.0.1:{free_port()}", "--duration", "300"]
-    for module, (protocol, plants) in STACK.items():
-        args += ["--drive", f"{module}={protocol}@{channel}"]
-        args += [a for plant in plants for a in ("--plant", f"{module}={plant}")]
     log = tmp_path_factory.mktemp("bench") / "sim.log"
-    with log.open("wb") as out:
-        sim = subprocess.Popen(args, stdout=out, stderr=subprocess.STDOUT, env=child_env())
-    try:
-        bus = can.Bus(interface="co3mandr-udp", channel=channel)
-        try:  # until the stack's sensor nodes are heard (the sim is up)
-            for _ in range(200):
-                if bus.recv(0.1) is not None:
-                    break
-                assert sim.poll() is None, log.read_text()
-        finally:
-            bus.shutdown()
+    with emulated_bench(SPATIAL, STACK, log) as channel:
         yield channel
-    finally:
-        sim.terminate()
-        sim.wait(timeout=10.0)
 
 
 def _check(channel: str, module: str, cable: str = "slack") -> dict[str, Check]:

@@ -9,17 +9,15 @@ from __future__ import annotations
 
 import subprocess
 import sys
-from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import AbstractContextManager
 from pathlib import Path
 
-import can
 import pytest
 
-from co3mandr.launch import child_env, free_port
+from co3mandr.launch import child_env
 from schemas.rig import load_rig
 from sim.world import true_drives
-from tests.conftest import PAPER_RIG
+from tests.conftest import PAPER_RIG, emulated_bench
 
 pytestmark = pytest.mark.integration
 
@@ -37,30 +35,10 @@ def _rig_file(folder: Path) -> Path:
     return path
 
 
-@contextmanager
-def _bench(rig: Path, log: Path, plants: dict[str, str]) -> Iterator[str]:
+def _bench(rig: Path, log: Path, plants: dict[str, str]) -> AbstractContextManager[str]:
     """A sim of ``rig`` with ``plants`` (module: bench state), each an emulated MIT drive on
     one bus; the bus's channel."""
-    channel = f"udp/127.0.0.1:{free_port()}"
-    args = [sys.executable, "-m", "co3mandr", "sim", "--rig", str(rig), "--listen",
-            f"tcp/127.0.0.1:{free_port()}", "--duration", "240"]
-    for module, plant in plants.items():
-        args += ["--drive", f"{module}=mit@{channel}", "--plant", f"{module}={plant}"]
-    with log.open("wb") as out:
-        sim = subprocess.Popen(args, stdout=out, stderr=subprocess.STDOUT, env=child_env())
-    try:
-        bus = can.Bus(interface="co3mandr-udp", channel=channel)
-        try:  # until its sensor nodes are heard
-            for _ in range(200):
-                if bus.recv(0.1) is not None:
-                    break
-                assert sim.poll() is None, log.read_text()
-        finally:
-            bus.shutdown()
-        yield channel
-    finally:
-        sim.terminate()
-        sim.wait(timeout=10.0)
+    return emulated_bench(rig, {m: ("mit", [p]) for m, p in plants.items()}, log, 240.0)
 
 
 def _hw(channel: str, *args: str) -> subprocess.CompletedProcess[str]:
