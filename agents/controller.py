@@ -94,7 +94,8 @@ class TensionController:
         # QP's setpoint-to-setpoint wobble, a few ms each way, would otherwise flip it every
         # cycle and chatter the drum (the friction is what damps the drum on its cable)
         self._rate_ff += (rate - self._rate_ff) * dt / (RATE_FILTER + dt)
-        if abs(to_go) > 2.0 * w.coulomb and to_go * rate > 0.0:  # a move, not a wobble
+        if w.coulomb > 0.0 and abs(to_go) > 2.0 * w.coulomb and to_go * rate > 0.0:
+            # a move, not a wobble
             direction = math.copysign(1.0, to_go)
             if direction != self._moving:
                 # a move starts: what the integral held against the static friction at rest

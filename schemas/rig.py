@@ -727,7 +727,7 @@ def _read_control(t: _Table) -> Control:
         tension_latency=t.quantity("tension_latency", "time", 0.003, lo=0.0, hi=0.05),
         # false: the paper's plain PID and feed-forward of the commanded tension (no friction,
         # drum or dead-time terms, no S-curve), e.g. for a loop slower than 1 kHz (below)
-        winch_feedforward=t.boolean("winch_feedforward", True),
+        winch_feedforward=t.boolean("winch_feedforward", False),
         pose_kp=t.vector("pose_kp", 6, "ratio", [1500.0, 1500.0, 1500.0, 200.0, 200.0, 200.0]),
         pose_ki=t.vector("pose_ki", 6, "ratio", [600.0, 600.0, 600.0, 50.0, 50.0, 50.0]),
         pose_kd=t.vector("pose_kd", 6, "ratio", [500.0, 500.0, 500.0, 50.0, 50.0, 50.0]),

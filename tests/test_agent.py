@@ -122,16 +122,16 @@ def test_safe_after_a_timeout_resumes_bumplessly(core: AgentCore, paper_rig: Rig
     core.on_setpoint(setpoint(300.0, seq=next(SEQ)), t)
     _, state = core.step(frame(t + DT, 80.0), t + DT)
     assert state.mode is ModuleMode.ACTIVE
-    accel = paper_rig.control.tension_accel_max
-    assert state.tension_cmd == pytest.approx(80.0 + accel * DT * DT)
     rate = paper_rig.module("left-up").tension_rate_max
+    assert 80.0 < state.tension_cmd <= 80.0 + rate * DT + 1e-9  # from what it held
     commanded = [state.tension_cmd]
     for k in range(2, 60):
         core.on_setpoint(setpoint(300.0, seq=next(SEQ)), t + k * DT)
         commanded.append(core.step(frame(t + k * DT, 80.0), t + k * DT)[1].tension_cmd)
     steps = np.diff(commanded)
     assert steps.max() == pytest.approx(rate * DT)  # at its limit once gathered
-    assert np.diff(steps).max() <= accel * DT * DT + 1e-9
+    if paper_rig.control.winch_feedforward:  # the S-curve: the rate gathered, not stepped
+        assert np.diff(steps).max() <= paper_rig.control.tension_accel_max * DT * DT + 1e-9
 
 
 def test_coordinator_token_gone_means_safe(core: AgentCore) -> None:

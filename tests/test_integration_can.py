@@ -52,15 +52,11 @@ def rig_at_500_hz(folder: Path) -> Path:
     """The paper rig with its world and tension loops at 500 Hz. With every frame of a
     module on its emulated CAN bus, the 1 kHz rig takes all of this machine's two cores
     (docs/benchmarks.md) and its agents then miss their drives' 50 ms watchdogs; these tests
-    judge the bus, its faults and their handling, which do not need the paper's 1 kHz. Its
-    tension loops are the paper's plain ones (``winch_feedforward = false``): at 500 Hz over
-    the emulated bus the winch-aware loop, tuned at 1 kHz, let a cable go slack now and then
-    (docs/design.md, the tension loop)."""
+    judge the bus, its faults and their handling, which do not need the paper's 1 kHz."""
     text = PAPER_RIG.read_text()
     for key in ("tension", "sim"):
         text, n = re.subn(rf'^{key} = "1 kHz"', f'{key} = "500 Hz"', text, flags=re.M)
         assert n == 1, f"the paper rig's {key} rate"
-    text = text.replace("[control]", "[control]\nwinch_feedforward = false", 1)
     path = folder / "paper-planar4-500hz.toml"
     path.write_text(text)
     return path

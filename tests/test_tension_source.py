@@ -54,7 +54,8 @@ def test_tension_from_current_sees_the_drum_accelerate(paper_rig: Rig) -> None:
 
 def test_tension_from_current_follows_a_goto(paper_rig: Rig) -> None:
     """Every module estimating, during a 0.5 m goto at 0.25 m/s: within the issue's 8 N RMS
-    (what the drum's inertia and stiction leave: 3.3 N here, 11 N without the inertia term)."""
+    (what the drum's inertia and stiction leave: 1.5 N here, 11 N without the inertia term
+    under the winch-aware loop)."""
     rig = dataclasses.replace(paper_rig, modules=tuple(
         dataclasses.replace(m, tension_source="current") for m in paper_rig.modules))
     h = Harness(rig, latency_steps=2)
