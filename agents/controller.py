@@ -34,9 +34,9 @@ class TensionGains:
 class Winch:
     """What the tension loop knows of its winch, at the cable: Coulomb friction (N), viscous
     friction (N s/m), the reflected mass of drum and rotor (kg), and the loop's latency (s,
-    from a frame to the current that answers it). ``move_rate`` (N/s): a commanded tension
-    moving faster than this is a move, whose friction is pushed through until the tension
-    arrives."""
+    from a frame to the current that answers it). ``move_rate`` (N/s): the reference's
+    low-passed rate at which the whole Coulomb friction is fed forward, a share of it below
+    (a move, told by how far its setpoint is, gets the whole of it until it arrives)."""
 
     coulomb: float = 0.0
     viscous: float = 0.0

@@ -377,8 +377,11 @@ class AgentCore:
             return Command(current=tension / npa, brake=True)
         wanted = self.spec.t_min if mode is ModuleMode.STANDBY else self._wanted
         tracked = self.guard.track(wanted, dt)  # HOLD keeps the last valid setpoint
+        # the plain loop has no drum term: no cable stiffness to work out on its hot path
+        stiffness = self._stiffness(frame, tension) if self.rig.control.winch_feedforward \
+            else 0.0
         current = self.controller.step(tracked, tension, dt, self.guard.rate, self.guard.accel,
-                                       self._stiffness(frame, tension), wanted - tracked)
+                                       stiffness, wanted - tracked)
         if frame.drum_speed * self.spec.drive.drum_radius < -self.rig.control.take_up_speed:
             # taking up slack too fast: no more pull than the cable carries, so that the drum
             # does not snap the cable taut
