@@ -92,6 +92,7 @@ def estimated_dof(dof: tuple[int, ...]) -> tuple[int, ...]:
 
 
 HANDOVER = 0.3  # s over which a new wrench source takes over from the last one
+JOIN_TAUT = 0.8  # of its floor: a joining module's cable carries this much once taken up
 
 
 def _six(rows: tuple[int, ...], values: np.ndarray) -> tuple[float, ...]:
@@ -293,9 +294,17 @@ class CoordinatorCore:
         for module_id, m in self.members.items():
             if (m.alive and m.info is not None and m.state is not None
                     and now - m.state_t <= lost and m.state.mode is not ModuleMode.FAULT
-                    and not m.cable.verdict):
+                    and not m.cable.verdict and (module_id in self.active or self._taut(m))):
                 out.append(module_id)
         return tuple(out)
+
+    def _taut(self, member: Member) -> bool:
+        """Whether a module that would join has taken up its cable: it carries at least
+        :data:`JOIN_TAUT` of its floor. A slack cable joined at its floor would be counted on
+        for a share it cannot carry until it is taken up: the others would let the payload
+        down by the slack (0.45 m for a lower module of the paper rig joining at the hold)."""
+        assert member.state is not None
+        return member.state.tension >= JOIN_TAUT * self._t_min[self._index[member.state.id]]
 
     def update_members(self, now: float, out: CycleOutput) -> tuple[str, ...]:
         """Who is in this cycle; a module that joins is pinned at the tension it holds (its

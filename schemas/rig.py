@@ -181,9 +181,9 @@ class Control:
     ``T_cmd + kp e + ki int(e) - kd dT/dt``, converted to current by the drive constants.
     Cartesian PID: ``W = gravity + kp e + ki int(e) - kd v`` with per-axis gains.
     ``take_up_speed`` (m/s): reeling in faster than this, a module pulls no harder than its
-    cable carries, so that the drum does not snap a slack cable taut. ``winch_feedforward``:
-    the winch-aware terms of :class:`agents.controller.TensionController` (its friction, drum
-    and dead-time terms and the guard's S-curve), or the paper's plain loop without them.
+    cable carries, so that the drum does not snap a slack cable taut. ``winch_feedforward``
+    (default on): the winch-aware terms of :class:`agents.controller.TensionController` (its
+    friction, drum and dead-time terms and the guard's S-curve); off, the paper's plain loop.
     """
 
     tension_kp: float
@@ -727,7 +727,7 @@ def _read_control(t: _Table) -> Control:
         tension_latency=t.quantity("tension_latency", "time", 0.003, lo=0.0, hi=0.05),
         # false: the paper's plain PID and feed-forward of the commanded tension (no friction,
         # drum or dead-time terms, no S-curve), e.g. for a loop slower than 1 kHz (below)
-        winch_feedforward=t.boolean("winch_feedforward", False),
+        winch_feedforward=t.boolean("winch_feedforward", True),
         pose_kp=t.vector("pose_kp", 6, "ratio", [1500.0, 1500.0, 1500.0, 200.0, 200.0, 200.0]),
         pose_ki=t.vector("pose_ki", 6, "ratio", [600.0, 600.0, 600.0, 50.0, 50.0, 50.0]),
         pose_kd=t.vector("pose_kd", 6, "ratio", [500.0, 500.0, 500.0, 50.0, 50.0, 50.0]),

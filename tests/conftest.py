@@ -79,13 +79,9 @@ def spatial_rig() -> Rig:
 @pytest.fixture(scope="session")
 def e1(tmp_path_factory: pytest.TempPathFactory) -> tuple[subprocess.CompletedProcess[str], Path]:
     """E1 run once for the session, as a user runs it (``co3mandr experiment step``, in this
-    process), on the paper rig with ``winch_feedforward = true``: what it printed, and the
-    folder it wrote into."""
+    process), on the shipped paper rig: what it printed, and the folder it wrote into."""
     out = tmp_path_factory.mktemp("e1")
-    rig = out / "paper-winch-aware.toml"  # the shipped rig with the loop that knows its winch
-    rig.write_text(PAPER_RIG.read_text().replace("[control]",
-                                                 "[control]\nwinch_feedforward = true", 1))
-    return cli_here("experiment", "step", "--rig", str(rig), "--out", str(out)), out
+    return cli_here("experiment", "step", "--rig", str(PAPER_RIG), "--out", str(out)), out
 
 
 # --------------------------------------------------------------------------- rig values

@@ -130,8 +130,8 @@ def test_safe_after_a_timeout_resumes_bumplessly(core: AgentCore, paper_rig: Rig
         commanded.append(core.step(frame(t + k * DT, 80.0), t + k * DT)[1].tension_cmd)
     steps = np.diff(commanded)
     assert steps.max() == pytest.approx(rate * DT)  # at its limit once gathered
-    if paper_rig.control.winch_feedforward:  # the S-curve: the rate gathered, not stepped
-        assert np.diff(steps).max() <= paper_rig.control.tension_accel_max * DT * DT + 1e-9
+    assert paper_rig.control.winch_feedforward  # the S-curve: the rate gathered, not stepped
+    assert np.diff(steps).max() <= paper_rig.control.tension_accel_max * DT * DT + 1e-9
 
 
 def test_coordinator_token_gone_means_safe(core: AgentCore) -> None:

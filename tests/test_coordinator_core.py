@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from agents.core import module_info
-from coordinator.core import CoordinatorCore, CycleOutput
+from coordinator.core import JOIN_TAUT, CoordinatorCore, CycleOutput
 from coordinator.estimator import PoseEstimator
 from coordinator.geometry import cable_vectors
 from schemas.frames import rpy_to_matrix
@@ -62,6 +62,22 @@ def test_fault_modules_are_not_members(paper_rig: Rig) -> None:
     core.on_state(dataclasses.replace(states_at(paper_rig, POSE)[0], mode=ModuleMode.FAULT),
                   0.0)
     assert paper_rig.module_ids[0] not in core.current_members(0.0)
+
+
+def test_a_slack_module_joins_once_its_cable_is_taken_up(paper_rig: Rig) -> None:
+    """Counted on at its floor while still slack, a joining module would let the payload down
+    by its slack; a member that dips below its floor stays one (the cable watch judges it)."""
+    core = ready(paper_rig)
+    slack = [dataclasses.replace(s, tension=0.3 * s.tension, mode=ModuleMode.STANDBY)
+             for s in states_at(paper_rig, POSE, tension=30.0)]
+    for s in slack:
+        core.on_state(s, 0.0)
+    assert core.current_members(0.0) == ()
+    taut = dataclasses.replace(slack[1], tension=JOIN_TAUT * 30.0)
+    core.on_state(taut, 0.0)
+    assert core.update_members(0.0, CycleOutput()) == (taut.id,)
+    core.on_state(dataclasses.replace(taut, seq=2, tension=5.0), 0.001)
+    assert core.current_members(0.001) == (taut.id,)
 
 
 def test_joining_modules_are_ramped_in(paper_rig: Rig) -> None:

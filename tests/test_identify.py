@@ -240,7 +240,6 @@ def test_identified_rig_steps_without_overshoot(tmp_path: Path) -> None:
     path = tmp_path / "rig.toml"
     text = PAPER_RIG.read_text().replace(
         'friction_coulomb = "10 N"', 'friction_coulomb = "10 N"\nfriction_breakaway = "13 N"')
-    text = text.replace("[control]", "[control]\nwinch_feedforward = true", 1)
     path.write_text(text.replace(
         "[sim]", "[sim]\nwinch_spread = 0.3\nwinch_seed = 1\nfriction_scale = 1.3", 1))
     mis_set = load_rig(path)
