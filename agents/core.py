@@ -49,6 +49,7 @@ over (two coordinators that started together: every module settles on the same o
 it, a live coordinator is never taken over by a later token."""
 NO_FRAME = "sensor: no frame"
 NOT_FOLLOWING = "actuator: tension does not follow its command"
+TILT_FILTER = 0.05  # s: the low-pass on the IMU's tilt (its noise, 0.03 deg a sample, to 0.003)
 
 
 def module_info(rig: Rig, module_id: str, backend: str | None = None,
@@ -147,6 +148,7 @@ class AgentCore:
         self._frame_now: float | None = None  # when the last frame was stepped on
         self._frame: Frame | None = None
         self._off_since: float | None = None  # since when the tension is off its command
+        self.tilt = spec.tilt  # its base's tilt from its IMU, low-passed (the rig file's first)
 
     # ------------------------------------------------------------------ inputs
 
@@ -338,6 +340,10 @@ class AgentCore:
             self.fault("sensor: non-finite reading")
         if frame.fault:
             self.fault(frame.fault)
+        if frame.tilt is not None:
+            a = min(max(dt, 0.0) / TILT_FILTER, 1.0)
+            self.tilt = (self.tilt[0] + a * (frame.tilt[0] - self.tilt[0]),
+                         self.tilt[1] + a * (frame.tilt[1] - self.tilt[1]))
         if self._from_current is not None:
             tension = self._from_current.update(
                 frame.current, frame.drum_speed * self.spec.drive.drum_radius, dt)
@@ -416,12 +422,14 @@ class AgentCore:
             u=unit_vector(frame.yaw, frame.pitch), length=self.length(frame, tension),
             speed=frame.drum_speed * self.spec.drive.drum_radius, current=frame.current,
             faults=self._faults(), setpoint_seq=self._setpoint_seq, stamp=stamp,
-            rejected=self.rejected, reject_reason=self.reject_reason)
+            rejected=self.rejected, reject_reason=self.reject_reason, tilt=self.tilt)
         return state
 
     def length(self, frame: Frame, tension: float) -> float:
-        """Exit point to attachment: the cable paid out, stretched by its tension."""
-        paid_out = max(frame.drum_angle * self.spec.drive.drum_radius, 0.0)
+        """Exit point to attachment: the cable paid out (from the drum's zero, plus what its
+        reading lacks: ``length_zero``), stretched by its tension."""
+        paid_out = max(frame.drum_angle * self.spec.drive.drum_radius + self.spec.length_zero,
+                       0.0)
         stretch = max(tension, 0.0) / self.spec.cable_ea
         return paid_out * (1.0 + stretch)
 

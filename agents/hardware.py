@@ -41,6 +41,7 @@ class Frame:
     current: float  # A
     t: float  # s, the hardware's own clock: the loop's time step comes from it
     fault: str = ""  # a fault the hardware reports (a drive's error, a silent bus)
+    tilt: tuple[float, float] | None = None  # rad, the base's roll and pitch from its IMU
 
 
 @dataclass(frozen=True, slots=True)

@@ -22,6 +22,7 @@ from runtime.bridge import Bridge, Request
 from runtime.session import parse_endpoint
 from schemas import keys
 from schemas.errors import SchemaError
+from schemas.frames import tilt_from_gravity
 from schemas.messages import ActuatorCommand, SensorFrame, SimLink
 from schemas.rig import ModuleSpec, Rig
 
@@ -95,7 +96,7 @@ class SimHardware:
             return None
         try:
             (module_id, seq, t, load_cell, yaw, pitch, drum_angle, drum_speed, current,
-             _ax, _ay, _az, _command_seq) = SensorFrame.unpack(data)
+             ax, ay, az, _command_seq) = SensorFrame.unpack(data)
         except SchemaError as exc:
             self._bridge.count_invalid(self._key, str(exc))
             return None
@@ -104,7 +105,8 @@ class SimHardware:
             return None
         self._last_frame = now
         self._frame_seq = seq
-        return Frame(load_cell, yaw, pitch, drum_angle, drum_speed, current, t)
+        return Frame(load_cell, yaw, pitch, drum_angle, drum_speed, current, t,
+                     tilt=tilt_from_gravity((ax, ay, az)))
 
     def write(self, command: Command) -> None:
         """Send the command to the sim's drive, stamped with the loop step's time and the

@@ -183,7 +183,7 @@ MEANING: dict[str, str] = {
     "tension_rate_max": "tension rate limit, N/s", "backend": "hardware backend",
     "tension_source": "`load-cell` or `current` (estimated from the motor current)",
     "mode": "mode (docs/design.md, Modes)", "tension_cmd": "the setpoint it tracks, N",
-    "u": "unit vector from the attachment toward the exit point, world frame",
+    "u": "unit vector from the attachment toward the exit point, in the module base's frame",
     "length": "cable length, exit point to attachment, m",
     "speed": "cable speed, m/s (+ paying out)", "current": "motor current, A",
     "faults": "active faults, `kind: why`", "setpoint_seq": "`seq` of the last applied setpoint",
@@ -224,6 +224,10 @@ MEANING: dict[str, str] = {
     "loop_target": "the tension-loop rate `loop_hz` is measured against, Hz",
     "late_cycles": "QP cycles since the start that began more than a period late (deadlines missed)",
     "fault": "the fault's kind", "on": "on or off",
+    "tilt": "rad: roll and pitch (ModuleState: its base's, from its IMU; SimFault: the tip)",
+    "anchor_watch": "why the payload is held for a module whose base moved (\"\": none)",
+    "offset": "an anchor shift's slide, m, world frame",
+    "over": "s over which an anchor shift creeps (0: at once)",
 }
 """What each message field means, with its unit; a field's own comment in
 ``schemas/messages.py`` is used first."""

@@ -12,6 +12,7 @@ from typing import Any
 from agents.core import AgentCore, Frame, module_info
 from coordinator.commands import Commands
 from coordinator.core import CoordinatorCore, CycleOutput
+from schemas.frames import tilt_from_gravity
 from schemas.messages import ModuleState, OperatorCommand, OperatorReply, TensionSetpoint
 from schemas.rig import Rig
 from sim.world import World, hanging_rig
@@ -20,7 +21,8 @@ from sim.world import World, hanging_rig
 def read_frame(world: World, module_id: str) -> Frame:
     """A module's readings now, as the frame its agent steps on (stamped with world time)."""
     r = world.read(module_id)
-    return Frame(r.load_cell, r.yaw, r.pitch, r.drum_angle, r.drum_speed, r.current, world.t)
+    return Frame(r.load_cell, r.yaw, r.pitch, r.drum_angle, r.drum_speed, r.current, world.t,
+                 tilt=tilt_from_gravity(r.imu_accel))
 
 
 class Harness:

@@ -111,6 +111,9 @@ class Commands:
     # ------------------------------------------------------------------ checks
 
     def _ready(self) -> None:
+        if self.core.watch.suspect:
+            raise CommandError(f"{self.core.watch.reason}: the payload is held until its base "
+                               f"is re-estimated")
         mode = self.core.mode
         if mode is not CoordinatorMode.ACTIVE:
             why = {CoordinatorMode.SAFE: "release the e-stop or restore the modules first",

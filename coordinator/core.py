@@ -20,17 +20,19 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from coordinator.anchorwatch import AnchorWatch
 from coordinator.control import PosePID
 from coordinator.estimator import PoseEstimator
 from coordinator.geometry import structure_matrix_from_units
 from coordinator.modes import COORDINATOR, Action, Event
 from coordinator.motion import Limits, Reference, blend, smoothstep
 from coordinator.qp import TensionResult
-from coordinator.sources import Amplify, Goto, Jog, Path, Source
+from coordinator.sources import Amplify, Goto, Jog, Path, Source, Stop
 from coordinator.statics import rig_solver
 from coordinator.workspace import Reach
 from schemas.detectors import CableRules, CableWatch
 from schemas.frames import (
+    base_rotation,
     matrix_to_quat,
     matrix_to_rotation_vector,
     quat4,
@@ -72,6 +74,13 @@ class Member:
     cable: CableWatch = field(default_factory=lambda: CableWatch(CableRules(), 0.0))
     cable_clock: tuple[int, float] | None = None  # (seq, stamp) of its last state judged
     out_reason: str = ""  # why it is not a member (a fault, a broken cable), "" if it is
+    # its cable's direction in the world: its state's (in its base's frame) turned by its base
+    # orientation, which its heading and its IMU's tilt give
+    u: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    tilt: tuple[float, float] | None = None  # the tilt its base orientation was made for
+    rotation: list[list[float]] = field(default_factory=lambda: [[1.0, 0.0, 0.0],
+                                                                 [0.0, 1.0, 0.0],
+                                                                 [0.0, 0.0, 1.0]])
 
 
 @dataclass(slots=True)
@@ -92,6 +101,8 @@ def estimated_dof(dof: tuple[int, ...]) -> tuple[int, ...]:
 
 
 HANDOVER = 0.3  # s over which a new wrench source takes over from the last one
+REST_TIME = 0.3  # s of readings at rest before the first lift (the calibration's rest pose)
+TILT_STEP = 1e-4  # rad: a base orientation is made anew when its IMU's tilt changes this much
 JOIN_TAUT = 0.8  # of its floor: a joining module's cable carries this much once taken up
 
 
@@ -154,11 +165,18 @@ class CoordinatorCore:
         self._mocap_t = -math.inf
         self._index = {m: i for i, m in enumerate(rig.module_ids)}
         self._anchors = rig.anchors()
+        self._bases = np.array([m.base_position for m in rig.modules], dtype=float)
+        self._headings = np.array([m.heading for m in rig.modules], dtype=float)
+        self._exits = np.array([m.exit for m in rig.modules], dtype=float)
         self._attachments = rig.attachments_from_com()
         self._t_min = np.array([m.t_min for m in rig.modules])
         self._t_max = np.array([m.t_max for m in rig.modules])
         self._rows = list(rig.dof)
         self._geometry_ids: tuple[str, ...] = ()
+        self.watch = AnchorWatch(estimated_dof(rig.dof))
+        self._stopped_for_watch: Source | None = None
+        self._rest_since: float | None = None  # gathering the rest pose's readings since
+        self._rest: dict[str, list[float]] = {}
         self._geometry = (self._anchors[[]], self._attachments[[]])
 
     # ------------------------------------------------------------------ inputs
@@ -192,6 +210,7 @@ class CoordinatorCore:
         if member is not None:
             before = member.state
             member.state, member.state_t = state, now
+            self._orient(member, state)
             if before is not None and before.mode is ModuleMode.FAULT and \
                     state.mode is not ModuleMode.FAULT:
                 self._clear_cable(member)  # the module's fault was reset
@@ -204,6 +223,32 @@ class CoordinatorCore:
                 if ref is not None and state.seq > ref[0] and now > ref[1]:
                     member.loop_hz = (state.seq - ref[0]) / (now - ref[1])
                 member.rate_ref = (state.seq, now)
+
+    def _orient(self, member: Member, state: ModuleState) -> None:
+        """The state's direction into the world, by the module's base orientation (made anew,
+        with its anchor, when its IMU's tilt has changed by more than :data:`TILT_STEP`)."""
+        tilt, used = state.tilt, member.tilt
+        if used is None or abs(tilt[0] - used[0]) > TILT_STEP or \
+                abs(tilt[1] - used[1]) > TILT_STEP:
+            self._place(state.id, tilt)
+        (r0, r1, r2), (ux, uy, uz) = member.rotation, state.u
+        member.u = (r0[0] * ux + r0[1] * uy + r0[2] * uz, r1[0] * ux + r1[1] * uy + r1[2] * uz,
+                    r2[0] * ux + r2[1] * uy + r2[2] * uz)
+
+    def _place(self, module_id: str, tilt: tuple[float, float]) -> None:
+        """A module's base orientation and exit point for its heading and ``tilt``."""
+        i, member = self._index[module_id], self.members[module_id]
+        rotation = base_rotation(float(self._headings[i]), tilt)
+        self._anchors[i] = self._bases[i] + rotation @ self._exits[i]
+        member.rotation, member.tilt = rotation.tolist(), tilt
+        self._geometry_ids = ()  # the members' anchors are made anew
+
+    def set_base(self, module_id: str, base: np.ndarray, heading: float) -> None:
+        """Where a module's base stands now (re-estimated: the anchor watch)."""
+        i, member = self._index[module_id], self.members[module_id]
+        self._bases[i], self._headings[i] = base, heading
+        self._place(module_id, member.tilt if member.tilt is not None else
+                    self.rig.module(module_id).tilt)
 
     def _watch_cable(self, member: Member, state: ModuleState) -> None:
         """The coordinator's own check for a broken cable, whatever the agent says: the one
@@ -328,7 +373,7 @@ class CoordinatorCore:
         states = [self.members[i].state for i in ids]
         self.estimator.update(anchors, attachments,
                               np.array([s.length for s in states if s is not None]),
-                              np.array([s.u for s in states if s is not None]), now)
+                              np.array([self.members[i].u for i in ids]), now)
         return PoseSource.FK
 
     def _geometry_of(self, ids: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
@@ -350,7 +395,7 @@ class CoordinatorCore:
         elif self._lost:  # members again after none: go on from where the payload is
             self._lost = False
             self._resume(now)
-        units = np.array([s.u for i in ids if (s := self.members[i].state) is not None])
+        units = np.array([self.members[i].u for i in ids])
         levers = self._geometry_of(ids)[1] @ rotation.T
         J = structure_matrix_from_units(units, levers)
         self._estimate_external(J, ids, dt)
@@ -504,12 +549,78 @@ class CoordinatorCore:
         if not ids:
             self._enter(Event.NO_MEMBERS, now, ids)
             return out
+        if self._at_rest(ids, now):
+            return out  # the members hold their floor: the rest pose's readings (no setpoint)
         source = self.estimate(ids, now)
+        if self.rig.safety.anchor_watch and self.source is not None:
+            self.watch_anchors(ids, now)
         J = self.desired_wrench(ids, now, dt)
         self.decide_mode(J, ids, now)
         out.result = self.solve(J, ids, now)
         out.setpoints = self.setpoints(ids, out.result)
         out.payload = self.payload_state(source)
+        return out
+
+    def _at_rest(self, ids: tuple[str, ...], now: float) -> bool:
+        """Before its first lift, while every member is in STANDBY (holding its floor, never
+        commanded: the payload rests where the rig starts, the world frame's pose), the
+        coordinator gathers the members' readings for :data:`REST_TIME` before it lifts:
+        ``co3mandr calibrate``'s rest pose (:meth:`rest_readings`)."""
+        if self.source is not None or self._rest_since is math.inf:
+            return False
+        if any((s := self.members[i].state) is None or s.mode is not ModuleMode.STANDBY
+               for i in ids):
+            self._rest_since = math.inf  # a rig already at work (a takeover): no rest pose
+            return False
+        if self._rest_since is None:
+            self._rest_since = now
+        if now - self._rest_since >= REST_TIME:
+            self._rest_since = math.inf
+            return False
+        for module_id in ids:
+            s = self.members[module_id].state
+            assert s is not None
+            total = self._rest.setdefault(module_id, [0.0] * 8)
+            for k, value in enumerate((*s.u, s.length, s.tension, *s.tilt, 1.0)):
+                total[k] += value
+        return True
+
+    def watch_anchors(self, ids: tuple[str, ...], now: float) -> None:
+        """The anchor watch's cycle (:mod:`coordinator.anchorwatch`): a module that moved holds
+        the payload (the motion it stopped is remembered); once its base is re-estimated, the
+        base is moved there and that motion resumes (a goto goes on to its goal; anything
+        else holds where it stopped)."""
+        anchors, attachments = self._geometry_of(ids)
+        states = [self.members[i].state for i in ids]
+        verdict = self.watch.update(
+            now, ids, anchors, attachments,
+            np.array([s.length for s in states if s is not None]),
+            np.array([self.members[i].u for i in ids]),
+            [s.tilt for s in states if s is not None],
+            self.estimator.position, self.estimator.rotation)
+        if verdict.moved:
+            self._stopped_for_watch = self.source
+            self.switch(Stop(self.current_reference(), self.limits, now), now)
+        elif verdict.reestimated and verdict.anchor is not None:
+            i, member = self._index[verdict.reestimated], self.members[verdict.reestimated]
+            rotation = np.array(member.rotation)
+            self.set_base(verdict.reestimated,
+                          np.asarray(verdict.anchor) - rotation @ self._exits[i],
+                          float(self._headings[i]))
+            stopped, self._stopped_for_watch = self._stopped_for_watch, None
+            if isinstance(stopped, Goto):
+                self.move_to(vec3(stopped.profile.goal), now,
+                             rotation=stopped.profile.goal_rotation)
+
+    def rest_readings(self) -> dict[str, tuple[float, ...]]:
+        """Each module's mean reading at rest before the lift: ``(ux, uy, uz, length,
+        tension, roll, pitch)`` (its direction in its base's frame, renormalised)."""
+        out = {}
+        for module_id, total in self._rest.items():
+            n = total[7]
+            u = np.array(total[:3]) / n
+            u /= np.linalg.norm(u)
+            out[module_id] = (*u.tolist(), *(v / n for v in total[3:7]))
         return out
 
     # ------------------------------------------------------------------ helpers
@@ -603,4 +714,4 @@ class CoordinatorCore:
                       if m.out_reason and i not in ids),
             clock=clock, realtime_factor=realtime_factor,
             qp_target=qp_target or self.rig.rates.qp, loop_target=self.rig.rates.tension,
-            late_cycles=late_cycles)
+            late_cycles=late_cycles, anchor_watch=self.watch.reason)

@@ -301,6 +301,13 @@ class Coordinator(Service):
                 "qp_hz": self.qp_hz(), "invalid": float(self.bridge.invalid)}).encode()
         if name == "reset":
             return self._reset(command).encode()
+        if name == "rest":
+            rest = self.core.rest_readings()
+            return OperatorReply(ok=bool(rest), message=f"{len(rest)} modules read at rest"
+                                 if rest else "no readings at rest (the rig was at work when "
+                                 "this coordinator started)",
+                                 data={"modules": ",".join(rest),
+                                       "readings": [list(r) for r in rest.values()]}).encode()
         if not self.commanding:
             return OperatorReply(ok=False, message=f"{name}: this coordinator stands by: "
                                  "another one commands the rig").encode()

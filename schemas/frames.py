@@ -116,3 +116,17 @@ def vec3(v: Vector) -> tuple[float, float, float]:
 def quat4(q: Vector) -> tuple[float, float, float, float]:
     """A quaternion (w, x, y, z) as a tuple of floats."""
     return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
+
+
+def base_rotation(heading: float, tilt: Vector) -> np.ndarray:
+    """A module base's orientation in the world: the ground's ``tilt`` (roll, pitch, rad: about
+    the base's own x and y) under its ``heading`` (rad, about the world's z). Its direction
+    encoders and its cable exit point are in this frame."""
+    return rpy_to_matrix((float(tilt[0]), float(tilt[1]), float(heading)))
+
+
+def tilt_from_gravity(accel: Vector) -> tuple[float, float]:
+    """The (roll, pitch) of a base at rest from what its accelerometer reads (the reaction to
+    gravity, in the base's frame: ``R' (0, 0, g)``)."""
+    ax, ay, az = (float(a) for a in accel)
+    return math.atan2(ay, az), math.atan2(-ax, math.hypot(ay, az))

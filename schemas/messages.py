@@ -477,6 +477,9 @@ class ModuleState(Message):
     stamp: float = spec(_stamp, default=0.0)
     rejected: int = spec(_seq, default=0)  # setpoints refused so far
     reject_reason: str = spec(text(256), default="")  # why the last one was
+    # rad: its base's roll and pitch from its IMU (low-passed); u is in its base's frame
+    tilt: tuple[float, float] = spec(vector(2, lo=-math.pi / 2, hi=math.pi / 2),
+                                     default=(0.0, 0.0))
 
 
 @dataclass(frozen=True, slots=True)
@@ -563,6 +566,8 @@ class CoordinatorStatus(Message):
     # QP cycles since the coordinator started that began more than a period late (a deadline
     # missed: the machine could not keep the rate), reported, not averaged away
     late_cycles: int = spec(_seq, default=0)
+    # the anchor watch: why the payload is held for a module that moved ("" while all is well)
+    anchor_watch: str = spec(text(256), default="")
 
     def _validate(self) -> None:
         if len(self.tensions) != len(self.members):
@@ -829,9 +834,9 @@ class SimDisturbance(Message):
 
 
 class FaultKind(StrEnum):
-    """A fault the sim can inject into one module: into the world (the first four), or into
-    the module's emulated CAN bus and drive (``can-*``, ``drive-fault``; a module without an
-    emulated drive refuses them)."""
+    """A fault the sim can inject into one module: into the world (the first four and
+    ``anchor-shift``), or into the module's emulated CAN bus and drive (``can-*``,
+    ``drive-fault``; a module without an emulated drive refuses them)."""
 
     CUT_CABLE = "cut-cable"
     DROP_SENSOR = "drop-sensor"
@@ -844,6 +849,7 @@ class FaultKind(StrEnum):
     CAN_ERROR_FRAMES = "can-error-frames"  # CAN error frames (a noisy bus)
     CAN_BUS_OFF = "can-bus-off"  # the module's bus goes bus-off (every node on it)
     DRIVE_FAULT = "drive-fault"  # the drive faults (ODrive: DRV_FAULT; MIT: it leaves motor mode)
+    ANCHOR_SHIFT = "anchor-shift"  # the module's base slides by offset and tips by tilt
 
 
 CAN_LATE_S = 0.005  # how late a drive's replies come under FaultKind.CAN_LATE
@@ -858,6 +864,10 @@ class SimFault(Message):
     module: str = spec(ident)
     fault: FaultKind = spec(choice(FaultKind))
     on: bool = spec(boolean, default=True)
+    # anchor-shift: the slide (m, world), the tip (roll, pitch, rad), at once or over ``over`` s
+    offset: tuple[float, ...] = spec(vector(3, lo=-1.0, hi=1.0), default=(0.0, 0.0, 0.0))
+    tilt: tuple[float, ...] = spec(vector(2, lo=-0.2, hi=0.2), default=(0.0, 0.0))
+    over: float = spec(f64(0.0, 3600.0), default=0.0)
 
 
 ALL_MESSAGES: tuple[type[Message], ...] = (

@@ -11,7 +11,7 @@ import dataclasses
 import math
 import re
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,7 +20,7 @@ import numpy as np
 
 from schemas.detectors import CableRules
 from schemas.errors import RigError
-from schemas.frames import rpy_to_matrix
+from schemas.frames import base_rotation, rpy_to_matrix
 from schemas.messages import ID_PATTERN
 from schemas.units import parse_quantity
 
@@ -94,7 +94,13 @@ class ModuleSpec:
     """One winch module: its cable exit point (``anchor``, world frame), its ``attachment``
     (payload frame), tension limits (N), tension rate limit (N/s), drive, the axial stiffness
     ``cable_ea`` (E*A, N: the cable stretches by tension / EA per metre) and its hardware
-    backend with that backend's options."""
+    backend with that backend's options.
+
+    Where it stands (its base pose): ``base`` (world, m), ``heading`` (rad, about z) and the
+    ``tilt`` (roll, pitch, rad) of the ground under it; its cable exits at ``exit`` in its own
+    frame (:func:`schemas.frames.base_rotation`), so that ``anchor = base + R exit``, and its
+    direction encoders measure in that frame. ``length_zero`` (m): what its drum's cable
+    length reading lacks (the drum's unknown zero, found by ``co3mandr calibrate``)."""
 
     id: str
     anchor: tuple[float, float, float]
@@ -113,10 +119,43 @@ class ModuleSpec:
     # the winch as bought: the drive without the module's identified settings (IDENTIFIED);
     # the sim's true winch is drawn around it (None: the drive)
     datasheet: Drive | None = None
+    base: tuple[float, float, float] | None = None  # None: the base is the exit point
+    heading: float = 0.0
+    tilt: tuple[float, float] = (0.0, 0.0)
+    exit: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    length_zero: float = 0.0
 
     def tension_of(self, reading: float) -> float:
         """The tension (N) a reading of this module's load cell means (its calibration)."""
         return (reading - self.load_cell_offset) / self.load_cell_scale
+
+    @property
+    def base_position(self) -> tuple[float, float, float]:
+        """Where the module's base stands (world, m)."""
+        return self.anchor if self.base is None else self.base
+
+    def rotation(self, tilt: Sequence[float] | None = None) -> np.ndarray:
+        """Its base's orientation (its heading, and ``tilt`` or else the rig file's)."""
+        return base_rotation(self.heading, self.tilt if tilt is None else tilt)
+
+    def exit_point(self, base: Sequence[float] | None = None, heading: float | None = None,
+                   tilt: Sequence[float] | None = None) -> np.ndarray:
+        """The cable's exit point in the world for a base pose (default: the rig file's)."""
+        b = np.asarray(self.base_position if base is None else base, dtype=float)
+        rotation = base_rotation(self.heading if heading is None else heading,
+                                 self.tilt if tilt is None else tilt)
+        return b + rotation @ np.asarray(self.exit, dtype=float)
+
+    def placed(self, base: Sequence[float], heading: float, tilt: Sequence[float],
+               length_zero: float | None = None) -> ModuleSpec:
+        """The module standing at another base pose (its anchor moved with it)."""
+        b = (float(base[0]), float(base[1]), float(base[2]))
+        t = (float(tilt[0]), float(tilt[1]))
+        anchor = self.exit_point(b, heading, t)
+        return dataclasses.replace(
+            self, base=b, heading=float(heading), tilt=t,
+            anchor=(float(anchor[0]), float(anchor[1]), float(anchor[2])),
+            length_zero=self.length_zero if length_zero is None else float(length_zero))
 
 
 @dataclass(frozen=True, slots=True)
@@ -157,7 +196,8 @@ class Safety:
     stays further than that from what it tracks, for longer than that, has an actuator fault
     (a jammed drum, a dead drive). ``cable``: the broken-cable detector's thresholds (the
     table's ``cable_*``, :class:`schemas.detectors.CableRules`), one detector for the agent
-    and the coordinator.
+    and the coordinator. ``anchor_watch``: the coordinator holds the payload for a module
+    whose base moves, and re-estimates it (:mod:`coordinator.anchorwatch`).
     """
 
     hold_after: float
@@ -171,6 +211,7 @@ class Safety:
     follow_error_max: float = 80.0
     follow_error_time: float = 0.3
     cable: CableRules = field(default_factory=CableRules)
+    anchor_watch: bool = True
 
 
 @dataclass(frozen=True, slots=True)
@@ -242,7 +283,11 @@ class SimSettings:
     winch's friction (Coulomb, breakaway, viscous, stiction band), torque constant, current
     lag and rotor inertia is the rig file's times its own factor drawn from ``1 +-
     winch_spread`` (seeded by ``winch_seed`` and the module's place), the friction then times
-    ``friction_scale``."""
+    ``friction_scale``. Where each module truly stands (:func:`sim.world.true_placements`):
+    the rig file's base pose off by up to ``base_error`` (m, in any direction),
+    ``heading_error`` and ``tilt_error`` (rad), its drum's length reading short by up to
+    ``length_zero_error`` (m), seeded by ``placement_seed``; its IMU reads gravity with
+    ``imu_noise`` (m/s^2, per axis)."""
 
     cable_ea: float | None
     cable_damping_ratio: float
@@ -258,6 +303,12 @@ class SimSettings:
     winch_spread: float = 0.0
     winch_seed: int = 0
     friction_scale: float = 1.0
+    base_error: float = 0.0
+    heading_error: float = 0.0
+    tilt_error: float = 0.0
+    length_zero_error: float = 0.0
+    placement_seed: int = 0
+    imu_noise: float = 0.005
 
 
 @dataclass(frozen=True, slots=True)
@@ -587,7 +638,7 @@ def _read_modules(top: _Table, defaults: Mapping[str, Any]) -> tuple[ModuleSpec,
         if module_id in seen:
             raise t.error("id", f"duplicate id {module_id!r} (also modules[{seen[module_id]}])")
         seen[module_id] = i
-        anchor = t.vector("anchor", 3, "length")
+        base, heading, tilt, exit_, anchor = _read_placement(t, entry)
         attachment = t.vector("attachment", 3, "length")
         t_min = t.quantity("t_min", "force", lo=0.0)
         t_max = t.quantity("t_max", "force", positive=True)
@@ -611,6 +662,7 @@ def _read_modules(top: _Table, defaults: Mapping[str, Any]) -> tuple[ModuleSpec,
         source = t.text("tension_source", "load-cell", choices=TENSION_SOURCES)
         offset = t.quantity("load_cell_offset", "force", 0.0)
         scale = t.quantity("load_cell_scale", "ratio", 1.0, positive=True)
+        length_zero = t.quantity("length_zero", "length", 0.0)
         computer = t.text("computer", module_id)
         if not ID_PATTERN.fullmatch(computer):
             raise t.error("computer", f"must match {ID_PATTERN.pattern}, got {computer!r}")
@@ -618,8 +670,58 @@ def _read_modules(top: _Table, defaults: Mapping[str, Any]) -> tuple[ModuleSpec,
         specs.append(ModuleSpec(module_id, anchor, attachment, t_min, t_max, rate, drive,  # type: ignore[arg-type]
                                 hardware, dict(options), cable_ea, source,
                                 computer if "computer" in entry else "", offset, scale,
-                                datasheet))
+                                datasheet, base, heading, tilt, exit_, length_zero))
     return tuple(specs)
+
+
+def _read_placement(t: _Table, entry: Mapping[str, Any]) -> tuple[
+        tuple[float, float, float] | None, float, tuple[float, float],
+        tuple[float, float, float], tuple[float, ...]]:
+    """A module's base pose and exit point (:class:`ModuleSpec`): either ``anchor`` alone (the
+    base at the exit point, level, heading 0) or ``base`` with ``heading``, ``tilt`` and
+    ``exit``; returns them with the anchor they put the exit point at."""
+    placed = ("base", "heading", "tilt", "exit")
+    for key, kind, dimension, n in (("anchor", "vector", "length", 3),
+                                    ("base", "vector", "length", 3),
+                                    ("heading", "quantity", "angle", 0),
+                                    ("tilt", "vector", "angle", 2),
+                                    ("exit", "vector", "length", 3)):
+        facts: dict[str, Any] = {"dimension": dimension, **({"length": n} if n else {})}
+        t.note(key, kind, None, **facts)
+    if "base" not in entry:
+        extra = [k for k in placed if k in entry]
+        if extra:
+            raise t.error(extra[0], "needs the module's base (base = [x, y, z])")
+        return None, 0.0, (0.0, 0.0), (0.0, 0.0, 0.0), _vector(t, "anchor", 3, "length")
+    if "anchor" in entry:
+        raise t.error("anchor", "give the module's anchor or its base pose (base, heading, "
+                                "tilt, exit), not both")
+    base = _vector(t, "base", 3, "length")
+    heading = _quantity(t, "heading", "angle", 0.0)
+    tilt = _vector(t, "tilt", 2, "angle", [0.0, 0.0])
+    exit_ = _vector(t, "exit", 3, "length", [0.0, 0.0, 0.0])
+    anchor = np.asarray(base) + base_rotation(heading, tilt) @ np.asarray(exit_)
+    return (base[0], base[1], base[2]), heading, (tilt[0], tilt[1]), \
+        (exit_[0], exit_[1], exit_[2]), tuple(float(a) for a in anchor)
+
+
+def _vector(t: _Table, key: str, n: int, dimension: str, default: Any = _MISSING
+            ) -> tuple[float, ...]:
+    """:meth:`_Table.vector` without declaring the key again (:func:`_read_placement`)."""
+    notes, t.notes = t.notes, None
+    try:
+        return t.vector(key, n, dimension, default)
+    finally:
+        t.notes = notes
+
+
+def _quantity(t: _Table, key: str, dimension: str, default: float) -> float:
+    """:meth:`_Table.quantity` without declaring the key again (:func:`_read_placement`)."""
+    notes, t.notes = t.notes, None
+    try:
+        return t.quantity(key, dimension, default)
+    finally:
+        t.notes = notes
 
 
 IDENTIFIED = ("torque_constant", "friction_coulomb", "friction_breakaway", "friction_viscous",
@@ -694,6 +796,7 @@ def _read_safety(t: _Table, rates: Rates) -> Safety:
         leave_time=t.quantity("leave_time", "time", 0.2, positive=True),
         follow_error_max=t.quantity("follow_error_max", "force", 80.0, positive=True),
         follow_error_time=t.quantity("follow_error_time", "time", 0.3, positive=True),
+        anchor_watch=t.boolean("anchor_watch", True),
         # a taut cable's transients dip well under the floor (10 N after a fast 80 -> 30 N
         # step, 4.5 N in a lift on a loaded machine); a cut cable reads its load cell's
         # noise, about 0.3 N
@@ -797,6 +900,12 @@ def _read_sim(t: _Table, payload: Payload) -> SimSettings:
         winch_spread=t.quantity("winch_spread", "ratio", 0.0, lo=0.0, hi=0.9),
         winch_seed=t.integer("winch_seed", 0, lo=0, hi=2**31),
         friction_scale=t.quantity("friction_scale", "ratio", 1.0, positive=True),
+        base_error=t.quantity("base_error", "length", 0.0, lo=0.0, hi=2.0),
+        heading_error=t.quantity("heading_error", "angle", 0.0, lo=0.0, hi=math.pi / 4),
+        tilt_error=t.quantity("tilt_error", "angle", 0.0, lo=0.0, hi=math.pi / 12),
+        length_zero_error=t.quantity("length_zero_error", "length", 0.0, lo=0.0, hi=2.0),
+        placement_seed=t.integer("placement_seed", 0, lo=0, hi=2**31),
+        imu_noise=t.quantity("imu_noise", "acceleration", 0.005, lo=0.0),
     )
     t.finish()
     return s

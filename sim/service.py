@@ -457,6 +457,10 @@ class SimProcess(Service):
                 w.drop_sensor(fault.module, fault.on)
             elif fault.fault is FaultKind.STICK_MOTOR:
                 w.stick_motor(fault.module, fault.on)
+            elif fault.fault is FaultKind.ANCHOR_SHIFT:
+                if fault.on:
+                    w.shift_base(fault.module, fault.offset, fault.tilt,  # type: ignore[arg-type]
+                                 fault.over)
             else:
                 w.freeze_sensors(fault.module, fault.on)
         except KeyError as exc:

@@ -13,8 +13,12 @@ through a first-order lag and is clamped to the current limit. A braked drum doe
 A drive whose command is older than ``command_timeout`` brakes, as a drive watchdog does.
 
 Sensors: load cell (noise, bias), yaw/pitch encoders of the cable's direction at the exit point
-(quantised to ``encoder_bits``), drum encoder (``drum_encoder_counts`` per turn; angle 0 = no
-cable paid out), measured current, IMU acceleration of the payload.
+in the module's own frame (quantised to ``encoder_bits``), drum encoder (``drum_encoder_counts``
+per turn; angle 0 = the drum's zero, ``length_zero`` short of no cable paid out), measured
+current, the module's IMU (gravity in its base's frame, with noise).
+
+Each module stands where the sim says (:func:`true_placements`), not quite where the rig file
+says; a base can slide or tip while the rig works (:meth:`World.shift_base`).
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from schemas.frames import matrix_to_quat, rotation_vector_to_matrix, skew
+from schemas.frames import base_rotation, matrix_to_quat, rotation_vector_to_matrix, skew
 from schemas.rig import GRAVITY, Drive, Rig
 
 GROUND_STIFFNESS = 2e5  # N/m, the floor the payload starts on
@@ -47,6 +51,39 @@ class Reading:
     current: float
     imu_accel: tuple[float, float, float]
     command_seq: int
+
+
+@dataclass(frozen=True, slots=True)
+class Placement:
+    """Where a module truly stands: its base (world, m), heading and tilt (rad), and what its
+    drum's length reading lacks (m)."""
+
+    base: tuple[float, float, float]
+    heading: float
+    tilt: tuple[float, float]
+    length_zero: float
+
+
+def true_placements(rig: Rig) -> list[Placement]:
+    """Each module's true base pose in the sim: the rig file's, off by a seeded error within
+    ``rig.sim``'s ``base_error`` (a uniform point in that ball), ``heading_error``,
+    ``tilt_error`` (each axis) and ``length_zero_error`` (seeded by ``placement_seed`` and
+    the module's place)."""
+    s = rig.sim
+    out = []
+    for place, spec in enumerate(rig.modules):
+        rng = np.random.default_rng([s.placement_seed, place, 7])
+        direction = rng.normal(size=3)
+        direction /= np.linalg.norm(direction)
+        offset = direction * s.base_error * rng.uniform() ** (1.0 / 3.0)
+        base = np.asarray(spec.base_position) + offset
+        e = rng.uniform(-1.0, 1.0, 4)
+        out.append(Placement(
+            (float(base[0]), float(base[1]), float(base[2])),
+            spec.heading + s.heading_error * float(e[0]),
+            (spec.tilt[0] + s.tilt_error * float(e[1]), spec.tilt[1] + s.tilt_error * float(e[2])),
+            spec.length_zero + s.length_zero_error * float(e[3])))
+    return out
 
 
 def true_drives(rig: Rig) -> list[Drive]:
@@ -106,7 +143,11 @@ class World:
         self.planar = rig.sim.planar
         self.ground_z = rig.sim.ground_z
         self.ids = rig.module_ids
-        self.anchors = rig.anchors()
+        self.placements = true_placements(rig)
+        self._exits = [np.asarray(m.exit, dtype=float) for m in rig.modules]
+        self.anchors = np.zeros((len(self.ids), 3))
+        self._creep: dict[int, tuple[np.ndarray, np.ndarray, float]] = {}
+        self._place()
         self.attachments = rig.attachments_from_com()
         self.position = np.asarray(rig.sim.start_position, dtype=float)
         if self.position[2] <= self.ground_z:  # resting on the floor: start at equilibrium
@@ -147,6 +188,7 @@ class World:
         self._inertia_inv = np.linalg.inv(self.inertia)
         # the constants of the step in floats (:class:`_Step`)
         self._cables = list(zip(self.anchors.tolist(), self.attachments.tolist(), strict=True))
+        self._imu_noise = rig.sim.imu_noise
         self._inertia, self._inertia_inverse = self.inertia.tolist(), self._inertia_inv.tolist()
         self._ea, self._npa, self._m_eff = (self.ea.tolist(), self.newtons_per_amp.tolist(),
                                             self.m_eff.tolist())
@@ -205,6 +247,44 @@ class World:
         weight = self.mass * GRAVITY
         self.paid_out[i] = length * self.ea[i] / (self.ea[i] + weight)
         self.tensions = self.cable_tensions()
+
+    def _place(self) -> None:
+        """The exit points and base orientations from where the modules stand now."""
+        self.base_rotations = [base_rotation(p.heading, p.tilt) for p in self.placements]
+        for i, (p, rotation) in enumerate(zip(self.placements, self.base_rotations,
+                                              strict=True)):
+            self.anchors[i] = np.asarray(p.base) + rotation @ self._exits[i]
+        self._base_t = [r.T.tolist() for r in self.base_rotations]
+        self._gravity = [(GRAVITY * r[2][0], GRAVITY * r[2][1], GRAVITY * r[2][2])
+                         for r in (rot.tolist() for rot in self.base_rotations)]
+        if hasattr(self, "attachments"):
+            self._cables = list(zip(self.anchors.tolist(), self.attachments.tolist(),
+                                    strict=True))
+
+    def shift_base(self, module_id: str, offset: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                   tilt: tuple[float, float] = (0.0, 0.0), over: float = 0.0) -> None:
+        """Injected fault (``anchor-shift``): the module's base slides by ``offset`` (m, world)
+        and tips by ``tilt`` (roll, pitch, rad), at once or creeping over ``over`` s."""
+        i = self.index(module_id)
+        if over > 0.0:
+            self._creep[i] = (np.asarray(offset, float) / over, np.asarray(tilt, float) / over,
+                              self.t + over)
+            return
+        self._move_base(i, np.asarray(offset, float), np.asarray(tilt, float))
+
+    def _move_base(self, i: int, offset: np.ndarray, tilt: np.ndarray) -> None:
+        p = self.placements[i]
+        self.placements[i] = dataclasses.replace(
+            p, base=tuple((np.asarray(p.base) + offset).tolist()),
+            tilt=(p.tilt[0] + float(tilt[0]), p.tilt[1] + float(tilt[1])))
+        self._place()
+
+    def _creep_bases(self, dt: float) -> None:
+        for i, (speed, tilt_rate, until) in list(self._creep.items()):
+            step = min(dt, max(until - (self.t - dt), 0.0))
+            self._move_base(i, speed * step, tilt_rate * step)
+            if self.t >= until:
+                del self._creep[i]
 
     def cut_cable(self, module_id: str) -> None:
         """Injected fault: the cable breaks."""
@@ -267,6 +347,8 @@ class World:
         steps (a fault, a test) is seen."""
         n = self.rig.sim.substeps
         _Step(self).run(dt / n, n)
+        if self._creep:
+            self._creep_bases(dt)
 
     # ------------------------------------------------------------------ outputs
 
@@ -281,24 +363,31 @@ class World:
         return self._readings[i]
 
     def _sample(self) -> None:
-        noise = self._rng.normal(0.0, self._noise, len(self.ids)).tolist()
+        n = len(self.ids)
+        noise = self._rng.normal(0.0, self._noise, n).tolist()
+        imu = self._rng.normal(0.0, self._imu_noise, (n, 3)).tolist() if self._imu_noise \
+            else [(0.0, 0.0, 0.0)] * n
         a, drum_step, bias, gain = self._angle_step, self._drum_step, self._bias, self._gain
-        ax, ay, az = self.accel.tolist()
-        accel = (ax, ay, az + GRAVITY)
         readings = []
-        for (ux, uy, uz), tension, e, dropped, s, speed, radius, current, seq in zip(
-                self._units.tolist(), self.tensions.tolist(), noise, self.dropped.tolist(),
-                self.paid_out.tolist(), self.speed.tolist(), self._radius,
-                self.current.tolist(), self.command_seq.tolist(), strict=True):
-            # the encoders see the cable from the exit point toward the attachment: -u
-            yaw = math.atan2(-uy, -ux)
-            pitch = math.atan2(-uz, math.hypot(ux, uy))
+        for (ux, uy, uz), tension, e, dropped, s, speed, radius, current, seq, rt, g, ge, p \
+                in zip(self._units.tolist(), self.tensions.tolist(), noise,
+                       self.dropped.tolist(), self.paid_out.tolist(), self.speed.tolist(),
+                       self._radius, self.current.tolist(), self.command_seq.tolist(),
+                       self._base_t, self._gravity, imu, self.placements, strict=True):
+            # the encoders see the cable from the exit point toward the attachment (-u), in
+            # the module's own frame
+            (r0, r1, r2) = rt
+            dx = -(r0[0] * ux + r0[1] * uy + r0[2] * uz)
+            dy = -(r1[0] * ux + r1[1] * uy + r1[2] * uz)
+            dz = -(r2[0] * ux + r2[1] * uy + r2[2] * uz)
+            yaw = math.atan2(dy, dx)
+            pitch = math.atan2(dz, math.hypot(dx, dy))
             readings.append(Reading(
                 load_cell=math.nan if dropped else gain * tension + bias + e,
                 yaw=round(yaw / a) * a, pitch=round(pitch / a) * a,
-                drum_angle=round(s / radius / drum_step) * drum_step,
-                drum_speed=speed / radius, current=current, imu_accel=accel,
-                command_seq=seq))
+                drum_angle=round((s - p.length_zero) / radius / drum_step) * drum_step,
+                drum_speed=speed / radius, current=current,
+                imu_accel=(g[0] + ge[0], g[1] + ge[1], g[2] + ge[2]), command_seq=seq))
         self._readings = readings
         self._sampled_t = self.t
 

@@ -30,8 +30,10 @@ def states_at(rig: Rig, position: np.ndarray, tension: float = 100.0,
               mode: ModuleMode = ModuleMode.ACTIVE) -> list[ModuleState]:
     units, _, lengths = cable_vectors(rig.anchors(), rig.attachments_from_com(), position,
                                       np.eye(3))
+    # each module measures its cable's direction in its own base's frame
     return [ModuleState(id=m, seq=1, mode=mode, tension=tension, tension_cmd=tension,
-                        u=tuple(units[i]), length=float(lengths[i]), speed=0.0, current=1.0)
+                        u=tuple(rig.module(m).rotation().T @ units[i]),
+                        length=float(lengths[i]), speed=0.0, current=1.0)
             for i, m in enumerate(rig.module_ids)]
 
 
@@ -333,7 +335,8 @@ def test_safe_follows_exactly_when_no_bounded_tensions_carry_the_weight(paper_ri
 
     from coordinator.geometry import structure_matrix_from_units
 
-    units = np.array([s.u for s in states_at(paper_rig, POSE)])
+    units = np.array([paper_rig.module(s.id).rotation() @ s.u
+                      for s in states_at(paper_rig, POSE)])  # into the world
     J = structure_matrix_from_units(units, paper_rig.attachments_from_com())[list(paper_rig.dof)]
     n = len(paper_rig.module_ids)
     g = np.zeros(len(paper_rig.dof))

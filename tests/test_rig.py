@@ -107,6 +107,8 @@ def test_duplicate_id() -> None:
 
 def test_anchor_coincident_with_attachment() -> None:
     data = _paper_data()
+    for key in ("base", "heading", "exit"):
+        _module(data, 0).pop(key, None)
     _module(data, 0)["anchor"] = [-0.15, 0.0, 1.15]  # the attachment at the hold pose
     message = _error(data)
     assert "modules[0] (left-up).anchor" in message and "coincides" in message

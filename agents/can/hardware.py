@@ -178,7 +178,7 @@ class CanHardware:
             drum_angle = (d * self._motor_angle(s.position) - self.drum_zero) / ratio
             drum_speed = d * s.velocity / ratio
         self._last = Frame(frame.load_cell, frame.yaw, frame.pitch, drum_angle, drum_speed,
-                           d * s.current, frame.t, frame.fault or s.fault)
+                           d * s.current, frame.t, frame.fault or s.fault, frame.tilt)
         return self._last
 
     def _motor_angle(self, position: float) -> float:

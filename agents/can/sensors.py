@@ -25,6 +25,7 @@ from agents.hardware import Command, Frame, Options
 from runtime.bridge import Bridge
 from schemas.can import sensor_node, sensor_node_of
 from schemas.can.sensor_node import Drum, Imu, Sample, Status
+from schemas.frames import tilt_from_gravity
 from schemas.rig import ModuleSpec, Rig
 
 
@@ -104,9 +105,9 @@ class CanSensors:
         fault = ""
         if self.status is not None and self.status.faults:
             fault = "sensor: the sensor node reports " + ", ".join(self.status.fault_names())
+        tilt = tilt_from_gravity(self.imu.accel) if self.imu is not None else None
         return Frame(self.tension_scale * s.tension, s.yaw, s.pitch, drum_angle, drum_speed,
-                     math.nan,
-                     time.monotonic(), fault)
+                     math.nan, time.monotonic(), fault, tilt)
 
     def write(self, command: Command) -> None:
         """Nothing: a sensor node takes no command."""

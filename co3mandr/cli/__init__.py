@@ -12,6 +12,7 @@ from collections.abc import Sequence
 
 from co3mandr.cli import (
     bench,
+    calibrate,
     certs,
     coordinator,
     docs,
@@ -25,7 +26,7 @@ from co3mandr.cli import (
 )
 from co3mandr.cli.common import DEFAULT_PORT, USAGE, CliError, Handler
 
-GROUPS = (statics, bench, processes, coordinator, operator, launch, hw, certs, runs,
+GROUPS = (statics, bench, processes, coordinator, operator, launch, hw, calibrate, certs, runs,
           experiment, docs)
 """The command groups, in the order ``--help`` lists them."""
 

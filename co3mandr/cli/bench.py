@@ -1,16 +1,17 @@
-"""``co3mandr bench qp|loop``: the control software's hot paths, measured."""
+"""``co3mandr bench qp|loop|calibrate``: the hot paths and the calibration, measured."""
 
 from __future__ import annotations
 
 import argparse
 import json
 
+from co3mandr.cli import calibrate
 from co3mandr.cli.common import CliError, SubParsers, clock_option, command, module_list
 
 
 def register(sub: SubParsers) -> None:
-    """Add ``bench qp`` and ``bench loop``."""
-    bench = sub.add_parser("bench", help="benchmarks (qp, loop)",
+    """Add ``bench qp``, ``bench loop`` and ``bench calibrate``."""
+    bench = sub.add_parser("bench", help="benchmarks (qp, loop, calibrate)",
                            description="Measure the control software's hot paths.")
     what = bench.add_subparsers(dest="bench", required=True, metavar="WHAT")
     qp = command(
@@ -48,6 +49,7 @@ def register(sub: SubParsers) -> None:
                       help="the modules' hardware: sim (the default), or an emulated CAN drive "
                            "and sensor node each (all their I/O over the emulated CAN bus)")
     loop.add_argument("--json", action="store_true", help="print the figures as JSON")
+    calibrate.register_bench(what)
 
 
 def _qp(args: argparse.Namespace) -> int:

@@ -1,0 +1,314 @@
+"""``co3mandr calibrate``: where the modules stand, found by moving the payload.
+
+From the rig as believed (the rig file's base poses, off by a tape measure's error), the rig's
+coordinator has read every module at rest before its lift (the world frame's pose); this drives
+the payload through the poses :func:`coordinator.calibration.plan_poses` chooses, reads every
+module while the payload is still at each, and solves for each module's base position,
+heading and length zero (:func:`coordinator.calibration.calibrate`). The same run drives the
+in-process harness (:class:`HarnessMover`, for the seeded placements of ``bench calibrate``) or
+a running rig over zenoh (:class:`RigMover`).
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import tomlkit
+from tomlkit.items import AoT
+
+from coordinator.calibration import (
+    CableReading,
+    Calibration,
+    Plan,
+    PoseReadings,
+    calibrate,
+    plan_poses,
+)
+from schemas.messages import ModuleState
+from schemas.rig import Rig, rig_from_dict
+
+SETTLE = 1.0  # s after arriving before the readings are taken (the payload's swing dies)
+DWELL = 0.5  # s of readings averaged at each pose
+
+
+def average(states: Sequence[ModuleState]) -> CableReading:
+    """One module's mean reading over a still payload's states."""
+    if not states:
+        raise ValueError("no states to average")
+    u = np.mean([s.u for s in states], axis=0)
+    u /= np.linalg.norm(u)
+    return CableReading((float(u[0]), float(u[1]), float(u[2])),
+                        float(np.mean([s.length for s in states])),
+                        float(np.mean([s.tension for s in states])),
+                        (float(np.mean([s.tilt[0] for s in states])),
+                         float(np.mean([s.tilt[1] for s in states]))))
+
+
+class Mover(Protocol):
+    """What a calibration run needs of a rig: its readings at rest, a move, the states of a
+    still payload, and the time its motion has taken (s, of the rig's own clock)."""
+
+    def rest(self) -> dict[str, CableReading]: ...
+
+    def goto(self, position: Sequence[float], rpy: Sequence[float]) -> None: ...
+
+    def dwell(self, seconds: float) -> dict[str, list[ModuleState]]: ...
+
+    def elapsed(self) -> float: ...
+
+
+@dataclass(slots=True)
+class Run:
+    """A calibration run: the plan, what it read, what it found."""
+
+    plan: Plan
+    rest: PoseReadings
+    poses: list[PoseReadings]
+    result: Calibration
+    motion_s: float
+    notes: list[str] = field(default_factory=list)
+
+
+def run(rig: Rig, mover: Mover, n_poses: int = 12, lift: float = 0.05,
+        log: Any = None) -> Run:
+    """Plan, move, read and solve (``log``: a callable for progress lines)."""
+    say = log or (lambda _line: None)
+    plan = plan_poses(rig, n_poses, lift)
+    say(f"{len(plan.poses)} poses planned (condition {plan.condition:.3g}, about "
+        f"{plan.motion_s:.0f} s of motion)")
+    rest = PoseReadings(rig.payload.home_position, rig.payload.home_rpy, mover.rest())
+    say(f"rest pose: {len(rest.readings)} modules read")
+    start = mover.elapsed()
+    poses = []
+    for k, (position, rpy) in enumerate(plan.poses):
+        mover.goto(position, rpy)
+        states = mover.dwell(DWELL)
+        readings = {m: average(s) for m, s in states.items() if s}
+        poses.append(PoseReadings(position, rpy, readings))
+        say(f"pose {k + 1}/{len(plan.poses)} at ({', '.join(f'{v:.3f}' for v in position)}) "
+            f"m: {len(readings)} modules read")
+    motion = mover.elapsed() - start
+    return Run(plan, rest, poses, calibrate(rig, rest, poses), motion)
+
+
+class HarnessMover:
+    """A calibration's rig in the in-process harness (:class:`co3mandr.harness.Harness`), on
+    its own clock: the rig as the coordinator believes it, the world as ``rig.sim`` says."""
+
+    def __init__(self, rig: Rig, seed: int = 0) -> None:
+        from co3mandr.harness import Harness
+
+        self.h = Harness(rig, seed=seed, latency_steps=1, bus_latency_steps=1)
+        self.h.run(6.0)  # rest, then the lift to the hold
+
+    def rest(self) -> dict[str, CableReading]:
+        return {m: CableReading(tuple(r[:3]), r[3], r[4], (r[5], r[6]))  # type: ignore[arg-type]
+                for m, r in self.h.coordinator.rest_readings().items()}
+
+    def goto(self, position: Sequence[float], rpy: Sequence[float]) -> None:
+        args: dict[str, Any] = {"position": list(position)}
+        if 3 in self.h.rig.dof or 5 in self.h.rig.dof:
+            args["rpy"] = list(rpy)
+        reply = self.h.command("goto", **args)
+        if not reply.ok:
+            raise RuntimeError(f"goto {position}: {reply.message}")
+        self.h.run(float(reply.data["duration_s"]) + SETTLE)
+
+    def dwell(self, seconds: float) -> dict[str, list[ModuleState]]:
+        out: dict[str, list[ModuleState]] = {m: [] for m in self.h.agents}
+        every = max(1, round(self.h.rig.rates.sim / self.h.rig.rates.state))
+        for k in range(round(seconds / self.h.dt)):
+            self.h.step()
+            if k % every == 0:
+                for module_id, agent in self.h.agents.items():
+                    out[module_id].append(agent.state())
+        return out
+
+    def elapsed(self) -> float:
+        return self.h.t
+
+
+class RigMover:
+    """A calibration's rig over zenoh: a :class:`co3mandr.client.RigClient`'s commands and a
+    :class:`co3mandr.observe.RigObserver`'s module states."""
+
+    def __init__(self, client: Any, observer: Any, rig: Rig) -> None:
+        self.client, self.observer, self.rig = client, observer, rig
+        self._clock = 0.0
+
+    def rest(self) -> dict[str, CableReading]:
+        reply = self.client.command("rest")
+        if not reply.ok:
+            raise RuntimeError(f"the coordinator has no rest pose: {reply.message}; start the "
+                               f"rig with the payload at rest where its world frame is")
+        ids = [m for m in str(reply.data["modules"]).split(",") if m]
+        return {m: CableReading((r[0], r[1], r[2]), r[3], r[4], (r[5], r[6]))
+                for m, r in zip(ids, reply.data["readings"], strict=True)}
+
+    def goto(self, position: Sequence[float], rpy: Sequence[float]) -> None:
+        rotates = 3 in self.rig.dof or 5 in self.rig.dof
+        started = time.monotonic()
+        outcome = self.client.goto(position, rpy if rotates else None)
+        if not outcome.ok:
+            raise RuntimeError(f"goto {tuple(position)}: {outcome.message}")
+        self._states(SETTLE)
+        self._clock += time.monotonic() - started
+
+    def _states(self, seconds: float) -> dict[str, list[ModuleState]]:
+        """Every module's states over ``seconds`` of the rig's own time (its states count
+        it: on the sim's clock a wall-clock second may be less), bounded by 20 times that of
+        the wall clock."""
+        start = time.monotonic()
+        wanted = max(int(seconds * self.rig.rates.state), 1)
+        out: dict[str, list[ModuleState]] = {}
+        for _ in range(int(20 * seconds / 0.05) + 2):
+            time.sleep(0.05)
+            out = {m: [s.message for s in self.observer.since(self.observer.states, start, m)]
+                   for m in self.rig.module_ids}
+            if max((len(v) for v in out.values()), default=0) >= wanted:
+                break
+        return out
+
+    def dwell(self, seconds: float) -> dict[str, list[ModuleState]]:
+        start = time.monotonic()
+        out = self._states(seconds)
+        self._clock += time.monotonic() - start
+        return out
+
+    def elapsed(self) -> float:
+        return self._clock
+
+
+# ---------------------------------------------------------------------------- the outputs
+
+
+def calibrated_text(path: str | Path, result: Calibration) -> tuple[str, str]:
+    """The rig file's text with every module's base pose and length zero as found (a module
+    given by ``anchor`` gets ``base`` at that exit point instead), comments kept, and the
+    diff; the new text must still be a valid rig."""
+    path = Path(path)
+    before = path.read_text()
+    doc = tomlkit.parse(before)
+    modules = doc.get("modules")
+    if not isinstance(modules, AoT):
+        raise ValueError(f"{path}: no [[modules]] tables")
+    settings = result.settings()
+    for table in modules:
+        values = settings.get(str(table.get("id")))
+        if values is None:
+            continue
+        if "anchor" in table:
+            del table["anchor"]
+        for key, value in values.items():
+            table[key] = value
+    after = tomlkit.dumps(doc)
+    rig_from_dict(tomlkit.parse(after).unwrap(), str(path))
+    diff = "".join(difflib.unified_diff(before.splitlines(keepends=True),
+                                        after.splitlines(keepends=True),
+                                        str(path), "calibrated"))
+    return after, diff
+
+
+def report(rig: Rig, r: Run, truth: Mapping[str, tuple[np.ndarray, float, float]] | None = None
+           ) -> str:
+    """The run as markdown: the poses, the condition, each estimate with its 3-sigma bound
+    and residuals (and, given the ``truth``, its error)."""
+    c = r.result
+    lines = [f"# Calibration of {rig.name}", "",
+             f"{c.poses} poses (planned: condition {r.plan.condition:.3g}; at the solution "
+             f"{c.condition:.3g}), {r.motion_s:.1f} s of motion; solved in {c.solve_s:.2f} s "
+             f"of CPU ({c.iterations} evaluations); residual scale {c.residual_scale:.2f} of "
+             f"the noise model.", "", "Poses (COM, m):", ""]
+    lines += [f"- {k + 1}: ({', '.join(f'{v:.3f}' for v in p)})"
+              for k, (p, _) in enumerate(r.plan.poses)]
+    head = "| module | base (m) | 3 sigma (mm) | heading (deg) | 3 sigma | length zero (mm) " \
+           "| 3 sigma | rms length (mm) | rms direction (mrad) |"
+    if truth:
+        head += " error base (mm) | heading (deg) | zero (mm) |"
+    lines += ["", head, "|" + "---|" * (head.count("|") - 1)]
+    for m in c.modules.values():
+        row = (f"| {m.id} | ({', '.join(f'{v:.4f}' for v in m.base)}) | "
+               f"{1000 * max(m.base_3sigma):.1f} | {math.degrees(m.heading):.3f} | "
+               f"{math.degrees(m.heading_3sigma):.3f} | {1000 * m.length_zero:.1f} | "
+               f"{1000 * m.length_zero_3sigma:.1f} | {1000 * m.length_rms:.2f} | "
+               f"{1000 * m.direction_rms:.2f} |")
+        if truth:
+            base, heading, zero = truth[m.id]
+            row += (f" {1000 * float(np.linalg.norm(np.asarray(m.base) - base)):.1f} | "
+                    f"{math.degrees(m.heading - heading):.3f} | "
+                    f"{1000 * (m.length_zero - zero):.1f} |")
+        lines.append(row)
+    return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------- bench calibrate
+
+TAPE = {"base_error": 0.2, "heading_error": math.radians(10.0), "tilt_error": math.radians(5.0),
+        "length_zero_error": 0.1}
+"""A tape measure's and a compass's errors, for a rig whose ``[sim]`` table sets none."""
+
+
+def placed(rig: Rig, seed: int) -> Rig:
+    """The rig with its modules set down off their rig file's places (``rig.sim``'s errors,
+    else :data:`TAPE`'s) by seed ``seed``."""
+    import dataclasses
+
+    s = rig.sim
+    e = {k: getattr(s, k) or v for k, v in TAPE.items()}
+    return dataclasses.replace(rig, sim=dataclasses.replace(
+        s, placement_seed=seed, base_error=e["base_error"], heading_error=e["heading_error"],
+        tilt_error=e["tilt_error"], length_zero_error=e["length_zero_error"]))
+
+
+def placement_table(rig: Rig, seeds: Sequence[int], n_poses: int = 12,
+                    log: Any = None) -> tuple[list[dict[str, float]], dict[str, float]]:
+    """Calibrate each seeded placement in the harness; each module's errors against the
+    sim's truth and whether its 3-sigma bounds hold them, and their summary."""
+    from sim.world import true_placements
+
+    say = log or (lambda _line: None)
+    rows: list[dict[str, Any]] = []
+    held = checked = 0
+    for seed in seeds:
+        truth_rig = placed(rig, seed)
+        truth = true_placements(truth_rig)
+        r = run(truth_rig, HarnessMover(truth_rig, seed=seed), n_poses)
+        for place, spec in enumerate(rig.modules):
+            est, true = r.result.modules[spec.id], truth[place]
+            err = np.asarray(est.base) - np.asarray(true.base)
+            errors = [*err.tolist(), est.heading - true.heading,
+                      est.length_zero - true.length_zero]
+            bounds = [*est.base_3sigma, est.heading_3sigma, est.length_zero_3sigma]
+            inside = [abs(e) <= b for e, b in zip(errors, bounds, strict=True)]
+            held += sum(inside)
+            checked += len(inside)
+            rows.append({"seed": seed, "module": spec.id,
+                         "base_error_mm": 1000.0 * float(np.linalg.norm(err)),
+                         "heading_error_deg": math.degrees(errors[3]),
+                         "length_zero_error_mm": 1000.0 * errors[4],
+                         "tilt_error_deg": math.degrees(max(
+                             abs(est.tilt[0] - true.tilt[0]), abs(est.tilt[1] - true.tilt[1]))),
+                         "inside_3sigma": float(sum(inside)) / len(inside),
+                         "poses": float(r.result.poses), "motion_s": r.motion_s,
+                         "solve_s": r.result.solve_s, "condition": r.result.condition})
+        worst = max(x["base_error_mm"] for x in rows if x["seed"] == seed)
+        say(f"seed {seed}: worst base error {worst:.1f} mm, motion {r.motion_s:.0f} s, solve "
+            f"{r.result.solve_s:.2f} s")
+    base = np.array([x["base_error_mm"] for x in rows])
+    summary = {
+        "base_rms_mm": float(np.sqrt(np.mean(base**2))), "base_max_mm": float(base.max()),
+        "heading_max_deg": max(abs(x["heading_error_deg"]) for x in rows),
+        "length_zero_max_mm": max(abs(x["length_zero_error_mm"]) for x in rows),
+        "tilt_max_deg": max(x["tilt_error_deg"] for x in rows),
+        "inside_3sigma_pct": 100.0 * held / max(checked, 1),
+        "poses": max(x["poses"] for x in rows),
+        "motion_max_s": max(x["motion_s"] for x in rows),
+        "solve_max_s": max(x["solve_s"] for x in rows)}
+    return rows, summary

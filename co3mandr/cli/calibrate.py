@@ -1,0 +1,96 @@
+"""``co3mandr calibrate`` (a running rig) and ``co3mandr bench calibrate`` (seeded placements in
+the in-process harness): where the modules stand."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+from co3mandr.cli.common import CliError, SubParsers, client_options, command, load, security
+
+
+def register(sub: SubParsers) -> None:
+    """Add ``calibrate``."""
+    p = command(sub, "calibrate", _calibrate,
+                help="find where the modules stand by moving the payload",
+                description="From the rig as its file believes it (base poses off by a tape "
+                            "measure's error): the coordinator's readings at rest before its "
+                            "lift (the world frame's pose: the payload where it rested), then "
+                            "the payload moved through planned poses that make every unknown "
+                            "observable (the problem's condition is printed), every module "
+                            "read while it is still; each module's base position, heading "
+                            "and drum-length zero by bounded least squares. Writes the "
+                            "calibrated rig file (the diff printed, comments kept) and a "
+                            "report: each estimate with its 3-sigma bound, the residuals.")
+    client_options(p, "operator")
+    p.add_argument("--out", required=True, metavar="CALIBRATED.toml",
+                   help="the calibrated rig file to write (the rig file is left as it is)")
+    p.add_argument("--poses", type=int, default=12, metavar="N",
+                   help="poses to move through (default 12, at most 25)")
+    p.add_argument("--report", default=None, metavar="REPORT.md",
+                   help="the report's file (default: beside --out, .md)")
+
+
+def _calibrate(args: argparse.Namespace) -> int:
+    from co3mandr.calibrate import RigMover, calibrated_text, report, run
+    from co3mandr.client import RigClient
+    from co3mandr.observe import RigObserver
+
+    rig = load(args)
+    if not 1 <= args.poses <= 25:
+        raise CliError(f"--poses must be 1-25, got {args.poses}")
+    with RigClient(rig.name, args.connect, security=security(args, rig, "operator")) as client:
+        observer = RigObserver(client.bridge, rig.name, setpoints=False, poses=False,
+                               history=4000)
+        try:
+            result = run(rig, RigMover(client, observer, rig), args.poses,
+                         log=lambda line: print(line, flush=True))
+        except (RuntimeError, ValueError) as exc:
+            raise CliError(str(exc), 1) from None
+    text, diff = calibrated_text(rig.source, result.result)
+    out = Path(args.out)
+    print(diff or "(no change)")
+    out.write_text(text)
+    path = Path(args.report) if args.report else out.with_suffix(".md")
+    path.write_text(report(rig, result))
+    print(report(rig, result))
+    print(f"wrote {out} and {path}")
+    return 0
+
+
+def register_bench(bench: SubParsers) -> None:
+    """Add ``bench calibrate`` to the bench group."""
+    p = command(bench, "calibrate", _bench, "bench calibrate",
+                help="calibration over seeded placements in the in-process harness",
+                description="For each seed, a placement of the rig's modules off by a tape "
+                            "measure's error (the [sim] table's base_error, heading_error, "
+                            "tilt_error and length_zero_error, or 0.2 m, 10 deg, 5 deg and "
+                            "0.1 m) and the sim's noise: calibrate in the harness and compare "
+                            "with the truth. Prints the table (RMS, max, 3-sigma coverage, "
+                            "poses, motion, solve time).")
+    p.add_argument("--rig", required=True, metavar="FILE")
+    p.add_argument("--placements", type=int, default=20, metavar="N")
+    p.add_argument("--first-seed", type=int, default=0, metavar="K")
+    p.add_argument("--poses", type=int, default=12, metavar="N")
+    p.add_argument("--json", action="store_true", help="print JSON")
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from co3mandr.calibrate import placement_table
+
+    rig = load(args)
+    rows, summary = placement_table(rig, range(args.first_seed,
+                                               args.first_seed + args.placements),
+                                    args.poses, log=lambda line: print(line, file=sys.stderr,
+                                                                       flush=True))
+    if args.json:
+        print(json.dumps({"placements": rows, "summary": summary}, indent=1))
+        return 0
+    print(f"{rig.name}: {len(rows)} placements, {args.poses} poses each")
+    for key, value in summary.items():
+        print(f"  {key:28s} {value:.4g}" if isinstance(value, float) and math.isfinite(value)
+              else f"  {key:28s} {value}")
+    return 0

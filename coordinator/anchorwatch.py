@@ -1,0 +1,144 @@
+"""The anchor watch: a module whose base slides or tips while the rig works. Pure.
+
+Each member's cable points at where its exit point is: ``q_i + L_i u_i`` (its attachment at the
+estimated pose plus its length along its measured direction, in the world). Against the exit
+point its base pose puts it at, that is the module's *misfit*. The pose comes from every
+member's cables, so one that moved drags the pose a little toward itself; a misfit over half
+:data:`SHIFT` is judged again against the pose of the other members alone (one Gauss-Newton
+step from the pose). Low-passed over :data:`FILTER`, a misfit over :data:`SHIFT` means the
+base slid; a tilt more than :data:`TIP` off the one it stood at means it tipped (its IMU reads
+that at once). Either holds the payload (the coordinator's HOLD, the module named and why)
+while the module's exit point is re-estimated from the other members' pose, as the mean of
+its cable's pointings over :data:`REESTIMATE_TIME`; once their spread puts the mean within
+:data:`GOOD`, the base is moved there (heading kept: one still pose cannot see it) and work
+resumes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from coordinator.estimator import PoseEstimator
+
+SHIFT = 0.01  # m: a base this far off its pose has moved (the misfit's noise: 1-3 mm)
+TIP = math.radians(0.5)  # a base tilted this far off the tilt it stood at has tipped
+FILTER = 0.05  # s: the low-pass on each misfit
+REESTIMATE_TIME = 1.0  # s of pointings at least, for a new exit point
+GOOD = 0.003  # m: a new exit point's standard error (3 sigma) that lets work resume
+
+
+@dataclass(slots=True)
+class Watched:
+    """One module under the watch."""
+
+    misfit: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    tilt: tuple[float, float] | None = None  # the tilt it stood at (its first, or re-set)
+    samples: list[np.ndarray] = field(default_factory=list)  # pointings while re-estimated
+
+
+@dataclass(frozen=True, slots=True)
+class Verdict:
+    """What the watch says this cycle: a module that moved (and why), or one re-estimated
+    (its new exit point), or nothing."""
+
+    moved: str = ""
+    reason: str = ""
+    reestimated: str = ""
+    anchor: tuple[float, float, float] | None = None
+
+
+class AnchorWatch:
+    """The watch over a rig's members (see the module's docstring)."""
+
+    def __init__(self, dof: tuple[int, ...]) -> None:
+        self.dof = dof
+        self.watched: dict[str, Watched] = {}
+        self.suspect: str = ""  # the module being re-estimated ("" while all is well)
+        self.reason = ""
+        self.since = -math.inf
+        self._last: float | None = None
+
+    def forget(self, module_id: str) -> None:
+        """A module left: judged afresh when it is back."""
+        self.watched.pop(module_id, None)
+        if module_id == self.suspect:
+            self.suspect, self.reason = "", ""
+
+    def update(self, now: float, ids: tuple[str, ...], anchors: np.ndarray,
+               attachments: np.ndarray, lengths: np.ndarray, units: np.ndarray,
+               tilts: list[tuple[float, float]], position: np.ndarray,
+               rotation: np.ndarray) -> Verdict:
+        """One cycle: the members ``ids`` with their exit points as believed (n x 3), their
+        attachments (payload frame), their cables' lengths and world directions, their IMU
+        tilts, and the estimated pose."""
+        dt = 0.0 if self._last is None else min(max(now - self._last, 0.0), 0.1)
+        self._last = now
+        if len(ids) == 0:
+            return Verdict()
+        attach = position + attachments @ rotation.T
+        pointing = attach + lengths[:, None] * units
+        misfits = pointing - anchors
+        if self.suspect:
+            return self._reestimate(now, ids, anchors, attachments, lengths, units, position,
+                                    rotation)
+        a = min(dt / FILTER, 1.0) if dt > 0.0 else 0.0
+        for k, module_id in enumerate(ids):
+            w = self.watched.setdefault(module_id, Watched(misfits[k].copy(), tilts[k]))
+            w.tilt = tilts[k] if w.tilt is None else w.tilt
+            w.misfit += a * (misfits[k] - w.misfit)
+            tip = max(abs(tilts[k][0] - w.tilt[0]), abs(tilts[k][1] - w.tilt[1]))
+            if tip > TIP:
+                return self._suspect(module_id, now, f"its base tipped by "
+                                     f"{math.degrees(tip):.1f} deg")
+            off = float(np.linalg.norm(w.misfit))
+            if off > SHIFT / 2 and len(ids) > 1:  # judged against the others' pose
+                others = self._pointing_without(k, anchors, attachments, lengths, units,
+                                                position, rotation)
+                off = float(np.linalg.norm(others - anchors[k]))
+                if off > SHIFT and float(np.linalg.norm(w.misfit)) > SHIFT * 0.75:
+                    return self._suspect(module_id, now, f"its cable points {100 * off:.1f} "
+                                         f"cm off its exit point (its base slid)")
+        return Verdict()
+
+    def _suspect(self, module_id: str, now: float, why: str) -> Verdict:
+        self.suspect, self.since = module_id, now
+        self.reason = f"anchor watch: module {module_id} moved: {why}"
+        self.watched[module_id].samples.clear()
+        return Verdict(moved=module_id, reason=self.reason)
+
+    def _pointing_without(self, k: int, anchors: np.ndarray, attachments: np.ndarray,
+                          lengths: np.ndarray, units: np.ndarray, position: np.ndarray,
+                          rotation: np.ndarray) -> np.ndarray:
+        """Where member ``k``'s cable points from the pose of the other members alone."""
+        keep = np.arange(len(lengths)) != k
+        estimator = PoseEstimator(self.dof, position.tolist(), rotation, iterations=2)
+        p, r = estimator.update(anchors[keep], attachments[keep], lengths[keep], units[keep],
+                                0.0)
+        return p + r @ attachments[k] + lengths[k] * units[k]
+
+    def _reestimate(self, now: float, ids: tuple[str, ...], anchors: np.ndarray,
+                    attachments: np.ndarray, lengths: np.ndarray, units: np.ndarray,
+                    position: np.ndarray, rotation: np.ndarray) -> Verdict:
+        if self.suspect not in ids:
+            return Verdict()
+        k = ids.index(self.suspect)
+        w = self.watched[self.suspect]
+        w.samples.append(self._pointing_without(k, anchors, attachments, lengths, units,
+                                                position, rotation))
+        if now - self.since < REESTIMATE_TIME or len(w.samples) < 10:
+            return Verdict()
+        samples = np.array(w.samples)
+        error = 3.0 * float(np.linalg.norm(samples.std(axis=0))) / math.sqrt(len(samples))
+        if error > GOOD:
+            return Verdict()
+        mean = samples.mean(axis=0)
+        module_id = self.suspect
+        self.suspect, self.reason = "", ""
+        w.samples.clear()
+        w.misfit = np.zeros(3)
+        w.tilt = None  # the tilt it stands at now is its new one
+        return Verdict(reestimated=module_id,
+                       anchor=(float(mean[0]), float(mean[1]), float(mean[2])))

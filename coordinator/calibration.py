@@ -1,0 +1,453 @@
+"""Where the modules stand, from the payload's motion: pure (no zenoh, no asyncio).
+
+The unknowns: each module's base position ``b_i`` (world), heading ``psi_i`` and tilt (its
+IMU reads it; an unknown so that its noise averages over the poses), and what its drum's
+length reading lacks (``dz_i``, added to its ``length_zero``); and each still pose's payload
+position ``p_k`` and a small rotation ``w_k`` about the orientation it was sent to, in the
+coordinates the payload moves in. The world frame is the payload's at rest before its lift
+(pose 0, known: the payload's ``home_position`` and ``home_rpy``): the rest pose's readings
+tie every base to it. Each reading of module ``i`` at pose ``k`` (its cable's length ``l`` at
+tension ``T``, its direction ``u`` in its base's frame, its tilt) gives six residuals:
+
+    (|a_i - q_ik| - (l + dz_i (1 + T / EA))) / s_len
+    (R_i' (a_i - q_ik) / |a_i - q_ik| - u) / s_dir
+    (tilt_i - tilt reading) / s_tilt
+
+with ``a_i = b_i + R_i e_i`` its exit point (``R_i`` its base orientation, ``e_i`` its exit in
+that frame) and ``q_ik = p_k + R_k c_i`` its attachment; and each still pose the balance of
+its cables' pull ``T_i (a_i - q_ik) / |a_i - q_ik|`` and their moment about the COM against
+the payload's weight. The balance is what tells the payload's turn at the poses: the lengths
+and directions alone cannot tell a payload turned by ``e`` at every pose from exit points each
+moved by ``e x c_i``. Weak priors (a tape measure's: the rig file's values within
+:data:`PRIORS`) keep a badly chosen set of poses solvable; the poses (:func:`plan_poses`) are
+chosen so that the readings alone determine every unknown (the condition of the problem says
+how well). Solved by nonlinear least squares (``scipy.optimize.least_squares``,
+Levenberg-Marquardt); the covariance of the estimates is the inverse of the information at
+the solution, scaled by the residual's variance where that exceeds the noise model's.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from coordinator.core import estimated_dof
+from schemas.frames import rpy_to_matrix
+from schemas.rig import GRAVITY, Rig
+
+PRIOR_BASE = 0.5  # m: a tape measure's base position, one sigma (weak on purpose)
+PRIOR_HEADING = math.radians(20.0)  # a compass's heading
+PRIOR_ZERO = 0.5  # m: a drum's length zero
+PRIOR_TILT = math.radians(10.0)  # a base's tilt, before its IMU is read
+TILT_SIGMA = 1e-4  # rad: one tilt reading (the agent's low-passed IMU, averaged at a pose)
+FORCE_SIGMA = 1.0  # N: a still payload's balance of forces (load cells, friction, its swing)
+MOMENT_SIGMA = 0.2  # N m: and of moments about its COM
+PER_MODULE = 7  # each module's unknowns: base (3), heading, length zero, tilt (2)
+PRIORS = (PRIOR_BASE,) * 3 + (PRIOR_HEADING, PRIOR_ZERO, PRIOR_TILT, PRIOR_TILT)
+LENGTH_SIGMA = 0.001  # m: a cable's length reading at rest (drum counts, stretch, swing)
+# rad: a still payload's direction reading is off by its 12-bit encoders' quantisation (the
+# paper's module), which differs from pose to pose: a step over the square root of 12
+DIRECTION_SIGMA = 2.0 * math.pi / 2**12 / math.sqrt(12.0)
+
+
+@dataclass(frozen=True, slots=True)
+class CableReading:
+    """One module's reading at one pose, averaged while the payload was still: its cable's
+    direction ``u`` (unit, toward its exit point, in its base's frame), its length (m, with
+    the rig file's ``length_zero``), tension (N) and its base's tilt (roll, pitch, rad)."""
+
+    u: tuple[float, float, float]
+    length: float
+    tension: float
+    tilt: tuple[float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class PoseReadings:
+    """The readings at one pose, with the pose the payload was sent to (its orientation is the
+    one the solve starts from and turns about)."""
+
+    position: tuple[float, float, float]
+    rpy: tuple[float, float, float]
+    readings: Mapping[str, CableReading]
+
+
+@dataclass(frozen=True, slots=True)
+class ModuleEstimate:
+    """One module's estimate and its 3-sigma bounds (m, rad, m), and its residuals' RMS
+    (length, m; direction, rad)."""
+
+    id: str
+    base: tuple[float, float, float]
+    heading: float
+    length_zero: float
+    tilt: tuple[float, float]
+    base_3sigma: tuple[float, float, float]
+    heading_3sigma: float
+    length_zero_3sigma: float
+    length_rms: float
+    direction_rms: float
+
+
+@dataclass(slots=True)
+class Calibration:
+    """What :func:`calibrate` found: each module's estimate, the poses used, the problem's
+    condition (of its information over the modules' unknowns, each scaled by its prior), the
+    residual's scale against the noise model, and the solve's time (s)."""
+
+    modules: dict[str, ModuleEstimate]
+    poses: int
+    condition: float
+    residual_scale: float
+    solve_s: float
+    iterations: int
+    notes: list[str] = field(default_factory=list)
+
+    def settings(self) -> dict[str, dict[str, object]]:
+        """The rig file settings of each module (``base``, ``heading``, ``tilt``,
+        ``length_zero``; ``exit`` stays)."""
+        out: dict[str, dict[str, object]] = {}
+        for m in self.modules.values():
+            out[m.id] = {
+                "base": [round(v, 5) for v in m.base],
+                "heading": f"{math.degrees(m.heading):.4f} deg",
+                "tilt": [f"{math.degrees(m.tilt[0]):.4f} deg",
+                         f"{math.degrees(m.tilt[1]):.4f} deg"],
+                "length_zero": f"{m.length_zero * 1000.0:.2f} mm"}
+        return out
+
+
+def _condition(information: np.ndarray, n_modules: int) -> float:
+    """The condition number of the information on the modules' unknowns, each in units of its
+    prior (a metre of base and a radian of heading are not alike): large when some
+    combination of unknowns is barely seen, infinite when one is not seen at all."""
+    units = np.tile(PRIORS, n_modules)
+    eig = np.linalg.eigvalsh(information * np.outer(units, units))
+    return float(eig[-1] / eig[0]) if eig[0] > 0.0 else math.inf
+
+
+def _rotations(rpy: np.ndarray) -> np.ndarray:
+    """n x 3 x 3 rotations of n roll-pitch-yaw rows (:func:`schemas.frames.rpy_to_matrix`)."""
+    r, p, y = rpy[:, 0], rpy[:, 1], rpy[:, 2]
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    return np.stack([
+        np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], axis=-1),
+        np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], axis=-1),
+        np.stack([-sp, cp * sr, cp * cr], axis=-1)], axis=1)
+
+
+def _exp(w: np.ndarray) -> np.ndarray:
+    """n x 3 x 3 rotations of n rotation vectors (Rodrigues)."""
+    angle = np.linalg.norm(w, axis=1)
+    safe = np.where(angle > 1e-12, angle, 1.0)
+    k = w / safe[:, None]
+    kx, ky, kz = k[:, 0], k[:, 1], k[:, 2]
+    skew = np.zeros((len(w), 3, 3))
+    skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 0] = -kz, ky, kz
+    skew[:, 1, 2], skew[:, 2, 0], skew[:, 2, 1] = -kx, -ky, kx
+    s, c = np.sin(angle)[:, None, None], (1.0 - np.cos(angle))[:, None, None]
+    small = (angle <= 1e-12)[:, None, None]
+    return np.where(small, np.eye(3), np.eye(3) + s * skew + c * skew @ skew)
+
+
+class _Problem:
+    """The least-squares problem of :func:`calibrate` over a set of readings."""
+
+    def __init__(self, rig: Rig, modules: Sequence[str], poses: Sequence[PoseReadings],
+                 rest: PoseReadings) -> None:
+        self.rig = rig
+        self.ids = list(modules)
+        self.specs = [rig.module(m) for m in self.ids]
+        index = {m: i for i, m in enumerate(self.ids)}
+        self.n_modules, self.n_poses = len(self.ids), len(poses)
+        rows = [(rest, -1)] + [(p, k) for k, p in enumerate(poses)]
+        attachments = dict(zip(rig.module_ids, rig.attachments_from_com(), strict=True))
+        obs: list[tuple[int, int, CableReading]] = []
+        for pose, k in rows:
+            obs.extend((index[m], k, r) for m, r in pose.readings.items() if m in index)
+        self.module = np.array([o[0] for o in obs], dtype=int)
+        self.pose = np.array([o[1] for o in obs], dtype=int)
+        self.u = np.array([o[2].u for o in obs], dtype=float)
+        self.length = np.array([o[2].length for o in obs], dtype=float)
+        self.tension = np.array([o[2].tension for o in obs], dtype=float)
+        self.weight = rig.payload.mass * GRAVITY
+        self.wrench_sigma = np.array([FORCE_SIGMA] * 3 + [MOMENT_SIGMA] * 3)
+        stretch = np.array([o[2].tension / self.specs[o[0]].cable_ea for o in obs])
+        self.stretch = 1.0 + np.maximum(stretch, 0.0)
+        tilt = np.array([o[2].tilt for o in obs], dtype=float)
+        self.tilt = tilt
+        self.exit = np.array([self.specs[i].exit for i in self.module], dtype=float)
+        self.attachment = np.array([attachments[self.ids[i]] for i in self.module])
+        self.rest_position = np.asarray(rest.position, dtype=float)
+        self.rest_rotation = rpy_to_matrix(rest.rpy)
+        self.sent_rotation = _rotations(np.array([p.rpy for p in poses], dtype=float)) \
+            if poses else np.zeros((0, 3, 3))
+        self.start_base = np.array([s.base_position for s in self.specs], dtype=float)
+        self.start_heading = np.array([s.heading for s in self.specs], dtype=float)
+        self.start_tilt = np.array([s.tilt for s in self.specs], dtype=float)
+        self.start_positions = np.array([p.position for p in poses], dtype=float).reshape(-1, 3)
+        self.s_len, self.s_dir = LENGTH_SIGMA, DIRECTION_SIGMA
+        self.n_obs = len(obs)
+        # a pose's unknowns: the coordinates the payload moves in (a planar rig's stays in
+        # its plane: its y and its turns about x and z are no unknowns)
+        self.free = list(estimated_dof(rig.dof))
+
+    @property
+    def size(self) -> int:
+        return PER_MODULE * self.n_modules + len(self.free) * self.n_poses
+
+    def x0(self) -> np.ndarray:
+        """The unknowns at the rig file's values (the poses at those sent to)."""
+        x = np.zeros(self.size)
+        m = x[:PER_MODULE * self.n_modules].reshape(self.n_modules, PER_MODULE)
+        m[:, :3], m[:, 3], m[:, 5:] = self.start_base, self.start_heading, self.start_tilt
+        full = np.zeros((self.n_poses, 6))
+        full[:, :3] = self.start_positions
+        x[PER_MODULE * self.n_modules:] = full[:, self.free].ravel()
+        return x
+
+    def unpack(self, x: np.ndarray) -> tuple[np.ndarray, ...]:
+        m = x[:PER_MODULE * self.n_modules].reshape(self.n_modules, PER_MODULE)
+        base = m[:, :3]
+        full = np.zeros((self.n_poses, 6))
+        full[:, :3] = self.start_positions
+        full[:, self.free] = x[PER_MODULE * self.n_modules:].reshape(self.n_poses,
+                                                                     len(self.free))
+        return base, m[:, 3], m[:, 4], m[:, 5:], full[:, :3], full[:, 3:]
+
+    @property
+    def n_data(self) -> int:
+        """The readings' residuals: a length, a direction (3) and a tilt (2) each, and each
+        still pose's balance of forces on the payload (its free coordinates)."""
+        return 6 * self.n_obs + len(self.free) * self.n_poses
+
+    def residuals(self, x: np.ndarray) -> np.ndarray:
+        base, heading, zero, tilt, positions, turns = self.unpack(x)
+        i, k = self.module, self.pose
+        rpy = np.column_stack([tilt[i], heading[i]])
+        r_base = _rotations(rpy)
+        exits = base[i] + np.einsum("nij,nj->ni", r_base, self.exit)
+        moved = k >= 0
+        kk = np.where(moved, k, 0)
+        if self.n_poses:
+            r_pose = np.einsum("nij,njk->nik", _exp(turns[kk]), self.sent_rotation[kk])
+            p_pose = positions[kk]
+        else:
+            r_pose = np.zeros((len(k), 3, 3))
+            p_pose = np.zeros((len(k), 3))
+        r_pose = np.where(moved[:, None, None], r_pose, self.rest_rotation)
+        p_pose = np.where(moved[:, None], p_pose, self.rest_position)
+        attach = p_pose + np.einsum("nij,nj->ni", r_pose, self.attachment)
+        d = exits - attach
+        dist = np.linalg.norm(d, axis=1)
+        r_len = (dist - (self.length + zero[i] * self.stretch)) / self.s_len
+        u_pred = np.einsum("nji,nj->ni", r_base, d / dist[:, None])  # R' d / |d|
+        r_dir = (u_pred - self.u) / self.s_dir
+        r_tilt = (tilt[i] - self.tilt) / TILT_SIGMA
+        # a still payload: its cables' pull and moment about its COM balance its weight
+        pull = (self.tension / dist)[:, None] * d
+        wrench = np.zeros((self.n_poses, 6))
+        np.add.at(wrench, kk[moved], np.hstack([pull, np.cross(attach - p_pose, pull)])[moved])
+        wrench[:, 2] -= self.weight
+        r_statics = (wrench / self.wrench_sigma)[:, self.free]
+        prior = np.concatenate([((base - self.start_base) / PRIOR_BASE).ravel(),
+                                (heading - self.start_heading) / PRIOR_HEADING,
+                                zero / PRIOR_ZERO,
+                                ((tilt - self.start_tilt) / PRIOR_TILT).ravel()])
+        return np.concatenate([r_len, r_dir.ravel(), r_tilt.ravel(), r_statics.ravel(), prior])
+
+
+def calibrate(rig: Rig, rest: PoseReadings, poses: Sequence[PoseReadings],
+              modules: Sequence[str] | None = None) -> Calibration:
+    """Every module's base position and heading and its length zero from its readings at rest
+    (``rest``: the world frame's pose) and at ``poses`` (see the module's docstring)."""
+    ids = list(modules or rig.module_ids)
+    seen = set(rest.readings)
+    for p in poses:
+        seen |= set(p.readings)
+    missing = [m for m in ids if m not in seen]
+    if missing:
+        raise ValueError(f"no readings of module(s) {', '.join(missing)}")
+    problem = _Problem(rig, ids, poses, rest)
+    started = time.process_time()
+    result = least_squares(problem.residuals, problem.x0(), method="lm", x_scale="jac",
+                           xtol=1e-10, ftol=1e-10, max_nfev=100 * problem.size)
+    solve_s = time.process_time() - started
+    jac = result.jac.toarray() if hasattr(result.jac, "toarray") else np.asarray(result.jac)
+    info = jac.T @ jac
+    n_data = problem.n_data
+    dof = max(n_data - problem.size, 1)
+    data = result.fun[:n_data]
+    scale = max(float(data @ data) / dof, 1.0)
+    cov = np.linalg.pinv(info) * scale
+    base, heading, zero, tilt, _, _ = problem.unpack(result.x)
+    sigma = np.sqrt(np.maximum(np.diag(cov), 0.0))[:PER_MODULE * problem.n_modules].reshape(
+        -1, PER_MODULE)
+    # the condition of what the readings alone say of the modules (the poses taken out)
+    m = PER_MODULE * problem.n_modules
+    data_jac = jac[:n_data]
+    full = data_jac.T @ data_jac
+    a, b, c = full[:m, :m], full[:m, m:], full[m:, m:]
+    condition = _condition(a - b @ np.linalg.solve(c + 1e-9 * np.eye(c.shape[0]), b.T)
+                           if c.size else a, problem.n_modules)
+    n = problem.n_obs
+    out: dict[str, ModuleEstimate] = {}
+    for i, module_id in enumerate(ids):
+        mine = problem.module == i
+        lengths = data[:n][mine] * problem.s_len
+        directions = data[n:4 * n].reshape(-1, 3)[mine] * problem.s_dir
+        out[module_id] = ModuleEstimate(
+            module_id, tuple(float(v) for v in base[i]), float(heading[i]),  # type: ignore[arg-type]
+            rig.module(module_id).length_zero + float(zero[i]),
+            (float(tilt[i, 0]), float(tilt[i, 1])),
+            tuple(float(3.0 * v) for v in sigma[i, :3]),  # type: ignore[arg-type]
+            float(3.0 * sigma[i, 3]), float(3.0 * sigma[i, 4]),
+            float(np.sqrt(np.mean(lengths**2))) if lengths.size else math.nan,
+            float(np.sqrt(np.mean(np.sum(directions**2, axis=1)))) if directions.size
+            else math.nan)
+    return Calibration(out, len(poses), condition, math.sqrt(scale), solve_s, result.nfev)
+
+
+# ---------------------------------------------------------------------------- the poses
+
+
+@dataclass(frozen=True, slots=True)
+class Plan:
+    """The poses :func:`plan_poses` chose, in the order to visit them, with the condition of
+    the problem they make (as :class:`Calibration`'s) and the motion's estimated time (s)."""
+
+    poses: list[tuple[tuple[float, float, float], tuple[float, float, float]]]
+    condition: float
+    motion_s: float
+
+
+def ideal_readings(rig: Rig, position: Sequence[float], rpy: Sequence[float],
+                   modules: Sequence[str] | None = None) -> PoseReadings:
+    """The readings the rig file's modules would give at a pose, without noise or tension
+    (what the planner judges a pose by)."""
+    rotation = rpy_to_matrix(rpy)
+    out = {}
+    attachments = dict(zip(rig.module_ids, rig.attachments_from_com(), strict=True))
+    for module_id in modules or rig.module_ids:
+        spec = rig.module(module_id)
+        d = np.asarray(spec.anchor) - (np.asarray(position) + rotation @ attachments[module_id])
+        length = float(np.linalg.norm(d))
+        u = spec.rotation().T @ (d / length)
+        out[module_id] = CableReading((float(u[0]), float(u[1]), float(u[2])),
+                                      length, 0.0, spec.tilt)
+    return PoseReadings(tuple(float(v) for v in position),  # type: ignore[arg-type]
+                        tuple(float(v) for v in rpy), out)  # type: ignore[arg-type]
+
+
+def _numeric_jacobian(problem: _Problem) -> np.ndarray:
+    x = problem.x0()
+    f0 = problem.residuals(x)[:problem.n_data]
+    jac = np.empty((f0.size, x.size))
+    for j in range(x.size):
+        step = 1e-6
+        x[j] += step
+        jac[:, j] = (problem.residuals(x)[:problem.n_data] - f0) / step
+        x[j] -= step
+    return jac
+
+
+def _module_information(rig: Rig, rest: PoseReadings, pose: PoseReadings | None,
+                        ids: Sequence[str]) -> np.ndarray:
+    """The information one pose's readings give on the modules' unknowns, its own pose's
+    unknowns taken out (their Schur complement); ``pose`` None: the rest pose's."""
+    problem = _Problem(rig, ids, [] if pose is None else [pose],
+                       rest if pose is None else PoseReadings(rest.position, rest.rpy, {}))
+    jac = _numeric_jacobian(problem)
+    info = jac.T @ jac
+    m = PER_MODULE * len(ids)
+    if pose is None:
+        return info
+    a, b, c = info[:m, :m], info[:m, m:], info[m:, m:]
+    return a - b @ np.linalg.solve(c + 1e-9 * np.eye(c.shape[0]), b.T)
+
+
+def _candidates(rig: Rig, lift: float, per_axis: int = 5) -> list[np.ndarray]:
+    """Poses on a grid through the workspace box (its middle 80 %, from ``lift`` m above the
+    rest pose) where the rig file's modules hold the payload with room to spare."""
+    from coordinator.statics import solve_at_pose  # the QP's solver: only for planning
+
+    lo, hi = np.asarray(rig.workspace.lo, float), np.asarray(rig.workspace.hi, float)
+    rest = np.asarray(rig.payload.home_position, dtype=float)
+    lo[2] = max(lo[2], rest[2] + lift)
+    span = hi - lo
+    lo, hi = lo + 0.1 * span, hi - 0.1 * span
+    axes = [np.linspace(lo[a], hi[a], per_axis) if a in rig.dof and span[a] > 0 else
+            np.array([rig.control.hold_position[a]]) for a in range(3)]
+    rotation = rpy_to_matrix(rig.control.hold_rpy)
+    out = []
+    for x in axes[0]:
+        for y in axes[1]:
+            for z in axes[2]:
+                p = np.array([x, y, z])
+                result = solve_at_pose(rig, p.tolist(), rotation).result
+                spare = min(m.t_max for m in rig.modules) * 0.8
+                if result.feasible and float(np.max(result.tensions)) < spare:
+                    out.append(p)
+    return out
+
+
+def plan_poses(rig: Rig, n: int = 12, lift: float = 0.05,
+               modules: Sequence[str] | None = None) -> Plan:
+    """``n`` poses that make every unknown of :func:`calibrate` observable: chosen one by one
+    from a grid through the workspace (:func:`_candidates`), each the one that adds the most
+    information (the largest log-determinant, D-optimal) to what the rest pose and the poses
+    before it give; then ordered nearest first from the rest pose, lifted by ``lift`` m."""
+    ids = list(modules or rig.module_ids)
+    rpy = rig.control.hold_rpy
+    rest_p = rig.payload.home_position
+    rest = ideal_readings(rig, rest_p, rig.payload.home_rpy, ids)
+    units = np.tile(PRIORS, len(ids))
+    prior = np.diag(1.0 / units**2)
+    total = _module_information(rig, rest, None, ids) + prior
+    candidates = _candidates(rig, lift)
+    if not candidates:
+        raise ValueError(f"rig {rig.name}: no pose in its workspace where its modules hold "
+                         f"the payload with room to spare")
+    infos = [_module_information(rig, rest, ideal_readings(rig, c.tolist(), rpy, ids), ids)
+             for c in candidates]
+    chosen: list[int] = []
+    for _ in range(min(n, len(candidates))):
+        best, best_value = -1, -math.inf
+        for j, info in enumerate(infos):
+            if j in chosen:
+                continue
+            sign, value = np.linalg.slogdet(total + info)
+            if sign > 0 and value > best_value:
+                best, best_value = j, value
+        chosen.append(best)
+        total = total + infos[best]
+    condition = _condition(total - prior, len(ids))
+    # nearest first, from the rest pose lifted
+    here = np.asarray(rest_p, dtype=float) + np.array([0.0, 0.0, lift])
+    order, left = [], list(chosen)
+    while left:
+        j = min(left, key=lambda c: float(np.linalg.norm(candidates[c] - here)))
+        order.append(j)
+        left.remove(j)
+        here = candidates[j]
+    c = rig.control
+    motion, here = 0.0, np.asarray(rest_p, dtype=float)
+    for j in order:
+        motion += hop_time(float(np.linalg.norm(candidates[j] - here)), c.max_speed,
+                           c.max_acceleration)
+        here = candidates[j]
+    poses = [(tuple(float(v) for v in candidates[j]), tuple(float(v) for v in rpy))
+             for j in order]
+    return Plan(poses, condition, motion)  # type: ignore[arg-type]
+
+
+def hop_time(distance: float, speed: float, accel: float) -> float:
+    """A straight move's time (s) at most ``speed`` and ``accel`` (a trapezoid)."""
+    if distance <= speed * speed / accel:
+        return 2.0 * math.sqrt(distance / accel)
+    return distance / speed + speed / accel

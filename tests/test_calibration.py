@@ -1,0 +1,123 @@
+"""Where the modules stand: the calibration's solve on readings made from a known placement
+(:mod:`coordinator.calibration`), its poses, and the rig file it writes."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from co3mandr.calibrate import calibrated_text, placed
+from coordinator.calibration import (
+    DIRECTION_SIGMA,
+    CableReading,
+    PoseReadings,
+    calibrate,
+    plan_poses,
+)
+from coordinator.core import estimated_dof
+from coordinator.statics import solve_at_pose
+from schemas.frames import base_rotation, rpy_to_matrix
+from schemas.rig import Rig, load_rig
+from sim.world import Placement, true_placements
+from tests.conftest import PAPER_RIG, SPATIAL_RIG
+
+
+def readings(rig: Rig, truth: list[Placement], position: tuple[float, float, float],
+             rng: np.random.Generator, rest: bool = False) -> PoseReadings:
+    """What the modules of a placement read at a pose: directions quantised as the sim's
+    encoders are, lengths short by each drum's true zero, tilts with an IMU's noise, and
+    tensions that hold the payload still where it truly is (at rest: each its floor)."""
+    step = 2.0 * math.pi / 2**rig.sim.encoder_bits
+    out = {}
+    rotation = rpy_to_matrix(rig.control.hold_rpy)
+    true_rig = dataclasses.replace(rig, modules=tuple(
+        spec.placed(p.base, p.heading, p.tilt) for spec, p in zip(rig.modules, truth,
+                                                                  strict=True)))
+    if rest:
+        tensions = np.array([m.t_min for m in rig.modules])
+    else:  # the QP's, then made to balance exactly (its tension weight leaves a residual)
+        solution = solve_at_pose(true_rig, position, rotation)
+        rows = list(estimated_dof(rig.dof))  # a planar rig's payload turns in its plane too
+        J, w = solution.structure[rows], solution.wrench_des[rows]
+        tensions = solution.result.tensions + np.linalg.pinv(J) @ (w - J @ solution.result.tensions)
+    for spec, p, b, tension in zip(rig.modules, truth, rig.attachments_from_com(), tensions,
+                                   strict=True):
+        r = base_rotation(p.heading, p.tilt)
+        exit_point = np.asarray(p.base) + r @ np.asarray(spec.exit)
+        d = exit_point - (np.asarray(position) + rotation @ b)
+        length = float(np.linalg.norm(d))
+        toward = r.T @ (-d / length)  # from the exit point toward the payload
+        yaw = round(math.atan2(toward[1], toward[0]) / step) * step
+        pitch = round(math.atan2(toward[2], math.hypot(toward[0], toward[1])) / step) * step
+        u = (-math.cos(pitch) * math.cos(yaw), -math.cos(pitch) * math.sin(yaw), -math.sin(pitch))
+        tilt = (p.tilt[0] + rng.normal(0.0, 1e-4), p.tilt[1] + rng.normal(0.0, 1e-4))
+        stretched = 1.0 + tension / spec.cable_ea
+        out[spec.id] = CableReading(u, (length / stretched - p.length_zero + spec.length_zero)
+                                    * stretched, float(tension), tilt)
+    return PoseReadings(position, rig.control.hold_rpy, out)
+
+
+@pytest.mark.parametrize("path", [PAPER_RIG, SPATIAL_RIG], ids=["paper", "spatial"])
+def test_a_placement_off_by_a_tape_measure_is_found_to_millimetres(path: Path) -> None:
+    """Bases off by up to 0.2 m, headings by 10 deg, tilts by 5 deg, drum zeros by 0.1 m:
+    from the rest pose and the planned poses' readings (directions as quantised as the sim's
+    12-bit encoders), each base within the issue's 10 mm, each heading within 0.2 deg, each
+    zero within 2 mm, and each inside its own 3-sigma bound."""
+    rig = placed(load_rig(path), seed=3)
+    truth = true_placements(rig)
+    plan = plan_poses(rig, 12)
+    assert len(plan.poses) == 12 and math.isfinite(plan.condition)
+    rng = np.random.default_rng(0)
+    rest = readings(rig, truth, rig.payload.home_position, rng, rest=True)
+    poses = [readings(rig, truth, p, rng) for p, _ in plan.poses]
+    found = calibrate(rig, rest, poses)
+    assert found.solve_s < 2.0  # the issue's bound on one core
+    for spec, true in zip(rig.modules, truth, strict=True):
+        est = found.modules[spec.id]
+        off = np.asarray(est.base) - np.asarray(true.base)
+        assert np.linalg.norm(off) < 0.010, (spec.id, off)
+        assert abs(est.heading - true.heading) < math.radians(0.2), spec.id
+        assert abs(est.length_zero - true.length_zero) < 0.002, spec.id
+        assert np.all(np.abs(off) <= np.asarray(est.base_3sigma) + 1e-9), (spec.id, off)
+        # the residuals are the encoders' quantisation: about a step over sqrt(12) each
+        assert est.direction_rms < 3.0 * DIRECTION_SIGMA, spec.id
+
+
+def test_a_rig_without_poses_is_ill_conditioned_and_says_so() -> None:
+    """The rest pose alone cannot tell a module's heading from its base's place: the problem's
+    condition says so (the priors keep the solve from failing)."""
+    rig = placed(load_rig(PAPER_RIG), seed=1)
+    truth = true_placements(rig)
+    rng = np.random.default_rng(1)
+    found = calibrate(rig, readings(rig, truth, rig.payload.home_position, rng, rest=True), [])
+    assert found.condition > 1e6
+
+
+def test_a_module_never_read_is_an_error() -> None:
+    rig = load_rig(PAPER_RIG)
+    rest = PoseReadings(rig.payload.home_position, (0.0, 0.0, 0.0), {})
+    with pytest.raises(ValueError, match="no readings of module"):
+        calibrate(rig, rest, [])
+
+
+def test_the_calibrated_rig_file_keeps_its_comments_and_places_the_modules(
+        tmp_path: Path) -> None:
+    rig = placed(load_rig(PAPER_RIG), seed=2)
+    truth = true_placements(rig)
+    plan = plan_poses(rig, 12)
+    rng = np.random.default_rng(2)
+    found = calibrate(rig, readings(rig, truth, rig.payload.home_position, rng, rest=True),
+                      [readings(rig, truth, p, rng) for p, _ in plan.poses])
+    text, diff = calibrated_text(PAPER_RIG, found)
+    assert "# The rig of the paper" in text and "+length_zero" in diff
+    out = tmp_path / "calibrated.toml"
+    out.write_text(text)
+    calibrated = load_rig(out)
+    for spec, true in zip(calibrated.modules, truth, strict=True):
+        exit_point = np.asarray(true.base) + base_rotation(true.heading, true.tilt) @ \
+            np.asarray(spec.exit)
+        assert np.linalg.norm(np.asarray(spec.anchor) - exit_point) < 0.01, spec.id
