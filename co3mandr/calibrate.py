@@ -35,7 +35,9 @@ from schemas.messages import ModuleState
 from schemas.rig import Rig, rig_from_dict
 
 SETTLE = 1.0  # s after arriving before the readings are taken (the payload's swing dies)
-DWELL = 0.5  # s of readings averaged at each pose
+DWELL = 0.5  # s of readings averaged at each pose, once the payload is still
+STILL = 0.003  # m/s: the payload is still when no cable runs faster than this in a dwell
+WAIT = 10.0  # s: the longest a pose waits for a still payload
 
 
 def average(states: Sequence[ModuleState]) -> CableReading:
@@ -87,15 +89,25 @@ def run(rig: Rig, mover: Mover, n_poses: int = 12, lift: float = 0.05,
     say(f"rest pose: {len(rest.readings)} modules read")
     start = mover.elapsed()
     poses = []
+    notes = []
     for k, (position, rpy) in enumerate(plan.poses):
         mover.goto(position, rpy)
-        states = mover.dwell(DWELL)
+        for _ in range(int(WAIT / DWELL)):
+            states = mover.dwell(DWELL)
+            fastest = max((abs(s.speed) for v in states.values() for s in v), default=0.0)
+            if fastest <= STILL:
+                break
+        else:
+            notes.append(f"pose {k + 1}: the payload was not still within {WAIT:g} s "
+                         f"(a cable ran at {1000 * fastest:.0f} mm/s): not used")
+            say(notes[-1])
+            continue
         readings = {m: average(s) for m, s in states.items() if s}
         poses.append(PoseReadings(position, rpy, readings))
         say(f"pose {k + 1}/{len(plan.poses)} at ({', '.join(f'{v:.3f}' for v in position)}) "
             f"m: {len(readings)} modules read")
     motion = mover.elapsed() - start
-    return Run(plan, rest, poses, calibrate(rig, rest, poses), motion)
+    return Run(plan, rest, poses, calibrate(rig, rest, poses), motion, notes)
 
 
 class HarnessMover:
@@ -191,8 +203,8 @@ class RigMover:
 
 def calibrated_text(path: str | Path, result: Calibration) -> tuple[str, str]:
     """The rig file's text with every module's base pose and length zero as found (a module
-    given by ``anchor`` gets ``base`` at that exit point instead), comments kept, and the
-    diff; the new text must still be a valid rig."""
+    given by ``anchor`` gets ``base`` at that exit point instead) and the anchor watch on,
+    comments kept, and the diff; the new text must still be a valid rig."""
     path = Path(path)
     before = path.read_text()
     doc = tomlkit.parse(before)
@@ -208,6 +220,11 @@ def calibrated_text(path: str | Path, result: Calibration) -> tuple[str, str]:
             del table["anchor"]
         for key, value in values.items():
             table[key] = value
+    safety = doc.get("safety")
+    if safety is None:
+        safety = tomlkit.table()
+        doc["safety"] = safety
+    safety["anchor_watch"] = True  # the base poses are known now: watch them
     after = tomlkit.dumps(doc)
     rig_from_dict(tomlkit.parse(after).unwrap(), str(path))
     diff = "".join(difflib.unified_diff(before.splitlines(keepends=True),

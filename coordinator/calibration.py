@@ -47,6 +47,7 @@ PRIOR_TILT = math.radians(10.0)  # a base's tilt, before its IMU is read
 TILT_SIGMA = 1e-4  # rad: one tilt reading (the agent's low-passed IMU, averaged at a pose)
 FORCE_SIGMA = 1.0  # N: a still payload's balance of forces (load cells, friction, its swing)
 MOMENT_SIGMA = 0.2  # N m: and of moments about its COM
+SPARE = 0.6  # of the tension ceiling: the most a planned pose asks of a module
 PER_MODULE = 7  # each module's unknowns: base (3), heading, length zero, tilt (2)
 PRIORS = (PRIOR_BASE,) * 3 + (PRIOR_HEADING, PRIOR_ZERO, PRIOR_TILT, PRIOR_TILT)
 LENGTH_SIGMA = 0.001  # m: a cable's length reading at rest (drum counts, stretch, swing)
@@ -372,15 +373,17 @@ def _module_information(rig: Rig, rest: PoseReadings, pose: PoseReadings | None,
 
 
 def _candidates(rig: Rig, lift: float, per_axis: int = 5) -> list[np.ndarray]:
-    """Poses on a grid through the workspace box (its middle 80 %, from ``lift`` m above the
-    rest pose) where the rig file's modules hold the payload with room to spare."""
+    """Poses on a grid through the workspace box (its middle 60 %, from ``lift`` m above the
+    rest pose) where the rig file's modules hold the payload with room to spare (their
+    tensions within :data:`SPARE` of their ceilings: the rig as believed is off by a tape
+    measure's error, and its payload swings more near the edges)."""
     from coordinator.statics import solve_at_pose  # the QP's solver: only for planning
 
     lo, hi = np.asarray(rig.workspace.lo, float), np.asarray(rig.workspace.hi, float)
     rest = np.asarray(rig.payload.home_position, dtype=float)
     lo[2] = max(lo[2], rest[2] + lift)
     span = hi - lo
-    lo, hi = lo + 0.1 * span, hi - 0.1 * span
+    lo, hi = lo + 0.2 * span, hi - 0.2 * span
     axes = [np.linspace(lo[a], hi[a], per_axis) if a in rig.dof and span[a] > 0 else
             np.array([rig.control.hold_position[a]]) for a in range(3)]
     rotation = rpy_to_matrix(rig.control.hold_rpy)
@@ -390,7 +393,7 @@ def _candidates(rig: Rig, lift: float, per_axis: int = 5) -> list[np.ndarray]:
             for z in axes[2]:
                 p = np.array([x, y, z])
                 result = solve_at_pose(rig, p.tolist(), rotation).result
-                spare = min(m.t_max for m in rig.modules) * 0.8
+                spare = min(m.t_max for m in rig.modules) * SPARE
                 if result.feasible and float(np.max(result.tensions)) < spare:
                     out.append(p)
     return out

@@ -197,7 +197,9 @@ class Safety:
     (a jammed drum, a dead drive). ``cable``: the broken-cable detector's thresholds (the
     table's ``cable_*``, :class:`schemas.detectors.CableRules`), one detector for the agent
     and the coordinator. ``anchor_watch``: the coordinator holds the payload for a module
-    whose base moves, and re-estimates it (:mod:`coordinator.anchorwatch`).
+    whose base moves, and re-estimates it (:mod:`coordinator.anchorwatch`); for a rig whose
+    base poses are known to millimetres (``co3mandr calibrate`` turns it on in the rig file it
+    writes): against a tape measure's, every module would seem to have moved.
     """
 
     hold_after: float
@@ -211,7 +213,7 @@ class Safety:
     follow_error_max: float = 80.0
     follow_error_time: float = 0.3
     cable: CableRules = field(default_factory=CableRules)
-    anchor_watch: bool = True
+    anchor_watch: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -796,7 +798,7 @@ def _read_safety(t: _Table, rates: Rates) -> Safety:
         leave_time=t.quantity("leave_time", "time", 0.2, positive=True),
         follow_error_max=t.quantity("follow_error_max", "force", 80.0, positive=True),
         follow_error_time=t.quantity("follow_error_time", "time", 0.3, positive=True),
-        anchor_watch=t.boolean("anchor_watch", True),
+        anchor_watch=t.boolean("anchor_watch", False),
         # a taut cable's transients dip well under the floor (10 N after a fast 80 -> 30 N
         # step, 4.5 N in a lift on a loaded machine); a cut cable reads its load cell's
         # noise, about 0.3 N
