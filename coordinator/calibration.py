@@ -328,19 +328,24 @@ class Plan:
 
 
 def ideal_readings(rig: Rig, position: Sequence[float], rpy: Sequence[float],
-                   modules: Sequence[str] | None = None) -> PoseReadings:
-    """The readings the rig file's modules would give at a pose, without noise or tension
-    (what the planner judges a pose by)."""
+                   modules: Sequence[str] | None = None, rest: bool = False) -> PoseReadings:
+    """The readings the rig file's modules would give at a pose, without noise, with the
+    QP's tensions (at ``rest``: each its floor): what the planner judges a pose by."""
+    from coordinator.statics import solve_at_pose  # the QP's solver: only for planning
+
     rotation = rpy_to_matrix(rpy)
+    ids = list(modules or rig.module_ids)
+    tensions = [rig.module(m).t_min for m in ids] if rest else \
+        solve_at_pose(rig, position, rotation, modules=ids).result.tensions.tolist()
     out = {}
     attachments = dict(zip(rig.module_ids, rig.attachments_from_com(), strict=True))
-    for module_id in modules or rig.module_ids:
+    for module_id, tension in zip(ids, tensions, strict=True):
         spec = rig.module(module_id)
         d = np.asarray(spec.anchor) - (np.asarray(position) + rotation @ attachments[module_id])
         length = float(np.linalg.norm(d))
         u = spec.rotation().T @ (d / length)
         out[module_id] = CableReading((float(u[0]), float(u[1]), float(u[2])),
-                                      length, 0.0, spec.tilt)
+                                      length, float(tension), spec.tilt)
     return PoseReadings(tuple(float(v) for v in position),  # type: ignore[arg-type]
                         tuple(float(v) for v in rpy), out)  # type: ignore[arg-type]
 
@@ -408,7 +413,7 @@ def plan_poses(rig: Rig, n: int = 12, lift: float = 0.05,
     ids = list(modules or rig.module_ids)
     rpy = rig.control.hold_rpy
     rest_p = rig.payload.home_position
-    rest = ideal_readings(rig, rest_p, rig.payload.home_rpy, ids)
+    rest = ideal_readings(rig, rest_p, rig.payload.home_rpy, ids, rest=True)
     units = np.tile(PRIORS, len(ids))
     prior = np.diag(1.0 / units**2)
     total = _module_information(rig, rest, None, ids) + prior

@@ -344,12 +344,16 @@ class CoordinatorCore:
         return tuple(out)
 
     def _taut(self, member: Member) -> bool:
-        """Whether a module that would join has taken up its cable: it carries at least
-        :data:`JOIN_TAUT` of its floor. A slack cable joined at its floor would be counted on
-        for a share it cannot carry until it is taken up: the others would let the payload
-        down by the slack (0.45 m for a lower module of the paper rig joining at the hold)."""
-        assert member.state is not None
-        return member.state.tension >= JOIN_TAUT * self._t_min[self._index[member.state.id]]
+        """Whether a module that would join has taken up its cable: a fresh one (STANDBY: it
+        takes up its slack on its own, at its floor) once it carries :data:`JOIN_TAUT` of its
+        floor. A slack cable joined at its floor would be counted on for a share it cannot
+        carry until it is taken up: the others would let the payload down by the slack (0.45 m
+        for a lower module of the paper rig joining at the hold). A module that held before
+        (SAFE or HOLD after a stall, an e-stop) joins at once: it resumes on setpoints only."""
+        s = member.state
+        assert s is not None
+        return s.mode is not ModuleMode.STANDBY or \
+            s.tension >= JOIN_TAUT * self._t_min[self._index[s.id]]
 
     def update_members(self, now: float, out: CycleOutput) -> tuple[str, ...]:
         """Who is in this cycle; a module that joins is pinned at the tension it holds (its

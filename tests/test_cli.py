@@ -22,7 +22,8 @@ SUBCOMMANDS = [("solve",), ("bench", "qp"), ("bench", "loop"), ("sim",), ("agent
                ("coordinator", "hold"), ("coordinator", "stop"), ("estop",), ("launch",),
                ("router",), ("teleop",), ("workspace",), ("experiment",), ("certs", "make"),
                ("record",), ("replay",), ("view",), ("plot",), ("docs",), ("hw", "scan"),
-               ("hw", "check"), ("hw", "monitor"), ("reset",)]
+               ("hw", "check"), ("hw", "monitor"), ("reset",), ("calibrate",),
+               ("bench", "calibrate")]
 
 
 @pytest.mark.integration
