@@ -49,7 +49,7 @@ def random_problem(seed: int, n: int, k: int) -> tuple[np.ndarray, np.ndarray]:
 
 @pytest.mark.parametrize("backend", BACKENDS)
 @given(seed=st.integers(0, 10**6), n=st.integers(1, 12), k=st.sampled_from([2, 3, 6]))
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, derandomize=True)  # the same examples on every run
 def test_kkt_on_random_geometries(backend: str, seed: int, n: int, k: int) -> None:
     J, w = random_problem(seed, n, k)
     lo, hi = np.full(n, 30.0), np.full(n, 800.0)
@@ -66,7 +66,7 @@ def test_kkt_on_random_geometries(backend: str, seed: int, n: int, k: int) -> No
 
 @pytest.mark.parametrize("backend", FAST)
 @given(seed=st.integers(0, 10**6), n=st.integers(2, 16), k=st.sampled_from([3, 6]))
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, derandomize=True)  # the same examples on every run
 def test_objective_matches_the_exact_reference(backend: str, seed: int, n: int, k: int) -> None:
     J, w = random_problem(seed, n, k)
     reference = solve_tensions(J, w, 30.0, 800.0, backend="scipy")
