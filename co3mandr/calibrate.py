@@ -36,7 +36,7 @@ from schemas.rig import Rig, rig_from_dict
 
 SETTLE = 1.0  # s after arriving before the readings are taken (the payload's swing dies)
 DWELL = 0.5  # s of readings averaged at each pose, once the payload is still
-STILL = 0.003  # m/s: the payload is still when no cable runs faster than this in a dwell
+STILL = 0.003  # m/s: the payload is still when no cable's far end drifts faster over a dwell
 WAIT = 10.0  # s: the longest a pose waits for a still payload
 
 
@@ -51,6 +51,22 @@ def average(states: Sequence[ModuleState]) -> CableReading:
                         float(np.mean([s.tension for s in states])),
                         (float(np.mean([s.tilt[0] for s in states])),
                          float(np.mean([s.tilt[1] for s in states]))))
+
+
+def drift(states: Mapping[str, Sequence[ModuleState]], seconds: float) -> float:
+    """How fast the far end of the fastest cable moved over a dwell (m/s): the change of its
+    length and of its direction times its length, between the dwell's first and last fifth
+    (a drum's own speed is no measure: the tension loop turns it to and fro all the time)."""
+    fastest = 0.0
+    for seen in states.values():
+        n = len(seen) // 5
+        if n == 0:
+            continue
+        first, last = average(seen[:n]), average(seen[-n:])
+        moved = math.hypot(last.length - first.length, last.length * float(
+            np.linalg.norm(np.subtract(last.u, first.u))))
+        fastest = max(fastest, moved / (0.8 * seconds))
+    return fastest
 
 
 class Mover(Protocol):
@@ -94,12 +110,12 @@ def run(rig: Rig, mover: Mover, n_poses: int = 12, lift: float = 0.05,
         mover.goto(position, rpy)
         for _ in range(int(WAIT / DWELL)):
             states = mover.dwell(DWELL)
-            fastest = max((abs(s.speed) for v in states.values() for s in v), default=0.0)
+            fastest = drift(states, DWELL)
             if fastest <= STILL:
                 break
         else:
             notes.append(f"pose {k + 1}: the payload was not still within {WAIT:g} s "
-                         f"(a cable ran at {1000 * fastest:.0f} mm/s): not used")
+                         f"(a cable's end drifted at {1000 * fastest:.0f} mm/s): not used")
             say(notes[-1])
             continue
         readings = {m: average(s) for m, s in states.items() if s}

@@ -2,16 +2,16 @@
 
 Each member's cable points at where its exit point is: ``q_i + L_i u_i`` (its attachment at the
 estimated pose plus its length along its measured direction, in the world). Against the exit
-point its base pose puts it at, that is the module's *misfit*. The pose comes from every
-member's cables, so one that moved drags the pose a little toward itself; a misfit over half
-:data:`SHIFT` is judged again against the pose of the other members alone (one Gauss-Newton
-step from the pose). Low-passed over :data:`FILTER`, a misfit over :data:`SHIFT` means the
-base slid; a tilt more than :data:`TIP` off the one it stood at means it tipped (its IMU reads
-that at once). Either holds the payload (the coordinator's HOLD, the module named and why)
-while the module's exit point is re-estimated from the other members' pose, as the mean of
-its cable's pointings over :data:`REESTIMATE_TIME`; once their spread puts the mean within
-:data:`GOOD`, the base is moved there (heading kept: one still pose cannot see it) and work
-resumes.
+point its base pose puts it at, that is the module's *misfit*, low-passed over :data:`FILTER`.
+The pose comes from every member's cables, so one that moved drags the pose toward itself and
+the others' misfits with it: once any misfit passes three quarters of :data:`SHIFT`, each
+member is judged against the pose of the other members alone (two Gauss-Newton steps from the
+pose), and the worst, if over :data:`SHIFT`, slid. A tilt more than :data:`TIP` off the one
+it stood at means it tipped (its IMU reads that at once). Either holds the payload (the
+coordinator stops the motion; the module named and why) while the module's exit point is
+re-estimated from the other members' pose, as the mean of its cable's pointings over at least
+:data:`REESTIMATE_TIME`; once their spread puts the mean within :data:`GOOD` (3 sigma), the
+base is moved there (heading kept: one still pose cannot see it) and work resumes.
 """
 
 from __future__ import annotations
@@ -93,14 +93,18 @@ class AnchorWatch:
             if tip > TIP:
                 return self._suspect(module_id, now, f"its base tipped by "
                                      f"{math.degrees(tip):.1f} deg")
-            off = float(np.linalg.norm(w.misfit))
-            if off > SHIFT / 2 and len(ids) > 1:  # judged against the others' pose
-                others = self._pointing_without(k, anchors, attachments, lengths, units,
-                                                position, rotation)
-                off = float(np.linalg.norm(others - anchors[k]))
-                if off > SHIFT and float(np.linalg.norm(w.misfit)) > SHIFT * 0.75:
-                    return self._suspect(module_id, now, f"its cable points {100 * off:.1f} "
-                                         f"cm off its exit point (its base slid)")
+        # one that moved drags the pose, and with it the others' misfits: once one is off,
+        # each is judged against the pose of the others alone, and the worst is the one
+        if len(ids) > 1 and max(float(np.linalg.norm(self.watched[m].misfit))
+                                for m in ids) > SHIFT * 0.75:
+            offs = [float(np.linalg.norm(self._pointing_without(
+                k, anchors, attachments, lengths, units, position, rotation) - anchors[k]))
+                for k in range(len(ids))]
+            worst = int(np.argmax(offs))
+            if offs[worst] > SHIFT:
+                return self._suspect(ids[worst], now, f"its cable points "
+                                     f"{100 * offs[worst]:.1f} cm off its exit point (its "
+                                     f"base slid)")
         return Verdict()
 
     def _suspect(self, module_id: str, now: float, why: str) -> Verdict:
