@@ -38,6 +38,7 @@ SETTLE = 1.0  # s after arriving before the readings are taken (the payload's sw
 DWELL = 0.5  # s of readings averaged at each pose, once the payload is still
 STILL = 0.003  # m/s: the payload is still when no cable's far end drifts faster over a dwell
 WAIT = 10.0  # s: the longest a pose waits for a still payload
+MIN_POSES = 4  # poses read, at least, for a solve
 
 
 def average(states: Sequence[ModuleState]) -> CableReading:
@@ -107,7 +108,12 @@ def run(rig: Rig, mover: Mover, n_poses: int = 12, lift: float = 0.05,
     poses = []
     notes = []
     for k, (position, rpy) in enumerate(plan.poses):
-        mover.goto(position, rpy)
+        try:
+            mover.goto(position, rpy)
+        except RuntimeError as exc:  # refused: out of reach as the rig is believed, or SAFE
+            notes.append(f"pose {k + 1}: {exc}: not used")
+            say(notes[-1])
+            continue
         for _ in range(int(WAIT / DWELL)):
             states = mover.dwell(DWELL)
             fastest = drift(states, DWELL)
@@ -123,6 +129,9 @@ def run(rig: Rig, mover: Mover, n_poses: int = 12, lift: float = 0.05,
         say(f"pose {k + 1}/{len(plan.poses)} at ({', '.join(f'{v:.3f}' for v in position)}) "
             f"m: {len(readings)} modules read")
     motion = mover.elapsed() - start
+    if len(poses) < MIN_POSES:
+        raise RuntimeError(f"only {len(poses)} of {len(plan.poses)} poses could be read (at "
+                           f"least {MIN_POSES} needed): " + "; ".join(notes))
     return Run(plan, rest, poses, calibrate(rig, rest, poses), motion, notes)
 
 
@@ -309,10 +318,16 @@ def placement_table(rig: Rig, seeds: Sequence[int], n_poses: int = 12,
     say = log or (lambda _line: None)
     rows: list[dict[str, Any]] = []
     held = checked = 0
+    failed = 0
     for seed in seeds:
         truth_rig = placed(rig, seed)
         truth = true_placements(truth_rig)
-        r = run(truth_rig, HarnessMover(truth_rig, seed=seed), n_poses)
+        try:
+            r = run(truth_rig, HarnessMover(truth_rig, seed=seed), n_poses)
+        except RuntimeError as exc:
+            failed += 1
+            say(f"seed {seed}: failed: {exc}")
+            continue
         for place, spec in enumerate(rig.modules):
             est, true = r.result.modules[spec.id], truth[place]
             err = np.asarray(est.base) - np.asarray(true.base)
@@ -334,6 +349,8 @@ def placement_table(rig: Rig, seeds: Sequence[int], n_poses: int = 12,
         worst = max(x["base_error_mm"] for x in rows if x["seed"] == seed)
         say(f"seed {seed}: worst base error {worst:.1f} mm, motion {r.motion_s:.0f} s, solve "
             f"{r.result.solve_s:.2f} s")
+    if not rows:
+        raise RuntimeError(f"every one of {failed} placements failed")
     base = np.array([x["base_error_mm"] for x in rows])
     summary = {
         "base_rms_mm": float(np.sqrt(np.mean(base**2))), "base_max_mm": float(base.max()),
@@ -343,5 +360,6 @@ def placement_table(rig: Rig, seeds: Sequence[int], n_poses: int = 12,
         "inside_3sigma_pct": 100.0 * held / max(checked, 1),
         "poses": max(x["poses"] for x in rows),
         "motion_max_s": max(x["motion_s"] for x in rows),
-        "solve_max_s": max(x["solve_s"] for x in rows)}
+        "solve_max_s": max(x["solve_s"] for x in rows),
+        "placements_failed": float(failed)}
     return rows, summary
