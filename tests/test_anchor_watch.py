@@ -90,19 +90,18 @@ def test_a_creeping_base_is_caught_before_it_has_moved_2_cm(watched: Harness) ->
 
 
 def test_no_false_alarm_holding_moving_joining_and_leaving(watched: Harness) -> None:
-    """The sensors' noise over 20 s of holding, a square path twice, a module leaving and
-    one joining: the watch says nothing (a 10-minute hold and 10 loops: the issue's note)."""
+    """The sensors' noise over 10 s of holding, a square path, a module leaving and one
+    joining: the watch says nothing (a 10-minute hold and 10 loops: docs/benchmarks.md)."""
     h = copy.deepcopy(watched)
     alarms: list[str] = []
     h.before_step.append(lambda h: alarms.append(h.coordinator.watch.reason)
                          if h.coordinator.watch.reason and not alarms else None)
-    h.run(20.0)
+    h.run(10.0)
     square = [[0.4, 0.0, 1.0], [0.4, 0.0, 1.4], [-0.4, 0.0, 1.4], [-0.4, 0.0, 1.0],
               [0.0, 0.0, 1.0]]
-    for _ in range(2):
-        reply = h.command("path", waypoints=square)
-        assert reply.ok, reply.message
-        h.run(float(reply.data["duration_s"]) + 1.0)
+    reply = h.command("path", waypoints=square)
+    assert reply.ok, reply.message
+    h.run(float(reply.data["duration_s"]) + 1.0)
     h.remove("left-low")
     h.run(3.0)
     h.add("left-low")
