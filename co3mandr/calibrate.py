@@ -54,6 +54,12 @@ def average(states: Sequence[ModuleState]) -> CableReading:
                          float(np.mean([s.tilt[1] for s in states]))))
 
 
+def rest_reading(r: Sequence[float]) -> CableReading:
+    """A module's reading at rest from the coordinator's ``(ux, uy, uz, length, tension, roll,
+    pitch)`` (:meth:`coordinator.core.CoordinatorCore.rest_readings`)."""
+    return CableReading((r[0], r[1], r[2]), r[3], r[4], (r[5], r[6]))
+
+
 def drift(states: Mapping[str, Sequence[ModuleState]], seconds: float) -> float:
     """How fast the far end of the fastest cable moved over a dwell (m/s): the change of its
     length and of its direction times its length, between the dwell's first and last fifth
@@ -146,8 +152,7 @@ class HarnessMover:
         self.h.run(6.0)  # rest, then the lift to the hold
 
     def rest(self) -> dict[str, CableReading]:
-        return {m: CableReading(tuple(r[:3]), r[3], r[4], (r[5], r[6]))  # type: ignore[arg-type]
-                for m, r in self.h.coordinator.rest_readings().items()}
+        return {m: rest_reading(r) for m, r in self.h.coordinator.rest_readings().items()}
 
     def goto(self, position: Sequence[float], rpy: Sequence[float]) -> None:
         args: dict[str, Any] = {"position": list(position)}
@@ -186,8 +191,7 @@ class RigMover:
             raise RuntimeError(f"the coordinator has no rest pose: {reply.message}; start the "
                                f"rig with the payload at rest where its world frame is")
         ids = [m for m in str(reply.data["modules"]).split(",") if m]
-        return {m: CableReading((r[0], r[1], r[2]), r[3], r[4], (r[5], r[6]))
-                for m, r in zip(ids, reply.data["readings"], strict=True)}
+        return {m: rest_reading(r) for m, r in zip(ids, reply.data["readings"], strict=True)}
 
     def goto(self, position: Sequence[float], rpy: Sequence[float]) -> None:
         rotates = 3 in self.rig.dof or 5 in self.rig.dof

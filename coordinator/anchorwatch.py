@@ -78,12 +78,10 @@ class AnchorWatch:
         self._last = now
         if len(ids) == 0:
             return Verdict()
-        attach = position + attachments @ rotation.T
-        pointing = attach + lengths[:, None] * units
-        misfits = pointing - anchors
         if self.suspect:
             return self._reestimate(now, ids, anchors, attachments, lengths, units, position,
                                     rotation)
+        misfits = position + attachments @ rotation.T + lengths[:, None] * units - anchors
         a = min(dt / FILTER, 1.0) if dt > 0.0 else 0.0
         for k, module_id in enumerate(ids):
             w = self.watched.setdefault(module_id, Watched(misfits[k].copy(), tilts[k]))

@@ -176,6 +176,7 @@ class CoordinatorCore:
         self.watch = AnchorWatch(estimated_dof(rig.dof))
         self._stopped_for_watch: Source | None = None
         self._rest_since: float | None = None  # gathering the rest pose's readings since
+        self._rest_done = False  # read, or never to be (the rig was at work)
         self._rest: dict[str, list[float]] = {}
         self._geometry = (self._anchors[[]], self._attachments[[]])
 
@@ -364,6 +365,8 @@ class CoordinatorCore:
         out.left = [i for i in self.active if i not in ids]
         for module_id in out.joined:
             self._join(module_id, now)
+        for module_id in out.left:
+            self.watch.forget(module_id)  # judged afresh when it is back
         self.active = ids
         return ids
 
@@ -570,16 +573,16 @@ class CoordinatorCore:
         commanded: the payload rests where the rig starts, the world frame's pose), the
         coordinator gathers the members' readings for :data:`REST_TIME` before it lifts:
         ``co3mandr calibrate``'s rest pose (:meth:`rest_readings`)."""
-        if self.source is not None or self._rest_since is math.inf:
+        if self.source is not None or self._rest_done:
             return False
         if any((s := self.members[i].state) is None or s.mode is not ModuleMode.STANDBY
                for i in ids):
-            self._rest_since = math.inf  # a rig already at work (a takeover): no rest pose
+            self._rest_done = True  # a rig already at work (a takeover): no rest pose
             return False
         if self._rest_since is None:
             self._rest_since = now
         if now - self._rest_since >= REST_TIME:
-            self._rest_since = math.inf
+            self._rest_done = True
             return False
         for module_id in ids:
             s = self.members[module_id].state

@@ -138,20 +138,12 @@ class ModuleSpec:
         """Its base's orientation (its heading, and ``tilt`` or else the rig file's)."""
         return base_rotation(self.heading, self.tilt if tilt is None else tilt)
 
-    def exit_point(self, base: Sequence[float] | None = None, heading: float | None = None,
-                   tilt: Sequence[float] | None = None) -> np.ndarray:
-        """The cable's exit point in the world for a base pose (default: the rig file's)."""
-        b = np.asarray(self.base_position if base is None else base, dtype=float)
-        rotation = base_rotation(self.heading if heading is None else heading,
-                                 self.tilt if tilt is None else tilt)
-        return b + rotation @ np.asarray(self.exit, dtype=float)
-
     def placed(self, base: Sequence[float], heading: float, tilt: Sequence[float],
                length_zero: float | None = None) -> ModuleSpec:
         """The module standing at another base pose (its anchor moved with it)."""
         b = (float(base[0]), float(base[1]), float(base[2]))
         t = (float(tilt[0]), float(tilt[1]))
-        anchor = self.exit_point(b, heading, t)
+        anchor = np.asarray(b) + base_rotation(heading, t) @ np.asarray(self.exit, dtype=float)
         return dataclasses.replace(
             self, base=b, heading=float(heading), tilt=t,
             anchor=(float(anchor[0]), float(anchor[1]), float(anchor[2])),
