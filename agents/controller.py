@@ -16,6 +16,8 @@ from schemas.rig import Drive
 
 FRICTION_ARRIVED = 0.5  # N: a move's tension this close to its reference has arrived
 RATE_FILTER = 0.05  # s: the low-pass on the reference's rate that the friction follows
+MOVE = 2.0  # a setpoint further than this many times the Coulomb friction is a move
+MOVE_MIN = 5.0  # N: and than this (a winch without friction): nearer ones are the QP's wobble
 ARRIVAL_ACCEL = 10.0  # the most change of rate an arrival reports, in accel_max
 
 
@@ -94,7 +96,7 @@ class TensionController:
         # QP's setpoint-to-setpoint wobble, a few ms each way, would otherwise flip it every
         # cycle and chatter the drum (the friction is what damps the drum on its cable)
         self._rate_ff += (rate - self._rate_ff) * dt / (RATE_FILTER + dt)
-        if w.coulomb > 0.0 and abs(to_go) > 2.0 * w.coulomb and to_go * rate > 0.0:
+        if w.coulomb > 0.0 and abs(to_go) > MOVE * w.coulomb and to_go * rate > 0.0:
             # a move, not a wobble
             direction = math.copysign(1.0, to_go)
             if direction != self._moving:
@@ -169,31 +171,44 @@ class TensionFromCurrent:
 
 class SetpointGuard:
     """What a module does to a setpoint's tension before tracking it: clamp to
-    ``[t_min, t_max]``, and shape it: its rate within ``rate_max`` (N/s) and the rate's change
-    within ``accel_max`` (N/s^2; 0: no limit), slowing down in time to arrive without
-    overshoot. The shaped reference is ``tracked``, its rate ``rate``, its change ``accel``."""
+    ``[t_min, t_max]``, and shape it: its rate within ``rate_max`` (N/s) and, for a move (a
+    setpoint that jumps more than ``move`` N from the one before), the rate's change within
+    ``accel_max`` (N/s^2; 0: no limit), slowing down in time to arrive without overshoot
+    (``moving`` until it arrives). The QP's stream of small changes passes within the rate
+    limit only: an S-curve on each would lag the coordinator's pose loop by several of its
+    cycles (6 ms for 1 N at 1e5 N/s^2), which set the 8-cable spatial rig's payload
+    swinging and its cables slack. The shaped reference is ``tracked``, its rate ``rate``,
+    its change ``accel``."""
 
     def __init__(self, t_min: float, t_max: float, rate_max: float,
-                 accel_max: float = 0.0) -> None:
+                 accel_max: float = 0.0, move: float = 0.0) -> None:
         if not 0.0 <= t_min <= t_max:
             raise ValueError(f"need 0 <= t_min <= t_max, got {t_min}, {t_max}")
         self.t_min, self.t_max, self.rate_max = t_min, t_max, rate_max
         self.accel_max = accel_max
+        self.move = move
         self.tracked = t_min
         self.rate = 0.0
         self.accel = 0.0
+        self.moving = False  # a move is under way: shaped until it arrives
+        self._wanted = t_min  # the setpoint before
 
     def start_from(self, tension: float) -> None:
         """Shape from ``tension`` at rest on (bumpless: from what the module holds now)."""
-        self.tracked = min(max(tension, self.t_min), self.t_max)
+        self.tracked = self._wanted = min(max(tension, self.t_min), self.t_max)
         self.rate = self.accel = 0.0
+        self.moving = False
 
     def track(self, wanted: float, dt: float) -> float:
         """The reference to track this period, moving toward ``wanted`` within the limits."""
         dt = max(dt, 0.0)
         target = min(max(wanted, self.t_min), self.t_max)
         left = target - self.tracked
-        if self.accel_max <= 0.0 or dt == 0.0:
+        if abs(target - self._wanted) > self.move:
+            self.moving = True
+        self._wanted = target
+        shaped = self.accel_max > 0.0 and dt > 0.0 and self.moving
+        if not shaped:
             step = min(max(left, -self.rate_max * dt), self.rate_max * dt)
             rate = step / dt if dt else 0.0
         else:
@@ -210,11 +225,13 @@ class SetpointGuard:
         # setpoint that wobbles toward the reference makes such arrivals of millions of
         # N/s^2 (seen over CAN at 500 Hz: kicks of 200 N, the drum set ringing); the change
         # reported stays within ARRIVAL_ACCEL times accel_max
-        if self.accel_max > 0.0 and dt > 0.0:
+        if shaped:
             most = ARRIVAL_ACCEL * self.accel_max
             self.accel = min(max((rate - self.rate) / dt, -most), most)
         else:
             self.accel = 0.0  # unshaped: its changes are steps, not a change to feed forward
         self.rate = rate
         self.tracked += step
+        if self.tracked == target:
+            self.moving = False
         return self.tracked

@@ -17,6 +17,8 @@ import math
 import time
 
 from agents.controller import (
+    MOVE,
+    MOVE_MIN,
     SetpointGuard,
     TensionController,
     TensionFromCurrent,
@@ -120,7 +122,8 @@ class AgentCore:
         self.controller = TensionController(gains, d.newtons_per_amp(), d.current_limit, winch,
                                             rig.rates.tension)
         self.guard = SetpointGuard(spec.t_min, spec.t_max, spec.tension_rate_max,
-                                   c.tension_accel_max if c.winch_feedforward else 0.0)
+                                   c.tension_accel_max if c.winch_feedforward else 0.0,
+                                   move=max(MOVE * d.friction_coulomb, MOVE_MIN))
         # no load cell: the tension from the motor's current
         self._from_current = (TensionFromCurrent(spec.drive)
                               if spec.tension_source == "current" else None)
@@ -387,7 +390,7 @@ class AgentCore:
         stiffness = self._stiffness(frame, tension) if self.rig.control.winch_feedforward \
             else 0.0
         current = self.controller.step(tracked, tension, dt, self.guard.rate, self.guard.accel,
-                                       stiffness, wanted - tracked)
+                                       stiffness, wanted - tracked if self.guard.moving else 0.0)
         if frame.drum_speed * self.spec.drive.drum_radius < -self.rig.control.take_up_speed:
             # taking up slack too fast: no more pull than the cable carries, so that the drum
             # does not snap the cable taut

@@ -30,6 +30,7 @@ from coordinator.calibration import (
     PoseReadings,
     calibrate,
     plan_poses,
+    rest_reading,
 )
 from schemas.messages import ModuleState
 from schemas.rig import Rig, rig_from_dict
@@ -52,12 +53,6 @@ def average(states: Sequence[ModuleState]) -> CableReading:
                         float(np.mean([s.tension for s in states])),
                         (float(np.mean([s.tilt[0] for s in states])),
                          float(np.mean([s.tilt[1] for s in states]))))
-
-
-def rest_reading(r: Sequence[float]) -> CableReading:
-    """A module's reading at rest from the coordinator's ``(ux, uy, uz, length, tension, roll,
-    pitch)`` (:meth:`coordinator.core.CoordinatorCore.rest_readings`)."""
-    return CableReading((r[0], r[1], r[2]), r[3], r[4], (r[5], r[6]))
 
 
 def drift(states: Mapping[str, Sequence[ModuleState]], seconds: float) -> float:

@@ -68,6 +68,12 @@ class CableReading:
     tilt: tuple[float, float]
 
 
+def rest_reading(r: Sequence[float]) -> CableReading:
+    """A module's reading at rest from the coordinator's ``(ux, uy, uz, length, tension, roll,
+    pitch)`` (:meth:`coordinator.core.CoordinatorCore.rest_readings`)."""
+    return CableReading((r[0], r[1], r[2]), r[3], r[4], (r[5], r[6]))
+
+
 @dataclass(frozen=True, slots=True)
 class PoseReadings:
     """The readings at one pose, with the pose the payload was sent to (its orientation is the

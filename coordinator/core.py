@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -102,6 +103,8 @@ def estimated_dof(dof: tuple[int, ...]) -> tuple[int, ...]:
 
 HANDOVER = 0.3  # s over which a new wrench source takes over from the last one
 REST_TIME = 0.3  # s of readings at rest before the first lift (the calibration's rest pose)
+ALIGN_LENGTH = 0.005  # m: a misfit at rest beyond the sensors' noise (the rest alignment)
+ALIGN_DIRECTION = 0.005  # rad: likewise, of a cable's direction
 TILT_STEP = 1e-4  # rad: a base orientation is made anew when its IMU's tilt changes this much
 JOIN_TAUT = 0.8  # of its floor: a joining module's cable carries this much once taken up
 
@@ -168,6 +171,8 @@ class CoordinatorCore:
         self._bases = np.array([m.base_position for m in rig.modules], dtype=float)
         self._headings = np.array([m.heading for m in rig.modules], dtype=float)
         self._exits = np.array([m.exit for m in rig.modules], dtype=float)
+        self._length_offsets = np.zeros(len(rig.modules))  # added to a module's length reading
+        self.aligned: dict[str, float] = {}  # the rest alignment's move of each anchor (m)
         self._attachments = rig.attachments_from_com()
         self._t_min = np.array([m.t_min for m in rig.modules])
         self._t_max = np.array([m.t_max for m in rig.modules])
@@ -244,10 +249,14 @@ class CoordinatorCore:
         member.rotation, member.tilt = rotation.tolist(), tilt
         self._geometry_ids = ()  # the members' anchors are made anew
 
-    def set_base(self, module_id: str, base: np.ndarray, heading: float) -> None:
-        """Where a module's base stands now (re-estimated: the anchor watch)."""
+    def set_base(self, module_id: str, base: np.ndarray, heading: float,
+                 length_offset: float | None = None) -> None:
+        """Where a module's base stands now (re-estimated: the anchor watch; aligned at rest)
+        and, given, what its length readings lack (m, added to each)."""
         i, member = self._index[module_id], self.members[module_id]
         self._bases[i], self._headings[i] = base, heading
+        if length_offset is not None:
+            self._length_offsets[i] = length_offset
         self._place(module_id, member.tilt if member.tilt is not None else
                     self.rig.module(module_id).tilt)
 
@@ -377,11 +386,14 @@ class CoordinatorCore:
                 now - self._mocap_t <= self.rig.safety.mocap_timeout:
             return PoseSource.MOCAP
         anchors, attachments = self._geometry_of(ids)
-        states = [self.members[i].state for i in ids]
-        self.estimator.update(anchors, attachments,
-                              np.array([s.length for s in states if s is not None]),
+        self.estimator.update(anchors, attachments, self._lengths(ids),
                               np.array([self.members[i].u for i in ids]), now)
         return PoseSource.FK
+
+    def _lengths(self, ids: tuple[str, ...]) -> np.ndarray:
+        """The members' cable lengths (their newest states', with their length offsets)."""
+        return np.array([s.length + self._length_offsets[self._index[i]] for i in ids
+                         if (s := self.members[i].state) is not None])
 
     def _geometry_of(self, ids: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
         """The members' anchors and attachments (rebuilt only when the members change)."""
@@ -583,6 +595,8 @@ class CoordinatorCore:
             self._rest_since = now
         if now - self._rest_since >= REST_TIME:
             self._rest_done = True
+            if self.rig.safety.align_at_rest:
+                self.align_at_rest(ids)
             return False
         for module_id in ids:
             s = self.members[module_id].state
@@ -600,8 +614,7 @@ class CoordinatorCore:
         anchors, attachments = self._geometry_of(ids)
         states = [self.members[i].state for i in ids]
         verdict = self.watch.update(
-            now, ids, anchors, attachments,
-            np.array([s.length for s in states if s is not None]),
+            now, ids, anchors, attachments, self._lengths(ids),
             np.array([self.members[i].u for i in ids]),
             [s.tilt for s in states if s is not None],
             self.estimator.position, self.estimator.rotation)
@@ -618,6 +631,46 @@ class CoordinatorCore:
             if isinstance(stopped, Goto):
                 self.move_to(vec3(stopped.profile.goal), now,
                              rotation=stopped.profile.goal_rotation)
+
+    def rest_misfit(self, ids: Sequence[str]) -> dict[str, tuple[float, float]]:
+        """Each member's misfit at rest against its base pose: ``(length, m; direction,
+        rad)`` between its readings at rest and its cable from its anchor to the payload at
+        its ``home_position``."""
+        rest = self.rest_readings()
+        home = np.asarray(self.rig.payload.home_position, dtype=float)
+        turn = rpy_to_matrix(self.rig.payload.home_rpy)
+        out = {}
+        for module_id in ids:
+            if module_id not in rest:
+                continue
+            i, r = self._index[module_id], rest[module_id]
+            d = self._anchors[i] - (home + turn @ self._attachments[i])
+            length = float(np.linalg.norm(d))
+            u = np.array(self.members[module_id].rotation) @ np.array(r[:3])
+            out[module_id] = (abs(length - r[3] - self._length_offsets[i]),
+                              float(np.linalg.norm(u - d / length)))
+        return out
+
+    def align_at_rest(self, ids: Sequence[str]) -> None:
+        """Where a member's readings at rest disagree with its base pose by more than
+        :data:`ALIGN_LENGTH` or :data:`ALIGN_DIRECTION` (a tape-measured rig), every member's
+        base pose and length zero become those that agree with the readings at rest and with
+        the rig file's as closely as they allow (``[safety] align_at_rest``)."""
+        from coordinator.calibration import PoseReadings, calibrate, rest_reading
+
+        misfit = self.rest_misfit(ids)
+        if not misfit or all(length <= ALIGN_LENGTH and direction <= ALIGN_DIRECTION
+                             for length, direction in misfit.values()):
+            return
+        rest = PoseReadings(self.rig.payload.home_position, self.rig.payload.home_rpy,
+                            {m: rest_reading(r) for m, r in self.rest_readings().items()})
+        found = calibrate(self.rig, rest, [], modules=list(rest.readings)).modules
+        for module_id, m in found.items():
+            i = self._index[module_id]
+            before = self._anchors[i].copy()
+            self.set_base(module_id, np.array(m.base), m.heading,
+                          m.length_zero - self.rig.module(module_id).length_zero)
+            self.aligned[module_id] = float(np.linalg.norm(self._anchors[i] - before))
 
     def rest_readings(self) -> dict[str, tuple[float, ...]]:
         """Each module's mean reading at rest before the lift: ``(ux, uy, uz, length,

@@ -192,6 +192,13 @@ class Safety:
     whose base moves, and re-estimates it (:mod:`coordinator.anchorwatch`); for a rig whose
     base poses are known to millimetres (``co3mandr calibrate`` turns it on in the rig file it
     writes): against a tape measure's, every module would seem to have moved.
+    ``align_at_rest``: where the readings at rest before the lift (the payload at its
+    ``home_position``, the world frame's pose) disagree with the base poses beyond the
+    sensors' noise, the coordinator lifts on the base poses and length zeros that agree with
+    them and with the rig file's as closely as they allow (a rest-only
+    :func:`coordinator.calibration.calibrate`): a tape-measured rig's forward kinematics is
+    then exact where the payload rests, and off near it only by the second order of the
+    tape's error.
     """
 
     hold_after: float
@@ -206,6 +213,7 @@ class Safety:
     follow_error_time: float = 0.3
     cable: CableRules = field(default_factory=CableRules)
     anchor_watch: bool = False
+    align_at_rest: bool = True
 
 
 @dataclass(frozen=True, slots=True)
@@ -791,6 +799,7 @@ def _read_safety(t: _Table, rates: Rates) -> Safety:
         follow_error_max=t.quantity("follow_error_max", "force", 80.0, positive=True),
         follow_error_time=t.quantity("follow_error_time", "time", 0.3, positive=True),
         anchor_watch=t.boolean("anchor_watch", False),
+        align_at_rest=t.boolean("align_at_rest", True),
         # a taut cable's transients dip well under the floor (10 N after a fast 80 -> 30 N
         # step, 4.5 N in a lift on a loaded machine); a cut cable reads its load cell's
         # noise, about 0.3 N
