@@ -201,6 +201,23 @@ def test_an_arrival_reports_a_bounded_change_of_rate() -> None:
     assert unshaped.rate == 4000.0 and unshaped.accel == 0.0  # steps, nothing to feed forward
 
 
+def test_only_a_move_is_shaped_the_qps_stream_passes_within_the_rate_limit() -> None:
+    """The QP's setpoints change a few newtons a cycle: each passes at once (an S-curve on
+    each would lag the pose loop); a jump of more than ``move`` is shaped until it arrives."""
+    guard = SetpointGuard(30.0, 400.0, 4000.0, accel_max=1e5, move=20.0)
+    guard.start_from(100.0)
+    for k in range(1, 20):  # a stream of 3 N changes every 2 ms (a tension step of 1 ms)
+        guard.track(100.0 + 3.0 * k, 0.001)
+        assert guard.track(100.0 + 3.0 * k, 0.001) == pytest.approx(100.0 + 3.0 * k)
+        assert not guard.moving and guard.accel == 0.0
+    start = guard.tracked
+    guard.track(start + 50.0, 0.001)  # a jump: a move, its rate's change bounded
+    assert guard.moving and guard.tracked - start <= 1e5 * 0.001**2 + 1e-9
+    for _ in range(200):
+        guard.track(start + 50.0, 0.001)
+    assert guard.tracked == pytest.approx(start + 50.0) and not guard.moving
+
+
 def test_the_friction_does_not_follow_the_qps_wobble() -> None:
     """A reference that wobbles +-5 N every 2 ms gets next to no friction feed-forward; a
     move of 50 N gets the whole Coulomb force until it arrives."""

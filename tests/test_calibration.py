@@ -124,3 +124,25 @@ def test_the_calibrated_rig_file_keeps_its_comments_and_places_the_modules(
         exit_point = np.asarray(true.base) + base_rotation(true.heading, true.tilt) @ \
             np.asarray(spec.exit)
         assert np.linalg.norm(np.asarray(spec.anchor) - exit_point) < 0.01, spec.id
+
+
+def test_a_tape_measured_rig_lifts_on_base_poses_aligned_at_rest(paper_rig: Rig) -> None:
+    """Placement 5 (the bases up to 0.2 m, the drum zeros 0.1 m off): lifted on its rig file
+    as believed, the forward kinematics put the payload 0.41 m below where it was and the
+    payload swung 0.5 m/s at the hold. Aligned with the readings at rest, the estimate is
+    exact where the payload rested and off near it only by the second order of the tape's
+    error (a few mm per 0.1 m of it over the 0.8 m lift). An exact rig is left as it is."""
+    from co3mandr.harness import Harness
+
+    rig = placed(paper_rig, 5)
+    h = Harness(rig, seed=5, latency_steps=1, bus_latency_steps=1)
+    h.run(6.0)
+    assert set(h.coordinator.aligned) == set(rig.module_ids)
+    assert max(h.coordinator.aligned.values()) > 0.05  # the tape's error, found at rest
+    assert np.linalg.norm(h.coordinator.estimator.position - h.world.position) < 0.025
+    held = h.world.position.copy()
+    h.run(1.0)
+    assert np.linalg.norm(h.world.position - held) < 0.005  # still at the hold
+    exact = Harness(paper_rig, latency_steps=1, bus_latency_steps=1)
+    exact.run(0.5)
+    assert exact.coordinator.aligned == {}

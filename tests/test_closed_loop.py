@@ -37,6 +37,29 @@ def test_lifts_and_holds_the_paper_payload(lifted: Harness, paper_rig: Rig) -> N
     assert np.all(lifted.world.tensions >= floor - 5.0)  # 5 N: the load cell's noise and lag
 
 
+def test_the_spatial_rig_lifts_and_holds_its_payload_with_steady_tensions(
+        spatial_rig: Rig) -> None:
+    """Eight cables on a 120 kg payload: lifted to the hold, every module stays ACTIVE and
+    each cable's tension steady while the payload hangs still. Before the setpoint guard
+    shaped moves only, a cable went slack at the hold (SAFE); before the turn's damping was
+    lowered, the tensions swung 240 N peak to peak at 25 Hz."""
+    h = Harness(spatial_rig, latency_steps=1, bus_latency_steps=1)
+    h.run(8.0)
+    tensions, positions = [], []
+    for _ in range(100):
+        h.run(0.01)
+        tensions.append(h.world.cable_tensions().copy())
+        positions.append(h.world.position.copy())
+    assert all(a.mode is ModuleMode.ACTIVE for a in h.agents.values())
+    hold = np.asarray(spatial_rig.control.hold_position)
+    assert np.max(np.linalg.norm(np.array(positions) - hold, axis=1)) < 0.005
+    t = np.array(tensions)
+    assert t.min() > 2.0 * min(m.t_min for m in spatial_rig.modules)
+    # the payload's weight is shared about 300 N a cable; a swing of the turn's loop (the
+    # cables' lag against its damping) shows as its peak to peak
+    assert float(np.ptp(t, axis=0).max()) < 150.0
+
+
 def test_losing_a_module_and_rejoining(paper_rig: Rig, lifted: Harness) -> None:
     h = copy.deepcopy(lifted)  # lifted once for the module: 6 s of simulated time
     before = h.world.position.copy()
