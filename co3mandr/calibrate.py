@@ -35,7 +35,7 @@ from coordinator.calibration import (
 from schemas.messages import ModuleState
 from schemas.rig import Rig, rig_from_dict
 
-SETTLE = 1.0  # s after arriving before the readings are taken (the payload's swing dies)
+SETTLE = 0.5  # s after arriving before the readings are taken (then: until it is still)
 DWELL = 0.5  # s of readings averaged at each pose, once the payload is still
 STILL = 0.003  # m/s: the payload is still when no cable's far end drifts faster over a dwell
 WAIT = 10.0  # s: the longest a pose waits for a still payload
@@ -73,9 +73,12 @@ def drift(states: Mapping[str, Sequence[ModuleState]], seconds: float) -> float:
 
 class Mover(Protocol):
     """What a calibration run needs of a rig: its readings at rest, a move, the states of a
-    still payload, and the time its motion has taken (s, of the rig's own clock)."""
+    still payload, the modules placed where they were found so far, and the time its motion
+    has taken (s, of the rig's own clock)."""
 
     def rest(self) -> dict[str, CableReading]: ...
+
+    def place(self, found: Calibration, watch: bool = False) -> None: ...
 
     def goto(self, position: Sequence[float], rpy: Sequence[float]) -> None: ...
 
@@ -97,8 +100,10 @@ class Run:
 
 
 def run(rig: Rig, mover: Mover, n_poses: int = 12, lift: float = 0.05,
-        log: Any = None) -> Run:
-    """Plan, move, read and solve (``log``: a callable for progress lines)."""
+        log: Any = None, watch: bool = False) -> Run:
+    """Plan, move, read and solve (``log``: a callable for progress lines); the rig moves on
+    where the modules were found so far, and stays where they were found at last (with
+    ``watch``, the anchor watch then on)."""
     say = log or (lambda _line: None)
     plan = plan_poses(rig, n_poses, lift)
     say(f"{len(plan.poses)} poses planned (condition {plan.condition:.3g}, about "
@@ -106,8 +111,9 @@ def run(rig: Rig, mover: Mover, n_poses: int = 12, lift: float = 0.05,
     rest = PoseReadings(rig.payload.home_position, rig.payload.home_rpy, mover.rest())
     say(f"rest pose: {len(rest.readings)} modules read")
     start = mover.elapsed()
-    poses = []
-    notes = []
+    poses: list[PoseReadings] = []
+    notes: list[str] = []
+    found: Calibration | None = None
     for k, (position, rpy) in enumerate(plan.poses):
         try:
             mover.goto(position, rpy)
@@ -129,11 +135,29 @@ def run(rig: Rig, mover: Mover, n_poses: int = 12, lift: float = 0.05,
         poses.append(PoseReadings(position, rpy, readings))
         say(f"pose {k + 1}/{len(plan.poses)} at ({', '.join(f'{v:.3f}' for v in position)}) "
             f"m: {len(readings)} modules read")
+        if len(poses) >= MIN_POSES:
+            # the rig moves on where the modules were found so far: far from the rest pose,
+            # a tape's error set its payload swinging (0.25 m/s, for good, in placement 10)
+            found = calibrate(rig, rest, poses)
+            mover.place(found)
     motion = mover.elapsed() - start
-    if len(poses) < MIN_POSES:
+    if found is None:
         raise RuntimeError(f"only {len(poses)} of {len(plan.poses)} poses could be read (at "
                            f"least {MIN_POSES} needed): " + "; ".join(notes))
-    return Run(plan, rest, poses, calibrate(rig, rest, poses), motion, notes)
+    if watch:
+        mover.place(found, watch=True)
+    return Run(plan, rest, poses, found, motion, notes)
+
+
+def placement(rig: Rig, found: Calibration) -> tuple[list[str], list[list[float]],
+                                                     list[float], list[float]]:
+    """A calibration as the coordinator's ``place`` takes it: the modules, their bases
+    (m), headings (rad) and length offsets (m: what their readings lack against the rig
+    file's ``length_zero``)."""
+    ids = list(found.modules)
+    return (ids, [list(found.modules[m].base) for m in ids],
+            [found.modules[m].heading for m in ids],
+            [found.modules[m].length_zero - rig.module(m).length_zero for m in ids])
 
 
 class HarnessMover:
@@ -148,6 +172,12 @@ class HarnessMover:
 
     def rest(self) -> dict[str, CableReading]:
         return {m: rest_reading(r) for m, r in self.h.coordinator.rest_readings().items()}
+
+    def place(self, found: Calibration, watch: bool = False) -> None:
+        for module_id, base, heading, offset in zip(*placement(self.h.rig, found),
+                                                    strict=True):
+            self.h.coordinator.set_base(module_id, np.asarray(base), heading, offset)
+        self.h.coordinator.watching |= watch
 
     def goto(self, position: Sequence[float], rpy: Sequence[float]) -> None:
         args: dict[str, Any] = {"position": list(position)}
@@ -187,6 +217,15 @@ class RigMover:
                                f"rig with the payload at rest where its world frame is")
         ids = [m for m in str(reply.data["modules"]).split(",") if m]
         return {m: rest_reading(r) for m, r in zip(ids, reply.data["readings"], strict=True)}
+
+    def place(self, found: Calibration, watch: bool = False) -> None:
+        ids, bases, headings, offsets = placement(self.rig, found)
+        reply = self.client.command("place", {"modules": ",".join(ids), "bases": bases,
+                                              "headings": headings,
+                                              "length_offsets": offsets, "watch": watch})
+        if not reply.ok:
+            raise RuntimeError(f"the coordinator did not take the modules' places: "
+                               f"{reply.message}")
 
     def goto(self, position: Sequence[float], rpy: Sequence[float]) -> None:
         rotates = 3 in self.rig.dof or 5 in self.rig.dof

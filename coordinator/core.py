@@ -179,6 +179,10 @@ class CoordinatorCore:
         self._rows = list(rig.dof)
         self._geometry_ids: tuple[str, ...] = ()
         self.watch = AnchorWatch(estimated_dof(rig.dof))
+        self.watching = rig.safety.anchor_watch  # or once calibrated (the service's place)
+        if rig.safety.align_at_rest:
+            # imported now, not in the cycle that aligns (scipy's import: 1 s, a stall)
+            import coordinator.calibration  # noqa: F401
         self._stopped_for_watch: Source | None = None
         self._rest_since: float | None = None  # gathering the rest pose's readings since
         self._rest_done = False  # read, or never to be (the rig was at work)
@@ -571,7 +575,7 @@ class CoordinatorCore:
         if self._at_rest(ids, now):
             return out  # the members hold their floor: the rest pose's readings (no setpoint)
         source = self.estimate(ids, now)
-        if self.rig.safety.anchor_watch and self.source is not None:
+        if self.watching and self.source is not None:
             self.watch_anchors(ids, now)
         J = self.desired_wrench(ids, now, dt)
         self.decide_mode(J, ids, now)

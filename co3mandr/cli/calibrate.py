@@ -30,6 +30,9 @@ def register(sub: SubParsers) -> None:
                    help="the calibrated rig file to write (the rig file is left as it is)")
     p.add_argument("--poses", type=int, default=12, metavar="N",
                    help="poses to move through (default 12, at most 25)")
+    p.add_argument("--no-watch", dest="watch", action="store_false",
+                   help="leave the running rig's anchor watch as it is (by default the rig "
+                        "keeps the modules where they were found and starts watching them)")
     p.add_argument("--report", default=None, metavar="REPORT.md",
                    help="the report's file (default: beside --out, .md)")
 
@@ -47,7 +50,7 @@ def _calibrate(args: argparse.Namespace) -> int:
                                history=4000)
         try:
             result = run(rig, RigMover(client, observer, rig), args.poses,
-                         log=lambda line: print(line, flush=True))
+                         log=lambda line: print(line, flush=True), watch=args.watch)
         except (RuntimeError, ValueError) as exc:
             raise CliError(str(exc), 1) from None
     text, diff = calibrated_text(rig.source, result.result)

@@ -1,0 +1,85 @@
+"""Set down anywhere, on the multi-process rig: ``co3mandr calibrate`` finds where a
+tape-measured rig's modules stand, the running rig moves on where they were found, and its
+anchor watch then catches a module whose base slides, holds the payload and resumes once the
+base is re-estimated (the sim, an agent per module and the coordinator as processes over
+zenoh, on 127.0.0.1)."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import tomlkit
+
+from schemas import keys
+from schemas.messages import CoordinatorStatus, FaultKind, SimFault
+from schemas.rig import load_rig
+from sim.world import true_placements
+from tests.conftest import PAPER_RIG, cli, start_rig, until
+
+pytestmark = pytest.mark.integration
+
+ALL = ("left-up", "left-low", "right-up", "right-low")
+POSES = 5  # the fewest that leave the solve its statics at every pose (MIN_POSES is 4)
+BASE_MOST = 0.010  # m: the issue's worst base error
+DETECT = 1.0
+"""s: the watch's 0.2 s bound is the harness's (tests/test_anchor_watch.py); over zenoh on a
+loaded machine the fault's arrival and the status's rate (10-50 Hz) come on top."""
+REESTIMATE = 10.0  # s: the issue's bound
+
+
+def tape_measured(tmp_path: Path) -> Path:
+    """The paper rig whose modules stand off their rig file's places by a tape measure's
+    error (bases 0.2 m, headings 10 deg, tilts 5 deg, drum zeros 0.1 m; placement 3)."""
+    doc = tomlkit.parse(PAPER_RIG.read_text())
+    sim = doc["sim"]
+    sim["base_error"], sim["heading_error"] = "0.2 m", "10 deg"  # type: ignore[index]
+    sim["tilt_error"], sim["length_zero_error"] = "5 deg", "0.1 m"  # type: ignore[index]
+    sim["placement_seed"] = 3  # type: ignore[index]
+    path = tmp_path / "tape.toml"
+    path.write_text(tomlkit.dumps(doc))
+    return path
+
+
+def status(rig: object) -> CoordinatorStatus | None:
+    return rig.fresh_status()  # type: ignore[attr-defined, no-any-return]
+
+
+async def test_calibrate_then_the_anchor_watch_catches_a_sliding_base(tmp_path: Path) -> None:
+    rig_file = tape_measured(tmp_path)
+    truth = true_placements(load_rig(rig_file))
+    rig = start_rig(tmp_path / "logs", ALL, rig_file=rig_file, clock="sim")
+    try:
+        # lifted on the base poses aligned at rest: it holds where its file would have it
+        assert await until(lambda: rig.settled(ALL, 0.03), timeout=60.0), rig.where()
+        out = tmp_path / "calibrated.toml"
+        done = await asyncio.to_thread(cli, "calibrate", "--rig", str(rig_file), "--connect",
+                                       rig.procs.hub, "--out", str(out), "--poses", str(POSES),
+                                       timeout=240.0)
+        assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+        calibrated = load_rig(out)
+        assert calibrated.safety.anchor_watch
+        for spec, true in zip(calibrated.modules, truth, strict=True):
+            off = np.linalg.norm(np.subtract(spec.base_position, true.base))
+            assert off < BASE_MOST, f"{spec.id}: base {1000 * off:.1f} mm off\n{done.stdout}"
+        # the running rig moved on where the modules were found and watches them now
+        s = status(rig)
+        assert s is not None and s.mode == "ACTIVE" and not s.anchor_watch, s
+        rig.bus.publisher(keys.sim_fault(rig.rig.name)).put(SimFault(
+            module="left-up", fault=FaultKind.ANCHOR_SHIFT, offset=(0.0, 0.03, 0.0), over=0.1))
+        slid = time.monotonic()
+        caught = await until(lambda: "left-up" in getattr(status(rig), "anchor_watch", ""),
+                             timeout=DETECT + 0.5)
+        assert caught and time.monotonic() - slid < DETECT + 0.5, rig.where()
+        held = status(rig)
+        assert held is not None and held.source == "stop", held
+        resumed = await until(lambda: (s := status(rig)) is not None and not s.anchor_watch
+                              and s.mode == "ACTIVE" and set(s.members) == set(ALL),
+                              timeout=REESTIMATE)
+        assert resumed, rig.where()
+        assert time.monotonic() - slid < REESTIMATE + DETECT
+    finally:
+        rig.stop()
