@@ -7,7 +7,6 @@ zenoh, on 127.0.0.1)."""
 from __future__ import annotations
 
 import asyncio
-import time
 from pathlib import Path
 
 import numpy as np
@@ -23,11 +22,12 @@ from tests.conftest import PAPER_RIG, cli, start_rig, until
 pytestmark = pytest.mark.integration
 
 ALL = ("left-up", "left-low", "right-up", "right-low")
-POSES = 5  # the fewest that leave the solve its statics at every pose (MIN_POSES is 4)
+POSES = 4  # the fewest a solve takes (MIN_POSES): the rig is placed once, after the last
 BASE_MOST = 0.010  # m: the issue's worst base error
-DETECT = 1.0
-"""s: the watch's 0.2 s bound is the harness's (tests/test_anchor_watch.py); over zenoh on a
-loaded machine the fault's arrival and the status's rate (10-50 Hz) come on top."""
+DETECT = 1.5
+"""s from the fault's sending: the watch's 0.2 s bound is the harness's
+(tests/test_anchor_watch.py); over zenoh on the sim's clock, on a loaded machine, the fault's
+arrival, a slower simulated second and the status's rate (10-50 Hz) come on top."""
 REESTIMATE = 10.0  # s: the issue's bound
 
 
@@ -70,16 +70,14 @@ async def test_calibrate_then_the_anchor_watch_catches_a_sliding_base(tmp_path: 
         assert s is not None and s.mode == "ACTIVE" and not s.anchor_watch, s
         rig.bus.publisher(keys.sim_fault(rig.rig.name)).put(SimFault(
             module="left-up", fault=FaultKind.ANCHOR_SHIFT, offset=(0.0, 0.03, 0.0), over=0.1))
-        slid = time.monotonic()
         caught = await until(lambda: "left-up" in getattr(status(rig), "anchor_watch", ""),
-                             timeout=DETECT + 0.5)
-        assert caught and time.monotonic() - slid < DETECT + 0.5, rig.where()
+                             timeout=DETECT)
+        assert caught, rig.where()
         held = status(rig)
         assert held is not None and held.source == "stop", held
         resumed = await until(lambda: (s := status(rig)) is not None and not s.anchor_watch
                               and s.mode == "ACTIVE" and set(s.members) == set(ALL),
                               timeout=REESTIMATE)
         assert resumed, rig.where()
-        assert time.monotonic() - slid < REESTIMATE + DETECT
     finally:
         rig.stop()

@@ -1,7 +1,8 @@
 """Frozen processes (SIGSTOP, then SIGCONT) on the multi-process rig: the coordinator for 30 ms
-(the modules hold), 300 ms and 3 s (they go SAFE, then resume from what they hold when its
-setpoints flow again); one agent for the same times (the coordinator drops it, re-solves with
-the rest, and ramps it back in). Displacements on the sim's true pose."""
+(the modules hold) and 3 s (they go SAFE, then resume from what they hold when its setpoints
+flow again); one agent for the same times (the coordinator drops it, re-solves with the rest,
+and ramps it back in). Displacements on the sim's true pose. The 300 ms freezes of both are
+the fault report's (tests/test_faults_report.py: detected, held within 5 cm, recovered)."""
 
 from __future__ import annotations
 
@@ -18,7 +19,7 @@ from tests.conftest import RunningRig, until
 pytestmark = pytest.mark.integration
 
 ALL = ("left-up", "left-low", "right-up", "right-low")
-FREEZES = (0.03, 0.3, 3.0)
+FREEZES = (0.03, 3.0)
 
 
 @pytest.fixture
