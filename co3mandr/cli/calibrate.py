@@ -92,7 +92,8 @@ def _bench(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({"placements": rows, "summary": summary}, indent=1))
         return 0
-    print(f"{rig.name}: {len(rows)} placements, {args.poses} poses each")
+    print(f"{rig.name}: {args.placements} placements ({len(rows)} module estimates), "
+          f"{args.poses} poses each")
     for key, value in summary.items():
         print(f"  {key:28s} {value:.4g}" if isinstance(value, float) and math.isfinite(value)
               else f"  {key:28s} {value}")
