@@ -146,3 +146,39 @@ def test_a_tape_measured_rig_lifts_on_base_poses_aligned_at_rest(paper_rig: Rig)
     exact = Harness(paper_rig, latency_steps=1, bus_latency_steps=1)
     exact.run(0.5)
     assert exact.coordinator.aligned == {}
+
+
+def test_the_place_command_moves_the_bases_all_or_none(paper_rig: Rig) -> None:
+    """``place`` (what ``co3mandr calibrate`` sends between its poses): a bad argument moves
+    no module; a good one moves every module named and, with ``watch``, starts the anchor
+    watch."""
+    from types import SimpleNamespace
+
+    from coordinator.core import CoordinatorCore
+    from coordinator.service import Coordinator
+    from schemas.messages import OperatorCommand
+
+    core = CoordinatorCore(paper_rig, epoch=1)
+    service = SimpleNamespace(rig=paper_rig, core=core)
+    before = core._anchors.copy()
+    ids = "left-up,right-low"
+    bases = [list(paper_rig.module(m).base_position) for m in ids.split(",")]
+    bases[0][2] += 0.01
+
+    def place(**args: object) -> str:
+        reply = Coordinator._place(service, OperatorCommand("place", args))  # type: ignore[arg-type]
+        return "" if reply.ok else reply.message
+
+    good = {"modules": ids, "bases": bases, "headings": [0.0, math.pi],
+            "length_offsets": [0.002, -0.001]}
+    assert "no module" in place(**{**good, "modules": "left-up,nobody"})
+    assert "numbers each" in place(**{**good, "headings": [0.0]})
+    assert "not finite" in place(**{**good, "length_offsets": [math.nan, 0.0]})
+    far = [[v + 0.6 for v in bases[0]], bases[1]]
+    assert "more than" in place(**{**good, "bases": far})
+    assert "watch must be" in place(**{**good, "watch": "yes"})
+    assert np.array_equal(core._anchors, before) and not core._length_offsets.any()
+    assert place(**good, watch=True) == ""
+    moved = core._anchors - before
+    assert moved[0][2] == pytest.approx(0.01) and not moved[1:3].any()
+    assert core._length_offsets[0] == 0.002 and core.watching
