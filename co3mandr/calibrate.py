@@ -135,13 +135,13 @@ def run(rig: Rig, mover: Mover, n_poses: int = 12, lift: float = 0.05,
         poses.append(PoseReadings(position, rpy, readings))
         say(f"pose {k + 1}/{len(plan.poses)} at ({', '.join(f'{v:.3f}' for v in position)}) "
             f"m: {len(readings)} modules read")
-        if len(poses) >= MIN_POSES:
-            # the rig moves on where the modules were found so far: far from the rest pose,
-            # a tape's error set its payload swinging (0.25 m/s, for good, in placement 10)
-            found = calibrate(rig, rest, poses)
-            mover.place(found)
+        # the rig moves on where the modules were found so far (the rest pose, this and the
+        # poses before it): far from the rest pose, a tape's error set its payload swinging
+        # (0.25-0.6 m/s, for good, in 3 of 20 placements of the paper rig)
+        found = calibrate(rig, rest, poses)
+        mover.place(found)
     motion = mover.elapsed() - start
-    if found is None:
+    if found is None or len(poses) < MIN_POSES:
         raise RuntimeError(f"only {len(poses)} of {len(plan.poses)} poses could be read (at "
                            f"least {MIN_POSES} needed): " + "; ".join(notes))
     if watch:
