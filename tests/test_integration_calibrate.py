@@ -22,7 +22,7 @@ from tests.conftest import PAPER_RIG, cli, start_rig, until
 pytestmark = pytest.mark.integration
 
 ALL = ("left-up", "left-low", "right-up", "right-low")
-POSES = 4  # the fewest a solve takes (MIN_POSES): the rig is placed once, after the last
+POSES = 4  # the fewest a solve takes (MIN_POSES); the rig is placed after each
 BASE_MOST = 0.010  # m: the issue's worst base error
 DETECT = 1.5
 """s from the fault's sending: the watch's 0.2 s bound is the harness's
