@@ -142,6 +142,10 @@ class World:
         self.inertia = np.asarray(rig.payload.inertia, dtype=float)
         self.planar = rig.sim.planar
         self.ground_z = rig.sim.ground_z
+        # the floor's unloaded surface: the payload's weight sinks it to ground_z, where the
+        # rig file says the payload rests (its home_position, the world frame's pose at rest:
+        # 5.9 mm below it under the spatial rig's 120 kg, every base came out that much high)
+        self._floor = self.ground_z + rig.payload.mass * GRAVITY / GROUND_STIFFNESS
         self.ids = rig.module_ids
         self.placements = true_placements(rig)
         self._exits = [np.asarray(m.exit, dtype=float) for m in rig.modules]
@@ -151,7 +155,7 @@ class World:
         self.attachments = rig.attachments_from_com()
         self.position = np.asarray(rig.sim.start_position, dtype=float)
         if self.position[2] <= self.ground_z:  # resting on the floor: start at equilibrium
-            self.position[2] = self.ground_z - self.mass * GRAVITY / GROUND_STIFFNESS
+            self.position[2] = self.ground_z
         self.velocity = np.zeros(3)
         self.rotation = np.eye(3)
         self.omega = np.zeros(3)
@@ -404,7 +408,7 @@ class World:
         potential = self.mass * GRAVITY * float(self.position[2])
         stretch = np.where(self.cut, 0.0, np.maximum(self.geometry()[2] - self.paid_out, 0.0))
         potential += float(np.sum(0.5 * self.ea / np.maximum(self.paid_out, 1e-3) * stretch**2))
-        depth = self.ground_z - float(self.position[2])
+        depth = self._floor - float(self.position[2])
         if depth > 0.0:
             potential += 0.5 * GROUND_STIFFNESS * depth**2
         return kinetic + potential
@@ -571,7 +575,7 @@ class _Step:
     def ground(self) -> tuple[float, float, float]:
         """The floor's push and friction on the payload (none above it)."""
         w = self.w
-        depth = w.ground_z - self.p[2]
+        depth = w._floor - self.p[2]
         if not depth > 0.0:
             return 0.0, 0.0, 0.0
         vx, vy, vz = self.v
