@@ -38,6 +38,10 @@ VICTIM = "right-low"  # the module the module-level faults hit (the rig's last o
 SETTLE = 40.0  # s for the rig to lift, or to recover
 WINDOW = 4.0  # s after a fault over which its figures are taken
 QUIET = 2.0  # s at rest before each fault
+RECOVER_FROM = 0.3
+"""s after a fault's end from which a status may show the rig recovered: the modules' and the
+coordinator's timeouts (lost_after 0.1 s, the states' quarantine 0.2 s after a stall) have
+acted by then, so that a status that still lists a module about to leave does not count."""
 
 
 @dataclass
@@ -50,6 +54,7 @@ class Scenario:
     max_displacement_m: float
     max_tension_n: float
     recovered: bool
+    standing: str = ""  # not recovered: the coordinator's last status (mode, members, out)
 
 
 class _Rig:
@@ -72,10 +77,23 @@ class _Rig:
         pose = self.observer.pose()
         return np.asarray(pose.position) if pose is not None else np.full(3, math.nan)
 
-    def settled(self, members: tuple[str, ...], target: np.ndarray) -> bool:
-        s = self.observer.latest_status()
+    def settled(self, members: tuple[str, ...], target: np.ndarray,
+                after: float = -math.inf) -> bool:
+        """ACTIVE with ``members``, in a status that arrived after ``after`` (monotonic: a
+        fault's end, so that no status from before it counts), the payload within 2 cm."""
+        seen = self.observer.status[-1] if self.observer.status else None
+        if seen is None or seen.mono <= after:
+            return False
+        s = seen.message
         return (s is not None and s.mode == "ACTIVE" and set(s.members) == set(members)
                 and float(np.linalg.norm(self.position() - target)) < 0.02)
+
+    def standing(self) -> str:
+        """The coordinator's last status in a line: its mode, members, and who is out why."""
+        s = self.observer.latest_status()
+        if s is None:
+            return "no status"
+        return f"{s.mode} with {', '.join(s.members) or 'none'}; out: {'; '.join(s.out) or '-'}"
 
     def wait(self, predicate: Callable[[], bool], timeout: float) -> bool:
         return self.observer.wait_until(predicate, timeout)
@@ -196,15 +214,16 @@ def _run(r: _Rig, folder: Path, progress: Callable[[float], None], skipped: list
             origin = r.position()
             t0 = time.monotonic()
             act()
+            ended = time.monotonic()
             # a cut cable's module stays out (its cable is gone)
             members = tuple(m for m in ids if m != VICTIM) if name.startswith("cable") else ids
-            recovered = r.wait(lambda m=members, o=origin: r.settled(m, o),  # type: ignore[misc]
-                               SETTLE)
+            recovered = r.wait(lambda m=members, o=origin, e=ended:  # type: ignore[misc]
+                               r.settled(m, o, e + RECOVER_FROM), SETTLE)
             time.sleep(max(0.0, WINDOW - (time.monotonic() - t0)))
             detected = r.first(t0, sign, table)
             moved, tension = r.figures(t0, origin)
             results.append(Scenario(name, fault, (detected - t0) * 1000.0, moved, tension,
-                                    recovered))
+                                    recovered, "" if recovered else r.standing()))
             progress((k + 1) / len(plan))
             time.sleep(QUIET)  # the next fault starts from a payload at rest
     finally:
@@ -225,14 +244,15 @@ def write_report(rig: Rig, results: list[Scenario], folder: Path,
              "control), one after the other. Detected: the first "
              "sign on the wire (a module in HOLD or SAFE, the module dropped, its refusal "
              "counted, or its FAULT), from the fault's start. Displacement: the sim's true "
-             "pose. Recovered: ACTIVE with the expected members, the payload within 2 cm.", "",
+             "pose. Recovered: ACTIVE with the expected members, the payload within 2 cm, in a "
+             f"status from {RECOVER_FROM:g} s after the fault's end.", "",
              "| scenario | fault | detected (ms) | largest displacement (mm) | largest tension "
              "(N) | recovered |", "|---|---|---|---|---|---|"]
     for s in results:
         lines.append(f"| {s.name} | {s.fault} | "
                      f"{'-' if math.isnan(s.detected_ms) else f'{s.detected_ms:.0f}'} | "
                      f"{s.max_displacement_m * 1000:.1f} | {s.max_tension_n:.0f} | "
-                     f"{'yes' if s.recovered else 'NO'} |")
+                     f"{'yes' if s.recovered else f'NO ({s.standing})'} |")
     lines += [f"| {why} | | | | | |" for why in skipped]
     lines += ["", "A 30 ms freeze of the coordinator is inside the modules' HOLD (3 QP periods "
               "= 6 ms, then HOLD; SAFE only after 100 ms): detected as HOLD. The cut cable's "

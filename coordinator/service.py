@@ -46,6 +46,10 @@ from schemas.rig import Rig
 log = logging.getLogger("co3mandr.coordinator")
 STATS_WINDOW = 20000  # cycles kept for the loop statistics
 INFO_RETRY = 0.5  # s between two requests for the info of one module
+TOKEN_RECHECK = 1.0
+"""s between two liveliness queries for a module whose states arrive while its token reads
+gone: a token's end and its new start, across a link re-established after a stall, can arrive
+in either order, and a module left out for that waits for its next token change."""
 LIVELINESS_SETTLE = 0.3  # s for the liveliness history to arrive before taking the rig
 STALL = 1.0
 QUARANTINE = 0.2
@@ -92,6 +96,8 @@ class Coordinator(Service):
         self._status_every = max(1, round((qp_rate or rig.rates.qp) / rig.rates.status))
         self._setpoints: dict[str, Publisher] = {}
         self._info_requests: dict[str, Request] = {}
+        self._token_requests: dict[str, Request] = {}
+        self._token_asked: dict[str, float] = {}
         self._asked: dict[str, float] = {}
         self._token: Any = None
         self._halt = threading.Event()
@@ -182,6 +188,14 @@ class Coordinator(Service):
             self._info_requests[module_id] = self.bridge.request(
                 keys.module_info(self.rig.name, module_id), timeout=1.0)
 
+    def _ask_token(self, module_id: str) -> None:
+        now = time.monotonic()
+        if module_id not in self._token_requests and \
+                now - self._token_asked.get(module_id, -TOKEN_RECHECK) >= TOKEN_RECHECK:
+            self._token_asked[module_id] = now
+            self._token_requests[module_id] = self.bridge.token_request(
+                keys.alive_module(self.rig.name, module_id), timeout=1.0)
+
     def _on_info(self, info: ModuleInfo) -> None:
         problem = self.core.on_info(info)
         if problem:
@@ -195,6 +209,14 @@ class Coordinator(Service):
             log.info("module %s token %s", module_id, "alive" if alive else "gone")
             if alive:
                 self._ask_info(module_id, now)
+        for module_id, request in list(self._token_requests.items()):
+            if request.drain_keys() and not core.members[module_id].alive:
+                core.on_alive(module_id, True)
+                log.warning("module %s token alive, asked again: its states came while its "
+                            "token read gone", module_id)
+                self._ask_info(module_id, now)
+            if request.expired(time.monotonic()):
+                del self._token_requests[module_id]
         for module_id, request in list(self._info_requests.items()):
             for payload in request.drain():
                 info = self.bridge.decode(ModuleInfo, payload,
@@ -212,6 +234,8 @@ class Coordinator(Service):
             member = core.members.get(state.id)
             if member is not None and member.info is None and member.alive:
                 self._ask_info(state.id, now)
+            if member is not None and not member.alive:
+                self._ask_token(state.id)
             core.on_state(state, now)
         pose = self._mocap.newest()
         if pose is not None:

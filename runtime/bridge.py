@@ -174,6 +174,14 @@ class Request:
 
     def drain(self) -> list[bytes]:
         """The payloads of the valid replies that arrived since the last drain."""
+        return [sample.payload.to_bytes() for sample in self._samples()]
+
+    def drain_keys(self) -> list[str]:
+        """The key expressions of the valid replies since the last drain (a liveliness
+        query's: the tokens alive)."""
+        return [str(sample.key_expr) for sample in self._samples()]
+
+    def _samples(self) -> list[Any]:
         import zenoh
 
         out = []
@@ -186,7 +194,7 @@ class Request:
             if reply is None:
                 break
             if reply.ok is not None:
-                out.append(reply.ok.payload.to_bytes())
+                out.append(reply.ok)
         return out
 
     def expired(self, now: float) -> bool:
@@ -316,6 +324,15 @@ class Bridge:
 
         replies = self.session.get(key, zenoh.handlers.FifoChannel(64), payload=payload,
                                    timeout=timeout)
+        return Request(replies, time.monotonic() + timeout)
+
+    def token_request(self, key: str, timeout: float = 1.0) -> Request:
+        """Ask which liveliness tokens under ``key`` are alive now; drain their keys later
+        (:meth:`Request.drain_keys`; never blocks)."""
+        import zenoh
+
+        replies = self.session.liveliness().get(key, zenoh.handlers.FifoChannel(64),
+                                                timeout=timeout)
         return Request(replies, time.monotonic() + timeout)
 
     # ------------------------------------------------------------------ inputs, on zenoh's thread

@@ -208,3 +208,51 @@ def test_invalid_messages_are_counted_and_their_log_rate_limited(
     lines = [r.getMessage() for r in caplog.records]
     assert len(lines) == 3, lines
     assert "co3mandr/r/estop (51 so far)" in lines[1] and "co3mandr/r/other" in lines[2]
+
+
+def test_a_token_request_names_the_tokens_alive_now(bridge: Bridge) -> None:
+    rig = "bridge-test"
+    token = bridge.token(keys.alive_module(rig, "m1"))
+    request = bridge.token_request(keys.alive_module(rig, "m1"), timeout=3.0)
+    seen: list[str] = []
+    assert _until(lambda: bool(seen.extend(request.drain_keys())) or bool(seen))
+    assert seen == [keys.alive_module(rig, "m1")]
+    token.undeclare()
+    gone = bridge.token_request(keys.alive_module(rig, "m1"), timeout=0.5)
+    assert _until(lambda: bool(seen.extend(gone.drain_keys())) or gone.expired(time.monotonic()))
+    assert seen == [keys.alive_module(rig, "m1")]
+
+
+def test_the_coordinator_asks_again_for_a_token_read_gone_while_states_come(
+        bridge: Bridge) -> None:
+    """A module whose token's end arrived after its new start (a link re-established after a
+    stall) is taken back once its states flow and the liveliness query finds its token."""
+    from coordinator.service import Coordinator
+    from schemas.messages import ModuleMode, ModuleState
+    from schemas.rig import load_rig
+    from tests.conftest import PAPER_RIG
+
+    rig = load_rig(PAPER_RIG)
+    coordinator = Coordinator(rig, bridge)
+    coordinator.start()
+    module = rig.module_ids[0]
+    token = bridge.token(keys.alive_module(rig.name, module))
+    member = coordinator.core.members[module]
+    now = time.monotonic()
+    assert _until(lambda: bool(coordinator._take_inputs(time.monotonic())) or member.alive)
+    coordinator.core.on_alive(module, False)  # the late end of its old token
+    states = bridge.publisher(keys.module_state(rig.name, module))
+    seq = [0]
+
+    def state_put() -> bool:
+        seq[0] += 1
+        states.put(ModuleState(id=module, seq=seq[0], mode=ModuleMode.STANDBY, tension=0.0,
+                               tension_cmd=0.0, u=(1.0, 0.0, 0.0), length=1.0, speed=0.0,
+                               current=0.0))
+        coordinator._take_inputs(time.monotonic())
+        return member.alive
+
+    assert not member.alive
+    assert _until(state_put, timeout=5.0), "taken back"
+    assert time.monotonic() - now < 5.0
+    token.undeclare()

@@ -51,7 +51,7 @@ def test_each_fault_is_detected_held_and_recovered(report: tuple[list[Scenario],
         assert "link" in name and skipped, (name, list(found))
         pytest.skip(skipped[0])
     s = found[name]
-    assert s.recovered, (s, logs(folder / "logs"))
+    assert s.recovered, (s.standing, s, logs(folder / "logs"))
     assert s.max_displacement_m < 0.05, s  # 0-27 mm measured; a frozen agent the most
     if "30 ms" not in s.name or s.name.startswith("coordinator"):
         assert not math.isnan(s.detected_ms), s  # a 30 ms agent freeze may go unseen
