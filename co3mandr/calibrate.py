@@ -32,8 +32,10 @@ from coordinator.calibration import (
     plan_poses,
     rest_reading,
 )
-from schemas.messages import ModuleState
+from schemas.frames import rpy_to_matrix
+from schemas.messages import ModuleState, SimDisturbance
 from schemas.rig import Rig, rig_from_dict
+from sim.hand import HandPose
 
 SETTLE = 0.5  # s after arriving before the readings are taken (then: until it is still)
 DWELL = 0.5  # s of readings averaged at each pose, once the payload is still
@@ -149,6 +151,115 @@ def run(rig: Rig, mover: Mover, n_poses: int = 12, lift: float = 0.05,
     return Run(plan, rest, poses, found, motion, notes)
 
 
+class Watcher(Protocol):
+    """What a calibration by hand needs of a rig: the states over a dwell, and the time the
+    run has taken (s, of the rig's own clock)."""
+
+    def dwell(self, seconds: float) -> dict[str, list[ModuleState]]: ...
+
+    def elapsed(self) -> float: ...
+
+
+NEW_POSE = 0.05
+"""m: a still pose counts as a new one when some cable's length differs by this much from
+each pose read before (the rest pose included): the hand's hold of one pose gives many still
+dwells."""
+HAND_TURN = math.radians(8.0)  # the most the scripted hand turns the payload about each axis
+HAND_SPEED = 0.4  # m/s: the scripted hand's moves between poses
+HAND_HOLD = 2.0  # s: how long it holds each pose
+HAND_TIMEOUT = 600.0  # s: the longest a calibration by hand waits for its poses
+
+
+def hand_poses(rig: Rig, n_poses: int = 12, seed: int = 0) -> tuple[Plan, list[HandPose]]:
+    """The poses a person is asked to carry the payload to (the planner's, which make every
+    unknown observable) and those the scripted hand carries it to: each turned at random by up
+    to :data:`HAND_TURN` about the axes the payload turns about (a hand is no fixture; and the
+    turns are what tell a 6-DoF rig's bases from its poses, once no still pose's cables
+    balance the weight)."""
+    plan = plan_poses(rig, n_poses)
+    rng = np.random.default_rng(seed)
+    turns = np.array([1.0 if a in rig.dof else 0.0 for a in (3, 4, 5)])
+    here = np.asarray(rig.payload.home_position, dtype=float)
+    out = []
+    for position, rpy in plan.poses:
+        distance = float(np.linalg.norm(np.asarray(position) - here))
+        turned = np.asarray(rpy) + turns * rng.uniform(-HAND_TURN, HAND_TURN, 3)
+        out.append(HandPose(position, tuple(float(v) for v in turned),  # type: ignore[arg-type]
+                            max(1.5, distance / HAND_SPEED), HAND_HOLD))
+        here = np.asarray(position)
+    return plan, out
+
+
+def pose_guess(rig: Rig, readings: Mapping[str, CableReading]) -> tuple[float, float, float]:
+    """Where the payload's COM is, roughly, from the rig file's exit points and the readings
+    (each cable's far end, less its attachment at the hold orientation, averaged; in a
+    coordinate it does not move in, the hold pose's): the solve's starting point for a pose
+    nobody sent the payload to."""
+    rotation = rpy_to_matrix(rig.control.hold_rpy)
+    attachments = dict(zip(rig.module_ids, rig.attachments_from_com(), strict=True))
+    points = [np.asarray(spec.anchor) - r.length * (spec.rotation() @ np.asarray(r.u))
+              - rotation @ attachments[m]
+              for m, r in readings.items() for spec in [rig.module(m)]]
+    centre = np.mean(points, axis=0)
+    held = rig.control.hold_position  # a coordinate the payload does not move in stays
+    return tuple(float(centre[a]) if a in rig.dof else float(held[a])  # type: ignore[return-value]
+                 for a in range(3))
+
+
+def run_by_hand(rig: Rig, watcher: Watcher, n_poses: int = 12, timeout: float = HAND_TIMEOUT,
+                log: Any = None) -> Run:
+    """Calibrate by hand: the modules hold their cables at their floors (no coordinator
+    commands them) while a person carries the payload from rest through still poses; the
+    readings at rest first, then each still pose far enough from those before it (see
+    :data:`NEW_POSE`; its last still reading while it is held), until ``n_poses`` or
+    ``timeout`` s; solved without the balance of
+    forces (the hand's force is unknown), the poses' turns free."""
+    say = log or (lambda _line: None)
+    plan = plan_poses(rig, n_poses)
+    say(f"by hand: carry the payload, with every module holding its floor, to {n_poses} "
+        f"still poses of a few seconds each, near these (condition {plan.condition:.3g}), "
+        f"turned a little differently at each:")
+    for k, (position, _) in enumerate(plan.poses):
+        say(f"  {k + 1}: ({', '.join(f'{v:.2f}' for v in position)}) m")
+    start = watcher.elapsed()
+    states = watcher.dwell(DWELL)
+    if drift(states, DWELL) > STILL or not all(states.get(m) for m in rig.module_ids):
+        raise RuntimeError("the payload is not at rest, or a module is not read: start with "
+                           "the payload resting where the world frame is")
+    rest = PoseReadings(rig.payload.home_position, rig.payload.home_rpy,
+                        {m: average(s) for m, s in states.items()})
+    say(f"rest pose: {len(rest.readings)} modules read")
+    poses: list[PoseReadings] = []
+    while watcher.elapsed() - start < timeout:
+        states = watcher.dwell(DWELL)
+        if drift(states, DWELL) > STILL or not all(states.get(m) for m in rig.module_ids):
+            if len(poses) == n_poses:
+                break  # the hand has left the last pose
+            continue
+        readings = {m: average(s) for m, s in states.items()}
+        apart = [max(abs(r.length - p.readings[m].length) for m, r in readings.items())
+                 for p in [rest, *poses]]
+        if poses and apart[-1] < NEW_POSE:  # still held at the last pose: the later reading
+            poses[-1] = PoseReadings(poses[-1].position, poses[-1].rpy, readings)
+            continue
+        if min(apart) < NEW_POSE:
+            continue
+        if len(poses) == n_poses:
+            break
+        pose = PoseReadings(pose_guess(rig, readings), rig.control.hold_rpy, readings)
+        poses.append(pose)
+        say(f"pose {len(poses)}/{n_poses} near ({', '.join(f'{v:.3f}' for v in pose.position)})"
+            f" m: {len(readings)} modules read")
+    motion = watcher.elapsed() - start
+    if len(poses) < MIN_POSES:
+        raise RuntimeError(f"only {len(poses)} still poses were read in {motion:.0f} s (at "
+                           f"least {MIN_POSES} needed)")
+    found = calibrate(rig, rest, poses, statics=False)
+    return Run(plan, rest, poses, found, motion,
+               [] if len(poses) == n_poses else [f"{len(poses)} of {n_poses} poses read "
+                                                 f"in {motion:.0f} s"])
+
+
 def placement(rig: Rig, found: Calibration) -> tuple[list[str], list[list[float]],
                                                      list[float], list[float]]:
     """A calibration as the coordinator's ``place`` takes it: the modules, their bases
@@ -189,26 +300,99 @@ class HarnessMover:
         self.h.run(float(reply.data["duration_s"]) + SETTLE)
 
     def dwell(self, seconds: float) -> dict[str, list[ModuleState]]:
-        out: dict[str, list[ModuleState]] = {m: [] for m in self.h.agents}
-        every = max(1, round(self.h.rig.rates.sim / self.h.rig.rates.state))
-        for k in range(round(seconds / self.h.dt)):
-            self.h.step()
-            if k % every == 0:
-                for module_id, agent in self.h.agents.items():
-                    out[module_id].append(agent.state())
-        return out
+        return _harness_dwell(self.h, seconds)
 
     def elapsed(self) -> float:
         return self.h.t
 
 
-class RigMover:
+class HandHarness:
+    """A calibration by hand in the in-process harness: the agents with no coordinator (each
+    holds its cable at its floor), and the scripted hand (:class:`sim.hand.ScriptedHand`)
+    carrying the payload through ``poses`` once the readings at rest are taken."""
+
+    def __init__(self, rig: Rig, poses: Sequence[HandPose], seed: int = 0) -> None:
+        from co3mandr.harness import Harness
+        from sim.hand import ScriptedHand
+
+        self.h = h = Harness(rig, seed=seed, latency_steps=1, bus_latency_steps=1)
+        h.coordinator_alive = False
+        for agent in h.agents.values():
+            agent.on_coordinator(h.coordinator.epoch, False)
+        h.run(3.0)  # every module takes up its slack at its floor
+        w = h.world
+        self.hand = ScriptedHand(w.mass, float(np.max(w.inertia)), w.position, w.rotation,
+                                 poses, h.t + 1.0)
+        h.before_step.append(self._carry)
+        self._t0 = h.t
+
+    def _carry(self, h: Any) -> None:
+        w = h.world
+        if h.t >= self.hand.t0 and not self.hand.done(h.t):
+            w.set_external_wrench(self.hand.wrench(h.t, w.position, w.rotation, w.velocity,
+                                                   w.omega))
+        elif self.hand.done(h.t):
+            w.set_external_wrench(np.zeros(6))
+
+    def dwell(self, seconds: float) -> dict[str, list[ModuleState]]:
+        return _harness_dwell(self.h, seconds)
+
+    def elapsed(self) -> float:
+        return self.h.t - self._t0
+
+
+def _harness_dwell(h: Any, seconds: float) -> dict[str, list[ModuleState]]:
+    """Every module's states over ``seconds`` of the harness's time, at the state rate."""
+    out: dict[str, list[ModuleState]] = {m: [] for m in h.agents}
+    every = max(1, round(h.rig.rates.sim / h.rig.rates.state))
+    for k in range(round(seconds / h.dt)):
+        h.step()
+        if k % every == 0:
+            for module_id, agent in h.agents.items():
+                out[module_id].append(agent.state())
+    return out
+
+
+class RigWatcher:
+    """A calibration's view of a rig over zenoh: a :class:`co3mandr.observe.RigObserver`'s
+    module states (all a calibration by hand needs)."""
+
+    def __init__(self, observer: Any, rig: Rig) -> None:
+        self.observer, self.rig = observer, rig
+        self._clock = 0.0
+
+    def _states(self, seconds: float) -> dict[str, list[ModuleState]]:
+        """Every module's states over ``seconds`` of the rig's own time (its states count
+        it: on the sim's clock a wall-clock second may be less), bounded by 20 times that of
+        the wall clock."""
+        start = time.monotonic()
+        wanted = max(int(seconds * self.rig.rates.state), 1)
+        out: dict[str, list[ModuleState]] = {}
+        for _ in range(int(20 * seconds / 0.05) + 2):
+            time.sleep(0.05)
+            out = {m: [s.message for s in self.observer.since(self.observer.states, start, m)]
+                   for m in self.rig.module_ids}
+            if max((len(v) for v in out.values()), default=0) >= wanted:
+                break
+        return out
+
+    def dwell(self, seconds: float) -> dict[str, list[ModuleState]]:
+        start = time.monotonic()
+        out = self._states(seconds)
+        self._clock += time.monotonic() - start
+        return out
+
+    def elapsed(self) -> float:
+        return self._clock
+
+
+class RigMover(RigWatcher):
     """A calibration's rig over zenoh: a :class:`co3mandr.client.RigClient`'s commands and a
     :class:`co3mandr.observe.RigObserver`'s module states."""
 
     def __init__(self, client: Any, observer: Any, rig: Rig) -> None:
-        self.client, self.observer, self.rig = client, observer, rig
-        self._clock = 0.0
+        super().__init__(observer, rig)
+        self.client = client
 
     def rest(self) -> dict[str, CableReading]:
         reply = self.client.command("rest")
@@ -236,29 +420,57 @@ class RigMover:
         self._states(SETTLE)
         self._clock += time.monotonic() - started
 
-    def _states(self, seconds: float) -> dict[str, list[ModuleState]]:
-        """Every module's states over ``seconds`` of the rig's own time (its states count
-        it: on the sim's clock a wall-clock second may be less), bounded by 20 times that of
-        the wall clock."""
-        start = time.monotonic()
-        wanted = max(int(seconds * self.rig.rates.state), 1)
-        out: dict[str, list[ModuleState]] = {}
-        for _ in range(int(20 * seconds / 0.05) + 2):
-            time.sleep(0.05)
-            out = {m: [s.message for s in self.observer.since(self.observer.states, start, m)]
-                   for m in self.rig.module_ids}
-            if max((len(v) for v in out.values()), default=0) >= wanted:
+
+class WireHand:
+    """The sim's scripted hand over zenoh (``calibrate --by-hand --sim-hand``): from the sim's
+    true pose (its ``SimPose``, on the sim's time), the hand's wrench put as the sim's
+    disturbance every ``period`` s on a thread of its own, starting ``lead`` s of sim time
+    after the first pose seen; the wrench is taken off at the end."""
+
+    def __init__(self, bridge: Any, observer: Any, rig: Rig, poses: Sequence[HandPose],
+                 lead: float = 2.0, period: float = 0.01) -> None:
+        import threading
+
+        from schemas import keys
+
+        self.observer, self.rig, self.poses = observer, rig, list(poses)
+        self.lead, self.period = lead, period
+        self._put = bridge.publisher(keys.sim_disturbance(rig.name))
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="hand", daemon=True)
+        self.hand: Any = None
+
+    def __enter__(self) -> WireHand:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self._put.put(SimDisturbance(wrench=(0.0,) * 6))
+
+    def _run(self) -> None:
+        from schemas.frames import quat_to_matrix
+        from sim.hand import ScriptedHand
+
+        p = self.rig.payload
+        inertia = float(np.max(np.linalg.eigvalsh(np.asarray(p.inertia, dtype=float))))
+        while not self._stop.wait(self.period):
+            pose = self.observer.pose()
+            if pose is None:
+                continue
+            rotation = quat_to_matrix(pose.quaternion)
+            if self.hand is None:
+                self.hand = ScriptedHand(p.mass, inertia, pose.position, rotation, self.poses,
+                                         pose.t + self.lead)
+            if self.hand.done(pose.t):
                 break
-        return out
-
-    def dwell(self, seconds: float) -> dict[str, list[ModuleState]]:
-        start = time.monotonic()
-        out = self._states(seconds)
-        self._clock += time.monotonic() - start
-        return out
-
-    def elapsed(self) -> float:
-        return self._clock
+            if pose.t >= self.hand.t0:
+                wrench = self.hand.wrench(pose.t, np.asarray(pose.position), rotation,
+                                          np.asarray(pose.velocity),
+                                          np.asarray(pose.angular_velocity))
+                self._put.put(SimDisturbance(wrench=tuple(float(v) for v in wrench)))
+        self._put.put(SimDisturbance(wrench=(0.0,) * 6))
 
 
 # ---------------------------------------------------------------------------- the outputs
@@ -348,9 +560,11 @@ def placed(rig: Rig, seed: int) -> Rig:
 
 
 def placement_table(rig: Rig, seeds: Sequence[int], n_poses: int = 12,
-                    log: Any = None) -> tuple[list[dict[str, float]], dict[str, float]]:
-    """Calibrate each seeded placement in the harness; each module's errors against the
-    sim's truth and whether its 3-sigma bounds hold them, and their summary."""
+                    log: Any = None, by_hand: bool = False
+                    ) -> tuple[list[dict[str, float]], dict[str, float]]:
+    """Calibrate each seeded placement in the harness (``by_hand``: the scripted hand carries
+    the payload, :func:`run_by_hand`); each module's errors against the sim's truth and
+    whether its 3-sigma bounds hold them, and their summary."""
     from sim.world import true_placements
 
     say = log or (lambda _line: None)
@@ -361,7 +575,11 @@ def placement_table(rig: Rig, seeds: Sequence[int], n_poses: int = 12,
         truth_rig = placed(rig, seed)
         truth = true_placements(truth_rig)
         try:
-            r = run(truth_rig, HarnessMover(truth_rig, seed=seed), n_poses)
+            if by_hand:
+                _, poses = hand_poses(truth_rig, n_poses, seed)
+                r = run_by_hand(truth_rig, HandHarness(truth_rig, poses, seed), n_poses)
+            else:
+                r = run(truth_rig, HarnessMover(truth_rig, seed=seed), n_poses)
         except RuntimeError as exc:
             failed += 1
             say(f"seed {seed}: failed: {exc}")

@@ -370,10 +370,12 @@ class LiveRig:
         assert self._observer is not None
         return self._observer
 
-    def start(self, record: Path | None = None, view: int | None = None) -> LiveRig:
+    def start(self, record: Path | None = None, view: int | None = None,
+              coordinator: bool = True) -> LiveRig:
         """Open the hub, then start the recorder (``record``: into this MCAP file; it
-        subscribes before anything else runs), the sim, every agent, the coordinator and the
-        live view (``view``: its port)."""
+        subscribes before anything else runs), the sim, every agent, the coordinator (unless
+        ``coordinator`` is False: the modules then hold their floors, for a calibration by
+        hand) and the live view (``view``: its port)."""
         self.open()
         if record is not None:
             self.procs.start_recorder(record)
@@ -381,7 +383,8 @@ class LiveRig:
         self.procs.start_sim()
         for name in self.groups:
             self.procs.start_agent(name)
-        self.procs.start_coordinator()
+        if coordinator:
+            self.procs.start_coordinator()
         if view is not None:
             self.procs.start_view(view)
         return self
@@ -469,8 +472,10 @@ def run_launch(rig_file: str, modules: Sequence[str] | None, duration: float | N
                port: int | None, realtime: bool = False, log_dir: Path | None = None,
                hardware: str = "sim", group_by: str | None = None,
                tls: Path | None = None, record: Path | None = None,
-               view: int | None = None, transport: str = "quic", clock: str = "wall") -> int:
-    """Start the sim, one agent per module and the coordinator; show a live status line;
+               view: int | None = None, transport: str = "quic", clock: str = "wall",
+               coordinator: bool = True) -> int:
+    """Start the sim, one agent per module and the coordinator (unless ``coordinator`` is
+    False); show a live status line;
     stop every process on Ctrl-C or after ``duration`` s and print a summary (``tls``: a
     secured rig, the certificates' folder, over ``transport``; ``record``: record the run into
     this MCAP file; ``view``: serve the Foxglove live view on this port; ``clock``: what the
@@ -494,7 +499,7 @@ def run_launch(rig_file: str, modules: Sequence[str] | None, duration: float | N
     final = None
     problems: list[str] = []
     try:
-        live.start(record, view)
+        live.start(record, view, coordinator)
         if view is not None:
             print(f"Foxglove live view on ws://127.0.0.1:{view}", flush=True)
         last_line = last_warning = 0.0

@@ -35,6 +35,12 @@ from schemas.rig import GRAVITY, Drive, Rig
 GROUND_STIFFNESS = 2e5  # N/m, the floor the payload starts on
 GROUND_FRICTION = 0.6  # Coulomb coefficient against sliding on the floor
 GROUND_SLIP = 0.01  # m/s, the speed over which floor friction builds up
+GROUND_TILT = 0.002
+"""rad: how far the floor lets a resting payload tip under a moment of its weight times its
+footprint's half-width (the most it holds: beyond it, the payload tips over its edge). On the
+floor the payload also resists turning about the vertical, by Coulomb friction over that
+half-width: without either, a resting payload spun and tipped under its cables' floors (a
+point on the floor: the spatial rig's turned half a metre of cable in 5 s)."""
 DRAG = 1.0  # N s/m: air and cable-bending losses of the swinging payload
 ANGULAR_DRAG = 0.1  # N m s/rad
 
@@ -200,6 +206,10 @@ class World:
         self._coulomb, self._viscous = self.coulomb.tolist(), self.viscous.tolist()
         self._breakaway = [d.friction_breakaway for d in drives]
         self._ground_damping = 2.0 * math.sqrt(GROUND_STIFFNESS * self.mass)
+        # the half-width the payload stands on: its attachment points' horizontal reach
+        self._foot = max(0.05, float(np.mean(np.hypot(self.attachments[:, 0],
+                                                      self.attachments[:, 1]))))
+        self._tilt_inertia = float(np.max(np.linalg.eigvalsh(self.inertia)))
         self._radius = self.radius.tolist()
         self._lag: tuple[float, list[float]] = (math.nan, [])
         self._units = self.geometry()[0]  # cable directions after the last step
@@ -528,16 +538,16 @@ class _Step:
             fx, fy, fz = fx + gx, fy + gy, fz + gz
             mx, my, mz = mx + ly * gz - lz * gy, my + lz * gx - lx * gz, mz + lx * gy - ly * gx
         ex, ey, ez, emx, emy, emz = w.external.tolist()
-        gfx, gfy, gfz = self.ground()
+        gfx, gfy, gfz, gmx, gmy, gmz = self.ground()
         vx, vy, vz = self.v
         wx, wy, wz = self.om
         drag, spin_drag, mass = w.drag, w.angular_drag, w.mass
         fx += ex + gfx - drag * vx
         fy += ey + gfy - drag * vy
         fz += ez + gfz - mass * GRAVITY - drag * vz
-        mx += emx - spin_drag * wx
-        my += emy - spin_drag * wy
-        mz += emz - spin_drag * wz
+        mx += emx + gmx - spin_drag * wx
+        my += emy + gmy - spin_drag * wy
+        mz += emz + gmz - spin_drag * wz
         if w.planar:
             fy = mx = mz = 0.0
         (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self.r
@@ -572,16 +582,27 @@ class _Step:
         self.t += h
         return accel
 
-    def ground(self) -> tuple[float, float, float]:
-        """The floor's push and friction on the payload (none above it)."""
+    def ground(self) -> tuple[float, float, float, float, float, float]:
+        """The floor's push, friction and moment on the payload (none above it): it stands
+        level on a footprint (see :data:`GROUND_TILT`)."""
         w = self.w
         depth = w._floor - self.p[2]
         if not depth > 0.0:
-            return 0.0, 0.0, 0.0
+            return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
         vx, vy, vz = self.v
+        wx, wy, wz = self.om
         normal = max(0.0, GROUND_STIFFNESS * depth - w._ground_damping * vz)
+        holds = normal * w._foot  # the most moment the footprint takes before it tips
+        stiffness = holds / GROUND_TILT
+        damping = 2.0 * math.sqrt(stiffness * w._tilt_inertia)
+        (_, _, r02), (_, _, r12), _ = self.r  # the payload's up, tipped toward x and y
+        tx, ty = stiffness * r12 - damping * wx, -stiffness * r02 - damping * wy
+        size = math.hypot(tx, ty)
+        if size > holds:
+            tx, ty = tx * holds / size, ty * holds / size
+        twist = -GROUND_FRICTION * holds * math.tanh(wz * w._foot / GROUND_SLIP)
         return (-GROUND_FRICTION * normal * math.tanh(vx / GROUND_SLIP),
-                -GROUND_FRICTION * normal * math.tanh(vy / GROUND_SLIP), normal)
+                -GROUND_FRICTION * normal * math.tanh(vy / GROUND_SLIP), normal, tx, ty, twist)
 
 
 def _turn(x: float, y: float, z: float, r: list[list[float]]) -> list[list[float]]:

@@ -182,3 +182,49 @@ def test_the_place_command_moves_the_bases_all_or_none(paper_rig: Rig) -> None:
     moved = core._anchors - before
     assert moved[0][2] == pytest.approx(0.01) and not moved[1:3].any()
     assert core._length_offsets[0] == 0.002 and core.watching
+
+
+def test_by_hand_the_paper_rig_is_found_to_millimetres() -> None:
+    """No coordinator: every module holds its floor while the scripted hand carries the
+    payload through 6 poses, turned a little at each; the calibration finds the still poses
+    in the readings alone (it is not told the hand's), solves without the balance of forces,
+    and finds every base within the issue's 10 mm, heading within 0.2 deg, zero within 2 mm."""
+    from co3mandr.calibrate import HandHarness, hand_poses, run_by_hand
+
+    rig = placed(load_rig(PAPER_RIG), seed=2)
+    truth = true_placements(rig)
+    _, poses = hand_poses(rig, 6, seed=2)
+    run = run_by_hand(rig, HandHarness(rig, poses, seed=2), 6)
+    assert run.result.poses == 6 and run.result.residual_scale < 2.0
+    for spec, true in zip(rig.modules, truth, strict=True):
+        est = run.result.modules[spec.id]
+        assert np.linalg.norm(np.subtract(est.base, true.base)) < 0.010, spec.id
+        assert abs(est.heading - true.heading) < math.radians(0.2), spec.id
+        assert abs(est.length_zero - true.length_zero) < 0.002, spec.id
+
+
+def test_by_hand_a_payload_not_at_rest_is_refused() -> None:
+    from co3mandr.calibrate import HandHarness, hand_poses, run_by_hand
+
+    rig = load_rig(PAPER_RIG)
+    _, poses = hand_poses(rig, 4)
+    watcher = HandHarness(rig, poses)
+    watcher.hand.t0 = watcher.h.t  # the hand lifts it at once
+    watcher.h.run(1.0)
+    with pytest.raises(RuntimeError, match="not at rest"):
+        run_by_hand(rig, watcher, 4)
+
+
+def test_the_scripted_hand_carries_the_weight_to_its_poses() -> None:
+    from sim.hand import HandPose, ScriptedHand
+
+    start = np.array([0.0, 0.0, 0.2])
+    hand = ScriptedHand(20.0, 0.5, start, np.eye(3), [HandPose((0.5, 0.0, 1.0), (0.0, 0.1, 0.0),
+                                                                2.0, 3.0)], t0=1.0)
+    at_rest = hand.wrench(0.5, start, np.eye(3), np.zeros(3), np.zeros(3))
+    assert at_rest[2] == pytest.approx(20.0 * 9.81) and not np.any(at_rest[3:])
+    p, r, v, _ = hand.target(3.5)  # holding the pose
+    np.testing.assert_allclose(p, (0.5, 0.0, 1.0))
+    np.testing.assert_allclose(r, rpy_to_matrix((0.0, 0.1, 0.0)), atol=1e-12)
+    assert not np.any(v) and not hand.done(5.9) and hand.done(8.0)
+    np.testing.assert_allclose(hand.target(8.0)[0], start)  # set down where it started

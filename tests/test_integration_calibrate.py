@@ -81,3 +81,37 @@ async def test_calibrate_then_the_anchor_watch_catches_a_sliding_base(tmp_path: 
         assert resumed, rig.where()
     finally:
         rig.stop()
+
+
+async def test_by_hand_the_sims_hand_carries_a_tape_measured_rig_to_millimetres(
+        tmp_path: Path) -> None:
+    """A rig too uncertain to lift: no coordinator, every module at its floor; ``co3mandr
+    calibrate --by-hand --sim-hand`` reads the modules' states over zenoh while the sim's
+    scripted hand carries the payload (through the sim's disturbance, on the wall clock) and
+    finds every base within the issue's 10 mm."""
+    from schemas.messages import ModuleMode
+    from tests.conftest import RunningRig
+
+    rig_file = tape_measured(tmp_path)
+    believed = load_rig(rig_file)
+    truth = true_placements(believed)
+    rig = RunningRig(rig_file, tmp_path / "logs", modules=ALL)
+    rig.start(coordinator=False)
+    try:
+        def at_floor(m: str) -> bool:
+            s = rig.observer.latest_state(m)
+            return s is not None and s.mode is ModuleMode.STANDBY and \
+                s.tension > 0.5 * believed.module(m).t_min
+        assert await until(lambda: all(at_floor(m) for m in ALL), timeout=30.0), rig.where()
+        await asyncio.sleep(2.0)  # every cable taken up: the payload at rest
+        out = tmp_path / "by-hand.toml"
+        done = await asyncio.to_thread(cli, "calibrate", "--rig", str(rig_file), "--connect",
+                                       rig.procs.hub, "--out", str(out), "--by-hand",
+                                       "--sim-hand", "--poses", "6", timeout=300.0)
+        assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+        assert "pose 6/6" in done.stdout
+        for spec, true in zip(load_rig(out).modules, truth, strict=True):
+            off = np.linalg.norm(np.subtract(spec.base_position, true.base))
+            assert off < BASE_MOST, f"{spec.id}: base {1000 * off:.1f} mm off\n{done.stdout}"
+    finally:
+        rig.stop()

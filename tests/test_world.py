@@ -138,3 +138,24 @@ def test_injected_faults_cut_cable_and_frozen_sensors(paper_rig: Rig) -> None:
     assert world.read("right-up") == frozen  # the readings stop changing...
     world.freeze_sensors("right-up", frozen=False)
     assert world.read("right-up") != frozen  # ...until the fault clears
+
+
+def test_a_resting_payload_stands_level_and_does_not_spin_under_its_cables(
+        spatial_rig: Rig) -> None:
+    """On the floor the payload stands on a footprint: a moment under its weight times its
+    half-width tips it by no more than the floor gives, and friction holds its turn about the
+    vertical (a point on the floor spun half a metre of cable in 5 s)."""
+    world = World(spatial_rig, command_timeout=1e9)
+    assert world.position[2] == pytest.approx(spatial_rig.sim.ground_z)
+    world.set_external_wrench(np.array([0.0, 0.0, 0.0, 30.0, -20.0, 25.0]))  # N m
+    for _ in range(3000):
+        world.step(1e-3)
+    up = world.rotation[:, 2]
+    assert np.degrees(np.arccos(min(1.0, up[2]))) < 0.5
+    assert abs(world.omega[2]) < 2e-3  # friction's slip band lets it creep, no more
+    assert abs(np.arctan2(world.rotation[1, 0], world.rotation[0, 0])) < 5e-3  # free: 11 rad
+    # a moment beyond what the footprint holds tips it
+    world.set_external_wrench(np.array([0.0, 0.0, 0.0, 5.0 * world.mass * GRAVITY, 0.0, 0.0]))
+    for _ in range(200):
+        world.step(1e-3)
+    assert abs(world.omega[0]) > 0.1

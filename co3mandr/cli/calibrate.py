@@ -7,9 +7,15 @@ import argparse
 import json
 import math
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from co3mandr.cli.common import CliError, SubParsers, client_options, command, load, security
+
+if TYPE_CHECKING:
+    from co3mandr.calibrate import Run
+    from schemas.rig import Rig
 
 
 def register(sub: SubParsers) -> None:
@@ -35,6 +41,17 @@ def register(sub: SubParsers) -> None:
                         "keeps the modules where they were found and starts watching them)")
     p.add_argument("--report", default=None, metavar="REPORT.md",
                    help="the report's file (default: beside --out, .md)")
+    p.add_argument("--by-hand", action="store_true",
+                   help="for a rig too uncertain to lift: no coordinator runs, every module "
+                        "holds its cable at its floor while a person carries the payload from "
+                        "rest to still poses near the planned ones (printed), turned a little "
+                        "at each; each still pose far enough from the others is read, and the "
+                        "solve goes without the balance of forces")
+    p.add_argument("--sim-hand", action="store_true",
+                   help="with --by-hand on a simulated rig: the sim's scripted hand carries "
+                        "the payload (through the sim's disturbance)")
+    p.add_argument("--hand-timeout", type=float, default=600.0, metavar="S",
+                   help="with --by-hand: the longest to wait for the poses (default 600 s)")
 
 
 def _calibrate(args: argparse.Namespace) -> int:
@@ -45,12 +62,18 @@ def _calibrate(args: argparse.Namespace) -> int:
     rig = load(args)
     if not 1 <= args.poses <= 25:
         raise CliError(f"--poses must be 1-25, got {args.poses}")
+    if args.sim_hand and not args.by_hand:
+        raise CliError("--sim-hand goes with --by-hand")
+    say = lambda line: print(line, flush=True)  # noqa: E731
     with RigClient(rig.name, args.connect, security=security(args, rig, "operator")) as client:
-        observer = RigObserver(client.bridge, rig.name, setpoints=False, poses=False,
-                               history=4000)
+        observer = RigObserver(client.bridge, rig.name, setpoints=False,
+                               poses=args.sim_hand, history=4000)
         try:
-            result = run(rig, RigMover(client, observer, rig), args.poses,
-                         log=lambda line: print(line, flush=True), watch=args.watch)
+            if args.by_hand:
+                result = _by_hand(args, rig, client.bridge, observer, say)
+            else:
+                result = run(rig, RigMover(client, observer, rig), args.poses, log=say,
+                             watch=args.watch)
         except (RuntimeError, ValueError) as exc:
             raise CliError(str(exc), 1) from None
     text, diff = calibrated_text(rig.source, result.result)
@@ -62,6 +85,22 @@ def _calibrate(args: argparse.Namespace) -> int:
     print(report(rig, result))
     print(f"wrote {out} and {path}")
     return 0
+
+
+def _by_hand(args: argparse.Namespace, rig: Rig, bridge: Any, observer: Any,
+             say: Callable[[str], None]) -> Run:
+    from co3mandr.calibrate import RigWatcher, WireHand, hand_poses, run_by_hand
+    from schemas import keys
+
+    if bridge.tokens_alive(keys.alive_coordinator(rig.name), timeout=1.0):
+        raise CliError(f"a coordinator commands rig {rig.name}: by hand, every module holds "
+                       f"its floor with none; stop it (or calibrate without --by-hand)", 1)
+    watcher = RigWatcher(observer, rig)
+    if not args.sim_hand:
+        return run_by_hand(rig, watcher, args.poses, args.hand_timeout, log=say)
+    _, poses = hand_poses(rig, args.poses)
+    with WireHand(bridge, observer, rig, poses):
+        return run_by_hand(rig, watcher, args.poses, args.hand_timeout, log=say)
 
 
 def register_bench(bench: SubParsers) -> None:
@@ -78,6 +117,9 @@ def register_bench(bench: SubParsers) -> None:
     p.add_argument("--placements", type=int, default=20, metavar="N")
     p.add_argument("--first-seed", type=int, default=0, metavar="K")
     p.add_argument("--poses", type=int, default=12, metavar="N")
+    p.add_argument("--by-hand", action="store_true",
+                   help="calibrate by hand: no coordinator, the sim's scripted hand carries "
+                        "the payload")
     p.add_argument("--json", action="store_true", help="print JSON")
 
 
@@ -88,12 +130,13 @@ def _bench(args: argparse.Namespace) -> int:
     rows, summary = placement_table(rig, range(args.first_seed,
                                                args.first_seed + args.placements),
                                     args.poses, log=lambda line: print(line, file=sys.stderr,
-                                                                       flush=True))
+                                                                       flush=True),
+                                    by_hand=args.by_hand)
     if args.json:
         print(json.dumps({"placements": rows, "summary": summary}, indent=1))
         return 0
     print(f"{rig.name}: {args.placements} placements ({len(rows)} module estimates), "
-          f"{args.poses} poses each")
+          f"{args.poses} poses each" + (", by hand" if args.by_hand else ""))
     for key, value in summary.items():
         print(f"  {key:28s} {value:.4g}" if isinstance(value, float) and math.isfinite(value)
               else f"  {key:28s} {value}")

@@ -55,6 +55,9 @@ def register(sub: SubParsers) -> None:
                              "to 10 s, see docs/design.md)")
     launch.add_argument("--record", default=None, metavar="RUN.mcap",
                         help="record the run into an MCAP file (co3mandr record)")
+    launch.add_argument("--no-coordinator", dest="coordinator", action="store_false",
+                        help="start no coordinator: every module holds its cable at its floor "
+                             "(for calibrate --by-hand)")
     launch.add_argument("--view", type=int, nargs="?", const=8765, default=None,
                         metavar="PORT", help="serve the Foxglove live view (co3mandr view) on "
                                              "PORT (default 8765)")
@@ -72,7 +75,7 @@ def _launch(args: argparse.Namespace) -> int:
                           Path(args.log_dir) if args.log_dir else None, args.hardware,
                           args.group_by, Path(args.tls) if args.tls else None,
                           Path(args.record) if args.record else None, args.view,
-                          args.transport, args.clock)
+                          args.transport, args.clock, args.coordinator)
     except KeyError as exc:
         raise unknown_module(exc) from None
     except FileExistsError as exc:
