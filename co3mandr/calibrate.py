@@ -285,10 +285,11 @@ class HarnessMover:
         return {m: rest_reading(r) for m, r in self.h.coordinator.rest_readings().items()}
 
     def place(self, found: Calibration, watch: bool = False) -> None:
-        for module_id, base, heading, offset in zip(*placement(self.h.rig, found),
-                                                    strict=True):
-            self.h.coordinator.set_base(module_id, np.asarray(base), heading, offset)
-        self.h.coordinator.watching |= watch
+        ids, bases, headings, offsets = placement(self.h.rig, found)
+        problem = self.h.coordinator.place(ids, np.asarray(bases), np.asarray(headings),
+                                           np.asarray(offsets), watch)
+        if problem:
+            raise RuntimeError(f"the coordinator did not take the modules' places: {problem}")
 
     def goto(self, position: Sequence[float], rpy: Sequence[float]) -> None:
         args: dict[str, Any] = {"position": list(position)}

@@ -36,8 +36,8 @@ from schemas.rig import Rig
 
 VICTIM = "right-low"  # the module the module-level faults hit (the rig's last one)
 SETTLE = 40.0  # s for the rig to lift, or to recover
-WINDOW = 4.0  # s after a fault over which its figures are taken
-QUIET = 2.0  # s at rest before each fault
+AFTER = 2.0  # s after a fault's end over which its figures are still taken
+QUIET = 1.0  # s at rest before each fault
 RECOVER_FROM = 0.3
 """s after a fault's end from which a status may show the rig recovered: the modules' and the
 coordinator's timeouts (lost_after 0.1 s, the states' quarantine 0.2 s after a stall) have
@@ -219,7 +219,7 @@ def _run(r: _Rig, folder: Path, progress: Callable[[float], None], skipped: list
             members = tuple(m for m in ids if m != VICTIM) if name.startswith("cable") else ids
             recovered = r.wait(lambda m=members, o=origin, e=ended:  # type: ignore[misc]
                                r.settled(m, o, e + RECOVER_FROM), SETTLE)
-            time.sleep(max(0.0, WINDOW - (time.monotonic() - t0)))
+            time.sleep(max(0.0, ended + AFTER - time.monotonic()))
             detected = r.first(t0, sign, table)
             moved, tension = r.figures(t0, origin)
             results.append(Scenario(name, fault, (detected - t0) * 1000.0, moved, tension,

@@ -107,6 +107,7 @@ ALIGN_LENGTH = 0.005  # m: a misfit at rest beyond the sensors' noise (the rest 
 ALIGN_DIRECTION = 0.005  # rad: likewise, of a cable's direction
 TILT_STEP = 1e-4  # rad: a base orientation is made anew when its IMU's tilt changes this much
 JOIN_TAUT = 0.8  # of its floor: a joining module's cable carries this much once taken up
+PLACE_MOST = 0.5  # m: the most a `place` moves a base from its rig file's (a tape errs 0.2)
 
 
 def _six(rows: tuple[int, ...], values: np.ndarray) -> tuple[float, ...]:
@@ -263,6 +264,31 @@ class CoordinatorCore:
             self._length_offsets[i] = length_offset
         self._place(module_id, member.tilt if member.tilt is not None else
                     self.rig.module(module_id).tilt)
+
+    def place(self, modules: Sequence[str], bases: np.ndarray, headings: np.ndarray,
+              length_offsets: np.ndarray, watch: bool = False) -> str:
+        """Where ``modules`` stand (a calibration's: ``co3mandr calibrate`` between its poses),
+        all or none: each base (m, world) at most :data:`PLACE_MOST` from its rig file's, its
+        heading (rad) and what its length readings lack (m); ``watch``: the anchor watch
+        starts. Returns why not ("" when placed); KeyError for an unknown module."""
+        for module_id in modules:
+            self.rig.module(module_id)
+        bases = np.asarray(bases, dtype=float).reshape(len(modules), 3)
+        headings = np.asarray(headings, dtype=float).reshape(len(modules))
+        offsets = np.asarray(length_offsets, dtype=float).reshape(len(modules))
+        if not (np.all(np.isfinite(bases)) and np.all(np.isfinite(headings))
+                and np.all(np.isfinite(offsets))):
+            return "a base, heading or length offset is not finite"
+        far = [m for m, b in zip(modules, bases, strict=True)
+               if np.linalg.norm(b - self.rig.module(m).base_position) > PLACE_MOST]
+        if far:
+            return (f"{', '.join(far)} more than {PLACE_MOST:g} m from the rig file's base: "
+                    f"not a calibration's correction")
+        for module_id, base, heading, offset in zip(modules, bases, headings, offsets,
+                                                    strict=True):
+            self.set_base(module_id, base, float(heading), float(offset))
+        self.watching = self.watching or watch
+        return ""
 
     def _watch_cable(self, member: Member, state: ModuleState) -> None:
         """The coordinator's own check for a broken cable, whatever the agent says: the one

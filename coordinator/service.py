@@ -60,7 +60,6 @@ are the backlog its sockets kept while it stood still, stamped as new when read.
 was seen after a 3 s freeze when the backlog's old tensions seeded the resumption). Shorter
 stalls, which a loaded machine makes often, go on as before: a quarantine after a 0.15 s
 starvation dropped every module and an emulated drive's watchdog faulted one."""
-PLACE_MOST = 0.5  # m: the most a `place` moves a base from its rig file's (a tape errs 0.2)
 
 
 def percentiles(values: Iterable[float], points: tuple[float, ...] = (50, 99, 99.9)
@@ -360,31 +359,19 @@ class Coordinator(Service):
         if unknown:
             return OperatorReply(ok=False, message=f"place: no module {', '.join(unknown)} in "
                                  f"rig {self.rig.name}")
+        watch = a.get("watch", False)
+        if not isinstance(watch, bool):
+            return OperatorReply(ok=False, message="place: args.watch must be true or false")
         try:
-            bases = np.asarray(a.get("bases"), dtype=float).reshape(len(modules), 3)
-            headings = np.asarray(a.get("headings"), dtype=float).reshape(len(modules))
-            offsets = np.asarray(a.get("length_offsets"), dtype=float).reshape(len(modules))
+            problem = self.core.place(modules, np.asarray(a.get("bases"), dtype=float),
+                                      np.asarray(a.get("headings"), dtype=float),
+                                      np.asarray(a.get("length_offsets"), dtype=float), watch)
         except (TypeError, ValueError):
             return OperatorReply(ok=False, message=f"place: args.bases must be {len(modules)} "
                                  "[x, y, z] (m), args.headings and args.length_offsets "
                                  f"{len(modules)} numbers each")
-        if not (np.all(np.isfinite(bases)) and np.all(np.isfinite(headings))
-                and np.all(np.isfinite(offsets))):
-            return OperatorReply(ok=False, message="place: a base, heading or length offset "
-                                 "is not finite")
-        far = [m for m, b in zip(modules, bases, strict=True)
-               if np.linalg.norm(b - self.rig.module(m).base_position) > PLACE_MOST]
-        if far:
-            return OperatorReply(ok=False, message=f"place: {', '.join(far)} more than "
-                                 f"{PLACE_MOST:g} m from the rig file's base: not a "
-                                 "calibration's correction")
-        watch = a.get("watch", False)
-        if not isinstance(watch, bool):
-            return OperatorReply(ok=False, message="place: args.watch must be true or false")
-        for module_id, b, heading, offset in zip(modules, bases, headings, offsets,
-                                                 strict=True):
-            self.core.set_base(module_id, b, float(heading), float(offset))
-        self.core.watching = self.core.watching or watch
+        if problem:
+            return OperatorReply(ok=False, message=f"place: {problem}")
         log.info("placed %s%s", ", ".join(modules), "; the anchor watch is on" if watch else "")
         return OperatorReply(ok=True, message=f"placed {', '.join(modules)}"
                              + ("; the anchor watch is on" if self.core.watching else ""))

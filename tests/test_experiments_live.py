@@ -14,7 +14,7 @@ pytestmark = pytest.mark.integration
 
 
 def test_live_amplify(paper_rig: Rig, tmp_path: Path) -> None:
-    result = experiments.run_amplify(paper_rig, distance=0.3, height=0.2, seconds=2.0,
+    result = experiments.run_amplify(paper_rig, distance=0.3, height=0.2, seconds=1.5,
                                      live=True, work=tmp_path)
     assert result.live
     ours = result.ours
