@@ -383,12 +383,16 @@ the fault reset (`co3mandr reset`): FAULT to SAFE, or refused with the causes st
 
 
 def write_docs(check: bool = False) -> list[Path]:
-    """Write the generated documents (``check``: write nothing); the paths that were, or with
-    ``check`` would be, changed."""
+    """Write the generated documents and rig files (``check``: write nothing); the paths that
+    were, or with ``check`` would be, changed."""
     changed = []
     design = design_markdown(DESIGN_DOC.read_text(encoding="utf-8"))
+    from co3mandr.rigs import BRIDGE_SIZES, bridge_rig_text
+
+    bridges = [(ROOT / "deploy" / "rigs" / f"bridge{n}.toml", bridge_rig_text(n))
+               for n in BRIDGE_SIZES]
     for path, text in ((RIG_FILE_DOC, rig_file_markdown()), (WIRE_DOC, wire_markdown()),
-                       (DESIGN_DOC, design)):
+                       (DESIGN_DOC, design), *bridges):
         if not path.exists() or path.read_text(encoding="utf-8") != text:
             changed.append(path)
             if not check:

@@ -192,6 +192,26 @@ def test_bench_qp_prints_a_table() -> None:
         assert (bare != "") is (row[2].strip() == "daqp")  # DAQP's rows time it bare too
 
 
+def test_bench_scale_times_the_cycle_and_checks_the_qp(tmp_path: Path) -> None:
+    """Two sizes, a short window: every part timed, the QP the reference's, the plot made."""
+    png = tmp_path / "scale.png"
+    out = run("bench", "scale", "--modules", "4,8", "--seconds", "0.2", "--plot", str(png),
+              "--json")
+    assert out.returncode == 0, out.stderr
+    figures = json.loads(out.stdout)
+    assert figures["calibration"].startswith("machine calibration:")
+    rows = figures["rows"]
+    assert [(r["modules"], r["members"]) for r in rows] == [(4, 4), (8, 8)]
+    for r in rows:
+        assert 0.0 < r["cycle_p50_us"] <= r["cycle_p99_us"]
+        assert all(v > 0.0 for v in r["parts_p50_us"].values()), r
+        assert sum(r["parts_p50_us"].values()) < 1.5 * r["cycle_p50_us"], r
+        assert r["qp_difference_n"] < 1e-3, r  # the QP exact: scipy's answer to 1 mN
+    assert png.stat().st_size > 10_000
+    bad = run("bench", "scale", "--modules", "6")
+    assert bad.returncode == 2 and "no sizes" in bad.stderr
+
+
 def test_launch_on_a_port_in_use_is_a_clear_error() -> None:
     import socket
 

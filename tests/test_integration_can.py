@@ -179,7 +179,11 @@ def test_python_cans_own_logger_hears_every_node_of_an_emulated_bus(
         time.sleep(3.0)  # a window to log, not a synchronisation
     finally:
         logger.send_signal(signal.SIGINT)
-        _, err = logger.communicate(timeout=10.0)
+        try:
+            _, err = logger.communicate(timeout=10.0)
+        except subprocess.TimeoutExpired:  # never left running: ended, then reported
+            logger.kill()
+            _, err = logger.communicate()
     # the canutils log format: "(time) channel ID#DATA R"
     ids = collections.Counter(int(line.split()[2].split("#")[0], 16)
                               for line in log.read_text().splitlines() if line.startswith("("))

@@ -174,3 +174,28 @@ def test_a_ramp_in_shorter_than_half_a_second_is_refused() -> None:
     assert "safety.ramp_in: must be in [0.5, inf], got 0.49" in _error(data)
     data["safety"]["ramp_in"] = "0.5 s"
     assert rig_from_dict(data).safety.ramp_in == 0.5
+
+
+@pytest.mark.parametrize("n", [16, 32, 64])
+def test_the_bridge_rigs_hold_their_segment_across_their_workspace(n: int) -> None:
+    """deploy/rigs/bridge{16,32,64}.toml (made by co3mandr/rigs.py): at the hold and at the
+    workspace's corners the QP holds the segment within every module's bounds, and four
+    posts of a bank share a module computer (eight modules)."""
+    import itertools
+
+    from coordinator.statics import solve_at_pose
+    from tests.conftest import RIGS
+
+    rig = load_rig(RIGS / f"bridge{n}.toml")
+    assert len(rig.modules) == n and rig.payload.mass == pytest.approx(12.5 * n)
+    computers = {m.computer for m in rig.modules}
+    assert len(computers) == n // 8 and all(
+        sum(m.computer == c for m in rig.modules) == 8 for c in computers)
+    lo, hi = np.asarray(rig.workspace.lo), np.asarray(rig.workspace.hi)
+    poses = [rig.control.hold_position, *(lo + (hi - lo) * (0.25 + 0.5 * np.array(c))
+                                          for c in itertools.product((0, 1), repeat=3))]
+    for p in poses:
+        result = solve_at_pose(rig, list(p), np.eye(3)).result
+        assert result.feasible, p
+        t = result.tensions
+        assert t.min() >= rig.modules[0].t_min - 1e-6 and t.max() <= rig.modules[0].t_max

@@ -1,4 +1,5 @@
-"""``co3mandr bench qp|loop|calibrate``: the hot paths and the calibration, measured."""
+"""``co3mandr bench qp|loop|calibrate|scale``: the hot paths, the calibration and what a
+module costs, measured."""
 
 from __future__ import annotations
 
@@ -10,8 +11,8 @@ from co3mandr.cli.common import CliError, SubParsers, clock_option, command, mod
 
 
 def register(sub: SubParsers) -> None:
-    """Add ``bench qp``, ``bench loop`` and ``bench calibrate``."""
-    bench = sub.add_parser("bench", help="benchmarks (qp, loop, calibrate)",
+    """Add ``bench qp``, ``bench loop``, ``bench calibrate`` and ``bench scale``."""
+    bench = sub.add_parser("bench", help="benchmarks (qp, loop, calibrate, scale)",
                            description="Measure the control software's hot paths.")
     what = bench.add_subparsers(dest="bench", required=True, metavar="WHAT")
     qp = command(
@@ -50,6 +51,50 @@ def register(sub: SubParsers) -> None:
                            "and sensor node each (all their I/O over the emulated CAN bus)")
     loop.add_argument("--json", action="store_true", help="print the figures as JSON")
     calibrate.register_bench(what)
+    scale = command(
+        what, "scale", _scale, "bench scale",
+        help="what a module costs: the coordinator's cycle and its parts, the world's step and "
+             "an agent's step, by modules, in the in-process harness",
+        description="For each size (4: the paper rig, 8: the spatial box, 16 and more: the "
+                    "bridge segment rig of that many modules), the rig lifts in the harness; "
+                    "then every coordinator cycle (and its parts), world step and agent step "
+                    "is timed, and the last QP is checked against scipy's solve. Prints the "
+                    "table with the machine's calibration; a plot of each figure against the "
+                    "modules with --plot.")
+
+
+    scale.add_argument("--modules", type=lambda s: [int(x) for x in s.split(",")],
+                       default=[4, 8, 16, 32, 64], metavar="N,...",
+                       help="sizes (4, 8, or a multiple of 4 from 16; default 4,8,16,32,64)")
+    scale.add_argument("--seconds", type=float, default=1.0,
+                       help="of the rig's time measured at each size (default 1)")
+    scale.add_argument("--plot", default=None, metavar="PNG", help="write the plot here")
+    scale.add_argument("--json", action="store_true", help="print the figures as JSON")
+
+
+def _scale(args: argparse.Namespace) -> int:
+    import sys
+    from pathlib import Path
+
+    from co3mandr.bench_loop import calibration, format_calibration
+    from co3mandr.bench_scale import bench_scale, format_rows, plot, rows_json
+
+    bad = [n for n in args.modules if n not in (4, 8) and (n < 16 or n % 4)]
+    if bad:
+        raise CliError(f"--modules: {bad} are no sizes (4, 8, or a multiple of 4 from 16)")
+    if not args.seconds > 0:
+        raise CliError(f"--seconds must be positive, got {args.seconds}")
+    machine = format_calibration(calibration())
+    rows = bench_scale(args.modules, args.seconds,
+                       lambda line: print(line, file=sys.stderr, flush=True))
+    if args.plot:
+        plot(rows, Path(args.plot), machine)
+    if args.json:
+        print(json.dumps({"calibration": machine, "rows": rows_json(rows)}, indent=1))
+        return 0
+    print(machine)
+    print(format_rows(rows))
+    return 0
 
 
 def _qp(args: argparse.Namespace) -> int:
