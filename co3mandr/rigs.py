@@ -7,8 +7,9 @@ modules a post (a high one at 5 m, a low one at 4 m). A post's high module pulls
 of the segment's top, its low module the near edge of its bottom, so that the cables cross
 under the segment and hold it in all six coordinates (a suspended rig: gravity keeps every
 cable taut). Its workspace runs across the gap and up (x, z); along the gap (y) the cables,
-nearly square to it, hold the segment where it is but cannot move it (5 cm either way). Four neighbouring posts of a bank share a module computer (``computer``: a
-stack of eight), so that the 32-module rig is four module computers.
+nearly square to it, hold the segment where it is but cannot move it (5 cm either way). Four
+neighbouring posts of a bank share a module computer (``computer``: a stack of eight), so that
+the 32-module rig is four module computers.
 """
 
 from __future__ import annotations
