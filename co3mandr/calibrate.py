@@ -341,6 +341,10 @@ class HandHarness:
     def elapsed(self) -> float:
         return self.h.t - self._t0
 
+    def script_s(self) -> float:
+        """The hand's script, from now to the payload set down again (s)."""
+        return self.hand.end - self.h.t
+
 
 def _harness_dwell(h: Any, seconds: float) -> dict[str, list[ModuleState]]:
     """Every module's states over ``seconds`` of the harness's time, at the state rate."""
@@ -428,8 +432,10 @@ class WireHand:
     disturbance every ``period`` s on a thread of its own, starting ``lead`` s of sim time
     after the first pose seen; the wrench is taken off at the end."""
 
+    LEAD = 2.0  # s of sim time from the first pose seen to the hand's start
+
     def __init__(self, bridge: Any, observer: Any, rig: Rig, poses: Sequence[HandPose],
-                 lead: float = 2.0, period: float = 0.01) -> None:
+                 lead: float = LEAD, period: float = 0.01) -> None:
         import threading
 
         from schemas import keys
@@ -578,7 +584,8 @@ def placement_table(rig: Rig, seeds: Sequence[int], n_poses: int = 12,
         try:
             if by_hand:
                 _, poses = hand_poses(truth_rig, n_poses, seed)
-                r = run_by_hand(truth_rig, HandHarness(truth_rig, poses, seed), n_poses)
+                hand = HandHarness(truth_rig, poses, seed)
+                r = run_by_hand(truth_rig, hand, n_poses, hand.script_s())
             else:
                 r = run(truth_rig, HarnessMover(truth_rig, seed=seed), n_poses)
         except RuntimeError as exc:

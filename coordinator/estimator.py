@@ -21,6 +21,7 @@ from schemas.frames import rotation_vector_to_matrix
 
 LENGTH_SIGMA = 0.002  # m, drum encoder plus cable stretch
 POINT_SIGMA = 0.01  # m, a 12-bit direction over a few metres
+VECTOR_FROM = 24  # cables from which the steps run over arrays, not plain floats
 DAMPING = 1e-3  # Levenberg damping of the normal equations (their scale is 1 / sigma^2 ~ 1e4)
 
 
@@ -55,6 +56,32 @@ class PoseEstimator:
         if n == 0:
             return self.position, self.rotation
         previous_p, previous_r = self.position, self.rotation
+        free = self.free.tolist()
+        turns = max(free) > 2
+        if n >= VECTOR_FROM:
+            p, rot = self._refine_arrays(anchors, attachments, lengths, units, free, turns)
+        else:
+            p, rot = self._refine_floats(anchors, attachments, lengths, units, free, turns)
+        self.position, self.rotation = p, rot
+        if self._t is not None and t > self._t:
+            dt = t - self._t
+            alpha = min(1.0, dt / 0.02)  # ~20 ms low-pass on the differentiated pose
+            self.velocity = self.velocity + alpha * ((p - previous_p) / dt - self.velocity)
+            if turns:
+                spin = (rot @ previous_r.T).tolist()
+                angle = np.array([spin[2][1] - spin[1][2], spin[0][2] - spin[2][0],
+                                  spin[1][0] - spin[0][1]]) / 2.0
+                self.angular_velocity = self.angular_velocity + \
+                    alpha * (angle / dt - self.angular_velocity)
+        self._t = t
+        return p, rot
+
+    def _refine_floats(self, anchors: np.ndarray, attachments: np.ndarray, lengths: np.ndarray,
+                       units: np.ndarray, free: list[int], turns: bool
+                       ) -> tuple[np.ndarray, np.ndarray]:
+        """The Gauss-Newton steps in plain floats (a handful of cables: numpy's call overhead
+        dominated this step)."""
+        n = len(lengths)
         # plain floats for a handful of cables: numpy's call overhead dominated this step
         a_rows, b_rows = anchors.tolist(), attachments.tolist()
         lens, u_rows = lengths.tolist(), units.tolist()
@@ -62,9 +89,7 @@ class PoseEstimator:
                    for a, ln, u in zip(a_rows, lens, u_rows, strict=True)]
         px, py, pz = self.position.tolist()
         rot = self.rotation.tolist()
-        free = self.free.tolist()
         wl, wq = 1.0 / LENGTH_SIGMA**2, 1.0 / POINT_SIGMA**2
-        turns = max(free) > 2
         for _ in range(self.iterations):
             (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = rot
             normal = [[0.0] * 6 for _ in range(6)]
@@ -122,19 +147,42 @@ class PoseEstimator:
                 rot = (rotation_vector_to_matrix(delta[3:]) @ np.array(rot)).tolist()
             if sum(v * v for v in step) < 1e-8:  # 0.1 mm: warm at 500 Hz, one step is enough
                 break
-        p, rot = np.array([px, py, pz]), np.array(rot)
-        self.position, self.rotation = p, rot
-        if self._t is not None and t > self._t:
-            dt = t - self._t
-            alpha = min(1.0, dt / 0.02)  # ~20 ms low-pass on the differentiated pose
-            self.velocity = self.velocity + alpha * ((p - previous_p) / dt - self.velocity)
+        return np.array([px, py, pz]), np.array(rot)
+
+    def _refine_arrays(self, anchors: np.ndarray, attachments: np.ndarray,
+                       lengths: np.ndarray, units: np.ndarray, free: list[int], turns: bool
+                       ) -> tuple[np.ndarray, np.ndarray]:
+        """The same steps over arrays (many cables: its cost barely grows with them)."""
+        targets = anchors - lengths[:, None] * units
+        p, rot = self.position.copy(), self.rotation.copy()
+        wl, wq = 1.0 / LENGTH_SIGMA**2, 1.0 / POINT_SIGMA**2
+        n = len(lengths)
+        idx = np.asarray(free)
+        for _ in range(self.iterations):
+            levers = attachments @ rot.T
+            q = levers + p
+            d = anchors - q
+            dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+            d /= dist[:, None]
+            rows = np.hstack([d, np.cross(levers, d)])
+            residual = wl * (dist - lengths)
+            gradient = -(rows.T @ residual)
+            normal = wl * (rows.T @ rows)
+            f = q - targets
+            s = levers.sum(axis=0)
+            ll = levers.T @ levers
+            sk = np.array([[0.0, -s[2], s[1]], [s[2], 0.0, -s[0]], [-s[1], s[0], 0.0]])
+            points = np.block([[n * np.eye(3), -sk], [sk, np.trace(ll) * np.eye(3) - ll]])
+            point_gradient = np.concatenate([f.sum(axis=0), np.cross(levers, f).sum(axis=0)])
+            reduced = (normal + wq * points)[np.ix_(idx, idx)] + DAMPING * np.eye(len(idx))
+            step = np.linalg.solve(reduced, -(gradient + wq * point_gradient)[idx])
+            delta = np.zeros(6)
+            delta[idx] = step
+            p = p + delta[:3]
             if turns:
-                spin = (rot @ previous_r.T).tolist()
-                angle = np.array([spin[2][1] - spin[1][2], spin[0][2] - spin[2][0],
-                                  spin[1][0] - spin[0][1]]) / 2.0
-                self.angular_velocity = self.angular_velocity + \
-                    alpha * (angle / dt - self.angular_velocity)
-        self._t = t
+                rot = rotation_vector_to_matrix(delta[3:]) @ rot
+            if float(step @ step) < 1e-8:
+                break
         return p, rot
 
     def set_measured(self, position: Sequence[float], rotation: np.ndarray,

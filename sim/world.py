@@ -26,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -360,7 +361,7 @@ class World:
         the step's start and written at its end, so that whatever changes them between two
         steps (a fault, a test) is seen."""
         n = self.rig.sim.substeps
-        _Step(self).run(dt / n, n)
+        (_ArrayStep if len(self.ids) >= VECTOR_FROM else _Step)(self).run(dt / n, n)
         if self._creep:
             self._creep_bases(dt)
 
@@ -431,14 +432,15 @@ class _Step:
 
     def __init__(self, w: World) -> None:
         self.w = w
-        self.p = w.position.tolist()
-        self.v = w.velocity.tolist()
-        self.om = w.omega.tolist()
-        self.r = w.rotation.tolist()
-        self.s = w.paid_out.tolist()
-        self.speed = w.speed.tolist()
-        self.current = w.current.tolist()
-        self.brake = w.brake.tolist()
+        # lists here, arrays in _ArrayStep
+        self.p: Any = w.position.tolist()
+        self.v: Any = w.velocity.tolist()
+        self.om: Any = w.omega.tolist()
+        self.r: Any = w.rotation.tolist()
+        self.s: Any = w.paid_out.tolist()
+        self.speed: Any = w.speed.tolist()
+        self.current: Any = w.current.tolist()
+        self.brake: Any = w.brake.tolist()
         self.t = w.t
 
     def run(self, h: float, substeps: int) -> None:
@@ -532,11 +534,7 @@ class _Step:
         """The rigid payload under its cables, gravity, the external wrench, drag and the
         ground, one semi-implicit Euler substep; its acceleration."""
         w = self.w
-        fx = fy = fz = mx = my = mz = 0.0
-        for (ux, uy, uz), (lx, ly, lz), tension in zip(units, levers, tensions, strict=True):
-            gx, gy, gz = ux * tension, uy * tension, uz * tension
-            fx, fy, fz = fx + gx, fy + gy, fz + gz
-            mx, my, mz = mx + ly * gz - lz * gy, my + lz * gx - lx * gz, mz + lx * gy - ly * gx
+        fx, fy, fz, mx, my, mz = self.cable_wrench(units, levers, tensions)
         ex, ey, ez, emx, emy, emz = w.external.tolist()
         gfx, gfy, gfz, gmx, gmy, gmz = self.ground()
         vx, vy, vz = self.v
@@ -582,6 +580,16 @@ class _Step:
         self.t += h
         return accel
 
+    @staticmethod
+    def cable_wrench(units: Any, levers: Any, tensions: Any) -> list[float]:
+        """The cables' pull on the payload and its moment about the COM."""
+        fx = fy = fz = mx = my = mz = 0.0
+        for (ux, uy, uz), (lx, ly, lz), tension in zip(units, levers, tensions, strict=True):
+            gx, gy, gz = ux * tension, uy * tension, uz * tension
+            fx, fy, fz = fx + gx, fy + gy, fz + gz
+            mx, my, mz = mx + ly * gz - lz * gy, my + lz * gx - lx * gz, mz + lx * gy - ly * gx
+        return [fx, fy, fz, mx, my, mz]
+
     def ground(self) -> tuple[float, float, float, float, float, float]:
         """The floor's push, friction and moment on the payload (none above it): it stands
         level on a footprint (see :data:`GROUND_TILT`)."""
@@ -603,6 +611,54 @@ class _Step:
         twist = -GROUND_FRICTION * holds * math.tanh(wz * w._foot / GROUND_SLIP)
         return (-GROUND_FRICTION * normal * math.tanh(vx / GROUND_SLIP),
                 -GROUND_FRICTION * normal * math.tanh(vy / GROUND_SLIP), normal, tx, ty, twist)
+
+
+class _ArrayStep(_Step):
+    """One :meth:`World.step` over arrays: :class:`_Step`'s physics, term for term, for many
+    cables (from :data:`VECTOR_FROM`; its cost then barely grows with them)."""
+
+    def __init__(self, w: World) -> None:
+        super().__init__(w)
+        self.s, self.speed = w.paid_out.copy(), w.speed.copy()
+        self.current, self.brake = w.current.copy(), w.brake.copy()
+        self._breakaway = np.asarray(w._breakaway)
+
+    def geometry(self) -> tuple[Any, Any, Any]:
+        levers = self.w.attachments @ np.asarray(self.r).T
+        d = self.w.anchors - np.asarray(self.p) - levers
+        lengths = np.sqrt(np.einsum("ij,ij->i", d, d))
+        return d / lengths[:, None], levers, lengths
+
+    def tensions(self, units: Any, levers: Any, lengths: Any) -> Any:
+        w = self.w
+        point = np.asarray(self.v) + np.cross(np.asarray(self.om), levers)
+        lengthening = -np.einsum("ij,ij->i", units, point)
+        k = w.ea / np.maximum(self.s, 1e-3)
+        pull = np.maximum(k * (lengths - self.s) + w._damping_factor * np.sqrt(k)
+                          * (lengthening - self.speed), 0.0)
+        return np.where((lengths - self.s <= 0.0) | w.cut, 0.0, pull)
+
+    def winches(self, h: float, tensions: Any) -> None:
+        w = self.w
+        self.brake = braked = self.brake | (w.command_t < self.t - w.command_timeout)
+        target = np.clip(w.current_cmd, -w.current_limit, w.current_limit)
+        self.current = self.current + np.asarray(w._lag_factors(h)) * (target - self.current)
+        drive = tensions - w.newtons_per_amp * self.current
+        v = self.speed
+        stuck = np.abs(v) < w.stiction_band
+        friction = np.where(stuck, -np.clip(drive + w.m_eff * v / h, -self._breakaway,
+                                            self._breakaway),
+                            np.where(v > 0.0, -w.coulomb, w.coulomb)) - w.viscous * v
+        self.speed = np.where(braked | w.jammed, 0.0, v + h * (drive + friction) / w.m_eff)
+        self.s = np.maximum(self.s + h * self.speed, 1e-3)
+
+    @staticmethod
+    def cable_wrench(units: Any, levers: Any, tensions: Any) -> list[float]:
+        pull = units * tensions[:, None]
+        return [*pull.sum(axis=0).tolist(), *np.cross(levers, pull).sum(axis=0).tolist()]
+
+
+VECTOR_FROM = 24  # cables from which a world step runs over arrays, not plain floats
 
 
 def _turn(x: float, y: float, z: float, r: list[list[float]]) -> list[list[float]]:

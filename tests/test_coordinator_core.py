@@ -156,6 +156,30 @@ def test_estimator_recovers_the_pose_from_noisy_cables(rig_name: str,
     assert np.arccos(min(1.0, (np.trace(turn) - 1) / 2)) < 0.01
 
 
+@pytest.mark.parametrize("free", [(0, 1, 2, 3, 4, 5), (0, 2, 4)])
+def test_the_estimators_float_and_array_steps_agree(free: tuple[int, ...]) -> None:
+    """Below VECTOR_FROM cables the steps run in plain floats, from it over arrays: the same
+    Gauss-Newton steps, to rounding."""
+    from coordinator import estimator as est
+
+    rng = np.random.default_rng(7)
+    n = est.VECTOR_FROM
+    anchors = rng.uniform(-4.0, 4.0, (n, 3)) + np.array([0.0, 0.0, 5.0])
+    attachments = rng.uniform(-0.5, 0.5, (n, 3))
+    rotation = rpy_to_matrix([0.03, -0.02, 0.04] if len(free) == 6 else [0.0, 0.04, 0.0])
+    true_p = np.array([0.2, 0.1 if len(free) == 6 else 0.0, 1.0])
+    units, _, lengths = cable_vectors(anchors, attachments, true_p, rotation)
+    lengths = lengths + rng.normal(0.0, 0.001, n)
+    poses = []
+    for refine in ("_refine_floats", "_refine_arrays"):
+        e = PoseEstimator(free, (0.0, 0.0, 1.1))
+        poses.append(getattr(e, refine)(anchors, attachments, lengths, units, list(free),
+                                        len(free) > 3))
+    np.testing.assert_allclose(poses[0][0], poses[1][0], atol=1e-9)
+    np.testing.assert_allclose(poses[0][1], poses[1][1], atol=1e-9)
+    assert np.linalg.norm(poses[1][0] - true_p) < 0.01
+
+
 def test_operator_move_goes_in_a_straight_line_under_the_speed_limit(paper_rig: Rig) -> None:
     core = ready(paper_rig)
     core.cycle(0.0)

@@ -159,3 +159,36 @@ def test_a_resting_payload_stands_level_and_does_not_spin_under_its_cables(
     for _ in range(200):
         world.step(1e-3)
     assert abs(world.omega[0]) > 0.1
+
+
+def test_the_float_and_array_steps_are_the_same_physics() -> None:
+    """From VECTOR_FROM cables a world step runs over arrays: the same physics as the float
+    step, term for term. Two worlds of the 32-module bridge rig, one forced to the float
+    step, driven alike (motors pulling, one cable slack, two braked by their watchdogs,
+    friction stuck and sliding), stay together to rounding."""
+    import sim.world as world_module
+    from schemas.rig import load_rig
+    from tests.conftest import RIGS
+
+    rig = load_rig(RIGS / "bridge32.toml")
+    worlds = [World(rig, seed=3, command_timeout=0.05) for _ in range(2)]
+    for w in worlds:
+        w.paid_out[5] += 0.5  # slack
+        w.set_external_wrench(np.array([30.0, -10.0, 2000.0, 5.0, -8.0, 3.0]))
+    steps = [world_module._Step, world_module._ArrayStep]
+    for k in range(400):
+        for w, step in zip(worlds, steps, strict=True):
+            for i, module_id in enumerate(w.ids):
+                if i not in (5, 7):  # those two never commanded: their watchdogs brake them
+                    w.command(module_id, 2.0 + 4.0 * np.sin(0.01 * k + i), False)
+            n = rig.sim.substeps
+            step(w).run(1e-3 / n, n)
+    a, b = worlds
+    assert np.linalg.norm(a.velocity) > 0.01  # it moved
+    np.testing.assert_allclose(a.position, b.position, atol=1e-9)
+    np.testing.assert_allclose(a.rotation, b.rotation, atol=1e-9)
+    np.testing.assert_allclose(a.paid_out, b.paid_out, atol=1e-9)
+    np.testing.assert_allclose(a.tensions, b.tensions, atol=1e-6)
+    np.testing.assert_allclose(a.speed, b.speed, atol=1e-9)
+    assert a.brake[7] and b.brake[7] and not a.brake[6] and not b.brake[6]
+    assert a.tensions[5] == b.tensions[5] == 0.0
