@@ -21,7 +21,7 @@ from schemas.frames import rotation_vector_to_matrix
 
 LENGTH_SIGMA = 0.002  # m, drum encoder plus cable stretch
 POINT_SIGMA = 0.01  # m, a 12-bit direction over a few metres
-VECTOR_FROM = 24  # cables from which the steps run over arrays, not plain floats
+VECTOR_FROM = 16  # cables from which the steps run over arrays, not plain floats
 DAMPING = 1e-3  # Levenberg damping of the normal equations (their scale is 1 / sigma^2 ~ 1e4)
 
 
@@ -158,24 +158,33 @@ class PoseEstimator:
         wl, wq = 1.0 / LENGTH_SIGMA**2, 1.0 / POINT_SIGMA**2
         n = len(lengths)
         idx = np.asarray(free)
+        everything = len(free) == 6
+        points = np.zeros((6, 6))
+        points[:3, :3] = n * np.eye(3)
         for _ in range(self.iterations):
             levers = attachments @ rot.T
             q = levers + p
             d = anchors - q
             dist = np.sqrt(np.einsum("ij,ij->i", d, d))
             d /= dist[:, None]
-            rows = np.hstack([d, np.cross(levers, d)])
-            residual = wl * (dist - lengths)
-            gradient = -(rows.T @ residual)
-            normal = wl * (rows.T @ rows)
-            f = q - targets
-            s = levers.sum(axis=0)
+            rows = np.concatenate([d, np.cross(levers, d)], axis=1)
+            gradient = rows.T @ (-wl * (dist - lengths))
+            normal = (wl * rows.T) @ rows
+            sx, sy, sz = levers.sum(axis=0).tolist()
             ll = levers.T @ levers
-            sk = np.array([[0.0, -s[2], s[1]], [s[2], 0.0, -s[0]], [-s[1], s[0], 0.0]])
-            points = np.block([[n * np.eye(3), -sk], [sk, np.trace(ll) * np.eye(3) - ll]])
-            point_gradient = np.concatenate([f.sum(axis=0), np.cross(levers, f).sum(axis=0)])
-            reduced = (normal + wq * points)[np.ix_(idx, idx)] + DAMPING * np.eye(len(idx))
-            step = np.linalg.solve(reduced, -(gradient + wq * point_gradient)[idx])
+            le = (levers.T @ (q - targets)).tolist()  # sum of l f'
+            sk = np.array([[0.0, -sz, sy], [sz, 0.0, -sx], [-sy, sx, 0.0]])
+            points[:3, 3:], points[3:, :3] = -sk, sk
+            points[3:, 3:] = np.trace(ll) * np.eye(3) - ll
+            f_sum = (q - targets).sum(axis=0).tolist()
+            point_gradient = np.array([*f_sum, le[1][2] - le[2][1], le[2][0] - le[0][2],
+                                       le[0][1] - le[1][0]])
+            full = normal + wq * points
+            rhs = -(gradient + wq * point_gradient)
+            if not everything:
+                full, rhs = full[np.ix_(idx, idx)], rhs[idx]
+            full[np.diag_indices_from(full)] += DAMPING
+            step = np.linalg.solve(full, rhs)
             delta = np.zeros(6)
             delta[idx] = step
             p = p + delta[:3]

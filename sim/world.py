@@ -658,7 +658,7 @@ class _ArrayStep(_Step):
         return [*pull.sum(axis=0).tolist(), *np.cross(levers, pull).sum(axis=0).tolist()]
 
 
-VECTOR_FROM = 24  # cables from which a world step runs over arrays, not plain floats
+VECTOR_FROM = 40  # cables from which a world step runs over arrays, not plain floats
 
 
 def _turn(x: float, y: float, z: float, r: list[list[float]]) -> list[list[float]]:
