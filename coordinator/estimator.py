@@ -21,7 +21,7 @@ from schemas.frames import rotation_vector_to_matrix
 
 LENGTH_SIGMA = 0.002  # m, drum encoder plus cable stretch
 POINT_SIGMA = 0.01  # m, a 12-bit direction over a few metres
-VECTOR_FROM = 16  # cables from which the steps run over arrays, not plain floats
+VECTOR_FROM = 24  # cables from which the steps run over arrays, not plain floats
 DAMPING = 1e-3  # Levenberg damping of the normal equations (their scale is 1 / sigma^2 ~ 1e4)
 
 
