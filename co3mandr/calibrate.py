@@ -212,8 +212,8 @@ def run_by_hand(rig: Rig, watcher: Watcher, n_poses: int = 12, timeout: float = 
     commands them) while a person carries the payload from rest through still poses; the
     readings at rest first, then each still pose far enough from those before it (see
     :data:`NEW_POSE`; its last still reading while it is held), until ``n_poses`` or
-    ``timeout`` s; solved without the balance of
-    forces (the hand's force is unknown), the poses' turns free."""
+    ``timeout`` s; solved without the balance of forces (the hand's force is unknown), the
+    poses' turns free."""
     say = log or (lambda _line: None)
     plan = plan_poses(rig, n_poses)
     say(f"by hand: carry the payload, with every module holding its floor, to {n_poses} "
@@ -221,9 +221,12 @@ def run_by_hand(rig: Rig, watcher: Watcher, n_poses: int = 12, timeout: float = 
         f"turned a little differently at each:")
     for k, (position, _) in enumerate(plan.poses):
         say(f"  {k + 1}: ({', '.join(f'{v:.2f}' for v in position)}) m")
+    def still(states: Mapping[str, Sequence[ModuleState]]) -> bool:
+        return drift(states, DWELL) <= STILL and all(states.get(m) for m in rig.module_ids)
+
     start = watcher.elapsed()
     states = watcher.dwell(DWELL)
-    if drift(states, DWELL) > STILL or not all(states.get(m) for m in rig.module_ids):
+    if not still(states):
         raise RuntimeError("the payload is not at rest, or a module is not read: start with "
                            "the payload resting where the world frame is")
     rest = PoseReadings(rig.payload.home_position, rig.payload.home_rpy,
@@ -232,7 +235,7 @@ def run_by_hand(rig: Rig, watcher: Watcher, n_poses: int = 12, timeout: float = 
     poses: list[PoseReadings] = []
     while watcher.elapsed() - start < timeout:
         states = watcher.dwell(DWELL)
-        if drift(states, DWELL) > STILL or not all(states.get(m) for m in rig.module_ids):
+        if not still(states):
             if len(poses) == n_poses:
                 break  # the hand has left the last pose
             continue

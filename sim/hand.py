@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from schemas.frames import matrix_to_rotation_vector, rotation_vector_to_matrix, rpy_to_matrix
+from schemas.rig import GRAVITY
 
 HAND_STIFFNESS = 3000.0  # N/m per 20 kg of payload: its pose's spring (a braced grip)
 HAND_TURN_STIFFNESS = 300.0  # N m/rad per 20 kg
@@ -40,10 +41,9 @@ class ScriptedHand:
     from ``start`` (position, rotation) through ``poses`` beginning at ``t0``, then back."""
 
     def __init__(self, mass: float, inertia: float, start: Sequence[float] | np.ndarray,
-                 start_rotation: np.ndarray, poses: Sequence[HandPose], t0: float,
-                 gravity: float = 9.81) -> None:
+                 start_rotation: np.ndarray, poses: Sequence[HandPose], t0: float) -> None:
         scale = max(mass, 1.0) / 20.0
-        self.weight = mass * gravity
+        self.weight = mass * GRAVITY
         self.k = HAND_STIFFNESS * scale
         self.d = 2.0 * DAMPING_RATIO * math.sqrt(self.k * mass)
         self.k_turn = HAND_TURN_STIFFNESS * scale

@@ -21,7 +21,7 @@ from coordinator.calibration import (
 from coordinator.core import estimated_dof
 from coordinator.statics import solve_at_pose
 from schemas.frames import base_rotation, rpy_to_matrix
-from schemas.rig import Rig, load_rig
+from schemas.rig import GRAVITY, Rig, load_rig
 from sim.world import Placement, true_placements
 from tests.conftest import PAPER_RIG, SPATIAL_RIG
 
@@ -222,7 +222,7 @@ def test_the_scripted_hand_carries_the_weight_to_its_poses() -> None:
     hand = ScriptedHand(20.0, 0.5, start, np.eye(3), [HandPose((0.5, 0.0, 1.0), (0.0, 0.1, 0.0),
                                                                 2.0, 3.0)], t0=1.0)
     at_rest = hand.wrench(0.5, start, np.eye(3), np.zeros(3), np.zeros(3))
-    assert at_rest[2] == pytest.approx(20.0 * 9.81) and not np.any(at_rest[3:])
+    assert at_rest[2] == pytest.approx(20.0 * GRAVITY) and not np.any(at_rest[3:])
     p, r, v, _ = hand.target(3.5)  # holding the pose
     np.testing.assert_allclose(p, (0.5, 0.0, 1.0))
     np.testing.assert_allclose(r, rpy_to_matrix((0.0, 0.1, 0.0)), atol=1e-12)
