@@ -385,9 +385,9 @@ class RigWatcher:
         return out
 
     def dwell(self, seconds: float) -> dict[str, list[ModuleState]]:
-        start = time.monotonic()
         out = self._states(seconds)
-        self._clock += time.monotonic() - start
+        self._clock += seconds  # of the rig's time, which its states count (a slow machine's
+        # wall clock runs ahead of it)
         return out
 
     def elapsed(self) -> float:

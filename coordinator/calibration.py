@@ -166,10 +166,9 @@ class _Problem:
     """The least-squares problem of :func:`calibrate` over a set of readings."""
 
     def __init__(self, rig: Rig, modules: Sequence[str], poses: Sequence[PoseReadings],
-                 rest: PoseReadings, statics: bool = True, turn_sigma: float = math.inf
-                 ) -> None:
+                 rest: PoseReadings, statics: bool = True) -> None:
         self.rig = rig
-        self.statics, self.turn_sigma = statics, turn_sigma
+        self.statics = statics
         self.ids = list(modules)
         self.specs = [rig.module(m) for m in self.ids]
         index = {m: i for i, m in enumerate(self.ids)}
@@ -269,21 +268,17 @@ class _Problem:
         prior = [((base - self.start_base) / PRIOR_BASE).ravel(),
                  (heading - self.start_heading) / PRIOR_HEADING, zero / PRIOR_ZERO,
                  ((tilt - self.start_tilt) / PRIOR_TILT).ravel()]
-        if math.isfinite(self.turn_sigma):  # the poses held level and square, within it
-            prior.append((turns / self.turn_sigma).ravel())
         return np.concatenate([r_len, r_dir.ravel(), r_tilt.ravel(), r_statics.ravel(),
                                *prior])
 
 
 def calibrate(rig: Rig, rest: PoseReadings, poses: Sequence[PoseReadings],
-              modules: Sequence[str] | None = None, statics: bool = True,
-              turn_sigma: float = math.inf) -> Calibration:
+              modules: Sequence[str] | None = None, statics: bool = True) -> Calibration:
     """Every module's base position and heading and its length zero from its readings at rest
     (``rest``: the world frame's pose) and at ``poses`` (see the module's docstring).
     By hand (``statics`` False: a person's hand carries part of the weight, so a still pose's
-    cables need not balance it), the poses' turns trade against the bases; ``turn_sigma``
-    (rad) is how level and square the hand held the payload: a prior on each pose's turn
-    about the orientation it is given at."""
+    cables need not balance it), the balance is left out, and with it what tells a 6-DoF
+    rig's turn about the vertical from its poses' (see docs/design.md, "By hand")."""
     ids = list(modules or rig.module_ids)
     seen = set(rest.readings)
     for p in poses:
@@ -291,7 +286,7 @@ def calibrate(rig: Rig, rest: PoseReadings, poses: Sequence[PoseReadings],
     missing = [m for m in ids if m not in seen]
     if missing:
         raise ValueError(f"no readings of module(s) {', '.join(missing)}")
-    problem = _Problem(rig, ids, poses, rest, statics, turn_sigma)
+    problem = _Problem(rig, ids, poses, rest, statics)
     started = time.process_time()
     result = least_squares(problem.residuals, problem.x0(), method="lm", x_scale="jac",
                            xtol=1e-10, ftol=1e-10, max_nfev=100 * problem.size)

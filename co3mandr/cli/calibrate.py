@@ -99,7 +99,7 @@ def _by_hand(args: argparse.Namespace, rig: Rig, bridge: Any, observer: Any,
     if not args.sim_hand:
         return run_by_hand(rig, watcher, args.poses, args.hand_timeout, log=say)
     _, poses = hand_poses(rig, args.poses)
-    script = sum(p.seconds + p.hold for p in poses) + poses[-1].seconds + WireHand.LEAD
+    script = sum(p.seconds + p.hold for p in poses) + poses[-1].seconds + 2 * WireHand.LEAD
     with WireHand(bridge, observer, rig, poses):
         return run_by_hand(rig, watcher, args.poses, min(args.hand_timeout, script), log=say)
 
