@@ -50,7 +50,8 @@ class PoseEstimator:
         The normal equations are summed in closed form: a cable's length row is
         ``[-d, -(l x d)]`` (``d`` its direction, ``l`` its lever arm ``R b``), its point rows
         ``[I, -skew(l)]``, whose sum over the cables is ``[[n I, -skew(sum l)], [skew(sum l),
-        tr(L'L) I - L'L]]``; only the rows of the free coordinates are formed, in plain floats.
+        tr(L'L) I - L'L]]``; only the rows of the free coordinates are solved for (in plain floats
+        below :data:`VECTOR_FROM` cables, over arrays from it).
         """
         n = len(lengths)
         if n == 0:
@@ -82,7 +83,6 @@ class PoseEstimator:
         """The Gauss-Newton steps in plain floats (a handful of cables: numpy's call overhead
         dominated this step)."""
         n = len(lengths)
-        # plain floats for a handful of cables: numpy's call overhead dominated this step
         a_rows, b_rows = anchors.tolist(), attachments.tolist()
         lens, u_rows = lengths.tolist(), units.tolist()
         targets = [(a[0] - ln * u[0], a[1] - ln * u[1], a[2] - ln * u[2])
@@ -172,11 +172,12 @@ class PoseEstimator:
             normal = (wl * rows.T) @ rows
             sx, sy, sz = levers.sum(axis=0).tolist()
             ll = levers.T @ levers
-            le = (levers.T @ (q - targets)).tolist()  # sum of l f'
+            f = q - targets
+            le = (levers.T @ f).tolist()  # sum of l f'
             sk = np.array([[0.0, -sz, sy], [sz, 0.0, -sx], [-sy, sx, 0.0]])
             points[:3, 3:], points[3:, :3] = -sk, sk
             points[3:, 3:] = np.trace(ll) * np.eye(3) - ll
-            f_sum = (q - targets).sum(axis=0).tolist()
+            f_sum = f.sum(axis=0).tolist()
             point_gradient = np.array([*f_sum, le[1][2] - le[2][1], le[2][0] - le[0][2],
                                        le[0][1] - le[1][0]])
             full = normal + wq * points

@@ -36,6 +36,12 @@ class HandPose:
     hold: float
 
 
+def script_seconds(poses: Sequence[HandPose]) -> float:
+    """How long a hand's script takes, from its start to the payload set down again (the
+    last move's time back)."""
+    return sum(p.seconds + p.hold for p in poses) + (poses[-1].seconds if poses else 1.0)
+
+
 class ScriptedHand:
     """A hand that carries a payload of ``mass`` kg (and ``inertia``, kg m^2, its largest)
     from ``start`` (position, rotation) through ``poses`` beginning at ``t0``, then back."""

@@ -432,16 +432,18 @@ class _Step:
 
     def __init__(self, w: World) -> None:
         self.w = w
-        # lists here, arrays in _ArrayStep
-        self.p: Any = w.position.tolist()
-        self.v: Any = w.velocity.tolist()
-        self.om: Any = w.omega.tolist()
-        self.r: Any = w.rotation.tolist()
-        self.s: Any = w.paid_out.tolist()
-        self.speed: Any = w.speed.tolist()
-        self.current: Any = w.current.tolist()
-        self.brake: Any = w.brake.tolist()
+        self.p = w.position.tolist()
+        self.v = w.velocity.tolist()
+        self.om = w.omega.tolist()
+        self.r = w.rotation.tolist()
+        # each cable's state: lists here, arrays in _ArrayStep
+        self.s, self.speed, self.current, self.brake = (
+            self._per_cable(a) for a in (w.paid_out, w.speed, w.current, w.brake))
         self.t = w.t
+
+    @staticmethod
+    def _per_cable(values: np.ndarray) -> Any:
+        return values.tolist()
 
     def run(self, h: float, substeps: int) -> None:
         """``substeps`` substeps of ``h`` s, then the state back into the world."""
@@ -619,9 +621,11 @@ class _ArrayStep(_Step):
 
     def __init__(self, w: World) -> None:
         super().__init__(w)
-        self.s, self.speed = w.paid_out.copy(), w.speed.copy()
-        self.current, self.brake = w.current.copy(), w.brake.copy()
         self._breakaway = np.asarray(w._breakaway)
+
+    @staticmethod
+    def _per_cable(values: np.ndarray) -> Any:
+        return values.copy()
 
     def geometry(self) -> tuple[Any, Any, Any]:
         levers = self.w.attachments @ np.asarray(self.r).T

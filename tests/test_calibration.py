@@ -216,7 +216,7 @@ def test_by_hand_a_payload_not_at_rest_is_refused() -> None:
 
 
 def test_the_scripted_hand_carries_the_weight_to_its_poses() -> None:
-    from sim.hand import HandPose, ScriptedHand
+    from sim.hand import HandPose, ScriptedHand, script_seconds
 
     start = np.array([0.0, 0.0, 0.2])
     hand = ScriptedHand(20.0, 0.5, start, np.eye(3), [HandPose((0.5, 0.0, 1.0), (0.0, 0.1, 0.0),
@@ -227,4 +227,6 @@ def test_the_scripted_hand_carries_the_weight_to_its_poses() -> None:
     np.testing.assert_allclose(p, (0.5, 0.0, 1.0))
     np.testing.assert_allclose(r, rpy_to_matrix((0.0, 0.1, 0.0)), atol=1e-12)
     assert not np.any(v) and not hand.done(5.9) and hand.done(8.0)
+    assert hand.end - hand.t0 == pytest.approx(script_seconds(
+        [HandPose((0.5, 0.0, 1.0), (0.0, 0.1, 0.0), 2.0, 3.0)]))
     np.testing.assert_allclose(hand.target(8.0)[0], start)  # set down where it started

@@ -91,6 +91,7 @@ def _by_hand(args: argparse.Namespace, rig: Rig, bridge: Any, observer: Any,
              say: Callable[[str], None]) -> Run:
     from co3mandr.calibrate import RigWatcher, WireHand, hand_poses, run_by_hand
     from schemas import keys
+    from sim.hand import script_seconds
 
     if bridge.tokens_alive(keys.alive_coordinator(rig.name), timeout=1.0):
         raise CliError(f"a coordinator commands rig {rig.name}: by hand, every module holds "
@@ -99,7 +100,7 @@ def _by_hand(args: argparse.Namespace, rig: Rig, bridge: Any, observer: Any,
     if not args.sim_hand:
         return run_by_hand(rig, watcher, args.poses, args.hand_timeout, log=say)
     _, poses = hand_poses(rig, args.poses)
-    script = sum(p.seconds + p.hold for p in poses) + poses[-1].seconds + 2 * WireHand.LEAD
+    script = script_seconds(poses) + 2 * WireHand.LEAD
     with WireHand(bridge, observer, rig, poses):
         return run_by_hand(rig, watcher, args.poses, min(args.hand_timeout, script), log=say)
 
