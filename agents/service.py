@@ -47,6 +47,8 @@ RARE_EVERY = 4
 read 1 ms later flipped a module between ACTIVE and HOLD four times as often here: HOLD comes
 after 6 ms); the coordinator's token, e-stops and requests every RARE_EVERY-th step (4 ms at
 1 kHz: well inside the 50 ms in which a module must be SAFE)."""
+SIM_CLOCKED = ("sim", "mit-can-emulated", "odrive-can-emulated")
+"""The backends that can step on the sim's clock (the emulated drives answer its lockstep)."""
 SIM_CLOCK_FRAME_TIMEOUT = 4 * LOCKSTEP_WAIT
 """s of wall clock without a frame before a loop on the sim's clock faults: the lockstep sim
 may wait up to LOCKSTEP_WAIT for a silent process before it steps on."""
@@ -123,9 +125,13 @@ class Agent(Service):
         self.name = f"agent-{module_id}"
         self.core = AgentCore(rig, self.spec)
         self.backend = backend or self.spec.hardware
-        if clock == "sim" and self.backend != "sim":
-            raise ValueError(f"module {module_id}: --clock sim steps modules on the sim's "
-                             f"frames (hardware sim), not on {self.backend!r}")
+        if clock == "sim":
+            if self.backend not in SIM_CLOCKED:
+                raise ValueError(f"module {module_id}: --clock sim steps modules on the "
+                                 f"sim's frames (hardware {' or '.join(SIM_CLOCKED)}), not "
+                                 f"on {self.backend!r}")
+            if self.backend != "sim":
+                options = {**(options or {}), "lockstep": True}
         self.hardware = hw.create(self.backend, rig, self.spec, bridge, options)
         self.info = module_info(rig, module_id, self.backend, stamp=time.time())
         self.mailbox = Mailbox()

@@ -26,6 +26,9 @@ WAIT_MARGIN = 15.0  # s a --wait allows beyond the motion's expected duration
 JOG_TTL_MS = 300.0  # a jog's life unless renewed
 JOG_RENEW = 0.1  # s between two renewals of a jog
 SLOWEST = 0.05  # the lowest real-time factor of a rig on the sim's clock a follow waits for
+SILENT = 2.0  # s without a coordinator status: it went silent
+SILENT_SIM = 0.5  # s of the rig's time without one, on the sim's clock (its wall seconds are
+# the real-time factor's inverse: a rig at 0.1 of real time says its 20 Hz status twice a second)
 
 
 class ClientError(RuntimeError):
@@ -202,7 +205,7 @@ class RigClient:
             now = time.monotonic()
             elapsed += (now - before) * factor
             before = now
-            if now - last_seen > 2.0:
+            if now - last_seen > max(SILENT, SILENT_SIM / factor):
                 return Outcome(False, "the coordinator went silent")
             if elapsed >= limit:
                 break

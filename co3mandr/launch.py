@@ -308,14 +308,15 @@ class LiveRig:
                  transport: str = "quic", port: int | None = None, realtime: bool = False,
                  isolated: tuple[str, Any] | None = None,
                  observe: dict[str, Any] | None = None, clock: str = "wall") -> None:
+        from agents.service import SIM_CLOCKED
         from runtime.security import Security, agent_role
         from schemas.messages import checked_clock
         from schemas.rig import load_rig
 
         checked_clock(clock)
-        if clock == "sim" and hardware != "sim":
+        if clock == "sim" and hardware not in SIM_CLOCKED:
             raise ValueError(f"--clock sim steps the modules on the sim's frames: it needs "
-                             f"--hardware sim, not {hardware}")
+                             f"--hardware {' or '.join(SIM_CLOCKED)}, not {hardware}")
         self.clock = clock
 
         self.rig = load_rig(rig_file)

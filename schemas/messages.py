@@ -706,7 +706,9 @@ class ActuatorCommand(Message):
     ``seq`` counts commands from 1; a command with ``seq`` 0 only attaches its sender to the
     sim link (the sim then sends it this module's frames) and commands nothing.
     ``frame_seq``: the frame this command answers (0: none), which a sim on its own clock
-    waits for before it steps again. The same fixed binary layout as :class:`SensorFrame`."""
+    waits for before it steps again; ``seq`` 0 with a ``frame_seq`` is that answer alone (an
+    emulated CAN module's on the sim's clock: its command went to the drive over its bus).
+    The same fixed binary layout as :class:`SensorFrame`."""
 
     NAME: ClassVar[str] = "ActuatorCommand"
     id: str = spec(ident)

@@ -77,6 +77,7 @@ class DriveStats:
     garbage: int = 0  # frames for this node it could not read
     others: int = 0  # frames for other nodes (ignored)
     timeouts: int = 0
+    periods: int = 0  # the loop's commands, one a period (a torque, or a hold where it is)
 
 
 class MitDrive:
@@ -131,6 +132,7 @@ class MitDrive:
             self.last_command = now
             self.timed_out = False
             self.stats.commands += 1
+            self.stats.periods += 1
         else:
             self.stats.garbage += 1
             return []
@@ -269,6 +271,9 @@ class OdriveAxis:
             self.control_mode = ControlMode(int(s["Control_Mode"]))
         elif command is Command.SET_INPUT_TORQUE:
             self.torque = s["Input_Torque"]
+            self.stats.periods += 1
+        elif command is Command.SET_INPUT_POS:
+            self.stats.periods += 1
         elif command is Command.ESTOP:
             self.inject(odrive.ESTOP_REQUESTED[self.config.firmware])
         elif command is Command.CLEAR_ERRORS:
@@ -330,11 +335,12 @@ class SensorNode:
     does not roll), before it a Drum where the node reads the drum (``drum``), the IMU every
     ``imu_every`` steps and its Status every ``status_every``. A reading the world drops (NaN)
     goes out as "no reading" with the load cell's fault bit set; ``tension_sign`` -1 is a load
-    cell wired the wrong way round (a planted fault for ``hw check``)."""
+    cell wired the wrong way round (a planted fault for ``hw check``); ``timed``: a Time before
+    each Sample, the world's time (on the sim's clock, which the module's loop then steps on)."""
 
     def __init__(self, node_id: int, drum_counts: int, drum: bool = True, rate: int = 1000,
-                 imu_every: int = 10, status_every: int = 100, tension_sign: float = 1.0
-                 ) -> None:
+                 imu_every: int = 10, status_every: int = 100, tension_sign: float = 1.0,
+                 timed: bool = False) -> None:
         self.node_id = node_id
         self.drum_counts = drum_counts
         self.drum = drum
@@ -342,6 +348,7 @@ class SensorNode:
         self.imu_every = imu_every
         self.status_every = status_every
         self.tension_sign = tension_sign
+        self.timed = timed
         self.firmware = (1, 0)
         self.seq = 0
         self.faults = 0
@@ -351,8 +358,10 @@ class SensorNode:
                            data=data, is_extended_id=False)
 
     def frames(self, load_cell: float, yaw: float, pitch: float, drum_angle: float,
-               drum_speed: float, accel: tuple[float, float, float]) -> list[can.Message]:
-        """This step's frames, in the order they go on the bus (the Sample last)."""
+               drum_speed: float, accel: tuple[float, float, float], t: float = 0.0
+               ) -> list[can.Message]:
+        """This step's frames, in the order they go on the bus (the Sample last; ``t``: the
+        world's time, for the Time)."""
         self.seq = (self.seq + 1) & 0xFF
         self.faults = self.faults & ~0x01 | (0x01 if load_cell != load_cell else 0)
         out = []
@@ -366,6 +375,9 @@ class SensorNode:
         if self.seq % self.status_every == 0:
             out.append(self._message(sensor_node.Message.STATUS, sensor_node.pack_status(
                 sensor_node.Status(self.faults, self.firmware, self.rate, 0))))
+        if self.timed:
+            out.append(self._message(sensor_node.Message.TIME,
+                                     sensor_node.pack_time(self.seq, t)))
         out.append(self._message(sensor_node.Message.SAMPLE, sensor_node.pack_sample(
             self.seq, self.tension_sign * load_cell, yaw, 0.0, pitch)))
         return out

@@ -86,7 +86,8 @@ class Link:
 
     def receive(self) -> list[ActuatorCommand]:
         """Every command waiting on the socket, oldest first (a sender is attached to its
-        module's frames by any of them; seq 0 only attaches)."""
+        module's frames by any of them; seq 0 only attaches, but seq 0 with a frame_seq is a
+        lockstep answer alone: an emulated CAN module's, whose command went over its bus)."""
         out = []
         recv = self._sock.recvfrom
         for _ in range(1024):
@@ -103,6 +104,9 @@ class Link:
                 continue
             if command.id not in self._ids:
                 self._bridge.count_invalid(self._key, f"no module {command.id!r} in the rig")
+                continue
+            if command.seq == 0 and command.frame_seq > 0:
+                out.append(command)  # a lockstep answer alone: attaches nothing
                 continue
             self.peers[command.id] = sender
             if command.seq > 0:
@@ -243,7 +247,7 @@ class EmulatedBus:
             node = self.nodes.get(module_id)
             if node is not None:
                 out += node.frames(r.load_cell, r.yaw, r.pitch, r.drum_angle, r.drum_speed,
-                                   r.imu_accel)
+                                   r.imu_accel, now)
             if self.has(module_id, FaultKind.CAN_SILENT):
                 continue
             if isinstance(dev, OdriveAxis):
@@ -280,30 +284,33 @@ def emulated_drive(rig: Rig, module_id: str, protocol: str) -> MitDrive | Odrive
     raise ValueError(f"unknown drive protocol {protocol!r}; use {', '.join(DRIVES)}")
 
 
-def emulated_node(rig: Rig, module_id: str) -> SensorNode:
+def emulated_node(rig: Rig, module_id: str, timed: bool = False) -> SensorNode:
     """A module's sensor-node emulator, with the node id and drum source of its rig file's
-    hardware options (node id default: 32 + its place in the rig, from 0)."""
+    hardware options (node id default: 32 + its place in the rig, from 0); ``timed``: it
+    sends the world's time (on the sim's clock)."""
     from schemas.can import sensor_node_of
 
     spec = rig.module(module_id)
     options = spec.hardware_options
     return SensorNode(int(sensor_node_of(rig.module_ids, module_id, options)),
                       rig.sim.drum_encoder_counts, drum=options.get("drum", "sensor") == "sensor",
-                      rate=round(rig.rates.sim))
+                      rate=round(rig.rates.sim), timed=timed)
 
 
 def emulated_buses(rig: Rig, drives: Sequence[tuple[str, str, str]],
-                   plants: Sequence[tuple[str, str]] = ()) -> list[EmulatedBus]:
+                   plants: Sequence[tuple[str, str]] = (), timed: bool = False
+                   ) -> list[EmulatedBus]:
     """The buses of ``drives`` (module, protocol, channel), each module's drive with its
     sensor node: modules on one channel share it. ``plants``: (module, fault of
-    :data:`sim.drives.PLANTS`) planted in its emulation."""
+    :data:`sim.drives.PLANTS`) planted in its emulation; ``timed``: the sensor nodes send the
+    world's time (on the sim's clock)."""
     from runtime.can_udp import UdpCanBus
 
     by_channel: dict[str, dict[str, MitDrive | OdriveAxis]] = {}
     for module_id, protocol, channel in drives:
         by_channel.setdefault(channel, {})[module_id] = emulated_drive(rig, module_id, protocol)
     buses = [EmulatedBus(devices, UdpCanBus(f"listen:{channel}"),
-                         {m: emulated_node(rig, m) for m in devices})
+                         {m: emulated_node(rig, m, timed) for m in devices})
              for channel, devices in by_channel.items()]
     for module_id, fault in plants:
         bus = next((b for b in buses if module_id in b.devices), None)
@@ -475,7 +482,8 @@ class SimProcess(Service):
         self._take_commands()
         commands, self._pending = self._pending, []
         for command in commands:  # oldest first: the newest per module wins
-            if command.id not in self._driven:  # a CAN drive commands its motor itself
+            if command.seq > 0 and command.id not in self._driven:  # a CAN drive commands
+                # its motor itself
                 w.command(command.id, command.current, command.brake, command.seq)
                 self.commands += 1
         for bus in self.buses:  # the drives live in the world: on its clock, which a stall of
@@ -523,7 +531,7 @@ async def run_sim(rig: Rig, listen: list[str], connect: list[str], config_file: 
     from runtime.lifecycle import serve
 
 
-    buses = emulated_buses(rig, drives, plants)
+    buses = emulated_buses(rig, drives, plants, timed=clock == "sim")
     hanging = [m for m, fault in plants if fault == "hanging-mass"]
     if len(hanging) > 1:
         raise ValueError(f"one module at a time can hold the hanging mass, not "

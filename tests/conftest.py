@@ -186,9 +186,41 @@ STILL = 0.005
 rig's hold, measured here over 6 s: p99 0.8 mm/s, and 1.5 mm/s beside two CPU hogs)."""
 
 
+SLOWEST = 0.05
+"""The slowest real-time factor a test on the sim's clock waits for (this machine has run the
+paper rig at 0.15 of real time): its bound in wall seconds per second of the rig's time."""
+
+
 class RunningRig(LiveRig):
     """A multi-process rig on 127.0.0.1 (:class:`co3mandr.launch.LiveRig`), with the tests'
     views of its wire."""
+
+    def now(self) -> float:
+        """The rig's time: on the sim's clock the sim's (its newest true pose), else the
+        monotonic clock."""
+        if self.clock != "sim":
+            return time.monotonic()
+        pose = self.observer.pose()
+        return pose.t if pose is not None else 0.0
+
+    async def until(self, predicate: Callable[[], bool], seconds: float,
+                    poll: float = 0.05) -> bool:
+        """Poll ``predicate`` until it holds or ``seconds`` of the rig's time pass (on the
+        sim's clock bounded by :data:`SLOWEST` too, in wall seconds)."""
+        start = self.now()
+        wall = seconds / SLOWEST if self.clock == "sim" else seconds
+        end = time.monotonic() + wall
+        for _ in range(int(wall / poll) + 2):
+            if predicate():
+                return True
+            if self.now() - start > seconds or time.monotonic() > end:
+                break
+            await asyncio.sleep(poll)
+        return predicate()
+
+    async def elapse(self, seconds: float) -> None:
+        """Wait ``seconds`` of the rig's time."""
+        await self.until(lambda: False, seconds)
 
     @property
     def bus(self) -> Bridge:
@@ -269,11 +301,16 @@ class RunningRig(LiveRig):
         return np.asarray(pose.position)
 
     def fresh_status(self) -> CoordinatorStatus | None:
-        """The coordinator's newest status, if it is younger than half a second."""
+        """The coordinator's newest status, if it is younger than half a second (on the
+        sim's clock, than a quarter second of the rig's time)."""
         seen = self.observer.status[-1] if self.observer.status else None
-        if seen is None or time.monotonic() - seen.mono > 0.5:
+        if seen is None:
             return None
-        return seen.message  # type: ignore[return-value]
+        status: CoordinatorStatus = seen.message
+        young = 0.5  # s; on the sim's clock, a quarter second of the rig's time
+        if status.clock == "sim" and status.realtime_factor > 0.0:
+            young = max(young, 0.25 / status.realtime_factor)
+        return status if time.monotonic() - seen.mono <= young else None
 
     def members(self) -> tuple[str, ...]:
         """The members of the newest fresh status."""

@@ -239,6 +239,14 @@ def test_can_sensor_counts_gaps_reads_the_drum_and_names_faults(paper_rig: Rig) 
         assert math.isnan(frame.drum_angle)  # no Drum of this Seq
         c = sensors.counts()
         assert (c["sensor_samples"], c["sensor_gaps"], c["sensor_drum_missed"]) == (2, 2, 1)
+        assert frame.t == pytest.approx(time.monotonic(), abs=0.5)  # no Time: when read
+        put(Message.TIME, sensor_node.pack_time(5, 12.345))  # the sim clock's, of its Seq
+        put(Message.SAMPLE, sensor_node.pack_sample(5, 50.0, 0.1, 0.0, -0.2))
+        frame = sensors.read(1.0)
+        assert frame is not None and frame.t == pytest.approx(12.345)
+        put(Message.SAMPLE, sensor_node.pack_sample(6, 50.0, 0.1, 0.0, -0.2))  # no Time of 6
+        frame = sensors.read(1.0)
+        assert frame is not None and frame.t == pytest.approx(time.monotonic(), abs=0.5)
         t0 = time.monotonic()
         assert sensors.read(0.05) is None and time.monotonic() - t0 >= 0.04
     finally:
@@ -283,3 +291,24 @@ def test_a_sensor_node_on_a_serial_port(paper_rig: Rig) -> None:
         sensors.close()
         os.close(board)
         os.close(port)
+
+
+def test_a_time_reads_as_its_dbc_says_and_stamps_the_sample_of_its_seq() -> None:
+    """The optional Time (the emulated node's on the sim's clock): its packing by the DBC,
+    to the microsecond; the node sends it just before the Sample of the same Seq only when
+    timed, and the backend stamps that Sample with it."""
+    db = sensor_node.database()
+    data = sensor_node.pack_time(200, 1234.567891)
+    assert db.get_message_by_name("Time").decode(data) == {"Seq": 200, "Micros": 1234567891}
+    _, back = sensor_node.decode(sensor_node.frame_id(32, Message.TIME), data)
+    assert back == sensor_node.Time(200, pytest.approx(1234.567891, abs=1e-9))
+    from sim.drives import SensorNode
+
+    plain, timed = SensorNode(32, 16384), SensorNode(32, 16384, timed=True)
+    reading = (100.0, 0.1, 0.2, 3.0, 0.5, (0.0, 0.0, 9.81))
+    assert not any(m.arbitration_id & 0x1F == Message.TIME for m in plain.frames(*reading, 2.5))
+    frames = timed.frames(*reading, 2.5)
+    kinds = [m.arbitration_id & 0x1F for m in frames]
+    assert kinds[-2:] == [Message.TIME, Message.SAMPLE]
+    _, t = sensor_node.decode(frames[-2].arbitration_id, bytes(frames[-2].data))
+    assert t == sensor_node.Time(timed.seq, 2.5)

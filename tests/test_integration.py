@@ -62,6 +62,14 @@ def holding_rig(plain_rig: RunningRig) -> RunningRig:
     return plain_rig
 
 
+@pytest.fixture
+def sim_holding_rig(sim_rig: RunningRig) -> RunningRig:
+    """The session's plain rig on the sim's clock, reset to its hold before each test: for
+    the tests of hostile traffic, which judge what the rig does with it, not its timing (on
+    the wall clock a machine too slow for the 500 Hz QP fails them for that alone)."""
+    return sim_rig
+
+
 def held_when_answered(rig: RunningRig, module_id: str, setpoint: TensionSetpoint) -> float:
     """The tension the module measured in the state a setpoint answers (its ``state_seq``;
     the newest such state: a restarted agent counts its states from 1 again)."""
@@ -359,7 +367,8 @@ def _applied_in_order(states: list[ModuleState]) -> bool:
     return all(b >= a for a, b in itertools.pairwise(seqs))
 
 
-async def test_forged_and_replayed_setpoints_change_nothing(holding_rig: RunningRig) -> None:
+async def test_forged_and_replayed_setpoints_change_nothing(sim_holding_rig: RunningRig
+                                                            ) -> None:
     """An outside client on the rig's port replays 1 s of the real coordinator's setpoints to
     every module for 2 s (the same epoch: a same-epoch replay), with well-formed setpoints of
     a forged epoch (2**62) among them: every module refuses and counts them, the setpoint it
@@ -367,11 +376,11 @@ async def test_forged_and_replayed_setpoints_change_nothing(holding_rig: Running
     within 1 cm."""
     from runtime.bridge import open_bridge
 
-    rig = holding_rig
-    assert await until(lambda: rig.settled(ALL, 0.02), timeout=30.0), rig.where()
-    origin = rig.position()
-    await asyncio.sleep(1.0)
-    recorded = {m: rig.setpoints(m, time.monotonic() - 1.0) for m in ALL}
+    rig = sim_holding_rig
+    assert await rig.until(lambda: rig.settled(ALL, 0.02), 30.0), rig.where()
+    origin, start = rig.position(), time.monotonic()
+    await rig.elapse(1.0)
+    recorded = {m: rig.setpoints(m, start) for m in ALL}
     assert all(len(v) > 100 for v in recorded.values()), {m: len(v) for m, v in recorded.items()}
     before = {m: rig.observer.latest_state(m) for m in ALL}
     t0 = time.monotonic()
@@ -386,7 +395,7 @@ async def test_forged_and_replayed_setpoints_change_nothing(holding_rig: Running
             await asyncio.sleep(QP_PERIOD)
     finally:
         outsider.close()
-    await asyncio.sleep(0.5)
+    await rig.elapse(0.5)
     for m in ALL:
         states, first = _states(rig, t0, m), before[m]
         assert states and first is not None
@@ -399,30 +408,31 @@ async def test_forged_and_replayed_setpoints_change_nothing(holding_rig: Running
         # machine ran 30 % slow: left-up HOLD -> SAFE after 30 flips "setpoints late")
         assert all(s.mode is not ModuleMode.FAULT for s in states), (m, rig.where())
     assert rig.worst_excursion(t0, origin) < 0.01
-    assert await until(lambda: rig.settled(ALL, 0.02), timeout=10.0), rig.where()
+    assert await rig.until(lambda: rig.settled(ALL, 0.02), 10.0), rig.where()
 
 
-async def test_a_forged_coordinator_token_takes_no_command(holding_rig: RunningRig) -> None:
+async def test_a_forged_coordinator_token_takes_no_command(sim_holding_rig: RunningRig
+                                                          ) -> None:
     """An outside client declares coordinator tokens for 3 s: one of epoch 2**62 (refused: far
     ahead of the modules' clocks) and one of the wall clock now (plausible, but a live
     coordinator is not taken over): every module keeps following the real coordinator (its
     applied seq keeps rising, never SAFE) and the payload stays within 1 cm."""
     from runtime.bridge import open_bridge
 
-    rig = holding_rig
-    assert await until(lambda: rig.settled(ALL, 0.02), timeout=30.0), rig.where()
+    rig = sim_holding_rig
+    assert await rig.until(lambda: rig.settled(ALL, 0.02), 30.0), rig.where()
     origin, t0 = rig.position(), time.monotonic()
     before = {m: rig.observer.latest_state(m) for m in ALL}
     outsider = open_bridge([], [rig.procs.hub], mode="client")
     try:
         tokens = [outsider.token(keys.alive_coordinator(rig.rig.name, epoch))
                   for epoch in (2**62, time.time_ns() // 1_000_000)]
-        await asyncio.sleep(3.0)
+        await rig.elapse(3.0)
         for token in tokens:
             token.undeclare()
     finally:
         outsider.close()
-    await asyncio.sleep(0.5)
+    await rig.elapse(0.5)
     for m in ALL:
         states, first = _states(rig, t0, m), before[m]
         assert states and first is not None
@@ -487,16 +497,17 @@ def hostile_payloads(template: Message) -> list[bytes]:
     return refused
 
 
-async def test_hostile_traffic_on_every_key_changes_nothing(holding_rig: RunningRig) -> None:
+async def test_hostile_traffic_on_every_key_changes_nothing(sim_holding_rig: RunningRig
+                                                            ) -> None:
     """2 s of invalid messages (not msgpack, wrong types, NaN, out of range) on every key a
     rig process listens to (setpoints, e-stops, states, motion capture, the sim's keys, the
     coordinator's commands): every loop keeps stepping, the invalid messages are counted,
     the commands are answered with a refusal, and the payload stays within 1 cm."""
     from runtime.bridge import open_bridge
 
-    rig = holding_rig
+    rig = sim_holding_rig
     name = rig.rig.name
-    assert await until(lambda: rig.settled(ALL, 0.02), timeout=30.0), rig.where()
+    assert await rig.until(lambda: rig.settled(ALL, 0.02), 30.0), rig.where()
     state = rig.observer.latest_state("left-up")
     assert state is not None
     templates: dict[str, Message] = {
@@ -526,7 +537,7 @@ async def test_hostile_traffic_on_every_key_changes_nothing(holding_rig: Running
         return out
 
     before = stats()
-    origin, t0 = rig.position(), time.monotonic()
+    origin, t0, rig_t0 = rig.position(), time.monotonic(), rig.now()
     outsider = open_bridge([], [rig.procs.hub], mode="client")
     sent = 0
     try:
@@ -542,8 +553,8 @@ async def test_hostile_traffic_on_every_key_changes_nothing(holding_rig: Running
             assert replies and not OperatorReply.decode(replies[0]).ok
     finally:
         outsider.close()
-    elapsed = time.monotonic() - t0
     after = stats()
+    elapsed = rig.now() - rig_t0  # of the rig's time, from before the first stats to after
     assert rig.worst_excursion(t0, origin) < 0.01
     assert after["coordinator"]["invalid"] > before["coordinator"]["invalid"] + 100
     assert after["left-up"]["invalid"] > before["left-up"]["invalid"] + 100  # its setpoints
@@ -551,4 +562,4 @@ async def test_hostile_traffic_on_every_key_changes_nothing(holding_rig: Running
         assert after[m]["steps"] - before[m]["steps"] > 0.5 * rig.rig.rates.tension * elapsed, m
     assert after["coordinator"]["cycles_total"] - before["coordinator"]["cycles_total"] > \
         0.5 * rig.rig.rates.qp * elapsed
-    assert await until(lambda: rig.settled(ALL, 0.02), timeout=10.0), rig.where()
+    assert await rig.until(lambda: rig.settled(ALL, 0.02), 10.0), rig.where()

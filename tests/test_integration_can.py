@@ -5,12 +5,13 @@ bus faults injected into one module's bus (``co3mandr/<rig>/sim/fault``, ``can-*
 module's state, while the other three hold the payload; and a SIGKILLed agent's drive times
 out and holds its drum: the payload moves less than 3 cm and the other three hold it.
 
-One rig per protocol serves every test of this file, in order; and python-can's own logger, a
-listen-only node, hears every node of an emulated bus."""
+One rig per protocol serves every test of this file, in order, on the sim's clock (the emulated
+sensor nodes stamp their Samples with the world's time and the drives answer its lockstep:
+right however slow the machine; the wall-clock emulated rig is `bench loop`'s); and
+python-can's own logger, a listen-only node, hears every node of an emulated bus."""
 
 from __future__ import annotations
 
-import asyncio
 import collections
 import re
 import signal
@@ -26,7 +27,7 @@ import pytest
 from co3mandr.bench_loop import _ask
 from schemas import keys
 from schemas.messages import FaultKind, ModuleMode, SimFault
-from tests.conftest import PAPER_RIG, RunningRig, start_rig, stop_rig, until
+from tests.conftest import PAPER_RIG, SLOWEST, RunningRig, start_rig, stop_rig
 
 pytestmark = pytest.mark.integration
 
@@ -49,10 +50,9 @@ FAULTS = {  # a fault that ends in FAULT: (protocol -> the reason the module's s
 
 
 def rig_at_500_hz(folder: Path) -> Path:
-    """The paper rig with its world and tension loops at 500 Hz. With every frame of a
-    module on its emulated CAN bus, the 1 kHz rig takes all of this machine's two cores
-    (docs/benchmarks.md) and its agents then miss their drives' 50 ms watchdogs; these tests
-    judge the bus, its faults and their handling, which do not need the paper's 1 kHz."""
+    """The paper rig with its world and tension loops at 500 Hz: half the steps of the rig's
+    time at 1 kHz, so half the wall time on the sim's clock. These tests judge the bus, its
+    faults and their handling, which do not need the paper's 1 kHz."""
     text = PAPER_RIG.read_text()
     for key in ("tension", "sim"):
         text, n = re.subn(rf'^{key} = "1 kHz"', f'{key} = "500 Hz"', text, flags=re.M)
@@ -66,7 +66,8 @@ def rig_at_500_hz(folder: Path) -> Path:
 def can_rig(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
             ) -> Iterator[RunningRig]:
     folder = tmp_path_factory.mktemp(request.param)
-    rig = start_rig(folder, ALL, rig_file=rig_at_500_hz(folder), hardware=request.param)
+    rig = start_rig(folder, ALL, rig_file=rig_at_500_hz(folder), hardware=request.param,
+                    clock="sim")
     yield rig
     stop_rig(rig)
 
@@ -92,7 +93,7 @@ def at_rest(rig: RunningRig, members: tuple[str, ...]) -> bool:
 
 async def holding(rig: RunningRig, members: tuple[str, ...] = ALL) -> None:
     """The rig ACTIVE with ``members`` and the payload at rest at its target."""
-    assert await until(lambda: at_rest(rig, members), timeout=40.0), rig.where()
+    assert await rig.until(lambda: at_rest(rig, members), 20.0), rig.where()
 
 
 async def test_a_can_driven_rig_holds(can_rig: RunningRig) -> None:
@@ -111,7 +112,7 @@ async def test_bus_noise_is_ignored(can_rig: RunningRig, kind: FaultKind) -> Non
     t0 = time.monotonic()
     inject(can_rig, kind, True)
     try:
-        await asyncio.sleep(1.5)
+        await can_rig.elapse(1.5)
         after = counts(can_rig)
     finally:
         inject(can_rig, kind, False)
@@ -132,13 +133,13 @@ async def test_a_bus_fault_is_a_named_fault_and_the_rest_holds(can_rig: RunningR
     t0 = time.monotonic()
     inject(can_rig, kind, True)
     try:
-        assert await until(lambda: set(can_rig.members()) == set(OTHERS), timeout=5.0), \
+        assert await can_rig.until(lambda: set(can_rig.members()) == set(OTHERS), 5.0), \
             can_rig.where()
         state = can_rig.observer.latest_state(VICTIM)
         assert state is not None and state.mode is ModuleMode.FAULT, state
         reason = FAULTS[kind][protocol(can_rig)]
         assert any(f.startswith(reason) for f in state.faults), (reason, state.faults)
-        await asyncio.sleep(1.0)
+        await can_rig.elapse(1.0)
         assert can_rig.worst_excursion(t0, origin) < 0.03, can_rig.where()
         assert set(can_rig.members()) == set(OTHERS), can_rig.where()  # the three hold it
     finally:  # the fault cleared (the cable plugged back, the drive's error cleared)
@@ -154,11 +155,11 @@ async def test_a_killed_agents_drive_holds_its_drum(can_rig: RunningRig) -> None
     t_kill = time.monotonic()
     can_rig.procs.signal("agent-left-low", signal.SIGKILL)
     three = ("left-up", "right-up", "right-low")
-    assert await until(lambda: set(can_rig.members()) == set(three), timeout=10.0), \
+    assert await can_rig.until(lambda: set(can_rig.members()) == set(three), 10.0), \
         can_rig.where()
-    await asyncio.sleep(2.0)
+    await can_rig.elapse(2.0)
     assert can_rig.worst_excursion(t_kill, origin) < 0.03, can_rig.where()
-    assert await until(lambda: set(can_rig.members()) == set(three), timeout=10.0), \
+    assert await can_rig.until(lambda: set(can_rig.members()) == set(three), 10.0), \
         can_rig.where()  # the three hold it still
     log = (can_rig.logs / "sim.log").read_text()
     assert "module left-low: its drive's watchdog expired (no command for 50 ms)" in log
@@ -176,7 +177,11 @@ def test_python_cans_own_logger_hears_every_node_of_an_emulated_bus(
                                "-c", channel, "-f", str(log)], stdout=subprocess.DEVNULL,
                               stderr=subprocess.PIPE)
     try:
-        time.sleep(3.0)  # a window to log, not a synchronisation
+        start = can_rig.now()  # a window of 3 s of the rig's time to log, not a synchronisation
+        for _ in range(int(3.0 / SLOWEST / 0.05)):
+            if can_rig.now() - start > 3.0:
+                break
+            time.sleep(0.05)
     finally:
         logger.send_signal(signal.SIGINT)
         try:
@@ -193,7 +198,7 @@ def test_python_cans_own_logger_hears_every_node_of_an_emulated_bus(
         ({node << 5 | 0x0E}, {node << 5 | 0x14})  # the torque command; Iq
     commands, replies = drive_ids
     samples = ids[sensor << 5 | 0x01]  # the sensor node's Sample, one a world step
-    assert samples > 250, (ids, err)  # 3 s at 500 Hz less the logger's start, loaded
+    assert samples > 250, (ids, err)  # 3 s at 500 Hz less the logger's start
     # every node heard: a command and the drive's replies each step, the IMU every tenth
     assert sum(ids[i] for i in commands) == pytest.approx(samples, rel=0.1), ids
     assert sum(ids[i] for i in replies) >= 0.9 * samples * len(replies), ids

@@ -142,12 +142,14 @@ async def test_teleop_moves_while_a_key_is_held_and_stops_on_release(rig: Runnin
     try:
         assert await until(lambda: b"teleop" in screen, timeout=20.0), bytes(screen[-2000:])
         start = rig.position()
-        for _ in range(40):  # an up arrow held: the terminal repeats it every 50 ms
-            os.write(master, b"\x1b[A")
-            time.sleep(0.05)
+        for _ in range(600):  # an up arrow held (the terminal repeats it every 50 ms) until
+            os.write(master, b"\x1b[A")  # the payload rose 4 cm: 0.4 s at the jog's 0.1 m/s
+            time.sleep(0.05)  # of the rig's time, 2 s of the wall's at real time
+            if rig.position()[2] - start[2] > 0.04:
+                break
         assert rig.position()[2] - start[2] > 0.04, rig.where()
         released_z = rig.position()[2]
-        assert await until(lambda: speed(rig) < 0.01, timeout=5.0), rig.where()
+        assert await rig.until(lambda: speed(rig) < 0.01, 5.0), rig.where()
         assert rig.position()[2] - released_z < 0.08
         assert b"jogging" in screen
         os.write(master, b"q")

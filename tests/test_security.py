@@ -256,7 +256,7 @@ def test_launch_runs_a_secured_rig(certs: Path, tmp_path: Path) -> None:
     assert missing.returncode != 0 and "no ca.pem" in missing.stderr, missing.stderr
     assert "Traceback" not in missing.stderr
     out = cli("launch", "--rig", str(PAPER_RIG), "--tls", str(certs), "--port",
-              str(free_port()), "--duration", "8", timeout=120)
+              str(free_port()), "--duration", "15", timeout=150)
     assert out.returncode == 0, out.stdout + out.stderr
     assert "zenoh endpoint quic/127.0.0.1:" in out.stdout and "secured" in out.stdout
     assert "last status: ACTIVE" in out.stdout

@@ -27,12 +27,19 @@ controller's, passed to python-can), ``node_id``, ``sensors``, ``sensor_node``, 
 flat_endpoints.json, or ``endpoints``, a table of the SDO ids, for the watchdog's and the
 cyclic rates' settings), and ``silent_after`` (commands without a reply
 before the drive is taken for dead, default 50: 50 ms at 1 kHz).
+
+On the sim's clock (``--clock sim``, the emulated backends only) the agent sets ``lockstep``:
+the emulated sensor node then stamps each Sample with the world's time (its Time frame), and
+after each period's command the backend answers the sim's step over the sim link (``link``),
+as the ``sim`` backend's commands do, so that the world waits for the module's loop.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
+import socket
 import threading
 import time
 from collections.abc import Mapping
@@ -49,7 +56,9 @@ from agents.can.drivers import (
 )
 from agents.hardware import Command, Frame, Options
 from runtime.bridge import Bridge
+from runtime.session import parse_endpoint
 from schemas.can import mit, node_id_of
+from schemas.messages import ActuatorCommand
 from schemas.rig import ModuleSpec, Rig
 
 RETRY = 1.0  # s between two attempts to arm a drive that refused
@@ -111,6 +120,15 @@ class CanHardware:
         self._turns = 0  # the MIT position's wraps (its 16 bits span 2 p_max)
         self._last_position: float | None = None
         self._last: Frame | None = None  # the newest frame read
+        self._rate = rig.rates.sim
+        self._sim_link: tuple[str, int] | None = None  # where lockstep answers go
+        if o.get("lockstep", bool, False):
+            if not emulated:
+                raise ValueError(f"module {spec.id}: lockstep (the sim's clock) is for the "
+                                 f"emulated drives only, not {self.name}")
+            self._sim_link = parse_endpoint(o.get("link", str, ""))
+        self._answers: socket.socket | None = None
+        self._frame_seq = 0  # the sim's step whose frames the newest Sample came in
 
     def open(self) -> None:
         """Join the bus (opened by its first user in this process) and open the sensors; the
@@ -121,6 +139,8 @@ class CanHardware:
         self.shared = open_shared(self.interface, self.channel, self.bitrate, **kwargs)
         self.port = self.shared.port()
         self.sensors.open()
+        if self._sim_link is not None:
+            self._answers = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         drive = self.spec.drive
         self.driver = (MitDriver(self.port, self.node_id, drive, self.ranges,  # type: ignore[arg-type]
                                  self.silent_after, self.master_id) if self.protocol == "mit" else
@@ -154,6 +174,9 @@ class CanHardware:
         """The sensors' next frame, with the drive's current (and drum, where it gives it) and
         any drive fault; None until the drive is armed or has refused."""
         frame = self.sensors.read(timeout)
+        if frame is not None and self._sim_link is not None:
+            # the node reads the world before the sim's step that sends its frames
+            self._frame_seq = round(frame.t * self._rate) + 1
         if frame is None:
             if self._last is not None and self.shared is not None and self.shared.off():
                 # a controller gone bus-off hears nothing: say why, at once
@@ -200,6 +223,11 @@ class CanHardware:
         if self.driver is not None and self._armed.is_set():
             self.driver.command(self.direction * command.current, command.brake,
                                 time.monotonic())
+        if self._answers is not None and self._frame_seq > 0:
+            answer = ActuatorCommand(id=self.spec.id, seq=0, current=0.0,
+                                     frame_seq=self._frame_seq)
+            with contextlib.suppress(OSError):  # a sim that is gone: nothing waits
+                self._answers.sendto(answer.encode(), self._sim_link)  # type: ignore[arg-type]
 
     def counts(self) -> dict[str, float]:
         """The driver's counts on its bus (``can_sent``, ``can_replies``, ``can_others``,
@@ -230,6 +258,9 @@ class CanHardware:
         if self.port is not None:
             self.port.close()
             self.port = None
+        if self._answers is not None:
+            self._answers.close()
+            self._answers = None
         self.sensors.close()
 
 

@@ -3,7 +3,9 @@
 
 The node's Sample paces the tension loop (``read`` blocks until the next one); a Drum of the
 same Seq before it gives the drum (a module whose drum angle comes from its drive has none);
-the IMU and the Status come at their own rates. A gap in the Seq is counted; a fault the
+the IMU and the Status come at their own rates; a Time of the same Seq before it (the emulated
+node's, on the sim's clock) gives the frame its time, else the frame is stamped with the
+monotonic clock when it is read. A gap in the Seq is counted; a fault the
 Status reports, or a Sample without a reading, is the module's sensor fault, named. Options:
 ``interface``, ``channel``, ``bitrate`` (as the drive's: they share the bus), ``sensor_node``
 (its node id, default 32 + the module's place in the rig from 0), ``drum_counts`` (the drum
@@ -24,7 +26,7 @@ from agents.can.bus import Port, SharedBus, open_shared
 from agents.hardware import Command, Frame, Options
 from runtime.bridge import Bridge
 from schemas.can import sensor_node, sensor_node_of
-from schemas.can.sensor_node import Drum, Imu, Sample, Status
+from schemas.can.sensor_node import Drum, Imu, Sample, Status, Time
 from schemas.frames import tilt_from_gravity
 from schemas.rig import ModuleSpec, Rig
 
@@ -52,6 +54,7 @@ class CanSensors:
         self.drum: Drum | None = None
         self.imu: Imu | None = None
         self.status: Status | None = None
+        self.time: Time | None = None
         self._seq: int | None = None
         self.samples = 0
         self.gaps = 0  # Samples missing from the Seq
@@ -86,6 +89,8 @@ class CanSensors:
                 self.drum = frame
             elif isinstance(frame, Imu):
                 self.imu = frame
+            elif isinstance(frame, Time):
+                self.time = frame
             else:
                 self.status = frame
         return None
@@ -106,8 +111,10 @@ class CanSensors:
         if self.status is not None and self.status.faults:
             fault = "sensor: the sensor node reports " + ", ".join(self.status.fault_names())
         tilt = tilt_from_gravity(self.imu.accel) if self.imu is not None else None
+        t = self.time.t if self.time is not None and self.time.seq == s.seq else \
+            time.monotonic()
         return Frame(self.tension_scale * s.tension, s.yaw, s.pitch, drum_angle, drum_speed,
-                     math.nan, time.monotonic(), fault, tilt)
+                     math.nan, t, fault, tilt)
 
     def write(self, command: Command) -> None:
         """Nothing: a sensor node takes no command."""

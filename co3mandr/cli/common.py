@@ -111,8 +111,9 @@ def tls_option(p: argparse.ArgumentParser, role_default: str | None = None) -> N
 
 
 CLOCK_HELP = ("what the rig steps on: wall (real time, the default) or sim (the sim's time, "
-              "in lockstep: a simulated rig keeps its 1 kHz loops and its QP rate in its own "
-              "time however slow the machine, and runs slower than real time when it must)")
+              "in lockstep: a simulated or emulated rig keeps its 1 kHz loops and its QP rate "
+              "in its own time however slow the machine, and runs slower than real time when "
+              "it must)")
 
 
 def clock_option(p: argparse.ArgumentParser) -> None:

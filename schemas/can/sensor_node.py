@@ -11,7 +11,11 @@ arbitration id ``node_id << 5 | message``:
 - ``Drum`` (1 kHz, just before the Sample of the same Seq, where the node reads the drum):
   Seq, Count (32 bits signed, multi-turn encoder counts), Speed (24 bits signed, 0.001 rad/s);
 - ``Imu`` (its own rate, 100 Hz): Seq, acceleration x, y, z (16 bits signed, 0.002 m/s^2);
-- ``Status`` (10 Hz): Faults (:data:`FAULTS`), firmware version, the sample rate, samples lost.
+- ``Status`` (10 Hz): Faults (:data:`FAULTS`), firmware version, the sample rate, samples lost;
+- ``Time`` (optional, just before the Sample of the same Seq): Seq, Micros (56 bits), the node's
+  sample clock in microseconds. A loop on the wall clock ignores it; the emulated node sends it
+  on the sim's clock (``--clock sim``), where it carries the world's time and the loop steps on
+  it, as on the ``sim`` backend's frames.
 
 The packing here is plain integer arithmetic (the tension loop reads two frames a millisecond);
 the tests check it against the DBC, read with cantools.
@@ -46,6 +50,7 @@ class Message(IntEnum):
     DRUM = 0x02
     IMU = 0x03
     STATUS = 0x04
+    TIME = 0x05
 
 
 @dataclass(frozen=True, slots=True)
@@ -91,7 +96,16 @@ class Status:
         return [name for bit, name in FAULTS.items() if self.faults & bit]
 
 
-Frame = Sample | Drum | Imu | Status
+@dataclass(frozen=True, slots=True)
+class Time:
+    """The node's sample clock (s) at the Sample of the same Seq."""
+
+    seq: int
+    t: float
+
+
+Frame = Sample | Drum | Imu | Status | Time
+MICROS_BITS = 56
 
 
 def frame_id(node_id: int, message: Message) -> int:
@@ -156,6 +170,12 @@ def pack_status(status: Status) -> bytes:
     return word.to_bytes(8, "little")
 
 
+def pack_time(seq: int, t: float) -> bytes:
+    """A Time frame's 8 bytes (``t`` in s, 0 or more, to the microsecond)."""
+    micros = min(max(round(t * 1e6), 0), (1 << MICROS_BITS) - 1)
+    return ((seq & 0xFF) | micros << 8).to_bytes(8, "little")
+
+
 def decode(arbitration_id: int, data: bytes) -> tuple[int, Frame]:
     """``(node_id, frame)`` of a sensor node's frame; ValueError for an unknown message or a
     frame that is not 8 bytes."""
@@ -179,6 +199,8 @@ def decode(arbitration_id: int, data: bytes) -> tuple[int, Frame]:
     if raw == Message.STATUS:
         return node, Status(word & 0xFF, ((word >> 8) & 0xFF, (word >> 16) & 0xFF),
                             (word >> 24) & 0xFFFF, (word >> 40) & 0xFFFF)
+    if raw == Message.TIME:
+        return node, Time(seq, (word >> 8) * 1e-6)
     raise ValueError(f"sensor node message 0x{raw:02x} is not one of co3mandr's")
 
 
