@@ -421,12 +421,20 @@ class RigMover(RigWatcher):
 
     def goto(self, position: Sequence[float], rpy: Sequence[float]) -> None:
         rotates = 3 in self.rig.dof or 5 in self.rig.dof
-        started = time.monotonic()
+        started = self._rig_now()
         outcome = self.client.goto(position, rpy if rotates else None)
         if not outcome.ok:
             raise RuntimeError(f"goto {tuple(position)}: {outcome.message}")
         self._states(SETTLE)
-        self._clock += time.monotonic() - started
+        self._clock += self._rig_now() - started
+
+    def _rig_now(self) -> float:
+        """The rig's time: on the sim's clock its coordinator's cycles (one a QP period of
+        it), else the monotonic clock."""
+        s = self.observer.latest_status()
+        if s is not None and s.clock == "sim" and s.qp_target > 0.0:
+            return s.seq / s.qp_target
+        return time.monotonic()
 
 
 class WireHand:

@@ -1,8 +1,9 @@
 """Set down anywhere, on the multi-process rig: ``co3mandr calibrate`` finds where a
-tape-measured rig's modules stand, the running rig moves on where they were found, and its
-anchor watch then catches a module whose base slides, holds the payload and resumes once the
-base is re-estimated (the sim, an agent per module and the coordinator as processes over
-zenoh, on 127.0.0.1)."""
+tape-measured emulated CAN rig's modules stand, the running rig moves on where they were
+found, and its anchor watch then catches a module whose base slides, holds the payload and
+resumes once the base is re-estimated; by hand, the sim's hand carries the payload of a rig
+with no coordinator (the sim, an agent per module and the coordinator as processes over zenoh,
+on 127.0.0.1)."""
 
 from __future__ import annotations
 
@@ -25,10 +26,10 @@ ALL = ("left-up", "left-low", "right-up", "right-low")
 POSES = 4  # the fewest a solve takes (MIN_POSES); the rig is placed after each
 BASE_MOST = 0.010  # m: the issue's worst base error
 DETECT = 1.5
-"""s from the fault's sending: the watch's 0.2 s bound is the harness's
-(tests/test_anchor_watch.py); over zenoh on the sim's clock, on a loaded machine, the fault's
-arrival, a slower simulated second and the status's rate (10-50 Hz) come on top."""
-REESTIMATE = 10.0  # s: the issue's bound
+"""s of the rig's time from the fault's sending: the watch's 0.2 s bound is the harness's
+(tests/test_anchor_watch.py); over zenoh the fault's arrival and the status's rate (20 Hz)
+come on top."""
+REESTIMATE = 10.0  # s of the rig's time: the issue's bound
 
 
 def tape_measured(tmp_path: Path) -> Path:
@@ -49,16 +50,21 @@ def status(rig: object) -> CoordinatorStatus | None:
 
 
 async def test_calibrate_then_the_anchor_watch_catches_a_sliding_base(tmp_path: Path) -> None:
+    """On the emulated CAN rig (every module's drive and sensor node over its bus, the code a
+    real module runs), on the sim's clock: ``co3mandr calibrate`` lifted, then the anchor
+    watch. (The simulated rig's calibration over zenoh is the test by hand's; lifted, the
+    harness's, tests/test_calibration.py.)"""
     rig_file = tape_measured(tmp_path)
     truth = true_placements(load_rig(rig_file))
-    rig = start_rig(tmp_path / "logs", ALL, rig_file=rig_file, clock="sim")
+    rig = start_rig(tmp_path / "logs", ALL, rig_file=rig_file, hardware="mit-can-emulated",
+                    clock="sim")
     try:
         # lifted on the base poses aligned at rest: it holds where its file would have it
         assert await until(lambda: rig.settled(ALL, 0.03), timeout=60.0), rig.where()
         out = tmp_path / "calibrated.toml"
         done = await asyncio.to_thread(cli, "calibrate", "--rig", str(rig_file), "--connect",
                                        rig.procs.hub, "--out", str(out), "--poses", str(POSES),
-                                       timeout=240.0)
+                                       timeout=900.0)
         assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
         calibrated = load_rig(out)
         assert calibrated.safety.anchor_watch
@@ -70,14 +76,14 @@ async def test_calibrate_then_the_anchor_watch_catches_a_sliding_base(tmp_path: 
         assert s is not None and s.mode == "ACTIVE" and not s.anchor_watch, s
         rig.bus.publisher(keys.sim_fault(rig.rig.name)).put(SimFault(
             module="left-up", fault=FaultKind.ANCHOR_SHIFT, offset=(0.0, 0.03, 0.0), over=0.1))
-        caught = await until(lambda: "left-up" in getattr(status(rig), "anchor_watch", ""),
-                             timeout=DETECT)
+        caught = await rig.until(lambda: "left-up" in getattr(status(rig), "anchor_watch", ""),
+                                 DETECT)
         assert caught, rig.where()
         held = status(rig)
         assert held is not None and held.source == "stop", held
-        resumed = await until(lambda: (s := status(rig)) is not None and not s.anchor_watch
-                              and s.mode == "ACTIVE" and set(s.members) == set(ALL),
-                              timeout=REESTIMATE)
+        resumed = await rig.until(lambda: (s := status(rig)) is not None and not s.anchor_watch
+                                  and s.mode == "ACTIVE" and set(s.members) == set(ALL),
+                                  REESTIMATE)
         assert resumed, rig.where()
     finally:
         rig.stop()
@@ -87,27 +93,27 @@ async def test_by_hand_the_sims_hand_carries_a_tape_measured_rig_to_millimetres(
         tmp_path: Path) -> None:
     """A rig too uncertain to lift: no coordinator, every module at its floor; ``co3mandr
     calibrate --by-hand --sim-hand`` reads the modules' states over zenoh while the sim's
-    scripted hand carries the payload (through the sim's disturbance, on the wall clock) and
-    finds every base within the issue's 10 mm."""
+    scripted hand carries the payload (through the sim's disturbance, on the sim's clock, on
+    which the hand's script runs) and finds every base within the issue's 10 mm."""
     from schemas.messages import ModuleMode
     from tests.conftest import RunningRig
 
     rig_file = tape_measured(tmp_path)
     believed = load_rig(rig_file)
     truth = true_placements(believed)
-    rig = RunningRig(rig_file, tmp_path / "logs", modules=ALL)
+    rig = RunningRig(rig_file, tmp_path / "logs", modules=ALL, clock="sim")
     rig.start(coordinator=False)
     try:
         def at_floor(m: str) -> bool:
             s = rig.observer.latest_state(m)
             return s is not None and s.mode is ModuleMode.STANDBY and \
                 s.tension > 0.5 * believed.module(m).t_min
-        assert await until(lambda: all(at_floor(m) for m in ALL), timeout=30.0), rig.where()
-        await asyncio.sleep(2.0)  # every cable taken up: the payload at rest
+        assert await rig.until(lambda: all(at_floor(m) for m in ALL), 30.0), rig.where()
+        await rig.elapse(2.0)  # every cable taken up: the payload at rest
         out = tmp_path / "by-hand.toml"
         done = await asyncio.to_thread(cli, "calibrate", "--rig", str(rig_file), "--connect",
                                        rig.procs.hub, "--out", str(out), "--by-hand",
-                                       "--sim-hand", "--poses", "6", timeout=300.0)
+                                       "--sim-hand", "--poses", "6", timeout=900.0)
         assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
         assert "pose 6/6" in done.stdout
         for spec, true in zip(load_rig(out).modules, truth, strict=True):
