@@ -96,6 +96,25 @@ def test_the_sim_counts_bad_datagrams_and_unknown_modules(paper_rig: Rig,
     assert "nobody" not in link.peers
 
 
+def test_a_lockstep_answer_alone_attaches_nothing(paper_rig: Rig, bridge: Bridge) -> None:
+    """An emulated CAN module's answer on the sim's clock (seq 0 with a frame_seq): it comes
+    out for the lockstep, but its sender gets no frames (its sensors are on its CAN bus)."""
+    link = Link("udp/127.0.0.1:0", bridge, paper_rig)
+    host, port = parse_endpoint(link.endpoint)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.sendto(ActuatorCommand(id="left-low", seq=0, current=0.0, frame_seq=7).encode(),
+                 (host, port))
+        got: list[ActuatorCommand] = []
+        for _ in range(100):
+            got += link.receive()
+            if got:
+                break
+            time.sleep(0.01)
+    link.close()
+    assert [(c.id, c.seq, c.frame_seq) for c in got] == [("left-low", 0, 7)]
+    assert "left-low" not in link.peers
+
+
 def test_a_bad_link_option_is_a_clear_error(paper_rig: Rig, bridge: Bridge) -> None:
     with pytest.raises(ValueError, match="is not an endpoint like udp/"):
         create("sim", paper_rig, paper_rig.module("left-up"), bridge, {"link": "udp/nowhere"})
