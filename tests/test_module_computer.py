@@ -93,7 +93,7 @@ def stacked(tmp_path_factory: pytest.TempPathFactory, paper_rig: Rig) -> Iterato
     ids = paper_rig.module_ids
     folder = tmp_path_factory.mktemp("stacked")
     rig = start_rig(folder, ids, rig_file=rig_at_500_hz(folder), hardware="mit-can-emulated",
-                    group_by="stack")
+                    group_by="stack", clock="sim")
     yield rig
     stop_rig(rig)
 
@@ -102,4 +102,4 @@ def stacked(tmp_path_factory: pytest.TempPathFactory, paper_rig: Rig) -> Iterato
 async def test_a_rig_of_two_stacks_on_shared_buses_holds(stacked: RunningRig) -> None:
     ids = stacked.rig.module_ids
     assert set(stacked.procs.children) >= {"agent-left-up+left-low", "agent-right-up+right-low"}
-    assert await until(lambda: stacked.settled(ids, 0.02), timeout=40.0), stacked.where()
+    assert await stacked.until(lambda: stacked.settled(ids, 0.02), 40.0), stacked.where()
