@@ -77,21 +77,29 @@ def test_an_agent_finds_the_sim_attaches_and_steps_on_its_frames(paper_rig: Rig,
         link.close()
 
 
-def test_the_sim_counts_bad_datagrams_and_unknown_modules(paper_rig: Rig,
-                                                          bridge: Bridge) -> None:
-    link = Link("udp/127.0.0.1:0", bridge, paper_rig)
+def _received(link: Link, datagrams: list[bytes]) -> list[ActuatorCommand]:
+    """What the sim's link takes of ``datagrams`` (sent to it), once the first command is in
+    (bounded: 1 s); the link is closed."""
     host, port = parse_endpoint(link.endpoint)
+    got: list[ActuatorCommand] = []
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.sendto(b"not msgpack \xc1", (host, port))
-        s.sendto(ActuatorCommand(id="nobody", seq=1, current=1.0).encode(), (host, port))
-        s.sendto(ActuatorCommand(id="left-low", seq=3, current=1.0).encode(), (host, port))
-        got: list[ActuatorCommand] = []
+        for data in datagrams:
+            s.sendto(data, (host, port))
         for _ in range(100):
             got += link.receive()
             if got:
                 break
             time.sleep(0.01)
     link.close()
+    return got
+
+
+def test_the_sim_counts_bad_datagrams_and_unknown_modules(paper_rig: Rig,
+                                                          bridge: Bridge) -> None:
+    link = Link("udp/127.0.0.1:0", bridge, paper_rig)
+    got = _received(link, [b"not msgpack \xc1",
+                           ActuatorCommand(id="nobody", seq=1, current=1.0).encode(),
+                           ActuatorCommand(id="left-low", seq=3, current=1.0).encode()])
     assert [c.id for c in got] == ["left-low"] and bridge.invalid == 2
     assert "nobody" not in link.peers
 
@@ -100,17 +108,8 @@ def test_a_lockstep_answer_alone_attaches_nothing(paper_rig: Rig, bridge: Bridge
     """An emulated CAN module's answer on the sim's clock (seq 0 with a frame_seq): it comes
     out for the lockstep, but its sender gets no frames (its sensors are on its CAN bus)."""
     link = Link("udp/127.0.0.1:0", bridge, paper_rig)
-    host, port = parse_endpoint(link.endpoint)
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.sendto(ActuatorCommand(id="left-low", seq=0, current=0.0, frame_seq=7).encode(),
-                 (host, port))
-        got: list[ActuatorCommand] = []
-        for _ in range(100):
-            got += link.receive()
-            if got:
-                break
-            time.sleep(0.01)
-    link.close()
+    got = _received(link, [ActuatorCommand(id="left-low", seq=0, current=0.0,
+                                           frame_seq=7).encode()])
     assert [(c.id, c.seq, c.frame_seq) for c in got] == [("left-low", 0, 7)]
     assert "left-low" not in link.peers
 
