@@ -77,7 +77,6 @@ class DriveStats:
     garbage: int = 0  # frames for this node it could not read
     others: int = 0  # frames for other nodes (ignored)
     timeouts: int = 0
-    periods: int = 0  # the loop's commands, one a period (a torque, or a hold where it is)
 
 
 class MitDrive:
@@ -132,7 +131,6 @@ class MitDrive:
             self.last_command = now
             self.timed_out = False
             self.stats.commands += 1
-            self.stats.periods += 1
         else:
             self.stats.garbage += 1
             return []
@@ -271,9 +269,6 @@ class OdriveAxis:
             self.control_mode = ControlMode(int(s["Control_Mode"]))
         elif command is Command.SET_INPUT_TORQUE:
             self.torque = s["Input_Torque"]
-            self.stats.periods += 1
-        elif command is Command.SET_INPUT_POS:
-            self.stats.periods += 1
         elif command is Command.ESTOP:
             self.inject(odrive.ESTOP_REQUESTED[self.config.firmware])
         elif command is Command.CLEAR_ERRORS:
