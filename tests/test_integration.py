@@ -70,13 +70,27 @@ def sim_holding_rig(sim_rig: RunningRig) -> RunningRig:
     return sim_rig
 
 
+NEAR_STATE = 10
+"""Loop steps: the state a setpoint answers, or one this near it (10 ms at 1 kHz: a held
+tension's), when the observer missed that one (its states are best effort: a loaded
+machine's zenoh dropped one in a clean-clone run)."""
+
+
 def held_when_answered(rig: RunningRig, module_id: str, setpoint: TensionSetpoint) -> float:
-    """The tension the module measured in the state a setpoint answers (its ``state_seq``;
-    the newest such state: a restarted agent counts its states from 1 again)."""
+    """The tension the module measured in the state a setpoint answers (its ``state_seq``),
+    or in the newest within :data:`NEAR_STATE` steps of it (the newest: a restarted agent
+    counts its states from 1 again)."""
+    near = None
     for seen in reversed(list(rig.observer.states.get(module_id, ()))):  # a copy: it grows
-        if seen.message.seq == setpoint.state_seq:  # type: ignore[attr-defined]
-            return float(seen.message.tension)  # type: ignore[attr-defined]
-    raise AssertionError(f"{module_id}: no state {setpoint.state_seq} seen")
+        state = seen.message
+        if state.seq == setpoint.state_seq:  # type: ignore[attr-defined]
+            return float(state.tension)  # type: ignore[attr-defined]
+        if near is None and abs(state.seq - setpoint.state_seq) <= NEAR_STATE:  # type: ignore[attr-defined]
+            near = float(state.tension)  # type: ignore[attr-defined]
+    if near is not None:
+        return near
+    raise AssertionError(f"{module_id}: no state {setpoint.state_seq} seen, nor one within "
+                         f"{NEAR_STATE} steps of it")
 
 
 def assert_bumpless(rig: RunningRig, module_id: str, first: TensionSetpoint) -> None:
@@ -113,9 +127,9 @@ async def test_state_and_status_go_out_at_their_rates(sim_rig: RunningRig) -> No
     """The wire contract on the rig's own clock (the sim's: counted against its steps and
     its simulated time): every loop steps on every frame, at 1 kHz; ModuleState every other
     step, 500 Hz; CoordinatorStatus 10-50 Hz; and the status says the clock it follows."""
-    assert await until(lambda: sim_rig.settled(ALL, 0.02), timeout=60.0), sim_rig.where()
+    assert await sim_rig.until(lambda: sim_rig.settled(ALL, 0.02), 60.0), sim_rig.where()
     start = time.monotonic()
-    await asyncio.sleep(2.5)
+    await sim_rig.elapse(2.5)  # of the rig's time
     poses = sim_rig.observer.since(sim_rig.observer.poses, start)
     assert len(poses) > 10, "too few true poses"
     sim_steps = poses[-1].message.seq - poses[0].message.seq
@@ -132,7 +146,7 @@ async def test_state_and_status_go_out_at_their_rates(sim_rig: RunningRig) -> No
         # it steps on every frame of its hardware: 1 kHz of the rig's time
         assert steps >= 0.97 * sim_steps, f"{module_id}: {steps} steps, {sim_steps} frames"
     statuses = sim_rig.observer.since(sim_rig.observer.status, start)
-    assert len(statuses) > 10, f"{len(statuses)} status messages in 2.5 s"
+    assert len(statuses) > 10, f"{len(statuses)} status messages in 2.5 s of the rig's time"
     rate = (len(statuses) - 1) / sim_span
     assert 10.0 <= rate <= 50.0, f"status at {rate:.1f} Hz of the rig's time"
     last = statuses[-1].message

@@ -49,7 +49,7 @@ def query(rig: RunningRig, name: str, payload: bytes) -> OperatorReply:
 
 
 async def test_goto_waits_until_the_payload_arrives(rig: RunningRig) -> None:
-    assert await until(lambda: rig.settled(ALL, 0.02), timeout=60.0), rig.where()
+    assert await rig.until(lambda: rig.settled(ALL, 0.02), 60.0), rig.where()
     out = cli("coordinator", "goto", "0.4", "0", "1.2", "--speed", "0.2", "--wait",
               *client_args(rig), timeout=120)
     assert out.returncode == 0, out.stdout + out.stderr
@@ -96,16 +96,16 @@ async def test_a_jog_stops_when_its_client_is_killed(rig: RunningRig) -> None:
     jog = subprocess.Popen(command, cwd=ROOT, env=child_env(), stdout=subprocess.DEVNULL,
                            stderr=subprocess.DEVNULL)
     try:
-        assert await until(lambda: rig.position()[2] - start[2] > 0.05, timeout=20.0), \
+        assert await rig.until(lambda: rig.position()[2] - start[2] > 0.05, 20.0), \
             rig.where()
         jog.kill()
         jog.wait(timeout=10)
         killed_z = rig.position()[2]
         # the jog's 300 ms ttl, then braking from 0.1 m/s at 0.5 m/s^2: still within 1 s
-        assert await until(lambda: speed(rig) < 0.01, timeout=3.0), rig.where()
+        assert await rig.until(lambda: speed(rig) < 0.01, 3.0), rig.where()
         assert rig.position()[2] - killed_z < 0.06
         z = rig.position()[2]
-        time.sleep(1.0)
+        await rig.elapse(1.0)
         assert abs(rig.position()[2] - z) < 0.01  # it holds
     finally:
         if jog.poll() is None:
@@ -170,10 +170,10 @@ async def test_amplify_and_hold_over_the_cli(rig: RunningRig) -> None:
     assert out.returncode == 0, out.stdout + out.stderr  # at rest where the others left it
     out = cli("coordinator", "amplify", "--mass", "20", "--damping", "200", *client_args(rig))
     assert out.returncode == 0 and "amplification on" in out.stdout, out.stdout + out.stderr
-    assert await until(lambda: (s := rig.fresh_status()) is not None and s.source == "amplify",
-                       timeout=5.0)
+    assert await rig.until(lambda: (s := rig.fresh_status()) is not None
+                           and s.source == "amplify", 5.0)
     origin = rig.position()
-    time.sleep(2.0)  # nobody pushes: it stays
+    await rig.elapse(2.0)  # nobody pushes: it stays
     assert np.linalg.norm(rig.position() - origin) < 0.01
     out = cli("coordinator", "hold", *client_args(rig))
     assert out.returncode == 0 and "holding" in out.stdout

@@ -15,7 +15,7 @@ from co3mandr.client import RigClient
 from schemas.frames import matrix_to_rotation_vector, quat_to_matrix, rpy_to_matrix
 from schemas.messages import OperatorReply
 from schemas.rig import load_rig
-from tests.conftest import SPATIAL_RIG, RunningRig, start_rig, stop_rig, until
+from tests.conftest import SPATIAL_RIG, RunningRig, start_rig, stop_rig
 
 pytestmark = pytest.mark.integration
 
@@ -62,7 +62,7 @@ async def command(client: RigClient, rig: RunningRig, name: str, args: dict[str,
 async def test_six_dof_goto_turns_and_path(spatial: RunningRig) -> None:
     rig = spatial.rig
     ids = rig.module_ids
-    assert await until(lambda: spatial.settled(ids, 0.02), timeout=60.0), spatial.where()
+    assert await spatial.until(lambda: spatial.settled(ids, 0.02), 60.0), spatial.where()
     hold = np.asarray(rig.control.hold_position)
     with RigClient(rig.name, [spatial.procs.hub]) as client:
         goals = [(np.add(hold, [0.1, 0.0, 0.0]), [10.0, 0.0, 0.0]),
@@ -74,7 +74,7 @@ async def test_six_dof_goto_turns_and_path(spatial: RunningRig) -> None:
                 "position": position.tolist(), "rpy": np.radians(rpy_deg).tolist()})
             outcome = client.follow(int(reply.data["motion"]), reply.data["duration_s"])
             assert outcome.ok, outcome.message + spatial.where()
-            await asyncio.sleep(REST)
+            await spatial.elapse(REST)
             distance, angle = true_errors(spatial, position, rotation)
             print(f"goto rpy {rpy_deg} deg: {distance * 1000:.1f} mm, "
                   f"{math.degrees(angle):.3f} deg")
@@ -86,7 +86,7 @@ async def test_six_dof_goto_turns_and_path(spatial: RunningRig) -> None:
         reply = await command(client, spatial, "path", {"waypoints": waypoints})
         outcome = client.follow(int(reply.data["motion"]), reply.data["duration_s"])
         assert outcome.ok, outcome.message + spatial.where()
-        await asyncio.sleep(REST)
+        await spatial.elapse(REST)
         distance, angle = true_errors(spatial, hold, np.eye(3))
         print(f"path with rotation: {distance * 1000:.1f} mm, {math.degrees(angle):.3f} deg")
         assert distance <= POSITION_TOLERANCE and angle <= ANGLE_TOLERANCE, \
