@@ -6,7 +6,6 @@ before these start their own processes (pytest ends a module's fixtures with the
 
 from __future__ import annotations
 
-import asyncio
 import signal
 import subprocess
 import sys
@@ -38,15 +37,15 @@ async def test_upper_modules_then_the_lower_ones_join_and_leave(tmp_path: Path) 
     a module out with a false "cable: broken" beside a CPU hog: issue 15's false trip)."""
     rig = start_rig(tmp_path, UPPER, clock="sim")
     try:
-        assert await until(lambda: rig.settled(UPPER, 0.005), timeout=60.0), rig.where()
+        assert await rig.until(lambda: rig.settled(UPPER, 0.005), 60.0), rig.where()
         two = rig.mean_tension(UPPER)
         for module_id in ("left-low", "right-low"):
             rig.procs.start_agent(module_id)
         # the joins have ramped in and the payload is back where it was held
-        assert await until(lambda: rig.settled(ALL, 0.005), timeout=60.0), rig.where()
-        await asyncio.sleep(1.0)  # a window of states to average
+        assert await rig.until(lambda: rig.settled(ALL, 0.005), 60.0), rig.where()
+        await rig.elapse(1.0)  # a window of states to average
         four = rig.mean_tension(ALL)
-        assert await until(lambda: rig.settled(ALL, 0.005), timeout=10.0), rig.where()
+        assert await rig.until(lambda: rig.settled(ALL, 0.005), 10.0), rig.where()
         # statics at the hold pose: four share the weight with a mean tension 0.58 of two's;
         # the margin is the stiction band (+-10 N at the cable) on tensions of 100-230 N
         hold = rig.rig.control.hold_position
@@ -60,7 +59,7 @@ async def test_upper_modules_then_the_lower_ones_join_and_leave(tmp_path: Path) 
             rig.procs.children[f"agent-{module_id}"].process.send_signal(signal.SIGINT)
         for module_id in ("left-low", "right-low"):
             assert rig.procs.stop(f"agent-{module_id}", interrupt=False) == 0
-        assert await until(lambda: rig.settled(UPPER, 0.02), timeout=40.0), rig.where()
+        assert await rig.until(lambda: rig.settled(UPPER, 0.02), 40.0), rig.where()
         # handed over while ramped out over ramp_in, then let down: 1.8 mm in the in-process
         # harness with 5 ms of latency, 2.7 mm multi-process on a quiet machine; once in six
         # suite runs it reached 2.3 cm (cause not found): 4 cm is the margin for that
