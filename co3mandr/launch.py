@@ -36,7 +36,8 @@ if TYPE_CHECKING:
     from co3mandr.observe import RigObserver
     from runtime.bridge import Bridge
 
-STOP_TIMEOUT = 5.0  # s a child gets to stop cleanly before it is killed
+STOP_TIMEOUT = 15.0  # s a child gets to stop cleanly before it is killed (an agent hands its
+# share over first, over ramp_in of the rig's time: 6 wall seconds at 0.1 of real time)
 CLEAN_EXITS = (0, -signal.SIGINT)  # what a child stopped with SIGINT may exit with
 EMULATED_DRIVES = {"mit-can-emulated": "mit", "odrive-can-emulated": "odrive"}
 """The backends whose drive the sim emulates, with the protocol it speaks."""

@@ -125,7 +125,9 @@ def certs(tmp_path_factory: pytest.TempPathFactory, paper_rig: Rig) -> Path:
 def secured_rig(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory,
                 certs: Path) -> Iterator[RunningRig]:
     rig = start_rig(tmp_path_factory.mktemp("secured"), ALL, tls=certs,
-                    transport=request.param)
+                    transport=request.param, clock="sim")  # judged on what it lets through,
+    # not on its timing (on the wall clock a loaded machine's false "cable: broken" put a
+    # module out for the tests after it)
     yield rig
     stop_rig(rig)
 
@@ -139,7 +141,7 @@ def _as(rig: RunningRig, certs: Path, role: str) -> Bridge:
 @pytest.mark.integration
 async def test_the_secured_rig_lifts_and_holds(secured_rig: RunningRig, certs: Path) -> None:
     assert secured_rig.procs.hub.startswith(("quic/", "tls/"))
-    assert await until(lambda: secured_rig.settled(ALL, 0.01), timeout=40.0), \
+    assert await secured_rig.until(lambda: secured_rig.settled(ALL, 0.01), 40.0), \
         secured_rig.where()
     out = cli("coordinator", "status", "--rig", str(PAPER_RIG), "--tls", str(certs),
               "--connect", secured_rig.procs.hub, timeout=60)
@@ -181,7 +183,7 @@ async def _try_to_command(client: Bridge, rig: RunningRig) -> None:
 async def test_observer_and_module_certificates_cannot_command(secured_rig: RunningRig,
                                                                certs: Path) -> None:
     rig = secured_rig
-    assert await until(lambda: rig.settled(ALL, 0.01), timeout=40.0), rig.where()
+    assert await rig.until(lambda: rig.settled(ALL, 0.01), 40.0), rig.where()
     origin = rig.position()
     for role in ("observer", "module-right-up"):
         before = rig.observer.latest_state("left-up")
@@ -224,7 +226,7 @@ async def test_observer_and_module_certificates_cannot_command(secured_rig: Runn
 @pytest.mark.integration
 async def test_operator_commands_the_secured_rig(secured_rig: RunningRig, certs: Path) -> None:
     rig = secured_rig
-    assert await until(lambda: rig.settled(ALL, 0.01), timeout=40.0), rig.where()
+    assert await rig.until(lambda: rig.settled(ALL, 0.01), 40.0), rig.where()
     target = rig.target + np.array([0.1, 0.0, 0.0])
     out = cli("coordinator", "goto", *map(str, target), "--wait", "--rig", str(PAPER_RIG),
               "--tls", str(certs), "--connect", rig.procs.hub, timeout=90)
@@ -245,7 +247,7 @@ async def test_operator_commands_the_secured_rig(secured_rig: RunningRig, certs:
                            and s.mode == "ACTIVE", timeout=20.0), rig.where()
         reply = client.command("goto", {"position": list(rig.target)})
         assert reply.ok, reply.message
-    assert await until(lambda: rig.settled(ALL, 0.01), timeout=20.0), rig.where()
+    assert await rig.until(lambda: rig.settled(ALL, 0.01), 20.0), rig.where()
 
 
 @pytest.mark.integration
@@ -256,7 +258,7 @@ def test_launch_runs_a_secured_rig(certs: Path, tmp_path: Path) -> None:
     assert missing.returncode != 0 and "no ca.pem" in missing.stderr, missing.stderr
     assert "Traceback" not in missing.stderr
     out = cli("launch", "--rig", str(PAPER_RIG), "--tls", str(certs), "--port",
-              str(free_port()), "--duration", "15", timeout=150)
+              str(free_port()), "--clock", "sim", "--duration", "20", timeout=150)
     assert out.returncode == 0, out.stdout + out.stderr
     assert "zenoh endpoint quic/127.0.0.1:" in out.stdout and "secured" in out.stdout
     assert "last status: ACTIVE" in out.stdout
