@@ -209,13 +209,7 @@ class RunningRig(LiveRig):
         sim's clock bounded by :data:`SLOWEST` too, in wall seconds)."""
         start = self.now()
         wall = seconds / SLOWEST if self.clock == "sim" else seconds
-        end = time.monotonic() + wall
-        for _ in range(int(wall / poll) + 2):
-            if predicate():
-                return True
-            if self.now() - start > seconds or time.monotonic() > end:
-                break
-            await asyncio.sleep(poll)
+        await until(lambda: predicate() or self.now() - start > seconds, wall, poll)
         return predicate()
 
     async def elapse(self, seconds: float) -> None:

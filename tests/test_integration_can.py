@@ -27,7 +27,7 @@ import pytest
 from co3mandr.bench_loop import _ask
 from schemas import keys
 from schemas.messages import FaultKind, ModuleMode, SimFault
-from tests.conftest import PAPER_RIG, SLOWEST, RunningRig, start_rig, stop_rig
+from tests.conftest import PAPER_RIG, RunningRig, start_rig, stop_rig
 
 pytestmark = pytest.mark.integration
 
@@ -166,7 +166,7 @@ async def test_a_killed_agents_drive_holds_its_drum(can_rig: RunningRig) -> None
     assert np.linalg.norm(can_rig.position() - origin) < 0.03
 
 
-def test_python_cans_own_logger_hears_every_node_of_an_emulated_bus(
+async def test_python_cans_own_logger_hears_every_node_of_an_emulated_bus(
         can_rig: RunningRig, tmp_path: Path) -> None:
     """The emulated bus is a bus: python-can's ``can.logger``, a listen-only node that sends
     nothing, logs the victim's drive commands (the agent's), its drive's replies and its sensor
@@ -177,11 +177,7 @@ def test_python_cans_own_logger_hears_every_node_of_an_emulated_bus(
                                "-c", channel, "-f", str(log)], stdout=subprocess.DEVNULL,
                               stderr=subprocess.PIPE)
     try:
-        start = can_rig.now()  # a window of 3 s of the rig's time to log, not a synchronisation
-        for _ in range(int(3.0 / SLOWEST / 0.05)):
-            if can_rig.now() - start > 3.0:
-                break
-            time.sleep(0.05)
+        await can_rig.elapse(3.0)  # a window of the rig's time to log, not a synchronisation
     finally:
         logger.send_signal(signal.SIGINT)
         try:
