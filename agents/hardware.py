@@ -100,6 +100,29 @@ class Hardware(Protocol):
         """Release the hardware (after the last ``write``)."""
 
 
+class SharedHardware(Protocol):
+    """The hardware of a module computer's modules on one bus, read and written together by
+    the computer's one tension loop (the sim's :class:`~agents.sim_hardware.SimBus`)."""
+
+    module_ids: tuple[str, ...]
+
+    def open(self) -> None:
+        """Connect (once, before the first ``read_all``)."""
+
+    def read_all(self, timeout: float) -> Mapping[str, Frame]:
+        """The modules' next frames, by module (those that came), or none after
+        ``timeout`` s."""
+
+    def flush(self) -> None:
+        """Send the period's commands the modules' ports were given."""
+
+    def port(self, module_id: str) -> Hardware:
+        """One module's hardware on the bus: its ``write`` is queued until ``flush``."""
+
+    def close(self) -> None:
+        """Release the bus (after the last ``flush``)."""
+
+
 class HardwareFactory(Protocol):
     """A backend's constructor: the rig, the module, the process's bridge and the module's
     ``hardware_options`` (from the rig file, overridden by the command line)."""

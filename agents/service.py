@@ -15,14 +15,14 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Awaitable, Mapping
+from collections.abc import Awaitable, Callable, Mapping
 from typing import Any
 
 import numpy as np
 
 from agents import hardware as hw
 from agents.core import AgentCore, module_info
-from agents.hardware import Command
+from agents.hardware import Command, Frame, Hardware
 from runtime.bridge import Bridge, open_bridge
 from runtime.lifecycle import Service
 from runtime.security import Security
@@ -33,9 +33,12 @@ from schemas.messages import (
     LOCKSTEP_WAIT,
     EStop,
     ModuleMode,
+    ModuleState,
+    ModuleStates,
     OperatorCommand,
     OperatorReply,
     TensionSetpoint,
+    TensionSetpoints,
     checked_clock,
 )
 from schemas.rig import Rig
@@ -110,10 +113,12 @@ class StepTimes:
 
 class Agent(Service):
     """One module's agent: ``async with Agent(rig, module_id, bridge) as agent: await
-    agent.run()``."""
+    agent.run()``. ``hardware``: its hardware already made (a port of a module computer's
+    shared bus), else made from ``backend`` and ``options``."""
 
     def __init__(self, rig: Rig, module_id: str, bridge: Bridge, backend: str | None = None,
-                 options: Mapping[str, Any] | None = None, clock: str = "wall") -> None:
+                 options: Mapping[str, Any] | None = None, clock: str = "wall",
+                 hardware: Hardware | None = None) -> None:
         super().__init__(bridge)
         checked_clock(clock)
         self.rig = rig
@@ -132,7 +137,7 @@ class Agent(Service):
                                  f"on {self.backend!r}")
             if self.backend != "sim":
                 options = {**(options or {}), "lockstep": True}
-        self.hardware = hw.create(self.backend, rig, self.spec, bridge, options)
+        self.hardware = hardware or hw.create(self.backend, rig, self.spec, bridge, options)
         self.info = module_info(rig, module_id, self.backend, stamp=time.time())
         self.mailbox = Mailbox()
         self.steps = 0
@@ -142,6 +147,12 @@ class Agent(Service):
         self._state_every = max(1, round(rig.rates.tension / rig.rates.state))
         self._token: Any = None
         self._polls = 0
+        self.batched = False
+        """Set by a module computer that batches its modules' states and setpoints (before
+        ``start``): it then sets ``publish_state`` and hands the module its setpoints in
+        ``given``."""
+        self.publish_state: Callable[[ModuleState], None] = _unset
+        self.given: list[TensionSetpoint] = []
 
     def start(self) -> None:
         """Answer the info queryable, take setpoints, tokens and e-stops, open the hardware,
@@ -151,10 +162,14 @@ class Agent(Service):
         b.answer(keys.module_info(rig, mid), self.info.encode())
         self._coordinators = b.tokens(keys.alive_coordinator(rig))
         self._setpoints = b.inbox(keys.module_setpoint(rig, mid), TensionSetpoint, 16)
+        computer = self.spec.computer
+        self._batches = None if self.batched or not computer else \
+            b.inbox(keys.computer_setpoints(rig, computer), TensionSetpoints, 16)
         self._estops = b.inbox(keys.estop(rig), EStop, 16)
         self._stats = b.queries(keys.module_stats(rig, mid))
         self._resets = b.queries(keys.module_reset(rig, mid))
-        self._state = b.publisher(keys.module_state(rig, mid))
+        if not self.batched:
+            self.publish_state = b.publisher(keys.module_state(rig, mid)).put
         self.hardware.open()
         b.publisher(keys.module_info(rig, mid)).put(self.info)
         self._token = b.token(keys.alive_module(rig, mid))
@@ -164,7 +179,11 @@ class Agent(Service):
         """The tension loop, on its own thread; the stats queries, answered on the asyncio
         loop (their statistics cost milliseconds the tension loop has not got)."""
         return {"tension-loop": self.thread(self._loop, f"tension-{self.spec.id}"),
-                "stats": self._serve_stats()}
+                **self.query_tasks()}
+
+    def query_tasks(self) -> dict[str, Awaitable[object]]:
+        """The tasks beside the tension loop: the stats queries' answers."""
+        return {"stats": self._serve_stats()}
 
     async def _serve_stats(self) -> None:
         while not self._halt.is_set():
@@ -182,6 +201,16 @@ class Agent(Service):
         self._polls += 1
         for setpoint in self._setpoints.drain():
             core.on_setpoint(setpoint, now)
+        if self.given:
+            for setpoint in self.given:
+                core.on_setpoint(setpoint, now)
+            self.given.clear()
+        if self._batches is not None:  # a module of a computer, in a process of its own
+            mid = self.spec.id
+            for batch in self._batches.drain():
+                for setpoint in batch.setpoints:
+                    if setpoint.id == mid:
+                        core.on_setpoint(setpoint, now)
         if self._polls % RARE_EVERY:
             return
         for key, alive in self._coordinators.drain():
@@ -195,51 +224,62 @@ class Agent(Service):
         self.mailbox.drain()
 
     def _loop(self) -> None:
-        """Read, update, write, once per hardware frame (the tension-loop thread). ``now`` is
-        the monotonic clock, or on the sim's clock the frame's own time; the frame watchdog
-        is on the monotonic clock either way."""
-        core, hardware, publish = self.core, self.hardware, self._state.put
-        last_mode = core.mode
-        mode_log = ModeLog()
-        step_times = self.step_times
-        on_sim_clock = self.clock == "sim"
-        last_frame: float | None = None  # monotonic
-        now = 0.0
+        """Read, update, write, once per hardware frame (the tension-loop thread)."""
+        read, on_frame = self.hardware.read, self.on_frame
+        self.begin_loop()
         try:
             while not self._halt.is_set():
-                frame = hardware.read(READ_TIMEOUT)
-                wall = time.monotonic()
-                if frame is not None:
-                    last_frame = wall
-                    now = frame.t if on_sim_clock else wall
-                elif not on_sim_clock:
-                    now = wall
-                self._take_inputs(now)
-                if self.stopped:
-                    continue
-                if frame is None:
-                    if last_frame is not None and wall - last_frame > self.frame_timeout:
-                        state = core.frames_lost(time.time())
-                        if last_mode is not ModuleMode.FAULT:
-                            log.error("module %s: no hardware frame for %.0f ms: FAULT",
-                                      self.spec.id, self.frame_timeout * 1e3)
-                        publish(state)
-                        last_mode = state.mode
-                    continue
-                hardware.write(core.update(frame, now))
-                self.loop_now = now
-                step_times.append(now)
-                self.steps += 1
-                if self.steps % self._state_every == 0 or core.mode is not last_mode:
-                    publish(core.state(time.time()))
-                    if core.mode is not last_mode:
-                        words = mode_log.line(last_mode, core.mode, wall)
-                        if words is not None:
-                            log.info("module %s: %s%s", self.spec.id, words,
-                                     f" ({', '.join(core.faults)})" if core.faults else "")
-                last_mode = core.mode
+                frame = read(READ_TIMEOUT)
+                on_frame(frame, time.monotonic())
         finally:
-            hardware.close()
+            self.hardware.close()
+
+    def begin_loop(self) -> None:
+        """Ready the tension loop's own state (on its thread, before its first step)."""
+        self._last_mode = self.core.mode
+        self._mode_log = ModeLog()
+        self._last_frame: float | None = None  # monotonic
+        self._now = 0.0
+
+    def on_frame(self, frame: Frame | None, wall: float) -> None:
+        """One pass of the tension loop at monotonic ``wall``, with the hardware's frame or
+        None (none came within the read timeout): take the inputs, then update and write,
+        or run the frame watchdog. The loop's ``now`` is the monotonic clock, or on the
+        sim's clock the frame's own time; the frame watchdog is on the monotonic clock
+        either way."""
+        core = self.core
+        if frame is not None:
+            self._last_frame = wall
+            self._now = frame.t if self.clock == "sim" else wall
+        elif self.clock != "sim":
+            self._now = wall
+        now = self._now
+        self._take_inputs(now)
+        if self.stopped:
+            return
+        if frame is None:
+            last = self._last_frame
+            if last is not None and wall - last > self.frame_timeout:
+                state = core.frames_lost(time.time())
+                if self._last_mode is not ModuleMode.FAULT:
+                    log.error("module %s: no hardware frame for %.0f ms: FAULT",
+                              self.spec.id, self.frame_timeout * 1e3)
+                self.publish_state(state)
+                self._last_mode = state.mode
+            return
+        self.hardware.write(core.update(frame, now))
+        self.loop_now = now
+        self.step_times.append(now)
+        self.steps += 1
+        last_mode = self._last_mode
+        if self.steps % self._state_every == 0 or core.mode is not last_mode:
+            self.publish_state(core.state(time.time()))
+            if core.mode is not last_mode:
+                words = self._mode_log.line(last_mode, core.mode, wall)
+                if words is not None:
+                    log.info("module %s: %s%s", self.spec.id, words,
+                             f" ({', '.join(core.faults)})" if core.faults else "")
+        self._last_mode = core.mode
 
     def _answer_reset(self, now: float) -> bytes:
         """A fault reset (``co3mandr reset``): done, or refused with the causes still there."""
@@ -333,6 +373,10 @@ class Agent(Service):
         return await asyncio.wait_for(self.mailbox.call(job), timeout=2.0)
 
 
+def _unset(_state: ModuleState) -> None:
+    raise RuntimeError("start() first: no state publisher yet")
+
+
 def _epoch_of(key: str) -> int | None:
     try:
         return keys.parse(key).epoch
@@ -341,34 +385,100 @@ def _epoch_of(key: str) -> int | None:
 
 
 class ModuleComputer(Service):
-    """Several modules in one process (a stack of winches on one computer): one
-    :class:`Agent` each, with its own tension-loop thread, state, setpoints, token and mode,
-    sharing the process's zenoh session. A module whose loop dies is logged and drops out of
-    the rig (its token goes; its drive's watchdog holds its drum); the others go on."""
+    """Several modules in one process (the modules of one module computer): one
+    :class:`Agent` each, with its own state, setpoints, token and mode, sharing the process's
+    zenoh session. With ``shared`` hardware (one bus for all of them: the sim's
+    :class:`~agents.sim_hardware.SimBus`) one tension-loop thread steps every module on each
+    of the bus's frames, at the cost of one; else each module has a loop thread of its own.
+    With one loop for modules that are all of one ``computer`` of the rig file, their wire is
+    batched too: their states of a pass go out in one ModuleStates, and their setpoints come
+    in one TensionSetpoints a cycle (each module still takes setpoints on its own key).
+    A module whose loop fails is logged and drops out of the rig (its token goes; its drive's
+    watchdog holds its drum); the others go on."""
 
     name = "module-computer"
 
-    def __init__(self, agents: list[Agent], bridge: Bridge) -> None:
+    def __init__(self, agents: list[Agent], bridge: Bridge,
+                 shared: hw.SharedHardware | None = None) -> None:
         super().__init__(bridge)
         self.agents = agents
+        self.shared = shared
+        computers = {agent.spec.computer for agent in agents}
+        self.computer = computers.pop() if shared is not None and len(computers) == 1 else ""
         self._halted: asyncio.Event | None = None
+        self._halt = threading.Event()
+        self._states: list[ModuleState] = []  # this pass's, batched
 
     def start(self) -> None:
-        """Start every module."""
+        """Open the shared bus, if any; the computer's batches, if it has them; start every
+        module."""
         self._halted = asyncio.Event()
+        if self.shared is not None:
+            self.shared.open()
+        if self.computer:
+            rig, b = self.agents[0].rig.name, self.bridge
+            self._batches = b.inbox(keys.computer_setpoints(rig, self.computer),
+                                    TensionSetpoints, 16)
+            self._batch = b.publisher(keys.computer_states(rig, self.computer))
+            for agent in self.agents:
+                agent.batched = True
+                agent.publish_state = self._states.append
         for agent in self.agents:
             agent.start()
 
     def tasks(self) -> dict[str, Awaitable[object]]:
-        """Every module's tension loop, each on its own thread, each failing alone (the
-        wrappers count as threads: they end when the threads are halted, not cancelled)."""
+        """The tension loop (one for all, or each module's on its own thread, each failing
+        alone: the wrappers count as threads, they end when the threads are halted, not
+        cancelled) and every module's queries."""
         out: dict[str, Awaitable[object]] = {}
+        if self.shared is not None:
+            out["tension-loop"] = self.thread(self._loop, "tension-computer")
+            for agent in self.agents:
+                for name, task in agent.query_tasks().items():
+                    out[f"{agent.spec.id}:{name}"] = task
+            return out
         for agent in self.agents:
             for name, task in agent.tasks().items():
                 future = asyncio.ensure_future(self._alone(agent, task))
                 self._threads.add(future)
                 out[f"{agent.spec.id}:{name}"] = future
         return out
+
+    def _loop(self) -> None:
+        """Each pass: the shared bus's next frames, then every module's pass of its loop
+        (:meth:`Agent.on_frame`, with its frame or None), then every command in one write."""
+        assert self.shared is not None
+        read_all, flush = self.shared.read_all, self.shared.flush
+        running = [(agent, agent.spec.id) for agent in self.agents]
+        by_id = {agent.spec.id: agent for agent in self.agents}
+        states, computer = self._states, self.computer
+        for agent, _ in running:
+            agent.begin_loop()
+        try:
+            while not self._halt.is_set():
+                frames = read_all(READ_TIMEOUT)
+                wall = time.monotonic()
+                if computer:
+                    for batch in self._batches.drain():
+                        for setpoint in batch.setpoints:
+                            owner = by_id.get(setpoint.id)
+                            if owner is not None:
+                                owner.given.append(setpoint)
+                for entry in tuple(running):
+                    agent, module_id = entry
+                    try:
+                        agent.on_frame(frames.get(module_id), wall)
+                    except Exception:
+                        log.exception("module %s: its tension loop failed; it leaves the rig "
+                                      "and the other modules go on", module_id)
+                        running.remove(entry)
+                        agent._drop_token()
+                flush()
+                if states:
+                    self._batch.put(ModuleStates(computer=computer, states=tuple(states)))
+                    states.clear()
+        finally:
+            self.shared.close()
 
     async def _alone(self, agent: Agent, task: Awaitable[object]) -> None:
         try:
@@ -382,6 +492,7 @@ class ModuleComputer(Service):
 
     def halt(self) -> None:
         """End every tension loop."""
+        self._halt.set()
         for agent in self.agents:
             agent.halt()
         if self._halted is not None:
@@ -391,6 +502,19 @@ class ModuleComputer(Service):
         """Every module's clean stop, together."""
         await asyncio.gather(*(agent.finish() for agent in self.agents),
                              return_exceptions=True)
+
+
+def shared_hardware(rig: Rig, module_ids: list[str], backend: str | None, bridge: Bridge,
+                    options: Mapping[str, Any] | None) -> hw.SharedHardware | None:
+    """One bus for all of a module computer's modules, where their hardware has one: the
+    sim's (:class:`~agents.sim_hardware.SimBus`), when every one of them is ``sim``."""
+    from agents.sim_hardware import SimBus
+
+    if len(module_ids) < 2 or any((backend or rig.module(m).hardware) != "sim"
+                                  for m in module_ids):
+        return None
+    merged = {**rig.module(module_ids[0]).hardware_options, **(options or {})}
+    return SimBus(rig, module_ids, bridge, merged)
 
 
 async def run_agent(rig: Rig, module_ids: str | list[str], backend: str | None,
@@ -406,8 +530,10 @@ async def run_agent(rig: Rig, module_ids: str | list[str], backend: str | None,
 
     ids = [module_ids] if isinstance(module_ids, str) else list(module_ids)
     bridge = open_bridge(listen, connect, config_file=config_file, security=security)
-    agents = [Agent(rig, module_id, bridge, backend, options, clock) for module_id in ids]
-    service: Service = agents[0] if len(agents) == 1 else ModuleComputer(agents, bridge)
+    shared = shared_hardware(rig, ids, backend, bridge, options)
+    agents = [Agent(rig, module_id, bridge, backend, options, clock,
+                    hardware=shared.port(module_id) if shared else None) for module_id in ids]
+    service: Service = agents[0] if len(agents) == 1 else ModuleComputer(agents, bridge, shared)
     await serve(service, duration)
     for agent in agents:
         log.info("agent %s stopped after %d steps", agent.spec.id, agent.steps)

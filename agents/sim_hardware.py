@@ -1,11 +1,13 @@
 """The ``sim`` hardware backend: a module's drive and sensors in the simulated world.
 
 The world (``co3mandr sim``) is the module's hardware bus: a UDP endpoint on which it takes
-ActuatorCommands and sends SensorFrames, one datagram each, as a drive on a field bus would
+ActuatorCommands and sends SensorFrames, as drives on a field bus would
 (the rig's zenoh traffic stays what a real rig's would be). The endpoint comes from the
 ``link`` option (``udp/127.0.0.1:7500``) or, by default, from the sim's answer on
 ``co3mandr/R/sim/link``. Until frames flow the backend asks again and re-attaches every
-``REATTACH`` s, so the agent and the sim may start in either order.
+``REATTACH`` s, so the agent and the sim may start in either order. The modules of one module
+computer share one socket (:class:`SimBus`): the sim sends all their frames of a period in one
+datagram, and the computer's one loop sends all their commands in one.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import contextlib
 import socket
 import struct
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 from agents.hardware import Command, Frame
@@ -30,33 +32,35 @@ REATTACH = 0.5  # s without a frame before asking the sim again
 MAX_DATAGRAM = 65536
 
 
-class SimHardware:
-    """Frames from and commands to the simulated world, over its link."""
+class SimBus:
+    """One socket on the sim link for the modules of one process: a module's own, or a
+    module computer's (the sim then sends all their frames of a period in one datagram, and
+    :meth:`flush` sends all their commands in one)."""
 
-    name = "sim"
-
-    def __init__(self, rig: Rig, spec: ModuleSpec, bridge: Bridge,
+    def __init__(self, rig: Rig, module_ids: Sequence[str], bridge: Bridge,
                  options: Mapping[str, Any]) -> None:
-        self._rig, self._spec, self._bridge = rig, spec, bridge
+        self._rig, self._bridge = rig, bridge
+        self.module_ids = tuple(module_ids)
         link = options.get("link")
         self._fixed: tuple[str, int] | None = None
         if link is not None:
             if not isinstance(link, str):
-                raise ValueError(f"module {spec.id}: hardware option link must be a string "
-                                 f"like udp/127.0.0.1:7500, got {link!r}")
+                raise ValueError(f"module {', '.join(module_ids)}: hardware option link must "
+                                 f"be a string like udp/127.0.0.1:7500, got {link!r}")
             self._fixed = parse_endpoint(link)
         self._sim: tuple[str, int] | None = self._fixed
         self._sock: socket.socket | None = None
         self._request: Request | None = None
         self._last_frame = -1e9
         self._last_attach = -1e9
-        self._seq = 0
-        self._frame_seq = 0  # the last frame read
+        self._seq = dict.fromkeys(self.module_ids, 0)
+        self._frame_seq = dict.fromkeys(self.module_ids, 0)  # the last frame read of each
+        self._pending: list[bytes] = []
         self._timeout = -1.0
-        self._key = keys.sim_sensors(rig.name, spec.id)
+        self._key = keys.sim_sensors(rig.name, self.module_ids[0])
 
     def open(self) -> None:
-        """Bind this module's socket and find the sim."""
+        """Bind the socket."""
         host = self._fixed[0] if self._fixed else "127.0.0.1"
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.bind((host if host in ("127.0.0.1", "localhost") else "", 0))
@@ -73,17 +77,19 @@ class SimHardware:
                 self._request = self._bridge.request(keys.sim_link(self._rig.name))
         if self._sim is not None and now - self._last_attach >= REATTACH:
             self._last_attach = now
-            self._send(ActuatorCommand(id=self._spec.id, seq=0, current=0.0, brake=True))
+            self._send(b"".join(ActuatorCommand(id=m, seq=0, current=0.0, brake=True).encode()
+                                for m in self.module_ids))
 
-    def read(self, timeout: float) -> Frame | None:
-        """The next SensorFrame of this module, or None after ``timeout`` s."""
+    def read_all(self, timeout: float) -> dict[str, Frame]:
+        """The frames of the next datagram, by module (empty after ``timeout`` s, or if the
+        datagram was not frames of these modules: counted as invalid)."""
         assert self._sock is not None, "open() first"
         now = time.monotonic()
         if now - self._last_frame > REATTACH:
             self._find_sim(now)
         if timeout != self._timeout:
-            # the kernel's receive timeout: one system call per frame (Python's own timeout
-            # polls first, which is two)
+            # the kernel's receive timeout: one system call per datagram (Python's own
+            # timeout polls first, which is two)
             micros = max(int(timeout * 1e6), 1)
             self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO,
                                   struct.pack("ll", micros // 1_000_000, micros % 1_000_000))
@@ -91,40 +97,115 @@ class SimHardware:
         try:
             data = self._sock.recv(MAX_DATAGRAM)
         except (TimeoutError, BlockingIOError):
-            return None
+            return {}
         except OSError:  # e.g. the sim's port closed: try again at the next read
-            return None
+            return {}
         try:
-            (module_id, seq, t, load_cell, yaw, pitch, drum_angle, drum_speed, current,
-             ax, ay, az, _command_seq) = SensorFrame.unpack(data)
+            records = SensorFrame.unpack_all(data)
         except SchemaError as exc:
             self._bridge.count_invalid(self._key, str(exc))
-            return None
-        if module_id != self._spec.id:
-            self._bridge.count_invalid(self._key, f"a frame of module {module_id!r}")
-            return None
-        self._last_frame = now
-        self._frame_seq = seq
-        return Frame(load_cell, yaw, pitch, drum_angle, drum_speed, current, t,
-                     tilt=tilt_from_gravity((ax, ay, az)))
+            return {}
+        frames = {}
+        frame_seq = self._frame_seq
+        for (module_id, seq, t, load_cell, yaw, pitch, drum_angle, drum_speed, current,
+             ax, ay, az, _command_seq) in records:
+            if module_id not in frame_seq:
+                self._bridge.count_invalid(self._key, f"a frame of module {module_id!r}")
+                continue
+            frame_seq[module_id] = seq
+            frames[module_id] = Frame(load_cell, yaw, pitch, drum_angle, drum_speed, current,
+                                      t, tilt=tilt_from_gravity((ax, ay, az)))
+        if frames:
+            self._last_frame = now
+        return frames
 
-    def write(self, command: Command) -> None:
-        """Send the command to the sim's drive, stamped with the loop step's time and the
-        frame it answers."""
-        self._seq += 1
-        self._send(ActuatorCommand(id=self._spec.id, seq=self._seq, current=command.current,
-                                   brake=command.brake, stamp=time.time(),
-                                   frame_seq=self._frame_seq))
+    def write(self, module_id: str, command: Command) -> None:
+        """Queue a module's command to the sim's drive, stamped with the loop step's time and
+        the frame it answers (sent by :meth:`flush`)."""
+        self._seq[module_id] += 1
+        self._pending.append(ActuatorCommand(
+            id=module_id, seq=self._seq[module_id], current=command.current,
+            brake=command.brake, stamp=time.time(),
+            frame_seq=self._frame_seq[module_id]).encode())
 
-    def _send(self, command: ActuatorCommand) -> None:
+    def flush(self) -> None:
+        """Send the queued commands, in one datagram."""
+        if self._pending:
+            pending, self._pending = self._pending, []
+            self._send(pending[0] if len(pending) == 1 else b"".join(pending))
+
+    def _send(self, payload: bytes) -> None:
         if self._sock is None or self._sim is None:
             return
-        # a full buffer or a sim that is gone: this period's command is lost
+        # a full buffer or a sim that is gone: this period's commands are lost
         with contextlib.suppress(OSError):
-            self._sock.sendto(command.encode(), self._sim)
+            self._sock.sendto(payload, self._sim)
+
+    def port(self, module_id: str) -> SimPort:
+        """One module's hardware on this bus, for an agent in a module computer whose loop
+        reads the bus (:meth:`read_all`) and flushes it."""
+        if module_id not in self._seq:
+            raise KeyError(f"module {module_id!r} is not on this sim bus "
+                           f"({', '.join(self.module_ids)})")
+        return SimPort(self, module_id)
 
     def close(self) -> None:
         """Close the socket."""
         if self._sock is not None:
             self._sock.close()
             self._sock = None
+
+
+class SimPort:
+    """A module's hardware on a module computer's :class:`SimBus`: its writes are queued on
+    the bus, which the computer's loop reads and flushes (and opens and closes)."""
+
+    name = "sim"
+
+    def __init__(self, bus: SimBus, module_id: str) -> None:
+        self.bus, self.module_id = bus, module_id
+
+    def open(self) -> None:
+        """Nothing: the computer opens the bus."""
+
+    def read(self, timeout: float) -> Frame | None:
+        """Not on a port: the computer's loop reads every module's frames at once."""
+        raise RuntimeError(f"module {self.module_id}: its frames are read by its module "
+                           f"computer's loop (SimBus.read_all)")
+
+    def write(self, command: Command) -> None:
+        """Queue the period's command on the bus."""
+        self.bus.write(self.module_id, command)
+
+    def close(self) -> None:
+        """Nothing: the computer closes the bus."""
+
+
+class SimHardware:
+    """Frames from and commands to the simulated world, over its link (a module's own
+    :class:`SimBus`)."""
+
+    name = "sim"
+
+    def __init__(self, rig: Rig, spec: ModuleSpec, bridge: Bridge,
+                 options: Mapping[str, Any]) -> None:
+        self._id = spec.id
+        self._bus = SimBus(rig, [spec.id], bridge, options)
+
+    def open(self) -> None:
+        """Bind this module's socket."""
+        self._bus.open()
+
+    def read(self, timeout: float) -> Frame | None:
+        """The next SensorFrame of this module, or None after ``timeout`` s."""
+        return self._bus.read_all(timeout).get(self._id)
+
+    def write(self, command: Command) -> None:
+        """Send the command to the sim's drive, stamped with the loop step's time and the
+        frame it answers."""
+        self._bus.write(self._id, command)
+        self._bus.flush()
+
+    def close(self) -> None:
+        """Close the socket."""
+        self._bus.close()

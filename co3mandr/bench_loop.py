@@ -132,34 +132,45 @@ def _stats(bus: Bridge, rig: str, module_ids: tuple[str, ...], window: float,
     return out
 
 
-def _steps(stats: dict[str, dict[str, float]]) -> dict[str, float]:
-    """Each process's steps so far: the sim's, the coordinator's cycles, each agent's."""
-    return {name: data.get("cycles_total" if name == "coordinator" else "steps", 0.0)
-            for name, data in stats.items()}
+def _steps(stats: dict[str, dict[str, float]], groups: dict[str, list[str]]
+           ) -> dict[str, float]:
+    """Each process's steps so far: the sim's, the coordinator's cycles, each agent
+    process's tension-loop steps (a module computer's: its modules', summed, so that its CPU
+    per step is per module)."""
+    out = {name: data.get("cycles_total", 0.0) if name == "coordinator" else
+           data.get("steps", 0.0) for name, data in stats.items()
+           if not name.startswith("agent-")}
+    for name, ids in groups.items():
+        out[f"agent-{name}"] = sum(stats.get(f"agent-{m}", {}).get("steps", 0.0) for m in ids)
+    return out
 
 
 def bench_loop(rig_file: str, seconds: float = 10.0, settle: float = 6.0,
                realtime: bool = False, port: int | None = None, clock: str = "wall",
-               hog_count: int = 0, hardware: str = "sim") -> LoopFigures:
+               hog_count: int = 0, hardware: str = "sim", group_by: str = "module"
+               ) -> LoopFigures:
     """Run a local rig (on ``hardware``: ``sim``, or an emulated CAN drive and sensor node
-    per module, ``mit-can-emulated`` or ``odrive-can-emulated``) and measure it (see the
-    module docstring)."""
+    per module, ``mit-can-emulated`` or ``odrive-can-emulated``; ``group_by``: one agent
+    process per ``module`` or per module computer, ``stack``) and measure it (see the module
+    docstring)."""
     figures = LoopFigures(seconds, realtime, clock=clock, hogs=hog_count,
                           calibration=calibration(), hardware=hardware)
     if realtime:  # the measuring process must not be starved by the rig it measures
         from runtime.realtime import enable_realtime
 
         enable_realtime()
-    live = LiveRig(rig_file, port=port, realtime=realtime, group_by="module", clock=clock,
+    live = LiveRig(rig_file, port=port, realtime=realtime, group_by=group_by, clock=clock,
                    hardware=hardware)
     rig = live.rig
     try:
         with hogs(hog_count):
             live.start()
             bus, observer, procs = live.open(), live.observer, live.procs
+            if clock == "sim":  # however slowly the rig's time runs here
+                live.wait_lifted(timeout=60.0)
             time.sleep(settle)
             start_cpu = {n: _cpu_seconds(c.process.pid) for n, c in procs.children.items()}
-            start_steps = _steps(_stats(bus, rig.name, live.modules, 0.0))
+            start_steps = _steps(_stats(bus, rig.name, live.modules, 0.0), live.groups)
             t0 = time.monotonic()
             time.sleep(seconds)
             elapsed = time.monotonic() - t0
@@ -170,7 +181,7 @@ def bench_loop(rig_file: str, seconds: float = 10.0, settle: float = 6.0,
             # the agents time their steps on the clock they follow
             window = elapsed * (figures.realtime_factor if clock == "sim" else 1.0)
             stats_after = _stats(bus, rig.name, live.modules, window, sim)
-            steps = _steps(stats_after)
+            steps = _steps(stats_after, live.groups)
             figures.cpu = {n: 100.0 * c / elapsed for n, c in cpu.items()}
             figures.cpu_per_step_us = {
                 n: 1e6 * cpu[n] / (steps[n] - start_steps[n]) for n in cpu

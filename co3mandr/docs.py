@@ -167,8 +167,9 @@ def rig_file_markdown() -> str:
 
 # --------------------------------------------------------------------------- the wire
 
-KEY_ARGS: dict[str, Any] = {"rig": "r", "module": "id", "epoch": 1, "command": "goto"}
-SHOWN = {"r": "R", "id": "ID", "1": "EPOCH", "goto": "NAME"}
+KEY_ARGS: dict[str, Any] = {"rig": "r", "module": "id", "epoch": 1, "command": "goto",
+                            "computer": "pc"}
+SHOWN = {"r": "R", "id": "ID", "1": "EPOCH", "goto": "NAME", "pc": "C"}
 """A key built of these arguments, and how its segments read in the docs."""
 TOKENS = {"alive_module", "alive_coordinator"}
 """The keys that carry liveliness tokens, not messages."""
@@ -188,6 +189,9 @@ MEANING: dict[str, str] = {
     "speed": "cable speed, m/s (+ paying out)", "current": "motor current, A",
     "faults": "active faults, `kind: why`", "setpoint_seq": "`seq` of the last applied setpoint",
     "rejected": "setpoints refused so far", "reject_reason": "why the last one was refused",
+    "computer": "module computer (the rig file's `computer` of its modules)",
+    "states": "one ModuleState map per module, as each goes on its own key",
+    "setpoints": "one TensionSetpoint map per module, as each goes on its own key",
     "epoch": "the commanding coordinator's epoch (its token's name, a ms timestamp)",
     "tension": "N",
     "state_seq": "`seq` of the module state this setpoint answers",

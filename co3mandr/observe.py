@@ -13,8 +13,11 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any
 
+import msgpack
+
 from runtime.bridge import Bridge
 from schemas import keys
+from schemas.errors import SchemaError
 from schemas.messages import CoordinatorStatus, Message, ModuleState, SimPose, TensionSetpoint
 
 HISTORY = 60000  # messages kept per stream
@@ -22,12 +25,13 @@ HISTORY = 60000  # messages kept per stream
 
 class Seen:
     """A message and when it arrived here (monotonic and wall clock); ``message`` decodes it
-    on first use (None if it is not a valid message of its type: counted on the bridge)."""
+    on first use (None if it is not a valid message of its type: counted on the bridge).
+    ``payload``: its bytes, or, for one of a batch (a module computer's), its map."""
 
     __slots__ = ("_bridge", "_cls", "_decoded", "_key", "_payload", "mono", "wall")
 
-    def __init__(self, mono: float, wall: float, cls: type[Message], payload: bytes,
-                 key: str, bridge: Bridge) -> None:
+    def __init__(self, mono: float, wall: float, cls: type[Message],
+                 payload: bytes | dict[str, Any], key: str, bridge: Bridge) -> None:
         self.mono, self.wall = mono, wall
         self._cls, self._payload, self._key, self._bridge = cls, payload, key, bridge
         self._decoded: Message | None = None
@@ -35,7 +39,14 @@ class Seen:
     @property
     def message(self) -> Any:
         if self._decoded is None:
-            self._decoded = self._bridge.decode(self._cls, self._payload, self._key)
+            payload = self._payload
+            if isinstance(payload, dict):
+                try:
+                    self._decoded = self._cls.from_dict(payload)
+                except SchemaError as exc:
+                    self._bridge.count_invalid(self._key, str(exc))
+            else:
+                self._decoded = self._bridge.decode(self._cls, payload, self._key)
         return self._decoded
 
 
@@ -53,8 +64,11 @@ class RigObserver:
         self._bus = bus
         if states:
             self._keep(keys.module_state(rig), ModuleState, self.states)
+            self._keep_batches(keys.computer_states(rig), "states", ModuleState, self.states)
         if setpoints:
             self._keep(f"{keys.PREFIX}/{rig}/module/*/setpoint", TensionSetpoint, self.setpoints)
+            self._keep_batches(f"{keys.PREFIX}/{rig}/computer/*/setpoints", "setpoints",
+                               TensionSetpoint, self.setpoints)
         if poses:
             self._keep(keys.sim_pose(rig), SimPose, self.poses)
         self._keep(keys.coordinator_status(rig), CoordinatorStatus, self.status)
@@ -77,6 +91,31 @@ class RigObserver:
                 with lock:
                     queue = into.setdefault(module_id, deque(maxlen=history))
             queue.append(seen)
+
+        bus.subscribe_raw(key, keep)
+
+    def _keep_batches(self, key: str, name: str, cls: type[Message],
+                      into: dict[str, deque[Seen]]) -> None:
+        """Keep each message of the batches on ``key`` (their list ``name``) in ``into`` by
+        its module, as if it had come on its own key (each unpacked here, checked when
+        read)."""
+        bus, history, lock = self._bus, self.history, self.lock
+        monotonic, wall = time.monotonic, time.time
+
+        def keep(payload: bytes, key_expr: str) -> None:
+            mono, now = monotonic(), wall()
+            try:
+                items = msgpack.unpackb(payload, raw=False)[name]
+                ids = [item["id"] for item in items]
+            except Exception as exc:  # any bad bytes or shape: msgpack raises many types
+                bus.count_invalid(key_expr, f"not a batch of {cls.NAME} ({exc!r})")
+                return
+            for module_id, item in zip(ids, items, strict=True):
+                queue = into.get(module_id)
+                if queue is None:
+                    with lock:
+                        queue = into.setdefault(str(module_id), deque(maxlen=history))
+                queue.append(Seen(mono, now, cls, item, key_expr, bus))
 
         bus.subscribe_raw(key, keep)
 

@@ -23,10 +23,6 @@ MAX_CHANGES = 40  # mode changes listed in the summary
 BLIP = 0.05  # s: a HOLD this short and back to ACTIVE is a late setpoint, counted, not listed
 
 
-def _by_module(run: Run, topic: str) -> dict[str, list[tuple[float, dict[str, Any]]]]:
-    return {key.split("/")[-2]: series for key, series in run.of(topic).items()}
-
-
 def _single(run: Run, topic: str) -> list[tuple[float, dict[str, Any]]]:
     return next(iter(run.of(topic).values()), [])
 
@@ -34,7 +30,7 @@ def _single(run: Run, topic: str) -> list[tuple[float, dict[str, Any]]]:
 def run_figures(run: Run) -> dict[str, Any]:
     """The summary's figures: duration, modules, largest tension (and whose), largest
     position error, the mode changes and the faults seen."""
-    states = _by_module(run, "module/state")
+    states = run.per_module("module/state")
     status = _single(run, "coordinator/status")
     duration = (run.messages[-1][0] - run.messages[0][0]) / 1e9 if run.messages else 0.0
     largest = max(((m["tension"], module_id) for module_id, series in states.items()
@@ -124,8 +120,8 @@ def plot_run(run: Run, out: Path) -> list[Path]:
     """Write the plots and ``summary.md`` into ``out``; the files written."""
     plt = pyplot()
     out.mkdir(parents=True, exist_ok=True)
-    states = _by_module(run, "module/state")
-    setpoints = _by_module(run, "module/setpoint")
+    states = run.per_module("module/state")
+    setpoints = run.per_module("module/setpoint")
     status = _single(run, "coordinator/status")
     payload = _single(run, "payload/state")
     written: list[Path] = []

@@ -206,6 +206,26 @@ class Run:
         return out
 
 
+    def per_module(self, topic: str) -> dict[str, list[tuple[float, Any]]]:
+        """Per module, the (seconds since the first message, map) on a per-module topic
+        (``module/state``, ``module/setpoint``), those that came in a module computer's
+        batches included, in the order they came."""
+        from schemas.catalog import BATCHES
+
+        out: dict[str, list[tuple[float, Any]]] = {}
+        for key, series in self.of(topic).items():
+            out.setdefault(key.split("/")[-2], []).extend(series)
+        batch = BATCHES.get(topic)
+        if batch is not None:
+            for series in self.of(batch[0]).values():
+                for t, data in series:
+                    for item in data.get(batch[1], ()):
+                        out.setdefault(str(item.get("id")), []).append((t, item))
+        for series in out.values():
+            series.sort(key=lambda e: e[0])
+        return out
+
+
 def read_run(path: Path) -> Run:
     """Read a recording; one cut off (no summary: a killed recorder) is read record by record
     up to its last whole chunk. ValueError if it is not an MCAP file."""

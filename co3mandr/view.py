@@ -23,7 +23,7 @@ import numpy as np
 
 from schemas import keys
 from schemas.frames import quat_to_matrix
-from schemas.messages import CoordinatorStatus, ModuleState
+from schemas.messages import CoordinatorStatus, ModuleState, ModuleStates
 from schemas.rig import Rig
 
 RATE = 20.0  # Hz of scene and panel updates
@@ -220,7 +220,8 @@ class View:
         self._status = foxglove.Channel("/co3mandr/status", context=self._context)
         self._subscribers = [
             session.declare_subscriber(keys.coordinator_status(rig.name), self._keep),
-            session.declare_subscriber(keys.module_state(rig.name), self._keep)]
+            session.declare_subscriber(keys.module_state(rig.name), self._keep),
+            session.declare_subscriber(keys.computer_states(rig.name), self._keep)]
 
     @property
     def port(self) -> int:
@@ -239,6 +240,8 @@ class View:
             try:
                 if key.endswith("/coordinator/status"):
                     out.status = CoordinatorStatus.decode(payload)
+                elif key.endswith("/states"):  # a module computer's batch
+                    out.states.update((s.id, s) for s in ModuleStates.decode(payload).states)
                 else:
                     state = ModuleState.decode(payload)
                     out.states[state.id] = state

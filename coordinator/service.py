@@ -36,9 +36,12 @@ from schemas.messages import (
     MocapPose,
     ModuleInfo,
     ModuleState,
+    ModuleStates,
     OperatorCommand,
     OperatorReply,
     SimClock,
+    TensionSetpoint,
+    TensionSetpoints,
     checked_clock,
 )
 from schemas.rig import Rig
@@ -93,7 +96,10 @@ class Coordinator(Service):
         self.cycle_us: collections.deque[float] = collections.deque(maxlen=STATS_WINDOW)
         self.cycle_t: collections.deque[float] = collections.deque(maxlen=STATS_WINDOW)
         self._status_every = max(1, round((qp_rate or rig.rates.qp) / rig.rates.status))
-        self._setpoints: dict[str, Publisher] = {}
+        self._setpoints: dict[str, Publisher] = {}  # by module, or by module computer
+        self._computers = {m.id: m.computer for m in rig.modules if m.computer}
+        """The module computer of each module that has one: its setpoints go out, and its
+        states come in, batched per computer."""
         self._info_requests: dict[str, Request] = {}
         self._token_requests: dict[str, Request] = {}
         self._token_asked: dict[str, float] = {}
@@ -108,6 +114,7 @@ class Coordinator(Service):
         """Declare the inputs the QP thread drains and the outputs it puts."""
         rig, b = self.rig.name, self.bridge
         self._states = b.inbox(keys.module_state(rig), ModuleState, 4096)
+        self._batches = b.inbox(keys.computer_states(rig), ModuleStates, 1024)
         self._infos = b.inbox(f"{keys.PREFIX}/{rig}/module/*/info", ModuleInfo, 256)
         self._mocap = b.inbox(keys.mocap_pose(rig), MocapPose, 64)
         self._estops = b.inbox(keys.estop(rig), EStop, 16)
@@ -226,7 +233,7 @@ class Coordinator(Service):
                 del self._info_requests[module_id]
         for info in self._infos.drain():
             self._on_info(info)
-        states = self._states.drain()
+        states = self._checked_states()
         if now < self._quarantine_until:
             states = []  # the backlog of a stall: old states stamped as new on arrival
         for state in states:
@@ -248,6 +255,31 @@ class Coordinator(Service):
             if not alive and not self.commanding:
                 log.info("the rig's coordinator token went: taking the rig")
                 self.take_rig()
+
+    def _checked_states(self) -> list[ModuleState]:
+        """The states since the last cycle, oldest first: each module's own, and those of
+        the module computers' batches; a state that is not its key's module's, or a batch's
+        that is not one of its computer's modules by the rig file, is dropped and counted
+        (access control checks who puts on a key, not what the message says)."""
+        out, invalid = [], self.bridge.count_invalid
+        for key, state in self._states.drain_keyed():
+            if key.endswith(f"/{state.id}/state"):
+                out.append(state)
+            else:
+                invalid(key, f"a state of module {state.id!r} on another module's key")
+        computers = self._computers
+        for key, batch in self._batches.drain_keyed():
+            computer = key.rsplit("/", 2)[-2]
+            if batch.computer != computer:
+                invalid(key, f"a batch of computer {batch.computer!r} on {computer!r}'s key")
+                continue
+            for state in batch.states:
+                if computers.get(state.id) == computer:
+                    out.append(state)
+                else:
+                    invalid(key, f"a state of module {state.id!r}, not one of computer "
+                                 f"{computer!r}'s")
+        return out
 
     def cycle(self, now: float) -> None:
         """One QP cycle at time ``now`` (of the clock the process follows): take the new
@@ -271,12 +303,23 @@ class Coordinator(Service):
                      self.rig.safety.ramp_in)
         for module_id in out.left:
             log.warning("module %s left: out of the QP", module_id)
+        batches: dict[str, list[TensionSetpoint]] = {}
         for sp in out.setpoints:
+            computer = self._computers.get(sp.id)
+            if computer:
+                batches.setdefault(computer, []).append(sp)
+                continue
             pub = self._setpoints.get(sp.id)
             if pub is None:
                 pub = self._setpoints[sp.id] = self.bridge.publisher(
                     keys.module_setpoint(self.rig.name, sp.id))
             pub.put(sp)
+        for computer, batch in batches.items():
+            pub = self._setpoints.get(computer)
+            if pub is None:
+                pub = self._setpoints[computer] = self.bridge.publisher(
+                    keys.computer_setpoints(self.rig.name, computer))
+            pub.put(TensionSetpoints(computer=computer, setpoints=tuple(batch)))
         if out.payload is not None:
             self._payload.put(out.payload)
         self.cycle_us.append((time.perf_counter() - started) * 1e6)

@@ -74,16 +74,22 @@ class Inbox(Generic[M]):
 
     def drain(self, limit: int = 4096) -> list[M]:
         """The valid messages received since the last drain, oldest first."""
-        out: list[M] = []
+        return [message for _key, message in self.drain_keyed(limit)]
+
+    def drain_keyed(self, limit: int = 4096) -> list[tuple[str, M]]:
+        """:meth:`drain`, each message with the key it came on (a wildcard subscriber's
+        reader checks that the message is its key's)."""
+        out: list[tuple[str, M]] = []
         try_recv = self._subscriber.try_recv
+        decode, cls = self._bridge.decode, self._cls
         for _ in range(limit):
             sample = try_recv()
             if sample is None:
                 break
-            message = self._bridge.decode(self._cls, sample.payload.to_bytes(),
-                                          str(sample.key_expr))
+            key = str(sample.key_expr)
+            message = decode(cls, sample.payload.to_bytes(), key)
             if message is not None:
-                out.append(message)
+                out.append((key, message))
         return out
 
     def newest(self) -> M | None:

@@ -14,9 +14,11 @@ Roles (``RULES``):
 - ``coordinator``: puts setpoints, status and payload state, holds the coordinator token,
   answers commands, asks modules' info.
 - ``module-<id>``: puts only its own state and info, holds only its own token, takes only its
-  own setpoints (and e-stops), answers its own info and stats queries.
+  own setpoints (and e-stops; and its computer's batch of setpoints, if the rig file gives it
+  one), answers its own info and stats queries.
 - ``computer-<name>``: the modules of one module computer (the rig file's ``computer``): the
-  union of theirs, for one agent process serving them.
+  union of theirs, for one agent process serving them, and its batch of their states (whose
+  every state the coordinator checks is one of its modules').
 - ``sim``: only the ``sim/`` keys and the motion-capture pose it stands in for.
 - ``operator``: coordinator commands, e-stops, fault resets, the simulated operator's push and
   faults, and everything ``observer`` may do.
@@ -44,11 +46,13 @@ Grant = tuple[tuple[str, ...], tuple[str, ...]]
 """What a role may send: the messages, on the key expressions (relative to ``co3mandr/<rig>``)."""
 
 
-def _module(module_id: str) -> list[Grant]:
+def _module(rig: Rig, module_id: str) -> list[Grant]:
     own = f"module/{module_id}"
+    computer = rig.module(module_id).computer
+    batches = (f"computer/{computer}/setpoints",) if computer else ()
     return [(("put",), (f"{own}/state", f"{own}/info")),
             (("liveliness_token",), (f"alive/module/{module_id}",)),
-            (("declare_subscriber",), (f"{own}/setpoint", "estop")),
+            (("declare_subscriber",), (f"{own}/setpoint", "estop", *batches)),
             (("declare_liveliness_subscriber", "liveliness_query"), ("alive/coordinator/*",)),
             (("declare_queryable", "reply"), (f"{own}/info", f"{own}/stats",
                                               f"{own}/reset")),
@@ -60,8 +64,8 @@ _OBSERVER: list[Grant] = [(READ, ("**",)),
                                         "sim/stats",
                                         "coordinator/status"))]
 RULES: dict[str, list[Grant]] = {
-    "coordinator": [(("put",), ("module/*/setpoint", "payload/state", "coordinator/status",
-                                "coordinator/cycle")),
+    "coordinator": [(("put",), ("module/*/setpoint", "computer/*/setpoints", "payload/state",
+                                "coordinator/status", "coordinator/cycle")),
                     (("liveliness_token",), ("alive/coordinator/*",)),
                     (READ, ("**",)),
                     (("declare_queryable", "reply"), ("coordinator/cmd/**",)),
@@ -91,10 +95,11 @@ def grants(rig: Rig, role: str) -> list[Grant]:
         return RULES[role]
     kind, _, name = role.partition("-")
     if kind == "module" and name in rig.module_ids:
-        return _module(name)
+        return _module(rig, name)
     members = [m.id for m in rig.modules if m.computer and m.computer == name]
     if kind == "computer" and members:
-        return [g for m in members for g in _module(m)]
+        return [(("put",), (f"computer/{name}/states",)),
+                *(g for m in members for g in _module(rig, m))]
     raise KeyError(f"rig {rig.name} has no role {role!r} (roles: {', '.join(roles(rig))})")
 
 

@@ -20,6 +20,7 @@ from schemas.messages import (
     MocapPose,
     ModuleInfo,
     ModuleState,
+    ModuleStates,
     OperatorCommand,
     OperatorReply,
     PayloadState,
@@ -30,6 +31,7 @@ from schemas.messages import (
     SimLink,
     SimPose,
     TensionSetpoint,
+    TensionSetpoints,
 )
 
 MESSAGE_OF_TOPIC: dict[str, type[Message]] = {
@@ -38,6 +40,8 @@ MESSAGE_OF_TOPIC: dict[str, type[Message]] = {
     "module/setpoint": TensionSetpoint,
     "module/stats": OperatorReply,
     "module/reset": OperatorReply,
+    "computer/states": ModuleStates,
+    "computer/setpoints": TensionSetpoints,
     "payload/state": PayloadState,
     "coordinator/status": CoordinatorStatus,
     "coordinator/cmd": OperatorCommand,
@@ -54,6 +58,15 @@ MESSAGE_OF_TOPIC: dict[str, type[Message]] = {
     "sim/module/command": ActuatorCommand,
 }
 """The message type on each topic of :func:`schemas.keys.parse` (liveliness tokens carry none)."""
+
+
+BATCHES: dict[str, tuple[str, str]] = {
+    "module/state": ("computer/states", "states"),
+    "module/setpoint": ("computer/setpoints", "setpoints"),
+}
+"""The per-module topics whose messages also travel batched, one message per module
+computer: the batch's topic and the field that lists them (each exactly its own key's
+message)."""
 
 
 def message_of(key: str) -> type[Message] | None:
@@ -73,6 +86,11 @@ def _field_schema(check: Any) -> dict[str, Any]:
         return {"type": "object", "description": "named arguments: numbers, strings, "
                 "booleans, lists of numbers, lists of lists of numbers"}
     kind, params = check.fast
+    if kind == "messages":
+        element = json_schema(params["cls"])
+        del element["$schema"]
+        return {"type": "array", "maxItems": params["max_len"], "items": element,
+                "description": f"{params['cls'].NAME} maps, no two of one module"}
     if kind in ("float", "int"):
         out: dict[str, Any] = {"type": "number" if kind == "float" else "integer"}
         if math.isfinite(params["lo"]):

@@ -37,6 +37,17 @@ def module_setpoint(rig: str, module: str) -> str:
     return f"{_rig(rig)}/module/{_checked('module id', module)}/setpoint"
 
 
+def computer_states(rig: str, computer: str = "*") -> str:
+    """ModuleStates: the states of one module computer's modules of one period, in one
+    message (of all computers with the default ``*``)."""
+    return f"{_rig(rig)}/computer/{_wild(computer)}/states"
+
+
+def computer_setpoints(rig: str, computer: str) -> str:
+    """TensionSetpoints: one cycle's setpoints of one module computer's modules."""
+    return f"{_rig(rig)}/computer/{_checked('computer', computer)}/setpoints"
+
+
 def alive_module(rig: str, module: str = "*") -> str:
     """A module's liveliness token (``*``: all of them)."""
     return f"{_rig(rig)}/alive/module/{_wild(module)}"
@@ -149,17 +160,19 @@ def _wild(module: str) -> str:
 @dataclass(frozen=True, slots=True)
 class Key:
     """A parsed key: its rig, its topic (``module/state``, ``alive/coordinator``...), and the
-    module id or command name it carries, if any."""
+    module id, command name, epoch or module computer it carries, if any."""
 
     rig: str
     topic: str
     module: str | None = None
     command: str | None = None
     epoch: int | None = None
+    computer: str | None = None
 
 
 _MODULE_TOPICS = {"info", "state", "setpoint", "stats", "reset"}
 _SIM_MODULE_TOPICS = {"sensors", "command"}
+_COMPUTER_TOPICS = {"states", "setpoints"}
 _FIXED = {
     ("payload", "state"): "payload/state",
     ("coordinator", "status"): "coordinator/status",
@@ -183,6 +196,8 @@ def parse(key: str) -> Key:
     rig, rest = parts[1], parts[2:]
     if len(rest) == 3 and rest[0] == "module" and rest[2] in _MODULE_TOPICS:
         return Key(rig, f"module/{rest[2]}", module=_parsed_id(key, rest[1]))
+    if len(rest) == 3 and rest[0] == "computer" and rest[2] in _COMPUTER_TOPICS:
+        return Key(rig, f"computer/{rest[2]}", computer=_parsed_id(key, rest[1]))
     if len(rest) == 3 and rest[:2] == ["alive", "module"]:
         return Key(rig, "alive/module", module=_parsed_id(key, rest[2]))
     if len(rest) == 4 and rest[:2] == ["sim", "module"] and rest[3] in _SIM_MODULE_TOPICS:

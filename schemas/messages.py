@@ -203,6 +203,29 @@ def text_list(msg: str, name: str, raw: Any) -> tuple[str, ...]:
 text_list.fast = ("empty-list", {})  # type: ignore[attr-defined]
 
 
+def message_list(cls: type[Message], max_len: int = MAX_MEMBERS) -> _Check:
+    """A list of at most ``max_len`` messages of ``cls`` (each a map, as on its own key), no
+    two with the same ``id``; a bad one's SchemaError names its place in the list."""
+
+    def check(msg: str, name: str, raw: Any) -> tuple[Message, ...]:
+        if not isinstance(raw, list | tuple):
+            raise SchemaError(msg, name, f"must be a list, got {type(raw).__name__}")
+        if len(raw) > max_len:
+            raise SchemaError(msg, name, f"must have at most {max_len} elements")
+        out = []
+        for i, item in enumerate(raw):
+            try:
+                out.append(item if isinstance(item, cls) else cls.from_dict(item))
+            except SchemaError as exc:
+                raise SchemaError(msg, f"{name}[{i}]", str(exc)) from None
+        ids = [getattr(m, "id", None) for m in out]
+        if len(set(ids)) != len(ids):
+            raise SchemaError(msg, name, "must not repeat a module's id")
+        return tuple(out)
+
+    return _fast(check, "messages", cls=cls, max_len=max_len)
+
+
 MAX_ROWS = 10000  # rows of a list-of-lists argument
 _ARG_NAME = re.compile(r"[a-z][a-z0-9_]{0,31}")
 
@@ -252,6 +275,8 @@ def _plain(value: Any) -> Any:
         return value.value
     if isinstance(value, dict):
         return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, Message):
+        return value.to_dict()
     return value
 
 
@@ -358,11 +383,23 @@ class _Codec:
             lines += [pad + x for x in self._inline(name, check, slow, env)]
         args = ", ".join(f"{n}_" for n in checks)
         lines += [f"    m = cls({args})", "    m._validate()", "    return m"]
-        fields = ", ".join(f"{n!r}: m.{n}" for n in checks)
-        lines += ["def encode(m):",
-                  f"    return packb({{'v': {SCHEMA_VERSION}, {fields}}}, use_bin_type=True)"]
+        fields = []
+        for n, (check, _) in checks.items():
+            fast: tuple[str | None, dict[str, Any]] = getattr(check, "fast", (None, {}))
+            kind, params = fast
+            if kind == "messages":  # a list of messages: each as its own map
+                inner: _Codec = _codec(params["cls"])
+                env[f"p_{n}"] = inner.plain
+                fields.append(f"{n!r}: [p_{n}(x) for x in m.{n}]")
+            else:
+                fields.append(f"{n!r}: m.{n}")
+        lines += ["def plain(m):",
+                  f"    return {{'v': {SCHEMA_VERSION}, {', '.join(fields)}}}",
+                  "def encode(m):",
+                  "    return packb(plain(m), use_bin_type=True)"]
         exec("\n".join(lines), env)
         self.build = env["build"]
+        self.plain: Callable[[Message], dict[str, Any]] = env["plain"]
         self.encode = env["encode"]
 
     @staticmethod
@@ -504,6 +541,29 @@ class TensionSetpoint(Message):
 
 
 @dataclass(frozen=True, slots=True)
+class ModuleStates(Message):
+    """The states of one module computer's modules of one period, in one message
+    (``co3mandr/R/computer/C/states``): each exactly its ModuleState, as the module would put
+    it on its own key. The coordinator takes from it only the states of the modules the rig
+    file gives that computer."""
+
+    NAME: ClassVar[str] = "ModuleStates"
+    computer: str = spec(ident)
+    states: tuple[ModuleState, ...] = spec(message_list(ModuleState))
+
+
+@dataclass(frozen=True, slots=True)
+class TensionSetpoints(Message):
+    """One cycle's setpoints of one module computer's modules, in one message
+    (``co3mandr/R/computer/C/setpoints``): each exactly its TensionSetpoint, which each
+    module follows as one on its own key."""
+
+    NAME: ClassVar[str] = "TensionSetpoints"
+    computer: str = spec(ident)
+    setpoints: tuple[TensionSetpoint, ...] = spec(message_list(TensionSetpoint))
+
+
+@dataclass(frozen=True, slots=True)
 class PayloadState(Message):
     """The payload pose estimate the coordinator controls on (reference point: the COM)."""
 
@@ -621,25 +681,44 @@ _COMMAND_BODY = struct.Struct("<QQd?d")
 _FRAME_KIND, _COMMAND_KIND = ord("F"), ord("C")
 
 
+def _link_records(msg: str, payload: bytes, kind: int, body: struct.Struct
+                  ) -> list[tuple[str, int]]:
+    """The module id and body start of each record of a sim-link datagram (one record, or
+    several back to back: the frames or the commands of the modules of one module computer);
+    SchemaError if a record's version, kind or size is not this layout's."""
+    out, start, size = [], 0, len(payload)
+    while True:
+        if size - start < _LINK_HEAD.size:
+            raise SchemaError(msg, "", f"is {size} bytes: too short for the header of its "
+                              f"record at byte {start}")
+        version, got, n = _LINK_HEAD.unpack_from(payload, start)
+        if version != LINK_VERSION or got != kind:
+            raise SchemaError(msg, "", f"is not a sim-link {chr(kind)} datagram of version "
+                              f"{LINK_VERSION} (version {version}, kind {got})")
+        begin = start + _LINK_HEAD.size
+        end = begin + n + body.size
+        if size < end:
+            raise SchemaError(msg, "", f"is {size} bytes: its record at byte {start} needs "
+                              f"{end}")
+        try:
+            module_id = payload[begin:begin + n].decode()
+        except UnicodeDecodeError:
+            raise SchemaError(msg, "id", "is not UTF-8") from None
+        if not ID_PATTERN.fullmatch(module_id):
+            raise SchemaError(msg, "id", f"{module_id!r} is not a module id")
+        out.append((module_id, begin + n))
+        if end == size:
+            return out
+        start = end
+
+
 def _link_id(msg: str, payload: bytes, kind: int, body: struct.Struct) -> tuple[str, int]:
-    """The module id of a sim-link datagram and where its body starts; SchemaError if its
-    version, kind or size is not this layout's."""
-    if len(payload) < _LINK_HEAD.size:
-        raise SchemaError(msg, "", f"is {len(payload)} bytes: too short for its header")
-    version, got, n = _LINK_HEAD.unpack_from(payload)
-    if version != LINK_VERSION or got != kind:
-        raise SchemaError(msg, "", f"is not a sim-link {chr(kind)} datagram of version "
-                          f"{LINK_VERSION} (version {version}, kind {got})")
-    start = _LINK_HEAD.size + n
-    if len(payload) != start + body.size:
-        raise SchemaError(msg, "", f"is {len(payload)} bytes, not {start + body.size}")
-    try:
-        module_id = payload[_LINK_HEAD.size:start].decode()
-    except UnicodeDecodeError:
-        raise SchemaError(msg, "id", "is not UTF-8") from None
-    if not ID_PATTERN.fullmatch(module_id):
-        raise SchemaError(msg, "id", f"{module_id!r} is not a module id")
-    return module_id, start
+    """The module id of a sim-link datagram of one record and where its body starts;
+    SchemaError if it is not one record of this layout."""
+    records = _link_records(msg, payload, kind, body)
+    if len(records) != 1:
+        raise SchemaError(msg, "", f"holds {len(records)} records, not one")
+    return records[0]
 
 
 def _link_head(module_id: str, kind: int) -> bytes:
@@ -692,6 +771,14 @@ class SensorFrame(Message):
         return (module_id, *_FRAME_BODY.unpack_from(payload, start))
 
     @classmethod
+    def unpack_all(cls, payload: bytes) -> list[tuple[Any, ...]]:
+        """:meth:`unpack` of every frame of a datagram of one or more (a module computer's
+        modules' frames of one period); SchemaError if any is not a frame."""
+        unpack = _FRAME_BODY.unpack_from
+        return [(module_id, *unpack(payload, start)) for module_id, start in
+                _link_records(cls.NAME, payload, _FRAME_KIND, _FRAME_BODY)]
+
+    @classmethod
     def decode(cls, payload: bytes | bytearray | memoryview) -> Self:
         """The frame of a sim-link datagram; SchemaError if it is not one."""
         v = cls.unpack(bytes(payload))
@@ -728,7 +815,17 @@ class ActuatorCommand(Message):
         """The command of a sim-link datagram; SchemaError if it is not one, or if its
         current is not finite (a drive must never be driven by one)."""
         raw = bytes(payload)
-        module_id, start = _link_id(cls.NAME, raw, _COMMAND_KIND, _COMMAND_BODY)
+        return cls._command(raw, *_link_id(cls.NAME, raw, _COMMAND_KIND, _COMMAND_BODY))
+
+    @classmethod
+    def decode_all(cls, payload: bytes) -> list[Self]:
+        """The commands of a datagram of one or more (a module computer's modules' commands
+        of one period); SchemaError if any is not a command."""
+        return [cls._command(payload, module_id, start) for module_id, start in
+                _link_records(cls.NAME, payload, _COMMAND_KIND, _COMMAND_BODY)]
+
+    @classmethod
+    def _command(cls, raw: bytes, module_id: str, start: int) -> Self:
         seq, frame_seq, current, brake, stamp = _COMMAND_BODY.unpack_from(raw, start)
         if not -1e4 <= current <= 1e4:
             raise SchemaError(cls.NAME, "current", f"must be a finite current within 1e4 A, "
@@ -875,7 +972,7 @@ class SimFault(Message):
 ALL_MESSAGES: tuple[type[Message], ...] = (
     ModuleInfo, ModuleState, TensionSetpoint, PayloadState, CoordinatorStatus, EStop,
     OperatorCommand, OperatorReply, MocapPose, SensorFrame, ActuatorCommand, SimLink, SimPose,
-    SimDisturbance, SimFault, SimClock, CoordinatorCycle,
+    SimDisturbance, SimFault, SimClock, CoordinatorCycle, ModuleStates, TensionSetpoints,
 )
 
 

@@ -2,7 +2,8 @@
 
 The world thread (a :class:`~runtime.bridge.Paced` loop at the rig's sim rate, 1 kHz)
 owns the :class:`~sim.world.World`. Each step it takes the actuator commands that arrived on
-the sim link (the modules' hardware bus: one UDP datagram per command and per frame, see
+the sim link (the modules' hardware bus: a UDP datagram a period each way per socket, with
+one module's frame or command, or a module computer's modules' together, see
 :mod:`agents.sim_hardware`), applies the newest external wrench from zenoh, advances one
 period and sends every attached module its SensorFrame; at the pose rate it publishes the true
 pose (SimPose) and, standing in for a motion-capture system, the MocapPose. On the sim's clock
@@ -20,7 +21,7 @@ import select
 import socket
 import time
 from collections import deque
-from collections.abc import Awaitable, Sequence
+from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -98,19 +99,21 @@ class Link:
             except OSError:  # an ICMP error from a peer that went away: nothing to read
                 continue
             try:
-                command = ActuatorCommand.decode(data)
+                commands = ActuatorCommand.decode_all(data)
             except SchemaError as exc:
                 self._bridge.count_invalid(self._key, str(exc))
                 continue
-            if command.id not in self._ids:
-                self._bridge.count_invalid(self._key, f"no module {command.id!r} in the rig")
-                continue
-            if command.seq == 0 and command.frame_seq > 0:
-                out.append(command)  # a lockstep answer alone: attaches nothing
-                continue
-            self.peers[command.id] = sender
-            if command.seq > 0:
-                out.append(command)
+            for command in commands:
+                if command.id not in self._ids:
+                    self._bridge.count_invalid(self._key,
+                                               f"no module {command.id!r} in the rig")
+                    continue
+                if command.seq == 0 and command.frame_seq > 0:
+                    out.append(command)  # a lockstep answer alone: attaches nothing
+                    continue
+                self.peers[command.id] = sender
+                if command.seq > 0:
+                    out.append(command)
         return out
 
     def fileno(self) -> int:
@@ -124,6 +127,18 @@ class Link:
         if peer is not None:
             with contextlib.suppress(OSError):
                 self._sock.sendto(payload, peer)
+
+    def send_frames(self, frame: Callable[[str], bytes]) -> None:
+        """This period's frame of every attached module (``frame``: a module's datagram
+        record), one datagram per peer: the modules of one module computer that attached
+        from one socket get theirs together."""
+        by_peer: dict[tuple[str, int], list[bytes]] = {}
+        for module_id, peer in self.peers.items():
+            by_peer.setdefault(peer, []).append(frame(module_id))
+        sendto = self._sock.sendto
+        for peer, records in by_peer.items():
+            with contextlib.suppress(OSError):
+                sendto(records[0] if len(records) == 1 else b"".join(records), peer)
 
     def close(self) -> None:
         """Close the socket."""
@@ -495,11 +510,14 @@ class SimProcess(Service):
             w.set_external_wrench(np.asarray(disturbance.wrench, dtype=float))
         w.step(1.0 / self.rig.rates.sim)
         self._seq += 1
-        pack, send, t, seq = SensorFrame.pack, self.link.send, w.t, self._seq
-        for module_id in self.link.peers:
-            r = w.read(module_id)
-            send(module_id, pack(module_id, seq, t, r.load_cell, r.yaw, r.pitch, r.drum_angle,
-                                 r.drum_speed, r.current, r.imu_accel, r.command_seq))
+        pack, read, t, seq = SensorFrame.pack, w.read, w.t, self._seq
+
+        def frame(module_id: str) -> bytes:
+            r = read(module_id)
+            return pack(module_id, seq, t, r.load_cell, r.yaw, r.pitch, r.drum_angle,
+                        r.drum_speed, r.current, r.imu_accel, r.command_seq)
+
+        self.link.send_frames(frame)
         if self._seq % self._tick_every == 0:
             wall = time.time()
             self._clock.put(SimClock(seq=self._seq, t=t,

@@ -21,6 +21,8 @@ from schemas import keys
     (keys.sim_command("rig1", "a"), "sim/module/command", "a", None),
     (keys.sim_pose("rig1"), "sim/payload/pose", None, None),
     (keys.sim_disturbance("rig1"), "sim/disturbance", None, None),
+    (keys.computer_states("rig1", "pc1"), "computer/states", None, None),
+    (keys.computer_setpoints("rig1", "pc1"), "computer/setpoints", None, None),
 ])
 def test_builders_parse_back(key: str, topic: str, module: str | None,
                              command: str | None) -> None:
@@ -28,6 +30,14 @@ def test_builders_parse_back(key: str, topic: str, module: str | None,
     parsed = keys.parse(key)
     assert (parsed.rig, parsed.topic, parsed.module, parsed.command) == ("rig1", topic, module,
                                                                          command)
+
+
+def test_a_computer_key_carries_its_computer() -> None:
+    assert keys.parse(keys.computer_states("r", "w1")).computer == "w1"
+    assert keys.computer_setpoints("r", "w1") == "co3mandr/r/computer/w1/setpoints"
+    assert keys.computer_states("r") == "co3mandr/r/computer/*/states"
+    with pytest.raises(ValueError, match="must match"):
+        keys.parse("co3mandr/r/computer/W 1/states")
 
 
 def test_design_md_spelling() -> None:

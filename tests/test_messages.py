@@ -29,6 +29,7 @@ from schemas.messages import (
     ModuleInfo,
     ModuleMode,
     ModuleState,
+    ModuleStates,
     OperatorCommand,
     OperatorReply,
     PayloadState,
@@ -41,6 +42,7 @@ from schemas.messages import (
     SimLink,
     SimPose,
     TensionSetpoint,
+    TensionSetpoints,
     _checks_of,
     decode_map,
 )
@@ -131,6 +133,13 @@ MESSAGES: dict[type[Message], st.SearchStrategy[Any]] = {
                         lockstep=st.booleans(), stamp=positive),
     CoordinatorCycle: st.builds(CoordinatorCycle, epoch=seqs, t=positive),
 }
+MESSAGES[ModuleStates] = st.builds(
+    ModuleStates, computer=ids,
+    states=st.lists(MESSAGES[ModuleState], max_size=8, unique_by=lambda m: m.id).map(tuple))
+MESSAGES[TensionSetpoints] = st.builds(
+    TensionSetpoints, computer=ids,
+    setpoints=st.lists(MESSAGES[TensionSetpoint], max_size=8,
+                       unique_by=lambda m: m.id).map(tuple))
 
 any_message = st.sampled_from(sorted(MESSAGES, key=lambda c: c.NAME)).flatmap(
     lambda cls: MESSAGES[cls])

@@ -87,7 +87,12 @@ def test_a_module_computer_presents_its_computer_certificate(paper_rig: Rig) -> 
     assert "computer-left" in roles(stack) and "computer-left" not in roles(paper_rig)
     assert agent_role(stack, ["left-up"]) == "module-left-up"
     assert agent_role(stack, ["left-up", "left-low"]) == "computer-left"
-    assert len(grants(stack, "computer-left")) == 2 * len(grants(stack, "module-left-up"))
+    computer = grants(stack, "computer-left")
+    assert len(computer) == 1 + 2 * len(grants(stack, "module-left-up"))
+    assert (("put",), ("computer/left/states",)) in computer  # its batch of states only
+    assert not any("computer/right" in e for _, exprs in computer for e in exprs)
+    assert any("computer/left/setpoints" in exprs for _, exprs in
+               grants(stack, "module-left-up"))  # a lone module of it takes its batches
     with pytest.raises(ValueError, match="not the modules of one `computer`"):
         agent_role(stack, ["left-up", "right-up"])
     with pytest.raises(KeyError, match="no role 'module-nope'"):

@@ -49,6 +49,10 @@ def register(sub: SubParsers) -> None:
                       choices=("sim", "mit-can-emulated", "odrive-can-emulated"),
                       help="the modules' hardware: sim (the default), or an emulated CAN drive "
                            "and sensor node each (all their I/O over the emulated CAN bus)")
+    loop.add_argument("--agents", choices=("module", "stack"), default="module",
+                      help="one agent process per module (the default), or per module "
+                           "computer (stack: the rig file's computer setting, else the modules "
+                           "on one post)")
     loop.add_argument("--json", action="store_true", help="print the figures as JSON")
     calibrate.register_bench(what)
     scale = command(
@@ -118,7 +122,7 @@ def _loop(args: argparse.Namespace) -> int:
     if args.hogs < 0:
         raise CliError(f"--hogs must be >= 0, got {args.hogs}")
     figures = bench_loop(args.rig, args.seconds, args.settle, args.realtime, args.port,
-                         args.clock, args.hogs, args.hardware)
+                         args.clock, args.hogs, args.hardware, args.agents)
     print(json.dumps(dataclasses.asdict(figures), indent=2) if args.json
           else format_loop(figures))
     return 0
