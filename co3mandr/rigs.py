@@ -8,8 +8,11 @@ of the segment's top, its low module the near edge of its bottom, so that the ca
 under the segment and hold it in all six coordinates (a suspended rig: gravity keeps every
 cable taut). Its workspace runs across the gap and up (x, z); along the gap (y) the cables,
 nearly square to it, hold the segment where it is but cannot move it (5 cm either way). Four
-neighbouring posts of a bank share a module computer (``computer``: a stack of eight), so that
-the 32-module rig is four module computers.
+posts of a bank share a module computer (``computer``: eight modules on one field bus along
+the bank), every ``posts / 4``-th post: the 32-module rig is four module computers, each of
+every other post of its bank, so that when one is lost the posts left still hold every part of
+the segment (with a computer of four neighbouring posts instead, the 24 left cannot carry it:
+the QP has no answer, and the rig goes SAFE).
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ def bridge_rig_text(n_modules: int) -> str:
         raise ValueError(f"a bridge rig has two banks of posts with two modules each: a "
                          f"multiple of 4 from 8, not {n_modules}")
     posts = n_modules // 4  # a bank's
+    computers = max(1, posts // 4)  # a bank's: four posts each, interleaved
     mass = MASS_PER_MODULE * n_modules
     ixx = mass / 12.0 * (LENGTH**2 + DEPTH**2)
     iyy = mass / 12.0 * (WIDTH**2 + DEPTH**2)
@@ -44,8 +48,9 @@ def bridge_rig_text(n_modules: int) -> str:
         f"# A bridge segment of {mass:.0f} kg ({WIDTH:g} x {LENGTH:g} x {DEPTH:g} m) carried "
         f"over a gap by {n_modules} modules:",
         f"# {posts} posts on each bank (x = -{BANK:g} and +{BANK:g} m), two modules a post "
-        f"(exits at {HIGH:g} and {LOW:g} m), four posts",
-        "# a module computer. Made by co3mandr/rigs.py (`co3mandr docs` writes it anew).",
+        f"(exits at {HIGH:g} and {LOW:g} m), every {computers}. post",
+        "# of a bank on one module computer. Made by co3mandr/rigs.py (`co3mandr docs` "
+        "writes it anew).",
         f'name = "bridge{n_modules}"', 'dof = "6dof"', "",
         "[payload]", f'mass = "{mass:g} kg"',
         f"inertia = [{ixx:.1f}, {iyy:.1f}, {izz:.1f}]", "com = [0.0, 0.0, 0.0]",
@@ -66,7 +71,7 @@ def bridge_rig_text(n_modules: int) -> str:
                           f"base = [{x:g}, {y:.3f}, 0.0]", f'heading = "{heading:.2f} deg"',
                           f"exit = [0.0, 0.0, {z:g}]",
                           f"attachment = [{attach[0]:g}, {attach[1]:.3f}, {attach[2]:g}]",
-                          f'computer = "{name}{k // 4 + 1}"']
+                          f'computer = "{name}{k % computers + 1}"']
     lines += ["", "[qp]", 'backend = "daqp"',
               "wrench_weights = { x = 1.0, y = 1.0, z = 1.0, rx = 1.0, ry = 1.0, rz = 1.0 }",
               "tension_weight = 1e-3", "", "[rates]", 'qp = "500 Hz"', 'tension = "1 kHz"', "",

@@ -85,6 +85,20 @@ class Member:
 
 
 @dataclass(slots=True)
+class HeldShare:
+    """A member lost while it carried (its process gone, its states stale, or in FAULT): its
+    drive's watchdog brakes its drum, so its cable goes on carrying what it carried. The
+    wrench it was putting on the payload when last seen (its column of J times its last
+    tension) stays in the balance, ramped out over ``ramp_in``, so that the members take its
+    share over as they would a leaving module's instead of at once (where a computer of eight
+    of the 32-module bridge was lost, the payload lurched 42 mm)."""
+
+    column: np.ndarray  # its column of the structure matrix at its last cycle
+    tension: float  # N, its last state's
+    since: float  # when it was lost
+
+
+@dataclass(slots=True)
 class CycleOutput:
     """What one cycle publishes."""
 
@@ -163,6 +177,9 @@ class CoordinatorCore:
         self.seq = 0
         self.last_result: TensionResult | None = None
         self.wrench_des = np.zeros(6)
+        self.held: dict[str, HeldShare] = {}  # lost members' cables, still carrying
+        self._held_wrench = np.zeros(6)  # what they carry this cycle
+        self._J: tuple[tuple[str, ...], np.ndarray] | None = None  # the last cycle's members, J
         self.commanded: dict[str, float] = {}
         self.estopped = False
         self._last_cycle: float | None = None
@@ -406,8 +423,36 @@ class CoordinatorCore:
             self._join(module_id, now)
         for module_id in out.left:
             self.watch.forget(module_id)  # judged afresh when it is back
+            self._hold_share(module_id, now)
+        for module_id in out.joined:
+            self.held.pop(module_id, None)  # back: it carries as a member again
         self.active = ids
         return ids
+
+    def _hold_share(self, module_id: str, now: float) -> None:
+        """Keep the share of a member just lost while it carried (:class:`HeldShare`); not
+        of one whose cable is judged broken or slack (it carries nothing), nor of one that
+        left on its own (its share was ramped out before)."""
+        m = self.members[module_id]
+        if self._J is None or m.state is None or m.cable.verdict or m.leaving_t is not None:
+            return
+        ids, J = self._J
+        if module_id in ids and m.state.tension > 0.0:
+            self.held[module_id] = HeldShare(J[:, ids.index(module_id)].copy(),
+                                             float(m.state.tension), now)
+
+    def held_wrench(self, now: float) -> np.ndarray:
+        """The wrench the lost members' braked cables still put on the payload now (each
+        ramped out over ``ramp_in`` from when it was lost)."""
+        total = np.zeros(6)
+        ramp = self.rig.safety.ramp_in
+        for module_id, held in list(self.held.items()):
+            left = 1.0 - (now - held.since) / ramp
+            if left <= 0.0:
+                del self.held[module_id]
+            else:
+                total += held.column * (held.tension * left)
+        return total
 
     def estimate(self, ids: tuple[str, ...], now: float) -> PoseSource:
         """Update the pose estimate: fresh motion capture when the rig uses it, otherwise
@@ -447,6 +492,8 @@ class CoordinatorCore:
         units = np.array([self.members[i].u for i in ids])
         levers = self._geometry_of(ids)[1] @ rotation.T
         J = structure_matrix_from_units(units, levers)
+        self._J = (ids, J)
+        self._held_wrench = self.held_wrench(now) if self.held else np.zeros(6)
         self._estimate_external(J, ids, dt)
         ref = self._reference(now, dt)
         assert self.source is not None
@@ -507,7 +554,7 @@ class CoordinatorCore:
             accel = (velocity - self._velocity_before) / dt
             self._acceleration += a * (accel - self._acceleration)
         self._velocity_before = velocity.copy()
-        wrench = self.pid.gravity - J @ tensions
+        wrench = self.pid.gravity - J @ tensions - self._held_wrench
         wrench[:3] += self.rig.payload.mass * self._acceleration
         self.external += a * (np.where(self.pid.mask, wrench, 0.0) - self.external)
 
@@ -551,7 +598,8 @@ class CoordinatorCore:
         """The tension QP over the members' bounds (ramping in or out); SAFE when the answer
         is infeasible and the members could not carry the weight even with full bounds."""
         lo, hi = self._bounds(ids, now)
-        result = self.solver.solve(J[self._rows], self.wrench_des[self._rows], lo, hi,
+        result = self.solver.solve(J[self._rows],
+                                   (self.wrench_des - self._held_wrench)[self._rows], lo, hi,
                                    members=ids)
         self.last_result = result
         if self.mode is CoordinatorMode.ACTIVE and not result.feasible and \

@@ -93,6 +93,28 @@ def test_losing_a_module_and_rejoining(paper_rig: Rig, lifted: Harness) -> None:
     assert np.linalg.norm(h.world.position - TARGET) < 0.02
 
 
+def test_a_lost_members_braked_cable_keeps_its_share_ramped_out(paper_rig: Rig,
+                                                               lifted: Harness) -> None:
+    def excursion(keep_share: bool) -> tuple[float, Harness]:
+        h = copy.deepcopy(lifted)
+        before = h.world.position.copy()
+        h.remove("left-up")  # its drive's watchdog brakes its drum: its cable still carries
+        worst = 0.0
+        for _ in range(1500):
+            if not keep_share:
+                h.coordinator.held.clear()  # as if it carried nothing from the moment it went
+            h.step()
+            worst = max(worst, float(np.linalg.norm(h.world.position - before)))
+        return worst, h
+
+    kept, h = excursion(True)
+    dropped, _ = excursion(False)
+    assert h.coordinator.mode is CoordinatorMode.ACTIVE and "left-up" not in h.coordinator.active
+    assert h.coordinator.held == {}  # ramped out within ramp_in (0.5 s of the 1.5 s)
+    assert kept < 0.01, kept  # its share handed over as a leaving module's would be
+    assert kept < 0.5 * dropped, (kept, dropped)  # (taken from it at once: 18 mm here)
+
+
 def test_slack_modules_join_a_held_payload_without_letting_it_down(paper_rig: Rig) -> None:
     """The upper two hold; the lower two join with 0.45 m of slack each (their drums braked
     where the payload rested). Counted on before their cables were taken up, they let the
