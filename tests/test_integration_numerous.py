@@ -1,0 +1,121 @@
+"""Numerous: the 32-module bridge rig as processes on this machine (the sim, four module
+computers of eight modules each, one process apiece, and the coordinator), on the sim's clock
+(six processes on two cores: judged in the rig's own time). It lifts its 400 kg segment,
+holds it within 5 mm, follows a 1 m square within 5 cm with every tension loop at 1 kHz and
+the QP at 500 Hz of the rig's time; and when a module computer is killed while it holds, the
+other 24 modules hold the payload within 3 cm, ACTIVE."""
+
+from __future__ import annotations
+
+import signal
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from co3mandr.client import RigClient
+from schemas import keys
+from schemas.messages import OperatorCommand, OperatorReply
+from schemas.rig import load_rig
+from tests.conftest import RunningRig, start_rig, stop_rig
+
+pytestmark = pytest.mark.integration
+
+BRIDGE = Path(__file__).resolve().parent.parent / "deploy" / "rigs" / "bridge32.toml"
+HOLD_TOLERANCE = 0.005  # m: the issue's hold
+PATH_TOLERANCE = 0.05  # m: the issue's square
+LOST_TOLERANCE = 0.03  # m: the issue's lost computer
+SQUARE = 1.0  # m: its side, in the rig's x-z plane (along the gap, y, it cannot move)
+
+
+@pytest.fixture(scope="module")
+def bridge(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RunningRig]:
+    rig = start_rig(tmp_path_factory.mktemp("bridge32"), load_rig(BRIDGE).module_ids, BRIDGE,
+                    group_by="stack", clock="sim")
+    yield rig
+    stop_rig(rig)
+
+
+def sim_stats(rig: RunningRig) -> dict[str, float]:
+    """The sim's statistics (its steps, its time, the steps it took without a module)."""
+    replies = rig.bus.query(keys.sim_stats(rig.rig.name), OperatorCommand("stats").encode(),
+                            timeout=5.0)
+    assert replies, "the sim did not answer its stats query"
+    return OperatorReply.decode(replies[0]).data
+
+
+def distance_to_square(points: np.ndarray, centre: np.ndarray, side: float) -> np.ndarray:
+    """Each x-z point's distance from the outline of the square of ``side`` about ``centre``
+    (in x and z; y is the distance along the gap, counted too)."""
+    d = points - centre
+    h = side / 2.0
+    ax, az = np.abs(d[:, 0]), np.abs(d[:, 2])
+    outside = np.hypot(np.maximum(ax - h, 0.0), np.maximum(az - h, 0.0))
+    inside = np.minimum(h - ax, h - az)  # to the nearest side, from within
+    in_plane = np.where((ax <= h) & (az <= h), inside, outside)
+    return np.hypot(in_plane, d[:, 1])
+
+
+async def test_32_modules_lift_hold_and_follow_a_square(bridge: RunningRig) -> None:
+    ids = bridge.rig.module_ids
+    agents = [n for n in bridge.procs.children if n.startswith("agent-")]
+    assert len(agents) == 4 and all(len(n.split("+")) == 8 for n in agents)  # 4 computers
+    assert await bridge.until(lambda: bridge.settled(ids, HOLD_TOLERANCE), 60.0), \
+        bridge.where()
+    before = sim_stats(bridge)
+    since = time.monotonic()
+    await bridge.elapse(2.0)
+    hold = bridge.worst_excursion(since, bridge.target)
+    print(f"hold: worst {hold * 1000:.1f} mm over 2 s of the rig's time")
+    assert hold < HOLD_TOLERANCE, bridge.where()
+
+    with RigClient(bridge.rig.name, [bridge.procs.hub]) as client:
+        reply = client.send("path", {"square": SQUARE, "plane": "xz"})
+        started = time.monotonic()
+        outcome = client.follow_reply(reply)
+        assert outcome.ok, outcome.message + bridge.where()
+    after = sim_stats(bridge)
+    poses = bridge.observer.since(bridge.observer.poses, started)
+    points = np.array([p.message.position for p in poses])
+    # the path runs from the centre to the first corner (-x, -z), then round the square
+    corner = bridge.target + np.array([-SQUARE / 2, 0.0, -SQUARE / 2])
+    first = int(np.argmax(np.linalg.norm(points - corner, axis=1) < PATH_TOLERANCE))
+    assert first > 0, "the payload never reached the square's first corner"
+    off = distance_to_square(points[first:], bridge.target, SQUARE)
+    print(f"square: {len(points) - first} true poses on it, worst {off.max() * 1000:.1f} mm "
+          f"off, p50 {np.median(off) * 1000:.1f} mm")
+    assert off.max() < PATH_TOLERANCE, bridge.where()
+    reach = points[first:].max(axis=0) - points[first:].min(axis=0)
+    assert reach[0] > SQUARE - PATH_TOLERANCE and reach[2] > SQUARE - PATH_TOLERANCE  # all of it
+
+    # every module answered every frame (1 kHz loops), the coordinator every tick (500 Hz)
+    assert after["stepped_without"] == before["stepped_without"], after
+    status = bridge.fresh_status()
+    assert status is not None and status.clock == "sim", bridge.where()
+    assert status.qp_hz == pytest.approx(bridge.rig.rates.qp, rel=0.02), status
+    assert min(status.loop_hz) == pytest.approx(bridge.rig.rates.tension, rel=0.1), status
+
+
+async def test_a_lost_module_computer_leaves_24_holding(bridge: RunningRig) -> None:
+    ids = bridge.rig.module_ids
+    with RigClient(bridge.rig.name, [bridge.procs.hub]) as client:
+        assert client.goto(bridge.target.tolist()).ok, bridge.where()
+    assert await bridge.until(lambda: bridge.settled(ids, HOLD_TOLERANCE), 30.0), \
+        bridge.where()
+    victim = next(n for n in bridge.procs.children if n.startswith("agent-w01-"))
+    lost = tuple(victim.removeprefix("agent-").split("+"))
+    others = tuple(m for m in ids if m not in lost)
+    origin = bridge.position()
+    killed = time.monotonic()
+    bridge.procs.signal(victim, signal.SIGKILL)
+    assert await bridge.until(lambda: set(bridge.members()) == set(others), 5.0), \
+        bridge.where()
+    await bridge.elapse(3.0)
+    worst = bridge.worst_excursion(killed, origin)
+    print(f"computer {victim} killed: worst {worst * 1000:.1f} mm in 3 s of the rig's time")
+    assert worst < LOST_TOLERANCE, bridge.where()
+    status = bridge.fresh_status()
+    assert status is not None and status.mode == "ACTIVE", bridge.where()
+    assert set(status.members) == set(others) and set(status.modes) == {"ACTIVE"}, status
