@@ -256,3 +256,43 @@ def test_the_coordinator_asks_again_for_a_token_read_gone_while_states_come(
     assert _until(state_put, timeout=5.0), "taken back"
     assert time.monotonic() - now < 5.0
     token.undeclare()
+
+
+def test_the_coordinator_takes_a_state_only_from_its_own_modules_key_or_computer(
+        bridge: Bridge) -> None:
+    """Access control checks who puts on a key, not what the message says: a state on
+    another module's key, a batch on another computer's key, and a batch's state of a module
+    the rig file does not give that computer are each dropped and counted."""
+    import dataclasses
+
+    from coordinator.service import Coordinator
+    from schemas.messages import ModuleMode, ModuleState, ModuleStates
+    from schemas.rig import load_rig
+    from tests.conftest import PAPER_RIG
+
+    plain = load_rig(PAPER_RIG)
+    rig = dataclasses.replace(plain, modules=tuple(
+        dataclasses.replace(m, computer=m.id.split("-")[0]) for m in plain.modules))
+    coordinator = Coordinator(rig, bridge)
+    coordinator.start()
+
+    def state(module_id: str, seq: int) -> ModuleState:
+        return ModuleState(id=module_id, seq=seq, mode=ModuleMode.STANDBY, tension=0.0,
+                           tension_cmd=0.0, u=(1.0, 0.0, 0.0), length=1.0, speed=0.0,
+                           current=0.0)
+
+    name = rig.name
+    bridge.publisher(keys.module_state(name, "left-up")).put(state("left-up", 1))  # its own
+    bridge.publisher(keys.module_state(name, "left-low")).put(state("right-up", 1))
+    left = bridge.publisher(keys.computer_states(name, "left"))
+    left.put(ModuleStates(computer="left", states=(state("left-low", 2), state("right-low", 2))))
+    left.put(ModuleStates(computer="right", states=(state("right-up", 3),)))
+    taken: list[tuple[str, int]] = []
+    invalid = bridge.invalid
+    for _ in range(200):  # bounded: until all four messages have come
+        taken += [(s.id, s.seq) for s in coordinator._checked_states()]
+        if bridge.invalid - invalid >= 3 and len(taken) >= 2:
+            break
+        time.sleep(0.01)
+    assert sorted(taken) == [("left-low", 2), ("left-up", 1)]
+    assert bridge.invalid - invalid == 3

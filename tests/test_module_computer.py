@@ -5,8 +5,10 @@ rig grouped by stack, each stack's two drives on one emulated CAN bus, holds its
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import time
 from collections.abc import Iterator
+from typing import Any
 
 import pytest
 
@@ -16,6 +18,7 @@ from co3mandr.launch import free_port, module_groups
 from runtime.bridge import open_bridge
 from runtime.session import endpoint
 from schemas import keys
+from schemas.messages import ModuleState, ModuleStates, TensionSetpoint, TensionSetpoints
 from schemas.rig import Rig
 from tests.conftest import RunningRig, start_rig, stop_rig, until
 
@@ -80,6 +83,96 @@ async def test_one_module_dying_leaves_the_other_running(paper_rig: Rig) -> None
             assert not runner.done()  # and so does the process
             gone = [key for key, alive in tokens.drain() if not alive]
             assert any(key.endswith("/left-low") for key in gone)  # left-low left the rig
+            computer.stop()
+            await asyncio.wait_for(runner, timeout=10.0)
+    finally:
+        watcher.close()
+
+
+class SharedSteady:
+    """A module computer's shared bus whose frames, one for each module, come every
+    millisecond; a module in ``broken`` makes that module's pass fail."""
+
+    def __init__(self, module_ids: tuple[str, ...]) -> None:
+        self.module_ids = module_ids
+        self.t = 0.0
+        self.flushes = 0
+        self.written: dict[str, int] = dict.fromkeys(module_ids, 0)
+
+    def open(self) -> None:
+        return None
+
+    def read_all(self, timeout: float) -> dict[str, Frame]:
+        time.sleep(0.001)
+        self.t += 0.001
+        return {m: Frame(30.0, 0.0, 0.5, 10.0, 0.0, 0.0, self.t) for m in self.module_ids}
+
+    def flush(self) -> None:
+        self.flushes += 1
+
+    def port(self, module_id: str) -> Any:
+        bus = self
+
+        class Port:
+            name = "steady"
+
+            def open(self) -> None:
+                return None
+
+            def write(self, command: object) -> None:
+                bus.written[module_id] += 1
+
+            def close(self) -> None:
+                return None
+
+        return Port()
+
+    def close(self) -> None:
+        return None
+
+
+async def test_one_loop_steps_a_computers_modules_and_batches_their_wire(paper_rig: Rig
+                                                                         ) -> None:
+    rig = dataclasses.replace(paper_rig, modules=tuple(
+        dataclasses.replace(m, computer="left" if m.id.startswith("left") else "")
+        for m in paper_rig.modules))
+    ids = ("left-up", "left-low")
+    hub = endpoint(free_port())
+    watcher = open_bridge([hub], [])
+    bridge = open_bridge([endpoint(free_port())], [hub])
+    try:
+        batches = watcher.inbox(keys.computer_states(rig.name), ModuleStates, 256)
+        singles = watcher.inbox(keys.module_state(rig.name), ModuleState, 256)
+        tokens = watcher.tokens(keys.alive_module(rig.name))
+        await asyncio.sleep(0.5)  # the two sessions meet
+        bus = SharedSteady(ids)
+        agents = [Agent(rig, m, bridge, "sim", hardware=bus.port(m)) for m in ids]
+        computer = ModuleComputer(agents, bridge, bus)
+        assert computer.computer == "left"
+        async with computer:
+            runner = asyncio.create_task(computer.run())
+            assert await until(lambda: all(a.steps > 50 for a in agents), timeout=10.0)
+            seen = batches.drain()
+            assert seen and all(b.computer == "left" for b in seen)
+            assert {s.id for b in seen for s in b.states} == set(ids)  # both, in its batches
+            assert singles.drain() == []  # and none on the modules' own keys
+            assert abs(bus.flushes - agents[0].steps) <= 2  # one write a pass for both
+            # a batch of setpoints reaches each of its modules (no live coordinator: each
+            # refuses its own for that), and not a module of another computer
+            watcher.publisher(keys.computer_setpoints(rig.name, "left")).put(TensionSetpoints(
+                computer="left", setpoints=tuple(
+                    TensionSetpoint(id=m, seq=1, epoch=1, tension=50.0)
+                    for m in (*ids, "right-up"))))
+            assert await until(lambda: all(a.core.rejected == 1 for a in agents), 10.0)
+            assert all(a.core.reject_reason == "no live coordinator" for a in agents)
+            # one module's pass fails: it leaves the rig, the other goes on in the same loop
+            agents[1].core.update = None  # type: ignore[assignment,method-assign]
+            await asyncio.sleep(0.5)
+            steps = agents[0].steps
+            await asyncio.sleep(0.5)
+            assert agents[0].steps > steps + 100 and not runner.done()
+            gone = [key for key, alive in tokens.drain() if not alive]
+            assert any(key.endswith("/left-low") for key in gone)
             computer.stop()
             await asyncio.wait_for(runner, timeout=10.0)
     finally:
