@@ -56,6 +56,12 @@ class LoopFigures:
     false_trips: dict[str, int] = field(default_factory=dict)
     hold_flips: int = 0
     late_cycles: int = 0
+    cycle_parts_us: dict[str, float] = field(default_factory=dict)  # p50 of each part
+    processes: int = 0
+    modules: int = 0
+    group_by: str = "module"
+    square_m: float = 0.0  # the square path's side, if one was followed after the window
+    path_error_mm: list[float] = field(default_factory=list)  # off the square: p50, max
 
 
 CALIBRATION_LOOP = 3_000_000
@@ -147,14 +153,16 @@ def _steps(stats: dict[str, dict[str, float]], groups: dict[str, list[str]]
 
 def bench_loop(rig_file: str, seconds: float = 10.0, settle: float = 6.0,
                realtime: bool = False, port: int | None = None, clock: str = "wall",
-               hog_count: int = 0, hardware: str = "sim", group_by: str = "module"
-               ) -> LoopFigures:
+               hog_count: int = 0, hardware: str = "sim", group_by: str = "module",
+               square: float = 0.0) -> LoopFigures:
     """Run a local rig (on ``hardware``: ``sim``, or an emulated CAN drive and sensor node
     per module, ``mit-can-emulated`` or ``odrive-can-emulated``; ``group_by``: one agent
     process per ``module`` or per module computer, ``stack``) and measure it (see the module
-    docstring)."""
+    docstring); with ``square`` (m), after the window the payload follows a square path of
+    that side in the x-z plane, and how far its true pose strays from the square is kept."""
     figures = LoopFigures(seconds, realtime, clock=clock, hogs=hog_count,
-                          calibration=calibration(), hardware=hardware)
+                          calibration=calibration(), hardware=hardware, group_by=group_by,
+                          square_m=square)
     if realtime:  # the measuring process must not be starved by the rig it measures
         from runtime.realtime import enable_realtime
 
@@ -191,6 +199,8 @@ def bench_loop(rig_file: str, seconds: float = 10.0, settle: float = 6.0,
                 figures.cycle_us = [data["cycle_p50_us"], data["cycle_p99_us"],
                                     data["cycle_p999_us"], data["cycle_max_us"]]
                 figures.qp_hz = data["qp_hz"]
+                figures.cycle_parts_us = {k.removesuffix("_p50_us"): v for k, v in data.items()
+                                          if k.endswith("_p50_us") and k != "cycle_p50_us"}
             for module_id in rig.module_ids:
                 stats = stats_after.get(f"agent-{module_id}", {})
                 if "can_bus_load" in stats:
@@ -213,9 +223,60 @@ def bench_loop(rig_file: str, seconds: float = 10.0, settle: float = 6.0,
             _count_trips(figures, observer, rig.module_ids, t0)
             status = observer.latest_status()
             figures.settled_error_mm = status.pose_error * 1e3 if status else float("nan")
+            figures.processes, figures.modules = len(procs.children), len(live.modules)
+            if square > 0.0:
+                figures.path_error_mm = _square(live, square)
     finally:
         live.stop()
     return figures
+
+
+def distance_to_square(points: Any, centre: Any, side: float) -> Any:
+    """Each point's distance (m) from the outline of the square of ``side`` about ``centre``
+    in the x-z plane, its y off the centre counted too (numpy arrays: points n x 3)."""
+    import numpy as np
+
+    d = np.asarray(points) - np.asarray(centre)
+    h = side / 2.0
+    ax, az = np.abs(d[:, 0]), np.abs(d[:, 2])
+    outside = np.hypot(np.maximum(ax - h, 0.0), np.maximum(az - h, 0.0))
+    inside = np.minimum(h - ax, h - az)  # to the nearest side, from within
+    return np.hypot(np.where((ax <= h) & (az <= h), inside, outside), d[:, 1])
+
+
+def square_errors(points: Any, centre: Any, side: float, tolerance: float = 0.05) -> Any:
+    """How far the true positions ``points`` (n x 3, in order) of a square path of ``side``
+    about ``centre`` (``path --square``: from the centre to the first corner, -x -z, then
+    round) stray from the square, from when they first came within ``tolerance`` of that
+    corner; ValueError if they never did."""
+    import numpy as np
+
+    points = np.asarray(points)
+    corner = np.asarray(centre) + np.array([-side / 2.0, 0.0, -side / 2.0])
+    near = np.linalg.norm(points - corner, axis=1) < tolerance
+    if not near.any():
+        raise ValueError(f"the payload never came within {tolerance * 1e3:.0f} mm of the "
+                         f"square's first corner {corner.round(3).tolist()}")
+    return distance_to_square(points[int(np.argmax(near)):], centre, side)
+
+
+def _square(live: LiveRig, side: float) -> list[float]:
+    """Follow a square of ``side`` in the x-z plane about where the payload is held; how far
+    its true pose strayed from it (mm, p50 and max)."""
+    import numpy as np
+
+    from co3mandr.client import RigClient
+
+    centre = np.asarray(live.rig.control.hold_position)
+    with RigClient(live.rig.name, [live.procs.hub]) as client:
+        reply = client.send("path", {"square": side, "plane": "xz"})
+        started = time.monotonic()
+        outcome = client.follow_reply(reply)
+        if not outcome.ok:
+            raise RuntimeError(f"the square path did not end well: {outcome.message}")
+    points = [p.message.position for p in live.observer.since(live.observer.poses, started)]
+    off = square_errors(points, centre, side) * 1e3
+    return [float(np.median(off)), float(off.max())]
 
 
 def _count_trips(figures: LoopFigures, observer: Any, module_ids: tuple[str, ...],

@@ -47,6 +47,11 @@ from schemas.messages import (
 from schemas.rig import Rig
 
 log = logging.getLogger("co3mandr.coordinator")
+CYCLE_PARTS = ("inputs", "core", "qp", "outputs")
+"""A cycle's parts as its stats give them: taking the inputs (decoding the states and every
+other message, each state into the core), the core's cycle (members, estimate, desired
+wrench, QP, setpoints), the QP's solve within it, and the outputs (encoding and putting the
+setpoints and the payload state)."""
 STATS_WINDOW = 20000  # cycles kept for the loop statistics
 INFO_RETRY = 0.5  # s between two requests for the info of one module
 TOKEN_RECHECK = 1.0
@@ -94,6 +99,9 @@ class Coordinator(Service):
         self.pacer = Paced(1.0 / (qp_rate or rig.rates.qp), self.cycle)
         self.commanding = False
         self.cycle_us: collections.deque[float] = collections.deque(maxlen=STATS_WINDOW)
+        self.parts_us: dict[str, collections.deque[float]] = {
+            part: collections.deque(maxlen=STATS_WINDOW) for part in CYCLE_PARTS}
+        """Each commanding cycle's parts, us (:data:`CYCLE_PARTS`)."""
         self.cycle_t: collections.deque[float] = collections.deque(maxlen=STATS_WINDOW)
         self._status_every = max(1, round((qp_rate or rig.rates.qp) / rig.rates.status))
         self._setpoints: dict[str, Publisher] = {}  # by module, or by module computer
@@ -297,7 +305,9 @@ class Coordinator(Service):
         self._commands.drain(self._answer)
         if not self.commanding:
             return
+        taken = time.perf_counter()
         out = self.core.cycle(now)
+        cycled = time.perf_counter()
         for module_id in out.joined:
             log.info("module %s joined: ramping in over %.1f s", module_id,
                      self.rig.safety.ramp_in)
@@ -322,7 +332,13 @@ class Coordinator(Service):
             pub.put(TensionSetpoints(computer=computer, setpoints=tuple(batch)))
         if out.payload is not None:
             self._payload.put(out.payload)
-        self.cycle_us.append((time.perf_counter() - started) * 1e6)
+        done = time.perf_counter()
+        self.cycle_us.append((done - started) * 1e6)
+        parts = self.parts_us
+        parts["inputs"].append((taken - started) * 1e6)
+        parts["core"].append((cycled - taken) * 1e6)
+        parts["qp"].append(out.result.solve_us if out.result is not None else 0.0)
+        parts["outputs"].append((done - cycled) * 1e6)
         self.cycle_t.append(now)
         if self.cycles % self._status_every == 0:
             recent = list(self.cycle_us)[-500:]
@@ -365,7 +381,9 @@ class Coordinator(Service):
                 "cycle_p50_us": p50, "cycle_p99_us": p99, "cycle_p999_us": p999,
                 "cycle_max_us": worst, "cycles": float(len(self.cycle_us)),
                 "cycles_total": float(self.cycles), "realtime_factor": self.realtime_factor,
-                "qp_hz": self.qp_hz(), "invalid": float(self.bridge.invalid)}).encode()
+                "qp_hz": self.qp_hz(), "invalid": float(self.bridge.invalid),
+                **{f"{part}_p50_us": percentiles(times, (50,))[0]
+                   for part, times in self.parts_us.items()}}).encode()
         if name == "reset":
             return self._reset(command).encode()
         if name == "rest":

@@ -11,6 +11,7 @@ version is refused.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import re
 import struct
@@ -721,6 +722,7 @@ def _link_id(msg: str, payload: bytes, kind: int, body: struct.Struct) -> tuple[
     return records[0]
 
 
+@functools.lru_cache(maxsize=4096)  # the sim's and the agents' hot path: a few ids, each often
 def _link_head(module_id: str, kind: int) -> bytes:
     raw = module_id.encode()
     return _LINK_HEAD.pack(LINK_VERSION, kind, len(raw)) + raw

@@ -154,6 +154,7 @@ class World:
         # 5.9 mm below it under the spatial rig's 120 kg, every base came out that much high)
         self._floor = self.ground_z + rig.payload.mass * GRAVITY / GROUND_STIFFNESS
         self.ids = rig.module_ids
+        self._where = {module_id: i for i, module_id in enumerate(self.ids)}
         self.placements = true_placements(rig)
         self._exits = [np.asarray(m.exit, dtype=float) for m in rig.modules]
         self.anchors = np.zeros((len(self.ids), 3))
@@ -226,10 +227,10 @@ class World:
 
     def index(self, module_id: str) -> int:
         """Position of a module in the rig; KeyError naming it if unknown."""
-        try:
-            return self.ids.index(module_id)
-        except ValueError:
-            raise KeyError(f"no module {module_id!r} in rig {self.rig.name}") from None
+        i = self._where.get(module_id)
+        if i is None:
+            raise KeyError(f"no module {module_id!r} in rig {self.rig.name}")
+        return i
 
     def command(self, module_id: str, current: float, brake: bool = False, seq: int = 0) -> None:
         """A module's actuator command: motor current (A), or a locked drum."""

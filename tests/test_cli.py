@@ -195,8 +195,8 @@ def test_bench_qp_prints_a_table() -> None:
 def test_bench_scale_times_the_cycle_and_checks_the_qp(tmp_path: Path) -> None:
     """Two sizes, a short window: every part timed, the QP the reference's, the plot made."""
     png = tmp_path / "scale.png"
-    out = run("bench", "scale", "--modules", "4,8", "--seconds", "0.2", "--plot", str(png),
-              "--json")
+    out = run("bench", "scale", "--no-launch", "--harness", "4,8", "--seconds", "0.2", "--plot",
+              str(png), "--json")
     assert out.returncode == 0, out.stderr
     figures = json.loads(out.stdout)
     assert figures["calibration"].startswith("machine calibration:")
@@ -208,8 +208,11 @@ def test_bench_scale_times_the_cycle_and_checks_the_qp(tmp_path: Path) -> None:
         assert sum(r["parts_p50_us"].values()) < 1.5 * r["cycle_p50_us"], r
         assert r["qp_difference_n"] < 1e-3, r  # the QP exact: scipy's answer to 1 mN
     assert png.stat().st_size > 10_000
-    bad = run("bench", "scale", "--modules", "6")
+    assert figures["launched"] == []
+    bad = run("bench", "scale", "--harness", "6")
     assert bad.returncode == 2 and "no sizes" in bad.stderr
+    bad = run("bench", "scale", "--modules", "12")
+    assert bad.returncode == 2 and "no rig file of 12 modules" in bad.stderr
 
 
 def test_launch_on_a_port_in_use_is_a_clear_error() -> None:

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from co3mandr.bench_loop import square_errors
 from co3mandr.client import RigClient
 from schemas import keys
 from schemas.messages import OperatorCommand, OperatorReply
@@ -46,18 +47,6 @@ def sim_stats(rig: RunningRig) -> dict[str, float]:
     return OperatorReply.decode(replies[0]).data
 
 
-def distance_to_square(points: np.ndarray, centre: np.ndarray, side: float) -> np.ndarray:
-    """Each x-z point's distance from the outline of the square of ``side`` about ``centre``
-    (in x and z; y is the distance along the gap, counted too)."""
-    d = points - centre
-    h = side / 2.0
-    ax, az = np.abs(d[:, 0]), np.abs(d[:, 2])
-    outside = np.hypot(np.maximum(ax - h, 0.0), np.maximum(az - h, 0.0))
-    inside = np.minimum(h - ax, h - az)  # to the nearest side, from within
-    in_plane = np.where((ax <= h) & (az <= h), inside, outside)
-    return np.hypot(in_plane, d[:, 1])
-
-
 async def test_32_modules_lift_hold_and_follow_a_square(bridge: RunningRig) -> None:
     ids = bridge.rig.module_ids
     agents = [n for n in bridge.procs.children if n.startswith("agent-")]
@@ -79,15 +68,12 @@ async def test_32_modules_lift_hold_and_follow_a_square(bridge: RunningRig) -> N
     after = sim_stats(bridge)
     poses = bridge.observer.since(bridge.observer.poses, started)
     points = np.array([p.message.position for p in poses])
-    # the path runs from the centre to the first corner (-x, -z), then round the square
-    corner = bridge.target + np.array([-SQUARE / 2, 0.0, -SQUARE / 2])
-    first = int(np.argmax(np.linalg.norm(points - corner, axis=1) < PATH_TOLERANCE))
-    assert first > 0, "the payload never reached the square's first corner"
-    off = distance_to_square(points[first:], bridge.target, SQUARE)
-    print(f"square: {len(points) - first} true poses on it, worst {off.max() * 1000:.1f} mm "
-          f"off, p50 {np.median(off) * 1000:.1f} mm")
+    off = square_errors(points, bridge.target, SQUARE, PATH_TOLERANCE)
+    print(f"square: {len(off)} true poses on it, worst {off.max() * 1000:.1f} mm off, p50 "
+          f"{np.median(off) * 1000:.1f} mm")
     assert off.max() < PATH_TOLERANCE, bridge.where()
-    reach = points[first:].max(axis=0) - points[first:].min(axis=0)
+    on = points[-len(off):]
+    reach = on.max(axis=0) - on.min(axis=0)
     assert reach[0] > SQUARE - PATH_TOLERANCE and reach[2] > SQUARE - PATH_TOLERANCE  # all of it
 
     # every module answered every frame (1 kHz loops), the coordinator every tick (500 Hz)

@@ -57,21 +57,38 @@ def register(sub: SubParsers) -> None:
     calibrate.register_bench(what)
     scale = command(
         what, "scale", _scale, "bench scale",
-        help="what a module costs: the coordinator's cycle and its parts, the world's step and "
-             "an agent's step, by modules, in the in-process harness",
-        description="For each size (4: the paper rig, 8: the spatial box, 16 and more: the "
-                    "bridge segment rig of that many modules), the rig lifts in the harness; "
-                    "then every coordinator cycle (and its parts), world step and agent step "
-                    "is timed, and the last QP is checked against scipy's solve. Prints the "
-                    "table with the machine's calibration; a plot of each figure against the "
-                    "modules with --plot.")
-
-
-    scale.add_argument("--modules", type=lambda s: [int(x) for x in s.split(",")],
-                       default=[4, 8, 16, 32, 64], metavar="N,...",
-                       help="sizes (4, 8, or a multiple of 4 from 16; default 4,8,16,32,64)")
+        help="what a module costs: the rig launched as processes at each size (CPU, the "
+             "coordinator's cycle and its parts, rates, round trip, errors), and the "
+             "coordinator's cost alone in the in-process harness",
+        description="For each size of --modules (4: the paper rig, 8: the spatial box, 16 "
+                    "and more: the bridge segment rig of that many modules) the rig is "
+                    "launched as processes, one per module computer: it lifts, holds for the "
+                    "window and follows a square path, and its CPU, the coordinator's cycle "
+                    "and parts, rates, round trip and errors are measured. For each size of "
+                    "--harness, the rig lifts in the in-process harness and every "
+                    "coordinator cycle (and its parts), world step and agent step is timed, "
+                    "and the last QP checked against scipy's solve. Prints the tables with "
+                    "the machine's calibration and the projection of the modules one "
+                    "coordinator core can lead; a plot of each figure against the modules "
+                    "with --plot.")
+    sizes = lambda s: [int(x) for x in s.split(",")]  # noqa: E731
+    scale.add_argument("--modules", type=sizes, default=[4, 8, 16, 32], metavar="N,...",
+                       help="sizes launched as processes (4, 8, or a bridge rig of "
+                            "deploy/rigs: 16, 32, 64; default 4,8,16,32)")
+    scale.add_argument("--harness", type=sizes, default=[4, 8, 16, 32, 64], metavar="N,...",
+                       help="sizes in the harness (4, 8, or a multiple of 4 from 16; default "
+                            "4,8,16,32,64)")
+    scale.add_argument("--no-launch", action="store_true", help="the harness's sizes only")
+    clock_option(scale, default="sim")
+    scale.add_argument("--agents", choices=("module", "stack"), default="stack",
+                       help="one agent process per module computer (stack, the default) or "
+                            "per module")
+    scale.add_argument("--window", type=float, default=10.0,
+                       help="s of wall clock each launched size is measured while it holds")
+    scale.add_argument("--square", type=float, default=0.3,
+                       help="side of the launched rigs' square path, m (0: none)")
     scale.add_argument("--seconds", type=float, default=1.0,
-                       help="of the rig's time measured at each size (default 1)")
+                       help="of the rig's time measured at each harness size (default 1)")
     scale.add_argument("--plot", default=None, metavar="PNG", help="write the plot here")
     scale.add_argument("--json", action="store_true", help="print the figures as JSON")
 
@@ -81,22 +98,53 @@ def _scale(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from co3mandr.bench_loop import calibration, format_calibration
-    from co3mandr.bench_scale import bench_scale, format_rows, plot, rows_json
+    from co3mandr.bench_scale import (
+        bench_scale,
+        format_launched,
+        format_rows,
+        launched,
+        plot,
+        projection,
+        rows_json,
+        scale_rig_file,
+    )
 
-    bad = [n for n in args.modules if n not in (4, 8) and (n < 16 or n % 4)]
+    bad = [n for n in args.harness if n not in (4, 8) and (n < 16 or n % 4)]
     if bad:
-        raise CliError(f"--modules: {bad} are no sizes (4, 8, or a multiple of 4 from 16)")
-    if not args.seconds > 0:
-        raise CliError(f"--seconds must be positive, got {args.seconds}")
+        raise CliError(f"--harness: {bad} are no sizes (4, 8, or a multiple of 4 from 16)")
+    sizes = [] if args.no_launch else args.modules
+    for n in sizes:
+        try:
+            scale_rig_file(n)
+        except FileNotFoundError as exc:
+            raise CliError(f"--modules: {exc}") from None
+    if not args.seconds > 0 or not args.window > 0 or args.square < 0:
+        raise CliError(f"--seconds and --window must be positive and --square not negative, "
+                       f"got {args.seconds}, {args.window}, {args.square}")
     machine = format_calibration(calibration())
-    rows = bench_scale(args.modules, args.seconds,
-                       lambda line: print(line, file=sys.stderr, flush=True))
+
+    def say(line: str) -> None:
+        print(line, file=sys.stderr, flush=True)
+
+    live = launched(sizes, args.window, clock=args.clock, group_by=args.agents,
+                    square=args.square, progress=say)
+    rows = bench_scale(args.harness, args.seconds, say)
     if args.plot:
-        plot(rows, Path(args.plot), machine)
+        plot(rows, Path(args.plot), machine, live)
     if args.json:
-        print(json.dumps({"calibration": machine, "rows": rows_json(rows)}, indent=1))
+        out: dict[str, object] = {"calibration": machine, "rows": rows_json(rows),
+                                  "launched": rows_json(live)}
+        if len(live) >= 2:
+            a, b, n = projection([r.modules for r in live],
+                                 [r.coordinator_us_per_cycle for r in live], 500.0)
+            out["projection"] = {"intercept_us": a, "us_per_module": b,
+                                 "modules_per_core_at_500_hz": n}
+        print(json.dumps(out, indent=1))
         return 0
     print(machine)
+    if live:
+        print(format_launched(live))
+        print()
     print(format_rows(rows))
     return 0
 

@@ -110,17 +110,18 @@ def tls_option(p: argparse.ArgumentParser, role_default: str | None = None) -> N
                        help=f"with --tls, whose certificate to present (default {role_default})")
 
 
-CLOCK_HELP = ("what the rig steps on: wall (real time, the default) or sim (the sim's time, "
+CLOCK_HELP = ("what the rig steps on: wall (real time) or sim (the sim's time, "
               "in lockstep: a simulated or emulated rig keeps its 1 kHz loops and its QP rate "
               "in its own time however slow the machine, and runs slower than real time when "
               "it must)")
 
 
-def clock_option(p: argparse.ArgumentParser) -> None:
+def clock_option(p: argparse.ArgumentParser, default: str = "wall") -> None:
     """``--clock wall|sim``."""
     from schemas.messages import CLOCKS
 
-    p.add_argument("--clock", default="wall", choices=CLOCKS, help=CLOCK_HELP)
+    p.add_argument("--clock", default=default, choices=CLOCKS,
+                   help=f"{CLOCK_HELP}; default {default}")
 
 
 def process_options(p: argparse.ArgumentParser, rig: bool = True) -> None:
