@@ -205,6 +205,7 @@ class CoordinatorCore:
         self._rest_since: float | None = None  # gathering the rest pose's readings since
         self._rest_done = False  # read, or never to be (the rig was at work)
         self._rest: dict[str, list[float]] = {}
+        self._rest_ids: tuple[str, ...] = ()  # the members whose readings they are
         self._geometry = (self._anchors[[]], self._attachments[[]])
 
     # ------------------------------------------------------------------ inputs
@@ -662,15 +663,19 @@ class CoordinatorCore:
         """Before its first lift, while every member is in STANDBY (holding its floor, never
         commanded: the payload rests where the rig starts, the world frame's pose), the
         coordinator gathers the members' readings for :data:`REST_TIME` before it lifts:
-        ``co3mandr calibrate``'s rest pose (:meth:`rest_readings`)."""
+        ``co3mandr calibrate``'s rest pose (:meth:`rest_readings`). A module that joins
+        meanwhile starts the gathering anew: the readings are those of one set of members,
+        every one taut at rest (one that joined 0.28 s after the others, still taking up its
+        cable, was aligned on a few readings, and the payload held 7 cm from its goal)."""
         if self.source is not None or self._rest_done:
             return False
         if any((s := self.members[i].state) is None or s.mode is not ModuleMode.STANDBY
                for i in ids):
             self._rest_done = True  # a rig already at work (a takeover): no rest pose
             return False
-        if self._rest_since is None:
-            self._rest_since = now
+        if self._rest_since is None or ids != self._rest_ids:
+            self._rest_since, self._rest_ids = now, ids
+            self._rest.clear()
         if now - self._rest_since >= REST_TIME:
             self._rest_done = True
             if self.rig.safety.align_at_rest:

@@ -148,6 +148,26 @@ def test_a_tape_measured_rig_lifts_on_base_poses_aligned_at_rest(paper_rig: Rig)
     assert exact.coordinator.aligned == {}
 
 
+def test_a_module_joining_at_rest_starts_the_rest_readings_anew(paper_rig: Rig) -> None:
+    """Three modules up, the fourth 0.2 s later (its process slower to start): the rest
+    pose's readings are gathered anew once it is a member, so that all four are aligned on
+    as many readings, each of a taut cable at rest."""
+    from co3mandr.harness import Harness
+    from coordinator.core import REST_TIME
+
+    rig = placed(paper_rig, 5)
+    h = Harness(rig, modules=rig.module_ids[:3], seed=5, latency_steps=1, bus_latency_steps=1)
+    h.run(0.2)
+    assert set(h.coordinator.rest_readings()) == set(rig.module_ids[:3])
+    h.add(rig.module_ids[3])
+    h.run(REST_TIME + 0.5)
+    assert set(h.coordinator.aligned) == set(rig.module_ids)  # every one, the late one too
+    counts = {m: total[7] for m, total in h.coordinator._rest.items()}
+    assert len(set(counts.values())) == 1, counts  # one window, the same for all four
+    h.run(5.0)
+    assert np.linalg.norm(h.coordinator.estimator.position - h.world.position) < 0.025
+
+
 def test_the_place_command_moves_the_bases_all_or_none(paper_rig: Rig) -> None:
     """``place`` (what ``co3mandr calibrate`` sends between its poses): a bad argument moves
     no module; a good one moves every module named and, with ``watch``, starts the anchor
