@@ -7,6 +7,7 @@ thread cost this process, on the rig's own cores, more than reading the few a te
 
 from __future__ import annotations
 
+import gc
 import threading
 import time
 from collections import deque
@@ -21,6 +22,12 @@ from schemas.errors import SchemaError
 from schemas.messages import CoordinatorStatus, Message, ModuleState, SimPose, TensionSetpoint
 
 HISTORY = 60000  # messages kept per stream
+FREEZE_EVERY = 4096
+"""Messages kept between two ``gc.freeze()`` calls: the history is millions of small objects
+without cycles (freed by their counts as the deques drop them), and the collector's full
+passes over them stopped this process for 0.5 s at a time while it watched the 32-module rig,
+so that what arrived then was stamped 0.5 s late (a round trip's p99 read 650 ms instead of
+7 ms). Frozen, the collector leaves them alone."""
 
 
 class Seen:
@@ -56,6 +63,7 @@ class RigObserver:
     def __init__(self, bus: Bridge, rig: str, states: bool = True, setpoints: bool = True,
                  poses: bool = True, history: int = HISTORY) -> None:
         self.lock = threading.Lock()
+        self._kept = 0
         self.history = history
         self.states: dict[str, deque[Seen]] = {}
         self.setpoints: dict[str, deque[Seen]] = {}
@@ -82,6 +90,7 @@ class RigObserver:
 
         def keep(payload: bytes, key_expr: str) -> None:
             seen = Seen(monotonic(), wall(), cls, payload, key_expr, bus)
+            self._count(1)
             if isinstance(into, deque):
                 into.append(seen)
                 return
@@ -116,8 +125,15 @@ class RigObserver:
                     with lock:
                         queue = into.setdefault(str(module_id), deque(maxlen=history))
                 queue.append(Seen(mono, now, cls, item, key_expr, bus))
+            self._count(len(items))
 
         bus.subscribe_raw(key, keep)
+
+    def _count(self, n: int) -> None:
+        """Count messages kept; freeze them all every :data:`FREEZE_EVERY` (zenoh's thread)."""
+        before, self._kept = self._kept, self._kept + n
+        if before // FREEZE_EVERY != self._kept // FREEZE_EVERY:
+            gc.freeze()
 
     # ------------------------------------------------------------------ queries
 
