@@ -472,6 +472,7 @@ class ModuleComputer(Service):
                         log.exception("module %s: its tension loop failed; it leaves the rig "
                                       "and the other modules go on", module_id)
                         running.remove(entry)
+                        by_id.pop(module_id, None)  # handed no more setpoints
                         agent._drop_token()
                 flush()
                 if states:

@@ -173,6 +173,11 @@ async def test_one_loop_steps_a_computers_modules_and_batches_their_wire(paper_r
             assert agents[0].steps > steps + 100 and not runner.done()
             gone = [key for key, alive in tokens.drain() if not alive]
             assert any(key.endswith("/left-low") for key in gone)
+            watcher.publisher(keys.computer_setpoints(rig.name, "left")).put(TensionSetpoints(
+                computer="left", setpoints=tuple(
+                    TensionSetpoint(id=m, seq=2, epoch=1, tension=50.0) for m in ids)))
+            assert await until(lambda: agents[0].core.rejected == 2, 10.0)
+            assert agents[1].given == []  # the failed module is handed none to keep
             computer.stop()
             await asyncio.wait_for(runner, timeout=10.0)
     finally:
