@@ -86,6 +86,13 @@ async def test_32_modules_lift_hold_and_follow_a_square(bridge: RunningRig) -> N
 
 async def test_a_lost_module_computer_leaves_24_holding(bridge: RunningRig) -> None:
     ids = bridge.rig.module_ids
+
+    def arrived() -> bool:  # lifted here, or where the test before's square ended
+        status = bridge.fresh_status()
+        return status is not None and status.mode == "ACTIVE" and status.arrived and \
+            set(status.members) == set(ids)
+
+    assert await bridge.until(arrived, 60.0), bridge.where()
     with RigClient(bridge.rig.name, [bridge.procs.hub]) as client:
         assert client.goto(bridge.target.tolist()).ok, bridge.where()
     assert await bridge.until(lambda: bridge.settled(ids, HOLD_TOLERANCE), 30.0), \
