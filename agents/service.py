@@ -449,10 +449,9 @@ class ModuleComputer(Service):
         (:meth:`Agent.on_frame`, with its frame or None), then every command in one write."""
         assert self.shared is not None
         read_all, flush = self.shared.read_all, self.shared.flush
-        running = [(agent, agent.spec.id) for agent in self.agents]
-        by_id = {agent.spec.id: agent for agent in self.agents}
+        running = {agent.spec.id: agent for agent in self.agents}  # a failed one leaves it
         states, computer = self._states, self.computer
-        for agent, _ in running:
+        for agent in self.agents:
             agent.begin_loop()
         try:
             while not self._halt.is_set():
@@ -461,18 +460,16 @@ class ModuleComputer(Service):
                 if computer:
                     for batch in self._batches.drain():
                         for setpoint in batch.setpoints:
-                            owner = by_id.get(setpoint.id)
+                            owner = running.get(setpoint.id)
                             if owner is not None:
                                 owner.given.append(setpoint)
-                for entry in tuple(running):
-                    agent, module_id = entry
+                for module_id, agent in tuple(running.items()):
                     try:
                         agent.on_frame(frames.get(module_id), wall)
                     except Exception:
                         log.exception("module %s: its tension loop failed; it leaves the rig "
                                       "and the other modules go on", module_id)
-                        running.remove(entry)
-                        by_id.pop(module_id, None)  # handed no more setpoints
+                        del running[module_id]  # stepped no more, handed no setpoints
                         agent._drop_token()
                 flush()
                 if states:

@@ -132,7 +132,7 @@ class SimBus:
         """Send the queued commands, in one datagram."""
         if self._pending:
             pending, self._pending = self._pending, []
-            self._send(pending[0] if len(pending) == 1 else b"".join(pending))
+            self._send(b"".join(pending))
 
     def _send(self, payload: bytes) -> None:
         if self._sock is None or self._sim is None:

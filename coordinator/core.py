@@ -494,7 +494,7 @@ class CoordinatorCore:
         levers = self._geometry_of(ids)[1] @ rotation.T
         J = structure_matrix_from_units(units, levers)
         self._J = (ids, J)
-        self._held_wrench = self.held_wrench(now) if self.held else np.zeros(6)
+        self._held_wrench = self.held_wrench(now)
         self._estimate_external(J, ids, dt)
         ref = self._reference(now, dt)
         assert self.source is not None

@@ -16,7 +16,7 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Awaitable, Iterable
+from collections.abc import Awaitable, Callable, Iterable
 from typing import Any
 
 import numpy as np
@@ -104,7 +104,8 @@ class Coordinator(Service):
         """Each commanding cycle's parts, us (:data:`CYCLE_PARTS`)."""
         self.cycle_t: collections.deque[float] = collections.deque(maxlen=STATS_WINDOW)
         self._status_every = max(1, round((qp_rate or rig.rates.qp) / rig.rates.status))
-        self._setpoints: dict[str, Publisher] = {}  # by module, or by module computer
+        # by key builder and name: a module's setpoints, or a module computer's batch
+        self._setpoints: dict[tuple[Callable[[str, str], str], str], Publisher] = {}
         self._computers = {m.id: m.computer for m in rig.modules if m.computer}
         """The module computer of each module that has one: its setpoints go out, and its
         states come in, batched per computer."""
@@ -264,6 +265,14 @@ class Coordinator(Service):
                 log.info("the rig's coordinator token went: taking the rig")
                 self.take_rig()
 
+    def _setpoint_publisher(self, name: str, key: Callable[[str, str], str]) -> Publisher:
+        """The publisher of a module's setpoints or of a computer's batch, by its ``name``
+        (made once, on the ``key`` of the rig and that name)."""
+        pub = self._setpoints.get((key, name))
+        if pub is None:
+            pub = self._setpoints[(key, name)] = self.bridge.publisher(key(self.rig.name, name))
+        return pub
+
     def _checked_states(self) -> list[ModuleState]:
         """The states since the last cycle, oldest first: each module's own, and those of
         the module computers' batches; a state that is not its key's module's, or a batch's
@@ -318,18 +327,11 @@ class Coordinator(Service):
             computer = self._computers.get(sp.id)
             if computer:
                 batches.setdefault(computer, []).append(sp)
-                continue
-            pub = self._setpoints.get(sp.id)
-            if pub is None:
-                pub = self._setpoints[sp.id] = self.bridge.publisher(
-                    keys.module_setpoint(self.rig.name, sp.id))
-            pub.put(sp)
+            else:
+                self._setpoint_publisher(sp.id, keys.module_setpoint).put(sp)
         for computer, batch in batches.items():
-            pub = self._setpoints.get(computer)
-            if pub is None:
-                pub = self._setpoints[computer] = self.bridge.publisher(
-                    keys.computer_setpoints(self.rig.name, computer))
-            pub.put(TensionSetpoints(computer=computer, setpoints=tuple(batch)))
+            self._setpoint_publisher(computer, keys.computer_setpoints).put(
+                TensionSetpoints(computer=computer, setpoints=tuple(batch)))
         if out.payload is not None:
             self._payload.put(out.payload)
         done = time.perf_counter()

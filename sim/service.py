@@ -138,7 +138,7 @@ class Link:
         sendto = self._sock.sendto
         for peer, records in by_peer.items():
             with contextlib.suppress(OSError):
-                sendto(records[0] if len(records) == 1 else b"".join(records), peer)
+                sendto(b"".join(records), peer)
 
     def close(self) -> None:
         """Close the socket."""
