@@ -34,7 +34,10 @@ import numpy as np
 
 from schemas.rig import Rig
 
-PARTS = ("update_members", "estimate", "desired_wrench", "solve", "setpoints")
+PARTS = {"members": "membership.update", "estimate": "estimate",
+         "desired_wrench": "desired_wrench", "solve": "solve",
+         "setpoints": "allocation.setpoints"}
+"""Each timed part of the harness's cycle: its name in the table, and the core's method."""
 LIFT = 3.0  # s of the rig's time before the figures: every module a member, the lift under way
 
 
@@ -82,7 +85,11 @@ def scale_rig_file(modules: int) -> Path:
 
 
 def _timed(owner: Any, name: str, into: list[float]) -> None:
-    """Wrap ``owner.name`` so that each call's time (s) goes into ``into``."""
+    """Wrap ``owner.name`` (a dotted path: a part's method) so that each call's time (s)
+    goes into ``into``."""
+    *path, name = name.split(".")
+    for part in path:
+        owner = getattr(owner, part)
     inner: Callable[..., Any] = getattr(owner, name)
 
     def timed(*args: Any, **kwargs: Any) -> Any:
@@ -105,18 +112,19 @@ def measure(modules: int, seconds: float = 1.0) -> ScaleRow:
     h.run(LIFT)
     core = h.coordinator
     times: dict[str, list[float]] = {name: [] for name in ("cycle", "world", "agent", *PARTS)}
-    for name in ("cycle", *PARTS):
-        _timed(core, name, times[name])
+    _timed(core, "cycle", times["cycle"])
+    for name, method in PARTS.items():
+        _timed(core, method, times[name])
     _timed(h.world, "step", times["world"])
     _timed(next(iter(h.agents.values())), "step", times["agent"])
     captured: list[tuple[Any, ...]] = []
-    solve = core.solver.solve
+    solve = core.allocation.solver.solve
 
     def keep(J: Any, w: Any, lo: Any, hi: Any, **kwargs: Any) -> Any:
         captured[:] = [(J, w, lo, hi, kwargs)]
         return solve(J, w, lo, hi, **kwargs)
 
-    core.solver.solve = keep  # type: ignore[method-assign, assignment]
+    core.allocation.solver.solve = keep  # type: ignore[method-assign, assignment]
     h.run(seconds)
     J, w, lo, hi, kwargs = captured[0]
     ours = solve(J, w, lo, hi, **kwargs).tensions
@@ -129,7 +137,7 @@ def measure(modules: int, seconds: float = 1.0) -> ScaleRow:
     return ScaleRow(modules, rig.name, cycle, us(times["cycle"], 99),
                     {name: us(times[name]) for name in PARTS}, cycle / modules,
                     us(times["world"]), us(times["agent"]),
-                    float(np.max(np.abs(ours - reference))), len(core.active))
+                    float(np.max(np.abs(ours - reference))), len(core.membership.active))
 
 
 def bench_scale(sizes: Sequence[int], seconds: float = 1.0,

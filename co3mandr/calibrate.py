@@ -285,7 +285,7 @@ class HarnessMover:
         self.h.run(6.0)  # rest, then the lift to the hold
 
     def rest(self) -> dict[str, CableReading]:
-        return {m: rest_reading(r) for m, r in self.h.coordinator.rest_readings().items()}
+        return {m: rest_reading(r) for m, r in self.h.coordinator.rest.readings().items()}
 
     def place(self, found: Calibration, watch: bool = False) -> None:
         ids, bases, headings, offsets = placement(self.h.rig, found)

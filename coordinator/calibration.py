@@ -36,8 +36,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import least_squares
 
-from coordinator.core import estimated_dof
-from schemas.frames import rpy_to_matrix
+from coordinator.estimator import estimated_dof
+from schemas.frames import base_rotations, exit_point, rpy_to_matrices, rpy_to_matrix
 from schemas.rig import GRAVITY, Rig
 
 PRIOR_BASE = 0.5  # m: a tape measure's base position, one sigma (weak on purpose)
@@ -138,16 +138,6 @@ def _condition(information: np.ndarray, n_modules: int) -> float:
     return float(eig[-1] / eig[0]) if eig[0] > 0.0 else math.inf
 
 
-def _rotations(rpy: np.ndarray) -> np.ndarray:
-    """n x 3 x 3 rotations of n roll-pitch-yaw rows (:func:`schemas.frames.rpy_to_matrix`)."""
-    r, p, y = rpy[:, 0], rpy[:, 1], rpy[:, 2]
-    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    return np.stack([
-        np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], axis=-1),
-        np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], axis=-1),
-        np.stack([-sp, cp * sr, cp * cr], axis=-1)], axis=1)
-
-
 def _exp(w: np.ndarray) -> np.ndarray:
     """n x 3 x 3 rotations of n rotation vectors (Rodrigues)."""
     angle = np.linalg.norm(w, axis=1)
@@ -193,7 +183,7 @@ class _Problem:
         self.attachment = np.array([attachments[self.ids[i]] for i in self.module])
         self.rest_position = np.asarray(rest.position, dtype=float)
         self.rest_rotation = rpy_to_matrix(rest.rpy)
-        self.sent_rotation = _rotations(np.array([p.rpy for p in poses], dtype=float)) \
+        self.sent_rotation = rpy_to_matrices(np.array([p.rpy for p in poses], dtype=float)) \
             if poses else np.zeros((0, 3, 3))
         self.start_base = np.array([s.base_position for s in self.specs], dtype=float)
         self.start_heading = np.array([s.heading for s in self.specs], dtype=float)
@@ -238,9 +228,8 @@ class _Problem:
     def residuals(self, x: np.ndarray) -> np.ndarray:
         base, heading, zero, tilt, positions, turns = self.unpack(x)
         i, k = self.module, self.pose
-        rpy = np.column_stack([tilt[i], heading[i]])
-        r_base = _rotations(rpy)
-        exits = base[i] + np.einsum("nij,nj->ni", r_base, self.exit)
+        r_base = base_rotations(heading[i], tilt[i])
+        exits = exit_point(base[i], r_base, self.exit)
         moved = k >= 0
         kk = np.where(moved, k, 0)
         if self.n_poses:

@@ -84,9 +84,10 @@ class Commands:
 
     def __init__(self, core: CoordinatorCore) -> None:
         self.core = core
+        self.director = director = core.director
         rig = core.rig
-        self.translations = core.box.axes
-        self.rotations = core.rotation_axes.astype(bool)
+        self.translations = director.box.axes
+        self.rotations = director.rotation_axes.astype(bool)
         self.plane = "xz" if 1 not in rig.dof else "xy"
         self.lapsed_ms = 0.0  # how late the newest jog renewal came (0: in time)
 
@@ -102,7 +103,7 @@ class Commands:
         except CommandError as exc:
             return OperatorReply(ok=False, message=f"{command.command}: {exc}")
         data: dict[str, Any] = {
-            "motion": float(self.core.motion), "source": source.name,
+            "motion": float(self.director.motion), "source": source.name,
             "duration_s": source.duration if math.isfinite(source.duration) else -1.0}
         if name == "jog":
             data["lapsed_ms"] = self.lapsed_ms  # > 0: the renewal came late
@@ -125,7 +126,7 @@ class Commands:
                                                                                 np.ndarray]:
         """A position (3) or pose (6: position and rpy) on the controlled axes only."""
         position = values[:3]
-        current = self.core.current_reference()
+        current = self.director.current_reference()
         if np.any(~self.translations & (np.abs(position - current.position) > 1e-6)):
             axis = "xyz"[int(np.argmax(~self.translations))]
             raise CommandError(f"{where}: the rig does not control {axis}; keep it at "
@@ -142,7 +143,7 @@ class Commands:
                      ) -> None:
         """Every target, then every pose along the way to it, inside the workspace of the
         members now."""
-        reach, members = self.core.reach, self.core.active
+        reach, members = self.core.reach, self.core.membership.active
         label = "waypoint {k}" if len(poses) > 1 else "the target"
         for k, (goal, goal_rotation) in enumerate(poses):
             problem = reach.problem(goal, goal_rotation, members)
@@ -158,33 +159,34 @@ class Commands:
     # ------------------------------------------------------------------ the commands
 
     def _hold(self, args: dict[str, Any], now: float) -> tuple[Source, str]:
-        ref = self.core.current_reference()
-        source = self.core.switch(Hold(ref.position, ref.rotation), now)
+        ref = self.director.current_reference()
+        source = self.director.switch(Hold(ref.position, ref.rotation), now)
         p = ref.position
         return source, f"holding at ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m"
 
     def _stop(self, args: dict[str, Any], now: float) -> tuple[Source, str]:
-        source = self.core.switch(Stop(self.core.current_reference(), self.core.limits,
-                                       now), now)
+        director = self.director
+        source = director.switch(Stop(director.current_reference(), director.limits, now),
+                                 now)
         return source, f"stopping within {source.duration:.2f} s, then holding"
 
     def _goto(self, args: dict[str, Any], now: float) -> tuple[Source, str]:
-        core = self.core
-        start = core.current_reference()
+        director = self.director
+        start = director.current_reference()
         values = _vector(args, "position", 3)
         if "rpy" in args:
             values = np.concatenate([values, _vector(args, "rpy", 3)])
         goal, rotation = self._pose(values, "args.position", start.rotation)
-        speed = _positive(args, "speed", "m/s", core.limits.speed)
+        speed = _positive(args, "speed", "m/s", director.limits.speed)
         self._check_moves(start, [(goal, rotation)])
-        source = core.move_to((float(goal[0]), float(goal[1]), float(goal[2])), now, speed,
+        source = director.move_to((float(goal[0]), float(goal[1]), float(goal[2])), now, speed,
                               rotation)
         return source, (f"moving to ({goal[0]:.3f}, {goal[1]:.3f}, {goal[2]:.3f}) m in "
                         f"{source.duration:.1f} s")
 
     def _path(self, args: dict[str, Any], now: float) -> tuple[Source, str]:
-        core = self.core
-        start = core.current_reference()
+        director = self.director
+        start = director.current_reference()
         if ("square" in args) == ("waypoints" in args):
             raise CommandError("needs either args.square (size, m) or args.waypoints")
         if "square" in args:
@@ -223,18 +225,18 @@ class Commands:
                 loops != int(loops) or not 1 <= loops <= MAX_LOOPS:
             raise CommandError(f"args.loops must be a whole number from 1 to {MAX_LOOPS}, "
                                f"got {loops!r}")
-        speed = _positive(args, "speed", "m/s", core.limits.speed)
+        speed = _positive(args, "speed", "m/s", director.limits.speed)
         self._check_moves(start, poses)
         if int(loops) > 1:  # the way back from the last waypoint to the first
             self._check_moves(Reference.at_rest(*poses[-1]), poses[:1])
-        source = Path(start, poses, core.limits.with_speed(speed), now, int(loops))
-        core.switch(source, now)
-        core.goal, core.goal_rotation = poses[-1]
+        source = Path(start, poses, director.limits.with_speed(speed), now, int(loops))
+        director.switch(source, now)
+        director.goal, director.goal_rotation = poses[-1]
         return source, (f"following {len(poses)} waypoints x {int(loops)} in "
                         f"{source.duration:.1f} s")
 
     def _jog(self, args: dict[str, Any], now: float) -> tuple[Source, str]:
-        core = self.core
+        director = self.director
         velocity = _vector(args, "velocity", 3)
         spin = _vector(args, "angular_velocity", 3, [0.0, 0.0, 0.0])
         for values, axes, label in ((velocity, self.translations, "velocity"),
@@ -247,12 +249,12 @@ class Commands:
                 not 0.0 < ttl_ms <= JOG_TTL_MAX_MS:
             raise CommandError(f"args.ttl_ms must be in (0, {JOG_TTL_MAX_MS:g}] ms, "
                                f"got {ttl_ms!r}")
-        source = core.source
+        source = director.source
         self.lapsed_ms = 0.0
         if not isinstance(source, Jog):  # a renewal keeps the jog (and its motion number)
-            source = Jog(core.current_reference(), core.limits, core.box,
-                         core.rotation_axes)
-            core.switch(source, now)
+            source = Jog(director.current_reference(), director.limits, director.box,
+                         director.rotation_axes)
+            director.switch(source, now)
         elif now > source.expires:  # a renewal that came after its jog had lapsed
             self.lapsed_ms = (now - source.expires) * 1e3
         source.renew(velocity, spin, ttl_ms / 1000.0, now)
@@ -263,18 +265,19 @@ class Commands:
                         f"unless renewed{late}")
 
     def _amplify(self, args: dict[str, Any], now: float) -> tuple[Source, str]:
-        core = self.core
+        director = self.director
         on = args.get("on", True)
         if not isinstance(on, bool):
             raise CommandError(f"args.on must be true or false, got {on!r}")
-        settings = core.rig.amplify
+        settings = self.core.rig.amplify
         mass = _positive(args, "mass", "kg") or settings.mass
         damping = _positive(args, "damping", "N s/m") or settings.damping
         if not on:
-            if not isinstance(core.source, Amplify):
+            if not isinstance(director.source, Amplify):
                 raise CommandError("force amplification is not on")
             return self._stop(args, now)
-        source = core.switch(Amplify(core.current_reference(), core.limits, core.box,
-                                     Admittance(mass, damping, settings.deadband)), now)
+        source = director.switch(Amplify(director.current_reference(), director.limits,
+                                         director.box,
+                                         Admittance(mass, damping, settings.deadband)), now)
         return source, (f"force amplification on: virtual mass {mass:g} kg, damping "
                         f"{damping:g} N s/m")

@@ -25,6 +25,12 @@ VECTOR_FROM = 24  # cables from which the steps run over arrays, not plain float
 DAMPING = 1e-3  # Levenberg damping of the normal equations (their scale is 1 / sigma^2 ~ 1e4)
 
 
+def estimated_dof(dof: tuple[int, ...]) -> tuple[int, ...]:
+    """The pose coordinates the estimator solves for: the controlled ones, plus the rotation
+    in the plane of a planar x-z rig (uncontrolled, but the payload still turns in it)."""
+    return tuple(sorted(set(dof) | {4})) if set(dof) == {0, 2} else dof
+
+
 class PoseEstimator:
     """Forward kinematics by weighted least squares, warm-started from the last pose.
 

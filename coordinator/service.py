@@ -225,7 +225,7 @@ class Coordinator(Service):
             if alive:
                 self._ask_info(module_id, now)
         for module_id, request in list(self._token_requests.items()):
-            if request.drain_keys() and not core.members[module_id].alive:
+            if request.drain_keys() and not core.membership.members[module_id].alive:
                 core.on_alive(module_id, True)
                 log.warning("module %s token alive, asked again: its states came while its "
                             "token read gone", module_id)
@@ -246,7 +246,7 @@ class Coordinator(Service):
         if now < self._quarantine_until:
             states = []  # the backlog of a stall: old states stamped as new on arrival
         for state in states:
-            member = core.members.get(state.id)
+            member = core.membership.members.get(state.id)
             if member is not None and member.info is None and member.alive:
                 self._ask_info(state.id, now)
             if member is not None and not member.alive:
@@ -315,7 +315,7 @@ class Coordinator(Service):
         if not self.commanding:
             return
         taken = time.perf_counter()
-        out = self.core.cycle(now)
+        out = self.core.cycle(now, time.time())
         cycled = time.perf_counter()
         for module_id in out.joined:
             log.info("module %s joined: ramping in over %.1f s", module_id,
@@ -389,7 +389,7 @@ class Coordinator(Service):
         if name == "reset":
             return self._reset(command).encode()
         if name == "rest":
-            rest = self.core.rest_readings()
+            rest = self.core.rest.readings()
             return OperatorReply(ok=bool(rest), message=f"{len(rest)} modules read at rest"
                                  if rest else "no readings at rest (the rig was at work when "
                                  "this coordinator started)",
@@ -400,9 +400,9 @@ class Coordinator(Service):
         if not self.commanding:
             return OperatorReply(ok=False, message=f"{name}: this coordinator stands by: "
                                  "another one commands the rig").encode()
-        motion = self.core.motion
+        motion = self.core.director.motion
         reply = self.commands.execute(command, now)
-        if reply.ok and self.core.motion != motion:  # not every renewal of a jog
+        if reply.ok and self.core.director.motion != motion:  # not every renewal of a jog
             log.info("operator %s: %s", name, reply.message)
         return reply.encode()
 

@@ -125,6 +125,46 @@ def base_rotation(heading: float, tilt: Vector) -> np.ndarray:
     return rpy_to_matrix((float(tilt[0]), float(tilt[1]), float(heading)))
 
 
+def rpy_to_matrices(rpy: np.ndarray) -> np.ndarray:
+    """n x 3 x 3 rotations of n roll-pitch-yaw rows (:func:`rpy_to_matrix`, vectorised)."""
+    rpy = np.asarray(rpy, dtype=float).reshape(-1, 3)
+    r, p, y = rpy[:, 0], rpy[:, 1], rpy[:, 2]
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    return np.stack([
+        np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], axis=-1),
+        np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], axis=-1),
+        np.stack([-sp, cp * sr, cp * cr], axis=-1)], axis=1)
+
+
+def base_rotations(headings: np.ndarray, tilts: np.ndarray) -> np.ndarray:
+    """n x 3 x 3 base orientations of n headings (rad) and n tilts (roll, pitch; rad):
+    :func:`base_rotation`, vectorised."""
+    headings = np.asarray(headings, dtype=float).reshape(-1)
+    tilts = np.asarray(tilts, dtype=float).reshape(-1, 2)
+    return rpy_to_matrices(np.column_stack([tilts, headings]))
+
+
+def exit_point(base: Vector, rotation: np.ndarray, exit: Vector) -> np.ndarray:
+    """A module's cable exit point in the world, ``base + R exit``: its base's position
+    (world), its base's orientation ``R`` (:func:`base_rotation`) and its ``exit`` in its
+    base's frame. Over n modules at once: n x 3 bases, n x 3 x 3 rotations, n x 3 exits."""
+    rotation = np.asarray(rotation, dtype=float)
+    exit_ = np.asarray(exit, dtype=float)
+    if rotation.ndim == 3:
+        return np.asarray(base, dtype=float) + np.einsum("nij,nj->ni", rotation, exit_)
+    return np.asarray(base, dtype=float) + rotation @ exit_
+
+
+def base_of(anchor: Vector, rotation: np.ndarray, exit: Vector) -> np.ndarray:
+    """The inverse of :func:`exit_point`: where a module's base stands, ``anchor - R exit``,
+    for its exit point ``anchor`` (world)."""
+    rotation = np.asarray(rotation, dtype=float)
+    exit_ = np.asarray(exit, dtype=float)
+    if rotation.ndim == 3:
+        return np.asarray(anchor, dtype=float) - np.einsum("nij,nj->ni", rotation, exit_)
+    return np.asarray(anchor, dtype=float) - rotation @ exit_
+
+
 def tilt_from_gravity(accel: Vector) -> tuple[float, float]:
     """The (roll, pitch) of a base at rest from what its accelerometer reads (the reaction to
     gravity, in the base's frame: ``R' (0, 0, g)``)."""

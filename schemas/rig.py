@@ -20,7 +20,7 @@ import numpy as np
 
 from schemas.detectors import CableRules
 from schemas.errors import RigError
-from schemas.frames import base_rotation, rpy_to_matrix
+from schemas.frames import base_rotation, exit_point, rpy_to_matrix
 from schemas.messages import ID_PATTERN
 from schemas.units import parse_quantity
 
@@ -143,7 +143,7 @@ class ModuleSpec:
         """The module standing at another base pose (its anchor moved with it)."""
         b = (float(base[0]), float(base[1]), float(base[2]))
         t = (float(tilt[0]), float(tilt[1]))
-        anchor = np.asarray(b) + base_rotation(heading, t) @ np.asarray(self.exit, dtype=float)
+        anchor = exit_point(b, base_rotation(heading, t), self.exit)
         return dataclasses.replace(
             self, base=b, heading=float(heading), tilt=t,
             anchor=(float(anchor[0]), float(anchor[1]), float(anchor[2])),
@@ -702,7 +702,7 @@ def _read_placement(t: _Table, entry: Mapping[str, Any]) -> tuple[
     heading = _quantity(t, "heading", "angle", 0.0)
     tilt = _vector(t, "tilt", 2, "angle", [0.0, 0.0])
     exit_ = _vector(t, "exit", 3, "length", [0.0, 0.0, 0.0])
-    anchor = np.asarray(base) + base_rotation(heading, tilt) @ np.asarray(exit_)
+    anchor = exit_point(base, base_rotation(heading, tilt), exit_)
     return (base[0], base[1], base[2]), heading, (tilt[0], tilt[1]), \
         (exit_[0], exit_[1], exit_[2]), tuple(float(a) for a in anchor)
 

@@ -30,7 +30,13 @@ from typing import Any
 
 import numpy as np
 
-from schemas.frames import base_rotation, matrix_to_quat, rotation_vector_to_matrix, skew
+from schemas.frames import (
+    base_rotations,
+    exit_point,
+    matrix_to_quat,
+    rotation_vector_to_matrix,
+    skew,
+)
 from schemas.rig import GRAVITY, Drive, Rig
 
 GROUND_STIFFNESS = 2e5  # N/m, the floor the payload starts on
@@ -156,7 +162,7 @@ class World:
         self.ids = rig.module_ids
         self._where = {module_id: i for i, module_id in enumerate(self.ids)}
         self.placements = true_placements(rig)
-        self._exits = [np.asarray(m.exit, dtype=float) for m in rig.modules]
+        self._exits = np.array([m.exit for m in rig.modules], dtype=float).reshape(-1, 3)
         self.anchors = np.zeros((len(self.ids), 3))
         self._creep: dict[int, tuple[np.ndarray, np.ndarray, float]] = {}
         self._place()
@@ -266,10 +272,11 @@ class World:
 
     def _place(self) -> None:
         """The exit points and base orientations from where the modules stand now."""
-        self.base_rotations = [base_rotation(p.heading, p.tilt) for p in self.placements]
-        for i, (p, rotation) in enumerate(zip(self.placements, self.base_rotations,
-                                              strict=True)):
-            self.anchors[i] = np.asarray(p.base) + rotation @ self._exits[i]
+        rotations = base_rotations(np.array([p.heading for p in self.placements]),
+                                   np.array([p.tilt for p in self.placements]))
+        self.base_rotations = list(rotations)
+        self.anchors[:] = exit_point(np.array([p.base for p in self.placements]), rotations,
+                                     self._exits)
         self._base_t = [r.T.tolist() for r in self.base_rotations]
         self._gravity = [(GRAVITY * r[2][0], GRAVITY * r[2][1], GRAVITY * r[2][2])
                          for r in (rot.tolist() for rot in self.base_rotations)]

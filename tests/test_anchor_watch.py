@@ -42,7 +42,7 @@ def _until(h: Harness, seconds: float, done: object) -> float | None:
 def _exit_error(h: Harness, module_id: str) -> float:
     """How far the coordinator's exit point of a module is from the true one (m)."""
     i = h.rig.module_ids.index(module_id)
-    return float(np.linalg.norm(h.coordinator._anchors[i] - h.world.anchors[i]))
+    return float(np.linalg.norm(h.coordinator.placement.anchors[i] - h.world.anchors[i]))
 
 
 @pytest.mark.parametrize(("offset", "tilt", "over"),
@@ -106,5 +106,5 @@ def test_no_false_alarm_holding_moving_joining_and_leaving(watched: Harness) -> 
     h.run(3.0)
     h.add("left-low")
     h.run(5.0)
-    assert set(h.coordinator.active) == set(h.rig.module_ids)
+    assert set(h.coordinator.membership.active) == set(h.rig.module_ids)
     assert not alarms, alarms

@@ -237,7 +237,7 @@ def test_the_coordinator_asks_again_for_a_token_read_gone_while_states_come(
     coordinator.start()
     module = rig.module_ids[0]
     token = bridge.token(keys.alive_module(rig.name, module))
-    member = coordinator.core.members[module]
+    member = coordinator.core.membership.members[module]
     now = time.monotonic()
     assert _until(lambda: bool(coordinator._take_inputs(time.monotonic())) or member.alive)
     coordinator.core.on_alive(module, False)  # the late end of its old token

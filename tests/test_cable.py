@@ -152,7 +152,7 @@ def test_the_coordinator_drops_a_module_whose_cable_broke(paper_rig: Rig) -> Non
                 s = dataclasses.replace(s, tension=tension)
             core.on_state(s, t)
         core.cycle(t)
-    assert "right-low" not in core.active
+    assert "right-low" not in core.membership.active
     assert core.status(t).out == ("right-low: cable: broken (0.3 N, floor 30 N)",)
     # its reset is refused while the cable reads slack; once taut again, it is a member again
     assert core.reset("right-low") == "the cable still reads 0.3 N (slack)"
@@ -161,7 +161,7 @@ def test_the_coordinator_drops_a_module_whose_cable_broke(paper_rig: Rig) -> Non
     for s in states_at(paper_rig, POSE):
         core.on_state(dataclasses.replace(s, seq=2 * (k + 2)), t + 0.002)
     assert core.reset("right-low") == ""
-    assert "right-low" in core.current_members(t + 0.002) and core.status(t).out == ()
+    assert "right-low" in core.membership.current(t + 0.002) and core.status(t).out == ()
 
 
 def test_a_cut_cable_in_the_rig_is_survived_and_two_are_safe(paper_rig: Rig) -> None:
@@ -174,7 +174,7 @@ def test_a_cut_cable_in_the_rig_is_survived_and_two_are_safe(paper_rig: Rig) -> 
     h.run(paper_rig.safety.cable.confirm_time)  # past the confirm time
     assert h.agents["right-low"].mode is ModuleMode.FAULT
     h.run(3.0)
-    assert "right-low" not in h.coordinator.active
+    assert "right-low" not in h.coordinator.membership.active
     assert h.coordinator.mode is CoordinatorMode.ACTIVE
     assert np.linalg.norm(h.world.position - origin) < 0.02
     assert h.coordinator.status(h.t).out[0].startswith("right-low: cable: broken")
@@ -228,4 +228,4 @@ def test_a_frozen_agents_first_states_are_not_a_snap(paper_rig: Rig) -> None:
         s = dataclasses.replace(states_at(paper_rig, POSE)[3], tension=tension,
                                 seq=2 * (k + 1 + j), stamp=0.002 * (k + 1) + 3.0 + 0.002 * j)
         core.on_state(s, s.stamp)
-    assert core.members["right-low"].cable.verdict == ""
+    assert core.membership.members["right-low"].cable.verdict == ""

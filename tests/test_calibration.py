@@ -18,7 +18,7 @@ from coordinator.calibration import (
     calibrate,
     plan_poses,
 )
-from coordinator.core import estimated_dof
+from coordinator.estimator import estimated_dof
 from coordinator.statics import solve_at_pose
 from schemas.frames import base_rotation, rpy_to_matrix
 from schemas.rig import GRAVITY, Rig, load_rig
@@ -137,15 +137,15 @@ def test_a_tape_measured_rig_lifts_on_base_poses_aligned_at_rest(paper_rig: Rig)
     rig = placed(paper_rig, 5)
     h = Harness(rig, seed=5, latency_steps=1, bus_latency_steps=1)
     h.run(6.0)
-    assert set(h.coordinator.aligned) == set(rig.module_ids)
-    assert max(h.coordinator.aligned.values()) > 0.05  # the tape's error, found at rest
+    assert set(h.coordinator.placement.aligned) == set(rig.module_ids)
+    assert max(h.coordinator.placement.aligned.values()) > 0.05  # the tape's error, found at rest
     assert np.linalg.norm(h.coordinator.estimator.position - h.world.position) < 0.025
     held = h.world.position.copy()
     h.run(1.0)
     assert np.linalg.norm(h.world.position - held) < 0.005  # still at the hold
     exact = Harness(paper_rig, latency_steps=1, bus_latency_steps=1)
     exact.run(0.5)
-    assert exact.coordinator.aligned == {}
+    assert exact.coordinator.placement.aligned == {}
 
 
 def test_a_module_joining_at_rest_starts_the_rest_readings_anew(paper_rig: Rig) -> None:
@@ -153,16 +153,16 @@ def test_a_module_joining_at_rest_starts_the_rest_readings_anew(paper_rig: Rig) 
     pose's readings are gathered anew once it is a member, so that all four are aligned on
     as many readings, each of a taut cable at rest."""
     from co3mandr.harness import Harness
-    from coordinator.core import REST_TIME
+    from coordinator.placement import REST_TIME
 
     rig = placed(paper_rig, 5)
     h = Harness(rig, modules=rig.module_ids[:3], seed=5, latency_steps=1, bus_latency_steps=1)
     h.run(0.2)
-    assert set(h.coordinator.rest_readings()) == set(rig.module_ids[:3])
+    assert set(h.coordinator.rest.readings()) == set(rig.module_ids[:3])
     h.add(rig.module_ids[3])
     h.run(REST_TIME + 0.5)
-    assert set(h.coordinator.aligned) == set(rig.module_ids)  # every one, the late one too
-    counts = {m: total[7] for m, total in h.coordinator._rest.items()}
+    assert set(h.coordinator.placement.aligned) == set(rig.module_ids)  # the late one too
+    counts = h.coordinator.rest.counts()
     assert len(set(counts.values())) == 1, counts  # one window, the same for all four
     h.run(5.0)
     assert np.linalg.norm(h.coordinator.estimator.position - h.world.position) < 0.025
@@ -180,7 +180,7 @@ def test_the_place_command_moves_the_bases_all_or_none(paper_rig: Rig) -> None:
 
     core = CoordinatorCore(paper_rig, epoch=1)
     service = SimpleNamespace(rig=paper_rig, core=core)
-    before = core._anchors.copy()
+    before = core.placement.anchors.copy()
     ids = "left-up,right-low"
     bases = [list(paper_rig.module(m).base_position) for m in ids.split(",")]
     bases[0][2] += 0.01
@@ -197,11 +197,12 @@ def test_the_place_command_moves_the_bases_all_or_none(paper_rig: Rig) -> None:
     far = [[v + 0.6 for v in bases[0]], bases[1]]
     assert "more than" in place(**{**good, "bases": far})
     assert "watch must be" in place(**{**good, "watch": "yes"})
-    assert np.array_equal(core._anchors, before) and not core._length_offsets.any()
+    placement = core.placement
+    assert np.array_equal(placement.anchors, before) and not placement.length_offsets.any()
     assert place(**good, watch=True) == ""
-    moved = core._anchors - before
+    moved = core.placement.anchors - before
     assert moved[0][2] == pytest.approx(0.01) and not moved[1:3].any()
-    assert core._length_offsets[0] == 0.002 and core.watching
+    assert core.placement.length_offsets[0] == 0.002 and core.watching
 
 
 def test_by_hand_the_paper_rig_is_found_to_millimetres() -> None:

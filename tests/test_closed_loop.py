@@ -65,7 +65,7 @@ def test_losing_a_module_and_rejoining(paper_rig: Rig, lifted: Harness) -> None:
     before = h.world.position.copy()
     h.remove("left-low")
     h.run(0.01)
-    assert "left-low" not in h.coordinator.active
+    assert "left-low" not in h.coordinator.membership.active
     worst = 0.0
     for _ in range(2000):
         h.step()
@@ -83,7 +83,7 @@ def test_losing_a_module_and_rejoining(paper_rig: Rig, lifted: Harness) -> None:
             joined = h.t if joined is None else joined
             sent.append((h.t - joined, sp.tension))
             last_seq = sp.seq
-    assert "left-low" in h.coordinator.active
+    assert "left-low" in h.coordinator.membership.active
     # from what it holds, within the ramp's envelope: its range over ramp_in
     ramp, spec = paper_rig.safety.ramp_in, paper_rig.module("left-low")
     pinned = sent[0][1]
@@ -102,15 +102,17 @@ def test_a_lost_members_braked_cable_keeps_its_share_ramped_out(paper_rig: Rig,
         worst = 0.0
         for _ in range(1500):
             if not keep_share:
-                h.coordinator.held.clear()  # as if it carried nothing from the moment it went
+                # as if it carried nothing from the moment it went
+                h.coordinator.membership.held.clear()
             h.step()
             worst = max(worst, float(np.linalg.norm(h.world.position - before)))
         return worst, h
 
     kept, h = excursion(True)
     dropped, _ = excursion(False)
-    assert h.coordinator.mode is CoordinatorMode.ACTIVE and "left-up" not in h.coordinator.active
-    assert h.coordinator.held == {}  # ramped out within ramp_in (0.5 s of the 1.5 s)
+    members = h.coordinator.membership
+    assert h.coordinator.mode is CoordinatorMode.ACTIVE and "left-up" not in members.active
+    assert members.held == {}  # ramped out within ramp_in (0.5 s of the 1.5 s)
     assert kept < 0.01, kept  # its share handed over as a leaving module's would be
     assert kept < 0.5 * dropped, (kept, dropped)  # (taken from it at once: 18 mm here)
 
@@ -132,7 +134,7 @@ def test_slack_modules_join_a_held_payload_without_letting_it_down(paper_rig: Ri
         h.step()
         worst = max(worst, float(np.linalg.norm(h.world.position - before)))
         peak = max(peak, float(h.world.tensions.max()))
-    assert set(h.coordinator.active) == set(paper_rig.module_ids)
+    assert set(h.coordinator.membership.active) == set(paper_rig.module_ids)
     assert worst < 0.03, worst
     # taken up at take_up_speed, the cables come taut with a jolt, not a snap: within Tmax
     # (without the wait they snapped taut under the falling payload at 435 N)
@@ -171,10 +173,10 @@ def test_a_sensor_dropout_or_a_jammed_drum_faults_that_module_only(paper_rig: Ri
     h = copy.deepcopy(lifted)  # lifted once for the module: 6 s of simulated time
     getattr(h.world, fault)("right-low")
     if fault == "stick_motor":  # a jam shows once the module must change its tension
-        h.coordinator.move_to((0.3, 0.0, 1.2), h.t, speed=0.2)
+        h.coordinator.director.move_to((0.3, 0.0, 1.2), h.t, speed=0.2)
     h.run(2.5)
     assert h.agents["right-low"].mode is ModuleMode.FAULT
-    assert "right-low" not in h.coordinator.active
+    assert "right-low" not in h.coordinator.membership.active
     others = [m for m in paper_rig.module_ids if m != "right-low"]
     assert all(h.agents[m].mode is ModuleMode.ACTIVE for m in others)
     assert h.coordinator.mode is CoordinatorMode.ACTIVE

@@ -64,12 +64,12 @@ BAD: list[tuple[str, dict[str, Any], str]] = [
 def test_a_bad_command_changes_nothing_and_says_why(lifted: Harness, name: str,
                                                     args: dict[str, Any], problem: str) -> None:
     core = lifted.coordinator
-    before = (core.source, core.motion, core.goal.copy())
+    before = (core.director.source, core.director.motion, core.director.goal.copy())
     reply = lifted.command(name, **args)
     assert not reply.ok
     assert problem in reply.message, reply.message
-    assert (core.source, core.motion) == before[:2]
-    assert core.goal == pytest.approx(before[2])
+    assert (core.director.source, core.director.motion) == before[:2]
+    assert core.director.goal == pytest.approx(before[2])
 
 
 def test_motion_commands_are_refused_while_safe(paper_rig: Rig) -> None:
@@ -133,7 +133,7 @@ def test_a_jog_moves_the_payload_and_stops_when_it_is_not_renewed(paper_rig: Rig
     z = h.world.position[2]
     h.run(1.0)
     assert abs(h.world.position[2] - z) < 0.003
-    assert h.coordinator.source is not None and h.coordinator.source.done(h.t)
+    assert h.coordinator.director.source is not None and h.coordinator.director.source.done(h.t)
 
 
 @pytest.mark.parametrize("bus_latency_ms", [0, 20])
@@ -176,14 +176,14 @@ def test_amplification_survives_every_member_being_lost_for_a_moment(paper_rig: 
     h = copy.deepcopy(lifted)  # lifted once for the module: 7 s of simulated time
     assert h.command("amplify", mass=20.0).ok
     h.run(0.5)
-    motion = h.coordinator.motion
+    motion = h.coordinator.director.motion
     for module_id in paper_rig.module_ids:  # the network stalls: no state reaches it
-        h.coordinator.members[module_id].state_t = -1e9
+        h.coordinator.membership.members[module_id].state_t = -1e9
     h.coordinator.cycle(h.t)
     assert h.coordinator.mode is CoordinatorMode.IDLE
     h.run(2.0)  # the states flow again
-    source = h.coordinator.source
+    source = h.coordinator.director.source
     assert source is not None and source.name == "amplify"  # the operator's mode is kept
     assert source.admittance.mass == 20.0  # type: ignore[attr-defined]
-    assert h.coordinator.motion == motion and h.coordinator.mode is CoordinatorMode.ACTIVE
+    assert h.coordinator.director.motion == motion and h.coordinator.mode is CoordinatorMode.ACTIVE
     assert np.linalg.norm(h.world.position - paper_rig.control.hold_position) < 0.02

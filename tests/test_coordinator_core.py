@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from agents.core import module_info
-from coordinator.core import JOIN_TAUT, CoordinatorCore, CycleOutput
+from coordinator.core import CoordinatorCore
 from coordinator.estimator import PoseEstimator
 from coordinator.geometry import cable_vectors
+from coordinator.membership import JOIN_TAUT
 from schemas.frames import rpy_to_matrix
 from schemas.messages import (
     CoordinatorMode,
@@ -49,21 +50,21 @@ def ready(rig: Rig, now: float = 0.0) -> CoordinatorCore:
 
 def test_members_need_token_info_and_fresh_state(paper_rig: Rig) -> None:
     core = ready(paper_rig)
-    assert core.current_members(0.0) == paper_rig.module_ids
+    assert core.membership.current(0.0) == paper_rig.module_ids
     core.on_alive("left-low", False)
-    assert "left-low" not in core.current_members(0.0)
+    assert "left-low" not in core.membership.current(0.0)
     lost = paper_rig.safety.lost_after
-    assert core.current_members(lost + 0.01) == ()  # every state stale
+    assert core.membership.current(lost + 0.01) == ()  # every state stale
     bad = dataclasses.replace(module_info(paper_rig, "right-up"), anchor=(9.0, 0.0, 9.0))
     assert "differs from the rig file" in core.on_info(bad)
-    assert "right-up" not in core.current_members(0.0)
+    assert "right-up" not in core.membership.current(0.0)
 
 
 def test_fault_modules_are_not_members(paper_rig: Rig) -> None:
     core = ready(paper_rig)
     core.on_state(dataclasses.replace(states_at(paper_rig, POSE)[0], mode=ModuleMode.FAULT),
                   0.0)
-    assert paper_rig.module_ids[0] not in core.current_members(0.0)
+    assert paper_rig.module_ids[0] not in core.membership.current(0.0)
 
 
 def test_a_slack_module_joins_once_its_cable_is_taken_up(paper_rig: Rig) -> None:
@@ -74,12 +75,12 @@ def test_a_slack_module_joins_once_its_cable_is_taken_up(paper_rig: Rig) -> None
              for s in states_at(paper_rig, POSE, tension=30.0)]
     for s in slack:
         core.on_state(s, 0.0)
-    assert core.current_members(0.0) == ()
+    assert core.membership.current(0.0) == ()
     taut = dataclasses.replace(slack[1], tension=JOIN_TAUT * 30.0)
     core.on_state(taut, 0.0)
-    assert core.update_members(0.0, CycleOutput()) == (taut.id,)
+    assert core.membership.update(0.0, None).ids == (taut.id,)
     core.on_state(dataclasses.replace(taut, seq=2, tension=5.0), 0.001)
-    assert core.current_members(0.001) == (taut.id,)
+    assert core.membership.current(0.001) == (taut.id,)
 
 
 def test_joining_modules_are_ramped_in(paper_rig: Rig) -> None:
@@ -183,9 +184,9 @@ def test_the_estimators_float_and_array_steps_agree(free: tuple[int, ...]) -> No
 def test_operator_move_goes_in_a_straight_line_under_the_speed_limit(paper_rig: Rig) -> None:
     core = ready(paper_rig)
     core.cycle(0.0)
-    start = core.current_reference().position.copy()
+    start = core.director.current_reference().position.copy()
     goal = np.array([0.3, 0.0, 1.2])
-    source = core.move_to((0.3, 0.0, 1.2), 0.0, speed=0.1)
+    source = core.director.move_to((0.3, 0.0, 1.2), 0.0, speed=0.1)
     profile = source.profile
     distance = float(np.linalg.norm(goal - start))
     accel = paper_rig.control.max_acceleration
@@ -194,7 +195,7 @@ def test_operator_move_goes_in_a_straight_line_under_the_speed_limit(paper_rig: 
     assert half.position == pytest.approx((start + goal) / 2)  # straight and symmetric
     assert np.linalg.norm(half.velocity) == pytest.approx(0.1)  # at its top speed
     assert not source.done(profile.duration * 0.99) and source.done(profile.duration)
-    assert core.motion == 1
+    assert core.director.motion == 1
 
 
 def test_motion_capture_as_the_pose_source(paper_rig: Rig) -> None:
@@ -222,13 +223,13 @@ def test_motion_capture_as_the_pose_source(paper_rig: Rig) -> None:
 
 def test_update_members_records_who_joined_and_left(paper_rig: Rig) -> None:
     core = ready(paper_rig)
-    out = CycleOutput()
-    assert core.update_members(0.0, out) == paper_rig.module_ids
-    assert out.joined == list(paper_rig.module_ids) and out.left == []
+    change = core.membership.update(0.0, None)
+    assert change.ids == paper_rig.module_ids
+    assert change.joined == paper_rig.module_ids and change.left == ()
     core.on_alive("right-low", False)
-    out = CycleOutput()
-    assert "right-low" not in core.update_members(0.001, out)
-    assert out.joined == [] and out.left == ["right-low"]
+    change = core.membership.update(0.001, None)
+    assert "right-low" not in change.ids
+    assert change.joined == () and change.left == ("right-low",)
 
 
 def test_estimate_uses_fresh_motion_capture_only(paper_rig: Rig) -> None:
@@ -237,28 +238,29 @@ def test_estimate_uses_fresh_motion_capture_only(paper_rig: Rig) -> None:
         core.on_alive(m, True)
         core.on_info(module_info(paper_rig, m))
         core.on_state(states_at(paper_rig, POSE)[paper_rig.module_ids.index(m)], 0.0)
-    ids = core.current_members(0.0)
-    assert core.estimate(ids, 0.0) == PoseSource.FK  # no capture yet
+    ids = core.membership.current(0.0)
+    assert core.estimate(ids, core.membership.states(ids), 0.0) == PoseSource.FK  # no capture yet
     core.on_mocap(MocapPose(seq=1, position=(0.2, 0.0, 0.9), quaternion=(1.0, 0.0, 0.0, 0.0),
                             velocity=(0.0, 0.0, 0.0), angular_velocity=(0.0, 0.0, 0.0)), 0.0)
     timeout = paper_rig.safety.mocap_timeout
-    assert core.estimate(ids, timeout * 0.9) == PoseSource.MOCAP
+    assert core.estimate(ids, core.membership.states(ids), timeout * 0.9) == PoseSource.MOCAP
     assert core.estimator.position == pytest.approx((0.2, 0.0, 0.9))
-    assert core.estimate(ids, timeout * 1.1) == PoseSource.FK
+    assert core.estimate(ids, core.membership.states(ids), timeout * 1.1) == PoseSource.FK
     assert np.linalg.norm(core.estimator.position - POSE) < 0.01
 
 
 def test_desired_wrench_at_rest_is_the_weight(paper_rig: Rig) -> None:
     core = ready(paper_rig)
-    core.goal = POSE.copy()
-    ids = core.current_members(0.0)
-    core.estimate(ids, 0.0)
-    J = core.desired_wrench(ids, 0.0, 0.002)
+    core.director.goal = POSE.copy()
+    ids = core.membership.current(0.0)
+    core.estimate(ids, core.membership.states(ids), 0.0)
+    J = core.desired_wrench(ids, core.membership.states(ids), 0.0, 0.002)
     assert J.shape == (6, len(ids))
     weight = paper_rig.payload.mass * 9.81
     # at the target and at rest the pose PID adds nothing but what the estimate is off by
-    assert core.wrench_des[2] == pytest.approx(weight, abs=0.02 * weight)
-    assert core.wrench_des[[1, 3, 5]] == pytest.approx(0.0)  # rows the rig does not control
+    assert core.allocation.wrench_des[2] == pytest.approx(weight, abs=0.02 * weight)
+    # rows the rig does not control
+    assert core.allocation.wrench_des[[1, 3, 5]] == pytest.approx(0.0)
 
 
 def test_decide_mode_estop_and_resume_from_what_the_modules_hold(paper_rig: Rig) -> None:
@@ -277,7 +279,7 @@ def test_decide_mode_estop_and_resume_from_what_the_modules_hold(paper_rig: Rig)
     out = core.cycle(0.004)
     assert core.mode is CoordinatorMode.ACTIVE
     # every member is ramped in anew: bounds pinned at what it holds now
-    assert all(core.members[m].joined_t == 0.004 for m in paper_rig.module_ids)
+    assert all(core.membership.members[m].joined_t == 0.004 for m in paper_rig.module_ids)
     assert [sp.tension for sp in out.setpoints] == pytest.approx([120.0] * 4, abs=1e-6)
 
 
@@ -302,8 +304,8 @@ def test_setpoint_steps_are_capped_by_the_rig_setting(paper_rig: Rig) -> None:
         paper_rig.safety, setpoint_step_max=cap))
     core = ready(rig)
     first = core.cycle(0.0)
-    core.goal = POSE + np.array([0.0, 0.0, 0.5])  # a big jump in the wanted wrench
-    core.source = None
+    core.director.goal = POSE + np.array([0.0, 0.0, 0.5])  # a big jump in the wanted wrench
+    core.director.source = None
     late = rig.safety.ramp_in * 2
     for s in states_at(rig, POSE):
         core.on_state(s, late)
@@ -320,7 +322,7 @@ def test_a_module_leaves_when_its_state_is_older_than_lost_after(paper_rig: Rig)
     for now in (lost * 0.9, lost * 1.1):
         for s in fresh:
             core.on_state(s, now)
-        members = core.current_members(now)
+        members = core.membership.current(now)
         assert ("left-low" in members) is (now < lost), now  # its state is from t = 0
         assert {s.id for s in fresh} <= set(members)
 
@@ -343,7 +345,7 @@ def test_safe_is_left_once_enough_modules_return(paper_rig: Rig) -> None:
         core.on_state(s, t)
     out = core.cycle(t)
     assert core.mode is CoordinatorMode.ACTIVE
-    assert set(core.active) == {"left-up", "right-up", "right-low"}
+    assert set(core.membership.active) == {"left-up", "right-up", "right-low"}
     # bumpless: every member is pinned at what it holds
     assert [sp.tension for sp in out.setpoints] == pytest.approx([90.0] * 3, abs=1e-6)
 
@@ -388,7 +390,7 @@ def test_safe_follows_exactly_when_no_bounded_tensions_carry_the_weight(paper_ri
         assert out.result is not None and core.mode is mode, (mass, out.result)
         assert out.result.feasible is (mode is CoordinatorMode.ACTIVE)
         if mode is CoordinatorMode.ACTIVE:  # its tensions make the weight, to tolerance
-            w = core.wrench_des[list(rig.dof)]
+            w = core.allocation.wrench_des[list(rig.dof)]
             assert np.all(np.abs(out.result.wrench - w) <= q.residual_abs +
                           q.residual_rel * np.abs(w)), out.result
 

@@ -70,7 +70,7 @@ def _square_fast(rig: Rig, size: float, speed: float, progress: Progress) -> Squ
     reply = h.command("path", square=size, speed=speed)
     if not reply.ok:
         raise RuntimeError(f"{rig.name}: {reply.message}")
-    center = h.coordinator.current_reference().position.copy()
+    center = h.coordinator.director.current_reference().position.copy()
     duration = float(reply.data["duration_s"])
     positions, tensions = [], []
     steps = round((duration + 1.0) / 0.01)

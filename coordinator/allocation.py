@@ -1,0 +1,111 @@
+"""Tension allocation, pure: from the pose error to one tension setpoint per member.
+
+Each cycle: the desired wrench ``Wdes`` (gravity compensation plus the pose PID toward the
+reference, :class:`~coordinator.control.PosePID`), the external wrench on the payload
+estimated from the measured tensions and its motion (no extra sensor), the tension QP over
+the members' bounds (:class:`~coordinator.qp.TensionSolver`) for ``Wdes`` less what lost
+members' braked cables still carry, and the setpoints, each stepped no more than
+``setpoint_step_max`` from the last one sent.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from coordinator.control import PosePID
+from coordinator.estimator import PoseEstimator
+from coordinator.motion import Reference
+from coordinator.qp import TensionResult
+from coordinator.statics import rig_solver
+from schemas.messages import ModuleState, SetpointMode, TensionSetpoint
+from schemas.rig import Rig
+
+
+class Allocation:
+    """The wrench and tension side of one rig's cycle (see the module's docstring)."""
+
+    def __init__(self, rig: Rig, epoch: int, backend: str | None = None) -> None:
+        self.rig = rig
+        self.epoch = epoch
+        self.solver = rig_solver(rig, backend)
+        self.pid = PosePID(rig)
+        self.rows = list(rig.dof)
+        self.wrench_des = np.zeros(6)
+        self.external = np.zeros(6)  # estimated external wrench on the payload (filtered)
+        self.last_result: TensionResult | None = None
+        self.commanded: dict[str, float] = {}  # the last setpoint sent to each member
+        self.seq = 0
+        self._velocity_before: np.ndarray | None = None
+        self._acceleration = np.zeros(3)
+
+    def forget(self, module_id: str) -> None:
+        """A member (re)joins: its ramp starts from what it holds, not from its last
+        setpoint."""
+        self.commanded.pop(module_id, None)
+
+    def desire(self, ref: Reference, estimator: PoseEstimator, dt: float,
+               integrate: bool) -> np.ndarray:
+        """``Wdes``: gravity plus the pose PID from the estimate toward ``ref``
+        (``integrate``: the integral runs, once the motion is over)."""
+        e = estimator
+        self.wrench_des = self.pid.wrench(ref.position, ref.rotation, e.position, e.rotation,
+                                          e.velocity, e.angular_velocity, dt,
+                                          integrate=integrate, target_velocity=ref.velocity,
+                                          target_angular_velocity=ref.angular_velocity)
+        return self.wrench_des
+
+    def estimate_external(self, J: np.ndarray, tensions: np.ndarray, held: np.ndarray,
+                          velocity: np.ndarray, dt: float) -> None:
+        """The external wrench on the payload, from the measured ``tensions`` (and the
+        ``held`` shares' wrench), the payload's motion and its weight:
+        ``W_ext = M a - J T + m g``, low-passed."""
+        if not dt > 0.0:
+            return
+        a = 1.0 - math.exp(-2.0 * math.pi * self.rig.amplify.filter * dt)
+        if self._velocity_before is not None:
+            accel = (velocity - self._velocity_before) / dt
+            self._acceleration += a * (accel - self._acceleration)
+        self._velocity_before = velocity.copy()
+        wrench = self.pid.gravity - J @ tensions - held
+        wrench[:3] += self.rig.payload.mass * self._acceleration
+        self.external += a * (np.where(self.pid.mask, wrench, 0.0) - self.external)
+
+    def solve(self, J: np.ndarray, held: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+              ids: tuple[str, ...]) -> TensionResult:
+        """The tension QP over the controlled rows for ``Wdes`` less the ``held`` wrench."""
+        rows = self.rows
+        result = self.solver.solve(J[rows], (self.wrench_des - held)[rows], lo, hi,
+                                   members=ids)
+        self.last_result = result
+        return result
+
+    def can_carry(self, J: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                  ids: tuple[str, ...]) -> bool:
+        """Whether tensions within ``lo``..``hi`` could hold the payload's weight."""
+        rows = self.rows
+        return self.solver.solve(J[rows], self.pid.gravity[rows], lo, hi,
+                                 members=ids).feasible
+
+    def setpoints(self, states: Sequence[ModuleState], result: TensionResult, safe: bool,
+                  stamp: float) -> list[TensionSetpoint]:
+        """One setpoint per member (its newest state, in the QP's order): the QP's tension,
+        stepped no more than ``setpoint_step_max`` from the last one since it joined (the
+        agents rate-limit too); ``safe``: lock at what each module tracks. ``stamp``: the
+        time the setpoints carry."""
+        step_max = self.rig.safety.setpoint_step_max
+        mode = SetpointMode.SAFE if safe else SetpointMode.ACTIVE
+        self.seq += 1
+        out = []
+        for k, state in enumerate(states):
+            tension = float(state.tension_cmd if safe else result.tensions[k])
+            last = self.commanded.get(state.id)
+            if last is not None and not safe:
+                tension = min(max(tension, last - step_max), last + step_max)
+            self.commanded[state.id] = tension
+            out.append(TensionSetpoint(
+                id=state.id, seq=self.seq, epoch=self.epoch, tension=max(tension, 0.0),
+                mode=mode, state_seq=state.seq, stamp=stamp))
+        return out

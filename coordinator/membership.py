@@ -1,0 +1,282 @@
+"""Who carries the payload: the coordinator's membership, pure.
+
+A module is a member while its liveliness token is alive, its info is known and valid, and
+its newest state is younger than ``lost_after``; a FAULT module is not, nor one whose cable the
+coordinator's own broken-cable detector judged broken (docs/design.md, "Membership"). A
+joining module is ramped in over ``ramp_in``: its tension bounds start pinned at the tension it
+holds when it joins and widen linearly to ``[Tmin, Tmax]``, so that neither a fresh module
+(holding its pretension) nor a rig taken over from another coordinator (holding the payload)
+sees a tension jump. A module that says it is leaving is ramped out over ``ramp_in``; one lost
+while it carried keeps its braked cable's share in the balance (:class:`HeldShare`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from schemas.detectors import CableRules, CableWatch
+from schemas.messages import LEAVING, ModuleInfo, ModuleMode, ModuleState
+from schemas.rig import Rig
+
+JOIN_TAUT = 0.8  # of its floor: a joining module's cable carries this much once taken up
+
+
+@dataclass(slots=True)
+class Member:
+    """What the coordinator knows of one module."""
+
+    alive: bool = False
+    info: ModuleInfo | None = None
+    state: ModuleState | None = None
+    state_t: float = -math.inf
+    joined_t: float | None = None  # when it last became a member
+    join_tension: float = 0.0
+    loop_hz: float = 0.0  # its tension-loop rate, from its states' seq and stamps
+    rate_ref: tuple[int, float] | None = None
+    leaving_t: float | None = None  # when it said it is leaving (its state's faults)
+    leave_tension: float = 0.0
+    # the coordinator's own broken-cable detector, with the module's floor
+    cable: CableWatch = field(default_factory=lambda: CableWatch(CableRules(), 0.0))
+    cable_clock: tuple[int, float] | None = None  # (seq, stamp) of its last state judged
+    out_reason: str = ""  # why it is not a member (a fault, a broken cable), "" if it is
+
+
+@dataclass(slots=True)
+class HeldShare:
+    """A member lost while it carried (its process gone, its states stale, or in FAULT): its
+    drive's watchdog brakes its drum, so its cable goes on carrying what it carried. The
+    wrench it was putting on the payload when last seen (its column of J times its last
+    tension) stays in the balance, ramped out over ``ramp_in``, so that the members take its
+    share over as they would a leaving module's instead of at once (where a computer of eight
+    of the 32-module bridge was lost, the payload lurched 42 mm)."""
+
+    column: np.ndarray  # its column of the structure matrix at its last cycle
+    tension: float  # N, its last state's
+    since: float  # when it was lost
+
+
+@dataclass(frozen=True, slots=True)
+class Change:
+    """What one cycle's membership changed: the members now (rig order), who joined, who
+    left."""
+
+    ids: tuple[str, ...]
+    joined: tuple[str, ...] = ()
+    left: tuple[str, ...] = ()
+
+
+class Membership:
+    """The members of one rig (see the module's docstring). ``now`` is the clock the
+    coordinator follows, in seconds."""
+
+    def __init__(self, rig: Rig) -> None:
+        self.rig = rig
+        self.members: dict[str, Member] = {
+            m.id: Member(cable=CableWatch(rig.safety.cable, m.t_min)) for m in rig.modules}
+        self.active: tuple[str, ...] = ()
+        self.held: dict[str, HeldShare] = {}  # lost members' cables, still carrying
+        self.t_min = np.array([m.t_min for m in rig.modules])
+        self.t_max = np.array([m.t_max for m in rig.modules])
+        self.index = {m: i for i, m in enumerate(rig.module_ids)}
+
+    # ------------------------------------------------------------------ inputs
+
+    def on_alive(self, module_id: str, alive: bool) -> None:
+        """A module's liveliness token appeared (True) or went (False): a new process starts
+        afresh (its cable judged anew)."""
+        member = self.members.get(module_id)
+        if member is not None:
+            member.alive = alive
+            if not alive:
+                member.state_t = -math.inf
+                self._clear_cable(member)
+
+    def on_info(self, info: ModuleInfo) -> str:
+        """A module's info; returns a problem ("" if it matches the rig file)."""
+        member = self.members.get(info.id)
+        if member is None:
+            return f"module {info.id!r} is not in rig {self.rig.name}"
+        spec = self.rig.module(info.id)
+        problem = ""
+        if np.linalg.norm(np.subtract(info.anchor, spec.anchor)) > 1e-6 or \
+                np.linalg.norm(np.subtract(info.attachment, spec.attachment)) > 1e-6:
+            problem = f"module {info.id}: its anchor or attachment differs from the rig file"
+        member.info = None if problem else info
+        return problem
+
+    def on_state(self, state: ModuleState, now: float) -> Member | None:
+        """A module's state: its cable judged, its fault noted, its loop rate estimated.
+        Returns its member (None: not of this rig)."""
+        member = self.members.get(state.id)
+        if member is None:
+            return None
+        before = member.state
+        member.state, member.state_t = state, now
+        if before is not None and before.mode is ModuleMode.FAULT and \
+                state.mode is not ModuleMode.FAULT:
+            self._clear_cable(member)  # the module's fault was reset
+        self._watch_cable(member, state)
+        if state.mode is ModuleMode.FAULT and state.faults and not member.out_reason:
+            member.out_reason = state.faults[0]
+        ref = member.rate_ref  # seq counts loop steps: steps per second of the clock the
+        # coordinator follows (over a second or more: arrival jitter averages out)
+        if ref is None or now - ref[1] >= 1.0 or state.seq < ref[0]:
+            if ref is not None and state.seq > ref[0] and now > ref[1]:
+                member.loop_hz = (state.seq - ref[0]) / (now - ref[1])
+            member.rate_ref = (state.seq, now)
+        return member
+
+    def _watch_cable(self, member: Member, state: ModuleState) -> None:
+        """The coordinator's own check for a broken cable, whatever the agent says: the one
+        detector of :mod:`schemas.detectors`, on the module's own time (its states' ``seq``
+        counts its tension-loop steps; a fall between two states is a snap only if neither
+        their steps nor their stamps put them further apart than ``snap_time``; never their
+        arrival). Only the states of a driven cable (ACTIVE, HOLD) are judged: one cut while
+        its module was SAFE is caught once it stays slack through ``cable_takeup_time``
+        after the module resumes."""
+        rate = self.rig.rates.tension
+        t = state.seq / rate  # the module's own time: its loop's steps
+        clock = member.cable_clock  # the gap since its last state: the longer of its steps
+        # and its stamps (a frozen agent's steps stop while the world goes on); not the
+        # stamps for how long a cable stays slack (a loaded machine stretches them)
+        gap = None if clock is None else max((state.seq - clock[0]) / rate,
+                                             state.stamp - clock[1])
+        member.cable_clock = (state.seq, state.stamp)
+        tracked = state.tension_cmd if state.mode is ModuleMode.ACTIVE else -math.inf
+        verdict = member.cable.update(t, state.tension, tracked, state.speed > 0.0,
+                                      state.mode in (ModuleMode.ACTIVE, ModuleMode.HOLD), gap)
+        if verdict and not member.out_reason:
+            member.out_reason = verdict
+
+    def reset(self, module_id: str) -> str:
+        """The fault reset of one module, on the coordinator's side: its own broken-cable
+        verdict is forgotten, unless the module's newest state still reads slack. Returns why
+        it is refused ("" when done, or with nothing to reset); KeyError for an unknown id."""
+        if module_id not in self.members:
+            raise KeyError(f"module {module_id!r} is not in rig {self.rig.name}")
+        member = self.members[module_id]
+        slack = member.cable.still_slack(member.state.tension) if member.state else ""
+        if slack:
+            return slack
+        self._clear_cable(member)
+        return ""
+
+    @staticmethod
+    def _clear_cable(member: Member) -> None:
+        if member.cable.verdict and member.out_reason == member.cable.verdict:
+            member.out_reason = ""
+        member.cable.clear()
+        member.cable_clock = None
+
+    # ------------------------------------------------------------------ the cycle's
+
+    def current(self, now: float) -> tuple[str, ...]:
+        """Members now, in rig order."""
+        lost = self.rig.safety.lost_after
+        return tuple(
+            module_id for module_id, m in self.members.items()
+            if m.alive and m.info is not None and m.state is not None
+            and now - m.state_t <= lost and m.state.mode is not ModuleMode.FAULT
+            and not m.cable.verdict and (module_id in self.active or self.taut(m)))
+
+    def taut(self, member: Member) -> bool:
+        """Whether a module that would join has taken up its cable: a fresh one (STANDBY: it
+        takes up its slack on its own, at its floor) once it carries :data:`JOIN_TAUT` of its
+        floor. A slack cable joined at its floor would be counted on for a share it cannot
+        carry until it is taken up: the others would let the payload down by the slack (0.45 m
+        for a lower module of the paper rig joining at the hold). A module that held before
+        (SAFE or HOLD after a stall, an e-stop) joins at once: it resumes on setpoints only."""
+        s = member.state
+        assert s is not None
+        return s.mode is not ModuleMode.STANDBY or \
+            s.tension >= JOIN_TAUT * self.t_min[self.index[s.id]]
+
+    def update(self, now: float, last: tuple[tuple[str, ...], np.ndarray] | None) -> Change:
+        """Who is in this cycle: a module that joins is pinned at the tension it holds (its
+        ramp-in starts), one that left is out; ``last``, the last cycle's members and their
+        structure matrix, gives a lost member's held share."""
+        ids = self.current(now)
+        previous = set(self.active)
+        change = Change(ids, tuple(i for i in ids if i not in previous),
+                        tuple(i for i in self.active if i not in ids))
+        for module_id in change.joined:
+            self.join(module_id, now)
+        for module_id in change.left:
+            self._hold_share(module_id, now, last)
+        self.active = ids
+        return change
+
+    def join(self, module_id: str, now: float) -> None:
+        """``module_id`` is a member from ``now``, ramped in from the tension it holds."""
+        m = self.members[module_id]
+        m.joined_t = now
+        m.out_reason = ""
+        m.cable.rearm()  # taken up anew: judged once taut again
+        m.join_tension = m.state.tension if m.state is not None else 0.0
+        m.leaving_t = None
+        self.held.pop(module_id, None)  # back: it carries as a member again
+
+    def _hold_share(self, module_id: str, now: float,
+                    last: tuple[tuple[str, ...], np.ndarray] | None) -> None:
+        """Keep the share of a member just lost while it carried (:class:`HeldShare`); not
+        of one whose cable is judged broken or slack (it carries nothing), nor of one that
+        left on its own (its share was ramped out before)."""
+        m = self.members[module_id]
+        if last is None or m.state is None or m.cable.verdict or m.leaving_t is not None:
+            return
+        ids, J = last
+        if module_id in ids and m.state.tension > 0.0:
+            self.held[module_id] = HeldShare(J[:, ids.index(module_id)].copy(),
+                                             float(m.state.tension), now)
+
+    def held_wrench(self, now: float) -> np.ndarray:
+        """The wrench the lost members' braked cables still put on the payload now (each
+        ramped out over ``ramp_in`` from when it was lost)."""
+        total = np.zeros(6)
+        ramp = self.rig.safety.ramp_in
+        for module_id, held in list(self.held.items()):
+            left = 1.0 - (now - held.since) / ramp
+            if left <= 0.0:
+                del self.held[module_id]
+            else:
+                total += held.column * (held.tension * left)
+        return total
+
+    def bounds(self, ids: Sequence[str], now: float) -> tuple[np.ndarray, np.ndarray]:
+        """The members' tension bounds now: ``[Tmin, Tmax]``, narrowed while one ramps in
+        (from the tension it joined at) or out (down to ``Tmin``, once it says it leaves)."""
+        idx = [self.index[i] for i in ids]
+        lo, hi = self.t_min[idx].copy(), self.t_max[idx].copy()
+        ramp = self.rig.safety.ramp_in
+        for k, module_id in enumerate(ids):
+            m = self.members[module_id]
+            assert m.joined_t is not None
+            f = min(max((now - m.joined_t) / ramp, 0.0), 1.0)
+            pinned = min(max(m.join_tension, lo[k]), hi[k])
+            lo[k] = pinned + f * (lo[k] - pinned)
+            hi[k] = pinned + f * (hi[k] - pinned)
+            state = m.state
+            if state is not None and LEAVING in state.faults and m.leaving_t is None:
+                m.leaving_t, m.leave_tension = now, min(max(state.tension, lo[k]), hi[k])
+            if m.leaving_t is not None:  # ramp out: its share goes down to Tmin over ramp_in
+                g = min(max((now - m.leaving_t) / ramp, 0.0), 1.0)
+                hi[k] = min(hi[k], m.leave_tension + g * (lo[k] - m.leave_tension))
+        return lo, hi
+
+    def full_bounds(self, ids: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
+        """The members' whole ``[Tmin, Tmax]``, no ramp."""
+        idx = [self.index[i] for i in ids]
+        return self.t_min[idx], self.t_max[idx]
+
+    def states(self, ids: Sequence[str]) -> list[ModuleState]:
+        """The members' newest states (each member has one)."""
+        out = []
+        for module_id in ids:
+            state = self.members[module_id].state
+            assert state is not None, module_id
+            out.append(state)
+        return out
