@@ -11,31 +11,16 @@ from agents.core import module_info
 from coordinator.core import CoordinatorCore
 from coordinator.estimator import PoseEstimator
 from coordinator.geometry import cable_vectors
-from coordinator.membership import JOIN_TAUT
 from schemas.frames import rpy_to_matrix
 from schemas.messages import (
     CoordinatorMode,
     MocapPose,
-    ModuleMode,
-    ModuleState,
     PoseSource,
     SetpointMode,
 )
 from schemas.rig import Rig
 from tests.conftest import patched
-
-POSE = np.array([0.1, 0.0, 1.0])
-
-
-def states_at(rig: Rig, position: np.ndarray, tension: float = 100.0,
-              mode: ModuleMode = ModuleMode.ACTIVE) -> list[ModuleState]:
-    units, _, lengths = cable_vectors(rig.anchors(), rig.attachments_from_com(), position,
-                                      np.eye(3))
-    # each module measures its cable's direction in its own base's frame
-    return [ModuleState(id=m, seq=1, mode=mode, tension=tension, tension_cmd=tension,
-                        u=tuple(rig.module(m).rotation().T @ units[i]),
-                        length=float(lengths[i]), speed=0.0, current=1.0)
-            for i, m in enumerate(rig.module_ids)]
+from tests.support.states import POSE, states_at
 
 
 def ready(rig: Rig, now: float = 0.0) -> CoordinatorCore:
@@ -46,41 +31,6 @@ def ready(rig: Rig, now: float = 0.0) -> CoordinatorCore:
     for s in states_at(rig, POSE):
         core.on_state(s, now)
     return core
-
-
-def test_members_need_token_info_and_fresh_state(paper_rig: Rig) -> None:
-    core = ready(paper_rig)
-    assert core.membership.current(0.0) == paper_rig.module_ids
-    core.on_alive("left-low", False)
-    assert "left-low" not in core.membership.current(0.0)
-    lost = paper_rig.safety.lost_after
-    assert core.membership.current(lost + 0.01) == ()  # every state stale
-    bad = dataclasses.replace(module_info(paper_rig, "right-up"), anchor=(9.0, 0.0, 9.0))
-    assert "differs from the rig file" in core.on_info(bad)
-    assert "right-up" not in core.membership.current(0.0)
-
-
-def test_fault_modules_are_not_members(paper_rig: Rig) -> None:
-    core = ready(paper_rig)
-    core.on_state(dataclasses.replace(states_at(paper_rig, POSE)[0], mode=ModuleMode.FAULT),
-                  0.0)
-    assert paper_rig.module_ids[0] not in core.membership.current(0.0)
-
-
-def test_a_slack_module_joins_once_its_cable_is_taken_up(paper_rig: Rig) -> None:
-    """Counted on at its floor while still slack, a joining module would let the payload down
-    by its slack; a member that dips below its floor stays one (the cable watch judges it)."""
-    core = ready(paper_rig)
-    slack = [dataclasses.replace(s, tension=0.3 * s.tension, mode=ModuleMode.STANDBY)
-             for s in states_at(paper_rig, POSE, tension=30.0)]
-    for s in slack:
-        core.on_state(s, 0.0)
-    assert core.membership.current(0.0) == ()
-    taut = dataclasses.replace(slack[1], tension=JOIN_TAUT * 30.0)
-    core.on_state(taut, 0.0)
-    assert core.membership.update(0.0, None).ids == (taut.id,)
-    core.on_state(dataclasses.replace(taut, seq=2, tension=5.0), 0.001)
-    assert core.membership.current(0.001) == (taut.id,)
 
 
 def test_joining_modules_are_ramped_in(paper_rig: Rig) -> None:
@@ -221,17 +171,6 @@ def test_motion_capture_as_the_pose_source(paper_rig: Rig) -> None:
 # --------------------------------------------------------------------------- the cycle's steps
 
 
-def test_update_members_records_who_joined_and_left(paper_rig: Rig) -> None:
-    core = ready(paper_rig)
-    change = core.membership.update(0.0, None)
-    assert change.ids == paper_rig.module_ids
-    assert change.joined == paper_rig.module_ids and change.left == ()
-    core.on_alive("right-low", False)
-    change = core.membership.update(0.001, None)
-    assert "right-low" not in change.ids
-    assert change.joined == () and change.left == ("right-low",)
-
-
 def test_estimate_uses_fresh_motion_capture_only(paper_rig: Rig) -> None:
     core = CoordinatorCore(paper_rig, epoch=1, pose_source="mocap")
     for m in paper_rig.module_ids:
@@ -313,18 +252,6 @@ def test_setpoint_steps_are_capped_by_the_rig_setting(paper_rig: Rig) -> None:
     steps = [abs(b.tension - a.tension) for a, b in zip(first.setpoints, second.setpoints,
                                                         strict=True)]
     assert max(steps) == pytest.approx(cap)  # the QP asked for more; the cap holds it
-
-
-def test_a_module_leaves_when_its_state_is_older_than_lost_after(paper_rig: Rig) -> None:
-    core = ready(paper_rig)
-    lost = paper_rig.safety.lost_after
-    fresh = [s for s in states_at(paper_rig, POSE) if s.id != "left-low"]
-    for now in (lost * 0.9, lost * 1.1):
-        for s in fresh:
-            core.on_state(s, now)
-        members = core.membership.current(now)
-        assert ("left-low" in members) is (now < lost), now  # its state is from t = 0
-        assert {s.id for s in fresh} <= set(members)
 
 
 def test_safe_is_left_once_enough_modules_return(paper_rig: Rig) -> None:

@@ -8,13 +8,25 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from coordinator.calibration import calibrate, ideal_readings
 from coordinator.geometry import (
     GeometryError,
     cable_vectors,
     controlled_rows,
     structure_matrix,
 )
-from schemas.frames import matrix_to_quat, quat_to_matrix, rpy_to_matrix
+from coordinator.placement import Placement
+from schemas.frames import (
+    base_of,
+    base_rotation,
+    exit_point,
+    matrix_to_quat,
+    quat_to_matrix,
+    rpy_to_matrix,
+)
+from schemas.rig import rig_from_dict
+from sim.world import World
+from tests.conftest import SPATIAL_RIG, rig_data
 
 
 def test_a_positive_tension_pulls_toward_the_module() -> None:
@@ -76,3 +88,39 @@ def test_controlled_rows() -> None:
 def test_quaternion_round_trip(rpy: list[float]) -> None:
     m = rpy_to_matrix(rpy)
     np.testing.assert_allclose(quat_to_matrix(matrix_to_quat(m)), m, atol=1e-9)
+
+
+_COORD = st.floats(-0.3, 0.3)
+_TURN = st.floats(-0.2, 0.2)
+
+
+@settings(max_examples=25, deadline=None)
+@given(offset=st.tuples(_COORD, _COORD, st.floats(0.0, 0.3)), heading=st.floats(-3.1, 3.1),
+       tilt=st.tuples(_TURN, _TURN), exit_=st.tuples(_COORD, _COORD, st.floats(3.0, 4.5)))
+def test_one_exit_point_for_the_loader_the_sim_the_coordinator_and_the_calibration(
+        offset: tuple[float, float, float], heading: float, tilt: tuple[float, float],
+        exit_: tuple[float, float, float]) -> None:
+    """A module set down anywhere: the rig file's loader, the sim's world, the coordinator's
+    placement and the calibration's residuals put its exit point in one place, and
+    :func:`~schemas.frames.base_of` takes it back to its base."""
+    data = rig_data(SPATIAL_RIG)
+    entry = data["modules"][0]
+    base = [b + o for b, o in zip(entry["base"], offset, strict=True)]
+    entry.update(base=base, heading=heading, tilt=list(tilt), exit=list(exit_))
+    data["sim"] = {**data.get("sim", {}), "base_error": 0.0, "heading_error": 0.0,
+                   "tilt_error": 0.0, "length_zero_error": 0.0}
+    rig = rig_from_dict(data)
+    spec = rig.modules[0]
+    loader = np.asarray(spec.anchor)
+    rotation = base_rotation(heading, tilt)
+    assert loader == pytest.approx(exit_point(base, rotation, exit_))
+    assert base_of(loader, rotation, exit_) == pytest.approx(base)
+    assert World(rig).anchors[0] == pytest.approx(loader, abs=1e-12)
+    placement = Placement(rig)
+    placement.orient(spec.id, tilt, (0.0, 0.0, 1.0))
+    assert placement.anchors[0] == pytest.approx(loader, abs=1e-12)
+    # the calibration's residuals vanish at the rig file's base pose: it stays there
+    rest = ideal_readings(rig, rig.payload.home_position, rig.payload.home_rpy, rest=True)
+    found = calibrate(rig, rest, [], modules=[spec.id]).modules[spec.id]
+    assert found.base == pytest.approx(base, abs=1e-6)
+    assert found.heading == pytest.approx(heading, abs=1e-6)
