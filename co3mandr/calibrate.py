@@ -2,7 +2,7 @@
 
 From the rig as believed (the rig file's base poses, off by a tape measure's error), the rig's
 coordinator has read every module at rest before its lift (the world frame's pose); this drives
-the payload through the poses :func:`coordinator.calibration.plan_poses` chooses, reads every
+the payload through the poses :func:`coordinator.poses.plan_poses` chooses, reads every
 module while the payload is still at each, and solves for each module's base position,
 heading and length zero (:func:`coordinator.calibration.calibrate`). The same run drives the
 in-process harness (:class:`HarnessMover`, for the seeded placements of ``bench calibrate``) or
@@ -26,12 +26,11 @@ from tomlkit.items import AoT
 from coordinator.calibration import (
     CableReading,
     Calibration,
-    Plan,
     PoseReadings,
     calibrate,
-    plan_poses,
     rest_reading,
 )
+from coordinator.poses import Plan, plan_poses
 from schemas.frames import rpy_to_matrix
 from schemas.messages import ModuleState, SimDisturbance
 from schemas.rig import Rig, rig_from_dict

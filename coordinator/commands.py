@@ -1,4 +1,5 @@
-"""Operator motion commands, pure: an OperatorCommand in, the coordinator's new wrench source
+"""Operator commands, pure: an OperatorCommand in, the coordinator's new wrench source (a
+motion) or its placement and cable verdicts changed (the rig's commands, :data:`RIG_COMMANDS`)
 and an OperatorReply out.
 
 Each command's arguments (``OperatorCommand.args``, SI units) are checked before anything
@@ -281,3 +282,74 @@ class Commands:
                                          Admittance(mass, damping, settings.deadband)), now)
         return source, (f"force amplification on: virtual mass {mass:g} kg, damping "
                         f"{damping:g} N s/m")
+
+
+# ---------------------------------------------------------------------- the rig's commands
+
+
+def _modules(core: CoordinatorCore, command: OperatorCommand, default: str | None = None
+             ) -> list[str]:
+    named = command.args.get("modules", default)
+    if not isinstance(named, str) or not named:
+        raise CommandError("args.modules must be module ids separated by commas")
+    modules = named.split(",")
+    unknown = [m for m in modules if m not in core.rig.module_ids]
+    if unknown:  # nothing is done unless every module named is the rig's
+        raise CommandError(f"no module {', '.join(unknown)} in rig {core.rig.name}")
+    return modules
+
+
+def place(core: CoordinatorCore, command: OperatorCommand) -> OperatorReply:
+    """``place`` {``modules``: "id,id,...", ``bases``: [[x, y, z], ...] (m, world),
+    ``headings``: [rad, ...], ``length_offsets``: [m, ...], ``watch``: bool (default
+    false)}: where those modules stand now and what their length readings lack
+    (``co3mandr calibrate`` between its poses; all or none); ``watch``: the base poses are
+    known now, the anchor watch starts (as ``[safety] anchor_watch``)."""
+    a = command.args
+    try:
+        modules = _modules(core, command)
+        watch = a.get("watch", False)
+        if not isinstance(watch, bool):
+            raise CommandError("args.watch must be true or false")
+        try:
+            problem = core.place(modules, np.asarray(a.get("bases"), dtype=float),
+                                 np.asarray(a.get("headings"), dtype=float),
+                                 np.asarray(a.get("length_offsets"), dtype=float), watch)
+        except (TypeError, ValueError):
+            raise CommandError(f"args.bases must be {len(modules)} [x, y, z] (m), "
+                               f"args.headings and args.length_offsets {len(modules)} "
+                               "numbers each") from None
+        if problem:
+            raise CommandError(problem)
+    except CommandError as exc:
+        return OperatorReply(ok=False, message=f"place: {exc}")
+    return OperatorReply(ok=True, message=f"placed {', '.join(modules)}"
+                         + ("; the anchor watch is on" if core.watching else ""))
+
+
+def reset(core: CoordinatorCore, command: OperatorCommand) -> OperatorReply:
+    """``reset`` {``modules``: "id,id,..." (default all)}: forget this coordinator's own
+    broken-cable verdicts of those modules (each module resets its own faults)."""
+    try:
+        modules = _modules(core, command, ",".join(core.rig.module_ids))
+    except CommandError as exc:
+        return OperatorReply(ok=False, message=f"reset: {exc}")
+    refused = [f"{m}: {why}" for m in modules if (why := core.reset(m))]
+    if refused:
+        return OperatorReply(ok=False, message="reset refused: " + "; ".join(refused))
+    return OperatorReply(ok=True, message=f"reset {', '.join(modules)}")
+
+
+def rest(core: CoordinatorCore, command: OperatorCommand) -> OperatorReply:
+    """``rest``: each module's mean reading at rest before the lift
+    (:meth:`coordinator.placement.RestPose.readings`)."""
+    readings = core.rest.readings()
+    return OperatorReply(ok=bool(readings), message=f"{len(readings)} modules read at rest"
+                         if readings else "no readings at rest (the rig was at work when "
+                         "this coordinator started)",
+                         data={"modules": ",".join(readings),
+                               "readings": [list(r) for r in readings.values()]})
+
+
+RIG_COMMANDS = {"place": place, "reset": reset, "rest": rest}
+"""The commands on the rig itself (not motions), which a standing-by coordinator answers too."""

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from coordinator.commands import Commands
+from coordinator.commands import RIG_COMMANDS, Commands
 from coordinator.core import CoordinatorCore
 from runtime.bridge import Bridge, Publisher, Request, open_bridge
 from runtime.lifecycle import Service
@@ -386,17 +386,11 @@ class Coordinator(Service):
                 "qp_hz": self.qp_hz(), "invalid": float(self.bridge.invalid),
                 **{f"{part}_p50_us": percentiles(times, (50,))[0]
                    for part, times in self.parts_us.items()}}).encode()
-        if name == "reset":
-            return self._reset(command).encode()
-        if name == "rest":
-            rest = self.core.rest.readings()
-            return OperatorReply(ok=bool(rest), message=f"{len(rest)} modules read at rest"
-                                 if rest else "no readings at rest (the rig was at work when "
-                                 "this coordinator started)",
-                                 data={"modules": ",".join(rest),
-                                       "readings": [list(r) for r in rest.values()]}).encode()
-        if name == "place":
-            return self._place(command).encode()
+        if name in RIG_COMMANDS:
+            reply = RIG_COMMANDS[name](self.core, command)
+            if name == "place" and reply.ok:
+                log.info("%s", reply.message)
+            return reply.encode()
         if not self.commanding:
             return OperatorReply(ok=False, message=f"{name}: this coordinator stands by: "
                                  "another one commands the rig").encode()
@@ -405,56 +399,6 @@ class Coordinator(Service):
         if reply.ok and self.core.director.motion != motion:  # not every renewal of a jog
             log.info("operator %s: %s", name, reply.message)
         return reply.encode()
-
-    def _place(self, command: OperatorCommand) -> OperatorReply:
-        """``place`` {``modules``: "id,id,...", ``bases``: [[x, y, z], ...] (m, world),
-        ``headings``: [rad, ...], ``length_offsets``: [m, ...], ``watch``: bool (default
-        false)}: where those modules stand now and what their length readings lack
-        (``co3mandr calibrate`` between its poses; all or none); ``watch``: the base poses are
-        known now, the anchor watch starts (as ``[safety] anchor_watch``)."""
-        a = command.args
-        named = a.get("modules")
-        if not isinstance(named, str) or not named:
-            return OperatorReply(ok=False, message="place: args.modules must be module ids "
-                                 "separated by commas")
-        modules = named.split(",")
-        unknown = [m for m in modules if m not in self.rig.module_ids]
-        if unknown:
-            return OperatorReply(ok=False, message=f"place: no module {', '.join(unknown)} in "
-                                 f"rig {self.rig.name}")
-        watch = a.get("watch", False)
-        if not isinstance(watch, bool):
-            return OperatorReply(ok=False, message="place: args.watch must be true or false")
-        try:
-            problem = self.core.place(modules, np.asarray(a.get("bases"), dtype=float),
-                                      np.asarray(a.get("headings"), dtype=float),
-                                      np.asarray(a.get("length_offsets"), dtype=float), watch)
-        except (TypeError, ValueError):
-            return OperatorReply(ok=False, message=f"place: args.bases must be {len(modules)} "
-                                 "[x, y, z] (m), args.headings and args.length_offsets "
-                                 f"{len(modules)} numbers each")
-        if problem:
-            return OperatorReply(ok=False, message=f"place: {problem}")
-        log.info("placed %s%s", ", ".join(modules), "; the anchor watch is on" if watch else "")
-        return OperatorReply(ok=True, message=f"placed {', '.join(modules)}"
-                             + ("; the anchor watch is on" if self.core.watching else ""))
-
-    def _reset(self, command: OperatorCommand) -> OperatorReply:
-        """``reset`` {``modules``: "id,id,..." (default all)}: forget this coordinator's own
-        broken-cable verdicts of those modules (each module resets its own faults)."""
-        named = command.args.get("modules", ",".join(self.rig.module_ids))
-        if not isinstance(named, str) or not named:
-            return OperatorReply(ok=False, message="reset: args.modules must be module ids "
-                                 "separated by commas")
-        modules = named.split(",")
-        unknown = [m for m in modules if m not in self.rig.module_ids]
-        if unknown:  # nothing is reset unless every module named is the rig's
-            return OperatorReply(ok=False, message=f"reset: no module {', '.join(unknown)} in "
-                                 f"rig {self.rig.name}")
-        refused = [f"{m}: {why}" for m in modules if (why := self.core.reset(m))]
-        if refused:
-            return OperatorReply(ok=False, message="reset refused: " + "; ".join(refused))
-        return OperatorReply(ok=True, message=f"reset {', '.join(modules)}")
 
 
 async def run_coordinator(rig: Rig, listen: list[str], connect: list[str],

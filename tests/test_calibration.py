@@ -16,9 +16,9 @@ from coordinator.calibration import (
     CableReading,
     PoseReadings,
     calibrate,
-    plan_poses,
 )
 from coordinator.estimator import estimated_dof
+from coordinator.poses import plan_poses
 from coordinator.statics import solve_at_pose
 from schemas.frames import base_rotation, rpy_to_matrix
 from schemas.rig import GRAVITY, Rig, load_rig
@@ -172,21 +172,18 @@ def test_the_place_command_moves_the_bases_all_or_none(paper_rig: Rig) -> None:
     """``place`` (what ``co3mandr calibrate`` sends between its poses): a bad argument moves
     no module; a good one moves every module named and, with ``watch``, starts the anchor
     watch."""
-    from types import SimpleNamespace
-
+    from coordinator.commands import place as place_command
     from coordinator.core import CoordinatorCore
-    from coordinator.service import Coordinator
     from schemas.messages import OperatorCommand
 
     core = CoordinatorCore(paper_rig, epoch=1)
-    service = SimpleNamespace(rig=paper_rig, core=core)
     before = core.placement.anchors.copy()
     ids = "left-up,right-low"
     bases = [list(paper_rig.module(m).base_position) for m in ids.split(",")]
     bases[0][2] += 0.01
 
     def place(**args: object) -> str:
-        reply = Coordinator._place(service, OperatorCommand("place", args))  # type: ignore[arg-type]
+        reply = place_command(core, OperatorCommand("place", args))
         return "" if reply.ok else reply.message
 
     good = {"modules": ids, "bases": bases, "headings": [0.0, math.pi],

@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from coordinator.calibration import calibrate, ideal_readings
+from coordinator.calibration import calibrate
 from coordinator.geometry import (
     GeometryError,
     cable_vectors,
@@ -16,6 +16,7 @@ from coordinator.geometry import (
     structure_matrix,
 )
 from coordinator.placement import Placement
+from coordinator.poses import ideal_readings
 from schemas.frames import (
     base_of,
     base_rotation,

@@ -80,3 +80,86 @@ def test_the_controller_does_not_know_it_is_simulated(package: str) -> None:
         assert ".sim." not in text.replace("schemas.sim", ""), \
             f"{path.relative_to(ROOT)} reads the simulator's settings (rig.sim)"
         assert "SimPose" not in text, f"{path.relative_to(ROOT)} reads the sim's true pose"
+
+
+def import_graph(root: Path) -> dict[str, set[str]]:
+    """Every module of ours and the modules of ours it imports (anywhere in it, a function's
+    body too, but not under ``if TYPE_CHECKING:``), by dotted name."""
+    modules = {}
+    for package in PACKAGES:
+        for path in sorted((root / package).rglob("*.py")):
+            parts = path.relative_to(root).with_suffix("").parts
+            name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+            modules[name] = path
+    graph: dict[str, set[str]] = {}
+    for name, path in modules.items():
+        tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+        typing_only = {id(n) for node in ast.walk(tree) if isinstance(node, ast.If)
+                       and ast.unparse(node.test).endswith("TYPE_CHECKING")
+                       for child in node.body for n in ast.walk(child)}
+        found = set()
+        for node in ast.walk(tree):
+            if id(node) in typing_only:
+                continue
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                # ``from package import module`` imports the module
+                names = [f"{node.module}.{a.name}" if f"{node.module}.{a.name}" in modules
+                         else node.module for a in node.names]
+            else:
+                continue
+            # a module's own packages are loaded before it: no circle through them
+            found |= {n for n in names if n in modules and n != name
+                      and not name.startswith(f"{n}.")}
+        graph[name] = found
+    return graph
+
+
+def circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Each import circle once, as the modules around it from its least name back to it."""
+    out: list[list[str]] = []
+    seen: set[tuple[str, ...]] = set()
+
+    def walk(start: str, at: str, path: list[str]) -> None:
+        for nxt in sorted(graph.get(at, ())):
+            if nxt == start:
+                key = tuple(sorted(path))
+                if key not in seen:
+                    seen.add(key)
+                    out.append([*path, start])
+            elif nxt > start and nxt not in path:
+                walk(start, nxt, [*path, nxt])
+
+    for start in sorted(graph):
+        walk(start, start, [start])
+    return out
+
+
+def test_no_module_imports_itself_around_a_circle() -> None:
+    assert circles(import_graph(ROOT)) == []
+
+
+def test_an_import_circle_is_named(tmp_path: Path) -> None:
+    for package in PACKAGES:
+        (tmp_path / package).mkdir()
+    (tmp_path / "coordinator" / "a.py").write_text("from coordinator.b import x\n")
+    (tmp_path / "coordinator" / "b.py").write_text(
+        "def late():\n    import coordinator.a\n")
+    (tmp_path / "coordinator" / "c.py").write_text(
+        "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from coordinator.a import y\n")
+    (tmp_path / "coordinator" / "__init__.py").write_text("from coordinator import d\n")
+    (tmp_path / "coordinator" / "d.py").write_text("from coordinator import c\n")
+    assert circles(import_graph(tmp_path)) == [["coordinator.a", "coordinator.b",
+                                                "coordinator.a"]]
+
+
+MOST_LINES = 420
+"""The most lines a module of the coordinator has: a part near 400 lines with fields for
+several concerns is several parts."""
+
+
+def test_no_coordinator_module_is_over_the_most_lines() -> None:
+    long = {str(p.relative_to(ROOT)): n for p in sorted((ROOT / "coordinator").glob("*.py"))
+            if (n := len(p.read_text(encoding="utf-8").splitlines())) > MOST_LINES}
+    assert long == {}, f"split these by job: {long}"
