@@ -22,8 +22,9 @@ moved by ``e x c_i``. Weak priors (a tape measure's: the rig file's values withi
 :data:`PRIORS`) keep a badly chosen set of poses solvable; the poses
 (:func:`coordinator.poses.plan_poses`) are chosen so that the readings alone determine every
 unknown (the condition of the problem says how well). Solved by nonlinear least squares
-(``scipy.optimize.least_squares``, Levenberg-Marquardt); the covariance of the estimates is the inverse of the information at
-the solution, scaled by the residual's variance where that exceeds the noise model's.
+(``scipy.optimize.least_squares``, Levenberg-Marquardt); the covariance of the estimates is
+the inverse of the information at the solution, scaled by the residual's variance where that
+exceeds the noise model's.
 """
 
 from __future__ import annotations
