@@ -225,3 +225,17 @@ def test_launch_on_a_port_in_use_is_a_clear_error() -> None:
         out = run("launch", "--rig", str(PAPER_RIG), "--port", str(port), "--duration", "1")
     assert out.returncode == 2
     assert "already in use" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_a_rig_is_a_path_or_a_shipped_rigs_name(tmp_path: Path) -> None:
+    from co3mandr.shipped import missing_rig, rig_path, shipped_rigs
+
+    assert {"paper-planar4", "spatial-box8", "bridge32"} <= set(shipped_rigs())
+    assert Path(rig_path("paper-planar4")) == PAPER_RIG.resolve()
+    mine = tmp_path / "paper-planar4.toml"  # a file as given wins over a shipped name
+    mine.write_text("")
+    assert rig_path(str(mine)) == str(mine)
+    assert rig_path("elsewhere/paper-planar4.toml") == "elsewhere/paper-planar4.toml"
+    assert rig_path("nowhere") == "nowhere"
+    assert "no rig file 'nowhere'" in missing_rig("nowhere")
+    assert "paper-planar4" in missing_rig("nowhere")

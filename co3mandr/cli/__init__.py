@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from co3mandr.cli import (
     bench,
@@ -59,10 +60,14 @@ def run(argv: Sequence[str] | None = None) -> int:
     """Parse ``argv``, run its handler and return the exit code; a :class:`CliError` (or a
     bad rig file, or a session that cannot open) is one line on stderr that names the
     command. Usage errors and ``--help`` leave through argparse's SystemExit."""
+    from co3mandr.shipped import missing_rig
     from runtime.session import SessionError, endpoint
     from schemas.errors import RigError
 
     args = build_parser().parse_args(argv)
+    if getattr(args, "rig", None) and not Path(args.rig).is_file():
+        print(f"co3mandr {args.where}: {missing_rig(args.rig)}", file=sys.stderr)
+        return USAGE
     if "connect" in args and args.connect is None:  # a client's default: this machine's rig
         args.connect = [endpoint(DEFAULT_PORT, protocol="quic" if args.tls else "tcp")]
     handler: Handler = args.handler

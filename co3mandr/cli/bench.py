@@ -8,6 +8,7 @@ import json
 
 from co3mandr.cli import calibrate
 from co3mandr.cli.common import CliError, SubParsers, clock_option, command, module_list
+from co3mandr.shipped import rig_path
 
 
 def register(sub: SubParsers) -> None:
@@ -37,7 +38,8 @@ def register(sub: SubParsers) -> None:
         description="Launch a local simulated rig, let it lift and hold, then measure each "
                     "agent's tension-loop rate and intervals, the coordinator's cycle time, "
                     "the state-to-setpoint round trip and the CPU of every process.")
-    loop.add_argument("--rig", default="deploy/rigs/paper-planar4.toml", help="rig file")
+    loop.add_argument("--rig", default="paper-planar4", type=rig_path, metavar="FILE|NAME",
+                      help="rig file, or a shipped rig's name (default paper-planar4)")
     loop.add_argument("--seconds", type=float, default=10.0, help="measurement window")
     loop.add_argument("--settle", type=float, default=6.0, help="lift time before measuring")
     loop.add_argument("--realtime", action="store_true", help="run the rig with --realtime")

@@ -11,7 +11,15 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from co3mandr.cli.common import CliError, SubParsers, client_options, command, load, security
+from co3mandr.cli.common import (
+    CliError,
+    SubParsers,
+    client_options,
+    command,
+    load,
+    rig_option,
+    security,
+)
 
 if TYPE_CHECKING:
     from co3mandr.calibrate import Run
@@ -115,7 +123,7 @@ def register_bench(bench: SubParsers) -> None:
                             "0.1 m) and the sim's noise: calibrate in the harness and compare "
                             "with the truth. Prints the table (RMS, max, 3-sigma coverage, "
                             "poses, motion, solve time).")
-    p.add_argument("--rig", required=True, metavar="FILE")
+    rig_option(p)
     p.add_argument("--placements", type=int, default=20, metavar="N")
     p.add_argument("--first-seed", type=int, default=0, metavar="K")
     p.add_argument("--poses", type=int, default=12, metavar="N")

@@ -10,6 +10,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from co3mandr.shipped import rig_path
+
 if TYPE_CHECKING:
     import threading
 
@@ -94,8 +96,10 @@ def option(text: str) -> tuple[str, object]:
 
 def rig_option(p: argparse.ArgumentParser, required: bool = True,
                help_text: str = "rig file (TOML)") -> None:
-    """``--rig FILE``."""
-    p.add_argument("--rig", required=required, help=help_text)
+    """``--rig FILE``: a rig file's path or a shipped rig's name
+    (:func:`co3mandr.shipped.rig_path`)."""
+    p.add_argument("--rig", required=required, type=rig_path, metavar="FILE|NAME",
+                   help=f"{help_text}, or a shipped rig's name (paper-planar4, ...)")
 
 
 def tls_option(p: argparse.ArgumentParser, role_default: str | None = None) -> None:
