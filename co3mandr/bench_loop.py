@@ -23,8 +23,8 @@ from pathlib import Path
 from typing import Any
 
 from co3mandr.launch import LiveRig
-from coordinator.service import percentiles
 from runtime.bridge import Bridge
+from runtime.threads import percentiles
 from schemas import keys
 from schemas.messages import OperatorCommand, OperatorReply
 

@@ -428,12 +428,12 @@ class RigMover(RigWatcher):
         self._clock += self._rig_now() - started
 
     def _rig_now(self) -> float:
-        """The rig's time: on the sim's clock its coordinator's cycles (one a QP period of
-        it), else the monotonic clock."""
-        s = self.observer.latest_status()
-        if s is not None and s.clock == "sim" and s.qp_target > 0.0:
-            return s.seq / s.qp_target
-        return time.monotonic()
+        """The rig's time (:meth:`co3mandr.observe.RigObserver.rig_time`); RuntimeError
+        while no coordinator's status says it."""
+        t = self.observer.rig_time()
+        if t is None:
+            raise RuntimeError("no status from the rig's coordinator: is it running?")
+        return t
 
 
 class WireHand:

@@ -183,15 +183,15 @@ class RigClient:
         silent) or ``timeout`` s pass (default: its duration plus a margin, the duration on
         the rig's own time if it runs on the sim's clock)."""
         limit = (duration + WAIT_MARGIN) if timeout is None else timeout
-        last_seen = before = time.monotonic()
-        elapsed = 0.0  # of the rig's time: on the sim's clock, wall time x its real-time factor
-        factor = 1.0
+        last_seen = time.monotonic()
+        start = self.observer.rig_time()  # the timeout counts the rig's time
+        factor = 1.0  # the sim's real-time factor: a silent coordinator is judged by it
         for _ in range(int(limit / SLOWEST / poll) + 2):
             seen = self.observer.status[-1] if self.observer.status else None
             if seen is not None:
                 s: CoordinatorStatus = seen.message
                 last_seen = max(last_seen, seen.mono)
-                if timeout is None and s.clock == "sim" and s.realtime_factor > 0.0:
+                if s.clock == "sim" and s.realtime_factor > 0.0:
                     factor = max(min(s.realtime_factor, 1.0), SLOWEST)
                 if s.motion > motion:
                     return Outcome(False, f"motion {motion} was replaced by motion {s.motion} "
@@ -202,17 +202,16 @@ class RigClient:
                                    s.orientation_error)
                 if s.motion == motion and s.arrived:
                     return Outcome(True, "arrived", s.pose_error, s.orientation_error)
-            now = time.monotonic()
-            elapsed += (now - before) * factor
-            before = now
-            if now - last_seen > max(SILENT, SILENT_SIM / factor):
+            if time.monotonic() - last_seen > max(SILENT, SILENT_SIM / factor):
                 return Outcome(False, "the coordinator went silent")
-            if elapsed >= limit:
+            now = self.observer.rig_time()
+            start = now if start is None else start
+            if now is not None and start is not None and now - start >= limit:
                 break
             time.sleep(poll)
         s = self.observer.latest_status()  # type: ignore[assignment]
-        return Outcome(False, f"timed out after {limit:.0f} s" +
-                       (" of the rig's time (on the sim's clock)" if factor != 1.0 else ""),
+        return Outcome(False, f"timed out after {limit:.0f} s of the rig's time" +
+                       (" (on the sim's clock)" if s is not None and s.clock == "sim" else ""),
                        s.pose_error if s is not None else math.nan,
                        s.orientation_error if s is not None else math.nan)
 

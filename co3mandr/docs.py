@@ -230,6 +230,7 @@ MEANING: dict[str, str] = {
     "fault": "the fault's kind", "on": "on or off",
     "tilt": "rad: roll and pitch (ModuleState: its base's, from its IMU; SimFault: the tip)",
     "anchor_watch": "why the payload is held for a module whose base moved (\"\": none)",
+    "rig_time": "the rig's time at this status: the sim's on its clock, else the coordinator computer's wall clock (Unix time)",
     "offset": "an anchor shift's slide, m, world frame",
     "over": "s over which an anchor shift creeps (0: at once)",
 }

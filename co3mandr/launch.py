@@ -413,24 +413,30 @@ class LiveRig:
         return (s is not None and s.arrived and s.source == "goto"
                 and set(modules or self.modules) <= set(s.members))
 
+    def now(self) -> float | None:
+        """The rig's time (:meth:`co3mandr.observe.RigObserver.rig_time`); before the
+        coordinator's first status, on the wall clock this machine's, on the sim's None."""
+        t = self.observer.rig_time()
+        if t is None and self.clock != "sim":
+            return time.time()
+        return t
+
     def wait_lifted(self, timeout: float = 40.0, modules: Sequence[str] | None = None) -> None:
         """Until :meth:`lifted` (a module joining late, under load, would change the tensions
-        in the middle of a run); RuntimeError after ``timeout`` s, saying where the rig stood.
-        On the sim's clock ``timeout`` counts the rig's time (the true pose's), so that a slow
-        machine is given the rig time a fast one is; the wall clock then stops waiting only
-        after ``SLOW_LIFT`` times ``timeout``."""
+        in the middle of a run); RuntimeError after ``timeout`` s of the rig's time, saying
+        where the rig stood. On the sim's clock a slow machine is given the rig time a fast
+        one is; the wall clock then stops waiting only after ``SLOW_LIFT`` times
+        ``timeout``."""
         start = time.monotonic()
         first = None
         for _ in range(int(timeout * (SLOW_LIFT if self.clock == "sim" else 1.0) / 0.1) + 1):
             if self.lifted(modules):
                 return
-            pose = self.observer.pose()
-            if self.clock == "sim" and pose is not None:
-                first = pose.t if first is None else first
-                if pose.t - first > timeout:
+            now = self.now()
+            if now is not None:
+                first = now if first is None else first
+                if now - first > timeout:
                     break
-            elif self.clock != "sim" and time.monotonic() - start > timeout:
-                break
             time.sleep(0.1)
         pose, status = self.observer.pose(), self.observer.latest_status()
         raise RuntimeError(

@@ -145,6 +145,21 @@ class RigObserver:
         """The newest coordinator status."""
         return self.status[-1].message if self.status else None
 
+    def rig_time(self) -> float | None:
+        """The rig's time now, s (:attr:`CoordinatorStatus.rig_time`): the newest status's;
+        on the wall clock advanced by this machine's clock since it arrived (the rig's time
+        flows while no status comes), on the sim's clock not (the rig stands still while its
+        sim does). None before any status."""
+        if not self.status:
+            return None
+        seen = self.status[-1]
+        status: CoordinatorStatus | None = seen.message
+        if status is None:
+            return None
+        if status.clock == "sim":
+            return status.rig_time
+        return status.rig_time + (time.monotonic() - seen.mono)
+
     def next_status(self, after: float, timeout: float) -> Seen | None:
         """The newest coordinator status, once one has arrived after monotonic time ``after``
         (None if none does within ``timeout`` s)."""

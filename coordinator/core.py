@@ -305,9 +305,10 @@ class CoordinatorCore:
 
     def status(self, now: float, qp_hz: float = 0.0, cycle_us: float = 0.0, clock: str = "",
                realtime_factor: float = 0.0, qp_target: float = 0.0,
-               late_cycles: int = 0) -> CoordinatorStatus:
+               late_cycles: int = 0, rig_time: float = 0.0) -> CoordinatorStatus:
         """The coordinator's summary for its status topic (``clock``, ``realtime_factor``,
-        ``qp_target`` and ``late_cycles``: its process's, which the core does not know)."""
+        ``qp_target``, ``late_cycles`` and ``rig_time``: its process's, which the core does
+        not know)."""
         members, director, allocation = self.membership, self.director, self.allocation
         ids = members.active
         r = allocation.last_result if ids else None
@@ -340,4 +341,4 @@ class CoordinatorCore:
                       if m.out_reason and i not in ids),
             clock=clock, realtime_factor=realtime_factor,
             qp_target=qp_target or self.rig.rates.qp, loop_target=self.rig.rates.tension,
-            late_cycles=late_cycles, anchor_watch=self.watch.reason)
+            late_cycles=late_cycles, anchor_watch=self.watch.reason, rig_time=rig_time)

@@ -16,17 +16,15 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Awaitable, Callable, Iterable
+from collections.abc import Awaitable, Callable
 from typing import Any
-
-import numpy as np
 
 from coordinator.commands import RIG_COMMANDS, Commands
 from coordinator.core import CoordinatorCore
 from runtime.bridge import Bridge, Publisher, Request, open_bridge
 from runtime.lifecycle import Service
 from runtime.security import Security
-from runtime.threads import Paced
+from runtime.threads import Paced, percentiles
 from schemas import keys
 from schemas.errors import SchemaError
 from schemas.messages import (
@@ -68,15 +66,6 @@ are the backlog its sockets kept while it stood still, stamped as new when read.
 was seen after a 3 s freeze when the backlog's old tensions seeded the resumption). Shorter
 stalls, which a loaded machine makes often, go on as before: a quarantine after a 0.15 s
 starvation dropped every module and an emulated drive's watchdog faulted one."""
-
-
-def percentiles(values: Iterable[float], points: tuple[float, ...] = (50, 99, 99.9)
-                ) -> list[float]:
-    """Percentiles of ``values`` and their maximum (empty: zeros)."""
-    array = np.asarray(list(values), dtype=float)
-    if array.size == 0:
-        return [0.0 for _ in points] + [0.0]
-    return [float(x) for x in np.percentile(array, points)] + [float(array.max())]
 
 
 class Coordinator(Service):
@@ -347,10 +336,12 @@ class Coordinator(Service):
             self._status.put(self.status(now, percentiles(recent, (50,))[0]))
 
     def status(self, now: float, cycle_us: float = 0.0) -> CoordinatorStatus:
-        """The core's status with this process's clock, rates and real-time factor."""
+        """The core's status with this process's clock, rates and real-time factor, and the
+        rig's time (the sim's, ``now``, on its clock; else this computer's wall clock)."""
         return self.core.status(now, self.qp_hz(), cycle_us, clock=self.clock,
                                 realtime_factor=self.realtime_factor,
-                                qp_target=1.0 / self.pacer.period, late_cycles=self.pacer.late)
+                                qp_target=1.0 / self.pacer.period, late_cycles=self.pacer.late,
+                                rig_time=now if self.clock == "sim" else time.time())
 
     def qp_hz(self) -> float:
         """Cycles per second over the last second."""

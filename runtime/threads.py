@@ -41,8 +41,10 @@ import asyncio
 import collections
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any, TypeVar
+
+import numpy as np
 
 T = TypeVar("T")
 
@@ -134,3 +136,12 @@ class Paced:
     def stop(self) -> None:
         """Ask the loop to end after its current step (thread-safe)."""
         self.stop_event.set()
+
+
+def percentiles(values: Iterable[float], points: tuple[float, ...] = (50, 99, 99.9)
+                ) -> list[float]:
+    """Percentiles of ``values`` and their maximum (empty: zeros)."""
+    array = np.asarray(list(values), dtype=float)
+    if array.size == 0:
+        return [0.0 for _ in points] + [0.0]
+    return [float(x) for x in np.percentile(array, points)] + [float(array.max())]

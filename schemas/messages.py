@@ -629,6 +629,9 @@ class CoordinatorStatus(Message):
     late_cycles: int = spec(_seq, default=0)
     # the anchor watch: why the payload is held for a module that moved ("" while all is well)
     anchor_watch: str = spec(text(256), default="")
+    # s: the rig's time at this status, the one clock every tool reads the rig by: on the
+    # sim's clock the sim's time, else the coordinator computer's wall clock (Unix time)
+    rig_time: float = spec(f64(0.0), default=0.0)
 
     def _validate(self) -> None:
         if len(self.tensions) != len(self.members):

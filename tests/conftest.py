@@ -195,21 +195,17 @@ class RunningRig(LiveRig):
     """A multi-process rig on 127.0.0.1 (:class:`co3mandr.launch.LiveRig`), with the tests'
     views of its wire."""
 
-    def now(self) -> float:
-        """The rig's time: on the sim's clock the sim's (its newest true pose), else the
-        monotonic clock."""
-        if self.clock != "sim":
-            return time.monotonic()
-        pose = self.observer.pose()
-        return pose.t if pose is not None else 0.0
+    def rig_now(self) -> float:
+        """The rig's time (:meth:`LiveRig.now`), 0 before it has any."""
+        return self.now() or 0.0
 
     async def until(self, predicate: Callable[[], bool], seconds: float,
                     poll: float = 0.05) -> bool:
         """Poll ``predicate`` until it holds or ``seconds`` of the rig's time pass (on the
         sim's clock bounded by :data:`SLOWEST` too, in wall seconds)."""
-        start = self.now()
+        start = self.rig_now()
         wall = seconds / SLOWEST if self.clock == "sim" else seconds
-        await until(lambda: predicate() or self.now() - start > seconds, wall, poll)
+        await until(lambda: predicate() or self.rig_now() - start > seconds, wall, poll)
         return predicate()
 
     async def elapse(self, seconds: float) -> None:

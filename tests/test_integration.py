@@ -551,7 +551,7 @@ async def test_hostile_traffic_on_every_key_changes_nothing(sim_holding_rig: Run
         return out
 
     before = stats()
-    origin, t0, rig_t0 = rig.position(), time.monotonic(), rig.now()
+    origin, t0, rig_t0 = rig.position(), time.monotonic(), rig.rig_now()
     outsider = open_bridge([], [rig.procs.hub], mode="client")
     sent = 0
     try:
@@ -568,7 +568,7 @@ async def test_hostile_traffic_on_every_key_changes_nothing(sim_holding_rig: Run
     finally:
         outsider.close()
     after = stats()
-    elapsed = rig.now() - rig_t0  # of the rig's time, from before the first stats to after
+    elapsed = rig.rig_now() - rig_t0  # of the rig's time, from before the first stats to after
     assert rig.worst_excursion(t0, origin) < 0.01
     assert after["coordinator"]["invalid"] > before["coordinator"]["invalid"] + 100
     assert after["left-up"]["invalid"] > before["left-up"]["invalid"] + 100  # its setpoints
