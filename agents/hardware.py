@@ -82,13 +82,30 @@ class Options:
 
 
 
+@dataclass(frozen=True, slots=True)
+class Health:
+    """How a module's hardware is (ros2_control's hardware ``error`` and its state): for the
+    bring-up tools and the loop's faults."""
+
+    armed: bool  # its drive follows the loop's commands
+    problem: str = ""  # why it is not armed, or what it reports wrong ("" when well)
+    detail: str = ""  # what it is, in a few words (its protocol, node id, bus)
+
+
 class Hardware(Protocol):
-    """What the agent needs of its module's hardware."""
+    """What the agent needs of its module's hardware: its lifecycle (``open``, ``arm``,
+    ``disarm``, ``close``: ros2_control's configure, activate, deactivate, cleanup), one
+    period's ``read`` and ``write``, and its ``health``. :class:`Basic` gives the lifecycle
+    and health of hardware with nothing to arm."""
 
     name: str
 
     def open(self) -> None:
         """Connect (called once, before the first ``read``)."""
+
+    def arm(self) -> None:
+        """Let the drive follow commands (at once, or on a thread of the backend's own once
+        its bus is up: :meth:`health` says when it is armed, or why not). Never blocks."""
 
     def read(self, timeout: float) -> Frame | None:
         """The next frame, or None when none came within ``timeout`` s."""
@@ -96,31 +113,60 @@ class Hardware(Protocol):
     def write(self, command: Command) -> None:
         """Apply one period's command (never blocks)."""
 
+    def health(self) -> Health:
+        """Whether the drive is armed, and any problem it has."""
+
+    def disarm(self) -> None:
+        """Stop following commands, the drive braked (its drum held)."""
+
     def close(self) -> None:
-        """Release the hardware (after the last ``write``)."""
+        """Release the hardware (after the last ``write``; disarmed first if armed)."""
+
+
+class Basic:
+    """The lifecycle of hardware with nothing to arm (the sim's, a test's): armed from
+    ``arm`` until ``disarm``; a backend overrides what it has."""
+
+    name = "basic"
+    _armed = False
+
+    def arm(self) -> None:
+        """Armed at once."""
+        self._armed = True
+
+    def disarm(self) -> None:
+        """Disarmed at once."""
+        self._armed = False
+
+    def health(self) -> Health:
+        """Armed from ``arm`` until ``disarm``, with no problem."""
+        return Health(self._armed, "", self.name)
 
 
 class SharedHardware(Protocol):
     """The hardware of a module computer's modules on one bus, read and written together by
-    the computer's one tension loop (the sim's :class:`~agents.sim_hardware.SimBus`)."""
+    the computer's one tension loop in one call a period (moteus's ``Transport.cycle``; the
+    sim's :class:`~agents.sim_hardware.SimBus`)."""
 
     module_ids: tuple[str, ...]
 
     def open(self) -> None:
-        """Connect (once, before the first ``read_all``)."""
+        """Connect (once, before the first ``cycle``)."""
 
-    def read_all(self, timeout: float) -> Mapping[str, Frame]:
-        """The modules' next frames, by module (those that came), or none after
-        ``timeout`` s."""
-
-    def flush(self) -> None:
-        """Send the period's commands the modules' ports were given."""
+    def cycle(self, commands: Mapping[str, Command], timeout: float) -> Mapping[str, Frame]:
+        """One period: send the modules' ``commands`` (by module: the answers to the last
+        frames), then return their next frames, by module (those that came; none after
+        ``timeout`` s)."""
 
     def port(self, module_id: str) -> Hardware:
-        """One module's hardware on the bus: its ``write`` is queued until ``flush``."""
+        """One module's hardware on the bus, for its agent's lifecycle and health (its reads
+        and writes go through :meth:`cycle`)."""
+
+    def health(self) -> Health:
+        """The bus's health (armed: its drives follow commands)."""
 
     def close(self) -> None:
-        """Release the bus (after the last ``flush``)."""
+        """Release the bus (after the last ``cycle``)."""
 
 
 class HardwareFactory(Protocol):

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from agents import hardware as hw
+from agents.backends import abilities, backends_with
 from agents.core import AgentCore, module_info
 from agents.hardware import Command, Frame, Hardware
 from runtime.bridge import Bridge, open_bridge
@@ -50,7 +51,6 @@ RARE_EVERY = 4
 read 1 ms later flipped a module between ACTIVE and HOLD four times as often here: HOLD comes
 after 6 ms); the coordinator's token, e-stops and requests every RARE_EVERY-th step (4 ms at
 1 kHz: well inside the 50 ms in which a module must be SAFE)."""
-SIM_CLOCKED = ("sim", "mit-can-emulated", "odrive-can-emulated")
 """The backends that can step on the sim's clock (the emulated drives answer its lockstep)."""
 SIM_CLOCK_FRAME_TIMEOUT = 4 * LOCKSTEP_WAIT
 """s of wall clock without a frame before a loop on the sim's clock faults: the lockstep sim
@@ -111,14 +111,23 @@ class StepTimes:
         return np.concatenate((self._ring[k:], self._ring[:k]))[2:]
 
 
+LOCKED = Command(current=0.0, brake=True)
+"""A stopped module's command, every period: its drum held."""
+
+
 class Agent(Service):
     """One module's agent: ``async with Agent(rig, module_id, bridge) as agent: await
     agent.run()``. ``hardware``: its hardware already made (a port of a module computer's
-    shared bus), else made from ``backend`` and ``options``."""
+    shared bus), else made from ``backend`` and ``options``. ``batched``: a module computer
+    steps it (:meth:`step`) and carries its states and setpoints in its batches
+    (:meth:`give`), so it has no state publisher or batch inbox of its own.
+
+    Its tension loop is :meth:`step`: a frame in, the period's command and the state to
+    publish out; its own loop (a module alone) reads and writes its hardware around it."""
 
     def __init__(self, rig: Rig, module_id: str, bridge: Bridge, backend: str | None = None,
                  options: Mapping[str, Any] | None = None, clock: str = "wall",
-                 hardware: Hardware | None = None) -> None:
+                 hardware: Hardware | None = None, batched: bool = False) -> None:
         super().__init__(bridge)
         checked_clock(clock)
         self.rig = rig
@@ -131,11 +140,13 @@ class Agent(Service):
         self.core = AgentCore(rig, self.spec)
         self.backend = backend or self.spec.hardware
         if clock == "sim":
-            if self.backend not in SIM_CLOCKED:
+            found = abilities(self.backend)
+            if not found.sim_clock:
                 raise ValueError(f"module {module_id}: --clock sim steps modules on the "
-                                 f"sim's frames (hardware {' or '.join(SIM_CLOCKED)}), not "
+                                 f"sim's frames (hardware "
+                                 f"{' or '.join(backends_with(sim_clock=True))}), not "
                                  f"on {self.backend!r}")
-            if self.backend != "sim":
+            if found.emulated:
                 options = {**(options or {}), "lockstep": True}
         self.hardware = hardware or hw.create(self.backend, rig, self.spec, bridge, options)
         self.info = module_info(rig, module_id, self.backend, stamp=time.time())
@@ -147,12 +158,9 @@ class Agent(Service):
         self._state_every = max(1, round(rig.rates.tension / rig.rates.state))
         self._token: Any = None
         self._polls = 0
-        self.batched = False
-        """Set by a module computer that batches its modules' states and setpoints (before
-        ``start``): it then sets ``publish_state`` and hands the module its setpoints in
-        ``given``."""
-        self.publish_state: Callable[[ModuleState], None] = _unset
-        self.given: list[TensionSetpoint] = []
+        self.batched = batched
+        self._publish: Callable[[ModuleState], None] = _unset
+        self._given: list[TensionSetpoint] = []
 
     def start(self) -> None:
         """Answer the info queryable, take setpoints, tokens and e-stops, open the hardware,
@@ -169,8 +177,9 @@ class Agent(Service):
         self._stats = b.queries(keys.module_stats(rig, mid))
         self._resets = b.queries(keys.module_reset(rig, mid))
         if not self.batched:
-            self.publish_state = b.publisher(keys.module_state(rig, mid)).put
+            self._publish = b.publisher(keys.module_state(rig, mid)).put
         self.hardware.open()
+        self.hardware.arm()
         b.publisher(keys.module_info(rig, mid)).put(self.info)
         self._token = b.token(keys.alive_module(rig, mid))
         log.info("agent %s of rig %s up (%s hardware)", mid, rig, self.backend)
@@ -194,6 +203,22 @@ class Agent(Service):
         """End the tension loop."""
         self._halt.set()
 
+    def give(self, setpoint: TensionSetpoint) -> None:
+        """A setpoint for this module from its computer's batch, taken at the next step (on
+        the loop's thread)."""
+        self._given.append(setpoint)
+
+    def publish(self, state: ModuleState) -> None:
+        """Put a state on the module's own key (not for a batched module)."""
+        self._publish(state)
+
+    def withdraw(self) -> None:
+        """Leave the rig at once (its token goes; its drive's watchdog holds the drum): a
+        module whose loop failed."""
+        if self._token is not None:
+            self._token.undeclare()
+            self._token = None
+
     # ------------------------------------------------------------------ the tension loop
 
     def _take_inputs(self, now: float) -> None:
@@ -201,10 +226,10 @@ class Agent(Service):
         self._polls += 1
         for setpoint in self._setpoints.drain():
             core.on_setpoint(setpoint, now)
-        if self.given:
-            for setpoint in self.given:
+        if self._given:
+            for setpoint in self._given:
                 core.on_setpoint(setpoint, now)
-            self.given.clear()
+            self._given.clear()
         if self._batches is not None:  # a module of a computer, in a process of its own
             mid = self.spec.id
             for batch in self._batches.drain():
@@ -225,12 +250,16 @@ class Agent(Service):
 
     def _loop(self) -> None:
         """Read, update, write, once per hardware frame (the tension-loop thread)."""
-        read, on_frame = self.hardware.read, self.on_frame
+        read, write, step, publish = self.hardware.read, self.hardware.write, self.step, \
+            self._publish
         self.begin_loop()
         try:
             while not self._halt.is_set():
-                frame = read(READ_TIMEOUT)
-                on_frame(frame, time.monotonic())
+                command, state = step(read(READ_TIMEOUT), time.monotonic())
+                if command is not None:
+                    write(command)
+                if state is not None:
+                    publish(state)
         finally:
             self.hardware.close()
 
@@ -241,12 +270,14 @@ class Agent(Service):
         self._last_frame: float | None = None  # monotonic
         self._now = 0.0
 
-    def on_frame(self, frame: Frame | None, wall: float) -> None:
+    def step(self, frame: Frame | None, wall: float
+             ) -> tuple[Command | None, ModuleState | None]:
         """One pass of the tension loop at monotonic ``wall``, with the hardware's frame or
-        None (none came within the read timeout): take the inputs, then update and write,
-        or run the frame watchdog. The loop's ``now`` is the monotonic clock, or on the
-        sim's clock the frame's own time; the frame watchdog is on the monotonic clock
-        either way."""
+        None (none came within the read timeout): take the inputs, then update, or run the
+        frame watchdog. Returns the period's command for the drive (None: nothing to send)
+        and the state to publish (None: not this pass). The loop's ``now`` is the monotonic
+        clock, or on the sim's clock the frame's own time; the frame watchdog is on the
+        monotonic clock either way."""
         core = self.core
         if frame is not None:
             self._last_frame = wall
@@ -256,30 +287,31 @@ class Agent(Service):
         now = self._now
         self._take_inputs(now)
         if self.stopped:
-            return
+            return LOCKED, None
         if frame is None:
             last = self._last_frame
-            if last is not None and wall - last > self.frame_timeout:
-                state = core.frames_lost(time.time())
-                if self._last_mode is not ModuleMode.FAULT:
-                    log.error("module %s: no hardware frame for %.0f ms: FAULT",
-                              self.spec.id, self.frame_timeout * 1e3)
-                self.publish_state(state)
-                self._last_mode = state.mode
-            return
-        self.hardware.write(core.update(frame, now))
+            if last is None or wall - last <= self.frame_timeout:
+                return None, None
+            state = core.frames_lost(time.time())
+            if self._last_mode is not ModuleMode.FAULT:
+                log.error("module %s: no hardware frame for %.0f ms: FAULT",
+                          self.spec.id, self.frame_timeout * 1e3)
+            self._last_mode = state.mode
+            return None, state
+        command = core.update(frame, now)
         self.loop_now = now
         self.step_times.append(now)
         self.steps += 1
-        last_mode = self._last_mode
+        last_mode, published = self._last_mode, None
         if self.steps % self._state_every == 0 or core.mode is not last_mode:
-            self.publish_state(core.state(time.time()))
+            published = core.state(time.time())
             if core.mode is not last_mode:
                 words = self._mode_log.line(last_mode, core.mode, wall)
                 if words is not None:
                     log.info("module %s: %s%s", self.spec.id, words,
                              f" ({', '.join(core.faults)})" if core.faults else "")
         self._last_mode = core.mode
+        return command, published
 
     def _answer_reset(self, now: float) -> bytes:
         """A fault reset (``co3mandr reset``): done, or refused with the causes still there."""
@@ -329,18 +361,12 @@ class Agent(Service):
             core.announce_leave()
         return handed_over
 
-    def _drop_token(self) -> None:
-        if self._token is not None:
-            self._token.undeclare()
-            self._token = None
-
     def _leave_now(self) -> None:
         self.core.leave()
-        self._drop_token()
+        self.withdraw()
 
     def _lock(self) -> None:
-        self.stopped = True
-        self.hardware.write(Command(current=0.0, brake=True))
+        self.stopped = True  # from this step on, every command is LOCKED
 
     async def finish(self) -> None:
         """A clean stop: ask the coordinator to ramp this module's share out, drop out of the
@@ -349,7 +375,7 @@ class Agent(Service):
         drive brakes on its own watchdog.)"""
         handed_over = await self._call(self._begin_leave)
         if not handed_over:
-            self._drop_token()
+            self.withdraw()
             await self._call(self._lock)
             return
         await self._after(self.rig.safety.ramp_in + 0.1)
@@ -384,17 +410,26 @@ def _epoch_of(key: str) -> int | None:
         return None
 
 
+def batched_computer(rig: Rig, module_ids: list[str], shared: object | None) -> str:
+    """The rig file's ``computer`` whose modules' wire a process batches: theirs when they
+    step in one loop (on ``shared`` hardware) and are all of that one computer, else ""."""
+    computers = {rig.module(m).computer for m in module_ids}
+    return computers.pop() if shared is not None and len(computers) == 1 else ""
+
+
 class ModuleComputer(Service):
     """Several modules in one process (the modules of one module computer): one
     :class:`Agent` each, with its own state, setpoints, token and mode, sharing the process's
     zenoh session. With ``shared`` hardware (one bus for all of them: the sim's
     :class:`~agents.sim_hardware.SimBus`) one tension-loop thread steps every module on each
-    of the bus's frames, at the cost of one; else each module has a loop thread of its own.
-    With one loop for modules that are all of one ``computer`` of the rig file, their wire is
-    batched too: their states of a pass go out in one ModuleStates, and their setpoints come
-    in one TensionSetpoints a cycle (each module still takes setpoints on its own key).
-    A module whose loop fails is logged and drops out of the rig (its token goes; its drive's
-    watchdog holds its drum); the others go on."""
+    of the bus's frames, at the cost of one (:meth:`Agent.step`, one
+    :meth:`~agents.hardware.SharedHardware.cycle` a period); else each module has a loop
+    thread of its own. With one loop for modules that are all of one ``computer`` of the rig
+    file (:func:`batched_computer`: its agents made ``batched``), their wire is batched too:
+    their states of a pass go out in one ModuleStates, and their setpoints come in one
+    TensionSetpoints a cycle (each module still takes setpoints on its own key). A module
+    whose loop fails is logged and drops out of the rig (:meth:`Agent.withdraw`: its token
+    goes; its drive's watchdog holds its drum); the others go on."""
 
     name = "module-computer"
 
@@ -403,11 +438,13 @@ class ModuleComputer(Service):
         super().__init__(bridge)
         self.agents = agents
         self.shared = shared
-        computers = {agent.spec.computer for agent in agents}
-        self.computer = computers.pop() if shared is not None and len(computers) == 1 else ""
+        self.computer = batched_computer(agents[0].rig, [a.spec.id for a in agents], shared)
+        unbatched = [a.spec.id for a in agents if a.batched != bool(self.computer)]
+        if unbatched:
+            raise ValueError(f"modules {', '.join(unbatched)}: made batched={not self.computer}"
+                             f" for a computer that {'batches' if self.computer else 'does not'}")
         self._halted: asyncio.Event | None = None
         self._halt = threading.Event()
-        self._states: list[ModuleState] = []  # this pass's, batched
 
     def start(self) -> None:
         """Open the shared bus, if any; the computer's batches, if it has them; start every
@@ -420,9 +457,6 @@ class ModuleComputer(Service):
             self._batches = b.inbox(keys.computer_setpoints(rig, self.computer),
                                     TensionSetpoints, 16)
             self._batch = b.publisher(keys.computer_states(rig, self.computer))
-            for agent in self.agents:
-                agent.batched = True
-                agent.publish_state = self._states.append
         for agent in self.agents:
             agent.start()
 
@@ -445,36 +479,48 @@ class ModuleComputer(Service):
         return out
 
     def _loop(self) -> None:
-        """Each pass: the shared bus's next frames, then every module's pass of its loop
-        (:meth:`Agent.on_frame`, with its frame or None), then every command in one write."""
+        """Each pass: one cycle of the shared bus (the last pass's commands out, the next
+        frames in), then every module's step with its frame or None (:meth:`Agent.step`),
+        its state batched or put on its own key."""
         assert self.shared is not None
-        read_all, flush = self.shared.read_all, self.shared.flush
+        cycle = self.shared.cycle
         running = {agent.spec.id: agent for agent in self.agents}  # a failed one leaves it
-        states, computer = self._states, self.computer
+        computer = self.computer
+        commands: dict[str, Command] = {}
         for agent in self.agents:
             agent.begin_loop()
         try:
             while not self._halt.is_set():
-                frames = read_all(READ_TIMEOUT)
+                frames = cycle(commands, READ_TIMEOUT)
+                commands = {}
                 wall = time.monotonic()
                 if computer:
                     for batch in self._batches.drain():
                         for setpoint in batch.setpoints:
                             owner = running.get(setpoint.id)
                             if owner is not None:
-                                owner.given.append(setpoint)
+                                owner.give(setpoint)
+                states = []
                 for module_id, agent in tuple(running.items()):
                     try:
-                        agent.on_frame(frames.get(module_id), wall)
+                        command, state = agent.step(frames.get(module_id), wall)
                     except Exception:
                         log.exception("module %s: its tension loop failed; it leaves the rig "
                                       "and the other modules go on", module_id)
                         del running[module_id]  # stepped no more, handed no setpoints
-                        agent._drop_token()
-                flush()
+                        agent.withdraw()
+                        continue
+                    if command is not None:
+                        commands[module_id] = command
+                    if state is not None:
+                        if computer:
+                            states.append(state)
+                        else:
+                            agent.publish(state)
                 if states:
                     self._batch.put(ModuleStates(computer=computer, states=tuple(states)))
-                    states.clear()
+            if commands:
+                cycle(commands, 0.0)  # the last pass's commands go out too
         finally:
             self.shared.close()
 
@@ -484,7 +530,7 @@ class ModuleComputer(Service):
         except Exception:
             log.exception("module %s: its tension loop died; the other modules go on",
                           agent.spec.id)
-            agent._drop_token()
+            agent.withdraw()
             assert self._halted is not None
             await self._halted.wait()  # not done: the others run until the process stops
 
@@ -504,12 +550,13 @@ class ModuleComputer(Service):
 
 def shared_hardware(rig: Rig, module_ids: list[str], backend: str | None, bridge: Bridge,
                     options: Mapping[str, Any] | None) -> hw.SharedHardware | None:
-    """One bus for all of a module computer's modules, where their hardware has one: the
-    sim's (:class:`~agents.sim_hardware.SimBus`), when every one of them is ``sim``."""
+    """One bus for all of a module computer's modules, where their hardware has one (its
+    abilities' ``shared_bus``: the sim's, :class:`~agents.sim_hardware.SimBus`), when every
+    one of them is on that backend."""
     from agents.sim_hardware import SimBus
 
-    if len(module_ids) < 2 or any((backend or rig.module(m).hardware) != "sim"
-                                  for m in module_ids):
+    names = {backend or rig.module(m).hardware for m in module_ids}
+    if len(module_ids) < 2 or len(names) != 1 or not abilities(names.pop()).shared_bus:
         return None
     merged = {**rig.module(module_ids[0]).hardware_options, **(options or {})}
     return SimBus(rig, module_ids, bridge, merged)
@@ -529,8 +576,10 @@ async def run_agent(rig: Rig, module_ids: str | list[str], backend: str | None,
     ids = [module_ids] if isinstance(module_ids, str) else list(module_ids)
     bridge = open_bridge(listen, connect, config_file=config_file, security=security)
     shared = shared_hardware(rig, ids, backend, bridge, options)
+    batched = bool(batched_computer(rig, ids, shared))
     agents = [Agent(rig, module_id, bridge, backend, options, clock,
-                    hardware=shared.port(module_id) if shared else None) for module_id in ids]
+                    hardware=shared.port(module_id) if shared else None, batched=batched)
+              for module_id in ids]
     service: Service = agents[0] if len(agents) == 1 else ModuleComputer(agents, bridge, shared)
     await serve(service, duration)
     for agent in agents:

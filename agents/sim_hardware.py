@@ -19,7 +19,7 @@ import time
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from agents.hardware import Command, Frame
+from agents.hardware import Basic, Command, Frame, Health
 from runtime.bridge import Bridge, Request
 from runtime.session import parse_endpoint
 from schemas import keys
@@ -34,8 +34,9 @@ MAX_DATAGRAM = 65536
 
 class SimBus:
     """One socket on the sim link for the modules of one process: a module's own, or a
-    module computer's (the sim then sends all their frames of a period in one datagram, and
-    :meth:`flush` sends all their commands in one)."""
+    module computer's, its :class:`~agents.hardware.SharedHardware` (the sim then sends all
+    their frames of a period in one datagram, and :meth:`cycle` sends all their commands in
+    one)."""
 
     def __init__(self, rig: Rig, module_ids: Sequence[str], bridge: Bridge,
                  options: Mapping[str, Any]) -> None:
@@ -79,6 +80,14 @@ class SimBus:
             self._last_attach = now
             self._send(b"".join(ActuatorCommand(id=m, seq=0, current=0.0, brake=True).encode()
                                 for m in self.module_ids))
+
+    def cycle(self, commands: Mapping[str, Command], timeout: float) -> dict[str, Frame]:
+        """One period: send the modules' ``commands`` (the last frames' answers, in one
+        datagram), then the next frames, by module (empty after ``timeout`` s)."""
+        for module_id, command in commands.items():
+            self.write(module_id, command)
+        self.flush()
+        return self.read_all(timeout)
 
     def read_all(self, timeout: float) -> dict[str, Frame]:
         """The frames of the next datagram, by module (empty after ``timeout`` s, or if the
@@ -142,12 +151,20 @@ class SimBus:
             self._sock.sendto(payload, self._sim)
 
     def port(self, module_id: str) -> SimPort:
-        """One module's hardware on this bus, for an agent in a module computer whose loop
-        reads the bus (:meth:`read_all`) and flushes it."""
+        """One module's hardware on this bus, for an agent of a module computer whose loop
+        cycles the bus (:meth:`cycle`)."""
         if module_id not in self._seq:
             raise KeyError(f"module {module_id!r} is not on this sim bus "
                            f"({', '.join(self.module_ids)})")
         return SimPort(self, module_id)
+
+    def health(self) -> Health:
+        """Armed (the sim's drives follow commands once frames flow), or why not."""
+        if self._sock is None:
+            return Health(False, "not open", "sim link")
+        if self._sim is None:
+            return Health(False, "no sim found on the link yet", "sim link")
+        return Health(True, "", f"sim link {self._sim[0]}:{self._sim[1]}")
 
     def close(self) -> None:
         """Close the socket."""
@@ -156,9 +173,10 @@ class SimBus:
             self._sock = None
 
 
-class SimPort:
-    """A module's hardware on a module computer's :class:`SimBus`: its writes are queued on
-    the bus, which the computer's loop reads and flushes (and opens and closes)."""
+class SimPort(Basic):
+    """A module's hardware on a module computer's :class:`SimBus`: the computer's loop
+    cycles the bus for all its modules (and opens and closes it), so a port reads and
+    writes nothing itself."""
 
     name = "sim"
 
@@ -171,19 +189,24 @@ class SimPort:
     def read(self, timeout: float) -> Frame | None:
         """Not on a port: the computer's loop reads every module's frames at once."""
         raise RuntimeError(f"module {self.module_id}: its frames are read by its module "
-                           f"computer's loop (SimBus.read_all)")
+                           f"computer's loop (SimBus.cycle)")
 
     def write(self, command: Command) -> None:
-        """Queue the period's command on the bus."""
-        self.bus.write(self.module_id, command)
+        """Not on a port: the computer's loop sends every module's command at once."""
+        raise RuntimeError(f"module {self.module_id}: its commands are sent by its module "
+                           f"computer's loop (SimBus.cycle)")
+
+    def health(self) -> Health:
+        """The bus's."""
+        return self.bus.health()
 
     def close(self) -> None:
         """Nothing: the computer closes the bus."""
 
 
-class SimHardware:
+class SimHardware(Basic):
     """Frames from and commands to the simulated world, over its link (a module's own
-    :class:`SimBus`)."""
+    :class:`SimBus`). Its drive needs no arming: armed from :meth:`arm`."""
 
     name = "sim"
 
@@ -205,6 +228,11 @@ class SimHardware:
         frame it answers."""
         self._bus.write(self._id, command)
         self._bus.flush()
+
+    def health(self) -> Health:
+        """Armed from :meth:`arm` until :meth:`disarm`, once the sim is found."""
+        bus = self._bus.health()
+        return Health(self._armed and bus.armed, bus.problem, bus.detail)
 
     def close(self) -> None:
         """Close the socket."""

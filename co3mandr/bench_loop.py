@@ -308,12 +308,13 @@ def _count_trips(figures: LoopFigures, observer: Any, module_ids: tuple[str, ...
 
 def _budget(rig: Any, module_id: str, hardware: str) -> float:
     """A module's computed worst-case load of a 1 Mbit/s bus of its own."""
-    from schemas.can.budget import CAN_BACKENDS, module_traffic
+    from agents.backends import abilities
+    from schemas.can.budget import module_traffic
     from schemas.can.mit import DRIVE_MODELS
 
     options = rig.module(module_id).hardware_options
     model = DRIVE_MODELS.get(str(options.get("model", "ak80-9")))
-    traffic = module_traffic(module_id, CAN_BACKENDS[hardware], options, rig.rates.tension,
+    traffic = module_traffic(module_id, abilities(hardware).drive, options, rig.rates.tension,
                              model.reply_bytes if model else 8)
     return traffic.bits_per_second / 1e6
 

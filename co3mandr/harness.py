@@ -10,6 +10,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from agents.core import AgentCore, Frame, module_info
+from agents.hardware import Basic
 from coordinator.commands import Commands
 from coordinator.core import CoordinatorCore, CycleOutput
 from schemas.frames import tilt_from_gravity
@@ -109,7 +110,7 @@ class Harness:
 BENCH_CABLES = ("tied", "slack", "hanging")
 
 
-class BenchHardware:
+class BenchHardware(Basic):
     """One module of a simulated world on the bench, as a :class:`agents.hardware.Hardware`
     in this process: its cable ``tied`` to a fixed point (the payload held where it is),
     ``slack`` (unhooked, the drum free) or ``hanging`` (``mass`` kg hanging from it, free;

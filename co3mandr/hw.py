@@ -20,6 +20,8 @@ from typing import Any
 import can
 
 from agents.can.drivers import ENDPOINTS
+from agents.hardware import Hardware, Health
+from schemas.backends import Abilities
 from schemas.can import mit, odrive, sensor_node
 from schemas.can.budget import frame_bits
 from schemas.can.odrive import Command
@@ -184,21 +186,36 @@ class Check:
     fix: str = ""
 
 
-def can_hardware(rig: Rig, module_id: str, options: Mapping[str, Any],
-                 hardware: str | None = None) -> Any:
-    """A module's CAN backend (its rig file's hardware, or ``hardware``; ``options`` over its
-    options), not yet opened; a ValueError if the module has no CAN drive."""
-    from agents.can.hardware import CanHardware
-    from schemas.can.budget import CAN_BACKENDS
+def module_hardware(rig: Rig, module_id: str, options: Mapping[str, Any],
+                    hardware: str | None = None) -> tuple[Hardware, Abilities]:
+    """A module's hardware backend (its rig file's, or ``hardware``; ``options`` over its
+    options), not yet opened, through the plugin API alone (a lab's own backend too), with
+    its abilities; a ValueError for the sim's winch (the bench's ``--sim`` is that)."""
+    from agents.backends import abilities
+    from agents.hardware import create
 
     spec = rig.module(module_id)
     backend = hardware or spec.hardware
-    protocol = CAN_BACKENDS.get(backend)
-    if protocol is None:
-        raise ValueError(f"module {module_id} runs on {backend!r}, not a CAN drive: give "
-                         "its [modules.hardware] backend mit-can or odrive-can (or --hardware)")
-    return CanHardware(rig, spec, None, {**spec.hardware_options, **options},  # type: ignore[arg-type]
-                       protocol, emulated=backend.endswith("-emulated"))
+    found = abilities(backend)
+    if found.sim_clock and not found.emulated:
+        raise ValueError(f"module {module_id} runs on {backend!r}, the sim's winch: give its "
+                         "[modules.hardware] backend (mit-can, odrive-can, your own) or "
+                         "--hardware, or --sim for the simulated winch on the bench")
+    return create(backend, rig, spec, None, options), found  # type: ignore[arg-type]
+
+
+def _arm(hw: Hardware, step: _Stepper, seconds: float) -> Health:
+    """Open ``hw``, arm it and step it until it is armed, or says why not, or ``seconds``
+    pass; its health then."""
+    hw.open()
+    hw.arm()
+    health = hw.health()
+    for _ in range(int(seconds / 0.1) + 1):
+        step.run(0.1, None)
+        health = hw.health()
+        if health.armed or health.problem:
+            break
+    return health
 
 
 @contextmanager
@@ -216,17 +233,12 @@ def armed(rig: Rig, module_id: str, options: Mapping[str, Any], hardware: str | 
         cable, _, mass = sim.partition(":")
         yield BenchHardware(rig, module_id, cable, mass=float(mass or 0.0))
         return
-    hw = can_hardware(rig, module_id, options, hardware)
-    hw.open()
+    hw, _ = module_hardware(rig, module_id, options, hardware)
     try:
-        step = _Stepper(hw)
-        for _ in range(40):
-            step.run(0.1, None)
-            if hw.armed or hw.problem:
-                break
-        if not hw.armed:
+        health = _arm(hw, _Stepper(hw), 4.0)
+        if not health.armed:
             raise RuntimeError(f"module {module_id}: the drive did not arm: "
-                               f"{hw.problem or 'no answer'} (hw check says more)")
+                               f"{health.problem or 'no answer'} (hw check says more)")
         yield hw
     finally:
         try:
@@ -251,7 +263,7 @@ class _Stepper:
     """The module's backend stepped at its frames' pace: ``run(seconds, current)`` reads and
     writes, keeping the frames seen."""
 
-    def __init__(self, hardware: Any) -> None:
+    def __init__(self, hardware: Hardware) -> None:
         self.hw = hardware
 
     def run(self, seconds: float, current: float | None, brake: bool = False,
@@ -289,27 +301,22 @@ def check(rig: Rig, module_id: str, options: Mapping[str, Any], cable: str = "sl
     encoders while the user moves the cable by hand.
     """
     spec = rig.module(module_id)
-    hw = can_hardware(rig, module_id, options, hardware)
-    protocol = hw.protocol
+    hw, found = module_hardware(rig, module_id, options, hardware)
+    protocol = found.drive
     where = rig_file_line(rig.source, module_id) if Path(rig.source).exists() else None
     line = f"{rig.source}, line {where} (module {module_id}): " if where else \
         f"{rig.source} (module {module_id}): "
     out: list[Check] = []
     step = _Stepper(hw)
-    hw.open()
     try:
-        frames = step.run(1.0, None)  # arming (on its thread) and the first frames
-        for _ in range(30):
-            if frames or hw.problem:
-                break
-            frames = step.run(0.1, None)
-        if hw.problem or not hw.armed:
+        health = _arm(hw, step, 4.0)  # arming (on its thread) and the first frames
+        if health.problem or not health.armed:
             fix = "with odrivetool: axis0.config.enable_watchdog = True, " \
-                "axis0.config.watchdog_timeout = 0.05" if "watchdog" in hw.problem else \
+                "axis0.config.watchdog_timeout = 0.05" if "watchdog" in health.problem else \
                 "its node id, wiring and power"
-            out.append(Check("drive arms", False, hw.problem or "no answer", fix))
+            out.append(Check("drive arms", False, health.problem or "no answer", fix))
             return out
-        out.append(Check("drive arms", True, f"{protocol} node {hw.node_id}"))
+        out.append(Check("drive arms", True, health.detail))
         rate_frames = step.run(1.0, 0.0)
         rate = len(rate_frames) / 1.0
         faults = sorted({f.fault for f in rate_frames if f.fault})
@@ -373,8 +380,9 @@ def check(rig: Rig, module_id: str, options: Mapping[str, Any], cable: str = "sl
                              f"yaw over {span[0]:.3f} rad, pitch over {span[1]:.3f} rad",
                              "the encoders' magnets and wiring"))
         if protocol == "odrive":
+            firmware = {**spec.hardware_options, **options}.get("firmware", "0.6")
             out.append(Check("drive watchdog at most 50 ms", True,
-                             "on, read at arming" if hw.firmware == "0.6"
+                             "on, read at arming" if str(firmware) == "0.6"
                              else "as the rig file's watchdog_timeout says"))
         step.run(0.1, 0.0, brake=True)
     finally:
@@ -388,8 +396,7 @@ def _mit_watchdog(step: _Stepper, current: float, speed: float) -> Check:
     step.run(0.1, current)
     step.run(0.08, None)  # frames read, no command
     after = step.run(0.03, 0.0)  # the first replies tell how the drum turned meanwhile
-    hw = step.hw
-    moving = abs(hw.driver.state.velocity) / hw.spec.drive.belt_ratio if after else math.inf
+    moving = abs(after[0].drum_speed) if after else math.inf
     ok = moving < 0.3 * abs(speed)
     return Check("drive stops within 50 ms without commands", ok,
                  f"drum at {moving:.2f} rad/s 80 ms after the last command "

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from agents.backends import abilities, backends_with
 from runtime.session import ZENOH_RUNTIME, endpoint
 from schemas.rig import Rig
 
@@ -39,8 +40,6 @@ if TYPE_CHECKING:
 STOP_TIMEOUT = 15.0  # s a child gets to stop cleanly before it is killed (an agent hands its
 # share over first, over ramp_in of the rig's time: 6 wall seconds at 0.1 of real time)
 CLEAN_EXITS = (0, -signal.SIGINT)  # what a child stopped with SIGINT may exit with
-EMULATED_DRIVES = {"mit-can-emulated": "mit", "odrive-can-emulated": "odrive"}
-"""The backends whose drive the sim emulates, with the protocol it speaks."""
 TOOLS = ("recorder", "view")  # children that watch the rig: stopped after it
 SECURE_TRANSPORTS = ("quic", "tls")
 """A secured rig's zenoh links: QUIC (TLS 1.3 over UDP; the default) or TLS over TCP. Over
@@ -150,7 +149,8 @@ class RigProcesses:
         self.link = endpoint(free_port(), link_host, protocol="udp")
         self.hardware = hardware
         # an emulated CAN drive per module: the bus its agent and the sim's drive share
-        protocol = EMULATED_DRIVES.get(hardware)
+        found = abilities(hardware)
+        protocol = found.drive if found.emulated else ""
         self.protocol = protocol
         # a stack's modules share one bus (a node id each)
         self.groups = groups or {m: [m] for m in modules}
@@ -309,15 +309,15 @@ class LiveRig:
                  transport: str = "quic", port: int | None = None, realtime: bool = False,
                  isolated: tuple[str, Any] | None = None,
                  observe: dict[str, Any] | None = None, clock: str = "wall") -> None:
-        from agents.service import SIM_CLOCKED
         from runtime.security import Security, agent_role
         from schemas.messages import checked_clock
         from schemas.rig import load_rig
 
         checked_clock(clock)
-        if clock == "sim" and hardware not in SIM_CLOCKED:
+        if clock == "sim" and not abilities(hardware).sim_clock:
             raise ValueError(f"--clock sim steps the modules on the sim's frames: it needs "
-                             f"--hardware {' or '.join(SIM_CLOCKED)}, not {hardware}")
+                             f"--hardware {' or '.join(backends_with(sim_clock=True))}, not "
+                             f"{hardware}")
         self.clock = clock
 
         self.rig = load_rig(rig_file)

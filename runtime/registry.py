@@ -18,10 +18,13 @@ from typing import Any
 class Registry:
     """Named implementations of one ``kind`` (for messages: "hardware backend")."""
 
-    def __init__(self, kind: str, builtins: Mapping[str, str], group: str | None = None) -> None:
+    def __init__(self, kind: str, builtins: Mapping[str, str], group: str | None = None,
+                 about: Mapping[str, Any] | None = None, attribute: str = "") -> None:
         self.kind = kind
         self.group = group
         self._targets = dict(builtins)
+        self._about = dict(about or {})
+        self._attribute = attribute
         self._loaded: dict[str, Any] = {}
         self._scanned = False
 
@@ -32,8 +35,22 @@ class Registry:
         for entry in metadata.entry_points(group=self.group):
             self._targets.setdefault(entry.name, entry.value)
 
-    def register(self, name: str, target: Any) -> None:
-        """Add an entry at run time: an object, or a ``"module:attribute"`` string."""
+    def about(self, name: str, default: Any = None) -> Any:
+        """What the entry ``name`` says of itself (a backend's abilities): given with the
+        built-in entries or :meth:`register`, else the implementation's own ``attribute``
+        (imported for it), else ``default``; ValueError for an unknown name."""
+        if name in self._about:
+            return self._about[name]
+        implementation = self.get(name)
+        return getattr(implementation, self._attribute, default) if self._attribute else default
+
+    def register(self, name: str, target: Any, about: Any = None) -> None:
+        """Add an entry at run time: an object, or a ``"module:attribute"`` string, with what
+        it says of itself (:meth:`about`)."""
+        if about is not None:
+            self._about[name] = about
+        else:
+            self._about.pop(name, None)
         if isinstance(target, str):
             self._targets[name] = target
             self._loaded.pop(name, None)
@@ -45,6 +62,7 @@ class Registry:
         """Remove an entry added at run time (KeyError if there is none)."""
         del self._targets[name]
         self._loaded.pop(name, None)
+        self._about.pop(name, None)
 
     def names(self) -> list[str]:
         """Every known name: built in, registered, and from the entry-point group."""

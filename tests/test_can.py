@@ -21,7 +21,7 @@ import pytest
 from agents.can.drivers import DriveError, MitDriver, OdriveDriver
 from agents.can.hardware import CanHardware
 from agents.core import AgentCore, Frame
-from agents.hardware import HARDWARE
+from agents.hardware import HARDWARE, Basic
 from runtime.can_udp import (
     CAN_ERR_BUSOFF,
     CAN_ERR_RESTARTED,
@@ -509,7 +509,7 @@ def test_odrive_firmware_05_needs_the_watchdog_it_was_given(
         OdriveDriver(buses[0], 5, drive, firmware="0.4")
 
 
-class Sensors:
+class Sensors(Basic):
     """The module's sensors, for a CAN backend under test: a frame per read."""
 
     name = "test-sensors"
@@ -542,13 +542,17 @@ def test_the_agent_refuses_a_drive_whose_watchdog_is_off_and_says_why(paper_rig:
         "odrive")
     try:
         with served(device_bus, axis):
-            hardware.open()  # it arms on a thread of its own: no frame until it has tried
+            hardware.open()
+            assert hardware.read(0.01) is None  # not armed until it is told to be
+            hardware.arm()  # it arms on a thread of its own: no frame until it has tried
             for _ in range(300):  # its sensors answer at once: 3 s in all
                 frame = hardware.read(0.01)
                 if frame is not None:
                     break
                 time.sleep(0.01)
         assert frame is not None and "its watchdog is off" in frame.fault
+        health = hardware.health()
+        assert not health.armed and "its watchdog is off" in health.problem
         core = AgentCore(paper_rig, spec)
         core.on_coordinator(1, True)
         core.update(frame, 0.0)

@@ -7,13 +7,14 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from typing import Any
 
 import pytest
 
 from agents.core import Frame
-from agents.service import Agent, ModuleComputer
+from agents.hardware import Basic, Command
+from agents.service import Agent, ModuleComputer, batched_computer
 from co3mandr.launch import free_port, module_groups
 from runtime.bridge import open_bridge
 from runtime.session import endpoint
@@ -23,7 +24,7 @@ from schemas.rig import Rig
 from tests.conftest import RunningRig, start_rig, stop_rig, until
 
 
-class Steady:
+class Steady(Basic):
     """Hardware whose frames come every millisecond; ``broken`` makes its reads raise."""
 
     name = "steady"
@@ -66,15 +67,15 @@ async def test_one_module_dying_leaves_the_other_running(paper_rig: Rig) -> None
     try:
         tokens = watcher.tokens(keys.alive_module(paper_rig.name))
         await asyncio.sleep(0.5)  # the two sessions meet
-        agents = [Agent(paper_rig, m, bridge, "sim", {"link": "udp/127.0.0.1:9"})
-                  for m in ("left-up", "left-low")]
         hardware = [Steady(), Steady()]
-        for agent, hw in zip(agents, hardware, strict=True):
-            agent.hardware = hw  # type: ignore[assignment]
+        agents = [Agent(paper_rig, m, bridge, "sim", hardware=hw)
+                  for m, hw in zip(("left-up", "left-low"), hardware, strict=True)]
+        assert not any(hw.health().armed for hw in hardware)  # armed once started
         computer = ModuleComputer(agents, bridge)
         async with computer:
             runner = asyncio.create_task(computer.run())
             assert await until(lambda: all(a.steps > 50 for a in agents), timeout=10.0)
+            assert all(hw.health().armed for hw in hardware)
             hardware[1].broken = True
             await asyncio.sleep(0.5)
             steps = agents[0].steps
@@ -89,43 +90,29 @@ async def test_one_module_dying_leaves_the_other_running(paper_rig: Rig) -> None
         watcher.close()
 
 
-class SharedSteady:
+class SharedSteady(Basic):
     """A module computer's shared bus whose frames, one for each module, come every
-    millisecond; a module in ``broken`` makes that module's pass fail."""
+    millisecond; it counts its cycles and the commands each module was sent."""
 
     def __init__(self, module_ids: tuple[str, ...]) -> None:
         self.module_ids = module_ids
         self.t = 0.0
-        self.flushes = 0
+        self.cycles = 0
         self.written: dict[str, int] = dict.fromkeys(module_ids, 0)
 
     def open(self) -> None:
         return None
 
-    def read_all(self, timeout: float) -> dict[str, Frame]:
+    def cycle(self, commands: Mapping[str, Command], timeout: float) -> dict[str, Frame]:
+        self.cycles += 1
+        for module_id in commands:
+            self.written[module_id] += 1
         time.sleep(0.001)
         self.t += 0.001
         return {m: Frame(30.0, 0.0, 0.5, 10.0, 0.0, 0.0, self.t) for m in self.module_ids}
 
-    def flush(self) -> None:
-        self.flushes += 1
-
     def port(self, module_id: str) -> Any:
-        bus = self
-
-        class Port:
-            name = "steady"
-
-            def open(self) -> None:
-                return None
-
-            def write(self, command: object) -> None:
-                bus.written[module_id] += 1
-
-            def close(self) -> None:
-                return None
-
-        return Port()
+        return Steady()
 
     def close(self) -> None:
         return None
@@ -146,7 +133,8 @@ async def test_one_loop_steps_a_computers_modules_and_batches_their_wire(paper_r
         tokens = watcher.tokens(keys.alive_module(rig.name))
         await asyncio.sleep(0.5)  # the two sessions meet
         bus = SharedSteady(ids)
-        agents = [Agent(rig, m, bridge, "sim", hardware=bus.port(m)) for m in ids]
+        assert batched_computer(rig, list(ids), bus) == "left"
+        agents = [Agent(rig, m, bridge, "sim", hardware=bus.port(m), batched=True) for m in ids]
         computer = ModuleComputer(agents, bridge, bus)
         assert computer.computer == "left"
         async with computer:
@@ -156,7 +144,8 @@ async def test_one_loop_steps_a_computers_modules_and_batches_their_wire(paper_r
             assert seen and all(b.computer == "left" for b in seen)
             assert {s.id for b in seen for s in b.states} == set(ids)  # both, in its batches
             assert singles.drain() == []  # and none on the modules' own keys
-            assert abs(bus.flushes - agents[0].steps) <= 2  # one write a pass for both
+            assert abs(bus.cycles - agents[0].steps) <= 2  # one cycle a pass for both
+            assert abs(bus.written["left-low"] - agents[1].steps) <= 2  # each one's command
             # a batch of setpoints reaches each of its modules (no live coordinator: each
             # refuses its own for that), and not a module of another computer
             watcher.publisher(keys.computer_setpoints(rig.name, "left")).put(TensionSetpoints(
@@ -177,7 +166,10 @@ async def test_one_loop_steps_a_computers_modules_and_batches_their_wire(paper_r
                 computer="left", setpoints=tuple(
                     TensionSetpoint(id=m, seq=2, epoch=1, tension=50.0) for m in ids)))
             assert await until(lambda: agents[0].core.rejected == 2, 10.0)
-            assert agents[1].given == []  # the failed module is handed none to keep
+            assert agents[1].core.rejected == 1  # the failed module is handed none
+            sent = bus.written["left-low"]
+            await asyncio.sleep(0.2)
+            assert bus.written["left-low"] == sent  # and sends no more commands
             computer.stop()
             await asyncio.wait_for(runner, timeout=10.0)
     finally:

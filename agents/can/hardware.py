@@ -54,7 +54,7 @@ from agents.can.drivers import (
     OdriveDriver,
     load_endpoints,
 )
-from agents.hardware import Command, Frame, Options
+from agents.hardware import Command, Frame, Health, Options
 from runtime.bridge import Bridge
 from runtime.session import parse_endpoint
 from schemas.can import mit, node_id_of
@@ -114,6 +114,7 @@ class CanHardware:
         self.port: Port | None = None
         self.driver: Driver | None = None
         self.problem = ""  # why the drive is not armed ("" once it is)
+        self._may_arm = False  # arm() was called: the drive is armed once the bus is up
         self._armed = threading.Event()
         self._arming: threading.Thread | None = None
         self._closing = threading.Event()
@@ -151,10 +152,26 @@ class CanHardware:
                                     watchdog_timeout=None if math.isnan(self.watchdog_timeout)
                                     else self.watchdog_timeout))
 
-    @property
-    def armed(self) -> bool:
-        """Whether the drive is armed."""
-        return self._armed.is_set()
+    def arm(self) -> None:
+        """Let the drive be armed: on a thread of its own, once the first sensor frame says
+        the bus is up (:meth:`health` says when, or why not)."""
+        self._may_arm = True
+
+    def health(self) -> Health:
+        """Whether the drive is armed, and why not (its refusal, a bus gone bus-off)."""
+        problem = self.problem
+        if not problem and self.shared is not None and self.shared.off():
+            problem = f"bus: {self.channel} is bus-off"
+        return Health(self._armed.is_set(), problem,
+                      f"{self.protocol} node {self.node_id} on {self.channel} "
+                      f"({self.interface})")
+
+    def disarm(self) -> None:
+        """Stop the drive (its brake holds) and arm it no more until :meth:`arm`."""
+        self._may_arm = False
+        if self.driver is not None and self._armed.is_set():
+            self.driver.stop()
+        self._armed.clear()
 
     def _arm(self) -> None:
         """Arm the drive, again every ``RETRY`` s while it refuses (saying why in
@@ -184,7 +201,9 @@ class CanHardware:
             return None
         assert self.driver is not None, "open() first"
         if not self._armed.is_set():
-            if self._arming is None:
+            if not self._may_arm:
+                return None  # not to be armed yet (arm())
+            if self._arming is None or not self._arming.is_alive():
                 self._arming = threading.Thread(target=self._arm, name=f"arm-{self.spec.id}",
                                                 daemon=True)
                 self._arming.start()
@@ -253,8 +272,7 @@ class CanHardware:
         self._closing.set()
         if self._arming is not None:
             self._arming.join(timeout=5.0)
-        if self.driver is not None and self._armed.is_set():
-            self.driver.stop()
+        self.disarm()
         if self.port is not None:
             self.port.close()
             self.port = None

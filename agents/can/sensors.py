@@ -23,7 +23,7 @@ from typing import Any
 import can
 
 from agents.can.bus import Port, SharedBus, open_shared
-from agents.hardware import Command, Frame, Options
+from agents.hardware import Basic, Command, Frame, Options
 from runtime.bridge import Bridge
 from schemas.can import sensor_node, sensor_node_of
 from schemas.can.sensor_node import Drum, Imu, Sample, Status, Time
@@ -31,8 +31,8 @@ from schemas.frames import tilt_from_gravity
 from schemas.rig import ModuleSpec, Rig
 
 
-class CanSensors:
-    """The module's sensor node, read over its (shared) bus."""
+class CanSensors(Basic):
+    """The module's sensor node, read over its (shared) bus: no drive, nothing to arm."""
 
     name = "can-sensor"
 

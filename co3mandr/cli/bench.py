@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from agents.backends import backends_with
 from co3mandr.cli import calibrate
 from co3mandr.cli.common import CliError, SubParsers, clock_option, command, module_list
 from co3mandr.shipped import rig_path
@@ -48,7 +49,7 @@ def register(sub: SubParsers) -> None:
     loop.add_argument("--hogs", type=int, default=0, metavar="N",
                       help="run N CPU hogs beside the rig while it is measured")
     loop.add_argument("--hardware", default="sim",
-                      choices=("sim", "mit-can-emulated", "odrive-can-emulated"),
+                      choices=backends_with(sim_clock=True),
                       help="the modules' hardware: sim (the default), or an emulated CAN drive "
                            "and sensor node each (all their I/O over the emulated CAN bus)")
     loop.add_argument("--agents", choices=("module", "stack"), default="module",

@@ -82,26 +82,24 @@ def over_budget(buses: Iterable[BusLoad]) -> list[BusLoad]:
     return [b for b in buses if b.load > LOAD_MAX]
 
 
-CAN_BACKENDS = {"mit-can": "mit", "odrive-can": "odrive", "mit-can-emulated": "mit",
-                "odrive-can-emulated": "odrive"}
-"""The built-in backends that put a module on a CAN bus, with their drive protocol."""
 
 
 def rig_buses(rig: Any) -> list[BusLoad]:
     """The CAN buses of a rig (a :class:`schemas.rig.Rig`): its CAN modules grouped by module
     computer, interface and channel (their hardware options), each with its traffic at the
     rig's tension-loop rate."""
+    from schemas.backends import BUILT_IN
     from schemas.can.mit import DRIVE_MODELS
 
     grouped: dict[tuple[str, str, str], list[Traffic]] = {}
     bitrates: dict[tuple[str, str, str], int] = {}
     for m in rig.modules:
-        protocol = CAN_BACKENDS.get(m.hardware)
-        if protocol is None:
+        found = BUILT_IN.get(m.hardware)
+        if found is None or not found.drive:
             continue
+        protocol = found.drive
         o = m.hardware_options
-        interface = str(o.get("interface", "co3mandr-udp" if m.hardware.endswith("-emulated")
-                                  else "socketcan"))
+        interface = str(o.get("interface", found.interface))
         key = (m.computer or m.id, interface, str(o.get("channel", "can0")))
         model = DRIVE_MODELS.get(str(o.get("model", "ak80-9")))
         grouped.setdefault(key, []).append(module_traffic(
