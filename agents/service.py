@@ -30,8 +30,8 @@ from runtime.security import Security
 from runtime.threads import Mailbox
 from schemas import keys
 from schemas.errors import SchemaError
+from schemas.link import LOCKSTEP_WAIT, checked_clock
 from schemas.messages import (
-    LOCKSTEP_WAIT,
     EStop,
     ModuleMode,
     ModuleState,
@@ -40,7 +40,6 @@ from schemas.messages import (
     OperatorReply,
     TensionSetpoint,
     TensionSetpoints,
-    checked_clock,
 )
 from schemas.rig import Rig
 

@@ -25,7 +25,7 @@ from runtime.session import parse_endpoint
 from schemas import keys
 from schemas.errors import SchemaError
 from schemas.frames import tilt_from_gravity
-from schemas.messages import ActuatorCommand, SensorFrame, SimLink
+from schemas.link import ActuatorCommand, SensorFrame, SimLink
 from schemas.rig import ModuleSpec, Rig
 
 REATTACH = 0.5  # s without a frame before asking the sim again

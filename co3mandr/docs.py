@@ -17,7 +17,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from schemas import catalog, keys, messages, rig
+from schemas import catalog, codec, keys, link, messages, rig
 from schemas.units import UNITS
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -235,7 +235,7 @@ MEANING: dict[str, str] = {
     "over": "s over which an anchor shift creeps (0: at once)",
 }
 """What each message field means, with its unit; a field's own comment in
-``schemas/messages.py`` is used first."""
+``schemas/messages.py`` or ``schemas/link.py`` is used first."""
 OVERRIDES = {
     "CoordinatorStatus.wrench": "achieved wrench J T, N and N m",
     "CoordinatorStatus.source": "the wrench source (hold, stop, goto, path, jog, amplify)",
@@ -253,8 +253,15 @@ OVERRIDES = {
 
 
 def field_comments() -> dict[str, str]:
-    """``Class.field`` -> the comment on its line(s) in schemas/messages.py."""
-    source = inspect.getsource(messages)
+    """``Class.field`` -> the comment on its line(s) in schemas/messages.py and
+    schemas/link.py."""
+    out = {}
+    for module in (messages, link):
+        out.update(_comments_of(inspect.getsource(module)))
+    return out
+
+
+def _comments_of(source: str) -> dict[str, str]:
     by_line: dict[int, str] = {}
     for tok in tokenize.generate_tokens(io.StringIO(source).readline):
         if tok.type == tokenize.COMMENT:
@@ -323,8 +330,8 @@ def key_builders() -> list[tuple[str, str, str, str]]:
 def wire_markdown() -> str:
     """``docs/wire.md``."""
     comments = field_comments()
-    lines = [HEADER.format(what="`schemas/keys.py`, `schemas/catalog.py` and "
-                                "`schemas/messages.py`"),
+    lines = [HEADER.format(what="`schemas/keys.py`, `schemas/catalog.py`, "
+                                "`schemas/messages.py` and `schemas/link.py`"),
              "# The wire", "",
              "Every process of a rig talks over zenoh on keys under `co3mandr/R/` (`R` the "
              "rig's name, `ID` a module's id, both `[a-z0-9_-]+`). Each message is one "
@@ -351,7 +358,7 @@ def wire_markdown() -> str:
                   "| field | type | range | default | what |", "|---|---|---|---|---|"]
         fields = {f.name: f for f in dataclasses.fields(cls)}
         for name, prop in schema["properties"].items():
-            default = f"`{messages.SCHEMA_VERSION}`" if name == "v" else _field_default(
+            default = f"`{codec.SCHEMA_VERSION}`" if name == "v" else _field_default(
                 fields[name])
             lines.append(f"| `{name}` | {_type(prop)} | {_bounds(prop)} | {default} | "
                          f"{meaning(cls, name, comments) if name != 'v' else MEANING['v']} |")
@@ -392,7 +399,7 @@ def write_docs(check: bool = False) -> list[Path]:
     were, or with ``check`` would be, changed."""
     changed = []
     design = design_markdown(DESIGN_DOC.read_text(encoding="utf-8"))
-    from co3mandr.rigs import BRIDGE_SIZES, bridge_rig_text
+    from co3mandr.bringup.rigs import BRIDGE_SIZES, bridge_rig_text
 
     bridges = [(ROOT / "deploy" / "rigs" / f"bridge{n}.toml", bridge_rig_text(n))
                for n in BRIDGE_SIZES]

@@ -27,8 +27,8 @@ from runtime.security import Security
 from runtime.threads import Paced, percentiles
 from schemas import keys
 from schemas.errors import SchemaError
+from schemas.link import CoordinatorCycle, SimClock, checked_clock
 from schemas.messages import (
-    CoordinatorCycle,
     CoordinatorStatus,
     EStop,
     MocapPose,
@@ -37,10 +37,8 @@ from schemas.messages import (
     ModuleStates,
     OperatorCommand,
     OperatorReply,
-    SimClock,
     TensionSetpoint,
     TensionSetpoints,
-    checked_clock,
 )
 from schemas.rig import Rig
 

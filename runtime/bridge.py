@@ -15,8 +15,8 @@ from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any, Generic, TypeVar
 
 from runtime.session import open_session_with_quic
+from schemas.codec import Message
 from schemas.errors import SchemaError
-from schemas.messages import Message
 
 if TYPE_CHECKING:
     from runtime.security import Security

@@ -9,14 +9,21 @@ import dataclasses
 import math
 from typing import Any
 
-from schemas import keys, messages
-from schemas.messages import (
-    SCHEMA_VERSION,
+from schemas import fields, keys
+from schemas.codec import SCHEMA_VERSION, Message
+from schemas.link import (
     ActuatorCommand,
     CoordinatorCycle,
+    SensorFrame,
+    SimClock,
+    SimDisturbance,
+    SimFault,
+    SimLink,
+    SimPose,
+)
+from schemas.messages import (
     CoordinatorStatus,
     EStop,
-    Message,
     MocapPose,
     ModuleInfo,
     ModuleState,
@@ -24,12 +31,6 @@ from schemas.messages import (
     OperatorCommand,
     OperatorReply,
     PayloadState,
-    SensorFrame,
-    SimClock,
-    SimDisturbance,
-    SimFault,
-    SimLink,
-    SimPose,
     TensionSetpoint,
     TensionSetpoints,
 )
@@ -76,13 +77,13 @@ def message_of(key: str) -> type[Message] | None:
 
 
 def _field_schema(check: Any) -> dict[str, Any]:
-    if check is messages.id_list:
-        return {"type": "array", "maxItems": messages.MAX_MEMBERS,
-                "items": {"type": "string", "pattern": f"^{messages.ID_PATTERN.pattern}$"},
+    if check is fields.id_list:
+        return {"type": "array", "maxItems": fields.MAX_MEMBERS,
+                "items": {"type": "string", "pattern": f"^{fields.ID_PATTERN.pattern}$"},
                 "uniqueItems": True}
-    if check is messages.text_list:
+    if check is fields.text_list:
         return {"type": "array", "maxItems": 32, "items": {"type": "string", "maxLength": 200}}
-    if check is messages.arguments:
+    if check is fields.arguments:
         return {"type": "object", "description": "named arguments: numbers, strings, "
                 "booleans, lists of numbers, lists of lists of numbers"}
     kind, params = check.fast

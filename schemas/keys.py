@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from schemas.messages import ID_PATTERN
+from schemas.fields import ID_PATTERN
 
 PREFIX = "co3mandr"
 

@@ -20,8 +20,8 @@ import numpy as np
 
 from schemas.detectors import CableRules
 from schemas.errors import RigError
+from schemas.fields import ID_PATTERN
 from schemas.frames import base_rotation, exit_point, rpy_to_matrix
-from schemas.messages import ID_PATTERN
 from schemas.units import parse_quantity
 
 DOF_NAMES = ("x", "y", "z", "rx", "ry", "rz")

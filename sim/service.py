@@ -43,14 +43,12 @@ from schemas import keys
 from schemas.can import mit, odrive
 from schemas.errors import SchemaError
 from schemas.frames import quat4, vec3
-from schemas.messages import (
+from schemas.link import (
     CAN_LATE_S,
     LOCKSTEP_WAIT,
     ActuatorCommand,
     CoordinatorCycle,
     FaultKind,
-    MocapPose,
-    OperatorReply,
     SensorFrame,
     SimClock,
     SimDisturbance,
@@ -59,6 +57,7 @@ from schemas.messages import (
     SimPose,
     checked_clock,
 )
+from schemas.messages import MocapPose, OperatorReply
 from schemas.rig import Rig
 from sim.clock import Lockstep, RealtimeFactor
 from sim.drives import BENCH, PLANTS, MitDrive, OdriveAxis, OdriveConfig, SensorNode, motor_of

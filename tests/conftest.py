@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from co3mandr.launch import LiveRig, child_env
+from co3mandr.rig.launch import LiveRig, child_env
 from runtime.bridge import Bridge
 from schemas import keys
 from schemas.messages import (
@@ -122,7 +122,7 @@ def emulated_bench(rig: Path, plants: dict[str, tuple[str, list[str]]], log: Pat
     its sensor nodes are heard; the sim stopped after."""
     import can
 
-    from co3mandr.launch import free_port
+    from co3mandr.rig.launch import free_port
 
     channel = f"udp/127.0.0.1:{free_port()}"
     args = [sys.executable, "-m", "co3mandr", "sim", "--rig", str(rig), "--listen",
@@ -192,7 +192,7 @@ paper rig at 0.15 of real time): its bound in wall seconds per second of the rig
 
 
 class RunningRig(LiveRig):
-    """A multi-process rig on 127.0.0.1 (:class:`co3mandr.launch.LiveRig`), with the tests'
+    """A multi-process rig on 127.0.0.1 (:class:`co3mandr.rig.launch.LiveRig`), with the tests'
     views of its wire."""
 
     def rig_now(self) -> float:

@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from co3mandr.harness import Harness
+from co3mandr.bench.harness import Harness
 from schemas.rig import Rig
 
 DETECT = 0.2  # s: the bound for a 2 cm slide or a 2 degree tip

@@ -10,7 +10,7 @@ from collections.abc import Awaitable, Iterator
 
 import pytest
 
-from co3mandr.launch import free_port
+from co3mandr.rig.launch import free_port
 from runtime.bridge import Bridge, open_bridge
 from runtime.lifecycle import Service
 from runtime.registry import Registry

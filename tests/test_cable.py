@@ -15,16 +15,11 @@ import numpy as np
 import pytest
 
 from agents.core import AgentCore, Frame
-from co3mandr.harness import Harness
+from co3mandr.bench.harness import Harness
 from coordinator.core import CoordinatorCore
 from schemas import keys
-from schemas.messages import (
-    CoordinatorMode,
-    FaultKind,
-    ModuleMode,
-    SimFault,
-    TensionSetpoint,
-)
+from schemas.link import FaultKind, SimFault
+from schemas.messages import CoordinatorMode, ModuleMode, TensionSetpoint
 from schemas.rig import Rig
 from tests.conftest import RunningRig, SharedRig, until
 

@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from co3mandr.calibrate import calibrated_text, placed
+from co3mandr.bench.calibrate import placed
+from co3mandr.bringup.calibrate import calibrated_text
 from coordinator.calibration import (
     DIRECTION_SIGMA,
     CableReading,
@@ -132,7 +133,7 @@ def test_a_tape_measured_rig_lifts_on_base_poses_aligned_at_rest(paper_rig: Rig)
     payload swung 0.5 m/s at the hold. Aligned with the readings at rest, the estimate is
     exact where the payload rested and off near it only by the second order of the tape's
     error (a few mm per 0.1 m of it over the 0.8 m lift). An exact rig is left as it is."""
-    from co3mandr.harness import Harness
+    from co3mandr.bench.harness import Harness
 
     rig = placed(paper_rig, 5)
     h = Harness(rig, seed=5, latency_steps=1, bus_latency_steps=1)
@@ -152,7 +153,7 @@ def test_a_module_joining_at_rest_starts_the_rest_readings_anew(paper_rig: Rig) 
     """Three modules up, the fourth 0.2 s later (its process slower to start): the rest
     pose's readings are gathered anew once it is a member, so that all four are aligned on
     as many readings, each of a taut cable at rest."""
-    from co3mandr.harness import Harness
+    from co3mandr.bench.harness import Harness
     from coordinator.placement import REST_TIME
 
     rig = placed(paper_rig, 5)
@@ -207,7 +208,8 @@ def test_by_hand_the_paper_rig_is_found_to_millimetres() -> None:
     payload through 6 poses, turned a little at each; the calibration finds the still poses
     in the readings alone (it is not told the hand's), solves without the balance of forces,
     and finds every base within the issue's 10 mm, heading within 0.2 deg, zero within 2 mm."""
-    from co3mandr.calibrate import HandHarness, hand_poses, run_by_hand
+    from co3mandr.bench.calibrate import HandHarness, hand_poses
+    from co3mandr.bringup.calibrate import run_by_hand
 
     rig = placed(load_rig(PAPER_RIG), seed=2)
     truth = true_placements(rig)
@@ -222,7 +224,8 @@ def test_by_hand_the_paper_rig_is_found_to_millimetres() -> None:
 
 
 def test_by_hand_a_payload_not_at_rest_is_refused() -> None:
-    from co3mandr.calibrate import HandHarness, hand_poses, run_by_hand
+    from co3mandr.bench.calibrate import HandHarness, hand_poses
+    from co3mandr.bringup.calibrate import run_by_hand
 
     rig = load_rig(PAPER_RIG)
     _, poses = hand_poses(rig, 4)

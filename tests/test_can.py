@@ -31,7 +31,8 @@ from runtime.can_udp import (
     unpack_frame,
 )
 from schemas.can import mit, odrive
-from schemas.messages import FaultKind, ModuleMode, SimFault
+from schemas.link import FaultKind, SimFault
+from schemas.messages import ModuleMode
 from schemas.rig import Rig
 from sim.drives import MitDrive, Motor, OdriveAxis, OdriveConfig, Output
 from sim.service import EmulatedBus, SimProcess, emulated_drive

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from co3mandr.cli import build_parser
-from co3mandr.launch import free_port
+from co3mandr.rig.launch import free_port
 from runtime.session import endpoint
 from schemas.rig import load_rig
 from tests.conftest import PAPER_RIG, cli, cli_here, weight

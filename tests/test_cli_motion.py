@@ -9,8 +9,8 @@ from typing import Any
 
 import pytest
 
-from co3mandr.client import read_waypoints
-from co3mandr.launch import free_port
+from co3mandr.rig.client import read_waypoints
+from co3mandr.rig.launch import free_port
 from tests.conftest import PAPER_RIG, SPATIAL_RIG
 from tests.conftest import cli_here as cli
 

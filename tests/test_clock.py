@@ -8,11 +8,12 @@ from collections.abc import Iterator
 
 import pytest
 
-from co3mandr.launch import free_port
-from co3mandr.status import behind
+from co3mandr.rig.launch import free_port
+from co3mandr.rig.status import behind
 from runtime.bridge import Bridge, open_bridge
 from runtime.session import endpoint
-from schemas.messages import CoordinatorCycle, CoordinatorMode, CoordinatorStatus
+from schemas.link import CoordinatorCycle
+from schemas.messages import CoordinatorMode, CoordinatorStatus
 from sim.clock import Lockstep, RealtimeFactor
 
 
@@ -106,7 +107,7 @@ def test_the_lockstep_sim_waits_for_its_module_and_then_steps_without_it(
     import socket
     import threading
 
-    from schemas.messages import LOCKSTEP_WAIT, ActuatorCommand, SensorFrame
+    from schemas.link import LOCKSTEP_WAIT, ActuatorCommand, SensorFrame
     from schemas.rig import load_rig
     from sim.service import SimProcess
     from tests.conftest import PAPER_RIG
@@ -158,7 +159,7 @@ def test_the_lockstep_sim_waits_for_its_module_and_then_steps_without_it(
 def test_bench_hogs_are_started_and_reaped() -> None:
     import multiprocessing
 
-    from co3mandr.bench_loop import hogs
+    from co3mandr.bench.loop import hogs
 
     with hogs(2):
         running = multiprocessing.active_children()

@@ -8,7 +8,7 @@ import copy
 import numpy as np
 import pytest
 
-from co3mandr.harness import Harness
+from co3mandr.bench.harness import Harness
 from schemas.messages import CoordinatorMode, ModuleMode
 from schemas.rig import Rig
 from tests.conftest import weight

@@ -11,8 +11,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from co3mandr.client import late_renewal
-from co3mandr.harness import Harness
+from co3mandr.bench.harness import Harness
+from co3mandr.rig.client import late_renewal
 from schemas.messages import CoordinatorMode
 from schemas.rig import Rig
 from sim.operator import ScriptedOperator, walk

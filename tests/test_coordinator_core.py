@@ -323,7 +323,7 @@ def test_safe_follows_exactly_when_no_bounded_tensions_carry_the_weight(paper_ri
 
 
 def test_late_cycles_are_reported_in_the_status_and_its_line(paper_rig: Rig) -> None:
-    from co3mandr.status import format_status
+    from co3mandr.rig.status import format_status
 
     core = ready(paper_rig)
     core.cycle(0.0)

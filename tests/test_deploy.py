@@ -10,7 +10,7 @@ import threading
 
 import pytest
 
-from co3mandr.launch import child_env, free_port
+from co3mandr.rig.launch import child_env, free_port
 from runtime.session import LEASE_MS, endpoint, session_settings
 from tests.conftest import ROOT
 

@@ -14,8 +14,8 @@ from collections.abc import Iterator
 import can
 import pytest
 
-from co3mandr.hw import Check, check, describe, monitor, scan
-from co3mandr.launch import child_env
+from co3mandr.bringup.hw import Check, check, describe, monitor, scan
+from co3mandr.rig.launch import child_env
 from schemas.can.budget import frame_bits
 from schemas.rig import load_rig
 from tests.conftest import RIGS, emulated_bench

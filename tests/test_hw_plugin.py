@@ -12,8 +12,8 @@ import pytest
 
 from agents.backends import HARDWARE, abilities, backends_with
 from agents.hardware import Health
-from co3mandr.harness import BenchHardware
-from co3mandr.hw import check
+from co3mandr.bench.harness import BenchHardware
+from co3mandr.bringup.hw import check
 from schemas.backends import Abilities
 from schemas.rig import ModuleSpec, Rig
 

@@ -26,9 +26,9 @@ from agents.identify import (
     merged,
     settings,
 )
+from co3mandr.bench.harness import BenchHardware
+from co3mandr.bringup.rigedit import set_module_settings, write_module_settings
 from co3mandr.experiments.step import run_step
-from co3mandr.harness import BenchHardware
-from co3mandr.rigedit import set_module_settings, write_module_settings
 from schemas.errors import RigError
 from schemas.rig import GRAVITY, Drive, Rig, load_rig
 from sim.world import true_drives

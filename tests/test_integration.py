@@ -23,20 +23,17 @@ import pytest
 
 from agents.core import module_info
 from schemas import keys
+from schemas.codec import Message
 from schemas.errors import SchemaError
+from schemas.link import CoordinatorCycle, FaultKind, SimDisturbance, SimFault
 from schemas.messages import (
-    CoordinatorCycle,
     EStop,
-    FaultKind,
-    Message,
     MocapPose,
     ModuleMode,
     ModuleState,
     OperatorCommand,
     OperatorReply,
     SetpointMode,
-    SimDisturbance,
-    SimFault,
     TensionSetpoint,
 )
 from tests.conftest import (

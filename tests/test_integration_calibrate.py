@@ -15,7 +15,8 @@ import pytest
 import tomlkit
 
 from schemas import keys
-from schemas.messages import CoordinatorStatus, FaultKind, SimFault
+from schemas.link import FaultKind, SimFault
+from schemas.messages import CoordinatorStatus
 from schemas.rig import load_rig
 from sim.world import true_placements
 from tests.conftest import PAPER_RIG, cli, start_rig, until

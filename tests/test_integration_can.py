@@ -24,9 +24,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from co3mandr.bench_loop import _ask
+from co3mandr.bench.loop import _ask
 from schemas import keys
-from schemas.messages import FaultKind, ModuleMode, SimFault
+from schemas.link import FaultKind, SimFault
+from schemas.messages import ModuleMode
 from tests.conftest import PAPER_RIG, RunningRig, start_rig, stop_rig
 
 pytestmark = pytest.mark.integration

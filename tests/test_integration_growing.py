@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from co3mandr.launch import child_env, free_port
-from co3mandr.observe import RigObserver
+from co3mandr.rig.launch import child_env, free_port
+from co3mandr.rig.observe import RigObserver
 from coordinator.statics import solve_at_pose
 from runtime.bridge import open_bridge
 from runtime.session import endpoint

@@ -16,7 +16,7 @@ import time
 import numpy as np
 import pytest
 
-from co3mandr.launch import child_env
+from co3mandr.rig.launch import child_env
 from schemas import keys
 from schemas.messages import OperatorCommand, OperatorReply
 from tests.conftest import PAPER_RIG, ROOT, SCRIPT, RunningRig, cli, until

@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from co3mandr.bench_loop import square_errors
-from co3mandr.client import RigClient
+from co3mandr.bench.loop import square_errors
+from co3mandr.rig.client import RigClient
 from schemas import keys
 from schemas.messages import OperatorCommand, OperatorReply
 from schemas.rig import load_rig

@@ -11,7 +11,7 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from co3mandr.client import RigClient
+from co3mandr.rig.client import RigClient
 from schemas.frames import matrix_to_rotation_vector, quat_to_matrix, rpy_to_matrix
 from schemas.messages import OperatorReply
 from schemas.rig import load_rig

@@ -163,3 +163,34 @@ def test_no_coordinator_module_is_over_the_most_lines() -> None:
     long = {str(p.relative_to(ROOT)): n for p in sorted((ROOT / "coordinator").glob("*.py"))
             if (n := len(p.read_text(encoding="utf-8").splitlines())) > MOST_LINES}
     assert long == {}, f"split these by job: {long}"
+
+
+FIELD = ("co3mandr/bringup", "co3mandr/rig", "co3mandr/runs")
+"""The tools a crew runs on a real rig: they load neither the sim nor the bench (a bench
+option such as ``--sim`` imports them in its own function, only when asked for)."""
+
+
+def field_violations(root: Path) -> list[str]:
+    """Every module-level import of the sim or the bench in a field tool."""
+    out = []
+    for folder in FIELD:
+        for path in sorted((root / folder).rglob("*.py")):
+            tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+            for node in tree.body:
+                names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+                    [node.module] if isinstance(node, ast.ImportFrom) and node.module else []
+                out += [f"{path.relative_to(root)}:{node.lineno}: imports {n}" for n in names
+                        if n.split(".")[0] == "sim" or n.startswith("co3mandr.bench")]
+    return out
+
+
+def test_the_field_tools_do_not_load_the_sim() -> None:
+    assert field_violations(ROOT) == []
+
+
+def test_a_field_tool_loading_the_sim_is_named(tmp_path: Path) -> None:
+    (tmp_path / "co3mandr" / "bringup").mkdir(parents=True)
+    (tmp_path / "co3mandr" / "bringup" / "tool.py").write_text(
+        "from sim.world import true_placements\n\ndef bench():\n    import sim.hand\n")
+    assert field_violations(tmp_path) == [
+        "co3mandr/bringup/tool.py:1: imports sim.world"]

@@ -12,19 +12,26 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from schemas.codec import SCHEMA_VERSION, Message, checks_of, decode_map
 from schemas.errors import SchemaError
-from schemas.messages import (
-    ALL_MESSAGES,
+from schemas.link import (
     LINK_MESSAGES,
     LINK_VERSION,
-    SCHEMA_VERSION,
     ActuatorCommand,
     CoordinatorCycle,
+    FaultKind,
+    SensorFrame,
+    SimClock,
+    SimDisturbance,
+    SimFault,
+    SimLink,
+    SimPose,
+)
+from schemas.messages import (
+    ALL_MESSAGES,
     CoordinatorMode,
     CoordinatorStatus,
     EStop,
-    FaultKind,
-    Message,
     MocapPose,
     ModuleInfo,
     ModuleMode,
@@ -34,17 +41,9 @@ from schemas.messages import (
     OperatorReply,
     PayloadState,
     PoseSource,
-    SensorFrame,
     SetpointMode,
-    SimClock,
-    SimDisturbance,
-    SimFault,
-    SimLink,
-    SimPose,
     TensionSetpoint,
     TensionSetpoints,
-    _checks_of,
-    decode_map,
 )
 
 finite = st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False)
@@ -213,7 +212,7 @@ def test_mutated_messages_raise_only_schema_error(message: Message, data: st.Dat
     assert type(decoded) is cls
     assert decoded == cls._from_fields(msgpack.unpackb(wire, strict_map_key=False))
     again = decoded.to_dict()
-    for name, (check, _required) in _checks_of(cls).items():
+    for name, (check, _required) in checks_of(cls).items():
         check(cls.NAME, name, again[name])
     assert msgpack.unpackb(decoded.encode(), raw=False) == again
     assert cls.decode(decoded.encode()) == decoded

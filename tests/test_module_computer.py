@@ -15,7 +15,7 @@ import pytest
 from agents.core import Frame
 from agents.hardware import Basic, Command
 from agents.service import Agent, ModuleComputer, batched_computer
-from co3mandr.launch import free_port, module_groups
+from co3mandr.rig.launch import free_port, module_groups
 from runtime.bridge import open_bridge
 from runtime.session import endpoint
 from schemas import keys

@@ -223,7 +223,7 @@ def test_feasible_is_true_exactly_when_the_tensions_make_the_wrench() -> None:
     """At the edge of the 8-cable box's workspace (``bench qp --edge``): the flag agrees with
     the tensions returned at every pose, and wherever an LP finds bounded tensions within
     tolerance, the solver returns such tensions."""
-    from co3mandr.bench_qp import edge_check
+    from co3mandr.bench.qp import edge_check
 
     check = edge_check(120)
     assert check.missed > 0 and check.exact_exist > 0  # the edge was reached: not vacuous

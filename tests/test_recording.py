@@ -23,9 +23,9 @@ import msgpack
 import numpy as np
 import pytest
 
-from co3mandr.launch import child_env, free_port
-from co3mandr.recording import read_run, recover
-from co3mandr.view import Seen, panels, scene, tension_color
+from co3mandr.rig.launch import child_env, free_port
+from co3mandr.runs.record import read_run, recover
+from co3mandr.runs.view import Seen, panels, scene, tension_color
 from schemas.catalog import MESSAGE_OF_TOPIC, json_schema, message_of
 from schemas.messages import CoordinatorStatus, ModuleMode, ModuleState
 from schemas.rig import Rig

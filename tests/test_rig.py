@@ -178,7 +178,7 @@ def test_a_ramp_in_shorter_than_half_a_second_is_refused() -> None:
 
 @pytest.mark.parametrize("n", [16, 32, 64])
 def test_the_bridge_rigs_hold_their_segment_across_their_workspace(n: int) -> None:
-    """deploy/rigs/bridge{16,32,64}.toml (made by co3mandr/rigs.py): at the hold and at the
+    """deploy/rigs/bridge{16,32,64}.toml (made by co3mandr/bringup/rigs.py): at the hold and at the
     workspace's corners the QP holds the segment within every module's bounds, and four
     posts of a bank share a module computer (eight modules)."""
     import itertools

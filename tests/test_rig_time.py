@@ -9,7 +9,7 @@ from typing import Any
 
 import pytest
 
-from co3mandr.observe import RigObserver
+from co3mandr.rig.observe import RigObserver
 from coordinator.core import CoordinatorCore
 from schemas import keys
 from schemas.messages import CoordinatorStatus

@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from co3mandr.certs import make_certs
-from co3mandr.client import ClientError, RigClient
+from co3mandr.bringup.certs import make_certs
+from co3mandr.rig.client import ClientError, RigClient
 from coordinator.estimator import POINT_SIGMA
 from runtime.bridge import Bridge, open_bridge
 from runtime.security import Security, access_control, agent_role, grants, roles
@@ -257,7 +257,7 @@ async def test_operator_commands_the_secured_rig(secured_rig: RunningRig, certs:
 
 @pytest.mark.integration
 def test_launch_runs_a_secured_rig(certs: Path, tmp_path: Path) -> None:
-    from co3mandr.launch import free_port
+    from co3mandr.rig.launch import free_port
 
     missing = cli("launch", "--rig", str(PAPER_RIG), "--tls", str(tmp_path), "--duration", "1")
     assert missing.returncode != 0 and "no ca.pem" in missing.stderr, missing.stderr
@@ -277,7 +277,7 @@ def test_the_lan_router_checks_its_clients(certs: Path, paper_rig: Rig) -> None:
     import sys
     import threading
 
-    from co3mandr.launch import child_env, free_port
+    from co3mandr.rig.launch import child_env, free_port
     from tests.conftest import ROOT
 
     listen = endpoint(free_port(), protocol="tls")

@@ -11,11 +11,11 @@ import pytest
 
 from agents.core import Command
 from agents.hardware import HARDWARE, create
-from co3mandr.launch import free_port
+from co3mandr.rig.launch import free_port
 from runtime.bridge import Bridge, open_bridge
 from runtime.session import endpoint, parse_endpoint
 from schemas import keys
-from schemas.messages import ActuatorCommand, SensorFrame, SimLink
+from schemas.link import ActuatorCommand, SensorFrame, SimLink
 from schemas.rig import Rig
 from sim.service import Link
 

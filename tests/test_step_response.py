@@ -13,7 +13,7 @@ from collections import deque
 import numpy as np
 
 from agents.core import AgentCore
-from co3mandr.harness import read_frame
+from co3mandr.bench.harness import read_frame
 from schemas.messages import TensionSetpoint
 from schemas.rig import rig_from_dict
 from sim.world import World

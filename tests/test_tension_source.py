@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from agents.controller import TensionFromCurrent, tension_from_current
-from co3mandr.harness import Harness
+from co3mandr.bench.harness import Harness
 from schemas.errors import RigError
 from schemas.rig import Rig, rig_from_dict
 from tests.conftest import rig_data

@@ -58,7 +58,7 @@ from agents.hardware import Command, Frame, Health, Options
 from runtime.bridge import Bridge
 from runtime.session import parse_endpoint
 from schemas.can import mit, node_id_of
-from schemas.messages import ActuatorCommand
+from schemas.link import ActuatorCommand
 from schemas.rig import ModuleSpec, Rig
 
 RETRY = 1.0  # s between two attempts to arm a drive that refused

@@ -100,8 +100,8 @@ def _scale(args: argparse.Namespace) -> int:
     import sys
     from pathlib import Path
 
-    from co3mandr.bench_loop import calibration, format_calibration
-    from co3mandr.bench_scale import (
+    from co3mandr.bench.loop import calibration, format_calibration
+    from co3mandr.bench.scale import (
         bench_scale,
         format_launched,
         format_rows,
@@ -153,7 +153,7 @@ def _scale(args: argparse.Namespace) -> int:
 
 
 def _qp(args: argparse.Namespace) -> int:
-    from co3mandr.bench_qp import bench_qp, edge_check, format_edge, format_rows
+    from co3mandr.bench.qp import bench_qp, edge_check, format_edge, format_rows
 
     if args.edge < 0:
         raise CliError(f"--edge must be >= 0, got {args.edge}")
@@ -168,7 +168,7 @@ def _qp(args: argparse.Namespace) -> int:
 def _loop(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from co3mandr.bench_loop import bench_loop, format_loop
+    from co3mandr.bench.loop import bench_loop, format_loop
 
     if args.hogs < 0:
         raise CliError(f"--hogs must be >= 0, got {args.hogs}")

@@ -22,7 +22,7 @@ from co3mandr.cli.common import (
 )
 
 if TYPE_CHECKING:
-    from co3mandr.calibrate import Run
+    from co3mandr.bringup.calibrate import Run
     from schemas.rig import Rig
 
 
@@ -63,9 +63,9 @@ def register(sub: SubParsers) -> None:
 
 
 def _calibrate(args: argparse.Namespace) -> int:
-    from co3mandr.calibrate import RigMover, calibrated_text, report, run
-    from co3mandr.client import RigClient
-    from co3mandr.observe import RigObserver
+    from co3mandr.bringup.calibrate import RigMover, calibrated_text, report, run
+    from co3mandr.rig.client import RigClient
+    from co3mandr.rig.observe import RigObserver
 
     rig = load(args)
     if not 1 <= args.poses <= 25:
@@ -97,9 +97,8 @@ def _calibrate(args: argparse.Namespace) -> int:
 
 def _by_hand(args: argparse.Namespace, rig: Rig, bridge: Any, observer: Any,
              say: Callable[[str], None]) -> Run:
-    from co3mandr.calibrate import RigWatcher, WireHand, hand_poses, run_by_hand
+    from co3mandr.bringup.calibrate import RigWatcher, run_by_hand
     from schemas import keys
-    from sim.hand import script_seconds
 
     if bridge.tokens_alive(keys.alive_coordinator(rig.name), timeout=1.0):
         raise CliError(f"a coordinator commands rig {rig.name}: by hand, every module holds "
@@ -107,6 +106,10 @@ def _by_hand(args: argparse.Namespace, rig: Rig, bridge: Any, observer: Any,
     watcher = RigWatcher(observer, rig)
     if not args.sim_hand:
         return run_by_hand(rig, watcher, args.poses, args.hand_timeout, log=say)
+    # the sim's scripted hand: the bench's, only when asked for
+    from co3mandr.bench.calibrate import WireHand, hand_poses
+    from sim.hand import script_seconds
+
     _, poses = hand_poses(rig, args.poses)
     script = script_seconds(poses) + 2 * WireHand.LEAD
     with WireHand(bridge, observer, rig, poses):
@@ -134,7 +137,7 @@ def register_bench(bench: SubParsers) -> None:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from co3mandr.calibrate import placement_table
+    from co3mandr.bench.calibrate import placement_table
 
     rig = load(args)
     rows, summary = placement_table(rig, range(args.first_seed,

@@ -28,7 +28,7 @@ def register(sub: SubParsers) -> None:
 
 
 def _make(args: argparse.Namespace) -> int:
-    from co3mandr.certs import make_certs
+    from co3mandr.bringup.certs import make_certs
     from runtime.security import roles
 
     rig = load(args)

@@ -122,7 +122,7 @@ CLOCK_HELP = ("what the rig steps on: wall (real time) or sim (the sim's time, "
 
 def clock_option(p: argparse.ArgumentParser, default: str = "wall") -> None:
     """``--clock wall|sim``."""
-    from schemas.messages import CLOCKS
+    from schemas.link import CLOCKS
 
     p.add_argument("--clock", default=default, choices=CLOCKS,
                    help=f"{CLOCK_HELP}; default {default}")

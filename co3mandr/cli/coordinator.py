@@ -1,5 +1,5 @@
 """``co3mandr coordinator run|status|goto|path|jog|amplify|hold|stop``: the rig's coordinator,
-run, watched and commanded. The commands' logic is :class:`co3mandr.client.RigClient`'s."""
+run, watched and commanded. The commands' logic is :class:`co3mandr.rig.client.RigClient`'s."""
 
 from __future__ import annotations
 
@@ -24,7 +24,7 @@ from co3mandr.cli.common import (
 )
 
 if TYPE_CHECKING:
-    from co3mandr.client import RigClient
+    from co3mandr.rig.client import RigClient
 
 
 def register(sub: SubParsers) -> None:
@@ -136,7 +136,7 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _status(args: argparse.Namespace) -> int:
-    from co3mandr.status import watch
+    from co3mandr.rig.status import watch
 
     rig = load(args)
     return watch(rig.name, args.connect, args.live, args.json, args.timeout,
@@ -158,7 +158,7 @@ def _arguments(args: argparse.Namespace) -> dict[str, object]:
             if args.plane:
                 out["plane"] = args.plane
         else:
-            from co3mandr.client import read_waypoints
+            from co3mandr.rig.client import read_waypoints
 
             try:
                 out["waypoints"] = read_waypoints(args.file)
@@ -176,7 +176,7 @@ def _arguments(args: argparse.Namespace) -> dict[str, object]:
 
 def _motion(args: argparse.Namespace) -> int:
     """goto, path, jog, amplify, hold, stop: send the command; --wait follows it."""
-    from co3mandr.client import ClientError, RigClient
+    from co3mandr.rig.client import ClientError, RigClient
 
     rig = load(args)
     arguments = _arguments(args)  # a bad waypoint file is said before anything connects

@@ -77,7 +77,7 @@ def _experiment(args: argparse.Namespace) -> int:
 def _faults(args: argparse.Namespace) -> int:
     from rich.progress import Progress
 
-    from co3mandr.faults import run_faults
+    from co3mandr.experiments.faults import run_faults
 
     out = _out(args)
     with Progress() as bar:

@@ -177,7 +177,7 @@ def _estimate_rows(spec: Any, estimates: Any) -> list[list[str]]:
 
 
 def _written(args: argparse.Namespace, module_id: str, values: dict[str, Any]) -> str:
-    from co3mandr.rigedit import set_module_settings, write_module_settings
+    from co3mandr.bringup.rigedit import set_module_settings, write_module_settings
 
     if not values:
         return "nothing to write"
@@ -191,7 +191,7 @@ def _identify(args: argparse.Namespace) -> int:
     import dataclasses
 
     from agents.identify import identify_slack, identify_tied, merged, settings
-    from co3mandr.hw import armed
+    from co3mandr.bringup.hw import armed
 
     rig = load(args)
     try:
@@ -230,7 +230,7 @@ def _calibrate(args: argparse.Namespace) -> int:
     import dataclasses
 
     from agents.identify import Estimate, load_cell_scale, load_cell_zero
-    from co3mandr.hw import armed
+    from co3mandr.bringup.hw import armed
 
     rig = load(args)
     if args.step != "zero" and not (args.mass is not None and args.mass > 0.0):
@@ -315,7 +315,7 @@ def _scan(args: argparse.Namespace) -> int:
     import dataclasses
 
     from agents.can.drivers import load_endpoints
-    from co3mandr.hw import scan
+    from co3mandr.bringup.hw import scan
 
     try:
         endpoints = load_endpoints(path=args.endpoints_file) if args.endpoints_file else None
@@ -343,7 +343,7 @@ def _scan(args: argparse.Namespace) -> int:
 def _check(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from co3mandr.hw import check
+    from co3mandr.bringup.hw import check
 
     rig = load(args)
     try:
@@ -364,7 +364,7 @@ def _check(args: argparse.Namespace) -> int:
 
 
 def _monitor(args: argparse.Namespace) -> int:
-    from co3mandr.hw import BusTraffic, describe, monitor
+    from co3mandr.bringup.hw import BusTraffic, describe, monitor
 
     bus = _open(args)
 

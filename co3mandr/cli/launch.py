@@ -65,7 +65,7 @@ def register(sub: SubParsers) -> None:
 
 def _launch(args: argparse.Namespace) -> int:
     from agents.backends import HARDWARE
-    from co3mandr.launch import run_launch
+    from co3mandr.rig.launch import run_launch
 
     if args.hardware not in HARDWARE:
         raise CliError(f"--hardware: unknown hardware backend {args.hardware!r}; known: "

@@ -54,7 +54,7 @@ def register(sub: SubParsers) -> None:
 def _estop(args: argparse.Namespace) -> int:
     import time
 
-    from co3mandr.client import RigClient
+    from co3mandr.rig.client import RigClient
 
     rig = load(args)
     with RigClient(rig.name, args.connect, security=security(args, rig, "operator")) as client:
@@ -65,7 +65,7 @@ def _estop(args: argparse.Namespace) -> int:
 
 
 def _reset(args: argparse.Namespace) -> int:
-    from co3mandr.client import RigClient
+    from co3mandr.rig.client import RigClient
 
     rig = load(args)
     modules = args.module or list(rig.module_ids)
@@ -83,7 +83,7 @@ def _reset(args: argparse.Namespace) -> int:
 
 
 def _teleop(args: argparse.Namespace) -> int:
-    from co3mandr.teleop import run_teleop
+    from co3mandr.rig.teleop import run_teleop
 
     rig = load(args)
     return run_teleop(rig, args.connect, args.duration, security(args, rig, "operator"))

@@ -76,7 +76,7 @@ def register(sub: SubParsers) -> None:
 def _record(args: argparse.Namespace) -> int:
     import shlex
 
-    from co3mandr.recording import read_run, recover, run_record
+    from co3mandr.runs.record import read_run, recover, run_record
     from runtime.session import open_session
 
     if args.recover:
@@ -110,7 +110,7 @@ def _record(args: argparse.Namespace) -> int:
 
 def _read_run(path: str) -> Any:
     """A recording read back, or CliError saying why not."""
-    from co3mandr.recording import read_run
+    from co3mandr.runs.record import read_run
 
     try:
         return read_run(Path(path))
@@ -119,7 +119,7 @@ def _read_run(path: str) -> Any:
 
 
 def _replay(args: argparse.Namespace) -> int:
-    from co3mandr.recording import replay
+    from co3mandr.runs.record import replay
     from runtime.session import endpoint, open_session
 
     run = _read_run(args.file)
@@ -139,7 +139,7 @@ def _replay(args: argparse.Namespace) -> int:
 
 
 def _view(args: argparse.Namespace) -> int:
-    from co3mandr.view import View, run_view
+    from co3mandr.runs.view import View, run_view
     from runtime.session import open_session
 
     rig = load(args)
@@ -162,7 +162,7 @@ def _view(args: argparse.Namespace) -> int:
 
 
 def _plot(args: argparse.Namespace) -> int:
-    from co3mandr.plot_run import plot_run
+    from co3mandr.runs.plots import plot_run
 
     run = _read_run(args.file)
     try:

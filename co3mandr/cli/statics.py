@@ -103,7 +103,7 @@ def _solve(args: argparse.Namespace) -> int:
 
 
 def _workspace(args: argparse.Namespace) -> int:
-    from co3mandr.workspace_plot import plot_workspace
+    from co3mandr.bringup.workspace import plot_workspace
     from coordinator.workspace import workspace_map
 
     rig = load(args)

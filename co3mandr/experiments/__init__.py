@@ -2,9 +2,10 @@
 
 Each experiment steps the same agent and coordinator code as the processes. By default it runs
 in one process on a simulated clock (deterministic, faster than real time: the
-:class:`~co3mandr.harness.Harness`); ``live`` runs scaling and amplify through the multi-process
-rig over zenoh instead, in real time. Each writes ``report.md``, ``figures.json`` and a PNG
-(matplotlib, Agg backend) under ``DIR/<name>/``. One module each, an :class:`Experiment`:
+:class:`~co3mandr.bench.harness.Harness`); ``live`` runs scaling and amplify through the
+multi-process rig over zenoh instead, on the sim's clock. Each writes ``report.md``,
+``figures.json`` and a PNG (matplotlib, Agg backend) under ``DIR/<name>/``. One module each,
+an :class:`Experiment`; the fault report (:mod:`~co3mandr.experiments.faults`) beside them:
 
 - :mod:`~co3mandr.experiments.step` (E1): one module, its cable tied to the ground, 30 N then
   steps of 50-200 N;

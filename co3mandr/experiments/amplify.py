@@ -10,8 +10,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from co3mandr.bench.harness import Harness
 from co3mandr.experiments.base import Experiment, Progress, Result, Row, nothing
-from co3mandr.harness import Harness
 from schemas.rig import GRAVITY, Rig
 from sim.operator import ScriptedOperator, walk
 
@@ -64,9 +64,9 @@ def _amplify_live(rig: Rig, moves: Sequence[Any], progress: Progress, work: Path
     """The operator as an outside actor on the sim's clock: it reads the true pose (200 Hz of
     simulated time, stamped with it) and pushes through the sim's disturbance key, as a
     person's hand would, its script timed by the pose's simulated time."""
-    from co3mandr.launch import LiveRig
+    from co3mandr.rig.launch import LiveRig
     from schemas import keys
-    from schemas.messages import SimDisturbance
+    from schemas.link import SimDisturbance
 
     work.mkdir(parents=True, exist_ok=True)
     record: list[tuple[float, float, np.ndarray, bool]] = []

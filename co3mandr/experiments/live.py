@@ -1,4 +1,4 @@
-"""The live runs' rig: the multi-process rig (:class:`co3mandr.launch.LiveRig`) of a rig file,
+"""The live runs' rig: the multi-process rig (:class:`co3mandr.rig.launch.LiveRig`) of a rig file,
 or of a copy with only some of its modules."""
 
 from __future__ import annotations

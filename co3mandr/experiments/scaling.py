@@ -9,9 +9,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from co3mandr.bench.harness import Harness
 from co3mandr.experiments.base import Experiment, Progress, Result, Row, nothing
 from co3mandr.experiments.live import subset, subset_file
-from co3mandr.harness import Harness
 from schemas.rig import Rig
 
 
@@ -87,7 +87,7 @@ def _square_fast(rig: Rig, size: float, speed: float, progress: Progress) -> Squ
 
 def _square_live(rig: Rig, modules: Sequence[str], size: float, speed: float,
                  progress: Progress, work: Path) -> Square:
-    from co3mandr.launch import LiveRig
+    from co3mandr.rig.launch import LiveRig
 
     work.mkdir(parents=True, exist_ok=True)
     with LiveRig(subset_file(rig, modules, work), work / "logs", clock="sim",

@@ -10,8 +10,8 @@ from typing import Any, ClassVar
 import numpy as np
 
 from agents.core import AgentCore
+from co3mandr.bench.harness import read_frame
 from co3mandr.experiments.base import Experiment, Progress, Result, Row, nothing
-from co3mandr.harness import read_frame
 from schemas.messages import TensionSetpoint
 from schemas.rig import Rig
 from sim.world import World

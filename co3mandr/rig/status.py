@@ -6,7 +6,7 @@ import json
 import math
 import time
 
-from co3mandr.observe import RigObserver
+from co3mandr.rig.observe import RigObserver
 from runtime.bridge import open_bridge
 from runtime.security import Security
 from schemas.messages import CoordinatorStatus

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from co3mandr.launch import LiveRig
+from co3mandr.rig.launch import LiveRig
 from runtime.bridge import Bridge
 from runtime.threads import percentiles
 from schemas import keys
@@ -71,7 +71,7 @@ def calibration() -> dict[str, float]:
     """This machine's speed: the time of a fixed pure-Python loop (``for i in
     range(3_000_000): s += i * i % 7``, s) and the p50 of the bare DAQP solve of an 8-module
     6-DoF tension QP (us), the two figures every speed figure of ours is given with."""
-    from co3mandr.bench_qp import bare_daqp_p50
+    from co3mandr.bench.qp import bare_daqp_p50
 
     t0 = time.perf_counter()
     s = 0
@@ -265,7 +265,7 @@ def _square(live: LiveRig, side: float) -> list[float]:
     its true pose strayed from it (mm, p50 and max)."""
     import numpy as np
 
-    from co3mandr.client import RigClient
+    from co3mandr.rig.client import RigClient
 
     centre = np.asarray(live.rig.control.hold_position)
     with RigClient(live.rig.name, [live.procs.hub]) as client:

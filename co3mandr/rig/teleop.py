@@ -25,8 +25,8 @@ import numpy as np
 from rich.panel import Panel
 from rich.table import Table
 
-from co3mandr.client import JOG_TTL_MS, ClientError, RigClient, late_renewal
-from co3mandr.status import behind, clock_words
+from co3mandr.rig.client import JOG_TTL_MS, ClientError, RigClient, late_renewal
+from co3mandr.rig.status import behind, clock_words
 from runtime.security import Security
 from schemas.messages import CoordinatorStatus
 from schemas.rig import Rig

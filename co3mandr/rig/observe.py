@@ -18,8 +18,10 @@ import msgpack
 
 from runtime.bridge import Bridge
 from schemas import keys
+from schemas.codec import Message
 from schemas.errors import SchemaError
-from schemas.messages import CoordinatorStatus, Message, ModuleState, SimPose, TensionSetpoint
+from schemas.link import SimPose
+from schemas.messages import CoordinatorStatus, ModuleState, TensionSetpoint
 
 HISTORY = 60000  # messages kept per stream
 FREEZE_EVERY = 4096

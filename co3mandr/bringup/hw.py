@@ -222,13 +222,13 @@ def _arm(hw: Hardware, step: _Stepper, seconds: float) -> Health:
 def armed(rig: Rig, module_id: str, options: Mapping[str, Any], hardware: str | None = None,
           sim: str = "") -> Iterator[Any]:
     """A module's hardware, opened and its drive armed, closed (braked) after: its CAN backend,
-    or with ``sim`` (a cable of :data:`co3mandr.harness.BENCH_CABLES`, ``hanging:KG`` for a
+    or with ``sim`` (a cable of :data:`co3mandr.bench.harness.BENCH_CABLES`, ``hanging:KG`` for a
     hanging mass) the rig's simulated winch on the bench in this process. A RuntimeError
     saying why if the drive does not arm within 4 s."""
     from agents.hardware import Command as HwCommand
 
     if sim:
-        from co3mandr.harness import BenchHardware
+        from co3mandr.bench.harness import BenchHardware
 
         cable, _, mass = sim.partition(":")
         yield BenchHardware(rig, module_id, cable, mass=float(mass or 0.0))

@@ -2,7 +2,7 @@
 harness.
 
 **Launched** (:func:`launched`): for each size the rig runs as processes on this machine
-(:func:`co3mandr.bench_loop.bench_loop`: the sim, an agent process per module computer, the
+(:func:`co3mandr.bench.loop.bench_loop`: the sim, an agent process per module computer, the
 coordinator), on the sim's clock by default (every size at its rates in its own time) or the
 wall clock (its real-time factor then says whether this machine keeps up); it lifts, holds for
 the window, then follows a square path. Its row: processes, CPU in all and per module, each
@@ -12,7 +12,7 @@ payload's error holding and on the square. :func:`projection` fits the coordinat
 cycle against the modules and says how many one core could lead at the QP's rate.
 
 **In the harness** (:func:`measure`): for each size, the rig of that many modules (4: the
-paper rig, 8: the spatial box, 16 and more: the bridge segment of :mod:`co3mandr.rigs`) runs
+paper rig, 8: the spatial box, 16 and more: the bridge segment of :mod:`co3mandr.bringup.rigs`) runs
 in the harness (world, agents and coordinator in lock step, 1 ms from frame to command and
 between agents and coordinator) through its lift; then, over ``seconds`` of its time, every
 coordinator cycle is timed with its parts (members, estimate, desired wrench, QP, setpoints:
@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from co3mandr.shipped import shipped_rigs
 from schemas.rig import Rig
 
 PARTS = {"members": "membership.update", "estimate": "estimate",
@@ -57,7 +58,6 @@ class ScaleRow:
     members: int
 
 
-RIGS = Path(__file__).resolve().parent.parent / "deploy" / "rigs"
 SQUARE = 0.3  # m: the launched rigs' square path, in the x-z plane (every rig's workspace has it)
 
 
@@ -65,10 +65,10 @@ def scale_rig(modules: int) -> Rig:
     """The rig of ``modules`` modules the benchmark runs."""
     import tomllib
 
-    from co3mandr.rigs import bridge_rig_text
+    from co3mandr.bringup.rigs import bridge_rig_text
     from schemas.rig import load_rig, rig_from_dict
 
-    if modules in (4, 8) or (RIGS / f"bridge{modules}.toml").is_file():
+    if modules in (4, 8) or f"bridge{modules}" in shipped_rigs():
         return load_rig(scale_rig_file(modules))
     return rig_from_dict(tomllib.loads(bridge_rig_text(modules)), f"bridge{modules}")
 
@@ -77,10 +77,10 @@ def scale_rig_file(modules: int) -> Path:
     """The rig file of ``modules`` modules (4: the paper rig, 8: the spatial box, else the
     bridge segment's of ``deploy/rigs``); FileNotFoundError if there is none."""
     name = {4: "paper-planar4", 8: "spatial-box8"}.get(modules, f"bridge{modules}")
-    path = RIGS / f"{name}.toml"
-    if not path.is_file():
-        raise FileNotFoundError(f"no rig file of {modules} modules ({path}): launched sizes "
-                                f"are 4, 8 and those of deploy/rigs/bridge*.toml")
+    path = shipped_rigs().get(name)
+    if path is None:
+        raise FileNotFoundError(f"no rig file of {modules} modules ({name}): launched sizes "
+                                f"are 4, 8 and those of the shipped bridge rigs")
     return path
 
 
@@ -104,7 +104,7 @@ def _timed(owner: Any, name: str, into: list[float]) -> None:
 
 def measure(modules: int, seconds: float = 1.0) -> ScaleRow:
     """One size's figures (see the module's docstring)."""
-    from co3mandr.harness import Harness
+    from co3mandr.bench.harness import Harness
     from coordinator.statics import rig_solver
 
     rig = scale_rig(modules)
@@ -180,7 +180,7 @@ def launched(sizes: Sequence[int], seconds: float = 10.0, settle: float = 4.0,
              clock: str = "sim", group_by: str = "stack", square: float = SQUARE,
              progress: Callable[[str], None] = lambda _line: None) -> list[LaunchedRow]:
     """Every size launched as processes and measured (see the module's docstring)."""
-    from co3mandr.bench_loop import bench_loop
+    from co3mandr.bench.loop import bench_loop
 
     rows = []
     for n in sizes:

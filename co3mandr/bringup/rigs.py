@@ -49,7 +49,7 @@ def bridge_rig_text(n_modules: int) -> str:
         f"over a gap by {n_modules} modules:",
         f"# {posts} posts on each bank (x = -{BANK:g} and +{BANK:g} m), two modules a post "
         f"(exits at {HIGH:g} and {LOW:g} m), every {computers}. post",
-        "# of a bank on one module computer. Made by co3mandr/rigs.py (`co3mandr docs` "
+        "# of a bank on one module computer. Made by co3mandr/bringup/rigs.py (`co3mandr docs` "
         "writes it anew).",
         f'name = "bridge{n_modules}"', 'dof = "6dof"', "",
         "[payload]", f'mass = "{mass:g} kg"',

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from co3mandr.plotting import pyplot, save
-from co3mandr.recording import Run
+from co3mandr.runs.record import Run
 
 MODES = ["STANDBY", "ACTIVE", "HOLD", "SAFE", "FAULT"]
 COORDINATOR_MODES = ["IDLE", "ACTIVE", "SAFE", "STANDBY"]

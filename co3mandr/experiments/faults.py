@@ -3,10 +3,10 @@
 On one launched rig, in turn: the coordinator frozen (SIGSTOP) for 30 ms, 300 ms and 3 s; one
 agent frozen for the same; a forged setpoint from an outside client (an epoch of 2**62); that
 agent's network link cut for 3 s (where this machine lets us put it in a network namespace
-of its own, :mod:`co3mandr.netns`; the report says why not otherwise); the agent killed (and
+of its own, :mod:`co3mandr.rig.netns`; the report says why not otherwise); the agent killed (and
 restarted); a cable cut (over ``co3mandr/<rig>/sim/fault``). The rig runs secured over QUIC
 (certificates made for the run), as it would across machines: over TCP a silently dead link
-stalls every session for up to 10 s (see :mod:`co3mandr.launch`). For each: when
+stalls every session for up to 10 s (see :mod:`co3mandr.rig.launch`). For each: when
 it was detected (the first sign on the wire: a module in HOLD or SAFE, dropped, refusing, or in
 FAULT), the payload's largest displacement (the sim's true pose), the largest cable tension,
 and whether the rig recovered (ACTIVE with the expected members, the payload back within
@@ -27,11 +27,12 @@ from typing import Any
 
 import numpy as np
 
-from co3mandr.launch import LiveRig
-from co3mandr.netns import Namespace, NamespaceError, namespace
-from co3mandr.observe import RigObserver
+from co3mandr.rig.launch import LiveRig
+from co3mandr.rig.netns import Namespace, NamespaceError, namespace
+from co3mandr.rig.observe import RigObserver
 from schemas import keys
-from schemas.messages import FaultKind, ModuleMode, SimFault, TensionSetpoint
+from schemas.link import FaultKind, SimFault
+from schemas.messages import ModuleMode, TensionSetpoint
 from schemas.rig import Rig
 
 VICTIM = "right-low"  # the module the module-level faults hit (the rig's last one)
@@ -61,7 +62,7 @@ class _Rig:
     """The launched rig and an observer of its wire (``ns``: the victim's agent runs in it)."""
 
     def __init__(self, rig_file: Path, work: Path, ns: Namespace | None) -> None:
-        from co3mandr.certs import make_certs
+        from co3mandr.bringup.certs import make_certs
         from schemas.rig import load_rig
 
         self.ns = ns

@@ -15,7 +15,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from co3mandr.observe import RigObserver
+from co3mandr.rig.observe import RigObserver
 from runtime.bridge import Bridge, open_bridge
 from runtime.security import Security
 from schemas import keys

@@ -33,8 +33,8 @@ from runtime.session import ZENOH_RUNTIME, endpoint
 from schemas.rig import Rig
 
 if TYPE_CHECKING:
-    from co3mandr.client import RigClient
-    from co3mandr.observe import RigObserver
+    from co3mandr.rig.client import RigClient
+    from co3mandr.rig.observe import RigObserver
     from runtime.bridge import Bridge
 
 STOP_TIMEOUT = 15.0  # s a child gets to stop cleanly before it is killed (an agent hands its
@@ -160,7 +160,7 @@ class RigProcesses:
                 bus = endpoint(free_port(), protocol="udp")
                 self.buses.update({m: bus for m in ids})
         self.children: dict[str, Child] = {}
-        # start_agent's netns, host and hub of a module that runs elsewhere (co3mandr.netns)
+        # start_agent's netns, host and hub of a module that runs elsewhere (co3mandr.rig.netns)
         self.agent_options: dict[str, dict[str, str]] = {}
         self.exited: list[tuple[str, int]] = []
         if log_dir is not None:
@@ -189,7 +189,7 @@ class RigProcesses:
             process = subprocess.Popen(command, env=child_env(), stdout=out,
                                        stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                        preexec_fn=_die_with_parent,
-                                       cwd=str(Path(__file__).resolve().parent.parent))
+                                       cwd=str(Path(__file__).resolve().parents[2]))
         child = Child(name, process)
         self.children[name] = child
         return child
@@ -298,9 +298,9 @@ class LiveRig:
 
     ``modules`` (default all), ``hardware``, ``group_by``, ``tls``, ``transport``,
     ``realtime``, ``clock``: as ``launch``'s options; ``isolated`` (module, a
-    :class:`co3mandr.netns.Namespace`): that module's agent runs in the namespace, reaching
+    :class:`co3mandr.rig.netns.Namespace`): that module's agent runs in the namespace, reaching
     the hub over its ``net`` link and the sim over its ``bus`` link; ``observe``: the
-    observer's options (:class:`co3mandr.observe.RigObserver`).
+    observer's options (:class:`co3mandr.rig.observe.RigObserver`).
     """
 
     def __init__(self, rig_file: str | Path, log_dir: Path | None = None, *,
@@ -310,7 +310,7 @@ class LiveRig:
                  isolated: tuple[str, Any] | None = None,
                  observe: dict[str, Any] | None = None, clock: str = "wall") -> None:
         from runtime.security import Security, agent_role
-        from schemas.messages import checked_clock
+        from schemas.link import checked_clock
         from schemas.rig import load_rig
 
         checked_clock(clock)
@@ -352,7 +352,7 @@ class LiveRig:
     def open(self) -> Bridge:
         """The session on the rig's hub (where outside clients land) and its observer, opened
         on first use."""
-        from co3mandr.observe import RigObserver
+        from co3mandr.rig.observe import RigObserver
         from runtime.bridge import open_bridge
 
         if self._bridge is None:
@@ -402,7 +402,7 @@ class LiveRig:
 
     def client(self) -> RigClient:
         """An operator's client on the hub's session (closing it closes the session)."""
-        from co3mandr.client import RigClient
+        from co3mandr.rig.client import RigClient
 
         return RigClient(self.rig.name, [], self.open())
 
@@ -414,7 +414,7 @@ class LiveRig:
                 and set(modules or self.modules) <= set(s.members))
 
     def now(self) -> float | None:
-        """The rig's time (:meth:`co3mandr.observe.RigObserver.rig_time`); before the
+        """The rig's time (:meth:`co3mandr.rig.observe.RigObserver.rig_time`); before the
         coordinator's first status, on the wall clock this machine's, on the sim's None."""
         t = self.observer.rig_time()
         if t is None and self.clock != "sim":
@@ -473,7 +473,7 @@ class LiveRig:
         import logging
 
         for problem in self.stop():
-            logging.getLogger("co3mandr.launch").warning("the rig's stop: %s", problem)
+            logging.getLogger("co3mandr.rig.launch").warning("the rig's stop: %s", problem)
 
 
 def run_launch(rig_file: str, modules: Sequence[str] | None, duration: float | None,
@@ -489,7 +489,7 @@ def run_launch(rig_file: str, modules: Sequence[str] | None, duration: float | N
     this MCAP file; ``view``: serve the Foxglove live view on this port; ``clock``: what the
     rig steps on, ``wall`` or ``sim``). ValueError,
     KeyError and OSError say what of the arguments is wrong, before anything starts."""
-    from co3mandr.status import behind, format_status
+    from co3mandr.rig.status import behind, format_status
 
     live = LiveRig(rig_file, log_dir, modules=modules, hardware=hardware, group_by=group_by,
                    tls=tls, transport=transport, port=port, realtime=realtime, clock=clock,
@@ -550,7 +550,7 @@ def run_launch(rig_file: str, modules: Sequence[str] | None, duration: float | N
     else:
         print("no coordinator status was received")
     if record is not None and record.exists():
-        from co3mandr.recording import read_run
+        from co3mandr.runs.record import read_run
 
         run = read_run(record)
         print(f"recorded {len(run.messages)} messages on {len({m[1] for m in run.messages})} "

@@ -27,7 +27,7 @@ import msgpack
 
 from schemas import keys
 from schemas.catalog import json_schema, message_of
-from schemas.messages import Message
+from schemas.codec import Message
 
 QUEUE = 200_000  # samples waiting to be written (about a minute of a four-module rig)
 FLUSH = 1.0  # s between chunks: what a SIGKILL can lose

@@ -1,0 +1,1 @@
+"""Runs kept and seen: recording to MCAP, replay, the live Foxglove view and a run's plots."""
