@@ -1,5 +1,5 @@
 """The project's generated documents: ``docs/rig-file.md`` from the rig loader's own
-declarations (:func:`schemas.rig.rig_settings`) and ``docs/wire.md`` from the wire contract's
+declarations (:func:`schemas.rigfile.rig_settings`) and ``docs/wire.md`` from the wire contract's
 keys (:mod:`schemas.keys`), each key's message type (:mod:`schemas.catalog`) and the messages'
 fields with their wire checks. ``co3mandr docs`` writes them; ``tests/test_docs.py`` fails
 when the files on disk are not what this module makes."""
@@ -17,7 +17,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from schemas import catalog, codec, keys, link, messages, rig
+from schemas import catalog, codec, keys, link, messages, rig, rigfile, tables
 from schemas.units import UNITS
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -100,7 +100,7 @@ def _unit(dimension: str) -> str:
     return unit or "-"
 
 
-def _range(s: rig.Setting) -> str:
+def _range(s: tables.Setting) -> str:
     parts = []
     if s.positive:
         parts.append("> 0")
@@ -115,7 +115,7 @@ def _range(s: rig.Setting) -> str:
     return ", ".join(parts)
 
 
-def _default(s: rig.Setting) -> str:
+def _default(s: tables.Setting) -> str:
     if s.default is None:
         return "required"
     if isinstance(s.default, dict) and not s.default:
@@ -130,8 +130,8 @@ def _default(s: rig.Setting) -> str:
 
 def rig_file_markdown() -> str:
     """``docs/rig-file.md``."""
-    settings = rig.rig_settings(tomllib.loads(SOURCE_RIG.read_text(encoding="utf-8")))
-    settings.append(rig.Setting("modules.hardware", "backend", "text"))  # the table form
+    settings = rigfile.rig_settings(tomllib.loads(SOURCE_RIG.read_text(encoding="utf-8")))
+    settings.append(tables.Setting("modules.hardware", "backend", "text"))  # the table form
     lines = [HEADER.format(what="the rig loader's declarations (`schemas/rig.py`)"),
              "# Rig files", "",
              "A rig file is TOML. Quantities are SI numbers or strings with a unit "

@@ -30,7 +30,8 @@ from schemas.messages import (
     OperatorReply,
     TensionSetpoint,
 )
-from schemas.rig import GRAVITY, Rig, load_rig
+from schemas.rig import GRAVITY, Rig
+from schemas.rigfile import load_rig
 
 ROOT = Path(__file__).resolve().parent.parent
 RIGS = ROOT / "deploy" / "rigs"

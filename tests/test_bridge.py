@@ -229,7 +229,7 @@ def test_the_coordinator_asks_again_for_a_token_read_gone_while_states_come(
     stall) is taken back once its states flow and the liveliness query finds its token."""
     from coordinator.service import Coordinator
     from schemas.messages import ModuleMode, ModuleState
-    from schemas.rig import load_rig
+    from schemas.rigfile import load_rig
     from tests.conftest import PAPER_RIG
 
     rig = load_rig(PAPER_RIG)
@@ -267,7 +267,7 @@ def test_the_coordinator_takes_a_state_only_from_its_own_modules_key_or_computer
 
     from coordinator.service import Coordinator
     from schemas.messages import ModuleMode, ModuleState, ModuleStates
-    from schemas.rig import load_rig
+    from schemas.rigfile import load_rig
     from tests.conftest import PAPER_RIG
 
     plain = load_rig(PAPER_RIG)

@@ -22,7 +22,8 @@ from coordinator.estimator import estimated_dof
 from coordinator.poses import plan_poses
 from coordinator.statics import solve_at_pose
 from schemas.frames import base_rotation, rpy_to_matrix
-from schemas.rig import GRAVITY, Rig, load_rig
+from schemas.rig import GRAVITY, Rig
+from schemas.rigfile import load_rig
 from sim.world import Placement, true_placements
 from tests.conftest import PAPER_RIG, SPATIAL_RIG
 

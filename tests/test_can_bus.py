@@ -19,7 +19,8 @@ from schemas.can import sensor_node
 from schemas.can.budget import LOAD_MAX, frame_bits, module_traffic, rig_buses
 from schemas.can.sensor_node import Message
 from schemas.errors import RigError
-from schemas.rig import Rig, rig_from_dict
+from schemas.rig import Rig
+from schemas.rigfile import rig_from_dict
 from tests.conftest import PAPER_RIG
 
 _channels = itertools.count()

@@ -12,7 +12,7 @@ import pytest
 from co3mandr.cli import build_parser
 from co3mandr.rig.launch import free_port
 from runtime.session import endpoint
-from schemas.rig import load_rig
+from schemas.rigfile import load_rig
 from tests.conftest import PAPER_RIG, cli, cli_here, weight
 from tests.conftest import cli_here as run
 

@@ -108,7 +108,7 @@ def test_the_lockstep_sim_waits_for_its_module_and_then_steps_without_it(
     import threading
 
     from schemas.link import LOCKSTEP_WAIT, ActuatorCommand, SensorFrame
-    from schemas.rig import load_rig
+    from schemas.rigfile import load_rig
     from sim.service import SimProcess
     from tests.conftest import PAPER_RIG
 

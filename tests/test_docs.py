@@ -35,7 +35,7 @@ def test_every_message_field_says_what_it_is() -> None:
 
 def test_every_rig_setting_has_its_table_documented() -> None:
     for path in (PAPER_RIG, SPATIAL_RIG):
-        settings = docs.rig.rig_settings(tomllib.loads(path.read_text()))
+        settings = docs.rigfile.rig_settings(tomllib.loads(path.read_text()))
         assert {s.table for s in settings} <= set(docs.TABLES)
         text = docs.rig_file_markdown()
         for s in settings:

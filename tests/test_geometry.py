@@ -25,7 +25,7 @@ from schemas.frames import (
     quat_to_matrix,
     rpy_to_matrix,
 )
-from schemas.rig import rig_from_dict
+from schemas.rigfile import rig_from_dict
 from sim.world import World
 from tests.conftest import SPATIAL_RIG, rig_data
 

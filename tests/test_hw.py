@@ -17,7 +17,7 @@ import pytest
 from co3mandr.bringup.hw import Check, check, describe, monitor, scan
 from co3mandr.rig.launch import child_env
 from schemas.can.budget import frame_bits
-from schemas.rig import load_rig
+from schemas.rigfile import load_rig
 from tests.conftest import RIGS, emulated_bench
 
 pytestmark = pytest.mark.integration

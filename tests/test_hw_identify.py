@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from co3mandr.rig.launch import child_env
-from schemas.rig import load_rig
+from schemas.rigfile import load_rig
 from sim.world import true_drives
 from tests.conftest import PAPER_RIG, emulated_bench
 

@@ -30,7 +30,8 @@ from co3mandr.bench.harness import BenchHardware
 from co3mandr.bringup.rigedit import set_module_settings, write_module_settings
 from co3mandr.experiments.step import run_step
 from schemas.errors import RigError
-from schemas.rig import GRAVITY, Drive, Rig, load_rig
+from schemas.rig import GRAVITY, Drive, Rig
+from schemas.rigfile import load_rig
 from sim.world import true_drives
 from tests.conftest import PAPER_RIG, SPATIAL_RIG, cli_here
 

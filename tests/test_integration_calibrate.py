@@ -17,7 +17,7 @@ import tomlkit
 from schemas import keys
 from schemas.link import FaultKind, SimFault
 from schemas.messages import CoordinatorStatus
-from schemas.rig import load_rig
+from schemas.rigfile import load_rig
 from sim.world import true_placements
 from tests.conftest import PAPER_RIG, cli, start_rig, until
 

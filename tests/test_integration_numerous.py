@@ -19,7 +19,7 @@ from co3mandr.bench.loop import square_errors
 from co3mandr.rig.client import RigClient
 from schemas import keys
 from schemas.messages import OperatorCommand, OperatorReply
-from schemas.rig import load_rig
+from schemas.rigfile import load_rig
 from tests.conftest import RunningRig, start_rig, stop_rig
 
 pytestmark = pytest.mark.integration

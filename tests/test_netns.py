@@ -21,7 +21,7 @@ import pytest
 from co3mandr.bringup.certs import make_certs
 from co3mandr.rig.netns import Namespace, NamespaceError
 from co3mandr.rig.netns import namespace as make_namespace
-from schemas.rig import load_rig
+from schemas.rigfile import load_rig
 from tests.conftest import PAPER_RIG, RunningRig, start_rig, stop_rig, until
 
 pytestmark = pytest.mark.integration

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from schemas.errors import RigError
-from schemas.rig import Rig, load_rig, parse_rig, rig_from_dict
+from schemas.rig import Rig
+from schemas.rigfile import load_rig, parse_rig, rig_from_dict
 from schemas.units import parse_quantity
 from tests.conftest import rig_data
 

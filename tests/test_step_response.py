@@ -15,7 +15,7 @@ import numpy as np
 from agents.core import AgentCore
 from co3mandr.bench.harness import read_frame
 from schemas.messages import TensionSetpoint
-from schemas.rig import rig_from_dict
+from schemas.rigfile import rig_from_dict
 from sim.world import World
 from tests.conftest import rig_data
 

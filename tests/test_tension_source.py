@@ -10,7 +10,8 @@ import pytest
 from agents.controller import TensionFromCurrent, tension_from_current
 from co3mandr.bench.harness import Harness
 from schemas.errors import RigError
-from schemas.rig import Rig, rig_from_dict
+from schemas.rig import Rig
+from schemas.rigfile import rig_from_dict
 from tests.conftest import rig_data
 
 

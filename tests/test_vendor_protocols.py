@@ -29,7 +29,7 @@ import pytest
 from agents.can.drivers import MitDriver, OdriveDriver
 from schemas.can import mit, odrive
 from schemas.can.odrive import Command
-from schemas.rig import load_rig
+from schemas.rigfile import load_rig
 from tests.conftest import PAPER_RIG
 
 VENDOR = Path(__file__).with_name("vendor")

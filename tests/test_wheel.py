@@ -5,6 +5,8 @@ path, ``launch --help``, and a missing rig file said with where it was looked fo
 
 from __future__ import annotations
 
+import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -18,8 +20,9 @@ pytestmark = pytest.mark.integration
 
 def _run(command: list[str], cwd: Path, timeout: float = 600.0
          ) -> subprocess.CompletedProcess[str]:
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
     return subprocess.run(command, cwd=cwd, capture_output=True, text=True, timeout=timeout,
-                          stdin=subprocess.DEVNULL)
+                          stdin=subprocess.DEVNULL, env=env)
 
 
 @pytest.fixture(scope="module")
@@ -27,8 +30,13 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     """The ``co3mandr`` command of a fresh venv with the wheel installed, and a folder
     outside the tree to run it in."""
     where = tmp_path_factory.mktemp("wheel")
+    # built from a copy of the tree: a build/ folder left in it would slip stale files in
+    source = where / "source"
+    shutil.copytree(ROOT, source, ignore=shutil.ignore_patterns(
+        ".git", ".venv", "build", "*.egg-info", "__pycache__", ".*_cache", ".hypothesis",
+        "tests"))
     built = _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w",
-                  str(where / "dist"), str(ROOT)], where)
+                  str(where / "dist"), str(source)], where)
     assert built.returncode == 0, built.stderr
     wheels = sorted((where / "dist").glob("co3mandr-*.whl"))
     assert len(wheels) == 1, wheels

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from schemas.frames import rpy_to_matrix
-from schemas.rig import GRAVITY, Rig, rig_from_dict
+from schemas.rig import GRAVITY, Rig
+from schemas.rigfile import rig_from_dict
 from sim.world import World
 from tests.conftest import rig_data
 
@@ -167,7 +168,7 @@ def test_the_float_and_array_steps_are_the_same_physics() -> None:
     step, driven alike (motors pulling, one cable slack, two braked by their watchdogs,
     friction stuck and sliding), stay together to rounding."""
     import sim.world as world_module
-    from schemas.rig import load_rig
+    from schemas.rigfile import load_rig
     from tests.conftest import RIGS
 
     rig = load_rig(RIGS / "bridge32.toml")

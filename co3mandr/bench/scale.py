@@ -66,7 +66,7 @@ def scale_rig(modules: int) -> Rig:
     import tomllib
 
     from co3mandr.bringup.rigs import bridge_rig_text
-    from schemas.rig import load_rig, rig_from_dict
+    from schemas.rigfile import load_rig, rig_from_dict
 
     if modules in (4, 8) or f"bridge{modules}" in shipped_rigs():
         return load_rig(scale_rig_file(modules))

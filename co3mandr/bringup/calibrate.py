@@ -33,7 +33,8 @@ from coordinator.calibration import (
 from coordinator.poses import Plan, plan_poses
 from schemas.frames import rpy_to_matrix
 from schemas.messages import ModuleState
-from schemas.rig import Rig, rig_from_dict
+from schemas.rig import Rig
+from schemas.rigfile import rig_from_dict
 
 SETTLE = 0.5  # s after arriving before the readings are taken (then: until it is still)
 DWELL = 0.5  # s of readings averaged at each pose, once the payload is still

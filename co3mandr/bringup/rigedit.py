@@ -10,7 +10,7 @@ from pathlib import Path
 import tomlkit
 from tomlkit.items import AoT, Table
 
-from schemas.rig import rig_from_dict
+from schemas.rigfile import rig_from_dict
 
 
 def _module_table(doc: tomlkit.TOMLDocument, path: Path, module_id: str) -> Table:

@@ -173,7 +173,7 @@ def out_option(p: argparse.ArgumentParser, required: bool = True, metavar: str =
 
 def load(args: argparse.Namespace) -> Rig:
     """The rig file of ``--rig`` (a bad one is a :class:`schemas.errors.RigError`)."""
-    from schemas.rig import load_rig
+    from schemas.rigfile import load_rig
 
     return load_rig(args.rig)
 

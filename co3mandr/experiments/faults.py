@@ -63,7 +63,7 @@ class _Rig:
 
     def __init__(self, rig_file: Path, work: Path, ns: Namespace | None) -> None:
         from co3mandr.bringup.certs import make_certs
-        from schemas.rig import load_rig
+        from schemas.rigfile import load_rig
 
         self.ns = ns
         certs = work / "tls"

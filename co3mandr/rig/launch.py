@@ -311,7 +311,7 @@ class LiveRig:
                  observe: dict[str, Any] | None = None, clock: str = "wall") -> None:
         from runtime.security import Security, agent_role
         from schemas.link import checked_clock
-        from schemas.rig import load_rig
+        from schemas.rigfile import load_rig
 
         checked_clock(clock)
         if clock == "sim" and not abilities(hardware).sim_clock:
