@@ -1,5 +1,6 @@
 """Identify a module's winch on the module, over its hardware backend: the fits (pure) and
-the procedures that make the data for them (:func:`identify`, over any
+the procedures that make the data for them (:func:`identify_tied`, :func:`identify_slack`,
+:func:`load_cell_zero` and :func:`load_cell_scale`, over any
 :class:`agents.hardware.Hardware`).
 
 With the cable **tied** to a fixed point the drum all but stalls: a slow triangle of pull

@@ -1,7 +1,7 @@
 """``co3mandr agent``: one module's process.
 
 The module's tension-loop thread owns its :class:`~agents.core.AgentCore` (see
-:mod:`runtime.bridge` for the threading model): each hardware frame runs one step
+:mod:`runtime.threads` for the threading model): each hardware frame runs one step
 where it arrives (read, update, write), after draining what came since the last frame
 (setpoints, e-stops, the coordinator's token, the loop's requests). No frame within the read
 timeout still wakes it, to run the frame watchdog and the requests. The asyncio loop holds
@@ -269,27 +269,27 @@ class Agent(Service):
         self._last_frame: float | None = None  # monotonic
         self._now = 0.0
 
-    def step(self, frame: Frame | None, wall: float
+    def step(self, frame: Frame | None, mono: float
              ) -> tuple[Command | None, ModuleState | None]:
-        """One pass of the tension loop at monotonic ``wall``, with the hardware's frame or
-        None (none came within the read timeout): take the inputs, then update, or run the
-        frame watchdog. Returns the period's command for the drive (None: nothing to send)
+        """One pass of the tension loop at ``mono`` (the monotonic clock), with the hardware's
+        frame or None (none came within the read timeout): take the inputs, then update, or
+        run the frame watchdog. Returns the period's command for the drive (None: nothing to send)
         and the state to publish (None: not this pass). The loop's ``now`` is the monotonic
         clock, or on the sim's clock the frame's own time; the frame watchdog is on the
         monotonic clock either way."""
         core = self.core
         if frame is not None:
-            self._last_frame = wall
-            self._now = frame.t if self.clock == "sim" else wall
+            self._last_frame = mono
+            self._now = frame.t if self.clock == "sim" else mono
         elif self.clock != "sim":
-            self._now = wall
+            self._now = mono
         now = self._now
         self._take_inputs(now)
         if self.stopped:
             return LOCKED, None
         if frame is None:
             last = self._last_frame
-            if last is None or wall - last <= self.frame_timeout:
+            if last is None or mono - last <= self.frame_timeout:
                 return None, None
             state = core.frames_lost(time.time())
             if self._last_mode is not ModuleMode.FAULT:
@@ -305,7 +305,7 @@ class Agent(Service):
         if self.steps % self._state_every == 0 or core.mode is not last_mode:
             published = core.state(time.time())
             if core.mode is not last_mode:
-                words = self._mode_log.line(last_mode, core.mode, wall)
+                words = self._mode_log.line(last_mode, core.mode, mono)
                 if words is not None:
                     log.info("module %s: %s%s", self.spec.id, words,
                              f" ({', '.join(core.faults)})" if core.faults else "")
@@ -492,7 +492,7 @@ class ModuleComputer(Service):
             while not self._halt.is_set():
                 frames = cycle(commands, READ_TIMEOUT)
                 commands = {}
-                wall = time.monotonic()
+                mono = time.monotonic()
                 if computer:
                     for batch in self._batches.drain():
                         for setpoint in batch.setpoints:
@@ -502,7 +502,7 @@ class ModuleComputer(Service):
                 states = []
                 for module_id, agent in tuple(running.items()):
                     try:
-                        command, state = agent.step(frames.get(module_id), wall)
+                        command, state = agent.step(frames.get(module_id), mono)
                     except Exception:
                         log.exception("module %s: its tension loop failed; it leaves the rig "
                                       "and the other modules go on", module_id)

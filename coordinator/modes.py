@@ -12,8 +12,8 @@ from enum import StrEnum
 from schemas.machine import Edge, Machine, edges
 from schemas.messages import CoordinatorMode
 
-IDLE, ACTIVE, SAFE, STANDBY = (CoordinatorMode.IDLE, CoordinatorMode.ACTIVE,
-                               CoordinatorMode.SAFE, CoordinatorMode.STANDBY)
+IDLE, ACTIVE, SAFE, BACKUP = (CoordinatorMode.IDLE, CoordinatorMode.ACTIVE,
+                              CoordinatorMode.SAFE, CoordinatorMode.BACKUP)
 
 
 class Event(StrEnum):
@@ -36,8 +36,8 @@ class Action(StrEnum):
 
 
 COORDINATOR = Machine("coordinator", (
-    Edge(IDLE, Event.STAND_BY, STANDBY),
-    Edge(STANDBY, Event.TAKE_RIG, IDLE),
+    Edge(IDLE, Event.STAND_BY, BACKUP),
+    Edge(BACKUP, Event.TAKE_RIG, IDLE),
     *edges((ACTIVE, SAFE), Event.NO_MEMBERS, IDLE, Action.LOSE),
     *edges((IDLE, ACTIVE), Event.ESTOP, SAFE),
     Edge(IDLE, Event.MEMBERS, ACTIVE),

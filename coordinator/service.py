@@ -1,11 +1,11 @@
 """``co3mandr coordinator run``: the rig's coordinator process.
 
-The QP thread (a :class:`~runtime.bridge.Paced` loop at the QP rate) owns the
-:class:`~coordinator.core.CoordinatorCore`; see :mod:`runtime.bridge`. Each cycle
+The QP thread (a :class:`~runtime.threads.Paced` loop at the QP rate) owns the
+:class:`~coordinator.core.CoordinatorCore`; see :mod:`runtime.threads`. Each cycle
 drains what arrived since the last one (module states, infos and tokens, motion capture,
 e-stops, the coordinator token, operator commands), cycles the core and puts one setpoint per
 member, the payload state and, at the status rate, the status. One coordinator per rig: one
-that finds a live coordinator token stands by (STANDBY, commanding nothing) until that token
+that finds a live coordinator token stands by (BACKUP, commanding nothing) until that token
 goes, then takes the rig from the tensions the modules hold.
 """
 

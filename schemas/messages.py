@@ -71,7 +71,7 @@ class CoordinatorMode(StrEnum):
     IDLE = "IDLE"  # no module commanded yet
     ACTIVE = "ACTIVE"  # solving and commanding tensions
     SAFE = "SAFE"  # the modules cannot make the wrench: every module commanded SAFE
-    STANDBY = "STANDBY"  # another coordinator holds the rig: this one does not command
+    BACKUP = "BACKUP"  # another coordinator holds the rig: this one does not command
 
 
 class PoseSource(StrEnum):

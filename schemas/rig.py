@@ -132,7 +132,7 @@ class ModuleSpec:
         """Its base's orientation (its heading, and ``tilt`` or else the rig file's)."""
         return base_rotation(self.heading, self.tilt if tilt is None else tilt)
 
-    def placed(self, base: Sequence[float], heading: float, tilt: Sequence[float],
+    def moved_to(self, base: Sequence[float], heading: float, tilt: Sequence[float],
                length_zero: float | None = None) -> ModuleSpec:
         """The module standing at another base pose (its anchor moved with it)."""
         b = (float(base[0]), float(base[1]), float(base[2]))
@@ -279,7 +279,7 @@ class SimSettings:
     winch's friction (Coulomb, breakaway, viscous, stiction band), torque constant, current
     lag and rotor inertia is the rig file's times its own factor drawn from ``1 +-
     winch_spread`` (seeded by ``winch_seed`` and the module's place), the friction then times
-    ``friction_scale``. Where each module truly stands (:func:`sim.world.true_placements`):
+    ``friction_scale``. Where each module truly stands (:func:`sim.world.true_base_poses`):
     the rig file's base pose off by up to ``base_error`` (m, in any direction),
     ``heading_error`` and ``tilt_error`` (rad), its drum's length reading short by up to
     ``length_zero_error`` (m), seeded by ``placement_seed``; its IMU reads gravity with

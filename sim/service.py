@@ -1,6 +1,6 @@
 """``co3mandr sim``: the simulated world as a process.
 
-The world thread (a :class:`~runtime.bridge.Paced` loop at the rig's sim rate, 1 kHz)
+The world thread (a :class:`~runtime.threads.Paced` loop at the rig's sim rate, 1 kHz)
 owns the :class:`~sim.world.World`. Each step it takes the actuator commands that arrived on
 the sim link (the modules' hardware bus: a UDP datagram a period each way per socket, with
 one module's frame or command, or a module computer's modules' together, see
@@ -23,7 +23,7 @@ import time
 from collections import deque
 from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, assert_never
 
 import can
 import numpy as np
@@ -461,9 +461,34 @@ class SimProcess(Service):
             "lockstep": self.lockstep, "stepped_without": float(self.waits.dropped),
             "invalid": float(self.bridge.invalid)}).encode()
 
+    def _inject_world(self, fault: SimFault) -> None:
+        """A fault into the world itself; every kind that is not a CAN bus's has its case
+        (a new kind without one fails the type check, not a rig in silence)."""
+        w, kind = self.world, fault.fault
+        match kind:
+            case FaultKind.CUT_CABLE:
+                if fault.on:
+                    w.cut_cable(fault.module)
+            case FaultKind.DROP_SENSOR:
+                w.drop_sensor(fault.module, fault.on)
+            case FaultKind.STICK_MOTOR:
+                w.stick_motor(fault.module, fault.on)
+            case FaultKind.FREEZE_SENSORS:
+                w.freeze_sensors(fault.module, fault.on)
+            case FaultKind.ANCHOR_SHIFT:
+                if fault.on:
+                    w.shift_base(fault.module, fault.offset, fault.tilt,  # type: ignore[arg-type]
+                                 fault.over)
+            case (FaultKind.CAN_SILENT | FaultKind.CAN_LATE | FaultKind.CAN_FOREIGN
+                  | FaultKind.CAN_GARBAGE | FaultKind.CAN_ERROR_FRAMES | FaultKind.CAN_BUS_OFF
+                  | FaultKind.DRIVE_FAULT):
+                raise KeyError(f"a {kind} fault is its module's emulated CAN bus's, not the "
+                               "world's")
+            case _:
+                assert_never(kind)
+
     def inject(self, fault: SimFault) -> None:
         """Apply an injected fault to the world (an unknown module is counted and logged)."""
-        w = self.world
         try:
             if fault.fault in CAN_FAULTS:
                 bus = next((b for b in self.buses if fault.module in b.devices), None)
@@ -471,19 +496,8 @@ class SimProcess(Service):
                     raise KeyError(f"module {fault.module!r} has no emulated CAN drive "
                                    f"(a {fault.fault} fault needs one)")
                 bus.inject(fault.module, fault.fault, fault.on)
-            elif fault.fault is FaultKind.CUT_CABLE:
-                if fault.on:
-                    w.cut_cable(fault.module)
-            elif fault.fault is FaultKind.DROP_SENSOR:
-                w.drop_sensor(fault.module, fault.on)
-            elif fault.fault is FaultKind.STICK_MOTOR:
-                w.stick_motor(fault.module, fault.on)
-            elif fault.fault is FaultKind.ANCHOR_SHIFT:
-                if fault.on:
-                    w.shift_base(fault.module, fault.offset, fault.tilt,  # type: ignore[arg-type]
-                                 fault.over)
             else:
-                w.freeze_sensors(fault.module, fault.on)
+                self._inject_world(fault)
         except KeyError as exc:
             self.bridge.count_invalid(keys.sim_fault(self.rig.name), str(exc.args[0]))
             return
@@ -560,7 +574,7 @@ async def run_sim(rig: Rig, listen: list[str], connect: list[str], config_file: 
         if fault == "slack-cable":
             sim.world.cut_cable(module_id)
         elif fault == "tied-cable":
-            sim.world.place_payload(sim.world.position)
+            sim.world.fix_payload(sim.world.position)
     for module_id in rig.module_ids if hanging else ():
         if module_id != hanging[0]:
             sim.world.cut_cable(module_id)

@@ -17,7 +17,7 @@ in the module's own frame (quantised to ``encoder_bits``), drum encoder (``drum_
 per turn; angle 0 = the drum's zero, ``length_zero`` short of no cable paid out), measured
 current, the module's IMU (gravity in its base's frame, with noise).
 
-Each module stands where the sim says (:func:`true_placements`), not quite where the rig file
+Each module stands where the sim says (:func:`true_base_poses`), not quite where the rig file
 says; a base can slide or tip while the rig works (:meth:`World.shift_base`).
 """
 
@@ -67,7 +67,7 @@ class Reading:
 
 
 @dataclass(frozen=True, slots=True)
-class Placement:
+class BasePose:
     """Where a module truly stands: its base (world, m), heading and tilt (rad), and what its
     drum's length reading lacks (m)."""
 
@@ -77,7 +77,7 @@ class Placement:
     length_zero: float
 
 
-def true_placements(rig: Rig) -> list[Placement]:
+def true_base_poses(rig: Rig) -> list[BasePose]:
     """Each module's true base pose in the sim: the rig file's, off by a seeded error within
     ``rig.sim``'s ``base_error`` (a uniform point in that ball), ``heading_error``,
     ``tilt_error`` (each axis) and ``length_zero_error`` (seeded by ``placement_seed`` and
@@ -91,7 +91,7 @@ def true_placements(rig: Rig) -> list[Placement]:
         offset = direction * s.base_error * rng.uniform() ** (1.0 / 3.0)
         base = np.asarray(spec.base_position) + offset
         e = rng.uniform(-1.0, 1.0, 4)
-        out.append(Placement(
+        out.append(BasePose(
             (float(base[0]), float(base[1]), float(base[2])),
             spec.heading + s.heading_error * float(e[0]),
             (spec.tilt[0] + s.tilt_error * float(e[1]), spec.tilt[1] + s.tilt_error * float(e[2])),
@@ -161,7 +161,7 @@ class World:
         self._floor = self.ground_z + rig.payload.mass * GRAVITY / GROUND_STIFFNESS
         self.ids = rig.module_ids
         self._where = {module_id: i for i, module_id in enumerate(self.ids)}
-        self.placements = true_placements(rig)
+        self.base_poses = true_base_poses(rig)
         self._exits = np.array([m.exit for m in rig.modules], dtype=float).reshape(-1, 3)
         self.anchors = np.zeros((len(self.ids), 3))
         self._creep: dict[int, tuple[np.ndarray, np.ndarray, float]] = {}
@@ -174,7 +174,7 @@ class World:
         self.rotation = np.eye(3)
         self.omega = np.zeros(3)
         self.external = np.zeros(6)
-        self.fixed = False  # the payload is held by hand or tied down (see place_payload)
+        self.fixed = False  # the payload is held by hand or tied down (see fix_payload)
         self.accel = np.zeros(3)
         self.drag, self.angular_drag = DRAG, ANGULAR_DRAG
         drives = true_drives(rig)
@@ -250,7 +250,7 @@ class World:
         """An external wrench on the payload (world frame, about the COM), held until replaced."""
         self.external = np.asarray(wrench, dtype=float).copy()
 
-    def place_payload(self, position: np.ndarray, velocity: np.ndarray | None = None) -> None:
+    def fix_payload(self, position: np.ndarray, velocity: np.ndarray | None = None) -> None:
         """Hold the payload by hand: from now on it is where it is put and moves only at the
         given velocity (none: tied to the ground); the cables and winches still act. The
         paper's E1 ties a cable to the ground, its E2 pulls the cable out and in by hand."""
@@ -272,10 +272,10 @@ class World:
 
     def _place(self) -> None:
         """The exit points and base orientations from where the modules stand now."""
-        rotations = base_rotations(np.array([p.heading for p in self.placements]),
-                                   np.array([p.tilt for p in self.placements]))
+        rotations = base_rotations(np.array([p.heading for p in self.base_poses]),
+                                   np.array([p.tilt for p in self.base_poses]))
         self.base_rotations = list(rotations)
-        self.anchors[:] = exit_point(np.array([p.base for p in self.placements]), rotations,
+        self.anchors[:] = exit_point(np.array([p.base for p in self.base_poses]), rotations,
                                      self._exits)
         self._base_t = [r.T.tolist() for r in self.base_rotations]
         self._gravity = [(GRAVITY * r[2][0], GRAVITY * r[2][1], GRAVITY * r[2][2])
@@ -296,8 +296,8 @@ class World:
         self._move_base(i, np.asarray(offset, float), np.asarray(tilt, float))
 
     def _move_base(self, i: int, offset: np.ndarray, tilt: np.ndarray) -> None:
-        p = self.placements[i]
-        self.placements[i] = dataclasses.replace(
+        p = self.base_poses[i]
+        self.base_poses[i] = dataclasses.replace(
             p, base=tuple((np.asarray(p.base) + offset).tolist()),
             tilt=(p.tilt[0] + float(tilt[0]), p.tilt[1] + float(tilt[1])))
         self._place()
@@ -396,7 +396,7 @@ class World:
                 in zip(self._units.tolist(), self.tensions.tolist(), noise,
                        self.dropped.tolist(), self.paid_out.tolist(), self.speed.tolist(),
                        self._radius, self.current.tolist(), self.command_seq.tolist(),
-                       self._base_t, self._gravity, imu, self.placements, strict=True):
+                       self._base_t, self._gravity, imu, self.base_poses, strict=True):
             # the encoders see the cable from the exit point toward the attachment (-u), in
             # the module's own frame
             (r0, r1, r2) = rt

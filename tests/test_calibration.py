@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from co3mandr.bench.calibrate import placed
+from co3mandr.bench.calibrate import misplaced
 from co3mandr.bringup.calibrate import calibrated_text
 from coordinator.calibration import (
     DIRECTION_SIGMA,
@@ -24,11 +24,11 @@ from coordinator.statics import solve_at_pose
 from schemas.frames import base_rotation, rpy_to_matrix
 from schemas.rig import GRAVITY, Rig
 from schemas.rigfile import load_rig
-from sim.world import Placement, true_placements
+from sim.world import BasePose, true_base_poses
 from tests.conftest import PAPER_RIG, SPATIAL_RIG
 
 
-def readings(rig: Rig, truth: list[Placement], position: tuple[float, float, float],
+def readings(rig: Rig, truth: list[BasePose], position: tuple[float, float, float],
              rng: np.random.Generator, rest: bool = False) -> PoseReadings:
     """What the modules of a placement read at a pose: directions quantised as the sim's
     encoders are, lengths short by each drum's true zero, tilts with an IMU's noise, and
@@ -37,7 +37,7 @@ def readings(rig: Rig, truth: list[Placement], position: tuple[float, float, flo
     out = {}
     rotation = rpy_to_matrix(rig.control.hold_rpy)
     true_rig = dataclasses.replace(rig, modules=tuple(
-        spec.placed(p.base, p.heading, p.tilt) for spec, p in zip(rig.modules, truth,
+        spec.moved_to(p.base, p.heading, p.tilt) for spec, p in zip(rig.modules, truth,
                                                                   strict=True)))
     if rest:
         tensions = np.array([m.t_min for m in rig.modules])
@@ -69,8 +69,8 @@ def test_a_placement_off_by_a_tape_measure_is_found_to_millimetres(path: Path) -
     from the rest pose and the planned poses' readings (directions as quantised as the sim's
     12-bit encoders), each base within the issue's 10 mm, each heading within 0.2 deg, each
     zero within 2 mm (3 mm on the spatial rig), and each inside its own 3-sigma bound."""
-    rig = placed(load_rig(path), seed=3)
-    truth = true_placements(rig)
+    rig = misplaced(load_rig(path), seed=3)
+    truth = true_base_poses(rig)
     plan = plan_poses(rig, 12)
     assert len(plan.poses) == 12 and math.isfinite(plan.condition)
     rng = np.random.default_rng(0)
@@ -95,8 +95,8 @@ def test_a_placement_off_by_a_tape_measure_is_found_to_millimetres(path: Path) -
 def test_a_rig_without_poses_is_ill_conditioned_and_says_so() -> None:
     """The rest pose alone cannot tell a module's heading from its base's place: the problem's
     condition says so (the priors keep the solve from failing)."""
-    rig = placed(load_rig(PAPER_RIG), seed=1)
-    truth = true_placements(rig)
+    rig = misplaced(load_rig(PAPER_RIG), seed=1)
+    truth = true_base_poses(rig)
     rng = np.random.default_rng(1)
     found = calibrate(rig, readings(rig, truth, rig.payload.home_position, rng, rest=True), [])
     assert found.condition > 1e6
@@ -111,8 +111,8 @@ def test_a_module_never_read_is_an_error() -> None:
 
 def test_the_calibrated_rig_file_keeps_its_comments_and_places_the_modules(
         tmp_path: Path) -> None:
-    rig = placed(load_rig(PAPER_RIG), seed=2)
-    truth = true_placements(rig)
+    rig = misplaced(load_rig(PAPER_RIG), seed=2)
+    truth = true_base_poses(rig)
     plan = plan_poses(rig, 12)
     rng = np.random.default_rng(2)
     found = calibrate(rig, readings(rig, truth, rig.payload.home_position, rng, rest=True),
@@ -136,7 +136,7 @@ def test_a_tape_measured_rig_lifts_on_base_poses_aligned_at_rest(paper_rig: Rig)
     error (a few mm per 0.1 m of it over the 0.8 m lift). An exact rig is left as it is."""
     from co3mandr.bench.harness import Harness
 
-    rig = placed(paper_rig, 5)
+    rig = misplaced(paper_rig, 5)
     h = Harness(rig, seed=5, latency_steps=1, bus_latency_steps=1)
     h.run(6.0)
     assert set(h.coordinator.placement.aligned) == set(rig.module_ids)
@@ -157,7 +157,7 @@ def test_a_module_joining_at_rest_starts_the_rest_readings_anew(paper_rig: Rig) 
     from co3mandr.bench.harness import Harness
     from coordinator.placement import REST_TIME
 
-    rig = placed(paper_rig, 5)
+    rig = misplaced(paper_rig, 5)
     h = Harness(rig, modules=rig.module_ids[:3], seed=5, latency_steps=1, bus_latency_steps=1)
     h.run(0.2)
     assert set(h.coordinator.rest.readings()) == set(rig.module_ids[:3])
@@ -212,8 +212,8 @@ def test_by_hand_the_paper_rig_is_found_to_millimetres() -> None:
     from co3mandr.bench.calibrate import HandHarness, hand_poses
     from co3mandr.bringup.calibrate import run_by_hand
 
-    rig = placed(load_rig(PAPER_RIG), seed=2)
-    truth = true_placements(rig)
+    rig = misplaced(load_rig(PAPER_RIG), seed=2)
+    truth = true_base_poses(rig)
     _, poses = hand_poses(rig, 6, seed=2)
     run = run_by_hand(rig, HandHarness(rig, poses, seed=2), 6)
     assert run.result.poses == 6 and run.result.residual_scale < 2.0

@@ -232,7 +232,7 @@ def emulated_pair(buses: tuple[can.BusABC, can.BusABC], rig: Rig, protocol: str
     """The driver of the first module to its emulated drive on the sim's bus, in a world
     holding the payload up (armed: the driver's start, with the bus stepped meanwhile)."""
     world = World(rig, seed=1)
-    world.place_payload(world.position)
+    world.fix_payload(world.position)
     module_id = rig.module_ids[0]
     emulated = EmulatedBus({module_id: emulated_drive(rig, module_id, protocol)}, buses[1])
     drive = rig.modules[0].drive

@@ -18,7 +18,7 @@ from schemas import keys
 from schemas.link import FaultKind, SimFault
 from schemas.messages import CoordinatorStatus
 from schemas.rigfile import load_rig
-from sim.world import true_placements
+from sim.world import true_base_poses
 from tests.conftest import PAPER_RIG, cli, start_rig, until
 
 pytestmark = pytest.mark.integration
@@ -56,7 +56,7 @@ async def test_calibrate_then_the_anchor_watch_catches_a_sliding_base(tmp_path: 
     watch. (The simulated rig's calibration over zenoh is the test by hand's; lifted, the
     harness's, tests/test_calibration.py.)"""
     rig_file = tape_measured(tmp_path)
-    truth = true_placements(load_rig(rig_file))
+    truth = true_base_poses(load_rig(rig_file))
     rig = start_rig(tmp_path / "logs", ALL, rig_file=rig_file, hardware="mit-can-emulated",
                     clock="sim")
     try:
@@ -101,7 +101,7 @@ async def test_by_hand_the_sims_hand_carries_a_tape_measured_rig_to_millimetres(
 
     rig_file = tape_measured(tmp_path)
     believed = load_rig(rig_file)
-    truth = true_placements(believed)
+    truth = true_base_poses(believed)
     rig = RunningRig(rig_file, tmp_path / "logs", modules=ALL, clock="sim")
     rig.start(coordinator=False)
     try:

@@ -191,6 +191,6 @@ def test_the_field_tools_do_not_load_the_sim() -> None:
 def test_a_field_tool_loading_the_sim_is_named(tmp_path: Path) -> None:
     (tmp_path / "co3mandr" / "bringup").mkdir(parents=True)
     (tmp_path / "co3mandr" / "bringup" / "tool.py").write_text(
-        "from sim.world import true_placements\n\ndef bench():\n    import sim.hand\n")
+        "from sim.world import true_base_poses\n\ndef bench():\n    import sim.hand\n")
     assert field_violations(tmp_path) == [
         "co3mandr/bringup/tool.py:1: imports sim.world"]

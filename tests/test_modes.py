@@ -217,7 +217,7 @@ def test_each_edge_of_the_coordinators_table(edge: Edge, paper_rig: Rig) -> None
     core = ready(paper_rig)
     late = paper_rig.safety.ramp_in * 2
     source = CoordinatorMode(edge.source)
-    if source is CoordinatorMode.STANDBY:
+    if source is CoordinatorMode.BACKUP:
         core.stand_by()
     elif source is not CoordinatorMode.IDLE:
         core.cycle(0.0)

@@ -32,7 +32,7 @@ def test_a_direction_is_turned_into_the_world_by_its_base(spatial_rig: Rig) -> N
     placement.orient(module.id, tilt, tuple(rotation.T @ world))
     assert placement.units_of([module.id])[0] == pytest.approx(world)
     anchors, _ = placement.of((module.id,))
-    assert anchors[0] == pytest.approx(module.placed(module.base_position, module.heading,
+    assert anchors[0] == pytest.approx(module.moved_to(module.base_position, module.heading,
                                                      tilt).anchor)
 
 

@@ -20,7 +20,7 @@ from co3mandr.bringup.calibrate import (
     SETTLE,
     CableReading,
     Calibration,
-    placement,
+    place_args,
     rest_reading,
     run,
     run_by_hand,
@@ -69,7 +69,7 @@ class HarnessMover:
         return {m: rest_reading(r) for m, r in self.h.coordinator.rest.readings().items()}
 
     def place(self, found: Calibration, watch: bool = False) -> None:
-        ids, bases, headings, offsets = placement(self.h.rig, found)
+        ids, bases, headings, offsets = place_args(self.h.rig, found)
         problem = self.h.coordinator.place(ids, np.asarray(bases), np.asarray(headings),
                                            np.asarray(offsets), watch)
         if problem:
@@ -201,7 +201,7 @@ TAPE = {"base_error": 0.2, "heading_error": math.radians(10.0), "tilt_error": ma
 """A tape measure's and a compass's errors, for a rig whose ``[sim]`` table sets none."""
 
 
-def placed(rig: Rig, seed: int) -> Rig:
+def misplaced(rig: Rig, seed: int) -> Rig:
     """The rig with its modules set down off their rig file's places (``rig.sim``'s errors,
     else :data:`TAPE`'s) by seed ``seed``."""
     import dataclasses
@@ -219,15 +219,15 @@ def placement_table(rig: Rig, seeds: Sequence[int], n_poses: int = 12,
     """Calibrate each seeded placement in the harness (``by_hand``: the scripted hand carries
     the payload, :func:`run_by_hand`); each module's errors against the sim's truth and
     whether its 3-sigma bounds hold them, and their summary."""
-    from sim.world import true_placements
+    from sim.world import true_base_poses
 
     say = log or (lambda _line: None)
     rows: list[dict[str, Any]] = []
     held = checked = 0
     failed = 0
     for seed in seeds:
-        truth_rig = placed(rig, seed)
-        truth = true_placements(truth_rig)
+        truth_rig = misplaced(rig, seed)
+        truth = true_base_poses(truth_rig)
         try:
             if by_hand:
                 _, poses = hand_poses(truth_rig, n_poses, seed)

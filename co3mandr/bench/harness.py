@@ -139,7 +139,7 @@ class BenchHardware(Basic):
         if cable == "slack":
             self.world.cut_cable(module_id)
         elif cable == "tied":
-            self.world.place_payload(self.world.position)
+            self.world.fix_payload(self.world.position)
         else:
             self.world.hang_still(module_id)
         self.world.brake[:] = False

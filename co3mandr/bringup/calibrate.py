@@ -239,7 +239,7 @@ def run_by_hand(rig: Rig, watcher: Watcher, n_poses: int = 12, timeout: float = 
                                                  f"in {motion:.0f} s"])
 
 
-def placement(rig: Rig, found: Calibration) -> tuple[list[str], list[list[float]],
+def place_args(rig: Rig, found: Calibration) -> tuple[list[str], list[list[float]],
                                                      list[float], list[float]]:
     """A calibration as the coordinator's ``place`` takes it: the modules, their bases
     (m), headings (rad) and length offsets (m: what their readings lack against the rig
@@ -300,7 +300,7 @@ class RigMover(RigWatcher):
         return {m: rest_reading(r) for m, r in zip(ids, reply.data["readings"], strict=True)}
 
     def place(self, found: Calibration, watch: bool = False) -> None:
-        ids, bases, headings, offsets = placement(self.rig, found)
+        ids, bases, headings, offsets = place_args(self.rig, found)
         reply = self.client.command("place", {"modules": ",".join(ids), "bases": bases,
                                               "headings": headings,
                                               "length_offsets": offsets, "watch": watch})

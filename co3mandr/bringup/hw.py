@@ -1,7 +1,10 @@
-"""Bring-up tools for a real (or emulated) module over python-can: ``hw scan`` (who is on a
-bus), ``hw check`` (does one module do what its rig file says) and ``hw monitor`` (the bus's
-frames decoded, with its load). They speak the same protocols and run the same backend
-(:class:`agents.can.hardware.CanHardware`) as the agent.
+"""Bring-up tools for a real (or emulated) module: ``hw scan`` (who is on a CAN bus),
+``hw check`` (does one module do what its rig file says), ``hw monitor`` (the bus's frames
+decoded, with its load), and the armed hardware that ``hw identify`` and
+``hw calibrate-load-cell`` run their procedures on (:func:`armed`; the procedures are
+:mod:`agents.identify`'s). Scan and monitor speak the CAN protocols over python-can; check and
+the armed hardware go through the plugin API alone (:class:`agents.hardware.Hardware`: open,
+arm, read, write, health, close), so a lab's own backend is brought up as a CAN drive is.
 """
 
 from __future__ import annotations

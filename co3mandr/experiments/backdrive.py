@@ -60,7 +60,7 @@ def run_backdrive(rig: Rig, progress: Progress = nothing, module: str | None = N
             phase = max(t - settle, 0.0) * 2.0 * math.pi / period
             offset = stroke * math.sin(phase) if t > settle else 0.0
             rate = stroke * 2.0 * math.pi / period * math.cos(phase) if t > settle else 0.0
-            world.place_payload(home + toward * offset, toward * rate)
+            world.fix_payload(home + toward * offset, toward * rate)
             core.on_setpoint(TensionSetpoint(id=module_id, seq=seq, epoch=1, tension=wanted), t)
             world.step(dt)
             t += dt

@@ -41,7 +41,7 @@ def run_step(rig: Rig, progress: Progress = nothing, module: str | None = None,
     module_id = module or rig.module_ids[0]
     dt = 1.0 / rig.rates.sim
     world = World(rig, seed=1)
-    world.place_payload(world.position)  # tied to the ground
+    world.fix_payload(world.position)  # tied to the ground
     core = AgentCore(rig, rig.module(module_id))
     core.on_coordinator(1, True)
     i = rig.module_ids.index(module_id)

@@ -18,7 +18,7 @@ from co3mandr.plotting import pyplot, save
 from co3mandr.runs.record import Run
 
 MODES = ["STANDBY", "ACTIVE", "HOLD", "SAFE", "FAULT"]
-COORDINATOR_MODES = ["IDLE", "ACTIVE", "SAFE", "STANDBY"]
+COORDINATOR_MODES = ["IDLE", "ACTIVE", "SAFE", "BACKUP"]
 MAX_CHANGES = 40  # mode changes listed in the summary
 BLIP = 0.05  # s: a HOLD this short and back to ACTIVE is a late setpoint, counted, not listed
 
@@ -155,8 +155,8 @@ def plot_run(run: Run, out: Path) -> list[Path]:
 
     fig, ax = plt.subplots(figsize=(10, 1.2 + 0.45 * (len(states) + 1)))
     rows = sorted(states)
-    palette = {"STANDBY": "0.8", "IDLE": "0.8", "ACTIVE": "tab:green", "HOLD": "tab:orange",
-               "SAFE": "tab:red", "FAULT": "black"}
+    palette = {"STANDBY": "0.8", "IDLE": "0.8", "BACKUP": "0.8", "ACTIVE": "tab:green",
+               "HOLD": "tab:orange", "SAFE": "tab:red", "FAULT": "black"}
     for row, series in enumerate([states[m] for m in rows] + [status]):
         if not series:
             continue
