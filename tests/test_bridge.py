@@ -230,7 +230,7 @@ def test_the_coordinator_asks_again_for_a_token_read_gone_while_states_come(
     from coordinator.service import Coordinator
     from schemas.messages import ModuleMode, ModuleState
     from schemas.rigfile import load_rig
-    from tests.conftest import PAPER_RIG
+    from tests.support.rigs import PAPER_RIG
 
     rig = load_rig(PAPER_RIG)
     coordinator = Coordinator(rig, bridge)
@@ -268,7 +268,7 @@ def test_the_coordinator_takes_a_state_only_from_its_own_modules_key_or_computer
     from coordinator.service import Coordinator
     from schemas.messages import ModuleMode, ModuleState, ModuleStates
     from schemas.rigfile import load_rig
-    from tests.conftest import PAPER_RIG
+    from tests.support.rigs import PAPER_RIG
 
     plain = load_rig(PAPER_RIG)
     rig = dataclasses.replace(plain, modules=tuple(

@@ -21,7 +21,8 @@ from schemas import keys
 from schemas.link import FaultKind, SimFault
 from schemas.messages import CoordinatorMode, ModuleMode, TensionSetpoint
 from schemas.rig import Rig
-from tests.conftest import RunningRig, SharedRig, until
+from tests.support.commands import until
+from tests.support.running import RunningRig, SharedRig
 
 TAUT = 250  # tension-loop steps (0.25 s at 1 kHz): past the default cable_taut_time, 0.2 s
 TAUT_STATES = 125  # states at 500 Hz: the same time

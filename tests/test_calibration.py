@@ -25,7 +25,7 @@ from schemas.frames import base_rotation, rpy_to_matrix
 from schemas.rig import GRAVITY, Rig
 from schemas.rigfile import load_rig
 from sim.world import BasePose, true_base_poses
-from tests.conftest import PAPER_RIG, SPATIAL_RIG
+from tests.support.rigs import PAPER_RIG, SPATIAL_RIG
 
 
 def readings(rig: Rig, truth: list[BasePose], position: tuple[float, float, float],

@@ -21,7 +21,7 @@ from schemas.can.sensor_node import Message
 from schemas.errors import RigError
 from schemas.rig import Rig
 from schemas.rigfile import rig_from_dict
-from tests.conftest import PAPER_RIG
+from tests.support.rigs import PAPER_RIG
 
 _channels = itertools.count()
 

@@ -12,8 +12,8 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from runtime.security import roles
 from schemas.rig import Rig
-from tests.conftest import PAPER_RIG
-from tests.conftest import cli_here as cli
+from tests.support.commands import cli_here as cli
+from tests.support.rigs import PAPER_RIG
 
 
 def test_certs_make(tmp_path: Path, paper_rig: Rig) -> None:

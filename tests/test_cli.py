@@ -13,8 +13,9 @@ from co3mandr.cli import build_parser
 from co3mandr.rig.launch import free_port
 from runtime.session import endpoint
 from schemas.rigfile import load_rig
-from tests.conftest import PAPER_RIG, cli, cli_here, weight
-from tests.conftest import cli_here as run
+from tests.support.commands import cli, cli_here
+from tests.support.commands import cli_here as run
+from tests.support.rigs import PAPER_RIG, weight
 
 SUBCOMMANDS = [("solve",), ("bench", "qp"), ("bench", "loop"), ("sim",), ("agent",),
                ("coordinator", "run"), ("coordinator", "status"), ("coordinator", "goto"),

@@ -11,8 +11,8 @@ import pytest
 
 from co3mandr.rig.client import read_waypoints
 from co3mandr.rig.launch import free_port
-from tests.conftest import PAPER_RIG, SPATIAL_RIG
-from tests.conftest import cli_here as cli
+from tests.support.commands import cli_here as cli
+from tests.support.rigs import PAPER_RIG, SPATIAL_RIG
 
 
 def test_workspace_prints_fractions_and_writes_a_png(tmp_path: Path) -> None:

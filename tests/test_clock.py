@@ -110,7 +110,7 @@ def test_the_lockstep_sim_waits_for_its_module_and_then_steps_without_it(
     from schemas.link import LOCKSTEP_WAIT, ActuatorCommand, SensorFrame
     from schemas.rigfile import load_rig
     from sim.service import SimProcess
-    from tests.conftest import PAPER_RIG
+    from tests.support.rigs import PAPER_RIG
 
     rig = load_rig(PAPER_RIG)
     sim = SimProcess(rig, bridge, clock="sim")

@@ -11,7 +11,7 @@ import pytest
 from co3mandr.bench.harness import Harness
 from schemas.messages import CoordinatorMode, ModuleMode
 from schemas.rig import Rig
-from tests.conftest import weight
+from tests.support.rigs import weight
 
 TARGET = np.array([0.0, 0.0, 1.0])
 LATENCY = 5  # ms from a frame to the command that answers it, as over a loaded bus

@@ -16,7 +16,7 @@ from co3mandr.rig.client import late_renewal
 from schemas.messages import CoordinatorMode
 from schemas.rig import Rig
 from sim.operator import ScriptedOperator, walk
-from tests.conftest import patched
+from tests.support.rigs import patched
 
 LATENCY = 2
 

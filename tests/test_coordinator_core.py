@@ -19,7 +19,7 @@ from schemas.messages import (
     SetpointMode,
 )
 from schemas.rig import Rig
-from tests.conftest import patched
+from tests.support.rigs import patched
 from tests.support.states import POSE, states_at
 
 

@@ -12,7 +12,7 @@ import pytest
 
 from co3mandr.rig.launch import child_env, free_port
 from runtime.session import LEASE_MS, endpoint, session_settings
-from tests.conftest import ROOT
+from tests.support.rigs import ROOT
 
 ZENOH = ROOT / "deploy" / "zenoh"
 

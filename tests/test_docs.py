@@ -10,8 +10,8 @@ import pytest
 
 from co3mandr import docs
 from schemas import catalog
-from tests.conftest import PAPER_RIG, SPATIAL_RIG
-from tests.conftest import cli_here as cli
+from tests.support.commands import cli_here as cli
+from tests.support.rigs import PAPER_RIG, SPATIAL_RIG
 
 
 def test_the_generated_documents_are_fresh() -> None:

@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 
 from co3mandr.experiments.faults import VICTIM, Scenario, run_faults
-from tests.conftest import PAPER_RIG
+from tests.support.rigs import PAPER_RIG
 
 pytestmark = pytest.mark.integration
 

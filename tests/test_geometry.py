@@ -27,7 +27,7 @@ from schemas.frames import (
 )
 from schemas.rigfile import rig_from_dict
 from sim.world import World
-from tests.conftest import SPATIAL_RIG, rig_data
+from tests.support.rigs import SPATIAL_RIG, rig_data
 
 
 def test_a_positive_tension_pulls_toward_the_module() -> None:

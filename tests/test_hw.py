@@ -18,7 +18,8 @@ from co3mandr.bringup.hw import Check, check, describe, monitor, scan
 from co3mandr.rig.launch import child_env
 from schemas.can.budget import frame_bits
 from schemas.rigfile import load_rig
-from tests.conftest import RIGS, emulated_bench
+from tests.support.rigs import RIGS
+from tests.support.running import emulated_bench
 
 pytestmark = pytest.mark.integration
 

@@ -17,7 +17,8 @@ import pytest
 from co3mandr.rig.launch import child_env
 from schemas.rigfile import load_rig
 from sim.world import true_drives
-from tests.conftest import PAPER_RIG, emulated_bench
+from tests.support.rigs import PAPER_RIG
+from tests.support.running import emulated_bench
 
 pytestmark = pytest.mark.integration
 

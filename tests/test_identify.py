@@ -33,7 +33,8 @@ from schemas.errors import RigError
 from schemas.rig import GRAVITY, Drive, Rig
 from schemas.rigfile import load_rig
 from sim.world import true_drives
-from tests.conftest import PAPER_RIG, SPATIAL_RIG, cli_here
+from tests.support.commands import cli_here
+from tests.support.rigs import PAPER_RIG, SPATIAL_RIG
 
 SPREAD = 0.3
 

@@ -36,13 +36,9 @@ from schemas.messages import (
     SetpointMode,
     TensionSetpoint,
 )
-from tests.conftest import (
-    PAPER_RIG,
-    RunningRig,
-    cli,
-    tension_range,
-    until,
-)
+from tests.support.commands import cli, until
+from tests.support.rigs import PAPER_RIG, tension_range
+from tests.support.running import RunningRig
 
 pytestmark = pytest.mark.integration
 

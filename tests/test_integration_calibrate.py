@@ -19,7 +19,9 @@ from schemas.link import FaultKind, SimFault
 from schemas.messages import CoordinatorStatus
 from schemas.rigfile import load_rig
 from sim.world import true_base_poses
-from tests.conftest import PAPER_RIG, cli, start_rig, until
+from tests.support.commands import cli, until
+from tests.support.rigs import PAPER_RIG
+from tests.support.running import start_rig
 
 pytestmark = pytest.mark.integration
 
@@ -97,7 +99,7 @@ async def test_by_hand_the_sims_hand_carries_a_tape_measured_rig_to_millimetres(
     scripted hand carries the payload (through the sim's disturbance, on the sim's clock, on
     which the hand's script runs) and finds every base within the issue's 10 mm."""
     from schemas.messages import ModuleMode
-    from tests.conftest import RunningRig
+    from tests.support.running import RunningRig
 
     rig_file = tape_measured(tmp_path)
     believed = load_rig(rig_file)

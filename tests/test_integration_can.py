@@ -28,7 +28,8 @@ from co3mandr.bench.loop import _ask
 from schemas import keys
 from schemas.link import FaultKind, SimFault
 from schemas.messages import ModuleMode
-from tests.conftest import PAPER_RIG, RunningRig, start_rig, stop_rig
+from tests.support.rigs import PAPER_RIG
+from tests.support.running import RunningRig, start_rig, stop_rig
 
 pytestmark = pytest.mark.integration
 

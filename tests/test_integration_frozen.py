@@ -14,7 +14,8 @@ import time
 import pytest
 
 from schemas.messages import ModuleMode
-from tests.conftest import RunningRig, until
+from tests.support.commands import until
+from tests.support.running import RunningRig
 
 pytestmark = pytest.mark.integration
 

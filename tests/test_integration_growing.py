@@ -20,7 +20,9 @@ from co3mandr.rig.observe import RigObserver
 from coordinator.statics import solve_at_pose
 from runtime.bridge import open_bridge
 from runtime.session import endpoint
-from tests.conftest import PAPER_RIG, ROOT, start_rig, stop_rig, until
+from tests.support.commands import until
+from tests.support.rigs import PAPER_RIG, ROOT
+from tests.support.running import start_rig, stop_rig
 
 pytestmark = pytest.mark.integration
 

@@ -19,7 +19,9 @@ import pytest
 from co3mandr.rig.launch import child_env
 from schemas import keys
 from schemas.messages import OperatorCommand, OperatorReply
-from tests.conftest import PAPER_RIG, ROOT, SCRIPT, RunningRig, cli, until
+from tests.support.commands import SCRIPT, cli, until
+from tests.support.rigs import PAPER_RIG, ROOT
+from tests.support.running import RunningRig
 
 pytestmark = pytest.mark.integration
 

@@ -20,7 +20,7 @@ from co3mandr.rig.client import RigClient
 from schemas import keys
 from schemas.messages import OperatorCommand, OperatorReply
 from schemas.rigfile import load_rig
-from tests.conftest import RunningRig, start_rig, stop_rig
+from tests.support.running import RunningRig, start_rig, stop_rig
 
 pytestmark = pytest.mark.integration
 

@@ -15,7 +15,8 @@ from co3mandr.rig.client import RigClient
 from schemas.frames import matrix_to_rotation_vector, quat_to_matrix, rpy_to_matrix
 from schemas.messages import OperatorReply
 from schemas.rigfile import load_rig
-from tests.conftest import SPATIAL_RIG, RunningRig, start_rig, stop_rig
+from tests.support.rigs import SPATIAL_RIG
+from tests.support.running import RunningRig, start_rig, stop_rig
 
 pytestmark = pytest.mark.integration
 

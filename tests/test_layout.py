@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import ROOT
+from tests.support.rigs import ROOT
 
 PACKAGES = ("agents", "coordinator", "sim", "runtime", "schemas", "co3mandr")
 ALLOWED = {

@@ -21,7 +21,8 @@ from runtime.session import endpoint
 from schemas import keys
 from schemas.messages import ModuleState, ModuleStates, TensionSetpoint, TensionSetpoints
 from schemas.rig import Rig
-from tests.conftest import RunningRig, start_rig, stop_rig, until
+from tests.support.commands import until
+from tests.support.running import RunningRig, start_rig, stop_rig
 
 
 class Steady(Basic):

@@ -22,7 +22,9 @@ from co3mandr.bringup.certs import make_certs
 from co3mandr.rig.netns import Namespace, NamespaceError
 from co3mandr.rig.netns import namespace as make_namespace
 from schemas.rigfile import load_rig
-from tests.conftest import PAPER_RIG, RunningRig, start_rig, stop_rig, until
+from tests.support.commands import until
+from tests.support.rigs import PAPER_RIG
+from tests.support.running import RunningRig, start_rig, stop_rig
 
 pytestmark = pytest.mark.integration
 

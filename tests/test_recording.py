@@ -29,7 +29,9 @@ from co3mandr.runs.view import Seen, panels, scene, tension_color
 from schemas.catalog import MESSAGE_OF_TOPIC, json_schema, message_of
 from schemas.messages import CoordinatorStatus, ModuleMode, ModuleState
 from schemas.rig import Rig
-from tests.conftest import PAPER_RIG, ROOT, RunningRig, cli, start_rig, stop_rig
+from tests.support.commands import cli
+from tests.support.rigs import PAPER_RIG, ROOT
+from tests.support.running import RunningRig, start_rig, stop_rig
 
 ALL = ("left-up", "left-low", "right-up", "right-low")
 

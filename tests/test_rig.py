@@ -13,7 +13,7 @@ from schemas.errors import RigError
 from schemas.rig import Rig
 from schemas.rigfile import load_rig, parse_rig, rig_from_dict
 from schemas.units import parse_quantity
-from tests.conftest import rig_data
+from tests.support.rigs import rig_data
 
 
 @pytest.mark.parametrize(("value", "dimension", "si"), [
@@ -185,7 +185,7 @@ def test_the_bridge_rigs_hold_their_segment_across_their_workspace(n: int) -> No
     import itertools
 
     from coordinator.statics import solve_at_pose
-    from tests.conftest import RIGS
+    from tests.support.rigs import RIGS
 
     rig = load_rig(RIGS / f"bridge{n}.toml")
     assert len(rig.modules) == n and rig.payload.mass == pytest.approx(12.5 * n)

@@ -24,7 +24,9 @@ from runtime.session import SessionError, endpoint, open_session, session_settin
 from schemas import keys
 from schemas.messages import EStop, ModuleMode, ModuleState, TensionSetpoint
 from schemas.rig import Rig
-from tests.conftest import PAPER_RIG, RunningRig, cli, start_rig, stop_rig, until
+from tests.support.commands import cli, until
+from tests.support.rigs import PAPER_RIG
+from tests.support.running import RunningRig, start_rig, stop_rig
 
 ALL = ("left-up", "left-low", "right-up", "right-low")
 
@@ -278,7 +280,7 @@ def test_the_lan_router_checks_its_clients(certs: Path, paper_rig: Rig) -> None:
     import threading
 
     from co3mandr.rig.launch import child_env, free_port
-    from tests.conftest import ROOT
+    from tests.support.rigs import ROOT
 
     listen = endpoint(free_port(), protocol="tls")
     router = subprocess.Popen(

@@ -17,7 +17,7 @@ from co3mandr.bench.harness import read_frame
 from schemas.messages import TensionSetpoint
 from schemas.rigfile import rig_from_dict
 from sim.world import World
-from tests.conftest import rig_data
+from tests.support.rigs import rig_data
 
 DT = 1e-3
 LATENCY = 2  # ms from a frame to the command that answers it

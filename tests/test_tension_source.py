@@ -12,7 +12,7 @@ from co3mandr.bench.harness import Harness
 from schemas.errors import RigError
 from schemas.rig import Rig
 from schemas.rigfile import rig_from_dict
-from tests.conftest import rig_data
+from tests.support.rigs import rig_data
 
 
 def test_tension_from_current_is_the_drums_balance(paper_rig: Rig) -> None:

@@ -30,7 +30,7 @@ from agents.can.drivers import MitDriver, OdriveDriver
 from schemas.can import mit, odrive
 from schemas.can.odrive import Command
 from schemas.rigfile import load_rig
-from tests.conftest import PAPER_RIG
+from tests.support.rigs import PAPER_RIG
 
 VENDOR = Path(__file__).with_name("vendor")
 DRIVE = load_rig(PAPER_RIG).modules[0].drive

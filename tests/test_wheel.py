@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import PAPER_RIG, ROOT
+from tests.support.rigs import PAPER_RIG, ROOT
 
 pytestmark = pytest.mark.integration
 

@@ -9,7 +9,7 @@ from schemas.frames import rpy_to_matrix
 from schemas.rig import GRAVITY, Rig
 from schemas.rigfile import rig_from_dict
 from sim.world import World
-from tests.conftest import rig_data
+from tests.support.rigs import rig_data
 
 
 def hung_world(rig: Rig, modules: tuple[str, ...], position: tuple[float, float, float],
@@ -169,7 +169,7 @@ def test_the_float_and_array_steps_are_the_same_physics() -> None:
     friction stuck and sliding), stay together to rounding."""
     import sim.world as world_module
     from schemas.rigfile import load_rig
-    from tests.conftest import RIGS
+    from tests.support.rigs import RIGS
 
     rig = load_rig(RIGS / "bridge32.toml")
     worlds = [World(rig, seed=3, command_timeout=0.05) for _ in range(2)]
