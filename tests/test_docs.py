@@ -11,7 +11,7 @@ import pytest
 from co3mandr import docs
 from schemas import catalog
 from tests.support.commands import cli_here as cli
-from tests.support.rigs import PAPER_RIG, SPATIAL_RIG
+from tests.support.rigs import PAPER_RIG, ROOT, SPATIAL_RIG
 
 
 def test_the_generated_documents_are_fresh() -> None:
@@ -47,3 +47,14 @@ def test_the_rig_file_doc_carries_units_defaults_and_ranges() -> None:
     assert "| `t_max` | N | required | > 0 |" in text
     assert "| `qp` | Hz | `500.0` | >= 1, <= 5000 |" in text
     assert "| `pose_source` |  | `fk` | one of `fk`, `mocap` |" in text
+
+
+def test_every_file_of_the_newcomers_walk_exists() -> None:
+    """docs/design.md's walk names the files a state passes: each one is there."""
+    import re
+
+    text = (ROOT / "docs" / "design.md").read_text(encoding="utf-8")
+    walk = text[text.index("## A newcomer's walk"):text.index("## Processes and their threads")]
+    named = set(re.findall(r"`([a-z_]+/[a-z_/]+\.py)`", walk))
+    assert len(named) >= 20, named
+    assert sorted(f for f in named if not (ROOT / f).is_file()) == []
