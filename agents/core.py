@@ -139,9 +139,9 @@ class AgentCore:
         self.leaving = False  # a clean stop's last step was taken: let down and go slack
         self.announced = False  # a clean stop is coming: ramp me out (a flag in the state)
         self._commanded = False  # a setpoint has been followed (TRACK or RESUME)
-        self._wanted = spec.t_min
-        self._setpoint_t = -math.inf
-        self._setpoint_seq = 0
+        self.wanted = spec.t_min  # N: what the last setpoint followed asked for
+        self.setpoint_t = -math.inf  # when it came (the loop's clock)
+        self.setpoint_seq = 0  # its seq
         self._setpoint_epoch: int | None = None
         self._setpoint_mode = SetpointMode.ACTIVE
         self._standby_locked = False  # a loaded cable at start: decided on the first frame
@@ -178,17 +178,17 @@ class AgentCore:
             reason = "no live coordinator"
         elif sp.epoch != epoch:
             reason = f"epoch {sp.epoch} is not the commanding coordinator's ({epoch})"
-        elif sp.epoch == self._setpoint_epoch and sp.seq <= self._setpoint_seq:
-            reason = f"seq {sp.seq} is not after {self._setpoint_seq} (a replay, or late)"
+        elif sp.epoch == self._setpoint_epoch and sp.seq <= self.setpoint_seq:
+            reason = f"seq {sp.seq} is not after {self.setpoint_seq} (a replay, or late)"
         else:
             reason = ""
         if reason:
             self.rejected += 1
             self.reject_reason = reason
             return False
-        self._wanted = sp.tension
-        self._setpoint_t = now
-        self._setpoint_seq, self._setpoint_epoch = sp.seq, sp.epoch
+        self.wanted = sp.tension
+        self.setpoint_t = now
+        self.setpoint_seq, self._setpoint_epoch = sp.seq, sp.epoch
         self._setpoint_mode = sp.mode
         return True
 
@@ -288,7 +288,7 @@ class AgentCore:
             return Event.LEAVE
         if self.estopped:
             return Event.ESTOP
-        age = now - self._setpoint_t
+        age = now - self.setpoint_t
         s = self.rig.safety
         if not self._commanded:
             fresh = age <= s.hold_after and self._setpoint_mode is SetpointMode.ACTIVE
@@ -384,7 +384,7 @@ class AgentCore:
             self.guard.start_from(tension)
             self.controller.reset()
             return Command(current=tension / npa, brake=True)
-        wanted = self.spec.t_min if mode is ModuleMode.STANDBY else self._wanted
+        wanted = self.spec.t_min if mode is ModuleMode.STANDBY else self.wanted
         tracked = self.guard.track(wanted, dt)  # HOLD keeps the last valid setpoint
         # the plain loop has no drum term: no cable stiffness to work out on its hot path
         stiffness = self._stiffness(frame, tension) if self.rig.control.winch_feedforward \
@@ -424,7 +424,7 @@ class AgentCore:
             tension_cmd=max(self.guard.tracked, 0.0),
             u=unit_vector(frame.yaw, frame.pitch), length=self.length(frame, tension),
             speed=frame.drum_speed * self.spec.drive.drum_radius, current=frame.current,
-            faults=self._faults(), setpoint_seq=self._setpoint_seq, stamp=stamp,
+            faults=self._faults(), setpoint_seq=self.setpoint_seq, stamp=stamp,
             rejected=self.rejected, reject_reason=self.reject_reason, tilt=self.tilt)
         return state
 

@@ -203,7 +203,10 @@ class Coordinator(Service):
         if problem:
             log.error("%s: not a member", problem)
 
-    def _take_inputs(self, now: float) -> None:
+    def take_inputs(self, now: float) -> None:
+        """Drain what arrived since the last cycle into the core: module tokens, infos and
+        states (each checked: :meth:`checked_states`), motion capture, e-stops, the sim's
+        ticks and the rig's coordinator token."""
         core = self.core
         for key, alive in self._module_tokens.drain():
             module_id = key.rsplit("/", 1)[-1]
@@ -229,7 +232,7 @@ class Coordinator(Service):
                 del self._info_requests[module_id]
         for info in self._infos.drain():
             self._on_info(info)
-        states = self._checked_states()
+        states = self.checked_states()
         if now < self._quarantine_until:
             states = []  # the backlog of a stall: old states stamped as new on arrival
         for state in states:
@@ -260,7 +263,7 @@ class Coordinator(Service):
             pub = self._setpoints[(key, name)] = self.bridge.publisher(key(self.rig.name, name))
         return pub
 
-    def _checked_states(self) -> list[ModuleState]:
+    def checked_states(self) -> list[ModuleState]:
         """The states since the last cycle, oldest first: each module's own, and those of
         the module computers' batches; a state that is not its key's module's, or a batch's
         that is not one of its computer's modules by the rig file, is dropped and counted
@@ -296,7 +299,7 @@ class Coordinator(Service):
                         "taken afresh after %.2f s", now - self._last_cycle, QUARANTINE)
             self._quarantine_until = now + QUARANTINE
         self._last_cycle = now
-        self._take_inputs(now)
+        self.take_inputs(now)
         self._now = now
         self._commands.drain(self._answer)
         if not self.commanding:

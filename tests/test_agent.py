@@ -159,7 +159,7 @@ def test_only_the_commanding_coordinators_epoch_is_followed(core: AgentCore) -> 
     assert "is not the commanding coordinator's" in core.reject_reason
     # ... changes nothing: the real coordinator's next setpoint is still followed
     assert core.on_setpoint(setpoint(110.0, epoch=EPOCH, seq=2), 0.001)
-    assert core._wanted == 110.0
+    assert core.wanted == 110.0
     assert not core.on_setpoint(setpoint(100.0, epoch=EPOCH - 1), 0.0)  # a replayed old one
     other = TensionSetpoint(id="right-up", seq=1, epoch=EPOCH, tension=50.0)
     assert not core.on_setpoint(other, 0.0)

@@ -239,7 +239,7 @@ def test_the_coordinator_asks_again_for_a_token_read_gone_while_states_come(
     token = bridge.token(keys.alive_module(rig.name, module))
     member = coordinator.core.membership.members[module]
     now = time.monotonic()
-    assert _until(lambda: bool(coordinator._take_inputs(time.monotonic())) or member.alive)
+    assert _until(lambda: bool(coordinator.take_inputs(time.monotonic())) or member.alive)
     coordinator.core.on_alive(module, False)  # the late end of its old token
     states = bridge.publisher(keys.module_state(rig.name, module))
     seq = [0]
@@ -249,7 +249,7 @@ def test_the_coordinator_asks_again_for_a_token_read_gone_while_states_come(
         states.put(ModuleState(id=module, seq=seq[0], mode=ModuleMode.STANDBY, tension=0.0,
                                tension_cmd=0.0, u=(1.0, 0.0, 0.0), length=1.0, speed=0.0,
                                current=0.0))
-        coordinator._take_inputs(time.monotonic())
+        coordinator.take_inputs(time.monotonic())
         return member.alive
 
     assert not member.alive
@@ -290,7 +290,7 @@ def test_the_coordinator_takes_a_state_only_from_its_own_modules_key_or_computer
     taken: list[tuple[str, int]] = []
     invalid = bridge.invalid
     for _ in range(200):  # bounded: until all four messages have come
-        taken += [(s.id, s.seq) for s in coordinator._checked_states()]
+        taken += [(s.id, s.seq) for s in coordinator.checked_states()]
         if bridge.invalid - invalid >= 3 and len(taken) >= 2:
             break
         time.sleep(0.01)

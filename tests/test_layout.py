@@ -6,6 +6,7 @@ the umbrella; and the controller never reads the simulator's settings."""
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 import pytest
@@ -194,3 +195,15 @@ def test_a_field_tool_loading_the_sim_is_named(tmp_path: Path) -> None:
         "from sim.world import true_base_poses\n\ndef bench():\n    import sim.hand\n")
     assert field_violations(tmp_path) == [
         "co3mandr/bringup/tool.py:1: imports sim.world"]
+
+
+PRIVATE = re.compile(r"\b(core|coordinator|solver|agent|membership|placement|director|"
+                     r"allocation|computer|h)\._[a-z]\w*")
+"""A test's reach into a private name of the objects it tests."""
+
+
+def test_no_test_reaches_into_a_private_name() -> None:
+    found = [f"{p.name}:{n}: {m.group(0)}" for p in sorted((ROOT / "tests").glob("test_*.py"))
+             for n, line in enumerate(p.read_text(encoding="utf-8").splitlines(), 1)
+             if (m := PRIVATE.search(line))]
+    assert found == []

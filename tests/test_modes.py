@@ -101,7 +101,7 @@ def cause(d: Driven, event: Event) -> None:
 def delay(d: Driven, event: Event) -> float:
     """The time the step that takes ``event`` comes after the last."""
     s = d.rig.safety
-    last = d.core._setpoint_t
+    last = d.core.setpoint_t
     if event is Event.STALE:
         return max(last + s.safe_after * 1.5 - d.t, DT)
     if event is Event.LATE:
@@ -173,12 +173,12 @@ def test_a_broken_cables_reset_is_refused_while_it_reads_slack(paper_rig: Rig) -
 def test_a_same_epoch_replay_is_refused_and_counted(paper_rig: Rig) -> None:
     d = Driven(paper_rig)
     d.active()
-    followed = d.core._setpoint_seq
+    followed = d.core.setpoint_seq
     replay = TensionSetpoint(id="left-up", seq=followed - 5, epoch=EPOCH, tension=300.0)
     again = dataclasses.replace(replay, seq=followed)
     assert not d.core.on_setpoint(replay, d.t) and not d.core.on_setpoint(again, d.t)
     assert d.core.rejected == 2 and "is not after" in d.core.reject_reason
-    assert d.core._setpoint_seq == followed and d.core._wanted == 100.0
+    assert d.core.setpoint_seq == followed and d.core.wanted == 100.0
     # a replay does not keep the module ACTIVE once the coordinator stops: SAFE on time
     for _ in range(round(paper_rig.safety.safe_after * 1.5 / DT)):
         d.core.on_setpoint(replay, d.t)

@@ -3,13 +3,22 @@ every edge case of the issue."""
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from coordinator.geometry import structure_matrix
-from coordinator.qp import BACKENDS, QPInputError, TensionResult, TensionSolver, solve_tensions
+from coordinator.qp import (
+    BACKENDS,
+    QP_BACKENDS,
+    QPInputError,
+    TensionResult,
+    TensionSolver,
+    solve_tensions,
+)
 from coordinator.statics import solve_at_pose
 from schemas.rig import Rig
 
@@ -177,21 +186,36 @@ def test_warm_solver_sets_up_only_when_members_change(backend: str) -> None:
     assert solver.setups == 3
 
 
-def test_backend_failure_falls_back_and_never_raises(monkeypatch: pytest.MonkeyPatch) -> None:
-    solver = TensionSolver("daqp")
+class _Crashing:
+    """A QP backend whose first workspace crashes on its solve (a lab's flaky plugin, say);
+    a workspace made after that is DAQP's."""
+
+    made = 0
+
+    def __init__(self, n: int) -> None:
+        _Crashing.made += 1
+        self.crashes = _Crashing.made == 1
+        self.daqp = QP_BACKENDS.get("daqp")(n)
+
+    def solve(self, *args: Any) -> tuple[np.ndarray, str]:
+        if self.crashes:
+            raise RuntimeError("solver crashed")
+        return self.daqp.solve(*args)  # type: ignore[no-any-return]
+
+
+def test_backend_failure_falls_back_and_never_raises() -> None:
     J, w = random_problem(5, 6, 3)
-    good = solver.solve(J, w, 30.0, 800.0)
-
-    def broken(*args: object) -> tuple[np.ndarray, str]:
-        raise RuntimeError("solver crashed")
-
-    assert solver._impl is not None
-    monkeypatch.setattr(solver._impl, "solve", broken)
-    result = solver.solve(J, w, 30.0, 800.0)
-    assert result.status.startswith("fallback: solver crashed")
-    np.testing.assert_allclose(result.tensions, good.tensions, atol=1.0)
-    again = solver.solve(J, w, 30.0, 800.0)  # a fresh workspace after the failure
-    assert again.status == "solved"
+    good = TensionSolver("daqp").solve(J, w, 30.0, 800.0)
+    QP_BACKENDS.register("crashing", _Crashing)
+    try:
+        solver = TensionSolver("crashing")
+        result = solver.solve(J, w, 30.0, 800.0)
+        assert result.status.startswith("fallback: solver crashed")
+        np.testing.assert_allclose(result.tensions, good.tensions, atol=1.0)
+        again = solver.solve(J, w, 30.0, 800.0)  # a fresh workspace after the failure
+        assert again.status == "solved" and _Crashing.made == 2
+    finally:
+        QP_BACKENDS.unregister("crashing")
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
