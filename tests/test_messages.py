@@ -340,3 +340,21 @@ def test_a_command_with_a_current_that_is_not_finite_is_refused() -> None:
     bad = wire[:-17] + struct.pack("<d", math.nan) + wire[-9:]
     with pytest.raises(SchemaError, match=r"ActuatorCommand\.current: must be a finite"):
         ActuatorCommand.decode(bad)
+
+
+def test_a_generated_decoder_names_its_message_in_a_traceback() -> None:
+    """The decoders are generated code: a traceback through one names the message it decodes
+    and shows its line, not ``<string>``."""
+    import traceback
+
+    import msgpack
+
+    from schemas.errors import SchemaError
+    from schemas.messages import ModuleState
+
+    bad = msgpack.packb({"v": 1, "id": "left-up", "seq": "one"})
+    with pytest.raises(SchemaError) as raised:
+        ModuleState.decode(bad)
+    frames = traceback.extract_tb(raised.value.__traceback__)
+    generated = [f for f in frames if f.filename == "<codec ModuleState>"]
+    assert generated and generated[0].line, [f.filename for f in frames]
