@@ -57,6 +57,7 @@ TABLES: dict[str, tuple[str, Any]] = {
     "module_defaults": ("[module_defaults]", None),
     "modules": ("[[modules]]", rig.ModuleSpec),
     "modules.hardware": ("[modules.hardware]", None),
+    "modules.mobile": ("[modules.mobile]", rig.Mobility),
     "qp": ("[qp]", rig.QPSettings),
     "qp.wrench_weights": ("[qp.wrench_weights]", None),
     "rates": ("[rates]", rig.Rates),
@@ -83,6 +84,12 @@ VALUES = {
     ("modules", "hardware_options"): "the backend's options, a table "
                                      "(`co3mandr agent --hardware-option KEY=VALUE` over them)",
     ("qp", "wrench_weights"): "a table of one weight per row of the structure matrix (below)",
+    ("modules", "mobile"): "a `[modules.mobile]` table where the module stands on a mobile "
+                           "base (below; none: it stays where it was set down)",
+    ("modules.mobile", "speed"): "the base's top speed on the ground",
+    ("modules.mobile", "acceleration"): "the base's largest acceleration on the ground",
+    ("modules.mobile", "sites"): "the base positions it may stand at, `[[x, y, z], ...]` (m, "
+                                 "world); its rig file's base is one of them",
 }
 """What a key given as a plain value or a table holds (the loader checks it by hand)."""
 
@@ -132,6 +139,11 @@ def rig_file_markdown() -> str:
     """``docs/rig-file.md``."""
     settings = rigfile.rig_settings(tomllib.loads(SOURCE_RIG.read_text(encoding="utf-8")))
     settings.append(tables.Setting("modules.hardware", "backend", "text"))  # the table form
+    settings += [tables.Setting("modules.mobile", "speed", "quantity", "speed", positive=True),
+                 tables.Setting("modules.mobile", "acceleration", "quantity", "acceleration",
+                                positive=True),
+                 tables.Setting("modules.mobile", "sites", "value", "length",
+                                default="the base alone")]  # no shipped rig moves yet
     lines = [HEADER.format(what="the rig loader's declarations (`schemas/rig.py`)"),
              "# Rig files", "",
              "A rig file is TOML. Quantities are SI numbers or strings with a unit "

@@ -8,12 +8,12 @@ scaling, so the payload turns while it travels and both arrive together).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from schemas.frames import matrix_to_rotation_vector, rotation_vector_to_matrix
+from schemas.profiles import ramp_fraction, trapezoid, trapezoid_time
 
 
 @dataclass(frozen=True, slots=True)
@@ -50,34 +50,6 @@ class Reference:
                          np.zeros(3), np.zeros(3))
 
 
-def trapezoid_time(distance: float, speed: float, acceleration: float) -> float:
-    """Duration of a rest-to-rest move of ``distance`` under the two limits."""
-    if distance <= 0.0:
-        return 0.0
-    ramp = speed / acceleration
-    if distance <= speed * ramp:  # a triangle: the top speed is never reached
-        return 2.0 * math.sqrt(distance / acceleration)
-    return distance / speed + ramp
-
-
-def trapezoid(t: float, duration: float, ramp_fraction: float) -> tuple[float, float]:
-    """Normalised trapezoid: progress ``s`` in [0, 1] and ``ds/dt`` at time ``t`` of a move
-    of ``duration`` whose acceleration and deceleration each take ``ramp_fraction`` of it."""
-    if duration <= 0.0:
-        return 1.0, 0.0
-    t = min(max(t, 0.0), duration)
-    ramp = ramp_fraction * duration
-    top = 1.0 / (duration - ramp)  # the peak ds/dt: the area under the trapezoid is one
-    if ramp <= 0.0:
-        return t / duration, 1.0 / duration
-    if t < ramp:
-        return 0.5 * top * t * t / ramp, top * t / ramp
-    if t <= duration - ramp:
-        return top * (t - 0.5 * ramp), top
-    left = duration - t
-    return 1.0 - 0.5 * top * left * left / ramp, top * left / ramp
-
-
 class Profile:
     """A straight move from ``(start, start_rotation)`` to ``(goal, goal_rotation)`` that
     starts at ``t0`` from rest and ends at rest, under ``limits``."""
@@ -100,11 +72,7 @@ class Profile:
         speed, accel, length = ((limits.speed, limits.acceleration, distance)
                                 if linear >= angular else
                                 (limits.angular_speed, limits.angular_acceleration, angle))
-        self._ramp = 0.0
-        if self.duration > 0.0:
-            self._ramp = min(speed / accel, self.duration / 2.0) / self.duration
-            if length <= speed * speed / accel:
-                self._ramp = 0.5
+        self._ramp = ramp_fraction(length, speed, accel) if self.duration > 0.0 else 0.0
 
     @property
     def end(self) -> float:

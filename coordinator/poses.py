@@ -22,8 +22,8 @@ from coordinator.calibration import (
     ReadingsProblem,
     condition_of,
 )
-from coordinator.motion import trapezoid_time
 from schemas.frames import rpy_to_matrix
+from schemas.profiles import trapezoid_time
 from schemas.rig import Rig
 
 SPARE = 0.6  # of the tension ceiling: the most a planned pose asks of a module

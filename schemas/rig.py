@@ -84,6 +84,17 @@ class Drive:
 
 
 @dataclass(frozen=True, slots=True)
+class Mobility:
+    """A module on a mobile base (issue 31): it drives on the ground at most ``speed`` (m/s)
+    with at most ``acceleration`` (m/s^2), from site to site in straight lines; ``sites`` are
+    the base positions it may stand at (world, m), the rig file's base among them."""
+
+    speed: float
+    acceleration: float
+    sites: tuple[tuple[float, float, float], ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
 class ModuleSpec:
     """One winch module: its cable exit point (``anchor``, world frame), its ``attachment``
     (payload frame), tension limits (N), tension rate limit (N/s), drive, the axial stiffness
@@ -94,7 +105,9 @@ class ModuleSpec:
     ``tilt`` (roll, pitch, rad) of the ground under it; its cable exits at ``exit`` in its own
     frame (:func:`schemas.frames.base_rotation`), so that ``anchor = base + R exit``, and its
     direction encoders measure in that frame. ``length_zero`` (m): what its drum's cable
-    length reading lacks (the drum's unknown zero, found by ``co3mandr calibrate``)."""
+    length reading lacks (the drum's unknown zero, found by ``co3mandr calibrate``).
+    ``mobility``: how its base moves, where it stands on a mobile base (None: it stays where
+    it was set down)."""
 
     id: str
     anchor: tuple[float, float, float]
@@ -118,6 +131,7 @@ class ModuleSpec:
     tilt: tuple[float, float] = (0.0, 0.0)
     exit: tuple[float, float, float] = (0.0, 0.0, 0.0)
     length_zero: float = 0.0
+    mobility: Mobility | None = None
 
     def tension_of(self, reading: float) -> float:
         """The tension (N) a reading of this module's load cell means (its calibration)."""
@@ -283,7 +297,10 @@ class SimSettings:
     the rig file's base pose off by up to ``base_error`` (m, in any direction),
     ``heading_error`` and ``tilt_error`` (rad), its drum's length reading short by up to
     ``length_zero_error`` (m), seeded by ``placement_seed``; its IMU reads gravity with
-    ``imu_noise`` (m/s^2, per axis)."""
+    ``imu_noise`` (m/s^2, per axis). A module on a mobile base (``[modules.mobile]``) counts
+    its way with odometry off by up to ``odometry_error`` of the distance and turning by up to
+    ``odometry_drift`` (rad) per metre driven, each its own, seeded; where it stops, the
+    ground tips it anew by up to ``tilt_error``."""
 
     cable_ea: float | None
     cable_damping_ratio: float
@@ -305,6 +322,8 @@ class SimSettings:
     length_zero_error: float = 0.0
     placement_seed: int = 0
     imu_noise: float = 0.005
+    odometry_error: float = 0.02
+    odometry_drift: float = 0.005
 
 
 @dataclass(frozen=True, slots=True)

@@ -26,6 +26,7 @@ from schemas.rig import (
     AmplifySettings,
     Control,
     Drive,
+    Mobility,
     ModuleSpec,
     Payload,
     QPSettings,
@@ -36,6 +37,7 @@ from schemas.rig import (
     Workspace,
 )
 from schemas.tables import MISSING, Setting, Table
+from schemas.units import parse_quantity
 
 
 def load_rig(path: str | Path) -> Rig:
@@ -226,11 +228,12 @@ def _read_modules(top: Table, defaults: Mapping[str, Any]) -> tuple[ModuleSpec, 
         computer = t.text("computer", module_id)
         if not ID_PATTERN.fullmatch(computer):
             raise t.error("computer", f"must match {ID_PATTERN.pattern}, got {computer!r}")
+        mobility = _read_mobility(t, base)
         t.finish()
         specs.append(ModuleSpec(module_id, anchor, attachment, t_min, t_max, rate, drive,  # type: ignore[arg-type]
                                 hardware, dict(options), cable_ea, source,
                                 computer if "computer" in entry else "", offset, scale,
-                                datasheet, base, heading, tilt, exit_, length_zero))
+                                datasheet, base, heading, tilt, exit_, length_zero, mobility))
     return tuple(specs)
 
 
@@ -263,6 +266,40 @@ def _read_placement(t: Table, entry: Mapping[str, Any]) -> tuple[
     anchor = exit_point(base, base_rotation(heading, tilt), exit_)
     return (base[0], base[1], base[2]), heading, (tilt[0], tilt[1]), \
         (exit_[0], exit_[1], exit_[2]), tuple(float(a) for a in anchor)
+
+
+def _read_mobility(t: Table, base: tuple[float, float, float] | None) -> Mobility | None:
+    """A module's ``[modules.mobile]`` table, if it has one: its base's top speed and
+    acceleration on the ground, and the sites it may stand at (its rig file's base among
+    them: a module set down by ``anchor`` alone has no base to drive)."""
+    raw = t.raw("mobile", {}, kind="table")
+    if "mobile" not in t.data:
+        return None
+    if not isinstance(raw, dict):
+        raise t.error("mobile", "must be a table (speed, acceleration, sites)")
+    if base is None:
+        raise t.error("mobile", "needs the module's base (base, heading, exit), not anchor")
+    m = t.sub(t.where("mobile"), raw)
+    speed = m.quantity("speed", "speed", positive=True)
+    acceleration = m.quantity("acceleration", "acceleration", positive=True)
+    sites_raw = m.raw("sites", [], kind="value")
+    if not isinstance(sites_raw, list):
+        raise m.error("sites", f"must be a list of [x, y, z] (m), got {sites_raw!r}")
+    sites = [_site(m, k, value) for k, value in enumerate(sites_raw)]
+    m.finish()
+    if base not in sites:
+        sites.insert(0, base)
+    return Mobility(speed, acceleration, tuple(sites))
+
+
+def _site(m: Table, k: int, value: Any) -> tuple[float, float, float]:
+    if not isinstance(value, list) or len(value) != 3:
+        raise m.error(f"sites[{k}]", f"must be [x, y, z] (m), got {value!r}")
+    try:
+        x, y, z = (parse_quantity(v, "length") for v in value)
+    except ValueError as exc:
+        raise m.error(f"sites[{k}]", str(exc)) from None
+    return (x, y, z)
 
 
 def _vector(t: Table, key: str, n: int, dimension: str, default: Any = MISSING
@@ -467,6 +504,8 @@ def _read_sim(t: Table, payload: Payload) -> SimSettings:
         length_zero_error=t.quantity("length_zero_error", "length", 0.0, lo=0.0, hi=2.0),
         placement_seed=t.integer("placement_seed", 0, lo=0, hi=2**31),
         imu_noise=t.quantity("imu_noise", "acceleration", 0.005, lo=0.0),
+        odometry_error=t.quantity("odometry_error", "ratio", 0.02, lo=0.0, hi=0.5),
+        odometry_drift=t.quantity("odometry_drift", "angle", 0.005, lo=0.0, hi=0.5),
     )
     t.finish()
     return s

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -38,6 +39,7 @@ from schemas.frames import (
     skew,
 )
 from schemas.rig import GRAVITY, Drive, Rig
+from sim.bases import MobileBase, Odometry
 
 GROUND_STIFFNESS = 2e5  # N/m, the floor the payload starts on
 GROUND_FRICTION = 0.6  # Coulomb coefficient against sliding on the floor
@@ -97,6 +99,29 @@ def true_base_poses(rig: Rig) -> list[BasePose]:
             (spec.tilt[0] + s.tilt_error * float(e[1]), spec.tilt[1] + s.tilt_error * float(e[2])),
             spec.length_zero + s.length_zero_error * float(e[3])))
     return out
+
+
+def mobile_bases(rig: Rig, poses: Sequence[BasePose]) -> dict[int, MobileBase]:
+    """The mobile bases of a rig's modules (those with ``[modules.mobile]``), by module
+    index, each at its true pose, its odometry's errors drawn within ``rig.sim``'s
+    ``odometry_error`` and ``odometry_drift`` (seeded by ``placement_seed`` and its place)."""
+    s = rig.sim
+    out = {}
+    for place, (spec, pose) in enumerate(zip(rig.modules, poses, strict=True)):
+        if spec.mobility is None:
+            continue
+        e = np.random.default_rng([s.placement_seed, place, 13]).uniform(-1.0, 1.0, 2)
+        out[place] = MobileBase(spec.mobility, pose.base, pose.heading,
+                                s.odometry_error * float(e[0]), s.odometry_drift * float(e[1]))
+    return out
+
+
+def ground_tilt(rig: Rig, place: int, site: int | None) -> tuple[float, float]:
+    """The tilt (roll, pitch, rad) of the ground at a module's site where its base stops:
+    within ``rig.sim``'s ``tilt_error`` of level, seeded by the site."""
+    e = np.random.default_rng([rig.sim.placement_seed, place, 17, -1 if site is None else site]
+                              ).uniform(-1.0, 1.0, 2)
+    return (rig.sim.tilt_error * float(e[0]), rig.sim.tilt_error * float(e[1]))
 
 
 def true_drives(rig: Rig) -> list[Drive]:
@@ -165,6 +190,8 @@ class World:
         self._exits = np.array([m.exit for m in rig.modules], dtype=float).reshape(-1, 3)
         self.anchors = np.zeros((len(self.ids), 3))
         self._creep: dict[int, tuple[np.ndarray, np.ndarray, float]] = {}
+        self.mobile = mobile_bases(rig, self.base_poses)  # by module index
+        self._driving: set[int] = set()
         self._place()
         self.attachments = rig.attachments_from_com()
         self.position = np.asarray(rig.sim.start_position, dtype=float)
@@ -309,6 +336,38 @@ class World:
             if self.t >= until:
                 del self._creep[i]
 
+    def drive_base(self, module_id: str, site: Sequence[float], heading: float) -> float:
+        """A module on a mobile base drives to one of its sites (world, m) and ``heading``
+        (rad), from now; returns the drive's duration (s). ValueError for a module that has
+        no mobile base, a place that is not its site, or a base that drives already."""
+        base = self.mobile.get(self.index(module_id))
+        if base is None:
+            raise ValueError(f"module {module_id} has no mobile base ([modules.mobile])")
+        duration = base.drive_to(site, heading, self.t)
+        self._driving.add(self.index(module_id))
+        return duration
+
+    def odometry(self, module_id: str) -> Odometry:
+        """What a mobile base's odometry says (ValueError for a module without one)."""
+        base = self.mobile.get(self.index(module_id))
+        if base is None:
+            raise ValueError(f"module {module_id} has no mobile base ([modules.mobile])")
+        return base.odometry()
+
+    def _drive_bases(self) -> None:
+        """The driving bases' step: each base where its drive has it now; where one stops,
+        the ground there tips it anew (seeded, within ``tilt_error``)."""
+        for i in list(self._driving):
+            base, pose = self.mobile[i], self.base_poses[i]
+            arrived = base.step(self.t)
+            tilt = pose.tilt if not arrived else ground_tilt(self.rig, i, base.site)
+            self.base_poses[i] = dataclasses.replace(
+                pose, base=(float(base.position[0]), float(base.position[1]),
+                            float(base.position[2])), heading=base.heading, tilt=tilt)
+            if arrived:
+                self._driving.discard(i)
+        self._place()
+
     def cut_cable(self, module_id: str) -> None:
         """Injected fault: the cable breaks."""
         self.cut[self.index(module_id)] = True
@@ -372,6 +431,8 @@ class World:
         (_ArrayStep if len(self.ids) >= VECTOR_FROM else _Step)(self).run(dt / n, n)
         if self._creep:
             self._creep_bases(dt)
+        if self._driving:
+            self._drive_bases()
 
     # ------------------------------------------------------------------ outputs
 

@@ -8,10 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from coordinator.motion import Limits, Profile, Reference, blend, trapezoid_time
+from coordinator.motion import Limits, Profile, Reference, blend
 from coordinator.sources import Admittance, Amplify, Box, Goto, Hold, Jog, Path, Stop
 from coordinator.workspace import Reach, workspace_map
 from schemas.frames import matrix_to_rotation_vector, rpy_to_matrix
+from schemas.profiles import trapezoid_time
 from schemas.rig import Rig
 
 LIMITS = Limits(0.25, 0.5, math.radians(20.0), math.radians(40.0))
