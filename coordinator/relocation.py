@@ -1,0 +1,126 @@
+"""Whether a module may move its base while the others hold the payload (issue 31), pure.
+
+Before anything moves, a relocation is checked along the whole of the moving base's path:
+while it drives, the moving module keeps its cable taut at its floor (at most twice it), so
+its pull stays a known part of the balance, and the others must carry the rest with every
+tension inside its bounds by ``margin`` at every point of the path, for any pull of the moving
+cable from its floor to twice it. The check names the first point where they cannot and the
+cable that runs out of margin there, or the least margin over the way.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from coordinator.geometry import GeometryError, cable_vectors
+from coordinator.qp import TensionSolver
+from coordinator.statics import rig_solver
+from schemas.frames import base_rotation, exit_point
+from schemas.rig import Rig
+
+PATH_STEP = 0.05  # m between two checked points of a moving base's path
+MOVING_MOST = 2.0  # of its floor: the most a moving module's cable pulls
+
+
+@dataclass(frozen=True, slots=True)
+class MoveCheck:
+    """A relocation's check: ``ok``, or where it fails (``where``: the moving base's
+    position, m, world), the cable that runs out of margin there and why; ``headroom`` (N):
+    the least any of the others kept below its ceiling over the way checked (at points
+    :data:`PATH_STEP` apart)."""
+
+    ok: bool
+    headroom: float
+    where: tuple[float, float, float] | None = None
+    cable: str = ""
+    reason: str = ""
+
+
+class RelocationCheck:
+    """The check of one rig's relocations (a warm solver of its own)."""
+
+    def __init__(self, rig: Rig, solver: TensionSolver | None = None) -> None:
+        self.rig = rig
+        self.solver = solver or rig_solver(rig)
+        self._rows = list(rig.dof)
+        self._gravity = rig.payload.gravity_wrench()
+
+    def check(self, module_id: str, anchors: np.ndarray, position: Sequence[float],
+              rotation: np.ndarray, path: Sequence[Sequence[float]], heading: float,
+              goal_heading: float, margin: float,
+              members: Sequence[str] | None = None) -> MoveCheck:
+        """Whether ``module_id``'s base may drive along ``path`` (its base positions, world
+        m, from where it stands, straight between them) turning from ``heading`` to
+        ``goal_heading``, while the payload is held at ``position``, ``rotation`` by
+        ``members`` (default: every other module of the rig) with their exit points
+        ``anchors`` (n x 3, the rig's order), each tension at least ``margin`` (N) inside its
+        bounds. KeyError for an unknown module."""
+        rig = self.rig
+        spec = rig.module(module_id)
+        ids = [m for m in (members or rig.module_ids) if m != module_id]
+        index = [rig.module_ids.index(m) for m in ids]
+        attachments = rig.attachments_from_com()
+        points = _points(path)
+        if not ids:
+            return MoveCheck(False, -math.inf, _xyz(points[0]), "",
+                             "no other module holds the payload")
+        lo = np.array([rig.module(m).t_min for m in ids]) + margin
+        hi = np.array([rig.module(m).t_max for m in ids]) - margin
+        if np.any(lo > hi):
+            return MoveCheck(False, -math.inf, _xyz(points[0]), "",
+                             f"a margin of {margin:g} N leaves no tension range")
+        units, levers, _ = cable_vectors(anchors[index], attachments[index], position, rotation)
+        J = np.vstack([units.T, np.cross(levers, units).T])[self._rows]
+        headings = np.linspace(heading, heading + math.remainder(goal_heading - heading,
+                                                                 math.tau), len(points))
+        mine = rig.module_ids.index(module_id)
+        worst = math.inf
+        for point, turn in zip(points, headings, strict=True):
+            anchor = exit_point(point, base_rotation(float(turn), spec.tilt), spec.exit)
+            try:
+                u, lever, _ = cable_vectors(anchor[None, :], attachments[[mine]], position,
+                                            rotation)
+            except GeometryError:
+                return MoveCheck(False, -math.inf, _xyz(point), module_id,
+                                 "its cable would meet the payload")
+            column = np.concatenate([u[0], np.cross(lever[0], u[0])])
+            for pull in (spec.t_min, MOVING_MOST * spec.t_min):
+                need = (self._gravity - pull * column)[self._rows]
+                result = self.solver.solve(J, need, lo, hi, members=tuple(ids))
+                if not result.feasible:
+                    cable = _short(ids, result.tensions, hi)
+                    return MoveCheck(False, worst if math.isfinite(worst) else -math.inf,
+                                     _xyz(point), cable,
+                                     f"with {module_id} pulling {pull:.0f} N from "
+                                     f"({', '.join(f'{v:.2f}' for v in point)}) m, "
+                                     f"{cable or 'the others'} cannot hold the payload "
+                                     f"{margin:g} N inside its bounds")
+                worst = min(worst, float(np.min(hi - result.tensions)) + margin)
+        return MoveCheck(True, worst)
+
+
+def _points(path: Sequence[Sequence[float]]) -> list[np.ndarray]:
+    """The checked points of a path of straight legs, at most :data:`PATH_STEP` apart."""
+    corners = [np.asarray(p, dtype=float) for p in path]
+    if not corners:
+        raise ValueError("a path needs at least its start")
+    out = [corners[0]]
+    for a, b in itertools.pairwise(corners):
+        n = max(1, math.ceil(float(np.linalg.norm(b - a)) / PATH_STEP))
+        out += [a + (b - a) * k / n for k in range(1, n + 1)]
+    return out
+
+
+def _short(ids: Sequence[str], tensions: np.ndarray, hi: np.ndarray) -> str:
+    """The cable that runs out: the one pulling nearest its ceiling."""
+    k = int(np.argmin(hi - tensions))
+    return ids[k]
+
+
+def _xyz(p: np.ndarray) -> tuple[float, float, float]:
+    return (float(p[0]), float(p[1]), float(p[2]))
