@@ -16,7 +16,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.optimize import least_squares
 
+from coordinator.calibration import DIRECTION_SIGMA, LENGTH_SIGMA
 from coordinator.geometry import GeometryError, cable_vectors
 from coordinator.qp import TensionSolver
 from coordinator.statics import rig_solver
@@ -124,3 +126,69 @@ def _short(ids: Sequence[str], tensions: np.ndarray, hi: np.ndarray) -> str:
 
 def _xyz(p: np.ndarray) -> tuple[float, float, float]:
     return (float(p[0]), float(p[1]), float(p[2]))
+
+
+@dataclass(frozen=True, slots=True)
+class Pointing:
+    """One averaged reading of a moved module with the payload held still: the payload's
+    pose as the others estimate it, and the module's cable direction (in its base's frame)
+    and length (m, its length zero applied)."""
+
+    position: tuple[float, float, float]
+    rotation: np.ndarray
+    u: tuple[float, float, float]
+    length: float
+
+
+@dataclass(frozen=True, slots=True)
+class BaseEstimate:
+    """Where a moved base stands: its position (world, m) and heading (rad), each with its
+    3-sigma bound (m, rad) from the readings and the odometry's prior."""
+
+    base: tuple[float, float, float]
+    heading: float
+    base_3sigma: float
+    heading_3sigma: float
+
+    def tight(self, base_bound: float, heading_bound: float) -> bool:
+        """Whether both bounds are within those given (the module may ramp back in)."""
+        return self.base_3sigma <= base_bound and self.heading_3sigma <= heading_bound
+
+
+def estimate_base(rig: Rig, module_id: str, tilt: tuple[float, float],
+                  prior_base: Sequence[float], prior_heading: float, prior_sigma: float,
+                  prior_heading_sigma: float, pointings: Sequence[Pointing]) -> BaseEstimate:
+    """A moved module's base from its odometry (the prior: ``prior_base``, ``prior_heading``
+    with one-sigma ``prior_sigma`` m and ``prior_heading_sigma`` rad) and its cable against
+    the payload's pose at each of ``pointings``, by least squares (its exit point where its
+    cable says, its heading where its direction encoders say; the length zero and the IMU's
+    ``tilt`` are known). One still pose fixes the exit point only up to a turn about the
+    payload: the heading needs a second pose (the payload moved a little) or the odometry's.
+    """
+    spec = rig.module(module_id)
+    attachment = rig.attachments_from_com()[rig.module_ids.index(module_id)]
+    prior = np.array([*np.asarray(prior_base, dtype=float), float(prior_heading)])
+    sigmas = np.array([prior_sigma] * 3 + [prior_heading_sigma])
+    q = np.array([np.asarray(p.position) + p.rotation @ attachment for p in pointings])
+    u = np.array([p.u for p in pointings], dtype=float)
+    lengths = np.array([p.length for p in pointings])
+
+    def residuals(x: np.ndarray) -> np.ndarray:
+        rotation = base_rotation(float(x[3]), tilt)
+        d = exit_point(x[:3], rotation, spec.exit) - q
+        dist = np.linalg.norm(d, axis=1)
+        r_len = (dist - lengths) / LENGTH_SIGMA
+        r_dir = ((d / dist[:, None]) @ rotation - u) / DIRECTION_SIGMA  # R' d / |d|
+        return np.concatenate([r_len, r_dir.ravel(), (x - prior) / sigmas])
+
+    found = least_squares(residuals, prior, method="lm", xtol=1e-12, ftol=1e-12)
+    jac = found.jac
+    cov = np.linalg.pinv(jac.T @ jac)
+    n = len(pointings)
+    data = found.fun[:4 * n]
+    scale = max(float(data @ data) / max(4 * n - 4, 1), 1.0)
+    sigma = np.sqrt(np.maximum(np.diag(cov) * scale, 0.0))
+    x = found.x
+    return BaseEstimate((float(x[0]), float(x[1]), float(x[2])),
+                        float(math.remainder(x[3], math.tau)),
+                        3.0 * float(np.linalg.norm(sigma[:3])), 3.0 * float(sigma[3]))

@@ -7,8 +7,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from coordinator.relocation import PATH_STEP, RelocationCheck
-from schemas.frames import rpy_to_matrix
+from coordinator.calibration import DIRECTION_SIGMA, LENGTH_SIGMA
+from coordinator.relocation import PATH_STEP, Pointing, RelocationCheck, estimate_base
+from schemas.frames import base_rotation, exit_point, rpy_to_matrix
 from schemas.rig import Rig
 
 
@@ -51,3 +52,47 @@ def test_a_margin_that_leaves_no_range_or_no_other_module_is_refused(paper_rig: 
     assert not alone.ok and "no other module" in alone.reason
     with pytest.raises(KeyError):
         _check(paper_rig, "nobody", 0.0, 10.0)
+
+
+def _pointings(rig: Rig, module_id: str, base: np.ndarray, heading: float,
+               tilt: tuple[float, float], poses: list[np.ndarray], seed: int = 3
+               ) -> list[Pointing]:
+    """What the moved module reads at each payload pose, with its sensors' noise."""
+    rng = np.random.default_rng(seed)
+    spec = rig.module(module_id)
+    attachment = rig.attachments_from_com()[rig.module_ids.index(module_id)]
+    rotation = base_rotation(heading, tilt)
+    anchor = exit_point(base, rotation, spec.exit)
+    out = []
+    for p in poses:
+        d = anchor - (p + attachment)
+        u = rotation.T @ (d / np.linalg.norm(d)) + rng.normal(0.0, DIRECTION_SIGMA, 3)
+        out.append(Pointing(tuple(p), np.eye(3), tuple(u / np.linalg.norm(u)),
+                            float(np.linalg.norm(d)) + rng.normal(0.0, LENGTH_SIGMA)))
+    return out
+
+
+def test_a_moved_base_is_found_from_its_cable_and_its_odometry(paper_rig: Rig) -> None:
+    """left-up's base driven 1 m out, its odometry 5 % off in distance and 0.86 deg in
+    heading: from five still poses of the payload on a half circle of 0.5 m (12-bit
+    encoders: the heading is told by how the cable turns between poses, so the poses must
+    be far apart) the base is found within 10 mm and 0.5 deg (issue 31's bounds), inside
+    its 3-sigma bound; from one pose the heading is not observable by the cable, and the
+    bound says so."""
+    truth, heading, tilt = np.array([-3.0, 0.0, 0.0]), 0.01, (0.002, -0.001)
+    hold = np.asarray(paper_rig.control.hold_position)
+    poses = [hold + 0.5 * np.array([np.cos(a), 0.0, np.sin(a)])
+             for a in np.linspace(0.0, np.pi, 5)]
+    prior = truth + np.array([0.05, 0.0, 0.0])
+    prior_heading = heading + np.radians(0.86)
+    found = estimate_base(paper_rig, "left-up", tilt, prior, prior_heading, 0.05,
+                          np.radians(1.0), _pointings(paper_rig, "left-up", truth, heading,
+                                                      tilt, poses))
+    error = float(np.linalg.norm(np.asarray(found.base) - truth))
+    assert error <= 0.010 and abs(found.heading - heading) <= np.radians(0.5)
+    assert error <= found.base_3sigma and abs(found.heading - heading) <= found.heading_3sigma
+    assert found.tight(0.025, np.radians(0.5))  # the bound: 17 mm, the heading's across
+    one = estimate_base(paper_rig, "left-up", tilt, prior, prior_heading, 0.05,
+                        np.radians(1.0), _pointings(paper_rig, "left-up", truth, heading,
+                                                    tilt, poses[:1]))
+    assert not one.tight(0.010, np.radians(0.5))
