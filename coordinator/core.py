@@ -202,6 +202,9 @@ class CoordinatorCore:
         if self.pose_source is PoseSource.MOCAP and \
                 now - self._mocap_t <= self.rig.safety.mocap_timeout:
             return PoseSource.MOCAP
+        placed = self.membership.placed(ids)  # a moving base's exit point is not known
+        if placed != ids and len(placed) >= 2:
+            ids, states = placed, [s for s in states if s.id in placed]
         anchors, attachments = self.placement.of(ids)
         self.estimator.update(anchors, attachments, self.placement.lengths(states),
                               self.placement.units_of(ids), now)

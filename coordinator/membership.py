@@ -7,7 +7,11 @@ joining module is ramped in over ``ramp_in``: its tension bounds start pinned at
 holds when it joins and widen linearly to ``[Tmin, Tmax]``, so that neither a fresh module
 (holding its pretension) nor a rig taken over from another coordinator (holding the payload)
 sees a tension jump. A module that says it is leaving is ramped out over ``ramp_in``; one lost
-while it carried keeps its braked cable's share in the balance (:class:`HeldShare`).
+while it carried keeps its braked cable's share in the balance (:class:`HeldShare`). A member
+whose base moves (issue 31) stays one: its share is ramped out to its floor over ``ramp_in``
+and pinned there while its base drives (its cable taut, its known pull in the balance by its
+column of J), then ramped back in from its floor (:meth:`Membership.begin_move`,
+:meth:`Membership.end_move`).
 """
 
 from __future__ import annotations
@@ -43,6 +47,8 @@ class Member:
     cable: CableWatch = field(default_factory=lambda: CableWatch(CableRules(), 0.0))
     cable_clock: tuple[int, float] | None = None  # (seq, stamp) of its last state judged
     out_reason: str = ""  # why it is not a member (a fault, a broken cable), "" if it is
+    moving_t: float | None = None  # when its base began to move (its share ramped out)
+    move_tension: float = 0.0  # what it carried then
 
 
 @dataclass(slots=True)
@@ -218,7 +224,37 @@ class Membership:
         m.cable.rearm()  # taken up anew: judged once taut again
         m.join_tension = m.state.tension if m.state is not None else 0.0
         m.leaving_t = None
+        m.moving_t = None
         self.held.pop(module_id, None)  # back: it carries as a member again
+
+    def begin_move(self, module_id: str, now: float) -> None:
+        """``module_id``'s base is about to move: from ``now`` its share is ramped out to its
+        floor over ``ramp_in``, then held there (:meth:`moved` says when it is). KeyError
+        for a module of another rig; ValueError for one that is not a member."""
+        m = self.members[module_id]
+        if module_id not in self.active:
+            raise ValueError(f"module {module_id} is not a member: nothing to move out")
+        i = self.index[module_id]
+        tension = m.state.tension if m.state is not None else self.t_min[i]
+        m.moving_t = now
+        m.move_tension = float(min(max(tension, self.t_min[i]), self.t_max[i]))
+
+    def placed(self, ids: tuple[str, ...]) -> tuple[str, ...]:
+        """Those of ``ids`` whose bases stand where the coordinator knows them (not moving)."""
+        return tuple(i for i in ids if self.members[i].moving_t is None)
+
+    def moved(self, module_id: str, now: float) -> bool:
+        """Whether a moving member's share is down at its floor (its base may drive)."""
+        m = self.members[module_id]
+        return m.moving_t is not None and now - m.moving_t >= self.rig.safety.ramp_in
+
+    def end_move(self, module_id: str, now: float) -> None:
+        """``module_id``'s base stands again, re-estimated: its share is ramped back in from
+        its floor over ``ramp_in``, from ``now``."""
+        m = self.members[module_id]
+        m.moving_t = None
+        m.joined_t = now
+        m.join_tension = float(self.t_min[self.index[module_id]])
 
     def _hold_share(self, module_id: str, now: float,
                     last: tuple[tuple[str, ...], np.ndarray] | None) -> None:
@@ -265,6 +301,9 @@ class Membership:
             if m.leaving_t is not None:  # ramp out: its share goes down to Tmin over ramp_in
                 g = min(max((now - m.leaving_t) / ramp, 0.0), 1.0)
                 hi[k] = min(hi[k], m.leave_tension + g * (lo[k] - m.leave_tension))
+            if m.moving_t is not None:  # its base moves: down to its floor, and held there
+                g = min(max((now - m.moving_t) / ramp, 0.0), 1.0)
+                hi[k] = min(hi[k], m.move_tension + g * (lo[k] - m.move_tension))
         return lo, hi
 
     def full_bounds(self, ids: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:

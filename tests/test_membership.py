@@ -175,3 +175,26 @@ def test_a_reset_is_refused_while_the_cable_reads_slack(paper_rig: Rig) -> None:
     assert members.reset("right-low") == "" and member.out_reason == ""
     with pytest.raises(KeyError, match="nobody"):
         members.reset("nobody")
+
+
+def test_a_moving_member_is_ramped_to_its_floor_held_there_and_ramped_back(
+        paper_rig: Rig) -> None:
+    members = ready(paper_rig, tension=100.0)
+    ids = members.update(0.0, None).ids
+    ramp = paper_rig.safety.ramp_in
+    members.bounds(ids, 2 * ramp)  # joined and ramped in
+    with pytest.raises(ValueError, match="not a member"):
+        Membership(paper_rig).begin_move("left-up", 0.0)
+    members.begin_move("left-up", 2 * ramp)
+    floor = paper_rig.module("left-up").t_min
+    _, hi = members.bounds(ids, 2.5 * ramp)
+    assert hi[0] == pytest.approx(100.0 + (floor - 100.0) / 2)
+    assert not members.moved("left-up", 2.5 * ramp) and members.moved("left-up", 3.01 * ramp)
+    lo, hi = members.bounds(ids, 10 * ramp)
+    assert lo[0] == pytest.approx(floor) and hi[0] == pytest.approx(floor)  # held there
+    assert members.placed(ids) == ids[1:]  # out of the pose estimate while it moves
+    members.end_move("left-up", 10 * ramp)
+    assert members.placed(ids) == ids
+    _, hi = members.bounds(ids, 10.5 * ramp)
+    t_max = paper_rig.module("left-up").t_max
+    assert hi[0] == pytest.approx(floor + (t_max - floor) / 2)  # ramped back in

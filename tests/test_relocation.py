@@ -4,13 +4,17 @@ naming the cable that runs out there."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
+from co3mandr.bench.harness import Harness
 from coordinator.calibration import DIRECTION_SIGMA, LENGTH_SIGMA
 from coordinator.relocation import PATH_STEP, Pointing, RelocationCheck, estimate_base
 from schemas.frames import base_rotation, exit_point, rpy_to_matrix
-from schemas.rig import Rig
+from schemas.messages import CoordinatorMode
+from schemas.rig import Mobility, Rig
 
 
 def _check(rig: Rig, module_id: str, to_x: float, margin: float):  # type: ignore[no-untyped-def]
@@ -96,3 +100,62 @@ def test_a_moved_base_is_found_from_its_cable_and_its_odometry(paper_rig: Rig) -
                         np.radians(1.0), _pointings(paper_rig, "left-up", truth, heading,
                                                     tilt, poses[:1]))
     assert not one.tight(0.010, np.radians(0.5))
+
+
+def test_a_relocation_in_the_harness_holds_the_payload(paper_rig: Rig) -> None:
+    """The paper rig's left-up module on a mobile base, its odometry up to 5 % off: its share
+    ramped out to its floor, its base driven 1 m outward while the other three hold the
+    payload (its cable taut at its floor, out of the pose estimate, its pull in the balance),
+    its new base estimated from its cable and odometry, its share ramped back in. The payload
+    stays within 5 mm of where it was held all along (issue 31's bound), the moving cable
+    neither slack nor past twice its floor, and the new base within 10 mm of the truth."""
+    module = "left-up"
+    spec = paper_rig.module(module)
+    base = spec.base_position
+    site = (base[0] - 1.0, base[1], base[2])
+    rig = dataclasses.replace(
+        paper_rig, modules=tuple(
+            dataclasses.replace(m, mobility=Mobility(0.3, 0.2, (base, site)))
+            if m.id == module else m for m in paper_rig.modules),
+        sim=dataclasses.replace(paper_rig.sim, odometry_error=0.05, odometry_drift=0.005))
+    h = Harness(rig, latency_steps=1, bus_latency_steps=1)
+    h.run(8.0)  # lifted and held
+    core, world = h.coordinator, h.world
+    held = world.position.copy()
+    worst, driving = [0.0], []
+
+    def follow(h: Harness) -> None:  # the coordinator's geometry follows the odometry
+        odometry = world.odometry(module)
+        if odometry.moving:
+            core.placement.set_base(module, np.asarray(odometry.position), odometry.heading)
+            driving.append(float(world.tensions[0]))
+        worst[0] = max(worst[0], float(np.linalg.norm(world.position - held)))
+
+    h.before_step.append(follow)
+    core.membership.begin_move(module, h.t)
+    h.run(rig.safety.ramp_in + 0.1)
+    assert core.membership.moved(module, h.t)
+    h.run(world.drive_base(module, site, spec.heading) + 0.2)
+    odometry = world.odometry(module)
+    assert not odometry.moving
+    readings = []
+    for _ in range(250):  # 0.25 s of its readings at the held pose
+        h.step()
+        state = core.membership.members[module].state
+        assert state is not None
+        readings.append((state.u, state.length, core.estimator.position.copy()))
+    u = np.mean([r[0] for r in readings], axis=0)
+    pointing = Pointing(tuple(np.mean([r[2] for r in readings], axis=0)),
+                        core.estimator.rotation.copy(), tuple(u / np.linalg.norm(u)),
+                        float(np.mean([r[1] for r in readings])))
+    found = estimate_base(rig, module, state.tilt, odometry.position, odometry.heading, 0.05,
+                          np.radians(1.0), [pointing])
+    truth = world.base_poses[0]
+    assert float(np.linalg.norm(np.subtract(found.base, truth.base))) <= 0.010
+    core.placement.set_base(module, np.asarray(found.base), found.heading)
+    core.membership.end_move(module, h.t)
+    h.run(rig.safety.ramp_in + 1.0)
+    assert worst[0] <= 0.005, worst[0]
+    assert driving and 0.5 * spec.t_min < min(driving) and max(driving) <= 2.0 * spec.t_min
+    assert core.mode is CoordinatorMode.ACTIVE and module in core.membership.active
+    assert world.tensions[0] > 2.0 * spec.t_min  # carrying its share again
