@@ -19,7 +19,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from coordinator.calibration import DIRECTION_SIGMA, LENGTH_SIGMA
-from coordinator.geometry import GeometryError, cable_vectors
+from coordinator.geometry import GeometryError, cable_vectors, structure_matrix_from_units
 from coordinator.qp import TensionSolver
 from coordinator.statics import rig_solver
 from schemas.frames import base_rotation, exit_point
@@ -77,7 +77,7 @@ class RelocationCheck:
             return MoveCheck(False, -math.inf, _xyz(points[0]), "",
                              f"a margin of {margin:g} N leaves no tension range")
         units, levers, _ = cable_vectors(anchors[index], attachments[index], position, rotation)
-        J = np.vstack([units.T, np.cross(levers, units).T])[self._rows]
+        J = structure_matrix_from_units(units, levers)[self._rows]
         headings = np.linspace(heading, heading + math.remainder(goal_heading - heading,
                                                                  math.tau), len(points))
         mine = rig.module_ids.index(module_id)
@@ -90,7 +90,7 @@ class RelocationCheck:
             except GeometryError:
                 return MoveCheck(False, -math.inf, _xyz(point), module_id,
                                  "its cable would meet the payload")
-            column = np.concatenate([u[0], np.cross(lever[0], u[0])])
+            column = structure_matrix_from_units(u, lever)[:, 0]
             for pull in (spec.t_min, MOVING_MOST * spec.t_min):
                 need = (self._gravity - pull * column)[self._rows]
                 result = self.solver.solve(J, need, lo, hi, members=tuple(ids))
