@@ -1,6 +1,5 @@
-"""Operator commands, pure: an OperatorCommand in, the coordinator's new wrench source (a
-motion) or its placement and cable verdicts changed (the rig's commands, :data:`RIG_COMMANDS`)
-and an OperatorReply out.
+"""Operator motion commands, pure: an OperatorCommand in, the coordinator's new wrench source
+and an OperatorReply out (the rig's own commands: :mod:`coordinator.rig_commands`).
 
 Each command's arguments (``OperatorCommand.args``, SI units) are checked before anything
 changes: a bad command changes nothing and its reply says what was wrong. goto and path
@@ -57,7 +56,8 @@ class CommandError(ValueError):
     """A command that cannot be carried out; its message says why."""
 
 
-def _vector(args: dict[str, Any], name: str, n: int, default: Any = None) -> np.ndarray:
+def vector_arg(args: dict[str, Any], name: str, n: int, default: Any = None) -> np.ndarray:
+    """``args[name]``: a list of ``n`` numbers, as an array; CommandError saying what is wrong."""
     value = args.get(name, default)
     if value is None:
         raise CommandError(f"needs args.{name} = [{n} numbers]")
@@ -67,8 +67,10 @@ def _vector(args: dict[str, Any], name: str, n: int, default: Any = None) -> np.
     return np.asarray(value, dtype=float)
 
 
-def _positive(args: dict[str, Any], name: str, unit: str, most: float | None = None
-              ) -> float | None:
+def positive_arg(args: dict[str, Any], name: str, unit: str, most: float | None = None
+                 ) -> float | None:
+    """``args[name]``: a number > 0 (at most ``most``), None when not given; CommandError
+    saying what is wrong."""
     value = args.get(name)
     if value is None:
         return None
@@ -174,11 +176,11 @@ class Commands:
     def _goto(self, args: dict[str, Any], now: float) -> tuple[Source, str]:
         director = self.director
         start = director.current_reference()
-        values = _vector(args, "position", 3)
+        values = vector_arg(args, "position", 3)
         if "rpy" in args:
-            values = np.concatenate([values, _vector(args, "rpy", 3)])
+            values = np.concatenate([values, vector_arg(args, "rpy", 3)])
         goal, rotation = self._pose(values, "args.position", start.rotation)
-        speed = _positive(args, "speed", "m/s", director.limits.speed)
+        speed = positive_arg(args, "speed", "m/s", director.limits.speed)
         self._check_moves(start, [(goal, rotation)])
         source = director.move_to((float(goal[0]), float(goal[1]), float(goal[2])), now, speed,
                               rotation)
@@ -191,7 +193,7 @@ class Commands:
         if ("square" in args) == ("waypoints" in args):
             raise CommandError("needs either args.square (size, m) or args.waypoints")
         if "square" in args:
-            size = _positive(args, "square", "m")
+            size = positive_arg(args, "square", "m")
             assert size is not None
             plane = args.get("plane", self.plane)
             if plane not in PLANES:
@@ -226,7 +228,7 @@ class Commands:
                 loops != int(loops) or not 1 <= loops <= MAX_LOOPS:
             raise CommandError(f"args.loops must be a whole number from 1 to {MAX_LOOPS}, "
                                f"got {loops!r}")
-        speed = _positive(args, "speed", "m/s", director.limits.speed)
+        speed = positive_arg(args, "speed", "m/s", director.limits.speed)
         self._check_moves(start, poses)
         if int(loops) > 1:  # the way back from the last waypoint to the first
             self._check_moves(Reference.at_rest(*poses[-1]), poses[:1])
@@ -238,8 +240,8 @@ class Commands:
 
     def _jog(self, args: dict[str, Any], now: float) -> tuple[Source, str]:
         director = self.director
-        velocity = _vector(args, "velocity", 3)
-        spin = _vector(args, "angular_velocity", 3, [0.0, 0.0, 0.0])
+        velocity = vector_arg(args, "velocity", 3)
+        spin = vector_arg(args, "angular_velocity", 3, [0.0, 0.0, 0.0])
         for values, axes, label in ((velocity, self.translations, "velocity"),
                                     (spin, self.rotations, "angular_velocity")):
             if np.any(~axes & (values != 0.0)):
@@ -271,8 +273,8 @@ class Commands:
         if not isinstance(on, bool):
             raise CommandError(f"args.on must be true or false, got {on!r}")
         settings = self.core.rig.amplify
-        mass = _positive(args, "mass", "kg") or settings.mass
-        damping = _positive(args, "damping", "N s/m") or settings.damping
+        mass = positive_arg(args, "mass", "kg") or settings.mass
+        damping = positive_arg(args, "damping", "N s/m") or settings.damping
         if not on:
             if not isinstance(director.source, Amplify):
                 raise CommandError("force amplification is not on")
@@ -282,74 +284,3 @@ class Commands:
                                          Admittance(mass, damping, settings.deadband)), now)
         return source, (f"force amplification on: virtual mass {mass:g} kg, damping "
                         f"{damping:g} N s/m")
-
-
-# ---------------------------------------------------------------------- the rig's commands
-
-
-def _modules(core: CoordinatorCore, command: OperatorCommand, default: str | None = None
-             ) -> list[str]:
-    named = command.args.get("modules", default)
-    if not isinstance(named, str) or not named:
-        raise CommandError("args.modules must be module ids separated by commas")
-    modules = named.split(",")
-    unknown = [m for m in modules if m not in core.rig.module_ids]
-    if unknown:  # nothing is done unless every module named is the rig's
-        raise CommandError(f"no module {', '.join(unknown)} in rig {core.rig.name}")
-    return modules
-
-
-def place(core: CoordinatorCore, command: OperatorCommand) -> OperatorReply:
-    """``place`` {``modules``: "id,id,...", ``bases``: [[x, y, z], ...] (m, world),
-    ``headings``: [rad, ...], ``length_offsets``: [m, ...], ``watch``: bool (default
-    false)}: where those modules stand now and what their length readings lack
-    (``co3mandr calibrate`` between its poses; all or none); ``watch``: the base poses are
-    known now, the anchor watch starts (as ``[safety] anchor_watch``)."""
-    a = command.args
-    try:
-        modules = _modules(core, command)
-        watch = a.get("watch", False)
-        if not isinstance(watch, bool):
-            raise CommandError("args.watch must be true or false")
-        try:
-            problem = core.place(modules, np.asarray(a.get("bases"), dtype=float),
-                                 np.asarray(a.get("headings"), dtype=float),
-                                 np.asarray(a.get("length_offsets"), dtype=float), watch)
-        except (TypeError, ValueError):
-            raise CommandError(f"args.bases must be {len(modules)} [x, y, z] (m), "
-                               f"args.headings and args.length_offsets {len(modules)} "
-                               "numbers each") from None
-        if problem:
-            raise CommandError(problem)
-    except CommandError as exc:
-        return OperatorReply(ok=False, message=f"place: {exc}")
-    return OperatorReply(ok=True, message=f"placed {', '.join(modules)}"
-                         + ("; the anchor watch is on" if core.watching else ""))
-
-
-def reset(core: CoordinatorCore, command: OperatorCommand) -> OperatorReply:
-    """``reset`` {``modules``: "id,id,..." (default all)}: forget this coordinator's own
-    broken-cable verdicts of those modules (each module resets its own faults)."""
-    try:
-        modules = _modules(core, command, ",".join(core.rig.module_ids))
-    except CommandError as exc:
-        return OperatorReply(ok=False, message=f"reset: {exc}")
-    refused = [f"{m}: {why}" for m in modules if (why := core.reset(m))]
-    if refused:
-        return OperatorReply(ok=False, message="reset refused: " + "; ".join(refused))
-    return OperatorReply(ok=True, message=f"reset {', '.join(modules)}")
-
-
-def rest(core: CoordinatorCore, command: OperatorCommand) -> OperatorReply:
-    """``rest``: each module's mean reading at rest before the lift
-    (:meth:`coordinator.placement.RestPose.readings`)."""
-    readings = core.rest.readings()
-    return OperatorReply(ok=bool(readings), message=f"{len(readings)} modules read at rest"
-                         if readings else "no readings at rest (the rig was at work when "
-                         "this coordinator started)",
-                         data={"modules": ",".join(readings),
-                               "readings": [list(r) for r in readings.values()]})
-
-
-RIG_COMMANDS = {"place": place, "reset": reset, "rest": rest}
-"""The commands on the rig itself (not motions), which a standing-by coordinator answers too."""

@@ -36,6 +36,7 @@ from coordinator.membership import Membership
 from coordinator.modes import COORDINATOR, Action, Event
 from coordinator.placement import Placement, RestPose
 from coordinator.qp import TensionResult
+from coordinator.relocation import Phase, Relocation
 from coordinator.workspace import Reach
 from schemas.frames import matrix_to_quat, quat4, quat_to_matrix, rpy_to_matrix, vec3
 from schemas.messages import (
@@ -49,6 +50,7 @@ from schemas.messages import (
     PoseSource,
     TensionSetpoint,
 )
+from schemas.odometry import Odometry
 from schemas.rig import Rig
 
 
@@ -61,6 +63,8 @@ class CycleOutput:
     result: TensionResult | None = None
     joined: tuple[str, ...] = ()
     left: tuple[str, ...] = ()
+    drive: tuple[str, tuple[float, ...], float] | None = None
+    """A relocation's ask, once: drive this module's base to this site and heading."""
 
 
 def _six(rows: tuple[int, ...], values: np.ndarray) -> tuple[float, ...]:
@@ -100,6 +104,7 @@ class CoordinatorCore:
         self._held = np.zeros(6)  # what lost members' braked cables carry this cycle
         self._last_cycle: float | None = None
         self._mocap_t = -math.inf
+        self.relocation: Relocation | None = None  # a module's base moving (issue 31)
 
     # ------------------------------------------------------------------ inputs
 
@@ -122,6 +127,11 @@ class CoordinatorCore:
             self.estimator.set_measured(pose.position, quat_to_matrix(pose.quaternion),
                                         pose.velocity, pose.angular_velocity, now)
             self._mocap_t = now
+
+    def on_odometry(self, module_id: str, odometry: Odometry) -> None:
+        """A mobile base's odometry (the relocation in progress follows it)."""
+        if self.relocation is not None and self.relocation.module_id == module_id:
+            self.relocation.on_odometry(odometry)
 
     def on_estop(self, engage: bool) -> None:
         """An e-stop locks every cable until it is released."""
@@ -169,6 +179,8 @@ class CoordinatorCore:
         if self._at_rest(ids, states, now):
             return out  # the members hold their floor: the rest pose's readings (no setpoint)
         source = self.estimate(ids, states, now)
+        if self.relocation is not None:
+            self._relocate(now, out)
         if self.watching and self.director.source is not None:
             self.watch_anchors(ids, states, now)
         J = self.desired_wrench(ids, states, now, dt)
@@ -179,6 +191,19 @@ class CoordinatorCore:
             now if stamp is None else stamp)
         out.payload = self.payload_state(source)
         return out
+
+    def _relocate(self, now: float, out: CycleOutput) -> None:
+        """The relocation's cycle (:class:`~coordinator.relocation.Relocation`): its ask to
+        drive goes out once; once done it is over (a stuck one stays, its module held at
+        its floor)."""
+        r = self.relocation
+        assert r is not None
+        if self.mode is not CoordinatorMode.ACTIVE:
+            return  # an e-stop or a loss holds it where it is
+        if r.step(now) is Phase.DONE:
+            self.relocation = None
+        if r.drive is not None:
+            out.drive, r.drive = (r.module_id, *r.drive), None
 
     def _at_rest(self, ids: tuple[str, ...], states: list[ModuleState], now: float) -> bool:
         """Before its first lift, while every member is in STANDBY (holding its floor, never

@@ -14,15 +14,20 @@ import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from enum import StrEnum
 
 import numpy as np
 from scipy.optimize import least_squares
 
 from coordinator.calibration import DIRECTION_SIGMA, LENGTH_SIGMA
+from coordinator.estimator import PoseEstimator
 from coordinator.geometry import GeometryError, cable_vectors, structure_matrix_from_units
+from coordinator.membership import Membership
+from coordinator.placement import Placement
 from coordinator.qp import TensionSolver
 from coordinator.statics import rig_solver
 from schemas.frames import base_rotation, exit_point
+from schemas.odometry import Odometry
 from schemas.rig import Rig
 
 PATH_STEP = 0.05  # m between two checked points of a moving base's path
@@ -52,7 +57,7 @@ class RelocationCheck:
         self._rows = list(rig.dof)
         self._gravity = rig.payload.gravity_wrench()
 
-    def check(self, module_id: str, anchors: np.ndarray, position: Sequence[float],
+    def check(self, module_id: str, anchors: np.ndarray, position: Sequence[float] | np.ndarray,
               rotation: np.ndarray, path: Sequence[Sequence[float]], heading: float,
               goal_heading: float, margin: float,
               members: Sequence[str] | None = None) -> MoveCheck:
@@ -192,3 +197,101 @@ def estimate_base(rig: Rig, module_id: str, tilt: tuple[float, float],
     return BaseEstimate((float(x[0]), float(x[1]), float(x[2])),
                         float(math.remainder(x[3], math.tau)),
                         3.0 * float(np.linalg.norm(sigma[:3])), 3.0 * float(sigma[3]))
+
+
+class Phase(StrEnum):
+    """Where a relocation stands."""
+
+    RAMP_OUT = "ramp-out"  # the module's share goes down to its floor
+    DRIVE = "drive"  # its base drives to its new site (its odometry followed)
+    SETTLE = "settle"  # its base stands: its cable read against the payload's pose
+    RAMP_IN = "ramp-in"  # its new base placed: its share ramps back in
+    DONE = "done"
+    STUCK = "stuck"  # its base did not arrive in time: it stays at its floor, out of the QP
+
+
+SETTLE_TIME = 0.25  # s of readings averaged for the new base's estimate
+ODOMETRY_PRIOR = 0.05  # of the distance driven: the odometry's position, one sigma
+ODOMETRY_HEADING_PRIOR = 2.0  # deg: its heading, one sigma
+ARRIVAL_SLACK = 5.0  # s a drive may take beyond its planned time before it is given up
+
+
+class Relocation:
+    """One module's relocation, pure (issue 31): ramp its share out to its floor, have its
+    base driven to ``site`` and ``heading`` (:attr:`drive`, which the caller hands to the
+    base's vehicle or crew once, then clears), follow its odometry while it drives, read its
+    cable against the payload's pose once it stands, estimate its new base
+    (:func:`estimate_base`, the odometry the prior) and ramp it back in. ``membership``,
+    ``placement`` and ``estimator`` are the coordinator's parts; ``drive_time`` the drive's
+    planned time (s)."""
+
+    def __init__(self, rig: Rig, module_id: str, site: Sequence[float], heading: float,
+                 drive_time: float, now: float, membership: Membership,
+                 placement: Placement, estimator: PoseEstimator) -> None:
+        self.rig, self.module_id = rig, module_id
+        self.site = tuple(float(v) for v in site)
+        self.heading = float(heading)
+        self.drive_time = drive_time
+        self.membership, self.placement, self.estimator = membership, placement, estimator
+        self.phase = Phase.RAMP_OUT
+        self.drive: tuple[tuple[float, ...], float] | None = None
+        self.found: BaseEstimate | None = None
+        self._since = now
+        self._moving_seen = False
+        self._odometry: Odometry | None = None
+        self._readings: list[tuple[np.ndarray, float, np.ndarray]] = []
+        self._start = placement.bases[placement.index[module_id]].copy()
+        membership.begin_move(module_id, now)
+
+    def on_odometry(self, odometry: Odometry) -> None:
+        """The base's newest odometry."""
+        self._odometry = odometry
+
+    def step(self, now: float) -> Phase:
+        """One coordinator cycle of the relocation; its phase after it."""
+        if self.phase is Phase.RAMP_OUT and self.membership.moved(self.module_id, now):
+            self.phase, self._since = Phase.DRIVE, now
+            self.drive = (self.site, self.heading)
+        elif self.phase is Phase.DRIVE:
+            self._follow(now)
+        elif self.phase is Phase.SETTLE:
+            self._settle(now)
+        elif self.phase is Phase.RAMP_IN and \
+                now - self._since >= self.rig.safety.ramp_in:
+            self.phase = Phase.DONE
+        return self.phase
+
+    def _follow(self, now: float) -> None:
+        o = self._odometry
+        if o is not None and o.moving:
+            self._moving_seen = True
+            self.placement.set_base(self.module_id, np.asarray(o.position), o.heading)
+        elif o is not None and self._moving_seen:
+            self.placement.set_base(self.module_id, np.asarray(o.position), o.heading)
+            self.phase, self._since = Phase.SETTLE, now
+        if self.phase is Phase.DRIVE and now - self._since > self.drive_time + ARRIVAL_SLACK:
+            self.phase = Phase.STUCK  # it stays at its floor: the others hold the payload
+
+    def _settle(self, now: float) -> None:
+        state = self.membership.members[self.module_id].state
+        if state is None:
+            return
+        i = self.placement.index[self.module_id]
+        self._readings.append((np.asarray(state.u, dtype=float),
+                               state.length + float(self.placement.length_offsets[i]),
+                               self.estimator.position.copy()))
+        if now - self._since < SETTLE_TIME:
+            return
+        u = np.mean([r[0] for r in self._readings], axis=0)
+        pointing = Pointing(tuple(np.mean([r[2] for r in self._readings], axis=0)),
+                            self.estimator.rotation.copy(), tuple(u / np.linalg.norm(u)),
+                            float(np.mean([r[1] for r in self._readings])))
+        o = self._odometry
+        assert o is not None
+        driven = float(np.linalg.norm(np.subtract(self.site, self._start)))
+        self.found = estimate_base(self.rig, self.module_id, state.tilt, o.position, o.heading,
+                                   max(ODOMETRY_PRIOR * driven, 0.01),
+                                   math.radians(ODOMETRY_HEADING_PRIOR), [pointing])
+        self.placement.set_base(self.module_id, np.asarray(self.found.base), self.found.heading)
+        self.membership.end_move(self.module_id, now)
+        self.phase, self._since = Phase.RAMP_IN, now

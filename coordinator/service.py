@@ -19,8 +19,9 @@ import time
 from collections.abc import Awaitable, Callable
 from typing import Any
 
-from coordinator.commands import RIG_COMMANDS, Commands
+from coordinator.commands import Commands
 from coordinator.core import CoordinatorCore
+from coordinator.rig_commands import RIG_COMMANDS
 from runtime.bridge import Bridge, Publisher, Request, open_bridge
 from runtime.lifecycle import Service
 from runtime.security import Security
@@ -379,7 +380,7 @@ class Coordinator(Service):
                 **{f"{part}_p50_us": percentiles(times, (50,))[0]
                    for part, times in self.parts_us.items()}}).encode()
         if name in RIG_COMMANDS:
-            reply = RIG_COMMANDS[name](self.core, command)
+            reply = RIG_COMMANDS[name](self.core, command, now)
             if name == "place" and reply.ok:
                 log.info("%s", reply.message)
             return reply.encode()

@@ -16,20 +16,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from schemas.odometry import Odometry
 from schemas.profiles import ramp_fraction, trapezoid, trapezoid_time
 from schemas.rig import Mobility
 
 SITE_TOLERANCE = 1e-3  # m: a target within this of a site is that site
-
-
-@dataclass(frozen=True, slots=True)
-class Odometry:
-    """What a base's odometry says: where it is (world, m), its heading (rad), and whether
-    it moves."""
-
-    position: tuple[float, float, float]
-    heading: float
-    moving: bool
 
 
 @dataclass(frozen=True, slots=True)

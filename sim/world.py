@@ -38,8 +38,9 @@ from schemas.frames import (
     rotation_vector_to_matrix,
     skew,
 )
+from schemas.odometry import Odometry
 from schemas.rig import GRAVITY, Drive, Rig
-from sim.bases import MobileBase, Odometry
+from sim.bases import MobileBase
 
 GROUND_STIFFNESS = 2e5  # N/m, the floor the payload starts on
 GROUND_FRICTION = 0.6  # Coulomb coefficient against sliding on the floor

@@ -174,8 +174,8 @@ def test_the_place_command_moves_the_bases_all_or_none(paper_rig: Rig) -> None:
     """``place`` (what ``co3mandr calibrate`` sends between its poses): a bad argument moves
     no module; a good one moves every module named and, with ``watch``, starts the anchor
     watch."""
-    from coordinator.commands import place as place_command
     from coordinator.core import CoordinatorCore
+    from coordinator.rig_commands import place as place_command
     from schemas.messages import OperatorCommand
 
     core = CoordinatorCore(paper_rig, epoch=1)
@@ -185,7 +185,7 @@ def test_the_place_command_moves_the_bases_all_or_none(paper_rig: Rig) -> None:
     bases[0][2] += 0.01
 
     def place(**args: object) -> str:
-        reply = place_command(core, OperatorCommand("place", args))
+        reply = place_command(core, OperatorCommand("place", args), 0.0)
         return "" if reply.ok else reply.message
 
     good = {"modules": ids, "bases": bases, "headings": [0.0, math.pi],

@@ -159,3 +159,57 @@ def test_a_relocation_in_the_harness_holds_the_payload(paper_rig: Rig) -> None:
     assert driving and 0.5 * spec.t_min < min(driving) and max(driving) <= 2.0 * spec.t_min
     assert core.mode is CoordinatorMode.ACTIVE and module in core.membership.active
     assert world.tensions[0] > 2.0 * spec.t_min  # carrying its share again
+
+
+def _mobile(paper_rig: Rig, module: str, site: tuple[float, float, float]) -> Rig:
+    base = paper_rig.module(module).base_position
+    return dataclasses.replace(
+        paper_rig, modules=tuple(
+            dataclasses.replace(m, mobility=Mobility(0.3, 0.2, (base, site)))
+            if m.id == module else m for m in paper_rig.modules),
+        sim=dataclasses.replace(paper_rig.sim, odometry_error=0.05, odometry_drift=0.005))
+
+
+def _vehicle(h: Harness) -> None:
+    """The bench's vehicles: a base drives when the coordinator asks, and its odometry
+    reaches the coordinator every step."""
+    if h.last is not None and h.last.drive is not None:
+        module, site, heading = h.last.drive
+        h.world.drive_base(module, site, heading)
+        h.last.drive = None
+    for i in h.world.mobile:
+        module = h.world.ids[i]
+        h.coordinator.on_odometry(module, h.world.odometry(module))
+
+
+def test_the_relocate_command_moves_a_base_and_holds_the_payload(paper_rig: Rig) -> None:
+    """``relocate`` in the harness: checked, then its share ramped out, its base driven,
+    found and ramped back in, phase by phase, the payload within 5 mm all along."""
+    module = "left-up"
+    site = (-3.0, 0.0, 0.0)
+    rig = _mobile(paper_rig, module, site)
+    h = Harness(rig, latency_steps=1, bus_latency_steps=1)
+    h.before_step.append(_vehicle)
+    h.run(8.0)
+    held, worst, phases = h.world.position.copy(), 0.0, []
+    assert "no mobile base" in h.command("relocate", module="left-low", to=list(site)).message
+    assert "one of module left-up's sites" in h.command(
+        "relocate", module=module, to=[-2.5, 0.0, 0.0]).message
+    refused = h.command("relocate", module=module, to=list(site), margin=140.0)
+    assert not refused.ok and "refused" in refused.message
+    reply = h.command("relocate", module=module, to=list(site))
+    assert reply.ok, reply.message
+    assert "under way" in h.command("relocate", module=module, to=list(site)).message
+    for _ in range(round((reply.data["duration_s"] + 8.0) / h.dt)):  # bounded
+        h.step()
+        worst = max(worst, float(np.linalg.norm(h.world.position - held)))
+        r = h.coordinator.relocation
+        phase = r.phase if r is not None else "over"
+        if not phases or phases[-1] != phase:
+            phases.append(phase)
+        if r is None:
+            break
+    assert phases == ["ramp-out", "drive", "settle", "ramp-in", "over"], phases
+    assert worst <= 0.005, worst
+    assert h.world.base_poses[0].base == pytest.approx(site)
+    assert float(np.linalg.norm(h.coordinator.placement.bases[0] - np.asarray(site))) <= 0.010

@@ -13,6 +13,7 @@ from agents.core import AgentCore, Frame, module_info
 from agents.hardware import Basic
 from coordinator.commands import Commands
 from coordinator.core import CoordinatorCore, CycleOutput
+from coordinator.rig_commands import BENCH_COMMANDS
 from schemas.frames import tilt_from_gravity
 from schemas.messages import ModuleState, OperatorCommand, OperatorReply, TensionSetpoint
 from schemas.rig import Rig
@@ -69,6 +70,8 @@ class Harness:
 
     def command(self, name: str, **args: Any) -> OperatorReply:
         """An operator command, as the coordinator's queryable would carry it out now."""
+        if name in BENCH_COMMANDS:
+            return BENCH_COMMANDS[name](self.coordinator, OperatorCommand(name, args), self.t)
         return self.commands.execute(OperatorCommand(name, args), self.t)
 
     def step(self) -> None:

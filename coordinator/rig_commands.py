@@ -1,0 +1,152 @@
+"""The rig's own operator commands, pure: where the modules stand (``place``), the
+coordinator's cable verdicts (``reset``), the readings at rest (``rest``), and a module's
+relocation (``relocate``, the harness's only so far: issue 31). Each takes the coordinator's
+core, the command and the time, and answers an OperatorReply; a bad one changes nothing."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from coordinator.commands import CommandError, positive_arg, vector_arg
+from schemas.messages import CoordinatorMode, OperatorCommand, OperatorReply
+
+if TYPE_CHECKING:
+    from coordinator.core import CoordinatorCore
+
+
+def _modules(core: CoordinatorCore, command: OperatorCommand, default: str | None = None
+             ) -> list[str]:
+    named = command.args.get("modules", default)
+    if not isinstance(named, str) or not named:
+        raise CommandError("args.modules must be module ids separated by commas")
+    modules = named.split(",")
+    unknown = [m for m in modules if m not in core.rig.module_ids]
+    if unknown:  # nothing is done unless every module named is the rig's
+        raise CommandError(f"no module {', '.join(unknown)} in rig {core.rig.name}")
+    return modules
+
+
+def place(core: CoordinatorCore, command: OperatorCommand, now: float) -> OperatorReply:
+    """``place`` {``modules``: "id,id,...", ``bases``: [[x, y, z], ...] (m, world),
+    ``headings``: [rad, ...], ``length_offsets``: [m, ...], ``watch``: bool (default
+    false)}: where those modules stand now and what their length readings lack
+    (``co3mandr calibrate`` between its poses; all or none); ``watch``: the base poses are
+    known now, the anchor watch starts (as ``[safety] anchor_watch``)."""
+    a = command.args
+    try:
+        modules = _modules(core, command)
+        watch = a.get("watch", False)
+        if not isinstance(watch, bool):
+            raise CommandError("args.watch must be true or false")
+        try:
+            problem = core.place(modules, np.asarray(a.get("bases"), dtype=float),
+                                 np.asarray(a.get("headings"), dtype=float),
+                                 np.asarray(a.get("length_offsets"), dtype=float), watch)
+        except (TypeError, ValueError):
+            raise CommandError(f"args.bases must be {len(modules)} [x, y, z] (m), "
+                               f"args.headings and args.length_offsets {len(modules)} "
+                               "numbers each") from None
+        if problem:
+            raise CommandError(problem)
+    except CommandError as exc:
+        return OperatorReply(ok=False, message=f"place: {exc}")
+    return OperatorReply(ok=True, message=f"placed {', '.join(modules)}"
+                         + ("; the anchor watch is on" if core.watching else ""))
+
+
+def reset(core: CoordinatorCore, command: OperatorCommand, now: float) -> OperatorReply:
+    """``reset`` {``modules``: "id,id,..." (default all)}: forget this coordinator's own
+    broken-cable verdicts of those modules (each module resets its own faults)."""
+    try:
+        modules = _modules(core, command, ",".join(core.rig.module_ids))
+    except CommandError as exc:
+        return OperatorReply(ok=False, message=f"reset: {exc}")
+    refused = [f"{m}: {why}" for m in modules if (why := core.reset(m))]
+    if refused:
+        return OperatorReply(ok=False, message="reset refused: " + "; ".join(refused))
+    return OperatorReply(ok=True, message=f"reset {', '.join(modules)}")
+
+
+def rest(core: CoordinatorCore, command: OperatorCommand, now: float) -> OperatorReply:
+    """``rest``: each module's mean reading at rest before the lift
+    (:meth:`coordinator.placement.RestPose.readings`)."""
+    readings = core.rest.readings()
+    return OperatorReply(ok=bool(readings), message=f"{len(readings)} modules read at rest"
+                         if readings else "no readings at rest (the rig was at work when "
+                         "this coordinator started)",
+                         data={"modules": ",".join(readings),
+                               "readings": [list(r) for r in readings.values()]})
+
+
+RELOCATION_MARGIN = 20.0  # N: the least a relocation leaves each other cable inside its bounds
+
+
+def relocate(core: CoordinatorCore, command: OperatorCommand, now: float) -> OperatorReply:
+    """``relocate`` {``module``: id, ``to``: [x, y, z] (m, world: one of its sites),
+    ``heading``: rad (default: the one it has), ``margin``: N (default
+    :data:`RELOCATION_MARGIN`)}: move a module's base while the others hold the payload
+    (issue 31): checked first along the whole way (:class:`RelocationCheck`), refused with the
+    reason where the others cannot carry it; then its share ramps out, its base drives, its
+    new base is estimated and its share ramps back in (:class:`Relocation`)."""
+    from coordinator.relocation import Relocation, RelocationCheck
+    from schemas.profiles import trapezoid_time
+
+    a = command.args
+    try:
+        if core.mode is not CoordinatorMode.ACTIVE:
+            raise CommandError(f"the coordinator is {core.mode}: a base moves only while the "
+                               "payload is held")
+        if core.relocation is not None:
+            raise CommandError(f"module {core.relocation.module_id}'s relocation is under way")
+        module_id = a.get("module")
+        if not isinstance(module_id, str) or module_id not in core.rig.module_ids:
+            raise CommandError(f"args.module must be a module of rig {core.rig.name}, got "
+                               f"{module_id!r}")
+        spec = core.rig.module(module_id)
+        if spec.mobility is None:
+            raise CommandError(f"module {module_id} has no mobile base ([modules.mobile])")
+        if module_id not in core.membership.active:
+            raise CommandError(f"module {module_id} is not a member")
+        site = vector_arg(a, "to", 3)
+        if not any(np.linalg.norm(site - np.asarray(s)) <= 1e-3 for s in spec.mobility.sites):
+            raise CommandError(f"args.to must be one of module {module_id}'s sites: "
+                               + "; ".join(str(list(s)) for s in spec.mobility.sites))
+        i = core.placement.index[module_id]
+        heading = float(a.get("heading", float(core.placement.headings[i])))
+        margin = positive_arg(a, "margin", "N") or RELOCATION_MARGIN
+        base = core.placement.bases[i].copy()
+        found = RelocationCheck(core.rig, core.reach.solver).check(
+            module_id, core.placement.anchors, core.estimator.position,
+            core.estimator.rotation, [base.tolist(), site.tolist()],
+            float(core.placement.headings[i]),
+            heading, margin, members=core.membership.active)
+        if not found.ok:
+            raise CommandError(f"refused: {found.reason}")
+    except CommandError as exc:
+        return OperatorReply(ok=False, message=f"relocate: {exc}")
+    m = spec.mobility
+    drive = trapezoid_time(float(np.linalg.norm(site - base)), m.speed, m.acceleration)
+    core.relocation = Relocation(core.rig, module_id, site.tolist(), heading, drive, now,
+                                 core.membership, core.placement, core.estimator)
+    return OperatorReply(ok=True, message=f"relocating {module_id}: its share ramps out, its "
+                         f"base drives {float(np.linalg.norm(site - base)):.2f} m in "
+                         f"{drive:.1f} s, then its new base is found and it ramps back in "
+                         f"(the others keep {found.headroom:.0f} N below their ceilings)",
+                         data={"duration_s": drive + 2 * core.rig.safety.ramp_in,
+                               "headroom": found.headroom})
+
+
+RigCommand = Callable[["CoordinatorCore", OperatorCommand, float], OperatorReply]
+
+RIG_COMMANDS: dict[str, RigCommand] = {"place": place, "reset": reset, "rest": rest}
+"""The commands on the rig itself (not motions), which a standing-by coordinator answers too.
+
+``relocate`` is not among them yet: no module reports its base's odometry over the wire, so
+a relocation asked of a process would only hold the module at its floor (issue 31: the
+harness runs it, its vehicles in-process)."""
+
+BENCH_COMMANDS: dict[str, RigCommand] = {**RIG_COMMANDS, "relocate": relocate}
+"""The rig's commands the in-process harness answers (:class:`co3mandr.bench.harness`)."""
