@@ -11,7 +11,14 @@ import pytest
 
 from co3mandr.bench.harness import Harness
 from coordinator.calibration import DIRECTION_SIGMA, LENGTH_SIGMA
-from coordinator.relocation import PATH_STEP, Pointing, RelocationCheck, estimate_base
+from coordinator.relocation import (
+    ARRIVAL_SLACK,
+    PATH_STEP,
+    Phase,
+    Pointing,
+    RelocationCheck,
+    estimate_base,
+)
 from schemas.frames import base_rotation, exit_point, rpy_to_matrix
 from schemas.messages import CoordinatorMode
 from schemas.rig import Mobility, Rig
@@ -213,3 +220,22 @@ def test_the_relocate_command_moves_a_base_and_holds_the_payload(paper_rig: Rig)
     assert worst <= 0.005, worst
     assert h.world.base_poses[0].base == pytest.approx(site)
     assert float(np.linalg.norm(h.coordinator.placement.bases[0] - np.asarray(site))) <= 0.010
+
+
+def test_a_base_that_does_not_arrive_leaves_its_module_at_its_floor(paper_rig: Rig) -> None:
+    """No vehicle answers the drive: after its time and 5 s more the relocation is stuck,
+    its module held at its floor, the payload held by the others."""
+    module, site = "left-up", (-3.0, 0.0, 0.0)
+    h = Harness(_mobile(paper_rig, module, site), latency_steps=1, bus_latency_steps=1)
+    h.run(8.0)
+    held = h.world.position.copy()
+    reply = h.command("relocate", module=module, to=list(site))
+    assert reply.ok, reply.message
+    relocation = h.coordinator.relocation
+    assert relocation is not None
+    h.run(2 * paper_rig.safety.ramp_in + relocation.drive_time + ARRIVAL_SLACK + 0.5)
+    assert relocation.phase is Phase.STUCK
+    assert h.coordinator.mode is CoordinatorMode.ACTIVE
+    floor = paper_rig.module(module).t_min
+    assert abs(h.world.tensions[0] - floor) < 0.2 * floor
+    assert float(np.linalg.norm(h.world.position - held)) <= 0.005
