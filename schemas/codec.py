@@ -22,7 +22,7 @@ from typing import Any, ClassVar, Self
 import msgpack
 
 from schemas.errors import SchemaError
-from schemas.fields import FieldCheck
+from schemas.fields import MAX_MEMBERS, FieldCheck, with_fast_path
 
 SCHEMA_VERSION = 1
 """Major version of the wire contract. Backward-compatible additions keep it."""
@@ -231,6 +231,29 @@ def checks_of(cls: type) -> dict[str, tuple[FieldCheck, bool]]:
             checks[f.name] = (f.metadata["check"], required)
         _CHECK_CACHE[cls] = checks
     return checks
+
+
+def message_list(cls: type[Message], max_len: int = MAX_MEMBERS) -> FieldCheck:
+    """A list of at most ``max_len`` messages of ``cls`` (each a map, as on its own key), no
+    two with the same ``id``; a bad one's SchemaError names its place in the list."""
+
+    def check(msg: str, name: str, raw: Any) -> tuple[Message, ...]:
+        if not isinstance(raw, list | tuple):
+            raise SchemaError(msg, name, f"must be a list, got {type(raw).__name__}")
+        if len(raw) > max_len:
+            raise SchemaError(msg, name, f"must have at most {max_len} elements")
+        out = []
+        for i, item in enumerate(raw):
+            try:
+                out.append(item if isinstance(item, cls) else cls.from_dict(item))
+            except SchemaError as exc:
+                raise SchemaError(msg, f"{name}[{i}]", str(exc)) from None
+        ids = [getattr(m, "id", None) for m in out]
+        if len(set(ids)) != len(ids):
+            raise SchemaError(msg, name, "must not repeat a module's id")
+        return tuple(out)
+
+    return with_fast_path(check, "messages", cls=cls, max_len=max_len)
 
 
 def decode_map(payload: bytes) -> Mapping[str, Any]:

@@ -11,12 +11,9 @@ import re
 from collections.abc import Callable
 from dataclasses import field
 from enum import StrEnum
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from schemas.errors import SchemaError
-
-if TYPE_CHECKING:
-    from schemas.codec import Message
 
 ID_PATTERN = re.compile(r"[a-z0-9_-]{1,64}")
 MAX_MEMBERS = 256
@@ -43,7 +40,7 @@ def f64(lo: float = -math.inf, hi: float = math.inf) -> FieldCheck:
             raise SchemaError(msg, name, f"must be in [{lo}, {hi}], got {value}")
         return value
 
-    return _fast(check, "float", lo=lo, hi=hi)
+    return with_fast_path(check, "float", lo=lo, hi=hi)
 
 
 def i64(lo: int = 0, hi: int = 2**63 - 1) -> FieldCheck:
@@ -56,7 +53,7 @@ def i64(lo: int = 0, hi: int = 2**63 - 1) -> FieldCheck:
             raise SchemaError(msg, name, f"must be in [{lo}, {hi}], got {raw}")
         return raw
 
-    return _fast(check, "int", lo=lo, hi=hi)
+    return with_fast_path(check, "int", lo=lo, hi=hi)
 
 
 def _boolean(msg: str, name: str, raw: Any) -> bool:
@@ -65,13 +62,13 @@ def _boolean(msg: str, name: str, raw: Any) -> bool:
     return raw
 
 
-def _fast(check: FieldCheck, kind: str, **params: Any) -> FieldCheck:
-    """Mark a check with what the generated decoder may test inline (see ``_codec``)."""
+def with_fast_path(check: FieldCheck, kind: str, **params: Any) -> FieldCheck:
+    """Mark a check with what the generated decoder may test inline (:mod:`schemas.codec`)."""
     check.fast = (kind, params)  # type: ignore[attr-defined]
     return check
 
 
-boolean = _fast(_boolean, "bool")
+boolean = with_fast_path(_boolean, "bool")
 """A msgpack boolean."""
 
 
@@ -87,7 +84,7 @@ def text(max_len: int = 256, pattern: re.Pattern[str] | None = None) -> FieldChe
             raise SchemaError(msg, name, f"must match {pattern.pattern}, got {raw!r}")
         return raw
 
-    return _fast(check, "str", max_len=max_len, pattern=pattern)
+    return with_fast_path(check, "str", max_len=max_len, pattern=pattern)
 
 
 ident = text(64, ID_PATTERN)
@@ -105,7 +102,7 @@ def choice(enum: type[StrEnum]) -> FieldCheck:
             allowed = ", ".join(e.value for e in enum)
             raise SchemaError(msg, name, f"must be one of {allowed}, got {raw!r}") from None
 
-    return _fast(check, "enum", values={e.value: e for e in enum})
+    return with_fast_path(check, "enum", values={e.value: e for e in enum})
 
 
 def vector(
@@ -127,7 +124,7 @@ def vector(
             raise SchemaError(msg, name, "must be a unit vector")
         return values
 
-    return _fast(check, "vector", n=n, max_len=max_len, unit=unit, lo=lo, hi=hi)
+    return with_fast_path(check, "vector", n=n, max_len=max_len, unit=unit, lo=lo, hi=hi)
 
 
 def id_list(msg: str, name: str, raw: Any) -> tuple[str, ...]:
@@ -153,29 +150,6 @@ def text_list(msg: str, name: str, raw: Any) -> tuple[str, ...]:
 
 
 text_list.fast = ("empty-list", {})  # type: ignore[attr-defined]
-
-
-def message_list(cls: type[Message], max_len: int = MAX_MEMBERS) -> FieldCheck:
-    """A list of at most ``max_len`` messages of ``cls`` (each a map, as on its own key), no
-    two with the same ``id``; a bad one's SchemaError names its place in the list."""
-
-    def check(msg: str, name: str, raw: Any) -> tuple[Message, ...]:
-        if not isinstance(raw, list | tuple):
-            raise SchemaError(msg, name, f"must be a list, got {type(raw).__name__}")
-        if len(raw) > max_len:
-            raise SchemaError(msg, name, f"must have at most {max_len} elements")
-        out = []
-        for i, item in enumerate(raw):
-            try:
-                out.append(item if isinstance(item, cls) else cls.from_dict(item))
-            except SchemaError as exc:
-                raise SchemaError(msg, f"{name}[{i}]", str(exc)) from None
-        ids = [getattr(m, "id", None) for m in out]
-        if len(set(ids)) != len(ids):
-            raise SchemaError(msg, name, "must not repeat a module's id")
-        return tuple(out)
-
-    return _fast(check, "messages", cls=cls, max_len=max_len)
 
 
 MAX_ROWS = 10000  # rows of a list-of-lists argument

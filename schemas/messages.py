@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from enum import StrEnum
 from typing import Any, ClassVar
 
-from schemas.codec import Message
+from schemas.codec import Message, message_list
 from schemas.errors import SchemaError
 from schemas.fields import (
     FORCE,
@@ -27,7 +27,6 @@ from schemas.fields import (
     f64,
     id_list,
     ident,
-    message_list,
     spec,
     text,
     text_list,

@@ -85,7 +85,8 @@ def test_the_controller_does_not_know_it_is_simulated(package: str) -> None:
 
 def import_graph(root: Path) -> dict[str, set[str]]:
     """Every module of ours and the modules of ours it imports (anywhere in it, a function's
-    body too, but not under ``if TYPE_CHECKING:``), by dotted name."""
+    body and under ``if TYPE_CHECKING:`` too: a circle through a type couples its modules as
+    much), by dotted name."""
     modules = {}
     for package in PACKAGES:
         for path in sorted((root / package).rglob("*.py")):
@@ -95,13 +96,8 @@ def import_graph(root: Path) -> dict[str, set[str]]:
     graph: dict[str, set[str]] = {}
     for name, path in modules.items():
         tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
-        typing_only = {id(n) for node in ast.walk(tree) if isinstance(node, ast.If)
-                       and ast.unparse(node.test).endswith("TYPE_CHECKING")
-                       for child in node.body for n in ast.walk(child)}
         found = set()
         for node in ast.walk(tree):
-            if id(node) in typing_only:
-                continue
             if isinstance(node, ast.Import):
                 names = [a.name for a in node.names]
             elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
@@ -151,8 +147,12 @@ def test_an_import_circle_is_named(tmp_path: Path) -> None:
         "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from coordinator.a import y\n")
     (tmp_path / "coordinator" / "__init__.py").write_text("from coordinator import d\n")
     (tmp_path / "coordinator" / "d.py").write_text("from coordinator import c\n")
-    assert circles(import_graph(tmp_path)) == [["coordinator.a", "coordinator.b",
-                                                "coordinator.a"]]
+    (tmp_path / "coordinator" / "e.py").write_text(
+        "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from coordinator.f import y\n")
+    (tmp_path / "coordinator" / "f.py").write_text("from coordinator.e import z\n")
+    assert circles(import_graph(tmp_path)) == [
+        ["coordinator.a", "coordinator.b", "coordinator.a"],
+        ["coordinator.e", "coordinator.f", "coordinator.e"]]
 
 
 MOST_LINES = 420
