@@ -111,7 +111,7 @@ def relocate(core: CoordinatorCore, command: OperatorCommand, now: float) -> Ope
         if module_id not in core.membership.active:
             raise CommandError(f"module {module_id} is not a member")
         site = vector_arg(a, "to", 3)
-        if not any(np.linalg.norm(site - np.asarray(s)) <= 1e-3 for s in spec.mobility.sites):
+        if spec.mobility.site_of(site) is None:
             raise CommandError(f"args.to must be one of module {module_id}'s sites: "
                                + "; ".join(str(list(s)) for s in spec.mobility.sites))
         i = core.placement.index[module_id]

@@ -29,6 +29,7 @@ DOF_PRESETS: dict[str, tuple[int, ...]] = {
 }
 
 GRAVITY = 9.81
+SITE_TOLERANCE = 1e-3  # m: a place within this of a mobile base's site is that site
 
 
 @dataclass(frozen=True, slots=True)
@@ -92,6 +93,14 @@ class Mobility:
     speed: float
     acceleration: float
     sites: tuple[tuple[float, float, float], ...] = ()
+
+    def site_of(self, point: Sequence[float] | np.ndarray) -> int | None:
+        """The index of the site ``point`` (world, m) is, within :data:`SITE_TOLERANCE`;
+        None for a place that is none of its sites."""
+        for k, site in enumerate(self.sites):
+            if math.dist(site, point) <= SITE_TOLERANCE:
+                return k
+        return None
 
 
 @dataclass(frozen=True, slots=True)

@@ -287,7 +287,7 @@ def _read_mobility(t: Table, base: tuple[float, float, float] | None) -> Mobilit
         raise m.error("sites", f"must be a list of [x, y, z] (m), got {sites_raw!r}")
     sites = [_site(m, k, value) for k, value in enumerate(sites_raw)]
     m.finish()
-    if base not in sites:
+    if Mobility(speed, acceleration, tuple(sites)).site_of(base) is None:
         sites.insert(0, base)
     return Mobility(speed, acceleration, tuple(sites))
 

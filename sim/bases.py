@@ -20,8 +20,6 @@ from schemas.odometry import Odometry
 from schemas.profiles import ramp_fraction, trapezoid, trapezoid_time
 from schemas.rig import Mobility
 
-SITE_TOLERANCE = 1e-3  # m: a target within this of a site is that site
-
 
 @dataclass(frozen=True, slots=True)
 class _Drive:
@@ -47,14 +45,8 @@ class MobileBase:
         self.odometry_position = self.position.copy()
         self.odometry_heading = self.heading
         self.driven = 0.0  # m, since it was set down
-        self.site = self._site_of(self.position)
+        self.site = mobility.site_of(self.position)
         self._drive: _Drive | None = None
-
-    def _site_of(self, position: np.ndarray) -> int | None:
-        for k, site in enumerate(self.mobility.sites):
-            if float(np.linalg.norm(np.asarray(site) - position)) <= SITE_TOLERANCE:
-                return k
-        return None
 
     @property
     def moving(self) -> bool:
@@ -66,7 +58,7 @@ class MobileBase:
         (rad); returns the drive's duration (s). ValueError for a place that is not one of
         its sites, or while it drives."""
         goal = np.asarray(site, dtype=float)
-        k = self._site_of(goal)
+        k = self.mobility.site_of(goal)
         if k is None:
             raise ValueError(f"({', '.join(f'{v:g}' for v in goal)}) is not one of the base's "
                              f"sites ({len(self.mobility.sites)} of them)")
@@ -96,7 +88,7 @@ class MobileBase:
         if s < 1.0:
             return False
         self.position, self._drive = d.goal.copy(), None
-        self.site = self._site_of(self.position)
+        self.site = self.mobility.site_of(self.position)
         return True
 
     def _count(self, moved: np.ndarray, turned: float, heading: float) -> None:

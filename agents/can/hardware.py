@@ -159,12 +159,16 @@ class CanHardware:
 
     def health(self) -> Health:
         """Whether the drive is armed, and why not (its refusal, a bus gone bus-off)."""
-        problem = self.problem
-        if not problem and self.shared is not None and self.shared.off():
-            problem = f"bus: {self.channel} is bus-off"
+        problem = self.problem or self._bus_off()
         return Health(self._armed.is_set(), problem,
                       f"{self.protocol} node {self.node_id} on {self.channel} "
                       f"({self.interface})")
+
+    def _bus_off(self) -> str:
+        """Why the bus hears nothing, when its controller has gone bus-off ("" else)."""
+        if self.shared is not None and self.shared.off():
+            return f"bus: {self.channel} is bus-off"
+        return ""
 
     def disarm(self) -> None:
         """Stop the drive (its brake holds) and arm it no more until :meth:`arm`."""
@@ -195,9 +199,9 @@ class CanHardware:
             # the node reads the world before the sim's step that sends its frames
             self._frame_seq = round(frame.t * self._rate) + 1
         if frame is None:
-            if self._last is not None and self.shared is not None and self.shared.off():
+            if self._last is not None and (off := self._bus_off()):
                 # a controller gone bus-off hears nothing: say why, at once
-                return dataclasses.replace(self._last, fault=f"bus: {self.channel} is bus-off")
+                return dataclasses.replace(self._last, fault=off)
             return None
         assert self.driver is not None, "open() first"
         if not self._armed.is_set():
