@@ -24,6 +24,8 @@ from agents import hardware as hw
 from agents.backends import abilities, backends_with
 from agents.core import AgentCore, module_info
 from agents.hardware import Command, Frame, Hardware
+from agents.vehicle import BaseDriver
+from agents.vehicle import create as create_vehicle
 from runtime.bridge import Bridge, open_bridge
 from runtime.lifecycle import Service
 from runtime.security import Security
@@ -160,6 +162,10 @@ class Agent(Service):
         self.batched = batched
         self._publish: Callable[[ModuleState], None] = _unset
         self._given: list[TensionSetpoint] = []
+        vehicle = create_vehicle(rig, self.spec, bridge)
+        self.base = None if vehicle is None else BaseDriver(
+            rig, self.spec, bridge, vehicle, lambda: self.core.commanding.epoch)
+        """Its mobile base's driver (None: it stands where it was set down)."""
 
     def start(self) -> None:
         """Answer the info queryable, take setpoints, tokens and e-stops, open the hardware,
@@ -179,6 +185,8 @@ class Agent(Service):
             self._publish = b.publisher(keys.module_state(rig, mid)).put
         self.hardware.open()
         self.hardware.arm()
+        if self.base is not None:
+            self.base.start()
         b.publisher(keys.module_info(rig, mid)).put(self.info)
         self._token = b.token(keys.alive_module(rig, mid))
         log.info("agent %s of rig %s up (%s hardware)", mid, rig, self.backend)
@@ -190,8 +198,10 @@ class Agent(Service):
                 **self.query_tasks()}
 
     def query_tasks(self) -> dict[str, Awaitable[object]]:
-        """The tasks beside the tension loop: the stats queries' answers."""
-        return {"stats": self._serve_stats()}
+        """The tasks beside the tension loop: the stats queries' answers, and its mobile
+        base's driver, if it has one."""
+        base = {} if self.base is None else {"base": self.base.run(self._halt)}
+        return {"stats": self._serve_stats(), **base}
 
     async def _serve_stats(self) -> None:
         while not self._halt.is_set():

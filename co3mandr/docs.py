@@ -37,8 +37,9 @@ def design_markdown(text: str) -> str:
     text between its begin line and :data:`DIAGRAM_END`); ValueError if a marker is gone."""
     from agents.modes import AGENT
     from coordinator.modes import COORDINATOR
+    from coordinator.relocation import RELOCATION
 
-    for machine in (AGENT, COORDINATOR):
+    for machine in (AGENT, COORDINATOR, RELOCATION):
         begin = diagram_begin(machine.name)
         head, found, rest = text.partition(begin + "\n")
         _, found_end, tail = rest.partition(DIAGRAM_END)
@@ -243,6 +244,13 @@ MEANING: dict[str, str] = {
     "tilt": "rad: roll and pitch (ModuleState: its base's, from its IMU; SimFault: the tip)",
     "anchor_watch": "why the payload is held for a module whose base moved (\"\": none)",
     "rig_time": "the rig's time at this status: the sim's on its clock, else the coordinator computer's wall clock (Unix time)",
+    "relocation": "relocations this coordinator began (as `motion` counts motions)",
+    "relocating": "the module whose base moves now (\"\": none; the last is over)",
+    "phase": "its relocation's phase (docs/design.md: ramp-out, drive, held, settle, ramp-in, stuck)",
+    "heading": "rad about z (a base's: its x axis's; counted on, not wrapped)",
+    "moving": "the base drives", "order": "`seq` of the BaseDrive it follows (0: none)",
+    "site": "the site to drive to, world frame, m (one of the rig file's)",
+    "go": "true: drive to the site; false: stop where it stands",
     "offset": "an anchor shift's slide, m, world frame",
     "over": "s over which an anchor shift creeps (0: at once)",
 }
@@ -255,6 +263,8 @@ OVERRIDES = {
     "CoordinatorStatus.position": "the estimate's position, m",
     "CoordinatorStatus.quaternion": "the estimate's orientation (w, x, y, z)",
     "TensionSetpoint.tension": "commanded tension, N",
+    "Odometry.position": "the base's position, world frame, m",
+    "Odometry.fault": "why it does not drive as ordered (\"\": it does)",
     "TensionSetpoint.mode": "the coordinator's mode",
     "ModuleState.tension": "measured tension, N",
     "SimDisturbance.wrench": "external wrench on the payload, N and N m",

@@ -50,7 +50,7 @@ from schemas.messages import (
     PoseSource,
     TensionSetpoint,
 )
-from schemas.odometry import Odometry
+from schemas.odometry import BaseDrive, Odometry
 from schemas.rig import Rig
 
 
@@ -63,8 +63,8 @@ class CycleOutput:
     result: TensionResult | None = None
     joined: tuple[str, ...] = ()
     left: tuple[str, ...] = ()
-    drive: tuple[str, tuple[float, ...], float] | None = None
-    """A relocation's ask, once: drive this module's base to this site and heading."""
+    drive: BaseDrive | None = None
+    """A relocation's order to a module's base, once (``co3mandr/R/module/ID/drive``)."""
 
 
 def _six(rows: tuple[int, ...], values: np.ndarray) -> tuple[float, ...]:
@@ -91,7 +91,8 @@ class CoordinatorCore:
         self.placement = Placement(rig)
         self.estimator = PoseEstimator(estimated_dof(rig.dof), rig.payload.home_position,
                                        rpy_to_matrix(rig.payload.home_rpy))
-        self.reach = Reach(rig)  # its own warm solver: checks do not disturb the cycle's
+        self.reach = Reach(rig, anchors=self.placement.anchors)  # its own warm solver: checks
+        # do not disturb the cycle's; the exit points where the placement has them now
         self.director = MotionDirector(rig, self.estimator, self.reach.box)
         self.allocation = Allocation(rig, epoch, backend)
         self.watch = AnchorWatch(estimated_dof(rig.dof))
@@ -105,6 +106,8 @@ class CoordinatorCore:
         self._last_cycle: float | None = None
         self._mocap_t = -math.inf
         self.relocation: Relocation | None = None  # a module's base moving (issue 31)
+        self.relocations = 0  # relocations begun (:meth:`relocate`)
+        self._orders = 0  # BaseDrive orders sent
 
     # ------------------------------------------------------------------ inputs
 
@@ -136,6 +139,11 @@ class CoordinatorCore:
     def on_estop(self, engage: bool) -> None:
         """An e-stop locks every cable until it is released."""
         self.estopped = engage
+
+    def relocate(self, relocation: Relocation) -> None:
+        """A relocation begins (checked by the ``relocate`` command)."""
+        self.relocation = relocation
+        self.relocations += 1
 
     def reset(self, module_id: str) -> str:
         """A module's fault reset on the coordinator's side (:meth:`Membership.reset`)."""
@@ -193,17 +201,18 @@ class CoordinatorCore:
         return out
 
     def _relocate(self, now: float, out: CycleOutput) -> None:
-        """The relocation's cycle (:class:`~coordinator.relocation.Relocation`): its ask to
-        drive goes out once; once done it is over (a stuck one stays, its module held at
-        its floor)."""
+        """The relocation's cycle (:class:`~coordinator.relocation.Relocation`) while the rig
+        runs: its order to its base goes out once; once done it is over (a stuck one stays,
+        its module held at its floor)."""
         r = self.relocation
         assert r is not None
-        if self.mode is not CoordinatorMode.ACTIVE:
-            return  # an e-stop or a loss holds it where it is
-        if r.step(now) is Phase.DONE:
+        if self.mode is CoordinatorMode.ACTIVE and r.step(now) is Phase.DONE:
             self.relocation = None
-        if r.drive is not None:
-            out.drive, r.drive = (r.module_id, *r.drive), None
+        if r.order is not None:
+            self._orders += 1
+            o = r.order
+            out.drive, r.order = BaseDrive(id=r.module_id, epoch=self.epoch, seq=self._orders,
+                                           site=o.site, heading=o.heading, go=o.go), None
 
     def _at_rest(self, ids: tuple[str, ...], states: list[ModuleState], now: float) -> bool:
         """Before its first lift, while every member is in STANDBY (holding its floor, never
@@ -307,15 +316,23 @@ class CoordinatorCore:
         if edge is None:
             return
         self.mode = CoordinatorMode(edge.target)
+        if self.relocation is not None and self.mode is CoordinatorMode.SAFE:
+            self.relocation.stop(now)  # its base stops where it is
         if edge.action is Action.LOSE:
             self.director.lost = self.director.source is not None
             self.allocation.pid.reset()
         elif edge.action is Action.RESUME:
+            placed = self.membership.placed(ids)
             for module_id in ids:
-                self.membership.join(module_id, now)
+                if module_id in placed:
+                    self.membership.join(module_id, now)
+                else:  # a moving base's module: down to its floor anew, from what it holds
+                    self.membership.begin_move(module_id, now)
                 self.allocation.forget(module_id)
             self.allocation.pid.reset()
             self.director.lift(now)
+            if self.relocation is not None:
+                self.relocation.release(now)
 
     # ------------------------------------------------------------------ outputs
 
@@ -369,4 +386,7 @@ class CoordinatorCore:
                       if m.out_reason and i not in ids),
             clock=clock, realtime_factor=realtime_factor,
             qp_target=qp_target or self.rig.rates.qp, loop_target=self.rig.rates.tension,
-            late_cycles=late_cycles, anchor_watch=self.watch.reason, rig_time=rig_time)
+            late_cycles=late_cycles, anchor_watch=self.watch.reason, rig_time=rig_time,
+            relocation=self.relocations,
+            relocating=self.relocation.module_id if self.relocation is not None else "",
+            phase=str(self.relocation.phase) if self.relocation is not None else "")

@@ -27,6 +27,7 @@ from coordinator.placement import Placement
 from coordinator.qp import TensionSolver
 from coordinator.statics import rig_solver
 from schemas.frames import base_rotation, exit_point
+from schemas.machine import Edge, Machine
 from schemas.odometry import Odometry
 from schemas.rig import Rig
 
@@ -200,15 +201,53 @@ def estimate_base(rig: Rig, module_id: str, tilt: tuple[float, float],
 
 
 class Phase(StrEnum):
-    """Where a relocation stands."""
+    """Where a relocation stands: the moving module's mode (:data:`RELOCATION`)."""
 
     RAMP_OUT = "ramp-out"  # the module's share goes down to its floor
     DRIVE = "drive"  # its base drives to its new site (its odometry followed)
+    HELD = "held"  # the rig stopped while it drove: its base stands where it was stopped
     SETTLE = "settle"  # its base stands: its cable read against the payload's pose
     RAMP_IN = "ramp-in"  # its new base placed: its share ramps back in
     DONE = "done"
     STUCK = "stuck"  # its base did not arrive in time: it stays at its floor, out of the QP
 
+
+class Event(StrEnum):
+    """What a relocation's cycle knows."""
+
+    FLOOR = "its share is at its floor"
+    STANDS = "its base stands again"
+    LATE = "not arrived in its time"
+    READ = "its cable read"
+    RAMPED = "ramped back in"
+    STOP = "the rig stops"  # an e-stop, or the others cannot carry (the coordinator SAFE)
+    RELEASE = "the rig resumes"
+
+
+class Act(StrEnum):
+    """What an edge orders besides changing the phase."""
+
+    DRIVE = "order its base to its site"
+    STOP_BASE = "order its base to stop"
+    PLACE = "place its new base, ramp it in"
+    FORGET = "read its cable anew"
+
+
+RELOCATION = Machine("relocation", (
+    Edge(Phase.RAMP_OUT, Event.FLOOR, Phase.DRIVE, Act.DRIVE),
+    Edge(Phase.DRIVE, Event.STANDS, Phase.SETTLE),
+    Edge(Phase.DRIVE, Event.LATE, Phase.STUCK, Act.STOP_BASE),
+    Edge(Phase.DRIVE, Event.STOP, Phase.HELD, Act.STOP_BASE),
+    Edge(Phase.HELD, Event.RELEASE, Phase.DRIVE, Act.DRIVE),
+    Edge(Phase.SETTLE, Event.RELEASE, Phase.SETTLE, Act.FORGET),
+    Edge(Phase.SETTLE, Event.READ, Phase.RAMP_IN, Act.PLACE),
+    Edge(Phase.RAMP_IN, Event.RAMPED, Phase.DONE),
+))
+"""A relocation's phases (docs/design.md draws them from this table). While the rig is
+stopped (the coordinator SAFE) a relocation takes no step but :attr:`Event.STOP` and
+:attr:`Event.RELEASE`: a share ramping out or in goes on with the coordinator's own
+resumption, a base driving stops where it is and drives on once released, readings taken
+while stopped are taken anew, and the time a base is given to arrive does not run."""
 
 SETTLE_TIME = 0.25  # s of readings averaged for the new base's estimate
 ODOMETRY_PRIOR = 0.05  # of the distance driven: the odometry's position, one sigma
@@ -216,11 +255,21 @@ ODOMETRY_HEADING_PRIOR = 2.0  # deg: its heading, one sigma
 ARRIVAL_SLACK = 5.0  # s a drive may take beyond its planned time before it is given up
 
 
+@dataclass(frozen=True, slots=True)
+class Order:
+    """What a relocation orders its base: to ``site`` and ``heading``, or (``go`` False) to
+    stop."""
+
+    site: tuple[float, float, float]
+    heading: float
+    go: bool = True
+
+
 class Relocation:
-    """One module's relocation, pure (issue 31): ramp its share out to its floor, have its
-    base driven to ``site`` and ``heading`` (:attr:`drive`, which the caller hands to the
-    base's vehicle or crew once, then clears), follow its odometry while it drives, read its
-    cable against the payload's pose once it stands, estimate its new base
+    """One module's relocation, pure (issue 31), by the table :data:`RELOCATION`: ramp its
+    share out to its floor, order its base to ``site`` and ``heading`` (:attr:`order`, which
+    the caller hands to the base's vehicle once, then clears), follow its odometry while it
+    drives, read its cable against the payload's pose once it stands, estimate its new base
     (:func:`estimate_base`, the odometry the prior) and ramp it back in. ``membership``,
     ``placement`` and ``estimator`` are the coordinator's parts; ``drive_time`` the drive's
     planned time (s)."""
@@ -229,48 +278,90 @@ class Relocation:
                  drive_time: float, now: float, membership: Membership,
                  placement: Placement, estimator: PoseEstimator) -> None:
         self.rig, self.module_id = rig, module_id
-        self.site = tuple(float(v) for v in site)
+        x, y, z = (float(v) for v in site)
+        self.site = (x, y, z)
         self.heading = float(heading)
         self.drive_time = drive_time
         self.membership, self.placement, self.estimator = membership, placement, estimator
         self.phase = Phase.RAMP_OUT
-        self.drive: tuple[tuple[float, ...], float] | None = None
+        self.taken: list[Edge] = []  # the edges of :data:`RELOCATION` taken, in order
+        self.order: Order | None = None
         self.found: BaseEstimate | None = None
         self._since = now
+        self._driven_for = 0.0  # s its base drove before the last stop
         self._moving_seen = False
         self._odometry: Odometry | None = None
         self._readings: list[tuple[np.ndarray, float, np.ndarray]] = []
         self._start = placement.bases[placement.index[module_id]].copy()
         membership.begin_move(module_id, now)
 
+    @property
+    def over(self) -> bool:
+        """Done, or stuck (its module then stays at its floor until it is placed anew)."""
+        return self.phase in (Phase.DONE, Phase.STUCK)
+
     def on_odometry(self, odometry: Odometry) -> None:
         """The base's newest odometry."""
         self._odometry = odometry
 
     def step(self, now: float) -> Phase:
-        """One coordinator cycle of the relocation; its phase after it."""
-        if self.phase is Phase.RAMP_OUT and self.membership.moved(self.module_id, now):
-            self.phase, self._since = Phase.DRIVE, now
-            self.drive = (self.site, self.heading)
-        elif self.phase is Phase.DRIVE:
+        """One coordinator cycle of the relocation while the rig runs; its phase after it."""
+        phase = self.phase
+        if phase is Phase.RAMP_OUT and self.membership.moved(self.module_id, now):
+            self._take(Event.FLOOR, now)
+        elif phase is Phase.DRIVE:
             self._follow(now)
-        elif self.phase is Phase.SETTLE:
+        elif phase is Phase.SETTLE:
             self._settle(now)
-        elif self.phase is Phase.RAMP_IN and \
-                now - self._since >= self.rig.safety.ramp_in:
-            self.phase = Phase.DONE
+        elif phase is Phase.RAMP_IN and now - self._since >= self.rig.safety.ramp_in:
+            self._take(Event.RAMPED, now)
         return self.phase
+
+    def stop(self, now: float) -> None:
+        """The rig stopped (the coordinator went SAFE)."""
+        self._take(Event.STOP, now)
+
+    def release(self, now: float) -> None:
+        """The rig resumed (the coordinator ACTIVE again)."""
+        self._take(Event.RELEASE, now)
+
+    def _take(self, event: Event, now: float) -> None:
+        """Take the table's edge for ``event`` in this phase, if there is one: the one place
+        the phase changes."""
+        edge = RELOCATION.next(self.phase, event)
+        if edge is None:
+            return
+        if self.phase is Phase.DRIVE:
+            self._driven_for += now - self._since
+        self.taken.append(edge)
+        self.phase, self._since = Phase(edge.target), now
+        if edge.action is Act.DRIVE:
+            self.order = Order(self.site, self.heading)
+            self._moving_seen = False  # it stands once it has driven on this order
+        elif edge.action is Act.STOP_BASE:
+            o = self._odometry
+            self.order = Order(o.position if o is not None else self.site, self.heading,
+                               go=False)
+        elif edge.action is Act.FORGET:
+            self._readings.clear()
+        elif edge.action is Act.PLACE:
+            assert self.found is not None
+            self.placement.set_base(self.module_id, np.asarray(self.found.base),
+                                    self.found.heading)
+            self.membership.end_move(self.module_id, now)
 
     def _follow(self, now: float) -> None:
         o = self._odometry
+        if o is not None and (o.moving or self._moving_seen):
+            self.placement.set_base(self.module_id, np.asarray(o.position), o.heading)
         if o is not None and o.moving:
             self._moving_seen = True
-            self.placement.set_base(self.module_id, np.asarray(o.position), o.heading)
-        elif o is not None and self._moving_seen:
-            self.placement.set_base(self.module_id, np.asarray(o.position), o.heading)
-            self.phase, self._since = Phase.SETTLE, now
-        if self.phase is Phase.DRIVE and now - self._since > self.drive_time + ARRIVAL_SLACK:
-            self.phase = Phase.STUCK  # it stays at its floor: the others hold the payload
+        elif o is not None and self._moving_seen and math.dist(o.position, self.site) <= \
+                3.0 * ODOMETRY_PRIOR * max(math.dist(self._start, self.site), 0.2):
+            self._take(Event.STANDS, now)
+            return
+        if self._driven_for + now - self._since > self.drive_time + ARRIVAL_SLACK:
+            self._take(Event.LATE, now)  # it stays at its floor: the others hold the payload
 
     def _settle(self, now: float) -> None:
         state = self.membership.members[self.module_id].state
@@ -292,6 +383,4 @@ class Relocation:
         self.found = estimate_base(self.rig, self.module_id, state.tilt, o.position, o.heading,
                                    max(ODOMETRY_PRIOR * driven, 0.01),
                                    math.radians(ODOMETRY_HEADING_PRIOR), [pointing])
-        self.placement.set_base(self.module_id, np.asarray(self.found.base), self.found.heading)
-        self.membership.end_move(self.module_id, now)
-        self.phase, self._since = Phase.RAMP_IN, now
+        self._take(Event.READ, now)

@@ -1,6 +1,6 @@
 """The rig's own operator commands, pure: where the modules stand (``place``), the
 coordinator's cable verdicts (``reset``), the readings at rest (``rest``), and a module's
-relocation (``relocate``, the harness's only so far: issue 31). Each takes the coordinator's
+relocation (``relocate``, issue 31). Each takes the coordinator's
 core, the command and the time, and answers an OperatorReply; a bad one changes nothing."""
 
 from __future__ import annotations
@@ -99,12 +99,14 @@ def relocate(core: CoordinatorCore, command: OperatorCommand, now: float) -> Ope
         if core.mode is not CoordinatorMode.ACTIVE:
             raise CommandError(f"the coordinator is {core.mode}: a base moves only while the "
                                "payload is held")
-        if core.relocation is not None:
-            raise CommandError(f"module {core.relocation.module_id}'s relocation is under way")
         module_id = a.get("module")
         if not isinstance(module_id, str) or module_id not in core.rig.module_ids:
             raise CommandError(f"args.module must be a module of rig {core.rig.name}, got "
                                f"{module_id!r}")
+        r = core.relocation
+        if r is not None and not (r.over and r.module_id == module_id):  # a stuck one retried
+            raise CommandError(f"module {r.module_id}'s relocation is "
+                               + ("stuck: relocate it again first" if r.over else "under way"))
         spec = core.rig.module(module_id)
         if spec.mobility is None:
             raise CommandError(f"module {module_id} has no mobile base ([modules.mobile])")
@@ -129,24 +131,20 @@ def relocate(core: CoordinatorCore, command: OperatorCommand, now: float) -> Ope
         return OperatorReply(ok=False, message=f"relocate: {exc}")
     m = spec.mobility
     drive = trapezoid_time(float(np.linalg.norm(site - base)), m.speed, m.acceleration)
-    core.relocation = Relocation(core.rig, module_id, site.tolist(), heading, drive, now,
-                                 core.membership, core.placement, core.estimator)
+    core.relocate(Relocation(core.rig, module_id, site.tolist(), heading, drive, now,
+                             core.membership, core.placement, core.estimator))
     return OperatorReply(ok=True, message=f"relocating {module_id}: its share ramps out, its "
                          f"base drives {float(np.linalg.norm(site - base)):.2f} m in "
                          f"{drive:.1f} s, then its new base is found and it ramps back in "
                          f"(the others keep {found.headroom:.0f} N below their ceilings)",
                          data={"duration_s": drive + 2 * core.rig.safety.ramp_in,
-                               "headroom": found.headroom})
+                               "headroom": found.headroom, "relocation": core.relocations})
 
 
 RigCommand = Callable[["CoordinatorCore", OperatorCommand, float], OperatorReply]
 
-RIG_COMMANDS: dict[str, RigCommand] = {"place": place, "reset": reset, "rest": rest}
-"""The commands on the rig itself (not motions), which a standing-by coordinator answers too.
-
-``relocate`` is not among them yet: no module reports its base's odometry over the wire, so
-a relocation asked of a process would only hold the module at its floor (issue 31: the
-harness runs it, its vehicles in-process)."""
-
-BENCH_COMMANDS: dict[str, RigCommand] = {**RIG_COMMANDS, "relocate": relocate}
-"""The rig's commands the in-process harness answers (:class:`co3mandr.bench.harness`)."""
+RIG_COMMANDS: dict[str, RigCommand] = {"place": place, "reset": reset, "rest": rest,
+                                       "relocate": relocate}
+"""The commands on the rig itself (not motions), which a standing-by coordinator answers too
+(``relocate`` refuses there: it moves a base only while this coordinator holds the
+payload)."""

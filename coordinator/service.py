@@ -25,7 +25,7 @@ from coordinator.rig_commands import RIG_COMMANDS
 from runtime.bridge import Bridge, Publisher, Request, open_bridge
 from runtime.lifecycle import Service
 from runtime.security import Security
-from runtime.threads import Paced, percentiles
+from runtime.threads import Paced, percentiles, rate
 from schemas import keys
 from schemas.errors import SchemaError
 from schemas.link import CoordinatorCycle, SimClock, checked_clock
@@ -41,6 +41,7 @@ from schemas.messages import (
     TensionSetpoint,
     TensionSetpoints,
 )
+from schemas.odometry import Odometry
 from schemas.rig import Rig
 
 log = logging.getLogger("co3mandr.coordinator")
@@ -92,8 +93,8 @@ class Coordinator(Service):
         """Each commanding cycle's parts, us (:data:`CYCLE_PARTS`)."""
         self.cycle_t: collections.deque[float] = collections.deque(maxlen=STATS_WINDOW)
         self._status_every = max(1, round((qp_rate or rig.rates.qp) / rig.rates.status))
-        # by key builder and name: a module's setpoints, or a module computer's batch
-        self._setpoints: dict[tuple[Callable[[str, str], str], str], Publisher] = {}
+        # by key builder and name: a module's setpoints or base orders, or a computer's batch
+        self._publishers: dict[tuple[Callable[[str, str], str], str], Publisher] = {}
         self._computers = {m.id: m.computer for m in rig.modules if m.computer}
         """The module computer of each module that has one: its setpoints go out, and its
         states come in, batched per computer."""
@@ -114,6 +115,7 @@ class Coordinator(Service):
         self._batches = b.inbox(keys.computer_states(rig), ModuleStates, 1024)
         self._infos = b.inbox(f"{keys.PREFIX}/{rig}/module/*/info", ModuleInfo, 256)
         self._mocap = b.inbox(keys.mocap_pose(rig), MocapPose, 64)
+        self._odometry = b.inbox(keys.module_odometry(rig), Odometry, 256)
         self._estops = b.inbox(keys.estop(rig), EStop, 16)
         self._module_tokens = b.tokens(keys.alive_module(rig))
         self._coordinator_tokens = b.tokens(keys.alive_coordinator(rig))
@@ -246,6 +248,12 @@ class Coordinator(Service):
         pose = self._mocap.newest()
         if pose is not None:
             core.on_mocap(pose, now)
+        for key, odometry in self._odometry.drain_keyed():
+            if key.endswith(f"/{odometry.id}/odometry"):
+                core.on_odometry(odometry.id, odometry)
+            else:
+                self.bridge.count_invalid(key, f"odometry of module {odometry.id!r} on another "
+                                               "module's key")
         for estop in self._estops.drain():
             core.on_estop(estop.engage)
         if self.clock == "wall":  # the sim's ticks, ten a second: its real-time factor
@@ -256,12 +264,12 @@ class Coordinator(Service):
                 log.info("the rig's coordinator token went: taking the rig")
                 self.take_rig()
 
-    def _setpoint_publisher(self, name: str, key: Callable[[str, str], str]) -> Publisher:
-        """The publisher of a module's setpoints or of a computer's batch, by its ``name``
-        (made once, on the ``key`` of the rig and that name)."""
-        pub = self._setpoints.get((key, name))
+    def _publisher_for(self, name: str, key: Callable[[str, str], str]) -> Publisher:
+        """The publisher on ``key`` of the rig and ``name`` (a module's setpoints or base
+        orders, a computer's batch), made once."""
+        pub = self._publishers.get((key, name))
         if pub is None:
-            pub = self._setpoints[(key, name)] = self.bridge.publisher(key(self.rig.name, name))
+            pub = self._publishers[(key, name)] = self.bridge.publisher(key(self.rig.name, name))
         return pub
 
     def checked_states(self) -> list[ModuleState]:
@@ -319,12 +327,16 @@ class Coordinator(Service):
             if computer:
                 batches.setdefault(computer, []).append(sp)
             else:
-                self._setpoint_publisher(sp.id, keys.module_setpoint).put(sp)
+                self._publisher_for(sp.id, keys.module_setpoint).put(sp)
         for computer, batch in batches.items():
-            self._setpoint_publisher(computer, keys.computer_setpoints).put(
+            self._publisher_for(computer, keys.computer_setpoints).put(
                 TensionSetpoints(computer=computer, setpoints=tuple(batch)))
         if out.payload is not None:
             self._payload.put(out.payload)
+        if out.drive is not None:
+            self._publisher_for(out.drive.id, keys.module_drive).put(out.drive)
+            log.info("module %s's base ordered %s", out.drive.id, out.drive.site
+                     if out.drive.go else "to stop")
         done = time.perf_counter()
         self.cycle_us.append((done - started) * 1e6)
         parts = self.parts_us
@@ -347,12 +359,7 @@ class Coordinator(Service):
 
     def qp_hz(self) -> float:
         """Cycles per second over the last second."""
-        if len(self.cycle_t) < 2:
-            return 0.0
-        last = self.cycle_t[-1]
-        recent = [t for t in list(self.cycle_t)[-2000:] if last - t <= 1.0]
-        span = recent[-1] - recent[0]
-        return (len(recent) - 1) / span if span > 0 else 0.0
+        return rate(self.cycle_t)
 
     # ------------------------------------------------------------------ operator commands
 

@@ -30,12 +30,15 @@ CHECK_STEP = 0.1  # m between two checked poses along a move
 
 
 class Reach:
-    """The wrench-feasibility test of one rig (a warm solver, the rig's geometry)."""
+    """The wrench-feasibility test of one rig (a warm solver, the rig's geometry): its
+    modules' exit points ``anchors`` (n x 3, the rig's order; default the rig file's), which
+    it reads anew at each test (the coordinator's own array, where bases move)."""
 
-    def __init__(self, rig: Rig, solver: TensionSolver | None = None) -> None:
+    def __init__(self, rig: Rig, solver: TensionSolver | None = None,
+                 anchors: np.ndarray | None = None) -> None:
         self.rig = rig
         self.solver = solver or rig_solver(rig)
-        self._anchors = rig.anchors()
+        self._anchors = rig.anchors() if anchors is None else anchors
         self._attachments = rig.attachments_from_com()
         self._t_min = np.array([m.t_min for m in rig.modules])
         self._t_max = np.array([m.t_max for m in rig.modules])

@@ -11,11 +11,12 @@ its clients' messages under its own name, checks them against the client's name 
 
 Roles (``RULES``):
 
-- ``coordinator``: puts setpoints, status and payload state, holds the coordinator token,
-  answers commands, asks modules' info.
-- ``module-<id>``: puts only its own state and info, holds only its own token, takes only its
-  own setpoints (and e-stops; and its computer's batch of setpoints, if the rig file gives it
-  one), answers its own info and stats queries.
+- ``coordinator``: puts setpoints, mobile bases' orders, status and payload state, holds the
+  coordinator token, answers commands, asks modules' info.
+- ``module-<id>``: puts only its own state, info and odometry (and its sim base's orders),
+  holds only its own token, takes only its own setpoints and base orders (and e-stops; and
+  its computer's batch of setpoints, if the rig file gives it one), answers its own info
+  and stats queries.
 - ``computer-<name>``: the modules of one module computer (the rig file's ``computer``): the
   union of theirs, for one agent process serving them, and its batch of their states (whose
   every state the coordinator checks is one of its modules').
@@ -50,9 +51,11 @@ def _module(rig: Rig, module_id: str) -> list[Grant]:
     own = f"module/{module_id}"
     computer = rig.module(module_id).computer
     batches = (f"computer/{computer}/setpoints",) if computer else ()
-    return [(("put",), (f"{own}/state", f"{own}/info")),
+    sim = f"sim/module/{module_id}"
+    return [(("put",), (f"{own}/state", f"{own}/info", f"{own}/odometry", f"{sim}/drive")),
             (("liveliness_token",), (f"alive/module/{module_id}",)),
-            (("declare_subscriber",), (f"{own}/setpoint", "estop", *batches)),
+            (("declare_subscriber",), (f"{own}/setpoint", f"{own}/drive", "estop",
+                                       f"{sim}/odometry", *batches)),
             (("declare_liveliness_subscriber", "liveliness_query"), ("alive/coordinator/*",)),
             (("declare_queryable", "reply"), (f"{own}/info", f"{own}/stats",
                                               f"{own}/reset")),
@@ -64,8 +67,8 @@ _OBSERVER: list[Grant] = [(READ, ("**",)),
                                         "sim/stats",
                                         "coordinator/status"))]
 RULES: dict[str, list[Grant]] = {
-    "coordinator": [(("put",), ("module/*/setpoint", "computer/*/setpoints", "payload/state",
-                                "coordinator/status", "coordinator/cycle")),
+    "coordinator": [(("put",), ("module/*/setpoint", "module/*/drive", "computer/*/setpoints",
+                                "payload/state", "coordinator/status", "coordinator/cycle")),
                     (("liveliness_token",), ("alive/coordinator/*",)),
                     (READ, ("**",)),
                     (("declare_queryable", "reply"), ("coordinator/cmd/**",)),

@@ -41,7 +41,7 @@ import asyncio
 import collections
 import threading
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from typing import Any, TypeVar
 
 import numpy as np
@@ -136,6 +136,17 @@ class Paced:
     def stop(self) -> None:
         """Ask the loop to end after its current step (thread-safe)."""
         self.stop_event.set()
+
+
+def rate(times: Sequence[float], window: float = 1.0) -> float:
+    """Events per second over the last ``window`` s of ``times`` (oldest first; its newest
+    2000 looked at)."""
+    if len(times) < 2:
+        return 0.0
+    last = times[-1]
+    recent = [t for t in list(times)[-2000:] if last - t <= window]
+    span = recent[-1] - recent[0]
+    return (len(recent) - 1) / span if span > 0 else 0.0
 
 
 def percentiles(values: Iterable[float], points: tuple[float, ...] = (50, 99, 99.9)

@@ -34,6 +34,7 @@ from schemas.messages import (
     TensionSetpoint,
     TensionSetpoints,
 )
+from schemas.odometry import BaseDrive, Odometry
 
 MESSAGE_OF_TOPIC: dict[str, type[Message]] = {
     "module/info": ModuleInfo,
@@ -41,6 +42,8 @@ MESSAGE_OF_TOPIC: dict[str, type[Message]] = {
     "module/setpoint": TensionSetpoint,
     "module/stats": OperatorReply,
     "module/reset": OperatorReply,
+    "module/odometry": Odometry,
+    "module/drive": BaseDrive,
     "computer/states": ModuleStates,
     "computer/setpoints": TensionSetpoints,
     "payload/state": PayloadState,
@@ -57,6 +60,8 @@ MESSAGE_OF_TOPIC: dict[str, type[Message]] = {
     "sim/fault": SimFault,
     "sim/module/sensors": SensorFrame,
     "sim/module/command": ActuatorCommand,
+    "sim/module/odometry": Odometry,
+    "sim/module/drive": BaseDrive,
 }
 """The message type on each topic of :func:`schemas.keys.parse` (liveliness tokens carry none)."""
 

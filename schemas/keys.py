@@ -91,6 +91,16 @@ def mocap_pose(rig: str) -> str:
     return f"{_rig(rig)}/mocap/pose"
 
 
+def module_odometry(rig: str, module: str = "*") -> str:
+    """Odometry: a mobile base's, from its module's agent (of all with the default ``*``)."""
+    return f"{_rig(rig)}/module/{_wild(module)}/odometry"
+
+
+def module_drive(rig: str, module: str) -> str:
+    """BaseDrive: the coordinator's order to one module's mobile base."""
+    return f"{_rig(rig)}/module/{_checked('module id', module)}/drive"
+
+
 def module_stats(rig: str, module: str) -> str:
     """A module's tension-loop statistics, answered as a query (OperatorReply)."""
     return f"{_rig(rig)}/module/{_checked('module id', module)}/stats"
@@ -133,6 +143,16 @@ def sim_command(rig: str, module: str = "*") -> str:
     return f"{_rig(rig)}/sim/module/{_wild(module)}/command"
 
 
+def sim_odometry(rig: str, module: str = "*") -> str:
+    """Odometry of a simulated mobile base, from the sim to its module's ``sim`` vehicle."""
+    return f"{_rig(rig)}/sim/module/{_wild(module)}/odometry"
+
+
+def sim_drive(rig: str, module: str = "*") -> str:
+    """BaseDrive: a module's ``sim`` vehicle passes its order on to the simulated base."""
+    return f"{_rig(rig)}/sim/module/{_wild(module)}/drive"
+
+
 def sim_pose(rig: str) -> str:
     """The simulated payload's true pose (SimPose)."""
     return f"{_rig(rig)}/sim/payload/pose"
@@ -170,8 +190,8 @@ class Key:
     computer: str | None = None
 
 
-_MODULE_TOPICS = {"info", "state", "setpoint", "stats", "reset"}
-_SIM_MODULE_TOPICS = {"sensors", "command"}
+_MODULE_TOPICS = {"info", "state", "setpoint", "stats", "reset", "odometry", "drive"}
+_SIM_MODULE_TOPICS = {"sensors", "command", "odometry", "drive"}
 _COMPUTER_TOPICS = {"states", "setpoints"}
 _FIXED = {
     ("payload", "state"): "payload/state",

@@ -42,6 +42,7 @@ from schemas.link import (
     SimLink,
     SimPose,
 )
+from schemas.odometry import BaseDrive, Odometry
 
 LEAVING = "leaving"
 """In a ModuleState's ``faults``: the module is being stopped; ramp its share out."""
@@ -237,6 +238,12 @@ class CoordinatorStatus(Message):
     # s: the rig's time at this status, the one clock every tool reads the rig by: on the
     # sim's clock the sim's time, else the coordinator computer's wall clock (Unix time)
     rig_time: float = spec(f64(0.0), default=0.0)
+    # relocations (issue 31): how many this coordinator began (as ``motion`` counts motions),
+    # the module whose base moves now ("" for none: the last is over) and its phase
+    # (ramp-out, drive, held, settle, ramp-in, stuck)
+    relocation: int = spec(SEQ, default=0)
+    relocating: str = spec(text(64), default="")
+    phase: str = spec(text(16), default="")
 
     def _validate(self) -> None:
         if len(self.tensions) != len(self.members):
@@ -301,4 +308,5 @@ ALL_MESSAGES: tuple[type[Message], ...] = (
     ModuleInfo, ModuleState, TensionSetpoint, PayloadState, CoordinatorStatus, EStop,
     OperatorCommand, OperatorReply, MocapPose, SensorFrame, ActuatorCommand, SimLink, SimPose,
     SimDisturbance, SimFault, SimClock, CoordinatorCycle, ModuleStates, TensionSetpoints,
+    Odometry, BaseDrive,
 )

@@ -88,11 +88,13 @@ class Drive:
 class Mobility:
     """A module on a mobile base (issue 31): it drives on the ground at most ``speed`` (m/s)
     with at most ``acceleration`` (m/s^2), from site to site in straight lines; ``sites`` are
-    the base positions it may stand at (world, m), the rig file's base among them."""
+    the base positions it may stand at (world, m), the rig file's base among them;
+    ``vehicle``: the backend its agent drives it by (:mod:`agents.vehicle`)."""
 
     speed: float
     acceleration: float
     sites: tuple[tuple[float, float, float], ...] = ()
+    vehicle: str = "sim"
 
     def site_of(self, point: Sequence[float] | np.ndarray) -> int | None:
         """The index of the site ``point`` (world, m) is, within :data:`SITE_TOLERANCE`;

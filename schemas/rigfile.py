@@ -286,10 +286,11 @@ def _read_mobility(t: Table, base: tuple[float, float, float] | None) -> Mobilit
     if not isinstance(sites_raw, list):
         raise m.error("sites", f"must be a list of [x, y, z] (m), got {sites_raw!r}")
     sites = [_site(m, k, value) for k, value in enumerate(sites_raw)]
+    vehicle = m.text("vehicle", "sim")
     m.finish()
     if Mobility(speed, acceleration, tuple(sites)).site_of(base) is None:
         sites.insert(0, base)
-    return Mobility(speed, acceleration, tuple(sites))
+    return Mobility(speed, acceleration, tuple(sites), vehicle)
 
 
 def _site(m: Table, k: int, value: Any) -> tuple[float, float, float]:

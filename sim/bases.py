@@ -74,6 +74,14 @@ class MobileBase:
         self.site = None
         return duration
 
+    def stop(self, t: float) -> None:
+        """Stop where it is at ``t`` (a vehicle's e-stop: it brakes at once); a later
+        :meth:`drive_to` goes on from there."""
+        if self._drive is not None:
+            self.step(t)
+            self._drive = None
+            self.site = self.mobility.site_of(self.position)
+
     def step(self, t: float) -> bool:
         """Advance to ``t``: the true pose along the drive and the odometry after it; True
         when the drive ended in this step (the base stands at its site)."""
@@ -103,8 +111,8 @@ class MobileBase:
         self.odometry_position += (c * dx - s * dy, s * dx + c * dy,
                                    moved[2] * (1.0 + self.scale_error))
 
-    def odometry(self) -> Odometry:
-        """What its odometry says now."""
+    def odometry(self, module_id: str) -> Odometry:
+        """What its odometry says now (the base of module ``module_id``)."""
         p = self.odometry_position
-        return Odometry((float(p[0]), float(p[1]), float(p[2])), self.odometry_heading,
-                        self.moving)
+        return Odometry(module_id, (float(p[0]), float(p[1]), float(p[2])),
+                        self.odometry_heading, self.moving)

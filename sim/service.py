@@ -15,6 +15,7 @@ period of simulated time.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import math
 import select
@@ -28,7 +29,7 @@ from typing import Any, assert_never
 import can
 import numpy as np
 
-from runtime.bridge import Bridge, open_bridge
+from runtime.bridge import Bridge, Publisher, open_bridge
 from runtime.can_udp import (
     CAN_ERR_BUSOFF,
     CAN_ERR_PROT,
@@ -58,6 +59,7 @@ from schemas.link import (
     checked_clock,
 )
 from schemas.messages import MocapPose, OperatorReply
+from schemas.odometry import ODOMETRY_RATE, BaseDrive
 from schemas.rig import Rig
 from sim.clock import Lockstep, RealtimeFactor
 from sim.drives import BENCH, PLANTS, MitDrive, OdriveAxis, OdriveConfig, SensorNode, motor_of
@@ -377,6 +379,9 @@ class SimProcess(Service):
         self._driven = {m for b in self.buses for m in b.devices}
         self.pacer = Paced(1.0 / rig.rates.sim, self._step, RESYNC_AFTER)
         self._pose_every = max(1, round(rig.rates.sim / rig.rates.pose))
+        self._odometry_every = max(1, round(rig.rates.sim / ODOMETRY_RATE))
+        self._odometry: dict[str, Publisher] = {}
+        self._base_faults: dict[str, str] = {}
         self._seq = 0
 
     def start(self) -> None:
@@ -391,6 +396,9 @@ class SimProcess(Service):
         self._stats = self.bridge.queries(keys.sim_stats(rig))
         self._cycles = self.bridge.waking_inbox(keys.coordinator_cycle(rig), CoordinatorCycle,
                                                 256)
+        self._drives = self.bridge.inbox(keys.sim_drive(rig), BaseDrive, 64)
+        self._odometry = {self.world.ids[i]: self.bridge.publisher(
+            keys.sim_odometry(rig, self.world.ids[i])) for i in self.world.mobile}
         log.info("sim of rig %s stepping at %.0f Hz on the %s clock, link %s", rig,
                  self.rig.rates.sim, "sim's own" if self.lockstep else "wall",
                  self.link.endpoint)
@@ -504,6 +512,34 @@ class SimProcess(Service):
         log.warning("injected fault: %s %s %s", fault.fault, fault.module,
                     "on" if fault.on else "off")
 
+    def drive_base(self, order: BaseDrive) -> None:
+        """A module's vehicle's order to its simulated base: drive to its site (from where it
+        stands, a drive under way given up) or stop; one it cannot follow is its
+        odometry's fault until the next."""
+        w, module = self.world, order.id
+        try:
+            w.stop_base(module)
+            if order.go:
+                w.drive_base(module, order.site, order.heading)
+            self._base_faults.pop(module, None)
+        except (KeyError, ValueError) as exc:
+            self._base_faults[module] = str(exc.args[0])
+
+    def _drive_bases(self) -> None:
+        """The vehicles' orders in, the bases' odometry out (at the vehicles' rate)."""
+        for key, order in self._drives.drain_keyed():
+            if not key.endswith(f"/{order.id}/drive"):
+                self.bridge.count_invalid(key, f"an order for module {order.id!r} on "
+                                               "another's key")
+                continue
+            self.drive_base(order)
+        if self._seq % self._odometry_every == 0:
+            for module, publisher in self._odometry.items():
+                publisher.put(dataclasses.replace(self.world.odometry(module),
+                                                  seq=self._seq,
+                                                  fault=self._base_faults.get(module, ""),
+                                                  stamp=time.time()))
+
     def step(self) -> None:
         """Apply the newest commands, advance one period, send the sensor frames."""
         w = self.world
@@ -518,6 +554,8 @@ class SimProcess(Service):
             bus.step(w, w.t)  # this process stops too (a drive's watchdog then sees no gap)
         for fault in self._faults.drain():
             self.inject(fault)
+        if self._odometry:
+            self._drive_bases()
         disturbance = self._disturbances.newest()
         if disturbance is not None:
             w.set_external_wrench(np.asarray(disturbance.wrench, dtype=float))

@@ -341,19 +341,24 @@ class World:
         """A module on a mobile base drives to one of its sites (world, m) and ``heading``
         (rad), from now; returns the drive's duration (s). ValueError for a module that has
         no mobile base, a place that is not its site, or a base that drives already."""
-        base = self.mobile.get(self.index(module_id))
-        if base is None:
-            raise ValueError(f"module {module_id} has no mobile base ([modules.mobile])")
-        duration = base.drive_to(site, heading, self.t)
+        duration = self._base(module_id).drive_to(site, heading, self.t)
         self._driving.add(self.index(module_id))
         return duration
 
+    def stop_base(self, module_id: str) -> None:
+        """A driving base stops where it is now (ValueError for a module without one)."""
+        self._base(module_id).stop(self.t)
+        self._drive_bases()
+
     def odometry(self, module_id: str) -> Odometry:
         """What a mobile base's odometry says (ValueError for a module without one)."""
+        return self._base(module_id).odometry(module_id)
+
+    def _base(self, module_id: str) -> MobileBase:
         base = self.mobile.get(self.index(module_id))
         if base is None:
             raise ValueError(f"module {module_id} has no mobile base ([modules.mobile])")
-        return base.odometry()
+        return base
 
     def _drive_bases(self) -> None:
         """The driving bases' step: each base where its drive has it now; where one stops,
@@ -365,7 +370,7 @@ class World:
             self.base_poses[i] = dataclasses.replace(
                 pose, base=(float(base.position[0]), float(base.position[1]),
                             float(base.position[2])), heading=base.heading, tilt=tilt)
-            if arrived:
+            if not base.moving:  # arrived, or stopped on the way
                 self._driving.discard(i)
         self._place()
 

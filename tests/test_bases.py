@@ -57,14 +57,33 @@ def test_a_base_goes_only_to_its_sites_and_one_drive_at_a_time() -> None:
         base.drive_to(MOBILE.sites[1], 0.0, 0.0)
 
 
+def test_a_stopped_base_stands_where_it_was_and_drives_on_from_there() -> None:
+    """A vehicle's e-stop: the base stands at once where it was, not at a site; a new drive
+    to its site goes on from there and arrives."""
+    base = MobileBase(MOBILE, MOBILE.sites[0], 0.0)
+    base.drive_to(MOBILE.sites[1], 0.0, 0.0)
+    half = trapezoid_time(2.0, 0.5, 0.25) / 2
+    base.step(half)
+    base.stop(half)
+    there = base.position.copy()
+    assert not base.moving and base.site is None
+    assert 0.5 < float(np.linalg.norm(there - MOBILE.sites[0])) < 1.5
+    base.step(half + 1.0)
+    assert base.position == pytest.approx(there)
+    duration = base.drive_to(MOBILE.sites[1], 0.0, half + 1.0)
+    assert duration < trapezoid_time(2.0, 0.5, 0.25)
+    base.step(half + 1.0 + duration)
+    assert base.site == 1 and base.position == pytest.approx(MOBILE.sites[1])
+
+
 def test_odometry_drifts_by_its_errors_and_is_exact_without() -> None:
     exact = MobileBase(MOBILE, MOBILE.sites[0], 0.0)
     drive(exact, MOBILE.sites[1], 0.0)
-    assert exact.odometry().position == pytest.approx(MOBILE.sites[1])
+    assert exact.odometry("m").position == pytest.approx(MOBILE.sites[1])
     scale, drift = 0.03, math.radians(0.5)
     off = MobileBase(MOBILE, MOBILE.sites[0], 0.0, scale_error=scale, drift=drift)
     drive(off, MOBILE.sites[1], 0.0)
-    o = off.odometry()
+    o = off.odometry("m")
     error = float(np.linalg.norm(np.subtract(o.position, MOBILE.sites[1])))
     distance = 2.0
     assert scale * distance * 0.9 <= error <= (scale + drift * distance) * distance * 1.1

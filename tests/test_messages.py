@@ -45,6 +45,7 @@ from schemas.messages import (
     TensionSetpoint,
     TensionSetpoints,
 )
+from schemas.odometry import BaseDrive, Odometry
 
 finite = st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False)
 positive = st.floats(0.0, 1e3, allow_nan=False, allow_infinity=False)
@@ -131,6 +132,11 @@ MESSAGES: dict[type[Message], st.SearchStrategy[Any]] = {
     SimClock: st.builds(SimClock, seq=seqs, t=positive, realtime_factor=positive,
                         lockstep=st.booleans(), stamp=positive),
     CoordinatorCycle: st.builds(CoordinatorCycle, epoch=seqs, t=positive),
+    Odometry: st.builds(Odometry, id=ids, position=vec3, heading=st.floats(-50.0, 50.0),
+                        moving=st.booleans(), seq=seqs, order=seqs,
+                        fault=st.text(max_size=40), stamp=positive),
+    BaseDrive: st.builds(BaseDrive, id=ids, epoch=seqs, seq=seqs, site=vec3,
+                         heading=st.floats(-50.0, 50.0), go=st.booleans(), stamp=positive),
 }
 MESSAGES[ModuleStates] = st.builds(
     ModuleStates, computer=ids,

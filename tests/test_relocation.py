@@ -14,6 +14,7 @@ from coordinator.calibration import DIRECTION_SIGMA, LENGTH_SIGMA
 from coordinator.relocation import (
     ARRIVAL_SLACK,
     PATH_STEP,
+    RELOCATION,
     Phase,
     Pointing,
     RelocationCheck,
@@ -177,18 +178,6 @@ def _mobile(paper_rig: Rig, module: str, site: tuple[float, float, float]) -> Ri
         sim=dataclasses.replace(paper_rig.sim, odometry_error=0.05, odometry_drift=0.005))
 
 
-def _vehicle(h: Harness) -> None:
-    """The bench's vehicles: a base drives when the coordinator asks, and its odometry
-    reaches the coordinator every step."""
-    if h.last is not None and h.last.drive is not None:
-        module, site, heading = h.last.drive
-        h.world.drive_base(module, site, heading)
-        h.last.drive = None
-    for i in h.world.mobile:
-        module = h.world.ids[i]
-        h.coordinator.on_odometry(module, h.world.odometry(module))
-
-
 def test_the_relocate_command_moves_a_base_and_holds_the_payload(paper_rig: Rig) -> None:
     """``relocate`` in the harness: checked, then its share ramped out, its base driven,
     found and ramped back in, phase by phase, the payload within 5 mm all along."""
@@ -196,7 +185,6 @@ def test_the_relocate_command_moves_a_base_and_holds_the_payload(paper_rig: Rig)
     site = (-3.0, 0.0, 0.0)
     rig = _mobile(paper_rig, module, site)
     h = Harness(rig, latency_steps=1, bus_latency_steps=1)
-    h.before_step.append(_vehicle)
     h.run(8.0)
     held, worst, phases = h.world.position.copy(), 0.0, []
     assert "no mobile base" in h.command("relocate", module="left-low", to=list(site)).message
@@ -227,6 +215,7 @@ def test_a_base_that_does_not_arrive_leaves_its_module_at_its_floor(paper_rig: R
     its module held at its floor, the payload held by the others."""
     module, site = "left-up", (-3.0, 0.0, 0.0)
     h = Harness(_mobile(paper_rig, module, site), latency_steps=1, bus_latency_steps=1)
+    h.silent_vehicles.add(module)
     h.run(8.0)
     held = h.world.position.copy()
     reply = h.command("relocate", module=module, to=list(site))
@@ -239,3 +228,55 @@ def test_a_base_that_does_not_arrive_leaves_its_module_at_its_floor(paper_rig: R
     floor = paper_rig.module(module).t_min
     assert abs(h.world.tensions[0] - floor) < 0.2 * floor
     assert float(np.linalg.norm(h.world.position - held)) <= 0.005
+
+
+def test_an_estop_in_each_phase_holds_and_every_edge_of_the_table_is_taken(
+        paper_rig: Rig) -> None:
+    """An e-stop in each phase of a relocation (ramp-out, drive, settle, ramp-in), each
+    released 0.5 s later: the rig locks, the base stops where it is and drives on once
+    released, the readings at the new site are taken anew, and the relocation ends with the
+    module back in and the payload held. A second relocation back, whose vehicle never
+    answers, is stuck. Together they take every edge of the relocation's table."""
+    module, site = "left-up", (-3.0, 0.0, 0.0)
+    rig = _mobile(paper_rig, module, site)
+    h = Harness(rig, latency_steps=1, bus_latency_steps=1)
+    h.run(8.0)
+    held, worst, stopped_at = h.world.position.copy(), 0.0, {}
+    reply = h.command("relocate", module=module, to=list(site))
+    assert reply.ok, reply.message
+    r = h.coordinator.relocation
+    assert r is not None
+    pending = [Phase.RAMP_OUT, Phase.DRIVE, Phase.SETTLE, Phase.RAMP_IN]
+    for _ in range(round(40.0 / h.dt)):  # bounded: the relocation and four holds
+        phase = r.phase
+        if pending and phase is pending[0] and (phase is not Phase.DRIVE or
+                                                h.world.odometry(module).moving):
+            pending.pop(0)
+            h.coordinator.on_estop(True)
+            h.run(0.1)
+            assert h.coordinator.mode is CoordinatorMode.SAFE
+            if phase is Phase.DRIVE:
+                assert r.phase is Phase.HELD and not h.world.odometry(module).moving
+                stopped_at[phase] = h.world.base_poses[0].base
+            h.run(0.4)
+            if phase is Phase.DRIVE:  # stood still while stopped
+                assert h.world.base_poses[0].base == pytest.approx(stopped_at[phase])
+            h.coordinator.on_estop(False)
+        h.step()
+        worst = max(worst, float(np.linalg.norm(h.world.position - held)))
+        if h.coordinator.relocation is None:
+            break
+    assert not pending and h.coordinator.relocation is None
+    assert h.coordinator.mode is CoordinatorMode.ACTIVE
+    assert h.world.base_poses[0].base == pytest.approx(site)
+    assert worst <= 0.005, worst  # issue 31's bound, four locks and releases included
+    first = list(r.taken)
+    h.run(rig.safety.ramp_in + 0.5)
+    h.silent_vehicles.add(module)
+    back = h.command("relocate", module=module, to=list(paper_rig.module(module).base_position))
+    assert back.ok, back.message
+    stuck = h.coordinator.relocation
+    assert stuck is not None
+    h.run(2 * rig.safety.ramp_in + stuck.drive_time + ARRIVAL_SLACK + 0.5)
+    assert stuck.phase is Phase.STUCK
+    assert set(first + stuck.taken) == set(RELOCATION.table)

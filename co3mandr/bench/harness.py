@@ -13,9 +13,10 @@ from agents.core import AgentCore, Frame, module_info
 from agents.hardware import Basic
 from coordinator.commands import Commands
 from coordinator.core import CoordinatorCore, CycleOutput
-from coordinator.rig_commands import BENCH_COMMANDS
+from coordinator.rig_commands import RIG_COMMANDS
 from schemas.frames import tilt_from_gravity
 from schemas.messages import ModuleState, OperatorCommand, OperatorReply, TensionSetpoint
+from schemas.odometry import ODOMETRY_RATE, BaseDrive
 from schemas.rig import Rig
 from sim.world import World, hanging_rig
 
@@ -30,7 +31,10 @@ def read_frame(world: World, module_id: str) -> Frame:
 class Harness:
     """World + agents + coordinator, with ideal transport: ``latency_steps`` sim periods
     between a module's frame and the command that answers it (its drive's bus), and
-    ``bus_latency_steps`` between the agents and the coordinator each way (the network)."""
+    ``bus_latency_steps`` between the agents and the coordinator each way (the network).
+    The world's mobile bases are the vehicles: they follow the coordinator's orders at once
+    and report their odometry at its rate (:data:`~schemas.odometry.ODOMETRY_RATE`), save
+    those of ``silent_vehicles`` (a vehicle that never answers)."""
 
     def __init__(self, rig: Rig, modules: Sequence[str] | None = None, seed: int = 0,
                  latency_steps: int = 0, bus_latency_steps: int = 0) -> None:
@@ -46,6 +50,9 @@ class Harness:
         self._steps = 0
         self._qp_every = max(1, round(rig.rates.sim / rig.rates.qp))
         self.last: CycleOutput | None = None
+        self.silent_vehicles: set[str] = set()
+        self.orders: list[BaseDrive] = []  # every order the coordinator gave a base
+        self._odometry_every = max(1, round(rig.rates.sim / ODOMETRY_RATE))
         # frames and commands in flight: each reaches the other side ``latency_steps`` later
         self.latency_steps = latency_steps
         self._in_flight: deque[list[tuple[str, float, bool]]] = deque()
@@ -70,8 +77,8 @@ class Harness:
 
     def command(self, name: str, **args: Any) -> OperatorReply:
         """An operator command, as the coordinator's queryable would carry it out now."""
-        if name in BENCH_COMMANDS:
-            return BENCH_COMMANDS[name](self.coordinator, OperatorCommand(name, args), self.t)
+        if name in RIG_COMMANDS:
+            return RIG_COMMANDS[name](self.coordinator, OperatorCommand(name, args), self.t)
         return self.commands.execute(OperatorCommand(name, args), self.t)
 
     def step(self) -> None:
@@ -99,10 +106,26 @@ class Harness:
         if self.coordinator_alive and self._steps % self._qp_every == 0:
             self.last = self.coordinator.cycle(self.t)
             self._setpoints.append((self._steps, self.last.setpoints))
+            if self.last.drive is not None:
+                self._order(self.last.drive)
+        if self.world.mobile and self._steps % self._odometry_every == 0:
+            for i in self.world.mobile:
+                module_id = self.world.ids[i]
+                if module_id not in self.silent_vehicles:
+                    self.coordinator.on_odometry(module_id, self.world.odometry(module_id))
         while self._setpoints and self._setpoints[0][0] <= due:
             for sp in self._setpoints.popleft()[1]:
                 if sp.id in self.agents:
                     self.agents[sp.id].on_setpoint(sp, self.t)
+
+    def _order(self, order: BaseDrive) -> None:
+        """A base's vehicle takes the coordinator's order (as the sim does over the wire)."""
+        self.orders.append(order)
+        if order.id in self.silent_vehicles:
+            return
+        self.world.stop_base(order.id)
+        if order.go:
+            self.world.drive_base(order.id, order.site, order.heading)
 
     def run(self, seconds: float) -> None:
         """Step for ``seconds`` of world time."""

@@ -1,5 +1,6 @@
-"""``co3mandr coordinator run|status|goto|path|jog|amplify|hold|stop``: the rig's coordinator,
-run, watched and commanded. The commands' logic is :class:`co3mandr.rig.client.RigClient`'s."""
+"""``co3mandr coordinator run|status|goto|path|jog|amplify|hold|stop|relocate``: the rig's
+coordinator, run, watched and commanded. The commands' logic is
+:class:`co3mandr.rig.client.RigClient`'s."""
 
 from __future__ import annotations
 
@@ -30,7 +31,7 @@ if TYPE_CHECKING:
 def register(sub: SubParsers) -> None:
     """Add ``coordinator`` and its actions."""
     coordinator = sub.add_parser("coordinator", help="the rig's coordinator (run, status, "
-                                 "goto, path, jog, amplify, hold, stop)",
+                                 "goto, path, jog, amplify, hold, stop, relocate)",
                                  description="Run or watch the rig's coordinator.")
     actions = coordinator.add_subparsers(dest="action", required=True, metavar="ACTION")
     run = command(
@@ -54,6 +55,63 @@ def register(sub: SubParsers) -> None:
     status.add_argument("--json", action="store_true", help="print JSON")
     status.add_argument("--timeout", type=float, default=3.0, metavar="S")
     _motions(actions)
+    relocate = command(
+        actions, "relocate", _relocate, "coordinator relocate",
+        help="move a module's base to another of its sites while the others hold the payload",
+        description="Check that the other modules carry the payload where it is all along the "
+                    "module's way, with --margin inside their bounds (refused, naming the "
+                    "cable that runs out and where, if they cannot); then ramp its share out, "
+                    "drive its base to X Y (one of its sites in the rig file), find its new "
+                    "base from its odometry and its cable, and ramp it back in. An e-stop "
+                    "stops its base; a release drives on.")
+    client_options(relocate)
+    relocate.add_argument("module", metavar="MODULE", help="the module whose base moves")
+    relocate.add_argument("--to", nargs=2, type=finite, required=True, metavar=("X", "Y"),
+                          help="the site to drive to, m (world frame; z is the site's)")
+    relocate.add_argument("--heading", type=finite, default=None, metavar="DEG",
+                          help="the heading to turn to, degrees (default: the one it has)")
+    relocate.add_argument("--margin", type=finite, default=None, metavar="N",
+                          help="the least each other cable keeps inside its bounds, N "
+                               "(default 20)")
+    relocate.add_argument("--wait", action="store_true",
+                          help="follow it phase by phase until it is over; exit 1 if it is "
+                               "stuck or times out")
+    relocate.add_argument("--timeout", type=float, default=None, metavar="S",
+                          help="give up waiting after S seconds of the rig's time (default: "
+                               "its expected time plus 15 s)")
+
+
+def _relocate(args: argparse.Namespace) -> int:
+    """relocate: the site by its x and y among the module's sites; --wait follows it."""
+    from co3mandr.rig.client import ClientError, RigClient
+
+    rig = load(args)
+    if args.module not in rig.module_ids:
+        raise CliError(f"no module {args.module} in rig {rig.name} "
+                       f"(modules: {', '.join(rig.module_ids)})")
+    mobility = rig.module(args.module).mobility
+    if mobility is None:
+        raise CliError(f"module {args.module} has no mobile base in {rig.name}'s rig file")
+    sites = [s for s in mobility.sites if math.dist(s[:2], args.to) <= 0.05]
+    if not sites:
+        raise CliError(f"({args.to[0]:g}, {args.to[1]:g}) is not one of module "
+                       f"{args.module}'s sites: " + "; ".join(
+                           f"({s[0]:g}, {s[1]:g})" for s in mobility.sites))
+    heading = None if args.heading is None else math.radians(args.heading)
+    with RigClient(rig.name, args.connect,
+                   security=security(args, rig, "operator")) as client:
+        try:
+            outcome = client.relocate(
+                args.module, sites[0], heading, args.margin, args.wait, args.timeout,
+                on_phase=lambda phase: print(f"  {args.module}: {phase}", flush=True),
+                on_accept=lambda reply: print(reply.message, flush=True))
+        except ClientError as exc:
+            raise CliError(str(exc), FAILED) from None
+    if not outcome.ok:
+        raise CliError(outcome.message, FAILED)
+    if args.wait:
+        print(outcome.message)
+    return 0
 
 
 def _motions(actions: SubParsers) -> None:

@@ -216,6 +216,71 @@ class RigClient:
                        s.orientation_error if s is not None else math.nan)
 
 
+    def relocate(self, module: str, to: Sequence[float], heading: float | None = None,
+                 margin: float | None = None, wait: bool = True,
+                 timeout: float | None = None,
+                 on_phase: Callable[[str], None] | None = None,
+                 on_accept: Callable[[OperatorReply], None] | None = None) -> Outcome:
+        """Move ``module``'s base to its site ``to`` (m, world; turning to ``heading``, rad)
+        while the others hold the payload (issue 31); with ``wait``, follow it phase by phase
+        (each new one to ``on_phase``) until it is over: ok once its base is placed anew and
+        its share ramped back in, not ok if it is stuck or the coordinator goes silent.
+        :class:`Refused` with the coordinator's reason if it cannot be done; ``on_accept``:
+        the coordinator's reply once accepted."""
+        args: dict[str, Any] = {"module": module, "to": [float(v) for v in to]}
+        if heading is not None:
+            args["heading"] = float(heading)
+        if margin is not None:
+            args["margin"] = float(margin)
+        reply = self.send("relocate", args)
+        if on_accept is not None:
+            on_accept(reply)
+        if not wait:
+            return Outcome(True, reply.message)
+        return self.follow_relocation(int(reply.data.get("relocation", 0)), module,
+                                      float(reply.data.get("duration_s", 0.0)), timeout,
+                                      on_phase)
+
+    def follow_relocation(self, number: int, module: str, duration: float,
+                          timeout: float | None = None,
+                          on_phase: Callable[[str], None] | None = None,
+                          poll: float = 0.05) -> Outcome:
+        """Follow relocation ``number`` (of ``module``) to its end (see :meth:`relocate`);
+        ``timeout``: of the rig's time (default: its ``duration`` and a margin; an e-stop's
+        hold counts)."""
+        limit = (duration + WAIT_MARGIN) if timeout is None else timeout
+        start, last_seen, phase = self.observer.rig_time(), time.monotonic(), ""
+        factor = 1.0
+        for _ in range(int(limit / SLOWEST / poll) + 2):
+            seen = self.observer.status[-1] if self.observer.status else None
+            if seen is not None:
+                s: CoordinatorStatus = seen.message
+                last_seen = max(last_seen, seen.mono)
+                if s.clock == "sim" and s.realtime_factor > 0.0:
+                    factor = max(min(s.realtime_factor, 1.0), SLOWEST)
+                if s.relocation > number:
+                    return Outcome(False, f"relocation {number} was followed by another")
+                if s.relocation == number:
+                    now_phase = s.phase if s.relocating == module else "over"
+                    if now_phase != phase and on_phase is not None:
+                        on_phase(now_phase)
+                    phase = now_phase
+                    if phase == "over":
+                        return Outcome(True, f"{module} relocated")
+                    if phase == "stuck":
+                        return Outcome(False, f"{module}'s base did not arrive in its time: "
+                                              "it stays at its floor, the payload held")
+            if time.monotonic() - last_seen > max(SILENT, SILENT_SIM / factor):
+                return Outcome(False, "the coordinator went silent")
+            now = self.observer.rig_time()
+            start = now if start is None else start
+            if now is not None and start is not None and now - start >= limit:
+                break
+            time.sleep(poll)
+        return Outcome(False, f"timed out after {limit:.0f} s of the rig's time in phase "
+                              f"{phase or 'unknown'}")
+
+
 def late_renewal(reply: OperatorReply) -> str:
     """In words, how late a jog renewal came, from the coordinator's reply ("" in time)."""
     lapsed = float(reply.data.get("lapsed_ms", 0.0) or 0.0)
