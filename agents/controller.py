@@ -18,6 +18,7 @@ FRICTION_ARRIVED = 0.5  # N: a move's tension this close to its reference has ar
 RATE_FILTER = 0.05  # s: the low-pass on the reference's rate that the friction follows
 MOVE = 2.0  # a setpoint further than this many times the Coulomb friction is a move
 MOVE_MIN = 5.0  # N: and than this (a winch without friction): nearer ones are the QP's wobble
+CARRIED_SPEED = 0.002  # m/s: a base slower than this asks nothing of the drum's friction
 ARRIVAL_ACCEL = 10.0  # the most change of rate an arrival reports, in accel_max
 
 
@@ -111,11 +112,24 @@ class TensionController:
         drum = (w.viscous * rate + w.mass * accel) / stiffness if stiffness > 0.0 else 0.0
         return friction + drum
 
+    def carried(self, cable_speed: float) -> float:
+        """The force (N) that turns the drum at ``cable_speed`` (m/s, + paying out) against
+        its friction: what a cable whose exit point moves (its base driving) needs beyond its
+        tension, so that the tension holds instead of the cable going slack or snatching
+        (issue 31: a 2.6 m cable of 5e5 N stiffness, shortened at 0.25 m/s, lost its 30 N in
+        under 1 ms)."""
+        w = self.winch
+        if abs(cable_speed) < CARRIED_SPEED:
+            return 0.0
+        return -math.copysign(w.coulomb, cable_speed) - w.viscous * cable_speed
+
     def step(self, reference: float, tension: float, dt: float, rate: float = 0.0,
-             accel: float = 0.0, stiffness: float = 0.0, to_go: float = 0.0) -> float:
+             accel: float = 0.0, stiffness: float = 0.0, to_go: float = 0.0,
+             cable_speed: float = 0.0) -> float:
         """One loop period: the motor current (A) for the reference tension (N), its rate
-        (N/s) and change (N/s^2), the measured tension (N) and the cable's stiffness (N/m;
-        0: no drum feed-forward)."""
+        (N/s) and change (N/s^2), the measured tension (N), the cable's stiffness (N/m;
+        0: no drum feed-forward) and the speed its exit point's motion asks of the drum
+        (m/s, + paying out; :meth:`carried`)."""
         g = self.gains
         dt = min(max(dt, 1e-5), 0.05)  # a late frame must not blow up the derivative
         if self._filtered is None:
@@ -130,7 +144,7 @@ class TensionController:
         if g.ki > 0.0:
             self._integral = min(max(self._integral + g.ki * error * dt, -limit), limit)
         force = reference + self.feed_forward(error, rate, accel, stiffness, dt, to_go) + \
-            g.kp * error + self._integral - g.kd * self._rate
+            g.kp * error + self._integral - g.kd * self._rate + self.carried(cable_speed)
         current = force / self.newtons_per_amp
         return min(max(current, -self.current_limit), self.current_limit)
 

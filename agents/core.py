@@ -146,6 +146,7 @@ class AgentCore:
         self._setpoint_mode = SetpointMode.ACTIVE
         self._standby_locked = False  # a loaded cable at start: decided on the first frame
         self._last_t: float | None = None
+        self._base_motion: tuple[tuple[float, float, float], float] | None = None
         self._tension = 0.0
         self._leave_rate = 0.0
         self._frame_now: float | None = None  # when the last frame was stepped on
@@ -390,12 +391,28 @@ class AgentCore:
         stiffness = self._stiffness(frame, tension) if self.rig.control.winch_feedforward \
             else 0.0
         current = self.controller.step(tracked, tension, dt, self.guard.rate, self.guard.accel,
-                                       stiffness, wanted - tracked if self.guard.moving else 0.0)
+                                       stiffness, wanted - tracked if self.guard.moving else 0.0,
+                                       self.base_cable_speed(frame))
         if frame.drum_speed * self.spec.drive.drum_radius < -self.rig.control.take_up_speed:
             # taking up slack too fast: no more pull than the cable carries, so that the drum
             # does not snap the cable taut
             current = min(current, max(tension, 0.0) / npa)
         return Command(current, brake=False)
+
+    def on_base_motion(self, velocity: tuple[float, float, float], heading: float) -> None:
+        """Its base's velocity (world, m/s) and heading (rad), from its odometry: the drum
+        pays out or takes in what the base's motion asks of the cable (issue 31)."""
+        self._base_motion = None if not any(velocity) else (velocity, heading)
+
+    def base_cable_speed(self, frame: Frame) -> float:
+        """The cable speed (m/s, + paying out) its base's motion asks: the exit point's
+        velocity along the cable, in the base's frame (0 while the base stands)."""
+        if self._base_motion is None:
+            return 0.0
+        (vx, vy, vz), heading = self._base_motion
+        c, s = math.cos(heading), math.sin(heading)
+        u = unit_vector(frame.yaw, frame.pitch)
+        return u[0] * (c * vx + s * vy) + u[1] * (-s * vx + c * vy) + u[2] * vz
 
     def _stiffness(self, frame: Frame, tension: float) -> float:
         """The cable's axial stiffness now (N/m): EA over the length it spans."""

@@ -164,7 +164,8 @@ class Agent(Service):
         self._given: list[TensionSetpoint] = []
         vehicle = create_vehicle(rig, self.spec, bridge)
         self.base = None if vehicle is None else BaseDriver(
-            rig, self.spec, bridge, vehicle, lambda: self.core.commanding.epoch)
+            rig, self.spec, bridge, vehicle, lambda: self.core.commanding.epoch,
+            self.core.on_base_motion)
         """Its mobile base's driver (None: it stands where it was set down)."""
 
     def start(self) -> None:

@@ -29,7 +29,7 @@ from runtime.bridge import Bridge, Inbox
 from runtime.registry import Registry
 from schemas import keys
 from schemas.messages import EStop
-from schemas.odometry import ODOMETRY_RATE, BaseDrive, Odometry
+from schemas.odometry import ODOMETRY_RATE, BaseDrive, BaseMotion, Odometry
 from schemas.rig import ModuleSpec, Rig
 
 log = logging.getLogger("co3mandr.agent")
@@ -153,13 +153,17 @@ class BaseDriver:
     """A module's base on the rig, in its agent's process: each pass (:data:`ODOMETRY_RATE` a
     second, on the asyncio loop, off the tension loop) it stops the vehicle on an e-stop,
     follows the coordinator's orders by :class:`Orders` and puts the vehicle's odometry.
-    ``live_epoch``: the coordinator the module follows now (its agent's core's)."""
+    ``live_epoch``: the coordinator the module follows now (its agent's core's);
+    ``on_motion``: the base's velocity (world, m/s) and heading, for its drum."""
 
     def __init__(self, rig: Rig, spec: ModuleSpec, bridge: Bridge, vehicle: Vehicle,
-                 live_epoch: Callable[[], int | None]) -> None:
+                 live_epoch: Callable[[], int | None],
+                 on_motion: Callable[[tuple[float, float, float], float], None]) -> None:
         self.rig, self.spec, self.bridge, self.vehicle = rig, spec, bridge, vehicle
         self.orders = Orders()
         self._live_epoch = live_epoch
+        self._on_motion = on_motion
+        self._motion = BaseMotion()
         self._seq = 0
 
     def start(self) -> None:
@@ -191,6 +195,7 @@ class BaseDriver:
         odometry = vehicle.odometry()
         if odometry is None:
             return None
+        self._on_motion(self._motion.update(odometry, time.monotonic()), odometry.heading)
         self._seq += 1
         out = dataclasses.replace(odometry, id=mid, seq=self._seq, order=orders.followed,
                                   fault=odometry.fault or orders.refused, stamp=time.time())

@@ -247,6 +247,7 @@ MEANING: dict[str, str] = {
     "relocation": "relocations this coordinator began (as `motion` counts motions)",
     "relocating": "the module whose base moves now (\"\": none; the last is over)",
     "phase": "its relocation's phase (docs/design.md: ramp-out, drive, held, settle, ramp-in, stuck)",
+    "carry": "the carry under way or the last: `step K of N: ...`, `done: ...`, `failed at step K: why`",
     "heading": "rad about z (a base's: its x axis's; counted on, not wrapped)",
     "moving": "the base drives", "order": "`seq` of the BaseDrive it follows (0: none)",
     "site": "the site to drive to, world frame, m (one of the rig file's)",

@@ -4,13 +4,13 @@ Each member's cable points at where its exit point is: ``q_i + L_i u_i`` (its at
 estimated pose plus its length along its measured direction, in the world). Against the exit
 point its base pose puts it at, that is the module's *misfit*, low-passed over :data:`FILTER`.
 The pose comes from every member's cables, so one that moved drags the pose toward itself and
-the others' misfits with it: once any misfit passes three quarters of :data:`SHIFT`, each
-member is judged against the pose of the other members alone (two Gauss-Newton steps from the
-pose), and the worst, if over :data:`SHIFT`, slid. A tilt more than :data:`TIP` off the one
-it stood at means it tipped (its IMU reads that at once). Either holds the payload (the
-coordinator stops the motion; the module named and why) while the module's exit point is
-re-estimated from the other members' pose, as the mean of its cable's pointings over at least
-:data:`REESTIMATE_TIME`; once their spread puts the mean within :data:`GOOD` (3 sigma), the
+the others' misfits with it: once any misfit passes three quarters of the limit
+(:data:`SHIFT`, or :data:`SHIFT_ANGLE` along the longest cable), each member is judged against
+the pose of the other members alone (two Gauss-Newton steps from the pose), and the worst, if
+over the limit, slid. A tilt more than :data:`TIP` off the one it stood at means it tipped (its
+IMU reads that at once). Either holds the payload (the coordinator stops the motion; the
+module named and why) while the module's exit point is re-estimated from the other members'
+pose, as the mean of its cable's pointings over at least :data:`REESTIMATE_TIME`; once their spread puts the mean within :data:`GOOD` (3 sigma), the
 base is moved there (heading kept: one still pose cannot see it) and work resumes.
 """
 
@@ -24,6 +24,11 @@ import numpy as np
 from coordinator.estimator import PoseEstimator
 
 SHIFT = 0.01  # m: a base this far off its pose has moved (the misfit's noise: 1-3 mm)
+SHIFT_ANGLE = math.radians(0.1)
+"""rad: or, where the members' longest cable is long enough that its direction's noise makes
+more, this far off along its length: each member is judged against the others' pose, which a
+long cable's noise moves (issue 31: on the gap crossing's 21 m cables, members at rest pointed
+1.2-1.6 cm off)."""
 TIP = math.radians(0.5)  # a base tilted this far off the tilt it stood at has tipped
 FILTER = 0.05  # s: the low-pass on each misfit
 REESTIMATE_TIME = 1.0  # s of pointings at least, for a new exit point
@@ -93,13 +98,14 @@ class AnchorWatch:
                                      f"{math.degrees(tip):.1f} deg")
         # one that moved drags the pose, and with it the others' misfits: once one is off,
         # each is judged against the pose of the others alone, and the worst is the one
-        if len(ids) > 1 and max(float(np.linalg.norm(self.watched[m].misfit))
-                                for m in ids) > SHIFT * 0.75:
+        limits = np.full(len(ids), max(SHIFT, SHIFT_ANGLE * float(lengths.max())))
+        if len(ids) > 1 and max(float(np.linalg.norm(self.watched[m].misfit)) / limits[k]
+                                for k, m in enumerate(ids)) > 0.75:
             offs = [float(np.linalg.norm(self._pointing_without(
                 k, anchors, attachments, lengths, units, position, rotation) - anchors[k]))
                 for k in range(len(ids))]
-            worst = int(np.argmax(offs))
-            if offs[worst] > SHIFT:
+            worst = int(np.argmax(np.asarray(offs) / limits))
+            if offs[worst] > limits[worst]:
                 return self._suspect(ids[worst], now, f"its cable points "
                                      f"{100 * offs[worst]:.1f} cm off its exit point (its "
                                      f"base slid)")

@@ -29,6 +29,7 @@ import numpy as np
 
 from coordinator.allocation import Allocation
 from coordinator.anchorwatch import AnchorWatch
+from coordinator.carry import Carry
 from coordinator.director import MotionDirector
 from coordinator.estimator import PoseEstimator, estimated_dof
 from coordinator.geometry import structure_matrix_from_units
@@ -107,6 +108,7 @@ class CoordinatorCore:
         self._mocap_t = -math.inf
         self.relocation: Relocation | None = None  # a module's base moving (issue 31)
         self.relocations = 0  # relocations begun (:meth:`relocate`)
+        self.carry: Carry | None = None  # a carry's plan under way (issue 31)
         self._orders = 0  # BaseDrive orders sent
 
     # ------------------------------------------------------------------ inputs
@@ -190,7 +192,8 @@ class CoordinatorCore:
         if self.relocation is not None:
             self._relocate(now, out)
         if self.watching and self.director.source is not None:
-            self.watch_anchors(ids, states, now)
+            placed = self.membership.placed(ids)  # a base moving by plan is no fault
+            self.watch_anchors(placed, [s for s in states if s.id in placed], now)
         J = self.desired_wrench(ids, states, now, dt)
         self.decide_mode(J, ids, now)
         out.result = self.solve(J, ids, now)
@@ -198,6 +201,8 @@ class CoordinatorCore:
             states, out.result, self.mode is CoordinatorMode.SAFE,
             now if stamp is None else stamp)
         out.payload = self.payload_state(source)
+        if self.carry is not None:
+            self.carry.step(self, now)
         return out
 
     def _relocate(self, now: float, out: CycleOutput) -> None:
@@ -206,6 +211,7 @@ class CoordinatorCore:
         its module held at its floor)."""
         r = self.relocation
         assert r is not None
+        self.watch.forget(r.module_id)  # its new base is judged afresh once placed
         if self.mode is CoordinatorMode.ACTIVE and r.step(now) is Phase.DONE:
             self.relocation = None
         if r.order is not None:
@@ -389,4 +395,5 @@ class CoordinatorCore:
             late_cycles=late_cycles, anchor_watch=self.watch.reason, rig_time=rig_time,
             relocation=self.relocations,
             relocating=self.relocation.module_id if self.relocation is not None else "",
-            phase=str(self.relocation.phase) if self.relocation is not None else "")
+            phase=str(self.relocation.phase) if self.relocation is not None else "",
+            carry=self.carry.words() if self.carry is not None else "")

@@ -50,10 +50,13 @@ class MoveCheck:
 
 
 class RelocationCheck:
-    """The check of one rig's relocations (a warm solver of its own)."""
+    """The check of one rig's relocations (a warm solver of its own), at points ``step`` m
+    apart along the moving base's path (a planner's coarser look: :mod:`coordinator.carry`)."""
 
-    def __init__(self, rig: Rig, solver: TensionSolver | None = None) -> None:
+    def __init__(self, rig: Rig, solver: TensionSolver | None = None,
+                 step: float = PATH_STEP) -> None:
         self.rig = rig
+        self.step = step
         self.solver = solver or rig_solver(rig)
         self._rows = list(rig.dof)
         self._gravity = rig.payload.gravity_wrench()
@@ -73,7 +76,7 @@ class RelocationCheck:
         ids = [m for m in (members or rig.module_ids) if m != module_id]
         index = [rig.module_ids.index(m) for m in ids]
         attachments = rig.attachments_from_com()
-        points = _points(path)
+        points = _points(path, self.step)
         if not ids:
             return MoveCheck(False, -math.inf, _xyz(points[0]), "",
                              "no other module holds the payload")
@@ -112,14 +115,14 @@ class RelocationCheck:
         return MoveCheck(True, worst)
 
 
-def _points(path: Sequence[Sequence[float]]) -> list[np.ndarray]:
-    """The checked points of a path of straight legs, at most :data:`PATH_STEP` apart."""
+def _points(path: Sequence[Sequence[float]], step: float) -> list[np.ndarray]:
+    """The checked points of a path of straight legs, at most ``step`` apart."""
     corners = [np.asarray(p, dtype=float) for p in path]
     if not corners:
         raise ValueError("a path needs at least its start")
     out = [corners[0]]
     for a, b in itertools.pairwise(corners):
-        n = max(1, math.ceil(float(np.linalg.norm(b - a)) / PATH_STEP))
+        n = max(1, math.ceil(float(np.linalg.norm(b - a)) / step))
         out += [a + (b - a) * k / n for k in range(1, n + 1)]
     return out
 

@@ -1,6 +1,7 @@
 """The rig's own operator commands, pure: where the modules stand (``place``), the
 coordinator's cable verdicts (``reset``), the readings at rest (``rest``), and a module's
-relocation (``relocate``, issue 31). Each takes the coordinator's
+relocation (``relocate``), where the bases stand (``bases``) and a carry's plan made
+(``carry``, issue 31). Each takes the coordinator's
 core, the command and the time, and answers an OperatorReply; a bad one changes nothing."""
 
 from __future__ import annotations
@@ -141,10 +142,55 @@ def relocate(core: CoordinatorCore, command: OperatorCommand, now: float) -> Ope
                                "headroom": found.headroom, "relocation": core.relocations})
 
 
+def bases(core: CoordinatorCore, command: OperatorCommand, now: float) -> OperatorReply:
+    """``bases``: where the coordinator has each module's base now (``modules``, ``bases``
+    [[x, y, z], ...] m, ``headings`` [rad, ...]) and the payload (``position``): what a carry
+    is planned from (``co3mandr carry``)."""
+    p = core.placement
+    return OperatorReply(ok=True, message=f"{len(core.rig.module_ids)} bases",
+                         data={"modules": ",".join(core.rig.module_ids),
+                               "bases": [[float(v) for v in b] for b in p.bases],
+                               "headings": [float(h) for h in p.headings],
+                               "position": [float(v) for v in core.estimator.position]})
+
+
+def carry(core: CoordinatorCore, command: OperatorCommand, now: float) -> OperatorReply:
+    """``carry`` {``steps``: [{``kind``: move|relocate, ``to``: [x, y, z], ``module``,
+    ``heading``}, ...]}: make a carry's plan (:class:`coordinator.carry.CarryPlanner`'s,
+    which ``co3mandr carry`` plans off the coordinator: a plan takes up to seconds), each step
+    as its own command would, checked anew as it begins (:class:`coordinator.carry.Carry`);
+    an e-stop holds it, another motion command ends it. Refused while one is under way."""
+    from coordinator.carry import Carry, steps_from_args
+    from coordinator.commands import Commands
+
+    try:
+        if core.mode is not CoordinatorMode.ACTIVE:
+            raise CommandError(f"the coordinator is {core.mode}: a carry begins only while "
+                               "the payload is held")
+        if core.carry is not None and not core.carry.over:
+            raise CommandError(f"a carry is under way ({core.carry.words()})")
+        try:
+            steps = steps_from_args(command.args.get("steps"), core.rig)
+        except ValueError as exc:
+            raise CommandError(str(exc)) from None
+    except CommandError as exc:
+        return OperatorReply(ok=False, message=f"carry: {exc}")
+    motions = Commands(core)
+
+    def execute(name: str, args: dict[str, object], at: float) -> OperatorReply:
+        asked = OperatorCommand(name, args)
+        return RIG_COMMANDS[name](core, asked, at) if name in RIG_COMMANDS else \
+            motions.execute(asked, at)
+
+    core.carry = Carry(steps, execute)
+    return OperatorReply(ok=True, message=f"carrying: {len(steps)} steps",
+                         data={"steps": float(len(steps))})
+
+
 RigCommand = Callable[["CoordinatorCore", OperatorCommand, float], OperatorReply]
 
 RIG_COMMANDS: dict[str, RigCommand] = {"place": place, "reset": reset, "rest": rest,
-                                       "relocate": relocate}
+                                       "relocate": relocate, "bases": bases, "carry": carry}
 """The commands on the rig itself (not motions), which a standing-by coordinator answers too
-(``relocate`` refuses there: it moves a base only while this coordinator holds the
-payload)."""
+(``relocate`` and ``carry`` refuse there: they move bases only while this coordinator holds
+the payload)."""

@@ -244,6 +244,8 @@ class CoordinatorStatus(Message):
     relocation: int = spec(SEQ, default=0)
     relocating: str = spec(text(64), default="")
     phase: str = spec(text(16), default="")
+    # the carry under way or last (issue 31): "step K of N: ...", "done: ...", "failed at ..."
+    carry: str = spec(text(512), default="")
 
     def _validate(self) -> None:
         if len(self.tensions) != len(self.members):

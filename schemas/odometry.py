@@ -47,3 +47,20 @@ class BaseDrive(Message):
     heading: float = spec(HEADING)
     go: bool = spec(boolean, default=True)
     stamp: float = spec(STAMP, default=0.0)
+
+
+class BaseMotion:
+    """Each base's velocity (world, m/s) from its odometry, pure: the difference of its two
+    newest positions over their time; zero while it stands."""
+
+    def __init__(self) -> None:
+        self._last: dict[str, tuple[tuple[float, float, float], float]] = {}
+
+    def update(self, odometry: Odometry, t: float) -> tuple[float, float, float]:
+        """The velocity of ``odometry``'s base at ``t`` (s, any clock)."""
+        last = self._last.get(odometry.id)
+        self._last[odometry.id] = (odometry.position, t)
+        if not odometry.moving or last is None or t <= last[1]:
+            return (0.0, 0.0, 0.0)
+        (x, y, z), (px, py, pz), dt = odometry.position, last[0], t - last[1]
+        return ((x - px) / dt, (y - py) / dt, (z - pz) / dt)

@@ -16,7 +16,7 @@ from coordinator.core import CoordinatorCore, CycleOutput
 from coordinator.rig_commands import RIG_COMMANDS
 from schemas.frames import tilt_from_gravity
 from schemas.messages import ModuleState, OperatorCommand, OperatorReply, TensionSetpoint
-from schemas.odometry import ODOMETRY_RATE, BaseDrive
+from schemas.odometry import ODOMETRY_RATE, BaseDrive, BaseMotion
 from schemas.rig import Rig
 from sim.world import World, hanging_rig
 
@@ -53,6 +53,7 @@ class Harness:
         self.silent_vehicles: set[str] = set()
         self.orders: list[BaseDrive] = []  # every order the coordinator gave a base
         self._odometry_every = max(1, round(rig.rates.sim / ODOMETRY_RATE))
+        self._motion = BaseMotion()
         # frames and commands in flight: each reaches the other side ``latency_steps`` later
         self.latency_steps = latency_steps
         self._in_flight: deque[list[tuple[str, float, bool]]] = deque()
@@ -111,8 +112,13 @@ class Harness:
         if self.world.mobile and self._steps % self._odometry_every == 0:
             for i in self.world.mobile:
                 module_id = self.world.ids[i]
-                if module_id not in self.silent_vehicles:
-                    self.coordinator.on_odometry(module_id, self.world.odometry(module_id))
+                if module_id in self.silent_vehicles:
+                    continue
+                odometry = self.world.odometry(module_id)
+                self.coordinator.on_odometry(module_id, odometry)
+                velocity = self._motion.update(odometry, self.t)
+                if module_id in self.agents:
+                    self.agents[module_id].on_base_motion(velocity, odometry.heading)
         while self._setpoints and self._setpoints[0][0] <= due:
             for sp in self._setpoints.popleft()[1]:
                 if sp.id in self.agents:

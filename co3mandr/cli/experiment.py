@@ -1,4 +1,5 @@
-"""``co3mandr experiment``: the paper's experiments E1-E4, and the fault scenarios."""
+"""``co3mandr experiment``: the paper's experiments E1-E4, E5 the gap crossing (issue 31), and
+the fault scenarios."""
 
 from __future__ import annotations
 
@@ -14,15 +15,18 @@ def register(sub: SubParsers) -> None:
     """Add ``experiment``."""
     experiment = command(
         sub, "experiment", _experiment,
-        help="the paper's experiments (step, backdrive, scaling, amplify, all)",
+        help="the paper's experiments (step, backdrive, scaling, amplify, all), the gap "
+             "crossing (cross)",
         description="Reproduce the paper's experiments E1-E4 in simulation and write, for "
                     "each, DIR/<name>/report.md, figures.json and a PNG beside the paper's "
                     "figures. Fast by default (one process on a simulated clock); --live runs "
                     "scaling and amplify through the multi-process rig, on the sim's clock "
-                    "(the same figures on a slow or loaded machine).")
-    experiment.add_argument("name", choices=[*NAMES, "all", "faults"],
-                            help="a paper experiment, all four, or the fault scenarios (live, "
-                                 "on the multi-process rig)")
+                    "(the same figures on a slow or loaded machine). cross (E5, beyond the "
+                    "paper) carries a bridge part over an 8 m gap by modules that relocate, on "
+                    "the rig given if it has mobile modules, else on gap-crossing.")
+    experiment.add_argument("name", choices=[*NAMES, "cross", "all", "faults"],
+                            help="a paper experiment, all four, the gap crossing, or the fault "
+                                 "scenarios (live, on the multi-process rig)")
     rig_option(experiment)
     out_option(experiment)
     experiment.add_argument("--live", action="store_true",
@@ -47,7 +51,7 @@ def _experiment(args: argparse.Namespace) -> int:
     rig = load(args)
     if args.name == "faults":
         return _faults(args)
-    names = list(EXPERIMENTS) if args.name == "all" else [args.name]
+    names = list(NAMES) if args.name == "all" else [args.name]
     if args.live and not set(names) & set(LIVE):
         raise CliError(f"--live runs {' and '.join(LIVE)} only")
     out = _out(args)

@@ -14,7 +14,9 @@ an :class:`Experiment`; the fault report (:mod:`~co3mandr.experiments.faults`) b
 - :mod:`~co3mandr.experiments.scaling` (E3): a 1 m square with the upper two modules, then with
   all four;
 - :mod:`~co3mandr.experiments.amplify` (E4): a scripted operator walks the payload through +-X
-  and +-Z by a handle.
+  and +-Z by a handle;
+- :mod:`~co3mandr.experiments.cross` (E5, issue 31): a bridge part carried over an 8 m gap by
+  modules that relocate.
 """
 
 from __future__ import annotations
@@ -24,18 +26,19 @@ from pathlib import Path
 from co3mandr.experiments.amplify import Amplify, run_amplify
 from co3mandr.experiments.backdrive import Backdrive, run_backdrive
 from co3mandr.experiments.base import Experiment, Progress, Result, fmt, nothing
+from co3mandr.experiments.cross import Cross, run_cross
 from co3mandr.experiments.scaling import Scaling, run_scaling
 from co3mandr.experiments.step import Step, run_step
 from schemas.rig import Rig
 
 EXPERIMENTS: dict[str, Experiment] = {e.name: e for e in (Step(), Backdrive(), Scaling(),
-                                                          Amplify())}
-"""Every experiment, by name, in the paper's order."""
+                                                          Amplify(), Cross())}
+"""Every experiment, by name, in the paper's order, then E5 (issue 31's, beyond the paper)."""
 NAMES = tuple(EXPERIMENTS)
 LIVE = tuple(name for name, e in EXPERIMENTS.items() if e.live)
 
 __all__ = ["EXPERIMENTS", "LIVE", "NAMES", "Experiment", "Result", "fmt", "run",
-           "run_amplify", "run_backdrive", "run_scaling", "run_step", "write"]
+           "run_amplify", "run_backdrive", "run_cross", "run_scaling", "run_step", "write"]
 
 
 def write(result: Result, out: Path) -> Path:

@@ -13,7 +13,7 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from co3mandr.rig.observe import RigObserver
 from runtime.bridge import Bridge, open_bridge
@@ -21,6 +21,10 @@ from runtime.security import Security
 from schemas import keys
 from schemas.errors import SchemaError
 from schemas.messages import CoordinatorStatus, EStop, OperatorCommand, OperatorReply
+from schemas.rig import Rig
+
+if TYPE_CHECKING:
+    from coordinator.carry import Plan
 
 WAIT_MARGIN = 15.0  # s a --wait allows beyond the motion's expected duration
 JOG_TTL_MS = 300.0  # a jog's life unless renewed
@@ -279,6 +283,57 @@ class RigClient:
             time.sleep(poll)
         return Outcome(False, f"timed out after {limit:.0f} s of the rig's time in phase "
                               f"{phase or 'unknown'}")
+
+
+    def carry_plan(self, rig: Rig, goal: Sequence[float], margin: float | None = None,
+                   budget: float | None = None) -> Plan:
+        """The plan of a carry to ``goal`` (its COM, world m) from where the coordinator has
+        the payload and the bases now (its ``bases`` command), made here: a plan takes up to
+        seconds, which the coordinator's cycle has not got (:class:`CarryPlanner`)."""
+        from coordinator.carry import MARGIN, PLAN_BUDGET, CarryPlanner
+
+        reply = self.command("bases")
+        if not reply.ok:
+            raise Refused(f"refused: {reply.message}")
+        d = reply.data
+        modules = str(d.get("modules", "")).split(",")
+        bases = {m: (b, h) for m, b, h in zip(modules, d.get("bases", []), d.get("headings", []),
+                                              strict=False)}
+        planner = CarryPlanner(rig, MARGIN if margin is None else margin)
+        return planner.plan(d.get("position", [0.0, 0.0, 0.0]), goal, bases,
+                            budget=PLAN_BUDGET if budget is None else budget)
+
+    def follow_carry(self, expected: float, timeout: float | None = None,
+                     on_step: Callable[[str], None] | None = None,
+                     poll: float = 0.05) -> Outcome:
+        """Follow the carry under way until it is done or fails (each new step's words to
+        ``on_step``); ``timeout``: of the rig's time (default: its ``expected`` duration and a
+        margin; an e-stop's hold counts)."""
+        limit = (expected + 4 * WAIT_MARGIN) if timeout is None else timeout
+        start, last_seen, words, factor = self.observer.rig_time(), time.monotonic(), "", 1.0
+        for _ in range(int(limit / SLOWEST / poll) + 2):
+            seen = self.observer.status[-1] if self.observer.status else None
+            if seen is not None:
+                s: CoordinatorStatus = seen.message
+                last_seen = max(last_seen, seen.mono)
+                if s.clock == "sim" and s.realtime_factor > 0.0:
+                    factor = max(min(s.realtime_factor, 1.0), SLOWEST)
+                if s.carry != words and s.carry:
+                    words = s.carry
+                    if on_step is not None:
+                        on_step(words)
+                if words.startswith("done"):
+                    return Outcome(True, words, s.pose_error, s.orientation_error)
+                if words.startswith("failed"):
+                    return Outcome(False, words, s.pose_error, s.orientation_error)
+            if time.monotonic() - last_seen > max(SILENT, SILENT_SIM / factor):
+                return Outcome(False, "the coordinator went silent")
+            now = self.observer.rig_time()
+            start = now if start is None else start
+            if now is not None and start is not None and now - start >= limit:
+                break
+            time.sleep(poll)
+        return Outcome(False, f"timed out after {limit:.0f} s of the rig's time ({words})")
 
 
 def late_renewal(reply: OperatorReply) -> str:

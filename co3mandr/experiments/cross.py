@@ -1,0 +1,214 @@
+"""E5, the gap crossing (issue 31): a bridge part carried from one bank over an 8 m gap to the
+other by modules that relocate, one at a time, on the plan of :mod:`coordinator.carry`.
+
+Beyond the paper (its limits section names it: its modules are static): the figures are issue
+31's targets, not the paper's. It runs on the shipped ``gap-crossing`` rig unless the rig given
+has mobile modules of its own.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from co3mandr.bench.harness import Harness
+from co3mandr.experiments.base import Experiment, Progress, Result, Row, nothing
+from coordinator.carry import CarryPlanner
+from schemas.messages import CoordinatorMode
+from schemas.rig import Rig
+from schemas.rigfile import load_rig
+
+LIFT = 8.0  # s: the lift to the hold pose before the carry
+SLACK = 60.0  # s of the rig's time the carry may take beyond its plan
+GAP = (0.0, 8.0)  # m: the gap of the shipped rig, x between the banks
+
+
+def cross_rig(rig: Rig) -> Rig:
+    """The rig E5 runs on: ``rig`` if it has mobile modules, else the shipped gap crossing."""
+    if any(m.mobility is not None for m in rig.modules):
+        return rig
+    from co3mandr.shipped import rig_path
+
+    return load_rig(rig_path("gap-crossing"))
+
+
+def run_cross(rig: Rig, progress: Progress = nothing,
+              goal: tuple[float, float, float] | None = None) -> Result:
+    """E5 in the harness: lift, plan the carry from the hold pose to ``goal`` (default: the
+    workspace's far end at the hold height, 3 m in), make it, and measure every relocation."""
+    rig = cross_rig(rig)
+    hold = rig.control.hold_position
+    goal = goal or (rig.workspace.hi[0] - 3.0, hold[1], hold[2])
+    h = Harness(rig, seed=5, latency_steps=1, bus_latency_steps=1)
+    h.run(LIFT)
+    core, world = h.coordinator, h.world
+    start = tuple(float(v) for v in core.estimator.position)
+    planner = CarryPlanner(rig)
+    began = time.process_time()
+    plan = planner.plan(start, goal)
+    plan_s = time.process_time() - began
+    reach = planner.reach(start, goal)
+    notes = [line for line in plan.lines()]
+    ours: dict[str, Any] = {
+        "plan_ok": plan.ok, "plan_cpu_s": plan_s, "plan_steps": len(plan.steps),
+        "plan_s": plan.time, "distance_m": float(np.linalg.norm(np.subtract(goal, start))),
+        "start_reach_m": reach, "gap_m": GAP[1] - GAP[0]}
+    series: dict[str, Any] = {"t": [], "payload": [], "bases": {m: [] for m in rig.module_ids},
+                              "sites": {m.id: list(m.mobility.sites) for m in rig.modules
+                                        if m.mobility is not None}, "goal": list(goal)}
+    if not plan.ok:
+        return Result("cross", rig.name, False, ours, series, notes)
+    reply = h.command("carry", steps=[s.args() for s in plan.steps])
+    assert reply.ok, reply.message
+    relocations: list[dict[str, Any]] = []
+    current: dict[str, Any] | None = None
+    least_headroom, least_tension, trips, safe = math.inf, math.inf, 0, 0
+    t_max = np.array([m.t_max for m in rig.modules])
+    t0, every = h.t, max(1, round(0.05 / h.dt))
+    limit = plan.time + SLACK
+    for k in range(round(limit / h.dt)):  # bounded: the plan's time and its slack
+        h.step()
+        r = core.relocation
+        tensions = world.tensions
+        if r is not None and current is None:
+            current = {"module": r.module_id, "held": world.position.copy(), "worst": 0.0,
+                       "low": math.inf, "high": 0.0, "t0": h.t, "stood": None, "found": None}
+        if current is not None:
+            current["worst"] = max(current["worst"],
+                                   float(np.linalg.norm(world.position - current["held"])))
+            current["low"] = min(current["low"], float(tensions.min()))
+            current["high"] = max(current["high"], float((tensions - t_max).max()))
+            i = world.index(current["module"])
+            if current["stood"] is None and r is not None and r.phase == "settle":
+                current["stood"] = h.t
+            if current["found"] is None and r is not None and r.phase == "ramp-in":
+                truth = world.base_poses[i]
+                current["found"] = h.t
+                current["base_error_m"] = float(np.linalg.norm(
+                    core.placement.bases[i] - np.asarray(truth.base)))
+                current["heading_error_deg"] = math.degrees(abs(math.remainder(
+                    float(core.placement.headings[i]) - truth.heading, math.tau)))
+                odometry = world.odometry(current["module"])
+                current["odometry_error_m"] = float(np.linalg.norm(
+                    np.asarray(odometry.position) - np.asarray(truth.base)))
+            if r is None:
+                relocations.append(current)
+                current = None
+        else:
+            least_headroom = min(least_headroom, float((t_max - tensions).min()))
+            least_tension = min(least_tension, float(tensions.min()))
+        trips += bool(core.watch.reason)
+        safe += core.mode is CoordinatorMode.SAFE
+        if k % every == 0:
+            series["t"].append(h.t - t0)
+            series["payload"].append([float(v) for v in world.position])
+            for i, m in enumerate(rig.module_ids):
+                series["bases"][m].append(float(world.base_poses[i].base[0]))
+            progress(min((h.t - t0) / max(plan.time, 1e-9), 1.0))
+        carry = core.carry
+        if carry is not None and carry.over:
+            break
+    carry = core.carry
+    assert carry is not None
+    ours.update({
+        "done": carry.done, "carry": carry.words(), "time_s": h.t - t0,
+        "relocations": len(relocations),
+        "relocation_worst_mm": max((r["worst"] for r in relocations), default=math.nan) * 1e3,
+        "relocation_least_n": min((r["low"] for r in relocations), default=math.nan),
+        "relocation_over_ceiling_n": max((r["high"] for r in relocations), default=math.nan),
+        "base_worst_mm": max((r.get("base_error_m", math.nan) for r in relocations),
+                             default=math.nan) * 1e3,
+        "heading_worst_deg": max((r.get("heading_error_deg", math.nan) for r in relocations),
+                                 default=math.nan),
+        "odometry_worst_mm": max((r.get("odometry_error_m", math.nan) for r in relocations),
+                                 default=math.nan) * 1e3,
+        "estimate_after_s": max((r["found"] - r["stood"] for r in relocations
+                                 if r["found"] is not None and r["stood"] is not None),
+                                default=math.nan),
+        "least_headroom_n": least_headroom, "least_tension_n": least_tension,
+        "goal_error_mm": float(np.linalg.norm(world.position - np.asarray(goal))) * 1e3,
+        "anchor_watch_trips": trips, "safe_cycles": safe})
+    series["relocations"] = [{k: (float(v) if isinstance(v, float | np.floating) else v)
+                              for k, v in r.items() if k != "held"} for r in relocations]
+    return Result("cross", rig.name, False, ours, series, notes)
+
+
+class Cross(Experiment):
+    """E5: a bridge part carried over a gap by modules that relocate (issue 31's targets)."""
+
+    name = "cross"
+    title = "E5 gap crossing"
+    paper: ClassVar[dict[str, Any]] = {
+        "relocation_worst_mm": 5.0, "base_worst_mm": 10.0, "heading_worst_deg": 0.5,
+        "estimate_after_s": 10.0, "plan_cpu_s": 10.0, "gap_m": 8.0,
+        "anchor_watch_trips": 0}
+    note = ("beyond the paper, whose modules are static; the targets are issue 31's: the "
+            "payload within 5 mm during every relocation of 1-3 m, every new base within 10 mm "
+            "and 0.5 deg within 10 s of being set down from odometry up to 5 % off, a plan "
+            "within 10 s, a gap of at least 8 m crossed at least three times as far as the "
+            "starting placement reaches, no false trip")
+
+    def run(self, rig: Rig, progress: Progress = nothing, live: bool = False,
+            work: Path | None = None) -> Result:
+        """E5 in the harness (no live run yet)."""
+        return run_cross(rig, progress)
+
+    def rows(self, result: Result) -> list[Row]:
+        """The figures beside issue 31's targets."""
+        o, p = result.ours, self.paper
+        reach = o.get("start_reach_m", math.nan)
+        return [
+            ("plan found, CPU s", o.get("plan_cpu_s"), p["plan_cpu_s"]),
+            ("plan: steps, expected s", f"{o.get('plan_steps')}, {o.get('plan_s', 0):.0f}", "-"),
+            ("carried, m (start placement reaches, m)",
+             f"{o.get('distance_m', 0):.1f} ({reach:.1f})", ">= 3 x its reach"),
+            ("gap crossed, m", o.get("gap_m"), p["gap_m"]),
+            ("done", o.get("done"), True),
+            ("time taken, s", o.get("time_s"), "-"),
+            ("relocations", o.get("relocations"), "-"),
+            ("payload off its hold in a relocation, worst, mm", o.get("relocation_worst_mm"),
+             p["relocation_worst_mm"]),
+            ("least tension in a relocation, N", o.get("relocation_least_n"), "> 0"),
+            ("above a ceiling in a relocation, worst, N", o.get("relocation_over_ceiling_n"),
+             "<= 0"),
+            ("new base off its truth, worst, mm", o.get("base_worst_mm"), p["base_worst_mm"]),
+            ("new heading off its truth, worst, deg", o.get("heading_worst_deg"),
+             p["heading_worst_deg"]),
+            ("odometry off its truth, worst, mm", o.get("odometry_worst_mm"), "-"),
+            ("base estimated after set-down, worst, s", o.get("estimate_after_s"),
+             p["estimate_after_s"]),
+            ("least headroom below a ceiling outside relocations, N",
+             o.get("least_headroom_n"), "> 0"),
+            ("payload off its goal at the end, mm", o.get("goal_error_mm"), "-"),
+            ("anchor watch trips (cycles)", o.get("anchor_watch_trips"),
+             p["anchor_watch_trips"]),
+            ("SAFE cycles", o.get("safe_cycles"), 0)]
+
+    def draw(self, result: Result, ax: Any, side: Any) -> None:
+        """Each base's track and the payload's x over time; the banks, sites and the
+        payload's path in elevation beside."""
+        s = result.series
+        t = np.asarray(s.get("t", []))
+        for module, xs in s.get("bases", {}).items():
+            if len(xs):
+                ax.plot(t, xs, label=f"{module}'s base")
+        if s.get("payload"):
+            ax.plot(t, np.asarray(s["payload"])[:, 0], "k", lw=2, label="payload")
+        ax.axhspan(GAP[0], GAP[1], color="tab:blue", alpha=0.1, label="the gap")
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel("x (m)")
+        side.axvspan(GAP[0], GAP[1], color="tab:blue", alpha=0.1, label="the gap")
+        side.plot([min(-12.0, GAP[0] - 12.0), GAP[0]], [0, 0], "brown", lw=3, label="banks")
+        side.plot([GAP[1], GAP[1] + 12.0], [0, 0], "brown", lw=3)
+        for module, sites in s.get("sites", {}).items():
+            xs = [p[0] for p in sites]
+            side.plot(xs, [0.05] * len(xs), "v", ms=5, label=f"{module}'s sites")
+        if s.get("payload"):
+            p = np.asarray(s["payload"])
+            side.plot(p[:, 0], p[:, 2], "k", lw=2, label="payload's path")
+        side.set_xlabel("x (m)")
+        side.set_ylabel("z (m)")
