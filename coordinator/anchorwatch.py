@@ -4,14 +4,15 @@ Each member's cable points at where its exit point is: ``q_i + L_i u_i`` (its at
 estimated pose plus its length along its measured direction, in the world). Against the exit
 point its base pose puts it at, that is the module's *misfit*, low-passed over :data:`FILTER`.
 The pose comes from every member's cables, so one that moved drags the pose toward itself and
-the others' misfits with it: once any misfit passes three quarters of the limit
-(:data:`SHIFT`, or :data:`SHIFT_ANGLE` along the longest cable), each member is judged against
-the pose of the other members alone (two Gauss-Newton steps from the pose), and the worst, if
-over the limit, slid. A tilt more than :data:`TIP` off the one it stood at means it tipped (its
-IMU reads that at once). Either holds the payload (the coordinator stops the motion; the
-module named and why) while the module's exit point is re-estimated from the other members'
-pose, as the mean of its cable's pointings over at least :data:`REESTIMATE_TIME`; once their spread puts the mean within :data:`GOOD` (3 sigma), the
-base is moved there (heading kept: one still pose cannot see it) and work resumes.
+the others' misfits with it: once any misfit passes three quarters of the limit (:data:`SHIFT`,
+or :data:`SHIFT_ANGLE` along the longest cable), each member is judged against the pose of the
+other members alone (two Gauss-Newton steps from the pose), and the worst, if over the limit,
+slid. A tilt more than :data:`TIP` off the one it stood at means it tipped (its IMU reads that
+at once). Either holds the payload (the coordinator stops the motion; the module named and why)
+while the module's exit point is re-estimated from the other members' pose, as the mean of its
+cable's pointings over at least :data:`REESTIMATE_TIME`; once their spread puts the mean within
+:data:`GOOD` (3 sigma), the base is moved there (heading kept: one still pose cannot see it) and
+work resumes.
 """
 
 from __future__ import annotations

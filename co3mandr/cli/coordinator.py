@@ -79,6 +79,55 @@ def register(sub: SubParsers) -> None:
     relocate.add_argument("--timeout", type=float, default=None, metavar="S",
                           help="give up waiting after S seconds of the rig's time (default: "
                                "its expected time plus 15 s)")
+    carry = command(
+        sub, "carry", _carry,
+        help="carry the payload beyond its modules' reach: moves and relocations, planned",
+        description="Plan a sequence of payload moves (along the line to X Y Z) and "
+                    "relocations of one module at a time to its sites, every step with "
+                    "--margin inside every cable's bounds, from where the coordinator has the "
+                    "payload and the bases now; print it; then make it (the coordinator checks "
+                    "each step anew as it begins). Refused, naming the first step that cannot "
+                    "be made, when no plan exists. An e-stop holds it; a release goes on.")
+    client_options(carry, "operator")
+    carry.add_argument("--to", nargs=3, type=finite, required=True, metavar=("X", "Y", "Z"),
+                       help="the payload's goal, m (its COM, world frame)")
+    carry.add_argument("--margin", type=finite, default=None, metavar="N",
+                       help="the least every tension keeps inside its bounds, N (default 40)")
+    carry.add_argument("--plan-only", action="store_true", help="print the plan, move nothing")
+    carry.add_argument("--wait", action="store_true",
+                       help="follow it step by step until it is done; exit 1 if it fails")
+    carry.add_argument("--timeout", type=float, default=None, metavar="S",
+                       help="give up waiting after S seconds of the rig's time (default: the "
+                            "plan's time plus 60 s)")
+
+
+def _carry(args: argparse.Namespace) -> int:
+    """carry: plan here (a plan takes up to seconds), print it, make it."""
+    from co3mandr.rig.client import ClientError, RigClient
+
+    rig = load(args)
+    with RigClient(rig.name, args.connect,
+                   security=security(args, rig, "operator")) as client:
+        try:
+            plan = client.carry_plan(rig, args.to, args.margin)
+            print("\n".join(plan.lines()), flush=True)
+            if not plan.ok:
+                raise CliError(f"no plan: {plan.reason}", FAILED)
+            if args.plan_only:
+                return 0
+            reply = client.send("carry", {"steps": [s.args() for s in plan.steps]})
+            print(reply.message, flush=True)
+            if not args.wait:
+                return 0
+            outcome = client.follow_carry(plan.time, args.timeout,
+                                          on_step=lambda words: print(f"  {words}",
+                                                                      flush=True))
+        except ClientError as exc:
+            raise CliError(str(exc), FAILED) from None
+    if not outcome.ok:
+        raise CliError(outcome.message, FAILED)
+    print(outcome.message)
+    return 0
 
 
 def _relocate(args: argparse.Namespace) -> int:

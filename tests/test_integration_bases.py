@@ -1,0 +1,72 @@
+"""Mobile bases on the multi-process rig, on the sim's clock (issue 31): a relocation over the
+wire by ``co3mandr coordinator relocate --wait`` (the coordinator's order to the module's
+agent, its ``sim`` vehicle, the sim's base and its odometry back), and a carry's plan by
+``co3mandr carry --plan-only``. Every wait is bounded; positions are the sim's true pose."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from schemas import keys
+from schemas.messages import OperatorCommand, OperatorReply
+from tests.support.commands import cli
+from tests.support.rigs import PAPER_RIG
+from tests.support.running import RunningRig, start_rig, stop_rig
+
+pytestmark = pytest.mark.integration
+
+ALL = ("left-up", "left-low", "right-up", "right-low")
+SITE = (-3.0, 0.0, 0.0)
+MOBILE = """[modules.mobile]
+speed = "0.3 m/s"
+acceleration = "0.2 m/s^2"
+sites = [[-3.0, 0.0, 0.0]]
+"""
+
+
+@pytest.fixture
+def rig(tmp_path: Path) -> Iterator[RunningRig]:
+    """The paper rig, its left-up module on a mobile base, on the sim's clock."""
+    text = PAPER_RIG.read_text(encoding="utf-8")
+    head, found, tail = text.partition('attachment = [-0.15, 0.0, 0.15]       # payload frame, m\n')
+    assert found, "the paper rig's left-up entry moved"
+    rig_file = tmp_path / "mobile.toml"
+    rig_file.write_text(head + found + MOBILE + tail, encoding="utf-8")
+    running = start_rig(tmp_path, ALL, rig_file=rig_file, clock="sim")
+    try:
+        yield running
+    finally:
+        stop_rig(running)
+
+
+def _bases(rig: RunningRig) -> OperatorReply:
+    replies = rig.bus.query(keys.coordinator_cmd(rig.rig.name, "bases"),
+                            OperatorCommand("bases").encode(), timeout=3.0)
+    assert replies, "no reply to bases"
+    return OperatorReply.decode(replies[0])
+
+
+async def test_a_relocation_over_the_wire_holds_the_payload(rig: RunningRig) -> None:
+    assert await rig.until(lambda: rig.settled(ALL, 0.02), 90.0), rig.where()
+    held = rig.position()
+    args = ["--rig", rig.procs.rig_file, "--connect", rig.procs.hub]
+    out = cli("coordinator", "relocate", "left-low", "--to", "-3", "0", *args, timeout=60)
+    assert out.returncode == 2 and "no mobile base" in out.stderr, out.stdout + out.stderr
+    out = cli("coordinator", "relocate", "left-up", "--to", "-3", "0", "--wait", *args,
+              timeout=600)
+    assert out.returncode == 0, out.stdout + out.stderr
+    for phase in ("ramp-out", "drive", "settle", "ramp-in", "over"):
+        assert f"left-up: {phase}" in out.stdout, out.stdout
+    assert "relocated" in out.stdout
+    reply = _bases(rig)
+    base = reply.data["bases"][reply.data["modules"].split(",").index("left-up")]
+    assert math.dist(base, SITE) <= 0.010, base  # its new base found within 10 mm
+    assert float(np.linalg.norm(rig.position() - held)) <= 0.005, rig.where()
+    out = cli("carry", "--to", "0.5", "0", "1.0", "--plan-only", *args, timeout=120)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "move the payload to (0.50, 0.00, 1.00) m" in out.stdout
