@@ -10,16 +10,17 @@ members' braked cables still carry, and the setpoints, each stepped no more than
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 
 import numpy as np
 
 from coordinator.control import PosePID
-from coordinator.estimator import PoseEstimator
+from coordinator.estimator import PoseEstimator, estimated_dof
 from coordinator.motion import Reference
 from coordinator.qp import TensionResult
-from coordinator.statics import rig_solver
+from coordinator.statics import SWING_ROWS, rig_solver
 from schemas.messages import ModuleState, SetpointMode, TensionSetpoint
 from schemas.rig import Rig
 
@@ -33,6 +34,10 @@ class Allocation:
         self.solver = rig_solver(rig, backend)
         self.pid = PosePID(rig)
         self.rows = list(rig.dof)
+        self.swing = rig.control.swing_damping if 4 not in rig.dof and \
+            4 in estimated_dof(rig.dof) else 0.0
+        self._swing_solver = rig_solver(rig, backend, swing=True) if self.swing else None
+        self._pitch_rate = 0.0
         self.wrench_des = np.zeros(6)
         self.external = np.zeros(6)  # estimated external wrench on the payload (filtered)
         self.last_result: TensionResult | None = None
@@ -51,6 +56,7 @@ class Allocation:
         """``Wdes``: gravity plus the pose PID from the estimate toward ``ref``
         (``integrate``: the integral runs, once the motion is over)."""
         e = estimator
+        self._pitch_rate = float(e.angular_velocity[1])
         self.wrench_des = self.pid.wrench(ref.position, ref.rotation, e.position, e.rotation,
                                           e.velocity, e.angular_velocity, dt,
                                           integrate=integrate, target_velocity=ref.velocity,
@@ -77,8 +83,16 @@ class Allocation:
               ids: tuple[str, ...]) -> TensionResult:
         """The tension QP over the controlled rows for ``Wdes`` less the ``held`` wrench."""
         rows = self.rows
-        result = self.solver.solve(J[rows], (self.wrench_des - held)[rows], lo, hi,
-                                   members=ids)
+        wanted = self.wrench_des - held
+        if self._swing_solver is not None:  # the free pitch's swing damped: a moment row
+            wanted[4] = -self.swing * self._pitch_rate
+            swung = self._swing_solver.solve(J[SWING_ROWS], wanted[SWING_ROWS], lo, hi,
+                                             members=ids)
+            result = dataclasses.replace(  # reported, and judged, on the controlled rows
+                swung, wrench=swung.wrench[[0, 1]], residual=swung.residual[[0, 1]],
+                feasible=self.solver.feasible(J[rows], wanted[rows], swung.tensions))
+        else:
+            result = self.solver.solve(J[rows], wanted[rows], lo, hi, members=ids)
         self.last_result = result
         return result
 

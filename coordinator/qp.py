@@ -250,6 +250,10 @@ class TensionSolver:
         self._twice: dict[int, np.ndarray] = {}
         self.setups = 0
 
+    def feasible(self, J: np.ndarray, w_des: np.ndarray, tensions: np.ndarray) -> bool:
+        """Whether ``tensions`` make ``w_des`` on ``J``'s rows within the tolerances."""
+        return self._within(w_des - J @ tensions, w_des)
+
     def reset(self) -> None:
         """Drop the workspace: the next solve sets the backend up anew."""
         self._impl, self._key, self._last = None, None, None

@@ -51,7 +51,7 @@ class MoveCheck:
 
 class RelocationCheck:
     """The check of one rig's relocations (a warm solver of its own), at points ``step`` m
-    apart along the moving base's path (a planner's coarser look: :mod:`coordinator.carry`)."""
+    apart along the moving base's path (a planner's coarser look: :mod:`coordinator.planner`)."""
 
     def __init__(self, rig: Rig, solver: TensionSolver | None = None,
                  step: float = PATH_STEP) -> None:

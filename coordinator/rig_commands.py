@@ -156,12 +156,14 @@ def bases(core: CoordinatorCore, command: OperatorCommand, now: float) -> Operat
 
 def carry(core: CoordinatorCore, command: OperatorCommand, now: float) -> OperatorReply:
     """``carry`` {``steps``: [{``kind``: move|relocate, ``to``: [x, y, z], ``module``,
-    ``heading``}, ...]}: make a carry's plan (:class:`coordinator.carry.CarryPlanner`'s,
-    which ``co3mandr carry`` plans off the coordinator: a plan takes up to seconds), each step
-    as its own command would, checked anew as it begins (:class:`coordinator.carry.Carry`);
-    an e-stop holds it, another motion command ends it. Refused while one is under way."""
-    from coordinator.carry import Carry, steps_from_args
+    ``heading``}, ...], ``margin``: N (the plan's, default 40)}: make a carry's plan
+    (:class:`coordinator.planner.CarryPlanner`'s, which ``co3mandr carry`` plans off the
+    coordinator: a plan takes up to seconds), each step as its own command would, checked
+    anew as it begins (:class:`coordinator.carry.Carry`); an e-stop holds it, another motion
+    command ends it. Refused while one is under way."""
+    from coordinator.carry import Carry
     from coordinator.commands import Commands
+    from coordinator.planner import MARGIN, steps_from_args
 
     try:
         if core.mode is not CoordinatorMode.ACTIVE:
@@ -173,6 +175,7 @@ def carry(core: CoordinatorCore, command: OperatorCommand, now: float) -> Operat
             steps = steps_from_args(command.args.get("steps"), core.rig)
         except ValueError as exc:
             raise CommandError(str(exc)) from None
+        margin = positive_arg(command.args, "margin", "N") or MARGIN
     except CommandError as exc:
         return OperatorReply(ok=False, message=f"carry: {exc}")
     motions = Commands(core)
@@ -182,7 +185,7 @@ def carry(core: CoordinatorCore, command: OperatorCommand, now: float) -> Operat
         return RIG_COMMANDS[name](core, asked, at) if name in RIG_COMMANDS else \
             motions.execute(asked, at)
 
-    core.carry = Carry(steps, execute)
+    core.carry = Carry(steps, execute, margin)
     return OperatorReply(ok=True, message=f"carrying: {len(steps)} steps",
                          data={"steps": float(len(steps))})
 

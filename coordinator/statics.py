@@ -23,10 +23,19 @@ class PoseSolution:
     result: TensionResult
 
 
-def rig_solver(rig: Rig, backend: str | None = None) -> TensionSolver:
-    """A warm TensionSolver with the rig's QP settings (weights of its controlled rows)."""
+SWING_ROWS = [0, 2, 4]
+"""A planar x-z rig's rows with its pitch's swing damped (``[control] swing_damping``)."""
+SWING_WEIGHT = 1.0  # 1/(N m)^2: the swing row's weight, beside the forces' (1/N^2)
+
+
+def rig_solver(rig: Rig, backend: str | None = None, swing: bool = False) -> TensionSolver:
+    """A warm TensionSolver with the rig's QP settings (weights of its controlled rows; with
+    ``swing``, of :data:`SWING_ROWS`, the moment's :data:`SWING_WEIGHT`)."""
     q = rig.qp
     weights = np.asarray(q.wrench_weights)[list(rig.dof)]
+    if swing:  # its moment is a wish, not a must: no exact step for it
+        return TensionSolver(backend or q.backend, np.array([*weights, SWING_WEIGHT]),
+                             q.tension_weight, q.residual_abs, q.residual_rel, exact=False)
     return TensionSolver(backend or q.backend, weights, q.tension_weight, q.residual_abs,
                          q.residual_rel)
 

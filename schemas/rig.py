@@ -264,6 +264,7 @@ class Control:
     lift_speed: float
     pose_source: str
     take_up_speed: float = 0.3
+    swing_damping: float = 0.0
     max_speed: float = 0.25
     max_acceleration: float = 0.5
     max_angular_speed: float = math.radians(20.0)

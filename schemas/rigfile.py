@@ -439,6 +439,8 @@ def _read_control(t: Table) -> Control:
         lift_speed=t.quantity("lift_speed", "speed", 0.2, positive=True),
         pose_source=t.text("pose_source", "fk", choices=("fk", "mocap")),
         take_up_speed=t.quantity("take_up_speed", "speed", 0.3, positive=True),
+        # N m s/rad: a planar x-z rig's free pitch damped by the cables (0: off, as the paper)
+        swing_damping=t.quantity("swing_damping", "ratio", 0.0, lo=0.0),
         max_speed=t.quantity("max_speed", "speed", 0.25, positive=True),
         max_acceleration=t.quantity("max_acceleration", "acceleration", 0.5, positive=True),
         max_angular_speed=t.quantity("max_angular_speed", "angular_speed", "20 deg/s",

@@ -115,7 +115,8 @@ def _carry(args: argparse.Namespace) -> int:
                 raise CliError(f"no plan: {plan.reason}", FAILED)
             if args.plan_only:
                 return 0
-            reply = client.send("carry", {"steps": [s.args() for s in plan.steps]})
+            reply = client.send("carry", {"steps": [s.args() for s in plan.steps],
+                                          "margin": plan.margin})
             print(reply.message, flush=True)
             if not args.wait:
                 return 0

@@ -1,5 +1,5 @@
 """E5, the gap crossing (issue 31): a bridge part carried from one bank over an 8 m gap to the
-other by modules that relocate, one at a time, on the plan of :mod:`coordinator.carry`.
+other by modules that relocate, one at a time, on the plan of :mod:`coordinator.planner`.
 
 Beyond the paper (its limits section names it: its modules are static): the figures are issue
 31's targets, not the paper's. It runs on the shipped ``gap-crossing`` rig unless the rig given
@@ -17,7 +17,7 @@ import numpy as np
 
 from co3mandr.bench.harness import Harness
 from co3mandr.experiments.base import Experiment, Progress, Result, Row, nothing
-from coordinator.carry import CarryPlanner
+from coordinator.planner import CarryPlanner
 from schemas.messages import CoordinatorMode
 from schemas.rig import Rig
 from schemas.rigfile import load_rig
@@ -101,6 +101,8 @@ def run_cross(rig: Rig, progress: Progress = nothing,
         else:
             least_headroom = min(least_headroom, float((t_max - tensions).min()))
             least_tension = min(least_tension, float(tensions.min()))
+        if core.watch.reason and not trips:
+            notes.append(f"at {h.t - t0:.1f} s: {core.watch.reason}")
         trips += bool(core.watch.reason)
         safe += core.mode is CoordinatorMode.SAFE
         if k % every == 0:
