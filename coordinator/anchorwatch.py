@@ -66,6 +66,14 @@ class AnchorWatch:
         self.reason = ""
         self.since = -math.inf
         self._last: float | None = None
+        self._bounds: dict[str, float] = {}  # modules placed anew: how well (:meth:`placed`)
+
+    def placed(self, module_id: str, bound: float) -> None:
+        """A module's base was placed anew, known to ``bound`` (m, 3 sigma: a relocation's
+        estimate): judged afresh, its limit widened by that (a base known to 2 cm cannot be
+        told to have slid by 1)."""
+        self.forget(module_id)
+        self._bounds[module_id] = bound
 
     def forget(self, module_id: str) -> None:
         """A module left: judged afresh when it is back."""
@@ -99,7 +107,8 @@ class AnchorWatch:
                                      f"{math.degrees(tip):.1f} deg")
         # one that moved drags the pose, and with it the others' misfits: once one is off,
         # each is judged against the pose of the others alone, and the worst is the one
-        limits = np.full(len(ids), max(SHIFT, SHIFT_ANGLE * float(lengths.max())))
+        limits = max(SHIFT, SHIFT_ANGLE * float(lengths.max())) + np.array(
+            [self._bounds.get(m, 0.0) for m in ids])
         if len(ids) > 1 and max(float(np.linalg.norm(self.watched[m].misfit)) / limits[k]
                                 for k, m in enumerate(ids)) > 0.75:
             offs = [float(np.linalg.norm(self._pointing_without(

@@ -211,9 +211,12 @@ class CoordinatorCore:
         its module held at its floor)."""
         r = self.relocation
         assert r is not None
-        self.watch.forget(r.module_id)  # its new base is judged afresh once placed
         if self.mode is CoordinatorMode.ACTIVE and r.step(now) is Phase.DONE:
             self.relocation = None
+        if r.found is None:
+            self.watch.forget(r.module_id)  # a base moving by plan is no fault
+        elif r.phase in (Phase.RAMP_IN, Phase.DONE):  # judged afresh, as well as it is known
+            self.watch.placed(r.module_id, r.found.base_3sigma)
         if r.order is not None:
             self._orders += 1
             o = r.order

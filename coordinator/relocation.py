@@ -152,7 +152,8 @@ class Pointing:
 @dataclass(frozen=True, slots=True)
 class BaseEstimate:
     """Where a moved base stands: its position (world, m) and heading (rad), each with its
-    3-sigma bound (m, rad) from the readings and the odometry's prior."""
+    3-sigma bound (m, rad) from the readings and the odometry's prior (the position's in the
+    rig's plane, on a planar rig: its base's y is nothing the rig controls or sees)."""
 
     base: tuple[float, float, float]
     heading: float
@@ -198,9 +199,10 @@ def estimate_base(rig: Rig, module_id: str, tilt: tuple[float, float],
     scale = max(float(data @ data) / max(4 * n - 4, 1), 1.0)
     sigma = np.sqrt(np.maximum(np.diag(cov) * scale, 0.0))
     x = found.x
+    axes = [a for a in range(3) if a in rig.dof] or [0, 1, 2]  # a planar rig's plane only
     return BaseEstimate((float(x[0]), float(x[1]), float(x[2])),
                         float(math.remainder(x[3], math.tau)),
-                        3.0 * float(np.linalg.norm(sigma[:3])), 3.0 * float(sigma[3]))
+                        3.0 * float(np.linalg.norm(sigma[axes])), 3.0 * float(sigma[3]))
 
 
 class Phase(StrEnum):
@@ -295,7 +297,10 @@ class Relocation:
         self._moving_seen = False
         self._odometry: Odometry | None = None
         self._readings: list[tuple[np.ndarray, float, np.ndarray]] = []
-        self._start = placement.bases[placement.index[module_id]].copy()
+        i = placement.index[module_id]
+        self._start = placement.bases[i].copy()
+        self._start_heading = float(placement.headings[i])
+        self._origin: Odometry | None = None  # its odometry where it stood: counted from
         membership.begin_move(module_id, now)
 
     @property
@@ -304,8 +309,18 @@ class Relocation:
         return self.phase in (Phase.DONE, Phase.STUCK)
 
     def on_odometry(self, odometry: Odometry) -> None:
-        """The base's newest odometry."""
+        """The base's newest odometry (the first, where it stood, is what it counts from)."""
+        if self._origin is None:
+            self._origin = odometry
         self._odometry = odometry
+
+    def _counted(self, o: Odometry) -> tuple[np.ndarray, float]:
+        """Where its odometry puts the base: its way since it stood added to where it stood
+        (an odometry counts from where it was set down, drifting all along: its own position
+        after earlier drives is further off than this drive's way)."""
+        origin = self._origin or o
+        return (self._start + np.subtract(o.position, origin.position),
+                self._start_heading + (o.heading - origin.heading))
 
     def step(self, now: float) -> Phase:
         """One coordinator cycle of the relocation while the rig runs; its phase after it."""
@@ -344,7 +359,7 @@ class Relocation:
         elif edge.action is Act.STOP_BASE:
             o = self._odometry
             self.order = Order(o.position if o is not None else self.site, self.heading,
-                               go=False)
+                               go=False)  # a stop's place is the vehicle's own count
         elif edge.action is Act.FORGET:
             self._readings.clear()
         elif edge.action is Act.PLACE:
@@ -355,11 +370,13 @@ class Relocation:
 
     def _follow(self, now: float) -> None:
         o = self._odometry
-        if o is not None and (o.moving or self._moving_seen):
-            self.placement.set_base(self.module_id, np.asarray(o.position), o.heading)
+        counted = self._counted(o) if o is not None else None
+        if counted is not None and o is not None and (o.moving or self._moving_seen):
+            self.placement.set_base(self.module_id, counted[0], counted[1])
         if o is not None and o.moving:
             self._moving_seen = True
-        elif o is not None and self._moving_seen and math.dist(o.position, self.site) <= \
+        elif counted is not None and self._moving_seen and \
+                math.dist(counted[0], self.site) <= \
                 3.0 * ODOMETRY_PRIOR * max(math.dist(self._start, self.site), 0.2):
             self._take(Event.STANDS, now)
             return
@@ -383,7 +400,8 @@ class Relocation:
         o = self._odometry
         assert o is not None
         driven = float(np.linalg.norm(np.subtract(self.site, self._start)))
-        self.found = estimate_base(self.rig, self.module_id, state.tilt, o.position, o.heading,
+        base, heading = self._counted(o)
+        self.found = estimate_base(self.rig, self.module_id, state.tilt, base.tolist(), heading,
                                    max(ODOMETRY_PRIOR * driven, 0.01),
                                    math.radians(ODOMETRY_HEADING_PRIOR), [pointing])
         self._take(Event.READ, now)

@@ -82,3 +82,29 @@ def test_the_external_wrench_is_what_the_cables_do_not_explain(paper_rig: Rig) -
     before = allocation.external.copy()
     allocation.estimate_external(J, tensions, np.zeros(6), np.zeros(3), 0.0)
     assert np.array_equal(allocation.external, before)  # no time, no update
+
+
+def test_a_planar_rigs_free_pitch_swing_is_damped_when_asked() -> None:
+    """The gap crossing's plank, lifted near one stack, pitches to where it hangs (about
+    17 deg) and, undamped (the paper's allocation: forces only), swings about it for good; with
+    ``swing_damping`` the QP's moment row against its pitch rate stills it within seconds,
+    its forces as before (the lift's height reached either way)."""
+    from co3mandr.bench.harness import Harness
+    from co3mandr.shipped import rig_path
+    from schemas.rigfile import load_rig
+    from tests.support.rigs import patched
+
+    damped = load_rig(rig_path("gap-crossing"))
+    assert damped.control.swing_damping > 0.0
+    swings = {}
+    for name, rig in (("damped", damped), ("free", patched(damped, "control",
+                                                            swing_damping=0.0))):
+        h = Harness(rig, seed=5, latency_steps=1, bus_latency_steps=1)
+        h.run(10.0)
+        rates = []
+        for _ in range(round(2.0 / h.dt)):  # bounded: 2 s of the hold
+            h.step()
+            rates.append(abs(float(h.world.omega[1])))
+        swings[name] = max(rates)
+        assert h.world.position[2] == pytest.approx(rig.control.hold_position[2], abs=0.01)
+    assert swings["damped"] < 0.1 * swings["free"] and swings["free"] > 0.5, swings

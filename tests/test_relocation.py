@@ -100,10 +100,10 @@ def test_a_moved_base_is_found_from_its_cable_and_its_odometry(paper_rig: Rig) -
     found = estimate_base(paper_rig, "left-up", tilt, prior, prior_heading, 0.05,
                           np.radians(1.0), _pointings(paper_rig, "left-up", truth, heading,
                                                       tilt, poses))
-    error = float(np.linalg.norm(np.asarray(found.base) - truth))
+    error = float(np.linalg.norm((np.asarray(found.base) - truth)[[0, 2]]))  # in its plane
     assert error <= 0.010 and abs(found.heading - heading) <= np.radians(0.5)
     assert error <= found.base_3sigma and abs(found.heading - heading) <= found.heading_3sigma
-    assert found.tight(0.025, np.radians(0.5))  # the bound: 17 mm, the heading's across
+    assert found.tight(0.010, np.radians(0.5))  # in the rig's plane
     one = estimate_base(paper_rig, "left-up", tilt, prior, prior_heading, 0.05,
                         np.radians(1.0), _pointings(paper_rig, "left-up", truth, heading,
                                                     tilt, poses[:1]))

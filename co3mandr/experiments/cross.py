@@ -74,8 +74,12 @@ def run_cross(rig: Rig, progress: Progress = nothing,
         h.step()
         r = core.relocation
         tensions = world.tensions
+        if current is not None and core.relocations != current["number"]:
+            relocations.append(current)  # the next began in the cycle this one ended
+            current = None
         if r is not None and current is None:
-            current = {"module": r.module_id, "held": world.position.copy(), "worst": 0.0,
+            current = {"module": r.module_id, "number": core.relocations,
+                       "held": world.position.copy(), "worst": 0.0,
                        "low": math.inf, "high": 0.0, "t0": h.t, "stood": None, "found": None}
         if current is not None:
             current["worst"] = max(current["worst"],
@@ -136,6 +140,13 @@ def run_cross(rig: Rig, progress: Progress = nothing,
         "anchor_watch_trips": trips, "safe_cycles": safe})
     series["relocations"] = [{k: (float(v) if isinstance(v, float | np.floating) else v)
                               for k, v in r.items() if k != "held"} for r in relocations]
+    notes.append(f"the carry: {carry.words()}")
+    notes += [f"relocation {k + 1}, {r['module']}: the payload {r['worst'] * 1e3:.1f} mm off "
+              f"its hold, the least tension {r['low']:.0f} N, its new base "
+              f"{r.get('base_error_m', math.nan) * 1e3:.1f} mm and "
+              f"{r.get('heading_error_deg', math.nan):.2f} deg off (its odometry "
+              f"{r.get('odometry_error_m', math.nan) * 1e3:.0f} mm)"
+              for k, r in enumerate(relocations)]
     return Result("cross", rig.name, False, ours, series, notes)
 
 
