@@ -187,38 +187,27 @@ class RigClient:
         silent) or ``timeout`` s pass (default: its duration plus a margin, the duration on
         the rig's own time if it runs on the sim's clock)."""
         limit = (duration + WAIT_MARGIN) if timeout is None else timeout
-        last_seen = time.monotonic()
-        start = self.observer.rig_time()  # the timeout counts the rig's time
-        factor = 1.0  # the sim's real-time factor: a silent coordinator is judged by it
-        for _ in range(int(limit / SLOWEST / poll) + 2):
-            seen = self.observer.status[-1] if self.observer.status else None
-            if seen is not None:
-                s: CoordinatorStatus = seen.message
-                last_seen = max(last_seen, seen.mono)
-                if s.clock == "sim" and s.realtime_factor > 0.0:
-                    factor = max(min(s.realtime_factor, 1.0), SLOWEST)
-                if s.motion > motion:
-                    return Outcome(False, f"motion {motion} was replaced by motion {s.motion} "
-                                          f"({s.source})", s.pose_error, s.orientation_error)
-                if s.motion == motion and s.mode == "SAFE":
-                    return Outcome(False, "the coordinator went SAFE (e-stop, or the modules "
-                                          "cannot hold the payload)", s.pose_error,
-                                   s.orientation_error)
-                if s.motion == motion and s.arrived:
-                    return Outcome(True, "arrived", s.pose_error, s.orientation_error)
-            if time.monotonic() - last_seen > max(SILENT, SILENT_SIM / factor):
-                return Outcome(False, "the coordinator went silent")
-            now = self.observer.rig_time()
-            start = now if start is None else start
-            if now is not None and start is not None and now - start >= limit:
-                break
-            time.sleep(poll)
-        s = self.observer.latest_status()  # type: ignore[assignment]
+
+        def judge(s: CoordinatorStatus) -> Outcome | None:
+            if s.motion > motion:
+                return Outcome(False, f"motion {motion} was replaced by motion {s.motion} "
+                                      f"({s.source})", s.pose_error, s.orientation_error)
+            if s.motion == motion and s.mode == "SAFE":
+                return Outcome(False, "the coordinator went SAFE (e-stop, or the modules "
+                                      "cannot hold the payload)", s.pose_error,
+                               s.orientation_error)
+            if s.motion == motion and s.arrived:
+                return Outcome(True, "arrived", s.pose_error, s.orientation_error)
+            return None
+
+        outcome = self.watch_status(limit, judge, poll)
+        if outcome is not None:
+            return outcome
+        s = self.observer.latest_status()
         return Outcome(False, f"timed out after {limit:.0f} s of the rig's time" +
                        (" (on the sim's clock)" if s is not None and s.clock == "sim" else ""),
                        s.pose_error if s is not None else math.nan,
                        s.orientation_error if s is not None else math.nan)
-
 
     def relocate(self, module: str, to: Sequence[float], heading: float | None = None,
                  margin: float | None = None, wait: bool = True,
@@ -253,37 +242,30 @@ class RigClient:
         ``timeout``: of the rig's time (default: its ``duration`` and a margin; an e-stop's
         hold counts)."""
         limit = (duration + WAIT_MARGIN) if timeout is None else timeout
-        start, last_seen, phase = self.observer.rig_time(), time.monotonic(), ""
-        factor = 1.0
-        for _ in range(int(limit / SLOWEST / poll) + 2):
-            seen = self.observer.status[-1] if self.observer.status else None
-            if seen is not None:
-                s: CoordinatorStatus = seen.message
-                last_seen = max(last_seen, seen.mono)
-                if s.clock == "sim" and s.realtime_factor > 0.0:
-                    factor = max(min(s.realtime_factor, 1.0), SLOWEST)
-                if s.relocation > number:
-                    return Outcome(False, f"relocation {number} was followed by another")
-                if s.relocation == number:
-                    now_phase = s.phase if s.relocating == module else "over"
-                    if now_phase != phase and on_phase is not None:
-                        on_phase(now_phase)
-                    phase = now_phase
-                    if phase == "over":
-                        return Outcome(True, f"{module} relocated")
-                    if phase == "stuck":
-                        return Outcome(False, f"{module}'s base did not arrive in its time: "
-                                              "it stays at its floor, the payload held")
-            if time.monotonic() - last_seen > max(SILENT, SILENT_SIM / factor):
-                return Outcome(False, "the coordinator went silent")
-            now = self.observer.rig_time()
-            start = now if start is None else start
-            if now is not None and start is not None and now - start >= limit:
-                break
-            time.sleep(poll)
+        phase = ""
+
+        def judge(s: CoordinatorStatus) -> Outcome | None:
+            nonlocal phase
+            if s.relocation > number:
+                return Outcome(False, f"relocation {number} was followed by another")
+            if s.relocation != number:
+                return None
+            now_phase = s.phase if s.relocating == module else "over"
+            if now_phase != phase and on_phase is not None:
+                on_phase(now_phase)
+            phase = now_phase
+            if phase == "over":
+                return Outcome(True, f"{module} relocated")
+            if phase == "stuck":
+                return Outcome(False, f"{module}'s base did not arrive in its time: it stays "
+                                      "at its floor, the payload held")
+            return None
+
+        outcome = self.watch_status(limit, judge, poll)
+        if outcome is not None:
+            return outcome
         return Outcome(False, f"timed out after {limit:.0f} s of the rig's time in phase "
                               f"{phase or 'unknown'}")
-
 
     def carry_plan(self, rig: Rig, goal: Sequence[float], margin: float | None = None,
                    budget: float | None = None) -> Plan:
@@ -310,7 +292,30 @@ class RigClient:
         ``on_step``); ``timeout``: of the rig's time (default: its ``expected`` duration and a
         margin; an e-stop's hold counts)."""
         limit = (expected + 4 * WAIT_MARGIN) if timeout is None else timeout
-        start, last_seen, words, factor = self.observer.rig_time(), time.monotonic(), "", 1.0
+        words = ""
+
+        def judge(s: CoordinatorStatus) -> Outcome | None:
+            nonlocal words
+            if s.carry != words and s.carry:
+                words = s.carry
+                if on_step is not None:
+                    on_step(words)
+            if words.startswith(("done", "failed")):
+                return Outcome(words.startswith("done"), words, s.pose_error,
+                               s.orientation_error)
+            return None
+
+        outcome = self.watch_status(limit, judge, poll)
+        if outcome is not None:
+            return outcome
+        return Outcome(False, f"timed out after {limit:.0f} s of the rig's time ({words})")
+
+    def watch_status(self, limit: float, judge: Callable[[CoordinatorStatus], Outcome | None],
+                     poll: float = 0.05) -> Outcome | None:
+        """Judge the coordinator's newest status every ``poll`` s until ``judge`` gives an
+        outcome, the coordinator goes silent (judged by its sim's real-time factor on the
+        sim's clock) or ``limit`` s of the rig's time pass (None)."""
+        start, last_seen, factor = self.observer.rig_time(), time.monotonic(), 1.0
         for _ in range(int(limit / SLOWEST / poll) + 2):
             seen = self.observer.status[-1] if self.observer.status else None
             if seen is not None:
@@ -318,22 +323,17 @@ class RigClient:
                 last_seen = max(last_seen, seen.mono)
                 if s.clock == "sim" and s.realtime_factor > 0.0:
                     factor = max(min(s.realtime_factor, 1.0), SLOWEST)
-                if s.carry != words and s.carry:
-                    words = s.carry
-                    if on_step is not None:
-                        on_step(words)
-                if words.startswith("done"):
-                    return Outcome(True, words, s.pose_error, s.orientation_error)
-                if words.startswith("failed"):
-                    return Outcome(False, words, s.pose_error, s.orientation_error)
+                outcome = judge(s)
+                if outcome is not None:
+                    return outcome
             if time.monotonic() - last_seen > max(SILENT, SILENT_SIM / factor):
                 return Outcome(False, "the coordinator went silent")
             now = self.observer.rig_time()
             start = now if start is None else start
             if now is not None and start is not None and now - start >= limit:
-                break
+                return None
             time.sleep(poll)
-        return Outcome(False, f"timed out after {limit:.0f} s of the rig's time ({words})")
+        return None
 
 
 def late_renewal(reply: OperatorReply) -> str:
