@@ -92,3 +92,24 @@ def test_report_shape_for_every_experiment(e1: tuple[Any, Path]) -> None:
     figures = _e1(e1)
     assert set(figures) == {"experiment", "rig", "live", "ours", "paper"}
     assert set(figures["ours"]["steps"][0]) == {"step_n", "rise_s", "settle_s", "overshoot_pct"}
+
+
+@pytest.mark.integration
+def test_e5_carries_the_plank_across_the_gap(tmp_path: Path) -> None:
+    """E5 in the harness (issue 31): the plan made to its end, 27.5 m from bank to bank, at
+    least three times the starting placement's reach, every relocation's cable taut, no
+    SAFE, the plank at its goal within twice the rig's position tolerance; the report, the
+    figures and the plot written. (Its precision targets are missed: docs/benchmarks.md.)"""
+    from co3mandr.shipped import rig_path
+    from schemas.rigfile import load_rig
+
+    rig = load_rig(rig_path("gap-crossing"))
+    result = experiments.run("cross", rig, tmp_path)
+    o = result.ours
+    assert o["plan_ok"] and o["done"], o["carry"]
+    assert o["distance_m"] >= 3.0 * o["start_reach_m"] and o["gap_m"] >= 8.0
+    assert o["relocations"] >= 4 and o["relocation_least_n"] > 0.0
+    assert o["safe_cycles"] == 0 and o["anchor_watch_trips"] == 0
+    assert o["goal_error_mm"] <= 2e3 * rig.control.position_tolerance
+    for name in ("report.md", "figures.json", "cross.png"):
+        assert (tmp_path / "cross" / name).stat().st_size > 0
