@@ -165,7 +165,7 @@ class Agent(Service):
         vehicle = create_vehicle(rig, self.spec, bridge)
         self.base = None if vehicle is None else BaseDriver(
             rig, self.spec, bridge, vehicle, lambda: self.core.commanding.epoch,
-            self.core.on_base_motion)
+            self.core.on_base_motion, lambda: self.loop_now)
         """Its mobile base's driver (None: it stands where it was set down)."""
 
     def start(self) -> None:

@@ -154,15 +154,19 @@ class BaseDriver:
     second, on the asyncio loop, off the tension loop) it stops the vehicle on an e-stop,
     follows the coordinator's orders by :class:`Orders` and puts the vehicle's odometry.
     ``live_epoch``: the coordinator the module follows now (its agent's core's);
-    ``on_motion``: the base's velocity (world, m/s) and heading, for its drum."""
+    ``on_motion``: the base's velocity (world, m/s) and heading, for its drum; ``clock``: the
+    tension loop's (the sim's time on its clock), which that velocity is counted by."""
 
     def __init__(self, rig: Rig, spec: ModuleSpec, bridge: Bridge, vehicle: Vehicle,
                  live_epoch: Callable[[], int | None],
-                 on_motion: Callable[[tuple[float, float, float], float], None]) -> None:
+                 on_motion: Callable[[tuple[float, float, float], float], None],
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.rig, self.spec, self.bridge, self.vehicle = rig, spec, bridge, vehicle
         self.orders = Orders()
         self._live_epoch = live_epoch
         self._on_motion = on_motion
+        self._clock = clock
+        self._last: Odometry | None = None
         self._motion = BaseMotion()
         self._seq = 0
 
@@ -195,7 +199,9 @@ class BaseDriver:
         odometry = vehicle.odometry()
         if odometry is None:
             return None
-        self._on_motion(self._motion.update(odometry, time.monotonic()), odometry.heading)
+        if odometry is not self._last:  # a new reading (the sim's come at its own pace)
+            self._last = odometry
+            self._on_motion(self._motion.update(odometry, self._clock()), odometry.heading)
         self._seq += 1
         out = dataclasses.replace(odometry, id=mid, seq=self._seq, order=orders.followed,
                                   fault=odometry.fault or orders.refused, stamp=time.time())

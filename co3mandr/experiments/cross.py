@@ -52,7 +52,7 @@ def run_cross(rig: Rig, progress: Progress = nothing,
     plan = planner.plan(start, goal)
     plan_s = time.process_time() - began
     reach = planner.reach(start, goal)
-    notes = [line for line in plan.lines()]
+    notes = plan.lines()
     ours: dict[str, Any] = {
         "plan_ok": plan.ok, "plan_cpu_s": plan_s, "plan_steps": len(plan.steps),
         "plan_s": plan.time, "distance_m": float(np.linalg.norm(np.subtract(goal, start))),
@@ -62,8 +62,9 @@ def run_cross(rig: Rig, progress: Progress = nothing,
                                         if m.mobility is not None}, "goal": list(goal)}
     if not plan.ok:
         return Result("cross", rig.name, False, ours, series, notes)
-    reply = h.command("carry", steps=[s.args() for s in plan.steps])
-    assert reply.ok, reply.message
+    reply = h.command("carry", steps=[s.args() for s in plan.steps], margin=plan.margin)
+    if not reply.ok:
+        raise RuntimeError(f"the carry was refused: {reply.message}")
     relocations: list[dict[str, Any]] = []
     current: dict[str, Any] | None = None
     least_headroom, least_tension, trips, safe = math.inf, math.inf, 0, 0
@@ -119,7 +120,8 @@ def run_cross(rig: Rig, progress: Progress = nothing,
         if carry is not None and carry.over:
             break
     carry = core.carry
-    assert carry is not None
+    if carry is None:
+        raise RuntimeError("the carry never began")
     ours.update({
         "done": carry.done, "carry": carry.words(), "time_s": h.t - t0,
         "relocations": len(relocations),
