@@ -186,7 +186,7 @@ class CarryPlanner:
                 heapq.heappush(frontier, (-further, relocations + 1, next(counter), stop,
                                           moved, steps + move + (step,)))
         far, steps = best
-        why = "its search ran out of time" if frontier else \
+        why = "its search ran out of its time or its placements" if frontier else \
             f"no relocation of one module to its next site takes it further with " \
             f"{self.margin:g} N of margin"
         return Plan(steps, False, f"the payload gets no further than ({_xyz(point(far))}) m: "
@@ -195,7 +195,7 @@ class CarryPlanner:
     def reach(self, position: Sequence[float], goal: Sequence[float],
               bases: Mapping[str, tuple[Sequence[float], float]] | None = None) -> float:
         """How far (m) along the line from ``position`` toward ``goal`` the modules, where
-        ``bases`` says, hold the payload level with the planner's margin (the reach of a
+        ``bases`` says, hold the payload as it hangs with the planner's margin (the reach of a
         placement)."""
         start, end = np.asarray(position, dtype=float), np.asarray(goal, dtype=float)
         length = float(np.linalg.norm(end - start))
