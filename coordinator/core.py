@@ -213,10 +213,10 @@ class CoordinatorCore:
         assert r is not None
         if self.mode is CoordinatorMode.ACTIVE and r.step(now) is Phase.DONE:
             self.relocation = None
-        if r.found is None:
-            self.watch.forget(r.module_id)  # a base moving by plan is no fault
-        elif r.phase in (Phase.RAMP_IN, Phase.DONE):  # judged afresh, as well as it is known
+        if r.phase is Phase.DONE and r.found is not None:  # judged afresh, as well as known
             self.watch.placed(r.module_id, r.found.base_3sigma)
+        else:
+            self.watch.forget(r.module_id)  # a base moving by plan is no fault
         if r.order is not None:
             self._orders += 1
             o = r.order

@@ -298,12 +298,13 @@ class Membership:
             state = m.state
             if state is not None and LEAVING in state.faults and m.leaving_t is None:
                 m.leaving_t, m.leave_tension = now, min(max(state.tension, lo[k]), hi[k])
-            if m.leaving_t is not None:  # ramp out: its share goes down to Tmin over ramp_in
-                g = min(max((now - m.leaving_t) / ramp, 0.0), 1.0)
-                hi[k] = min(hi[k], m.leave_tension + g * (lo[k] - m.leave_tension))
-            if m.moving_t is not None:  # its base moves: down to its floor, and held there
-                g = min(max((now - m.moving_t) / ramp, 0.0), 1.0)
-                hi[k] = min(hi[k], m.move_tension + g * (lo[k] - m.move_tension))
+            # ramp out: its share goes down to Tmin over ramp_in, from the tension it had,
+            # leaving, or while its base moves (and held at its floor until it stands)
+            for since, tension in ((m.leaving_t, m.leave_tension),
+                                   (m.moving_t, m.move_tension)):
+                if since is not None:
+                    g = min(max((now - since) / ramp, 0.0), 1.0)
+                    hi[k] = min(hi[k], tension + g * (lo[k] - tension))
         return lo, hi
 
     def full_bounds(self, ids: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:

@@ -516,11 +516,9 @@ class SimProcess(Service):
         """A module's vehicle's order to its simulated base: drive to its site (from where it
         stands, a drive under way given up) or stop; one it cannot follow is its
         odometry's fault until the next."""
-        w, module = self.world, order.id
+        module = order.id
         try:
-            w.stop_base(module)
-            if order.go:
-                w.drive_base(module, order.site, order.heading)
+            self.world.take_order(order)
             self._base_faults.pop(module, None)
         except (KeyError, ValueError) as exc:
             self._base_faults[module] = str(exc.args[0])

@@ -38,7 +38,7 @@ from schemas.frames import (
     rotation_vector_to_matrix,
     skew,
 )
-from schemas.odometry import Odometry
+from schemas.odometry import BaseDrive, Odometry
 from schemas.rig import GRAVITY, Drive, Rig
 from sim.bases import MobileBase
 
@@ -349,6 +349,14 @@ class World:
         """A driving base stops where it is now (ValueError for a module without one)."""
         self._base(module_id).stop(self.t)
         self._drive_bases()
+
+    def take_order(self, order: BaseDrive) -> None:
+        """A base's vehicle takes an order: it stops where it is and, told to go, drives from
+        there to the order's site (ValueError for a module without a base or a place that is
+        not its site, as :meth:`drive_base`)."""
+        self.stop_base(order.id)
+        if order.go:
+            self.drive_base(order.id, order.site, order.heading)
 
     def odometry(self, module_id: str) -> Odometry:
         """What a mobile base's odometry says (ValueError for a module without one)."""

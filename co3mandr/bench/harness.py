@@ -16,7 +16,7 @@ from coordinator.core import CoordinatorCore, CycleOutput
 from coordinator.rig_commands import RIG_COMMANDS
 from schemas.frames import tilt_from_gravity
 from schemas.messages import ModuleState, OperatorCommand, OperatorReply, TensionSetpoint
-from schemas.odometry import ODOMETRY_RATE, BaseDrive, BaseMotion
+from schemas.odometry import ODOMETRY_RATE, BaseMotion
 from schemas.rig import Rig
 from sim.world import World, hanging_rig
 
@@ -51,7 +51,6 @@ class Harness:
         self._qp_every = max(1, round(rig.rates.sim / rig.rates.qp))
         self.last: CycleOutput | None = None
         self.silent_vehicles: set[str] = set()
-        self.orders: list[BaseDrive] = []  # every order the coordinator gave a base
         self._odometry_every = max(1, round(rig.rates.sim / ODOMETRY_RATE))
         self._motion = BaseMotion()
         # frames and commands in flight: each reaches the other side ``latency_steps`` later
@@ -107,8 +106,9 @@ class Harness:
         if self.coordinator_alive and self._steps % self._qp_every == 0:
             self.last = self.coordinator.cycle(self.t)
             self._setpoints.append((self._steps, self.last.setpoints))
-            if self.last.drive is not None:
-                self._order(self.last.drive)
+            order = self.last.drive
+            if order is not None and order.id not in self.silent_vehicles:
+                self.world.take_order(order)  # its vehicle takes it, as the sim's does
         if self.world.mobile and self._steps % self._odometry_every == 0:
             for i in self.world.mobile:
                 module_id = self.world.ids[i]
@@ -123,15 +123,6 @@ class Harness:
             for sp in self._setpoints.popleft()[1]:
                 if sp.id in self.agents:
                     self.agents[sp.id].on_setpoint(sp, self.t)
-
-    def _order(self, order: BaseDrive) -> None:
-        """A base's vehicle takes the coordinator's order (as the sim does over the wire)."""
-        self.orders.append(order)
-        if order.id in self.silent_vehicles:
-            return
-        self.world.stop_base(order.id)
-        if order.go:
-            self.world.drive_base(order.id, order.site, order.heading)
 
     def run(self, seconds: float) -> None:
         """Step for ``seconds`` of world time."""

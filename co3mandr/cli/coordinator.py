@@ -73,12 +73,8 @@ def register(sub: SubParsers) -> None:
     relocate.add_argument("--margin", type=finite, default=None, metavar="N",
                           help="the least each other cable keeps inside its bounds, N "
                                "(default 20)")
-    relocate.add_argument("--wait", action="store_true",
-                          help="follow it phase by phase until it is over; exit 1 if it is "
-                               "stuck or times out")
-    relocate.add_argument("--timeout", type=float, default=None, metavar="S",
-                          help="give up waiting after S seconds of the rig's time (default: "
-                               "its expected time plus 15 s)")
+    _wait_options(relocate, "follow it phase by phase until it is over; exit 1 if it is "
+                            "stuck or times out", "its expected time plus 15 s")
     carry = command(
         sub, "carry", _carry,
         help="carry the payload beyond its modules' reach: moves and relocations, planned",
@@ -94,11 +90,8 @@ def register(sub: SubParsers) -> None:
     carry.add_argument("--margin", type=finite, default=None, metavar="N",
                        help="the least every tension keeps inside its bounds, N (default 40)")
     carry.add_argument("--plan-only", action="store_true", help="print the plan, move nothing")
-    carry.add_argument("--wait", action="store_true",
-                       help="follow it step by step until it is done; exit 1 if it fails")
-    carry.add_argument("--timeout", type=float, default=None, metavar="S",
-                       help="give up waiting after S seconds of the rig's time (default: the "
-                            "plan's time plus 60 s)")
+    _wait_options(carry, "follow it step by step until it is done; exit 1 if it fails",
+                  "the plan's time plus 60 s")
 
 
 def _carry(args: argparse.Namespace) -> int:
@@ -129,6 +122,14 @@ def _carry(args: argparse.Namespace) -> int:
         raise CliError(outcome.message, FAILED)
     print(outcome.message)
     return 0
+
+
+def _wait_options(p: argparse.ArgumentParser, follows: str, default: str,
+                  of: str = " of the rig's time") -> None:
+    """``--wait`` (``follows``: what it does) and its ``--timeout`` (``default``: in words)."""
+    p.add_argument("--wait", action="store_true", help=follows)
+    p.add_argument("--timeout", type=float, default=None, metavar="S",
+                   help=f"give up waiting after S seconds{of} (default: {default})")
 
 
 def _relocate(args: argparse.Namespace) -> int:
@@ -172,12 +173,9 @@ def _motions(actions: SubParsers) -> None:
         return p
 
     def wait(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--wait", action="store_true",
-                       help="follow the payload until it arrives (within the rig's position "
-                            "tolerance), print the error; exit 1 if it fails or times out")
-        p.add_argument("--timeout", type=float, default=None, metavar="S",
-                       help="give up waiting after S seconds (default: the expected time "
-                            "plus 15 s)")
+        _wait_options(p, "follow the payload until it arrives (within the rig's position "
+                         "tolerance), print the error; exit 1 if it fails or times out",
+                      "the expected time plus 15 s", "")
 
     def speed(p: argparse.ArgumentParser) -> None:
         p.add_argument("--speed", type=finite, default=None, metavar="V",
