@@ -25,6 +25,7 @@ from agents.controller import (
     TensionGains,
     Winch,
 )
+from agents.crew import Stillness
 from agents.hardware import Command, Frame
 from agents.modes import AGENT, DRIVEN, Action, Event
 from schemas.detectors import CableWatch
@@ -153,6 +154,9 @@ class AgentCore:
         self._frame: Frame | None = None
         self._off_since: float | None = None  # since when the tension is off its command
         self.tilt = spec.tilt  # its base's tilt from its IMU, low-passed (the rig file's first)
+        mobile = spec.mobility
+        self.stillness = Stillness() if mobile is not None and mobile.vehicle == "crew" \
+            else None  # a base carried by hand: its IMU says when it moves (issue 31)
 
     # ------------------------------------------------------------------ inputs
 
@@ -345,6 +349,8 @@ class AgentCore:
         if frame.fault:
             self.fault(frame.fault)
         if frame.tilt is not None:
+            if self.stillness is not None:
+                self.stillness.update(frame.tilt, frame.t)
             a = min(max(dt, 0.0) / TILT_FILTER, 1.0)
             self.tilt = (self.tilt[0] + a * (frame.tilt[0] - self.tilt[0]),
                          self.tilt[1] + a * (frame.tilt[1] - self.tilt[1]))

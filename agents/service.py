@@ -165,8 +165,13 @@ class Agent(Service):
         vehicle = create_vehicle(rig, self.spec, bridge)
         self.base = None if vehicle is None else BaseDriver(
             rig, self.spec, bridge, vehicle, lambda: self.core.commanding.epoch,
-            self.core.on_base_motion, lambda: self.loop_now)
+            self.core.on_base_motion, lambda: self.loop_now, self._base_moving)
         """Its mobile base's driver (None: it stands where it was set down)."""
+
+    def _base_moving(self) -> bool:
+        """Whether the module's IMU says its base moves (only a crew's base is watched)."""
+        s = self.core.stillness
+        return s is not None and s.moving
 
     def start(self) -> None:
         """Answer the info queryable, take setpoints, tokens and e-stops, open the hardware,

@@ -5,7 +5,8 @@ The coordinator orders a base to one of its sites (a BaseDrive on
 ``co3mandr/R/module/ID/drive``); the module's agent hands the order to its base's vehicle and
 puts the vehicle's odometry on ``co3mandr/R/module/ID/odometry``, :data:`ODOMETRY_RATE` a
 second (:mod:`schemas.odometry`). A vehicle is a backend, named by the rig file's
-``[modules.mobile] vehicle``: ``sim`` (the simulated world's base, :class:`SimVehicle`), or
+``[modules.mobile] vehicle``: ``sim`` (the simulated world's base, :class:`SimVehicle`),
+``crew`` (carried by hand, :class:`agents.crew.CrewVehicle`), or
 a lab's own through the entry-point group ``co3mandr.vehicles`` (a class of the
 :class:`Vehicle` protocol). A module without ``[modules.mobile]`` stands where it was set
 down and has no vehicle.
@@ -50,6 +51,10 @@ class Vehicle(Protocol):
     def odometry(self) -> Odometry | None:
         """Its newest odometry (None before the first); its ``fault`` says why it does not
         drive as ordered ("" while it does)."""
+
+    def sense(self, moving: bool) -> None:
+        """What the module's own IMU says of its base now (a vehicle with odometry of its
+        own may pass it by)."""
 
     def close(self) -> None:
         """Stop and release the vehicle."""
@@ -118,6 +123,9 @@ class SimVehicle:
         newest = self.odometry()
         self._order(newest.position if newest else (0.0, 0.0, 0.0), 0.0, False)
 
+    def sense(self, moving: bool) -> None:
+        """The simulated base has odometry of its own."""
+
     def odometry(self) -> Odometry | None:
         """The simulated base's newest odometry."""
         if self._inbox is not None:
@@ -130,7 +138,8 @@ class SimVehicle:
             self.stop()
 
 
-VEHICLES = Registry("vehicle", {"sim": "agents.vehicle:SimVehicle"},
+VEHICLES = Registry("vehicle", {"sim": "agents.vehicle:SimVehicle",
+                               "crew": "agents.crew:CrewVehicle"},
                     group="co3mandr.vehicles")
 """The vehicle backends, by name: built in, and a lab's own through the entry-point group
 ``co3mandr.vehicles`` (a class taking the rig, the module and the process's bridge)."""
@@ -155,17 +164,20 @@ class BaseDriver:
     follows the coordinator's orders by :class:`Orders` and puts the vehicle's odometry.
     ``live_epoch``: the coordinator the module follows now (its agent's core's);
     ``on_motion``: the base's velocity (world, m/s) and heading, for its drum; ``clock``: the
-    tension loop's (the sim's time on its clock), which that velocity is counted by."""
+    tension loop's (the sim's time on its clock), which that velocity is counted by;
+    ``moving``: whether the module's IMU says its base moves (the vehicle is told)."""
 
     def __init__(self, rig: Rig, spec: ModuleSpec, bridge: Bridge, vehicle: Vehicle,
                  live_epoch: Callable[[], int | None],
                  on_motion: Callable[[tuple[float, float, float], float], None],
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic,
+                 moving: Callable[[], bool] = lambda: False) -> None:
         self.rig, self.spec, self.bridge, self.vehicle = rig, spec, bridge, vehicle
         self.orders = Orders()
         self._live_epoch = live_epoch
         self._on_motion = on_motion
         self._clock = clock
+        self._moving = moving
         self._last: Odometry | None = None
         self._motion = BaseMotion()
         self._seq = 0
@@ -196,6 +208,7 @@ class BaseDriver:
                          ", ".join(f"{v:.2f}" for v in order.site))
             elif what == "stop":
                 vehicle.stop()
+        vehicle.sense(self._moving())
         odometry = vehicle.odometry()
         if odometry is None:
             return None

@@ -11,6 +11,8 @@ from coordinator.planner import MARGIN, Step
 from coordinator.relocation import Relocation
 from schemas.messages import CoordinatorMode, OperatorReply
 
+SETTLED = 0.003  # m: how near its goal a moved payload is before a relocation begins
+SETTLE_WAIT = 5.0  # s after its arrival that a relocation waits at most for that
 RUN_MARGIN = 0.5  # of the plan's margin: what a relocation's check asks when it is made (the
 # payload then stands where the cables hold it, a few mm and a little pitch off the plan's pose)
 
@@ -35,8 +37,10 @@ class Carry:
     """A plan under way, pure (issue 31): each step given to the coordinator in turn as the
     operator's command would be (``execute``: ``goto`` for a move, ``relocate`` for a
     relocation, each checked anew as it begins, a relocation with :data:`RUN_MARGIN` of the
-    plan's ``margin``), the next once it is over (the payload
-    arrived; the module placed anew and ramped in). The rig stopping (SAFE) holds it; a move
+    plan's ``margin``), the next once it is over (the payload arrived, and before a
+    relocation settled within :data:`SETTLED` of its goal or :data:`SETTLE_WAIT` after it
+    arrived, so that the relocation holds it where it stands; the module placed anew and
+    ramped in). The rig stopping (SAFE) holds it; a move
     the stop cut short is given again from where the payload is once the rig resumes. It
     ends ``done``, or ``failed`` with the reason: a step refused, a relocation stuck, or a
     motion that another command replaced."""
@@ -52,6 +56,7 @@ class Carry:
         self._motion = -1  # the motion number of the move under way
         self._relocation = -1  # the relocation number of the relocation under way
         self._stopped = False
+        self._arrived: float | None = None  # when the move under way arrived
 
     @property
     def over(self) -> bool:
@@ -85,7 +90,7 @@ class Carry:
             elif core.director.motion != self._motion:
                 self.failed = f"motion {self._motion} was replaced by motion " \
                               f"{core.director.motion}"
-            elif core.arrived(now):
+            elif core.arrived(now) and self._settled(core, now):
                 self._next(core, now)
             return
         r = core.relocation
@@ -94,8 +99,17 @@ class Carry:
         elif r is None:
             self._next(core, now)
         elif r.over:
-            self.failed = f"{r.module_id}'s base did not arrive in its time: it stays at " \
-                          "its floor, the payload held"
+            self.failed = f"{r.module_id} is stuck ({r.why()}): it stays at its floor, " \
+                          "the payload held"
+
+    def _settled(self, core: Coordinated, now: float) -> bool:
+        """Whether the arrived payload may be left to a relocation (a last move needs not)."""
+        following = self.steps[self.index + 1] if self.index + 1 < len(self.steps) else None
+        if following is None or following.kind == "move":
+            return True
+        if self._arrived is None:
+            self._arrived = now
+        return core.director.errors()[0] <= SETTLED or now - self._arrived >= SETTLE_WAIT
 
     def _next(self, core: Coordinated, now: float) -> None:
         if self.index + 1 >= len(self.steps):
@@ -104,7 +118,7 @@ class Carry:
             self._begin(core, self.index + 1, now)
 
     def _begin(self, core: Coordinated, index: int, now: float) -> None:
-        self.index, self._stopped = index, False
+        self.index, self._stopped, self._arrived = index, False, None
         step = self.steps[index]
         if step.kind == "move":
             reply = self.execute("goto", {"position": list(step.to)}, now)

@@ -17,9 +17,8 @@ from dataclasses import dataclass
 from enum import StrEnum
 
 import numpy as np
-from scipy.optimize import least_squares
 
-from coordinator.calibration import DIRECTION_SIGMA, LENGTH_SIGMA
+from coordinator.base_estimate import BaseEstimate, Pointing, estimate_base
 from coordinator.estimator import PoseEstimator
 from coordinator.geometry import GeometryError, cable_vectors, structure_matrix_from_units
 from coordinator.membership import Membership
@@ -137,74 +136,6 @@ def _xyz(p: np.ndarray) -> tuple[float, float, float]:
     return (float(p[0]), float(p[1]), float(p[2]))
 
 
-@dataclass(frozen=True, slots=True)
-class Pointing:
-    """One averaged reading of a moved module with the payload held still: the payload's
-    pose as the others estimate it, and the module's cable direction (in its base's frame)
-    and length (m, its length zero applied)."""
-
-    position: tuple[float, float, float]
-    rotation: np.ndarray
-    u: tuple[float, float, float]
-    length: float
-
-
-@dataclass(frozen=True, slots=True)
-class BaseEstimate:
-    """Where a moved base stands: its position (world, m) and heading (rad), each with its
-    3-sigma bound (m, rad) from the readings and the odometry's prior (the position's in the
-    rig's plane, on a planar rig: its base's y is nothing the rig controls or sees)."""
-
-    base: tuple[float, float, float]
-    heading: float
-    base_3sigma: float
-    heading_3sigma: float
-
-    def tight(self, base_bound: float, heading_bound: float) -> bool:
-        """Whether both bounds are within those given (the module may ramp back in)."""
-        return self.base_3sigma <= base_bound and self.heading_3sigma <= heading_bound
-
-
-def estimate_base(rig: Rig, module_id: str, tilt: tuple[float, float],
-                  prior_base: Sequence[float], prior_heading: float, prior_sigma: float,
-                  prior_heading_sigma: float, pointings: Sequence[Pointing]) -> BaseEstimate:
-    """A moved module's base from its odometry (the prior: ``prior_base``, ``prior_heading``
-    with one-sigma ``prior_sigma`` m and ``prior_heading_sigma`` rad) and its cable against
-    the payload's pose at each of ``pointings``, by least squares (its exit point where its
-    cable says, its heading where its direction encoders say; the length zero and the IMU's
-    ``tilt`` are known). One still pose fixes the exit point only up to a turn about the
-    payload: the heading needs a second pose (the payload moved a little) or the odometry's.
-    """
-    spec = rig.module(module_id)
-    attachment = rig.attachments_from_com()[rig.module_ids.index(module_id)]
-    prior = np.array([*np.asarray(prior_base, dtype=float), float(prior_heading)])
-    sigmas = np.array([prior_sigma] * 3 + [prior_heading_sigma])
-    q = np.array([np.asarray(p.position) + p.rotation @ attachment for p in pointings])
-    u = np.array([p.u for p in pointings], dtype=float)
-    lengths = np.array([p.length for p in pointings])
-
-    def residuals(x: np.ndarray) -> np.ndarray:
-        rotation = base_rotation(float(x[3]), tilt)
-        d = exit_point(x[:3], rotation, spec.exit) - q
-        dist = np.linalg.norm(d, axis=1)
-        r_len = (dist - lengths) / LENGTH_SIGMA
-        r_dir = ((d / dist[:, None]) @ rotation - u) / DIRECTION_SIGMA  # R' d / |d|
-        return np.concatenate([r_len, r_dir.ravel(), (x - prior) / sigmas])
-
-    found = least_squares(residuals, prior, method="lm", xtol=1e-12, ftol=1e-12)
-    jac = found.jac
-    cov = np.linalg.pinv(jac.T @ jac)
-    n = len(pointings)
-    data = found.fun[:4 * n]
-    scale = max(float(data @ data) / max(4 * n - 4, 1), 1.0)
-    sigma = np.sqrt(np.maximum(np.diag(cov) * scale, 0.0))
-    x = found.x
-    axes = [a for a in range(3) if a in rig.dof] or [0, 1, 2]  # a planar rig's plane only
-    return BaseEstimate((float(x[0]), float(x[1]), float(x[2])),
-                        float(math.remainder(x[3], math.tau)),
-                        3.0 * float(np.linalg.norm(sigma[axes])), 3.0 * float(sigma[3]))
-
-
 class Phase(StrEnum):
     """Where a relocation stands: the moving module's mode (:data:`RELOCATION`)."""
 
@@ -214,7 +145,8 @@ class Phase(StrEnum):
     SETTLE = "settle"  # its base stands: its cable read against the payload's pose
     RAMP_IN = "ramp-in"  # its new base placed: its share ramps back in
     DONE = "done"
-    STUCK = "stuck"  # its base did not arrive in time: it stays at its floor, out of the QP
+    STUCK = "stuck"  # its base did not arrive, or was not found, in time: it stays at its
+    # floor, out of the QP
 
 
 class Event(StrEnum):
@@ -223,7 +155,8 @@ class Event(StrEnum):
     FLOOR = "its share is at its floor"
     STANDS = "its base stands again"
     LATE = "not arrived in its time"
-    READ = "its cable read"
+    READ = "its cable read"  # its new base found within its bound
+    LOOSE = "not found in its time"  # the bound never tight
     RAMPED = "ramped back in"
     STOP = "the rig stops"  # an e-stop, or the others cannot carry (the coordinator SAFE)
     RELEASE = "the rig resumes"
@@ -246,6 +179,7 @@ RELOCATION = Machine("relocation", (
     Edge(Phase.HELD, Event.RELEASE, Phase.DRIVE, Act.DRIVE),
     Edge(Phase.SETTLE, Event.RELEASE, Phase.SETTLE, Act.FORGET),
     Edge(Phase.SETTLE, Event.READ, Phase.RAMP_IN, Act.PLACE),
+    Edge(Phase.SETTLE, Event.LOOSE, Phase.STUCK),
     Edge(Phase.RAMP_IN, Event.RAMPED, Phase.DONE),
 ))
 """A relocation's phases (docs/design.md draws them from this table). While the rig is
@@ -254,7 +188,11 @@ stopped (the coordinator SAFE) a relocation takes no step but :attr:`Event.STOP`
 resumption, a base driving stops where it is and drives on once released, readings taken
 while stopped are taken anew, and the time a base is given to arrive does not run."""
 
-SETTLE_TIME = 0.25  # s of readings averaged for the new base's estimate
+SETTLE_TIME = 2.0  # s of readings averaged for the new base's estimate (the payload's free
+# pitch swings, and its estimate with it, by a few hundredths of a radian at about 2 Hz)
+SETTLE_LIMIT = 10.0  # s a standing base is read at most for a bound within those below
+BASE_BOUND = 0.010  # m: a new base's 3-sigma bound before it ramps back in (issue 31)
+HEADING_BOUND = math.radians(0.5)  # rad: its heading's
 ODOMETRY_PRIOR = 0.05  # of the distance driven: the odometry's position, one sigma
 ODOMETRY_HEADING_PRIOR = 2.0  # deg: its heading, one sigma
 ARRIVAL_SLACK = 5.0  # s a drive may take beyond its planned time before it is given up
@@ -297,16 +235,30 @@ class Relocation:
         self._moving_seen = False
         self._odometry: Odometry | None = None
         self._readings: list[tuple[np.ndarray, float, np.ndarray]] = []
+        self._estimates = 0  # made from the readings at the new site
         i = placement.index[module_id]
         self._start = placement.bases[i].copy()
         self._start_heading = float(placement.headings[i])
         self._origin: Odometry | None = None  # its odometry where it stood: counted from
+        self._attachment = rig.attachments_from_com()[rig.module_ids.index(module_id)]
         membership.begin_move(module_id, now)
 
     @property
     def over(self) -> bool:
         """Done, or stuck (its module then stays at its floor until it is placed anew)."""
         return self.phase in (Phase.DONE, Phase.STUCK)
+
+    def why(self) -> str:
+        """Why it is stuck, in words ("" if it is not)."""
+        if self.phase is not Phase.STUCK or not self.taken:
+            return ""
+        if self.taken[-1].event is Event.LATE:
+            return "its base did not arrive in its time"
+        found = self.found
+        assert found is not None
+        return f"its new base not found within {BASE_BOUND * 1e3:.0f} mm and " \
+               f"{math.degrees(HEADING_BOUND):.1f} deg in {SETTLE_LIMIT:.0f} s (its bound " \
+               f"{found.base_3sigma * 1e3:.0f} mm, {math.degrees(found.heading_3sigma):.1f} deg)"
 
     def on_odometry(self, odometry: Odometry) -> None:
         """The base's newest odometry (the first, where it stood, is what it counts from)."""
@@ -362,6 +314,7 @@ class Relocation:
                                go=False)  # a stop's place is the vehicle's own count
         elif edge.action is Act.FORGET:
             self._readings.clear()
+            self._estimates = 0
         elif edge.action is Act.PLACE:
             assert self.found is not None
             self.placement.set_base(self.module_id, np.asarray(self.found.base),
@@ -388,14 +341,17 @@ class Relocation:
         if state is None:
             return
         i = self.placement.index[self.module_id]
+        e = self.estimator
         self._readings.append((np.asarray(state.u, dtype=float),
                                state.length + float(self.placement.length_offsets[i]),
-                               self.estimator.position.copy()))
-        if now - self._since < SETTLE_TIME:
-            return
+                               e.position + e.rotation @ self._attachment))
+        read_for = now - self._since
+        if read_for < SETTLE_TIME * (1 + self._estimates):
+            return  # an estimate every SETTLE_TIME, from all the readings at this site
+        self._estimates += 1
         u = np.mean([r[0] for r in self._readings], axis=0)
-        pointing = Pointing(tuple(np.mean([r[2] for r in self._readings], axis=0)),
-                            self.estimator.rotation.copy(), tuple(u / np.linalg.norm(u)),
+        pointing = Pointing(_xyz(np.mean([r[2] for r in self._readings], axis=0)),
+                            _xyz(u / np.linalg.norm(u)),
                             float(np.mean([r[1] for r in self._readings])))
         o = self._odometry
         assert o is not None
@@ -404,4 +360,7 @@ class Relocation:
         self.found = estimate_base(self.rig, self.module_id, state.tilt, base.tolist(), heading,
                                    max(ODOMETRY_PRIOR * driven, 0.01),
                                    math.radians(ODOMETRY_HEADING_PRIOR), [pointing])
-        self._take(Event.READ, now)
+        if self.found.tight(BASE_BOUND, HEADING_BOUND):
+            self._take(Event.READ, now)
+        elif read_for >= SETTLE_LIMIT:
+            self._take(Event.LOOSE, now)

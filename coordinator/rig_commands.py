@@ -6,6 +6,7 @@ core, the command and the time, and answers an OperatorReply; a bad one changes 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
@@ -13,6 +14,7 @@ import numpy as np
 
 from coordinator.commands import CommandError, positive_arg, vector_arg
 from schemas.messages import CoordinatorMode, OperatorCommand, OperatorReply
+from schemas.rig import CREW_TOLERANCE
 
 if TYPE_CHECKING:
     from coordinator.core import CoordinatorCore
@@ -134,9 +136,13 @@ def relocate(core: CoordinatorCore, command: OperatorCommand, now: float) -> Ope
     drive = trapezoid_time(float(np.linalg.norm(site - base)), m.speed, m.acceleration)
     core.relocate(Relocation(core.rig, module_id, site.tolist(), heading, drive, now,
                              core.membership, core.placement, core.estimator))
+    way = float(np.linalg.norm(site - base))
+    moves = f"base drives {way:.2f} m in {drive:.1f} s" if m.vehicle != "crew" else \
+        f"crew carries its base {way:.2f} m to ({', '.join(f'{v:.2f}' for v in site)}) m " \
+        f"heading {math.degrees(heading):.1f} deg, within {CREW_TOLERANCE * 100:.0f} cm of " \
+        "its mark, and leaves it still"
     return OperatorReply(ok=True, message=f"relocating {module_id}: its share ramps out, its "
-                         f"base drives {float(np.linalg.norm(site - base)):.2f} m in "
-                         f"{drive:.1f} s, then its new base is found and it ramps back in "
+                         f"{moves}, then its new base is found and it ramps back in "
                          f"(the others keep {found.headroom:.0f} N below their ceilings)",
                          data={"duration_s": drive + 2 * core.rig.safety.ramp_in,
                                "headroom": found.headroom, "relocation": core.relocations})

@@ -74,7 +74,8 @@ RULES: dict[str, list[Grant]] = {
                     (("declare_queryable", "reply"), ("coordinator/cmd/**",)),
                     (("query",), ("module/*/info",))],
     "sim": [(("put",), ("sim/**", "mocap/pose")),
-            (("declare_subscriber",), ("sim/**", "coordinator/cycle")),
+            (("declare_subscriber",), ("sim/**", "coordinator/cycle",
+                                       "module/*/drive")),  # the sim's crew reads its orders
             (("declare_queryable", "reply"), ("sim/**",))],
     "operator": [*_OBSERVER,
                  (("query",), ("coordinator/cmd/**", "module/*/reset")),

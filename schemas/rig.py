@@ -30,6 +30,8 @@ DOF_PRESETS: dict[str, tuple[int, ...]] = {
 
 GRAVITY = 9.81
 SITE_TOLERANCE = 1e-3  # m: a place within this of a mobile base's site is that site
+CREW_TOLERANCE = 0.05  # m: how near its site's mark a crew sets a base down by hand (the
+# ``crew`` vehicle: the crew is told it with each order)
 
 
 @dataclass(frozen=True, slots=True)
@@ -89,7 +91,8 @@ class Mobility:
     """A module on a mobile base (issue 31): it drives on the ground at most ``speed`` (m/s)
     with at most ``acceleration`` (m/s^2), from site to site in straight lines; ``sites`` are
     the base positions it may stand at (world, m), the rig file's base among them;
-    ``vehicle``: the backend its agent drives it by (:mod:`agents.vehicle`)."""
+    ``vehicle``: the backend its agent drives it by (:mod:`agents.vehicle`: ``sim``, ``crew``
+    for a base its crew carries by hand, or a lab's own)."""
 
     speed: float
     acceleration: float

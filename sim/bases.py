@@ -30,22 +30,33 @@ class _Drive:
     t0: float
     duration: float
     ramp: float
+    site: int  # the site it drives to (a crew sets it down near its mark)
+
+
+CREW_SET_DOWN = 0.02  # m: how far off its mark a simulated crew sets a base down, at most
+CREW_TURN = math.radians(1.0)  # rad: and off its heading
+CREW_SHAKE = 1.5  # m/s^2: the IMU's shake of a base carried by hand (one sigma, each axis)
 
 
 class MobileBase:
     """One module's mobile base: its true pose and its odometry's. ``scale_error``: the
-    odometry's distance error (a fraction); ``drift``: its heading drift (rad per metre)."""
+    odometry's distance error (a fraction); ``drift``: its heading drift (rad per metre).
+    ``crew``: a base a crew carries by hand (its vehicle ``crew``), set down off its mark by
+    up to :data:`CREW_SET_DOWN` along ``crew_axes`` and :data:`CREW_TURN` (these seeded)."""
 
     def __init__(self, mobility: Mobility, base: Sequence[float], heading: float,
-                 scale_error: float = 0.0, drift: float = 0.0) -> None:
+                 scale_error: float = 0.0, drift: float = 0.0,
+                 crew: np.random.Generator | None = None,
+                 crew_axes: Sequence[int] = (0, 1)) -> None:
         self.mobility = mobility
+        self.crew, self.crew_axes = crew, tuple(crew_axes)
         self.position = np.asarray(base, dtype=float).copy()
         self.heading = float(heading)
         self.scale_error, self.drift = scale_error, drift
         self.odometry_position = self.position.copy()
         self.odometry_heading = self.heading
         self.driven = 0.0  # m, since it was set down
-        self.site = mobility.site_of(self.position)
+        self.site = mobility.site_of(self.position)  # the site it stands at (None: none)
         self._drive: _Drive | None = None
 
     @property
@@ -65,12 +76,16 @@ class MobileBase:
         if self._drive is not None:
             raise ValueError("the base is driving already")
         goal = np.asarray(self.mobility.sites[k], dtype=float)
+        if self.crew is not None:  # set down near its mark, not on it
+            e = self.crew.uniform(-1.0, 1.0, 4)
+            goal[list(self.crew_axes)] += CREW_SET_DOWN * e[:len(self.crew_axes)]
+            heading = float(heading) + CREW_TURN * float(e[3])
         distance = float(np.linalg.norm(goal - self.position))
         m = self.mobility
         duration = trapezoid_time(distance, m.speed, m.acceleration)
         turn = math.remainder(float(heading) - self.heading, math.tau)
         self._drive = _Drive(self.position.copy(), goal, self.heading, turn, t, duration,
-                             ramp_fraction(distance, m.speed, m.acceleration))
+                             ramp_fraction(distance, m.speed, m.acceleration), k)
         self.site = None
         return duration
 
@@ -96,7 +111,7 @@ class MobileBase:
         if s < 1.0:
             return False
         self.position, self._drive = d.goal.copy(), None
-        self.site = self.mobility.site_of(self.position)
+        self.site = d.site
         return True
 
     def _count(self, moved: np.ndarray, turned: float, heading: float) -> None:

@@ -397,6 +397,10 @@ class SimProcess(Service):
         self._cycles = self.bridge.waking_inbox(keys.coordinator_cycle(rig), CoordinatorCycle,
                                                 256)
         self._drives = self.bridge.inbox(keys.sim_drive(rig), BaseDrive, 64)
+        # the coordinator's orders to the bases a crew carries: the sim's crew reads them, as
+        # a crew reads the operator's screen
+        self._crews = [self.bridge.inbox(keys.module_drive(rig, self.world.ids[i]), BaseDrive, 16)
+                       for i, base in self.world.mobile.items() if base.crew is not None]
         self._odometry = {self.world.ids[i]: self.bridge.publisher(
             keys.sim_odometry(rig, self.world.ids[i])) for i in self.world.mobile}
         log.info("sim of rig %s stepping at %.0f Hz on the %s clock, link %s", rig,
@@ -467,7 +471,8 @@ class SimProcess(Service):
             "steps": float(p.steps), "t": self.world.t, "late": float(p.late),
             "resyncs": float(p.resyncs), "realtime_factor": self.realtime.value,
             "lockstep": self.lockstep, "stepped_without": float(self.waits.dropped),
-            "invalid": float(self.bridge.invalid)}).encode()
+            "invalid": float(self.bridge.invalid),
+            "bases": [list(b.base) for b in self.world.base_poses]}).encode()  # the truth
 
     def _inject_world(self, fault: SimFault) -> None:
         """A fault into the world itself; every kind that is not a CAN bus's has its case
@@ -531,6 +536,9 @@ class SimProcess(Service):
                                                "another's key")
                 continue
             self.drive_base(order)
+        for crew in self._crews:
+            for order in crew.drain():
+                self.drive_base(order)
         if self._seq % self._odometry_every == 0:
             for module, publisher in self._odometry.items():
                 publisher.put(dataclasses.replace(self.world.odometry(module),

@@ -40,7 +40,7 @@ from schemas.frames import (
 )
 from schemas.odometry import BaseDrive, Odometry
 from schemas.rig import GRAVITY, Drive, Rig
-from sim.bases import MobileBase
+from sim.bases import CREW_SHAKE, MobileBase
 
 GROUND_STIFFNESS = 2e5  # N/m, the floor the payload starts on
 GROUND_FRICTION = 0.6  # Coulomb coefficient against sliding on the floor
@@ -112,8 +112,11 @@ def mobile_bases(rig: Rig, poses: Sequence[BasePose]) -> dict[int, MobileBase]:
         if spec.mobility is None:
             continue
         e = np.random.default_rng([s.placement_seed, place, 13]).uniform(-1.0, 1.0, 2)
+        crew = np.random.default_rng([s.placement_seed, place, 19]) \
+            if spec.mobility.vehicle == "crew" else None
         out[place] = MobileBase(spec.mobility, pose.base, pose.heading,
-                                s.odometry_error * float(e[0]), s.odometry_drift * float(e[1]))
+                                s.odometry_error * float(e[0]), s.odometry_drift * float(e[1]),
+                                crew, (0,) if s.planar else (0, 1))
     return out
 
 
@@ -465,6 +468,12 @@ class World:
         noise = self._rng.normal(0.0, self._noise, n).tolist()
         imu = self._rng.normal(0.0, self._imu_noise, (n, 3)).tolist() if self._imu_noise \
             else [(0.0, 0.0, 0.0)] * n
+        carried = [i for i in self._driving if self.mobile[i].crew is not None]
+        if carried:  # a base carried by hand shakes
+            imu = [list(v) for v in imu]
+            for i in carried:
+                shake = self._rng.normal(0.0, CREW_SHAKE, 3).tolist()
+                imu[i] = [imu[i][k] + shake[k] for k in range(3)]
         a, drum_step, bias, gain = self._angle_step, self._drum_step, self._bias, self._gain
         readings = []
         for (ux, uy, uz), tension, e, dropped, s, speed, radius, current, seq, rt, g, ge, p \

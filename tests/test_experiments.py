@@ -98,8 +98,10 @@ def test_report_shape_for_every_experiment(e1: tuple[Any, Path]) -> None:
 def test_e5_carries_the_plank_across_the_gap(tmp_path: Path) -> None:
     """E5 in the harness (issue 31): the plan made to its end, 27.5 m from bank to bank, at
     least three times the starting placement's reach, every relocation's cable taut, no
-    SAFE, the plank at its goal within twice the rig's position tolerance; the report, the
-    figures and the plot written. (Its precision targets are missed: docs/benchmarks.md.)"""
+    SAFE, the plank at its goal within twice the rig's position tolerance; every new base
+    within issue 31's 10 mm and 0.5 deg within its 10 s of being set down; the payload in
+    every relocation within twice issue 31's 5 mm (which it misses by a little:
+    docs/benchmarks.md); the report, the figures and the plot written."""
     from co3mandr.shipped import rig_path
     from schemas.rigfile import load_rig
 
@@ -111,5 +113,7 @@ def test_e5_carries_the_plank_across_the_gap(tmp_path: Path) -> None:
     assert o["relocations"] >= 4 and o["relocation_least_n"] > 0.0
     assert o["safe_cycles"] == 0 and o["anchor_watch_trips"] == 0
     assert o["goal_error_mm"] <= 2e3 * rig.control.position_tolerance
+    assert o["base_worst_mm"] <= 10.0 and o["heading_worst_deg"] <= 0.5
+    assert o["estimate_after_s"] <= 10.0 and o["relocation_worst_mm"] <= 10.0
     for name in ("report.md", "figures.json", "cross.png"):
         assert (tmp_path / "cross" / name).stat().st_size > 0

@@ -1,7 +1,9 @@
 """Mobile bases on the multi-process rig, on the sim's clock (issue 31): a relocation over the
 wire by ``co3mandr coordinator relocate --wait`` (the coordinator's order to the module's
-agent, its ``sim`` vehicle, the sim's base and its odometry back), and a carry's plan by
-``co3mandr carry --plan-only``. Every wait is bounded; positions are the sim's true pose."""
+agent, its ``sim`` vehicle, the sim's base and its odometry back), one by the sim's crew by
+hand (the ``crew`` vehicle: the order read by the sim's crew, the base's motion told by its
+module's IMU), and a carry's plan by ``co3mandr carry --plan-only``. Every wait is bounded;
+positions are the sim's true pose and bases."""
 
 from __future__ import annotations
 
@@ -27,16 +29,23 @@ speed = "0.3 m/s"
 acceleration = "0.2 m/s^2"
 sites = [[-3.0, 0.0, 0.0]]
 """
+CREW = MOBILE + 'vehicle = "crew"\n'
+
 
 
 @pytest.fixture
 def rig(tmp_path: Path) -> Iterator[RunningRig]:
-    """The paper rig, its left-up module on a mobile base, on the sim's clock."""
+    """The paper rig, its left-up module on a mobile base, its left-low on a base its crew
+    carries, on the sim's clock."""
     text = PAPER_RIG.read_text(encoding="utf-8")
     head, found, tail = text.partition('attachment = [-0.15, 0.0, 0.15]       # payload frame, m\n')
     assert found, "the paper rig's left-up entry moved"
+    low, entry, rest = tail.partition('id = "left-low"')
+    before, line, after = rest.partition('attachment = [-0.15, 0.0, 0.15]\n')
+    assert entry and line, "the paper rig's left-low entry moved"
     rig_file = tmp_path / "mobile.toml"
-    rig_file.write_text(head + found + MOBILE + tail, encoding="utf-8")
+    rig_file.write_text(head + found + MOBILE + low + entry + before + line + CREW + after,
+                        encoding="utf-8")
     running = start_rig(tmp_path, ALL, rig_file=rig_file, clock="sim")
     try:
         yield running
@@ -55,7 +64,7 @@ async def test_a_relocation_over_the_wire_holds_the_payload(rig: RunningRig) -> 
     assert await rig.until(lambda: rig.settled(ALL, 0.02), 90.0), rig.where()
     held = rig.position()
     args = ["--rig", rig.procs.rig_file, "--connect", rig.procs.hub]
-    out = cli("coordinator", "relocate", "left-low", "--to", "-3", "0", *args, timeout=60)
+    out = cli("coordinator", "relocate", "right-up", "--to", "3", "0", *args, timeout=60)
     assert out.returncode == 2 and "no mobile base" in out.stderr, out.stdout + out.stderr
     out = cli("coordinator", "relocate", "left-up", "--to", "-3", "0", "--wait", *args,
               timeout=600)
@@ -70,3 +79,13 @@ async def test_a_relocation_over_the_wire_holds_the_payload(rig: RunningRig) -> 
     out = cli("carry", "--to", "0.5", "0", "1.0", "--plan-only", *args, timeout=120)
     assert out.returncode == 0, out.stdout + out.stderr
     assert "move the payload to (0.50, 0.00, 1.00) m" in out.stdout
+    held = rig.position()
+    out = cli("coordinator", "relocate", "left-low", "--to", "-3", "0", "--wait", *args,
+              timeout=600)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "crew carries its base" in out.stdout and "left-low: settle" in out.stdout
+    reply = _bases(rig)
+    base = reply.data["bases"][reply.data["modules"].split(",").index("left-low")]
+    truth = rig.sim_stats()["bases"][1]
+    assert math.dist(truth, SITE) > 0.0 and math.dist(base, truth) <= 0.010, (base, truth)
+    assert float(np.linalg.norm(rig.position() - held)) <= 0.005, rig.where()

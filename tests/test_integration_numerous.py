@@ -17,8 +17,6 @@ import pytest
 
 from co3mandr.bench.loop import square_errors
 from co3mandr.rig.client import RigClient
-from schemas import keys
-from schemas.messages import OperatorCommand, OperatorReply
 from schemas.rigfile import load_rig
 from tests.support.running import RunningRig, start_rig, stop_rig
 
@@ -39,21 +37,13 @@ def bridge(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RunningRig]:
     stop_rig(rig)
 
 
-def sim_stats(rig: RunningRig) -> dict[str, float]:
-    """The sim's statistics (its steps, its time, the steps it took without a module)."""
-    replies = rig.bus.query(keys.sim_stats(rig.rig.name), OperatorCommand("stats").encode(),
-                            timeout=5.0)
-    assert replies, "the sim did not answer its stats query"
-    return OperatorReply.decode(replies[0]).data
-
-
 async def test_32_modules_lift_hold_and_follow_a_square(bridge: RunningRig) -> None:
     ids = bridge.rig.module_ids
     agents = [n for n in bridge.procs.children if n.startswith("agent-")]
     assert len(agents) == 4 and all(len(n.split("+")) == 8 for n in agents)  # 4 computers
     assert await bridge.until(lambda: bridge.settled(ids, HOLD_TOLERANCE), 60.0), \
         bridge.where()
-    before = sim_stats(bridge)
+    before = bridge.sim_stats()
     since = time.monotonic()
     await bridge.elapse(2.0)
     hold = bridge.worst_excursion(since, bridge.target)
@@ -65,7 +55,7 @@ async def test_32_modules_lift_hold_and_follow_a_square(bridge: RunningRig) -> N
         started = time.monotonic()
         outcome = client.follow_reply(reply)
         assert outcome.ok, outcome.message + bridge.where()
-    after = sim_stats(bridge)
+    after = bridge.sim_stats()
     poses = bridge.observer.since(bridge.observer.poses, started)
     points = np.array([p.message.position for p in poses])
     off = square_errors(points, bridge.target, SQUARE, PATH_TOLERANCE)

@@ -10,15 +10,16 @@ import numpy as np
 import pytest
 
 from co3mandr.bench.harness import Harness
+from coordinator.base_estimate import BaseEstimate, Pointing, estimate_base
 from coordinator.calibration import DIRECTION_SIGMA, LENGTH_SIGMA
 from coordinator.relocation import (
     ARRIVAL_SLACK,
     PATH_STEP,
     RELOCATION,
+    SETTLE_LIMIT,
+    SETTLE_TIME,
     Phase,
-    Pointing,
     RelocationCheck,
-    estimate_base,
 )
 from schemas.frames import base_rotation, exit_point, rpy_to_matrix
 from schemas.messages import CoordinatorMode
@@ -79,35 +80,39 @@ def _pointings(rig: Rig, module_id: str, base: np.ndarray, heading: float,
     for p in poses:
         d = anchor - (p + attachment)
         u = rotation.T @ (d / np.linalg.norm(d)) + rng.normal(0.0, DIRECTION_SIGMA, 3)
-        out.append(Pointing(tuple(p), np.eye(3), tuple(u / np.linalg.norm(u)),
+        out.append(Pointing(tuple(p + attachment), tuple(u / np.linalg.norm(u)),
                             float(np.linalg.norm(d)) + rng.normal(0.0, LENGTH_SIGMA)))
     return out
 
 
 def test_a_moved_base_is_found_from_its_cable_and_its_odometry(paper_rig: Rig) -> None:
     """left-up's base driven 1 m out, its odometry 5 % off in distance and 0.86 deg in
-    heading: from five still poses of the payload on a half circle of 0.5 m (12-bit
-    encoders: the heading is told by how the cable turns between poses, so the poses must
-    be far apart) the base is found within 10 mm and 0.5 deg (issue 31's bounds), inside
-    its 3-sigma bound; from one pose the heading is not observable by the cable, and the
-    bound says so."""
+    heading. On a spatial rig, from five still poses of the payload on a half circle of
+    0.5 m (12-bit encoders: the heading is told by how the cable turns between poses, so the
+    poses must be far apart) the base is found within 10 mm and 0.5 deg (issue 31's bounds),
+    inside its 3-sigma bound; from one pose the heading is not observable by the cable, and
+    the bound says so. On the planar paper rig one pose is enough: its cable lies in the
+    rig's plane, so its direction across the plane is its heading's."""
     truth, heading, tilt = np.array([-3.0, 0.0, 0.0]), 0.01, (0.002, -0.001)
     hold = np.asarray(paper_rig.control.hold_position)
     poses = [hold + 0.5 * np.array([np.cos(a), 0.0, np.sin(a)])
              for a in np.linspace(0.0, np.pi, 5)]
     prior = truth + np.array([0.05, 0.0, 0.0])
     prior_heading = heading + np.radians(0.86)
-    found = estimate_base(paper_rig, "left-up", tilt, prior, prior_heading, 0.05,
-                          np.radians(1.0), _pointings(paper_rig, "left-up", truth, heading,
-                                                      tilt, poses))
-    error = float(np.linalg.norm((np.asarray(found.base) - truth)[[0, 2]]))  # in its plane
-    assert error <= 0.010 and abs(found.heading - heading) <= np.radians(0.5)
-    assert error <= found.base_3sigma and abs(found.heading - heading) <= found.heading_3sigma
-    assert found.tight(0.010, np.radians(0.5))  # in the rig's plane
-    one = estimate_base(paper_rig, "left-up", tilt, prior, prior_heading, 0.05,
-                        np.radians(1.0), _pointings(paper_rig, "left-up", truth, heading,
-                                                    tilt, poses[:1]))
-    assert not one.tight(0.010, np.radians(0.5))
+    spatial = dataclasses.replace(paper_rig, dof=(0, 1, 2))
+
+    def found(rig: Rig, at: list[np.ndarray]) -> BaseEstimate:
+        return estimate_base(rig, "left-up", tilt, prior, prior_heading, 0.05,
+                             np.radians(1.0), _pointings(rig, "left-up", truth, heading,
+                                                         tilt, at))
+
+    for estimate in (found(spatial, poses), found(paper_rig, poses[:1])):
+        error = float(np.linalg.norm(np.subtract(estimate.base, truth)))
+        assert error <= 0.010 and abs(estimate.heading - heading) <= np.radians(0.5)
+        assert error <= estimate.base_3sigma
+        assert abs(estimate.heading - heading) <= estimate.heading_3sigma
+    assert found(paper_rig, poses[:1]).tight(0.010, np.radians(0.5))
+    assert not found(spatial, poses[:1]).tight(0.010, np.radians(0.5))
 
 
 def test_a_relocation_in_the_harness_holds_the_payload(paper_rig: Rig) -> None:
@@ -147,15 +152,16 @@ def test_a_relocation_in_the_harness_holds_the_payload(paper_rig: Rig) -> None:
     odometry = world.odometry(module)
     assert not odometry.moving
     readings = []
-    for _ in range(250):  # 0.25 s of its readings at the held pose
+    attachment = rig.attachments_from_com()[0]
+    for _ in range(round(SETTLE_TIME / h.dt)):  # its readings at the held pose
         h.step()
         state = core.membership.members[module].state
         assert state is not None
-        readings.append((state.u, state.length, core.estimator.position.copy()))
+        e = core.estimator
+        readings.append((state.u, state.length, e.position + e.rotation @ attachment))
     u = np.mean([r[0] for r in readings], axis=0)
     pointing = Pointing(tuple(np.mean([r[2] for r in readings], axis=0)),
-                        core.estimator.rotation.copy(), tuple(u / np.linalg.norm(u)),
-                        float(np.mean([r[1] for r in readings])))
+                        tuple(u / np.linalg.norm(u)), float(np.mean([r[1] for r in readings])))
     found = estimate_base(rig, module, state.tilt, odometry.position, odometry.heading, 0.05,
                           np.radians(1.0), [pointing])
     truth = world.base_poses[0]
@@ -231,7 +237,7 @@ def test_a_base_that_does_not_arrive_leaves_its_module_at_its_floor(paper_rig: R
 
 
 def test_an_estop_in_each_phase_holds_and_every_edge_of_the_table_is_taken(
-        paper_rig: Rig) -> None:
+        paper_rig: Rig, monkeypatch: pytest.MonkeyPatch) -> None:
     """An e-stop in each phase of a relocation (ramp-out, drive, settle, ramp-in), each
     released 0.5 s later: the rig locks, the base stops where it is and drives on once
     released, the readings at the new site are taken anew, and the relocation ends with the
@@ -279,4 +285,19 @@ def test_an_estop_in_each_phase_holds_and_every_edge_of_the_table_is_taken(
     assert stuck is not None
     h.run(2 * rig.safety.ramp_in + stuck.drive_time + ARRIVAL_SLACK + 0.5)
     assert stuck.phase is Phase.STUCK
-    assert set(first + stuck.taken) == set(RELOCATION.table)
+    h.silent_vehicles.discard(module)
+    monkeypatch.setattr("coordinator.relocation.BASE_BOUND", 0.0)  # never tight
+    again = h.command("relocate", module=module,  # a stuck one retried
+                      to=list(paper_rig.module(module).base_position))
+    assert again.ok, again.message
+    loose = h.coordinator.relocation
+    assert loose is not None
+    for _ in range(round((2 * rig.safety.ramp_in + loose.drive_time + SETTLE_LIMIT + 5.0)
+                         / h.dt)):  # bounded: ramp-out, drive and its readings' time
+        h.step()
+        if loose.over:
+            break
+    assert loose.phase is Phase.STUCK and loose.found is not None
+    assert not loose.found.tight(0.0, 1.0)
+    assert h.coordinator.mode is CoordinatorMode.ACTIVE
+    assert set(first + stuck.taken + loose.taken) == set(RELOCATION.table)

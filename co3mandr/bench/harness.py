@@ -10,13 +10,14 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from agents.core import AgentCore, Frame, module_info
+from agents.crew import CrewVehicle
 from agents.hardware import Basic
 from coordinator.commands import Commands
 from coordinator.core import CoordinatorCore, CycleOutput
 from coordinator.rig_commands import RIG_COMMANDS
 from schemas.frames import tilt_from_gravity
 from schemas.messages import ModuleState, OperatorCommand, OperatorReply, TensionSetpoint
-from schemas.odometry import ODOMETRY_RATE, BaseMotion
+from schemas.odometry import ODOMETRY_RATE, BaseMotion, Odometry
 from schemas.rig import Rig
 from sim.world import World, hanging_rig
 
@@ -34,7 +35,9 @@ class Harness:
     ``bus_latency_steps`` between the agents and the coordinator each way (the network).
     The world's mobile bases are the vehicles: they follow the coordinator's orders at once
     and report their odometry at its rate (:data:`~schemas.odometry.ODOMETRY_RATE`), save
-    those of ``silent_vehicles`` (a vehicle that never answers)."""
+    those of ``silent_vehicles`` (a vehicle that never answers); a base of the ``crew``
+    vehicle is carried by the sim's crew, and its odometry is its agent's
+    :class:`~agents.crew.CrewVehicle`'s, told by the agent's IMU."""
 
     def __init__(self, rig: Rig, modules: Sequence[str] | None = None, seed: int = 0,
                  latency_steps: int = 0, bus_latency_steps: int = 0) -> None:
@@ -53,6 +56,8 @@ class Harness:
         self.silent_vehicles: set[str] = set()
         self._odometry_every = max(1, round(rig.rates.sim / ODOMETRY_RATE))
         self._motion = BaseMotion()
+        self.crews = {m.id: CrewVehicle(rig, m) for m in rig.modules
+                      if m.mobility is not None and m.mobility.vehicle == "crew"}
         # frames and commands in flight: each reaches the other side ``latency_steps`` later
         self.latency_steps = latency_steps
         self._in_flight: deque[list[tuple[str, float, bool]]] = deque()
@@ -109,12 +114,17 @@ class Harness:
             order = self.last.drive
             if order is not None and order.id not in self.silent_vehicles:
                 self.world.take_order(order)  # its vehicle takes it, as the sim's does
+                crew = self.crews.get(order.id)
+                if crew is not None and order.go:  # its agent's vehicle tells the crew
+                    crew.drive(order.site, order.heading)
+                elif crew is not None:
+                    crew.stop()
         if self.world.mobile and self._steps % self._odometry_every == 0:
             for i in self.world.mobile:
                 module_id = self.world.ids[i]
                 if module_id in self.silent_vehicles:
                     continue
-                odometry = self.world.odometry(module_id)
+                odometry = self._odometry(module_id)
                 self.coordinator.on_odometry(module_id, odometry)
                 velocity = self._motion.update(odometry, self.t)
                 if module_id in self.agents:
@@ -123,6 +133,16 @@ class Harness:
             for sp in self._setpoints.popleft()[1]:
                 if sp.id in self.agents:
                     self.agents[sp.id].on_setpoint(sp, self.t)
+
+    def _odometry(self, module_id: str) -> Odometry:
+        """A base's odometry: the sim's, or its crew's as its agent's IMU tells it."""
+        crew = self.crews.get(module_id)
+        if crew is None:
+            return self.world.odometry(module_id)
+        agent = self.agents.get(module_id)
+        crew.sense(agent is not None and agent.stillness is not None and
+                   agent.stillness.moving)
+        return crew.odometry()
 
     def run(self, seconds: float) -> None:
         """Step for ``seconds`` of world time."""

@@ -80,7 +80,7 @@ def run_cross(rig: Rig, progress: Progress = nothing,
             current = None
         if r is not None and current is None:
             current = {"module": r.module_id, "number": core.relocations,
-                       "held": world.position.copy(), "worst": 0.0,
+                       "held": core.director.goal.copy(), "worst": 0.0,
                        "low": math.inf, "high": 0.0, "t0": h.t, "stood": None, "found": None}
         if current is not None:
             current["worst"] = max(current["worst"],

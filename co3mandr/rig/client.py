@@ -257,7 +257,8 @@ class RigClient:
             if phase == "over":
                 return Outcome(True, f"{module} relocated")
             if phase == "stuck":
-                return Outcome(False, f"{module}'s base did not arrive in its time: it stays "
+                return Outcome(False, f"{module} is stuck (its base did not arrive, or was "
+                                      "not found within its bound, in its time): it stays "
                                       "at its floor, the payload held")
             return None
 

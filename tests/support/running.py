@@ -95,6 +95,14 @@ class RunningRig(LiveRig):
         """Wait ``seconds`` of the rig's time."""
         await self.until(lambda: False, seconds)
 
+    def sim_stats(self) -> dict[str, Any]:
+        """The sim's statistics (its steps, its time, the steps it took without a module)
+        and its bases' true positions."""
+        replies = self.bus.query(keys.sim_stats(self.rig.name),
+                                 OperatorCommand("stats").encode(), timeout=5.0)
+        assert replies, "the sim did not answer its stats query"
+        return OperatorReply.decode(replies[0]).data
+
     @property
     def bus(self) -> Bridge:
         """The hub's session."""
