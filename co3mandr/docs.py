@@ -37,9 +37,10 @@ def design_markdown(text: str) -> str:
     text between its begin line and :data:`DIAGRAM_END`); ValueError if a marker is gone."""
     from agents.modes import AGENT
     from coordinator.modes import COORDINATOR
+    from coordinator.glide import GLIDE
     from coordinator.relocation import RELOCATION
 
-    for machine in (AGENT, COORDINATOR, RELOCATION):
+    for machine in (AGENT, COORDINATOR, RELOCATION, GLIDE):
         begin = diagram_begin(machine.name)
         head, found, rest = text.partition(begin + "\n")
         _, found_end, tail = rest.partition(DIAGRAM_END)
@@ -245,8 +246,8 @@ MEANING: dict[str, str] = {
     "anchor_watch": "why the payload is held for a module whose base moved (\"\": none)",
     "rig_time": "the rig's time at this status: the sim's on its clock, else the coordinator computer's wall clock (Unix time)",
     "relocation": "relocations this coordinator began (as `motion` counts motions)",
-    "relocating": "the module whose base moves now (\"\": none; the last is over)",
-    "phase": "its relocation's phase (docs/design.md: ramp-out, drive, held, settle, ramp-in, stuck)",
+    "relocating": "the module whose base moves now, or a glide's modules, comma-separated (\"\": none; the last is over)",
+    "phase": "its relocation's or glide's phase (docs/design.md: ramp-out, drive, held, settle, ramp-in, stuck)",
     "carry": "the carry under way or the last: `step K of N: ...`, `done: ...`, `failed at step K: why`",
     "heading": "rad about z (a base's: its x axis's; counted on, not wrapped)",
     "moving": "the base drives", "order": "`seq` of the BaseDrive it follows (0: none)",

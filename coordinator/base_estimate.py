@@ -4,14 +4,15 @@ against the payload's pose the measurement, by least squares with a bound."""
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
 
 from coordinator.calibration import DIRECTION_SIGMA, LENGTH_SIGMA
-from schemas.frames import base_rotation, exit_point
+from coordinator.estimator import estimated_dof
+from schemas.frames import base_rotation, exit_point, rotation_vector_to_matrix
 from schemas.rig import Rig
 
 PLANE_SIGMA = 0.001  # m: how far a planar rig's base may stand out of its plane (its lanes are
@@ -90,3 +91,80 @@ def estimate_base(rig: Rig, module_id: str, tilt: tuple[float, float],
     return BaseEstimate((float(x[0]), float(x[1]), float(x[2])),
                         float(math.remainder(x[3], math.tau)),
                         3.0 * float(np.linalg.norm(sigma[axes])), 3.0 * float(sigma[3]))
+
+
+@dataclass(frozen=True, slots=True)
+class Reading:
+    """One module's cable, averaged with the payload held still: its direction (in its
+    base's frame) and length (m, its length zero applied)."""
+
+    u: tuple[float, float, float]
+    length: float
+
+
+def estimate_bases(rig: Rig, readings: Mapping[str, Reading],
+                   tilts: Mapping[str, tuple[float, float]],
+                   known: Mapping[str, tuple[np.ndarray, float]],
+                   priors: Mapping[str, tuple[np.ndarray, float, np.ndarray, float]],
+                   position: np.ndarray, rotation: np.ndarray
+                   ) -> tuple[dict[str, BaseEstimate], np.ndarray]:
+    """The bases of modules that moved while they carried (a glide), found together with the
+    payload's pose from every module's cable: ``known`` bases (module: base, heading) stand
+    where the coordinator has them; each of ``priors`` (module: its odometry's base, heading,
+    and their one-sigma, m per axis and rad) is found, on a planar rig held in its plane
+    (:data:`PLANE_SIGMA`); the payload's pose (its estimated dofs, from ``position`` and
+    ``rotation``) with them. Returns each found base with its 3-sigma bound, and the
+    payload's position."""
+    free = list(estimated_dof(rig.dof))
+    moves = [a for a in free if a < 3]
+    turns = [a - 3 for a in free if a >= 3]
+    ids = [m for m in rig.module_ids if m in readings]
+    found_ids = [m for m in ids if m in priors]
+    specs = {m: rig.module(m) for m in ids}
+    attachments = dict(zip(rig.module_ids, rig.attachments_from_com(), strict=True))
+    across = [a for a in range(3) if a not in rig.dof]
+    plane = np.asarray(rig.control.hold_position, dtype=float)[across]
+    n_pose = len(moves) + len(turns)
+    x0 = np.concatenate([position[moves], np.zeros(len(turns))] +
+                        [np.array([*priors[m][0], priors[m][1]]) for m in found_ids])
+    sigmas = np.concatenate([[*priors[m][2], priors[m][3]] for m in found_ids]) \
+        if found_ids else np.zeros(0)
+
+    def pose(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        p = position.copy()
+        p[moves] = x[:len(moves)]
+        turn = np.zeros(3)
+        turn[turns] = x[len(moves):n_pose]
+        return p, rotation_vector_to_matrix(turn) @ rotation
+
+    def residuals(x: np.ndarray) -> np.ndarray:
+        p, R = pose(x)
+        out = []
+        for m in ids:
+            if m in priors:
+                k = n_pose + 4 * found_ids.index(m)
+                base, heading = x[k:k + 3], float(x[k + 3])
+                out.append((base[across] - plane) / PLANE_SIGMA)
+            else:
+                base, heading = known[m]
+            r = base_rotation(heading, tilts[m])
+            d = exit_point(base, r, specs[m].exit) - (p + R @ attachments[m])
+            dist = float(np.linalg.norm(d))
+            out.append(np.array([(dist - readings[m].length) / LENGTH_SIGMA]))
+            out.append((r.T @ d / dist - np.asarray(readings[m].u)) / DIRECTION_SIGMA)
+        out.append((x[n_pose:] - x0[n_pose:]) / sigmas)
+        return np.concatenate(out)
+
+    found = least_squares(residuals, x0, method="lm", xtol=1e-12, ftol=1e-12)
+    cov = np.linalg.pinv(found.jac.T @ found.jac)
+    sigma = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    axes = [a for a in range(3) if a in rig.dof] or [0, 1, 2]
+    out = {}
+    for j, m in enumerate(found_ids):
+        k = n_pose + 4 * j
+        x = found.x
+        out[m] = BaseEstimate((float(x[k]), float(x[k + 1]), float(x[k + 2])),
+                              float(math.remainder(x[k + 3], math.tau)),
+                              3.0 * float(np.linalg.norm(sigma[k:k + 3][axes])),
+                              3.0 * float(sigma[k + 3]))
+    return out, pose(found.x)[0]

@@ -7,7 +7,8 @@ from collections.abc import Callable, Sequence
 from typing import Any, Protocol
 
 from coordinator.director import MotionDirector
-from coordinator.planner import MARGIN, Step
+from coordinator.glide import Glide
+from coordinator.plan import MARGIN, Step
 from coordinator.relocation import Relocation
 from schemas.messages import CoordinatorMode, OperatorReply
 
@@ -24,6 +25,8 @@ class Coordinated(Protocol):
     director: MotionDirector
     relocation: Relocation | None
     relocations: int
+    glide: Glide | None
+    glides: int
 
     def arrived(self, now: float) -> bool:
         """The motion is over and the payload at its goal."""
@@ -36,14 +39,14 @@ Execute = Callable[[str, dict[str, Any], float], OperatorReply]
 class Carry:
     """A plan under way, pure (issue 31): each step given to the coordinator in turn as the
     operator's command would be (``execute``: ``goto`` for a move, ``relocate`` for a
-    relocation, each checked anew as it begins, a relocation with :data:`RUN_MARGIN` of the
-    plan's ``margin``), the next once it is over (the payload arrived, and before a
-    relocation settled within :data:`SETTLED` of its goal or :data:`SETTLE_WAIT` after it
-    arrived, so that the relocation holds it where it stands; the module placed anew and
-    ramped in). The rig stopping (SAFE) holds it; a move
-    the stop cut short is given again from where the payload is once the rig resumes. It
-    ends ``done``, or ``failed`` with the reason: a step refused, a relocation stuck, or a
-    motion that another command replaced."""
+    relocation, ``glide`` for a glide, each checked anew as it begins, a relocation and a
+    glide with :data:`RUN_MARGIN` of the plan's ``margin``), the next once it is over (the
+    payload arrived, and before a relocation settled within :data:`SETTLED` of its goal or
+    :data:`SETTLE_WAIT` after it arrived, so that the relocation holds it where it stands;
+    the module placed anew and ramped in; the glided bases placed anew). The rig stopping
+    (SAFE) holds it; a move the stop cut short is given again from where the payload is once
+    the rig resumes. It ends ``done``, or ``failed`` with the reason: a step refused, a
+    relocation or glide stuck, or a motion that another command replaced."""
 
     def __init__(self, steps: Sequence[Step], execute: Execute,
                  margin: float = MARGIN) -> None:
@@ -55,6 +58,7 @@ class Carry:
         self.failed = ""
         self._motion = -1  # the motion number of the move under way
         self._relocation = -1  # the relocation number of the relocation under way
+        self._glide = -1  # the glide number of the glide under way
         self._stopped = False
         self._arrived: float | None = None  # when the move under way arrived
 
@@ -93,6 +97,16 @@ class Carry:
             elif core.arrived(now) and self._settled(core, now):
                 self._next(core, now)
             return
+        if step.kind == "glide":
+            g = core.glide
+            if core.glides != self._glide:
+                self.failed = "another glide began"
+            elif g is None:
+                self._next(core, now)
+            elif g.over:
+                self.failed = f"the glide of {', '.join(g.modules)} is stuck ({g.why()}): " \
+                              "the payload held"
+            return
         r = core.relocation
         if core.relocations != self._relocation:
             self.failed = "another relocation began"
@@ -105,7 +119,7 @@ class Carry:
     def _settled(self, core: Coordinated, now: float) -> bool:
         """Whether the arrived payload may be left to a relocation (a last move needs not)."""
         following = self.steps[self.index + 1] if self.index + 1 < len(self.steps) else None
-        if following is None or following.kind == "move":
+        if following is None or following.kind != "relocate":
             return True
         if self._arrived is None:
             self._arrived = now
@@ -123,6 +137,12 @@ class Carry:
         if step.kind == "move":
             reply = self.execute("goto", {"position": list(step.to)}, now)
             self._motion = core.director.motion
+        elif step.kind == "glide":
+            reply = self.execute("glide", {"modules": list(step.modules),
+                                           "sites": [list(s) for s in step.sites],
+                                           "to": list(step.to),
+                                           "margin": RUN_MARGIN * self.margin}, now)
+            self._glide = core.glides
         else:
             reply = self.execute("relocate", {"module": step.module, "to": list(step.to),
                                               "heading": step.heading,

@@ -33,6 +33,7 @@ from coordinator.carry import Carry
 from coordinator.director import MotionDirector
 from coordinator.estimator import PoseEstimator, estimated_dof
 from coordinator.geometry import structure_matrix_from_units
+from coordinator.glide import Glide
 from coordinator.membership import Membership
 from coordinator.modes import COORDINATOR, Action, Event
 from coordinator.placement import Placement, RestPose
@@ -64,8 +65,9 @@ class CycleOutput:
     result: TensionResult | None = None
     joined: tuple[str, ...] = ()
     left: tuple[str, ...] = ()
-    drive: BaseDrive | None = None
-    """A relocation's order to a module's base, once (``co3mandr/R/module/ID/drive``)."""
+    drives: list[BaseDrive] = field(default_factory=list)
+    """A relocation's or a glide's orders to modules' bases, each once
+    (``co3mandr/R/module/ID/drive``)."""
 
 
 def _six(rows: tuple[int, ...], values: np.ndarray) -> tuple[float, ...]:
@@ -107,7 +109,9 @@ class CoordinatorCore:
         self._last_cycle: float | None = None
         self._mocap_t = -math.inf
         self.relocation: Relocation | None = None  # a module's base moving (issue 31)
-        self.relocations = 0  # relocations begun (:meth:`relocate`)
+        self.relocations = 0  # relocations begun (:meth:`begin`)
+        self.glide: Glide | None = None  # modules driving while they carry (issue 31)
+        self.glides = 0  # glides begun (:meth:`begin`)
         self.carry: Carry | None = None  # a carry's plan under way (issue 31)
         self._orders = 0  # BaseDrive orders sent
 
@@ -134,18 +138,25 @@ class CoordinatorCore:
             self._mocap_t = now
 
     def on_odometry(self, module_id: str, odometry: Odometry) -> None:
-        """A mobile base's odometry (the relocation in progress follows it)."""
-        if self.relocation is not None and self.relocation.module_id == module_id:
-            self.relocation.on_odometry(odometry)
+        """A mobile base's odometry (the relocation or glide in progress follows it)."""
+        for move in self._moves():
+            if module_id in move.modules:
+                move.on_odometry(odometry)
+
+    def _moves(self) -> list[Relocation | Glide]:
+        """The relocation or glide under way (one at most)."""
+        return [m for m in (self.relocation, self.glide) if m is not None]
 
     def on_estop(self, engage: bool) -> None:
         """An e-stop locks every cable until it is released."""
         self.estopped = engage
 
-    def relocate(self, relocation: Relocation) -> None:
-        """A relocation begins (checked by the ``relocate`` command)."""
-        self.relocation = relocation
-        self.relocations += 1
+    def begin(self, move: Relocation | Glide) -> None:
+        """A relocation or a glide begins (checked by its command)."""
+        if isinstance(move, Glide):
+            self.glide, self.glides = move, self.glides + 1
+        else:
+            self.relocation, self.relocations = move, self.relocations + 1
 
     def reset(self, module_id: str) -> str:
         """A module's fault reset on the coordinator's side (:meth:`Membership.reset`)."""
@@ -189,10 +200,12 @@ class CoordinatorCore:
         if self._at_rest(ids, states, now):
             return out  # the members hold their floor: the rest pose's readings (no setpoint)
         source = self.estimate(ids, states, now)
-        if self.relocation is not None:
-            self._relocate(now, out)
+        if self.relocation is not None or self.glide is not None:
+            self._move_bases(now, out)
         if self.watching and self.director.source is not None:
-            placed = self.membership.placed(ids)  # a base moving by plan is no fault
+            gliding = self.glide.modules if self.glide is not None else ()
+            placed = tuple(i for i in self.membership.placed(ids)  # a base moving by plan
+                           if i not in gliding)  # is no fault
             self.watch_anchors(placed, [s for s in states if s.id in placed], now)
         J = self.desired_wrench(ids, states, now, dt)
         self.decide_mode(J, ids, now)
@@ -205,23 +218,26 @@ class CoordinatorCore:
             self.carry.step(self, now)
         return out
 
-    def _relocate(self, now: float, out: CycleOutput) -> None:
-        """The relocation's cycle (:class:`~coordinator.relocation.Relocation`) while the rig
-        runs: its order to its base goes out once; once done it is over (a stuck one stays,
-        its module held at its floor)."""
-        r = self.relocation
-        assert r is not None
-        if self.mode is CoordinatorMode.ACTIVE and r.step(now) is Phase.DONE:
-            self.relocation = None
-        if r.phase is Phase.DONE and r.found is not None:  # judged afresh, as well as known
-            self.watch.placed(r.module_id, r.found.base_3sigma)
-        else:
-            self.watch.forget(r.module_id)  # a base moving by plan is no fault
-        if r.order is not None:
-            self._orders += 1
-            o = r.order
-            out.drive, r.order = BaseDrive(id=r.module_id, epoch=self.epoch, seq=self._orders,
-                                           site=o.site, heading=o.heading, go=o.go), None
+    def _move_bases(self, now: float, out: CycleOutput) -> None:
+        """The relocation's or glide's cycle while the rig runs: its orders to its bases go
+        out once each; once done it is over (a stuck one stays: a relocated module held at
+        its floor, glided bases where their odometry has them)."""
+        for move in self._moves():
+            done = self.mode is CoordinatorMode.ACTIVE and move.step(now) is Phase.DONE
+            if done and move is self.relocation:
+                self.relocation = None
+            elif done:
+                self.glide = None
+            bounds = move.bounds() if move.phase is Phase.DONE else {}
+            for module_id in move.modules:  # judged afresh once placed, as well as known
+                if module_id in bounds:
+                    self.watch.placed(module_id, bounds[module_id])
+                else:
+                    self.watch.forget(module_id)  # a base moving by plan is no fault
+            for o in move.take_orders():
+                self._orders += 1
+                out.drives.append(BaseDrive(id=o.module, epoch=self.epoch, seq=self._orders,
+                                            site=o.site, heading=o.heading, go=o.go))
 
     def _at_rest(self, ids: tuple[str, ...], states: list[ModuleState], now: float) -> bool:
         """Before its first lift, while every member is in STANDBY (holding its floor, never
@@ -325,8 +341,9 @@ class CoordinatorCore:
         if edge is None:
             return
         self.mode = CoordinatorMode(edge.target)
-        if self.relocation is not None and self.mode is CoordinatorMode.SAFE:
-            self.relocation.stop(now)  # its base stops where it is
+        if self.mode is CoordinatorMode.SAFE:
+            for move in self._moves():
+                move.stop(now)  # its bases stop where they are
         if edge.action is Action.LOSE:
             self.director.lost = self.director.source is not None
             self.allocation.pid.reset()
@@ -340,8 +357,8 @@ class CoordinatorCore:
                 self.allocation.forget(module_id)
             self.allocation.pid.reset()
             self.director.lift(now)
-            if self.relocation is not None:
-                self.relocation.release(now)
+            for move in self._moves():
+                move.release(now)
 
     # ------------------------------------------------------------------ outputs
 
@@ -397,6 +414,6 @@ class CoordinatorCore:
             qp_target=qp_target or self.rig.rates.qp, loop_target=self.rig.rates.tension,
             late_cycles=late_cycles, anchor_watch=self.watch.reason, rig_time=rig_time,
             relocation=self.relocations,
-            relocating=self.relocation.module_id if self.relocation is not None else "",
-            phase=str(self.relocation.phase) if self.relocation is not None else "",
+            relocating=",".join(m for move in self._moves() for m in move.modules),
+            phase=",".join(str(move.phase) for move in self._moves()),
             carry=self.carry.words() if self.carry is not None else "")

@@ -11,6 +11,7 @@ member was lost; and the reference each cycle asks of them. Operator commands
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -63,15 +64,17 @@ class MotionDirector:
     def _at_rest(self) -> Reference:
         return Reference.at_rest(self.estimator.position, self.estimator.rotation)
 
-    def move_to(self, goal: tuple[float, float, float], now: float,
-                speed: float | None = None, rotation: np.ndarray | None = None) -> Goto:
+    def move_to(self, goal: Sequence[float], now: float, speed: float | None = None,
+                rotation: np.ndarray | None = None, limits: Limits | None = None) -> Goto:
         """Move the payload in a straight line to ``goal`` (and ``rotation``; default: the
-        orientation it is being held at) at ``speed`` (default: the rig's top speed). The
-        caller checks the target (:mod:`coordinator.commands`)."""
+        orientation it is being held at) at ``speed`` (default: the rig's top speed), or
+        within ``limits`` (a glide's, its bases' own). The caller checks the target
+        (:mod:`coordinator.commands`)."""
         start = self.current_reference()
         self.goal = np.asarray(goal, dtype=float).copy()
         self.goal_rotation = start.rotation.copy() if rotation is None else rotation.copy()
-        source = Goto(start, self.goal, self.goal_rotation, self.limits.with_speed(speed), now)
+        source = Goto(start, self.goal, self.goal_rotation,
+                      limits or self.limits.with_speed(speed), now)
         self.switch(source, now)
         return source
 

@@ -20,13 +20,13 @@ import itertools
 import math
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from coordinator.estimator import estimated_dof
 from coordinator.geometry import GeometryError, structure_matrix
+from coordinator.plan import MARGIN, Plan, Step
 from coordinator.qp import TensionSolver
 from coordinator.relocation import SETTLE_TIME, RelocationCheck
 from coordinator.statics import rig_solver
@@ -37,85 +37,28 @@ from schemas.rig import Rig
 PATH_STEP = 0.25  # m between two checked poses of the payload's way
 STOP_STEP = 0.5  # m between two stops tried for a relocation
 CHECK_STEP = 0.25  # m between two checked points of a relocating base's way, planning
-MARGIN = 40.0  # N: the default least margin of every tension inside its bounds
 MAX_EXPANDED = 2000  # placements of the modules the search looks from, at most
 PITCH_MOST = math.radians(45.0)  # the most a plank is thought to pitch as it hangs
 PLAN_BUDGET = 10.0  # s of CPU a plan may take (issue 31: at most 10 s on one core)
+GLIDE_HEADROOM = 2.0  # of the margin: the least headroom below the ceilings through a glide
+# (its payload accelerates with its bases, and the geometry follows their odometry)
 
-
-@dataclass(frozen=True, slots=True)
-class Step:
-    """One step of a carry: a payload ``move`` to ``to`` (its COM, world m), or a
-    ``relocate`` of ``module`` to its site ``to`` turning to ``heading`` (rad); ``headroom``:
-    the least any tension keeps below its ceiling over the step (N); ``time``: its expected
-    duration (s)."""
-
-    kind: str
-    to: tuple[float, float, float]
-    headroom: float
-    time: float
-    module: str = ""
-    heading: float = 0.0
-
-    def words(self) -> str:
-        """The step as a line of the printed plan."""
-        where = ", ".join(f"{v:.2f}" for v in self.to)
-        what = f"move the payload to ({where}) m" if self.kind == "move" else \
-            f"relocate {self.module} to ({where}) m"
-        return f"{what}: {self.time:.1f} s, {self.headroom:.0f} N below the ceilings"
-
-    def args(self) -> dict[str, Any]:
-        """The step as an OperatorCommand argument (``carry``'s ``steps``)."""
-        out: dict[str, Any] = {"kind": self.kind, "to": list(self.to)}
-        if self.kind == "relocate":
-            out.update(module=self.module, heading=self.heading)
-        return out
-
-
-@dataclass(frozen=True, slots=True)
-class Plan:
-    """A carry's plan: its steps, or (``ok`` False) why none exists: ``reason`` names the
-    first step that cannot be made (the steps before it are given)."""
-
-    steps: tuple[Step, ...]
-    ok: bool
-    reason: str = ""
-    margin: float = MARGIN  # N: what it kept every tension inside its bounds
-
-    @property
-    def time(self) -> float:
-        """Its expected duration, s."""
-        return sum(s.time for s in self.steps)
-
-    @property
-    def relocations(self) -> int:
-        """How many relocations it makes."""
-        return sum(s.kind == "relocate" for s in self.steps)
-
-    @property
-    def headroom(self) -> float:
-        """The least headroom below the ceilings over all its steps, N."""
-        return min((s.headroom for s in self.steps), default=math.inf)
-
-    def lines(self) -> list[str]:
-        """The plan as printed: each step, then its totals (or why it stops)."""
-        out = [f"{k + 1:3d}. {s.words()}" for k, s in enumerate(self.steps)]
-        if self.ok:
-            out.append(f"{len(self.steps)} steps, {self.relocations} relocations, "
-                       f"{self.time:.0f} s, at least {self.headroom:.0f} N below the ceilings")
-        else:
-            out.append(f"no plan: {self.reason}")
-        return out
+Edge = tuple[float, float, dict[str, tuple[np.ndarray, float]], "Step"]
+"""A step the search may take from a stop: (the stop the payload moves to first, where it is
+after the step along the line, the modules' bases after it, the step)."""
 
 
 class CarryPlanner:
     """The planner of one rig's carries (its own warm solver), each tension at least
-    ``margin`` (N) inside its bounds at every step."""
+    ``margin`` (N) inside its bounds at every step; ``glide``: its modules walk the payload
+    by glides (:meth:`_glides`: a stack of modules drives to its next sites while it
+    carries, the payload going with it), not by relocations."""
 
     def __init__(self, rig: Rig, margin: float = MARGIN,
-                 solver: TensionSolver | None = None) -> None:
+                 solver: TensionSolver | None = None, glide: bool = False) -> None:
         self.rig = rig
         self.margin = margin
+        self.glide = glide  # walk by glides (modules that drive while they carry), not relocations
         self.solver = solver or rig_solver(rig)
         self.coarse = RelocationCheck(rig, self.solver, CHECK_STEP)
         self._rows = list(rig.dof)
@@ -168,27 +111,24 @@ class CarryPlanner:
                 return Plan(steps + last, True, margin=self.margin)
             if reach > best[0]:
                 best = (reach, steps)
-            for stop, module, site, heading, relocation_headroom in self._relocations(
-                    where, anchors, point, s, reach, R):
-                moved = {**where, module: (np.asarray(site, dtype=float), heading)}
+            edges = self._glides(where, point, s, reach, length, R) if self.glide else \
+                self._relocations(where, anchors, point, s, reach, R)
+            for stop, after, moved, step in edges:
                 key = tuple(tuple(np.round(moved[m][0], 3)) for m in rig.module_ids)
-                if seen.get(key, -math.inf) >= stop:
+                if seen.get(key, -math.inf) >= after:
                     continue
-                seen[key] = stop
-                new = self._anchors(moved)
-                further, _ = self._reach(new, point, stop, length, R)
+                seen[key] = after
+                further, _ = self._reach(self._anchors(moved), point, after, length, R)
                 move: tuple[Step, ...] = ()
                 if stop - s > 1e-9:
                     move = (self._move(point(s), point(stop),
                                        self._reach(anchors, point, s, stop, R)[1]),)
-                step = self._relocate(module, where[module][0], site, heading,
-                                      relocation_headroom)
-                heapq.heappush(frontier, (-further, relocations + 1, next(counter), stop,
+                heapq.heappush(frontier, (-further, relocations + 1, next(counter), after,
                                           moved, steps + move + (step,)))
         far, steps = best
+        walk = "glide of a stack of modules" if self.glide else "relocation of one module"
         why = "its search ran out of its time or its placements" if frontier else \
-            f"no relocation of one module to its next site takes it further with " \
-            f"{self.margin:g} N of margin"
+            f"no {walk} to its next site takes it further with {self.margin:g} N of margin"
         return Plan(steps, False, f"the payload gets no further than ({_xyz(point(far))}) m: "
                                   + why, self.margin)
 
@@ -293,14 +233,12 @@ class CarryPlanner:
         return out
 
     def _relocations(self, where: dict[str, tuple[np.ndarray, float]], anchors: np.ndarray,
-                     point: Any, s: float, reach: float, R: np.ndarray
-                     ) -> list[tuple[float, str, tuple[float, float, float], float, float]]:
+                     point: Any, s: float, reach: float, R: np.ndarray) -> list[Edge]:
         """Each relocation of one mobile module to a next site of its, from the furthest stop
         (every :data:`STOP_STEP` back from ``reach``, not behind ``s``) where its new places
-        hold the payload and the others carry it through its drive: (the stop, the module,
-        its site, its heading, the headroom through its drive)."""
+        hold the payload and the others carry it through its drive."""
         stops = [reach - k * STOP_STEP for k in range(int((reach - s) / STOP_STEP) + 1)]
-        out = []
+        out: list[Edge] = []
         for module in self._mobile:
             base, heading = where[module]
             for site in self._neighbours(module, base):
@@ -315,15 +253,78 @@ class CarryPlanner:
                                               heading, self.margin,
                                               members=self.rig.module_ids)
                     if found.ok:
-                        out.append((stop, module, site, heading, found.headroom))
+                        out.append((stop, stop,
+                                    {**where, module: (np.asarray(site, dtype=float), heading)},
+                                    self._relocate(module, base, site, heading,
+                                                   found.headroom)))
                         break
         return out
+
+    def _glides(self, where: dict[str, tuple[np.ndarray, float]], point: Any, s: float,
+                reach: float, length: float, R: np.ndarray) -> list[Edge]:
+        """Each glide of a stack (the mobile modules standing together) to its next sites on
+        one side, all its bases the same way, from the furthest stop back from ``reach``
+        (every :data:`STOP_STEP`, not behind ``s``) from which the payload, going with them
+        along the line by as far as they go toward the goal (not back, not past it), is held
+        all along by every module with the planner's margin (:data:`CHECK_STEP` apart)."""
+        stacks: dict[tuple[float, ...], list[str]] = {}
+        for module in self._mobile:
+            stacks.setdefault(tuple(np.round(where[module][0], 3)), []).append(module)
+        stops = [reach - k * STOP_STEP for k in range(int((reach - s) / STOP_STEP) + 1)]
+        out: list[Edge] = []
+        ahead = point(length) - point(0.0)
+        ahead = ahead / max(float(np.linalg.norm(ahead)), 1e-12)
+        for stack in stacks.values():
+            base = where[stack[0]][0]
+            for site in self._neighbours(stack[0], base):
+                way = np.asarray(site, dtype=float) - base
+                sites = [tuple(where[m][0] + way) for m in stack]
+                if any(not any(math.dist(t, q) <= 1e-3 for q in
+                               self.rig.module(m).mobility.sites)  # type: ignore[union-attr]
+                       for m, t in zip(stack, sites, strict=True)):
+                    continue  # not every base of the stack has that site
+                for stop in stops:
+                    after = min(max(stop + float(way @ ahead), stop), length)
+                    headroom = self.glided(where, stack, way, point, stop, after, R)
+                    if headroom is None or headroom < GLIDE_HEADROOM * self.margin:
+                        continue
+                    moved = {**where, **{m: (where[m][0] + way, where[m][1]) for m in stack}}
+                    out.append((stop, after, moved, self._glide(stack, sites, point(after),
+                                                                float(np.linalg.norm(way)),
+                                                                headroom)))
+                    break
+        return out
+
+    def glided(self, where: Mapping[str, tuple[np.ndarray, float]], stack: Sequence[str],
+               way: np.ndarray, point: Any, stop: float, after: float, R: np.ndarray
+               ) -> float | None:
+        """The least headroom through a glide of ``stack`` by ``way`` (m) with the payload
+        from ``point(stop)`` to ``point(after)``, every :data:`CHECK_STEP` of the way, the
+        payload as it hangs (None: the modules cannot hold it somewhere on the way)."""
+        n = max(1, math.ceil(float(np.linalg.norm(way)) / CHECK_STEP))
+        least = math.inf
+        for k in range(1, n + 1):
+            f = k / n
+            anchors = self._anchors({**where, **{m: (where[m][0] + f * way, where[m][1])
+                                                 for m in stack}})
+            h = self._headroom(anchors, point(stop + f * (after - stop)), R)
+            if h is None:
+                return None
+            least = min(least, h)
+        return least
 
     def _move(self, a: np.ndarray, b: np.ndarray, headroom: float) -> Step:
         c = self.rig.control
         return Step("move", _tuple(b), headroom,
                     trapezoid_time(float(np.linalg.norm(b - a)), c.max_speed,
                                    c.max_acceleration))
+
+    def _glide(self, stack: Sequence[str], sites: Sequence[tuple[float, ...]], to: np.ndarray,
+               distance: float, headroom: float) -> Step:
+        drive = max(trapezoid_time(distance, m.speed, m.acceleration)
+                    for m in (self.rig.module(s).mobility for s in stack) if m is not None)
+        return Step("glide", _tuple(to), headroom, drive + SETTLE_TIME,
+                    modules=tuple(stack), sites=tuple(_tuple(np.asarray(s)) for s in sites))
 
     def _relocate(self, module: str, base: np.ndarray, site: Sequence[float], heading: float,
                   headroom: float) -> Step:
@@ -346,32 +347,3 @@ def _tuple(p: np.ndarray) -> tuple[float, float, float]:
 
 def _xyz(p: np.ndarray) -> str:
     return ", ".join(f"{v:.2f}" for v in p)
-
-
-def steps_from_args(raw: Any, rig: Rig) -> tuple[Step, ...]:
-    """A plan's steps from a ``carry`` command's ``steps`` (:meth:`Step.args` of each);
-    ValueError saying which step is wrong and how."""
-    if not isinstance(raw, list) or not raw:
-        raise ValueError("args.steps must be a list of steps ({kind, to[, module, heading]})")
-    out = []
-    for k, step in enumerate(raw):
-        where = f"args.steps[{k}]"
-        if not isinstance(step, dict) or step.get("kind") not in ("move", "relocate"):
-            raise ValueError(f"{where} must have kind move or relocate")
-        to = step.get("to")
-        if not isinstance(to, list) or len(to) != 3 or not all(
-                isinstance(v, int | float) and math.isfinite(v) for v in to):
-            raise ValueError(f"{where}.to must be [x, y, z] (m)")
-        if step["kind"] == "move":
-            out.append(Step("move", (float(to[0]), float(to[1]), float(to[2])), 0.0, 0.0))
-            continue
-        module = step.get("module")
-        heading = step.get("heading", 0.0)
-        if module not in rig.module_ids or rig.module(str(module)).mobility is None:
-            raise ValueError(f"{where}.module must be a mobile module of rig {rig.name}, "
-                             f"got {module!r}")
-        if not isinstance(heading, int | float) or not math.isfinite(heading):
-            raise ValueError(f"{where}.heading must be a number (rad)")
-        out.append(Step("relocate", (float(to[0]), float(to[1]), float(to[2])), 0.0, 0.0,
-                        str(module), float(heading)))
-    return tuple(out)

@@ -168,6 +168,7 @@ class Act(StrEnum):
     DRIVE = "order its base to its site"
     STOP_BASE = "order its base to stop"
     PLACE = "place its new base, ramp it in"
+    PLACE_GLIDED = "place the glided bases"
     FORGET = "read its cable anew"
 
 
@@ -200,12 +201,54 @@ ARRIVAL_SLACK = 5.0  # s a drive may take beyond its planned time before it is g
 
 @dataclass(frozen=True, slots=True)
 class Order:
-    """What a relocation orders its base: to ``site`` and ``heading``, or (``go`` False) to
-    stop."""
+    """What a relocation or a glide orders a module's base: to ``site`` and ``heading``, or
+    (``go`` False) to stop."""
 
+    module: str
     site: tuple[float, float, float]
     heading: float
     go: bool = True
+
+
+class Count:
+    """Where a base's odometry puts it, pure: its way since it stood (its first odometry,
+    :meth:`on_odometry`) added to where the coordinator had it then (an odometry counts from
+    where it was set down, drifting all along: its own position after earlier drives is
+    further off than this drive's way), carried on to the cycle's time at the speed of its
+    last two odometries while it moves (an odometry comes 20 times a second: a base at
+    0.25 m/s drives 12 mm between two)."""
+
+    def __init__(self, base: np.ndarray, heading: float) -> None:
+        self.start, self.start_heading = base.copy(), float(heading)
+        self.origin: Odometry | None = None
+        self.newest: Odometry | None = None
+        self._seen: tuple[Odometry, float] | None = None  # the newest and when it was seen
+        self._velocity = np.zeros(3)
+
+    def on_odometry(self, odometry: Odometry) -> None:
+        """The base's newest odometry."""
+        if self.origin is None:
+            self.origin = odometry
+        self.newest = odometry
+
+    def counted(self, now: float | None = None) -> tuple[np.ndarray, float] | None:
+        """Its base and heading by its newest odometry (None before the first), carried on
+        to ``now`` (a cycle's time) while it moves."""
+        o, origin = self.newest, self.origin
+        if o is None or origin is None:
+            return None
+        base = self.start + np.subtract(o.position, origin.position)
+        if now is not None:
+            seen = self._seen
+            if seen is None or seen[0] is not o:
+                if seen is not None and now > seen[1] and o.moving:
+                    self._velocity = np.subtract(o.position, seen[0].position) / (now - seen[1])
+                elif not o.moving:
+                    self._velocity = np.zeros(3)
+                self._seen = seen = (o, now)
+            if o.moving:
+                base = base + self._velocity * (now - seen[1])
+        return base, self.start_heading + (o.heading - origin.heading)
 
 
 class Relocation:
@@ -233,13 +276,11 @@ class Relocation:
         self._since = now
         self._driven_for = 0.0  # s its base drove before the last stop
         self._moving_seen = False
-        self._odometry: Odometry | None = None
-        self._readings: list[tuple[np.ndarray, float, np.ndarray]] = []
-        self._estimates = 0  # made from the readings at the new site
         i = placement.index[module_id]
         self._start = placement.bases[i].copy()
-        self._start_heading = float(placement.headings[i])
-        self._origin: Odometry | None = None  # its odometry where it stood: counted from
+        self._count = Count(self._start, float(placement.headings[i]))
+        self._readings: list[tuple[np.ndarray, float, np.ndarray]] = []
+        self._estimates = 0  # made from the readings at the new site
         self._attachment = rig.attachments_from_com()[rig.module_ids.index(module_id)]
         membership.begin_move(module_id, now)
 
@@ -260,19 +301,23 @@ class Relocation:
                f"{math.degrees(HEADING_BOUND):.1f} deg in {SETTLE_LIMIT:.0f} s (its bound " \
                f"{found.base_3sigma * 1e3:.0f} mm, {math.degrees(found.heading_3sigma):.1f} deg)"
 
+    @property
+    def modules(self) -> tuple[str, ...]:
+        """The module whose base moves."""
+        return (self.module_id,)
+
     def on_odometry(self, odometry: Odometry) -> None:
         """The base's newest odometry (the first, where it stood, is what it counts from)."""
-        if self._origin is None:
-            self._origin = odometry
-        self._odometry = odometry
+        self._count.on_odometry(odometry)
 
-    def _counted(self, o: Odometry) -> tuple[np.ndarray, float]:
-        """Where its odometry puts the base: its way since it stood added to where it stood
-        (an odometry counts from where it was set down, drifting all along: its own position
-        after earlier drives is further off than this drive's way)."""
-        origin = self._origin or o
-        return (self._start + np.subtract(o.position, origin.position),
-                self._start_heading + (o.heading - origin.heading))
+    def take_orders(self) -> list[Order]:
+        """Its orders to its base not yet handed on (each once)."""
+        out, self.order = ([self.order] if self.order is not None else []), None
+        return out
+
+    def bounds(self) -> dict[str, float]:
+        """Its new base's 3-sigma bound (m), by module, once found."""
+        return {self.module_id: self.found.base_3sigma} if self.found is not None else {}
 
     def step(self, now: float) -> Phase:
         """One coordinator cycle of the relocation while the rig runs; its phase after it."""
@@ -306,12 +351,12 @@ class Relocation:
         self.taken.append(edge)
         self.phase, self._since = Phase(edge.target), now
         if edge.action is Act.DRIVE:
-            self.order = Order(self.site, self.heading)
+            self.order = Order(self.module_id, self.site, self.heading)
             self._moving_seen = False  # it stands once it has driven on this order
         elif edge.action is Act.STOP_BASE:
-            o = self._odometry
-            self.order = Order(o.position if o is not None else self.site, self.heading,
-                               go=False)  # a stop's place is the vehicle's own count
+            o = self._count.newest
+            self.order = Order(self.module_id, o.position if o is not None else self.site,
+                               self.heading, go=False)  # a stop's place: the vehicle's count
         elif edge.action is Act.FORGET:
             self._readings.clear()
             self._estimates = 0
@@ -322,8 +367,8 @@ class Relocation:
             self.membership.end_move(self.module_id, now)
 
     def _follow(self, now: float) -> None:
-        o = self._odometry
-        counted = self._counted(o) if o is not None else None
+        o = self._count.newest
+        counted = self._count.counted(now)
         if counted is not None and o is not None and (o.moving or self._moving_seen):
             self.placement.set_base(self.module_id, counted[0], counted[1])
         if o is not None and o.moving:
@@ -353,10 +398,10 @@ class Relocation:
         pointing = Pointing(_xyz(np.mean([r[2] for r in self._readings], axis=0)),
                             _xyz(u / np.linalg.norm(u)),
                             float(np.mean([r[1] for r in self._readings])))
-        o = self._odometry
-        assert o is not None
+        counted = self._count.counted()
+        assert counted is not None
         driven = float(np.linalg.norm(np.subtract(self.site, self._start)))
-        base, heading = self._counted(o)
+        base, heading = counted
         self.found = estimate_base(self.rig, self.module_id, state.tilt, base.tolist(), heading,
                                    max(ODOMETRY_PRIOR * driven, 0.01),
                                    math.radians(ODOMETRY_HEADING_PRIOR), [pointing])

@@ -134,8 +134,8 @@ def relocate(core: CoordinatorCore, command: OperatorCommand, now: float) -> Ope
         return OperatorReply(ok=False, message=f"relocate: {exc}")
     m = spec.mobility
     drive = trapezoid_time(float(np.linalg.norm(site - base)), m.speed, m.acceleration)
-    core.relocate(Relocation(core.rig, module_id, site.tolist(), heading, drive, now,
-                             core.membership, core.placement, core.estimator))
+    core.begin(Relocation(core.rig, module_id, site.tolist(), heading, drive, now,
+                         core.membership, core.placement, core.estimator))
     way = float(np.linalg.norm(site - base))
     moves = f"base drives {way:.2f} m in {drive:.1f} s" if m.vehicle != "crew" else \
         f"crew carries its base {way:.2f} m to ({', '.join(f'{v:.2f}' for v in site)}) m " \
@@ -146,6 +146,72 @@ def relocate(core: CoordinatorCore, command: OperatorCommand, now: float) -> Ope
                          f"(the others keep {found.headroom:.0f} N below their ceilings)",
                          data={"duration_s": drive + 2 * core.rig.safety.ramp_in,
                                "headroom": found.headroom, "relocation": core.relocations})
+
+
+def glide(core: CoordinatorCore, command: OperatorCommand, now: float) -> OperatorReply:
+    """``glide`` {``modules``: [id, ...], ``sites``: [[x, y, z], ...] (one each), ``to``:
+    [x, y, z] (the payload's goal), ``margin``: N (default 20)}: the modules' bases drive to
+    their sites, every one the same way, while they carry, the payload going to ``to`` with
+    them (:class:`coordinator.glide.Glide`). Checked first: every tension ``margin`` inside its
+    bounds all along, the payload as it hangs (:meth:`CarryPlanner.glided`); refused, saying
+    why, when not."""
+    from coordinator.glide import Glide
+    from coordinator.planner import CarryPlanner
+
+    a = command.args
+    try:
+        if core.mode is not CoordinatorMode.ACTIVE:
+            raise CommandError(f"the coordinator is {core.mode}: bases glide only while the "
+                               "payload is held")
+        if core.relocation is not None or core.glide is not None:
+            raise CommandError("a relocation or a glide is under way")
+        modules = a.get("modules")
+        if not isinstance(modules, list) or not modules or len(set(modules)) != len(modules):
+            raise CommandError("args.modules must be a list of modules, each once")
+        raw_sites = a.get("sites")
+        if not isinstance(raw_sites, list) or len(raw_sites) != len(modules):
+            raise CommandError("args.sites must be one [x, y, z] (m) per module")
+        p = core.placement
+        sites, ways = [], []
+        for k, module_id in enumerate(modules):
+            if module_id not in core.rig.module_ids:
+                raise CommandError(f"args.modules[{k}] must be a module of rig "
+                                   f"{core.rig.name}, got {module_id!r}")
+            mobility = core.rig.module(module_id).mobility
+            if mobility is None:
+                raise CommandError(f"module {module_id} has no mobile base ([modules.mobile])")
+            if module_id not in core.membership.active:
+                raise CommandError(f"module {module_id} is not a member")
+            site = vector_arg({"site": raw_sites[k]}, "site", 3)
+            if mobility.site_of(site) is None:
+                raise CommandError(f"args.sites[{k}] must be one of module {module_id}'s "
+                                   "sites: " + "; ".join(str(list(s)) for s in mobility.sites))
+            sites.append(site)
+            ways.append(site - p.bases[p.index[module_id]])
+        if any(float(np.linalg.norm(w - ways[0])) > 1e-3 for w in ways):
+            raise CommandError("every base of a glide must drive the same way")
+        goal = vector_arg(a, "to", 3)
+        margin = positive_arg(a, "margin", "N") or RELOCATION_MARGIN
+        planner = CarryPlanner(core.rig, margin, core.reach.solver)
+        where = {m: (p.bases[p.index[m]].copy(), float(p.headings[p.index[m]]))
+                 for m in core.rig.module_ids}
+        here = core.estimator.position.copy()
+        headroom = planner.glided(where, modules, ways[0], lambda f: here + f * (goal - here),
+                                  0.0, 1.0, core.estimator.rotation)
+        if headroom is None:
+            raise CommandError(f"refused: the modules cannot hold the payload all along the "
+                               f"glide with {margin:g} N inside their bounds")
+    except CommandError as exc:
+        return OperatorReply(ok=False, message=f"glide: {exc}")
+    g = Glide(core.rig, modules, [s.tolist() for s in sites], goal.tolist(), now,
+              core.membership, p, core.estimator, core.director)
+    core.begin(g)
+    return OperatorReply(ok=True, message=f"gliding {', '.join(modules)}: their bases drive "
+                         f"{float(np.linalg.norm(ways[0])):.2f} m in {g.drive_time:.1f} s "
+                         f"while they carry, the payload with them (at least {headroom:.0f} N "
+                         "below the ceilings)",
+                         data={"duration_s": g.drive_time, "headroom": headroom,
+                               "glide": core.glides})
 
 
 def bases(core: CoordinatorCore, command: OperatorCommand, now: float) -> OperatorReply:
@@ -161,15 +227,16 @@ def bases(core: CoordinatorCore, command: OperatorCommand, now: float) -> Operat
 
 
 def carry(core: CoordinatorCore, command: OperatorCommand, now: float) -> OperatorReply:
-    """``carry`` {``steps``: [{``kind``: move|relocate, ``to``: [x, y, z], ``module``,
-    ``heading``}, ...], ``margin``: N (the plan's, default 40)}: make a carry's plan
+    """``carry`` {``steps``: [{``kind``: move|relocate|glide, ``to``: [x, y, z], ``module``,
+    ``heading``, ``modules``, ``sites``}, ...], ``margin``: N (the plan's, default 40)}: make
+    a carry's plan
     (:class:`coordinator.planner.CarryPlanner`'s, which ``co3mandr carry`` plans off the
     coordinator: a plan takes up to seconds), each step as its own command would, checked
     anew as it begins (:class:`coordinator.carry.Carry`); an e-stop holds it, another motion
     command ends it. Refused while one is under way."""
     from coordinator.carry import Carry
     from coordinator.commands import Commands
-    from coordinator.planner import MARGIN, steps_from_args
+    from coordinator.plan import MARGIN, steps_from_args
 
     try:
         if core.mode is not CoordinatorMode.ACTIVE:
@@ -199,7 +266,8 @@ def carry(core: CoordinatorCore, command: OperatorCommand, now: float) -> Operat
 RigCommand = Callable[["CoordinatorCore", OperatorCommand, float], OperatorReply]
 
 RIG_COMMANDS: dict[str, RigCommand] = {"place": place, "reset": reset, "rest": rest,
-                                       "relocate": relocate, "bases": bases, "carry": carry}
+                                       "relocate": relocate, "glide": glide, "bases": bases,
+                                       "carry": carry}
 """The commands on the rig itself (not motions), which a standing-by coordinator answers too
 (``relocate`` and ``carry`` refuse there: they move bases only while this coordinator holds
 the payload)."""

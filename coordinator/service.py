@@ -333,10 +333,10 @@ class Coordinator(Service):
                 TensionSetpoints(computer=computer, setpoints=tuple(batch)))
         if out.payload is not None:
             self._payload.put(out.payload)
-        if out.drive is not None:
-            self._publisher_for(out.drive.id, keys.module_drive).put(out.drive)
-            log.info("module %s's base ordered %s", out.drive.id, out.drive.site
-                     if out.drive.go else "to stop")
+        for drive in out.drives:
+            self._publisher_for(drive.id, keys.module_drive).put(drive)
+            log.info("module %s's base ordered %s", drive.id, drive.site
+                     if drive.go else "to stop")
         done = time.perf_counter()
         self.cycle_us.append((done - started) * 1e6)
         parts = self.parts_us

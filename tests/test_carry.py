@@ -13,7 +13,8 @@ import pytest
 
 from co3mandr.bench.harness import Harness
 from co3mandr.shipped import rig_path
-from coordinator.planner import PLAN_BUDGET, CarryPlanner, Step, steps_from_args
+from coordinator.plan import Step, steps_from_args
+from coordinator.planner import PLAN_BUDGET, CarryPlanner
 from schemas.messages import CoordinatorMode
 from schemas.rig import Mobility, Rig
 from schemas.rigfile import load_rig

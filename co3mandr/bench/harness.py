@@ -111,8 +111,9 @@ class Harness:
         if self.coordinator_alive and self._steps % self._qp_every == 0:
             self.last = self.coordinator.cycle(self.t)
             self._setpoints.append((self._steps, self.last.setpoints))
-            order = self.last.drive
-            if order is not None and order.id not in self.silent_vehicles:
+            for order in self.last.drives:
+                if order.id in self.silent_vehicles:
+                    continue
                 self.world.take_order(order)  # its vehicle takes it, as the sim's does
                 crew = self.crews.get(order.id)
                 if crew is not None and order.go:  # its agent's vehicle tells the crew

@@ -24,7 +24,7 @@ from schemas.messages import CoordinatorStatus, EStop, OperatorCommand, Operator
 from schemas.rig import Rig
 
 if TYPE_CHECKING:
-    from coordinator.planner import Plan
+    from coordinator.plan import Plan
 
 WAIT_MARGIN = 15.0  # s a --wait allows beyond the motion's expected duration
 JOG_TTL_MS = 300.0  # a jog's life unless renewed
@@ -273,7 +273,8 @@ class RigClient:
         """The plan of a carry to ``goal`` (its COM, world m) from where the coordinator has
         the payload and the bases now (its ``bases`` command), made here: a plan takes up to
         seconds, which the coordinator's cycle has not got (:class:`CarryPlanner`)."""
-        from coordinator.planner import MARGIN, PLAN_BUDGET, CarryPlanner
+        from coordinator.plan import MARGIN
+        from coordinator.planner import PLAN_BUDGET, CarryPlanner
 
         reply = self.command("bases")
         if not reply.ok:
