@@ -36,8 +36,8 @@ def design_markdown(text: str) -> str:
     """``docs/design.md`` with each mode machine's diagram drawn anew from its table (the
     text between its begin line and :data:`DIAGRAM_END`); ValueError if a marker is gone."""
     from agents.modes import AGENT
-    from coordinator.modes import COORDINATOR
     from coordinator.glide import GLIDE
+    from coordinator.modes import COORDINATOR
     from coordinator.relocation import RELOCATION
 
     for machine in (AGENT, COORDINATOR, RELOCATION, GLIDE):

@@ -44,7 +44,7 @@ from schemas.rig import Rig
 
 GLIDE_BOUND = 0.020  # m: a glided base's 3-sigma bound before the glide is done (the 2 cm a
 # glide keeps the payload to its path: its cables are read under load, not at their floor)
-FOLLOW_TIME = 0.2  # s: how fast a glided base's odometry is drawn to where its cable puts it
+FOLLOW_TIME = 0.05  # s: how fast a glided base's odometry is drawn to where its cable puts it
 LANE_SIGMA = 0.005  # m: a glided base's height, its lane's (one cable and the payload's pose
 # do not tell both a base's height and its way along the lane once every base has moved)
 

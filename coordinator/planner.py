@@ -40,8 +40,11 @@ CHECK_STEP = 0.25  # m between two checked points of a relocating base's way, pl
 MAX_EXPANDED = 2000  # placements of the modules the search looks from, at most
 PITCH_MOST = math.radians(45.0)  # the most a plank is thought to pitch as it hangs
 PLAN_BUDGET = 10.0  # s of CPU a plan may take (issue 31: at most 10 s on one core)
-GLIDE_HEADROOM = 2.0  # of the margin: the least headroom below the ceilings through a glide
-# (its payload accelerates with its bases, and the geometry follows their odometry)
+GLIDE_HEADROOM = 2.0  # of the margin: the headroom below the ceilings a glide is begun with
+# where it can be (its payload accelerates with its bases; at the margin a cable went 29 N over
+# its ceiling); else with the margin (the last glide onto the far bank has 44 N at its end)
+GLIDE_WITH = (1.0, 0.5, 0.0)  # of its bases' way toward the goal: how far a glide's payload
+# is tried going with them (less where the full way is short of headroom: near the goal)
 
 Edge = tuple[float, float, dict[str, tuple[np.ndarray, float]], "Step"]
 """A step the search may take from a stop: (the stop the payload moves to first, where it is
@@ -265,8 +268,10 @@ class CarryPlanner:
         """Each glide of a stack (the mobile modules standing together) to its next sites on
         one side, all its bases the same way, from the furthest stop back from ``reach``
         (every :data:`STOP_STEP`, not behind ``s``) from which the payload, going with them
-        along the line by as far as they go toward the goal (not back, not past it), is held
-        all along by every module with the planner's margin (:data:`CHECK_STEP` apart)."""
+        along the line by as far as they go toward the goal, or half that, or not at all (not
+        back, not past the goal), is held all along by every module with
+        :data:`GLIDE_HEADROOM` times the planner's margin below the ceilings, or where no stop
+        gives that, with the margin (:data:`CHECK_STEP` apart)."""
         stacks: dict[tuple[float, ...], list[str]] = {}
         for module in self._mobile:
             stacks.setdefault(tuple(np.round(where[module][0], 3)), []).append(module)
@@ -283,16 +288,17 @@ class CarryPlanner:
                                self.rig.module(m).mobility.sites)  # type: ignore[union-attr]
                        for m, t in zip(stack, sites, strict=True)):
                     continue  # not every base of the stack has that site
-                for stop in stops:
-                    after = min(max(stop + float(way @ ahead), stop), length)
-                    headroom = self.glided(where, stack, way, point, stop, after, R)
-                    if headroom is None or headroom < GLIDE_HEADROOM * self.margin:
-                        continue
+                tries = [(stop, after, h) for stop in stops for after in (
+                    min(stop + f * max(float(way @ ahead), 0.0), length) for f in GLIDE_WITH)
+                    if (h := self.glided(where, stack, way, point, stop, after, R)) is not None]
+                found = next((t for t in tries if t[2] >= GLIDE_HEADROOM * self.margin),
+                             tries[0] if tries else None)
+                if found is not None:
+                    stop, after, headroom = found
                     moved = {**where, **{m: (where[m][0] + way, where[m][1]) for m in stack}}
                     out.append((stop, after, moved, self._glide(stack, sites, point(after),
                                                                 float(np.linalg.norm(way)),
                                                                 headroom)))
-                    break
         return out
 
     def glided(self, where: Mapping[str, tuple[np.ndarray, float]], stack: Sequence[str],

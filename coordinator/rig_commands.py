@@ -106,6 +106,8 @@ def relocate(core: CoordinatorCore, command: OperatorCommand, now: float) -> Ope
         if not isinstance(module_id, str) or module_id not in core.rig.module_ids:
             raise CommandError(f"args.module must be a module of rig {core.rig.name}, got "
                                f"{module_id!r}")
+        if core.glide is not None and not core.glide.over:
+            raise CommandError("a glide is under way")
         r = core.relocation
         if r is not None and not (r.over and r.module_id == module_id):  # a stuck one retried
             raise CommandError(f"module {r.module_id}'s relocation is "
@@ -148,6 +150,10 @@ def relocate(core: CoordinatorCore, command: OperatorCommand, now: float) -> Ope
                                "headroom": found.headroom, "relocation": core.relocations})
 
 
+SAME_WAY = 0.05  # m: how far apart a glide's bases' ways may be (each base is where it was
+# found last, a few mm off its site; a stack's sites are one place)
+
+
 def glide(core: CoordinatorCore, command: OperatorCommand, now: float) -> OperatorReply:
     """``glide`` {``modules``: [id, ...], ``sites``: [[x, y, z], ...] (one each), ``to``:
     [x, y, z] (the payload's goal), ``margin``: N (default 20)}: the modules' bases drive to
@@ -163,8 +169,8 @@ def glide(core: CoordinatorCore, command: OperatorCommand, now: float) -> Operat
         if core.mode is not CoordinatorMode.ACTIVE:
             raise CommandError(f"the coordinator is {core.mode}: bases glide only while the "
                                "payload is held")
-        if core.relocation is not None or core.glide is not None:
-            raise CommandError("a relocation or a glide is under way")
+        if any(m is not None and not m.over for m in (core.relocation, core.glide)):
+            raise CommandError("a relocation or a glide is under way")  # a stuck one is not
         modules = a.get("modules")
         if not isinstance(modules, list) or not modules or len(set(modules)) != len(modules):
             raise CommandError("args.modules must be a list of modules, each once")
@@ -180,6 +186,9 @@ def glide(core: CoordinatorCore, command: OperatorCommand, now: float) -> Operat
             mobility = core.rig.module(module_id).mobility
             if mobility is None:
                 raise CommandError(f"module {module_id} has no mobile base ([modules.mobile])")
+            if mobility.vehicle == "crew":
+                raise CommandError(f"module {module_id}'s base is carried by hand: it is "
+                                   "relocated out of the balance, it does not glide")
             if module_id not in core.membership.active:
                 raise CommandError(f"module {module_id} is not a member")
             site = vector_arg({"site": raw_sites[k]}, "site", 3)
@@ -188,8 +197,9 @@ def glide(core: CoordinatorCore, command: OperatorCommand, now: float) -> Operat
                                    "sites: " + "; ".join(str(list(s)) for s in mobility.sites))
             sites.append(site)
             ways.append(site - p.bases[p.index[module_id]])
-        if any(float(np.linalg.norm(w - ways[0])) > 1e-3 for w in ways):
-            raise CommandError("every base of a glide must drive the same way")
+        if any(float(np.linalg.norm(w - ways[0])) > SAME_WAY for w in ways):
+            raise CommandError(f"every base of a glide must drive the same way (within "
+                               f"{SAME_WAY * 100:.0f} cm)")
         goal = vector_arg(a, "to", 3)
         margin = positive_arg(a, "margin", "N") or RELOCATION_MARGIN
         planner = CarryPlanner(core.rig, margin, core.reach.solver)

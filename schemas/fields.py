@@ -157,8 +157,9 @@ _ARG_NAME = re.compile(r"[a-z][a-z0-9_]{0,31}")
 
 
 def arguments(msg: str, name: str, raw: Any) -> dict[str, Any]:
-    """A map of named operator arguments: numbers, strings, booleans, lists of numbers or
-    lists of lists of numbers (a path's waypoints)."""
+    """A map of named operator arguments: numbers, strings, booleans, lists of numbers,
+    lists of lists of numbers (a path's waypoints), lists of strings (module ids) or lists of
+    maps of such arguments (a carry's steps)."""
     if not isinstance(raw, dict):
         raise SchemaError(msg, name, f"must be a map, got {type(raw).__name__}")
     if len(raw) > 32:
@@ -174,6 +175,14 @@ def arguments(msg: str, name: str, raw: Any) -> dict[str, Any]:
             out[key] = _finite(msg, where, value)
         elif isinstance(value, str):
             out[key] = text(1024)(msg, where, value)
+        elif isinstance(value, list | tuple) and value and isinstance(value[0], dict):
+            if len(value) > MAX_ROWS:  # a carry's steps: each a map of its own arguments
+                raise SchemaError(msg, where, f"must have at most {MAX_ROWS} entries")
+            out[key] = [arguments(msg, f"{where}[{k}]", item) for k, item in enumerate(value)]
+        elif isinstance(value, list | tuple) and value and isinstance(value[0], str):
+            if len(value) > 256:  # module ids
+                raise SchemaError(msg, where, "must have at most 256 entries")
+            out[key] = [text(64)(msg, f"{where}[{k}]", item) for k, item in enumerate(value)]
         elif isinstance(value, list | tuple) and value and isinstance(value[0], list | tuple):
             if len(value) > MAX_ROWS:
                 raise SchemaError(msg, where, f"must have at most {MAX_ROWS} rows")

@@ -101,7 +101,9 @@ def test_e5_carries_the_plank_across_the_gap(tmp_path: Path) -> None:
     SAFE, the plank at its goal within twice the rig's position tolerance; every new base
     within issue 31's 10 mm and 0.5 deg within its 10 s of being set down; the payload in
     every relocation within twice issue 31's 5 mm (which it misses by a little:
-    docs/benchmarks.md); the report, the figures and the plot written."""
+    docs/benchmarks.md); then by glides, done sooner, the payload within issue 31's 2 cm of
+    its path over the whole crossing, the glided bases within 20 mm; the report, the figures
+    and the plot written."""
     from co3mandr.shipped import rig_path
     from schemas.rigfile import load_rig
 
@@ -115,5 +117,10 @@ def test_e5_carries_the_plank_across_the_gap(tmp_path: Path) -> None:
     assert o["goal_error_mm"] <= 2e3 * rig.control.position_tolerance
     assert o["base_worst_mm"] <= 10.0 and o["heading_worst_deg"] <= 0.5
     assert o["estimate_after_s"] <= 10.0 and o["relocation_worst_mm"] <= 10.0
+    assert o["glide_plan_ok"] and o["glide_done"], o.get("glide_carry")
+    assert o["glides"] >= 4 and o["glide_time_s"] < o["time_s"]
+    assert o["glide_off_path_mm"] <= 20.0  # issue 31's 2 cm, driving while carrying
+    assert o["glide_base_worst_mm"] <= 20.0 and o["glide_safe_cycles"] == 0
+    assert o["glide_anchor_watch_trips"] == 0
     for name in ("report.md", "figures.json", "cross.png"):
         assert (tmp_path / "cross" / name).stat().st_size > 0

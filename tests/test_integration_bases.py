@@ -2,7 +2,8 @@
 wire by ``co3mandr coordinator relocate --wait`` (the coordinator's order to the module's
 agent, its ``sim`` vehicle, the sim's base and its odometry back), one by the sim's crew by
 hand (the ``crew`` vehicle: the order read by the sim's crew, the base's motion told by its
-module's IMU), and a carry's plan by ``co3mandr carry --plan-only``. Every wait is bounded;
+module's IMU), a carry's plan by ``co3mandr carry --plan-only``, and a glide of one module
+back while it carries (a crew's base refused). Every wait is bounded;
 positions are the sim's true pose and bases."""
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ pytestmark = pytest.mark.integration
 
 ALL = ("left-up", "left-low", "right-up", "right-low")
 SITE = (-3.0, 0.0, 0.0)
+PAPER_BASE = (-2.0, 0.0, 0.0)  # where the paper rig's left modules stand
 MOBILE = """[modules.mobile]
 speed = "0.3 m/s"
 acceleration = "0.2 m/s^2"
@@ -53,11 +55,15 @@ def rig(tmp_path: Path) -> Iterator[RunningRig]:
         stop_rig(running)
 
 
-def _bases(rig: RunningRig) -> OperatorReply:
-    replies = rig.bus.query(keys.coordinator_cmd(rig.rig.name, "bases"),
-                            OperatorCommand("bases").encode(), timeout=3.0)
-    assert replies, "no reply to bases"
+def _command(rig: RunningRig, name: str, **args: object) -> OperatorReply:
+    replies = rig.bus.query(keys.coordinator_cmd(rig.rig.name, name),
+                            OperatorCommand(name, dict(args)).encode(), timeout=3.0)
+    assert replies, f"no reply to {name}"
     return OperatorReply.decode(replies[0])
+
+
+def _bases(rig: RunningRig) -> OperatorReply:
+    return _command(rig, "bases")
 
 
 async def test_a_relocation_over_the_wire_holds_the_payload(rig: RunningRig) -> None:
@@ -89,3 +95,19 @@ async def test_a_relocation_over_the_wire_holds_the_payload(rig: RunningRig) -> 
     truth = rig.sim_stats()["bases"][1]
     assert math.dist(truth, SITE) > 0.0 and math.dist(base, truth) <= 0.010, (base, truth)
     assert float(np.linalg.norm(rig.position() - held)) <= 0.005, rig.where()
+    home = list(PAPER_BASE)
+    crew = _command(rig, "glide", modules=["left-low"], sites=[home], to=list(held))
+    assert not crew.ok and "by hand" in crew.message
+    glide = _command(rig, "glide", modules=["left-up"], sites=[home], to=list(held))
+    assert glide.ok, glide.message
+    assert glide.data["glide"] == 1
+
+    def placed() -> bool:
+        s = rig.fresh_status()
+        return s is not None and s.relocating == "" and \
+            math.dist(rig.sim_stats()["bases"][0], home) <= 0.001
+
+    assert await rig.until(placed, 120.0), rig.where()
+    reply = _bases(rig)
+    assert math.dist(reply.data["bases"][0], home) <= 0.020, reply.data["bases"][0]
+    assert float(np.linalg.norm(rig.position() - held)) <= 0.020, rig.where()

@@ -301,6 +301,22 @@ def test_operator_arguments_are_checked() -> None:
         OperatorCommand.from_dict(bad)
 
 
+def test_a_carrys_steps_go_over_the_wire_and_a_bad_one_is_named() -> None:
+    """A carry's steps (maps of their own arguments) and a glide's modules (strings) go as
+    they are; a bad value inside a step is named by where it is."""
+    steps = [{"kind": "glide", "to": [1.0, 0.0, 0.8], "modules": ["left-up", "left-low"],
+              "sites": [[-9.0, 0.0, 0.0], [-9.0, 0.0, 0.0]]}, {"kind": "move", "to": [1.0]}]
+    good = OperatorCommand(command="carry", args={"steps": steps, "margin": 40.0})
+    assert OperatorCommand.decode(good.encode()).args == {"steps": steps, "margin": 40.0}
+    bad = good.to_dict()
+    bad["args"] = {"steps": [steps[0], {"kind": "move", "to": [float("inf")]}]}
+    with pytest.raises(SchemaError, match=r"args\.steps\[1\]\.to"):
+        OperatorCommand.from_dict(bad)
+    bad["args"] = {"steps": [{**steps[0], "modules": ["left-up", 3.0]}]}
+    with pytest.raises(SchemaError, match=r"args\.steps\[0\]\.modules\[1\]"):
+        OperatorCommand.from_dict(bad)
+
+
 # the wire contract's minimum fields of each message (docs/wire.md), as a generic msgpack
 # reader sees them
 MINIMUM_FIELDS = {

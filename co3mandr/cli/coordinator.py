@@ -77,9 +77,11 @@ def register(sub: SubParsers) -> None:
                             "stuck or times out", "its expected time plus 15 s")
     carry = command(
         sub, "carry", _carry,
-        help="carry the payload beyond its modules' reach: moves and relocations, planned",
+        help="carry the payload beyond its modules' reach: moves and relocations (or glides), "
+             "planned",
         description="Plan a sequence of payload moves (along the line to X Y Z) and "
-                    "relocations of one module at a time to its sites, every step with "
+                    "relocations of one module at a time to its sites (with --glide: glides, a "
+                    "stack of modules driving to its next sites while it carries), every step with "
                     "--margin inside every cable's bounds, from where the coordinator has the "
                     "payload and the bases now; print it; then make it (the coordinator checks "
                     "each step anew as it begins). Refused, naming the first step that cannot "
@@ -90,6 +92,9 @@ def register(sub: SubParsers) -> None:
     carry.add_argument("--margin", type=finite, default=None, metavar="N",
                        help="the least every tension keeps inside its bounds, N (default 40)")
     carry.add_argument("--plan-only", action="store_true", help="print the plan, move nothing")
+    carry.add_argument("--glide", action="store_true",
+                       help="walk the payload by glides: stacks of modules drive to their next "
+                            "sites while they carry, the payload going with them")
     _wait_options(carry, "follow it step by step until it is done; exit 1 if it fails",
                   "the plan's time plus 60 s")
 
@@ -102,7 +107,7 @@ def _carry(args: argparse.Namespace) -> int:
     with RigClient(rig.name, args.connect,
                    security=security(args, rig, "operator")) as client:
         try:
-            plan = client.carry_plan(rig, args.to, args.margin)
+            plan = client.carry_plan(rig, args.to, args.margin, glide=args.glide)
             print("\n".join(plan.lines()), flush=True)
             if not plan.ok:
                 raise CliError(f"no plan: {plan.reason}", FAILED)

@@ -1,5 +1,6 @@
 """E5, the gap crossing (issue 31): a bridge part carried from one bank over an 8 m gap to the
-other by modules that relocate, one at a time, on the plan of :mod:`coordinator.planner`.
+other by modules that relocate, one at a time, on the plan of :mod:`coordinator.planner`; then
+the same by glides, stacks of modules that drive while they carry (:mod:`coordinator.glide`).
 
 Beyond the paper (its limits section names it: its modules are static): the figures are issue
 31's targets, not the paper's. It runs on the shipped ``gap-crossing`` rig unless the rig given
@@ -152,6 +153,81 @@ def run_cross(rig: Rig, progress: Progress = nothing,
     return Result("cross", rig.name, False, ours, series, notes)
 
 
+def run_glide(rig: Rig, progress: Progress = nothing,
+              goal: tuple[float, float, float] | None = None) -> dict[str, Any]:
+    """E5 by glides in the harness: lift, plan the carry by glides (stacks of modules that
+    drive while they carry) from the hold pose to ``goal``, make it, and measure the payload
+    against its path (the straight line to the goal) over the whole crossing and against its
+    reference while it glides; returns the figures (``glide_``...) and the series."""
+    rig = cross_rig(rig)
+    hold = rig.control.hold_position
+    goal = goal or (rig.workspace.hi[0] - 3.0, hold[1], hold[2])
+    h = Harness(rig, seed=5, latency_steps=1, bus_latency_steps=1)
+    h.run(LIFT)
+    core, world = h.coordinator, h.world
+    start = np.asarray(core.estimator.position, dtype=float)
+    began = time.process_time()
+    plan = CarryPlanner(rig, glide=True).plan(tuple(float(v) for v in start), goal)
+    out: dict[str, Any] = {"glide_plan_ok": plan.ok, "glide_plan_cpu_s":
+                           time.process_time() - began, "glide_plan_steps": len(plan.steps),
+                           "glide_plan_s": plan.time, "glide_plan": plan.lines()}
+    if not plan.ok:
+        return out
+    reply = h.command("carry", steps=[s.args() for s in plan.steps], margin=plan.margin)
+    if not reply.ok:
+        raise RuntimeError(f"the glided carry was refused: {reply.message}")
+    line = np.asarray(goal, dtype=float) - start
+    length = float(np.linalg.norm(line))
+    line /= length
+    t_max = np.array([m.t_max for m in rig.modules])
+    off_path = off_reference = base_worst = 0.0
+    least_headroom, least_tension, trips, safe = math.inf, math.inf, 0, 0
+    glide: Any = None
+    t0, every = h.t, max(1, round(0.05 / h.dt))
+    series: dict[str, Any] = {"t": [], "payload": [], "bases": {m: [] for m in rig.module_ids}}
+    for k in range(round((plan.time + SLACK) / h.dt)):  # bounded: the plan's time and slack
+        h.step()
+        d = world.position - start
+        along = min(max(float(d @ line), 0.0), length)
+        off_path = max(off_path, float(np.linalg.norm(d - along * line)))
+        g, ref = core.glide, core.director.reference
+        if g is not None and g.phase == "drive" and ref is not None:
+            off_reference = max(off_reference, float(np.linalg.norm(ref.position -
+                                                                    world.position)))
+        if glide is not None and g is not glide and glide.found:  # the last one placed
+            for m, found in glide.found.items():
+                base_worst = max(base_worst, math.dist(found.base,
+                                                       world.base_poses[world.index(m)].base))
+        glide = g
+        tensions = world.tensions
+        least_headroom = min(least_headroom, float((t_max - tensions).min()))
+        least_tension = min(least_tension, float(tensions.min()))
+        trips += bool(core.watch.reason)
+        safe += core.mode is CoordinatorMode.SAFE
+        if k % every == 0:
+            series["t"].append(h.t - t0)
+            series["payload"].append([float(v) for v in world.position])
+            for i, m in enumerate(rig.module_ids):
+                series["bases"][m].append(float(world.base_poses[i].base[0]))
+            progress(min((h.t - t0) / max(plan.time, 1e-9), 1.0))
+        if core.carry is not None and core.carry.over:
+            break
+    carry = core.carry
+    if carry is None:
+        raise RuntimeError("the glided carry never began")
+    out.update({"glide_done": carry.done, "glide_carry": carry.words(),
+                "glide_time_s": h.t - t0, "glides": core.glides,
+                "glide_off_path_mm": off_path * 1e3,
+                "glide_off_reference_mm": off_reference * 1e3,
+                "glide_base_worst_mm": base_worst * 1e3,
+                "glide_least_headroom_n": least_headroom,
+                "glide_least_tension_n": least_tension,
+                "glide_goal_error_mm": float(np.linalg.norm(world.position - np.asarray(goal)))
+                * 1e3, "glide_anchor_watch_trips": trips, "glide_safe_cycles": safe,
+                "glide_series": series})
+    return out
+
+
 class Cross(Experiment):
     """E5: a bridge part carried over a gap by modules that relocate (issue 31's targets)."""
 
@@ -160,7 +236,7 @@ class Cross(Experiment):
     paper: ClassVar[dict[str, Any]] = {
         "relocation_worst_mm": 5.0, "base_worst_mm": 10.0, "heading_worst_deg": 0.5,
         "estimate_after_s": 10.0, "plan_cpu_s": 10.0, "gap_m": 8.0,
-        "anchor_watch_trips": 0}
+        "anchor_watch_trips": 0, "glide_off_path_mm": 20.0}
     note = ("beyond the paper, whose modules are static; the targets are issue 31's: the "
             "payload within 5 mm during every relocation of 1-3 m, every new base within 10 mm "
             "and 0.5 deg within 10 s of being set down from odometry up to 5 % off, a plan "
@@ -169,8 +245,14 @@ class Cross(Experiment):
 
     def run(self, rig: Rig, progress: Progress = nothing, live: bool = False,
             work: Path | None = None) -> Result:
-        """E5 in the harness (no live run yet)."""
-        return run_cross(rig, progress)
+        """E5 in the harness, by relocations then by glides (no live run yet)."""
+        result = run_cross(rig, lambda f: progress(0.6 * f))
+        glided = run_glide(rig, lambda f: progress(0.6 + 0.4 * f))
+        result.series["glide"] = glided.pop("glide_series", {})
+        result.notes.extend(["by glides:", *glided.pop("glide_plan"),
+                             f"the glided carry: {glided.get('glide_carry', 'none')}"])
+        result.ours.update(glided)
+        return result
 
     def rows(self, result: Result) -> list[Row]:
         """The figures beside issue 31's targets."""
@@ -201,7 +283,24 @@ class Cross(Experiment):
             ("payload off its goal at the end, mm", o.get("goal_error_mm"), "-"),
             ("anchor watch trips (cycles)", o.get("anchor_watch_trips"),
              p["anchor_watch_trips"]),
-            ("SAFE cycles", o.get("safe_cycles"), 0)]
+            ("SAFE cycles", o.get("safe_cycles"), 0),
+            ("by glides: plan found, CPU s", o.get("glide_plan_cpu_s"), p["plan_cpu_s"]),
+            ("by glides: done, glides, time taken s",
+             f"{o.get('glide_done')}, {o.get('glides')}, {o.get('glide_time_s', math.nan):.0f}",
+             "True, -, -"),
+            ("by glides: payload off its path, worst, mm", o.get("glide_off_path_mm"),
+             p["glide_off_path_mm"]),
+            ("by glides: payload off its reference while gliding, worst, mm",
+             o.get("glide_off_reference_mm"), "-"),
+            ("by glides: glided base off its truth once placed, worst, mm",
+             o.get("glide_base_worst_mm"), "-"),
+            ("by glides: least headroom below a ceiling, N", o.get("glide_least_headroom_n"),
+             "> 0"),
+            ("by glides: least tension, N", o.get("glide_least_tension_n"), "> 0"),
+            ("by glides: payload off its goal at the end, mm", o.get("glide_goal_error_mm"),
+             "-"),
+            ("by glides: anchor watch trips, SAFE cycles",
+             f"{o.get('glide_anchor_watch_trips')}, {o.get('glide_safe_cycles')}", "0, 0")]
 
     def draw(self, result: Result, ax: Any, side: Any) -> None:
         """Each base's track and the payload's x over time; the banks, sites and the
@@ -213,6 +312,10 @@ class Cross(Experiment):
                 ax.plot(t, xs, label=f"{module}'s base")
         if s.get("payload"):
             ax.plot(t, np.asarray(s["payload"])[:, 0], "k", lw=2, label="payload")
+        glided = s.get("glide", {})
+        if glided.get("payload"):
+            ax.plot(glided["t"], np.asarray(glided["payload"])[:, 0], "k--", lw=2,
+                    label="payload, by glides")
         ax.axhspan(GAP[0], GAP[1], color="tab:blue", alpha=0.1, label="the gap")
         ax.set_xlabel("t (s)")
         ax.set_ylabel("x (m)")

@@ -269,10 +269,11 @@ class RigClient:
                               f"{phase or 'unknown'}")
 
     def carry_plan(self, rig: Rig, goal: Sequence[float], margin: float | None = None,
-                   budget: float | None = None) -> Plan:
+                   budget: float | None = None, glide: bool = False) -> Plan:
         """The plan of a carry to ``goal`` (its COM, world m) from where the coordinator has
         the payload and the bases now (its ``bases`` command), made here: a plan takes up to
-        seconds, which the coordinator's cycle has not got (:class:`CarryPlanner`)."""
+        seconds, which the coordinator's cycle has not got (:class:`CarryPlanner`; ``glide``:
+        by glides, its modules driving while they carry, not by relocations)."""
         from coordinator.plan import MARGIN
         from coordinator.planner import PLAN_BUDGET, CarryPlanner
 
@@ -283,7 +284,7 @@ class RigClient:
         modules = str(d.get("modules", "")).split(",")
         bases = {m: (b, h) for m, b, h in zip(modules, d.get("bases", []), d.get("headings", []),
                                               strict=False)}
-        planner = CarryPlanner(rig, MARGIN if margin is None else margin)
+        planner = CarryPlanner(rig, MARGIN if margin is None else margin, glide=glide)
         return planner.plan(d.get("position", [0.0, 0.0, 0.0]), goal, bases,
                             budget=PLAN_BUDGET if budget is None else budget)
 
