@@ -248,6 +248,7 @@ MEANING: dict[str, str] = {
     "relocation": "relocations this coordinator began (as `motion` counts motions)",
     "relocating": "the module whose base moves now, or a glide's modules, comma-separated (\"\": none; the last is over)",
     "phase": "its relocation's or glide's phase (docs/design.md: ramp-out, drive, held, settle, ramp-in, stuck)",
+    "anchors": "each member's exit point where the coordinator has it, x, y, z per member in `members`' order (world, m: a moving base's as it drives)",
     "carry": "the carry under way or the last: `step K of N: ...`, `done: ...`, `failed at step K: why`",
     "heading": "rad about z (a base's: its x axis's; counted on, not wrapped)",
     "moving": "the base drives", "order": "`seq` of the BaseDrive it follows (0: none)",

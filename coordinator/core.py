@@ -391,6 +391,7 @@ class CoordinatorCore:
         distance, angle = director.errors()
         modes = tuple(str(s.mode) if (s := members.members[i].state) is not None else "?"
                       for i in ids)
+        placed = self.placement
         return CoordinatorStatus(
             epoch=self.epoch, mode=self.mode, members=ids,
             tensions=tuple(allocation.commanded.get(i, 0.0) for i in ids),
@@ -413,7 +414,7 @@ class CoordinatorCore:
             clock=clock, realtime_factor=realtime_factor,
             qp_target=qp_target or self.rig.rates.qp, loop_target=self.rig.rates.tension,
             late_cycles=late_cycles, anchor_watch=self.watch.reason, rig_time=rig_time,
-            relocation=self.relocations,
+            relocation=self.relocations, carry=self.carry.words() if self.carry else "",
             relocating=",".join(m for move in self._moves() for m in move.modules),
             phase=",".join(str(move.phase) for move in self._moves()),
-            carry=self.carry.words() if self.carry is not None else "")
+            anchors=tuple(float(v) for i in ids for v in placed.anchors[placed.index[i]]))

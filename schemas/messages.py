@@ -242,10 +242,13 @@ class CoordinatorStatus(Message):
     # the module whose base moves now ("" for none: the last is over) and its phase
     # (ramp-out, drive, held, settle, ramp-in, stuck)
     relocation: int = spec(SEQ, default=0)
-    relocating: str = spec(text(64), default="")
+    relocating: str = spec(text(512), default="")  # a glide's modules, comma-separated
     phase: str = spec(text(16), default="")
     # the carry under way or last (issue 31): "step K of N: ...", "done: ...", "failed at ..."
     carry: str = spec(text(512), default="")
+    # each member's exit point where the coordinator has it (world, m; x, y, z in the
+    # members' order): a moving base's as it drives (issue 31)
+    anchors: tuple[float, ...] = spec(vector(max_len=3 * MAX_MEMBERS), default=())
 
     def _validate(self) -> None:
         if len(self.tensions) != len(self.members):
@@ -253,6 +256,8 @@ class CoordinatorStatus(Message):
         for name in ("modes", "loop_hz"):
             if getattr(self, name) and len(getattr(self, name)) != len(self.members):
                 raise SchemaError(self.NAME, name, "must have one entry per member")
+        if self.anchors and len(self.anchors) != 3 * len(self.members):
+            raise SchemaError(self.NAME, "anchors", "must have x, y, z per member")
 
 
 @dataclass(frozen=True, slots=True)

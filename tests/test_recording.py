@@ -7,6 +7,7 @@ recovered); the live view served and read by a WebSocket client."""
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import itertools
 import json
 import signal
@@ -27,6 +28,7 @@ from co3mandr.rig.launch import child_env, free_port
 from co3mandr.runs.record import read_run, recover
 from co3mandr.runs.view import Seen, panels, scene, tension_color
 from schemas.catalog import MESSAGE_OF_TOPIC, json_schema, message_of
+from schemas.errors import SchemaError
 from schemas.messages import CoordinatorStatus, ModuleMode, ModuleState
 from schemas.rig import Rig
 from tests.support.commands import cli
@@ -91,6 +93,25 @@ def test_the_scene_draws_every_cable_coloured_by_its_tension(paper_rig: Rig) -> 
     tensions, status = panels(paper_rig, seen)
     assert [m["tension"] for m in tensions["modules"]] == [300.0, 40.0, 150.0, 100.0]
     assert status["qp_hz"] == 500.0 and status["mode"] == "ACTIVE"
+
+
+def test_the_scene_draws_a_moving_base_where_the_coordinator_has_it(paper_rig: Rig) -> None:
+    """A base that drives (issue 31) is drawn at the exit point the status gives for it now,
+    its post and cable with it, the others where the rig file set them down."""
+    anchors = [list(m.anchor) for m in paper_rig.modules]
+    anchors[0][0] -= 1.5  # left-up's base driven 1.5 m out
+    status = dataclasses.replace(_status(paper_rig),
+                                 anchors=tuple(v for a in anchors for v in a))
+    entities = {e["id"]: e for e in scene(paper_rig, Seen(status, {}))}
+    cables = entities["cables"]["lines"]
+    assert cables[0]["points"][0] == {"x": anchors[0][0], "y": anchors[0][1],
+                                      "z": anchors[0][2]}
+    assert cables[1]["points"][0]["x"] == paper_rig.modules[1].anchor[0]
+    post = entities["frame"]["lines"][0]["points"][:2]
+    assert post[0]["x"] == post[1]["x"] == anchors[0][0]
+    assert CoordinatorStatus.decode(status.encode()).anchors == status.anchors
+    with pytest.raises(SchemaError, match="anchors"):
+        CoordinatorStatus.from_dict({**status.to_dict(), "anchors": [0.0, 0.0, 1.0]})
 
 
 # --------------------------------------------------------------------------- a recorded rig

@@ -2,7 +2,8 @@
 with the foxglove-sdk).
 
 Channels: ``/co3mandr/scene`` (a ``foxglove.SceneUpdate`` in the ``world`` frame: the frame's
-posts, the modules, each cable from its exit point to its attachment coloured by its tension
+posts, the modules (where the coordinator has their exit points now: a moving base's as it
+drives, issue 31), each cable from its exit point to its attachment coloured by its tension
 against ``[Tmin, Tmax]``, the payload at its estimated pose and, translucent, at its target, the
 operator's external force as an arrow while amplify is on, the workspace box),
 ``/co3mandr/tensions`` (each module's measured and commanded tension and its mode),
@@ -87,9 +88,11 @@ def scene(rig: Rig, seen: Seen) -> list[dict[str, Any]]:
     rotation = quat_to_matrix(np.asarray(quaternion))
     size = _point(payload_size(rig))
     members = dict(zip(status.members, status.tensions, strict=True)) if status else {}
+    placed = {i: np.asarray(status.anchors[3 * k:3 * k + 3]) for k, i in
+              enumerate(status.members)} if status and status.anchors else {}
     frame_lines, cables, texts, cubes = [], [], [], []
     for m in rig.modules:
-        anchor = np.asarray(m.anchor)
+        anchor = placed.get(m.id, np.asarray(m.anchor))  # a moving base's where it is now
         frame_lines += [_point((anchor[0], anchor[1], 0.0)), _point(anchor)]
         cubes.append({"pose": _pose(anchor), "size": {"x": 0.08, "y": 0.08, "z": 0.08},
                       "color": _color((0.2, 0.3, 0.8, 1.0))})
