@@ -36,9 +36,10 @@ from coordinator.geometry import structure_matrix_from_units
 from coordinator.glide import Glide
 from coordinator.membership import Membership
 from coordinator.modes import COORDINATOR, Action, Event
+from coordinator.moves import Phase
 from coordinator.placement import Placement, RestPose
 from coordinator.qp import TensionResult
-from coordinator.relocation import Phase, Relocation
+from coordinator.relocation import Relocation
 from coordinator.workspace import Reach
 from schemas.frames import matrix_to_quat, quat4, quat_to_matrix, rpy_to_matrix, vec3
 from schemas.messages import (
@@ -143,8 +144,7 @@ class CoordinatorCore:
             if module_id in move.modules:
                 move.on_odometry(odometry)
 
-    def _moves(self) -> list[Relocation | Glide]:
-        """The relocation or glide under way (one at most)."""
+    def _moves(self) -> list[Relocation | Glide]:  # the relocation or glide under way
         return [m for m in (self.relocation, self.glide) if m is not None]
 
     def on_estop(self, engage: bool) -> None:

@@ -23,8 +23,7 @@ from coordinator.director import MotionDirector
 from coordinator.estimator import PoseEstimator
 from coordinator.membership import Membership
 from coordinator.motion import Limits
-from coordinator.placement import Placement
-from coordinator.relocation import (
+from coordinator.moves import (
     ARRIVAL_SLACK,
     HEADING_BOUND,
     ODOMETRY_HEADING_PRIOR,
@@ -32,11 +31,13 @@ from coordinator.relocation import (
     SETTLE_LIMIT,
     SETTLE_TIME,
     Act,
+    BaseMove,
     Count,
     Event,
     Order,
     Phase,
 )
+from coordinator.placement import Placement
 from schemas.machine import Edge, Machine
 from schemas.odometry import Odometry
 from schemas.profiles import trapezoid_time
@@ -80,13 +81,15 @@ def glide_limits(rig: Rig, modules: Sequence[str], way: float, payload_way: floa
             trapezoid_time(way, speed, acceleration))
 
 
-class Glide:
+class Glide(BaseMove):
     """One glide, pure (issue 31), by the table :data:`GLIDE`: order each of ``modules``'
     bases to its site of ``sites`` (:meth:`take_orders`, each once), follow their odometry in
     the coordinator's geometry while they drive, begin the payload's move to ``goal`` with the
     first, and once all stand and the payload arrived, read every cable and place the glided
     bases anew. ``membership``, ``placement``, ``estimator`` and ``director`` are the
     coordinator's parts."""
+
+    machine = GLIDE
 
     def __init__(self, rig: Rig, modules: Sequence[str], sites: Sequence[Sequence[float]],
                  goal: Sequence[float], now: float, membership: Membership,
@@ -120,11 +123,6 @@ class Glide:
         self._readings: list[dict[str, tuple[np.ndarray, float]]] = []
         self._positions: list[np.ndarray] = []
         self._estimates = 0
-
-    @property
-    def over(self) -> bool:
-        """Done, or stuck."""
-        return self.phase in (Phase.DONE, Phase.STUCK)
 
     def why(self) -> str:
         """Why it is stuck, in words ("" if it is not)."""
@@ -162,22 +160,9 @@ class Glide:
         """The rig stopped (the coordinator went SAFE): the payload is held where it is."""
         if self.phase is Phase.DRIVE and self.director.reference is not None:
             self.director.goal = self.director.reference.position.copy()
-        self._take(Event.STOP, now)
+        super().stop(now)
 
-    def release(self, now: float) -> None:
-        """The rig resumed (the coordinator ACTIVE again)."""
-        self._take(Event.RELEASE, now)
-
-    def _take(self, event: Event, now: float) -> None:
-        """Take the table's edge for ``event`` in this phase, if there is one: the one place
-        the phase changes."""
-        edge = GLIDE.next(self.phase, event)
-        if edge is None:
-            return
-        if self.phase is Phase.DRIVE:
-            self._driven_for += now - self._since
-        self.taken.append(edge)
-        self.phase, self._since = Phase(edge.target), now
+    def _act(self, edge: Edge, now: float) -> None:
         if edge.action is Act.DRIVE:
             self._orders = [Order(m, self.sites[m], self._headings[m]) for m in self.modules]
             self._moving_seen.clear()

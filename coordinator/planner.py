@@ -26,9 +26,10 @@ import numpy as np
 
 from coordinator.estimator import estimated_dof
 from coordinator.geometry import GeometryError, structure_matrix
+from coordinator.moves import SETTLE_TIME
 from coordinator.plan import MARGIN, Plan, Step
 from coordinator.qp import TensionSolver
-from coordinator.relocation import SETTLE_TIME, RelocationCheck
+from coordinator.relocation import RelocationCheck
 from coordinator.statics import rig_solver
 from schemas.frames import base_rotation, exit_point
 from schemas.profiles import trapezoid_time

@@ -12,7 +12,7 @@ import pytest
 from agents.crew import MOVED_TILT, STILL_FOR, CrewVehicle, Stillness
 from agents.vehicle import VEHICLES
 from co3mandr.bench.harness import Harness
-from coordinator.relocation import Phase
+from coordinator.moves import Phase
 from schemas.messages import CoordinatorMode
 from schemas.rig import Mobility, Rig
 from sim.bases import CREW_SET_DOWN

@@ -11,9 +11,9 @@ import pytest
 from co3mandr.bench.harness import Harness
 from co3mandr.shipped import rig_path
 from coordinator.glide import GLIDE, GLIDE_BOUND
+from coordinator.moves import ARRIVAL_SLACK, SETTLE_LIMIT, Phase
 from coordinator.plan import MARGIN, Step, steps_from_args
 from coordinator.planner import PLAN_BUDGET, CarryPlanner
-from coordinator.relocation import ARRIVAL_SLACK, SETTLE_LIMIT, Phase
 from schemas.messages import CoordinatorMode
 from schemas.rig import Rig
 from schemas.rigfile import load_rig

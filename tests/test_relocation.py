@@ -12,15 +12,8 @@ import pytest
 from co3mandr.bench.harness import Harness
 from coordinator.base_estimate import BaseEstimate, Pointing, estimate_base
 from coordinator.calibration import DIRECTION_SIGMA, LENGTH_SIGMA
-from coordinator.relocation import (
-    ARRIVAL_SLACK,
-    PATH_STEP,
-    RELOCATION,
-    SETTLE_LIMIT,
-    SETTLE_TIME,
-    Phase,
-    RelocationCheck,
-)
+from coordinator.moves import ARRIVAL_SLACK, SETTLE_LIMIT, SETTLE_TIME, Phase
+from coordinator.relocation import PATH_STEP, RELOCATION, RelocationCheck
 from schemas.frames import base_rotation, exit_point, rpy_to_matrix
 from schemas.messages import CoordinatorMode
 from schemas.rig import Mobility, Rig

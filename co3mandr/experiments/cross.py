@@ -19,7 +19,7 @@ import numpy as np
 from co3mandr.bench.harness import Harness
 from co3mandr.experiments.base import Experiment, Progress, Result, Row, nothing
 from coordinator.planner import CarryPlanner
-from schemas.messages import CoordinatorMode
+from schemas.messages import CoordinatorMode, OperatorCommand, OperatorReply
 from schemas.rig import Rig
 from schemas.rigfile import load_rig
 
@@ -228,6 +228,86 @@ def run_glide(rig: Rig, progress: Progress = nothing,
     return out
 
 
+SLOWEST = 0.1  # the lowest real-time factor a live run waits for before it gives up
+
+
+def run_live(rig: Rig, glide: bool, progress: Progress, work: Path,
+             goal: tuple[float, float, float] | None = None) -> dict[str, Any]:
+    """E5 on the multi-process rig on the sim's clock (``live_``... figures): the carry
+    planned off the coordinator as ``co3mandr carry`` plans it (by glides if ``glide``), made
+    by the coordinator, followed by its status; the payload's truth from the sim's pose,
+    the bases' from the sim's stats. Measured: the payload off its hold in every relocation,
+    off its path (the line to the goal) over the whole crossing, each base where the
+    coordinator has it against its truth at the end."""
+    from co3mandr.rig.launch import LiveRig
+    from schemas import keys
+
+    rig = cross_rig(rig)
+    hold = rig.control.hold_position
+    goal = goal or (rig.workspace.hi[0] - 3.0, hold[1], hold[2])
+    name = "live_glide_" if glide else "live_"
+    work.mkdir(parents=True, exist_ok=True)
+    with LiveRig(Path(rig.source), work / ("logs-glide" if glide else "logs"), clock="sim",
+                 observe={"setpoints": False, "states": False, "history": 100}) as live:
+        live.wait_lifted(timeout=LIFT * 5 / SLOWEST)
+        client, observer = live.client(), live.observer
+        pose = observer.pose()
+        assert pose is not None
+        plan = client.carry_plan(rig, goal, glide=glide)
+        if not plan.ok:
+            return {f"{name}done": False, f"{name}carry": f"no plan: {plan.reason}"}
+        reply = client.send("carry", {"steps": [s.args() for s in plan.steps],
+                                      "margin": plan.margin})
+        if not reply.ok:
+            raise RuntimeError(f"the live carry was refused: {reply.message}")
+        start = np.asarray(pose.position, dtype=float)
+        line = np.asarray(goal, dtype=float) - start
+        length = float(np.linalg.norm(line))
+        line /= length
+        t0, words, last, worst_at = pose.t, "", pose, ""
+        off_path = held_worst = 0.0
+        held: np.ndarray | None = None
+        deadline = time.monotonic() + (plan.time + SLACK) / SLOWEST
+        while time.monotonic() < deadline:  # bounded: the plan's time and slack, slowly run
+            time.sleep(0.01)
+            pose, status = observer.pose(), observer.latest_status()
+            if pose is None or status is None:
+                continue
+            last = pose
+            p = np.asarray(pose.position, dtype=float)
+            d = p - start
+            off = float(np.linalg.norm(d - min(max(float(d @ line), 0.0), length) * line))
+            if off > off_path:
+                off_path, worst_at = off, f"{pose.t - t0:.1f} s in, {status.carry}"
+            relocating = status.relocating and "," not in status.relocating
+            if relocating and held is None:
+                held = np.asarray(status.target, dtype=float)
+            elif not relocating:
+                held = None
+            if held is not None:
+                held_worst = max(held_worst, float(np.linalg.norm(p - held)))
+            words = status.carry
+            progress(min((pose.t - t0) / max(plan.time, 1e-9), 1.0))
+            if words.startswith(("done", "failed")) or pose.t - t0 > plan.time + SLACK:
+                break
+        stats = client.bridge.query(keys.sim_stats(rig.name),
+                                    OperatorCommand("stats").encode(), timeout=5.0)
+        truth = OperatorReply.decode(stats[0]).data.get("bases", []) if stats else []
+        bases = client.command("bases").data.get("bases", [])
+        base_worst = max((math.dist(b, t) for b, t in zip(bases, truth, strict=False)),
+                         default=math.nan)
+        final = observer.pose() or last
+        status = observer.latest_status()
+        return {f"{name}done": words.startswith("done"), f"{name}carry": words,
+                f"{name}time_s": final.t - t0, f"{name}steps": len(plan.steps),
+                f"{name}off_path_mm": off_path * 1e3, f"{name}off_path_at": worst_at,
+                f"{name}relocation_worst_mm": held_worst * 1e3 if not glide else math.nan,
+                f"{name}base_worst_mm": base_worst * 1e3,
+                f"{name}goal_error_mm": float(np.linalg.norm(
+                    np.asarray(final.position) - np.asarray(goal))) * 1e3,
+                f"{name}realtime_factor": status.realtime_factor if status else 0.0}
+
+
 class Cross(Experiment):
     """E5: a bridge part carried over a gap by modules that relocate (issue 31's targets)."""
 
@@ -241,17 +321,29 @@ class Cross(Experiment):
             "payload within 5 mm during every relocation of 1-3 m, every new base within 10 mm "
             "and 0.5 deg within 10 s of being set down from odometry up to 5 % off, a plan "
             "within 10 s, a gap of at least 8 m crossed at least three times as far as the "
-            "starting placement reaches, no false trip")
+            "starting placement reaches, no false trip; by modules that drive while they "
+            "carry, the payload within 2 cm of its path over the whole crossing")
+
+    live = True
 
     def run(self, rig: Rig, progress: Progress = nothing, live: bool = False,
             work: Path | None = None) -> Result:
-        """E5 in the harness, by relocations then by glides (no live run yet)."""
-        result = run_cross(rig, lambda f: progress(0.6 * f))
-        glided = run_glide(rig, lambda f: progress(0.6 + 0.4 * f))
+        """E5 in the harness, by relocations then by glides; ``live``: then both on the
+        multi-process rig on the sim's clock too."""
+        a, b = (0.3, 0.6) if live else (0.6, 1.0)
+        result = run_cross(rig, lambda f: progress(a * f))
+        glided = run_glide(rig, lambda f: progress(a + (b - a) * f))
         result.series["glide"] = glided.pop("glide_series", {})
         result.notes.extend(["by glides:", *glided.pop("glide_plan"),
                              f"the glided carry: {glided.get('glide_carry', 'none')}"])
         result.ours.update(glided)
+        if live:
+            if work is None:
+                raise ValueError("a live run needs a folder for its files (work)")
+            result.ours.update(run_live(rig, False, lambda f: progress(0.6 + 0.2 * f), work))
+            result.ours.update(run_live(rig, True, lambda f: progress(0.8 + 0.2 * f), work))
+            result.notes.append(f"live: {result.ours.get('live_carry')}; by glides: "
+                                f"{result.ours.get('live_glide_carry')}")
         return result
 
     def rows(self, result: Result) -> list[Row]:
@@ -300,7 +392,18 @@ class Cross(Experiment):
             ("by glides: payload off its goal at the end, mm", o.get("glide_goal_error_mm"),
              "-"),
             ("by glides: anchor watch trips, SAFE cycles",
-             f"{o.get('glide_anchor_watch_trips')}, {o.get('glide_safe_cycles')}", "0, 0")]
+             f"{o.get('glide_anchor_watch_trips')}, {o.get('glide_safe_cycles')}", "0, 0"),
+            *([("live: done, time s, payload off its hold in a relocation mm",
+                f"{o.get('live_done')}, {o.get('live_time_s', math.nan):.0f}, "
+                f"{o.get('live_relocation_worst_mm', math.nan):.1f}", "True, -, 5"),
+               ("live: payload off its path mm, base off its truth at the end mm",
+                f"{o.get('live_off_path_mm', math.nan):.1f}, "
+                f"{o.get('live_base_worst_mm', math.nan):.1f}", "-, 10"),
+               ("live by glides: done, time s, payload off its path mm",
+                f"{o.get('live_glide_done')}, {o.get('live_glide_time_s', math.nan):.0f}, "
+                f"{o.get('live_glide_off_path_mm', math.nan):.1f}", "True, -, 20"),
+               ("live by glides: base off its truth at the end mm",
+                o.get("live_glide_base_worst_mm"), 20.0)] if "live_done" in o else [])]
 
     def draw(self, result: Result, ax: Any, side: Any) -> None:
         """Each base's track and the payload's x over time; the banks, sites and the
