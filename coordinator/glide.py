@@ -45,6 +45,9 @@ from schemas.rig import Rig
 
 GLIDE_BOUND = 0.020  # m: a glided base's 3-sigma bound before the glide is done (the 2 cm a
 # glide keeps the payload to its path: its cables are read under load, not at their floor)
+GLIDE_FLOOR = 2.0  # of its floor: every module's least tension while a glide lasts (the
+# planner's margin keeps every tension 40 N over its floor through a glide; at the floor, a
+# far cable paying out touched 0 N in the harness, and over the wire one read broken)
 FOLLOW_TIME = 0.05  # s: how fast a glided base's odometry is drawn to where its cable puts it
 LANE_SIGMA = 0.005  # m: a glided base's height, its lane's (one cable and the payload's pose
 # do not tell both a base's height and its way along the lane once every base has moved)
@@ -112,6 +115,8 @@ class Glide(BaseMove):
         self.way = max(math.dist(self._counts[m].start, self.sites[m]) for m in modules)
         self.drive_time = glide_limits(rig, modules, self.way, 0.0, director.limits)[1]
         self._orders = [Order(m, self.sites[m], self._headings[m]) for m in modules]
+        for spec in rig.modules:  # a cable at its floor dipped to 0 N while the payload glided
+            membership.floors[spec.id] = GLIDE_FLOOR * spec.t_min
         self._since = now
         self._driven_for = 0.0
         self._moving_seen: set[str] = set()
@@ -163,6 +168,8 @@ class Glide(BaseMove):
         super().stop(now)
 
     def _act(self, edge: Edge, now: float) -> None:
+        if self.over:  # the floors back to the modules' own
+            self.membership.floors.clear()
         if edge.action is Act.DRIVE:
             self._orders = [Order(m, self.sites[m], self._headings[m]) for m in self.modules]
             self._moving_seen.clear()

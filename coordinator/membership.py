@@ -88,6 +88,7 @@ class Membership:
         self.t_min = np.array([m.t_min for m in rig.modules])
         self.t_max = np.array([m.t_max for m in rig.modules])
         self.index = {m: i for i, m in enumerate(rig.module_ids)}
+        self.floors: dict[str, float] = {}  # raised floors (N): a glided module's as it drives
 
     # ------------------------------------------------------------------ inputs
 
@@ -283,10 +284,14 @@ class Membership:
         return total
 
     def bounds(self, ids: Sequence[str], now: float) -> tuple[np.ndarray, np.ndarray]:
-        """The members' tension bounds now: ``[Tmin, Tmax]``, narrowed while one ramps in
-        (from the tension it joined at) or out (down to ``Tmin``, once it says it leaves)."""
+        """The members' tension bounds now: ``[Tmin, Tmax]`` (a raised floor of
+        :attr:`floors` for ``Tmin``), narrowed while one ramps in (from the tension it joined
+        at) or out (down to ``Tmin``, once it says it leaves)."""
         idx = [self.index[i] for i in ids]
         lo, hi = self.t_min[idx].copy(), self.t_max[idx].copy()
+        if self.floors:
+            for k, module_id in enumerate(ids):
+                lo[k] = min(max(lo[k], self.floors.get(module_id, lo[k])), hi[k])
         ramp = self.rig.safety.ramp_in
         for k, module_id in enumerate(ids):
             m = self.members[module_id]

@@ -43,7 +43,7 @@ PITCH_MOST = math.radians(45.0)  # the most a plank is thought to pitch as it ha
 PLAN_BUDGET = 10.0  # s of CPU a plan may take (issue 31: at most 10 s on one core)
 GLIDE_HEADROOM = 2.0  # of the margin: the headroom below the ceilings a glide is begun with
 # where it can be (its payload accelerates with its bases; at the margin a cable went 29 N over
-# its ceiling); else with the margin (the last glide onto the far bank has 44 N at its end)
+# its ceiling); else the most it can (the last glide onto the far bank: 44 N at its end)
 GLIDE_WITH = (1.0, 0.5, 0.0)  # of its bases' way toward the goal: how far a glide's payload
 # is tried going with them (less where the full way is short of headroom: near the goal)
 
@@ -272,7 +272,7 @@ class CarryPlanner:
         along the line by as far as they go toward the goal, or half that, or not at all (not
         back, not past the goal), is held all along by every module with
         :data:`GLIDE_HEADROOM` times the planner's margin below the ceilings, or where no stop
-        gives that, with the margin (:data:`CHECK_STEP` apart)."""
+        gives that, the one with the most headroom (:data:`CHECK_STEP` apart)."""
         stacks: dict[tuple[float, ...], list[str]] = {}
         for module in self._mobile:
             stacks.setdefault(tuple(np.round(where[module][0], 3)), []).append(module)
@@ -293,7 +293,7 @@ class CarryPlanner:
                     min(stop + f * max(float(way @ ahead), 0.0), length) for f in GLIDE_WITH)
                     if (h := self.glided(where, stack, way, point, stop, after, R)) is not None]
                 found = next((t for t in tries if t[2] >= GLIDE_HEADROOM * self.margin),
-                             tries[0] if tries else None)
+                             max(tries, key=lambda t: t[2], default=None))
                 if found is not None:
                     stop, after, headroom = found
                     moved = {**where, **{m: (where[m][0] + way, where[m][1]) for m in stack}}
