@@ -115,6 +115,22 @@ def test_bounds_ramp_in_from_the_join_tension_and_out_to_the_floor(paper_rig: Ri
     assert hi[0] == pytest.approx(t_min[0])
 
 
+def test_a_raised_floor_lifts_a_members_bound_never_past_its_ceiling(paper_rig: Rig) -> None:
+    """A glide's raised floors (issue 31): a member's lower bound is its raised floor, no
+    higher than its ceiling; the others keep their own; cleared,
+    every floor is the module's own again."""
+    members = ready(paper_rig)
+    ids = members.update(0.0, None).ids
+    ramp = paper_rig.safety.ramp_in
+    t_min, t_max = members.full_bounds(ids)
+    members.floors = {ids[0]: 2.0 * t_min[0], ids[1]: 2.0 * t_max[1]}
+    lo, hi = members.bounds(ids, 2 * ramp)
+    assert lo[0] == pytest.approx(2.0 * t_min[0]) and lo[1] == pytest.approx(t_max[1])
+    assert lo[2:] == pytest.approx(t_min[2:]) and hi == pytest.approx(t_max)
+    members.floors.clear()
+    assert members.bounds(ids, 2 * ramp)[0] == pytest.approx(t_min)
+
+
 def test_a_member_lost_while_it_carried_keeps_its_share_ramped_out(paper_rig: Rig) -> None:
     members = ready(paper_rig, tension=100.0)
     ids = members.update(0.0, None).ids
