@@ -2,9 +2,9 @@
 wire by ``co3mandr coordinator relocate --wait`` (the coordinator's order to the module's
 agent, its ``sim`` vehicle, the sim's base and its odometry back), one by the sim's crew by
 hand (the ``crew`` vehicle: the order read by the sim's crew, the base's motion told by its
-module's IMU), a carry's plan by ``co3mandr carry --plan-only``, and a glide of one module
-back while it carries (a crew's base refused). Every wait is bounded;
-positions are the sim's true pose and bases."""
+module's IMU), a carry's plan by ``co3mandr carry --plan-only`` and a carry made by
+``--wait``, and a glide of one module back while it carries (a crew's base refused). Every
+wait is bounded; positions are the sim's true pose and bases."""
 
 from __future__ import annotations
 
@@ -85,6 +85,9 @@ async def test_a_relocation_over_the_wire_holds_the_payload(rig: RunningRig) -> 
     out = cli("carry", "--to", "0.5", "0", "1.0", "--plan-only", *args, timeout=120)
     assert out.returncode == 0, out.stdout + out.stderr
     assert "move the payload to (0.50, 0.00, 1.00) m" in out.stdout
+    out = cli("carry", "--to", f"{held[0] + 0.1:.3f}", "0", f"{held[2]:.3f}", "--wait", *args,
+              timeout=300)  # its steps over the wire, made by the coordinator, followed
+    assert out.returncode == 0 and "done: 1 steps" in out.stdout, out.stdout + out.stderr
     held = rig.position()
     out = cli("coordinator", "relocate", "left-low", "--to", "-3", "0", "--wait", *args,
               timeout=600)
