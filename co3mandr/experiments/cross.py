@@ -37,6 +37,17 @@ def cross_rig(rig: Rig) -> Rig:
     return load_rig(rig_path("gap-crossing"))
 
 
+def _sample(series: dict[str, Any], h: Harness, t0: float, expected: float,
+            progress: Progress) -> None:
+    """One sample of a crossing's series (its time, the payload, each base's x) and its
+    progress against its plan's ``expected`` time."""
+    series["t"].append(h.t - t0)
+    series["payload"].append([float(v) for v in h.world.position])
+    for i, m in enumerate(h.rig.module_ids):
+        series["bases"][m].append(float(h.world.base_poses[i].base[0]))
+    progress(min((h.t - t0) / max(expected, 1e-9), 1.0))
+
+
 def run_cross(rig: Rig, progress: Progress = nothing,
               goal: tuple[float, float, float] | None = None) -> Result:
     """E5 in the harness: lift, plan the carry from the hold pose to ``goal`` (default: the
@@ -112,11 +123,7 @@ def run_cross(rig: Rig, progress: Progress = nothing,
         trips += bool(core.watch.reason)
         safe += core.mode is CoordinatorMode.SAFE
         if k % every == 0:
-            series["t"].append(h.t - t0)
-            series["payload"].append([float(v) for v in world.position])
-            for i, m in enumerate(rig.module_ids):
-                series["bases"][m].append(float(world.base_poses[i].base[0]))
-            progress(min((h.t - t0) / max(plan.time, 1e-9), 1.0))
+            _sample(series, h, t0, plan.time, progress)
         carry = core.carry
         if carry is not None and carry.over:
             break
@@ -205,11 +212,7 @@ def run_glide(rig: Rig, progress: Progress = nothing,
         trips += bool(core.watch.reason)
         safe += core.mode is CoordinatorMode.SAFE
         if k % every == 0:
-            series["t"].append(h.t - t0)
-            series["payload"].append([float(v) for v in world.position])
-            for i, m in enumerate(rig.module_ids):
-                series["bases"][m].append(float(world.base_poses[i].base[0]))
-            progress(min((h.t - t0) / max(plan.time, 1e-9), 1.0))
+            _sample(series, h, t0, plan.time, progress)
         if core.carry is not None and core.carry.over:
             break
     carry = core.carry
