@@ -14,7 +14,7 @@ import numpy as np
 
 from coordinator.commands import CommandError, positive_arg, vector_arg
 from schemas.messages import CoordinatorMode, OperatorCommand, OperatorReply
-from schemas.rig import CREW_TOLERANCE
+from schemas.rig import CREW_TOLERANCE, Mobility
 
 if TYPE_CHECKING:
     from coordinator.core import CoordinatorCore
@@ -112,15 +112,7 @@ def relocate(core: CoordinatorCore, command: OperatorCommand, now: float) -> Ope
         if r is not None and not (r.over and r.module_id == module_id):  # a stuck one retried
             raise CommandError(f"module {r.module_id}'s relocation is "
                                + ("stuck: relocate it again first" if r.over else "under way"))
-        spec = core.rig.module(module_id)
-        if spec.mobility is None:
-            raise CommandError(f"module {module_id} has no mobile base ([modules.mobile])")
-        if module_id not in core.membership.active:
-            raise CommandError(f"module {module_id} is not a member")
-        site = vector_arg(a, "to", 3)
-        if spec.mobility.site_of(site) is None:
-            raise CommandError(f"args.to must be one of module {module_id}'s sites: "
-                               + "; ".join(str(list(s)) for s in spec.mobility.sites))
+        m, site = _mobile_site(core, module_id, a, "to")
         i = core.placement.index[module_id]
         heading = float(a.get("heading", float(core.placement.headings[i])))
         margin = positive_arg(a, "margin", "N") or RELOCATION_MARGIN
@@ -134,7 +126,6 @@ def relocate(core: CoordinatorCore, command: OperatorCommand, now: float) -> Ope
             raise CommandError(f"refused: {found.reason}")
     except CommandError as exc:
         return OperatorReply(ok=False, message=f"relocate: {exc}")
-    m = spec.mobility
     drive = trapezoid_time(float(np.linalg.norm(site - base)), m.speed, m.acceleration)
     core.begin(Relocation(core.rig, module_id, site.tolist(), heading, drive, now,
                          core.membership, core.placement, core.estimator))
@@ -148,6 +139,22 @@ def relocate(core: CoordinatorCore, command: OperatorCommand, now: float) -> Ope
                          f"(the others keep {found.headroom:.0f} N below their ceilings)",
                          data={"duration_s": drive + 2 * core.rig.safety.ramp_in,
                                "headroom": found.headroom, "relocation": core.relocations})
+
+
+def _mobile_site(core: CoordinatorCore, module_id: str, args: dict[str, object], name: str
+                 ) -> tuple[Mobility, np.ndarray]:
+    """A member's mobile base and the site ``args[name]`` moves it to; CommandError saying
+    what is wrong: no mobile base, not a member, not one of its sites."""
+    mobility = core.rig.module(module_id).mobility
+    if mobility is None:
+        raise CommandError(f"module {module_id} has no mobile base ([modules.mobile])")
+    if module_id not in core.membership.active:
+        raise CommandError(f"module {module_id} is not a member")
+    site = vector_arg(args, name, 3)
+    if mobility.site_of(site) is None:
+        raise CommandError(f"args.{name} must be one of module {module_id}'s sites: "
+                           + "; ".join(str(list(s)) for s in mobility.sites))
+    return mobility, site
 
 
 SAME_WAY = 0.05  # m: how far apart a glide's bases' ways may be (each base is where it was
@@ -183,18 +190,11 @@ def glide(core: CoordinatorCore, command: OperatorCommand, now: float) -> Operat
             if module_id not in core.rig.module_ids:
                 raise CommandError(f"args.modules[{k}] must be a module of rig "
                                    f"{core.rig.name}, got {module_id!r}")
-            mobility = core.rig.module(module_id).mobility
-            if mobility is None:
-                raise CommandError(f"module {module_id} has no mobile base ([modules.mobile])")
+            mobility, site = _mobile_site(core, module_id, {f"sites[{k}]": raw_sites[k]},
+                                          f"sites[{k}]")
             if mobility.vehicle == "crew":
                 raise CommandError(f"module {module_id}'s base is carried by hand: it is "
                                    "relocated out of the balance, it does not glide")
-            if module_id not in core.membership.active:
-                raise CommandError(f"module {module_id} is not a member")
-            site = vector_arg({"site": raw_sites[k]}, "site", 3)
-            if mobility.site_of(site) is None:
-                raise CommandError(f"args.sites[{k}] must be one of module {module_id}'s "
-                                   "sites: " + "; ".join(str(list(s)) for s in mobility.sites))
             sites.append(site)
             ways.append(site - p.bases[p.index[module_id]])
         if any(float(np.linalg.norm(w - ways[0])) > SAME_WAY for w in ways):
