@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from co3mandr.bench.harness import Harness
+from co3mandr.experiments.cross import far_goal
 from co3mandr.shipped import rig_path
 from coordinator.glide import GLIDE, GLIDE_BOUND
 from coordinator.moves import ARRIVAL_SLACK, SETTLE_LIMIT, Phase
@@ -27,11 +28,6 @@ def gap_rig() -> Rig:
     return load_rig(rig_path("gap-crossing"))
 
 
-def _goal(rig: Rig) -> tuple[float, float, float]:
-    hold = rig.control.hold_position
-    return (rig.workspace.hi[0] - 3.0, hold[1], hold[2])
-
-
 def test_the_planner_walks_the_plank_across_by_glides(gap_rig: Rig) -> None:
     """By glides the plan crosses the gap with no relocation: each glide drives one stack one
     site on, every base of it the same way, the payload along the line no further than they
@@ -39,7 +35,7 @@ def test_the_planner_walks_the_plank_across_by_glides(gap_rig: Rig) -> None:
     issue 31's 10 s, and quicker to make than by relocations."""
     planner = CarryPlanner(gap_rig, glide=True)
     hold = gap_rig.control.hold_position
-    plan = planner.plan(hold, _goal(gap_rig), budget=PLAN_BUDGET)
+    plan = planner.plan(hold, far_goal(gap_rig), budget=PLAN_BUDGET)
     assert plan.ok, plan.reason
     assert plan.relocations == 0 and plan.glides >= 4
     assert {s.kind for s in plan.steps} == {"move", "glide"}
@@ -55,8 +51,8 @@ def test_the_planner_walks_the_plank_across_by_glides(gap_rig: Rig) -> None:
             bases.update({m: np.asarray(site) for m, site in zip(step.modules, step.sites,
                                                                  strict=True)})
         here = np.asarray(step.to)
-    assert here == pytest.approx(_goal(gap_rig))
-    by_relocations = CarryPlanner(gap_rig).plan(hold, _goal(gap_rig))
+    assert here == pytest.approx(far_goal(gap_rig))
+    by_relocations = CarryPlanner(gap_rig).plan(hold, far_goal(gap_rig))
     assert plan.time < by_relocations.time
 
 
@@ -101,13 +97,13 @@ def test_a_glide_carries_the_payload_along_its_path(gap_rig: Rig) -> None:
     h.run(8.0)
     core, world = h.coordinator, h.world
     plan = CarryPlanner(gap_rig, glide=True).plan(
-        tuple(float(v) for v in core.estimator.position), _goal(gap_rig))
+        tuple(float(v) for v in core.estimator.position), far_goal(gap_rig))
     steps = list(plan.steps[:2])
     assert [s.kind for s in steps] == ["move", "glide"], plan.lines()
     assert h.command("carry", steps=[s.args() for s in steps], margin=plan.margin).ok
     most = np.array([m.drive.current_limit * m.drive.newtons_per_amp() for m in gap_rig.modules])
     start = world.position.copy()
-    line = np.asarray(_goal(gap_rig)) - start
+    line = np.asarray(far_goal(gap_rig)) - start
     line /= np.linalg.norm(line)
     off, low, high = 0.0, math.inf, -math.inf
     for _ in range(round((plan.steps[0].time + plan.steps[1].time + 20.0) / h.dt)):

@@ -37,6 +37,22 @@ def cross_rig(rig: Rig) -> Rig:
     return load_rig(rig_path("gap-crossing"))
 
 
+def far_goal(rig: Rig) -> tuple[float, float, float]:
+    """E5's goal: the workspace's far end, 3 m in, at the hold height."""
+    hold = rig.control.hold_position
+    return (rig.workspace.hi[0] - 3.0, hold[1], hold[2])
+
+
+def _lifted(rig: Rig, goal: tuple[float, float, float] | None
+            ) -> tuple[Rig, tuple[float, float, float], Harness]:
+    """E5's rig (:func:`cross_rig`), its goal (default :func:`far_goal`) and its harness with
+    the payload lifted to its hold."""
+    rig = cross_rig(rig)
+    h = Harness(rig, seed=5, latency_steps=1, bus_latency_steps=1)
+    h.run(LIFT)
+    return rig, goal or far_goal(rig), h
+
+
 def _sample(series: dict[str, Any], h: Harness, t0: float, expected: float,
             progress: Progress) -> None:
     """One sample of a crossing's series (its time, the payload, each base's x) and its
@@ -52,11 +68,7 @@ def run_cross(rig: Rig, progress: Progress = nothing,
               goal: tuple[float, float, float] | None = None) -> Result:
     """E5 in the harness: lift, plan the carry from the hold pose to ``goal`` (default: the
     workspace's far end at the hold height, 3 m in), make it, and measure every relocation."""
-    rig = cross_rig(rig)
-    hold = rig.control.hold_position
-    goal = goal or (rig.workspace.hi[0] - 3.0, hold[1], hold[2])
-    h = Harness(rig, seed=5, latency_steps=1, bus_latency_steps=1)
-    h.run(LIFT)
+    rig, goal, h = _lifted(rig, goal)
     core, world = h.coordinator, h.world
     start = tuple(float(v) for v in core.estimator.position)
     planner = CarryPlanner(rig)
@@ -166,11 +178,7 @@ def run_glide(rig: Rig, progress: Progress = nothing,
     drive while they carry) from the hold pose to ``goal``, make it, and measure the payload
     against its path (the straight line to the goal) over the whole crossing and against its
     reference while it glides; returns the figures (``glide_``...) and the series."""
-    rig = cross_rig(rig)
-    hold = rig.control.hold_position
-    goal = goal or (rig.workspace.hi[0] - 3.0, hold[1], hold[2])
-    h = Harness(rig, seed=5, latency_steps=1, bus_latency_steps=1)
-    h.run(LIFT)
+    rig, goal, h = _lifted(rig, goal)
     core, world = h.coordinator, h.world
     start = np.asarray(core.estimator.position, dtype=float)
     began = time.process_time()
@@ -246,8 +254,7 @@ def run_live(rig: Rig, glide: bool, progress: Progress, work: Path,
     from schemas import keys
 
     rig = cross_rig(rig)
-    hold = rig.control.hold_position
-    goal = goal or (rig.workspace.hi[0] - 3.0, hold[1], hold[2])
+    goal = goal or far_goal(rig)
     name = "live_glide_" if glide else "live_"
     work.mkdir(parents=True, exist_ok=True)
     with LiveRig(Path(rig.source), work / ("logs-glide" if glide else "logs"), clock="sim",
