@@ -106,15 +106,13 @@ def estimate_bases(rig: Rig, readings: Mapping[str, Reading],
                    tilts: Mapping[str, tuple[float, float]],
                    known: Mapping[str, tuple[np.ndarray, float]],
                    priors: Mapping[str, tuple[np.ndarray, float, np.ndarray, float]],
-                   position: np.ndarray, rotation: np.ndarray
-                   ) -> tuple[dict[str, BaseEstimate], np.ndarray]:
+                   position: np.ndarray, rotation: np.ndarray) -> dict[str, BaseEstimate]:
     """The bases of modules that moved while they carried (a glide), found together with the
     payload's pose from every module's cable: ``known`` bases (module: base, heading) stand
     where the coordinator has them; each of ``priors`` (module: its odometry's base, heading,
     and their one-sigma, m per axis and rad) is found, on a planar rig held in its plane
     (:data:`PLANE_SIGMA`); the payload's pose (its estimated dofs, from ``position`` and
-    ``rotation``) with them. Returns each found base with its 3-sigma bound, and the
-    payload's position."""
+    ``rotation``) with them. Returns each found base with its 3-sigma bound."""
     free = list(estimated_dof(rig.dof))
     moves = [a for a in free if a < 3]
     turns = [a - 3 for a in free if a >= 3]
@@ -167,4 +165,4 @@ def estimate_bases(rig: Rig, readings: Mapping[str, Reading],
                               float(math.remainder(x[k + 3], math.tau)),
                               3.0 * float(np.linalg.norm(sigma[k:k + 3][axes])),
                               3.0 * float(sigma[k + 3]))
-    return out, pose(found.x)[0]
+    return out

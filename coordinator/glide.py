@@ -29,7 +29,6 @@ from coordinator.moves import (
     ODOMETRY_HEADING_PRIOR,
     ODOMETRY_PRIOR,
     SETTLE_LIMIT,
-    SETTLE_TIME,
     Act,
     BaseMove,
     Count,
@@ -256,17 +255,14 @@ class Glide(BaseMove):
                     for m, s in states.items() if s is not None}
         self._readings.append(readings)
         self._positions.append(self.estimator.position.copy())
-        read_for = now - self._since
-        if read_for < SETTLE_TIME * (1 + self._estimates):
+        if not self._estimate_due(now):
             return
-        self._estimates += 1
         ids = [m for m in readings if all(m in r for r in self._readings)]
         mean = {}
         for m in ids:
             u = np.mean([r[m][0] for r in self._readings], axis=0)
-            mean[m] = Reading((float(u[0] / np.linalg.norm(u)), float(u[1] / np.linalg.norm(u)),
-                               float(u[2] / np.linalg.norm(u))),
-                              float(np.mean([r[m][1] for r in self._readings])))
+            x, y, z = (float(v) for v in u / np.linalg.norm(u))
+            mean[m] = Reading((x, y, z), float(np.mean([r[m][1] for r in self._readings])))
         p = self.placement
         known = {m: (p.bases[p.index[m]].copy(), float(p.headings[p.index[m]]))
                  for m in ids if m not in self.modules}
@@ -279,13 +275,10 @@ class Glide(BaseMove):
             priors[m] = (base, heading, np.array([sigma, sigma, LANE_SIGMA]),
                          math.radians(ODOMETRY_HEADING_PRIOR))
         tilts = {m: states[m].tilt for m in ids if states[m] is not None}  # type: ignore[union-attr]
-        self.found, _ = estimate_bases(self.rig, mean, tilts, known, priors,
-                                       np.mean(self._positions, axis=0),
-                                       self.estimator.rotation.copy())
-        if all(f.tight(GLIDE_BOUND, HEADING_BOUND) for f in self.found.values()):
-            self._take(Event.READ, now)
-        elif read_for >= SETTLE_LIMIT:
-            self._take(Event.LOOSE, now)
+        self.found = estimate_bases(self.rig, mean, tilts, known, priors,
+                                    np.mean(self._positions, axis=0),
+                                    self.estimator.rotation.copy())
+        self._judge(all(f.tight(GLIDE_BOUND, HEADING_BOUND) for f in self.found.values()), now)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

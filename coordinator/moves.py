@@ -122,6 +122,7 @@ class BaseMove:
     taken: list[Edge]
     _since: float
     _driven_for: float
+    _estimates: int
 
     @property
     def over(self) -> bool:
@@ -151,3 +152,19 @@ class BaseMove:
     def _act(self, edge: Edge, now: float) -> None:
         """What ``edge`` orders besides changing the phase."""
         raise NotImplementedError
+
+    def _estimate_due(self, now: float) -> bool:
+        """Whether the new bases' estimate is due: one every :data:`SETTLE_TIME` of readings
+        at the new site, from all of them (:attr:`_estimates` counts those made)."""
+        if now - self._since < SETTLE_TIME * (1 + self._estimates):
+            return False
+        self._estimates += 1
+        return True
+
+    def _judge(self, tight: bool, now: float) -> None:
+        """Placed once the estimate's bound is ``tight``; stuck once :data:`SETTLE_LIMIT` of
+        readings have not made it so."""
+        if tight:
+            self._take(Event.READ, now)
+        elif now - self._since >= SETTLE_LIMIT:
+            self._take(Event.LOOSE, now)

@@ -28,7 +28,6 @@ from coordinator.moves import (
     ODOMETRY_HEADING_PRIOR,
     ODOMETRY_PRIOR,
     SETTLE_LIMIT,
-    SETTLE_TIME,
     Act,
     BaseMove,
     Count,
@@ -287,10 +286,8 @@ class Relocation(BaseMove):
         self._readings.append((np.asarray(state.u, dtype=float),
                                state.length + float(self.placement.length_offsets[i]),
                                e.position + e.rotation @ self._attachment))
-        read_for = now - self._since
-        if read_for < SETTLE_TIME * (1 + self._estimates):
-            return  # an estimate every SETTLE_TIME, from all the readings at this site
-        self._estimates += 1
+        if not self._estimate_due(now):
+            return
         u = np.mean([r[0] for r in self._readings], axis=0)
         pointing = Pointing(_xyz(np.mean([r[2] for r in self._readings], axis=0)),
                             _xyz(u / np.linalg.norm(u)),
@@ -302,7 +299,4 @@ class Relocation(BaseMove):
         self.found = estimate_base(self.rig, self.module_id, state.tilt, base.tolist(), heading,
                                    max(ODOMETRY_PRIOR * driven, 0.01),
                                    math.radians(ODOMETRY_HEADING_PRIOR), [pointing])
-        if self.found.tight(BASE_BOUND, HEADING_BOUND):
-            self._take(Event.READ, now)
-        elif read_for >= SETTLE_LIMIT:
-            self._take(Event.LOOSE, now)
+        self._judge(self.found.tight(BASE_BOUND, HEADING_BOUND), now)
