@@ -203,9 +203,9 @@ class CoordinatorCore:
         if self.relocation is not None or self.glide is not None:
             self._move_bases(now, out)
         if self.watching and self.director.source is not None:
-            gliding = self.glide.modules if self.glide is not None else ()
-            placed = tuple(i for i in self.membership.placed(ids)  # a base moving by plan
-                           if i not in gliding)  # is no fault
+            placed = self.membership.placed(ids)  # a base moving by plan is no fault
+            if self.glide is not None:
+                placed = tuple(i for i in placed if i not in self.glide.modules)
             self.watch_anchors(placed, [s for s in states if s.id in placed], now)
         J = self.desired_wrench(ids, states, now, dt)
         self.decide_mode(J, ids, now)
