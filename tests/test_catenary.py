@@ -75,12 +75,12 @@ def test_the_catenary_agrees_with_a_lumped_mass_cable(chord: float, slope: float
 def test_a_level_inextensible_cable_is_irvines_closed_catenary() -> None:
     """Level supports, l apart, a cable of length L0 with ea huge: L0 = (2H/w) sinh(wl/2H),
     sag d = (H/w)(cosh(wl/2H) - 1), and each end holds half the weight."""
-    weight, l, h_true = 0.25 * GRAVITY, 30.0, 500.0
-    length = 2.0 * h_true / weight * math.sinh(weight * l / (2.0 * h_true))
-    h, v = end_forces(l, 0.0, length, weight, 1e15)
+    weight, apart, h_true = 0.25 * GRAVITY, 30.0, 500.0
+    length = 2.0 * h_true / weight * math.sinh(weight * apart / (2.0 * h_true))
+    h, v = end_forces(apart, 0.0, length, weight, 1e15)
     assert float(h) == pytest.approx(h_true, rel=1e-7)
     assert float(v) == pytest.approx(weight * length / 2.0, rel=1e-9)
-    sag = h_true / weight * (math.cosh(weight * l / (2.0 * h_true)) - 1.0)
+    sag = h_true / weight * (math.cosh(weight * apart / (2.0 * h_true)) - 1.0)
     assert mid_span_sag(float(h), float(v), length, weight, 1e15, points=2001) == \
         pytest.approx(sag, rel=1e-6)
 
@@ -88,9 +88,9 @@ def test_a_level_inextensible_cable_is_irvines_closed_catenary() -> None:
 def test_a_level_elastic_cable_is_irvines_closed_form() -> None:
     """Irvine (2.34) for level supports: l = H L0 / EA + (2H / w) asinh(w L0 / 2H)."""
     weight, ea, length, h = STEEL[0], STEEL[1], 30.0, 1500.0
-    l = h * length / ea + 2.0 * h / weight * math.asinh(weight * length / (2.0 * h))
+    apart = h * length / ea + 2.0 * h / weight * math.asinh(weight * length / (2.0 * h))
     x, z = span(h, weight * length / 2.0, length, weight, ea)
-    assert float(x) == pytest.approx(l, abs=1e-10)
+    assert float(x) == pytest.approx(apart, abs=1e-10)
     assert abs(float(z)) < 1e-10
 
 
