@@ -30,6 +30,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from schemas.rig import GRAVITY
 
@@ -85,11 +86,11 @@ def _terms(h: np.ndarray, v: np.ndarray, weight: np.ndarray
     return t_b, t_a, r
 
 
-def _arrays(*values: object) -> list[np.ndarray]:
+def _arrays(*values: ArrayLike) -> list[np.ndarray]:
     return [np.asarray(v, dtype=float) for v in np.broadcast_arrays(*values)]
 
 
-def span(h: object, v: object, length: object, weight: object, ea: object
+def span(h: ArrayLike, v: ArrayLike, length: ArrayLike, weight: ArrayLike, ea: ArrayLike
          ) -> tuple[np.ndarray, np.ndarray]:
     """Where the pulley stands from the attachment, ``(x, z)`` in the cable's plane, for the
     pulley's force ``(h, v)`` (N) on a cable of unstretched ``length`` (m), ``weight`` (N/m)
@@ -98,7 +99,7 @@ def span(h: object, v: object, length: object, weight: object, ea: object
     return x, z
 
 
-def span_jacobian(h: object, v: object, length: object, weight: object, ea: object
+def span_jacobian(h: ArrayLike, v: ArrayLike, length: ArrayLike, weight: ArrayLike, ea: ArrayLike
                   ) -> tuple[np.ndarray, ...]:
     """:func:`span` and its derivatives: ``(x, z, dx/dH, dx/dV, dz/dH, dz/dV)``."""
     h, v, length, w, ea = _arrays(h, v, length, weight, ea)
@@ -115,14 +116,14 @@ def span_jacobian(h: object, v: object, length: object, weight: object, ea: obje
     return x, z, stretch + arc - bend, cross, cross, stretch + bend
 
 
-def tensions(h: object, v: object, length: object, weight: object
+def tensions(h: ArrayLike, v: ArrayLike, length: ArrayLike, weight: ArrayLike
              ) -> tuple[np.ndarray, np.ndarray]:
     """The pulley-end and attachment-end tensions ``(T_B, T_A)`` of the force ``(h, v)``."""
     h, v, length, w = _arrays(h, v, length, weight)
     return np.hypot(h, v), np.hypot(h, v - w * length)
 
 
-def end_forces(x: object, z: object, length: object, weight: object, ea: object,
+def end_forces(x: ArrayLike, z: ArrayLike, length: ArrayLike, weight: ArrayLike, ea: ArrayLike,
                guess: tuple[np.ndarray, np.ndarray] | None = None,
                iterations: int = ITERATIONS, tolerance: float = TOLERANCE
                ) -> tuple[np.ndarray, np.ndarray]:
@@ -185,8 +186,8 @@ def _level(vectors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return level, unit
 
 
-def hang(tangent: np.ndarray, tension: np.ndarray, length: np.ndarray, weight: np.ndarray,
-         ea: np.ndarray) -> np.ndarray:
+def hang(tangent: ArrayLike, tension: ArrayLike, length: ArrayLike, weight: ArrayLike,
+         ea: ArrayLike) -> np.ndarray:
     """The chord from each cable's attachment to its pulley (n x 3, world), from its
     pulley-end ``tangent`` (n x 3 unit vectors toward the pulley: the encoders'), its
     pulley-end ``tension`` (the load cell's) and its unstretched ``length``: the forward
@@ -200,8 +201,8 @@ def hang(tangent: np.ndarray, tension: np.ndarray, length: np.ndarray, weight: n
     return chord
 
 
-def pull_at_attachment(tangent: np.ndarray, tension: np.ndarray, length: np.ndarray,
-                       weight: np.ndarray) -> np.ndarray:
+def pull_at_attachment(tangent: ArrayLike, tension: ArrayLike, length: ArrayLike,
+                       weight: ArrayLike) -> np.ndarray:
     """The force each cable puts on the payload (n x 3, world): its pulley-end pull
     ``T_B t_B`` less its own weight."""
     pull = np.asarray(tangent, dtype=float) * np.asarray(tension, dtype=float)[..., None]
@@ -209,39 +210,38 @@ def pull_at_attachment(tangent: np.ndarray, tension: np.ndarray, length: np.ndar
     return pull
 
 
-def pulley_tension(tension: np.ndarray, unit_z: np.ndarray, cable_weight: np.ndarray
+def pulley_tension(tension: ArrayLike, unit_z: ArrayLike, cable_weight: ArrayLike
                    ) -> np.ndarray:
     """The pulley-end tension that gives the attachment-end ``tension`` along a direction
     whose upward part is ``unit_z``, for a cable weighing ``cable_weight`` (N) in all:
     ``|T_A u_A + W z|``."""
-    t = np.asarray(tension, dtype=float)
-    return np.sqrt(np.maximum(t * t + 2.0 * t * unit_z * cable_weight + cable_weight**2, 0.0))
+    t, uz, w = _arrays(tension, unit_z, cable_weight)
+    return np.sqrt(np.maximum(t * t + 2.0 * t * uz * w + w * w, 0.0))
 
 
-def attachment_tension(tension: np.ndarray, unit_z: np.ndarray, cable_weight: np.ndarray
+def attachment_tension(tension: ArrayLike, unit_z: ArrayLike, cable_weight: ArrayLike
                        ) -> np.ndarray:
     """The inverse of :func:`pulley_tension`: the attachment-end tension along that
     direction that a pulley-end ``tension`` gives (0 where it cannot hold the cable up)."""
-    t = np.asarray(tension, dtype=float)
-    across = cable_weight**2 * (1.0 - unit_z * unit_z)
-    return np.maximum(-unit_z * cable_weight + np.sqrt(np.maximum(t * t - across, 0.0)), 0.0)
+    t, uz, w = _arrays(tension, unit_z, cable_weight)
+    return np.maximum(-uz * w + np.sqrt(np.maximum(t * t - w * w * (1.0 - uz * uz), 0.0)), 0.0)
 
 
-def sag_floor(chord: np.ndarray, weight: np.ndarray, sag: float | None,
+def sag_floor(chord: ArrayLike, weight: ArrayLike, sag: float | None,
               angle: float | None) -> np.ndarray:
     """The least tension (N) that keeps each cable's mid-span sag under ``sag`` (m) and its
     ends' turn off the chord under ``angle`` (rad), either None for no bound. ``chord``:
     n x 3, attachment to pulley. In the small-sag (parabolic) form: the sag across the chord
     is ``w c^2 cos(theta) / (8 T)`` and the ends' turn ``w c cos(theta) / (2 T)``, ``c`` the
     chord's length and ``theta`` its slope."""
-    chord = np.asarray(chord, dtype=float)
+    chord, w = np.asarray(chord, dtype=float), np.asarray(weight, dtype=float)
     level = np.hypot(chord[..., 0], chord[..., 1])  # c cos(theta)
     length = np.sqrt(np.einsum("...i,...i->...", chord, chord))
     floor = np.zeros(level.shape)
     if sag is not None:
-        floor = np.maximum(floor, weight * length * level / (8.0 * sag))
+        floor = np.maximum(floor, w * length * level / (8.0 * sag))
     if angle is not None:
-        floor = np.maximum(floor, weight * level / (2.0 * angle))
+        floor = np.maximum(floor, w * level / (2.0 * angle))
     return floor
 
 

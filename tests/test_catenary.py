@@ -113,14 +113,13 @@ def test_as_its_weight_goes_to_zero_the_cable_is_the_straight_elastic_line() -> 
 
 
 def test_the_jacobian_is_the_derivative_of_the_span() -> None:
-    args = (np.array([800.0, 50.0]), np.array([900.0, 30.0]), 30.0, STEEL[0], STEEL[1])
-    _, _, xh, xv, zh, zv = span_jacobian(*args)
-    for k, (dx, dz) in enumerate(((xh, zh), (xv, zv))):
-        step = np.array([1e-3, 1e-4])
-        plus = list(args)
-        minus = list(args)
-        plus[k], minus[k] = args[k] + step, args[k] - step
-        (x1, z1), (x0, z0) = span(*plus), span(*minus)
+    h, v = np.array([800.0, 50.0]), np.array([900.0, 30.0])
+    rest = (30.0, STEEL[0], STEEL[1])
+    _, _, xh, xv, zh, zv = span_jacobian(h, v, *rest)
+    step = np.array([1e-3, 1e-4])
+    for dx, dz, (x1, z1), (x0, z0) in (
+            (xh, zh, span(h + step, v, *rest), span(h - step, v, *rest)),
+            (xv, zv, span(h, v + step, *rest), span(h, v - step, *rest))):
         np.testing.assert_allclose(dx, (x1 - x0) / (2 * step), rtol=1e-5)
         np.testing.assert_allclose(dz, (z1 - z0) / (2 * step), rtol=1e-5)
 
