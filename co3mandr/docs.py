@@ -146,6 +146,14 @@ def rig_file_markdown() -> str:
                                 positive=True),
                  tables.Setting("modules.mobile", "sites", "value", "length",
                                 default="the base alone")]  # no shipped rig moves yet
+    settings += [tables.Setting("modules.cable", "mass", "quantity", "mass_per_length", 0.0,
+                                lo=0.0),
+                 tables.Setting("modules.cable", "ea", "quantity", "force",
+                                default="modulus x area", positive=True),
+                 tables.Setting("modules.cable", "modulus", "quantity", "pressure",
+                                default="from ea", positive=True),
+                 tables.Setting("modules.cable", "diameter", "quantity", "length",
+                                default="needed with modulus", positive=True)]
     lines = [HEADER.format(what="the rig loader's declarations (`schemas/rig.py`)"),
              "# Rig files", "",
              "A rig file is TOML. Quantities are SI numbers or strings with a unit "

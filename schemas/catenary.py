@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from schemas.rig import GRAVITY
+from schemas.units import GRAVITY
 
 TOLERANCE = 1e-9  # m: the inverse's end point error at which it stops
 ITERATIONS = 30  # Newton steps of the inverse, at the most (a cold start takes 5-12)
@@ -158,6 +158,21 @@ def end_forces(x: ArrayLike, z: ArrayLike, length: ArrayLike, weight: ArrayLike,
     return np.maximum(h, LEAST_H), v
 
 
+def track(x: ArrayLike, z: ArrayLike, length: ArrayLike, weight: ArrayLike, ea: ArrayLike,
+          guess: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """One Newton step of :func:`end_forces` from ``guess``, with no check: a loop's
+    (the sim's) that follows its cables from the last step's solution, where the ends move
+    a little a step (the error left is of the square of the step's)."""
+    x, z, length, w, ea = _arrays(x, z, length, weight, ea)
+    h, v = guess
+    sx, sz, a, b, c, d = span_jacobian(h, v, length, w, ea)
+    ex, ez = x - sx, z - sz
+    det = a * d - b * c
+    dh = (d * ex - b * ez) / det
+    return np.maximum(np.where(h + dh <= 0.0, 0.5 * h, h + dh), LEAST_H), \
+        v + (a * ez - c * ex) / det
+
+
 def _start(x: np.ndarray, z: np.ndarray, length: np.ndarray, w: np.ndarray,
            ea: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Newton's start: the straight elastic line where the chord is longer than the cable
@@ -176,14 +191,14 @@ def _start(x: np.ndarray, z: np.ndarray, length: np.ndarray, w: np.ndarray,
     return h, v
 
 
-def _level(vectors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Each vector's level length and its level unit (x where it has none)."""
-    level = np.hypot(vectors[..., 0], vectors[..., 1])
-    safe = np.where(level > 0.0, level, 1.0)
+def level(vectors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each vector's (``... x 3``) level length and its level unit (x where it has none)."""
+    flat = np.hypot(vectors[..., 0], vectors[..., 1])
+    safe = np.where(flat > 0.0, flat, 1.0)
     unit = np.stack([vectors[..., 0] / safe, vectors[..., 1] / safe,
-                     np.zeros_like(level)], axis=-1)
-    unit[level == 0.0] = (1.0, 0.0, 0.0)
-    return level, unit
+                     np.zeros_like(flat)], axis=-1)
+    unit[flat == 0.0] = (1.0, 0.0, 0.0)
+    return flat, unit
 
 
 def hang(tangent: ArrayLike, tension: ArrayLike, length: ArrayLike, weight: ArrayLike,
@@ -194,8 +209,8 @@ def hang(tangent: ArrayLike, tension: ArrayLike, length: ArrayLike, weight: Arra
     kinematics of one cable."""
     tangent = np.asarray(tangent, dtype=float)
     tension = np.asarray(tension, dtype=float)
-    level, unit = _level(tangent)
-    x, z = span(tension * level, tension * tangent[..., 2], length, weight, ea)
+    flat, unit = level(tangent)
+    x, z = span(tension * flat, tension * tangent[..., 2], length, weight, ea)
     chord = unit * x[..., None]
     chord[..., 2] = z
     return chord

@@ -16,8 +16,10 @@ from typing import Any
 
 import numpy as np
 
+from schemas.catenary import Cable
 from schemas.detectors import CableRules
 from schemas.frames import base_rotation, exit_point
+from schemas.units import GRAVITY
 
 DOF_NAMES = ("x", "y", "z", "rx", "ry", "rz")
 """Rows of the structure matrix: forces along x, y, z, then moments about x, y, z."""
@@ -28,7 +30,6 @@ DOF_PRESETS: dict[str, tuple[int, ...]] = {
     "6dof": (0, 1, 2, 3, 4, 5),  # a full rigid body
 }
 
-GRAVITY = 9.81
 SITE_TOLERANCE = 1e-3  # m: a place within this of a mobile base's site is that site
 CREW_TOLERANCE = 0.05  # m: how near its site's mark a crew sets a base down by hand (the
 # ``crew`` vehicle: the crew is told it with each order)
@@ -111,9 +112,10 @@ class Mobility:
 @dataclass(frozen=True, slots=True)
 class ModuleSpec:
     """One winch module: its cable exit point (``anchor``, world frame), its ``attachment``
-    (payload frame), tension limits (N), tension rate limit (N/s), drive, the axial stiffness
-    ``cable_ea`` (E*A, N: the cable stretches by tension / EA per metre) and its hardware
-    backend with that backend's options.
+    (payload frame), tension limits (N), tension rate limit (N/s), drive, its cable (the axial
+    stiffness ``cable_ea``, E*A, N: it stretches by tension / EA per metre; ``cable_mass``, its
+    mass per metre, kg/m: 0 is a weightless straight cable, more hangs as an elastic catenary,
+    :mod:`schemas.catenary`) and its hardware backend with that backend's options.
 
     Where it stands (its base pose): ``base`` (world, m), ``heading`` (rad, about z) and the
     ``tilt`` (roll, pitch, rad) of the ground under it; its cable exits at ``exit`` in its own
@@ -146,6 +148,12 @@ class ModuleSpec:
     exit: tuple[float, float, float] = (0.0, 0.0, 0.0)
     length_zero: float = 0.0
     mobility: Mobility | None = None
+    cable_mass: float = 0.0
+
+    @property
+    def cable(self) -> Cable:
+        """Its cable's make (:class:`schemas.catenary.Cable`)."""
+        return Cable(self.cable_mass, self.cable_ea)
 
     def tension_of(self, reading: float) -> float:
         """The tension (N) a reading of this module's load cell means (its calibration)."""
@@ -220,7 +228,9 @@ class Safety:
     them and with the rig file's as closely as they allow (a rest-only
     :func:`coordinator.calibration.calibrate`): a tape-measured rig's forward kinematics is
     then exact where the payload rests, and off near it only by the second order of the
-    tape's error.
+    tape's error. ``sag`` (m) and ``sag_angle`` (rad): each cable's floor is raised to the
+    least tension that keeps its mid-span sag, and its ends' turn off its chord, under them
+    (None: no bound; :func:`schemas.catenary.sag_floor`; only a cable with weight sags).
     """
 
     hold_after: float
@@ -236,6 +246,8 @@ class Safety:
     cable: CableRules = field(default_factory=CableRules)
     anchor_watch: bool = False
     align_at_rest: bool = True
+    sag: float | None = None
+    sag_angle: float | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -302,7 +314,9 @@ class SimSettings:
     """The simulated world: cable elasticity, sensors, ground and the payload's start pose.
 
     ``cable_ea`` (N): the simulated cables' true axial stiffness; None means each module's own
-    ``cable_ea`` (what the controller assumes), a value models a cable other than assumed.
+    ``cable_ea`` (what the controller assumes), a value models a cable other than assumed;
+    ``cable_mass`` (kg/m) likewise their true mass per metre (a cable with weight hangs as an
+    elastic catenary).
     The true winches and load cells may differ from the rig file's, as a real module's do:
     each load cell reads ``load_cell_scale`` times the tension plus ``load_cell_bias``; each
     winch's friction (Coulomb, breakaway, viscous, stiction band), torque constant, current
@@ -339,6 +353,7 @@ class SimSettings:
     imu_noise: float = 0.005
     odometry_error: float = 0.02
     odometry_drift: float = 0.005
+    cable_mass: float | None = None
 
 
 @dataclass(frozen=True, slots=True)

@@ -220,7 +220,7 @@ def _read_modules(top: Table, defaults: Mapping[str, Any]) -> tuple[ModuleSpec, 
             options = {**{k: v for k, v in raw_hardware.items() if k != "backend"}, **options}
         else:
             hardware = t.text("hardware", "sim")
-        cable_ea = t.quantity("cable_ea", "force", 5e4, positive=True)
+        cable_ea, cable_mass = _read_cable(t)
         source = t.text("tension_source", "load-cell", choices=TENSION_SOURCES)
         offset = t.quantity("load_cell_offset", "force", 0.0)
         scale = t.quantity("load_cell_scale", "ratio", 1.0, positive=True)
@@ -233,8 +233,47 @@ def _read_modules(top: Table, defaults: Mapping[str, Any]) -> tuple[ModuleSpec, 
         specs.append(ModuleSpec(module_id, anchor, attachment, t_min, t_max, rate, drive,  # type: ignore[arg-type]
                                 hardware, dict(options), cable_ea, source,
                                 computer if "computer" in entry else "", offset, scale,
-                                datasheet, base, heading, tilt, exit_, length_zero, mobility))
+                                datasheet, base, heading, tilt, exit_, length_zero, mobility,
+                                cable_mass))
     return tuple(specs)
+
+
+DENSEST = 2.0e4  # kg/m^3: no rope is denser than tungsten (19,300)
+STIFFEST = 1.0e12  # Pa: nor stiffer than diamond (about 1,100 GPa)
+
+
+def _read_cable(t: Table) -> tuple[float, float]:
+    """A module's cable: ``(EA, N; mass per metre, kg/m)`` from its ``[modules.cable]`` table
+    (``mass``, and ``ea`` or ``modulus`` with ``diameter``), or its ``cable_ea`` alone (a
+    weightless cable)."""
+    if "cable" not in t.data:
+        return t.quantity("cable_ea", "force", 5e4, positive=True), 0.0
+    raw = t.raw("cable", kind="table")
+    if not isinstance(raw, dict):
+        raise t.error("cable", "must be a table (mass, and ea or modulus with diameter)")
+    if "cable_ea" in t.data:
+        raise t.error("cable_ea", "is given twice: in the cable table (ea or modulus) too")
+    c = t.sub(t.where("cable"), raw)
+    mass = c.quantity("mass", "mass_per_length", 0.0, lo=0.0)
+    c.note("ea", "quantity", dimension="force", positive=True)
+    c.note("modulus", "quantity", dimension="pressure", positive=True)
+    c.note("diameter", "quantity", dimension="length", positive=True)
+    diameter = c.quantity("diameter", "length", positive=True) if "diameter" in raw else None
+    if "ea" in raw and "modulus" in raw:
+        raise c.error("modulus", "and ea both given: give one (ea = modulus x area)")
+    if "modulus" in raw:
+        if diameter is None:
+            raise c.error("diameter", "is missing: a modulus needs the rope's diameter")
+        modulus = c.quantity("modulus", "pressure", positive=True, hi=STIFFEST)
+        ea = modulus * math.pi * diameter**2 / 4.0
+    else:
+        ea = c.quantity("ea", "force", positive=True)
+    if diameter is not None and mass / (math.pi * diameter**2 / 4.0) > DENSEST:
+        raise c.error("mass", f"{mass:g} kg/m on a {diameter * 1e3:g} mm rope is "
+                      f"{mass / (math.pi * diameter**2 / 4.0):.0f} kg/m^3, denser than any "
+                      "rope can be: a mass per metre, not per length of the span?")
+    c.finish()
+    return ea, mass
 
 
 def _read_placement(t: Table, entry: Mapping[str, Any]) -> tuple[
@@ -396,6 +435,8 @@ def _read_safety(t: Table, rates: Rates) -> Safety:
         follow_error_time=t.quantity("follow_error_time", "time", 0.3, positive=True),
         anchor_watch=t.boolean("anchor_watch", False),
         align_at_rest=t.boolean("align_at_rest", True),
+        sag=_optional(t, "cable_sag", "length"),
+        sag_angle=_optional(t, "cable_sag_angle", "angle"),
         # a taut cable's transients dip well under the floor (10 N after a fast 80 -> 30 N
         # step, 4.5 N in a lift on a loaded machine); a cut cable reads its load cell's
         # noise, about 0.3 N
@@ -484,10 +525,8 @@ def _read_amplify(t: Table) -> AmplifySettings:
 
 
 def _read_sim(t: Table, payload: Payload) -> SimSettings:
-    t.note("cable_ea", "quantity", dimension="force", positive=True)  # read only where given
     s = SimSettings(
-        cable_ea=t.quantity("cable_ea", "force", positive=True) if "cable_ea" in t.data
-        else None,
+        cable_ea=_optional(t, "cable_ea", "force"),
         cable_damping_ratio=t.quantity("cable_damping_ratio", "ratio", 0.05, lo=0.0, hi=2.0),
         load_cell_noise=t.quantity("load_cell_noise", "force", 0.3, lo=0.0),
         load_cell_bias=t.quantity("load_cell_bias", "force", 0.0),
@@ -509,6 +548,15 @@ def _read_sim(t: Table, payload: Payload) -> SimSettings:
         imu_noise=t.quantity("imu_noise", "acceleration", 0.005, lo=0.0),
         odometry_error=t.quantity("odometry_error", "ratio", 0.02, lo=0.0, hi=0.5),
         odometry_drift=t.quantity("odometry_drift", "angle", 0.005, lo=0.0, hi=0.5),
+        cable_mass=_optional(t, "cable_mass", "mass_per_length", positive=False),
     )
     t.finish()
     return s
+
+
+def _optional(t: Table, key: str, dimension: str, positive: bool = True) -> float | None:
+    """A quantity read only where given (None where not)."""
+    t.note(key, "quantity", dimension=dimension, positive=positive, lo=0.0)
+    if key not in t.data:
+        return None
+    return t.quantity(key, dimension, positive=positive, lo=0.0)

@@ -5,11 +5,15 @@ from __future__ import annotations
 import math
 import re
 
+GRAVITY = 9.81
+
 # dimension -> unit spelling -> factor to SI. Spellings are compared after normalisation:
 # spaces and middle dots become "*", "²" becomes "^2".
 UNITS: dict[str, dict[str, float]] = {
     "length": {"m": 1.0, "cm": 1e-2, "mm": 1e-3},
     "mass": {"kg": 1.0, "g": 1e-3},
+    "mass_per_length": {"kg/m": 1.0, "g/m": 1e-3},
+    "pressure": {"Pa": 1.0, "MPa": 1e6, "GPa": 1e9},
     "force": {"N": 1.0, "kN": 1e3},
     "force_rate": {"N/s": 1.0, "kN/s": 1e3},
     "force_accel": {"N/s^2": 1.0, "kN/s^2": 1e3},

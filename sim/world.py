@@ -5,6 +5,12 @@ wrench and ground contact, optionally held to the x-z plane. Cable ``i`` runs fr
 ``a_i`` to the attachment ``p + R b_i``; it is elastic with damping (``EA / L0`` per metre of
 stretch) and goes slack when shorter than its unstretched length ``L0``: it never pushes.
 
+A cable with weight (its module's ``[modules.cable] mass``, or ``[sim] cable_mass``) hangs
+as Irvine's elastic catenary (:mod:`schemas.catenary`) of unstretched length ``L0``, followed
+from step to step by a Newton step of its inverse: its load cell reads the pulley-end tension,
+its direction encoders see the pulley-end tangent, and the payload feels the attachment-end
+pull; the damping acts along the chord. With no weight it is the straight line above.
+
 Winch, in cable coordinates (``s`` = cable paid out, m; tension pulls it out, the motor reels it
 in): ``m_eff s'' = T - F_motor - friction``, ``F_motor = kt i ratio / r``, ``m_eff`` the rotor and
 drum inertia reflected to the cable; viscous plus Coulomb friction, with a stiction band inside
@@ -31,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from schemas import catenary
 from schemas.frames import (
     base_rotations,
     exit_point,
@@ -220,6 +227,10 @@ class World:
         self.stiction_band = np.array([d.stiction_band for d in drives])
         # the true cables: the sim's own value, or each module's (what its controller assumes)
         self.ea = np.array([rig.sim.cable_ea or m.cable_ea for m in rig.modules])
+        # N/m: the true cables' weight per metre (with any, they hang: _HangingStep)
+        self.weight = GRAVITY * np.array([m.cable_mass if rig.sim.cable_mass is None
+                                          else rig.sim.cable_mass for m in rig.modules])
+        self._hanging: tuple[np.ndarray, np.ndarray] | None = None  # (H, V) of the last step
         n = len(self.ids)
         self.paid_out = self.geometry()[2].copy()  # s: unstretched cable paid out, m
         self.speed = np.zeros(n)  # ds/dt, m/s (positive: paying out)
@@ -433,8 +444,17 @@ class World:
             self._lag = (h, [1.0 - math.exp(-h / lag) for lag in self.current_lag.tolist()])
         return self._lag[1]
 
+    @property
+    def hangs(self) -> bool:
+        """Whether any cable has weight (then every one is an elastic catenary)."""
+        return bool(np.any(self.weight > 0.0))
+
     def cable_tensions(self) -> np.ndarray:
-        """Each cable's tension now: elastic plus damping when stretched, zero when slack."""
+        """Each cable's tension now at its module (the load cell's): elastic plus damping when
+        stretched, zero when slack or cut."""
+        if self.hangs:
+            step = _HangingStep(self)
+            return np.asarray(step.tensions(*step.geometry()))
         return self._tensions(*self.geometry())
 
     def step(self, dt: float) -> None:
@@ -445,7 +465,9 @@ class World:
         the step's start and written at its end, so that whatever changes them between two
         steps (a fault, a test) is seen."""
         n = self.rig.sim.substeps
-        (_ArrayStep if len(self.ids) >= VECTOR_FROM else _Step)(self).run(dt / n, n)
+        kind = _HangingStep if self.hangs else \
+            _ArrayStep if len(self.ids) >= VECTOR_FROM else _Step
+        kind(self).run(dt / n, n)
         if self._creep:
             self._creep_bases(dt)
         if self._driving:
@@ -559,7 +581,12 @@ class _Step:
         w.tensions, w.t = np.array(tensions), self.t
         if not w.fixed:
             w.accel = np.array(accel)
-        w._units = np.array(geometry[0])
+        w._units = self.directions(geometry)
+
+    def directions(self, geometry: tuple[Any, Any, Any]) -> np.ndarray:
+        """What the direction encoders see after the step: each cable's unit vector from its
+        attachment toward its exit point (at the exit point)."""
+        return np.array(geometry[0])
 
     def geometry(self) -> tuple[list[list[float]], list[list[float]], list[float]]:
         """Per cable: unit vector toward the exit point, lever arm ``R b``, length."""
@@ -752,6 +779,50 @@ class _ArrayStep(_Step):
     def cable_wrench(units: Any, levers: Any, tensions: Any) -> list[float]:
         pull = units * tensions[:, None]
         return [*pull.sum(axis=0).tolist(), *np.cross(levers, pull).sum(axis=0).tolist()]
+
+
+class _HangingStep(_ArrayStep):
+    """One :meth:`World.step` over arrays with cables that hang (:mod:`schemas.catenary`):
+    each substep follows every cable's end forces by a Newton step from the last, and the
+    payload feels the attachment-end pulls (the pulley-end tension is the winch's)."""
+
+    def __init__(self, w: World) -> None:
+        super().__init__(w)
+        self._pull = np.zeros((len(w.ids), 3))
+        self._tangent = np.array(w._units, dtype=float)
+
+    def tensions(self, units: Any, levers: Any, lengths: Any) -> Any:
+        w = self.w
+        chord = units * lengths[:, None]  # attachment to exit point
+        flat, across = catenary.level(chord)
+        s = np.asarray(self.s)
+        if w._hanging is None:
+            h, v = catenary.end_forces(flat, chord[:, 2], s, w.weight, w.ea)
+        else:
+            h, v = catenary.track(flat, chord[:, 2], s, w.weight, w.ea, w._hanging)
+            if not (np.all(np.isfinite(h)) and np.all(np.isfinite(v))):
+                h, v = catenary.end_forces(flat, chord[:, 2], s, w.weight, w.ea)
+        w._hanging = (h, v)
+        pulley = np.hypot(h, v)
+        point = np.asarray(self.v) + np.cross(np.asarray(self.om), levers)
+        lengthening = -np.einsum("ij,ij->i", units, point)
+        k = w.ea / np.maximum(s, 1e-3)
+        damped = np.maximum(pulley + w._damping_factor * np.sqrt(k)
+                            * (lengthening - self.speed), 0.0)
+        damped = np.where(w.cut, 0.0, damped)
+        scale = damped / pulley
+        self._tangent = across * (h / pulley)[:, None]
+        self._tangent[:, 2] = v / pulley
+        self._pull = across * (h * scale)[:, None]
+        self._pull[:, 2] = (v - w.weight * s) * scale
+        return damped
+
+    def cable_wrench(self, units: Any, levers: Any, tensions: Any) -> list[float]:  # type: ignore[override]
+        pull = self._pull
+        return [*pull.sum(axis=0).tolist(), *np.cross(levers, pull).sum(axis=0).tolist()]
+
+    def directions(self, geometry: tuple[Any, Any, Any]) -> np.ndarray:
+        return self._tangent.copy()
 
 
 VECTOR_FROM = 40  # cables from which a world step runs over arrays, not plain floats
