@@ -103,18 +103,18 @@ class Allocation:
         return self.solver.solve(J[rows], self.pid.gravity[rows], lo, hi,
                                  members=ids).feasible
 
-    def setpoints(self, states: Sequence[ModuleState], result: TensionResult, safe: bool,
+    def setpoints(self, states: Sequence[ModuleState], tensions: np.ndarray, safe: bool,
                   stamp: float) -> list[TensionSetpoint]:
-        """One setpoint per member (its newest state, in the QP's order): the QP's tension,
-        stepped no more than ``setpoint_step_max`` from the last one since it joined (the
-        agents rate-limit too); ``safe``: lock at what each module tracks. ``stamp``: the
-        time the setpoints carry."""
+        """One setpoint per member (its newest state, in the QP's order): the QP's tension
+        (at its pulley: :meth:`coordinator.sag.Cables.at_pulleys`), stepped no more than
+        ``setpoint_step_max`` from the last one since it joined (the agents rate-limit too);
+        ``safe``: lock at what each module tracks. ``stamp``: the time the setpoints carry."""
         step_max = self.rig.safety.setpoint_step_max
         mode = SetpointMode.SAFE if safe else SetpointMode.ACTIVE
         self.seq += 1
         out = []
         for k, state in enumerate(states):
-            tension = float(state.tension_cmd if safe else result.tensions[k])
+            tension = float(state.tension_cmd if safe else tensions[k])
             last = self.commanded.get(state.id)
             if last is not None and not safe:
                 tension = min(max(tension, last - step_max), last + step_max)

@@ -38,6 +38,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from coordinator.estimator import estimated_dof
+from schemas import catenary
 from schemas.frames import base_rotations, exit_point, rpy_to_matrices, rpy_to_matrix
 from schemas.rig import GRAVITY, Rig
 
@@ -48,6 +49,7 @@ PRIOR_TILT = math.radians(10.0)  # a base's tilt, before its IMU is read
 TILT_SIGMA = 1e-4  # rad: one tilt reading (the agent's low-passed IMU, averaged at a pose)
 FORCE_SIGMA = 1.0  # N: a still payload's balance of forces (load cells, friction, its swing)
 MOMENT_SIGMA = 0.2  # N m: and of moments about its COM
+PRIOR_CABLE = 1.0  # kg/m: a cable's mass per metre, where it is estimated (weak on purpose)
 PER_MODULE = 7  # each module's unknowns: base (3), heading, length zero, tilt (2)
 PRIORS = (PRIOR_BASE,) * 3 + (PRIOR_HEADING, PRIOR_ZERO, PRIOR_TILT, PRIOR_TILT)
 LENGTH_SIGMA = 0.001  # m: a cable's length reading at rest (drum counts, stretch, swing)
@@ -86,8 +88,9 @@ class PoseReadings:
 
 @dataclass(frozen=True, slots=True)
 class ModuleEstimate:
-    """One module's estimate and its 3-sigma bounds (m, rad, m), and its residuals' RMS
-    (length, m; direction, rad)."""
+    """One module's estimate and its 3-sigma bounds (m, rad, m), its residuals' RMS
+    (length, m; direction, rad) and, where :func:`calibrate` estimated it, its cable's mass
+    per metre (kg/m) with its 3-sigma bound."""
 
     id: str
     base: tuple[float, float, float]
@@ -99,6 +102,8 @@ class ModuleEstimate:
     length_zero_3sigma: float
     length_rms: float
     direction_rms: float
+    cable_mass: float | None = None  # kg/m, where it was estimated
+    cable_mass_3sigma: float | None = None
 
 
 @dataclass(slots=True)
@@ -156,9 +161,10 @@ class ReadingsProblem:
     """The least-squares problem of :func:`calibrate` over a set of readings."""
 
     def __init__(self, rig: Rig, modules: Sequence[str], poses: Sequence[PoseReadings],
-                 rest: PoseReadings, statics: bool = True) -> None:
+                 rest: PoseReadings, statics: bool = True, cables: bool = False) -> None:
         self.rig = rig
         self.statics = statics
+        self.cables = cables
         self.ids = list(modules)
         self.specs = [rig.module(m) for m in self.ids]
         index = {m: i for i, m in enumerate(self.ids)}
@@ -175,8 +181,10 @@ class ReadingsProblem:
         self.tension = np.array([o[2].tension for o in obs], dtype=float)
         self.weight = rig.payload.mass * GRAVITY
         self.wrench_sigma = np.array([FORCE_SIGMA] * 3 + [MOMENT_SIGMA] * 3)
-        stretch = np.array([o[2].tension / self.specs[o[0]].cable_ea for o in obs])
-        self.stretch = 1.0 + np.maximum(stretch, 0.0)
+        self.ea = np.array([self.specs[o[0]].cable_ea for o in obs])
+        self.stretch = 1.0 + np.maximum(self.tension / self.ea, 0.0)
+        self.start_mass = np.array([s.cable_mass for s in self.specs])
+        self.hangs = cables or bool(np.any(self.start_mass > 0.0))
         tilt = np.array([o[2].tilt for o in obs], dtype=float)
         self.tilt = tilt
         self.exit = np.array([self.specs[i].exit for i in self.module], dtype=float)
@@ -197,7 +205,10 @@ class ReadingsProblem:
 
     @property
     def size(self) -> int:
-        return PER_MODULE * self.n_modules + len(self.free) * self.n_poses
+        """The unknowns: the modules' (:data:`PER_MODULE` each), the poses' and, where they
+        are estimated, the cables' masses per metre (last)."""
+        return PER_MODULE * self.n_modules + len(self.free) * self.n_poses + \
+            (self.n_modules if self.cables else 0)
 
     def x0(self) -> np.ndarray:
         """The unknowns at the rig file's values (the poses at those sent to)."""
@@ -206,16 +217,26 @@ class ReadingsProblem:
         m[:, :3], m[:, 3], m[:, 5:] = self.start_base, self.start_heading, self.start_tilt
         full = np.zeros((self.n_poses, 6))
         full[:, :3] = self.start_positions
-        x[PER_MODULE * self.n_modules:] = full[:, self.free].ravel()
+        x[PER_MODULE * self.n_modules:self._cables_at] = full[:, self.free].ravel()
+        if self.cables:
+            x[self._cables_at:] = self.start_mass
         return x
+
+    @property
+    def _cables_at(self) -> int:
+        return PER_MODULE * self.n_modules + len(self.free) * self.n_poses
+
+    def masses(self, x: np.ndarray) -> np.ndarray:
+        """Each module's cable mass per metre (kg/m): estimated, or its rig file's."""
+        return x[self._cables_at:] if self.cables else self.start_mass
 
     def unpack(self, x: np.ndarray) -> tuple[np.ndarray, ...]:
         m = x[:PER_MODULE * self.n_modules].reshape(self.n_modules, PER_MODULE)
         base = m[:, :3]
         full = np.zeros((self.n_poses, 6))
         full[:, :3] = self.start_positions
-        full[:, self.free] = x[PER_MODULE * self.n_modules:].reshape(self.n_poses,
-                                                                     len(self.free))
+        full[:, self.free] = x[PER_MODULE * self.n_modules:self._cables_at].reshape(
+            self.n_poses, len(self.free))
         return base, m[:, 3], m[:, 4], m[:, 5:], full[:, :3], full[:, 3:]
 
     @property
@@ -243,12 +264,28 @@ class ReadingsProblem:
         attach = p_pose + np.einsum("nij,nj->ni", r_pose, self.attachment)
         d = exits - attach
         dist = np.linalg.norm(d, axis=1)
-        r_len = (dist - (self.length + zero[i] * self.stretch)) / self.s_len
         u_pred = np.einsum("nji,nj->ni", r_base, d / dist[:, None])  # R' d / |d|
-        r_dir = (u_pred - self.u) / self.s_dir
+        if self.hangs:  # the chord each reading means (schemas.catenary), in its base's frame
+            weight = GRAVITY * self.masses(x)[i]
+            unstretched = self.length / self.stretch + zero[i]
+            tangent = np.einsum("nij,nj->ni", r_base, self.u)
+            chord = catenary.hang(tangent, np.maximum(self.tension, 1.0), unstretched, weight,
+                                  self.ea)
+            size = np.linalg.norm(chord, axis=1)
+            seen = np.einsum("nji,nj->ni", r_base, chord / size[:, None])
+            r_len = (dist - size) / self.s_len
+            # the pull at the attachment: the geometric chord turned by the sag the reading
+            # shows, less the cable's weight
+            pull = self.tension[:, None] * (d / dist[:, None] + tangent
+                                            - chord / size[:, None])
+            pull[:, 2] -= weight * unstretched
+        else:
+            seen = self.u
+            r_len = (dist - (self.length + zero[i] * self.stretch)) / self.s_len
+            pull = (self.tension / dist)[:, None] * d
+        r_dir = (u_pred - seen) / self.s_dir
         r_tilt = (tilt[i] - self.tilt) / TILT_SIGMA
         # a still payload: its cables' pull and moment about its COM balance its weight
-        pull = (self.tension / dist)[:, None] * d
         wrench = np.zeros((self.n_poses, 6))
         np.add.at(wrench, kk[moved], np.hstack([pull, np.cross(attach - p_pose, pull)])[moved])
         wrench[:, 2] -= self.weight
@@ -256,18 +293,24 @@ class ReadingsProblem:
             else np.zeros((0,))
         prior = [((base - self.start_base) / PRIOR_BASE).ravel(),
                  (heading - self.start_heading) / PRIOR_HEADING, zero / PRIOR_ZERO,
-                 ((tilt - self.start_tilt) / PRIOR_TILT).ravel()]
+                 ((tilt - self.start_tilt) / PRIOR_TILT).ravel(),
+                 (self.masses(x) - self.start_mass) / PRIOR_CABLE if self.cables
+                 else np.zeros(0)]
         return np.concatenate([r_len, r_dir.ravel(), r_tilt.ravel(), r_statics.ravel(),
                                *prior])
 
 
 def calibrate(rig: Rig, rest: PoseReadings, poses: Sequence[PoseReadings],
-              modules: Sequence[str] | None = None, statics: bool = True) -> Calibration:
+              modules: Sequence[str] | None = None, statics: bool = True,
+              cables: bool = False) -> Calibration:
     """Every module's base position and heading and its length zero from its readings at rest
     (``rest``: the world frame's pose) and at ``poses`` (see the module's docstring).
     By hand (``statics`` False: a person's hand carries part of the weight, so a still pose's
     cables need not balance it), the balance is left out, and with it what tells a 6-DoF
-    rig's turn about the vertical from its poses' (see docs/design.md, "By hand")."""
+    rig's turn about the vertical from its poses' (see docs/design.md, "By hand").
+    ``cables``: each cable's mass per metre is estimated too (issue 32): it tells in the
+    balance of a still pose (the cables' weight at their attachments) and in the turn of
+    each cable's end off its chord, both more for a long, lightly loaded cable."""
     ids = list(modules or rig.module_ids)
     seen = set(rest.readings)
     for p in poses:
@@ -275,7 +318,7 @@ def calibrate(rig: Rig, rest: PoseReadings, poses: Sequence[PoseReadings],
     missing = [m for m in ids if m not in seen]
     if missing:
         raise ValueError(f"no readings of module(s) {', '.join(missing)}")
-    problem = ReadingsProblem(rig, ids, poses, rest, statics)
+    problem = ReadingsProblem(rig, ids, poses, rest, statics, cables)
     started = time.process_time()
     result = least_squares(problem.residuals, problem.x0(), method="lm", x_scale="jac",
                            xtol=1e-10, ftol=1e-10, max_nfev=100 * problem.size)
@@ -288,8 +331,10 @@ def calibrate(rig: Rig, rest: PoseReadings, poses: Sequence[PoseReadings],
     scale = max(float(data @ data) / dof, 1.0)
     cov = np.linalg.pinv(info) * scale
     base, heading, zero, tilt, _, _ = problem.unpack(result.x)
-    sigma = np.sqrt(np.maximum(np.diag(cov), 0.0))[:PER_MODULE * problem.n_modules].reshape(
-        -1, PER_MODULE)
+    deviation = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    sigma = deviation[:PER_MODULE * problem.n_modules].reshape(-1, PER_MODULE)
+    masses = problem.masses(result.x)
+    mass_sigma = deviation[problem._cables_at:] if cables else None
     # the condition of what the readings alone say of the modules (the poses taken out)
     m = PER_MODULE * problem.n_modules
     data_jac = jac[:n_data]
@@ -311,5 +356,7 @@ def calibrate(rig: Rig, rest: PoseReadings, poses: Sequence[PoseReadings],
             float(3.0 * sigma[i, 3]), float(3.0 * sigma[i, 4]),
             float(np.sqrt(np.mean(lengths**2))) if lengths.size else math.nan,
             float(np.sqrt(np.mean(np.sum(directions**2, axis=1)))) if directions.size
-            else math.nan)
+            else math.nan,
+            float(masses[i]) if cables else None,
+            float(3.0 * mass_sigma[i]) if mass_sigma is not None else None)
     return Calibration(out, len(poses), condition, math.sqrt(scale), solve_s, result.nfev)

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from coordinator import report
 from coordinator.allocation import Allocation
 from coordinator.anchorwatch import AnchorWatch
 from coordinator.carry import Carry
@@ -40,6 +41,7 @@ from coordinator.moves import Phase
 from coordinator.placement import Placement, RestPose
 from coordinator.qp import TensionResult
 from coordinator.relocation import Relocation
+from coordinator.sag import Cables
 from coordinator.workspace import Reach
 from schemas.frames import matrix_to_quat, quat4, quat_to_matrix, rpy_to_matrix, vec3
 from schemas.messages import (
@@ -69,12 +71,6 @@ class CycleOutput:
     drives: list[BaseDrive] = field(default_factory=list)
     """A relocation's or a glide's orders to modules' bases, each once
     (``co3mandr/R/module/ID/drive``)."""
-
-
-def _six(rows: tuple[int, ...], values: np.ndarray) -> tuple[float, ...]:
-    out = np.zeros(6)
-    out[list(rows)] = values
-    return tuple(float(x) for x in out)
 
 
 class CoordinatorCore:
@@ -140,11 +136,12 @@ class CoordinatorCore:
 
     def on_odometry(self, module_id: str, odometry: Odometry) -> None:
         """A mobile base's odometry (the relocation or glide in progress follows it)."""
-        for move in self._moves():
+        for move in self.moves():
             if module_id in move.modules:
                 move.on_odometry(odometry)
 
-    def _moves(self) -> list[Relocation | Glide]:  # the relocation or glide under way
+    def moves(self) -> list[Relocation | Glide]:
+        """The relocation or glide under way (none, one or both)."""
         return [m for m in (self.relocation, self.glide) if m is not None]
 
     def on_estop(self, engage: bool) -> None:
@@ -199,19 +196,20 @@ class CoordinatorCore:
         states = self.membership.states(ids)
         if self._at_rest(ids, states, now):
             return out  # the members hold their floor: the rest pose's readings (no setpoint)
-        source = self.estimate(ids, states, now)
+        cables = self.placement.cables(ids, states)
+        source = self.estimate(ids, cables, now)
         if self.relocation is not None or self.glide is not None:
             self._move_bases(now, out)
         if self.watching and self.director.source is not None:
             placed = self.membership.placed(ids)  # a base moving by plan is no fault
             if self.glide is not None:
                 placed = tuple(i for i in placed if i not in self.glide.modules)
-            self.watch_anchors(placed, [s for s in states if s.id in placed], now)
-        J = self.desired_wrench(ids, states, now, dt)
-        self.decide_mode(J, ids, now)
-        out.result = self.solve(J, ids, now)
+            self.watch_anchors(placed, states, cables, now)
+        J = self.desired_wrench(ids, cables, now, dt)
+        self.decide_mode(J, ids, cables, now)
+        out.result = self.solve(J, ids, cables, now)
         out.setpoints = self.allocation.setpoints(
-            states, out.result, self.mode is CoordinatorMode.SAFE,
+            states, cables.at_pulleys(out.result.tensions), self.mode is CoordinatorMode.SAFE,
             now if stamp is None else stamp)
         out.payload = self.payload_state(source)
         if self.carry is not None:
@@ -222,7 +220,7 @@ class CoordinatorCore:
         """The relocation's or glide's cycle while the rig runs: its orders to its bases go
         out once each; once done it is over (a stuck one stays: a relocated module held at
         its floor, glided bases where their odometry has them)."""
-        for move in self._moves():
+        for move in self.moves():
             done = self.mode is CoordinatorMode.ACTIVE and move.step(now) is Phase.DONE
             if done and move is self.relocation:
                 self.relocation = None
@@ -254,42 +252,42 @@ class CoordinatorCore:
             self.placement.align_at_rest(self.rest.readings())
         return False
 
-    def estimate(self, ids: tuple[str, ...], states: list[ModuleState],
-                 now: float) -> PoseSource:
+    def estimate(self, ids: tuple[str, ...], cables: Cables, now: float) -> PoseSource:
         """Update the pose estimate: fresh motion capture when the rig uses it, otherwise
-        forward kinematics from the members' cables."""
+        forward kinematics from the members' cables (their chords)."""
         if self.pose_source is PoseSource.MOCAP and \
                 now - self._mocap_t <= self.rig.safety.mocap_timeout:
             return PoseSource.MOCAP
         placed = self.membership.placed(ids)  # a moving base's exit point is not known
         if placed != ids and len(placed) >= 2:
-            ids, states = placed, [s for s in states if s.id in placed]
+            ids, cables = placed, cables.subset([ids.index(i) for i in placed])
         anchors, attachments = self.placement.of(ids)
-        self.estimator.update(anchors, attachments, self.placement.lengths(states),
-                              self.placement.units_of(ids), now)
+        self.estimator.update(anchors, attachments, cables.lengths, cables.units, now)
         return PoseSource.FK
 
-    def watch_anchors(self, ids: tuple[str, ...], states: list[ModuleState],
+    def watch_anchors(self, ids: tuple[str, ...], states: list[ModuleState], cables: Cables,
                       now: float) -> None:
-        """The anchor watch's cycle (:mod:`coordinator.anchorwatch`): a module that moved holds
-        the payload; once its exit point is re-estimated, its base is moved there and the
-        motion stopped resumes (:meth:`MotionDirector.resume_after_watch`)."""
+        """The anchor watch's cycle (:mod:`coordinator.anchorwatch`) over the members ``ids``
+        of the cycle's ``states`` and ``cables``: a module that moved holds the payload; once
+        its exit point is re-estimated, its base is moved there and the motion stopped
+        resumes (:meth:`MotionDirector.resume_after_watch`)."""
+        keep = [k for k, s in enumerate(states) if s.id in ids]
+        watched = cables.subset(keep)
         anchors, attachments = self.placement.of(ids)
         verdict = self.watch.update(
-            now, ids, anchors, attachments, self.placement.lengths(states),
-            self.placement.units_of(ids), [s.tilt for s in states],
-            self.estimator.position, self.estimator.rotation)
+            now, ids, anchors, attachments, watched.lengths, watched.units,
+            [states[k].tilt for k in keep], self.estimator.position, self.estimator.rotation)
         if verdict.moved:
             self.director.stop_for_watch(now)
         elif verdict.reestimated and verdict.anchor is not None:
             self.placement.move_exit(verdict.reestimated, verdict.anchor)
             self.director.resume_after_watch(now)
 
-    def desired_wrench(self, ids: tuple[str, ...], states: list[ModuleState], now: float,
+    def desired_wrench(self, ids: tuple[str, ...], cables: Cables, now: float,
                        dt: float) -> np.ndarray:
-        """The structure matrix of the members (6 x n, from their measured unit vectors) and,
-        as side effects, the external wrench estimate and ``Wdes``: gravity plus the pose PID
-        toward the wrench source's reference."""
+        """The structure matrix of the members (6 x n, from their cables' pulls at the
+        payload) and, as side effects, the external wrench estimate and ``Wdes``: gravity
+        plus the pose PID toward the wrench source's reference."""
         director, allocation = self.director, self.allocation
         if director.source is None:  # first cycle with members: lift from where it is
             allocation.pid.reset()
@@ -297,41 +295,44 @@ class CoordinatorCore:
         elif director.lost:  # members again after none: go on from where the payload is
             director.resume(now)
         levers = self.placement.of(ids)[1] @ self.estimator.rotation.T
-        J = structure_matrix_from_units(self.placement.units_of(ids), levers)
+        J = structure_matrix_from_units(cables.pulls, levers)
         self._J = (ids, J)
         self._held = self.membership.held_wrench(now)
-        allocation.estimate_external(J, np.array([s.tension for s in states]), self._held,
-                                     self.estimator.velocity, dt)
+        allocation.estimate_external(J, cables.tensions, self._held, self.estimator.velocity,
+                                     dt)
         ref = director.reference_now(now, dt, allocation.external)
         assert director.source is not None
         allocation.desire(ref, self.estimator, dt, integrate=director.source.done(now))
         return J
 
-    def decide_mode(self, J: np.ndarray, ids: tuple[str, ...], now: float) -> None:
+    def decide_mode(self, J: np.ndarray, ids: tuple[str, ...], cables: Cables,
+                    now: float) -> None:
         """SAFE on an e-stop; out of SAFE once released and the members can carry the weight
         again: every member is ramped in anew from what it holds, and the target starts from
         where the payload is (no tension jump, no lunge)."""
         if self.estopped:
             self._enter(Event.ESTOP, now, ids)
         elif self.mode is CoordinatorMode.SAFE:
-            if self.can_carry(J, ids):
+            if self.can_carry(J, ids, cables):
                 self._enter(Event.CAN_CARRY, now, ids)
         else:
             self._enter(Event.MEMBERS, now, ids)
 
-    def solve(self, J: np.ndarray, ids: tuple[str, ...], now: float) -> TensionResult:
-        """The tension QP over the members' bounds (ramping in or out); SAFE when the answer
-        is infeasible and the members could not carry the weight even with full bounds."""
-        lo, hi = self.membership.bounds(ids, now)
+    def solve(self, J: np.ndarray, ids: tuple[str, ...], cables: Cables,
+              now: float) -> TensionResult:
+        """The tension QP (at the attachments) over the members' bounds (ramping in or out;
+        their cables' sag floors); SAFE when the answer is infeasible and the members could
+        not carry the weight even with full bounds."""
+        lo, hi = cables.bounds(*self.membership.bounds(ids, now))
         result = self.allocation.solve(J, self._held, lo, hi, ids)
         if self.mode is CoordinatorMode.ACTIVE and not result.feasible and \
-                not self.can_carry(J, ids):
+                not self.can_carry(J, ids, cables):
             self._enter(Event.CANNOT_CARRY, now, ids)
         return result
 
-    def can_carry(self, J: np.ndarray, ids: tuple[str, ...]) -> bool:
+    def can_carry(self, J: np.ndarray, ids: tuple[str, ...], cables: Cables) -> bool:
         """Whether the members could hold the payload's weight with their full bounds."""
-        lo, hi = self.membership.full_bounds(ids)
+        lo, hi = cables.bounds(*self.membership.full_bounds(ids))
         return self.allocation.can_carry(J, lo, hi, ids)
 
     def _enter(self, event: Event, now: float, ids: tuple[str, ...]) -> None:
@@ -342,7 +343,7 @@ class CoordinatorCore:
             return
         self.mode = CoordinatorMode(edge.target)
         if self.mode is CoordinatorMode.SAFE:
-            for move in self._moves():
+            for move in self.moves():
                 move.stop(now)  # its bases stop where they are
         if edge.action is Action.LOSE:
             self.director.lost = self.director.source is not None
@@ -357,7 +358,7 @@ class CoordinatorCore:
                 self.allocation.forget(module_id)
             self.allocation.pid.reset()
             self.director.lift(now)
-            for move in self._moves():
+            for move in self.moves():
                 move.release(now)
 
     # ------------------------------------------------------------------ outputs
@@ -377,44 +378,8 @@ class CoordinatorCore:
     def status(self, now: float, qp_hz: float = 0.0, cycle_us: float = 0.0, clock: str = "",
                realtime_factor: float = 0.0, qp_target: float = 0.0,
                late_cycles: int = 0, rig_time: float = 0.0) -> CoordinatorStatus:
-        """The coordinator's summary for its status topic (``clock``, ``realtime_factor``,
-        ``qp_target``, ``late_cycles`` and ``rig_time``: its process's, which the core does
-        not know)."""
-        members, director, allocation = self.membership, self.director, self.allocation
-        ids = members.active
-        r = allocation.last_result if ids else None
-        rows = self.rig.dof
-        zeros = (0.0,) * 6
-        ref = director.reference
-        target = ref.position if ref is not None else director.goal
-        target_rotation = ref.rotation if ref is not None else director.goal_rotation
-        distance, angle = director.errors()
-        modes = tuple(str(s.mode) if (s := members.members[i].state) is not None else "?"
-                      for i in ids)
-        placed = self.placement
-        return CoordinatorStatus(
-            epoch=self.epoch, mode=self.mode, members=ids,
-            tensions=tuple(allocation.commanded.get(i, 0.0) for i in ids),
-            wrench_des=tuple(float(x) for x in allocation.wrench_des),
-            wrench=_six(rows, r.wrench) if r is not None else zeros,
-            residual=_six(rows, r.residual) if r is not None else zeros,
-            feasible=bool(r.feasible) if r is not None else False,
-            solve_us=float(allocation.last_result.solve_us)
-            if allocation.last_result is not None else 0.0,
-            seq=allocation.seq, qp_hz=qp_hz, cycle_us=cycle_us, pose_error=distance,
-            position=vec3(self.estimator.position), target=vec3(target), modes=modes,
-            loop_hz=tuple(members.members[i].loop_hz for i in ids),
-            source=director.source.name if director.source is not None else "",
-            motion=director.motion, arrived=self.arrived(now),
-            quaternion=quat4(matrix_to_quat(self.estimator.rotation)),
-            target_quaternion=quat4(matrix_to_quat(target_rotation)),
-            orientation_error=angle, external=tuple(float(x) for x in allocation.external),
-            out=tuple(f"{i}: {m.out_reason}" for i, m in members.members.items()
-                      if m.out_reason and i not in ids),
-            clock=clock, realtime_factor=realtime_factor,
-            qp_target=qp_target or self.rig.rates.qp, loop_target=self.rig.rates.tension,
-            late_cycles=late_cycles, anchor_watch=self.watch.reason, rig_time=rig_time,
-            relocation=self.relocations, carry=self.carry.words() if self.carry else "",
-            relocating=",".join(m for move in self._moves() for m in move.modules),
-            phase=",".join(str(move.phase) for move in self._moves()),
-            anchors=tuple(float(v) for i in ids for v in placed.anchors[placed.index[i]]))
+        """The coordinator's summary for its status topic (:func:`coordinator.report.status`;
+        ``clock``, ``realtime_factor``, ``qp_target``, ``late_cycles`` and ``rig_time``: its
+        process's, which the core does not know)."""
+        return report.status(self, now, qp_hz, cycle_us, clock, realtime_factor, qp_target,
+                             late_cycles, rig_time)

@@ -18,6 +18,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from coordinator.calibration import PoseReadings, calibrate, rest_reading
+from coordinator.sag import Cables, Sag
 from schemas.frames import base_of, base_rotation, exit_point, rpy_to_matrix
 from schemas.messages import ModuleState
 from schemas.rig import Rig
@@ -47,6 +48,7 @@ class Placement:
         self.tilts: list[tuple[float, float] | None] = [None] * len(rig.modules)
         self.units = np.tile([0.0, 0.0, 1.0], (len(rig.modules), 1))  # world directions
         self.aligned: dict[str, float] = {}  # the rest alignment's move of each exit point (m)
+        self.sag = Sag(rig)
         self._cache: tuple[tuple[str, ...], np.ndarray, np.ndarray] = (
             (), self.anchors[[]], self.attachments[[]])
 
@@ -135,13 +137,19 @@ class Placement:
         """The cable lengths of these states, each with its module's length offset."""
         return np.array([s.length + self.length_offsets[self.index[s.id]] for s in states])
 
+    def cables(self, ids: tuple[str, ...], states: Sequence[ModuleState]) -> Cables:
+        """The members' cables this cycle as they hang (:mod:`coordinator.sag`), from their
+        ``states`` (in the order of ``ids``)."""
+        return self.sag.cables(ids, states, self.lengths(states), self.units_of(ids))
+
     # ------------------------------------------------------------------ at rest
 
     def rest_misfit(self, rest: dict[str, tuple[float, ...]]
                     ) -> dict[str, tuple[float, float]]:
         """Each module's misfit at rest against its base pose: ``(length, m; direction,
-        rad)`` between its readings at rest (:meth:`RestPose.readings`) and its cable from
-        its exit point to the payload at its ``home_position``."""
+        rad)`` between the chord its readings at rest mean (:meth:`RestPose.readings`, as
+        its cable hangs: :meth:`coordinator.sag.Sag.chords`) and its exit point seen from
+        the payload at its ``home_position``."""
         home = np.asarray(self.rig.payload.home_position, dtype=float)
         turn = rpy_to_matrix(self.rig.payload.home_rpy)
         out = {}
@@ -150,8 +158,10 @@ class Placement:
             d = self.anchors[i] - (home + turn @ self.attachments[i])
             length = float(np.linalg.norm(d))
             u = self.rotations[i] @ np.array(r[:3])
-            out[module_id] = (abs(length - r[3] - self.length_offsets[i]),
-                              float(np.linalg.norm(u - d / length)))
+            chord = self.sag.chords([i], u[None, :], np.array([r[4]]),
+                                    np.array([r[3] + self.length_offsets[i]]))[0][0]
+            size = float(np.linalg.norm(chord))
+            out[module_id] = (abs(length - size), float(np.linalg.norm(chord / size - d / length)))
         return out
 
     def align_at_rest(self, rest: dict[str, tuple[float, ...]]) -> None:

@@ -208,8 +208,10 @@ def _read_modules(top: Table, defaults: Mapping[str, Any]) -> tuple[ModuleSpec, 
             raise t.error("t_min", f"Tmin {t_min} N is greater than Tmax {t_max} N")
         rate = t.quantity("tension_rate_max", "force_rate", 5000.0, positive=True)
         drive = _read_drive(t)
+        # the winch as bought: [module_defaults] is its datasheet, what identification wrote
+        # into the module's own table is not
         datasheet = _read_drive(Table(top.source, label, {
-            k: v for k, v in {**defaults, **entry}.items() if k not in IDENTIFIED}))
+            **defaults, **{k: v for k, v in entry.items() if k not in IDENTIFIED}}))
         raw_hardware = t.raw("hardware", "sim")
         options = t.raw("hardware_options", {})
         if not isinstance(options, dict):

@@ -9,7 +9,10 @@ A cable with weight (its module's ``[modules.cable] mass``, or ``[sim] cable_mas
 as Irvine's elastic catenary (:mod:`schemas.catenary`) of unstretched length ``L0``, followed
 from step to step by a Newton step of its inverse: its load cell reads the pulley-end tension,
 its direction encoders see the pulley-end tangent, and the payload feels the attachment-end
-pull; the damping acts along the chord. With no weight it is the straight line above.
+pull. The damping acts along the chord between the drum and the payload, outside the shape
+(a damping force put into the shape, which the load cell reads, would move the shape the
+coordinator works out from it: a loop of its own). With no weight it is the straight line
+above.
 
 Winch, in cable coordinates (``s`` = cable paid out, m; tension pulls it out, the motor reels it
 in): ``m_eff s'' = T - F_motor - friction``, ``F_motor = kt i ratio / r``, ``m_eff`` the rotor and
@@ -454,7 +457,8 @@ class World:
         stretched, zero when slack or cut."""
         if self.hangs:
             step = _HangingStep(self)
-            return np.asarray(step.tensions(*step.geometry()))
+            step.tensions(*step.geometry())
+            return step.load_cells(None)
         return self._tensions(*self.geometry())
 
     def step(self, dt: float) -> None:
@@ -578,10 +582,14 @@ class _Step:
         w.omega, w.rotation = np.array(self.om), np.array(self.r)
         w.paid_out, w.speed = np.array(self.s), np.array(self.speed)
         w.current, w.brake = np.array(self.current), np.array(self.brake, dtype=bool)
-        w.tensions, w.t = np.array(tensions), self.t
+        w.tensions, w.t = self.load_cells(tensions), self.t
         if not w.fixed:
             w.accel = np.array(accel)
         w._units = self.directions(geometry)
+
+    def load_cells(self, tensions: Any) -> np.ndarray:
+        """What the load cells read after the step: each cable's tension at its module."""
+        return np.array(tensions)
 
     def directions(self, geometry: tuple[Any, Any, Any]) -> np.ndarray:
         """What the direction encoders see after the step: each cable's unit vector from its
@@ -784,12 +792,14 @@ class _ArrayStep(_Step):
 class _HangingStep(_ArrayStep):
     """One :meth:`World.step` over arrays with cables that hang (:mod:`schemas.catenary`):
     each substep follows every cable's end forces by a Newton step from the last, and the
-    payload feels the attachment-end pulls (the pulley-end tension is the winch's)."""
+    payload feels the attachment-end pulls, the drum the pulley-end tension, both with the
+    damping along the chord; the load cells read the static catenaries' tensions."""
 
     def __init__(self, w: World) -> None:
         super().__init__(w)
         self._pull = np.zeros((len(w.ids), 3))
         self._tangent = np.array(w._units, dtype=float)
+        self._static = np.zeros(len(w.ids))  # the static catenaries' pulley-end tensions
 
     def tensions(self, units: Any, levers: Any, lengths: Any) -> Any:
         w = self.w
@@ -803,23 +813,27 @@ class _HangingStep(_ArrayStep):
             if not (np.all(np.isfinite(h)) and np.all(np.isfinite(v))):
                 h, v = catenary.end_forces(flat, chord[:, 2], s, w.weight, w.ea)
         w._hanging = (h, v)
-        pulley = np.hypot(h, v)
+        pulley = np.where(w.cut, 0.0, np.hypot(h, v))
+        # the damping, along the chord, acts between the drum and the payload: the shape
+        # (and with it the load cell and the encoders) is the static catenary's
         point = np.asarray(self.v) + np.cross(np.asarray(self.om), levers)
         lengthening = -np.einsum("ij,ij->i", units, point)
         k = w.ea / np.maximum(s, 1e-3)
-        damped = np.maximum(pulley + w._damping_factor * np.sqrt(k)
-                            * (lengthening - self.speed), 0.0)
-        damped = np.where(w.cut, 0.0, damped)
-        scale = damped / pulley
-        self._tangent = across * (h / pulley)[:, None]
-        self._tangent[:, 2] = v / pulley
-        self._pull = across * (h * scale)[:, None]
-        self._pull[:, 2] = (v - w.weight * s) * scale
-        return damped
+        damping = np.where(w.cut, 0.0, w._damping_factor * np.sqrt(k) * (lengthening - self.speed))
+        damping = np.maximum(damping, -pulley)  # a cable never pushes
+        self._tangent = across * (h / np.maximum(pulley, catenary.LEAST_H))[:, None]
+        self._tangent[:, 2] = v / np.maximum(pulley, catenary.LEAST_H)
+        self._pull = across * np.where(w.cut, 0.0, h)[:, None] + units * damping[:, None]
+        self._pull[:, 2] += np.where(w.cut, 0.0, v - w.weight * s)
+        self._static = pulley
+        return pulley + damping
 
     def cable_wrench(self, units: Any, levers: Any, tensions: Any) -> list[float]:  # type: ignore[override]
         pull = self._pull
         return [*pull.sum(axis=0).tolist(), *np.cross(levers, pull).sum(axis=0).tolist()]
+
+    def load_cells(self, tensions: Any) -> np.ndarray:
+        return np.array(self._static)
 
     def directions(self, geometry: tuple[Any, Any, Any]) -> np.ndarray:
         return self._tangent.copy()

@@ -8,7 +8,6 @@ import pytest
 
 from coordinator.allocation import Allocation
 from coordinator.geometry import cable_vectors, structure_matrix_from_units
-from coordinator.qp import TensionResult
 from schemas.messages import SetpointMode
 from schemas.rig import GRAVITY, Rig
 from tests.support.states import POSE, states_at
@@ -26,9 +25,8 @@ def test_setpoints_step_no_more_than_the_cap_and_lock_in_safe(paper_rig: Rig) ->
     cap = paper_rig.safety.setpoint_step_max
     n = len(states)
 
-    def result(tensions: float) -> TensionResult:
-        return TensionResult(np.full(n, tensions), np.zeros(2), np.zeros(2), True, "solved",
-                             0.0, np.ones(2), 0.0)
+    def result(tensions: float) -> np.ndarray:
+        return np.full(n, tensions)
 
     first = allocation.setpoints(states, result(100.0), safe=False, stamp=5.0)
     assert [sp.tension for sp in first] == pytest.approx([100.0] * n)

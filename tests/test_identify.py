@@ -240,8 +240,10 @@ def test_identified_rig_steps_without_overshoot(tmp_path: Path) -> None:
     the paper's shape; after ``hw
     identify --sim --write`` (tied, then slack) on every module it meets it."""
     path = tmp_path / "rig.toml"
+    # each module's table believes a breakaway its winch does not have ([module_defaults]
+    # is the data sheet the sim's true winches are drawn around)
     text = PAPER_RIG.read_text().replace(
-        'friction_coulomb = "10 N"', 'friction_coulomb = "10 N"\nfriction_breakaway = "13 N"')
+        '[[modules]]\n', '[[modules]]\nfriction_breakaway = "13 N"\n')
     path.write_text(text.replace(
         "[sim]", "[sim]\nwinch_spread = 0.3\nwinch_seed = 1\nfriction_scale = 1.3", 1))
     mis_set = load_rig(path)

@@ -1,0 +1,65 @@
+"""The coordinator's status (``co3mandr/R/coordinator/status``) from its core's parts: pure."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from schemas.frames import matrix_to_quat, quat4, vec3
+from schemas.messages import CoordinatorStatus
+
+if TYPE_CHECKING:
+    from coordinator.core import CoordinatorCore
+
+
+def _six(rows: tuple[int, ...], values: np.ndarray) -> tuple[float, ...]:
+    out = np.zeros(6)
+    out[list(rows)] = values
+    return tuple(float(x) for x in out)
+
+
+def status(core: CoordinatorCore, now: float, qp_hz: float = 0.0, cycle_us: float = 0.0,
+           clock: str = "", realtime_factor: float = 0.0, qp_target: float = 0.0,
+           late_cycles: int = 0, rig_time: float = 0.0) -> CoordinatorStatus:
+    """The coordinator's summary for its status topic (``clock``, ``realtime_factor``,
+    ``qp_target``, ``late_cycles`` and ``rig_time``: its process's, which the core does not
+    know)."""
+    members, director, allocation = core.membership, core.director, core.allocation
+    ids = members.active
+    r = allocation.last_result if ids else None
+    rows = core.rig.dof
+    zeros = (0.0,) * 6
+    ref = director.reference
+    target = ref.position if ref is not None else director.goal
+    target_rotation = ref.rotation if ref is not None else director.goal_rotation
+    distance, angle = director.errors()
+    modes = tuple(str(s.mode) if (s := members.members[i].state) is not None else "?"
+                  for i in ids)
+    placed = core.placement
+    return CoordinatorStatus(
+        epoch=core.epoch, mode=core.mode, members=ids,
+        tensions=tuple(allocation.commanded.get(i, 0.0) for i in ids),
+        wrench_des=tuple(float(x) for x in allocation.wrench_des),
+        wrench=_six(rows, r.wrench) if r is not None else zeros,
+        residual=_six(rows, r.residual) if r is not None else zeros,
+        feasible=bool(r.feasible) if r is not None else False,
+        solve_us=float(allocation.last_result.solve_us)
+        if allocation.last_result is not None else 0.0,
+        seq=allocation.seq, qp_hz=qp_hz, cycle_us=cycle_us, pose_error=distance,
+        position=vec3(core.estimator.position), target=vec3(target), modes=modes,
+        loop_hz=tuple(members.members[i].loop_hz for i in ids),
+        source=director.source.name if director.source is not None else "",
+        motion=director.motion, arrived=core.arrived(now),
+        quaternion=quat4(matrix_to_quat(core.estimator.rotation)),
+        target_quaternion=quat4(matrix_to_quat(target_rotation)),
+        orientation_error=angle, external=tuple(float(x) for x in allocation.external),
+        out=tuple(f"{i}: {m.out_reason}" for i, m in members.members.items()
+                  if m.out_reason and i not in ids),
+        clock=clock, realtime_factor=realtime_factor,
+        qp_target=qp_target or core.rig.rates.qp, loop_target=core.rig.rates.tension,
+        late_cycles=late_cycles, anchor_watch=core.watch.reason, rig_time=rig_time,
+        relocation=core.relocations, carry=core.carry.words() if core.carry else "",
+        relocating=",".join(m for move in core.moves() for m in move.modules),
+        phase=",".join(str(move.phase) for move in core.moves()),
+        anchors=tuple(float(v) for i in ids for v in placed.anchors[placed.index[i]]))
