@@ -17,7 +17,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from schemas import catalog, codec, keys, link, messages, rig, rigfile, tables
+from schemas import catalog, catenary, codec, keys, link, messages, rig, rigfile, tables
 from schemas.units import UNITS
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -60,6 +60,7 @@ TABLES: dict[str, tuple[str, Any]] = {
     "modules": ("[[modules]]", rig.ModuleSpec),
     "modules.hardware": ("[modules.hardware]", None),
     "modules.mobile": ("[modules.mobile]", rig.Mobility),
+    "modules.cable": ("[modules.cable]", catenary.Cable),
     "qp": ("[qp]", rig.QPSettings),
     "qp.wrench_weights": ("[qp.wrench_weights]", None),
     "rates": ("[rates]", rig.Rates),
@@ -92,6 +93,12 @@ VALUES = {
     ("modules.mobile", "acceleration"): "the base's largest acceleration on the ground",
     ("modules.mobile", "sites"): "the base positions it may stand at, `[[x, y, z], ...]` (m, "
                                  "world); its rig file's base is one of them",
+    ("modules", "cable"): "a `[modules.cable]` table of the module's rope (below; none: a "
+                          "weightless cable of `cable_ea`, which it then replaces)",
+    ("modules.cable", "mass"): "its mass per metre: with any, it hangs as an elastic catenary",
+    ("modules.cable", "ea"): "its axial stiffness E A",
+    ("modules.cable", "modulus"): "its Young's modulus on its nominal area (with `diameter`)",
+    ("modules.cable", "diameter"): "its nominal diameter",
 }
 """What a key given as a plain value or a table holds (the loader checks it by hand)."""
 
@@ -146,7 +153,8 @@ def rig_file_markdown() -> str:
                                 positive=True),
                  tables.Setting("modules.mobile", "sites", "value", "length",
                                 default="the base alone")]  # no shipped rig moves yet
-    settings += [tables.Setting("modules.cable", "mass", "quantity", "mass_per_length", 0.0,
+    settings += [tables.Setting("modules", "cable", "table", default="none"),
+                 tables.Setting("modules.cable", "mass", "quantity", "mass_per_length", 0.0,
                                 lo=0.0),
                  tables.Setting("modules.cable", "ea", "quantity", "force",
                                 default="modulus x area", positive=True),

@@ -2,15 +2,42 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 
+from coordinator.allocation import Allocation
+from coordinator.anchorwatch import AnchorWatch
+from coordinator.carry import Carry
+from coordinator.director import MotionDirector
+from coordinator.estimator import PoseEstimator
+from coordinator.glide import Glide
+from coordinator.membership import Membership
+from coordinator.placement import Placement
+from coordinator.relocation import Relocation
 from schemas.frames import matrix_to_quat, quat4, vec3
-from schemas.messages import CoordinatorStatus
+from schemas.messages import CoordinatorMode, CoordinatorStatus
+from schemas.rig import Rig
 
-if TYPE_CHECKING:
-    from coordinator.core import CoordinatorCore
+
+class Reported(Protocol):
+    """What the status is read from (:class:`coordinator.core.CoordinatorCore`)."""
+
+    rig: Rig
+    epoch: int
+    mode: CoordinatorMode
+    membership: Membership
+    director: MotionDirector
+    allocation: Allocation
+    estimator: PoseEstimator
+    placement: Placement
+    watch: AnchorWatch
+    relocations: int
+    carry: Carry | None
+
+    def arrived(self, now: float) -> bool: ...
+
+    def moves(self) -> list[Relocation | Glide]: ...
 
 
 def _six(rows: tuple[int, ...], values: np.ndarray) -> tuple[float, ...]:
@@ -19,7 +46,7 @@ def _six(rows: tuple[int, ...], values: np.ndarray) -> tuple[float, ...]:
     return tuple(float(x) for x in out)
 
 
-def status(core: CoordinatorCore, now: float, qp_hz: float = 0.0, cycle_us: float = 0.0,
+def status(core: Reported, now: float, qp_hz: float = 0.0, cycle_us: float = 0.0,
            clock: str = "", realtime_factor: float = 0.0, qp_target: float = 0.0,
            late_cycles: int = 0, rig_time: float = 0.0) -> CoordinatorStatus:
     """The coordinator's summary for its status topic (``clock``, ``realtime_factor``,

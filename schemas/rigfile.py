@@ -65,6 +65,9 @@ COMPUTED_DEFAULTS = {
     ("modules", "computer"): "its own id (a computer of its own)",
     ("sim", "start_position"): "payload.home_position",
     ("sim", "cable_ea"): "each module's own cable_ea",
+    ("sim", "cable_mass"): "each module's own cable mass",
+    ("safety", "cable_sag"): "no bound",
+    ("safety", "cable_sag_angle"): "no bound",
     ("workspace", "min"): "the anchors' box, down to the home and hold poses",
     ("workspace", "max"): "the anchors' box",
 }

@@ -461,6 +461,22 @@ class World:
             return step.load_cells(None)
         return self._tensions(*self.geometry())
 
+    def cable_shapes(self, points: int = 41) -> tuple[np.ndarray, np.ndarray]:
+        """Each cable's most off its chord (m, across it; its shape sampled at ``points``
+        points) and its end's turn off its chord at its exit point (rad): zero for straight
+        cables."""
+        n = len(self.ids)
+        if self._hanging is None:
+            return np.zeros(n), np.zeros(n)
+        h, v = self._hanging
+        sags = np.array([catenary.mid_span_sag(float(h[i]), float(v[i]),
+                                               float(self.paid_out[i]), float(self.weight[i]),
+                                               float(self.ea[i]), points)
+                         for i in range(n)])
+        turns = np.arccos(np.clip(np.einsum("ij,ij->i", self.geometry()[0], self._units),
+                                  -1.0, 1.0))
+        return sags, turns
+
     def step(self, dt: float) -> None:
         """Advance the world by ``dt`` seconds, in ``rig.sim.substeps`` substeps.
 

@@ -178,13 +178,14 @@ def test_estimate_uses_fresh_motion_capture_only(paper_rig: Rig) -> None:
         core.on_info(module_info(paper_rig, m))
         core.on_state(states_at(paper_rig, POSE)[paper_rig.module_ids.index(m)], 0.0)
     ids = core.membership.current(0.0)
-    assert core.estimate(ids, core.membership.states(ids), 0.0) == PoseSource.FK  # no capture yet
+    cables = core.placement.cables(ids, core.membership.states(ids))
+    assert core.estimate(ids, cables, 0.0) == PoseSource.FK  # no capture yet
     core.on_mocap(MocapPose(seq=1, position=(0.2, 0.0, 0.9), quaternion=(1.0, 0.0, 0.0, 0.0),
                             velocity=(0.0, 0.0, 0.0), angular_velocity=(0.0, 0.0, 0.0)), 0.0)
     timeout = paper_rig.safety.mocap_timeout
-    assert core.estimate(ids, core.membership.states(ids), timeout * 0.9) == PoseSource.MOCAP
+    assert core.estimate(ids, cables, timeout * 0.9) == PoseSource.MOCAP
     assert core.estimator.position == pytest.approx((0.2, 0.0, 0.9))
-    assert core.estimate(ids, core.membership.states(ids), timeout * 1.1) == PoseSource.FK
+    assert core.estimate(ids, cables, timeout * 1.1) == PoseSource.FK
     assert np.linalg.norm(core.estimator.position - POSE) < 0.01
 
 
@@ -192,8 +193,9 @@ def test_desired_wrench_at_rest_is_the_weight(paper_rig: Rig) -> None:
     core = ready(paper_rig)
     core.director.goal = POSE.copy()
     ids = core.membership.current(0.0)
-    core.estimate(ids, core.membership.states(ids), 0.0)
-    J = core.desired_wrench(ids, core.membership.states(ids), 0.0, 0.002)
+    cables = core.placement.cables(ids, core.membership.states(ids))
+    core.estimate(ids, cables, 0.0)
+    J = core.desired_wrench(ids, cables, 0.0, 0.002)
     assert J.shape == (6, len(ids))
     weight = paper_rig.payload.mass * 9.81
     # at the target and at rest the pose PID adds nothing but what the estimate is off by

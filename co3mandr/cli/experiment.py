@@ -1,5 +1,5 @@
-"""``co3mandr experiment``: the paper's experiments E1-E4, E5 the gap crossing (issue 31), and
-the fault scenarios."""
+"""``co3mandr experiment``: the paper's experiments E1-E4, E5 the gap crossing (issue 31), E6
+sag (issue 32), and the fault scenarios."""
 
 from __future__ import annotations
 
@@ -16,17 +16,20 @@ def register(sub: SubParsers) -> None:
     experiment = command(
         sub, "experiment", _experiment,
         help="the paper's experiments (step, backdrive, scaling, amplify, all), the gap "
-             "crossing (cross)",
+             "crossing (cross), sag on hanging cables (sag)",
         description="Reproduce the paper's experiments E1-E4 in simulation and write, for "
                     "each, DIR/<name>/report.md, figures.json and a PNG beside the paper's "
                     "figures. Fast by default (one process on a simulated clock); --live runs "
                     "scaling and amplify through the multi-process rig, on the sim's clock "
                     "(the same figures on a slow or loaded machine). cross (E5, beyond the "
                     "paper) carries a bridge part over an 8 m gap by modules that relocate, on "
-                    "the rig given if it has mobile modules, else on gap-crossing.")
-    experiment.add_argument("name", choices=[*NAMES, "cross", "all", "faults"],
-                            help="a paper experiment, all four, the gap crossing, or the fault "
-                                 "scenarios (live, on the multi-process rig)")
+                    "the rig given if it has mobile modules, else on gap-crossing. sag (E6) "
+                    "holds a bridge part on hanging cables and drives it round a square, "
+                    "with straight cables believed and then the catenary, on the rig given if "
+                    "its cables have weight, else on span30-steel.")
+    experiment.add_argument("name", choices=[*NAMES, "cross", "sag", "all", "faults"],
+                            help="a paper experiment, all four, the gap crossing, sag, or the "
+                                 "fault scenarios (live, on the multi-process rig)")
     rig_option(experiment)
     out_option(experiment)
     experiment.add_argument("--live", action="store_true",

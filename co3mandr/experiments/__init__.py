@@ -16,7 +16,9 @@ an :class:`Experiment`; the fault report (:mod:`~co3mandr.experiments.faults`) b
 - :mod:`~co3mandr.experiments.amplify` (E4): a scripted operator walks the payload through +-X
   and +-Z by a handle;
 - :mod:`~co3mandr.experiments.cross` (E5, issue 31): a bridge part carried over an 8 m gap by
-  modules that relocate.
+  modules that relocate;
+- :mod:`~co3mandr.experiments.sag` (E6, issue 32): a bridge part on 30 m of hanging steel
+  rope, held and driven round a square with straight cables believed, then the catenary.
 """
 
 from __future__ import annotations
@@ -27,18 +29,21 @@ from co3mandr.experiments.amplify import Amplify, run_amplify
 from co3mandr.experiments.backdrive import Backdrive, run_backdrive
 from co3mandr.experiments.base import Experiment, Progress, Result, fmt, nothing
 from co3mandr.experiments.cross import Cross, run_cross
+from co3mandr.experiments.sag import Sag, run_sag
 from co3mandr.experiments.scaling import Scaling, run_scaling
 from co3mandr.experiments.step import Step, run_step
 from schemas.rig import Rig
 
 EXPERIMENTS: dict[str, Experiment] = {e.name: e for e in (Step(), Backdrive(), Scaling(),
-                                                          Amplify(), Cross())}
-"""Every experiment, by name, in the paper's order, then E5 (issue 31's, beyond the paper)."""
+                                                          Amplify(), Cross(), Sag())}
+"""Every experiment, by name, in the paper's order, then E5 and E6 (issues 31 and 32's,
+beyond the paper)."""
 NAMES = tuple(EXPERIMENTS)
 LIVE = tuple(name for name, e in EXPERIMENTS.items() if e.live)
 
 __all__ = ["EXPERIMENTS", "LIVE", "NAMES", "Experiment", "Result", "fmt", "run",
-           "run_amplify", "run_backdrive", "run_cross", "run_scaling", "run_step", "write"]
+           "run_amplify", "run_backdrive", "run_cross", "run_sag", "run_scaling", "run_step",
+           "write"]
 
 
 def write(result: Result, out: Path) -> Path:
