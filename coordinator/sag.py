@@ -31,6 +31,10 @@ from schemas.messages import ModuleState
 from schemas.rig import Rig
 
 LEAST_TENSION = 1.0  # N: a reading under it is taken as this (a cable's shape needs a pull)
+SAG_MARGIN = 0.25
+"""The sag floor's margin over the least tension that keeps a cable's sag in its bounds: the
+tension loop's ripple about its setpoint (up to 19 % under a 656 N floor on span30-steel,
+E6) and the small-sag form's error (under 5 %)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -109,6 +113,6 @@ class Sag:
         size = np.sqrt(np.einsum("ij,ij->i", chords, chords))
         pull = catenary.pull_at_attachment(units, pulled, unstretched, w)
         felt = np.sqrt(np.einsum("ij,ij->i", pull, pull))
-        floors = catenary.sag_floor(chords, w, self.sag, self.angle)
+        floors = (1.0 + SAG_MARGIN) * catenary.sag_floor(chords, w, self.sag, self.angle)
         return Cables(size, chords / size[:, None], pull / felt[:, None], felt,
                       w * unstretched, floors)

@@ -193,3 +193,55 @@ def test_the_float_and_array_steps_are_the_same_physics() -> None:
     np.testing.assert_allclose(a.speed, b.speed, atol=1e-9)
     assert a.brake[7] and b.brake[7] and not a.brake[6] and not b.brake[6]
     assert a.tensions[5] == b.tensions[5] == 0.0
+
+
+# ---------------------------------------------------------------- cables that hang (issue 32)
+
+
+def _hanging_world(cable_mass: float, seconds: float = 1.0) -> World:
+    """The paper rig's payload hung on its four braked cables, weighing ``cable_mass``
+    per metre in the sim, stepped ``seconds``."""
+    data = rig_data()
+    data["sim"].update(start_position=[0.1, 0.0, 1.0], cable_ea=2e6, ground_z=-10.0,
+                       load_cell_noise=0.0, substeps=4, cable_mass=cable_mass)
+    world = World(rig_from_dict(data), command_timeout=1e9)
+    world.paid_out *= 0.9999  # taut, about 100 N
+    world.drag, world.angular_drag = 30.0, 3.0  # settle quickly
+    for _ in range(round(seconds / 1e-3)):
+        world.step(1e-3)
+    return world
+
+
+def test_with_no_weight_the_hanging_cables_are_todays_straight_ones() -> None:
+    """A cable of a millionth of a gram per metre runs through the catenary's step and its
+    Newton tracking; it moves the payload as the straight cable does, to micrometres, and
+    once still its load cells read as the straight cable's (moving, they read its static
+    tension: the damping is outside the shape)."""
+    straight, hanging = _hanging_world(0.0, 3.0), _hanging_world(1e-9, 3.0)
+    assert not straight.hangs and hanging.hangs
+    np.testing.assert_allclose(hanging.position, straight.position, atol=1e-6)
+    np.testing.assert_allclose(hanging.tensions, straight.tensions, rtol=1e-5, atol=1e-3)
+    np.testing.assert_allclose(hanging._units, straight._units, atol=1e-8)
+
+
+def test_a_hanging_cables_readings_are_its_catenarys_ends() -> None:
+    """Steel rope (0.25 kg/m) on the paper rig: each load cell reads the pulley-end tension of
+    the elastic catenary between its exit point and the payload, each encoder its pulley-end
+    tangent (off the chord, toward the sag), and the pulls on the payload with its weight
+    balance the payload, once it is still."""
+    from schemas import catenary
+
+    world = _hanging_world(0.25, seconds=3.0)
+    assert np.linalg.norm(world.velocity) < 1e-2
+    units, _, lengths = world.geometry()
+    chords = units * lengths[:, None]
+    flat, _ = catenary.level(chords)
+    h, v = catenary.end_forces(flat, chords[:, 2], world.paid_out, world.weight, world.ea)
+    np.testing.assert_allclose(world.cable_tensions(), np.hypot(h, v), rtol=1e-6)
+    np.testing.assert_allclose(world._units[:, 2], v / np.hypot(h, v), atol=1e-6)
+    assert np.all(world._units[:, 2] > units[:, 2])  # the pulley end points up off the chord
+    sags, turns = world.cable_shapes()
+    assert np.all((sags > 0.0) & (sags < 0.05)) and np.all(turns > 0.0)
+    pulls = catenary.pull_at_attachment(world._units, world.cable_tensions(), world.paid_out,
+                                        world.weight)
+    assert pulls.sum(axis=0)[2] == pytest.approx(27.2 * GRAVITY, rel=0.01)

@@ -29,6 +29,7 @@ LIFT = 40.0  # s: the most the lift to the hold may take
 HOLD = 10.0  # s of holding, measured
 SQUARE = 1.0  # m: E3's square
 SAMPLE = 0.02  # s between samples
+ON_SQUARE = 1e-3  # m: the reference this near the first corner is on the square
 MODELS = ("straight", "catenary")
 
 
@@ -64,10 +65,11 @@ def _run(rig: Rig, progress: Progress) -> dict[str, Any]:
         h.run(0.5)
         t += 0.5
     progress(0.2)
-    if c.mode is not CoordinatorMode.ACTIVE or not c.arrived(h.t):
+    if c.mode is not CoordinatorMode.ACTIVE:
         return {"lifted": False, "mode": str(c.mode)}
     hold = np.asarray(rig.control.hold_position, dtype=float)
-    out: dict[str, Any] = {"lifted": True, "lift_s": h.t}
+    # arrived: by its own estimate (the straight-line model's may never, and is measured)
+    out: dict[str, Any] = {"lifted": True, "arrived": c.arrived(h.t), "lift_s": h.t}
     series: dict[str, list[Any]] = {"t": [], "x": [], "z": [], "est_x": [], "est_z": []}
     estimate, drift, tensions, sags, turns = [], [], [], [], []
 
@@ -98,20 +100,23 @@ def _run(rig: Rig, progress: Progress) -> dict[str, Any]:
     center = c.director.current_reference().position.copy()
     duration = float(reply.data["duration_s"]) + 1.0
     steps = round(duration / SAMPLE)
-    path = []
+    corners = square_corners(center, SQUARE, (0, 2))
+    path, on_square = [], False
     for k in range(steps):
         h.run(SAMPLE)
         sample()
-        path.append(h.world.position.copy())
+        # on the square from when its reference reaches the first corner (the way there from
+        # the hold is no part of it)
+        reference = c.director.current_reference().position
+        on_square = on_square or float(np.linalg.norm(reference - corners[0])) < ON_SQUARE
+        if on_square:
+            path.append(h.world.position.copy())
         if k % 25 == 0:
             sag, turn = h.world.cable_shapes()
             sags.append(sag)
             turns.append(turn)
         progress(0.4 + 0.6 * k / steps)
-    corners = square_corners(center, SQUARE, (0, 2))
-    p = np.array(path)
-    reached = np.flatnonzero(np.linalg.norm(p - corners[0], axis=1) < 0.05)
-    on = p[int(reached[0]) if reached.size else 0:]
+    on = np.array(path).reshape(-1, 3)
     floor, ceiling = min(m.t_min for m in rig.modules), max(m.t_max for m in rig.modules)
     tension = np.array(tensions)
     out.update({
@@ -185,8 +190,10 @@ class Sag(Experiment):
     def rows(self, result: Result) -> list[Row]:
         """Each figure with both models, beside issue 32's targets."""
         s, c, p = result.ours["straight"], result.ours["catenary"], self.paper
-        rows: list[Row] = [("lifted (straight / catenary)",
-                            f"{s.get('lifted')} / {c.get('lifted')}", "True")]
+        rows: list[Row] = [
+            ("lifted (straight / catenary)", f"{s.get('lifted')} / {c.get('lifted')}", "True"),
+            ("arrived at the hold by its estimate (straight / catenary)",
+             f"{s.get('arrived')} / {c.get('arrived')}", "True")]
         for label, key, target in (
                 ("pose estimate off, hold, mm", "estimate_hold_mm", p["estimate_mm"]),
                 ("pose estimate off, square, mm", "estimate_square_mm", p["estimate_mm"]),

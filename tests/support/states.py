@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from coordinator.geometry import cable_vectors
+from schemas import catenary
 from schemas.messages import ModuleMode, ModuleState
 from schemas.rig import Rig
 
@@ -22,3 +23,45 @@ def states_at(rig: Rig, position: np.ndarray, tension: float = 100.0,
                         u=tuple(rig.module(m).rotation().T @ units[i]),
                         length=float(lengths[i]), speed=0.0, current=1.0)
             for i, m in enumerate(rig.module_ids)]
+
+
+def hanging(chord: np.ndarray, tension: float, weight: float, ea: float
+            ) -> tuple[float, np.ndarray, np.ndarray, float]:
+    """A cable of ``weight`` (N/m) and ``ea`` spanning ``chord`` (attachment to exit point,
+    world) at the pulley-end ``tension``: its unstretched length, its pulley-end tangent, the
+    pull on its attachment (world) and its pulley-end tension (found by bisection on the
+    length, to the newton)."""
+    flat, across = catenary.level(chord[None, :])
+    size = float(np.linalg.norm(chord))
+    lo, hi = 0.95 * size, 1.05 * size
+    for _ in range(60):
+        length = 0.5 * (lo + hi)
+        h, v = catenary.end_forces(flat[0], chord[2], length, weight, ea)
+        lo, hi = (length, hi) if float(np.hypot(h, v)) > tension else (lo, length)
+    pulley = float(np.hypot(h, v))
+    tangent = across[0] * float(h) / pulley
+    tangent[2] = float(v) / pulley
+    pull = catenary.pull_at_attachment(tangent[None, :], np.array([pulley]),
+                                       np.array([length]), np.array([weight]))[0]
+    return length, tangent, pull, pulley
+
+
+def hanging_states(rig: Rig, position: np.ndarray, tensions: np.ndarray
+                   ) -> tuple[list[ModuleState], np.ndarray]:
+    """Every module's state with the payload at ``position`` (level) and its cable hanging at
+    its pulley-end tension ``tensions[i]`` as an elastic catenary of its rig file's cable:
+    its direction the pulley end's, its length reading the unstretched length stretched as
+    the agent works it out (``L0 (1 + T / EA)``); and the pulls on the payload (n x 3)."""
+    units, _, lengths = cable_vectors(rig.anchors(), rig.attachments_from_com(), position,
+                                      np.eye(3))
+    states, pulls = [], []
+    for i, m in enumerate(rig.module_ids):
+        spec = rig.module(m)
+        length, tangent, pull, pulley = hanging(units[i] * lengths[i], float(tensions[i]),
+                                                spec.cable.weight, spec.cable_ea)
+        states.append(ModuleState(id=m, seq=1, mode=ModuleMode.ACTIVE, tension=pulley,
+                                  tension_cmd=pulley, u=tuple(spec.rotation().T @ tangent),
+                                  length=length * (1.0 + pulley / spec.cable_ea), speed=0.0,
+                                  current=1.0))
+        pulls.append(pull)
+    return states, np.array(pulls)
