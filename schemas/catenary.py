@@ -65,6 +65,8 @@ class Cable:
 def _asinhc(d: np.ndarray) -> np.ndarray:
     """``asinh(d) / d``, 1 at 0."""
     small = np.abs(d) < _SERIES
+    if not small.any():
+        return np.arcsinh(d) / d
     safe = np.where(small, 1.0, d)
     return np.where(small, 1.0 - d * d / 6.0, np.arcsinh(safe) / safe)
 
@@ -79,6 +81,8 @@ def _terms(h: np.ndarray, v: np.ndarray, weight: np.ndarray
     low = v - weight
     t_a = np.hypot(h, low)
     same = v * low > 0.0
+    if same.all():  # every cable's ends pulled the same way up or down (the loop's case)
+        return t_b, t_a, (2.0 * v - weight) / (v * t_a + low * t_b)
     with np.errstate(divide="ignore", invalid="ignore"):
         r_same = (2.0 * v - weight) / (v * t_a + low * t_b)
         r_apart = (v * t_a - low * t_b) / (h * h * weight)
@@ -87,7 +91,11 @@ def _terms(h: np.ndarray, v: np.ndarray, weight: np.ndarray
 
 
 def _arrays(*values: ArrayLike) -> list[np.ndarray]:
-    return [np.asarray(v, dtype=float) for v in np.broadcast_arrays(*values)]
+    arrays = [np.asarray(v, dtype=float) for v in values]
+    shape = arrays[0].shape
+    if all(a.shape == shape for a in arrays):
+        return arrays
+    return [np.asarray(v, dtype=float) for v in np.broadcast_arrays(*arrays)]
 
 
 def span(h: ArrayLike, v: ArrayLike, length: ArrayLike, weight: ArrayLike, ea: ArrayLike
@@ -95,7 +103,13 @@ def span(h: ArrayLike, v: ArrayLike, length: ArrayLike, weight: ArrayLike, ea: A
     """Where the pulley stands from the attachment, ``(x, z)`` in the cable's plane, for the
     pulley's force ``(h, v)`` (N) on a cable of unstretched ``length`` (m), ``weight`` (N/m)
     and ``ea`` (N). Vectorised: each argument a number or an array of one shape."""
-    x, z, *_ = span_jacobian(h, v, length, weight, ea)
+    h, v, length, w, ea = _arrays(h, v, length, weight, ea)
+    h = np.maximum(h, LEAST_H)
+    weight = w * length
+    t_b, t_a, r = _terms(h, v, weight)
+    stretch = length / ea
+    x = h * stretch + h * length * r * _asinhc(r * weight)
+    z = v * stretch - weight * stretch / 2.0 + length * (2.0 * v - weight) / (t_a + t_b)
     return x, z
 
 
@@ -194,10 +208,14 @@ def _start(x: np.ndarray, z: np.ndarray, length: np.ndarray, w: np.ndarray,
 def level(vectors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Each vector's (``... x 3``) level length and its level unit (x where it has none)."""
     flat = np.hypot(vectors[..., 0], vectors[..., 1])
-    safe = np.where(flat > 0.0, flat, 1.0)
-    unit = np.stack([vectors[..., 0] / safe, vectors[..., 1] / safe,
-                     np.zeros_like(flat)], axis=-1)
-    unit[flat == 0.0] = (1.0, 0.0, 0.0)
+    unit = np.array(vectors, dtype=float)
+    unit[..., 2] = 0.0
+    upright = flat == 0.0
+    if upright.any():
+        unit[upright] = (1.0, 0.0, 0.0)
+        unit[~upright] /= flat[~upright][..., None]
+    else:
+        unit /= flat[..., None]
     return flat, unit
 
 

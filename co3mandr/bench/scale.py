@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -37,7 +37,7 @@ from schemas.rig import Rig
 
 PARTS = {"members": "membership.update", "estimate": "estimate",
          "desired_wrench": "desired_wrench", "solve": "solve",
-         "setpoints": "allocation.setpoints"}
+         "setpoints": "allocation.setpoints", "cables": "placement.cables"}
 """Each timed part of the harness's cycle: its name in the table, and the core's method."""
 LIFT = 3.0  # s of the rig's time before the figures: every module a member, the lift under way
 
@@ -102,12 +102,21 @@ def _timed(owner: Any, name: str, into: list[float]) -> None:
     setattr(owner, name, timed)
 
 
-def measure(modules: int, seconds: float = 1.0) -> ScaleRow:
-    """One size's figures (see the module's docstring)."""
+def hung(rig: Rig, cable_mass: float) -> Rig:
+    """``rig`` with every cable weighing ``cable_mass`` kg/m (0: as it is): its coordinator
+    and its sim both believe the catenary (issue 32)."""
+    if not cable_mass:
+        return rig
+    return replace(rig, modules=tuple(replace(m, cable_mass=cable_mass) for m in rig.modules))
+
+
+def measure(modules: int, seconds: float = 1.0, cable_mass: float = 0.0) -> ScaleRow:
+    """One size's figures (see the module's docstring), its cables weighing ``cable_mass``
+    kg/m."""
     from co3mandr.bench.harness import Harness
     from coordinator.statics import rig_solver
 
-    rig = scale_rig(modules)
+    rig = hung(scale_rig(modules), cable_mass)
     h = Harness(rig, latency_steps=1, bus_latency_steps=1)
     h.run(LIFT)
     core = h.coordinator
@@ -141,11 +150,12 @@ def measure(modules: int, seconds: float = 1.0) -> ScaleRow:
 
 
 def bench_scale(sizes: Sequence[int], seconds: float = 1.0,
-                progress: Callable[[str], None] = lambda _line: None) -> list[ScaleRow]:
-    """Every size's figures."""
+                progress: Callable[[str], None] = lambda _line: None,
+                cable_mass: float = 0.0) -> list[ScaleRow]:
+    """Every size's figures (its cables weighing ``cable_mass`` kg/m)."""
     rows = []
     for n in sizes:
-        rows.append(measure(n, seconds))
+        rows.append(measure(n, seconds, cable_mass))
         progress(f"{n} modules: cycle {rows[-1].cycle_p50_us:.0f} us p50")
     return rows
 

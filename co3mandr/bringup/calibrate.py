@@ -101,10 +101,11 @@ class Run:
 
 
 def run(rig: Rig, mover: Mover, n_poses: int = 12, lift: float = 0.05,
-        log: Any = None, watch: bool = False) -> Run:
+        log: Any = None, watch: bool = False, cables: bool = False) -> Run:
     """Plan, move, read and solve (``log``: a callable for progress lines); the rig moves on
     where the modules were found so far, and stays where they were found at last (with
-    ``watch``, the anchor watch then on)."""
+    ``watch``, the anchor watch then on); ``cables``: each cable's mass per metre is
+    estimated too, from all the poses (issue 32)."""
     say = log or (lambda _line: None)
     plan = plan_poses(rig, n_poses, lift)
     say(f"{len(plan.poses)} poses planned (condition {plan.condition:.3g}, about "
@@ -145,6 +146,9 @@ def run(rig: Rig, mover: Mover, n_poses: int = 12, lift: float = 0.05,
     if found is None or len(poses) < MIN_POSES:
         raise RuntimeError(f"only {len(poses)} of {len(plan.poses)} poses could be read (at "
                            f"least {MIN_POSES} needed): " + "; ".join(notes))
+    if cables:
+        found = calibrate(rig, rest, poses, cables=True)
+        mover.place(found)
     if watch:
         mover.place(found, watch=True)
     return Run(plan, rest, poses, found, motion, notes)
@@ -390,4 +394,11 @@ def report(rig: Rig, r: Run, truth: Mapping[str, tuple[np.ndarray, float, float]
                     f"{math.degrees(m.heading - heading):.3f} | "
                     f"{1000 * (m.length_zero - zero):.1f} |")
         lines.append(row)
+    hung = [m for m in c.modules.values() if m.cable_mass is not None]
+    if hung:
+        lines += ["", "Cables (mass per metre, estimated beside the placement; the rig file's "
+                  "is left as it is):", "", "| module | rig file (kg/m) | estimate (kg/m) | "
+                  "3 sigma |", "|---|---|---|---|"]
+        lines += [f"| {m.id} | {rig.module(m.id).cable_mass:.4f} | {m.cable_mass:.4f} | "
+                  f"{m.cable_mass_3sigma:.4f} |" for m in hung]
     return "\n".join(lines) + "\n"

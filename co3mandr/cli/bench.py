@@ -92,6 +92,10 @@ def register(sub: SubParsers) -> None:
                        help="side of the launched rigs' square path, m (0: none)")
     scale.add_argument("--seconds", type=float, default=1.0,
                        help="of the rig's time measured at each harness size (default 1)")
+    scale.add_argument("--cable-mass", type=float, default=0.0, metavar="KG_PER_M",
+                       help="the harness's cables weigh this much per metre: they hang, and "
+                            "the coordinator works out their catenaries (issue 32; default "
+                            "0, straight)")
     scale.add_argument("--plot", default=None, metavar="PNG", help="write the plot here")
     scale.add_argument("--json", action="store_true", help="print the figures as JSON")
 
@@ -131,7 +135,9 @@ def _scale(args: argparse.Namespace) -> int:
 
     live = launched(sizes, args.window, clock=args.clock, group_by=args.agents,
                     square=args.square, progress=say)
-    rows = bench_scale(args.harness, args.seconds, say)
+    if not args.cable_mass >= 0.0:
+        raise CliError(f"--cable-mass must not be negative, got {args.cable_mass}")
+    rows = bench_scale(args.harness, args.seconds, say, args.cable_mass)
     if args.plot:
         plot(rows, Path(args.plot), machine, live)
     if args.json:

@@ -49,6 +49,9 @@ def register(sub: SubParsers) -> None:
                         "keeps the modules where they were found and starts watching them)")
     p.add_argument("--report", default=None, metavar="REPORT.md",
                    help="the report's file (default: beside --out, .md)")
+    p.add_argument("--cables", action="store_true",
+                   help="estimate each cable's mass per metre too (a rig whose cables hang: "
+                        "issue 32), reported with its 3-sigma bound beside the rig file's")
     p.add_argument("--by-hand", action="store_true",
                    help="for a rig too uncertain to lift: no coordinator runs, every module "
                         "holds its cable at its floor while a person carries the payload from "
@@ -72,6 +75,9 @@ def _calibrate(args: argparse.Namespace) -> int:
         raise CliError(f"--poses must be 1-25, got {args.poses}")
     if args.sim_hand and not args.by_hand:
         raise CliError("--sim-hand goes with --by-hand")
+    if args.cables and args.by_hand:
+        raise CliError("--cables goes without --by-hand: a cable's mass tells in the balance "
+                       "of a still payload that the cables alone hold")
     say = lambda line: print(line, flush=True)  # noqa: E731
     with RigClient(rig.name, args.connect, security=security(args, rig, "operator")) as client:
         observer = RigObserver(client.bridge, rig.name, setpoints=False,
@@ -81,7 +87,7 @@ def _calibrate(args: argparse.Namespace) -> int:
                 result = _by_hand(args, rig, client.bridge, observer, say)
             else:
                 result = run(rig, RigMover(client, observer, rig), args.poses, log=say,
-                             watch=args.watch)
+                             watch=args.watch, cables=args.cables)
         except (RuntimeError, ValueError) as exc:
             raise CliError(str(exc), 1) from None
     text, diff = calibrated_text(rig.source, result.result)
