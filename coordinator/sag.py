@@ -31,10 +31,10 @@ from schemas.messages import ModuleState
 from schemas.rig import Rig
 
 LEAST_TENSION = 1.0  # N: a reading under it is taken as this (a cable's shape needs a pull)
-SAG_MARGIN = 0.25
+SAG_MARGIN = 0.1
 """The sag floor's margin over the least tension that keeps a cable's sag in its bounds: the
-tension loop's ripple about its setpoint (up to 19 % under a 656 N floor on span30-steel,
-E6) and the small-sag form's error (under 5 %)."""
+small-sag form's error (under 5 %) and the tension loop's ripple about its setpoint (1-2 %
+on span30-steel, E6; a loop that rings takes more: 25 % kept a 50 N rms ripple in bounds)."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -19,6 +19,7 @@ from coordinator.calibration import (
     calibrate,
 )
 from coordinator.estimator import estimated_dof
+from coordinator.geometry import cable_vectors
 from coordinator.poses import plan_poses
 from coordinator.statics import solve_at_pose
 from schemas.frames import base_rotation, rpy_to_matrix
@@ -252,3 +253,78 @@ def test_the_scripted_hand_carries_the_weight_to_its_poses() -> None:
     assert hand.end - hand.t0 == pytest.approx(script_seconds(
         [HandPose((0.5, 0.0, 1.0), (0.0, 0.1, 0.0), 2.0, 3.0)]))
     np.testing.assert_allclose(hand.target(8.0)[0], start)  # set down where it started
+
+
+def hanging_readings(rig: Rig, truth_mass: float, position: np.ndarray,
+                     rest: bool = False) -> PoseReadings:
+    """What the span rig's modules read with the payload still at ``position`` on cables
+    that hang as elastic catenaries of ``truth_mass`` kg/m (issue 32): each cable's
+    unstretched length such that, with the others, they hold the payload's weight and its
+    turn, found by least-norm Gauss-Newton steps from about 900 N each (at rest: each at its
+    floor); its direction the pulley end's, its length the agent's."""
+    from schemas import catenary
+    from tests.support.states import hanging
+
+    units, levers, lengths = cable_vectors(rig.anchors(), rig.attachments_from_com(), position,
+                                           np.eye(3))
+    chords = units * lengths[:, None]
+    flat, _ = catenary.level(chords)
+    weight, ea = truth_mass * GRAVITY, np.array([m.cable_ea for m in rig.modules])
+    start = rig.modules[0].t_min if rest else 900.0
+    unstretched = np.array([hanging(c, start, weight, e)[0] for c, e in zip(chords, ea,
+                                                                            strict=True)])
+    rows = list(estimated_dof(rig.dof))
+    wanted = np.array([0.0, 0.0, rig.payload.mass * GRAVITY, 0.0, 0.0, 0.0])[rows]
+
+    def held(l0: np.ndarray) -> np.ndarray:
+        h, v = catenary.end_forces(flat, chords[:, 2], l0, weight, ea)
+        pull = catenary.level(chords)[1] * h[:, None]
+        pull[:, 2] = v - weight * l0
+        return np.concatenate([pull.sum(axis=0), np.cross(levers, pull).sum(axis=0)])[rows]
+
+    for _ in range(0 if rest else 8):
+        f = held(unstretched)
+        step = 1e-7
+        J = np.column_stack([(held(unstretched + step * np.eye(4)[k]) - f) / step
+                             for k in range(4)])
+        unstretched = unstretched + np.linalg.pinv(J) @ (wanted - f)
+    out = {}
+    for i, spec in enumerate(rig.modules):
+        h, v = catenary.end_forces(flat[i], chords[i, 2], unstretched[i], weight, ea[i])
+        pulley = float(np.hypot(h, v))
+        tangent = catenary.level(chords[i:i + 1])[1][0] * float(h) / pulley
+        tangent[2] = float(v) / pulley
+        out[spec.id] = CableReading(tuple(spec.rotation().T @ tangent),  # type: ignore[arg-type]
+                                    float(unstretched[i]) * (1.0 + pulley / spec.cable_ea),
+                                    pulley, spec.tilt)
+    return PoseReadings(tuple(position), rig.control.hold_rpy, out)  # type: ignore[arg-type]
+
+
+def test_a_hanging_rig_finds_its_cables_mass_and_keeps_its_bases() -> None:
+    """Issue 32: the 30 m steel span whose rig file believes its rope 20 % lighter than it is.
+    Estimating each cable's mass per metre beside the placement, from the rest pose and the
+    planned poses' readings of true catenaries: each within 5 % (inside its 3-sigma bound),
+    and each base within 10 mm of where it stands; without it, the bases take up the error."""
+    rig = load_rig(Path(__file__).parent.parent / "deploy" / "rigs" / "span30-steel.toml")
+    believed = dataclasses.replace(rig, modules=tuple(
+        dataclasses.replace(m, cable_mass=0.2) for m in rig.modules))
+    plan = plan_poses(rig, 12)
+    rest = hanging_readings(rig, 0.25, np.asarray(rig.payload.home_position), rest=True)
+    # the poses its cables can hold within their bounds (the least-norm balance leaves a
+    # cable slack at the workspace's far ends, where the rig's own QP would not go)
+    poses = [r for r in (hanging_readings(rig, 0.25, np.asarray(p)) for p, _ in plan.poses)
+             if all(rig.modules[0].t_min <= c.tension <= rig.modules[0].t_max
+                    for c in r.readings.values())]
+    assert len(poses) >= 6
+    found = calibrate(believed, rest, poses, cables=True)
+    for spec in rig.modules:
+        m = found.modules[spec.id]
+        assert m.cable_mass is not None and m.cable_mass_3sigma is not None
+        assert abs(m.cable_mass - 0.25) <= 0.05 * 0.25, m
+        assert abs(m.cable_mass - 0.25) <= m.cable_mass_3sigma
+        assert np.linalg.norm(np.subtract(m.base, spec.base_position)) <= 0.01, m
+    plain = calibrate(believed, rest, poses)
+    assert all(m.cable_mass is None for m in plain.modules.values())
+    worst = max(np.linalg.norm(np.subtract(plain.modules[s.id].base, s.base_position))
+                for s in rig.modules)
+    assert worst > 0.01

@@ -4,6 +4,7 @@ a band that physics fixes, and the outputs a reader opens (report.md, figures.js
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -124,3 +125,31 @@ def test_e5_carries_the_plank_across_the_gap(tmp_path: Path) -> None:
     assert o["glide_anchor_watch_trips"] == 0
     for name in ("report.md", "figures.json", "cross.png"):
         assert (tmp_path / "cross" / name).stat().st_size > 0
+
+
+@pytest.mark.integration
+def test_e6_the_catenary_holds_and_drives_where_straight_cables_miss(tmp_path: Path) -> None:
+    """E6 in the harness (issue 32), on the shipped 30 m steel span: believing the catenary,
+    the coordinator's pose estimate within issue 32's 1 cm of the sim's truth while holding
+    and on the square, the payload held within 1 cm and on the square within 2 cm, no cable
+    hanging beyond its rig file's sag and turn bounds, every tension within the modules'
+    floor and ceiling; believing straight cables on the same rope, the estimate more than 5
+    cm off (10.5 cm, docs/benchmarks.md), the cables beyond both bounds and the payload more
+    than 5 cm off its hold; the report, the figures and the plot written."""
+    from co3mandr.shipped import rig_path
+    from schemas.rigfile import load_rig
+
+    rig = load_rig(rig_path("span30-steel"))
+    result = experiments.run("sag", rig, tmp_path)
+    c, s = result.ours["catenary"], result.ours["straight"]
+    assert c["lifted"] and c["arrived"] and c["mode"] == "ACTIVE"
+    assert c["estimate_hold_mm"] <= 10.0 and c["estimate_square_mm"] <= 10.0
+    assert c["hold_mm"] <= 10.0 and c["path_mm"] <= 20.0
+    assert c["most_sag_m"] <= rig.safety.sag
+    assert c["most_turn_deg"] <= math.degrees(rig.safety.sag_angle)
+    assert c["under_floor_n"] == 0.0 and c["over_ceiling_n"] == 0.0
+    assert s["lifted"] and s["estimate_hold_mm"] > 50.0 and s["hold_mm"] > 50.0
+    assert s["most_sag_m"] > rig.safety.sag
+    assert s["most_turn_deg"] > math.degrees(rig.safety.sag_angle)
+    for name in ("report.md", "figures.json", "sag.png"):
+        assert (tmp_path / "sag" / name).stat().st_size > 0

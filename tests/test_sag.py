@@ -154,7 +154,7 @@ def test_the_qp_on_the_pulls_holds_the_payload_on_the_true_catenaries(span_rig: 
 
 def test_the_sag_floor_raises_the_qps_floor_and_maps_the_ceiling(span_rig: Rig) -> None:
     """Each cable's floor is the least tension that keeps its turn off its chord under the
-    rig file's 1.5 degrees (its sag bound, 15 cm, is the weaker here), with its margin; the
+    rig file's 2 degrees (its sag bound, 15 cm, is the weaker here), with its margin; the
     ceiling is the pulley's mapped to the attachment."""
     cables, _, _ = cables_at(span_rig, HOLD, TENSIONS)
     chords = cables.units * cables.lengths[:, None]
@@ -163,7 +163,7 @@ def test_the_sag_floor_raises_the_qps_floor_and_maps_the_ceiling(span_rig: Rig) 
     turn = w * level / (2.0 * span_rig.safety.sag_angle)
     sag = w * cables.lengths * level / (8.0 * span_rig.safety.sag)
     np.testing.assert_allclose(cables.floors, (1.0 + SAG_MARGIN) * np.maximum(turn, sag))
-    assert np.all(turn > sag) and np.all((cables.floors > 600.0) & (cables.floors < 1000.0))
+    assert np.all(turn > sag) and np.all((cables.floors > 400.0) & (cables.floors < 700.0))
     lo, hi = cables.bounds(np.full(4, 150.0), np.full(4, 2000.0))
     np.testing.assert_allclose(lo, cables.floors)
     np.testing.assert_allclose(cables.at_pulleys(hi), 2000.0)

@@ -31,6 +31,7 @@ from coordinator.calibration import (
     rest_reading,
 )
 from coordinator.poses import Plan, plan_poses
+from coordinator.sag import Sag
 from schemas.frames import rpy_to_matrix
 from schemas.messages import ModuleState
 from schemas.rig import Rig
@@ -56,19 +57,24 @@ def average(states: Sequence[ModuleState]) -> CableReading:
                          float(np.mean([s.tilt[1] for s in states]))))
 
 
-def drift(states: Mapping[str, Sequence[ModuleState]], seconds: float) -> float:
+def drift(states: Mapping[str, Sequence[ModuleState]], seconds: float, rig: Rig) -> float:
     """How fast the far end of the fastest cable moved over a dwell (m/s): the change of its
-    length and of its direction times its length, between the dwell's first and last fifth
-    (a drum's own speed is no measure: the tension loop turns it to and fro all the time)."""
+    chord (:meth:`coordinator.sag.Sag.chords`; a straight cable's is its length along its
+    direction) between the dwell's first and last fifth (a drum's own speed is no measure: the
+    tension loop turns it to and fro all the time; nor, where cables hang, their pulley ends'
+    directions: they swing with the loop's ripple as the sag follows it)."""
+    sag = Sag(rig)
     fastest = 0.0
-    for seen in states.values():
+    for module_id, seen in states.items():
         n = len(seen) // 5
         if n == 0:
             continue
-        first, last = average(seen[:n]), average(seen[-n:])
-        moved = math.hypot(last.length - first.length, last.length * float(
-            np.linalg.norm(np.subtract(last.u, first.u))))
-        fastest = max(fastest, moved / (0.8 * seconds))
+        ends = [average(part) for part in (seen[:n], seen[-n:])]
+        spec = rig.module(module_id)  # its base turned by its IMU's tilt: the sag is plumb
+        (first, last), _ = sag.chords(
+            [sag.index[module_id]] * 2, np.array([spec.rotation(r.tilt) @ r.u for r in ends]),
+            np.array([r.tension for r in ends]), np.array([r.length for r in ends]))
+        fastest = max(fastest, float(np.linalg.norm(last - first)) / (0.8 * seconds))
     return fastest
 
 
@@ -125,7 +131,7 @@ def run(rig: Rig, mover: Mover, n_poses: int = 12, lift: float = 0.05,
             continue
         for _ in range(int(WAIT / DWELL)):
             states = mover.dwell(DWELL)
-            fastest = drift(states, DWELL)
+            fastest = drift(states, DWELL, rig)
             if fastest <= STILL:
                 break
         else:
@@ -202,7 +208,7 @@ def run_by_hand(rig: Rig, watcher: Watcher, n_poses: int = 12, timeout: float = 
     for k, (position, _) in enumerate(plan.poses):
         say(f"  {k + 1}: ({', '.join(f'{v:.2f}' for v in position)}) m")
     def still(states: Mapping[str, Sequence[ModuleState]]) -> bool:
-        return drift(states, DWELL) <= STILL and all(states.get(m) for m in rig.module_ids)
+        return drift(states, DWELL, rig) <= STILL and all(states.get(m) for m in rig.module_ids)
 
     start = watcher.elapsed()
     states = watcher.dwell(DWELL)
