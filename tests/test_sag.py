@@ -70,10 +70,14 @@ def test_a_weightless_rig_reads_its_cables_as_before(paper_rig: Rig) -> None:
     assert cables.at_pulleys(t) is t
 
 
-def test_the_chords_and_pulls_are_the_catenarys(span_rig: Rig) -> None:
-    """From the pulley-end readings of true catenaries: each chord within a micrometre of
-    the true one, each pull along the true attachment-end force, its size the tension the
-    payload feels, and the setpoint that gives it the load cell's."""
+@pytest.mark.parametrize(("name", "least", "most"), [("span30-steel", 0.3, 3.0),
+                                                     ("span30-synthetic", 0.05, 0.6)])
+def test_the_chords_and_pulls_are_the_catenarys(name: str, least: float, most: float) -> None:
+    """From the pulley-end readings of true catenaries on either shipped rope: each chord
+    within a micrometre of the true one, each pull along the true attachment-end force, its
+    size the tension the payload feels, and the setpoint that gives it the load cell's; the
+    pulley ends' directions off the chords by what each rope's weight makes of it."""
+    span_rig = load_rig(RIGS / f"{name}.toml")
     cables, states, pulls = cables_at(span_rig, HOLD, TENSIONS)
     units, _, lengths = cable_vectors(span_rig.anchors(), span_rig.attachments_from_com(),
                                       HOLD, np.eye(3))
@@ -84,13 +88,13 @@ def test_the_chords_and_pulls_are_the_catenarys(span_rig: Rig) -> None:
     np.testing.assert_allclose(cables.tensions, felt, rtol=1e-9)
     np.testing.assert_allclose(cables.at_pulleys(cables.tensions),
                                [s.tension for s in states], rtol=1e-9)
-    # and read as the straight line, the directions are up to a degree and more off the chords
+    # read as the straight line, the directions are off the chords
     placement = Placement(span_rig)
     for s in states:
         placement.orient(s.id, s.tilt, s.u)
     turn = np.degrees(np.arccos(np.einsum("ij,ij->i", cables.units,
                                           placement.units_of(span_rig.module_ids))))
-    assert np.all((turn > 0.3) & (turn < 3.0)), turn
+    assert np.all((turn > least) & (turn < most)), turn
 
 
 def test_the_pose_estimate_from_chords_is_within_a_millimetre_where_straight_misses(
