@@ -276,7 +276,7 @@ def _read_cable(t: Table) -> tuple[float, float]:
     if diameter is not None and mass / (math.pi * diameter**2 / 4.0) > DENSEST:
         raise c.error("mass", f"{mass:g} kg/m on a {diameter * 1e3:g} mm rope is "
                       f"{mass / (math.pi * diameter**2 / 4.0):.0f} kg/m^3, denser than any "
-                      "rope can be: a mass per metre, not per length of the span?")
+                      "rope can be (the mass of one metre of it, kg/m)")
     c.finish()
     return ea, mass
 

@@ -545,7 +545,8 @@ class World:
         return matrix_to_quat(self.rotation)
 
     def energy(self) -> float:
-        """Kinetic + gravitational + elastic energy of payload, cables and drums (J)."""
+        """Kinetic + gravitational + elastic energy of payload, cables and drums (J), the
+        cables taken as straight (a hanging cable's own weight and sag are not counted)."""
         inertia_world = self.rotation @ self.inertia @ self.rotation.T
         kinetic = 0.5 * self.mass * float(self.velocity @ self.velocity)
         kinetic += 0.5 * float(self.omega @ inertia_world @ self.omega)
@@ -837,8 +838,9 @@ class _HangingStep(_ArrayStep):
         k = w.ea / np.maximum(s, 1e-3)
         damping = np.where(w.cut, 0.0, w._damping_factor * np.sqrt(k) * (lengthening - self.speed))
         damping = np.maximum(damping, -pulley)  # a cable never pushes
-        self._tangent = across * (h / np.maximum(pulley, catenary.LEAST_H))[:, None]
-        self._tangent[:, 2] = v / np.maximum(pulley, catenary.LEAST_H)
+        tangent = across * (h / np.maximum(pulley, catenary.LEAST_H))[:, None]
+        tangent[:, 2] = v / np.maximum(pulley, catenary.LEAST_H)
+        self._tangent = np.where(w.cut[:, None], units, tangent)  # a cut cable's: its chord
         self._pull = across * np.where(w.cut, 0.0, h)[:, None] + units * damping[:, None]
         self._pull[:, 2] += np.where(w.cut, 0.0, v - w.weight * s)
         self._static = pulley
