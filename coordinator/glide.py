@@ -221,8 +221,8 @@ class Glide(BaseMove):
         i = p.index[m]
         lane = self._lanes[m]
         q = self.estimator.position + self.estimator.rotation @ p.attachments[i]
-        w = p.rotations[i] @ np.asarray(state.u, dtype=float)  # toward its exit, world
-        length = state.length + float(p.length_offsets[i])
+        u, length = p.chord_of(state)
+        w = p.rotations[i] @ u  # toward its exit, world
         e = p.rotations[i] @ p.exits[i] + base - q  # its exit from the attachment point
         # the line q + t w nearest e + s lane: [w.w, -w.l; w.l, -l.l] [t, s] = [w.e, l.e]
         wl = float(w @ lane)
@@ -250,9 +250,7 @@ class Glide(BaseMove):
     def _settle(self, now: float) -> None:
         members = self.membership.members
         states = {m: members[m].state for m in self.placement.index}
-        readings = {m: (np.asarray(s.u, dtype=float),
-                        s.length + float(self.placement.length_offsets[self.placement.index[m]]))
-                    for m, s in states.items() if s is not None}
+        readings = {m: self.placement.chord_of(s) for m, s in states.items() if s is not None}
         self._readings.append(readings)
         self._positions.append(self.estimator.position.copy())
         if not self._estimate_due(now):

@@ -137,6 +137,21 @@ class Placement:
         """The cable lengths of these states, each with its module's length offset."""
         return np.array([s.length + self.length_offsets[self.index[s.id]] for s in states])
 
+    def chord_of(self, state: ModuleState) -> tuple[np.ndarray, float]:
+        """A module's cable as its newest ``state`` means it, in its base's own frame (the one
+        thing of a base that a relocation's or a glide's estimate of it may take as known is
+        its IMU's tilt): the chord's unit vector toward its exit point and its length (with
+        its length offset). A straight cable's are its readings."""
+        i = self.index[state.id]
+        u, length = np.asarray(state.u, dtype=float), state.length + float(self.length_offsets[i])
+        if not self.sag.weight[i] > 0.0:
+            return u, length
+        level = base_rotation(0.0, state.tilt)  # its frame turned level: z is plumb
+        chord = level.T @ self.sag.chords([i], (level @ u)[None, :], np.array([state.tension]),
+                                          np.array([length]))[0][0]
+        size = float(np.linalg.norm(chord))
+        return chord / size, size
+
     def cables(self, ids: tuple[str, ...], states: Sequence[ModuleState]) -> Cables:
         """The members' cables this cycle as they hang (:mod:`coordinator.sag`), from their
         ``states`` (in the order of ``ids``)."""

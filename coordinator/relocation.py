@@ -281,10 +281,8 @@ class Relocation(BaseMove):
         state = self.membership.members[self.module_id].state
         if state is None:
             return
-        i = self.placement.index[self.module_id]
         e = self.estimator
-        self._readings.append((np.asarray(state.u, dtype=float),
-                               state.length + float(self.placement.length_offsets[i]),
+        self._readings.append((*self.placement.chord_of(state),
                                e.position + e.rotation @ self._attachment))
         if not self._estimate_due(now):
             return

@@ -212,3 +212,20 @@ def test_the_sag_model_on_its_own() -> None:
     assert unstretched[0] == pytest.approx(16.0 / (1.0 + 1000.0 / rig.modules[0].cable_ea))
     x, z = catenary.span(800.0, 600.0, unstretched[0], sag.weight[0], rig.modules[0].cable_ea)
     np.testing.assert_allclose(chords[0], [float(x), 0.0, float(z)])
+
+
+def test_a_moving_bases_chord_is_read_in_its_own_frame(span_rig: Rig, paper_rig: Rig) -> None:
+    """A relocation's and a glide's estimate of a base take its cable's chord in its base's
+    frame (only its IMU's tilt known): on hanging rope, the true chord turned into that frame;
+    on a weightless rig, the readings as they are."""
+    _, states, _ = cables_at(span_rig, HOLD, TENSIONS)
+    placement = Placement(span_rig)
+    units, _, lengths = cable_vectors(span_rig.anchors(), span_rig.attachments_from_com(),
+                                      HOLD, np.eye(3))
+    for i, s in enumerate(states):
+        u, length = placement.chord_of(s)
+        assert length == pytest.approx(lengths[i], abs=1e-6)
+        np.testing.assert_allclose(u, span_rig.module(s.id).rotation().T @ units[i], atol=1e-7)
+    plain = states_at(paper_rig, POSE, tension=120.0)[0]
+    u, length = Placement(paper_rig).chord_of(plain)
+    assert tuple(u) == plain.u and length == plain.length
