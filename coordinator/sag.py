@@ -51,7 +51,7 @@ class Cables:
     floors: np.ndarray  # each cable's sag floor at its attachment end (N)
 
     @property
-    def hang(self) -> bool:
+    def hangs(self) -> bool:
         """Whether any of them has weight."""
         return bool(np.any(self.weights > 0.0))
 
@@ -64,7 +64,7 @@ class Cables:
     def bounds(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The QP's bounds at the attachment end for the modules' bounds at their pulleys,
         the floor raised to each cable's sag floor (never over its ceiling)."""
-        if not self.hang:
+        if not self.hangs:
             return lo, hi
         up = self.pulls[:, 2]
         top = catenary.attachment_tension(hi, up, self.weights)
@@ -73,7 +73,7 @@ class Cables:
 
     def at_pulleys(self, tensions: np.ndarray) -> np.ndarray:
         """The pulley-end tensions (the setpoints) that give these attachment-end ones."""
-        if not self.hang:
+        if not self.hangs:
             return tensions
         return catenary.pulley_tension(tensions, self.pulls[:, 2], self.weights)
 

@@ -60,7 +60,7 @@ def test_a_weightless_rig_reads_its_cables_as_before(paper_rig: Rig) -> None:
         placement.orient(s.id, s.tilt, s.u)
     ids = paper_rig.module_ids
     cables = placement.cables(ids, states)
-    assert not cables.hang
+    assert not cables.hangs
     np.testing.assert_array_equal(cables.lengths, placement.lengths(states))
     np.testing.assert_array_equal(cables.units, placement.units_of(ids))
     np.testing.assert_array_equal(cables.pulls, placement.units_of(ids))
