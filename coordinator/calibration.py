@@ -38,6 +38,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from coordinator.estimator import estimated_dof
+from coordinator.sag import LEAST_TENSION
 from schemas import catenary
 from schemas.frames import base_rotations, exit_point, rpy_to_matrices, rpy_to_matrix
 from schemas.rig import GRAVITY, Rig
@@ -269,8 +270,8 @@ class ReadingsProblem:
             weight = GRAVITY * self.masses(x)[i]
             unstretched = self.length / self.stretch + zero[i]
             tangent = np.einsum("nij,nj->ni", r_base, self.u)
-            chord = catenary.hang(tangent, np.maximum(self.tension, 1.0), unstretched, weight,
-                                  self.ea)
+            chord = catenary.hang(tangent, np.maximum(self.tension, LEAST_TENSION), unstretched,
+                                  weight, self.ea)
             size = np.linalg.norm(chord, axis=1)
             seen = np.einsum("nji,nj->ni", r_base, chord / size[:, None])
             r_len = (dist - size) / self.s_len
