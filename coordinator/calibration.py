@@ -54,9 +54,15 @@ PRIOR_CABLE = 1.0  # kg/m: a cable's mass per metre, where it is estimated (weak
 PER_MODULE = 7  # each module's unknowns: base (3), heading, length zero, tilt (2)
 PRIORS = (PRIOR_BASE,) * 3 + (PRIOR_HEADING, PRIOR_ZERO, PRIOR_TILT, PRIOR_TILT)
 LENGTH_SIGMA = 0.001  # m: a cable's length reading at rest (drum counts, stretch, swing)
-# rad: a still payload's direction reading is off by its 12-bit encoders' quantisation (the
-# paper's module), which differs from pose to pose: a step over the square root of 12
-DIRECTION_SIGMA = 2.0 * math.pi / 2**12 / math.sqrt(12.0)
+
+
+def direction_sigma(bits: int) -> float:
+    """A still payload's direction reading is off by its encoders' quantisation, which
+    differs from pose to pose: a step (rad) over the square root of 12."""
+    return 2.0 * math.pi / 2**bits / math.sqrt(12.0)
+
+
+DIRECTION_SIGMA = direction_sigma(12)  # rad: the paper's module's 12-bit encoders
 
 
 @dataclass(frozen=True, slots=True)
@@ -198,7 +204,10 @@ class ReadingsProblem:
         self.start_heading = np.array([s.heading for s in self.specs], dtype=float)
         self.start_tilt = np.array([s.tilt for s in self.specs], dtype=float)
         self.start_positions = np.array([p.position for p in poses], dtype=float).reshape(-1, 3)
-        self.s_len, self.s_dir = LENGTH_SIGMA, DIRECTION_SIGMA
+        self.s_len = LENGTH_SIGMA
+        # each reading's direction noise, from its module's encoders (n x 1)
+        self.s_dir = np.array([direction_sigma(self.specs[o[0]].encoder_bits)
+                               for o in obs]).reshape(-1, 1)
         self.n_obs = len(obs)
         # a pose's unknowns: the coordinates the payload moves in (a planar rig's stays in
         # its plane: its y and its turns about x and z are no unknowns)
@@ -348,7 +357,7 @@ def calibrate(rig: Rig, rest: PoseReadings, poses: Sequence[PoseReadings],
     for i, module_id in enumerate(ids):
         mine = problem.module == i
         lengths = data[:n][mine] * problem.s_len
-        directions = data[n:4 * n].reshape(-1, 3)[mine] * problem.s_dir
+        directions = (data[n:4 * n].reshape(-1, 3) * problem.s_dir)[mine]
         out[module_id] = ModuleEstimate(
             module_id, tuple(float(v) for v in base[i]), float(heading[i]),  # type: ignore[arg-type]
             rig.module(module_id).length_zero + float(zero[i]),

@@ -149,6 +149,7 @@ class ModuleSpec:
     length_zero: float = 0.0
     mobility: Mobility | None = None
     cable_mass: float = 0.0
+    encoder_bits: int = 12  # what its direction encoders resolve (2 pi / 2^bits a step)
 
     @property
     def cable(self) -> Cable:

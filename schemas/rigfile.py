@@ -226,6 +226,7 @@ def _read_modules(top: Table, defaults: Mapping[str, Any]) -> tuple[ModuleSpec, 
         else:
             hardware = t.text("hardware", "sim")
         cable_ea, cable_mass = _read_cable(t)
+        encoder_bits = t.integer("encoder_bits", 12, lo=4, hi=24)
         source = t.text("tension_source", "load-cell", choices=TENSION_SOURCES)
         offset = t.quantity("load_cell_offset", "force", 0.0)
         scale = t.quantity("load_cell_scale", "ratio", 1.0, positive=True)
@@ -239,7 +240,7 @@ def _read_modules(top: Table, defaults: Mapping[str, Any]) -> tuple[ModuleSpec, 
                                 hardware, dict(options), cable_ea, source,
                                 computer if "computer" in entry else "", offset, scale,
                                 datasheet, base, heading, tilt, exit_, length_zero, mobility,
-                                cable_mass))
+                                cable_mass, encoder_bits))
     return tuple(specs)
 
 

@@ -328,3 +328,24 @@ def test_a_hanging_rig_finds_its_cables_mass_and_keeps_its_bases() -> None:
     worst = max(np.linalg.norm(np.subtract(plain.modules[s.id].base, s.base_position))
                 for s in rig.modules)
     assert worst > 0.01
+
+
+@pytest.mark.integration
+def test_the_30_m_span_calibrates_its_bases_and_ropes_in_the_harness() -> None:
+    """Issue 32's calibration target, in the harness on the sim's hanging steel rope: moved
+    through its planned poses by its coordinator, the span's modules are found within 10 mm
+    of where they stand and each rope's mass per metre within 5 % of the truth, each inside
+    its 3-sigma bound (its 16-bit direction encoders weighted as they resolve)."""
+    from co3mandr.bench.calibrate import HarnessMover
+    from co3mandr.bringup.calibrate import run
+    from sim.world import true_base_poses
+
+    rig = load_rig(Path(__file__).parent.parent / "deploy" / "rigs" / "span30-steel.toml")
+    truth = true_base_poses(rig)
+    found = run(rig, HarnessMover(rig), 12, cables=True).result
+    for spec, pose in zip(rig.modules, truth, strict=True):
+        m = found.modules[spec.id]
+        off = float(np.linalg.norm(np.subtract(m.base, pose.base)))
+        assert off <= 0.01 and off <= max(m.base_3sigma) * math.sqrt(3.0), m
+        assert m.cable_mass is not None and m.cable_mass_3sigma is not None
+        assert abs(m.cable_mass - 0.25) <= min(0.05 * 0.25, m.cable_mass_3sigma), m
