@@ -56,11 +56,6 @@ class Cable:
         """Its weight per metre, N/m."""
         return self.mass_per_metre * GRAVITY
 
-    @property
-    def hangs(self) -> bool:
-        """Whether it has weight (a weightless cable is the straight line)."""
-        return self.mass_per_metre > 0.0
-
 
 def _asinhc(d: np.ndarray) -> np.ndarray:
     """``asinh(d) / d``, 1 at 0."""
@@ -98,43 +93,51 @@ def _arrays(*values: ArrayLike) -> list[np.ndarray]:
     return [np.asarray(v, dtype=float) for v in np.broadcast_arrays(*arrays)]
 
 
-def span(h: ArrayLike, v: ArrayLike, length: ArrayLike, weight: ArrayLike, ea: ArrayLike
-         ) -> tuple[np.ndarray, np.ndarray]:
-    """Where the pulley stands from the attachment, ``(x, z)`` in the cable's plane, for the
-    pulley's force ``(h, v)`` (N) on a cable of unstretched ``length`` (m), ``weight`` (N/m)
-    and ``ea`` (N). Vectorised: each argument a number or an array of one shape."""
+def _shape(h: ArrayLike, v: ArrayLike, length: ArrayLike, weight: ArrayLike, ea: ArrayLike
+           ) -> tuple[np.ndarray, ...]:
+    """:func:`span`'s ``(x, z)`` and the terms its derivatives take: ``(x, z, H, V, W, T_B,
+    T_A, r, L0 / EA, (1 / w) asinh(D), L0)``."""
     h, v, length, w, ea = _arrays(h, v, length, weight, ea)
     h = np.maximum(h, LEAST_H)
     weight = w * length
     t_b, t_a, r = _terms(h, v, weight)
     stretch = length / ea
-    x = h * stretch + h * length * r * _asinhc(r * weight)
+    arc = length * r * _asinhc(r * weight)  # (1 / w) asinh(D)
+    x = h * stretch + h * arc
     z = v * stretch - weight * stretch / 2.0 + length * (2.0 * v - weight) / (t_a + t_b)
+    return x, z, h, v, weight, t_b, t_a, r, stretch, arc, length
+
+
+def span(h: ArrayLike, v: ArrayLike, length: ArrayLike, weight: ArrayLike, ea: ArrayLike
+         ) -> tuple[np.ndarray, np.ndarray]:
+    """Where the pulley stands from the attachment, ``(x, z)`` in the cable's plane, for the
+    pulley's force ``(h, v)`` (N) on a cable of unstretched ``length`` (m), ``weight`` (N/m)
+    and ``ea`` (N). Vectorised: each argument a number or an array of one shape."""
+    x, z, *_ = _shape(h, v, length, weight, ea)
     return x, z
 
 
 def span_jacobian(h: ArrayLike, v: ArrayLike, length: ArrayLike, weight: ArrayLike, ea: ArrayLike
                   ) -> tuple[np.ndarray, ...]:
     """:func:`span` and its derivatives: ``(x, z, dx/dH, dx/dV, dz/dH, dz/dV)``."""
-    h, v, length, w, ea = _arrays(h, v, length, weight, ea)
-    h = np.maximum(h, LEAST_H)
-    weight = w * length
-    t_b, t_a, r = _terms(h, v, weight)
-    d = r * weight
-    stretch = length / ea
-    arc = length * r * _asinhc(d)  # (1 / w) asinh(D)
-    x = h * stretch + h * arc
-    z = v * stretch - weight * stretch / 2.0 + length * (2.0 * v - weight) / (t_a + t_b)
+    x, z, h, v, weight, t_b, t_a, r, stretch, arc, length = _shape(h, v, length, weight, ea)
     bend = length * r * h * h / (t_a * t_b)  # (1 / w) (V / T_B - (V - W) / T_A)
     cross = -h * length * (2.0 * v - weight) / ((t_a + t_b) * t_a * t_b)
     return x, z, stretch + arc - bend, cross, cross, stretch + bend
 
 
-def tensions(h: ArrayLike, v: ArrayLike, length: ArrayLike, weight: ArrayLike
-             ) -> tuple[np.ndarray, np.ndarray]:
-    """The pulley-end and attachment-end tensions ``(T_B, T_A)`` of the force ``(h, v)``."""
-    h, v, length, w = _arrays(h, v, length, weight)
-    return np.hypot(h, v), np.hypot(h, v - w * length)
+def _newton_step(x: np.ndarray, z: np.ndarray, length: np.ndarray, w: np.ndarray,
+                 ea: np.ndarray, h: np.ndarray, v: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One Newton step of the inverse from ``(h, v)``: the new ``(H, V)`` and how far the
+    pulley stood from ``(x, z)`` before it (m). A step that would turn the level force round
+    halves it instead."""
+    sx, sz, a, b, c, d = span_jacobian(h, v, length, w, ea)
+    ex, ez = x - sx, z - sz
+    det = a * d - b * c
+    dh = (d * ex - b * ez) / det
+    return np.where(h + dh <= 0.0, 0.5 * h, h + dh), v + (a * ez - c * ex) / det, \
+        np.hypot(ex, ez)
 
 
 def end_forces(x: ArrayLike, z: ArrayLike, length: ArrayLike, weight: ArrayLike, ea: ArrayLike,
@@ -155,15 +158,10 @@ def end_forces(x: ArrayLike, z: ArrayLike, length: ArrayLike, weight: ArrayLike,
     h, v = _start(x, z, length, w, ea) if guess is None else (
         np.array(guess[0], dtype=float), np.array(guess[1], dtype=float))
     for _ in range(iterations):
-        sx, sz, a, b, c, d = span_jacobian(h, v, length, w, ea)
-        ex, ez = x - sx, z - sz
-        if np.all(np.hypot(ex, ez) <= tolerance):
+        stepped, moved, off = _newton_step(x, z, length, w, ea, h, v)
+        if np.all(off <= tolerance):
             return np.maximum(h, LEAST_H), v
-        det = a * d - b * c
-        dh, dv = (d * ex - b * ez) / det, (a * ez - c * ex) / det
-        # a step that would turn the level force round is halved until it does not
-        dh = np.where(h + dh <= 0.0, -0.5 * h, dh)
-        h, v = h + dh, v + dv
+        h, v = stepped, moved
     sx, sz = span(h, v, length, w, ea)
     worst = float(np.max(np.hypot(x - sx, z - sz)))
     if worst > 1e3 * tolerance:
@@ -178,13 +176,8 @@ def track(x: ArrayLike, z: ArrayLike, length: ArrayLike, weight: ArrayLike, ea: 
     (the sim's) that follows its cables from the last step's solution, where the ends move
     a little a step (the error left is of the square of the step's)."""
     x, z, length, w, ea = _arrays(x, z, length, weight, ea)
-    h, v = guess
-    sx, sz, a, b, c, d = span_jacobian(h, v, length, w, ea)
-    ex, ez = x - sx, z - sz
-    det = a * d - b * c
-    dh = (d * ex - b * ez) / det
-    return np.maximum(np.where(h + dh <= 0.0, 0.5 * h, h + dh), LEAST_H), \
-        v + (a * ez - c * ex) / det
+    h, v, _ = _newton_step(x, z, length, w, ea, *guess)
+    return np.maximum(h, LEAST_H), v
 
 
 def _start(x: np.ndarray, z: np.ndarray, length: np.ndarray, w: np.ndarray,
@@ -232,6 +225,22 @@ def hang(tangent: ArrayLike, tension: ArrayLike, length: ArrayLike, weight: Arra
     chord = unit * x[..., None]
     chord[..., 2] = z
     return chord
+
+
+def ends(across: ArrayLike, h: ArrayLike, v: ArrayLike, cable_weight: ArrayLike
+         ) -> tuple[np.ndarray, np.ndarray]:
+    """The end forces ``(h, v)`` of cables whose planes run level along ``across`` (n x 3
+    units, :func:`level`'s), in the world: each pulley-end tangent (n x 3 unit vectors toward
+    the pulley, the encoders') and each pull on the payload (n x 3: ``(h across, v - W)``,
+    ``cable_weight`` its whole weight ``W``, N)."""
+    across = np.asarray(across, dtype=float)
+    h, v, weight = _arrays(h, v, cable_weight)
+    pulley = np.maximum(np.hypot(h, v), LEAST_H)
+    tangent = across * (h / pulley)[..., None]
+    tangent[..., 2] = v / pulley
+    pull = across * h[..., None]
+    pull[..., 2] = v - weight
+    return tangent, pull
 
 
 def pull_at_attachment(tangent: ArrayLike, tension: ArrayLike, length: ArrayLike,

@@ -233,6 +233,7 @@ class World:
         # N/m: the true cables' weight per metre (with any, they hang: _HangingStep)
         self.weight = GRAVITY * np.array([m.cable_mass if rig.sim.cable_mass is None
                                           else rig.sim.cable_mass for m in rig.modules])
+        self.hangs = bool(np.any(self.weight > 0.0))  # then every cable is a catenary
         self._hanging: tuple[np.ndarray, np.ndarray] | None = None  # (H, V) of the last step
         n = len(self.ids)
         self.paid_out = self.geometry()[2].copy()  # s: unstretched cable paid out, m
@@ -446,11 +447,6 @@ class World:
         if self._lag[0] != h:
             self._lag = (h, [1.0 - math.exp(-h / lag) for lag in self.current_lag.tolist()])
         return self._lag[1]
-
-    @property
-    def hangs(self) -> bool:
-        """Whether any cable has weight (then every one is an elastic catenary)."""
-        return bool(np.any(self.weight > 0.0))
 
     def cable_tensions(self) -> np.ndarray:
         """Each cable's tension now at its module (the load cell's): elastic plus damping when
@@ -802,7 +798,11 @@ class _ArrayStep(_Step):
 
     @staticmethod
     def cable_wrench(units: Any, levers: Any, tensions: Any) -> list[float]:
-        pull = units * tensions[:, None]
+        return _ArrayStep.wrench_of(units * tensions[:, None], levers)
+
+    @staticmethod
+    def wrench_of(pull: Any, levers: Any) -> list[float]:
+        """The cables' ``pull`` (n x 3) on the payload and its moment about the COM."""
         return [*pull.sum(axis=0).tolist(), *np.cross(levers, pull).sum(axis=0).tolist()]
 
 
@@ -838,17 +838,14 @@ class _HangingStep(_ArrayStep):
         k = w.ea / np.maximum(s, 1e-3)
         damping = np.where(w.cut, 0.0, w._damping_factor * np.sqrt(k) * (lengthening - self.speed))
         damping = np.maximum(damping, -pulley)  # a cable never pushes
-        tangent = across * (h / np.maximum(pulley, catenary.LEAST_H))[:, None]
-        tangent[:, 2] = v / np.maximum(pulley, catenary.LEAST_H)
+        tangent, pull = catenary.ends(across, h, v, w.weight * s)
         self._tangent = np.where(w.cut[:, None], units, tangent)  # a cut cable's: its chord
-        self._pull = across * np.where(w.cut, 0.0, h)[:, None] + units * damping[:, None]
-        self._pull[:, 2] += np.where(w.cut, 0.0, v - w.weight * s)
+        self._pull = np.where(w.cut[:, None], 0.0, pull) + units * damping[:, None]
         self._static = pulley
         return pulley + damping
 
     def cable_wrench(self, units: Any, levers: Any, tensions: Any) -> list[float]:  # type: ignore[override]
-        pull = self._pull
-        return [*pull.sum(axis=0).tolist(), *np.cross(levers, pull).sum(axis=0).tolist()]
+        return self.wrench_of(self._pull, levers)
 
     def load_cells(self, tensions: Any) -> np.ndarray:
         return np.array(self._static)

@@ -268,7 +268,7 @@ def hanging_readings(rig: Rig, truth_mass: float, position: np.ndarray,
     units, levers, lengths = cable_vectors(rig.anchors(), rig.attachments_from_com(), position,
                                            np.eye(3))
     chords = units * lengths[:, None]
-    flat, _ = catenary.level(chords)
+    flat, across = catenary.level(chords)
     weight, ea = truth_mass * GRAVITY, np.array([m.cable_ea for m in rig.modules])
     start = rig.modules[0].t_min if rest else 900.0
     unstretched = np.array([hanging(c, start, weight, e)[0] for c, e in zip(chords, ea,
@@ -278,8 +278,7 @@ def hanging_readings(rig: Rig, truth_mass: float, position: np.ndarray,
 
     def held(l0: np.ndarray) -> np.ndarray:
         h, v = catenary.end_forces(flat, chords[:, 2], l0, weight, ea)
-        pull = catenary.level(chords)[1] * h[:, None]
-        pull[:, 2] = v - weight * l0
+        pull = catenary.ends(across, h, v, weight * l0)[1]
         return np.concatenate([pull.sum(axis=0), np.cross(levers, pull).sum(axis=0)])[rows]
 
     for _ in range(0 if rest else 8):
@@ -292,8 +291,7 @@ def hanging_readings(rig: Rig, truth_mass: float, position: np.ndarray,
     for i, spec in enumerate(rig.modules):
         h, v = catenary.end_forces(flat[i], chords[i, 2], unstretched[i], weight, ea[i])
         pulley = float(np.hypot(h, v))
-        tangent = catenary.level(chords[i:i + 1])[1][0] * float(h) / pulley
-        tangent[2] = float(v) / pulley
+        tangent = catenary.ends(across[i], h, v, weight * unstretched[i])[0]
         out[spec.id] = CableReading(tuple(spec.rotation().T @ tangent),  # type: ignore[arg-type]
                                     float(unstretched[i]) * (1.0 + pulley / spec.cable_ea),
                                     pulley, spec.tilt)

@@ -38,12 +38,8 @@ def hanging(chord: np.ndarray, tension: float, weight: float, ea: float
         length = 0.5 * (lo + hi)
         h, v = catenary.end_forces(flat[0], chord[2], length, weight, ea)
         lo, hi = (length, hi) if float(np.hypot(h, v)) > tension else (lo, length)
-    pulley = float(np.hypot(h, v))
-    tangent = across[0] * float(h) / pulley
-    tangent[2] = float(v) / pulley
-    pull = catenary.pull_at_attachment(tangent[None, :], np.array([pulley]),
-                                       np.array([length]), np.array([weight]))[0]
-    return length, tangent, pull, pulley
+    tangent, pull = catenary.ends(across[0], h, v, weight * length)
+    return length, tangent, pull, float(np.hypot(h, v))
 
 
 def hanging_states(rig: Rig, position: np.ndarray, tensions: np.ndarray
