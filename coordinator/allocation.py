@@ -19,7 +19,7 @@ import numpy as np
 from coordinator.control import PosePID
 from coordinator.estimator import PoseEstimator, estimated_dof
 from coordinator.motion import Reference
-from coordinator.qp import TensionResult
+from coordinator.qp import Bounds, TensionResult
 from coordinator.statics import SWING_ROWS, rig_solver
 from schemas.messages import ModuleState, SetpointMode, TensionSetpoint
 from schemas.rig import Rig
@@ -79,29 +79,28 @@ class Allocation:
         wrench[:3] += self.rig.payload.mass * self._acceleration
         self.external += a * (np.where(self.pid.mask, wrench, 0.0) - self.external)
 
-    def solve(self, J: np.ndarray, held: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+    def solve(self, J: np.ndarray, held: np.ndarray, bounds: Bounds,
               ids: tuple[str, ...]) -> TensionResult:
         """The tension QP over the controlled rows for ``Wdes`` less the ``held`` wrench."""
         rows = self.rows
         wanted = self.wrench_des - held
         if self._swing_solver is not None:  # the free pitch's swing damped: a moment row
             wanted[4] = -self.swing * self._pitch_rate
-            swung = self._swing_solver.solve(J[SWING_ROWS], wanted[SWING_ROWS], lo, hi,
-                                             members=ids)
+            swung = self._swing_solver.solve_within(J[SWING_ROWS], wanted[SWING_ROWS], bounds,
+                                                    members=ids)
             result = dataclasses.replace(  # reported, and judged, on the controlled rows
                 swung, wrench=swung.wrench[[0, 1]], residual=swung.residual[[0, 1]],
                 feasible=self.solver.feasible(J[rows], wanted[rows], swung.tensions))
         else:
-            result = self.solver.solve(J[rows], wanted[rows], lo, hi, members=ids)
+            result = self.solver.solve_within(J[rows], wanted[rows], bounds, members=ids)
         self.last_result = result
         return result
 
-    def can_carry(self, J: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                  ids: tuple[str, ...]) -> bool:
-        """Whether tensions within ``lo``..``hi`` could hold the payload's weight."""
+    def can_carry(self, J: np.ndarray, bounds: Bounds, ids: tuple[str, ...]) -> bool:
+        """Whether tensions within ``bounds`` could hold the payload's weight."""
         rows = self.rows
-        return self.solver.solve(J[rows], self.pid.gravity[rows], lo, hi,
-                                 members=ids).feasible
+        return self.solver.solve_within(J[rows], self.pid.gravity[rows], bounds,
+                                        members=ids).feasible
 
     def setpoints(self, states: Sequence[ModuleState], tensions: np.ndarray, safe: bool,
                   stamp: float) -> list[TensionSetpoint]:

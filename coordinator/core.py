@@ -39,7 +39,7 @@ from coordinator.membership import Membership
 from coordinator.modes import COORDINATOR, Action, Event
 from coordinator.moves import Phase
 from coordinator.placement import Placement, RestPose
-from coordinator.qp import TensionResult
+from coordinator.qp import Bounds, TensionResult
 from coordinator.relocation import Relocation
 from coordinator.sag import Cables
 from coordinator.workspace import Reach
@@ -323,8 +323,8 @@ class CoordinatorCore:
         """The tension QP (at the attachments) over the members' bounds (ramping in or out;
         their cables' sag floors); SAFE when the answer is infeasible and the members could
         not carry the weight even with full bounds."""
-        lo, hi = cables.bounds(*self.membership.bounds(ids, now))
-        result = self.allocation.solve(J, self._held, lo, hi, ids)
+        bounds = Bounds(*cables.bounds(*self.membership.bounds(ids, now)), len(ids))
+        result = self.allocation.solve(J, self._held, bounds, ids)
         if self.mode is CoordinatorMode.ACTIVE and not result.feasible and \
                 not self.can_carry(J, ids, cables):
             self._enter(Event.CANNOT_CARRY, now, ids)
@@ -332,8 +332,8 @@ class CoordinatorCore:
 
     def can_carry(self, J: np.ndarray, ids: tuple[str, ...], cables: Cables) -> bool:
         """Whether the members could hold the payload's weight with their full bounds."""
-        lo, hi = cables.bounds(*self.membership.full_bounds(ids))
-        return self.allocation.can_carry(J, lo, hi, ids)
+        bounds = Bounds(*cables.bounds(*self.membership.full_bounds(ids)), len(ids))
+        return self.allocation.can_carry(J, bounds, ids)
 
     def _enter(self, event: Event, now: float, ids: tuple[str, ...]) -> None:
         """Take the table's edge for ``event`` in this mode, if there is one: the one place

@@ -6,14 +6,18 @@ Every cycle the coordinator solves::
     subject to Tmin_j <= T_j <= Tmax_j
 
 for the k controlled rows of the structure matrix ``J`` (k x n). In standard form this is
-``1/2 T' P T + q' T`` with ``P = 2 (J' W J + W_T I)`` and ``q = -2 J' W Wdes``; ``P`` is positive
-definite whatever the geometry (``W_T > 0``), so fewer cables than degrees of freedom, parallel
-cables or an unreachable wrench still have one best-effort answer.
+``1/2 T' P T + q' T`` with ``P = J' W J + W_T I`` and ``q = -J' W Wdes`` (half the cost: the
+same minimiser, and one multiplication fewer each cycle); ``P`` is positive definite whatever
+the geometry (``W_T > 0``), so fewer cables than degrees of freedom, parallel cables or an
+unreachable wrench still have one best-effort answer. Where every wrench weight is the same
+``c``, the solver poses ``P = J'J + (W_T / c) I`` and ``q = -J' Wdes`` (the same minimiser
+again, without a weighting at all).
 
 Backends, chosen by name: ``daqp`` (exact dual active-set, the default: fastest here, see the
 README's benchmark), ``osqp`` (operator splitting, the design card's), ``scipy`` (bounded least
 squares on the stacked form, a slow exact reference). A :class:`TensionSolver` keeps its
-backend's workspace across cycles and rebuilds it only when the set of modules changes.
+backend's workspace, its arrays and its exact step's DAQP models across cycles and rebuilds
+them only when the set of modules changes (issue 33: the call costs little more than DAQP's).
 """
 
 from __future__ import annotations
@@ -22,14 +26,21 @@ import math
 import time
 from collections.abc import Hashable, Sequence
 from dataclasses import dataclass
-from typing import Protocol
 
 import numpy as np
 
-from runtime.registry import Registry
+from coordinator.qp_backends import (
+    BACKENDS,
+    QP_BACKENDS,
+    Backend,
+    ExactStep,
+    projected_gradient,
+)
 
-BACKENDS = ("daqp", "osqp", "scipy")
-_sum, _min, _max = np.add.reduce, np.minimum.reduce, np.maximum.reduce
+__all__ = ["BACKENDS", "DEFAULT_BACKEND", "QP_BACKENDS", "Bounds", "QPInputError",
+           "TensionResult", "TensionSolver", "solve_tensions"]
+
+_sum = np.add.reduce
 DEFAULT_BACKEND = "daqp"
 
 
@@ -37,14 +48,15 @@ class QPInputError(ValueError):
     """Input the QP cannot be posed from: names the argument and what is wrong."""
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # not frozen: a frozen dataclass costs 1.3 us more to make, per cycle
 class TensionResult:
     """One solve: ``tensions`` (n), achieved ``wrench = J @ tensions`` and ``residual =
     w_des - wrench`` (k), ``feasible`` (exactly when every residual row of the tensions
     returned is within ``abs + rel |w_des|``), the backend's ``status`` (``solved``,
     ``inaccurate``, or ``fallback: why``; with ``; exact`` or ``; within`` when the exact
     step replaced the paper's answer), the wall time of the solve in microseconds (the exact
-    step included), and the weights that give the paper's cost, :attr:`objective`."""
+    step included), and the weights that give the paper's cost, :attr:`objective`. Read-only
+    by convention (``dataclasses.replace`` makes a changed one)."""
 
     tensions: np.ndarray
     wrench: np.ndarray
@@ -62,140 +74,6 @@ class TensionResult:
         return float(np.dot(self.wrench_weights * r, r) + self.tension_weight * np.dot(t, t))
 
 
-class _Backend(Protocol):
-    def solve(self, P: np.ndarray, q: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-              J: np.ndarray, w_des: np.ndarray, w: np.ndarray, wt: float
-              ) -> tuple[np.ndarray, str]: ...
-
-
-class _Daqp:
-    """DAQP's workspace: set up once per problem size, then ``update`` each cycle."""
-
-    def __init__(self, n: int) -> None:
-        import daqp
-
-        self._model = daqp.Model()
-        self._n = n
-        self._ready = False
-        self._empty = np.zeros((0, n))
-
-    def __deepcopy__(self, memo: dict[int, object]) -> _Daqp:
-        # DAQP's model cannot be copied: a copy sets up its own at its first solve (the QP is
-        # strictly convex, so its answer does not depend on the warm start)
-        return _Daqp(self._n)
-
-    def solve(self, P: np.ndarray, q: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-              J: np.ndarray, w_des: np.ndarray, w: np.ndarray, wt: float
-              ) -> tuple[np.ndarray, str]:
-        if not self._ready:
-            self._model.setup(P, q, self._empty, hi, lo)
-            self._model.settings = {"iter_limit": 1000}
-            self._ready = True
-        else:
-            self._model.update(H=P, f=q, bupper=hi, blower=lo)
-        x, _, flag, _ = self._model.solve()
-        if flag == 1:
-            return np.asarray(x, dtype=float), "solved"
-        if flag == 2:  # soft-optimal: still a valid point of the bounds
-            return np.asarray(x, dtype=float), "inaccurate"
-        self._ready = False  # rebuild from scratch next time
-        raise RuntimeError(f"daqp exit flag {flag}")
-
-
-class _Osqp:
-    """OSQP's workspace: the sparsity of P (dense upper triangle) and A (identity) is fixed for
-    a given n, so each cycle only updates values (``Px``, ``q``, ``l``, ``u``) and warm starts."""
-
-    def __init__(self, n: int) -> None:
-        import osqp
-        import scipy.sparse as sp
-
-        self._osqp, self._sp = osqp, sp
-        self._n = n
-        self._solver: osqp.OSQP | None = None
-        rows, cols = np.triu_indices(n)
-        order = np.lexsort((rows, cols))  # CSC order: by column, then by row
-        self._triu = (rows[order], cols[order])
-        self._solved = int(osqp.SolverStatus.OSQP_SOLVED)
-        self._inaccurate = int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
-
-    def __deepcopy__(self, memo: dict[int, object]) -> _Osqp:
-        return _Osqp(self._n)  # as _Daqp's: its own workspace at its first solve
-
-    def solve(self, P: np.ndarray, q: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-              J: np.ndarray, w_des: np.ndarray, w: np.ndarray, wt: float
-              ) -> tuple[np.ndarray, str]:
-        x, status = self._solve(P, q, lo, hi)
-        return np.minimum(np.maximum(x, lo), hi), status  # ADMM meets the bounds to tolerance
-
-    def _solve(self, P: np.ndarray, q: np.ndarray, lo: np.ndarray, hi: np.ndarray
-               ) -> tuple[np.ndarray, str]:
-        if self._solver is None:
-            sp = self._sp
-            solver = self._osqp.OSQP()
-            solver.setup(
-                sp.csc_matrix((P[self._triu], self._triu), shape=(self._n, self._n)),
-                q, sp.identity(self._n, format="csc"), lo, hi,
-                verbose=False, eps_abs=1e-7, eps_rel=1e-7, polishing=False, max_iter=4000,
-                warm_starting=True, time_limit=0.01,
-            )
-            self._solver = solver
-        else:
-            self._solver.update(Px=P[self._triu], q=q, l=lo, u=hi)
-        result = self._solver.solve(raise_error=False)
-        status = result.info.status_val
-        if status == self._solved:
-            return np.asarray(result.x, dtype=float), "solved"
-        if status == self._inaccurate:
-            return np.asarray(result.x, dtype=float), "inaccurate"
-        self._solver = None
-        raise RuntimeError(f"osqp status {result.info.status}")
-
-
-class _Scipy:
-    """Bounded least squares on the stacked form ``[sqrt(W) J; sqrt(W_T) I] T ~ [sqrt(W) Wdes; 0]``
-    (an exact reference, slow; for checks and benchmarks)."""
-
-    def __init__(self, n: int) -> None:
-        from scipy.optimize import lsq_linear
-
-        self._lsq = lsq_linear
-        self._n = n
-
-    def solve(self, P: np.ndarray, q: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-              J: np.ndarray, w_des: np.ndarray, w: np.ndarray, wt: float
-              ) -> tuple[np.ndarray, str]:
-        sw = np.sqrt(w / 2.0)  # the solver hands backends twice the wrench weights
-        a = np.vstack([sw[:, None] * J, math.sqrt(wt) * np.eye(self._n)])
-        b = np.concatenate([sw * w_des, np.zeros(self._n)])
-        result = self._lsq(a, b, bounds=(lo, hi), method="bvls", tol=1e-12)
-        if result.status < 0:
-            raise RuntimeError(f"lsq_linear: {result.message}")
-        return np.clip(result.x, lo, hi), "solved"
-
-
-QP_BACKENDS = Registry("QP backend", {"daqp": "coordinator.qp:_Daqp",
-                                      "osqp": "coordinator.qp:_Osqp",
-                                      "scipy": "coordinator.qp:_Scipy"}, group="co3mandr.qp")
-"""The QP backends, by name: a class taking the number of cables, with ``solve(P, q, lo, hi,
-J, w_des, w, wt) -> (tensions, status)`` (``w`` twice the wrench weights); more from the
-entry-point group ``co3mandr.qp``."""
-
-
-def _projected_gradient(P: np.ndarray, q: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                        start: np.ndarray, iterations: int = 400) -> np.ndarray:
-    """Accelerated projected gradient on the box: bounded work, never raises (the fallback)."""
-    step = 1.0 / max(float(np.linalg.norm(P, 2)), 1e-12)
-    x = np.clip(start, lo, hi)
-    y, t = x.copy(), 1.0
-    for _ in range(iterations):
-        x_next = np.clip(y - step * (P @ y + q), lo, hi)
-        t_next = (1.0 + math.sqrt(1.0 + 4.0 * t * t)) / 2.0
-        y = x_next + ((t - 1.0) / t_next) * (x_next - x)
-        x, t = x_next, t_next
-    return x
-
-
 def _as_bounds(name: str, value: float | Sequence[float] | np.ndarray, n: int) -> np.ndarray:
     array = np.asarray(value, dtype=float)
     if array.ndim == 0:
@@ -203,6 +81,33 @@ def _as_bounds(name: str, value: float | Sequence[float] | np.ndarray, n: int) -
     if array.shape != (n,):
         raise QPInputError(f"{name} must be a scalar or have {n} entries, got shape {array.shape}")
     return array
+
+
+class Bounds:
+    """The tension bounds of ``n`` cables, checked once where they are made (finite,
+    ``0 <= t_min <= t_max``; QPInputError naming what is wrong), so that a solve with them
+    checks nothing more. ``lo`` and ``hi`` are its own copies, not to be written (DAQP takes
+    them as writable buffers, so numpy's read-only flag cannot say so)."""
+
+    __slots__ = ("hi", "lo")
+
+    def __init__(self, t_min: float | Sequence[float] | np.ndarray,
+                 t_max: float | Sequence[float] | np.ndarray, n: int) -> None:
+        lo = _as_bounds("t_min", t_min, n)
+        hi = _as_bounds("t_max", t_max, n)
+        # in Python floats (cheaper than numpy's reductions at these sizes): the sums are
+        # finite only without NaN or inf, and then the least margins are exact
+        low, high = lo.tolist(), hi.tolist()
+        if not (math.isfinite(sum(low) + sum(high)) and min(low) >= 0.0
+                and min((hi - lo).tolist()) >= 0.0):
+            for name, bound in (("t_min", lo), ("t_max", hi)):
+                if not np.all(np.isfinite(bound)):
+                    raise QPInputError(f"{name} must be finite, got {bound}")
+            if float(lo.min()) < 0.0:
+                raise QPInputError(f"t_min must be >= 0 (cables cannot push), got {lo}")
+            j = int(np.flatnonzero(lo > hi)[0])
+            raise QPInputError(f"t_min > t_max for cable {j}: {lo[j]} > {hi[j]}")
+        self.lo, self.hi = lo.copy() if lo is t_min else lo, hi.copy() if hi is t_max else hi
 
 
 class TensionSolver:
@@ -213,10 +118,10 @@ class TensionSolver:
     cost leaves a residual out of tolerance (it trades a little wrench for smaller tensions,
     which at the edge of the workspace can be a lot) and ``exact`` is on, the exact step
     (:meth:`_exact`) returns the least tensions that make the wrench, if any exist: the
-    tensions returned and ``feasible`` always agree. The workspace is kept
-    across calls and rebuilt only when ``members`` (or the problem's size) changes; ``setups``
-    counts the rebuilds. The hot path costs a dozen small numpy operations around the backend
-    (``bench qp`` measures it beside the bare DAQP solve).
+    tensions returned and ``feasible`` always agree. The workspace (the backend's, ``P`` and
+    ``q`` formed in place, the exact step's models) is kept across calls and rebuilt only when
+    ``members`` (or the problem's size) changes; ``setups`` counts the rebuilds. ``bench qp``
+    measures the call beside the bare DAQP solve.
     """
 
     def __init__(self, backend: str = DEFAULT_BACKEND,
@@ -240,14 +145,11 @@ class TensionSolver:
         self.tension_weight = float(tension_weight)
         self.residual_abs = float(residual_abs)
         self.residual_rel = float(residual_rel)
-        self._impl: _Backend | None = None
+        self._impl: Backend | None = None
         self._key: Hashable = None
         self._last: np.ndarray | None = None
         self._exact_step = exact
-        self._diagonal: np.ndarray | None = None
-        # the wrench weights, and twice them (what P and q are built from), per row count
-        self._plain: dict[int, np.ndarray] = {}
-        self._twice: dict[int, np.ndarray] = {}
+        self._work: _Workspace | None = None
         self.setups = 0
 
     def feasible(self, J: np.ndarray, w_des: np.ndarray, tensions: np.ndarray) -> bool:
@@ -262,37 +164,51 @@ class TensionSolver:
               t_min: float | Sequence[float] | np.ndarray,
               t_max: float | Sequence[float] | np.ndarray,
               members: Hashable = None) -> TensionResult:
-        """Solve for the tensions of the k x n structure matrix ``J`` (controlled rows only)."""
-        J, w_des, lo, hi, weights = self._validated(J, w_des, t_min, t_max)
-        n = J.shape[1]
+        """Solve for the tensions of the k x n structure matrix ``J`` (controlled rows only)
+        within ``t_min``..``t_max`` (scalars or one per cable): :meth:`solve_within` with
+        them as :class:`Bounds`."""
+        J, w_des = self._validated(J, w_des)
+        return self.solve_within(J, w_des, Bounds(t_min, t_max, J.shape[1]), members)
+
+    def solve_within(self, J: np.ndarray, w_des: Sequence[float] | np.ndarray,
+                     bounds: Bounds, members: Hashable = None) -> TensionResult:
+        """Solve for the tensions of the k x n structure matrix ``J`` within ``bounds`` (made
+        where they change: the control loop's hot path checks only the shapes)."""
+        J, w_des = self._validated(J, w_des)
+        lo, hi = bounds.lo, bounds.hi
+        if lo.shape[0] != J.shape[1]:
+            raise QPInputError(f"bounds for {lo.shape[0]} cables, J has {J.shape[1]}")
+        k, n = J.shape
+        work = self._work
+        if work is None or work.k != k or work.n != n:
+            work = self._work = _Workspace(k, n, self._weights, self.tension_weight)
+            self._impl = None
         key = (n, members)
         if self._impl is None or key != self._key:
             self._impl = self._factory(n)
             self._key, self._last = key, None
+            work.exact = None
             self.setups += 1
         start = time.perf_counter()
-        wt = self.tension_weight
-        Jw = J.T * weights  # weights: twice the wrench weights, see _validated
-        P = Jw @ J
-        P += self._regulariser(n)
-        q = Jw @ w_des
-        np.negative(q, out=q)
+        P, q = work.pose(J, w_des)
         try:
-            tensions, status = self._impl.solve(P, q, lo, hi, J, w_des, weights, wt)
+            tensions, status = self._impl.solve(P, q, lo, hi, J, w_des, work.scaled,
+                                                work.scaled_wt)
             if tensions.shape != (n,):
                 raise RuntimeError(f"a solution of shape {tensions.shape}")
         except Exception as exc:  # the loop must go on: fall back, and say so
             guess = self._last if self._last is not None and self._last.shape == (n,) else lo
-            tensions = _projected_gradient(P, q, lo, hi, guess)
+            tensions = projected_gradient(P, q, lo, hi, guess)
             status = f"fallback: {exc}"
             self._impl = None
         solve_us = (time.perf_counter() - start) * 1e6
-        wrench = J @ tensions
+        wrench = np.dot(J, tensions)
         residual = w_des - wrench
         feasible = self._within(residual, w_des)
         if not feasible:
             # a residual out of tolerance is also what non-finite input gives: say so first
-            if not (np.all(np.isfinite(J)) and np.all(np.isfinite(w_des))):
+            if not math.isfinite(float(_sum(J, axis=None)) + float(_sum(w_des))) and not (
+                    np.all(np.isfinite(J)) and np.all(np.isfinite(w_des))):
                 self._impl = None
                 self._check_finite(J, w_des)
             exact = self._exact(J, w_des, lo, hi) if self._exact_step else None
@@ -305,12 +221,7 @@ class TensionSolver:
             solve_us = (time.perf_counter() - start) * 1e6
         self._last = tensions
         return TensionResult(tensions, wrench, residual, feasible, status, solve_us,
-                             self._plain[J.shape[0]], wt)
-
-    def _regulariser(self, n: int) -> np.ndarray:
-        if self._diagonal is None or self._diagonal.shape[0] != n:
-            self._diagonal = 2.0 * self.tension_weight * np.eye(n)
-        return self._diagonal
+                             work.weights, self.tension_weight)
 
     @staticmethod
     def _check_finite(J: np.ndarray, w: np.ndarray) -> None:
@@ -320,10 +231,10 @@ class TensionSolver:
 
     def _within(self, residual: np.ndarray, w_des: np.ndarray) -> bool:
         a, rel = self.residual_abs, self.residual_rel
-        for r, w in zip(residual.tolist(), w_des.tolist(), strict=True):
-            if not abs(r) <= a + rel * abs(w):  # NaN fails too
-                return False
-        return True
+        rs = residual.tolist()
+        if sum(map(abs, rs)) <= a:  # the common case, within the absolute part (NaN fails)
+            return True
+        return all(abs(r) <= a + rel * abs(w) for r, w in zip(rs, w_des.tolist(), strict=True))
 
     def _exact(self, J: np.ndarray, w_des: np.ndarray, lo: np.ndarray,
                hi: np.ndarray) -> tuple[np.ndarray, str] | None:
@@ -331,51 +242,57 @@ class TensionSolver:
         equality constraints (DAQP, whatever the backend); failing that (a wrench at the very
         edge of what the bounds allow), the least tensions within the residual tolerance
         (a thousandth inside it: the solver's own precision). None when neither exists."""
-        import daqp
+        work = self._work
+        assert work is not None
+        if work.exact is None:  # the paper's tension term alone (daqp leaves it as it is)
+            work.exact = ExactStep(2.0 * self.tension_weight * np.eye(work.n), work.k, work.n)
+        def band() -> np.ndarray:
+            return 0.999 * (self.residual_abs + self.residual_rel * np.abs(w_des))
 
-        k, n = J.shape
-        H = self._regulariser(n)  # the paper's tension term alone (daqp leaves it as it is)
-        f = np.zeros(n)
-        band = 0.999 * (self.residual_abs + self.residual_rel * np.abs(w_des))
-        for name, width, sense in (("exact", np.zeros(k), 5), ("within", band, 0)):
-            upper = np.concatenate([hi, w_des + width])
-            lower = np.concatenate([lo, w_des - width])
-            senses = np.concatenate([np.zeros(n), np.full(k, sense)]).astype(np.intc)
-            x, _, flag, _ = daqp.solve(H, f, J, upper, lower, senses)
-            if flag in (1, 2):
-                return np.minimum(np.maximum(np.asarray(x, dtype=float), lo), hi), name
-        return None
+        return work.exact.solve(J, w_des, band, lo, hi)
 
-    def _validated(self, J: np.ndarray, w_des: Sequence[float] | np.ndarray,
-                   t_min: float | Sequence[float] | np.ndarray,
-                   t_max: float | Sequence[float] | np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def _validated(self, J: np.ndarray, w_des: Sequence[float] | np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
         J = np.asarray(J, dtype=float)
         if J.ndim != 2 or J.shape[0] == 0 or J.shape[1] == 0:
             raise QPInputError(f"J must be a k x n matrix with k, n >= 1, got shape {J.shape}")
-        k, n = J.shape
+        k = J.shape[0]
         w = np.asarray(w_des, dtype=float)
         if w.shape != (k,):
             raise QPInputError(f"w_des must have {k} entries (the rows of J), got {w.shape}")
-        lo = _as_bounds("t_min", t_min, n)
-        hi = _as_bounds("t_max", t_max, n)
-        weights = self._twice.get(k)
-        if weights is None:
-            if self._weights is not None and self._weights.shape != (k,):
-                raise QPInputError(f"wrench_weights must have {k} entries, got "
-                                   f"{self._weights.shape}")
-            self._plain[k] = np.ones(k) if self._weights is None else self._weights
-            weights = self._twice[k] = 2.0 * self._plain[k]
-        # one reduction on the hot path (NaN fails it too); the precise checks say what is wrong
-        if not (float(_min(np.minimum(lo, hi - lo))) >= 0.0 and math.isfinite(float(_sum(hi)))):
-            for name, bound in (("t_min", lo), ("t_max", hi)):
-                if not np.all(np.isfinite(bound)):
-                    raise QPInputError(f"{name} must be finite, got {bound}")
-            if float(lo.min()) < 0.0:
-                raise QPInputError(f"t_min must be >= 0 (cables cannot push), got {lo}")
-            j = int(np.flatnonzero(lo > hi)[0])
-            raise QPInputError(f"t_min > t_max for cable {j}: {lo[j]} > {hi[j]}")
-        return J, w, lo, hi, weights
+        if self._weights is not None and self._weights.shape != (k,):
+            raise QPInputError(f"wrench_weights must have {k} entries, got "
+                               f"{self._weights.shape}")
+        return J, w
+
+
+class _Workspace:
+    """The arrays of one problem size (k rows, n cables), kept across cycles: ``P`` and ``q``
+    formed in place, the weights as the backends take them (scaled: the same minimiser), and
+    the exact step's models."""
+
+    def __init__(self, k: int, n: int, weights: np.ndarray | None, tension_weight: float
+                 ) -> None:
+        self.k, self.n = k, n
+        self.weights = np.ones(k) if weights is None else weights
+        self.uniform = bool(np.all(self.weights == self.weights[0]))
+        scale = float(self.weights[0]) if self.uniform else 1.0
+        self.scaled = self.weights / scale
+        self.scaled_wt = tension_weight / scale
+        self.diagonal = self.scaled_wt * np.eye(n)
+        self.P = np.empty((n, n))
+        self.q = np.empty(n)
+        self.weighted = np.empty((n, k))
+        self.exact: ExactStep | None = None
+
+    def pose(self, J: np.ndarray, w_des: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``P = J' W J + W_T I`` and ``q = -J' W w_des``, scaled, in place."""
+        Jw = J.T if self.uniform else np.multiply(J.T, self.scaled, out=self.weighted)
+        P = np.dot(Jw, J, out=self.P)  # np.dot: at these sizes half matmul's overhead
+        np.add(P, self.diagonal, out=P)
+        q = np.dot(Jw, w_des, out=self.q)
+        np.negative(q, out=q)
+        return P, q
 
 
 def solve_tensions(J: np.ndarray, w_des: Sequence[float] | np.ndarray,

@@ -8,6 +8,7 @@ import pytest
 
 from coordinator.allocation import Allocation
 from coordinator.geometry import cable_vectors, structure_matrix_from_units
+from coordinator.qp import Bounds
 from schemas.messages import SetpointMode
 from schemas.rig import GRAVITY, Rig
 from tests.support.states import POSE, states_at
@@ -52,15 +53,15 @@ def test_the_qp_carries_the_weight_less_what_held_shares_carry(paper_rig: Rig) -
     hi = np.array([m.t_max for m in paper_rig.modules])
     weight = paper_rig.payload.mass * GRAVITY
     within = paper_rig.qp.residual_abs + paper_rig.qp.residual_rel * weight
-    whole = allocation.solve(J, np.zeros(6), lo, hi, ids)
+    whole = allocation.solve(J, np.zeros(6), Bounds(lo, hi, len(ids)), ids)
     assert whole.feasible and allocation.last_result is whole
     assert (J @ whole.tensions)[2] == pytest.approx(weight, abs=within)
     held = J[:, 0] * 80.0  # a lost member's braked cable still pulls 80 N
-    less = allocation.solve(J, held, lo, hi, ids)
+    less = allocation.solve(J, held, Bounds(lo, hi, len(ids)), ids)
     assert (J @ less.tensions + held)[[0, 2]] == pytest.approx([0.0, weight], abs=within)
     assert less.tensions.sum() < whole.tensions.sum() - 40.0  # the held share's, not theirs
-    assert allocation.can_carry(J, lo, hi, ids)
-    assert not allocation.can_carry(J, lo, lo + 1.0, ids)
+    assert allocation.can_carry(J, Bounds(lo, hi, len(ids)), ids)
+    assert not allocation.can_carry(J, Bounds(lo, lo + 1.0, len(ids)), ids)
 
 
 def test_the_external_wrench_is_what_the_cables_do_not_explain(paper_rig: Rig) -> None:

@@ -14,6 +14,7 @@ from coordinator.geometry import structure_matrix
 from coordinator.qp import (
     BACKENDS,
     QP_BACKENDS,
+    Bounds,
     QPInputError,
     TensionResult,
     TensionSolver,
@@ -168,6 +169,69 @@ def test_bad_bounds_and_shapes() -> None:
         solve_tensions(J, w, [30.0, 30.0], 400.0)
     with pytest.raises(QPInputError, match="unknown QP backend"):
         TensionSolver("cplex")
+    with pytest.raises(QPInputError, match="bounds for 3 cables, J has 4"):
+        TensionSolver().solve_within(J, w, Bounds(30.0, 400.0, 3))
+    with pytest.raises(QPInputError, match="t_min must be finite"):
+        Bounds([np.nan, 30.0], 400.0, 2)
+
+
+def test_bounds_are_checked_once_and_are_the_solvers_own() -> None:
+    """``Bounds`` made once answer as the bounds given each call do, and writing the arrays
+    they were made from afterwards changes nothing (they are copies)."""
+    J, w = random_problem(3, 6, 3)
+    lo, hi = np.full(6, 30.0), np.full(6, 800.0)
+    bounds = Bounds(lo, hi, 6)
+    lo[:] = 1000.0  # after the check: not seen
+    solver, fresh = TensionSolver(), TensionSolver()
+    for i in range(5):
+        shifted = w + np.array([5.0 * i, 0.0, 0.0])
+        np.testing.assert_allclose(solver.solve_within(J, shifted, bounds).tensions,
+                                   fresh.solve(J, shifted, 30.0, 800.0).tensions, atol=1e-9)
+    assert bounds.lo[0] == 30.0
+
+
+def _exact_cold(J: np.ndarray, w: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                solver: TensionSolver) -> np.ndarray | None:
+    """The exact step as it was before issue 33: a cold ``daqp.solve`` of each problem, the
+    exact one first."""
+    import daqp
+
+    k, n = J.shape
+    band = 0.999 * (solver.residual_abs + solver.residual_rel * np.abs(w))
+    for width, sense in ((np.zeros(k), 5), (band, 0)):
+        senses = np.concatenate([np.zeros(n), np.full(k, sense)]).astype(np.intc)
+        x, _, flag, _ = daqp.solve(2.0 * solver.tension_weight * np.eye(n), np.zeros(n), J,
+                                   np.concatenate([hi, w + width]),
+                                   np.concatenate([lo, w - width]), senses)
+        if flag in (1, 2):
+            return np.clip(x, lo, hi)
+    return None
+
+
+def test_the_warm_exact_step_gives_the_cold_answers_along_a_path() -> None:
+    """Along ``bench qp``'s path of the 8-cable box (the paper's cost misses at a quarter of
+    its poses, exact and within answers and none among them), the warm exact step, which
+    tries ``within`` first after a pose with no answer, returns the cold solves' answers."""
+    from co3mandr.bench.qp import bench_geometry, pose_sequence
+
+    anchors, attachments = bench_geometry(8, 6)
+    solver = TensionSolver()
+    bounds = Bounds(30.0, 2000.0, 8)
+    kinds: set[str] = set()
+    for i, (position, rotation) in enumerate(pose_sequence(600)):
+        J = structure_matrix(anchors, attachments, list(position), rotation)
+        w = np.array([20.0 * np.sin(i / 50.0), 0.0, 120.0 * 9.81, 0.0, 0.0, 0.0])
+        result = solver.solve_within(J, w, bounds)
+        kind = result.status.partition("; ")[2]
+        paper = TensionSolver(exact=False).solve(J, w, 30.0, 2000.0)
+        cold = None if paper.feasible else _exact_cold(J, w, bounds.lo, bounds.hi, solver)
+        if cold is None:
+            np.testing.assert_allclose(result.tensions, paper.tensions, atol=1e-6)
+            kinds.add(kind or ("none" if not paper.feasible else "paper"))
+        else:
+            np.testing.assert_allclose(result.tensions, cold, atol=1e-6)
+            kinds.add(kind)
+    assert kinds == {"paper", "exact", "within", "none"}, kinds
 
 
 @pytest.mark.parametrize("backend", FAST)

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from coordinator.geometry import structure_matrix
-from coordinator.qp import BACKENDS, TensionSolver
+from coordinator.qp import BACKENDS, Bounds, TensionSolver
 from schemas.frames import rpy_to_matrix
 
 
@@ -29,6 +29,7 @@ class QPBenchRow:
     max_tension_diff: float  # N, against the first backend measured
     feasible_share: float
     bare_p50_us: float = math.nan  # the same problems, DAQP's own update + solve only
+    bare_p99_us: float = math.nan
 
 
 def bench_geometry(n: int, dof: int, seed: int = 7) -> tuple[np.ndarray, np.ndarray]:
@@ -73,18 +74,18 @@ def bench_qp(sizes: Sequence[int] = (2, 4, 8, 16, 32), dofs: Sequence[int] = (3,
                 solver = TensionSolver(backend, tension_weight=1e-3)
                 times, bare, diffs, feasible = [], [], [0.0], 0
                 model = _bare_daqp(len(selected), n) if backend == "daqp" else None
+                bounds = Bounds(30.0, 2000.0, n)  # made once: the rig's limits
                 poses = itertools.islice(pose_sequence(steps), count)  # same poses for all
                 for i, (position, rotation) in enumerate(poses):
                     J = structure_matrix(anchors, attachments, list(position), rotation)[selected]
                     w = np.zeros(6)
                     w[2] = mass * 9.81
                     w[0] = 20.0 * math.sin(i / 50.0)
-                    lo, hi = np.full(n, 30.0), np.full(n, 2000.0)
                     start = time.perf_counter()
-                    result = solver.solve(J, w[selected], lo, hi)
+                    result = solver.solve_within(J, w[selected], bounds)
                     elapsed = time.perf_counter() - start
                     if model is not None:
-                        bare.append(model(J, w[selected], lo, hi))
+                        bare.append(model(J, w[selected], bounds.lo, bounds.hi))
                     if i > 0:  # the first call sets the workspace up
                         times.append(elapsed * 1e6)
                     feasible += result.feasible
@@ -96,7 +97,9 @@ def bench_qp(sizes: Sequence[int] = (2, 4, 8, 16, 32), dofs: Sequence[int] = (3,
                 rows.append(QPBenchRow(dof, n, backend, len(t), float(np.percentile(t, 50)),
                                        float(np.percentile(t, 99)), float(t.max()), max(diffs),
                                        feasible / count,
-                                       float(np.percentile(bare[1:], 50)) if bare else math.nan))
+                                       *((float(np.percentile(bare[1:], 50)),
+                                          float(np.percentile(bare[1:], 99))) if bare
+                                         else (math.nan, math.nan))))
     return rows
 
 
@@ -211,14 +214,16 @@ def _bare_daqp(k: int, n: int):  # type: ignore[no-untyped-def]
 
 
 def format_rows(rows: Sequence[QPBenchRow]) -> str:
-    """A Markdown table of benchmark rows."""
+    """A Markdown table of benchmark rows, with the solve's p50 and p99 as multiples of the
+    bare DAQP solve's (issue 33's target: at most 2)."""
     lines = ["| DoF | modules | backend | calls | p50 us | p99 us | max us | max dT N | feasible "
-             "| bare DAQP p50 us | overhead p50 us |",
-             "|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "| bare DAQP p50 us | bare p99 us | p50 / bare | p99 / bare |",
+             "|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
-        bare = "" if math.isnan(r.bare_p50_us) else f"{r.bare_p50_us:.1f}"
-        over = "" if math.isnan(r.bare_p50_us) else f"{r.p50_us - r.bare_p50_us:.1f}"
+        bare = ["", "", "", ""] if math.isnan(r.bare_p50_us) else [
+            f"{r.bare_p50_us:.1f}", f"{r.bare_p99_us:.1f}", f"{r.p50_us / r.bare_p50_us:.1f}",
+            f"{r.p99_us / r.bare_p99_us:.1f}"]
         lines.append(f"| {r.dof} | {r.modules} | {r.backend} | {r.calls} | {r.p50_us:.1f} | "
                      f"{r.p99_us:.1f} | {r.max_us:.1f} | {r.max_tension_diff:.2g} | "
-                     f"{r.feasible_share:.0%} | {bare} | {over} |")
+                     f"{r.feasible_share:.0%} | {' | '.join(bare)} |")
     return "\n".join(lines)

@@ -127,17 +127,17 @@ def measure(modules: int, seconds: float = 1.0, cable_mass: float = 0.0) -> Scal
     _timed(h.world, "step", times["world"])
     _timed(next(iter(h.agents.values())), "step", times["agent"])
     captured: list[tuple[Any, ...]] = []
-    solve = core.allocation.solver.solve
+    solve = core.allocation.solver.solve_within
 
-    def keep(J: Any, w: Any, lo: Any, hi: Any, **kwargs: Any) -> Any:
-        captured[:] = [(J, w, lo, hi, kwargs)]
-        return solve(J, w, lo, hi, **kwargs)
+    def keep(J: Any, w: Any, bounds: Any, **kwargs: Any) -> Any:
+        captured[:] = [(J, w, bounds, kwargs)]
+        return solve(J, w, bounds, **kwargs)
 
-    core.allocation.solver.solve = keep  # type: ignore[method-assign, assignment]
+    core.allocation.solver.solve_within = keep  # type: ignore[method-assign, assignment]
     h.run(seconds)
-    J, w, lo, hi, kwargs = captured[0]
-    ours = solve(J, w, lo, hi, **kwargs).tensions
-    reference = rig_solver(rig, "scipy").solve(J, w, lo, hi, **kwargs).tensions
+    J, w, bounds, kwargs = captured[0]
+    ours = solve(J, w, bounds, **kwargs).tensions
+    reference = rig_solver(rig, "scipy").solve_within(J, w, bounds, **kwargs).tensions
 
     def us(values: list[float], point: float = 50) -> float:
         return float(np.percentile(values, point)) * 1e6 if values else float("nan")

@@ -164,7 +164,11 @@ class RunningRig(LiveRig):
         live process)."""
         pose = self.observer.pose()
         status = self.observer.latest_status()
-        head = f"true pose {pose.position if pose else None}\nstatus {status}\n"
+        seen = self.observer.status[-1] if self.observer.status else None
+        age = f"{time.monotonic() - seen.mono:.2f} s old" if seen is not None else "none"
+        head = (f"true pose {pose.position if pose else None}, velocity "
+                f"{pose.velocity if pose else None}\nstatus ({age}, rig time now "
+                f"{self.rig_now():.3f} s) {status}\n")
         for child in self.procs.children.values():
             if child.process.poll() is None:
                 child.process.send_signal(signal.SIGUSR1)  # faulthandler: all threads' stacks
