@@ -116,6 +116,21 @@ LOCKED = Command(current=0.0, brake=True)
 """A stopped module's command, every period: its drum held."""
 
 
+def clock_options(module_id: str, backend: str, options: Mapping[str, Any] | None,
+                  clock: str) -> Mapping[str, Any] | None:
+    """A module's hardware options for the clock it steps on: on the sim's (``sim``) its
+    backend must follow it (ValueError naming the ones that do), and an emulated drive's
+    then answers the sim's steps (``lockstep``)."""
+    if clock != "sim":
+        return options
+    found = abilities(backend)
+    if not found.sim_clock:
+        raise ValueError(f"module {module_id}: --clock sim steps modules on the sim's frames "
+                         f"(hardware {' or '.join(backends_with(sim_clock=True))}), not on "
+                         f"{backend!r}")
+    return {**(options or {}), "lockstep": True} if found.emulated else options
+
+
 class Agent(Service):
     """One module's agent: ``async with Agent(rig, module_id, bridge) as agent: await
     agent.run()``. ``hardware``: its hardware already made (a port of a module computer's
@@ -140,15 +155,7 @@ class Agent(Service):
         self.name = f"agent-{module_id}"
         self.core = AgentCore(rig, self.spec)
         self.backend = backend or self.spec.hardware
-        if clock == "sim":
-            found = abilities(self.backend)
-            if not found.sim_clock:
-                raise ValueError(f"module {module_id}: --clock sim steps modules on the "
-                                 f"sim's frames (hardware "
-                                 f"{' or '.join(backends_with(sim_clock=True))}), not "
-                                 f"on {self.backend!r}")
-            if found.emulated:
-                options = {**(options or {}), "lockstep": True}
+        options = clock_options(module_id, self.backend, options, clock)
         self.hardware = hardware or hw.create(self.backend, rig, self.spec, bridge, options)
         self.info = module_info(rig, module_id, self.backend, stamp=time.time())
         self.mailbox = Mailbox()
@@ -435,16 +442,18 @@ def batched_computer(rig: Rig, module_ids: list[str], shared: object | None) -> 
 class ModuleComputer(Service):
     """Several modules in one process (the modules of one module computer): one
     :class:`Agent` each, with its own state, setpoints, token and mode, sharing the process's
-    zenoh session. With ``shared`` hardware (one bus for all of them: the sim's
-    :class:`~agents.sim_hardware.SimBus`) one tension-loop thread steps every module on each
-    of the bus's frames, at the cost of one (:meth:`Agent.step`, one
-    :meth:`~agents.hardware.SharedHardware.cycle` a period); else each module has a loop
-    thread of its own. With one loop for modules that are all of one ``computer`` of the rig
-    file (:func:`batched_computer`: its agents made ``batched``), their wire is batched too:
-    their states of a pass go out in one ModuleStates, and their setpoints come in one
-    TensionSetpoints a cycle (each module still takes setpoints on its own key). A module
-    whose loop fails is logged and drops out of the rig (:meth:`Agent.withdraw`: its token
-    goes; its drive's watchdog holds its drum); the others go on."""
+    zenoh session. With ``shared`` hardware (one loop for all of them: the sim's
+    :class:`~agents.sim_hardware.SimBus`, or their CAN drives' and sensor nodes' buses,
+    :class:`~agents.can.computer.CanComputer`) one tension-loop thread steps every module on
+    each of the bus's frames, at the cost of one (:meth:`Agent.step`, one
+    :meth:`~agents.hardware.SharedHardware.cycle` a period); else (a lab's backend) each
+    module has a loop thread of its own. With one loop for modules that are all of one
+    ``computer`` of the rig file (:func:`batched_computer`: its agents made ``batched``),
+    their wire is batched too: their states of a pass go out in one ModuleStates, and their
+    setpoints come in one TensionSetpoints a cycle (each module still takes setpoints on its
+    own key). A module whose loop fails is logged and drops out of the rig
+    (:meth:`Agent.withdraw`: its token goes; its drive's watchdog holds its drum); the others
+    go on."""
 
     name = "module-computer"
 
@@ -481,6 +490,8 @@ class ModuleComputer(Service):
         cancelled) and every module's queries."""
         out: dict[str, Awaitable[object]] = {}
         if self.shared is not None:
+            log.info("modules %s: one tension loop (%s)", ", ".join(self.shared.module_ids),
+                     type(self.shared).__name__)
             out["tension-loop"] = self.thread(self._loop, "tension-computer")
             for agent in self.agents:
                 for name, task in agent.query_tasks().items():
@@ -564,17 +575,36 @@ class ModuleComputer(Service):
 
 
 def shared_hardware(rig: Rig, module_ids: list[str], backend: str | None, bridge: Bridge,
-                    options: Mapping[str, Any] | None) -> hw.SharedHardware | None:
-    """One bus for all of a module computer's modules, where their hardware has one (its
-    abilities' ``shared_bus``: the sim's, :class:`~agents.sim_hardware.SimBus`), when every
-    one of them is on that backend."""
-    from agents.sim_hardware import SimBus
-
+                    options: Mapping[str, Any] | None, clock: str = "wall"
+                    ) -> hw.SharedHardware | None:
+    """One loop for all of a module computer's modules, when every one of them is on one
+    backend that has it: the sim's link (its abilities' ``shared_bus``:
+    :class:`~agents.sim_hardware.SimBus`), or a CAN drive's (its abilities' ``drive``: each
+    module's own :class:`~agents.can.hardware.CanHardware`, cycled together by
+    :class:`~agents.can.computer.CanComputer`, issue 33)."""
     names = {backend or rig.module(m).hardware for m in module_ids}
-    if len(module_ids) < 2 or len(names) != 1 or not abilities(names.pop()).shared_bus:
+    if len(module_ids) < 2 or len(names) != 1:
         return None
-    merged = {**rig.module(module_ids[0]).hardware_options, **(options or {})}
-    return SimBus(rig, module_ids, bridge, merged)
+    name = names.pop()
+    able = abilities(name)
+    if able.shared_bus:
+        from agents.sim_hardware import SimBus
+
+        merged = {**rig.module(module_ids[0]).hardware_options, **(options or {})}
+        return SimBus(rig, module_ids, bridge, merged)
+    if able.drive:
+        from agents.can.computer import CanComputer
+        from agents.can.hardware import CanHardware
+
+        made = {}
+        for module_id in module_ids:
+            spec = rig.module(module_id)
+            made[module_id] = hw.create(name, rig, spec, bridge,
+                                        clock_options(module_id, name, options, clock))
+            if not isinstance(made[module_id], CanHardware):
+                return None  # a lab's backend of that name: its own loop per module
+        return CanComputer(made, rig.rates.tension)  # type: ignore[arg-type]
+    return None
 
 
 async def run_agent(rig: Rig, module_ids: str | list[str], backend: str | None,
@@ -590,7 +620,7 @@ async def run_agent(rig: Rig, module_ids: str | list[str], backend: str | None,
 
     ids = [module_ids] if isinstance(module_ids, str) else list(module_ids)
     bridge = open_bridge(listen, connect, config_file=config_file, security=security)
-    shared = shared_hardware(rig, ids, backend, bridge, options)
+    shared = shared_hardware(rig, ids, backend, bridge, options, clock)
     batched = bool(batched_computer(rig, ids, shared))
     agents = [Agent(rig, module_id, bridge, backend, options, clock,
                     hardware=shared.port(module_id) if shared else None, batched=batched)

@@ -194,3 +194,5 @@ async def test_a_rig_of_two_stacks_on_shared_buses_holds(stacked: RunningRig) ->
     ids = stacked.rig.module_ids
     assert set(stacked.procs.children) >= {"agent-left-up+left-low", "agent-right-up+right-low"}
     assert await stacked.until(lambda: stacked.settled(ids, 0.02), 40.0), stacked.where()
+    log = (stacked.logs / "agent-left-up+left-low.log").read_text()
+    assert "modules left-up, left-low: one tension loop (CanComputer)" in log  # issue 33

@@ -127,18 +127,32 @@ class SharedBus:
                     port._ready.wait(min(left, 0.002))
         return None
 
-    def _read(self, timeout: float) -> None:
+    def poll(self, timeout: float) -> bool:
+        """Read what the bus has for every port, waiting up to ``timeout`` s for the first
+        frame (a module computer's one loop, :class:`agents.can.computer.CanComputer`);
+        whether a frame came. Nothing while another thread reads it."""
+        if not self._reading.acquire(blocking=False):
+            return False
+        try:
+            return self._read(timeout)
+        finally:
+            self._reading.release()
+
+    def _read(self, timeout: float) -> bool:
         """Read what the bus has (waiting up to ``timeout`` s for the first frame) and hand
-        each frame to its port."""
+        each frame to its port; whether one came."""
         try:
             msg = self.bus.recv(timeout)
+            came = msg is not None
             for _ in range(256):
                 if msg is None:
-                    return
+                    break
                 self.dispatch(msg)
                 msg = self.bus.recv(0.0)
+            return came
         except can.CanError as exc:
             self.fail(exc)
+            return False
 
     def dispatch(self, msg: can.Message) -> None:
         """One received frame to the port that claims it, else to every unclaimed port."""
