@@ -15,7 +15,7 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Awaitable, Callable, Mapping
+from collections.abc import Awaitable, Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -210,16 +210,20 @@ class Agent(Service):
         return {"tension-loop": self.thread(self._loop, f"tension-{self.spec.id}"),
                 **self.query_tasks()}
 
-    def query_tasks(self) -> dict[str, Awaitable[object]]:
-        """The tasks beside the tension loop: the stats queries' answers, and its mobile
-        base's driver, if it has one."""
-        base = {} if self.base is None else {"base": self.base.run(self._halt)}
-        return {"stats": self._serve_stats(), **base}
+    def query_tasks(self, stats: bool = True) -> dict[str, Awaitable[object]]:
+        """The tasks beside the tension loop: the stats queries' answers (``stats``; a
+        module computer answers all its modules' in one task), and its mobile base's driver,
+        if it has one."""
+        out: dict[str, Awaitable[object]] = {}
+        if stats:
+            out["stats"] = serve_stats([self], self._halt)
+        if self.base is not None:
+            out["base"] = self.base.run(self._halt)
+        return out
 
-    async def _serve_stats(self) -> None:
-        while not self._halt.is_set():
-            self._stats.drain(self._answer_stats)
-            await asyncio.sleep(STATS_POLL)
+    def answer_stats(self) -> None:
+        """Answer the stats queries that came (on the asyncio loop)."""
+        self._stats.drain(self._answer_stats)
 
     def halt(self) -> None:
         """End the tension loop."""
@@ -425,6 +429,15 @@ def _unset(_state: ModuleState) -> None:
     raise RuntimeError("start() first: no state publisher yet")
 
 
+async def serve_stats(agents: Sequence[Agent], halt: threading.Event) -> None:
+    """Answer the agents' stats queries every :data:`STATS_POLL` s until ``halt``: one task
+    for a module computer's modules (one wake-up a poll, not one each)."""
+    while not halt.is_set():
+        for agent in agents:
+            agent.answer_stats()
+        await asyncio.sleep(STATS_POLL)
+
+
 def _epoch_of(key: str) -> int | None:
     try:
         return keys.parse(key).epoch
@@ -493,8 +506,9 @@ class ModuleComputer(Service):
             log.info("modules %s: one tension loop (%s)", ", ".join(self.shared.module_ids),
                      type(self.shared).__name__)
             out["tension-loop"] = self.thread(self._loop, "tension-computer")
+            out["stats"] = serve_stats(self.agents, self._halt)
             for agent in self.agents:
-                for name, task in agent.query_tasks().items():
+                for name, task in agent.query_tasks(stats=False).items():
                     out[f"{agent.spec.id}:{name}"] = task
             return out
         for agent in self.agents:
