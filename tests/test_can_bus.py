@@ -8,6 +8,7 @@ import itertools
 import math
 import struct
 import time
+from collections.abc import Callable
 
 import can
 import pytest
@@ -210,6 +211,40 @@ def test_modules_of_one_process_share_one_bus_per_channel() -> None:
     again = open_shared("virtual", channel, 500_000)  # closed with its last port: anew
     assert again is not one
     again.port().close()
+
+
+def test_each_drive_reads_its_own_replies_and_every_stray_frame() -> None:
+    """Drive ports that claim their own replies (issue 33, as CanHardware's do) get those
+    alone; a sensor node's frames go to its port alone, even where a drive's claim would take
+    them too (the sensor claims come first); what nobody claims (a stranger's reply, an error
+    frame) goes to every drive's port, as every node on a bus sees it."""
+    channel = f"claims-{next(_channels)}"
+    device_end = can.Bus(interface="virtual", channel=channel)
+    bus = open_shared("virtual", channel, 1_000_000)
+    def reply_of(n: int, size: int | None = None) -> Callable[[can.Message], bool]:
+        return lambda m: (not m.is_error_frame and m.arbitration_id == 0 and len(m.data) > 0
+                          and m.data[0] == n and size in (None, len(m.data)))
+
+    drives = [bus.port(reply_of(n), strays=True) for n in (1, 2)]
+    node = bus.port(reply_of(2, 8))
+    try:
+        for first, size in ((1, 6), (2, 6), (2, 8), (9, 6)):  # 2 with 8 bytes: the node's
+            device_end.send(can.Message(arbitration_id=0, data=bytes([first] * size),
+                                        is_extended_id=False))
+        device_end.send(can.Message(is_error_frame=True))
+        seen: list[list[tuple[int, int]]] = [[], [], []]
+        for _ in range(20):
+            for port, got in zip([*drives, node], seen, strict=True):
+                msg = port.recv(0.05)
+                if msg is not None:
+                    got.append((-1, 0) if msg.is_error_frame else (msg.data[0], len(msg.data)))
+        assert seen[0] == [(1, 6), (9, 6), (-1, 0)]
+        assert seen[1] == [(2, 6), (9, 6), (-1, 0)]
+        assert seen[2] == [(2, 8)]
+    finally:
+        for port in [*drives, node]:
+            port.close()
+        device_end.shutdown()
 
 
 def test_can_sensor_counts_gaps_reads_the_drum_and_names_faults(paper_rig: Rig) -> None:

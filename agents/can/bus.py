@@ -3,12 +3,14 @@
 USB adapters (PCAN, slcan, gs_usb) open a channel once; the modules of one module computer on
 one channel therefore share one python-can bus. :func:`open_shared` opens it on first use; each
 frame goes to the :class:`Port` that claims it: a sensor node's frames to that node's port
-alone, every other frame (the drives', error frames) to each drive's port, as each node on a
-bus sees them. A port is what a driver takes for its bus: ``send`` and ``recv``. There is no
-receive thread: a port that has nothing waiting reads the bus for every port (one reader at a
-time), so a process with one module reads its bus on its tension-loop thread and pays no
-thread hand-over per frame (python-can's Notifier cost the agent a third more CPU per step). The
-bus counts the bits it carries (:mod:`schemas.can.budget`), its load beside the bitrate.
+alone, a drive's replies to its driver's port alone (issue 33: eight drives on a bus each
+read and discarded the seven others' replies), and every frame nobody claims (a stranger's,
+garbage, error frames) to each drive's port, as each node on a bus sees them. A port is what
+a driver takes for its bus: ``send`` and ``recv``. There is no receive thread: a port that has
+nothing waiting reads the bus for every port (one reader at a time), so a process with one
+module reads its bus on its tension-loop thread and pays no thread hand-over per frame
+(python-can's Notifier cost the agent a third more CPU per step). The bus counts the bits it
+carries (:mod:`schemas.can.budget`), its load beside the bitrate.
 """
 
 from __future__ import annotations
@@ -34,9 +36,10 @@ class Port:
     frame no claim takes), and sending on the bus."""
 
     def __init__(self, shared: SharedBus, claim: Callable[[can.Message], bool] | None,
-                 size: int = 4096) -> None:
+                 size: int = 4096, strays: bool = False) -> None:
         self.shared = shared
         self.claim = claim
+        self.strays = strays  # it also gets the frames nobody claims
         self._frames: deque[can.Message] = deque(maxlen=size)
         self._ready = threading.Condition()
         self.channel_info = shared.bus.channel_info
@@ -73,8 +76,8 @@ class SharedBus:
         self.bus = bus
         self.key = key
         self.bitrate = bitrate
-        self.claimed: list[Port] = []
-        self.others: list[Port] = []
+        self.claimed: list[Port] = []  # their frames alone (a sensor node's)
+        self.others: list[Port] = []  # their frames first, and every frame nobody claims
         self.error: str | None = None
         self.bus_off = False  # SocketCAN's bus-off error frame seen, and no restart since
         self.bits = 0  # carried, both ways, since it opened
@@ -85,10 +88,12 @@ class SharedBus:
         self.load = 0.0  # fraction of the bitrate, over the last second or so
         self._reading = threading.Lock()  # one port reads the bus for all at a time
 
-    def port(self, claim: Callable[[can.Message], bool] | None = None) -> Port:
-        """A new port: the frames ``claim`` takes, or (None) every frame no claim takes."""
-        port = Port(self, claim)
-        (self.claimed if claim is not None else self.others).append(port)
+    def port(self, claim: Callable[[can.Message], bool] | None = None,
+             strays: bool = False) -> Port:
+        """A new port: the frames ``claim`` takes (after the claims of the ports without
+        ``strays``), and with ``strays`` (or no claim) every frame no claim takes."""
+        port = Port(self, claim, strays=strays or claim is None)
+        (self.others if port.strays else self.claimed).append(port)
         return port
 
     def _count(self, msg: can.Message) -> None:
@@ -158,10 +163,11 @@ class SharedBus:
         """One received frame to the port that claims it, else to every unclaimed port."""
         self._count(msg)
         self.bus_off = bus_off_after(msg, self.bus_off)
-        for port in self.claimed:
-            if port.claim is not None and port.claim(msg):
-                port.put(msg)
-                return
+        for ports in (self.claimed, self.others):
+            for port in ports:
+                if port.claim is not None and port.claim(msg):
+                    port.put(msg)
+                    return
         for port in self.others:
             port.put(msg)
 

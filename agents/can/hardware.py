@@ -45,6 +45,8 @@ import time
 from collections.abc import Mapping
 from typing import Any
 
+import can
+
 from agents.can.bus import Port, SharedBus, open_shared
 from agents.can.drivers import (
     SILENT_AFTER,
@@ -57,7 +59,7 @@ from agents.can.drivers import (
 from agents.hardware import Command, Frame, Health, Options
 from runtime.bridge import Bridge
 from runtime.session import parse_endpoint
-from schemas.can import mit, node_id_of
+from schemas.can import mit, node_id_of, odrive
 from schemas.link import ActuatorCommand
 from schemas.rig import ModuleSpec, Rig
 
@@ -138,7 +140,7 @@ class CanHardware:
         kwargs: dict[str, Any] = {"fd": True, "data_bitrate": self.data_bitrate} if self.fd \
             else {}
         self.shared = open_shared(self.interface, self.channel, self.bitrate, **kwargs)
-        self.port = self.shared.port()
+        self.port = self.shared.port(self._claims, strays=True)
         self.sensors.open()
         if self._sim_link is not None:
             self._answers = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -151,6 +153,17 @@ class CanHardware:
                                     encoder_rate_ms=1 if self.drum == "drive" else 10,
                                     watchdog_timeout=None if math.isnan(self.watchdog_timeout)
                                     else self.watchdog_timeout))
+
+    def _claims(self, msg: can.Message) -> bool:
+        """The drive's own replies: an MIT drive's on its master id with its node id first,
+        an ODrive's with its node id in theirs (the rest of the bus's frames it sees only
+        when nobody claims them)."""
+        if msg.is_error_frame or msg.is_extended_id:
+            return False
+        if self.protocol == "mit":
+            return msg.arbitration_id == self.master_id and len(msg.data) in \
+                mit.REPLY_LENGTHS and msg.data[0] == self.node_id
+        return odrive.split_id(msg.arbitration_id)[0] == self.node_id
 
     def arm(self) -> None:
         """Let the drive be armed: on a thread of its own, once the first sensor frame says
