@@ -106,7 +106,7 @@ def test_a_module_computer_of_can_drives_has_one_loop(paper_rig: Rig) -> None:
     made = shared_hardware(paper_rig, list(MODULES[:2]), "mit-can-emulated", None,  # type: ignore[arg-type]
                            {"channel": "udp/127.0.0.1:1", "link": "udp/127.0.0.1:2"}, "sim")
     assert isinstance(made, CanComputer) and made.module_ids == MODULES[:2]
-    assert all(h.protocol == "mit" and h._sim_link is not None for h in made.modules.values())
+    assert all(h.protocol == "mit" and h.lockstep for h in made.modules.values())
     assert shared_hardware(paper_rig, ["left-up"], "mit-can-emulated", None,  # type: ignore[arg-type]
                            {}, "wall") is None
     with pytest.raises(KeyError, match="not on this CAN computer"):

@@ -154,6 +154,11 @@ class CanHardware:
                                     watchdog_timeout=None if math.isnan(self.watchdog_timeout)
                                     else self.watchdog_timeout))
 
+    @property
+    def lockstep(self) -> bool:
+        """Whether it answers the sim's steps (an emulated drive on the sim's clock)."""
+        return self._sim_link is not None
+
     def _claims(self, msg: can.Message) -> bool:
         """The drive's own replies: an MIT drive's on its master id with its node id first,
         an ODrive's with its node id in theirs (the rest of the bus's frames it sees only
