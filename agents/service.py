@@ -609,15 +609,17 @@ def shared_hardware(rig: Rig, module_ids: list[str], backend: str | None, bridge
     if able.drive:
         from agents.can.computer import CanComputer
         from agents.can.hardware import CanHardware
+        from agents.can.sensors import CanSensors
 
         made = {}
         for module_id in module_ids:
             spec = rig.module(module_id)
             made[module_id] = hw.create(name, rig, spec, bridge,
                                         clock_options(module_id, name, options, clock))
-            if not isinstance(made[module_id], CanHardware):
-                return None  # a lab's backend of that name: its own loop per module
-        return CanComputer(made, rig.rates.tension)  # type: ignore[arg-type]
+        if all(isinstance(h, CanHardware) and isinstance(h.sensors, CanSensors)
+               for h in made.values()):
+            return CanComputer(made, rig.rates.tension)  # type: ignore[arg-type]
+        return None  # sensors off the CAN buses (or a lab's backend): a loop per module
     return None
 
 

@@ -102,13 +102,17 @@ def test_a_silent_sensor_node_costs_the_others_nothing(
 
 def test_a_module_computer_of_can_drives_has_one_loop(paper_rig: Rig) -> None:
     """``shared_hardware`` makes a CanComputer for two or more modules on one CAN drive
-    backend (each with its own CanHardware, lockstep on the sim's clock), none for one."""
+    backend (each with its own CanHardware, lockstep on the sim's clock), none for one, nor
+    for drives whose sensors are not on a CAN bus."""
     made = shared_hardware(paper_rig, list(MODULES[:2]), "mit-can-emulated", None,  # type: ignore[arg-type]
                            {"channel": "udp/127.0.0.1:1", "link": "udp/127.0.0.1:2"}, "sim")
     assert isinstance(made, CanComputer) and made.module_ids == MODULES[:2]
     assert all(h.protocol == "mit" and h.lockstep for h in made.modules.values())
     assert shared_hardware(paper_rig, ["left-up"], "mit-can-emulated", None,  # type: ignore[arg-type]
                            {}, "wall") is None
+    beside = {"channel": "udp/127.0.0.1:1", "link": "udp/127.0.0.1:2", "sensors": "sim"}
+    assert shared_hardware(paper_rig, list(MODULES[:2]), "mit-can", None,  # type: ignore[arg-type]
+                           beside, "wall") is None  # the sim's frames beside real drives
     with pytest.raises(KeyError, match="not on this CAN computer"):
         made.port("right-low")
     with pytest.raises(RuntimeError, match="read by its module computer's loop"):

@@ -3,14 +3,16 @@
 
 Each module keeps its own :class:`~agents.can.hardware.CanHardware` (its driver, its sensor
 node's reader, its arming), all on the process's :class:`~agents.can.bus.SharedBus` of their
-channel, so the frames on the bus and its budget are what they were with a loop thread per
-module. What changes is who reads: one thread, once a period, sends every module's command,
-then reads the bus for all of them (:meth:`CanComputer.cycle`) and steps each module on its
-frame, as the sim link's computer does (:class:`~agents.sim_hardware.SimBus`). Its modules'
-sensor nodes need not send in step: a pass waits for the first Sample, then
-:data:`STRAGGLE` of a period for the others; a module whose Sample is later is stepped at the
-next pass, and one that sends none (a cut bus, a dead node) costs the others nothing (its own
-frame watchdog, in its agent, says when it is gone).
+channels (their sensor nodes too: a module whose sensors are read otherwise, the sim's frames
+beside a real drive, keeps a loop of its own, :func:`agents.service.shared_hardware`), so the
+frames on the bus and its budget are what they were with a loop thread per module. What
+changes is who reads: one thread, once a period, sends every module's command, then reads the
+bus for all of them (:meth:`CanComputer.cycle`) and steps each module on its frame, as the sim
+link's computer does (:class:`~agents.sim_hardware.SimBus`). Its modules' sensor nodes need
+not send in step: a pass waits for the first Sample, then :data:`STRAGGLE` of a period for the
+others; a module whose Sample is later is stepped at the next pass, and one that sends none (a
+cut bus, a dead node) costs the others that alone (its own frame watchdog, in its agent, says
+when it is gone).
 """
 
 from __future__ import annotations
