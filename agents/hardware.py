@@ -143,6 +143,31 @@ class Basic:
         return Health(self._armed, "", self.name)
 
 
+class ComputerPort(Basic):
+    """A module's hardware inside a module computer's :class:`SharedHardware`: the
+    computer's loop opens, reads, writes and closes it for all its modules (``cycle``, named
+    in the errors), so the port does none of that itself."""
+
+    cycle = "SharedHardware.cycle"  # the computer's method that reads and writes instead
+    module_id: str
+
+    def open(self) -> None:
+        """Nothing: the computer opens its modules' hardware."""
+
+    def read(self, timeout: float) -> Frame | None:
+        """Not on a port: the computer's loop reads every module's frames in one pass."""
+        raise RuntimeError(f"module {self.module_id}: its frames are read by its module "
+                           f"computer's loop ({self.cycle})")
+
+    def write(self, command: Command) -> None:
+        """Not on a port: the computer's loop sends every module's command."""
+        raise RuntimeError(f"module {self.module_id}: its commands are sent by its module "
+                           f"computer's loop ({self.cycle})")
+
+    def close(self) -> None:
+        """Nothing: the computer closes its modules' hardware."""
+
+
 class SharedHardware(Protocol):
     """The hardware of a module computer's modules on one bus, read and written together by
     the computer's one tension loop in one call a period (moteus's ``Transport.cycle``; the

@@ -19,7 +19,7 @@ import time
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from agents.hardware import Basic, Command, Frame, Health
+from agents.hardware import Basic, Command, ComputerPort, Frame, Health
 from runtime.bridge import Bridge, Request
 from runtime.session import parse_endpoint
 from schemas import keys
@@ -173,35 +173,20 @@ class SimBus:
             self._sock = None
 
 
-class SimPort(Basic):
+class SimPort(ComputerPort):
     """A module's hardware on a module computer's :class:`SimBus`: the computer's loop
     cycles the bus for all its modules (and opens and closes it), so a port reads and
     writes nothing itself."""
 
     name = "sim"
+    cycle = "SimBus.cycle"
 
     def __init__(self, bus: SimBus, module_id: str) -> None:
         self.bus, self.module_id = bus, module_id
 
-    def open(self) -> None:
-        """Nothing: the computer opens the bus."""
-
-    def read(self, timeout: float) -> Frame | None:
-        """Not on a port: the computer's loop reads every module's frames at once."""
-        raise RuntimeError(f"module {self.module_id}: its frames are read by its module "
-                           f"computer's loop (SimBus.cycle)")
-
-    def write(self, command: Command) -> None:
-        """Not on a port: the computer's loop sends every module's command at once."""
-        raise RuntimeError(f"module {self.module_id}: its commands are sent by its module "
-                           f"computer's loop (SimBus.cycle)")
-
     def health(self) -> Health:
         """The bus's."""
         return self.bus.health()
-
-    def close(self) -> None:
-        """Nothing: the computer closes the bus."""
 
 
 class SimHardware(Basic):

@@ -32,8 +32,8 @@ _OPEN_LOCK = threading.Lock()
 
 
 class Port:
-    """One user's end of a shared bus: the frames its claim takes (or, without a claim, every
-    frame no claim takes), and sending on the bus."""
+    """One user's end of a shared bus: the frames its claim takes (and with ``strays``, or
+    without a claim, every frame no claim takes), and sending on the bus."""
 
     def __init__(self, shared: SharedBus, claim: Callable[[can.Message], bool] | None,
                  size: int = 4096, strays: bool = False) -> None:
@@ -117,11 +117,7 @@ class SharedBus:
             if self.error is not None:
                 raise can.CanOperationError(f"{port.channel_info}: {self.error}")
             left = end - time.monotonic()
-            if self._reading.acquire(blocking=False):
-                try:
-                    self._read(max(min(left, 0.05), 0.0))
-                finally:
-                    self._reading.release()
+            if self.poll(max(min(left, 0.05), 0.0)) is not None:
                 msg = port.pop()
                 if msg is not None or left <= 0.0:
                     return msg
@@ -132,20 +128,19 @@ class SharedBus:
                     port._ready.wait(min(left, 0.002))
         return None
 
-    def poll(self, timeout: float) -> bool:
+    def poll(self, timeout: float) -> bool | None:
         """Read what the bus has for every port, waiting up to ``timeout`` s for the first
-        frame (a module computer's one loop, :class:`agents.can.computer.CanComputer`);
-        whether a frame came. Nothing while another thread reads it."""
+        frame, and hand each frame to its port: whether a frame came, None (nothing read)
+        while another thread reads the bus (a port's :meth:`receive`; a module computer's
+        one loop, :class:`agents.can.computer.CanComputer`)."""
         if not self._reading.acquire(blocking=False):
-            return False
+            return None
         try:
             return self._read(timeout)
         finally:
             self._reading.release()
 
     def _read(self, timeout: float) -> bool:
-        """Read what the bus has (waiting up to ``timeout`` s for the first frame) and hand
-        each frame to its port; whether one came."""
         try:
             msg = self.bus.recv(timeout)
             came = msg is not None
@@ -160,7 +155,8 @@ class SharedBus:
             return False
 
     def dispatch(self, msg: can.Message) -> None:
-        """One received frame to the port that claims it, else to every unclaimed port."""
+        """One received frame to the port that claims it, else to every port that takes
+        strays."""
         self._count(msg)
         self.bus_off = bus_off_after(msg, self.bus_off)
         for ports in (self.claimed, self.others):

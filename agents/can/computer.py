@@ -22,7 +22,7 @@ from collections.abc import Mapping
 
 from agents.can.bus import SharedBus
 from agents.can.hardware import CanHardware
-from agents.hardware import Basic, Command, Frame, Health
+from agents.hardware import Command, ComputerPort, Frame, Health
 
 STRAGGLE = 0.5  # of a tension-loop period: how long a pass waits for the later modules' Samples
 PASSES = 10_000  # a bound on one cycle's waits (each waits for a frame or its deadline)
@@ -112,17 +112,16 @@ class CanComputer:
             hardware.close()
 
 
-class CanComputerPort(Basic):
+class CanComputerPort(ComputerPort):
     """A module's CAN hardware inside a :class:`CanComputer`: armed, watched and counted as
     its own, read and written by the computer's loop alone (the computer opens and closes
     it)."""
 
+    cycle = "CanComputer.cycle"
+
     def __init__(self, hardware: CanHardware, module_id: str) -> None:
         self.hardware, self.module_id = hardware, module_id
         self.name = hardware.name
-
-    def open(self) -> None:
-        """Nothing: the computer opens its modules' hardware."""
 
     def arm(self) -> None:
         """Let its drive be armed (:meth:`CanHardware.arm`)."""
@@ -139,16 +138,3 @@ class CanComputerPort(Basic):
     def counts(self) -> dict[str, float]:
         """Its driver's, sensors' and bus's counts (:meth:`CanHardware.counts`)."""
         return self.hardware.counts()
-
-    def read(self, timeout: float) -> Frame | None:
-        """Not on a port: the computer's loop reads every module's frames in one pass."""
-        raise RuntimeError(f"module {self.module_id}: its frames are read by its module "
-                           f"computer's loop (CanComputer.cycle)")
-
-    def write(self, command: Command) -> None:
-        """Not on a port: the computer's loop sends every module's command."""
-        raise RuntimeError(f"module {self.module_id}: its commands are sent by its module "
-                           f"computer's loop (CanComputer.cycle)")
-
-    def close(self) -> None:
-        """Nothing: the computer closes its modules' hardware."""
