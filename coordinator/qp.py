@@ -96,7 +96,8 @@ class Bounds:
         lo = _as_bounds("t_min", t_min, n)
         hi = _as_bounds("t_max", t_max, n)
         # in Python floats (cheaper than numpy's reductions at these sizes): the sums are
-        # finite only without NaN or inf, and then the least margins are exact
+        # finite only without NaN or inf (or bounds so large that they overflow: the precise
+        # checks then find nothing wrong), and then the least margins are exact
         low, high = lo.tolist(), hi.tolist()
         if not (math.isfinite(sum(low) + sum(high)) and min(low) >= 0.0
                 and min((hi - lo).tolist()) >= 0.0):
@@ -105,8 +106,10 @@ class Bounds:
                     raise QPInputError(f"{name} must be finite, got {bound}")
             if float(lo.min()) < 0.0:
                 raise QPInputError(f"t_min must be >= 0 (cables cannot push), got {lo}")
-            j = int(np.flatnonzero(lo > hi)[0])
-            raise QPInputError(f"t_min > t_max for cable {j}: {lo[j]} > {hi[j]}")
+            crossed = np.flatnonzero(lo > hi)
+            if crossed.size:
+                j = int(crossed[0])
+                raise QPInputError(f"t_min > t_max for cable {j}: {lo[j]} > {hi[j]}")
         self.lo, self.hi = lo.copy() if lo is t_min else lo, hi.copy() if hi is t_max else hi
 
 

@@ -188,6 +188,7 @@ def test_bounds_are_checked_once_and_are_the_solvers_own() -> None:
         np.testing.assert_allclose(solver.solve_within(J, shifted, bounds).tensions,
                                    fresh.solve(J, shifted, 30.0, 800.0).tensions, atol=1e-9)
     assert bounds.lo[0] == 30.0
+    assert Bounds(0.0, 1e308, 3).hi[2] == 1e308  # finite, though their sum overflows
 
 
 def _exact_cold(J: np.ndarray, w: np.ndarray, lo: np.ndarray, hi: np.ndarray,
