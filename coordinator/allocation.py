@@ -21,7 +21,7 @@ from coordinator.estimator import PoseEstimator, estimated_dof
 from coordinator.motion import Reference
 from coordinator.qp import Bounds, TensionResult
 from coordinator.statics import SWING_ROWS, rig_solver
-from schemas.messages import ModuleState, SetpointMode, TensionSetpoint
+from schemas.messages import SetpointMode, TensionSetpoint
 from schemas.rig import Rig
 
 
@@ -102,23 +102,25 @@ class Allocation:
         return self.solver.solve_within(J[rows], self.pid.gravity[rows], bounds,
                                         members=ids).feasible
 
-    def setpoints(self, states: Sequence[ModuleState], tensions: np.ndarray, safe: bool,
-                  stamp: float) -> list[TensionSetpoint]:
-        """One setpoint per member (its newest state, in the QP's order): the QP's tension
-        (at its pulley: :meth:`coordinator.sag.Cables.at_pulleys`), stepped no more than
+    def setpoints(self, ids: Sequence[str], tracked: np.ndarray, state_seqs: np.ndarray,
+                  tensions: np.ndarray, safe: bool, stamp: float) -> list[TensionSetpoint]:
+        """One setpoint per member (in the QP's order; ``tracked`` and ``state_seqs``: what
+        its newest state tracks and its ``seq``): the QP's tension (at its pulley:
+        :meth:`coordinator.sag.Cables.at_pulleys`), stepped no more than
         ``setpoint_step_max`` from the last one since it joined (the agents rate-limit too);
         ``safe``: lock at what each module tracks. ``stamp``: the time the setpoints carry."""
         step_max = self.rig.safety.setpoint_step_max
         mode = SetpointMode.SAFE if safe else SetpointMode.ACTIVE
         self.seq += 1
+        seq, epoch, commanded = self.seq, self.epoch, self.commanded
         out = []
-        for k, state in enumerate(states):
-            tension = float(state.tension_cmd if safe else tensions[k])
-            last = self.commanded.get(state.id)
+        for module_id, tension, state_seq in zip(
+                ids, (tracked if safe else tensions).tolist(), state_seqs.tolist(), strict=True):
+            last = commanded.get(module_id)
             if last is not None and not safe:
                 tension = min(max(tension, last - step_max), last + step_max)
-            self.commanded[state.id] = tension
-            out.append(TensionSetpoint(
-                id=state.id, seq=self.seq, epoch=self.epoch, tension=max(tension, 0.0),
-                mode=mode, state_seq=state.seq, stamp=stamp))
+            commanded[module_id] = tension
+            out.append(TensionSetpoint(id=module_id, seq=seq, epoch=epoch,
+                                       tension=max(tension, 0.0), mode=mode,
+                                       state_seq=state_seq, stamp=stamp))
         return out

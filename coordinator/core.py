@@ -57,6 +57,7 @@ from schemas.messages import (
 )
 from schemas.odometry import BaseDrive, Odometry
 from schemas.rig import Rig
+from schemas.rows import MODE_CODE, StateRows
 
 
 @dataclass(slots=True)
@@ -123,9 +124,16 @@ class CoordinatorCore:
         return self.membership.on_info(info)
 
     def on_state(self, state: ModuleState, now: float) -> None:
-        """A module's state: into its member, its direction into the world."""
-        if self.membership.on_state(state, now) is not None:
-            self.placement.orient(state.id, state.tilt, state.u)
+        """A module's state (:meth:`on_states`)."""
+        self.on_states(StateRows.of([state]), now)
+
+    def on_states(self, rows: StateRows, now: float) -> None:
+        """States, oldest first (a drain's, of any modules): into their members, their
+        directions into the world, one pass over arrays for each of
+        :meth:`Membership.passes`."""
+        for idx, part in self.membership.passes(rows):
+            self.membership.take(idx, part, now)
+            self.placement.orient(idx, part.tilt, part.u)
 
     def on_mocap(self, pose: MocapPose, now: float) -> None:
         """A motion-capture pose (``co3mandr/R/mocap/pose``)."""
@@ -193,10 +201,11 @@ class CoordinatorCore:
         if not ids:
             self._enter(Event.NO_MEMBERS, now, ids)
             return out
-        states = self.membership.states(ids)
-        if self._at_rest(ids, states, now):
+        idx = self.membership.places(ids)
+        newest = self.membership.newest
+        if self._at_rest(ids, idx, now):
             return out  # the members hold their floor: the rest pose's readings (no setpoint)
-        cables = self.placement.cables(ids, states)
+        cables = self.placement.cables(idx, newest)
         source = self.estimate(ids, cables, now)
         if self.relocation is not None or self.glide is not None:
             self._move_bases(now, out)
@@ -204,13 +213,13 @@ class CoordinatorCore:
             placed = self.membership.placed(ids)  # a base moving by plan is no fault
             if self.glide is not None:
                 placed = tuple(i for i in placed if i not in self.glide.modules)
-            self.watch_anchors(placed, states, cables, now)
+            self.watch_anchors(placed, ids, cables, now)
         J = self.desired_wrench(ids, cables, now, dt)
         self.decide_mode(J, ids, cables, now)
         out.result = self.solve(J, ids, cables, now)
         out.setpoints = self.allocation.setpoints(
-            states, cables.at_pulleys(out.result.tensions), self.mode is CoordinatorMode.SAFE,
-            now if stamp is None else stamp)
+            ids, newest.tension_cmd[idx], newest.seq[idx], cables.at_pulleys(out.result.tensions),
+            self.mode is CoordinatorMode.SAFE, now if stamp is None else stamp)
         out.payload = self.payload_state(source)
         if self.carry is not None:
             self.carry.step(self, now)
@@ -237,16 +246,17 @@ class CoordinatorCore:
                 out.drives.append(BaseDrive(id=o.module, epoch=self.epoch, seq=self._orders,
                                             site=o.site, heading=o.heading, go=o.go))
 
-    def _at_rest(self, ids: tuple[str, ...], states: list[ModuleState], now: float) -> bool:
-        """Before its first lift, while every member is in STANDBY (holding its floor, never
-        commanded: the payload rests where the rig starts), the rest pose's readings
-        (:class:`RestPose`); once read, the rest alignment, where the rig file asks."""
+    def _at_rest(self, ids: tuple[str, ...], idx: np.ndarray, now: float) -> bool:
+        """Before its first lift, while every member (at rig places ``idx``) is in STANDBY
+        (holding its floor, never commanded: the payload rests where the rig starts), the
+        rest pose's readings (:class:`RestPose`); once read, the rest alignment, where the
+        rig file asks."""
         if self.director.source is not None or self.rest.done:
             return False
-        if any(s.mode is not ModuleMode.STANDBY for s in states):
+        if np.any(self.membership.newest.modes[idx] != MODE_CODE[ModuleMode.STANDBY]):
             self.rest.done = True  # a rig already at work (a takeover): no rest pose
             return False
-        if self.rest.gather(ids, states, now):
+        if self.rest.gather(ids, self.membership.states(ids), now):
             return True
         if self.rig.safety.align_at_rest:
             self.placement.align_at_rest(self.rest.readings())
@@ -265,18 +275,19 @@ class CoordinatorCore:
         self.estimator.update(anchors, attachments, cables.lengths, cables.units, now)
         return PoseSource.FK
 
-    def watch_anchors(self, ids: tuple[str, ...], states: list[ModuleState], cables: Cables,
+    def watch_anchors(self, ids: tuple[str, ...], members: tuple[str, ...], cables: Cables,
                       now: float) -> None:
-        """The anchor watch's cycle (:mod:`coordinator.anchorwatch`) over the members ``ids``
-        of the cycle's ``states`` and ``cables``: a module that moved holds the payload; once
+        """The anchor watch's cycle (:mod:`coordinator.anchorwatch`) over ``ids`` of the
+        cycle's ``members`` and their ``cables``: a module that moved holds the payload; once
         its exit point is re-estimated, its base is moved there and the motion stopped
         resumes (:meth:`MotionDirector.resume_after_watch`)."""
-        keep = [k for k, s in enumerate(states) if s.id in ids]
+        keep = [k for k, m in enumerate(members) if m in ids]
         watched = cables.subset(keep)
         anchors, attachments = self.placement.of(ids)
+        tilts = self.membership.newest.tilt[self.membership.places(ids)].tolist()
         verdict = self.watch.update(
             now, ids, anchors, attachments, watched.lengths, watched.units,
-            [states[k].tilt for k in keep], self.estimator.position, self.estimator.rotation)
+            [(a, b) for a, b in tilts], self.estimator.position, self.estimator.rotation)
         if verdict.moved:
             self.director.stop_for_watch(now)
         elif verdict.reestimated and verdict.anchor is not None:

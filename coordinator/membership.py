@@ -22,33 +22,54 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from coordinator.states import Newest
 from schemas.detectors import CableRules, CableWatch
 from schemas.messages import LEAVING, ModuleInfo, ModuleMode, ModuleState
 from schemas.rig import Rig
+from schemas.rows import MODE_CODE, NO_MODE, StateRows
+
+STANDBY, ACTIVE, HOLD, FAULT = (MODE_CODE[m] for m in (
+    ModuleMode.STANDBY, ModuleMode.ACTIVE, ModuleMode.HOLD, ModuleMode.FAULT))
 
 JOIN_TAUT = 0.8  # of its floor: a joining module's cable carries this much once taken up
 
 
 @dataclass(slots=True)
 class Member:
-    """What the coordinator knows of one module."""
+    """What the coordinator knows of one module: its newest state is in ``newest`` at its
+    rig place ``place``."""
 
+    newest: Newest
+    place: int
     alive: bool = False
     info: ModuleInfo | None = None
-    state: ModuleState | None = None
-    state_t: float = -math.inf
     joined_t: float | None = None  # when it last became a member
     join_tension: float = 0.0
-    loop_hz: float = 0.0  # its tension-loop rate, from its states' seq and stamps
-    rate_ref: tuple[int, float] | None = None
     leaving_t: float | None = None  # when it said it is leaving (its state's faults)
     leave_tension: float = 0.0
     # the coordinator's own broken-cable detector, with the module's floor
     cable: CableWatch = field(default_factory=lambda: CableWatch(CableRules(), 0.0))
-    cable_clock: tuple[int, float] | None = None  # (seq, stamp) of its last state judged
     out_reason: str = ""  # why it is not a member (a fault, a broken cable), "" if it is
     moving_t: float | None = None  # when its base began to move (its share ramped out)
     move_tension: float = 0.0  # what it carried then
+
+    @property
+    def state(self) -> ModuleState | None:
+        """Its newest state (None: none yet)."""
+        return self.newest.state(self.place)
+
+    @state.setter
+    def state(self, state: ModuleState) -> None:
+        self.newest.put_state(self.place, state, float(self.newest.t[self.place]))
+
+    @property
+    def state_t(self) -> float:
+        """When its newest state arrived (``-inf``: none, or its process went)."""
+        return float(self.newest.t[self.place])
+
+    @state_t.setter
+    def state_t(self, t: float) -> None:
+        self.newest.t[self.place] = t
 
 
 @dataclass(slots=True)
@@ -81,8 +102,17 @@ class Membership:
 
     def __init__(self, rig: Rig) -> None:
         self.rig = rig
+        n = len(rig.modules)
+        self.newest = Newest(n)
         self.members: dict[str, Member] = {
-            m.id: Member(cable=CableWatch(rig.safety.cable, m.t_min)) for m in rig.modules}
+            m.id: Member(self.newest, i, cable=CableWatch(rig.safety.cable, m.t_min))
+            for i, m in enumerate(rig.modules)}
+        self.loop_hz = np.zeros(n)  # each module's tension-loop rate, from its states' seq
+        self._rate_seq = np.zeros(n, dtype=np.int64)  # where that rate is counted from
+        self._rate_t = np.full(n, math.nan)  # (nan: not yet)
+        self._clock_seq = np.zeros(n, dtype=np.int64)  # its last state judged for its cable
+        self._clock_stamp = np.full(n, math.nan)  # (nan: none since it was cleared)
+        self._places: tuple[tuple[str, ...], np.ndarray] = ((), np.zeros(0, dtype=np.intp))
         self.active: tuple[str, ...] = ()
         self.held: dict[str, HeldShare] = {}  # lost members' cables, still carrying
         self.t_min = np.array([m.t_min for m in rig.modules])
@@ -100,7 +130,7 @@ class Membership:
             member.alive = alive
             if not alive:
                 member.state_t = -math.inf
-                self._clear_cable(member)
+                self._clear_cable(module_id)
 
     def on_info(self, info: ModuleInfo) -> str:
         """A module's info; returns a problem ("" if it matches the rig file)."""
@@ -115,29 +145,62 @@ class Membership:
         member.info = None if problem else info
         return problem
 
-    def on_state(self, state: ModuleState, now: float) -> Member | None:
-        """A module's state: its cable judged, its fault noted, its loop rate estimated.
-        Returns its member (None: not of this rig)."""
-        member = self.members.get(state.id)
-        if member is None:
-            return None
-        before = member.state
-        member.state, member.state_t = state, now
-        if before is not None and before.mode is ModuleMode.FAULT and \
-                state.mode is not ModuleMode.FAULT:
-            self._clear_cable(member)  # the module's fault was reset
-        self._watch_cable(member, state)
-        if state.mode is ModuleMode.FAULT and state.faults and not member.out_reason:
-            member.out_reason = state.faults[0]
-        ref = member.rate_ref  # seq counts loop steps: steps per second of the clock the
-        # coordinator follows (over a second or more: arrival jitter averages out)
-        if ref is None or now - ref[1] >= 1.0 or state.seq < ref[0]:
-            if ref is not None and state.seq > ref[0] and now > ref[1]:
-                member.loop_hz = (state.seq - ref[0]) / (now - ref[1])
-            member.rate_ref = (state.seq, now)
-        return member
+    def on_state(self, state: ModuleState, now: float) -> None:
+        """One module's state (:meth:`on_states`)."""
+        self.on_states(StateRows.of([state]), now)
 
-    def _watch_cable(self, member: Member, state: ModuleState) -> None:
+    def on_states(self, rows: StateRows, now: float) -> None:
+        """States, oldest first: each module's newest kept, its cable judged, its fault
+        noted, its loop rate estimated, in one pass over the rows of each of
+        :meth:`passes`."""
+        for idx, part in self.passes(rows):
+            self.take(idx, part, now)
+
+    def passes(self, rows: StateRows) -> list[tuple[np.ndarray, StateRows]]:
+        """``rows`` of this rig's modules (a state of another's is dropped) in passes of
+        distinct modules, each with their rig places: one pass, unless a module has more
+        than one state (its later ones in the passes after)."""
+        index = self.index
+        places = [index.get(module_id, -1) for module_id in rows.ids]
+        if -1 in places:
+            keep = [k for k, i in enumerate(places) if i >= 0]
+            rows, places = rows.take(keep), [places[k] for k in keep]
+        if len(set(places)) == len(places):
+            return [(np.array(places, dtype=np.intp), rows)] if places else []
+        seen: dict[int, int] = {}
+        passes: list[list[int]] = []
+        for k, i in enumerate(places):
+            n = seen[i] = seen.get(i, -1) + 1
+            if n == len(passes):
+                passes.append([])
+            passes[n].append(k)
+        return [(np.array([places[k] for k in keep], dtype=np.intp), rows.take(keep))
+                for keep in passes]
+
+    def take(self, idx: np.ndarray, rows: StateRows, now: float) -> None:
+        """The states of ``rows`` of the modules at rig places ``idx`` (each once)."""
+        newest, ids = self.newest, self.rig.module_ids
+        before = newest.modes[idx]
+        newest.put(idx, rows, now)
+        for k in np.flatnonzero((before == FAULT) & (rows.modes != FAULT)).tolist():
+            self._clear_cable(ids[idx[k]])  # the module's fault was reset
+        self._watch_cables(idx, rows)
+        for k in np.flatnonzero(rows.modes == FAULT).tolist():
+            member = self.members[ids[idx[k]]]
+            if rows.faults[k] and not member.out_reason:
+                member.out_reason = rows.faults[k][0]
+        # seq counts loop steps: steps per second of the clock the coordinator follows (over
+        # a second or more: arrival jitter averages out)
+        seq, ref_seq, ref_t = rows.seq, self._rate_seq[idx], self._rate_t[idx]
+        fresh = np.isnan(ref_t)
+        renew = fresh | (now - ref_t >= 1.0) | (seq < ref_seq)
+        rated = renew & ~fresh & (seq > ref_seq) & (now > ref_t)
+        if rated.any():
+            self.loop_hz[idx[rated]] = (seq[rated] - ref_seq[rated]) / (now - ref_t[rated])
+        self._rate_seq[idx[renew]] = seq[renew]
+        self._rate_t[idx[renew]] = now
+
+    def _watch_cables(self, idx: np.ndarray, rows: StateRows) -> None:
         """The coordinator's own check for a broken cable, whatever the agent says: the one
         detector of :mod:`schemas.detectors`, on the module's own time (its states' ``seq``
         counts its tension-loop steps; a fall between two states is a snap only if neither
@@ -146,18 +209,25 @@ class Membership:
         its module was SAFE is caught once it stays slack through ``cable_takeup_time``
         after the module resumes."""
         rate = self.rig.rates.tension
-        t = state.seq / rate  # the module's own time: its loop's steps
-        clock = member.cable_clock  # the gap since its last state: the longer of its steps
-        # and its stamps (a frozen agent's steps stop while the world goes on); not the
-        # stamps for how long a cable stays slack (a loaded machine stretches them)
-        gap = None if clock is None else max((state.seq - clock[0]) / rate,
-                                             state.stamp - clock[1])
-        member.cable_clock = (state.seq, state.stamp)
-        tracked = state.tension_cmd if state.mode is ModuleMode.ACTIVE else -math.inf
-        verdict = member.cable.update(t, state.tension, tracked, state.speed > 0.0,
-                                      state.mode in (ModuleMode.ACTIVE, ModuleMode.HOLD), gap)
-        if verdict and not member.out_reason:
-            member.out_reason = verdict
+        t = rows.seq / rate  # the module's own time: its loop's steps
+        # the gap since its last state: the longer of its steps and its stamps (a frozen
+        # agent's steps stop while the world goes on); not the stamps for how long a cable
+        # stays slack (a loaded machine stretches them)
+        gap = np.maximum((rows.seq - self._clock_seq[idx]) / rate,
+                         rows.stamp - self._clock_stamp[idx])
+        self._clock_seq[idx], self._clock_stamp[idx] = rows.seq, rows.stamp
+        active = rows.modes == ACTIVE
+        tracked = np.where(active, rows.tension_cmd, -math.inf)
+        driven = active | (rows.modes == HOLD)
+        members, ids = self.members, self.rig.module_ids
+        for i, tk, tension, cmd, out, drive, g in zip(
+                idx.tolist(), t.tolist(), rows.tension.tolist(), tracked.tolist(),
+                (rows.speed > 0.0).tolist(), driven.tolist(), gap.tolist(), strict=True):
+            member = members[ids[i]]
+            verdict = member.cable.update(tk, tension, cmd, out, drive,
+                                          None if g != g else g)  # nan: none since cleared
+            if verdict and not member.out_reason:
+                member.out_reason = verdict
 
     def reset(self, module_id: str) -> str:
         """The fault reset of one module, on the coordinator's side: its own broken-cable
@@ -169,26 +239,27 @@ class Membership:
         slack = member.cable.still_slack(member.state.tension) if member.state else ""
         if slack:
             return slack
-        self._clear_cable(member)
+        self._clear_cable(module_id)
         return ""
 
-    @staticmethod
-    def _clear_cable(member: Member) -> None:
+    def _clear_cable(self, module_id: str) -> None:
+        member = self.members[module_id]
         if member.cable.verdict and member.out_reason == member.cable.verdict:
             member.out_reason = ""
         member.cable.clear()
-        member.cable_clock = None
+        self._clock_stamp[member.place] = math.nan
 
     # ------------------------------------------------------------------ the cycle's
 
     def current(self, now: float) -> tuple[str, ...]:
         """Members now, in rig order."""
-        lost = self.rig.safety.lost_after
+        newest = self.newest
+        fresh = ((now - newest.t <= self.rig.safety.lost_after) & (newest.modes != FAULT)
+                 & (newest.modes != NO_MODE)).tolist()
         return tuple(
-            module_id for module_id, m in self.members.items()
-            if m.alive and m.info is not None and m.state is not None
-            and now - m.state_t <= lost and m.state.mode is not ModuleMode.FAULT
-            and not m.cable.verdict and (module_id in self.active or self.taut(m)))
+            module_id for (module_id, m), ok in zip(self.members.items(), fresh, strict=True)
+            if ok and m.alive and m.info is not None and not m.cable.verdict
+            and (module_id in self.active or self.taut(m)))
 
     def taut(self, member: Member) -> bool:
         """Whether a module that would join has taken up its cable: a fresh one (STANDBY: it
@@ -197,10 +268,15 @@ class Membership:
         carry until it is taken up: the others would let the payload down by the slack (0.45 m
         for a lower module of the paper rig joining at the hold). A module that held before
         (SAFE or HOLD after a stall, an e-stop) joins at once: it resumes on setpoints only."""
-        s = member.state
-        assert s is not None
-        return s.mode is not ModuleMode.STANDBY or \
-            s.tension >= JOIN_TAUT * self.t_min[self.index[s.id]]
+        i = member.place
+        return int(self.newest.modes[i]) != STANDBY or \
+            float(self.newest.tension[i]) >= JOIN_TAUT * self.t_min[i]
+
+    def places(self, ids: tuple[str, ...]) -> np.ndarray:
+        """The rig places of ``ids`` (made anew only when they change)."""
+        if self._places[0] != ids:
+            self._places = (ids, np.array([self.index[i] for i in ids], dtype=np.intp))
+        return self._places[1]
 
     def update(self, now: float, last: tuple[tuple[str, ...], np.ndarray] | None) -> Change:
         """Who is in this cycle: a module that joins is pinned at the tension it holds (its
@@ -287,22 +363,23 @@ class Membership:
         """The members' tension bounds now: ``[Tmin, Tmax]`` (a raised floor of
         :attr:`floors` for ``Tmin``), narrowed while one ramps in (from the tension it joined
         at) or out (down to ``Tmin``, once it says it leaves)."""
-        idx = [self.index[i] for i in ids]
-        lo, hi = self.t_min[idx].copy(), self.t_max[idx].copy()
+        idx = self.places(tuple(ids))
+        lo, hi = self.t_min[idx], self.t_max[idx]
         if self.floors:
             for k, module_id in enumerate(ids):
                 lo[k] = min(max(lo[k], self.floors.get(module_id, lo[k])), hi[k])
         ramp = self.rig.safety.ramp_in
-        for k, module_id in enumerate(ids):
-            m = self.members[module_id]
-            assert m.joined_t is not None
-            f = min(max((now - m.joined_t) / ramp, 0.0), 1.0)
-            pinned = min(max(m.join_tension, lo[k]), hi[k])
-            lo[k] = pinned + f * (lo[k] - pinned)
-            hi[k] = pinned + f * (hi[k] - pinned)
-            state = m.state
-            if state is not None and LEAVING in state.faults and m.leaving_t is None:
-                m.leaving_t, m.leave_tension = now, min(max(state.tension, lo[k]), hi[k])
+        members = [self.members[i] for i in ids]
+        joined = np.array([m.joined_t for m in members], dtype=float)
+        f = np.minimum(np.maximum((now - joined) / ramp, 0.0), 1.0)
+        pinned = np.minimum(np.maximum([m.join_tension for m in members], lo), hi)
+        lo = pinned + f * (lo - pinned)
+        hi = pinned + f * (hi - pinned)
+        faults, tensions = self.newest.faults, self.newest.tension
+        for k, m in enumerate(members):
+            if m.leaving_t is None and LEAVING in faults[m.place]:
+                m.leaving_t = now
+                m.leave_tension = min(max(float(tensions[m.place]), lo[k]), hi[k])
             # ramp out: its share goes down to Tmin over ramp_in, from the tension it had,
             # leaving, or while its base moves (and held at its floor until it stands)
             for since, tension in ((m.leaving_t, m.leave_tension),

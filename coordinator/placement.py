@@ -19,6 +19,7 @@ import numpy as np
 
 from coordinator.calibration import PoseReadings, calibrate, rest_reading
 from coordinator.sag import Cables, Sag
+from coordinator.states import Newest
 from schemas.frames import base_of, base_rotation, exit_point, rpy_to_matrix
 from schemas.messages import ModuleState
 from schemas.rig import Rig
@@ -44,29 +45,28 @@ class Placement:
         self.exits = np.array([m.exit for m in rig.modules], dtype=float)
         self.length_offsets = np.zeros(len(rig.modules))  # added to a module's length reading
         self.rotations = np.array([m.rotation() for m in rig.modules]).reshape(-1, 3, 3)
-        self._plain: list[list[list[float]]] = self.rotations.tolist()  # a state's turn
         self.tilts: list[tuple[float, float] | None] = [None] * len(rig.modules)
+        self._tilted = np.full((len(rig.modules), 2), np.nan)  # the tilts, nan for None
         self.units = np.tile([0.0, 0.0, 1.0], (len(rig.modules), 1))  # world directions
         self.aligned: dict[str, float] = {}  # the rest alignment's move of each exit point (m)
         self.sag = Sag(rig)
         self._cache: tuple[tuple[str, ...], np.ndarray, np.ndarray] = (
             (), self.anchors[[]], self.attachments[[]])
 
-    def orient(self, module_id: str, tilt: tuple[float, float],
-               u: tuple[float, float, float]) -> None:
-        """A module's newest reading: its cable's direction ``u`` in its base's frame and its
-        IMU's ``tilt``. The direction is turned into the world by its base orientation, made
-        anew (with its exit point) when the tilt has changed by more than
-        :data:`TILT_STEP`."""
-        i = self.index[module_id]
-        used = self.tilts[i]
-        if used is None or abs(tilt[0] - used[0]) > TILT_STEP or \
-                abs(tilt[1] - used[1]) > TILT_STEP:
-            self._orient_base(i, tilt)
-        (r0, r1, r2), (ux, uy, uz) = self._plain[i], u
-        self.units[i] = (r0[0] * ux + r0[1] * uy + r0[2] * uz,
-                         r1[0] * ux + r1[1] * uy + r1[2] * uz,
-                         r2[0] * ux + r2[1] * uy + r2[2] * uz)
+    def orient(self, idx: np.ndarray, tilt: np.ndarray, u: np.ndarray) -> None:
+        """The newest readings of the modules at rig places ``idx`` (each once): their
+        cables' directions ``u`` in their bases' frames (n x 3) and their IMUs' ``tilt``
+        (n x 2). Each direction is turned into the world by its base orientation, made anew
+        (with its exit point) when its tilt has changed by more than :data:`TILT_STEP`."""
+        moved = np.flatnonzero(~np.all(np.abs(tilt - self._tilted[idx]) <= TILT_STEP, axis=1))
+        for k in moved.tolist():
+            roll, pitch = tilt[k].tolist()
+            self._orient_base(int(idx[k]), (roll, pitch))
+        r = self.rotations[idx]
+        ux, uy, uz = u[:, 0], u[:, 1], u[:, 2]
+        units = self.units
+        for row in range(3):  # in the order of a sum of products, as each one's own was
+            units[idx, row] = r[:, row, 0] * ux + r[:, row, 1] * uy + r[:, row, 2] * uz
 
     def _orient_base(self, i: int, tilt: tuple[float, float]) -> None:
         """Module ``i``'s base orientation and exit point for its heading and ``tilt``."""
@@ -74,7 +74,7 @@ class Placement:
         self.rotations[i] = rotation
         self.anchors[i] = exit_point(self.bases[i], rotation, self.exits[i])
         self.tilts[i] = tilt
-        self._plain[i] = rotation.tolist()
+        self._tilted[i] = tilt
         self._cache = ((), self._cache[1], self._cache[2])  # the members' made anew
 
     def set_base(self, module_id: str, base: np.ndarray, heading: float,
@@ -129,13 +129,10 @@ class Placement:
             self._cache = (ids, self.anchors[idx], self.attachments[idx])
         return self._cache[1], self._cache[2]
 
-    def units_of(self, ids: Sequence[str]) -> np.ndarray:
-        """The members' newest cable directions in the world (n x 3)."""
-        return self.units[[self.index[i] for i in ids]]
-
-    def lengths(self, states: Sequence[ModuleState]) -> np.ndarray:
-        """The cable lengths of these states, each with its module's length offset."""
-        return np.array([s.length + self.length_offsets[self.index[s.id]] for s in states])
+    def lengths(self, idx: np.ndarray, newest: Newest) -> np.ndarray:
+        """The newest cable lengths of the modules at rig places ``idx``, each with its
+        module's length offset."""
+        return newest.length[idx] + self.length_offsets[idx]
 
     def chord_of(self, state: ModuleState) -> tuple[np.ndarray, float]:
         """A module's cable as its newest ``state`` means it, in its base's own frame (the one
@@ -152,10 +149,11 @@ class Placement:
         size = float(np.linalg.norm(chord))
         return chord / size, size
 
-    def cables(self, ids: tuple[str, ...], states: Sequence[ModuleState]) -> Cables:
-        """The members' cables this cycle as they hang (:mod:`coordinator.sag`), from their
-        ``states`` (in the order of ``ids``)."""
-        return self.sag.cables(ids, states, self.lengths(states), self.units_of(ids))
+    def cables(self, idx: np.ndarray, newest: Newest) -> Cables:
+        """The cables of the members at rig places ``idx`` this cycle as they hang
+        (:mod:`coordinator.sag`), from their ``newest`` states."""
+        return self.sag.cables(idx, newest.tension[idx], self.lengths(idx, newest),
+                               self.units[idx])
 
     # ------------------------------------------------------------------ at rest
 

@@ -18,6 +18,7 @@ from coordinator.relocation import Relocation
 from schemas.frames import matrix_to_quat, quat4, vec3
 from schemas.messages import CoordinatorMode, CoordinatorStatus
 from schemas.rig import Rig
+from schemas.rows import MODES, NO_MODE
 
 
 class Reported(Protocol):
@@ -61,8 +62,9 @@ def status(core: Reported, now: float, qp_hz: float = 0.0, cycle_us: float = 0.0
     target = ref.position if ref is not None else director.goal
     target_rotation = ref.rotation if ref is not None else director.goal_rotation
     distance, angle = director.errors()
-    modes = tuple(str(s.mode) if (s := members.members[i].state) is not None else "?"
-                  for i in ids)
+    places = members.places(ids)
+    codes = members.newest.modes[places].tolist()
+    modes = tuple(str(MODES[c]) if c != NO_MODE else "?" for c in codes)
     placed = core.placement
     return CoordinatorStatus(
         epoch=core.epoch, mode=core.mode, members=ids,
@@ -75,7 +77,7 @@ def status(core: Reported, now: float, qp_hz: float = 0.0, cycle_us: float = 0.0
         if allocation.last_result is not None else 0.0,
         seq=allocation.seq, qp_hz=qp_hz, cycle_us=cycle_us, pose_error=distance,
         position=vec3(core.estimator.position), target=vec3(target), modes=modes,
-        loop_hz=tuple(members.members[i].loop_hz for i in ids),
+        loop_hz=tuple(members.loop_hz[places].tolist()),
         source=director.source.name if director.source is not None else "",
         motion=director.motion, arrived=core.arrived(now),
         quaternion=quat4(matrix_to_quat(core.estimator.rotation)),

@@ -27,7 +27,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from schemas import catenary
-from schemas.messages import ModuleState
 from schemas.rig import Rig
 
 LEAST_TENSION = 1.0  # N: a reading under it is taken as this (a cable's shape needs a pull)
@@ -88,7 +87,7 @@ class Sag:
         self.hangs = bool(np.any(self.weight > 0.0))
         self.sag, self.angle = rig.safety.sag, rig.safety.sag_angle
 
-    def chords(self, idx: Sequence[int], units: np.ndarray, tensions: np.ndarray,
+    def chords(self, idx: Sequence[int] | np.ndarray, units: np.ndarray, tensions: np.ndarray,
                lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The chords (n x 3, attachment to exit point) of the cables of the modules at rig
         places ``idx`` from their pulley-end directions (world), tensions and length
@@ -98,15 +97,14 @@ class Sag:
         unstretched = lengths / (1.0 + tensions / ea)
         return catenary.hang(units, tensions, unstretched, self.weight[idx], ea), unstretched
 
-    def cables(self, ids: Sequence[str], states: Sequence[ModuleState], lengths: np.ndarray,
+    def cables(self, idx: np.ndarray, measured: np.ndarray, lengths: np.ndarray,
                units: np.ndarray) -> Cables:
-        """The members' cables from their states (``ids`` in order), their length readings
-        (with their length offsets) and their pulley-end directions in the world."""
-        measured = np.array([s.tension for s in states])
+        """The cables of the modules at rig places ``idx`` from their load cells'
+        tensions, their length readings (with their length offsets) and their pulley-end
+        directions in the world."""
         if not self.hangs:
-            none = np.zeros(len(ids))
+            none = np.zeros(len(idx))
             return Cables(lengths, units, units, measured, none, none)
-        idx = [self.index[i] for i in ids]
         w = self.weight[idx]
         pulled = np.maximum(measured, LEAST_TENSION)
         chords, unstretched = self.chords(idx, units, pulled, lengths)

@@ -79,6 +79,17 @@ class Message:
         return _codec(cls).build(data)
 
     @classmethod
+    def field_values(cls, data: Any) -> tuple[Any, ...]:
+        """A decoded map's fields, validated as :meth:`from_dict` does, as a tuple in the
+        class's field order, without building the message (for decoders into arrays:
+        :mod:`schemas.rows`). ``cls(*values)`` is the message; checks across fields
+        (``_validate``) are the caller's."""
+        if type(data) is dict and type(version := data.get("v")) is int and \
+                1 <= version <= SCHEMA_VERSION:
+            return _codec(cls).values(data)
+        return dataclasses.astuple(cls.from_dict(data))  # raises its SchemaError
+
+    @classmethod
     def _from_fields(cls, data: dict[str, Any]) -> Self:
         """The field-by-field validation (the generated decoder's slow path and reference)."""
         values: dict[str, Any] = {}
@@ -95,14 +106,7 @@ class Message:
     @classmethod
     def decode(cls, payload: bytes | bytearray | memoryview) -> Self:
         """Decode and validate msgpack bytes; SchemaError for anything that is not valid."""
-        raw = bytes(payload)
-        if len(raw) > MAX_MESSAGE_BYTES:
-            raise SchemaError(cls.NAME, "", f"is {len(raw)} bytes, over {MAX_MESSAGE_BYTES}")
-        try:
-            data = _unpackb(raw, raw=False, strict_map_key=False)
-        except Exception as exc:  # msgpack raises many types for bad bytes
-            raise SchemaError(cls.NAME, "", f"is not valid msgpack ({exc})") from None
-        return cls.from_dict(data)
+        return cls.from_dict(unpack(cls.NAME, payload))
 
     def _validate(self) -> None:
         """Checks across fields; subclasses override."""
@@ -110,6 +114,18 @@ class Message:
 
 _CHECK_CACHE: dict[type, dict[str, tuple[FieldCheck, bool]]] = {}
 _unpackb = msgpack.unpackb
+
+
+def unpack(name: str, payload: bytes | bytearray | memoryview) -> Any:
+    """The msgpack bytes of message ``name`` as plain data; SchemaError if too long or not
+    msgpack."""
+    raw = bytes(payload)
+    if len(raw) > MAX_MESSAGE_BYTES:
+        raise SchemaError(name, "", f"is {len(raw)} bytes, over {MAX_MESSAGE_BYTES}")
+    try:
+        return _unpackb(raw, raw=False, strict_map_key=False)
+    except Exception as exc:  # msgpack raises many types for bad bytes
+        raise SchemaError(name, "", f"is not valid msgpack ({exc})") from None
 
 
 class _Codec:
@@ -124,7 +140,7 @@ class _Codec:
                                "packb": msgpack.packb, "MISSING": _MISSING_FIELD,
                                "sqrt": math.sqrt}
         defaults = {f.name: f for f in dataclasses.fields(cls)}
-        lines = ["def build(data):", "    get = data.get"]
+        lines = ["    get = data.get"]
         for name, (check, required) in checks.items():
             env[f"c_{name}"] = check
             slow = f"c_{name}(N, {name!r}, raw)"
@@ -144,7 +160,8 @@ class _Codec:
             pad = "    " if required else "        "
             lines += [pad + x for x in self._inline(name, check, slow, env)]
         args = ", ".join(f"{n}_" for n in checks)
-        lines += [f"    m = cls({args})", "    m._validate()", "    return m"]
+        lines = ["def build(data):", *lines, f"    m = cls({args})", "    m._validate()",
+                 "    return m", "def values(data):", *lines, f"    return ({args},)"]
         fields = []
         for n, (check, _) in checks.items():
             fast: tuple[str | None, dict[str, Any]] = getattr(check, "fast", (None, {}))
@@ -164,6 +181,7 @@ class _Codec:
         linecache.cache[filename] = (len(source), None, source.splitlines(True), filename)
         exec(compile(source, filename, "exec"), env)
         self.build = env["build"]
+        self.values: Callable[[dict[str, Any]], tuple[Any, ...]] = env["values"]
         self.plain: Callable[[Message], dict[str, Any]] = env["plain"]
         self.encode = env["encode"]
 

@@ -25,21 +25,24 @@ def test_setpoints_step_no_more_than_the_cap_and_lock_in_safe(paper_rig: Rig) ->
     states = states_at(paper_rig, POSE, tension=100.0)
     cap = paper_rig.safety.setpoint_step_max
     n = len(states)
+    ids = [s.id for s in states]
+    tracked = np.array([s.tension_cmd for s in states])
+    seqs = np.array([s.seq for s in states])
 
     def result(tensions: float) -> np.ndarray:
         return np.full(n, tensions)
 
-    first = allocation.setpoints(states, result(100.0), safe=False, stamp=5.0)
+    first = allocation.setpoints(ids, tracked, seqs, result(100.0), safe=False, stamp=5.0)
     assert [sp.tension for sp in first] == pytest.approx([100.0] * n)
     assert {(sp.seq, sp.epoch, sp.stamp, sp.mode) for sp in first} == \
         {(1, 7, 5.0, SetpointMode.ACTIVE)}
-    second = allocation.setpoints(states, result(200.0), safe=False, stamp=5.002)
+    second = allocation.setpoints(ids, tracked, seqs, result(200.0), safe=False, stamp=5.002)
     assert [sp.tension for sp in second] == pytest.approx([100.0 + cap] * n)
     allocation.forget(states[0].id)  # joined anew: no cap from its last setpoint
-    third = allocation.setpoints(states, result(200.0), safe=False, stamp=5.004)
+    third = allocation.setpoints(ids, tracked, seqs, result(200.0), safe=False, stamp=5.004)
     assert third[0].tension == pytest.approx(200.0)
     assert third[1].tension == pytest.approx(100.0 + 2 * cap)
-    locked = allocation.setpoints(states, result(0.0), safe=True, stamp=5.006)
+    locked = allocation.setpoints(ids, tracked, seqs, result(0.0), safe=True, stamp=5.006)
     assert [sp.tension for sp in locked] == pytest.approx([s.tension_cmd for s in states])
     assert {sp.mode for sp in locked} == {SetpointMode.SAFE} and locked[0].seq == 4
 

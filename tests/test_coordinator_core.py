@@ -178,7 +178,7 @@ def test_estimate_uses_fresh_motion_capture_only(paper_rig: Rig) -> None:
         core.on_info(module_info(paper_rig, m))
         core.on_state(states_at(paper_rig, POSE)[paper_rig.module_ids.index(m)], 0.0)
     ids = core.membership.current(0.0)
-    cables = core.placement.cables(ids, core.membership.states(ids))
+    cables = core.placement.cables(core.membership.places(ids), core.membership.newest)
     assert core.estimate(ids, cables, 0.0) == PoseSource.FK  # no capture yet
     core.on_mocap(MocapPose(seq=1, position=(0.2, 0.0, 0.9), quaternion=(1.0, 0.0, 0.0, 0.0),
                             velocity=(0.0, 0.0, 0.0), angular_velocity=(0.0, 0.0, 0.0)), 0.0)
@@ -193,7 +193,7 @@ def test_desired_wrench_at_rest_is_the_weight(paper_rig: Rig) -> None:
     core = ready(paper_rig)
     core.director.goal = POSE.copy()
     ids = core.membership.current(0.0)
-    cables = core.placement.cables(ids, core.membership.states(ids))
+    cables = core.placement.cables(core.membership.places(ids), core.membership.newest)
     core.estimate(ids, cables, 0.0)
     J = core.desired_wrench(ids, cables, 0.0, 0.002)
     assert J.shape == (6, len(ids))

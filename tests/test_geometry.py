@@ -118,7 +118,8 @@ def test_one_exit_point_for_the_loader_the_sim_the_coordinator_and_the_calibrati
     assert base_of(loader, rotation, exit_) == pytest.approx(base)
     assert World(rig).anchors[0] == pytest.approx(loader, abs=1e-12)
     placement = Placement(rig)
-    placement.orient(spec.id, tilt, (0.0, 0.0, 1.0))
+    placement.orient(np.array([placement.index[spec.id]]), np.array([tilt]),
+                     np.array([(0.0, 0.0, 1.0)]))
     assert placement.anchors[0] == pytest.approx(loader, abs=1e-12)
     # the calibration's residuals vanish at the rig file's base pose: it stays there
     rest = ideal_readings(rig, rig.payload.home_position, rig.payload.home_rpy, rest=True)

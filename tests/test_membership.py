@@ -177,7 +177,7 @@ def test_the_loop_rate_from_the_states_seq(paper_rig: Rig) -> None:
     first = states_at(paper_rig, POSE, seq=1)[0]
     members.on_state(first, 0.0)
     members.on_state(dataclasses.replace(first, seq=1001), 1.0)
-    assert members.members[first.id].loop_hz == pytest.approx(1000.0)
+    assert members.loop_hz[members.index[first.id]] == pytest.approx(1000.0)
 
 
 def test_a_reset_is_refused_while_the_cable_reads_slack(paper_rig: Rig) -> None:

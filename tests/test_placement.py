@@ -20,7 +20,12 @@ from coordinator.placement import (
 from schemas.frames import base_rotation
 from schemas.messages import ModuleMode
 from schemas.rig import Rig
-from tests.support.states import states_at
+from tests.support.states import read, states_at
+
+
+def orient_one(placement: Placement, module_id: str, tilt: tuple[float, float],
+               u: tuple[float, ...]) -> None:
+    placement.orient(np.array([placement.index[module_id]]), np.array([tilt]), np.array([u]))
 
 
 def test_a_direction_is_turned_into_the_world_by_its_base(spatial_rig: Rig) -> None:
@@ -29,8 +34,8 @@ def test_a_direction_is_turned_into_the_world_by_its_base(spatial_rig: Rig) -> N
     tilt = (0.02, -0.01)
     rotation = base_rotation(module.heading, tilt)
     world = np.array([0.6, 0.0, 0.8])
-    placement.orient(module.id, tilt, tuple(rotation.T @ world))
-    assert placement.units_of([module.id])[0] == pytest.approx(world)
+    orient_one(placement, module.id, tilt, tuple(rotation.T @ world))
+    assert placement.units[placement.index[module.id]] == pytest.approx(world)
     anchors, _ = placement.of((module.id,))
     assert anchors[0] == pytest.approx(module.moved_to(module.base_position, module.heading,
                                                      tilt).anchor)
@@ -39,11 +44,11 @@ def test_a_direction_is_turned_into_the_world_by_its_base(spatial_rig: Rig) -> N
 def test_the_base_is_made_anew_only_when_it_tips_beyond_the_step(paper_rig: Rig) -> None:
     placement = Placement(paper_rig)
     module_id = paper_rig.module_ids[0]
-    placement.orient(module_id, (0.0, 0.0), (0.0, 0.0, 1.0))
+    orient_one(placement, module_id, (0.0, 0.0), (0.0, 0.0, 1.0))
     before = placement.anchors[0].copy()
-    placement.orient(module_id, (0.9 * TILT_STEP, 0.0), (0.0, 0.0, 1.0))
+    orient_one(placement, module_id, (0.9 * TILT_STEP, 0.0), (0.0, 0.0, 1.0))
     assert np.array_equal(placement.anchors[0], before)
-    placement.orient(module_id, (0.0, 0.05), (0.0, 0.0, 1.0))
+    orient_one(placement, module_id, (0.0, 0.05), (0.0, 0.0, 1.0))
     assert not np.allclose(placement.anchors[0], before)
     assert placement.tilts[0] == (0.0, 0.05)
 
@@ -73,7 +78,7 @@ def test_place_moves_every_module_named_or_none(paper_rig: Rig) -> None:
 def test_a_new_exit_point_moves_the_base_under_it(spatial_rig: Rig) -> None:
     placement = Placement(spatial_rig)
     module = spatial_rig.modules[2]
-    placement.orient(module.id, (0.01, 0.0), (0.0, 0.0, 1.0))
+    orient_one(placement, module.id, (0.01, 0.0), (0.0, 0.0, 1.0))
     target = placement.anchors[2] + np.array([0.05, -0.02, 0.01])
     placement.move_exit(module.id, target)
     assert placement.anchors[2] == pytest.approx(target)
@@ -85,7 +90,7 @@ def test_lengths_carry_each_modules_offset(paper_rig: Rig) -> None:
     placement.set_base("left-low", np.asarray(paper_rig.module("left-low").base_position),
                        paper_rig.module("left-low").heading, length_offset=0.03)
     states = states_at(paper_rig, np.array([0.1, 0.0, 1.0]))
-    lengths = placement.lengths(states)
+    lengths = placement.lengths(*read(placement, states))
     k = paper_rig.module_ids.index("left-low")
     assert lengths[k] == pytest.approx(states[k].length + 0.03)
     assert np.delete(lengths, k) == pytest.approx([s.length for s in np.delete(states, k)])

@@ -20,7 +20,7 @@ from schemas import catenary
 from schemas.rig import GRAVITY, Rig
 from schemas.rigfile import load_rig
 from tests.support.rigs import RIGS
-from tests.support.states import POSE, hanging, hanging_states, states_at
+from tests.support.states import POSE, cables_of, hanging, hanging_states, read, states_at
 
 SPAN = RIGS / "span30-steel.toml"
 HOLD = np.array([15.0, 0.0, 3.0])
@@ -34,10 +34,7 @@ def span_rig() -> Rig:
 
 def cables_at(rig: Rig, position: np.ndarray, tensions: np.ndarray):  # type: ignore[no-untyped-def]
     states, pulls = hanging_states(rig, position, tensions)
-    placement = Placement(rig)
-    for s in states:
-        placement.orient(s.id, s.tilt, s.u)
-    return placement.cables(rig.module_ids, states), states, pulls
+    return cables_of(Placement(rig), states), states, pulls
 
 
 def straight_tensions(rig: Rig) -> np.ndarray:
@@ -56,14 +53,12 @@ def test_a_weightless_rig_reads_its_cables_as_before(paper_rig: Rig) -> None:
     setpoints pass as they are (today's coordinator, exactly)."""
     states = states_at(paper_rig, POSE, tension=120.0)
     placement = Placement(paper_rig)
-    for s in states:
-        placement.orient(s.id, s.tilt, s.u)
-    ids = paper_rig.module_ids
-    cables = placement.cables(ids, states)
+    idx, newest = read(placement, states)
+    cables = placement.cables(idx, newest)
     assert not cables.hangs
-    np.testing.assert_array_equal(cables.lengths, placement.lengths(states))
-    np.testing.assert_array_equal(cables.units, placement.units_of(ids))
-    np.testing.assert_array_equal(cables.pulls, placement.units_of(ids))
+    np.testing.assert_array_equal(cables.lengths, placement.lengths(idx, newest))
+    np.testing.assert_array_equal(cables.units, placement.units[idx])
+    np.testing.assert_array_equal(cables.pulls, placement.units[idx])
     lo, hi = np.full(4, 30.0), np.full(4, 400.0)
     assert cables.bounds(lo, hi) == (lo, hi)
     t = np.array([50.0, 60.0, 70.0, 80.0])
@@ -90,10 +85,8 @@ def test_the_chords_and_pulls_are_the_catenarys(name: str, least: float, most: f
                                [s.tension for s in states], rtol=1e-9)
     # read as the straight line, the directions are off the chords
     placement = Placement(span_rig)
-    for s in states:
-        placement.orient(s.id, s.tilt, s.u)
-    turn = np.degrees(np.arccos(np.einsum("ij,ij->i", cables.units,
-                                          placement.units_of(span_rig.module_ids))))
+    idx, _ = read(placement, states)
+    turn = np.degrees(np.arccos(np.einsum("ij,ij->i", cables.units, placement.units[idx])))
     assert np.all((turn > least) & (turn < most)), turn
 
 
@@ -111,11 +104,10 @@ def test_the_pose_estimate_from_chords_is_within_a_millimetre_where_straight_mis
     by_chords.update(anchors, attachments, cables.lengths, cables.units, 0.0)
     assert np.linalg.norm(by_chords.position - HOLD) < 1e-3
     placement = Placement(span_rig)
-    for s in states:
-        placement.orient(s.id, s.tilt, s.u)
+    idx, newest = read(placement, states)
     straight = PoseEstimator(dof, start, iterations=20)
-    straight.update(anchors, attachments, placement.lengths(states),
-                    placement.units_of(span_rig.module_ids), 0.0)
+    straight.update(anchors, attachments, placement.lengths(idx, newest), placement.units[idx],
+                    0.0)
     assert np.linalg.norm(straight.position - HOLD) > 0.03
 
 

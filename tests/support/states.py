@@ -5,9 +5,13 @@ from __future__ import annotations
 import numpy as np
 
 from coordinator.geometry import cable_vectors
+from coordinator.placement import Placement
+from coordinator.sag import Cables
+from coordinator.states import Newest
 from schemas import catenary
 from schemas.messages import ModuleMode, ModuleState
 from schemas.rig import Rig
+from schemas.rows import StateRows
 
 POSE = np.array([0.1, 0.0, 1.0])
 """A pose of the paper rig's payload inside its workspace."""
@@ -23,6 +27,21 @@ def states_at(rig: Rig, position: np.ndarray, tension: float = 100.0,
                         u=tuple(rig.module(m).rotation().T @ units[i]),
                         length=float(lengths[i]), speed=0.0, current=1.0)
             for i, m in enumerate(rig.module_ids)]
+
+
+def read(placement: Placement, states: list[ModuleState]) -> tuple[np.ndarray, Newest]:
+    """``states`` (one per module) taken by ``placement``: their rig places and newest."""
+    newest = Newest(len(placement.rig.modules))
+    rows = StateRows.of(states)
+    idx = np.array([placement.index[s.id] for s in states], dtype=np.intp)
+    newest.put(idx, rows, 0.0)
+    placement.orient(idx, rows.tilt, rows.u)
+    return idx, newest
+
+
+def cables_of(placement: Placement, states: list[ModuleState]) -> Cables:
+    """The cables ``placement`` reads from ``states`` (one per module)."""
+    return placement.cables(*read(placement, states))
 
 
 def hanging(chord: np.ndarray, tension: float, weight: float, ea: float

@@ -1,0 +1,71 @@
+"""The newest state of each module of the rig, as arrays in rig order (issue 33): pure.
+
+:class:`Newest` takes a cycle's :class:`~schemas.rows.StateRows` in one pass per field and
+keeps them across cycles; the cycle reads the members' rows by index (:meth:`Newest.rows`),
+and a module's :class:`~schemas.messages.ModuleState` is built only where one is asked for
+(:meth:`Newest.state`: the status, a relocation's checks).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from schemas.messages import ModuleState
+from schemas.rows import NO_MODE, StateRows, Values
+
+
+class Newest:
+    """The newest state of each of ``n`` modules (rig order) and when it arrived (``t``, the
+    clock the coordinator follows; ``-inf``: none yet, or its process went)."""
+
+    def __init__(self, n: int) -> None:
+        self.values: list[Values | None] = [None] * n
+        self._objects: list[ModuleState | None] = [None] * n
+        self.t = np.full(n, -math.inf)
+        self.seq = np.zeros(n, dtype=np.int64)
+        self.modes = np.full(n, NO_MODE, dtype=np.int8)
+        self.tension = np.zeros(n)
+        self.tension_cmd = np.zeros(n)
+        self.length = np.zeros(n)
+        self.speed = np.zeros(n)
+        self.u = np.tile([0.0, 0.0, 1.0], (n, 1))
+        self.tilt = np.zeros((n, 2))
+        self.faults: list[tuple[str, ...]] = [()] * n
+
+    def put(self, idx: np.ndarray, rows: StateRows, now: float) -> None:
+        """The states of ``rows`` as the newest of the modules at rig places ``idx`` (no
+        place twice)."""
+        self.t[idx] = now
+        self.seq[idx] = rows.seq
+        self.modes[idx] = rows.modes
+        self.tension[idx] = rows.tension
+        self.tension_cmd[idx] = rows.tension_cmd
+        self.length[idx] = rows.length
+        self.speed[idx] = rows.speed
+        self.u[idx] = rows.u
+        self.tilt[idx] = rows.tilt
+        values, objects, faults = self.values, self._objects, self.faults
+        for k, i in enumerate(idx.tolist()):
+            values[i] = rows.values[k]
+            objects[i] = None
+            faults[i] = rows.faults[k]
+
+    def put_state(self, i: int, state: ModuleState, now: float) -> None:
+        """One module's state (rig place ``i``) as its newest."""
+        self.put(np.array([i]), StateRows.of([state]), now)
+
+    def state(self, i: int) -> ModuleState | None:
+        """Module ``i``'s newest state as its message (None: none yet)."""
+        made = self._objects[i]
+        if made is None:
+            values = self.values[i]
+            if values is None:
+                return None
+            made = self._objects[i] = ModuleState(*values)
+        return made
+
+    def has(self, i: int) -> bool:
+        """Whether module ``i`` has a state."""
+        return self.values[i] is not None
