@@ -34,8 +34,6 @@ from schemas.messages import (
     EStop,
     MocapPose,
     ModuleInfo,
-    ModuleState,
-    ModuleStates,
     OperatorCommand,
     OperatorReply,
     TensionSetpoint,
@@ -43,6 +41,7 @@ from schemas.messages import (
 )
 from schemas.odometry import Odometry
 from schemas.rig import Rig
+from schemas.rows import OneState, StateBatch, StateRows, Values
 
 log = logging.getLogger("co3mandr.coordinator")
 CYCLE_PARTS = ("inputs", "core", "qp", "outputs")
@@ -111,8 +110,8 @@ class Coordinator(Service):
     def start(self) -> None:
         """Declare the inputs the QP thread drains and the outputs it puts."""
         rig, b = self.rig.name, self.bridge
-        self._states = b.inbox(keys.module_state(rig), ModuleState, 4096)
-        self._batches = b.inbox(keys.computer_states(rig), ModuleStates, 1024)
+        self._states = b.inbox(keys.module_state(rig), OneState, 4096)
+        self._batches = b.inbox(keys.computer_states(rig), StateBatch, 1024)
         self._infos = b.inbox(f"{keys.PREFIX}/{rig}/module/*/info", ModuleInfo, 256)
         self._mocap = b.inbox(keys.mocap_pose(rig), MocapPose, 64)
         self._odometry = b.inbox(keys.module_odometry(rig), Odometry, 256)
@@ -235,16 +234,16 @@ class Coordinator(Service):
                 del self._info_requests[module_id]
         for info in self._infos.drain():
             self._on_info(info)
-        states = self.checked_states()
+        rows = self.checked_states()
         if now < self._quarantine_until:
-            states = []  # the backlog of a stall: old states stamped as new on arrival
-        for state in states:
-            member = core.membership.members.get(state.id)
+            rows = StateRows([])  # the backlog of a stall: old states stamped as new on arrival
+        for module_id in dict.fromkeys(rows.ids):
+            member = core.membership.members.get(module_id)
             if member is not None and member.info is None and member.alive:
-                self._ask_info(state.id, now)
+                self._ask_info(module_id, now)
             if member is not None and not member.alive:
-                self._ask_token(state.id)
-            core.on_state(state, now)
+                self._ask_token(module_id)
+        core.on_states(rows, now)
         pose = self._mocap.newest()
         if pose is not None:
             core.on_mocap(pose, now)
@@ -272,15 +271,16 @@ class Coordinator(Service):
             pub = self._publishers[(key, name)] = self.bridge.publisher(key(self.rig.name, name))
         return pub
 
-    def checked_states(self) -> list[ModuleState]:
-        """The states since the last cycle, oldest first: each module's own, and those of
-        the module computers' batches; a state that is not its key's module's, or a batch's
-        that is not one of its computer's modules by the rig file, is dropped and counted
-        (access control checks who puts on a key, not what the message says)."""
-        out, invalid = [], self.bridge.count_invalid
+    def checked_states(self) -> StateRows:
+        """The states since the last cycle, oldest first, as arrays: each module's own, and
+        those of the module computers' batches; a state that is not its key's module's, or
+        a batch's that is not one of its computer's modules by the rig file, is dropped and
+        counted (access control checks who puts on a key, not what the message says)."""
+        out: list[Values] = []
+        invalid = self.bridge.count_invalid
         for key, state in self._states.drain_keyed():
             if key.endswith(f"/{state.id}/state"):
-                out.append(state)
+                out.append(state.values)
             else:
                 invalid(key, f"a state of module {state.id!r} on another module's key")
         computers = self._computers
@@ -289,13 +289,13 @@ class Coordinator(Service):
             if batch.computer != computer:
                 invalid(key, f"a batch of computer {batch.computer!r} on {computer!r}'s key")
                 continue
-            for state in batch.states:
-                if computers.get(state.id) == computer:
-                    out.append(state)
+            for values in batch.values:
+                if computers.get(values[0]) == computer:
+                    out.append(values)
                 else:
-                    invalid(key, f"a state of module {state.id!r}, not one of computer "
+                    invalid(key, f"a state of module {values[0]!r}, not one of computer "
                                  f"{computer!r}'s")
-        return out
+        return StateRows(out)
 
     def cycle(self, now: float) -> None:
         """One QP cycle at time ``now`` (of the clock the process follows): take the new

@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from schemas.messages import ModuleState
-from schemas.rows import NO_MODE, StateRows, Values
+from schemas.rows import NO_MODE, READINGS, StateRows, Values
 
 
 class Newest:
@@ -26,13 +26,16 @@ class Newest:
         self.t = np.full(n, -math.inf)
         self.seq = np.zeros(n, dtype=np.int64)
         self.modes = np.full(n, NO_MODE, dtype=np.int8)
-        self.tension = np.zeros(n)
-        self.tension_cmd = np.zeros(n)
-        self.length = np.zeros(n)
-        self.speed = np.zeros(n)
-        self.u = np.tile([0.0, 0.0, 1.0], (n, 1))
-        self.tilt = np.zeros((n, 2))
+        self.readings = np.zeros((n, len(READINGS)))  # as StateRows.readings
+        self.readings[:, 7] = 1.0  # u straight up until a state says
         self.faults: list[tuple[str, ...]] = [()] * n
+
+    tension = property(lambda self: self.readings[:, 0], doc="measured tension (N)")
+    tension_cmd = property(lambda self: self.readings[:, 1], doc="tension tracked (N)")
+    length = property(lambda self: self.readings[:, 2], doc="cable length read (m)")
+    speed = property(lambda self: self.readings[:, 3], doc="cable speed (m/s)")
+    u = property(lambda self: self.readings[:, 5:8], doc="direction, base frame (n x 3)")
+    tilt = property(lambda self: self.readings[:, 8:], doc="base roll, pitch (n x 2, rad)")
 
     def put(self, idx: np.ndarray, rows: StateRows, now: float) -> None:
         """The states of ``rows`` as the newest of the modules at rig places ``idx`` (no
@@ -40,12 +43,7 @@ class Newest:
         self.t[idx] = now
         self.seq[idx] = rows.seq
         self.modes[idx] = rows.modes
-        self.tension[idx] = rows.tension
-        self.tension_cmd[idx] = rows.tension_cmd
-        self.length[idx] = rows.length
-        self.speed[idx] = rows.speed
-        self.u[idx] = rows.u
-        self.tilt[idx] = rows.tilt
+        self.readings[idx] = rows.readings
         values, objects, faults = self.values, self._objects, self.faults
         for k, i in enumerate(idx.tolist()):
             values[i] = rows.values[k]

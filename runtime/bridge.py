@@ -12,7 +12,7 @@ import socket
 import threading
 import time
 from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING, Any, Generic, TypeVar
+from typing import TYPE_CHECKING, Any, Generic, Protocol, Self, TypeVar
 
 from runtime.session import open_session_with_quic
 from schemas.codec import Message
@@ -21,7 +21,19 @@ from schemas.errors import SchemaError
 if TYPE_CHECKING:
     from runtime.security import Security
 
-M = TypeVar("M", bound=Message)
+
+
+class Decodable(Protocol):
+    """What an inbox decodes: a message class, or a decoder into arrays
+    (:mod:`schemas.rows`)."""
+
+    @classmethod
+    def decode(cls, payload: bytes) -> Self:
+        """The payload's value; SchemaError if it is not valid."""
+        ...
+
+
+M = TypeVar("M", bound=Decodable)
 log = logging.getLogger("co3mandr.bridge")
 CLOSE_TIMEOUT = 1.0  # s a session's close may take before a stopping process goes on
 CLOSER = "zenoh-close"  # the name of the thread a bounded close runs on

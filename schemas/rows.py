@@ -33,6 +33,10 @@ Values = tuple[Any, ...]  # one state's field values, in FIELDS' order
 _ID, _SEQ, _MODE, _TENSION, _CMD, _U, _LENGTH, _SPEED, _CURRENT, _FAULTS, _SP_SEQ, _STAMP, \
     _REJECTED, _REASON, _TILT = range(len(FIELDS))
 assert FIELDS[_TILT] == "tilt" and FIELDS[_STAMP] == "stamp" and FIELDS[_U] == "u"
+_SCALARS = (_TENSION, _CMD, _LENGTH, _SPEED, _STAMP)
+READINGS = ("tension", "tension_cmd", "length", "speed", "stamp", "ux", "uy", "uz", "roll",
+            "pitch")
+"""The columns of :attr:`StateRows.readings` and :attr:`coordinator.states.Newest.readings`."""
 
 
 class OneState:
@@ -89,23 +93,12 @@ def _values(state: ModuleState) -> Values:
 
 class StateRows:
     """States as arrays, one row per state, in the order given (a module may have more than
-    one: the newer later). ``u`` is n x 3, ``tilt`` n x 2, ``modes`` the codes of
-    :data:`MODES`; :attr:`values` keeps each state's values."""
+    one: the newer later): ``seq``, ``modes`` (the codes of :data:`MODES`) and the
+    ``readings`` (n x 10, the columns of :data:`READINGS`: ``tension`` ... ``stamp`` each a
+    view of one, ``u`` of three, ``tilt`` of two); :attr:`values` keeps each state's
+    values."""
 
-    __slots__ = (
-        "faults",
-        "ids",
-        "length",
-        "modes",
-        "seq",
-        "speed",
-        "stamp",
-        "tension",
-        "tension_cmd",
-        "tilt",
-        "u",
-        "values",
-    )
+    __slots__ = ("faults", "ids", "modes", "readings", "seq", "values")
 
     def __init__(self, values: Sequence[Values]) -> None:
         self.values = list(values)
@@ -114,14 +107,20 @@ class StateRows:
         self.ids: tuple[str, ...] = columns[_ID]
         self.seq = np.array(columns[_SEQ], dtype=np.int64)
         self.modes = np.array([MODE_CODE[m] for m in columns[_MODE]], dtype=np.int8)
-        self.tension = np.array(columns[_TENSION], dtype=float)
-        self.tension_cmd = np.array(columns[_CMD], dtype=float)
-        self.u = np.array(columns[_U], dtype=float).reshape(n, 3)
-        self.length = np.array(columns[_LENGTH], dtype=float)
-        self.speed = np.array(columns[_SPEED], dtype=float)
-        self.stamp = np.array(columns[_STAMP], dtype=float)
-        self.tilt = np.array(columns[_TILT], dtype=float).reshape(n, 2)
+        readings = self.readings = np.empty((n, len(READINGS)))
+        if n:
+            readings[:, :5] = np.array([columns[k] for k in _SCALARS], dtype=float).T
+            readings[:, 5:8] = columns[_U]
+            readings[:, 8:] = columns[_TILT]
         self.faults: tuple[tuple[str, ...], ...] = columns[_FAULTS]
+
+    tension = property(lambda self: self.readings[:, 0], doc="measured tension (N)")
+    tension_cmd = property(lambda self: self.readings[:, 1], doc="tension tracked (N)")
+    length = property(lambda self: self.readings[:, 2], doc="cable length read (m)")
+    speed = property(lambda self: self.readings[:, 3], doc="cable speed (m/s)")
+    stamp = property(lambda self: self.readings[:, 4], doc="the agent's stamp (s)")
+    u = property(lambda self: self.readings[:, 5:8], doc="direction, base frame (n x 3)")
+    tilt = property(lambda self: self.readings[:, 8:], doc="base roll, pitch (n x 2, rad)")
 
     @staticmethod
     def of(states: Sequence[ModuleState]) -> StateRows:
@@ -137,4 +136,10 @@ class StateRows:
 
     def take(self, keep: Sequence[int]) -> StateRows:
         """The rows at ``keep``, in that order."""
-        return StateRows([self.values[k] for k in keep])
+        out = StateRows.__new__(StateRows)
+        k = np.asarray(keep, dtype=np.intp)
+        out.values = [self.values[i] for i in keep]
+        out.ids = tuple(self.ids[i] for i in keep)
+        out.faults = tuple(self.faults[i] for i in keep)
+        out.seq, out.modes, out.readings = self.seq[k], self.modes[k], self.readings[k]
+        return out
