@@ -12,8 +12,10 @@ encoders) make the problem well posed when lengths alone are not.
 
 from __future__ import annotations
 
+import functools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any, cast
 
 import numpy as np
 
@@ -96,40 +98,10 @@ class PoseEstimator:
         px, py, pz = self.position.tolist()
         rot = self.rotation.tolist()
         wl, wq = 1.0 / LENGTH_SIGMA**2, 1.0 / POINT_SIGMA**2
+        sums = _sums_of(tuple(free))
         for _ in range(self.iterations):
-            (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = rot
-            normal = [[0.0] * 6 for _ in range(6)]
-            gradient = [0.0] * 6
-            sx = sy = sz = ex = ey = ez = 0.0
-            ll = [0.0] * 9  # sum of l l'
-            le = [0.0] * 9  # sum of l e'
-            for (ax, ay, az), (bx, by, bz), ln, (tx, ty, tz) in zip(
-                    a_rows, b_rows, lens, targets, strict=True):
-                lx = r00 * bx + r01 * by + r02 * bz
-                ly = r10 * bx + r11 * by + r12 * bz
-                lz = r20 * bx + r21 * by + r22 * bz
-                qx, qy, qz = lx + px, ly + py, lz + pz
-                dx, dy, dz = ax - qx, ay - qy, az - qz
-                dist = math.sqrt(dx * dx + dy * dy + dz * dz)
-                dx, dy, dz = dx / dist, dy / dist, dz / dist
-                row = (dx, dy, dz, ly * dz - lz * dy, lz * dx - lx * dz, lx * dy - ly * dx)
-                residual = wl * (dist - ln)
-                for pos, j in enumerate(free):
-                    rj = row[j]
-                    gradient[j] -= rj * residual
-                    nj, wr = normal[j], wl * rj
-                    for k in free[pos:]:  # the upper triangle: mirrored below
-                        nj[k] += wr * row[k]
-                sx, sy, sz = sx + lx, sy + ly, sz + lz
-                fx, fy, fz = qx - tx, qy - ty, qz - tz
-                ex, ey, ez = ex + fx, ey + fy, ez + fz
-                for i, li in enumerate((lx, ly, lz)):
-                    ll[3 * i] += li * lx
-                    ll[3 * i + 1] += li * ly
-                    ll[3 * i + 2] += li * lz
-                    le[3 * i] += li * fx
-                    le[3 * i + 1] += li * fy
-                    le[3 * i + 2] += li * fz
+            normal, gradient, (sx, sy, sz, ex, ey, ez), ll, le = sums(
+                a_rows, b_rows, lens, targets, rot, px, py, pz, wl)
             tr = ll[0] + ll[4] + ll[8]
             points = (
                 (n, 0.0, 0.0, 0.0, sz, -sy),
@@ -210,6 +182,62 @@ class PoseEstimator:
         self.velocity = np.asarray(velocity, dtype=float).copy()
         self.angular_velocity = np.asarray(angular_velocity, dtype=float).copy()
         self._t = t
+
+
+Sums = tuple[list[list[float]], list[float], tuple[float, ...], list[float], list[float]]
+
+
+@functools.cache
+def _sums_of(free: tuple[int, ...]) -> Callable[..., Sums]:
+    """The sums one Gauss-Newton step over plain floats needs, for the free coordinates
+    ``free``, as straight-line code made once per ``free`` (a loop over the free pairs per
+    cable was most of the estimator's time): over the cables, the length rows' normal
+    matrix (its upper triangle over ``free``) and gradient, the sums of the lever arms
+    ``l`` and the point errors ``e``, and of ``l l'`` and ``l e'``. Each sum is taken in the
+    cables' order, product by product, as the loop did."""
+    pairs = [(j, k) for pos, j in enumerate(free) for k in free[pos:]]
+    body = [f"        w{j} = wl * r{j}" for j in free]
+    body += [f"        g{j} -= r{j} * residual" for j in free]
+    body += [f"        n{j}{k} += w{j} * r{k}" for j, k in pairs]
+    body += ["        sx, sy, sz = sx + lx, sy + ly, sz + lz",
+             "        fx, fy, fz = qx - tx, qy - ty, qz - tz",
+             "        ex, ey, ez = ex + fx, ey + fy, ez + fz"]
+    axes = "xyz"
+    for i in range(3):
+        body += [f"        ll{i}{k} += l{axes[i]} * l{axes[k]}" for k in range(3)]
+        body += [f"        le{i}{k} += l{axes[i]} * f{axes[k]}" for k in range(3)]
+    zeros = [f"g{j}" for j in free] + [f"n{j}{k}" for j, k in pairs] + \
+        [f"{m}{i}{k}" for m in ("ll", "le") for i in range(3) for k in range(3)]
+    normal = ", ".join(f"({j}, {k}, n{j}{k})" for j, k in pairs)
+    source = "\n".join([
+        "def sums(a_rows, b_rows, lens, targets, rot, px, py, pz, wl):",
+        "    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = rot",
+        f"    {' = '.join(zeros)} = 0.0",
+        "    sx = sy = sz = ex = ey = ez = 0.0",
+        "    for (ax, ay, az), (bx, by, bz), ln, (tx, ty, tz) in zip(",
+        "            a_rows, b_rows, lens, targets, strict=True):",
+        "        lx = r00 * bx + r01 * by + r02 * bz",
+        "        ly = r10 * bx + r11 * by + r12 * bz",
+        "        lz = r20 * bx + r21 * by + r22 * bz",
+        "        qx, qy, qz = lx + px, ly + py, lz + pz",
+        "        dx, dy, dz = ax - qx, ay - qy, az - qz",
+        "        dist = sqrt(dx * dx + dy * dy + dz * dz)",
+        "        r0, r1, r2 = dx / dist, dy / dist, dz / dist",
+        "        r3, r4, r5 = ly * r2 - lz * r1, lz * r0 - lx * r2, lx * r1 - ly * r0",
+        "        residual = wl * (dist - ln)",
+        *body,
+        "    normal = [[0.0] * 6 for _ in range(6)]",
+        f"    for j, k, v in ({normal},):",
+        "        normal[j][k] = v",
+        "    gradient = [0.0] * 6",
+        *[f"    gradient[{j}] = g{j}" for j in free],
+        "    return (normal, gradient, (sx, sy, sz, ex, ey, ez),",
+        "            [" + ", ".join(f"ll{i}{k}" for i in range(3) for k in range(3)) + "],",
+        "            [" + ", ".join(f"le{i}{k}" for i in range(3) for k in range(3)) + "])",
+    ])
+    env: dict[str, Any] = {"sqrt": math.sqrt}
+    exec(compile(source, f"<estimator sums {free}>", "exec"), env)
+    return cast(Callable[..., Sums], env["sums"])
 
 
 def _solve(a: list[list[float]], b: list[float]) -> list[float]:
