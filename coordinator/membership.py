@@ -18,12 +18,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from coordinator.states import Newest
-from schemas.detectors import CableRules, CableWatch
+from schemas.detectors import CableWatch, CableWatches
 from schemas.messages import LEAVING, ModuleInfo, ModuleMode, ModuleState
 from schemas.rig import Rig
 from schemas.rows import MODE_CODE, NO_MODE, StateRows
@@ -41,14 +41,13 @@ class Member:
 
     newest: Newest
     place: int
+    watches: CableWatches  # the coordinator's own broken-cable detectors, its at ``place``
     alive: bool = False
     info: ModuleInfo | None = None
     joined_t: float | None = None  # when it last became a member
     join_tension: float = 0.0
     leaving_t: float | None = None  # when it said it is leaving (its state's faults)
     leave_tension: float = 0.0
-    # the coordinator's own broken-cable detector, with the module's floor
-    cable: CableWatch = field(default_factory=lambda: CableWatch(CableRules(), 0.0))
     out_reason: str = ""  # why it is not a member (a fault, a broken cable), "" if it is
     moving_t: float | None = None  # when its base began to move (its share ramped out)
     move_tension: float = 0.0  # what it carried then
@@ -61,6 +60,11 @@ class Member:
     @state.setter
     def state(self, state: ModuleState) -> None:
         self.newest.put_state(self.place, state, float(self.newest.t[self.place]))
+
+    @property
+    def cable(self) -> CableWatch:
+        """Its broken-cable detector (with its floor), to read or change."""
+        return self.watches.watch(self.place)
 
     @property
     def state_t(self) -> float:
@@ -104,9 +108,10 @@ class Membership:
         self.rig = rig
         n = len(rig.modules)
         self.newest = Newest(n)
+        self.ids = rig.module_ids
+        self.watches = CableWatches(rig.safety.cable, [m.t_min for m in rig.modules])
         self.members: dict[str, Member] = {
-            m.id: Member(self.newest, i, cable=CableWatch(rig.safety.cable, m.t_min))
-            for i, m in enumerate(rig.modules)}
+            m.id: Member(self.newest, i, self.watches) for i, m in enumerate(rig.modules)}
         self.loop_hz = np.zeros(n)  # each module's tension-loop rate, from its states' seq
         self._rate_seq = np.zeros(n, dtype=np.int64)  # where that rate is counted from
         self._rate_t = np.full(n, math.nan)  # (nan: not yet)
@@ -179,26 +184,29 @@ class Membership:
 
     def take(self, idx: np.ndarray, rows: StateRows, now: float) -> None:
         """The states of ``rows`` of the modules at rig places ``idx`` (each once)."""
-        newest, ids = self.newest, self.rig.module_ids
+        newest, ids = self.newest, self.ids
         before = newest.modes[idx]
         newest.put(idx, rows, now)
-        for k in np.flatnonzero((before == FAULT) & (rows.modes != FAULT)).tolist():
-            self._clear_cable(ids[idx[k]])  # the module's fault was reset
+        faulted = rows.modes == FAULT
+        if faulted.any() or (before == FAULT).any():
+            for k in np.flatnonzero((before == FAULT) & ~faulted).tolist():
+                self._clear_cable(ids[idx[k]])  # the module's fault was reset
         self._watch_cables(idx, rows)
-        for k in np.flatnonzero(rows.modes == FAULT).tolist():
-            member = self.members[ids[idx[k]]]
-            if rows.faults[k] and not member.out_reason:
-                member.out_reason = rows.faults[k][0]
+        if faulted.any():
+            for k in np.flatnonzero(faulted).tolist():
+                member = self.members[ids[idx[k]]]
+                if rows.faults[k] and not member.out_reason:
+                    member.out_reason = rows.faults[k][0]
         # seq counts loop steps: steps per second of the clock the coordinator follows (over
         # a second or more: arrival jitter averages out)
         seq, ref_seq, ref_t = rows.seq, self._rate_seq[idx], self._rate_t[idx]
-        fresh = np.isnan(ref_t)
-        renew = fresh | (now - ref_t >= 1.0) | (seq < ref_seq)
-        rated = renew & ~fresh & (seq > ref_seq) & (now > ref_t)
-        if rated.any():
-            self.loop_hz[idx[rated]] = (seq[rated] - ref_seq[rated]) / (now - ref_t[rated])
-        self._rate_seq[idx[renew]] = seq[renew]
-        self._rate_t[idx[renew]] = now
+        renew = ~(now - ref_t < 1.0) | (seq < ref_seq)  # nan: not yet
+        if renew.any():
+            rated = renew & ~np.isnan(ref_t) & (seq > ref_seq) & (now > ref_t)
+            if rated.any():
+                self.loop_hz[idx[rated]] = (seq[rated] - ref_seq[rated]) / (now - ref_t[rated])
+            self._rate_seq[idx[renew]] = seq[renew]
+            self._rate_t[idx[renew]] = now
 
     def _watch_cables(self, idx: np.ndarray, rows: StateRows) -> None:
         """The coordinator's own check for a broken cable, whatever the agent says: the one
@@ -219,14 +227,10 @@ class Membership:
         active = rows.modes == ACTIVE
         tracked = np.where(active, rows.tension_cmd, -math.inf)
         driven = active | (rows.modes == HOLD)
-        members, ids = self.members, self.rig.module_ids
-        for i, tk, tension, cmd, out, drive, g in zip(
-                idx.tolist(), t.tolist(), rows.tension.tolist(), tracked.tolist(),
-                (rows.speed > 0.0).tolist(), driven.tolist(), gap.tolist(), strict=True):
-            member = members[ids[i]]
-            verdict = member.cable.update(tk, tension, cmd, out, drive,
-                                          None if g != g else g)  # nan: none since cleared
-            if verdict and not member.out_reason:
+        for k, verdict in self.watches.update(idx, t, rows.tension, tracked, rows.speed > 0.0,
+                                              driven, gap):  # gap nan: none since cleared
+            member = self.members[self.ids[idx[k]]]
+            if not member.out_reason:
                 member.out_reason = verdict
 
     def reset(self, module_id: str) -> str:
@@ -258,7 +262,7 @@ class Membership:
                  & (newest.modes != NO_MODE)).tolist()
         return tuple(
             module_id for (module_id, m), ok in zip(self.members.items(), fresh, strict=True)
-            if ok and m.alive and m.info is not None and not m.cable.verdict
+            if ok and m.alive and m.info is not None and not self.watches.verdict(m.place)
             and (module_id in self.active or self.taut(m)))
 
     def taut(self, member: Member) -> bool:
@@ -339,7 +343,8 @@ class Membership:
         of one whose cable is judged broken or slack (it carries nothing), nor of one that
         left on its own (its share was ramped out before)."""
         m = self.members[module_id]
-        if last is None or m.state is None or m.cable.verdict or m.leaving_t is not None:
+        if last is None or m.state is None or self.watches.verdict(m.place) or \
+                m.leaving_t is not None:
             return
         ids, J = last
         if module_id in ids and m.state.tension > 0.0:

@@ -25,6 +25,7 @@ from schemas.messages import ModuleState
 from schemas.rig import Rig
 
 TILT_STEP = 1e-4  # rad: a base orientation is made anew when its IMU's tilt changes this much
+VECTOR_FROM = 8  # rows from which orient turns directions over arrays (fewer: one by one)
 PLACE_MOST = 0.5  # m: the most a `place` moves a base from its rig file's (a tape errs 0.2)
 ALIGN_LENGTH = 0.005  # m: a misfit at rest beyond the sensors' noise (the rest alignment)
 ALIGN_DIRECTION = 0.005  # rad: likewise, of a cable's direction
@@ -45,6 +46,7 @@ class Placement:
         self.exits = np.array([m.exit for m in rig.modules], dtype=float)
         self.length_offsets = np.zeros(len(rig.modules))  # added to a module's length reading
         self.rotations = np.array([m.rotation() for m in rig.modules]).reshape(-1, 3, 3)
+        self._plain: list[list[list[float]]] = self.rotations.tolist()  # a few rows' turns
         self.tilts: list[tuple[float, float] | None] = [None] * len(rig.modules)
         self._tilted = np.full((len(rig.modules), 2), np.nan)  # the tilts, nan for None
         self.units = np.tile([0.0, 0.0, 1.0], (len(rig.modules), 1))  # world directions
@@ -58,15 +60,25 @@ class Placement:
         cables' directions ``u`` in their bases' frames (n x 3) and their IMUs' ``tilt``
         (n x 2). Each direction is turned into the world by its base orientation, made anew
         (with its exit point) when its tilt has changed by more than :data:`TILT_STEP`."""
+        if len(idx) < VECTOR_FROM:
+            for i, tilted, (ux, uy, uz) in zip(idx.tolist(), tilt.tolist(), u.tolist(),
+                                              strict=True):
+                used = self.tilts[i]
+                if used is None or abs(tilted[0] - used[0]) > TILT_STEP or \
+                        abs(tilted[1] - used[1]) > TILT_STEP:
+                    self._orient_base(i, (tilted[0], tilted[1]))
+                r0, r1, r2 = self._plain[i]
+                self.units[i] = (r0[0] * ux + r0[1] * uy + r0[2] * uz,
+                                 r1[0] * ux + r1[1] * uy + r1[2] * uz,
+                                 r2[0] * ux + r2[1] * uy + r2[2] * uz)
+            return
         moved = np.flatnonzero(~np.all(np.abs(tilt - self._tilted[idx]) <= TILT_STEP, axis=1))
         for k in moved.tolist():
             roll, pitch = tilt[k].tolist()
             self._orient_base(int(idx[k]), (roll, pitch))
-        r = self.rotations[idx]
-        ux, uy, uz = u[:, 0], u[:, 1], u[:, 2]
-        units = self.units
-        for row in range(3):  # in the order of a sum of products, as each one's own was
-            units[idx, row] = r[:, row, 0] * ux + r[:, row, 1] * uy + r[:, row, 2] * uz
+        products = self.rotations[idx] * u[:, None, :]
+        # the sum of each row's products in their order, as the few rows' above
+        self.units[idx] = products[:, :, 0] + products[:, :, 1] + products[:, :, 2]
 
     def _orient_base(self, i: int, tilt: tuple[float, float]) -> None:
         """Module ``i``'s base orientation and exit point for its heading and ``tilt``."""
@@ -75,6 +87,7 @@ class Placement:
         self.anchors[i] = exit_point(self.bases[i], rotation, self.exits[i])
         self.tilts[i] = tilt
         self._tilted[i] = tilt
+        self._plain[i] = rotation.tolist()
         self._cache = ((), self._cache[1], self._cache[2])  # the members' made anew
 
     def set_base(self, module_id: str, base: np.ndarray, heading: float,

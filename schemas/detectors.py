@@ -10,7 +10,10 @@ detection's resolution. Thresholds come from the rig's ``[safety]`` table
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
+
+import numpy as np
 
 
 @dataclass(frozen=True, slots=True)
@@ -63,6 +66,12 @@ class CableWatch:
         """It has carried the floor long enough to be judged (at the last sample)."""
         return self._taut_since is not None and self._before is not None and \
             self._before[0] - self._taut_since >= self.rules.taut_time
+
+    def memory(self) -> tuple[object, ...]:
+        """What it remembers between samples: the last sample, since when the cable has been
+        taut, bad, held slack, and the verdict."""
+        return (self._before, self._taut_since, self._bad_since, self._bad_samples, self._held,
+                self._slack_since_held, self.verdict)
 
     def still_slack(self, tension: float) -> str:
         """Why a broken cable's fault may not be reset now ("" if it may): it still reads
@@ -135,3 +144,102 @@ class CableWatch:
                 self._bad_samples >= 3:
             self.verdict = f"cable: broken ({tension:.1f} N, floor {floor:.0f} N)"
         return self.verdict
+
+
+VECTOR_FROM = 12
+"""Samples from which :meth:`CableWatches.update` judges over arrays (fewer: one by one)."""
+
+
+class CableWatches:
+    """The broken-cable detectors of many modules (a coordinator's: one
+    :class:`CableWatch` each, of floors ``floors``), judging a batch of samples, one per
+    module, in one pass over arrays: a sample that changes nothing but the watch's last
+    sample (its cable armed and taut, neither slack nor dropping; or taking up, already over
+    its floor) is taken as such for all at once, every other through its module's own
+    :meth:`CableWatch.update`. The same verdicts, sample for sample, as each watch alone."""
+
+    def __init__(self, rules: CableRules, floors: Sequence[float]) -> None:
+        self.rules = rules
+        self.watches = [CableWatch(rules, f) for f in floors]
+        n = len(self.watches)
+        self.floor = np.asarray(floors, dtype=float)
+        self._quiet = np.zeros(n, dtype=bool)  # its watch may take a quiet sample here
+        self._taut_since = np.full(n, math.nan)
+        self._before_t = np.full(n, math.nan)  # its last sample, newer than its watch's
+        self._before_tension = np.full(n, math.nan)  # where _stale
+        self._stale = np.zeros(n, dtype=bool)
+        self.together = 0  # samples taken together, over arrays
+        self._slack_below = np.minimum(rules.slack, 0.1 * self.floor)
+
+    def watch(self, i: int) -> CableWatch:
+        """Module ``i``'s watch, up to date, to change (clear, rearm): its next sample goes
+        through it."""
+        w = self.watches[i]
+        if self._stale[i]:
+            w._before = (float(self._before_t[i]), float(self._before_tension[i]))
+            self._stale[i] = False
+        self._quiet[i] = False
+        return w
+
+    def verdict(self, i: int) -> str:
+        """Module ``i``'s verdict ("" while its cable is not judged broken)."""
+        return self.watches[i].verdict
+
+    def update(self, idx: np.ndarray, t: np.ndarray, tension: np.ndarray,
+               tracked: np.ndarray, paying_out: np.ndarray, driven: np.ndarray,
+               gap: np.ndarray) -> list[tuple[int, str]]:
+        """One sample of each module at places ``idx`` (each once), as
+        :meth:`CableWatch.update` takes them (``gap`` nan: none given). Returns the rows
+        whose watch has a verdict after its sample, with it."""
+        if len(idx) < VECTOR_FROM:
+            return self._one_by_one(idx, t, tension, tracked, paying_out, driven, gap)
+        r = self.rules
+        floor = self.floor[idx]
+        before_t, before_tension = self._before_t[idx], self._before_tension[idx]
+        with np.errstate(invalid="ignore"):
+            armed = t - self._taut_since[idx] >= r.taut_time
+            slack = (floor > 0.0) & (tracked >= floor) & (tension < self._slack_below[idx])
+            g = np.where(np.isnan(gap), t - before_t, gap)
+            dropped = (g > 0.0) & (g <= r.snap_time) & paying_out & \
+                (before_tension - tension > np.maximum(0.5 * before_tension, r.drop))
+            quiet = self._quiet[idx] & driven & np.isfinite(tension) & \
+                ((armed & ~slack & ~dropped) | (~armed & (tension >= floor)))
+        if quiet.any():
+            self.together += int(quiet.sum())
+            places = idx[quiet]
+            self._before_t[places], self._before_tension[places] = t[quiet], tension[quiet]
+            self._stale[places] = True
+        out = []
+        for k in np.flatnonzero(~quiet).tolist():
+            i = int(idx[k])
+            w = self.watch(i)
+            verdict = w.update(float(t[k]), float(tension[k]), float(tracked[k]),
+                               bool(paying_out[k]), bool(driven[k]),
+                               None if math.isnan(gap[k]) else float(gap[k]))
+            self._note(i)
+            if verdict:
+                out.append((k, verdict))
+        return out
+
+    def _one_by_one(self, idx: np.ndarray, t: np.ndarray, tension: np.ndarray,
+                    tracked: np.ndarray, paying_out: np.ndarray, driven: np.ndarray,
+                    gap: np.ndarray) -> list[tuple[int, str]]:
+        """:meth:`update` for a few samples: each through its watch (a pass over arrays
+        costs more below :data:`VECTOR_FROM`); the next pass over arrays takes each anew."""
+        out = []
+        for k, (i, tk, f, cmd, out_, drive, g) in enumerate(zip(
+                idx.tolist(), t.tolist(), tension.tolist(), tracked.tolist(),
+                paying_out.tolist(), driven.tolist(), gap.tolist(), strict=True)):
+            verdict = self.watch(i).update(tk, f, cmd, out_, drive, None if g != g else g)
+            if verdict:
+                out.append((k, verdict))
+        return out
+
+    def _note(self, i: int) -> None:
+        """What module ``i``'s watch says of its next sample, after one through it."""
+        w = self.watches[i]
+        before = w._before
+        self._before_t[i], self._before_tension[i] = before if before else (math.nan,) * 2
+        self._taut_since[i] = math.nan if w._taut_since is None else w._taut_since
+        self._quiet[i] = not w.verdict and not w._held and w._slack_since_held is None and \
+            w._bad_since is None and w._taut_since is not None and before is not None

@@ -11,7 +11,8 @@ where one is asked for.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import operator
+from collections.abc import Callable, Sequence
 from typing import Any, ClassVar
 
 import numpy as np
@@ -87,8 +88,8 @@ class StateBatch:
         return cls(batch.computer, [_values(s) for s in batch.states])
 
 
-def _values(state: ModuleState) -> Values:
-    return tuple(getattr(state, name) for name in FIELDS)
+_values: Callable[[ModuleState], Values] = operator.attrgetter(*FIELDS)
+"""A state's values (its fields in FIELDS' order)."""
 
 
 class StateRows:

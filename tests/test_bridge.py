@@ -290,7 +290,8 @@ def test_the_coordinator_takes_a_state_only_from_its_own_modules_key_or_computer
     taken: list[tuple[str, int]] = []
     invalid = bridge.invalid
     for _ in range(200):  # bounded: until all four messages have come
-        taken += [(s.id, s.seq) for s in coordinator.checked_states()]
+        rows = coordinator.checked_states()
+        taken += list(zip(rows.ids, rows.seq.tolist(), strict=True))
         if bridge.invalid - invalid >= 3 and len(taken) >= 2:
             break
         time.sleep(0.01)

@@ -3,9 +3,12 @@ seconds: just inside, no trip; just outside, a trip."""
 
 from __future__ import annotations
 
+import math
+
+import numpy as np
 import pytest
 
-from schemas.detectors import CableRules, CableWatch
+from schemas.detectors import VECTOR_FROM, CableRules, CableWatch, CableWatches
 
 RULES = CableRules()  # the defaults of the rig's [safety] table
 FLOOR = 30.0
@@ -84,3 +87,66 @@ def test_two_samples_never_confirm_a_break() -> None:
     for k in range(2):
         assert watch.update(t + (k + 1) * 0.002, 0.2, 100.0, False) == ""
     assert watch.update(t + 3 * 0.002, 0.2, 100.0, False).startswith("cable: broken")
+
+
+def _memory(w: CableWatch) -> str:
+    return repr(w.memory())  # repr: a nan equals a nan
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_the_watches_of_many_cables_judge_as_each_alone(seed: int) -> None:
+    """A coordinator's detectors over arrays (issue 33) against one CableWatch per cable,
+    on random streams that take up, hold, snap, drop, go slack slowly, stop being driven,
+    read non-finite, come with gaps, and are cleared and rearmed: the same verdicts sample
+    for sample, and each watch in the same state, the quiet samples taken together."""
+    rng = np.random.default_rng(seed)
+    floors = [0.0, 10.0, 30.0, 30.0, 60.0, 150.0] * 3
+    n = len(floors)
+    alone = [CableWatch(RULES, f) for f in floors]
+    many = CableWatches(RULES, floors)
+    tension = np.full(n, 5.0)
+    cut = np.zeros(n, dtype=int)  # samples left of a cut cable reading slack
+    t = np.zeros(n)
+    verdicts = 0
+    for step in range(3000):
+        size = rng.integers(1, VECTOR_FROM) if rng.random() < 0.2 else \
+            rng.integers(VECTOR_FROM, n + 1)  # a few, or enough to go over arrays
+        idx = np.sort(rng.choice(n, size=size, replace=False))
+        m = len(idx)
+        t[idx] += np.where(rng.random(m) < 0.05, rng.uniform(0.002, 0.02, m), 0.001)
+        event = rng.random(m)
+        cut[idx] = np.where(event < 0.004, rng.integers(1, 12, m), np.maximum(cut[idx] - 1, 0))
+        tension[idx] = np.where(cut[idx] > 0, rng.uniform(0.0, 2.0, m),  # cut
+                                np.where(event < 0.02, tension[idx] * 0.4,  # a drop
+                                         np.clip(tension[idx] + rng.normal(3.0, 8.0, m),
+                                                 -5.0, 400.0)))
+        readings = tension[idx].copy()
+        readings[rng.random(m) < 0.003] = math.nan
+        tracked = np.where(rng.random(m) < 0.9, np.array(floors)[idx] + 20.0, -math.inf)
+        paying = rng.random(m) < 0.3
+        driven = rng.random(m) < 0.93
+        gap = np.where(rng.random(m) < 0.5, math.nan, rng.uniform(0.0005, 0.01, m))
+        expected = []
+        for k, i in enumerate(idx.tolist()):
+            v = alone[i].update(float(t[i]), float(readings[k]), float(tracked[k]),
+                                bool(paying[k]), bool(driven[k]),
+                                None if math.isnan(gap[k]) else float(gap[k]))
+            if v:
+                expected.append((k, v))
+        got = many.update(idx, t[idx].copy(), readings, tracked, paying, driven, gap)
+        assert got == expected, step
+        assert [many.verdict(i) for i in range(n)] == [w.verdict for w in alone], step
+        verdicts += len(expected)
+        if step % 29 == 0:  # a fault reset, or a cable to take up anew
+            i = int(rng.integers(n))
+            if rng.random() < 0.5:
+                alone[i].clear()
+                many.watch(i).clear()
+            else:
+                alone[i].rearm()
+                many.watch(i).rearm()
+        if step % 50 == 49:  # each watch's whole memory (its next sample then alone)
+            for i in range(n):
+                assert _memory(many.watch(i)) == _memory(alone[i]), (step, i)
+    assert many.together > 10000, "most samples were taken together"
+    assert verdicts > 0, "and cables were judged broken"

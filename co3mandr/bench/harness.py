@@ -19,6 +19,7 @@ from schemas.frames import tilt_from_gravity
 from schemas.messages import ModuleState, OperatorCommand, OperatorReply, TensionSetpoint
 from schemas.odometry import ODOMETRY_RATE, BaseMotion, Odometry
 from schemas.rig import Rig
+from schemas.rows import StateRows
 from sim.world import World, hanging_rig
 
 
@@ -105,9 +106,8 @@ class Harness:
                 self.world.command(module_id, current, brake)
         due = self._steps - self.bus_latency_steps
         self._states.append((self._steps, states))
-        while self._states and self._states[0][0] <= due:
-            for state in self._states.popleft()[1]:
-                self.coordinator.on_state(state, self.t)
+        while self._states and self._states[0][0] <= due:  # a step's states, as arrays
+            self.coordinator.on_states(StateRows.of(self._states.popleft()[1]), self.t)
         if self.coordinator_alive and self._steps % self._qp_every == 0:
             self.last = self.coordinator.cycle(self.t)
             self._setpoints.append((self._steps, self.last.setpoints))
