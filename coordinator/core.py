@@ -35,6 +35,7 @@ from coordinator.director import MotionDirector
 from coordinator.estimator import PoseEstimator, estimated_dof
 from coordinator.geometry import structure_matrix_from_units
 from coordinator.glide import Glide
+from coordinator.intake import FEW
 from coordinator.membership import Membership
 from coordinator.modes import COORDINATOR, Action, Event
 from coordinator.moves import Phase
@@ -57,7 +58,7 @@ from schemas.messages import (
 )
 from schemas.odometry import BaseDrive, Odometry
 from schemas.rig import Rig
-from schemas.rows import MODE_CODE, StateRows
+from schemas.rows import AT_TILT, AT_U, MODE_CODE, StateRows
 
 
 @dataclass(slots=True)
@@ -133,7 +134,11 @@ class CoordinatorCore:
         :meth:`Membership.passes`."""
         for idx, part in self.membership.passes(rows):
             self.membership.take(idx, part, now)
-            self.placement.orient(idx, part.tilt, part.u)
+            if len(idx) < FEW:
+                for i, values in zip(idx.tolist(), part.values, strict=True):
+                    self.placement.orient_one(i, values[AT_TILT], values[AT_U])
+            else:
+                self.placement.orient(idx, part.tilt, part.u)
 
     def on_mocap(self, pose: MocapPose, now: float) -> None:
         """A motion-capture pose (``co3mandr/R/mocap/pose``)."""

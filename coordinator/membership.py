@@ -22,11 +22,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from coordinator.intake import Intake
 from coordinator.states import Newest
 from schemas.detectors import CableWatch, CableWatches
 from schemas.messages import LEAVING, ModuleInfo, ModuleMode, ModuleState
 from schemas.rig import Rig
-from schemas.rows import MODE_CODE, NO_MODE, StateRows
+from schemas.rows import (
+    MODE_CODE,
+    NO_MODE,
+    StateRows,
+)
 
 STANDBY, ACTIVE, HOLD, FAULT = (MODE_CODE[m] for m in (
     ModuleMode.STANDBY, ModuleMode.ACTIVE, ModuleMode.HOLD, ModuleMode.FAULT))
@@ -106,17 +111,12 @@ class Membership:
 
     def __init__(self, rig: Rig) -> None:
         self.rig = rig
-        n = len(rig.modules)
-        self.newest = Newest(n)
+        self.intake = Intake(rig)
+        self.newest, self.watches = self.intake.newest, self.intake.watches
+        self.loop_hz = self.intake.loop_hz  # each module's tension-loop rate
         self.ids = rig.module_ids
-        self.watches = CableWatches(rig.safety.cable, [m.t_min for m in rig.modules])
         self.members: dict[str, Member] = {
             m.id: Member(self.newest, i, self.watches) for i, m in enumerate(rig.modules)}
-        self.loop_hz = np.zeros(n)  # each module's tension-loop rate, from its states' seq
-        self._rate_seq = np.zeros(n, dtype=np.int64)  # where that rate is counted from
-        self._rate_t = np.full(n, math.nan)  # (nan: not yet)
-        self._clock_seq = np.zeros(n, dtype=np.int64)  # its last state judged for its cable
-        self._clock_stamp = np.full(n, math.nan)  # (nan: none since it was cleared)
         self._places: tuple[tuple[str, ...], np.ndarray] = ((), np.zeros(0, dtype=np.intp))
         self.active: tuple[str, ...] = ()
         self.held: dict[str, HeldShare] = {}  # lost members' cables, still carrying
@@ -156,82 +156,27 @@ class Membership:
 
     def on_states(self, rows: StateRows, now: float) -> None:
         """States, oldest first: each module's newest kept, its cable judged, its fault
-        noted, its loop rate estimated, in one pass over the rows of each of
-        :meth:`passes`."""
+        noted, its loop rate estimated, one :meth:`take` for each of :meth:`passes`."""
         for idx, part in self.passes(rows):
             self.take(idx, part, now)
 
     def passes(self, rows: StateRows) -> list[tuple[np.ndarray, StateRows]]:
-        """``rows`` of this rig's modules (a state of another's is dropped) in passes of
-        distinct modules, each with their rig places: one pass, unless a module has more
-        than one state (its later ones in the passes after)."""
-        index = self.index
-        places = [index.get(module_id, -1) for module_id in rows.ids]
-        if -1 in places:
-            keep = [k for k, i in enumerate(places) if i >= 0]
-            rows, places = rows.take(keep), [places[k] for k in keep]
-        if len(set(places)) == len(places):
-            return [(np.array(places, dtype=np.intp), rows)] if places else []
-        seen: dict[int, int] = {}
-        passes: list[list[int]] = []
-        for k, i in enumerate(places):
-            n = seen[i] = seen.get(i, -1) + 1
-            if n == len(passes):
-                passes.append([])
-            passes[n].append(k)
-        return [(np.array([places[k] for k in keep], dtype=np.intp), rows.take(keep))
-                for keep in passes]
+        """``rows`` in passes of distinct modules (:meth:`Intake.passes`)."""
+        return self.intake.passes(rows)
 
     def take(self, idx: np.ndarray, rows: StateRows, now: float) -> None:
-        """The states of ``rows`` of the modules at rig places ``idx`` (each once)."""
-        newest, ids = self.newest, self.ids
-        before = newest.modes[idx]
-        newest.put(idx, rows, now)
-        faulted = rows.modes == FAULT
-        if faulted.any() or (before == FAULT).any():
-            for k in np.flatnonzero((before == FAULT) & ~faulted).tolist():
-                self._clear_cable(ids[idx[k]])  # the module's fault was reset
-        self._watch_cables(idx, rows)
-        if faulted.any():
-            for k in np.flatnonzero(faulted).tolist():
-                member = self.members[ids[idx[k]]]
-                if rows.faults[k] and not member.out_reason:
-                    member.out_reason = rows.faults[k][0]
-        # seq counts loop steps: steps per second of the clock the coordinator follows (over
-        # a second or more: arrival jitter averages out)
-        seq, ref_seq, ref_t = rows.seq, self._rate_seq[idx], self._rate_t[idx]
-        renew = ~(now - ref_t < 1.0) | (seq < ref_seq)  # nan: not yet
-        if renew.any():
-            rated = renew & ~np.isnan(ref_t) & (seq > ref_seq) & (now > ref_t)
-            if rated.any():
-                self.loop_hz[idx[rated]] = (seq[rated] - ref_seq[rated]) / (now - ref_t[rated])
-            self._rate_seq[idx[renew]] = seq[renew]
-            self._rate_t[idx[renew]] = now
-
-    def _watch_cables(self, idx: np.ndarray, rows: StateRows) -> None:
-        """The coordinator's own check for a broken cable, whatever the agent says: the one
-        detector of :mod:`schemas.detectors`, on the module's own time (its states' ``seq``
-        counts its tension-loop steps; a fall between two states is a snap only if neither
-        their steps nor their stamps put them further apart than ``snap_time``; never their
-        arrival). Only the states of a driven cable (ACTIVE, HOLD) are judged: one cut while
-        its module was SAFE is caught once it stays slack through ``cable_takeup_time``
-        after the module resumes."""
-        rate = self.rig.rates.tension
-        t = rows.seq / rate  # the module's own time: its loop's steps
-        # the gap since its last state: the longer of its steps and its stamps (a frozen
-        # agent's steps stop while the world goes on); not the stamps for how long a cable
-        # stays slack (a loaded machine stretches them)
-        gap = np.maximum((rows.seq - self._clock_seq[idx]) / rate,
-                         rows.stamp - self._clock_stamp[idx])
-        self._clock_seq[idx], self._clock_stamp[idx] = rows.seq, rows.stamp
-        active = rows.modes == ACTIVE
-        tracked = np.where(active, rows.tension_cmd, -math.inf)
-        driven = active | (rows.modes == HOLD)
-        for k, verdict in self.watches.update(idx, t, rows.tension, tracked, rows.speed > 0.0,
-                                              driven, gap):  # gap nan: none since cleared
-            member = self.members[self.ids[idx[k]]]
+        """The states of ``rows`` of the modules at rig places ``idx`` (each once)
+        (:meth:`Intake.take`): a module's fault reset clears the reason it was out for, a
+        verdict or a fault gives it one."""
+        cleared, reasons = self.intake.take(idx, rows, now)
+        for i, verdict in cleared:
+            member = self.members[self.ids[i]]
+            if verdict and member.out_reason == verdict:
+                member.out_reason = ""
+        for i, reason in reasons:
+            member = self.members[self.ids[i]]
             if not member.out_reason:
-                member.out_reason = verdict
+                member.out_reason = reason
 
     def reset(self, module_id: str) -> str:
         """The fault reset of one module, on the coordinator's side: its own broken-cable
@@ -248,10 +193,9 @@ class Membership:
 
     def _clear_cable(self, module_id: str) -> None:
         member = self.members[module_id]
-        if member.cable.verdict and member.out_reason == member.cable.verdict:
+        verdict = self.intake.clear(member.place)
+        if verdict and member.out_reason == verdict:
             member.out_reason = ""
-        member.cable.clear()
-        self._clock_stamp[member.place] = math.nan
 
     # ------------------------------------------------------------------ the cycle's
 

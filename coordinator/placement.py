@@ -25,7 +25,7 @@ from schemas.messages import ModuleState
 from schemas.rig import Rig
 
 TILT_STEP = 1e-4  # rad: a base orientation is made anew when its IMU's tilt changes this much
-VECTOR_FROM = 8  # rows from which orient turns directions over arrays (fewer: one by one)
+VECTOR_FROM = 24  # rows from which orient turns directions over arrays (fewer: one by one)
 PLACE_MOST = 0.5  # m: the most a `place` moves a base from its rig file's (a tape errs 0.2)
 ALIGN_LENGTH = 0.005  # m: a misfit at rest beyond the sensors' noise (the rest alignment)
 ALIGN_DIRECTION = 0.005  # rad: likewise, of a cable's direction
@@ -61,16 +61,9 @@ class Placement:
         (n x 2). Each direction is turned into the world by its base orientation, made anew
         (with its exit point) when its tilt has changed by more than :data:`TILT_STEP`."""
         if len(idx) < VECTOR_FROM:
-            for i, tilted, (ux, uy, uz) in zip(idx.tolist(), tilt.tolist(), u.tolist(),
-                                              strict=True):
-                used = self.tilts[i]
-                if used is None or abs(tilted[0] - used[0]) > TILT_STEP or \
-                        abs(tilted[1] - used[1]) > TILT_STEP:
-                    self._orient_base(i, (tilted[0], tilted[1]))
-                r0, r1, r2 = self._plain[i]
-                self.units[i] = (r0[0] * ux + r0[1] * uy + r0[2] * uz,
-                                 r1[0] * ux + r1[1] * uy + r1[2] * uz,
-                                 r2[0] * ux + r2[1] * uy + r2[2] * uz)
+            for i, tilted, direction in zip(idx.tolist(), tilt.tolist(), u.tolist(),
+                                            strict=True):
+                self.orient_one(i, (tilted[0], tilted[1]), direction)
             return
         moved = np.flatnonzero(~np.all(np.abs(tilt - self._tilted[idx]) <= TILT_STEP, axis=1))
         for k in moved.tolist():
@@ -79,6 +72,17 @@ class Placement:
         products = self.rotations[idx] * u[:, None, :]
         # the sum of each row's products in their order, as the few rows' above
         self.units[idx] = products[:, :, 0] + products[:, :, 1] + products[:, :, 2]
+
+    def orient_one(self, i: int, tilt: tuple[float, float], u: Sequence[float]) -> None:
+        """:meth:`orient` of the one module at rig place ``i``, in plain floats."""
+        used = self.tilts[i]
+        if used is None or abs(tilt[0] - used[0]) > TILT_STEP or \
+                abs(tilt[1] - used[1]) > TILT_STEP:
+            self._orient_base(i, tilt)
+        (r0, r1, r2), (ux, uy, uz) = self._plain[i], u
+        self.units[i] = (r0[0] * ux + r0[1] * uy + r0[2] * uz,
+                         r1[0] * ux + r1[1] * uy + r1[2] * uz,
+                         r2[0] * ux + r2[1] * uy + r2[2] * uz)
 
     def _orient_base(self, i: int, tilt: tuple[float, float]) -> None:
         """Module ``i``'s base orientation and exit point for its heading and ``tilt``."""

@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from schemas.messages import ModuleState
-from schemas.rows import NO_MODE, READINGS, StateRows, Values
+from schemas.rows import AT_FAULTS, AT_SEQ, NO_MODE, READINGS, StateRows, Values, readings_of
 
 
 class Newest:
@@ -45,10 +45,21 @@ class Newest:
         self.modes[idx] = rows.modes
         self.readings[idx] = rows.readings
         values, objects, faults = self.values, self._objects, self.faults
-        for k, i in enumerate(idx.tolist()):
-            values[i] = rows.values[k]
+        for i, v in zip(idx.tolist(), rows.values, strict=True):
+            values[i] = v
             objects[i] = None
-            faults[i] = rows.faults[k]
+            faults[i] = v[AT_FAULTS]
+
+    def put_one(self, i: int, values: Values, mode: int, now: float) -> None:
+        """One state's ``values`` (its mode's code ``mode``) as the newest of the module at
+        rig place ``i``."""
+        self.t[i] = now
+        self.seq[i] = values[AT_SEQ]
+        self.modes[i] = mode
+        self.readings[i] = readings_of(values)
+        self.values[i] = values
+        self._objects[i] = None
+        self.faults[i] = values[AT_FAULTS]
 
     def put_state(self, i: int, state: ModuleState, now: float) -> None:
         """One module's state (rig place ``i``) as its newest."""

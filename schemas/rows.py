@@ -31,10 +31,11 @@ NO_MODE = -1  # the code of a module with no state yet (:class:`coordinator.stat
 
 Values = tuple[Any, ...]  # one state's field values, in FIELDS' order
 
-_ID, _SEQ, _MODE, _TENSION, _CMD, _U, _LENGTH, _SPEED, _CURRENT, _FAULTS, _SP_SEQ, _STAMP, \
-    _REJECTED, _REASON, _TILT = range(len(FIELDS))
-assert FIELDS[_TILT] == "tilt" and FIELDS[_STAMP] == "stamp" and FIELDS[_U] == "u"
-_SCALARS = (_TENSION, _CMD, _LENGTH, _SPEED, _STAMP)
+(AT_ID, AT_SEQ, AT_MODE, AT_TENSION, AT_CMD, AT_U, AT_LENGTH, AT_SPEED, AT_CURRENT, AT_FAULTS,
+ AT_SP_SEQ, AT_STAMP, AT_REJECTED, AT_REASON, AT_TILT) = range(len(FIELDS))
+"""Where each field is in a state's values."""
+assert FIELDS[AT_TILT] == "tilt" and FIELDS[AT_STAMP] == "stamp" and FIELDS[AT_U] == "u"
+_SCALARS = (AT_TENSION, AT_CMD, AT_LENGTH, AT_SPEED, AT_STAMP)
 READINGS = ("tension", "tension_cmd", "length", "speed", "stamp", "ux", "uy", "uz", "roll",
             "pitch")
 """The columns of :attr:`StateRows.readings` and :attr:`coordinator.states.Newest.readings`."""
@@ -51,7 +52,7 @@ class OneState:
     @property
     def id(self) -> str:
         """The module's id."""
-        return str(self.values[_ID])
+        return str(self.values[AT_ID])
 
     @classmethod
     def decode(cls, payload: bytes) -> OneState:
@@ -82,7 +83,7 @@ class StateBatch:
                     values = [ModuleState.field_values(s) for s in states]
                 except SchemaError:
                     values = None  # the message's own decode names the state and field
-                if values is not None and len({v[_ID] for v in values}) == len(values):
+                if values is not None and len({v[AT_ID] for v in values}) == len(values):
                     return cls(computer, values)
         batch = ModuleStates.from_dict(data)  # raises the SchemaError that names the field
         return cls(batch.computer, [_values(s) for s in batch.states])
@@ -92,29 +93,54 @@ _values: Callable[[ModuleState], Values] = operator.attrgetter(*FIELDS)
 """A state's values (its fields in FIELDS' order)."""
 
 
+def readings_of(values: Values) -> tuple[float, ...]:
+    """A state's :data:`READINGS`, from its values."""
+    (ux, uy, uz), (roll, pitch) = values[AT_U], values[AT_TILT]
+    return (values[AT_TENSION], values[AT_CMD], values[AT_LENGTH], values[AT_SPEED],
+            values[AT_STAMP], ux, uy, uz, roll, pitch)
+
+
 class StateRows:
     """States as arrays, one row per state, in the order given (a module may have more than
     one: the newer later): ``seq``, ``modes`` (the codes of :data:`MODES`) and the
     ``readings`` (n x 10, the columns of :data:`READINGS`: ``tension`` ... ``stamp`` each a
-    view of one, ``u`` of three, ``tilt`` of two); :attr:`values` keeps each state's
-    values."""
+    view of one, ``u`` of three, ``tilt`` of two), made when first read; :attr:`values`
+    keeps each state's values (a few rows are taken from them: ``coordinator.membership``)."""
 
-    __slots__ = ("faults", "ids", "modes", "readings", "seq", "values")
+    __slots__ = ("_columns", "values")
 
     def __init__(self, values: Sequence[Values]) -> None:
         self.values = list(values)
-        n = len(self.values)
-        columns = list(zip(*self.values, strict=True)) if n else [() for _ in FIELDS]
-        self.ids: tuple[str, ...] = columns[_ID]
-        self.seq = np.array(columns[_SEQ], dtype=np.int64)
-        self.modes = np.array([MODE_CODE[m] for m in columns[_MODE]], dtype=np.int8)
-        readings = self.readings = np.empty((n, len(READINGS)))
-        if n:
-            readings[:, :5] = np.array([columns[k] for k in _SCALARS], dtype=float).T
-            readings[:, 5:8] = columns[_U]
-            readings[:, 8:] = columns[_TILT]
-        self.faults: tuple[tuple[str, ...], ...] = columns[_FAULTS]
+        self._columns: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
+    def _made(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        columns = self._columns
+        if columns is None:
+            n = len(self.values)
+            cols = list(zip(*self.values, strict=True)) if n else [() for _ in FIELDS]
+            readings = np.empty((n, len(READINGS)))
+            if n:
+                readings[:, :5] = np.array([cols[k] for k in _SCALARS], dtype=float).T
+                readings[:, 5:8] = cols[AT_U]
+                readings[:, 8:] = cols[AT_TILT]
+            columns = self._columns = (
+                np.array(cols[AT_SEQ], dtype=np.int64),
+                np.array([MODE_CODE[m] for m in cols[AT_MODE]], dtype=np.int8), readings)
+        return columns
+
+    @property
+    def ids(self) -> tuple[str, ...]:
+        """Each row's module."""
+        return tuple(v[AT_ID] for v in self.values)
+
+    @property
+    def faults(self) -> tuple[tuple[str, ...], ...]:
+        """Each row's faults."""
+        return tuple(v[AT_FAULTS] for v in self.values)
+
+    seq = property(lambda self: self._made()[0], doc="each row's seq")
+    modes = property(lambda self: self._made()[1], doc="each row's mode, by code")
+    readings = property(lambda self: self._made()[2], doc="the rows' READINGS (n x 10)")
     tension = property(lambda self: self.readings[:, 0], doc="measured tension (N)")
     tension_cmd = property(lambda self: self.readings[:, 1], doc="tension tracked (N)")
     length = property(lambda self: self.readings[:, 2], doc="cable length read (m)")
@@ -137,10 +163,4 @@ class StateRows:
 
     def take(self, keep: Sequence[int]) -> StateRows:
         """The rows at ``keep``, in that order."""
-        out = StateRows.__new__(StateRows)
-        k = np.asarray(keep, dtype=np.intp)
-        out.values = [self.values[i] for i in keep]
-        out.ids = tuple(self.ids[i] for i in keep)
-        out.faults = tuple(self.faults[i] for i in keep)
-        out.seq, out.modes, out.readings = self.seq[k], self.modes[k], self.readings[k]
-        return out
+        return StateRows([self.values[i] for i in keep])

@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 from co3mandr.shipped import shipped_rigs
 from coordinator.membership import Membership
 from schemas.errors import SchemaError
-from schemas.messages import ModuleState, ModuleStates
+from schemas.messages import ModuleMode, ModuleState, ModuleStates
 from schemas.rig import Rig
 from schemas.rows import OneState, StateBatch, StateRows
 from tests.support import cycles
@@ -148,3 +148,55 @@ def test_the_array_path_gives_todays_tensions_and_estimates(rig_name: str) -> No
             for a, b in ((then.setpoints, now.setpoints), (then.tensions, now.tensions),
                          (then.position, now.position), (then.quaternion, now.quaternion)):
                 np.testing.assert_allclose(b, a, rtol=0.0, atol=1e-9, err_msg=str(then.now))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_pass_over_arrays_takes_states_as_one_by_one(spatial_rig: Rig, seed: int) -> None:
+    """The membership's pass over arrays (eight modules at once) against the same states
+    one at a time, on random streams with modes changing, FAULTs with their reasons and
+    resets, cut cables, gaps and modules going: the same newest states, rates, verdicts and
+    reasons after every drain."""
+    rng = np.random.default_rng(seed)
+    ids = spatial_rig.module_ids
+    one, many = Membership(spatial_rig), Membership(spatial_rig)
+    for m in (one, many):
+        for module_id in ids:
+            m.on_alive(module_id, True)
+    base = {s.id: s for s in states_at(spatial_rig, POSE, tension=120.0)}
+    seq = dict.fromkeys(ids, 0)
+    cut = dict.fromkeys(ids, 0)
+    verdicts = 0
+    modes = list(ModuleMode)
+    for step in range(1500):
+        drain = []
+        for module_id in ids:
+            seq[module_id] += 2 if rng.random() < 0.95 else int(rng.integers(3, 30))
+            cut[module_id] = int(rng.integers(2, 12)) if rng.random() < 0.004 else \
+                max(cut[module_id] - 1, 0)
+            mode = modes[1] if rng.random() < 0.93 else modes[int(rng.integers(len(modes)))]
+            drain.append(dataclasses.replace(
+                base[module_id], seq=seq[module_id], mode=mode, stamp=seq[module_id] / 1e3,
+                tension=float(rng.uniform(0.0, 2.0)) if cut[module_id] else
+                float(120.0 + rng.normal(0.0, 5.0)), speed=float(rng.normal(0.0, 0.01)),
+                faults=("sensor: stuck",) if mode is ModuleMode.FAULT else ()))
+        now = step * 0.002
+        for s in drain:
+            one.on_state(s, now)
+        many.on_states(StateRows.of(drain), now)
+        if step % 200 == 199:  # a module's process goes, and comes back
+            gone = ids[int(rng.integers(len(ids)))]
+            for m in (one, many):
+                m.on_alive(gone, False)
+                m.on_alive(gone, True)
+        for a, b in ((one.newest.readings, many.newest.readings),
+                     (one.newest.seq, many.newest.seq), (one.newest.modes, many.newest.modes),
+                     (one.loop_hz, many.loop_hz)):
+            np.testing.assert_array_equal(a, b, err_msg=str(step))
+        for i, module_id in enumerate(ids):
+            a, b = one.members[module_id], many.members[module_id]
+            assert (a.out_reason, one.watches.verdict(i)) == \
+                (b.out_reason, many.watches.verdict(i)), (step, module_id)
+            if step % 100 == 99:  # the whole memory (its next state then alone)
+                assert repr(a.cable.memory()) == repr(b.cable.memory()), (step, module_id)
+        verdicts += sum(bool(many.watches.verdict(i)) for i in range(len(ids)))
+    assert verdicts > 0, "cables were judged broken"
