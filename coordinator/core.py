@@ -130,8 +130,8 @@ class CoordinatorCore:
 
     def on_states(self, rows: StateRows, now: float) -> None:
         """States, oldest first (a drain's, of any modules): into their members, their
-        directions into the world, one pass over arrays for each of
-        :meth:`Membership.passes`."""
+        directions into the world, for each of :meth:`Membership.passes` (over arrays from
+        :data:`~coordinator.intake.FEW` states, else one by one)."""
         for idx, part in self.membership.passes(rows):
             self.membership.take(idx, part, now)
             if len(idx) < FEW:

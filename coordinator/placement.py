@@ -25,7 +25,6 @@ from schemas.messages import ModuleState
 from schemas.rig import Rig
 
 TILT_STEP = 1e-4  # rad: a base orientation is made anew when its IMU's tilt changes this much
-VECTOR_FROM = 24  # rows from which orient turns directions over arrays (fewer: one by one)
 PLACE_MOST = 0.5  # m: the most a `place` moves a base from its rig file's (a tape errs 0.2)
 ALIGN_LENGTH = 0.005  # m: a misfit at rest beyond the sensors' noise (the rest alignment)
 ALIGN_DIRECTION = 0.005  # rad: likewise, of a cable's direction
@@ -60,11 +59,6 @@ class Placement:
         cables' directions ``u`` in their bases' frames (n x 3) and their IMUs' ``tilt``
         (n x 2). Each direction is turned into the world by its base orientation, made anew
         (with its exit point) when its tilt has changed by more than :data:`TILT_STEP`."""
-        if len(idx) < VECTOR_FROM:
-            for i, tilted, direction in zip(idx.tolist(), tilt.tolist(), u.tolist(),
-                                            strict=True):
-                self.orient_one(i, (tilted[0], tilted[1]), direction)
-            return
         moved = np.flatnonzero(~np.all(np.abs(tilt - self._tilted[idx]) <= TILT_STEP, axis=1))
         for k in moved.tolist():
             roll, pitch = tilt[k].tolist()

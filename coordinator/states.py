@@ -13,10 +13,19 @@ import math
 import numpy as np
 
 from schemas.messages import ModuleState
-from schemas.rows import AT_FAULTS, AT_SEQ, NO_MODE, READINGS, StateRows, Values, readings_of
+from schemas.rows import (
+    AT_FAULTS,
+    AT_SEQ,
+    NO_MODE,
+    READINGS,
+    Readings,
+    StateRows,
+    Values,
+    readings_of,
+)
 
 
-class Newest:
+class Newest(Readings):
     """The newest state of each of ``n`` modules (rig order) and when it arrived (``t``, the
     clock the coordinator follows; ``-inf``: none yet, or its process went)."""
 
@@ -29,13 +38,6 @@ class Newest:
         self.readings = np.zeros((n, len(READINGS)))  # as StateRows.readings
         self.readings[:, 7] = 1.0  # u straight up until a state says
         self.faults: list[tuple[str, ...]] = [()] * n
-
-    tension = property(lambda self: self.readings[:, 0], doc="measured tension (N)")
-    tension_cmd = property(lambda self: self.readings[:, 1], doc="tension tracked (N)")
-    length = property(lambda self: self.readings[:, 2], doc="cable length read (m)")
-    speed = property(lambda self: self.readings[:, 3], doc="cable speed (m/s)")
-    u = property(lambda self: self.readings[:, 5:8], doc="direction, base frame (n x 3)")
-    tilt = property(lambda self: self.readings[:, 8:], doc="base roll, pitch (n x 2, rad)")
 
     def put(self, idx: np.ndarray, rows: StateRows, now: float) -> None:
         """The states of ``rows`` as the newest of the modules at rig places ``idx`` (no

@@ -100,7 +100,22 @@ def readings_of(values: Values) -> tuple[float, ...]:
             values[AT_STAMP], ux, uy, uz, roll, pitch)
 
 
-class StateRows:
+class Readings:
+    """The columns of a ``readings`` array of :data:`READINGS` (n x 10), as views."""
+
+    __slots__ = ()
+    readings: np.ndarray
+
+    tension = property(lambda self: self.readings[:, 0], doc="measured tension (N)")
+    tension_cmd = property(lambda self: self.readings[:, 1], doc="tension tracked (N)")
+    length = property(lambda self: self.readings[:, 2], doc="cable length read (m)")
+    speed = property(lambda self: self.readings[:, 3], doc="cable speed (m/s)")
+    stamp = property(lambda self: self.readings[:, 4], doc="the agent's stamp (s)")
+    u = property(lambda self: self.readings[:, 5:8], doc="direction, base frame (n x 3)")
+    tilt = property(lambda self: self.readings[:, 8:], doc="base roll, pitch (n x 2, rad)")
+
+
+class StateRows(Readings):
     """States as arrays, one row per state, in the order given (a module may have more than
     one: the newer later): ``seq``, ``modes`` (the codes of :data:`MODES`) and the
     ``readings`` (n x 10, the columns of :data:`READINGS`: ``tension`` ... ``stamp`` each a
@@ -141,13 +156,6 @@ class StateRows:
     seq = property(lambda self: self._made()[0], doc="each row's seq")
     modes = property(lambda self: self._made()[1], doc="each row's mode, by code")
     readings = property(lambda self: self._made()[2], doc="the rows' READINGS (n x 10)")
-    tension = property(lambda self: self.readings[:, 0], doc="measured tension (N)")
-    tension_cmd = property(lambda self: self.readings[:, 1], doc="tension tracked (N)")
-    length = property(lambda self: self.readings[:, 2], doc="cable length read (m)")
-    speed = property(lambda self: self.readings[:, 3], doc="cable speed (m/s)")
-    stamp = property(lambda self: self.readings[:, 4], doc="the agent's stamp (s)")
-    u = property(lambda self: self.readings[:, 5:8], doc="direction, base frame (n x 3)")
-    tilt = property(lambda self: self.readings[:, 8:], doc="base roll, pitch (n x 2, rad)")
 
     @staticmethod
     def of(states: Sequence[ModuleState]) -> StateRows:

@@ -5,8 +5,8 @@ keeps every call into the coordinator's core, in order, with what each cycle gav
 setpoints, its QP's tensions and its pose estimate. :func:`replay` feeds the same calls to
 a fresh core, the states either one by one (as they arrived) or as one batch of arrays per
 cycle, and returns what it gives. The files in ``tests/data/cycles`` were recorded by the
-core as it was before its states became arrays (``819a42b``), so a replay checks the array
-path open loop against it.
+core as it was before its states became arrays (``819a42b``, which took them one
+``on_state`` at a time), so a replay checks the array path open loop against it.
 
 Regenerate (only where a change of the coordinator's arithmetic is meant):
 ``python -m tests.support.cycles``.
@@ -26,6 +26,7 @@ from co3mandr.shipped import shipped_rigs
 from schemas.messages import ModuleInfo, ModuleState
 from schemas.odometry import Odometry
 from schemas.rigfile import load_rig
+from schemas.rows import StateRows
 
 DATA = Path(__file__).resolve().parent.parent / "data" / "cycles"
 SECONDS = {"bridge64": 0.5, "bridge32": 0.6, "bridge16": 0.8}  # the rest: 1.2 s (rest, lift, hold)
@@ -65,7 +66,7 @@ def record(rig_name: str, seconds: float | None = None) -> list[list[Any]]:
     def init(core: Any, *args: Any, **kwargs: Any) -> None:
         real(core, *args, **kwargs)
         on_info, on_alive, cycle = core.on_info, core.on_alive, core.cycle
-        on_odometry, on_state = core.on_odometry, core.on_state
+        on_odometry, on_states = core.on_odometry, core.on_states
         every = round(rig.rates.sim / rig.rates.state)
 
         def info(i: ModuleInfo) -> str:
@@ -85,14 +86,14 @@ def record(rig_name: str, seconds: float | None = None) -> list[list[Any]]:
             events.append(["cycle", *_cycle_row(now, out)])
             return out
 
-        def state(s: ModuleState, now: float) -> None:
+        def states(rows: StateRows, now: float) -> None:
             if round(now * rig.rates.sim) % every:
                 return  # the rig file's state rate, not the harness's every step
-            events.append(["state", now, s.encode()])
-            on_state(s, now)
+            events.extend(["state", now, rows.state(k).encode()] for k in range(len(rows)))
+            on_states(rows, now)
 
         core.on_info, core.on_alive, core.cycle = info, alive, cyc
-        core.on_odometry, core.on_state = odometry, state
+        core.on_odometry, core.on_states = odometry, states
 
     core_module.CoordinatorCore.__init__ = init  # type: ignore[method-assign]
     try:
@@ -104,14 +105,8 @@ def record(rig_name: str, seconds: float | None = None) -> list[list[Any]]:
 
 
 def take(core: Any, batch: list[ModuleState], now: float) -> None:
-    """Give ``core`` one step's states, as its API takes them."""
-    if hasattr(core, "on_states"):
-        from schemas.rows import StateRows
-
-        core.on_states(StateRows.of(batch), now)
-    else:
-        for state in batch:
-            core.on_state(state, now)
+    """Give ``core`` one step's states, as one drain."""
+    core.on_states(StateRows.of(batch), now)
 
 
 def save(rig_name: str, events: list[list[Any]]) -> Path:
