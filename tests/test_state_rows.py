@@ -14,6 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from co3mandr.shipped import shipped_rigs
+from coordinator.intake import FEW
 from coordinator.membership import Membership
 from schemas.errors import SchemaError
 from schemas.messages import ModuleMode, ModuleState, ModuleStates
@@ -150,24 +151,33 @@ def test_the_array_path_gives_todays_tensions_and_estimates(rig_name: str) -> No
                 np.testing.assert_allclose(b, a, rtol=0.0, atol=1e-9, err_msg=str(then.now))
 
 
+@pytest.fixture(scope="module")
+def bridge_rig() -> Rig:
+    from schemas.rigfile import load_rig
+
+    return load_rig(shipped_rigs()["bridge32"])
+
+
 @pytest.mark.parametrize("seed", range(4))
-def test_a_pass_over_arrays_takes_states_as_one_by_one(spatial_rig: Rig, seed: int) -> None:
-    """The membership's pass over arrays (eight modules at once) against the same states
-    one at a time, on random streams with modes changing, FAULTs with their reasons and
-    resets, cut cables, gaps and modules going: the same newest states, rates, verdicts and
-    reasons after every drain."""
+def test_a_pass_over_arrays_takes_states_as_one_by_one(bridge_rig: Rig, seed: int) -> None:
+    """The membership's pass over arrays (the 32 modules of the bridge at once, at least
+    FEW) against the same states one at a time, on random streams with modes changing,
+    FAULTs with their reasons and resets, cut cables, gaps and modules going: the same newest
+    states, rates, verdicts and reasons after every drain."""
     rng = np.random.default_rng(seed)
-    ids = spatial_rig.module_ids
-    one, many = Membership(spatial_rig), Membership(spatial_rig)
+    ids = bridge_rig.module_ids
+    assert len(ids) >= FEW, "the drains go over arrays"
+    one, many = Membership(bridge_rig), Membership(bridge_rig)
     for m in (one, many):
         for module_id in ids:
             m.on_alive(module_id, True)
-    base = {s.id: s for s in states_at(spatial_rig, POSE, tension=120.0)}
+    base = {s.id: s for s in states_at(bridge_rig, np.asarray(
+        bridge_rig.payload.home_position), tension=1200.0)}
     seq = dict.fromkeys(ids, 0)
     cut = dict.fromkeys(ids, 0)
     verdicts = 0
     modes = list(ModuleMode)
-    for step in range(1500):
+    for step in range(600):
         drain = []
         for module_id in ids:
             seq[module_id] += 2 if rng.random() < 0.95 else int(rng.integers(3, 30))
@@ -177,7 +187,7 @@ def test_a_pass_over_arrays_takes_states_as_one_by_one(spatial_rig: Rig, seed: i
             drain.append(dataclasses.replace(
                 base[module_id], seq=seq[module_id], mode=mode, stamp=seq[module_id] / 1e3,
                 tension=float(rng.uniform(0.0, 2.0)) if cut[module_id] else
-                float(120.0 + rng.normal(0.0, 5.0)), speed=float(rng.normal(0.0, 0.01)),
+                float(1200.0 + rng.normal(0.0, 20.0)), speed=float(rng.normal(0.0, 0.01)),
                 faults=("sensor: stuck",) if mode is ModuleMode.FAULT else ()))
         now = step * 0.002
         for s in drain:
