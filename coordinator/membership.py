@@ -33,8 +33,7 @@ from schemas.rows import (
     StateRows,
 )
 
-STANDBY, ACTIVE, HOLD, FAULT = (MODE_CODE[m] for m in (
-    ModuleMode.STANDBY, ModuleMode.ACTIVE, ModuleMode.HOLD, ModuleMode.FAULT))
+STANDBY, FAULT = MODE_CODE[ModuleMode.STANDBY], MODE_CODE[ModuleMode.FAULT]
 
 JOIN_TAUT = 0.8  # of its floor: a joining module's cable carries this much once taken up
 
@@ -324,9 +323,9 @@ class Membership:
         pinned = np.minimum(np.maximum([m.join_tension for m in members], lo), hi)
         lo = pinned + f * (lo - pinned)
         hi = pinned + f * (hi - pinned)
-        faults, tensions = self.newest.faults, self.newest.tension
+        newest, tensions = self.newest, self.newest.tension
         for k, m in enumerate(members):
-            if m.leaving_t is None and LEAVING in faults[m.place]:
+            if m.leaving_t is None and LEAVING in newest.faults(m.place):
                 m.leaving_t = now
                 m.leave_tension = min(max(float(tensions[m.place]), lo[k]), hi[k])
             # ramp out: its share goes down to Tmin over ramp_in, from the tension it had,

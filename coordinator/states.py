@@ -1,8 +1,8 @@
 """The newest state of each module of the rig, as arrays in rig order (issue 33): pure.
 
 :class:`Newest` takes a cycle's :class:`~schemas.rows.StateRows` in one pass per field and
-keeps them across cycles; the cycle reads the members' rows by index (:meth:`Newest.rows`),
-and a module's :class:`~schemas.messages.ModuleState` is built only where one is asked for
+keeps them across cycles; the cycle reads the members' rows by their rig places, and a
+module's :class:`~schemas.messages.ModuleState` is built only where one is asked for
 (:meth:`Newest.state`: the status, a relocation's checks).
 """
 
@@ -16,12 +16,14 @@ from schemas.messages import ModuleState
 from schemas.rows import (
     AT_FAULTS,
     AT_SEQ,
+    MODE_CODE,
     NO_MODE,
     READINGS,
     Readings,
     StateRows,
     Values,
     readings_of,
+    values_of,
 )
 
 
@@ -37,7 +39,6 @@ class Newest(Readings):
         self.modes = np.full(n, NO_MODE, dtype=np.int8)
         self.readings = np.zeros((n, len(READINGS)))  # as StateRows.readings
         self.readings[:, 7] = 1.0  # u straight up until a state says
-        self.faults: list[tuple[str, ...]] = [()] * n
 
     def put(self, idx: np.ndarray, rows: StateRows, now: float) -> None:
         """The states of ``rows`` as the newest of the modules at rig places ``idx`` (no
@@ -46,11 +47,10 @@ class Newest(Readings):
         self.seq[idx] = rows.seq
         self.modes[idx] = rows.modes
         self.readings[idx] = rows.readings
-        values, objects, faults = self.values, self._objects, self.faults
+        values, objects = self.values, self._objects
         for i, v in zip(idx.tolist(), rows.values, strict=True):
             values[i] = v
             objects[i] = None
-            faults[i] = v[AT_FAULTS]
 
     def put_one(self, i: int, values: Values, mode: int, now: float) -> None:
         """One state's ``values`` (its mode's code ``mode``) as the newest of the module at
@@ -61,11 +61,15 @@ class Newest(Readings):
         self.readings[i] = readings_of(values)
         self.values[i] = values
         self._objects[i] = None
-        self.faults[i] = values[AT_FAULTS]
 
     def put_state(self, i: int, state: ModuleState, now: float) -> None:
         """One module's state (rig place ``i``) as its newest."""
-        self.put(np.array([i]), StateRows.of([state]), now)
+        self.put_one(i, values_of(state), MODE_CODE[state.mode], now)
+
+    def faults(self, i: int) -> tuple[str, ...]:
+        """Module ``i``'s newest state's faults (none without a state)."""
+        values = self.values[i]
+        return () if values is None else values[AT_FAULTS]
 
     def state(self, i: int) -> ModuleState | None:
         """Module ``i``'s newest state as its message (None: none yet)."""
@@ -76,7 +80,3 @@ class Newest(Readings):
                 return None
             made = self._objects[i] = ModuleState(*values)
         return made
-
-    def has(self, i: int) -> bool:
-        """Whether module ``i`` has a state."""
-        return self.values[i] is not None

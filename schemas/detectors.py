@@ -146,10 +146,6 @@ class CableWatch:
         return self.verdict
 
 
-VECTOR_FROM = 12
-"""Samples from which :meth:`CableWatches.update` judges over arrays (fewer: one by one)."""
-
-
 class CableWatches:
     """The broken-cable detectors of many modules (a coordinator's: one
     :class:`CableWatch` each, of floors ``floors``), judging a batch of samples, one per
@@ -191,8 +187,6 @@ class CableWatches:
         """One sample of each module at places ``idx`` (each once), as
         :meth:`CableWatch.update` takes them (``gap`` nan: none given). Returns the rows
         whose watch has a verdict after its sample, with it."""
-        if len(idx) < VECTOR_FROM:
-            return self._one_by_one(idx, t, tension, tracked, paying_out, driven, gap)
         r = self.rules
         floor = self.floor[idx]
         before_t, before_tension = self._before_t[idx], self._before_tension[idx]
@@ -217,20 +211,6 @@ class CableWatches:
                                bool(paying_out[k]), bool(driven[k]),
                                None if math.isnan(gap[k]) else float(gap[k]))
             self._note(i)
-            if verdict:
-                out.append((k, verdict))
-        return out
-
-    def _one_by_one(self, idx: np.ndarray, t: np.ndarray, tension: np.ndarray,
-                    tracked: np.ndarray, paying_out: np.ndarray, driven: np.ndarray,
-                    gap: np.ndarray) -> list[tuple[int, str]]:
-        """:meth:`update` for a few samples: each through its watch (a pass over arrays
-        costs more below :data:`VECTOR_FROM`); the next pass over arrays takes each anew."""
-        out = []
-        for k, (i, tk, f, cmd, out_, drive, g) in enumerate(zip(
-                idx.tolist(), t.tolist(), tension.tolist(), tracked.tolist(),
-                paying_out.tolist(), driven.tolist(), gap.tolist(), strict=True)):
-            verdict = self.watch(i).update(tk, f, cmd, out_, drive, None if g != g else g)
             if verdict:
                 out.append((k, verdict))
         return out

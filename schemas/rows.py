@@ -86,10 +86,10 @@ class StateBatch:
                 if values is not None and len({v[AT_ID] for v in values}) == len(values):
                     return cls(computer, values)
         batch = ModuleStates.from_dict(data)  # raises the SchemaError that names the field
-        return cls(batch.computer, [_values(s) for s in batch.states])
+        return cls(batch.computer, [values_of(s) for s in batch.states])
 
 
-_values: Callable[[ModuleState], Values] = operator.attrgetter(*FIELDS)
+values_of: Callable[[ModuleState], Values] = operator.attrgetter(*FIELDS)
 """A state's values (its fields in FIELDS' order)."""
 
 
@@ -160,7 +160,7 @@ class StateRows(Readings):
     @staticmethod
     def of(states: Sequence[ModuleState]) -> StateRows:
         """The rows of these states."""
-        return StateRows([_values(s) for s in states])
+        return StateRows([values_of(s) for s in states])
 
     def __len__(self) -> int:
         return len(self.values)

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from schemas.detectors import VECTOR_FROM, CableRules, CableWatch, CableWatches
+from schemas.detectors import CableRules, CableWatch, CableWatches
 
 RULES = CableRules()  # the defaults of the rig's [safety] table
 FLOOR = 30.0
@@ -109,9 +109,8 @@ def test_the_watches_of_many_cables_judge_as_each_alone(seed: int) -> None:
     t = np.zeros(n)
     verdicts = 0
     for step in range(3000):
-        size = rng.integers(1, VECTOR_FROM) if rng.random() < 0.2 else \
-            rng.integers(VECTOR_FROM, n + 1)  # a few, or enough to go over arrays
-        idx = np.sort(rng.choice(n, size=size, replace=False))
+        size = rng.integers(1, 12) if rng.random() < 0.2 else rng.integers(12, n + 1)
+        idx = np.sort(rng.choice(n, size=size, replace=False))  # a few cables, or most
         m = len(idx)
         t[idx] += np.where(rng.random(m) < 0.05, rng.uniform(0.002, 0.02, m), 0.001)
         event = rng.random(m)
