@@ -63,6 +63,19 @@ class Message:
     @classmethod
     def from_dict(cls, data: Any) -> Self:
         """Validate a decoded map and build the message; SchemaError if it is not valid."""
+        return _codec(cls).build(cls.checked_map(data))
+
+    @classmethod
+    def field_values(cls, data: Any) -> tuple[Any, ...]:
+        """A decoded map's fields, validated as :meth:`from_dict` does, as a tuple in the
+        class's field order, without building the message (for decoders into arrays:
+        :mod:`schemas.rows`). ``cls(*values)`` is the message; checks across fields
+        (``_validate``) are the caller's."""
+        return _codec(cls).values(cls.checked_map(data))
+
+    @classmethod
+    def checked_map(cls, data: Any) -> dict[str, Any]:
+        """``data`` if it is a map of a version this code reads; else SchemaError."""
         if not isinstance(data, dict):
             raise SchemaError(cls.NAME, "", f"must be a map, got {type(data).__name__}")
         version = data.get("v")
@@ -76,18 +89,7 @@ class Message:
             )
         if version < 1:
             raise SchemaError(cls.NAME, "v", f"must be at least 1, got {version}")
-        return _codec(cls).build(data)
-
-    @classmethod
-    def field_values(cls, data: Any) -> tuple[Any, ...]:
-        """A decoded map's fields, validated as :meth:`from_dict` does, as a tuple in the
-        class's field order, without building the message (for decoders into arrays:
-        :mod:`schemas.rows`). ``cls(*values)`` is the message; checks across fields
-        (``_validate``) are the caller's."""
-        if type(data) is dict and type(version := data.get("v")) is int and \
-                1 <= version <= SCHEMA_VERSION:
-            return _codec(cls).values(data)
-        return dataclasses.astuple(cls.from_dict(data))  # raises its SchemaError
+        return data
 
     @classmethod
     def _from_fields(cls, data: dict[str, Any]) -> Self:

@@ -17,11 +17,12 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from schemas.codec import SCHEMA_VERSION, checks_of, unpack
+from schemas.codec import checks_of, unpack
 from schemas.errors import SchemaError
-from schemas.fields import ID_PATTERN, MAX_MEMBERS
+from schemas.fields import MAX_MEMBERS
 from schemas.messages import ModuleMode, ModuleState, ModuleStates
 
+_COMPUTER = checks_of(ModuleStates)["computer"][0]  # a batch's computer's own check
 FIELDS = tuple(checks_of(ModuleState))
 """A state's fields, in the order of its values."""
 MODES = tuple(ModuleMode)
@@ -73,18 +74,15 @@ class StateBatch:
     def decode(cls, payload: bytes) -> StateBatch:
         """Its computer and states' values; SchemaError as ``ModuleStates.decode`` gives."""
         data = unpack(cls.NAME, payload)
-        if type(data) is dict and type(version := data.get("v")) is int and \
-                1 <= version <= SCHEMA_VERSION:
-            computer, states = data.get("computer"), data.get("states")
-            if type(computer) is str and len(computer) <= 64 and \
-                    ID_PATTERN.fullmatch(computer) and type(states) is list and \
-                    len(states) <= MAX_MEMBERS:
-                try:
-                    values = [ModuleState.field_values(s) for s in states]
-                except SchemaError:
-                    values = None  # the message's own decode names the state and field
-                if values is not None and len({v[AT_ID] for v in values}) == len(values):
+        try:  # the batch's own checks, but each state's values kept, not made a message
+            computer = _COMPUTER(cls.NAME, "computer", ModuleStates.checked_map(data)["computer"])
+            states = data["states"]
+            if type(states) is list and len(states) <= MAX_MEMBERS:
+                values = [ModuleState.field_values(s) for s in states]
+                if len({v[AT_ID] for v in values}) == len(values):
                     return cls(computer, values)
+        except (SchemaError, KeyError):
+            pass  # the message's own decode names the state and field
         batch = ModuleStates.from_dict(data)  # raises the SchemaError that names the field
         return cls(batch.computer, [values_of(s) for s in batch.states])
 
