@@ -23,7 +23,7 @@ import msgpack
 import numpy as np
 
 from co3mandr.shipped import shipped_rigs
-from schemas.messages import ModuleInfo, ModuleState
+from schemas.messages import ModuleInfo, ModuleState, SetpointMode
 from schemas.odometry import Odometry
 from schemas.rigfile import load_rig
 from schemas.rows import StateRows
@@ -48,7 +48,7 @@ class Cycle:
 def _cycle_row(now: float, out: Any) -> list[Any]:
     payload = out.payload
     return [now, [s.id for s in out.setpoints], [s.tension for s in out.setpoints],
-            any(str(s.mode) == "safe" for s in out.setpoints),
+            any(s.mode is SetpointMode.SAFE for s in out.setpoints),
             [] if out.result is None else [float(t) for t in out.result.tensions],
             [] if payload is None else list(payload.position),
             [] if payload is None else list(payload.quaternion)]
@@ -123,10 +123,15 @@ def load(rig_name: str) -> list[list[Any]]:
     return msgpack.unpackb(raw, raw=False, strict_map_key=False)
 
 
+def _cycle(row: list[Any]) -> Cycle:
+    now, ids, setpoints, safe, tensions, position, quaternion = row
+    return Cycle(now, ids, np.array(setpoints), safe, np.array(tensions), np.array(position),
+                 np.array(quaternion))
+
+
 def cycles_of(events: list[list[Any]]) -> list[Cycle]:
     """The recorded cycles' outputs."""
-    return [Cycle(e[1], e[2], np.array(e[3]), e[4], np.array(e[5]), np.array(e[6]),
-                  np.array(e[7])) for e in events if e[0] == "cycle"]
+    return [_cycle(e[1:]) for e in events if e[0] == "cycle"]
 
 
 def replay(rig_name: str, events: list[list[Any]], batched: bool) -> list[Cycle]:
@@ -161,9 +166,7 @@ def replay(rig_name: str, events: list[list[Any]], batched: bool) -> list[Cycle]
         elif kind == "odometry":
             core.on_odometry(e[1], Odometry.decode(e[2]))
         elif kind == "cycle":
-            row = _cycle_row(e[1], core.cycle(e[1]))
-            out.append(Cycle(row[0], row[1], np.array(row[2]), row[3], np.array(row[4]),
-                             np.array(row[5]), np.array(row[6])))
+            out.append(_cycle(_cycle_row(e[1], core.cycle(e[1]))))
     return out
 
 
