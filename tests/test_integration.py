@@ -288,13 +288,17 @@ async def test_restarted_agent_is_ramped_in(holding_rig: RunningRig) -> None:
     stamps, sent = stamps[last_join:], sent[last_join:]
     assert stamps[-1] - stamps[0] > ramp, "the module's last join was too recent to check"
     tensions = np.array([s.tension for s in sent])
-    states = holding_rig.observer.since(holding_rig.observer.states,
-                                        seen[last_join].mono - 0.05, "left-low")
-    assert states, "no state from the restarted module"
-    # what it held: its tension, or its pretension Tmin while it still takes its cable up
-    # (STANDBY tracks Tmin; a setpoint is never below it)
-    first_state: ModuleState = states[0].message  # type: ignore[assignment]
-    held = max(first_state.tension, holding_rig.rig.module("left-low").t_min)
+    # what it held: the tension of the state the coordinator pinned it at, the one its first
+    # setpoint answers (``state_seq``), or its pretension Tmin while it still takes its cable
+    # up (STANDBY tracks Tmin; a setpoint is never below it). Not the first state the test
+    # saw near the join: the cable's tension runs while it is taken up, and on a loaded
+    # machine the coordinator joins on a later state than the one the observer saw first
+    restarted: list[ModuleState] = [  # type: ignore[misc]
+        s.message for s in holding_rig.observer.since(holding_rig.observer.states, t_start,
+                                                      "left-low")]
+    answered = [s for s in restarted if s.seq == sent[0].state_seq]
+    assert answered, f"no state {sent[0].state_seq} from the restarted module"
+    held = max(answered[-1].tension, holding_rig.rig.module("left-low").t_min)
     step_max = holding_rig.rig.safety.setpoint_step_max
     assert abs(tensions[0] - held) <= step_max, \
         f"first setpoint {tensions[0]:.1f} N, the module held {held:.1f} N"
