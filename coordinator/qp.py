@@ -235,7 +235,8 @@ class TensionSolver:
     def _within(self, residual: np.ndarray, w_des: np.ndarray) -> bool:
         a, rel = self.residual_abs, self.residual_rel
         rs = residual.tolist()
-        if sum(map(abs, rs)) <= a:  # the common case, within the absolute part (NaN fails)
+        # the common case, every row within the absolute part (a NaN fails: the sum has it)
+        if max(map(abs, rs)) <= a and not math.isnan(sum(rs)):
             return True
         return all(abs(r) <= a + rel * abs(w) for r, w in zip(rs, w_des.tolist(), strict=True))
 
