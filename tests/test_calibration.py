@@ -328,7 +328,7 @@ def test_a_hanging_rig_finds_its_cables_mass_and_keeps_its_bases() -> None:
     assert worst > 0.01
 
 
-@pytest.mark.integration
+@pytest.mark.slow
 def test_the_30_m_span_calibrates_its_bases_and_ropes_in_the_harness() -> None:
     """Issue 32's calibration target, in the harness on the sim's hanging steel rope: moved
     through its planned poses by its coordinator, the span's modules are found within 10 mm

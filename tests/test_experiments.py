@@ -95,7 +95,7 @@ def test_report_shape_for_every_experiment(e1: tuple[Any, Path]) -> None:
     assert set(figures["ours"]["steps"][0]) == {"step_n", "rise_s", "settle_s", "overshoot_pct"}
 
 
-@pytest.mark.integration
+@pytest.mark.slow
 def test_e5_carries_the_plank_across_the_gap(tmp_path: Path) -> None:
     """E5 in the harness (issue 31): the plan made to its end, 27.5 m from bank to bank, at
     least three times the starting placement's reach, every relocation's cable taut, no
@@ -127,7 +127,7 @@ def test_e5_carries_the_plank_across_the_gap(tmp_path: Path) -> None:
         assert (tmp_path / "cross" / name).stat().st_size > 0
 
 
-@pytest.mark.integration
+@pytest.mark.slow
 def test_e6_the_catenary_holds_and_drives_where_straight_cables_miss(tmp_path: Path) -> None:
     """E6 in the harness (issue 32), on the shipped 30 m steel span: believing the catenary,
     the coordinator's pose estimate within issue 32's 1 cm of the sim's truth while holding
