@@ -27,14 +27,21 @@ def register(sub: SubParsers) -> None:
                     "holds a bridge part on hanging cables and drives it round a square, "
                     "with straight cables believed and then the catenary, on the rig given if "
                     "its cables have weight, else on span30-steel.")
-    experiment.add_argument("name", choices=[*NAMES, "cross", "sag", "all", "faults"],
-                            help="a paper experiment, all four, the gap crossing, sag, or the "
-                                 "fault scenarios (live, on the multi-process rig)")
-    rig_option(experiment)
+    experiment.add_argument("name", choices=[*NAMES, "cross", "sag", "all", "faults", "breaks"],
+                            help="a paper experiment, all four, the gap crossing, sag, the "
+                                 "fault scenarios (live, on the multi-process rig), or the "
+                                 "cable-break campaign (issue 34: over the paper rig, the "
+                                 "spatial box and the 32-module bridge, or on --rig alone)")
+    rig_option(experiment, required=False, help_text="rig file (TOML; every experiment but "
+               "breaks needs one)")
     out_option(experiment)
     experiment.add_argument("--live", action="store_true",
                             help="scaling and amplify through the multi-process rig (on the "
                                  "sim's clock: --clock sim)")
+    experiment.add_argument("--count", type=int, default=200, metavar="N",
+                            help="breaks: how many (default 200)")
+    experiment.add_argument("--seed", type=int, default=0, metavar="S",
+                            help="breaks: the campaign's seed (default 0)")
 
 
 def _out(args: argparse.Namespace) -> Path:
@@ -51,6 +58,10 @@ def _experiment(args: argparse.Namespace) -> int:
 
     from co3mandr.experiments import EXPERIMENTS, LIVE, fmt, run
 
+    if args.name == "breaks":
+        return _breaks(args)
+    if args.rig is None:
+        raise CliError(f"experiment {args.name} needs --rig")
     rig = load(args)
     if args.name == "faults":
         return _faults(args)
@@ -98,4 +109,28 @@ def _faults(args: argparse.Namespace) -> int:
         print(f"  {s.name:<30} detected {s.detected_ms:7.0f} ms  moved "
               f"{s.max_displacement_m * 1000:6.1f} mm  max {s.max_tension_n:5.0f} N  "
               f"{'recovered' if s.recovered else 'NOT recovered'}")
+    return 0
+
+
+def _breaks(args: argparse.Namespace) -> int:
+    from rich.progress import Progress
+
+    from co3mandr.experiments.base import fmt
+    from co3mandr.experiments.breaks import Breaks
+
+    if args.count < 1:
+        raise CliError(f"--count must be at least 1, got {args.count}")
+    out = _out(args)
+    experiment = Breaks(args.count, args.seed)
+    with Progress() as bar:
+        task = bar.add_task(f"breaks ({args.count})", total=1.0)
+        try:
+            result = experiment.run(None if args.rig is None else load(args),
+                                    lambda f: bar.update(task, completed=f))
+        except RuntimeError as exc:
+            raise CliError(f"breaks: {exc}", FAILED) from None
+    experiment.write(result, out)
+    print(f"\n{experiment.title} -> {out / result.name}/report.md")
+    for figure, ours, paper in experiment.rows(result):
+        print(f"  {figure:<48} ours {fmt(ours):>10}   theirs {fmt(paper)}")
     return 0

@@ -18,7 +18,9 @@ an :class:`Experiment`; the fault report (:mod:`~co3mandr.experiments.faults`) b
 - :mod:`~co3mandr.experiments.cross` (E5, issue 31): a bridge part carried over an 8 m gap by
   modules that relocate;
 - :mod:`~co3mandr.experiments.sag` (E6, issue 32): a bridge part on 30 m of hanging steel
-  rope, held and driven round a square with straight cables believed, then the catenary.
+  rope, held and driven round a square with straight cables believed, then the catenary;
+- :mod:`~co3mandr.experiments.breaks` (issue 34): the cable-break campaign, seeded breaks
+  during every kind of motion on the paper rig, the spatial box and the 32-module bridge.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from pathlib import Path
 from co3mandr.experiments.amplify import Amplify, run_amplify
 from co3mandr.experiments.backdrive import Backdrive, run_backdrive
 from co3mandr.experiments.base import Experiment, Progress, Result, fmt, nothing
+from co3mandr.experiments.breaks import Breaks
 from co3mandr.experiments.cross import Cross, run_cross
 from co3mandr.experiments.sag import Sag, run_sag
 from co3mandr.experiments.scaling import Scaling, run_scaling
@@ -35,9 +38,9 @@ from co3mandr.experiments.step import Step, run_step
 from schemas.rig import Rig
 
 EXPERIMENTS: dict[str, Experiment] = {e.name: e for e in (Step(), Backdrive(), Scaling(),
-                                                          Amplify(), Cross(), Sag())}
+                                                          Amplify(), Cross(), Sag(), Breaks())}
 """Every experiment, by name, in the paper's order, then E5 and E6 (issues 31 and 32's,
-beyond the paper)."""
+beyond the paper) and the cable-break campaign (issue 34's)."""
 NAMES = tuple(EXPERIMENTS)
 LIVE = tuple(name for name, e in EXPERIMENTS.items() if e.live)
 
