@@ -1,6 +1,6 @@
 """The suite's fixtures and hooks: the shipped rigs, E1 run once, the guard that keeps the quick
-run free of processes, and the session's shared multi-process rig. What a test imports comes
-from :mod:`tests.support`."""
+run free of processes, the session's shared multi-process rig, and CI's rule that nothing skips
+(issue 34). What a test imports comes from :mod:`tests.support`."""
 
 from __future__ import annotations
 
@@ -16,6 +16,8 @@ from schemas.rigfile import load_rig
 from tests.support.commands import cli_here
 from tests.support.rigs import PAPER_RIG, SPATIAL_RIG
 from tests.support.running import RunningRig, SharedRig
+
+pytest_plugins = ["tests.support.no_skips"]
 
 
 class _NoProcessHere(subprocess.Popen):  # type: ignore[type-arg]
