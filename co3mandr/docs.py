@@ -260,6 +260,8 @@ MEANING: dict[str, str] = {
     "fault": "the fault's kind", "on": "on or off",
     "tilt": "rad: roll and pitch (ModuleState: its base's, from its IMU; SimFault: the tip)",
     "anchor_watch": "why the payload is held for a module whose base moved (\"\": none)",
+    "set_down": "the controlled set-down's why and where, since its start, or why every cable "
+                "locked (\"\": none; issue 34)",
     "rig_time": "the rig's time at this status: the sim's on its clock, else the coordinator computer's wall clock (Unix time)",
     "relocation": "relocations this coordinator began (as `motion` counts motions)",
     "relocating": "the module whose base moves now, or a glide's modules, comma-separated (\"\": none; the last is over)",

@@ -122,7 +122,9 @@ class Commands:
         if mode is not CoordinatorMode.ACTIVE:
             why = {CoordinatorMode.SAFE: "release the e-stop or restore the modules first",
                    CoordinatorMode.IDLE: "no module is a member",
-                   CoordinatorMode.BACKUP: "another coordinator commands the rig"}
+                   CoordinatorMode.BACKUP: "another coordinator commands the rig",
+                   CoordinatorMode.SET_DOWN: "it is setting the payload down (the members "
+                                             "left cannot carry it): the e-stop stops it"}
             raise CommandError(f"the coordinator is {mode}: {why.get(mode, 'not ready')}")
 
     def _pose(self, values: np.ndarray, where: str, keep: np.ndarray) -> tuple[np.ndarray,

@@ -12,11 +12,12 @@ each a class of its own with its own tests:
 - :class:`~coordinator.director.MotionDirector`: the wrench sources and the reference;
 - :class:`~coordinator.allocation.Allocation`: the desired and external wrenches, the QP
   and the setpoints;
-- :class:`~coordinator.anchorwatch.AnchorWatch`: whether a base moved.
+- :class:`~coordinator.anchorwatch.AnchorWatch`: whether a base moved;
+- :class:`~coordinator.setdown.SetDownPlanner`: where to set the payload down.
 
 The coordinator's mode changes only along :data:`coordinator.modes.COORDINATOR`'s edges
 (:meth:`CoordinatorCore._enter`). When the members cannot carry the payload's weight even with
-their full bounds, every member is commanded SAFE (lock the cable length).
+their full bounds, it is set down (SET_DOWN): lowered to where they can, or to the ground.
 """
 
 from __future__ import annotations
@@ -43,8 +44,9 @@ from coordinator.placement import Placement, RestPose
 from coordinator.qp import Bounds, TensionResult
 from coordinator.relocation import Relocation
 from coordinator.sag import Cables
+from coordinator.setdown import LANDED, SetDown, SetDownPlanner
 from coordinator.workspace import Reach
-from schemas.frames import matrix_to_quat, quat4, quat_to_matrix, rpy_to_matrix, vec3
+from schemas.frames import quat_to_matrix, rpy_to_matrix
 from schemas.messages import (
     CoordinatorMode,
     CoordinatorStatus,
@@ -112,6 +114,8 @@ class CoordinatorCore:
         self.glide: Glide | None = None  # modules driving while they carry (issue 31)
         self.glides = 0  # glides begun (:meth:`begin`)
         self.carry: Carry | None = None  # a carry's plan under way (issue 31)
+        self.set_downs = SetDownPlanner(rig, self.placement.anchors)  # issue 34
+        self.set_down: SetDown | None = None  # the set-down under way or last
         self._orders = 0  # BaseDrive orders sent
 
     # ------------------------------------------------------------------ inputs
@@ -222,10 +226,12 @@ class CoordinatorCore:
         J = self.desired_wrench(ids, cables, now, dt)
         self.decide_mode(J, ids, cables, now)
         out.result = self.solve(J, ids, cables, now)
+        if self.mode is CoordinatorMode.SET_DOWN:
+            self._follow_set_down(J, ids, cables, bool(change.left), now)
         out.setpoints = self.allocation.setpoints(
             ids, newest.tension_cmd[idx], newest.seq[idx], cables.at_pulleys(out.result.tensions),
             self.mode is CoordinatorMode.SAFE, now if stamp is None else stamp)
-        out.payload = self.payload_state(source)
+        out.payload = report.payload_state(self.estimator, self.allocation.seq, source)
         if self.carry is not None:
             self.carry.step(self, now)
         return out
@@ -323,13 +329,12 @@ class CoordinatorCore:
 
     def decide_mode(self, J: np.ndarray, ids: tuple[str, ...], cables: Cables,
                     now: float) -> None:
-        """SAFE on an e-stop; out of SAFE once released and the members can carry the weight
-        again: every member is ramped in anew from what it holds, and the target starts from
-        where the payload is (no tension jump, no lunge)."""
+        """SAFE on an e-stop; out of SAFE once released and the members can carry the weight."""
         if self.estopped:
             self._enter(Event.ESTOP, now, ids)
         elif self.mode is CoordinatorMode.SAFE:
-            if self.can_carry(J, ids, cables):
+            if not self.set_downs.keeps_locked(self.set_down, ids) and \
+                    self.can_carry(J, ids, cables):
                 self._enter(Event.CAN_CARRY, now, ids)
         else:
             self._enter(Event.MEMBERS, now, ids)
@@ -337,13 +342,13 @@ class CoordinatorCore:
     def solve(self, J: np.ndarray, ids: tuple[str, ...], cables: Cables,
               now: float) -> TensionResult:
         """The tension QP (at the attachments) over the members' bounds (ramping in or out;
-        their cables' sag floors); SAFE when the answer is infeasible and the members could
-        not carry the weight even with full bounds."""
+        their cables' sag floors); a set-down when the answer is infeasible and the members
+        could not carry the weight even with full bounds."""
         bounds = Bounds(*cables.bounds(*self.membership.bounds(ids, now)), len(ids))
         result = self.allocation.solve(J, self._held, bounds, ids)
         if self.mode is CoordinatorMode.ACTIVE and not result.feasible and \
                 not self.can_carry(J, ids, cables):
-            self._enter(Event.CANNOT_CARRY, now, ids)
+            self._plan_set_down(ids, now)
         return result
 
     def can_carry(self, J: np.ndarray, ids: tuple[str, ...], cables: Cables) -> bool:
@@ -364,6 +369,9 @@ class CoordinatorCore:
         if edge.action is Action.LOSE:
             self.director.lost = self.director.source is not None
             self.allocation.pid.reset()
+        elif edge.action is Action.SET_DOWN and self.set_down is not None:
+            self.director.set_down(self.set_down, now)
+            self.allocation.pid.reset()
         elif edge.action is Action.RESUME:
             placed = self.membership.placed(ids)
             for module_id in ids:
@@ -377,15 +385,28 @@ class CoordinatorCore:
             for move in self.moves():
                 move.release(now)
 
-    # ------------------------------------------------------------------ outputs
-
-    def payload_state(self, source: PoseSource) -> PayloadState:
-        """The estimate the coordinator controls on."""
+    def _plan_set_down(self, ids: tuple[str, ...], now: float) -> None:
+        """Where members ``ids`` can hold the payload near where it is: SET_DOWN there, or
+        SAFE where they can nowhere near."""
         e = self.estimator
-        return PayloadState(
-            seq=self.allocation.seq, position=vec3(e.position),
-            quaternion=quat4(matrix_to_quat(e.rotation)), velocity=vec3(e.velocity),
-            angular_velocity=vec3(e.angular_velocity), source=source)
+        self.set_down = plan = self.set_downs.plan(e.position, e.rotation, ids)
+        self._enter(Event.CANNOT_CARRY if plan.held else Event.NOWHERE_NEAR, now, ids)
+
+    def _follow_set_down(self, J: np.ndarray, ids: tuple[str, ...], cables: Cables, left: bool,
+                         now: float) -> None:
+        """SET_DOWN's cycle: LANDED on the ground; HELD once moved where the members carry it;
+        planned anew when another member goes or its goal did not hold (SAFE if none)."""
+        assert self.director.source is not None and self.set_down is not None
+        done = self.director.source.done(now)
+        if self.estimator.position[2] <= self.set_downs.ground + LANDED:
+            self.set_down = self.set_down.landed()
+            self._enter(Event.LANDED, now, ids)
+        elif done and self.can_carry(J, ids, cables):  # its weight, where it is now
+            self._enter(Event.HELD, now, ids)
+        elif left or done:
+            self._plan_set_down(ids, now)
+
+    # ------------------------------------------------------------------ outputs
 
     def arrived(self, now: float) -> bool:
         """The motion is over and the payload is at its goal within the tolerances."""
@@ -394,8 +415,6 @@ class CoordinatorCore:
     def status(self, now: float, qp_hz: float = 0.0, cycle_us: float = 0.0, clock: str = "",
                realtime_factor: float = 0.0, qp_target: float = 0.0,
                late_cycles: int = 0, rig_time: float = 0.0) -> CoordinatorStatus:
-        """The coordinator's summary for its status topic (:func:`coordinator.report.status`;
-        ``clock``, ``realtime_factor``, ``qp_target``, ``late_cycles`` and ``rig_time``: its
-        process's, which the core does not know)."""
+        """The status topic's summary (:func:`coordinator.report.status`: the process's args)."""
         return report.status(self, now, qp_hz, cycle_us, clock, realtime_factor, qp_target,
                              late_cycles, rig_time)

@@ -17,6 +17,7 @@ import numpy as np
 
 from coordinator.estimator import PoseEstimator
 from coordinator.motion import Limits, Reference, blend, smoothstep
+from coordinator.setdown import SPEED, SetDown, SetDownMove
 from coordinator.sources import Amplify, Box, Goto, Jog, Path, Source, Stop
 from schemas.frames import matrix_to_rotation_vector, rpy_to_matrix
 from schemas.rig import Rig
@@ -77,6 +78,16 @@ class MotionDirector:
                       limits or self.limits.with_speed(speed), now)
         self.switch(source, now)
         return source
+
+    def set_down(self, plan: SetDown, now: float) -> None:
+        """The controlled set-down (:mod:`coordinator.setdown`): a straight move at its slow
+        :data:`~coordinator.setdown.SPEED` to its goal from where the payload is (not from the
+        reference, which it could not follow), at once."""
+        self.reference, self._previous = None, None
+        self.goal, self.goal_rotation = plan.goal.copy(), plan.rotation.copy()
+        self.source = SetDownMove(self._at_rest(), self.goal, self.goal_rotation,
+                                  self.limits.with_speed(SPEED), now)
+        self.motion += 1
 
     def lift(self, now: float) -> None:
         """A goto from the estimated pose (at rest) to ``goal`` at the lift speed."""

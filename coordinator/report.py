@@ -15,8 +15,9 @@ from coordinator.glide import Glide
 from coordinator.membership import Membership
 from coordinator.placement import Placement
 from coordinator.relocation import Relocation
+from coordinator.setdown import SetDown
 from schemas.frames import matrix_to_quat, quat4, vec3
-from schemas.messages import CoordinatorMode, CoordinatorStatus
+from schemas.messages import CoordinatorMode, CoordinatorStatus, PayloadState, PoseSource
 from schemas.rig import Rig
 from schemas.rows import MODES, NO_MODE
 
@@ -35,10 +36,19 @@ class Reported(Protocol):
     watch: AnchorWatch
     relocations: int
     carry: Carry | None
+    set_down: SetDown | None
 
     def arrived(self, now: float) -> bool: ...
 
     def moves(self) -> list[Relocation | Glide]: ...
+
+
+def payload_state(estimator: PoseEstimator, seq: int, source: PoseSource) -> PayloadState:
+    """The estimate the coordinator controls on."""
+    e = estimator
+    return PayloadState(
+        seq=seq, position=vec3(e.position), quaternion=quat4(matrix_to_quat(e.rotation)),
+        velocity=vec3(e.velocity), angular_velocity=vec3(e.angular_velocity), source=source)
 
 
 def _six(rows: tuple[int, ...], values: np.ndarray) -> tuple[float, ...]:
@@ -91,4 +101,5 @@ def status(core: Reported, now: float, qp_hz: float = 0.0, cycle_us: float = 0.0
         relocation=core.relocations, carry=core.carry.words() if core.carry else "",
         relocating=",".join(m for move in core.moves() for m in move.modules),
         phase=",".join(str(move.phase) for move in core.moves()),
-        anchors=tuple(float(v) for i in ids for v in placed.anchors[placed.index[i]]))
+        anchors=tuple(float(v) for i in ids for v in placed.anchors[placed.index[i]]),
+        set_down=core.set_down.why if core.set_down is not None else "")

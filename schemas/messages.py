@@ -70,8 +70,9 @@ class CoordinatorMode(StrEnum):
 
     IDLE = "IDLE"  # no module commanded yet
     ACTIVE = "ACTIVE"  # solving and commanding tensions
-    SAFE = "SAFE"  # the modules cannot make the wrench: every module commanded SAFE
+    SAFE = "SAFE"  # the e-stop, or the payload set down: every module commanded SAFE
     BACKUP = "BACKUP"  # another coordinator holds the rig: this one does not command
+    SET_DOWN = "SET_DOWN"  # the members cannot carry it where it is: lowered where they can
 
 
 class PoseSource(StrEnum):
@@ -249,6 +250,8 @@ class CoordinatorStatus(Message):
     # each member's exit point where the coordinator has it (world, m; x, y, z in the
     # members' order): a moving base's as it drives (issue 31)
     anchors: tuple[float, ...] = spec(vector(max_len=3 * MAX_MEMBERS), default=())
+    # the controlled set-down (issue 34): why and where, from its start ("" for none)
+    set_down: str = spec(text(512), default="")
 
     def _validate(self) -> None:
         if len(self.tensions) != len(self.members):

@@ -174,9 +174,10 @@ def test_a_cut_cable_in_the_rig_is_survived_and_two_are_safe(paper_rig: Rig) -> 
     assert h.coordinator.mode is CoordinatorMode.ACTIVE
     assert np.linalg.norm(h.world.position - origin) < 0.02
     assert h.coordinator.status(h.t).out[0].startswith("right-low: cable: broken")
-    h.world.cut_cable("right-up")  # the left modules alone cannot hold it
+    h.world.cut_cable("right-up")  # the left modules alone cannot hold it, nor near it
     h.run(0.5)
-    assert h.coordinator.mode is CoordinatorMode.SAFE
+    assert h.coordinator.mode is CoordinatorMode.SAFE  # locked (issue 34: no set-down here)
+    assert h.coordinator.status(h.t).set_down.endswith("nor near it: every cable locked")
 
 
 @pytest.fixture

@@ -279,13 +279,14 @@ def test_safe_is_left_once_enough_modules_return(paper_rig: Rig) -> None:
     assert [sp.tension for sp in out.setpoints] == pytest.approx([90.0] * 3, abs=1e-6)
 
 
-def test_safe_follows_exactly_when_no_bounded_tensions_carry_the_weight(paper_rig: Rig) -> None:
+def test_a_set_down_follows_exactly_when_no_bounded_tensions_carry_the_weight(
+        paper_rig: Rig) -> None:
     """The heaviest payload the paper rig's four cables carry at ``POSE`` with their full
     bounds (an LP, outside the code under test), and the heaviest whose weight they make
     within the QP's residual tolerance (``abs + rel |w|``): a payload 2 % lighter than the
     first and one 1 % lighter than the second are held ACTIVE with tensions that make their
-    weight to that tolerance; 1 % heavier than the second, the QP says infeasible and SAFE
-    follows."""
+    weight to that tolerance; 1 % heavier than the second, the QP says infeasible and the
+    payload is set down (issue 34: lower, where the cables are steeper, they hold it)."""
     from scipy.optimize import linprog
 
     from coordinator.geometry import structure_matrix_from_units
@@ -308,7 +309,7 @@ def test_safe_follows_exactly_when_no_bounded_tensions_carry_the_weight(paper_ri
     edge = (heaviest * 9.81 + q.residual_abs) / ((1.0 - q.residual_rel) * 9.81)
     for mass, mode in ((0.98 * heaviest, CoordinatorMode.ACTIVE),
                        (0.99 * edge, CoordinatorMode.ACTIVE),
-                       (1.01 * edge, CoordinatorMode.SAFE)):
+                       (1.01 * edge, CoordinatorMode.SET_DOWN)):
         rig = dataclasses.replace(held_here, payload=dataclasses.replace(
             paper_rig.payload, mass=mass))
         core = ready(rig)
@@ -317,7 +318,12 @@ def test_safe_follows_exactly_when_no_bounded_tensions_carry_the_weight(paper_ri
             core.on_state(s, late)
         out = core.cycle(late)
         assert out.result is not None and core.mode is mode, (mass, out.result)
-        assert out.result.feasible is (mode is CoordinatorMode.ACTIVE)
+        if mode is CoordinatorMode.SET_DOWN:  # from the first cycle on; lowered since
+            assert core.set_down is not None and core.set_down.held
+            assert core.set_down.goal[2] < POSE[2] and core.estimator.position[2] > \
+                core.set_down.goal[2]
+        else:
+            assert out.result.feasible is (mode is CoordinatorMode.ACTIVE), out.result
         if mode is CoordinatorMode.ACTIVE:  # its tensions make the weight, to tolerance
             w = core.allocation.wrench_des[list(rig.dof)]
             assert np.all(np.abs(out.result.wrench - w) <= q.residual_abs +

@@ -11,11 +11,13 @@ import itertools
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from agents.core import EPOCH_AHEAD, TAKEOVER_RACE, AgentCore, Frame
 from agents.modes import AGENT, Event
 from co3mandr import docs
+from coordinator.core import CoordinatorCore
 from coordinator.modes import COORDINATOR
 from coordinator.modes import Event as CEvent
 from schemas.machine import Edge
@@ -210,15 +212,43 @@ def test_two_coordinators_started_together_settle_on_the_higher() -> None:
     assert first.epoch == second.epoch == EPOCH + 3
 
 
+def _heavier(rig: Rig, factor: float) -> Rig:
+    return dataclasses.replace(rig, payload=dataclasses.replace(
+        rig.payload, mass=rig.payload.mass * factor))
+
+
+SET_DOWN_MASS = 3.0
+"""The paper rig's payload this many times heavier: its four cannot hold it at POSE, but can
+20 cm lower (:class:`~coordinator.setdown.SetDownPlanner`, with its margin)."""
+
+
+def _carrying_too_much(rig: Rig, factor: float) -> tuple[CoordinatorCore, Rig, float]:
+    """A core of the rig with its payload ``factor`` times heavier, cycled past its ramp-in
+    at POSE (where it cannot carry it): the core, the rig and the time."""
+    from tests.test_coordinator_core import POSE, ready, states_at
+
+    heavy = _heavier(rig, factor)
+    late = rig.safety.ramp_in * 2
+    core = ready(heavy)
+    core.cycle(0.0)
+    for s in states_at(heavy, POSE):
+        core.on_state(s, late)
+    core.cycle(late)
+    return core, heavy, late
+
+
 @pytest.mark.parametrize("edge", COORDINATOR.table, ids=lambda e: f"{e.source}-{e.event}")
 def test_each_edge_of_the_coordinators_table(edge: Edge, paper_rig: Rig) -> None:
     from tests.test_coordinator_core import POSE, ready, states_at
 
     core = ready(paper_rig)
     late = paper_rig.safety.ramp_in * 2
+    rig = paper_rig
     source = CoordinatorMode(edge.source)
     if source is CoordinatorMode.BACKUP:
         core.stand_by()
+    elif source is CoordinatorMode.SET_DOWN:
+        core, rig, late = _carrying_too_much(paper_rig, SET_DOWN_MASS)
     elif source is not CoordinatorMode.IDLE:
         core.cycle(0.0)
         if source is CoordinatorMode.SAFE:
@@ -227,27 +257,50 @@ def test_each_edge_of_the_coordinators_table(edge: Edge, paper_rig: Rig) -> None
             core.on_estop(False)
     assert core.mode is source
     event = CEvent(edge.event)
-    now = 0.002
+    now = late + 0.002 if source is CoordinatorMode.SET_DOWN else 0.002
     if event is CEvent.STAND_BY:
         core.stand_by()
     elif event is CEvent.TAKE_RIG:
         core.take_rig()
     elif event is CEvent.NO_MEMBERS:
-        core.cycle(paper_rig.safety.lost_after + 1.0)  # every state stale
+        core.cycle(now + paper_rig.safety.lost_after + 1.0)  # every state stale
     elif event is CEvent.ESTOP:
         core.on_estop(True)
         core.cycle(now)
     elif event in (CEvent.MEMBERS, CEvent.CAN_CARRY):
         core.cycle(now)
+    elif event is CEvent.CANNOT_CARRY and source is CoordinatorMode.SET_DOWN:
+        motion = core.director.motion  # its move over, still where it cannot: planned anew
+        t = now + 30.0
+        for s in states_at(rig, POSE):
+            core.on_state(dataclasses.replace(s, seq=9), t)
+        core.cycle(t)
+        assert core.director.motion == motion + 1 and core.director.source is not None
+        assert core.director.source.name == "set-down"
     elif event is CEvent.CANNOT_CARRY:
-        heavy = dataclasses.replace(paper_rig, payload=dataclasses.replace(
-            paper_rig.payload, mass=paper_rig.payload.mass * 20))
-        core = ready(heavy)
-        core.cycle(0.0)
-        for s in states_at(heavy, POSE):
-            core.on_state(s, late)
-        core.cycle(late)
-    assert core.mode is edge.target
+        core, _, _ = _carrying_too_much(paper_rig, SET_DOWN_MASS)
+        assert core.set_down is not None and core.set_down.held
+        assert core.set_down.goal[2] < POSE[2] and core.director.source is not None
+        assert core.director.source.name == "set-down"
+    elif event is CEvent.NOWHERE_NEAR and source is CoordinatorMode.ACTIVE:
+        core, _, _ = _carrying_too_much(paper_rig, 20.0)
+        assert core.set_down is not None and "every cable locked" in core.set_down.why
+    elif event is CEvent.NOWHERE_NEAR:  # the right pair goes too: the left two hold nowhere
+        t = now + paper_rig.safety.lost_after + 0.01
+        for s in states_at(rig, POSE):
+            if s.id.startswith("left"):
+                core.on_state(dataclasses.replace(s, seq=5), t)
+        core.cycle(t)
+    elif event in (CEvent.LANDED, CEvent.HELD):  # on the ground; at its goal, moved
+        assert core.set_down is not None
+        where = core.set_down.goal if event is CEvent.HELD else \
+            np.array([POSE[0], 0.0, rig.payload.home_position[2]])
+        t = now + (30.0 if event is CEvent.HELD else 0.0)
+        for k in range(20):  # the estimate converges on the cables' new lengths
+            for s in states_at(rig, where):
+                core.on_state(dataclasses.replace(s, seq=10 + k), t + 0.002 * k)
+            core.cycle(t + 0.002 * k)
+    assert core.mode is edge.target, core.set_down
 
 
 def test_the_diagrams_in_the_design_are_drawn_from_the_tables() -> None:

@@ -189,6 +189,9 @@ class RigClient:
         limit = (duration + WAIT_MARGIN) if timeout is None else timeout
 
         def judge(s: CoordinatorStatus) -> Outcome | None:
+            if s.mode == "SET_DOWN":
+                return Outcome(False, f"the coordinator is setting the payload down: "
+                                      f"{s.set_down}", s.pose_error, s.orientation_error)
             if s.motion > motion:
                 return Outcome(False, f"motion {motion} was replaced by motion {s.motion} "
                                       f"({s.source})", s.pose_error, s.orientation_error)

@@ -30,6 +30,8 @@ def format_status(s: CoordinatorStatus, width: int = 0) -> str:
             (f" | {clock_words(s)}" if s.clock else ""))
     if s.out:
         line += " | out: " + "; ".join(s.out)
+    if s.set_down and s.mode in ("SET_DOWN", "SAFE"):
+        line += f" | {s.set_down}"
     return line[:width] if width > 0 else line
 
 
