@@ -15,7 +15,8 @@ from schemas.rig import Rig
 
 def _break(**changes: object) -> Break:
     fields: dict[str, object] = dict(
-        rig="r", phase="hold", module="m", t=1.0, can_carry=True, detected_s=0.004,
+        rig="r", phase="hold", module="m", t=1.0, out_before=0, can_carry=True,
+        detected_s=0.004,
         isolated=True, safe=False, recovered_s=0.1, worst_mm=5.0, rms_after_mm=2.0,
         tension_peak_pct=80.0, lost=False, why="")
     fields.update(changes)
@@ -65,7 +66,7 @@ def test_ten_breaks_on_the_paper_rig_drop_nothing(paper_rig: Rig, tmp_path: Path
         assert b.detected_s is not None and b.detected_s <= bound + 1e-9, b
         assert b.isolated, b
     for b in carry:
-        assert not b.lost and not b.safe, b
+        assert not b.lost and not b.safe and b.out_before == 0, b
         assert b.tension_peak_pct <= 100.0, b
     o = result.ours
     assert o["recovered_can_carry"] >= 0.6 * len(carry), breaks

@@ -69,6 +69,7 @@ class Break:
     phase: str
     module: str
     t: float  # s of the rig's time at the cut
+    out_before: int  # members at the phase's start that were out at the cut (none expected)
     can_carry: bool  # whether the cables left can hold the payload where it was
     detected_s: float | None
     isolated: bool
@@ -172,18 +173,21 @@ def _amplify(h: Harness, moves: Sequence[Any]) -> None:
     h.before_step.append(push)
 
 
-def one_break(phase: _Phase, name: str, module: str, after: float, seed: int,
+def one_break(phase: _Phase, name: str, pick: float, after: float, seed: int,
               reach: Reach) -> Break:
-    """Cut ``module``'s cable ``after`` s into ``phase`` (a copy of its harness; the sim's
-    noise reseeded by ``seed``), watch the payload for :data:`WATCH` s, and measure."""
+    """Cut a member's cable (``pick`` in [0, 1) of the members then, in rig order) ``after`` s
+    into ``phase`` (a copy of its harness; the sim's noise reseeded by ``seed``), watch the
+    payload for :data:`WATCH` s, and measure."""
     h = copy.deepcopy(phase.harness)
     h.world._rng = np.random.default_rng([seed, 34])
     phase.start(h)
+    started = set(h.coordinator.membership.active)
     h.run(after)
     rig, world, core = h.rig, h.world, h.coordinator
     members = tuple(core.membership.active)
-    if module not in members:
-        raise RuntimeError(f"{rig.name}: {module} is not a member at the break")
+    if not members:
+        raise RuntimeError(f"{rig.name}: no member {after:.3f} s into the {name}")
+    module = members[min(int(pick * len(members)), len(members) - 1)]
     rest = [m for m in members if m != module]
     can_carry = reach.holds(world.position, world.rotation, rest)
     i_rest = [rig.module_ids.index(m) for m in rest]
@@ -219,7 +223,8 @@ def one_break(phase: _Phase, name: str, module: str, after: float, seed: int,
     why = ("off its path by more than 10 cm" if worst > LOST else
            "on the ground" if grounded else
            "a remaining cable past its t_max" if peak > 1.0 else "")
-    return Break(rig.name, name, module, round(cut_at, 4), bool(can_carry), detected,
+    return Break(rig.name, name, module, round(cut_at, 4), len(started - set(members)),
+                 bool(can_carry), detected,
                  out_first is not None and not others_out, safe, recovered, worst * 1e3,
                  None if rms is None else rms * 1e3, peak * 100.0, bool(why), why)
 
@@ -255,10 +260,8 @@ def campaign(count: int = 200, seed: int = 0, rigs: Sequence[Rig] | None = None,
         for k in range(n):
             name = PHASES[k % len(PHASES)]
             phase = snapshots[name]
-            members = phase.harness.coordinator.membership.active or rig.module_ids
-            module = str(rng.choice(list(members)))
-            after = float(rng.uniform(0.05, 1.0) * phase.duration)
-            out.append(one_break(phase, name, module, after, int(rng.integers(1 << 31)), reach))
+            pick, after = float(rng.uniform()), float(rng.uniform(0.05, 1.0) * phase.duration)
+            out.append(one_break(phase, name, pick, after, int(rng.integers(1 << 31)), reach))
             progress(len(out) / count)
     return out
 
@@ -291,6 +294,7 @@ def figures(breaks: Sequence[Break]) -> dict[str, Any]:
         "worst_mm_can_carry": max((b.worst_mm for b in carry), default=math.nan),
         "tension_peak_pct": max((b.tension_peak_pct for b in carry), default=math.nan),
         "safe_can_carry": sum(b.safe for b in carry),
+        "out_before": sum(b.out_before for b in breaks),
         "by_rig": {r: {"breaks": sum(b.rig == r for b in breaks),
                        "lost": sum(b.lost for b in breaks if b.rig == r)}
                    for r in dict.fromkeys(b.rig for b in breaks)},
@@ -338,7 +342,9 @@ class Breaks(Experiment):
                  p["rms_after_mm"]),
                 ("worst displacement where the rest can carry, mm", o["worst_mm_can_carry"],
                  None),
-                ("tension peak, % of t_max", o["tension_peak_pct"], None)]
+                ("tension peak, % of t_max", o["tension_peak_pct"], None),
+                ("SAFE where the rest can carry", o["safe_can_carry"], None),
+                ("members out before a cut (false trips)", o["out_before"], 0)]
 
     def draw(self, result: Result, ax: Any, side: Any) -> None:
         rows = result.series["breaks"]
