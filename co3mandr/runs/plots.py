@@ -17,8 +17,6 @@ import numpy as np
 from co3mandr.plotting import pyplot, save
 from co3mandr.runs.record import Run
 
-MODES = ["STANDBY", "ACTIVE", "HOLD", "SAFE", "FAULT"]
-COORDINATOR_MODES = ["IDLE", "ACTIVE", "SAFE", "BACKUP"]
 MAX_CHANGES = 40  # mode changes listed in the summary
 BLIP = 0.05  # s: a HOLD this short and back to ACTIVE is a late setpoint, counted, not listed
 
