@@ -74,7 +74,8 @@ def test_ten_breaks_on_the_paper_rig_drop_nothing(paper_rig: Rig, tmp_path: Path
     assert o["detect_median_ms"] <= 10.0
     experiment.write(result, tmp_path)
     written = json.loads((tmp_path / "breaks" / "figures.json").read_text())
-    assert written["ours"]["breaks"] == 10
+    assert written["ours"]["breaks"] == 10 and len(written["breaks"]) == 10
+    assert written["breaks"][0]["module"] == breaks[0].module
     assert (tmp_path / "breaks" / "breaks.png").stat().st_size > 0
     assert "IPAnema" in (tmp_path / "breaks" / "report.md").read_text()
     # the same seed, the same breaks

@@ -296,7 +296,10 @@ def figures(breaks: Sequence[Break]) -> dict[str, Any]:
         "safe_can_carry": sum(b.safe for b in carry),
         "out_before": sum(b.out_before for b in breaks),
         "by_rig": {r: {"breaks": sum(b.rig == r for b in breaks),
-                       "lost": sum(b.lost for b in breaks if b.rig == r)}
+                       "lost": sum(b.lost for b in breaks if b.rig == r),
+                       "lost_can_carry": sum(b.lost for b in carry if b.rig == r),
+                       "cannot_carry": sum(b.rig == r for b in cannot),
+                       "out_before": sum(b.out_before for b in breaks if b.rig == r)}
                    for r in dict.fromkeys(b.rig for b in breaks)},
         "by_phase": {p: {"breaks": sum(b.phase == p for b in breaks),
                          "lost": sum(b.lost for b in breaks if b.phase == p)}
@@ -326,6 +329,10 @@ class Breaks(Experiment):
                       [f"{self.count} breaks, seed {self.seed}; each watched {WATCH:g} s; "
                        f"lost: more than {LOST * 100:g} cm off its path, on the ground, or a "
                        "remaining cable past its t_max"])
+
+    def figures(self, result: Result) -> dict[str, Any]:
+        """``figures.json``: the figures, and every break's own."""
+        return {**super().figures(result), "breaks": result.series["breaks"]}
 
     def rows(self, result: Result) -> list[Row]:
         o, p = result.ours, self.paper
