@@ -6,10 +6,12 @@ cannot hold it: it swings, and a cable can be pulled past its bound (the cable-b
 ``co3mandr experiment breaks``: 29-38 cm and 121-132 % of ``t_max`` on the spatial box). The
 coordinator instead keeps solving the tension QP, whose best effort keeps every tension inside
 its bounds, and moves the reference slowly (:data:`SPEED`) to the nearest pose the members can
-hold with :data:`MARGIN` of each cable's range to spare, along the way down to the ground and
-along the way back to the hold pose (every :data:`STEP`), or, where none is, down to the
-ground below it: the payload's rest height (``payload.home_position``), where it is set down
-and the drums locked.
+hold with :data:`MARGIN` of each cable's range to spare, tried every :data:`STEP` along four
+ways: down to the ground (the payload's rest height, ``payload.home_position``), back to the
+hold pose, and toward beneath the members' exit points, level and down. Where none holds,
+every cable locks as before: members that cannot hold the payload near where it is cannot
+steer it either, and driven toward a goal they could not hold (the paper rig's left pair
+alone) it swung on for seconds, where locked it came to rest on the ground.
 """
 
 from __future__ import annotations
@@ -62,8 +64,8 @@ def _with_margin(rig: Rig, margin: float) -> Rig:
 
 
 class SetDownPlanner:
-    """The set-down of one rig: :meth:`plan` picks where (at most ``2 * reach / STEP`` QP
-    solves, once, when the coordinator enters SET_DOWN)."""
+    """The set-down of one rig: :meth:`plan` picks where (a QP solve per pose tried, nearest
+    first, when the coordinator enters SET_DOWN or plans anew)."""
 
     def __init__(self, rig: Rig, anchors: np.ndarray | None = None) -> None:
         self.rig = rig
