@@ -351,7 +351,7 @@ class Breaks(Experiment):
                  None),
                 ("tension peak, % of t_max", o["tension_peak_pct"], None),
                 ("SAFE where the rest can carry", o["safe_can_carry"], None),
-                ("members out before a cut (false trips)", o["out_before"], 0)]
+                ("members out before a cut (false trips)", o["out_before"], None)]
 
     def draw(self, result: Result, ax: Any, side: Any) -> None:
         rows = result.series["breaks"]
