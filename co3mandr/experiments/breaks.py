@@ -113,20 +113,18 @@ def _still(h: Harness) -> bool:
         float(np.linalg.norm(h.world.velocity)) <= STILL
 
 
-def _offered(h: Harness, name: str, sizes: Sequence[float], **args: Any) -> float:
-    """The largest of ``sizes`` whose motion the coordinator takes (the phase started on
-    ``h``), or RuntimeError; its duration, s."""
+def _offered(h: Harness, name: str, sizes: Sequence[float]) -> tuple[dict[str, Any], float]:
+    """The arguments of the largest of ``sizes``'s goto or square path the coordinator takes
+    (started on ``h``, a copy), and its duration (s); RuntimeError where it takes none."""
     for size in sizes:
-        key = "square" if name == "path" else "position"
-        value: Any = size
         if name == "goto":
             position = np.asarray(h.rig.control.hold_position, dtype=float).copy()
             position[h.rig.dof[0]] += size
-            value = position.tolist()
-        reply = h.command(name, **{key: value}, **args)
-        if reply.ok:
-            source = h.coordinator.director.source
-            return float(getattr(source, "duration", 0.0))
+            args: dict[str, Any] = {"position": position.tolist()}
+        else:
+            args = {"square": size}
+        if h.command(name, **args).ok:
+            return args, float(getattr(h.coordinator.director.source, "duration", 0.0))
     raise RuntimeError(f"{h.rig.name}: no {name} of {list(sizes)} m is in the workspace")
 
 
@@ -145,20 +143,13 @@ def phases(rig: Rig, seed: int = 0) -> dict[str, _Phase]:
     span = float(min(extent[a] for a in rig.dof if a < 3))  # the box's least controlled side
     sizes = [span * f for f in (0.3, 0.2, 0.1)]
     for name in ("goto", "path"):
-        duration = _offered(copy.deepcopy(h), name, sizes)
+        args, duration = _offered(copy.deepcopy(h), name, sizes)
         out[name] = _Phase(copy.deepcopy(h), duration,
-                           functools.partial(_repeat, name=name, sizes=sizes,
-                                             duration=duration))
+                           functools.partial(_commanded, name=name, **args))
     moves = walk(min(0.3, sizes[0]), min(0.2, sizes[0]), 2.0)
     out["amplify"] = _Phase(copy.deepcopy(h), sum(m.seconds for m in moves),
                             lambda hh: _amplify(hh, moves))
     return out
-
-
-def _repeat(h: Harness, name: str, sizes: Sequence[float], duration: float) -> None:
-    """Begin on ``h`` the motion :func:`_offered` found (the same, as it is deterministic)."""
-    if not math.isclose(_offered(h, name, sizes), duration):
-        raise RuntimeError(f"{h.rig.name}: the {name} changed between copies")
 
 
 def _amplify(h: Harness, moves: Sequence[Any]) -> None:
