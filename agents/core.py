@@ -28,7 +28,7 @@ from agents.controller import (
 from agents.crew import Stillness
 from agents.hardware import Command, Frame
 from agents.modes import AGENT, DRIVEN, Action, Event
-from schemas.detectors import CableWatch
+from schemas.detectors import CableWatch, cable_fall_rate
 from schemas.messages import (
     LEAVING,
     ModuleInfo,
@@ -365,8 +365,11 @@ class AgentCore:
         driven = self.mode in DRIVEN
         if driven:
             self._watch_following(self.guard.tracked, tension, frame.drum_speed, now)
-        verdict = self.cable.update(frame.t, tension, self.guard.tracked,
-                                    frame.drum_speed > 0.0, driven)
+        cable_speed = frame.drum_speed * self.spec.drive.drum_radius
+        verdict = self.cable.update(
+            frame.t, tension, self.guard.tracked, frame.drum_speed > 0.0, driven,
+            fall_rate=cable_fall_rate(self.spec.cable_ea, self.length(frame, tension),
+                                      cable_speed, self.rig.control.max_speed))
         if verdict:
             self.fault(verdict)
         if self.faults:  # a fault the detectors found locks this very step

@@ -13,12 +13,13 @@ import math
 import numpy as np
 
 from coordinator.states import Newest
-from schemas.detectors import CableWatches
+from schemas.detectors import CableWatches, cable_fall_rate
 from schemas.messages import ModuleMode
 from schemas.rig import Rig
 from schemas.rows import (
     AT_CMD,
     AT_FAULTS,
+    AT_LENGTH,
     AT_MODE,
     AT_SEQ,
     AT_SPEED,
@@ -43,6 +44,7 @@ class Intake:
         self.index = {m: i for i, m in enumerate(rig.module_ids)}
         self.newest = Newest(n)
         self.watches = CableWatches(rig.safety.cable, [m.t_min for m in rig.modules])
+        self._ea = np.array([m.cable_ea for m in rig.modules])  # what a fall is explained by
         self.loop_hz = np.zeros(n)  # each module's tension-loop rate, from its states' seq
         self._rate_seq = np.zeros(n, dtype=np.int64)  # where that rate is counted from
         self._rate_t = np.full(n, math.nan)  # (nan: not yet)
@@ -132,7 +134,9 @@ class Intake:
         self._clock_seq[i], self._clock_stamp[i] = seq, stamp
         verdict = self.watches.watch(i).update(
             seq / rate, v[AT_TENSION], v[AT_CMD] if code == ACTIVE else -math.inf,
-            v[AT_SPEED] > 0.0, code in (ACTIVE, HOLD), gap)
+            v[AT_SPEED] > 0.0, code in (ACTIVE, HOLD), gap,
+            cable_fall_rate(float(self._ea[i]), v[AT_LENGTH], v[AT_SPEED],
+                            self.rig.control.max_speed))
         if verdict:
             reasons.append((i, verdict))
         if code == FAULT and v[AT_FAULTS]:
@@ -162,5 +166,8 @@ class Intake:
         active = rows.modes == ACTIVE
         tracked = np.where(active, rows.tension_cmd, -math.inf)
         driven = active | (rows.modes == HOLD)
-        return self.watches.update(idx, t, rows.tension, tracked, rows.speed > 0.0, driven,
-                                   gap)  # gap nan: none since cleared
+        speed = rows.speed
+        fall_rate = self._ea[idx] / np.maximum(rows.length, 0.05) * \
+            (np.maximum(speed, 0.0) + self.rig.control.max_speed)  # as cable_fall_rate
+        return self.watches.update(idx, t, rows.tension, tracked, speed > 0.0, driven,
+                                   gap, fall_rate)  # gap nan: none since cleared

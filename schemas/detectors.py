@@ -29,14 +29,16 @@ class CableRules:
     half and more than ``drop`` N within ``snap_time`` s while the cable runs out; and it is
     broken when it stays so for ``confirm_time`` s and for two samples after the first (one
     sample could be noise; a coordinator's states at 500 Hz confirm over 4 ms, an agent's
-    samples at 1 kHz over the 2 ms). Samples further apart than ``snap_time``
-    cannot tell a snap from a cable going slack slowly (a module held while the others moved
-    the payload): they are not judged. A cable that goes slack slowly is taken up again, not
-    faulted. Across a stretch in which the cable was not driven (SAFE, or its agent stalled)
-    nothing tells a cut from a slow slackening (the others may have moved the payload): a
-    cable driven again that reads slack is broken only if it stays slack, tracked at the floor,
-    for ``takeup_time`` s (a slack, whole cable is taken up at the take-up speed well within
-    it)."""
+    samples at 1 kHz over the 2 ms). A fall is a snap only if it is faster than the cable's
+    own motion explains (``fall_rate``: a whole cable whose drum pays out, or whose payload
+    nears its exit point, loses tension at its stiffness times that speed; a tension loop
+    that overshoots a setpoint falling to the floor slackens its cable so, issue 34). A
+    cable that goes slack otherwise (slowly, so explained, or between samples further apart
+    than ``snap_time``, which cannot tell a snap from a cable going slack slowly), and one
+    driven again after a stretch in which it was not (SAFE, or its agent stalled: the others
+    may have moved the payload), is taken up: it is broken only if it stays slack, tracked at
+    the floor, for ``takeup_time`` s (a slack, whole cable is taken up at the take-up speed
+    well within it)."""
 
     slack: float = 3.0
     drop: float = 20.0
@@ -44,6 +46,13 @@ class CableRules:
     snap_time: float = 0.003
     confirm_time: float = 0.002
     takeup_time: float = 0.5
+
+
+def cable_fall_rate(ea: float, length: float, paying_out: float, approach: float) -> float:
+    """The fastest a whole cable's tension falls from its own motion (N/s): its axial
+    stiffness (``ea`` N over its ``length`` m) times the speed its drum pays it out at (m/s,
+    + out) and the payload's ``approach`` to its exit point (m/s: the rig's top speed)."""
+    return ea / max(length, 0.05) * (max(paying_out, 0.0) + approach)
 
 
 class CableWatch:
@@ -58,7 +67,7 @@ class CableWatch:
         self._bad_since: float | None = None  # snapped since, still slack or dropping
         self._bad_samples = 0  # samples since then, that one included
         self._held = False  # samples since the last judged one were of a cable not driven
-        self._slack_since_held: float | None = None  # driven again, and slack since
+        self._takeup_since: float | None = None  # slack since, being taken up
         self.verdict = ""  # the fault once it is broken ("" until then)
 
     @property
@@ -71,7 +80,7 @@ class CableWatch:
         """What it remembers between samples: the last sample, since when the cable has been
         taut, bad, held slack, and the verdict."""
         return (self._before, self._taut_since, self._bad_since, self._bad_samples, self._held,
-                self._slack_since_held, self.verdict)
+                self._takeup_since, self.verdict)
 
     def still_slack(self, tension: float) -> str:
         """Why a broken cable's fault may not be reset now ("" if it may): it still reads
@@ -84,23 +93,25 @@ class CableWatch:
         """Forget everything (a fault reset, a new process): judged anew once taut again."""
         self._before, self._taut_since, self._bad_since, self.verdict = None, None, None, ""
         self._bad_samples = 0
-        self._held, self._slack_since_held = False, None
+        self._held, self._takeup_since = False, None
 
     def rearm(self) -> None:
         """The cable is to be taken up anew (a fresh start of tracking): armed again only
         after it has carried the floor for ``taut_time``; a verdict stays."""
-        self._taut_since, self._bad_since, self._slack_since_held = None, None, None
+        self._taut_since, self._bad_since, self._takeup_since = None, None, None
         self._bad_samples = 0
 
     def update(self, t: float, tension: float, tracked: float, paying_out: bool,
-               driven: bool = True, gap: float | None = None) -> str:
+               driven: bool = True, gap: float | None = None, fall_rate: float = 0.0) -> str:
         """One sample: the time (s, the module's own clock: its loop's), the measured tension,
         the tension tracked, whether the cable runs out, and whether it is driven (tracking:
         ACTIVE or HOLD; a locked or idle cable is judged as it was when it is driven again).
         ``gap``: how far apart this sample and the last may have been in the world (default:
         their difference in ``t``), if that can be longer (an agent frozen while the world
         went on); it decides whether a fall is a snap, ``t`` how long a cable stays slack.
-        Returns the verdict ("" while the cable is not judged broken)."""
+        ``fall_rate`` (N/s): the fastest the cable's own motion can lower its tension now
+        (:func:`fall_rate`); a fall no faster is no snap. Returns the verdict ("" while the
+        cable is not judged broken)."""
         r, floor = self.rules, self.floor
         if not driven:
             self._held = True
@@ -118,28 +129,31 @@ class CableWatch:
             return ""
         slack = floor > 0.0 and tracked >= floor and tension < min(r.slack, 0.1 * floor)
         if held and slack:
-            self._slack_since_held = t
-        if self._slack_since_held is not None:  # driven again after a held stretch, slack
+            self._takeup_since = t
+        if self._takeup_since is not None:  # slack, being taken up
             if tension >= 0.5 * floor:
-                self._slack_since_held = None  # taken up: judged anew once taut a while
+                self._takeup_since = None  # taken up: judged anew once taut a while
                 self._taut_since = None
-            elif t - self._slack_since_held >= r.takeup_time:
+            elif t - self._takeup_since >= r.takeup_time:
                 self.verdict = (f"cable: broken ({tension:.1f} N for {r.takeup_time:g} s "
                                 f"of take-up, floor {floor:.0f} N)")
             return self.verdict
         if before is not None and gap is None:
             gap = t - before[0]
         close = before is not None and gap is not None and 0.0 < gap <= r.snap_time
-        snapped = slack and close and before is not None and before[1] >= 0.5 * floor
+        fell = before[1] - tension if before is not None and close else 0.0
+        explained = fall_rate * gap if close and gap is not None else 0.0
+        snapped = slack and close and before is not None and before[1] >= 0.5 * floor and \
+            fell > explained
         dropped = close and paying_out and before is not None and \
-            before[1] - tension > max(0.5 * before[1], r.drop)
+            fell > max(0.5 * before[1], r.drop, explained)
         if snapped or dropped or (slack and self._bad_since is not None):
             self._bad_since = t if self._bad_since is None else self._bad_since
             self._bad_samples += 1
         else:
             self._bad_since, self._bad_samples = None, 0
-            if slack:  # slack, but not snapped: to be taken up again
-                self._taut_since = None
+            if slack:  # slack, but not snapped: taken up, broken if it stays slack
+                self._takeup_since = t
         if self._bad_since is not None and t - self._bad_since >= r.confirm_time and \
                 self._bad_samples >= 3:
             self.verdict = f"cable: broken ({tension:.1f} N, floor {floor:.0f} N)"
@@ -183,10 +197,10 @@ class CableWatches:
 
     def update(self, idx: np.ndarray, t: np.ndarray, tension: np.ndarray,
                tracked: np.ndarray, paying_out: np.ndarray, driven: np.ndarray,
-               gap: np.ndarray) -> list[tuple[int, str]]:
+               gap: np.ndarray, fall_rate: np.ndarray | None = None) -> list[tuple[int, str]]:
         """One sample of each module at places ``idx`` (each once), as
-        :meth:`CableWatch.update` takes them (``gap`` nan: none given). Returns the rows
-        whose watch has a verdict after its sample, with it."""
+        :meth:`CableWatch.update` takes them (``gap`` nan: none given; ``fall_rate`` None:
+        0). Returns the rows whose watch has a verdict after its sample, with it."""
         r = self.rules
         floor = self.floor[idx]
         before_t, before_tension = self._before_t[idx], self._before_tension[idx]
@@ -194,8 +208,11 @@ class CableWatches:
             armed = t - self._taut_since[idx] >= r.taut_time
             slack = (floor > 0.0) & (tracked >= floor) & (tension < self._slack_below[idx])
             g = np.where(np.isnan(gap), t - before_t, gap)
+            fell = before_tension - tension
             dropped = (g > 0.0) & (g <= r.snap_time) & paying_out & \
-                (before_tension - tension > np.maximum(0.5 * before_tension, r.drop))
+                (fell > np.maximum(0.5 * before_tension, r.drop))
+            if fall_rate is not None:
+                dropped &= fell > fall_rate * g
             quiet = self._quiet[idx] & driven & np.isfinite(tension) & \
                 ((armed & ~slack & ~dropped) | (~armed & (tension >= floor)))
         if quiet.any():
@@ -209,7 +226,8 @@ class CableWatches:
             w = self.watch(i)
             verdict = w.update(float(t[k]), float(tension[k]), float(tracked[k]),
                                bool(paying_out[k]), bool(driven[k]),
-                               None if math.isnan(gap[k]) else float(gap[k]))
+                               None if math.isnan(gap[k]) else float(gap[k]),
+                               0.0 if fall_rate is None else float(fall_rate[k]))
             self._note(i)
             if verdict:
                 out.append((k, verdict))
@@ -221,5 +239,5 @@ class CableWatches:
         before = w._before
         self._before_t[i], self._before_tension[i] = before if before else (math.nan,) * 2
         self._taut_since[i] = math.nan if w._taut_since is None else w._taut_since
-        self._quiet[i] = not w.verdict and not w._held and w._slack_since_held is None and \
+        self._quiet[i] = not w.verdict and not w._held and w._takeup_since is None and \
             w._bad_since is None and w._taut_since is not None and before is not None

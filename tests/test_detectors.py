@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from schemas.detectors import CableRules, CableWatch, CableWatches
+from schemas.detectors import CableRules, CableWatch, CableWatches, cable_fall_rate
 
 RULES = CableRules()  # the defaults of the rig's [safety] table
 FLOOR = 30.0
@@ -89,6 +89,59 @@ def test_two_samples_never_confirm_a_break() -> None:
     assert watch.update(t + 3 * 0.002, 0.2, 100.0, False).startswith("cable: broken")
 
 
+def _slackening(watch: CableWatch, t: float, per_ms: float, fall_rate: float) -> float:
+    """Feed ``watch`` a cable falling from 100 N by ``per_ms`` N a millisecond to slack, its
+    own motion explaining ``fall_rate`` N/s; the time of the first slack sample."""
+    tension = 100.0
+    while tension > 0.2:
+        t += MS
+        tension = max(tension - per_ms, 0.2)
+        watch.update(t, tension, FLOOR, True, fall_rate=fall_rate)
+    return t
+
+
+@pytest.mark.parametrize("explained", [0.9, 1.1])
+def test_a_fall_the_cables_own_motion_explains_is_no_snap(explained: float) -> None:
+    """A tension loop that overshoots a setpoint falling to the floor pays its cable out
+    slack (bridge32's paths, issue 34: 13 N a millisecond at 0.4 m/s on a 6.7 m cable of
+    200 kN): a fall no faster than the cable's stiffness times its speed is no snap, and one
+    faster is (the boundary, just either side: the last fall, 20 N to slack, is the
+    fastest)."""
+    per_ms = 20.0
+    watch, t = taut()
+    t = _slackening(watch, t, per_ms, explained * per_ms / MS)
+    for k in range(5):
+        watch.update(t + (k + 1) * MS, 0.2, FLOOR, False, fall_rate=explained * per_ms / MS)
+    assert (watch.verdict == "") is (explained > 1.0), watch.verdict
+
+
+@pytest.mark.parametrize("stays", [0.9, 1.1])
+def test_an_explained_slackening_is_broken_only_if_it_stays_slack_while_taken_up(
+        stays: float) -> None:
+    """A slack cable whose fall was explained is taken up: taut again, it is whole (judged
+    anew once taut a while); slack through the take-up time, it is broken (a cut the
+    drum's paying out hid)."""
+    watch, t = taut()
+    t = _slackening(watch, t, 20.0, 2.2e4)
+    for k in range(round(RULES.takeup_time * stays / MS)):
+        watch.update(t + (k + 1) * MS, 0.2, FLOOR, False, fall_rate=2.2e4)
+    assert (watch.verdict != "") is (stays > 1.0), stays
+    if stays < 1.0:  # taken up: armed again only after the taut time
+        t += RULES.takeup_time
+        watch.update(t, 60.0, FLOOR, False)
+        assert not watch.armed
+        for k in range(round(RULES.taut_time * 1.1 / MS)):
+            watch.update(t + (k + 1) * MS, 60.0, FLOOR, False)
+        assert watch.armed and watch.verdict == ""
+
+
+def test_the_fall_rate_is_the_stiffness_times_the_speed() -> None:
+    """200 kN over 6.7 m, paying out at 0.4 m/s and the payload at 0.25 m/s: 19.4 N a
+    millisecond; taking in counts as standing."""
+    assert cable_fall_rate(2e5, 6.7, 0.4, 0.25) * MS == pytest.approx(2e5 / 6.7 * 0.65e-3)
+    assert cable_fall_rate(2e5, 6.7, -0.4, 0.25) == cable_fall_rate(2e5, 6.7, 0.0, 0.25)
+
+
 def _memory(w: CableWatch) -> str:
     return repr(w.memory())  # repr: a nan equals a nan
 
@@ -125,14 +178,17 @@ def test_the_watches_of_many_cables_judge_as_each_alone(seed: int) -> None:
         paying = rng.random(m) < 0.3
         driven = rng.random(m) < 0.93
         gap = np.where(rng.random(m) < 0.5, math.nan, rng.uniform(0.0005, 0.01, m))
+        fall_rate = np.where(rng.random(m) < 0.5, 0.0, rng.uniform(0.0, 3e4, m))
         expected = []
         for k, i in enumerate(idx.tolist()):
             v = alone[i].update(float(t[i]), float(readings[k]), float(tracked[k]),
                                 bool(paying[k]), bool(driven[k]),
-                                None if math.isnan(gap[k]) else float(gap[k]))
+                                None if math.isnan(gap[k]) else float(gap[k]),
+                                float(fall_rate[k]))
             if v:
                 expected.append((k, v))
-        got = many.update(idx, t[idx].copy(), readings, tracked, paying, driven, gap)
+        got = many.update(idx, t[idx].copy(), readings, tracked, paying, driven, gap,
+                          fall_rate)
         assert got == expected, step
         assert [many.verdict(i) for i in range(n)] == [w.verdict for w in alone], step
         verdicts += len(expected)
