@@ -10,8 +10,7 @@ each a class of its own with its own tests:
   tilts, exit points, length zeros) and the rest alignment;
 - :class:`~coordinator.estimator.PoseEstimator`: the payload's pose;
 - :class:`~coordinator.director.MotionDirector`: the wrench sources and the reference;
-- :class:`~coordinator.allocation.Allocation`: the desired and external wrenches, the QP
-  and the setpoints;
+- :class:`~coordinator.allocation.Allocation`: the wrenches, the QP and the setpoints;
 - :class:`~coordinator.anchorwatch.AnchorWatch`: whether a base moved;
 - :class:`~coordinator.setdown.SetDownPlanner`: where to set the payload down.
 
@@ -181,8 +180,7 @@ class CoordinatorCore:
         """A calibration's bases (:meth:`Placement.place`); ``watch``: the anchor watch
         starts. Returns why not ("" when placed)."""
         problem = self.placement.place(modules, bases, headings, length_offsets)
-        if not problem:
-            self.watching = self.watching or watch
+        self.watching = self.watching or (watch and not problem)
         return problem
 
     def stand_by(self) -> None:
@@ -203,6 +201,8 @@ class CoordinatorCore:
             self.allocation.forget(module_id)
         for module_id in change.left:
             self.watch.forget(module_id)  # judged afresh when it is back
+        if change.ids and self.membership.lost(change):  # a loss mid-move stops the move
+            self.director.stop_for_loss(now)
         out = CycleOutput(joined=change.joined, left=change.left)
         ids = change.ids
         dt = 0.0 if self._last_cycle is None else now - self._last_cycle

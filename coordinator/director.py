@@ -111,6 +111,16 @@ class MotionDirector:
         else:
             self.lift(now)
 
+    def stop_for_loss(self, now: float) -> None:
+        """A member was lost while a goto, a path or the lift ran (a broken cable, a fault, a
+        stall, issue 34): the motion stops along its path at the acceleration limits and the
+        payload holds there, on the cables left, until the operator moves it again. The
+        operator's own motions (amplification, a jog) go on: the operator is at the
+        payload."""
+        if isinstance(self.source, Goto | Path) and \
+                not isinstance(self.source, SetDownMove) and not self.source.done(now):
+            self.switch(Stop(self.current_reference(), self.limits, now), now)
+
     def stop_for_watch(self, now: float) -> None:
         """A module's base moved: stop and hold; the motion stopped is remembered."""
         self._stopped = self.source

@@ -121,6 +121,7 @@ class Membership:
         self.held: dict[str, HeldShare] = {}  # lost members' cables, still carrying
         self.t_min = np.array([m.t_min for m in rig.modules])
         self.t_max = np.array([m.t_max for m in rig.modules])
+        self.headroom = rig.safety.tension_headroom * (self.t_max - self.t_min)
         self.index = {m: i for i, m in enumerate(rig.module_ids)}
         self.floors: dict[str, float] = {}  # raised floors (N): a glided module's as it drives
 
@@ -240,6 +241,12 @@ class Membership:
         self.active = ids
         return change
 
+    def lost(self, change: Change) -> tuple[str, ...]:
+        """Those that left in ``change`` and had not said they would, nor were moved out for
+        their base to drive: lost (a fault, a broken cable, a stall)."""
+        return tuple(i for i in change.left if self.members[i].leaving_t is None and
+                     self.members[i].moving_t is None)
+
     def join(self, module_id: str, now: float) -> None:
         """``module_id`` is a member from ``now``, ramped in from the tension it holds."""
         m = self.members[module_id]
@@ -309,10 +316,11 @@ class Membership:
 
     def bounds(self, ids: Sequence[str], now: float) -> tuple[np.ndarray, np.ndarray]:
         """The members' tension bounds now: ``[Tmin, Tmax]`` (a raised floor of
-        :attr:`floors` for ``Tmin``), narrowed while one ramps in (from the tension it joined
-        at) or out (down to ``Tmin``, once it says it leaves)."""
+        :attr:`floors` for ``Tmin``; ``Tmax`` less the rig's ``tension_headroom``), narrowed
+        while one ramps in (from the tension it joined at) or out (down to ``Tmin``, once it
+        says it leaves)."""
         idx = self.places(tuple(ids))
-        lo, hi = self.t_min[idx], self.t_max[idx]
+        lo, hi = self.t_min[idx], self.ceilings(ids)
         if self.floors:
             for k, module_id in enumerate(ids):
                 lo[k] = min(max(lo[k], self.floors.get(module_id, lo[k])), hi[k])
@@ -336,6 +344,12 @@ class Membership:
                     g = min(max((now - since) / ramp, 0.0), 1.0)
                     hi[k] = min(hi[k], tension + g * (lo[k] - tension))
         return lo, hi
+
+    def ceilings(self, ids: Sequence[str]) -> np.ndarray:
+        """The members' ceilings in the cycle: ``Tmax`` less the rig's ``tension_headroom``
+        of their range."""
+        idx = self.places(tuple(ids))
+        return self.t_max[idx] - self.headroom[idx]
 
     def full_bounds(self, ids: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
         """The members' whole ``[Tmin, Tmax]``, no ramp."""

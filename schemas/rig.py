@@ -213,7 +213,11 @@ class Safety:
     ``ramp_in``. ``frame_timeout``: an agent without hardware frames for this long is in FAULT
     (the VM stalls up to ~0.12 s; the drive's own watchdog has braked it after ``safe_after``).
     ``setpoint_step_max``: the coordinator's largest change between two setpoints of a module
-    (N). ``mocap_timeout``: motion capture older than this falls back to forward kinematics.
+    (N). ``tension_headroom``: the share of each module's range ``[Tmin, Tmax]`` the cycle's
+    setpoints keep under ``Tmax``, for its tension loop's overshoot (a pose error after a
+    cable breaks asks the rest for all they have: past ``Tmax`` by up to 6 % otherwise,
+    issue 34); what the members can carry (the workspace, a set-down) is judged on the whole
+    range. ``mocap_timeout``: motion capture older than this falls back to forward kinematics.
     ``leave_time``: a stopped module lets what is left of its tension down over this long.
     ``follow_error_max`` (N) and ``follow_error_time`` (s): a module whose measured tension
     stays further than that from what it tracks, for longer than that, has an actuator fault
@@ -240,6 +244,7 @@ class Safety:
     ramp_in: float
     frame_timeout: float = 0.5
     setpoint_step_max: float = 15.0
+    tension_headroom: float = 0.1
     mocap_timeout: float = 0.1
     leave_time: float = 0.2
     follow_error_max: float = 80.0

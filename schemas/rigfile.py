@@ -435,6 +435,7 @@ def _read_safety(t: Table, rates: Rates) -> Safety:
         ramp_in=t.quantity("ramp_in", "time", 0.5, lo=0.5),
         frame_timeout=t.quantity("frame_timeout", "time", 0.5, positive=True),
         setpoint_step_max=t.quantity("setpoint_step_max", "force", 15.0, positive=True),
+        tension_headroom=t.quantity("tension_headroom", "ratio", 0.1, lo=0.0, hi=0.5),
         mocap_timeout=t.quantity("mocap_timeout", "time", 0.1, positive=True),
         leave_time=t.quantity("leave_time", "time", 0.2, positive=True),
         follow_error_max=t.quantity("follow_error_max", "force", 80.0, positive=True),

@@ -35,8 +35,9 @@ def ready(rig: Rig, now: float = 0.0) -> CoordinatorCore:
 
 def test_joining_modules_are_ramped_in(paper_rig: Rig) -> None:
     """The ramp's shape and duration: a module that joins at 30 N while its share is far
-    above is held to ``pinned + (t - join) / ramp_in * (Tmax - pinned)`` (the step cap made
-    large so that it does not hide the ramp), and so reaches its share no sooner than that."""
+    above is held to ``pinned + (t - join) / ramp_in * (ceiling - pinned)`` (the ceiling:
+    its ``Tmax`` less the headroom; the step cap made large so that it does not hide the
+    ramp), and so reaches its share no sooner than that."""
     rig = patched(paper_rig, "safety", setpoint_step_max=1e6)
     core = ready(rig)
     low = [dataclasses.replace(s, tension=30.0, tension_cmd=30.0)
@@ -60,16 +61,17 @@ def test_joining_modules_are_ramped_in(paper_rig: Rig) -> None:
     for module_id in rig.module_ids:
         spec = rig.module(module_id)
         assert share[module_id] > 30.0 + 10.0, "the test needs a share well above the pin"
+        top = spec.t_max - rig.safety.tension_headroom * (spec.t_max - spec.t_min)
         for t, tensions in history:
-            envelope = 30.0 + min(t / ramp, 1.0) * (spec.t_max - 30.0)
+            envelope = 30.0 + min(t / ramp, 1.0) * (top - 30.0)
             assert tensions[module_id] <= envelope + 1e-6, (module_id, t)
         # the ramp sets the pace: at the envelope until the share is reached
         reached = next(t for t, tensions in history
                        if tensions[module_id] >= share[module_id] - 0.5)
-        assert reached >= (share[module_id] - 0.5 - 30.0) / (spec.t_max - 30.0) * ramp - 1e-9
+        assert reached >= (share[module_id] - 0.5 - 30.0) / (top - 30.0) * ramp - 1e-9
         # and early on it sits on the envelope: the ramp's shape, not just a bound
         t, tensions = history[9]
-        assert tensions[module_id] == pytest.approx(30.0 + t / ramp * (spec.t_max - 30.0))
+        assert tensions[module_id] == pytest.approx(30.0 + t / ramp * (top - 30.0))
 
 
 def test_too_few_modules_to_carry_the_weight_command_safe(paper_rig: Rig) -> None:
@@ -304,7 +306,8 @@ def test_a_set_down_follows_exactly_when_no_bounded_tensions_carry_the_weight(
     heaviest = float(lp.x[-1])
     assert heaviest > paper_rig.payload.mass
     late = paper_rig.safety.ramp_in * 2  # joined and ramped in: full bounds
-    held_here = patched(paper_rig, "control", hold_position=tuple(POSE))  # Wdes: the weight
+    held_here = patched(patched(paper_rig, "control", hold_position=tuple(POSE)),  # Wdes:
+                        "safety", tension_headroom=0.0)  # the weight; the whole range
     q = paper_rig.qp
     edge = (heaviest * 9.81 + q.residual_abs) / ((1.0 - q.residual_rel) * 9.81)
     for mass, mode in ((0.98 * heaviest, CoordinatorMode.ACTIVE),

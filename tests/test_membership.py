@@ -97,7 +97,10 @@ def test_bounds_ramp_in_from_the_join_tension_and_out_to_the_floor(paper_rig: Ri
     members = ready(paper_rig, tension=100.0)
     ids = members.update(0.0, None).ids
     ramp = paper_rig.safety.ramp_in
-    t_min, t_max = members.full_bounds(ids)
+    t_min, whole = members.full_bounds(ids)
+    t_max = members.ceilings(ids)  # Tmax less its headroom (issue 34)
+    assert t_max == pytest.approx(whole - paper_rig.safety.tension_headroom * (whole - t_min))
+    assert paper_rig.safety.tension_headroom == 0.1
     lo, hi = members.bounds(ids, 0.0)
     assert lo == pytest.approx([100.0] * 4) and hi == pytest.approx([100.0] * 4)
     lo, hi = members.bounds(ids, ramp / 4)
@@ -122,7 +125,7 @@ def test_a_raised_floor_lifts_a_members_bound_never_past_its_ceiling(paper_rig: 
     members = ready(paper_rig)
     ids = members.update(0.0, None).ids
     ramp = paper_rig.safety.ramp_in
-    t_min, t_max = members.full_bounds(ids)
+    t_min, t_max = members.full_bounds(ids)[0], members.ceilings(ids)
     members.floors = {ids[0]: 2.0 * t_min[0], ids[1]: 2.0 * t_max[1]}
     lo, hi = members.bounds(ids, 2 * ramp)
     assert lo[0] == pytest.approx(2.0 * t_min[0]) and lo[1] == pytest.approx(t_max[1])
@@ -212,5 +215,5 @@ def test_a_moving_member_is_ramped_to_its_floor_held_there_and_ramped_back(
     members.end_move("left-up", 10 * ramp)
     assert members.placed(ids) == ids
     _, hi = members.bounds(ids, 10.5 * ramp)
-    t_max = paper_rig.module("left-up").t_max
+    t_max = members.ceilings(("left-up",))[0]
     assert hi[0] == pytest.approx(floor + (t_max - floor) / 2)  # ramped back in

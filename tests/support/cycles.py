@@ -6,7 +6,8 @@ setpoints, its QP's tensions and its pose estimate. :func:`replay` feeds the sam
 a fresh core, the states either one by one (as they arrived) or as one batch of arrays per
 cycle, and returns what it gives. The files in ``tests/data/cycles`` were recorded by the
 core as it was before its states became arrays (``819a42b``, which took them one
-``on_state`` at a time), so a replay checks the array path open loop against it.
+``on_state`` at a time), so a replay checks the array path open loop against it; bridge32's
+again by issue 34's (its detector's false trip in the lift gone).
 
 Regenerate (only where a change of the coordinator's arithmetic is meant):
 ``python -m tests.support.cycles``.
@@ -14,6 +15,7 @@ Regenerate (only where a change of the coordinator's arithmetic is meant):
 
 from __future__ import annotations
 
+import dataclasses
 import gzip
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +27,7 @@ import numpy as np
 from co3mandr.shipped import shipped_rigs
 from schemas.messages import ModuleInfo, ModuleState, SetpointMode
 from schemas.odometry import Odometry
+from schemas.rig import Rig
 from schemas.rigfile import load_rig
 from schemas.rows import StateRows
 
@@ -54,12 +57,20 @@ def _cycle_row(now: float, out: Any) -> list[Any]:
             [] if payload is None else list(payload.quaternion)]
 
 
+def recorded_rig(rig_name: str) -> Rig:
+    """The shipped rig ``rig_name`` as recorded: without the headroom its setpoints keep
+    under ``Tmax`` since issue 34 (the recordings are older)."""
+    rig = load_rig(shipped_rigs()[rig_name])
+    return dataclasses.replace(rig, safety=dataclasses.replace(rig.safety,
+                                                               tension_headroom=0.0))
+
+
 def record(rig_name: str, seconds: float | None = None) -> list[list[Any]]:
     """Run ``rig_name`` in the harness for ``seconds`` and return its core's calls."""
     from co3mandr.bench.harness import Harness
     from coordinator import core as core_module
 
-    rig = load_rig(shipped_rigs()[rig_name])
+    rig = recorded_rig(rig_name)
     events: list[list[Any]] = []
     real = core_module.CoordinatorCore.__init__
 
@@ -139,7 +150,7 @@ def replay(rig_name: str, events: list[list[Any]], batched: bool) -> list[Cycle]
     (``batched``) or one by one. Returns each cycle's outputs."""
     from coordinator.core import CoordinatorCore
 
-    core = CoordinatorCore(load_rig(shipped_rigs()[rig_name]), epoch=1)
+    core = CoordinatorCore(recorded_rig(rig_name), epoch=1)
     out: list[Cycle] = []
     pending: list[ModuleState] = []
     pending_t = 0.0
