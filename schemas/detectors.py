@@ -34,11 +34,13 @@ class CableRules:
     nears its exit point, loses tension at its stiffness times that speed; a tension loop
     that overshoots a setpoint falling to the floor slackens its cable so, issue 34). A
     cable that goes slack otherwise (slowly, so explained, or between samples further apart
-    than ``snap_time``, which cannot tell a snap from a cable going slack slowly), and one
+    than ``snap_time``, which cannot tell a snap from a cable going slack slowly), one
     driven again after a stretch in which it was not (SAFE, or its agent stalled: the others
-    may have moved the payload), is taken up: it is broken only if it stays slack, tracked at
-    the floor, for ``takeup_time`` s (a slack, whole cable is taken up at the take-up speed
-    well within it)."""
+    may have moved the payload), and one that carried and is slack again before it is armed
+    anew (cut within ``taut_time`` of a dip under its floor), is taken up: it is broken only
+    if it stays slack, tracked at the floor, for ``takeup_time`` s (a slack, whole cable is
+    taken up at the take-up speed well within it). A cable that never carried since it was
+    taken up anew (a join, a fault reset) is not judged: its slack may be long."""
 
     slack: float = 3.0
     drop: float = 20.0
@@ -68,6 +70,7 @@ class CableWatch:
         self._bad_samples = 0  # samples since then, that one included
         self._held = False  # samples since the last judged one were of a cable not driven
         self._takeup_since: float | None = None  # slack since, being taken up
+        self._carried = False  # it was armed once since it was taken up anew
         self.verdict = ""  # the fault once it is broken ("" until then)
 
     @property
@@ -78,9 +81,9 @@ class CableWatch:
 
     def memory(self) -> tuple[object, ...]:
         """What it remembers between samples: the last sample, since when the cable has been
-        taut, bad, held slack, and the verdict."""
+        taut, bad, held slack, being taken up, whether it carried, and the verdict."""
         return (self._before, self._taut_since, self._bad_since, self._bad_samples, self._held,
-                self._takeup_since, self.verdict)
+                self._takeup_since, self._carried, self.verdict)
 
     def still_slack(self, tension: float) -> str:
         """Why a broken cable's fault may not be reset now ("" if it may): it still reads
@@ -93,13 +96,13 @@ class CableWatch:
         """Forget everything (a fault reset, a new process): judged anew once taut again."""
         self._before, self._taut_since, self._bad_since, self.verdict = None, None, None, ""
         self._bad_samples = 0
-        self._held, self._takeup_since = False, None
+        self._held, self._takeup_since, self._carried = False, None, False
 
     def rearm(self) -> None:
         """The cable is to be taken up anew (a fresh start of tracking): armed again only
         after it has carried the floor for ``taut_time``; a verdict stays."""
         self._taut_since, self._bad_since, self._takeup_since = None, None, None
-        self._bad_samples = 0
+        self._bad_samples, self._carried = 0, False
 
     def update(self, t: float, tension: float, tracked: float, paying_out: bool,
                driven: bool = True, gap: float | None = None, fall_rate: float = 0.0) -> str:
@@ -120,15 +123,19 @@ class CableWatch:
         before, self._before = self._before, (t, tension)
         if self.verdict or not math.isfinite(tension):
             return self.verdict
-        if not self.armed:
+        slack = floor > 0.0 and tracked >= floor and tension < min(r.slack, 0.1 * floor)
+        armed = self.armed
+        if not armed:
             if tension >= floor:
                 self._taut_since = t if self._taut_since is None else self._taut_since
             else:
                 self._taut_since = None
             self._bad_since, self._bad_samples = None, 0
-            return ""
-        slack = floor > 0.0 and tracked >= floor and tension < min(r.slack, 0.1 * floor)
-        if held and slack:
+            # not judged, unless it carried before and is slack again: being taken up
+            if not self._carried or (not slack and self._takeup_since is None):
+                return ""
+        self._carried = True
+        if slack and (held or (not armed and self._takeup_since is None)):
             self._takeup_since = t
         if self._takeup_since is not None:  # slack, being taken up
             if tension >= 0.5 * floor:
@@ -178,6 +185,7 @@ class CableWatches:
         self._before_t = np.full(n, math.nan)  # its last sample, newer than its watch's
         self._before_tension = np.full(n, math.nan)  # where _stale
         self._stale = np.zeros(n, dtype=bool)
+        self._carried = np.zeros(n, dtype=bool)  # armed in a quiet sample, newer than its watch's
         self.together = 0  # samples taken together, over arrays
         self._slack_below = np.minimum(rules.slack, 0.1 * self.floor)
 
@@ -188,6 +196,8 @@ class CableWatches:
         if self._stale[i]:
             w._before = (float(self._before_t[i]), float(self._before_tension[i]))
             self._stale[i] = False
+        if self._carried[i]:
+            w._carried, self._carried[i] = True, False
         self._quiet[i] = False
         return w
 
@@ -220,6 +230,7 @@ class CableWatches:
             places = idx[quiet]
             self._before_t[places], self._before_tension[places] = t[quiet], tension[quiet]
             self._stale[places] = True
+            self._carried[places] |= armed[quiet]
         out = []
         for k in np.flatnonzero(~quiet).tolist():
             i = int(idx[k])

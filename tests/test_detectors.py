@@ -135,6 +135,35 @@ def test_an_explained_slackening_is_broken_only_if_it_stays_slack_while_taken_up
         assert watch.armed and watch.verdict == ""
 
 
+def test_a_cut_before_the_cable_is_armed_anew_is_caught_by_the_take_up() -> None:
+    """A cable that carried, went slack a moment (a tension loop's overshoot) and is cut
+    within the taut time of being taken up is not armed, but it carried: slack through the
+    take-up time, it is broken (bridge32's lift, issue 34: such a cut went unseen while the
+    drum reeled in at 1 m/s); one that never carried since it was taken up anew is not
+    judged, however long its slack."""
+    watch, t = taut()
+    t = _slackening(watch, t, 20.0, 2.2e4)  # explained: taken up
+    watch.update(t + MS, 60.0, FLOOR, False)  # taken up: armed anew
+    t += 2 * MS
+    assert not watch.armed and watch.verdict == ""
+    for k in range(round(0.5 * RULES.taut_time / MS)):
+        watch.update(t + k * MS, 100.0, FLOOR, False)
+    t += RULES.taut_time / 2
+    assert not watch.armed
+    for k in range(round(RULES.takeup_time * 0.9 / MS)):
+        watch.update(t + k * MS, 0.2, FLOOR, False)
+    assert watch.verdict == ""
+    for k in range(round(RULES.takeup_time * 0.2 / MS)):
+        watch.update(t + RULES.takeup_time * 0.9 + k * MS, 0.2, FLOOR, False)
+    assert watch.verdict.startswith("cable: broken"), watch.verdict
+    fresh = CableWatch(RULES, FLOOR)
+    for k in range(2000):  # 2 s of slack while taken up for the first time
+        fresh.update((k + 1) * MS, 0.2, FLOOR, False)
+    assert fresh.verdict == ""
+    watch.rearm()  # rejoined: taken up anew, not judged until it carried again
+    assert not watch._carried
+
+
 def test_the_fall_rate_is_the_stiffness_times_the_speed() -> None:
     """200 kN over 6.7 m, paying out at 0.4 m/s and the payload at 0.25 m/s: 19.4 N a
     millisecond; taking in counts as standing."""
