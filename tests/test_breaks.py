@@ -81,3 +81,31 @@ def test_ten_breaks_on_the_paper_rig_drop_nothing(paper_rig: Rig, tmp_path: Path
     # the same seed, the same breaks
     again = campaign(2, 0, [paper_rig])
     assert again == breaks[:2]
+
+
+@pytest.mark.slow
+def test_bridge32_follows_its_path_with_no_false_trip() -> None:
+    """Fault-free, at full speed with the sim's noise: no module of the 32-module bridge goes
+    FAULT, and the coordinator takes none out, along the campaign's square path (issue 34:
+    the campaign's path and amplification took 25 members out before this, a tension loop
+    overshooting to slack judged a snap)."""
+    import copy
+
+    from co3mandr.experiments.breaks import phases
+    from co3mandr.shipped import rig_path
+    from schemas.messages import ModuleMode
+    from schemas.rigfile import load_rig
+
+    rig = load_rig(rig_path("bridge32"))
+    path = phases(rig, 0)["path"]
+    h = copy.deepcopy(path.harness)
+    path.start(h)
+    members = set(h.coordinator.membership.active)
+    assert len(members) == 32
+    slack = 0
+    for _ in range(round(path.duration / h.dt)):
+        h.step()
+        slack += int(min(h.world.tensions) < rig.safety.cable.slack)
+    assert set(h.coordinator.membership.active) == members, h.coordinator.status(h.t).out
+    assert all(a.mode is not ModuleMode.FAULT for a in h.agents.values())
+    assert slack > 0, "the path still drives some cable slack a moment: the test's point"
