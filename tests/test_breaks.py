@@ -78,9 +78,11 @@ def test_ten_breaks_on_the_paper_rig_drop_nothing(paper_rig: Rig, tmp_path: Path
     assert written["breaks"][0]["module"] == breaks[0].module
     assert (tmp_path / "breaks" / "breaks.png").stat().st_size > 0
     assert "IPAnema" in (tmp_path / "breaks" / "report.md").read_text()
-    # the same seed, the same breaks
+    # the same seed, the same breaks; in a process per rig too
     again = campaign(2, 0, [paper_rig])
     assert again == breaks[:2]
+    twice = [paper_rig, paper_rig]
+    assert campaign(2, 0, twice, workers=2) == campaign(2, 0, twice)
 
 
 @pytest.mark.slow

@@ -42,6 +42,9 @@ def register(sub: SubParsers) -> None:
                             help="breaks: how many (default 200)")
     experiment.add_argument("--seed", type=int, default=0, metavar="S",
                             help="breaks: the campaign's seed (default 0)")
+    experiment.add_argument("--workers", type=int, default=1, metavar="W",
+                            help="breaks: processes, one rig each (default 1; the same "
+                                 "breaks either way)")
 
 
 def _out(args: argparse.Namespace) -> Path:
@@ -120,8 +123,10 @@ def _breaks(args: argparse.Namespace) -> int:
 
     if args.count < 1:
         raise CliError(f"--count must be at least 1, got {args.count}")
+    if args.workers < 1:
+        raise CliError(f"--workers must be at least 1, got {args.workers}")
     out = _out(args)
-    experiment = Breaks(args.count, args.seed)
+    experiment = Breaks(args.count, args.seed, args.workers)
     with Progress() as bar:
         task = bar.add_task(f"breaks ({args.count})", total=1.0)
         try:

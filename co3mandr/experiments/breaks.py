@@ -231,10 +231,16 @@ def _recovered(ok: Sequence[bool], dwell: int, dt: float) -> float | None:
     return None
 
 
+Draw = tuple[str, float, float, int]
+"""One break drawn: its phase, the member picked (in [0, 1)), when (a share of the phase's
+duration, in [0.05, 1)), and the seed of the sim's noise."""
+
+
 def campaign(count: int = 200, seed: int = 0, rigs: Sequence[Rig] | None = None,
-             progress: Progress = nothing) -> list[Break]:
+             progress: Progress = nothing, workers: int = 1) -> list[Break]:
     """``count`` seeded breaks over ``rigs`` (default the shipped :data:`RIGS`, shared by
-    :data:`SHARES`), the phases and the members in turn drawn at random."""
+    :data:`SHARES`), the phases and the members in turn drawn at random; each rig's in a
+    process of its own where ``workers`` > 1 (the same breaks: all are drawn first)."""
     from co3mandr.shipped import rig_path
 
     chosen = list(rigs) if rigs is not None else [load_rig(rig_path(n)) for n in RIGS]
@@ -242,18 +248,38 @@ def campaign(count: int = 200, seed: int = 0, rigs: Sequence[Rig] | None = None,
     counts = np.floor(weights / weights.sum() * count).astype(int)
     counts[0] += count - int(counts.sum())
     rng = np.random.default_rng([seed, 34])
-    out: list[Break] = []
-    for rig, n in zip(chosen, counts.tolist(), strict=True):
-        if n == 0:
-            continue
-        snapshots = phases(rig, seed)
-        reach = Reach(rig)
-        for k in range(n):
-            name = PHASES[k % len(PHASES)]
-            phase = snapshots[name]
-            pick, after = float(rng.uniform()), float(rng.uniform(0.05, 1.0) * phase.duration)
-            out.append(one_break(phase, name, pick, after, int(rng.integers(1 << 31)), reach))
-            progress(len(out) / count)
+    draws = [[(PHASES[k % len(PHASES)], float(rng.uniform()), float(rng.uniform(0.05, 1.0)),
+               int(rng.integers(1 << 31))) for k in range(n)] for n in counts.tolist()]
+    jobs = [(rig, d) for rig, d in zip(chosen, draws, strict=True) if d]
+    if workers <= 1:
+        out: list[Break] = []
+        for rig, d in jobs:
+            out += rig_breaks(rig, d, seed, functools.partial(_progress, progress, len(out),
+                                                              count))
+        return out
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(min(workers, len(jobs))) as pool:
+        parts = list(pool.map(rig_breaks, *zip(*jobs, strict=True), [seed] * len(jobs)))
+    progress(1.0)
+    return [b for part in parts for b in part]
+
+
+def _progress(progress: Progress, before: int, count: int, k: int) -> None:
+    progress((before + k) / count)
+
+
+def rig_breaks(rig: Rig, draws: Sequence[Draw], seed: int,
+               done: Callable[[int], None] = lambda k: None) -> list[Break]:
+    """The breaks ``draws`` on ``rig`` (its phases' snapshots made once; ``done`` told how
+    many so far)."""
+    snapshots = phases(rig, seed)
+    reach = Reach(rig)
+    out = []
+    for name, pick, share, noise in draws:
+        phase = snapshots[name]
+        out.append(one_break(phase, name, pick, share * phase.duration, noise, reach))
+        done(len(out))
     return out
 
 
@@ -307,13 +333,14 @@ class Breaks(Experiment):
     note = ("not the paper's: the fault-tolerant controller's campaign of 208 simulated breaks "
             "on IPAnema 2 (Tachia/cdpr-fault-tolerant)")
 
-    def __init__(self, count: int = 200, seed: int = 0) -> None:
-        self.count, self.seed = count, seed
+    def __init__(self, count: int = 200, seed: int = 0, workers: int = 1) -> None:
+        self.count, self.seed, self.workers = count, seed, workers
 
     def run(self, rig: Rig | None, progress: Progress = nothing, live: bool = False,
             work: Any = None) -> Result:
         """The campaign on ``rig`` alone, or (None) over the shipped :data:`RIGS`."""
-        breaks = campaign(self.count, self.seed, None if rig is None else [rig], progress)
+        breaks = campaign(self.count, self.seed, None if rig is None else [rig], progress,
+                          self.workers)
         return Result(self.name, "+".join(RIGS) if rig is None else rig.name, False,
                       figures(breaks),
                       {"breaks": [asdict(b) for b in breaks]},
