@@ -28,7 +28,7 @@ from agents.controller import (
 from agents.crew import Stillness
 from agents.hardware import Command, Frame
 from agents.modes import AGENT, DRIVEN, Action, Event
-from schemas.detectors import CableWatch, cable_fall_rate
+from schemas.detectors import CableWatch, LoadCellWatch, cable_fall_rate
 from schemas.messages import (
     LEAVING,
     ModuleInfo,
@@ -128,6 +128,12 @@ class AgentCore:
         # no load cell: the tension from the motor's current
         self._from_current = (TensionFromCurrent(spec.drive)
                               if spec.tension_source == "current" else None)
+        # with one: the load cell checked against the motor's current (issue 34)
+        self._current_check: TensionFromCurrent | None = None
+        self.load_cell: LoadCellWatch | None = None
+        if self._from_current is None:
+            self._current_check = TensionFromCurrent(spec.drive)
+            self.load_cell = LoadCellWatch(rig.safety.load_cell, spec.drive.friction_coulomb)
         self.cable = CableWatch(rig.safety.cable, spec.t_min)
         self.mode = ModuleMode.STANDBY
         self.faults: list[str] = []
@@ -324,6 +330,8 @@ class AgentCore:
         elif edge.action is Action.CLEAR:
             self.faults.clear()
             self.cable.clear()
+            if self.load_cell is not None:
+                self.load_cell.clear()
             self._off_since = None
 
     # ------------------------------------------------------------------ the loop
@@ -372,6 +380,12 @@ class AgentCore:
                                       cable_speed, self.rig.control.max_speed))
         if verdict:
             self.fault(verdict)
+        if self.load_cell is not None and self._current_check is not None:
+            from_current = self._current_check.update(frame.current, cable_speed, dt)
+            verdict = self.load_cell.update(frame.t, frame.load_cell, tension, from_current,
+                                            driven)
+            if verdict:
+                self.fault(verdict)
         if self.faults:  # a fault the detectors found locks this very step
             self._enter(Event.FAULT)
         if self._frame is None:  # the first frame

@@ -50,6 +50,72 @@ class CableRules:
     takeup_time: float = 0.5
 
 
+@dataclass(frozen=True, slots=True)
+class LoadCellRules:
+    """When a module's load cell counts as wrong (``[safety]``: ``load_cell_disagree``,
+    ``load_cell_average_time``, ``load_cell_disagree_time``, ``load_cell_stuck_time``),
+    against the tension the motor's current gives (the drum's balance, off by up to the
+    drive's Coulomb friction inside its stiction band): more than ``disagree`` N beyond that
+    friction, on average over ``average_time`` s, for ``disagree_time`` s (a drifting
+    amplifier, a gauge coming unglued, a drum slipping on its gear: the motor pulls, the
+    cable does not); or stuck: the very same reading for ``stuck_time`` s while the current's
+    tension moved by more than that (a live gauge's noise never repeats so long)."""
+
+    disagree: float = 15.0
+    average_time: float = 0.1
+    disagree_time: float = 0.2
+    stuck_time: float = 0.05
+
+
+class LoadCellWatch:
+    """The load-cell detector of one module whose drive's Coulomb friction is ``friction``
+    N at the cable (:class:`LoadCellRules`), judged only while the cable is driven (the brake
+    off: a braked drum's current says nothing of its cable)."""
+
+    def __init__(self, rules: LoadCellRules, friction: float) -> None:
+        self.rules = rules
+        self.bound = friction + rules.disagree  # N: a disagreement beyond it is a fault
+        self.clear()
+
+    def clear(self) -> None:
+        """Forget everything (a fault reset, a new process)."""
+        self._t: float | None = None
+        self._mean = 0.0  # the disagreement, averaged
+        self._off_since: float | None = None
+        self._reading: float | None = None  # the reading, and since when it is the same
+        self._same_since = 0.0
+        self._current_then = 0.0  # the current's tension when the reading stopped changing
+        self.verdict = ""
+
+    def update(self, t: float, reading: float, tension: float, from_current: float,
+               driven: bool) -> str:
+        """One sample: the time (s, the module's clock), the load cell's raw ``reading``, the
+        tension it gives, the tension the motor's current gives, and whether the cable is
+        driven. Returns the verdict ("" while the load cell is not judged wrong)."""
+        r = self.rules
+        if self.verdict or not driven or not math.isfinite(tension + from_current):
+            self._t, self._off_since, self._reading = None, None, None
+            return self.verdict
+        dt = 0.0 if self._t is None else t - self._t
+        self._t = t
+        a = min(max(dt, 0.0) / r.average_time, 1.0)
+        self._mean += a * (tension - from_current - self._mean)
+        if abs(self._mean) <= self.bound:
+            self._off_since = None
+        elif self._off_since is None:
+            self._off_since = t
+        elif t - self._off_since >= r.disagree_time:
+            self.verdict = (f"sensor: load cell reads {tension:.0f} N, the motor's current "
+                            f"gives {from_current:.0f} N")
+        if reading != self._reading:
+            self._reading, self._same_since, self._current_then = reading, t, from_current
+        elif t - self._same_since >= r.stuck_time and \
+                abs(from_current - self._current_then) > self.bound:
+            self.verdict = (f"sensor: load cell stuck at {tension:.0f} N, the motor's current "
+                            f"gives {from_current:.0f} N")
+        return self.verdict
+
+
 def cable_fall_rate(ea: float, length: float, paying_out: float, approach: float) -> float:
     """The fastest a whole cable's tension falls from its own motion (N/s): its axial
     stiffness (``ea`` N over its ``length`` m) times the speed its drum pays it out at (m/s,

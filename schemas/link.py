@@ -272,7 +272,7 @@ class SimDisturbance(Message):
 
 
 class FaultKind(StrEnum):
-    """A fault the sim can inject into one module: into the world (the first four and
+    """A fault the sim can inject into one module: into the world (the first six and
     ``anchor-shift``), or into the module's emulated CAN bus and drive (``can-*``,
     ``drive-fault``; a module without an emulated drive refuses them)."""
 
@@ -280,6 +280,8 @@ class FaultKind(StrEnum):
     DROP_SENSOR = "drop-sensor"
     STICK_MOTOR = "stick-motor"
     FREEZE_SENSORS = "freeze-sensors"
+    STICK_LOAD_CELL = "stick-load-cell"  # its load cell reads what it read then (issue 34)
+    DRIFT_LOAD_CELL = "drift-load-cell"  # its load cell runs off at ``rate`` N/s
     CAN_SILENT = "can-silent"  # the drive hears and answers nothing (its CAN cable pulled)
     CAN_LATE = "can-late"  # the drive's replies arrive late (CAN_LATE_S)
     CAN_FOREIGN = "can-foreign"  # a node of another id talks on the bus
@@ -306,3 +308,4 @@ class SimFault(Message):
     offset: tuple[float, ...] = spec(vector(3, lo=-1.0, hi=1.0), default=(0.0, 0.0, 0.0))
     tilt: tuple[float, ...] = spec(vector(2, lo=-0.2, hi=0.2), default=(0.0, 0.0))
     over: float = spec(f64(0.0, 3600.0), default=0.0)
+    rate: float = spec(f64(-1e4, 1e4), default=0.0)  # drift-load-cell: N/s (0: none)

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from schemas.catenary import Cable
-from schemas.detectors import CableRules
+from schemas.detectors import CableRules, LoadCellRules
 from schemas.frames import base_rotation, exit_point
 from schemas.units import GRAVITY
 
@@ -223,7 +223,9 @@ class Safety:
     stays further than that from what it tracks, for longer than that, has an actuator fault
     (a jammed drum, a dead drive). ``cable``: the broken-cable detector's thresholds (the
     table's ``cable_*``, :class:`schemas.detectors.CableRules`), one detector for the agent
-    and the coordinator. ``anchor_watch``: the coordinator holds the payload for a module
+    and the coordinator. ``load_cell``: the agent's check of its load cell against its
+    motor's current (``load_cell_*``, :class:`schemas.detectors.LoadCellRules`).
+    ``anchor_watch``: the coordinator holds the payload for a module
     whose base moves, and re-estimates it (:mod:`coordinator.anchorwatch`); for a rig whose
     base poses are known to millimetres (``co3mandr calibrate`` turns it on in the rig file it
     writes): against a tape measure's, every module would seem to have moved.
@@ -250,6 +252,7 @@ class Safety:
     follow_error_max: float = 80.0
     follow_error_time: float = 0.3
     cable: CableRules = field(default_factory=CableRules)
+    load_cell: LoadCellRules = field(default_factory=LoadCellRules)
     anchor_watch: bool = False
     align_at_rest: bool = True
     sag: float | None = None

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from schemas.detectors import CableRules
+from schemas.detectors import CableRules, LoadCellRules
 from schemas.errors import RigError
 from schemas.fields import ID_PATTERN
 from schemas.frames import base_rotation, exit_point, rpy_to_matrix
@@ -454,6 +454,13 @@ def _read_safety(t: Table, rates: Rates) -> Safety:
             snap_time=t.quantity("cable_snap_time", "time", 0.003, positive=True),
             confirm_time=t.quantity("cable_confirm_time", "time", 0.002, lo=0.0),
             takeup_time=t.quantity("cable_takeup_time", "time", 0.5, positive=True)),
+        # the motor's current gives the tension within its Coulomb friction (10 N on the
+        # paper rig's drives: 0.1 s averages within 9.9 N in holds, paths and amplification)
+        load_cell=LoadCellRules(
+            disagree=t.quantity("load_cell_disagree", "force", 15.0, positive=True),
+            average_time=t.quantity("load_cell_average_time", "time", 0.1, positive=True),
+            disagree_time=t.quantity("load_cell_disagree_time", "time", 0.2, lo=0.0),
+            stuck_time=t.quantity("load_cell_stuck_time", "time", 0.05, positive=True)),
     )
     if s.safe_after <= s.hold_after:
         raise t.error("safe_after", f"must be longer than hold_after ({s.hold_after} s)")

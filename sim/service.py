@@ -488,6 +488,10 @@ class SimProcess(Service):
                 w.stick_motor(fault.module, fault.on)
             case FaultKind.FREEZE_SENSORS:
                 w.freeze_sensors(fault.module, fault.on)
+            case FaultKind.STICK_LOAD_CELL:
+                w.stick_load_cell(fault.module, fault.on)
+            case FaultKind.DRIFT_LOAD_CELL:
+                w.drift_load_cell(fault.module, fault.rate if fault.on else 0.0)
             case FaultKind.ANCHOR_SHIFT:
                 if fault.on:
                     w.shift_base(fault.module, fault.offset, fault.tilt,  # type: ignore[arg-type]

@@ -246,6 +246,8 @@ class World:
         self.cut = np.zeros(n, dtype=bool)  # injected fault: the cable is cut
         self.dropped = np.zeros(n, dtype=bool)  # injected fault: the load cell reads NaN
         self.jammed = np.zeros(n, dtype=bool)  # injected fault: the drum does not turn
+        # injected faults of load cells, by place: (stuck at, or None; drift N/s; since)
+        self._load_cell_faults: dict[int, tuple[float | None, float, float]] = {}
         self.tensions = np.zeros(n)
         self._cable_mass = self.mass / max(n, 1)  # the mass each cable's damping acts on
         self._damping_factor = 2.0 * rig.sim.cable_damping_ratio * math.sqrt(self._cable_mass)
@@ -414,6 +416,23 @@ class World:
         the drive does not know)."""
         self.jammed[self.index(module_id)] = stuck
 
+    def stick_load_cell(self, module_id: str, stuck: bool = True) -> None:
+        """Injected fault: the module's load cell reads, from now on, what it reads now."""
+        i = self.index(module_id)
+        if stuck:
+            self._load_cell_faults[i] = (self.read(module_id).load_cell, 0.0, self.t)
+        else:
+            self._load_cell_faults.pop(i, None)
+
+    def drift_load_cell(self, module_id: str, rate: float) -> None:
+        """Injected fault: the module's load cell runs off from now at ``rate`` N/s (an
+        amplifier's drift, a strain gauge coming unglued); 0 clears it."""
+        i = self.index(module_id)
+        if rate:
+            self._load_cell_faults[i] = (None, rate, self.t)
+        else:
+            self._load_cell_faults.pop(i, None)
+
     def freeze_sensors(self, module_id: str, frozen: bool = True) -> None:
         """Injected fault: the module's readings stop changing."""
         i = self.index(module_id)
@@ -533,6 +552,10 @@ class World:
                 drum_angle=round((s - p.length_zero) / radius / drum_step) * drum_step,
                 drum_speed=speed / radius, current=current,
                 imu_accel=(g[0] + ge[0], g[1] + ge[1], g[2] + ge[2]), command_seq=seq))
+        for i, (stuck, rate, since) in self._load_cell_faults.items():
+            r = readings[i]
+            value = stuck if stuck is not None else r.load_cell + rate * (self.t - since)
+            readings[i] = dataclasses.replace(r, load_cell=value)
         self._readings = readings
         self._sampled_t = self.t
 

@@ -18,15 +18,21 @@ from agents.controller import (
 from agents.core import LOADED_MARGIN, AgentCore, Frame, unit_vector
 from schemas.messages import ModuleMode, SetpointMode, TensionSetpoint
 from schemas.rig import Rig
+from schemas.rigfile import load_rig
+from tests.support.rigs import PAPER_RIG, held_current
 
 DT = 1e-3
 EPOCH = 1_765_670_400_000  # a coordinator's epoch: its start in ms
 SEQ = itertools.count(1000)  # the setpoints' seq, strictly increasing as a coordinator's
 
 
+PAPER = load_rig(PAPER_RIG)
+
+
 def frame(t: float, tension: float = 30.0) -> Frame:
+    """A still drum's frame, its current the one that holds ``tension``."""
     return Frame(load_cell=tension, yaw=math.pi, pitch=-0.6, drum_angle=40.0, drum_speed=0.0,
-                 current=1.0, t=t)
+                 current=held_current(PAPER, tension), t=t)
 
 
 def setpoint(tension: float, seq: int = 1, epoch: int = EPOCH,

@@ -22,10 +22,14 @@ from schemas.link import FaultKind, SimFault
 from schemas.messages import CoordinatorMode, ModuleMode, TensionSetpoint
 from schemas.rig import Rig
 from tests.support.commands import until
+from tests.support.rigs import held_current
 from tests.support.running import RunningRig, SharedRig
 
 TAUT = 250  # tension-loop steps (0.25 s at 1 kHz): past the default cable_taut_time, 0.2 s
 TAUT_STATES = 125  # states at 500 Hz: the same time
+
+
+NOISE = (0.0, 0.02, -0.01)  # N: a live load cell's reading never repeats for long
 
 
 def active_core(rig: Rig) -> AgentCore:
@@ -39,7 +43,8 @@ def step(core: AgentCore, tension: float, k: int, wanted: float = 100.0,
     """One tension-loop step at 1 kHz, with a setpoint (the drum reels in: negative speed)."""
     t = k * 0.001
     core.on_setpoint(TensionSetpoint(id=core.spec.id, seq=k + 1, epoch=1, tension=wanted), t)
-    core.update(Frame(tension, 0.0, 0.5, 10.0, drum_speed, 1.0, t), t)
+    core.update(Frame(tension, 0.0, 0.5, 10.0, drum_speed, held_current(core.rig, tension), t),
+                t)
 
 
 def test_the_agent_catches_a_cut_cable_within_its_confirm_time(paper_rig: Rig) -> None:
@@ -73,7 +78,7 @@ def test_a_cable_cut_while_its_module_was_safe_is_caught_when_it_resumes(
     k0 = round(stale / 0.001) + 1
     takeup = round(paper_rig.safety.cable.takeup_time / 0.001)
     for k in range(takeup):  # the setpoints flow again: ACTIVE, reeling the cable in
-        step(core, 0.3, k0 + k, drum_speed=-5.0)
+        step(core, 0.3 + NOISE[k % 3], k0 + k, drum_speed=-5.0)
     assert core.mode is ModuleMode.ACTIVE, core.faults  # slack, perhaps still taken up
     step(core, 0.2, k0 + takeup, drum_speed=-5.0)
     assert core.mode is ModuleMode.FAULT and core.faults[0].startswith("cable: broken")
@@ -90,7 +95,8 @@ def test_a_cable_gone_slack_while_safe_is_taken_up_not_faulted(paper_rig: Rig) -
     assert core.mode is ModuleMode.SAFE
     k0 = round(stale / 0.001) + 1
     for k in range(100):  # 0.1 s of take-up, then taut again
-        step(core, 0.2 if k < 80 else 60.0, k0 + k, drum_speed=-5.0 if k < 80 else 0.0)
+        step(core, 0.2 + NOISE[k % 3] if k < 80 else 60.0, k0 + k,
+             drum_speed=-5.0 if k < 80 else 0.0)
     for k in range(100, 1000):
         step(core, 100.0, k0 + k)
     assert core.mode is ModuleMode.ACTIVE and not core.faults

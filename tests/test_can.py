@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import itertools
 import json
+import math
 import struct
 import threading
 import time
@@ -260,6 +261,8 @@ def periods(driver: MitDriver | OdriveDriver, emulated: EmulatedBus, world: Worl
 
 class _NoBuses:
     """Just enough of a SimProcess for its inject: a world, no emulated buses."""
+
+    _inject_world = SimProcess._inject_world
 
     def __init__(self, rig: Rig) -> None:
         self.world = World(rig, seed=1)
@@ -618,3 +621,32 @@ def test_the_odrive_messages_of_every_period_are_packed_as_the_database_says(
         odrive.encode(1, odrive.Command.SET_INPUT_TORQUE, firmware, Input_Torque=1e40)
     with pytest.raises(ValueError, match="needs 8 bytes"):
         odrive.decode(odrive.frame_id(1, odrive.Command.GET_IQ), bytes(3), firmware)
+
+
+def test_a_load_cell_fault_over_the_wire_reaches_the_world(paper_rig: Rig) -> None:
+    """Issue 34's load-cell faults as the sim process takes them (``SimFault``): stuck, the
+    reading stays what it was while the tension changes; drifting at ``rate``, it runs off
+    by ``rate`` per second; cleared (``on`` False), it reads the tension again."""
+    sim = _NoBuses(paper_rig)
+    world = sim.world
+    SimProcess.inject(sim, SimFault(module="left-up",  # type: ignore[arg-type]
+                                    fault=FaultKind.STICK_LOAD_CELL))
+    stuck = world.read("left-up").load_cell
+    world.step(0.01)
+    world.tensions[0] += 50.0
+    world._sampled_t = math.nan  # sampled anew
+    assert world.read("left-up").load_cell == stuck
+    SimProcess.inject(sim, SimFault(module="left-up",  # type: ignore[arg-type]
+                                    fault=FaultKind.DRIFT_LOAD_CELL, rate=100.0))
+    world._sampled_t = math.nan
+    before = world.read("left-up").load_cell - 0.0
+    world.t += 0.5
+    world._sampled_t = math.nan
+    assert world.read("left-up").load_cell == pytest.approx(before + 50.0, abs=3.0)
+    SimProcess.inject(sim, SimFault(module="left-up",  # type: ignore[arg-type]
+                                    fault=FaultKind.DRIFT_LOAD_CELL, on=False))
+    world._sampled_t = math.nan
+    assert world.read("left-up").load_cell == pytest.approx(
+        paper_rig.sim.load_cell_scale * world.tensions[0] + paper_rig.sim.load_cell_bias,
+        abs=3.0)
+    assert sim.invalid == []

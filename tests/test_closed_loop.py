@@ -180,3 +180,37 @@ def test_a_sensor_dropout_or_a_jammed_drum_faults_that_module_only(paper_rig: Ri
     others = [m for m in paper_rig.module_ids if m != "right-low"]
     assert all(h.agents[m].mode is ModuleMode.ACTIVE for m in others)
     assert h.coordinator.mode is CoordinatorMode.ACTIVE
+
+
+@pytest.mark.parametrize("fault", ["drift", "stuck"])
+def test_a_drifting_or_stuck_load_cell_faults_that_module_and_the_payload_holds(
+        paper_rig: Rig, lifted: Harness, fault: str) -> None:
+    """Issue 34's load cell, against the motor's current: one running off at 50 N/s is
+    judged once its 0.1 s average is past the drive's friction plus 15 N for 0.2 s
+    (25 N / 50 N/s + 0.1 s + 0.2 s: within 1.2 s with the lag), and one stuck once the
+    module's tension moves (a goto); that module only goes FAULT, named for its load cell,
+    the coordinator takes it out, and the three left hold the payload within 3 cm."""
+    h = copy.deepcopy(lifted)  # lifted once for the module: 6 s of simulated time
+    start = h.world.position.copy()
+    if fault == "drift":
+        h.world.drift_load_cell("right-low", 50.0)
+    else:
+        h.world.stick_load_cell("right-low")
+        h.coordinator.director.move_to((0.2, 0.0, 1.2), h.t, speed=0.2)
+    t0, found, worst = h.t, None, 0.0
+    for _ in range(2500):
+        h.step()
+        if found is None and h.agents["right-low"].mode is ModuleMode.FAULT:
+            found = h.t - t0
+        if fault == "drift":
+            worst = max(worst, float(np.linalg.norm(h.world.position - start)))
+    agent = h.agents["right-low"]
+    assert found is not None and agent.faults[0].startswith("sensor: load cell"), agent.faults
+    assert ("stuck" in agent.faults[0]) is (fault == "stuck"), agent.faults
+    if fault == "drift":
+        assert found < 1.2, found
+        assert worst < 0.03, worst
+    assert "right-low" not in h.coordinator.membership.active
+    others = [m for m in paper_rig.module_ids if m != "right-low"]
+    assert all(h.agents[m].mode is ModuleMode.ACTIVE for m in others)
+    assert h.coordinator.mode is CoordinatorMode.ACTIVE

@@ -8,7 +8,14 @@ import math
 import numpy as np
 import pytest
 
-from schemas.detectors import CableRules, CableWatch, CableWatches, cable_fall_rate
+from schemas.detectors import (
+    CableRules,
+    CableWatch,
+    CableWatches,
+    LoadCellRules,
+    LoadCellWatch,
+    cable_fall_rate,
+)
 
 RULES = CableRules()  # the defaults of the rig's [safety] table
 FLOOR = 30.0
@@ -234,3 +241,50 @@ def test_the_watches_of_many_cables_judge_as_each_alone(seed: int) -> None:
                 assert _memory(many.watch(i)) == _memory(alone[i]), (step, i)
     assert many.together > 10000, "most samples were taken together"
     assert verdicts > 0, "and cables were judged broken"
+
+
+LOAD_CELL = LoadCellRules()
+FRICTION = 10.0  # N: the paper rig's drives' Coulomb friction at the cable
+
+
+@pytest.mark.parametrize("off", [0.95, 1.05])
+def test_a_load_cell_off_the_current_beyond_the_friction_is_judged_wrong(off: float) -> None:
+    """A reading a steady ``off`` times the bound (the friction plus ``disagree``) from the
+    current's tension: inside, never; outside, once its average has been past the bound
+    for ``disagree_time``."""
+    watch = LoadCellWatch(LOAD_CELL, FRICTION)
+    gap = off * (FRICTION + LOAD_CELL.disagree)
+    found = None
+    for k in range(2000):
+        t = (k + 1) * MS
+        if watch.update(t, 100.0 + gap + (k % 7) * 0.1, 100.0 + gap, 100.0, True) and \
+                found is None:
+            found = t
+    assert (found is not None) is (off > 1.0), found
+    if found is not None:  # the average's rise to the bound, then the time past it
+        rise = -LOAD_CELL.average_time * math.log(1.0 - 1.0 / off)
+        assert found == pytest.approx(rise + LOAD_CELL.disagree_time, abs=3 * MS)
+        assert watch.verdict.startswith("sensor: load cell reads")
+
+
+@pytest.mark.parametrize("moved", [0.9, 1.1])
+def test_a_load_cell_that_repeats_its_reading_while_the_current_moves_is_stuck(
+        moved: float) -> None:
+    """The very same reading for ``stuck_time`` while the current's tension moved by
+    ``moved`` times the bound: stuck past it; not before the stuck time; not while the
+    cable is not driven."""
+    bound = FRICTION + LOAD_CELL.disagree
+    watch = LoadCellWatch(LOAD_CELL, FRICTION)
+    steps = round(LOAD_CELL.stuck_time / MS) + 5
+    for k in range(steps):  # the current's tension ramps by moved x bound, the cell stuck
+        watch.update((k + 1) * MS, 100.0, 100.0, 100.0 + moved * bound * k / (steps - 1),
+                     True)
+    assert watch.verdict.startswith("sensor: load cell stuck") is (moved > 1.0), watch.verdict
+    early = LoadCellWatch(LOAD_CELL, FRICTION)
+    for k in range(round(LOAD_CELL.stuck_time / MS) - 2):
+        early.update((k + 1) * MS, 100.0, 100.0, 100.0 + 2 * bound, True)
+    assert early.verdict == ""
+    braked = LoadCellWatch(LOAD_CELL, FRICTION)
+    for k in range(500):
+        braked.update((k + 1) * MS, 100.0, 100.0, 300.0, False)
+    assert braked.verdict == ""

@@ -23,6 +23,7 @@ from coordinator.modes import Event as CEvent
 from schemas.machine import Edge
 from schemas.messages import CoordinatorMode, ModuleMode, SetpointMode, TensionSetpoint
 from schemas.rig import Rig
+from tests.support.rigs import held_current
 
 DT = 1e-3
 EPOCH = 1_765_670_400_000
@@ -48,7 +49,8 @@ class Driven:
 
     def step(self, after: float = DT) -> ModuleMode:
         self.t += after
-        self.core.update(Frame(self.tension, math.pi, -0.6, 40.0, 0.0, 1.0, self.t,
+        self.core.update(Frame(self.tension, math.pi, -0.6, 40.0, 0.0,
+                               held_current(self.core.rig, self.tension), self.t,
                                self.fault), self.t)
         return self.core.mode
 

@@ -37,3 +37,10 @@ def patched(rig: Rig, section: str, **changes: Any) -> Rig:
     ``payload``...) changed: ``patched(rig, "safety", ramp_in=1.0)``."""
     return dataclasses.replace(rig, **{section: dataclasses.replace(getattr(rig, section),
                                                                     **changes)})
+
+
+def held_current(rig: Rig, tension: float, module: int = 0) -> float:
+    """The motor current (A) that balances ``tension`` on a still drum of the rig's module
+    ``module``: what a synthetic frame reports for its load cell's tension to agree with the
+    motor's current (the agent checks one against the other, issue 34)."""
+    return tension / rig.modules[module].drive.newtons_per_amp()
