@@ -37,7 +37,7 @@ class CableRules:
     than ``snap_time``, which cannot tell a snap from a cable going slack slowly), one
     driven again after a stretch in which it was not (SAFE, or its agent stalled: the others
     may have moved the payload), and one that carried and is slack again before it is armed
-    anew (cut within ``taut_time`` of a dip under its floor), is taken up: it is broken only
+    anew (cut within ``taut_time`` of being taken up), is taken up: it is broken only
     if it stays slack, tracked at the floor, for ``takeup_time`` s (a slack, whole cable is
     taken up at the take-up speed well within it). A cable that never carried since it was
     taken up anew (a join, a fault reset) is not judged: its slack may be long."""
@@ -179,7 +179,7 @@ class CableWatch:
         their difference in ``t``), if that can be longer (an agent frozen while the world
         went on); it decides whether a fall is a snap, ``t`` how long a cable stays slack.
         ``fall_rate`` (N/s): the fastest the cable's own motion can lower its tension now
-        (:func:`fall_rate`); a fall no faster is no snap. Returns the verdict ("" while the
+        (:func:`cable_fall_rate`); a fall no faster is no snap. Returns the verdict ("" while the
         cable is not judged broken)."""
         r, floor = self.rules, self.floor
         if not driven:

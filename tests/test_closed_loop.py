@@ -214,3 +214,26 @@ def test_a_drifting_or_stuck_load_cell_faults_that_module_and_the_payload_holds(
     others = [m for m in paper_rig.module_ids if m != "right-low"]
     assert all(h.agents[m].mode is ModuleMode.ACTIVE for m in others)
     assert h.coordinator.mode is CoordinatorMode.ACTIVE
+
+
+@pytest.mark.parametrize("motion", ["goto", "amplify"])
+def test_a_cable_broken_mid_goto_stops_it_and_amplification_goes_on(
+        paper_rig: Rig, lifted: Harness, motion: str) -> None:
+    """Issue 34: a member lost while a goto runs stops the goto along its path (a Stop, the
+    payload held where it stopped, never taken on to the goal); the operator's own motion,
+    amplification, goes on."""
+    h = copy.deepcopy(lifted)  # lifted once for the module: 6 s of simulated time
+    if motion == "goto":
+        assert h.command("goto", position=[0.25, 0.0, 1.2]).ok
+    else:
+        assert h.command("amplify", mass=20.0).ok
+    h.run(0.3)
+    h.world.cut_cable("right-up")
+    h.run(0.05)
+    assert "right-up" not in h.coordinator.membership.active
+    source = h.coordinator.director.source
+    assert source is not None and source.name == ("stop" if motion == "goto" else "amplify")
+    if motion == "goto":
+        h.run(2.0)
+        goal = np.array([0.25, 0.0, 1.2])
+        assert np.linalg.norm(h.world.position - goal) > 0.05, "not taken on to the goal"
