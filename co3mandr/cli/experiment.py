@@ -37,7 +37,8 @@ def register(sub: SubParsers) -> None:
     out_option(experiment)
     experiment.add_argument("--live", action="store_true",
                             help="scaling and amplify through the multi-process rig (on the "
-                                 "sim's clock: --clock sim)")
+                                 "sim's clock: --clock sim); breaks: the sample of --count "
+                                 "breaks there, each on a rig launched afresh")
     experiment.add_argument("--count", type=int, default=200, metavar="N",
                             help="breaks: how many (default 200)")
     experiment.add_argument("--seed", type=int, default=0, metavar="S",
@@ -128,10 +129,12 @@ def _breaks(args: argparse.Namespace) -> int:
     out = _out(args)
     experiment = Breaks(args.count, args.seed, args.workers)
     with Progress() as bar:
-        task = bar.add_task(f"breaks ({args.count})", total=1.0)
+        task = bar.add_task(f"breaks ({args.count}{', live' if args.live else ''})",
+                            total=1.0)
         try:
             result = experiment.run(None if args.rig is None else load(args),
-                                    lambda f: bar.update(task, completed=f))
+                                    lambda f: bar.update(task, completed=f), args.live,
+                                    out / "breaks" / "live")
         except RuntimeError as exc:
             raise CliError(f"breaks: {exc}", FAILED) from None
     experiment.write(result, out)

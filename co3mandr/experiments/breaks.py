@@ -338,10 +338,19 @@ class Breaks(Experiment):
 
     def run(self, rig: Rig | None, progress: Progress = nothing, live: bool = False,
             work: Any = None) -> Result:
-        """The campaign on ``rig`` alone, or (None) over the shipped :data:`RIGS`."""
-        breaks = campaign(self.count, self.seed, None if rig is None else [rig], progress,
-                          self.workers)
-        return Result(self.name, "+".join(RIGS) if rig is None else rig.name, False,
+        """The campaign on ``rig`` alone, or (None) over the shipped :data:`RIGS`; ``live``:
+        the sample on the multi-process rig (``rig``, default the paper rig; each break on a
+        rig launched afresh, its logs in ``work``)."""
+        if live:
+            from co3mandr.experiments.breaks_live import live_breaks
+            from co3mandr.shipped import rig_path
+
+            rig = rig if rig is not None else load_rig(rig_path(RIGS[0]))
+            breaks = live_breaks(rig, self.count, self.seed, work, progress)
+        else:
+            breaks = campaign(self.count, self.seed, None if rig is None else [rig], progress,
+                              self.workers)
+        return Result(self.name, "+".join(RIGS) if rig is None else rig.name, live,
                       figures(breaks),
                       {"breaks": [asdict(b) for b in breaks]},
                       [f"{self.count} breaks, seed {self.seed}; each watched {WATCH:g} s; "
