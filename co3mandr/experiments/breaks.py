@@ -34,6 +34,17 @@ import numpy as np
 
 from co3mandr.bench.harness import Harness
 from co3mandr.experiments.base import Experiment, Progress, Result, Row, nothing
+from co3mandr.experiments.breakrecord import (
+    CLEAR,
+    DWELL,
+    GROUND,
+    LOST,
+    RECOVERED,
+    STILL,
+    WATCH,
+    Break,
+    lost_why,
+)
 from coordinator.workspace import Reach
 from schemas.messages import CoordinatorMode, ModuleMode
 from schemas.rig import Rig
@@ -46,40 +57,11 @@ PHASES = ("lift", "hold", "goto", "path", "amplify")
 """What the rig is doing when its cable breaks."""
 SHARES = {"paper-planar4": 0.4, "spatial-box8": 0.35, "bridge32": 0.25}
 """Each rig's share of the breaks (the bridge's runs are the dearest)."""
-WATCH = 3.0  # s watched after each break
-RECOVERED = 0.01  # m from the reference: back on its path
-STILL = 0.02  # m/s from the reference's velocity: moving with it, not swinging
-DWELL = 0.25  # s the payload stays back on its path and still: recovered from its start
-LOST = 0.10  # m from the reference: the payload is lost
-GROUND = 0.005  # m above the floor: the payload touches the ground
-CLEAR = 0.05  # m above the floor: a reference that high does not mean to touch it
 SETTLE = 30.0  # s: the most a lift may take to come to its hold
 START = 10.0  # s: the most the first lift may take to start (the modules joining)
 REFERENCE = {"anchor": "Tachia/cdpr-fault-tolerant (IPAnema 2, 8 cables, 6-DoF, simulated)",
              "breaks": 208, "lost_pct": 5.3, "isolated_pct": 100.0, "detect_median_ms": 17.0,
              "recovered": 181, "recover_median_s": 0.27, "rms_after_mm": 5.6}
-
-
-@dataclass(frozen=True, slots=True)
-class Break:
-    """One break's figures (see the module's docstring); times in s after the cut, None where
-    it never happened within the watch."""
-
-    rig: str
-    phase: str
-    module: str
-    t: float  # s of the rig's time at the cut
-    out_before: int  # members at the phase's start that were out at the cut (none expected)
-    can_carry: bool  # whether the cables left can hold the payload where it was
-    detected_s: float | None
-    isolated: bool
-    safe: bool  # the coordinator went SAFE (every drum locked) within the watch
-    recovered_s: float | None
-    worst_mm: float
-    rms_after_mm: float | None  # from the recovery to the end of the watch
-    tension_peak_pct: float  # the remaining cables' highest tension, % of its t_max
-    lost: bool
-    why: str  # why it counts as lost ("" when not)
 
 
 @dataclass
@@ -211,9 +193,7 @@ def one_break(phase: _Phase, name: str, pick: float, after: float, seed: int,
     worst = max(off, default=math.inf)
     after_k = None if recovered is None else round(recovered / dt) - 1
     rms = None if after_k is None else float(np.sqrt(np.mean(np.square(off[after_k:]))))
-    why = ("off its path by more than 10 cm" if worst > LOST else
-           "on the ground" if grounded else
-           "a remaining cable past its t_max" if peak > 1.0 else "")
+    why = lost_why(worst, grounded, peak)
     return Break(rig.name, name, module, round(cut_at, 4), len(started - set(members)),
                  bool(can_carry), detected,
                  out_first is not None and not others_out, safe, recovered, worst * 1e3,

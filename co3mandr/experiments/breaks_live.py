@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from co3mandr.experiments.base import Progress, nothing
-from co3mandr.experiments.breaks import CLEAR, GROUND, LOST, WATCH, Break
+from co3mandr.experiments.breakrecord import CLEAR, GROUND, WATCH, Break, lost_why
 from coordinator.workspace import Reach
 from schemas import keys
 from schemas.frames import quat_to_matrix
@@ -123,9 +123,7 @@ def live_break(rig: Rig, phase: str, pick: float, share: float, reach: Reach,
         worst = max(worst, _distance_to_segment(position, start, goal))
         peak = max(peak, float(np.max(np.asarray(p.tensions)[i_rest] / t_max)))
         grounded |= position[2] <= floor + GROUND and start[2] > floor + CLEAR
-    why = ("off its path by more than 10 cm" if worst > LOST else
-           "on the ground" if grounded else
-           "a remaining cable past its t_max" if peak > 1.0 else "")
+    why = lost_why(worst, grounded, peak)
     return Break(rig.name, phase, module, round(t_cut, 4), 0, bool(can_carry),
                  None if detected is None or math.isnan(detected) else detected, isolated,
                  safe, None, worst * 1e3, None, peak * 100.0, bool(why), why)
