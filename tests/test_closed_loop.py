@@ -167,6 +167,14 @@ def test_too_few_modules_command_safe(paper_rig: Rig, lifted: Harness) -> None:
     assert h.agents["right-up"].mode is ModuleMode.SAFE
 
 
+def assert_only_out(h: Harness, rig: Rig, module_id: str) -> None:
+    """``module_id`` is out of the members, every other module ACTIVE, and so the rig."""
+    assert module_id not in h.coordinator.membership.active
+    others = [m for m in rig.module_ids if m != module_id]
+    assert all(h.agents[m].mode is ModuleMode.ACTIVE for m in others)
+    assert h.coordinator.mode is CoordinatorMode.ACTIVE
+
+
 @pytest.mark.parametrize("fault", ["drop_sensor", "stick_motor"])
 def test_a_sensor_dropout_or_a_jammed_drum_faults_that_module_only(paper_rig: Rig, lifted: Harness,
                                                                    fault: str) -> None:
@@ -176,10 +184,7 @@ def test_a_sensor_dropout_or_a_jammed_drum_faults_that_module_only(paper_rig: Ri
         h.coordinator.director.move_to((0.3, 0.0, 1.2), h.t, speed=0.2)
     h.run(2.5)
     assert h.agents["right-low"].mode is ModuleMode.FAULT
-    assert "right-low" not in h.coordinator.membership.active
-    others = [m for m in paper_rig.module_ids if m != "right-low"]
-    assert all(h.agents[m].mode is ModuleMode.ACTIVE for m in others)
-    assert h.coordinator.mode is CoordinatorMode.ACTIVE
+    assert_only_out(h, paper_rig, "right-low")
 
 
 @pytest.mark.parametrize("fault", ["drift", "stuck"])
@@ -210,10 +215,7 @@ def test_a_drifting_or_stuck_load_cell_faults_that_module_and_the_payload_holds(
     if fault == "drift":
         assert found < 1.2, found
         assert worst < 0.03, worst
-    assert "right-low" not in h.coordinator.membership.active
-    others = [m for m in paper_rig.module_ids if m != "right-low"]
-    assert all(h.agents[m].mode is ModuleMode.ACTIVE for m in others)
-    assert h.coordinator.mode is CoordinatorMode.ACTIVE
+    assert_only_out(h, paper_rig, "right-low")
 
 
 @pytest.mark.parametrize("motion", ["goto", "amplify"])
