@@ -11,7 +11,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from co3mandr.bench.harness import Harness
-from co3mandr.experiments.base import Experiment, Progress, Result, Row, nothing
+from co3mandr.experiments.base import SLOWEST, Experiment, Progress, Result, Row, nothing
 from schemas.rig import GRAVITY, Rig
 from sim.operator import ScriptedOperator, walk
 
@@ -57,7 +57,6 @@ def _amplify_fast(rig: Rig, moves: Sequence[Any], progress: Progress,
     return _columns(record)
 
 
-SLOWEST = 0.1  # the lowest real-time factor a live run waits for before it gives up
 
 
 def _amplify_live(rig: Rig, moves: Sequence[Any], progress: Progress, work: Path) -> Record:

@@ -15,6 +15,8 @@ from schemas.rig import Rig
 
 Progress = Callable[[float], None]  # fraction done, 0..1
 Row = tuple[str, Any, Any]  # (figure, ours, the paper's)
+SLOWEST = 0.1
+"""The lowest real-time factor a live run (on the sim's clock) waits for before it gives up."""
 
 
 def nothing(_: float) -> None:

@@ -21,8 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from co3mandr.experiments.base import Progress, nothing
+from co3mandr.experiments.base import SLOWEST, Progress, nothing
 from co3mandr.experiments.breakrecord import CLEAR, GROUND, WATCH, Break, lost_why
+from co3mandr.rig.observe import RigObserver
 from coordinator.workspace import Reach
 from schemas import keys
 from schemas.frames import quat_to_matrix
@@ -32,7 +33,6 @@ from schemas.rig import Rig
 
 PHASES = ("hold", "goto")
 """What the launched rig is doing when its cable breaks."""
-SLOWEST = 0.1  # the lowest real-time factor the sample waits for before it gives up
 POLL = 0.005  # s of wall clock between looks at the wire
 
 
@@ -84,7 +84,7 @@ def live_break(rig: Rig, phase: str, pick: float, share: float, reach: Reach,
             if not reply.ok:
                 raise RuntimeError(f"{rig.name}: goto {goal.tolist()}: {reply.message}")
             duration = float(reply.data.get("duration_s", 2.0))
-        _wait_rig_time(live, first.t + share * duration)
+        _wait_rig_time(observer, first.t + share * duration)
         status = observer.latest_status()
         assert status is not None
         members = tuple(status.members)
@@ -129,16 +129,12 @@ def live_break(rig: Rig, phase: str, pick: float, share: float, reach: Reach,
                  safe, None, worst * 1e3, None, peak * 100.0, bool(why), why)
 
 
-def _wait_rig_time(live: object, t: float) -> None:
+def _wait_rig_time(observer: RigObserver, t: float) -> None:
     """Until the newest true pose is at rig time ``t`` (RuntimeError if the rig runs slower
     than :data:`SLOWEST` of real time)."""
-    observer = live.observer  # type: ignore[attr-defined]
-    end = time.monotonic() + 60.0 / SLOWEST
-    for _ in range(int(60.0 / SLOWEST / POLL) + 10):
+    def there() -> bool:
         pose = observer.pose()
-        if pose is not None and pose.t >= t:
-            return
-        if time.monotonic() > end:
-            break
-        time.sleep(POLL)
-    raise RuntimeError(f"the live rig did not reach its time {t:.2f} s")
+        return pose is not None and pose.t >= t
+
+    if not observer.wait_until(there, 60.0 / SLOWEST, POLL):
+        raise RuntimeError(f"the live rig did not reach its time {t:.2f} s")

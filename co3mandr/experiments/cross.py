@@ -17,7 +17,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from co3mandr.bench.harness import Harness
-from co3mandr.experiments.base import Experiment, Progress, Result, Row, nothing
+from co3mandr.experiments.base import SLOWEST, Experiment, Progress, Result, Row, nothing
 from coordinator.planner import CarryPlanner
 from schemas.messages import CoordinatorMode, OperatorCommand, OperatorReply
 from schemas.rig import Rig
@@ -239,7 +239,6 @@ def run_glide(rig: Rig, progress: Progress = nothing,
     return out
 
 
-SLOWEST = 0.1  # the lowest real-time factor a live run waits for before it gives up
 
 
 def run_live(rig: Rig, glide: bool, progress: Progress, work: Path,
